@@ -1,0 +1,79 @@
+"""The ``tracker`` command line. Exit codes: 0 ok, 1 bad input, 2 usage.
+
+Each subcommand's work lives in its own module; this file only parses arguments and turns
+``TrackerError`` into one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import import_module
+
+from tracker.errors import TrackerError
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tracker", description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("solve", help="solve one end-determined chain given in a TOML/JSON file")
+    s.add_argument("file", help="chain description (see configs/paper-table1.toml)")
+    s.add_argument("--json", action="store_true", help="print all roots as JSON")
+    s.set_defaults(handler="tracker.solve_file:command")
+
+    r = sub.add_parser("run", help="track a recording described by a config TOML")
+    r.add_argument("config")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
+    r.add_argument("--out", help="output .rrd (default recordings/<name>.rrd)")
+    r.add_argument("--export", action="append", default=[], metavar="FILE", help="export .csv, .json or .trc (repeatable)")
+    mode = r.add_mutually_exclusive_group()
+    mode.add_argument("--offline", dest="offline", action="store_true", default=True,
+                      help="global choice over the sequence + smoothing (default)")
+    mode.add_argument("--online", dest="offline", action="store_false", help="frame-by-frame choice only")
+    r.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(handler="tracker.pipeline:command")
+
+    d = sub.add_parser("demo", help="generate a synthetic stereo recording, track it, print the error")
+    d.add_argument("--frames", type=int, default=120)
+    d.add_argument("--out", default="recordings/demo.rrd")
+    d.add_argument("--no-images", action="store_true")
+    d.set_defaults(handler="tracker.demo:command")
+
+    v = sub.add_parser("view", help="open an .rrd in the bundled Rerun viewer")
+    v.add_argument("file")
+    v.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 only")
+    v.set_defaults(handler="tracker.viewer:view_command")
+
+    sc = sub.add_parser("screenshot", help="render an .rrd with the real viewer, headless, to a PNG")
+    sc.add_argument("file")
+    sc.add_argument("out")
+    sc.add_argument("--frame", type=int, default=None)
+    sc.add_argument("--size", default="1280x800")
+    sc.set_defaults(handler="tracker.viewer:screenshot_command")
+
+    rp = sub.add_parser("repair", help="add the footer a killed run left out, so the native viewer opens the file")
+    rp.add_argument("file")
+    rp.add_argument("-o", "--out", default=None, help="output file (default: repair in place)")
+    rp.set_defaults(handler="tracker.viewer:repair_command")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    module, func = args.handler.split(":")
+    try:
+        handler = getattr(import_module(module), func)
+        return int(handler(args) or 0)
+    except TrackerError as exc:
+        print(f"tracker: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("tracker: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

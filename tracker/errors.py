@@ -1,0 +1,43 @@
+"""The project's exceptions: every user-facing failure is one of these.
+
+The CLI prints ``str(exc)`` as one line on stderr and exits with code 1.
+Messages name the file (when there is one) and the field.
+"""
+
+from __future__ import annotations
+
+
+class TrackerError(Exception):
+    """Base class: bad input a user can fix. ``str()`` is a one-line message."""
+
+    def __init__(self, message: str, *, path: object | None = None, field: str | None = None):
+        self.path = None if path is None else str(path)
+        self.field = field
+        parts = []
+        if self.path:
+            parts.append(self.path)
+        if field:
+            parts.append(field)
+        prefix = ": ".join(parts)
+        text = f"{prefix}: {message}" if prefix else message
+        super().__init__(" ".join(text.split()))  # one line
+
+
+class ConfigError(TrackerError):
+    """A recording/solve config is malformed or inconsistent."""
+
+
+class CalibrationError(TrackerError):
+    """A calibration file is unreadable or lacks a key."""
+
+
+class KeypointsError(TrackerError):
+    """A keypoint file (OpenPose JSON, CSV labels) is unreadable or malformed."""
+
+
+class MediaError(TrackerError):
+    """A video or image folder cannot be read."""
+
+
+class InputError(TrackerError):
+    """Bad arrays handed to the core (shapes, NaN, non-unit rays, negative lengths)."""
