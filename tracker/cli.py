@@ -28,8 +28,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output .rrd (default recordings/<name>.rrd)")
     r.add_argument("--export", action="append", default=[], metavar="FILE", help="export .csv, .json or .trc (repeatable)")
     mode = r.add_mutually_exclusive_group()
-    mode.add_argument("--offline", dest="offline", action="store_true", default=True,
-                      help="global choice over the sequence + smoothing (default)")
+    mode.add_argument("--offline", dest="offline", action="store_true", default=None,
+                      help="global choice over the sequence + smoothing (default: the config's tracking.mode)")
     mode.add_argument("--online", dest="offline", action="store_false", help="frame-by-frame choice only")
     r.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -1,0 +1,253 @@
+"""One frame's measurement -> every candidate skeleton (each root of each branch).
+
+Splits the upper-limb chain at the fixed joints (wrists, N, triangulated joints), solves each
+end-determined piece with ``chain_solver.solve_chain``, the free side of an occluded frame with
+``chain_solver.solve_open_chain``, and combines the pieces. Pure: arrays in, arrays out, world
+metres. Branch labels: one character per joint placed by the solver, in chain order
+(``+`` far root along its ray, ``-`` near root, ``T`` triangulated), sides joined by ``|``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker import chain_solver
+from tracker.measure import Measurement
+from tracker.plausibility import JointLimits, check_pose
+from tracker.skeleton import HeightRange, Joint, Proportions
+from tracker.types import FrameCandidates
+
+J = Joint
+#: the full chain P0..P5 and the two half chains wrist -> elbow -> shoulder -> N
+FULL_CHAIN = (J.R_WRIST, J.R_ELBOW, J.R_SHOULDER, J.L_SHOULDER, J.L_ELBOW, J.L_WRIST)
+RIGHT_FROM_NECK = (J.NECK, J.R_SHOULDER, J.R_ELBOW, J.R_WRIST)
+LEFT_FROM_NECK = (J.NECK, J.L_SHOULDER, J.L_ELBOW, J.L_WRIST)
+
+
+@dataclass(frozen=True)
+class CandidateParams:
+    """Solver and plausibility settings for one recording.
+
+    near_miss_m : a branch with no exact root still yields its closest approach as a candidate
+        when that residual is below this (noisy detections often leave the true branch just short).
+    """
+
+    proportions: Proportions = Proportions()
+    height: HeightRange = HeightRange()
+    limits: JointLimits = JointLimits()
+    residual_tol_m: float = 0.01
+    near_miss_m: float = 0.05
+    grid: int = 64
+
+
+def _bone_m(props: Proportions, a: int, b: int) -> float:
+    """Bone length at L = 1 in metres between adjacent joints a and b of the skeleton."""
+    pair = {a, b}
+    if pair in ({J.R_WRIST, J.R_ELBOW}, {J.L_WRIST, J.L_ELBOW}):
+        return props.forearm_cm / 100.0
+    if pair in ({J.R_ELBOW, J.R_SHOULDER}, {J.L_ELBOW, J.L_SHOULDER}):
+        return props.upper_arm_cm / 100.0
+    if pair == {J.R_SHOULDER, J.L_SHOULDER}:
+        return props.shoulder_width_cm / 100.0
+    if pair in ({J.NECK, J.R_SHOULDER}, {J.NECK, J.L_SHOULDER}):
+        return props.shoulder_width_cm / 200.0
+    raise ValueError(f"joints {a} and {b} are not adjacent")
+
+
+@dataclass(frozen=True, eq=False)
+class _Piece:
+    """Solutions of one segment: S alternatives, each setting some joints at one L."""
+
+    joints: tuple[int, ...]       # joint indices this piece places
+    points: np.ndarray            # (S, len(joints), 3)
+    L: np.ndarray                 # (S,) NaN when the piece does not constrain L
+    residual: np.ndarray          # (S,) metres
+    weight: float                 # total bone length at L = 1 (for averaging L)
+    labels: tuple[str, ...]       # (S,)
+
+
+def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: Measurement,
+                   params: CandidateParams) -> _Piece | None:
+    """End-determined piece path[0] .. path[-1] (both fixed), inner joints on their rays."""
+    inner = path[1:-1]
+    bone = np.array([_bone_m(params.proportions, a, b) for a, b in zip(path[:-1], path[1:])])
+    a, b = ends
+    if not inner:
+        L = float(np.linalg.norm(a - b) / bone[0])
+        return _Piece((), np.zeros((1, 0, 3)), np.array([L]), np.zeros(1), float(bone.sum()), ("",))
+    o, d = meas.ray_o[inner], meas.ray_d[inner]
+    if not np.all(np.isfinite(d)):
+        return None
+    roots = chain_solver.solve_chain(a, b, o, d, bone, params.height.L_range, grid=params.grid)
+    pts, Ls, res, labels = [], [], [], []
+    for bi, lab in enumerate(roots.branches):
+        nr = int(roots.n_roots[bi])
+        for r in range(nr):
+            pts.append(roots.joints[bi, r])
+            Ls.append(roots.L[bi, r])
+            res.append(roots.residual[bi, r])
+            labels.append(lab)
+        if nr == 0 and roots.best_residual[bi] < params.near_miss_m:
+            Lb = float(roots.best_L[bi])
+            jts, valid = chain_solver.solve_open_chain(a, o, d, bone[:-1], Lb)
+            if valid[bi]:
+                pts.append(jts[bi])
+                Ls.append(Lb)
+                res.append(float(roots.best_residual[bi]))
+                labels.append(lab)
+    if not pts:
+        return None
+    return _Piece(tuple(inner), np.array(pts), np.array(Ls), np.array(res), float(bone.sum()), tuple(labels))
+
+
+def _solve_full_or_half(path: tuple[int, ...], fixed: np.ndarray, meas: Measurement,
+                        params: CandidateParams) -> list[_Piece] | None:
+    """Split a path whose two ends are fixed at every fixed inner joint; solve each piece."""
+    cuts = [i for i, j in enumerate(path) if np.all(np.isfinite(fixed[j]))]
+    if cuts[0] != 0 or cuts[-1] != len(path) - 1:
+        return None
+    pieces = []
+    for i0, i1 in zip(cuts[:-1], cuts[1:]):
+        seg = list(path[i0:i1 + 1])
+        piece = _solve_segment(seg, (fixed[seg[0]], fixed[seg[-1]]), meas, params)
+        if piece is None:
+            return None
+        pieces.append(piece)
+    return pieces
+
+
+def _open_piece(path: tuple[int, ...], start: np.ndarray, L: float, meas: Measurement,
+                params: CandidateParams) -> _Piece | None:
+    """Open chain from a fixed joint along path[1:], each on its ray, with L known; stops at the
+    first joint not seen in the primary view."""
+    joints = []
+    for j in path[1:]:
+        if not np.all(np.isfinite(meas.ray_d[j])):
+            break
+        joints.append(j)
+    if not joints:
+        return _Piece((), np.zeros((1, 0, 3)), np.array([np.nan]), np.zeros(1), 0.0, ("",))
+    chain = [path[0]] + joints
+    bone = np.array([_bone_m(params.proportions, a, b) for a, b in zip(chain[:-1], chain[1:])])
+    pts, valid = chain_solver.solve_open_chain(start, meas.ray_o[joints], meas.ray_d[joints], bone, L)
+    labels = tuple("".join("+" if (k >> (len(joints) - 1 - i)) & 1 == 0 else "-" for i in range(len(joints)))
+                   for k in range(pts.shape[0]))
+    if not np.any(valid):
+        return None
+    keep = np.flatnonzero(valid)
+    return _Piece(tuple(joints), pts[keep], np.full(keep.size, np.nan), np.zeros(keep.size), 0.0,
+                  tuple(labels[k] for k in keep))
+
+
+def _combine(pieces: list[_Piece], base: np.ndarray, path_labels: list[list[int]]) -> tuple:
+    """Cartesian product of the pieces -> joints (K, 7, 3), L (K,), residual (K,), labels."""
+    out_j, out_L, out_r, out_lab = [], [], [], []
+    for combo in itertools.product(*[range(len(p.L)) for p in pieces]):
+        sk = base.copy()
+        Ls, ws, res2 = [], [], 0.0
+        labs = []
+        for p, s in zip(pieces, combo):
+            if p.joints:
+                sk[list(p.joints)] = p.points[s]
+            if np.isfinite(p.L[s]) and p.weight > 0:
+                Ls.append(p.L[s])
+                ws.append(p.weight)
+            res2 += float(p.residual[s]) ** 2
+            labs.append(p.labels[s])
+        if not Ls:
+            continue
+        Ls_a, ws_a = np.array(Ls), np.array(ws)
+        L = float(np.sum(Ls_a * ws_a) / np.sum(ws_a))
+        res2 += float(np.sum((ws_a * (Ls_a - L)) ** 2))  # disagreement between pieces, metres
+        out_j.append(sk)
+        out_L.append(L)
+        out_r.append(np.sqrt(res2))
+        out_lab.append(labs)
+    return out_j, out_L, out_r, out_lab
+
+
+def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fixed: np.ndarray) -> str:
+    """Per inner joint of ``path``: its sign from the piece that placed it, or T if triangulated."""
+    sign = {}
+    for p, lab in zip(pieces, sk_labels):
+        for j, c in zip(p.joints, lab):
+            sign[j] = c
+    return "".join(sign.get(j, "T" if np.all(np.isfinite(fixed[j])) else "?") for j in path[1:-1])
+
+
+def build_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray,
+                     *, L_prior: float | None = None) -> FrameCandidates:
+    """All candidate skeletons of one frame.
+
+    camera_forward : (3,) primary camera's optical axis in the world (for the facing test).
+    L_prior : the tracked body scale, needed when no closed chain fixes L (``neck-only``).
+    """
+    fixed = meas.fixed.copy()
+    fixed[J.R_WRIST], fixed[J.L_WRIST] = meas.wrists[0], meas.wrists[1]
+    base = np.full((7, 3), np.nan)
+    base[[J.R_WRIST, J.L_WRIST]] = meas.wrists
+    joints, Ls, res, labels = [], [], [], []
+    mode = meas.mode
+
+    if mode == "chain4":
+        pieces = _solve_full_or_half(FULL_CHAIN, fixed, meas, params)
+        if pieces is not None:
+            b = base.copy()
+            for j in FULL_CHAIN:
+                if np.all(np.isfinite(fixed[j])):
+                    b[j] = fixed[j]
+            js, Ls, res, labs = _combine(pieces, b, [])
+            joints = js
+            labels = [_label(FULL_CHAIN, lab, pieces, fixed) for lab in labs]
+    elif mode in ("occluded-right", "occluded-left", "neck-only"):
+        fixed[J.NECK] = meas.neck
+        base[J.NECK] = meas.neck
+        seen_path = {"occluded-right": LEFT_FROM_NECK, "occluded-left": RIGHT_FROM_NECK}.get(mode)
+        sides = []
+        if seen_path is not None:
+            closed = tuple(reversed(seen_path))  # wrist .. N
+            pieces = _solve_full_or_half(closed, fixed, meas, params)
+            if pieces is not None:
+                b = base.copy()
+                for j in closed:
+                    if np.all(np.isfinite(fixed[j])):
+                        b[j] = fixed[j]
+                js, Ls_seen, res_seen, labs = _combine(pieces, b, [])
+                sides = [(js[k], Ls_seen[k], res_seen[k], _label(closed, labs[k], pieces, fixed))
+                         for k in range(len(js))]
+        elif L_prior is not None and np.isfinite(L_prior):
+            sides = [(base.copy(), float(L_prior), 0.0, "")]
+        hidden_paths = {"occluded-right": (RIGHT_FROM_NECK,), "occluded-left": (LEFT_FROM_NECK,),
+                        "neck-only": (RIGHT_FROM_NECK, LEFT_FROM_NECK)}[mode]
+        for sk, L, r, lab in sides:
+            opens = []
+            for hp in hidden_paths:
+                p = _open_piece(hp, meas.neck, L, meas, params)
+                if p is None:
+                    break
+                opens.append(p)
+            else:
+                for combo in itertools.product(*[range(len(p.labels)) for p in opens]):
+                    s2 = sk.copy()
+                    labs = [lab] if lab else []
+                    for p, s in zip(opens, combo):
+                        if p.joints:
+                            s2[list(p.joints)] = p.points[s]
+                        labs.append(p.labels[s])
+                    joints.append(s2)
+                    Ls.append(L)
+                    res.append(r)
+                    labels.append("|".join(labs))
+    if not joints:
+        return FrameCandidates.empty(meas.frame, mode)
+    jts = np.array(joints)
+    both = np.all(np.isfinite(jts[:, [J.R_SHOULDER, J.L_SHOULDER]]), axis=(1, 2))
+    mid = 0.5 * (jts[:, J.R_SHOULDER] + jts[:, J.L_SHOULDER])
+    jts[:, J.NECK] = np.where(both[:, None], mid, jts[:, J.NECK])
+    res_a = np.asarray(res, dtype=np.float64)
+    ok, reasons = check_pose(jts, params.limits, camera_forward, residual=res_a, residual_tol_m=params.residual_tol_m)
+    return FrameCandidates(meas.frame, jts, np.asarray(Ls, dtype=np.float64), res_a, np.asarray(ok, bool),
+                           tuple(labels), tuple(tuple(r) for r in reasons), np.zeros(len(jts)), mode)

@@ -1,0 +1,156 @@
+"""Per-frame measurements: from 2D keypoints (and hand/eye depth) to what the solver needs.
+
+Owns the choice of measurement mode per frame. Pure apart from the detectors it is handed:
+arrays in, a ``Measurement`` out. Frames: world metres (the calibration's), pixels raw.
+
+Modes
+- ``chain4``: both wrists fixed in 3D -> one end-determined chain RWrist..LWrist, n = 4 inner
+  joints on rays (the paper's main case).
+- ``occluded-right`` / ``occluded-left``: that side's hand is not measured, N is (from the
+  eyes' depth) -> the seen side is a chain wrist -> elbow -> shoulder -> N (n = 2), the hidden
+  side an open chain from N with L from the seen side.
+- ``neck-only``: neither wrist, N known -> two open chains from N with the tracked L.
+- ``none``: nothing to anchor a chain; the tracker coasts.
+With ``joints = "all-views"`` a joint seen in two or more views is fixed by triangulation,
+which splits the chain into shorter end-determined pieces (the general form of eq. 9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker.camera import Camera, triangulate
+from tracker.skeleton import Joint
+
+#: keypoint layout of tracker.keypoints_io (per view, per frame)
+KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
+KP_R_EYE, KP_L_EYE = 6, 7
+WRISTS = (Joint.R_WRIST, Joint.L_WRIST)
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """One frame's measured quantities.
+
+    uv_px : (V, 7, 2) raw pixels of the skeleton joints per view (Neck = mean of shoulders); NaN unseen.
+    wrists : (2, 3) right/left wrist in world metres; NaN = not measured. wrist_std_m : (2,) depth 1-sigma.
+    neck : (3,) N in world metres or NaN; neck_std_m : its depth 1-sigma (NaN when unmeasured).
+    ray_o, ray_d : (7, 3) the ray each joint is placed on (primary view), NaN where unseen.
+    fixed : (7, 3) joints fixed by triangulation (``all-views``), NaN elsewhere.
+    mode : see the module docstring. sources : how wrists / N were measured.
+    """
+
+    frame: int
+    uv_px: np.ndarray
+    wrists: np.ndarray
+    wrist_std_m: np.ndarray
+    neck: np.ndarray
+    neck_std_m: float
+    ray_o: np.ndarray
+    ray_d: np.ndarray
+    fixed: np.ndarray
+    mode: str
+    sources: tuple[str, ...] = ()
+
+
+def skeleton_pixels(kp_uv: np.ndarray) -> np.ndarray:
+    """(..., 9, 2) keypoints (keypoints_io layout) -> (..., 7, 2) skeleton joints; Neck = mean of shoulders."""
+    kp = np.asarray(kp_uv, dtype=np.float64)
+    neck = 0.5 * (kp[..., 2, :] + kp[..., 3, :])
+    return np.concatenate([kp[..., :6, :], neck[..., None, :]], axis=-2)
+
+
+def depth_std_m(depth_m: float, baseline_m: float, focal_px: float, pixel_std_px: float) -> float:
+    """First-order stereo depth uncertainty: sigma_Z = Z^2 sigma_d / (f b), sigma_d = sqrt(2) sigma_px."""
+    return float(depth_m**2 * np.sqrt(2.0) * pixel_std_px / max(focal_px * baseline_m, 1e-12))
+
+
+def point_from_two_views(primary: Camera, stereo: Camera, uv_p: np.ndarray, uv_s: np.ndarray,
+                         pixel_std_px: float) -> tuple[np.ndarray, float]:
+    """Triangulate a matched pixel pair, keep its depth along the primary axis, and put the
+    point on the primary ray through ``uv_p``. Returns (point (3,) world m, depth std m)."""
+    X = triangulate([primary, stereo], np.stack([uv_p, uv_s]))
+    if not np.all(np.isfinite(X)):
+        return np.full(3, np.nan), float("nan")
+    z = float(primary.depth(X))
+    if z <= 0:
+        return np.full(3, np.nan), float("nan")
+    p = primary.point_at_depth(uv_p, z)
+    base = float(np.linalg.norm(primary.center - stereo.center))
+    return p, depth_std_m(z, base, float(primary.K[0, 0]), pixel_std_px)
+
+
+def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...], primary: str, stereo: str,
+                  kp_uv: dict[str, np.ndarray], *, joints_mode: str = "primary", pixel_std_px: float = 2.0,
+                  wrists_override: np.ndarray | None = None, wrist_std_override: np.ndarray | None = None,
+                  neck_override: np.ndarray | None = None, neck_std_override: float | None = None,
+                  sources: tuple[str, ...] = ()) -> Measurement:
+    """Build one frame's measurement from keypoints (and optional detector-derived depths).
+
+    Parameters
+    ----------
+    kp_uv : per view, (9, 2) raw pixels in keypoints_io order; NaN = unseen.
+    wrists_override : (2, 3) wrists from hand stereo (world m), used instead of the wrist keypoints
+        when given (``measurements.wrists = "hands"``); NaN rows = hand not found.
+    neck_override : (3,) N from the eyes' stereo depth, or None to use the eye keypoints.
+    """
+    P, S = cameras[primary], cameras[stereo]
+    uv = np.stack([skeleton_pixels(kp_uv[v]) for v in views])  # (V, 7, 2)
+    ip, is_ = views.index(primary), views.index(stereo)
+    src = list(sources)
+
+    # wrists: fixed ends of the chain
+    if wrists_override is not None:
+        wrists = np.asarray(wrists_override, dtype=np.float64).copy()
+        wstd = np.asarray(wrist_std_override if wrist_std_override is not None else np.full(2, np.nan), float).copy()
+    else:
+        wrists = np.full((2, 3), np.nan)
+        wstd = np.full(2, np.nan)
+        for s, j in enumerate(WRISTS):
+            if np.all(np.isfinite(uv[ip, j])) and np.all(np.isfinite(uv[is_, j])):
+                wrists[s], wstd[s] = point_from_two_views(P, S, uv[ip, j], uv[is_, j], pixel_std_px)
+        src.append("wrists:keypoint-stereo")
+
+    # N: from the eyes' mean depth, placed on the primary ray through the shoulders' mean pixel
+    if neck_override is not None:
+        neck = np.asarray(neck_override, dtype=np.float64).copy()
+        nstd = float(neck_std_override) if neck_std_override is not None else float("nan")
+    else:
+        neck, nstd = np.full(3, np.nan), float("nan")
+        eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
+        eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
+        ok = np.all(np.isfinite(eyes_p), axis=1) & np.all(np.isfinite(eyes_s), axis=1)
+        if ok.any() and np.all(np.isfinite(uv[ip, Joint.NECK])):
+            E = triangulate([P, S], np.stack([eyes_p[ok], eyes_s[ok]]))
+            z = P.depth(E)
+            if np.all(np.isfinite(z)) and np.all(z > 0):
+                zm = float(np.mean(z))
+                neck = P.point_at_depth(uv[ip, Joint.NECK], zm)
+                base = float(np.linalg.norm(P.center - S.center))
+                nstd = depth_std_m(zm, base, float(P.K[0, 0]), pixel_std_px) / np.sqrt(ok.sum())
+                src.append("neck:eye-keypoint-stereo")
+
+    ray_o, ray_d = P.rays(uv[ip])
+    fixed = np.full((7, 3), np.nan)
+    if joints_mode == "all-views":
+        seen = np.all(np.isfinite(uv), axis=2)  # (V, 7)
+        for j in (Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW):
+            vs = [k for k in range(len(views)) if seen[k, j]]
+            if len(vs) >= 2 and seen[ip, j]:
+                fixed[j] = triangulate([cameras[views[k]] for k in vs], uv[vs, j][:, None, :])[0]
+
+    w_ok = np.all(np.isfinite(wrists), axis=1)
+    n_ok = bool(np.all(np.isfinite(neck)))
+    if w_ok.all():
+        mode = "chain4"
+    elif w_ok[1] and n_ok:
+        mode = "occluded-right"
+    elif w_ok[0] and n_ok:
+        mode = "occluded-left"
+    elif n_ok:
+        mode = "neck-only"
+    else:
+        mode = "none"
+    return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src))

@@ -1,0 +1,603 @@
+"""The tracker end to end: recording config -> measurements -> candidates -> choice -> outputs.
+
+Streaming pass (memory flat in the number of frames apart from the small per-frame
+measurements kept for the offline pass): read keypoints (and frames when needed), measure,
+solve every branch, choose online, log the frame to the sink. Offline passes, after the
+stream: proportion calibration, global (Viterbi) choice on the recomputed candidates,
+refinement and RTS smoothing, then the offline tracks and exports.
+
+The sink is anything with ``log_frame``, ``log_track``, ``log_series``, ``log_event`` and
+``close`` (``rerun_log.RerunSink``, or ``None`` for no recording); this module never imports
+rerun itself.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from tracker import temporal
+from tracker.camera import Camera
+from tracker.candidates import CandidateParams, build_candidates
+from tracker.config import RecordingConfig, load_config
+from tracker.errors import ConfigError, TrackerError
+from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, measure_frame
+from tracker.plausibility import JointLimits
+from tracker.skeleton import JOINT_NAMES, Joint, Proportions
+from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
+
+log = logging.getLogger(__name__)
+ARM_JOINTS = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+
+
+@dataclass
+class RunResult:
+    """What a run computed. Joints: (T, 7, 3) world metres, NaN = no estimate."""
+
+    frames: np.ndarray
+    online: np.ndarray
+    offline: np.ndarray | None
+    smoothed: np.ndarray | None
+    online_index: np.ndarray
+    offline_index: np.ndarray | None
+    candidates: list[FrameCandidates]
+    measurements: list[Measurement]
+    choices: list[Choice]
+    flags: list[tuple[str, ...]]
+    proportions: Proportions
+    proportions_default: Proportions
+    L: float
+    timings_s: dict[str, float] = field(default_factory=dict)
+    interrupted: bool = False
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def final(self) -> np.ndarray:
+        """The result a user exports: smoothed offline track if there is one, else online."""
+        return self.smoothed if self.smoothed is not None else self.online
+
+
+class _Stop:
+    """SIGINT/SIGTERM during the streaming pass: finish the current frame, keep what is done."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._prev = {}
+
+    def __enter__(self) -> "_Stop":
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._prev[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, frame) -> None:  # noqa: ARG002
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._prev.items():
+            signal.signal(s, h)
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.enabled = total, enabled and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def update(self, i: int) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.2 and i + 1 < self.total:
+            return
+        self.last = now
+        fps = (i + 1) / max(now - self.t0, 1e-9)
+        width = 30
+        done = int(width * (i + 1) / max(self.total, 1))
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {i + 1}/{self.total} frames {fps:6.1f} fps")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> temporal.TrackingParams:
+    P = cameras[cfg.cameras.primary]
+    return temporal.TrackingParams(
+        fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px, focal_px=float(abs(P.K[0, 0])),
+        accel_std_m_s2=cfg.tracking.accel_std_m_s2, max_gap_frames=cfg.tracking.max_gap_frames)
+
+
+def _candidate_params(cfg: RecordingConfig, proportions: Proportions | None = None) -> CandidateParams:
+    try:
+        limits = JointLimits.from_mapping(dict(cfg.limits))
+    except TrackerError as exc:
+        raise ConfigError(str(exc), path=cfg.source, field="limits") from None
+    return CandidateParams(proportions=proportions or cfg.skeleton.proportions(),
+                           height=cfg.skeleton.height_range(), limits=limits)
+
+
+def reprojection_rms(joints: np.ndarray, cameras: list[Camera], uv_px: np.ndarray) -> np.ndarray:
+    """(K, 7, 3) candidates, C cameras, (C, 7, 2) observed pixels -> (K,) RMS pixel error (NaN-safe)."""
+    if len(joints) == 0:
+        return np.zeros(0)
+    errs = []
+    for cam, uv in zip(cameras, uv_px):
+        e = np.linalg.norm(cam.project(joints) - uv[None], axis=-1)  # (K, 7)
+        errs.append(e)
+    e = np.concatenate(errs, axis=1)
+    with np.errstate(invalid="ignore"):
+        cnt = np.sum(np.isfinite(e), axis=1)
+        return np.where(cnt > 0, np.sqrt(np.nansum(e**2, axis=1) / np.maximum(cnt, 1)), 0.0)
+
+
+def _with_reprojection(cands: FrameCandidates, cameras: list[Camera], uv: np.ndarray) -> FrameCandidates:
+    return replace(cands, reproj_px=reprojection_rms(cands.joints, cameras, uv))
+
+
+def _head_region(uv7: np.ndarray, size_wh: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """Search window for the face above the shoulders' midpoint, sized by the shoulder width (px)."""
+    rs, ls = uv7[Joint.R_SHOULDER], uv7[Joint.L_SHOULDER]
+    if not (np.all(np.isfinite(rs)) and np.all(np.isfinite(ls))):
+        return None
+    w = float(np.linalg.norm(rs - ls))
+    c = 0.5 * (rs + ls)
+    side = max(1.2 * w, 40.0)
+    x0, y0 = int(c[0] - side / 2), int(c[1] - 1.3 * side)
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(int(x0 + side), size_wh[0]), min(int(y0 + side), size_wh[1])
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return x0, y0, x1 - x0, y1 - y0
+
+
+class Recording:
+    """Opened inputs of a recording: cameras, keypoint sequences, optional frame sources."""
+
+    def __init__(self, cfg: RecordingConfig, *, need_images: bool) -> None:
+        from tracker.calibration import check_image_size
+        from tracker.frames import check_frame_counts, open_frames
+        from tracker.keypoints_io import open_keypoints
+
+        self.cfg = cfg
+        self.cameras = cfg.load_cameras()
+        self.views = tuple(cfg.views) or tuple(self.cameras)
+        for v in (cfg.cameras.primary, cfg.cameras.stereo, *self.views):
+            if v not in self.cameras:
+                raise ConfigError(f"camera {v!r} is not in the calibration {cfg.cameras.calibration}",
+                                  path=cfg.source, field="cameras")
+        self.keypoints = open_keypoints(cfg.keypoints, self.views)
+        self.n_frames = min(len(s) for s in self.keypoints.values())
+        self.warnings: list[str] = []
+        lens = {v: len(s) for v, s in self.keypoints.items()}
+        if len(set(lens.values())) > 1:
+            self.warnings.append(f"views have different keypoint frame counts {lens}; using {self.n_frames}")
+        self.frames = {}
+        if need_images and cfg.video.paths:
+            vids = {v: p for v, p in cfg.video.paths.items() if v in self.views}
+            self.frames = open_frames(vids, tuple(vids))
+            for v, src in self.frames.items():
+                msg = check_frame_counts(len(src), lens[v], v)
+                if msg:
+                    self.warnings.append(msg)
+                msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
+                if msg:
+                    self.warnings.append(msg)
+        for w in self.warnings:
+            log.warning(w)
+
+    def close(self) -> None:
+        for src in self.frames.values():
+            src.close()
+
+
+def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str], prev_L: float) -> Measurement:
+    """One frame's measurement, with hand and eye detection when the config asks for them."""
+    from tracker import detectors, stereo
+
+    cfg = rec.cfg
+    P, S = cfg.cameras.primary, cfg.cameras.stereo
+    cams = rec.cameras
+    uv = {v: kp[v][0] for v in rec.views}
+    conf = {v: kp[v][1] for v in rec.views}
+    noise = cfg.measurements.pixel_noise_px
+    wrists = wstd = None
+    sources: list[str] = []
+    if cfg.measurements.wrists == "hands":
+        wrists, wstd = np.full((2, 3), np.nan), np.full(2, np.nan)
+        ip, is_ = images.get(P), images.get(S)
+        if ip is None or is_ is None:
+            flags.append("no-image")
+        else:
+            for side_i, side in enumerate(("right", "left")):
+                m = stereo.hand_depth(cams[P], cams[S], ip, is_, uv[P], conf[P], uv[S], conf[S], side,
+                                      pixel_std_px=noise)
+                if m is not None and np.all(np.isfinite(m.point_world)):
+                    wrists[side_i], wstd[side_i] = m.point_world, m.depth_std_m
+            sources.append("wrists:hand-stereo")
+    neck = nstd = None
+    if cfg.measurements.neck == "eyes":
+        eyes_kp_ok = all(np.all(np.isfinite(uv[v][[KP_R_EYE, KP_L_EYE]])) for v in (P, S))
+        hands_missing = wrists is not None and not np.all(np.isfinite(wrists))
+        if not eyes_kp_ok and hands_missing and images.get(P) is not None and images.get(S) is not None:
+            # Haar is costly on a full frame: only when a hand is hidden, in the head's predicted region.
+            from tracker.measure import skeleton_pixels
+
+            dets = []
+            for v in (P, S):
+                region = _head_region(skeleton_pixels(uv[v]), cams[v].size_wh)
+                dets.append(detectors.detect_eyes(images[v], search_xywh=region))
+            nk = skeleton_pixels(uv[P])[Joint.NECK]
+            m = stereo.eyes_depth(cams[P], cams[S], dets[0], dets[1], nk, pixel_std_px=noise)
+            if m is not None and np.all(np.isfinite(m.point_world)):
+                neck, nstd = m.point_world, m.depth_std_m
+                sources.append("neck:eye-detection")
+    else:
+        neck = np.full(3, np.nan)
+        nstd = float("nan")
+    return measure_frame(t, cams, rec.views, P, S, uv, joints_mode=cfg.measurements.joints, pixel_std_px=noise,
+                         wrists_override=wrists, wrist_std_override=wstd, neck_override=neck,
+                         neck_std_override=nstd, sources=tuple(sources))
+
+
+def _scoring_views(cfg: RecordingConfig, views: tuple[str, ...]) -> list[int]:
+    """Views whose reprojection scores candidates: the primary only in "primary" mode (the paper's premise)."""
+    if cfg.measurements.joints == "all-views":
+        return list(range(len(views)))
+    return [views.index(cfg.cameras.primary)]
+
+
+def _events(t: int, meas: Measurement, cands: FrameCandidates, choice: Choice, prev_mode: str | None,
+            frame_flags: list[str]) -> list[tuple[str, str]]:
+    ev = []
+    if meas.mode != prev_mode:
+        level = "INFO" if meas.mode == "chain4" else "WARN"
+        ev.append((level, f"frame {t}: measurement mode {meas.mode}"))
+    if len(cands) == 0:
+        ev.append(("WARN", f"frame {t}: no feasible solution ({meas.mode})"))
+    elif not np.any(cands.plausible):
+        ev.append(("WARN", f"frame {t}: no plausible candidate among {len(cands)}"))
+    for f in choice.flags:
+        if f in ("coast", "reinit", "lost", "dropped"):
+            ev.append(("WARN", f"frame {t}: tracker {f}"))
+    for f in frame_flags:
+        ev.append(("ERROR" if f.startswith("bad") else "WARN", f"frame {t}: {f}"))
+    return ev
+
+
+def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool = True, progress: bool = False,
+        max_frames: int | None = None) -> RunResult:
+    """Run the whole tracker on a recording.
+
+    Parameters
+    ----------
+    sink : recording sink (``rerun_log.RerunSink``) or None.
+    offline : also run the offline passes (calibration, Viterbi, refinement, smoothing).
+    images : pass JPEG images of the primary and stereo views to the sink.
+    """
+    timings = Counter()
+    need_images = (images and sink is not None) or cfg.measurements.wrists == "hands" or cfg.measurements.neck == "eyes"
+    rec = Recording(cfg, need_images=need_images)
+    T = rec.n_frames if max_frames is None else min(rec.n_frames, max_frames)
+    cams = rec.cameras
+    P = cams[cfg.cameras.primary]
+    forward = P.forward
+    cparams = _candidate_params(cfg)
+    tparams = _tracking_params(cfg, cams)
+    score_idx = _scoring_views(cfg, rec.views)
+    score_cams = [cams[rec.views[i]] for i in score_idx]
+    logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
+    jpeg_q = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.output.jpeg_quality)]
+
+    tracker = temporal.OnlineTracker(tparams)
+    measurements: list[Measurement] = []
+    cand_seq: list[FrameCandidates] = []
+    choices: list[Choice] = []
+    all_flags: list[tuple[str, ...]] = []
+    online = np.full((T, 7, 3), np.nan)
+    online_idx = np.full(T, -1)
+    bar = _Progress(T, progress)
+    prev_mode = None
+    L_track = float(np.mean(cparams.height.L_range))
+    interrupted = False
+    if sink is not None:
+        for w in rec.warnings:
+            sink.log_event(0, "WARN", w)
+    with _Stop() as stop:
+        for t in range(T):
+            if stop.signum is not None:
+                interrupted = True
+                log.warning("signal %d: stopping after frame %d; keeping what is computed", stop.signum, t)
+                break
+            t0 = time.perf_counter()
+            frame_flags: list[str] = []
+            kp = {}
+            for v in rec.views:
+                uv, conf, err = rec.keypoints[v].read_safe(t)
+                if err:
+                    frame_flags.append(f"bad-keypoints:{v}")
+                    log.warning("%s", err)
+                kp[v] = (uv, conf)
+            imgs = {}
+            for v, src in rec.frames.items():
+                img = src.read(t)
+                if img is None:
+                    frame_flags.append(f"bad-frame:{v}")
+                imgs[v] = img
+            t1 = time.perf_counter()
+            timings["read"] += t1 - t0
+            meas = _measure(rec, t, kp, imgs, frame_flags, L_track)
+            t2 = time.perf_counter()
+            timings["measure"] += t2 - t1
+            cands = build_candidates(meas, cparams, forward, L_prior=L_track)
+            cands = _with_reprojection(cands, score_cams, meas.uv_px[score_idx])
+            t3 = time.perf_counter()
+            timings["solve"] += t3 - t2
+            choice = tracker.step(cands)
+            if np.isfinite(choice.L):
+                L_track = float(choice.L)
+            t4 = time.perf_counter()
+            timings["track"] += t4 - t3
+            online[t] = choice.joints
+            online_idx[t] = choice.index
+            measurements.append(meas)
+            cand_seq.append(cands)
+            choices.append(choice)
+            flags = tuple(frame_flags) + tuple(choice.flags)
+            if len(cands) == 0:
+                flags += ("no-solution",)
+            all_flags.append(flags)
+            if sink is not None:
+                views = []
+                for i, v in enumerate(rec.views):
+                    jpeg = None
+                    if images and v in logged_views and imgs.get(v) is not None:
+                        ok, buf = cv2.imencode(".jpg", imgs[v], jpeg_q)
+                        jpeg = buf.tobytes() if ok else None
+                    views.append(ViewObservation(v, meas.uv_px[i], np.nan_to_num(kp[v][1][:7]) if kp[v][1].size >= 7
+                                                 else np.zeros(7), image_jpeg=jpeg))
+                ro, rd, rl = [], [], []
+                for j in ARM_JOINTS:
+                    if np.all(np.isfinite(meas.ray_d[j])):
+                        ro.append(meas.ray_o[j])
+                        rd.append(meas.ray_d[j])
+                        rl.append(f"{cfg.cameras.primary}/{JOINT_NAMES[j]}")
+                record = FrameRecord(t, t / cfg.fps, tuple(views), np.array(ro).reshape(-1, 3),
+                                     np.array(rd).reshape(-1, 3), tuple(rl), meas.wrists, meas.neck, cands, choice,
+                                     meas.mode, tuple(_events(t, meas, cands, choice, prev_mode, frame_flags)))
+                sink.log_frame(record)
+            prev_mode = meas.mode
+            timings["log"] += time.perf_counter() - t4
+            bar.update(t)
+    bar.close()
+    n = len(measurements)
+    online, online_idx = online[:n], online_idx[:n]
+    frames = np.arange(n)
+    result = RunResult(frames, online, None, None, online_idx, None, cand_seq, measurements, choices, all_flags,
+                       cparams.proportions, cfg.skeleton.proportions(), float(np.nanmedian(
+                           [c.L for c in choices if np.isfinite(c.L)] or [np.nan])), interrupted=interrupted)
+    if offline and n > 0 and not interrupted:
+        t0 = time.perf_counter()
+        _offline(result, rec, cfg, cparams, tparams, score_cams, score_idx, forward)
+        timings["offline"] += time.perf_counter() - t0
+    rec.close()
+    result.timings_s = dict(timings)
+    if sink is not None:
+        _log_offline(sink, result)
+    result.summary = summarize(result, cfg)
+    return result
+
+
+def _offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
+             tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
+    """Calibrate proportions, recompute candidates, choose globally, refine, smooth (in place)."""
+    from tracker import proportions as prop_mod
+
+    meas = result.measurements
+    if cfg.skeleton.calibrate:
+        est = prop_mod.calibrate(meas, result.candidates, result.online_index, cparams, cfg.measurements.joints)
+        if est is not None:
+            cparams = replace(cparams, proportions=est)
+            result.proportions = est
+            cands = []
+            for m in meas:
+                c = build_candidates(m, cparams, forward, L_prior=result.L)
+                cands.append(_with_reprojection(c, score_cams, m.uv_px[score_idx]))
+            result.candidates = cands
+    idx = temporal.choose_offline(result.candidates, tparams)
+    joints, valid = temporal.chosen_joints(result.candidates, idx)
+    result.offline_index = idx
+    result.offline = joints
+    Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(result.candidates, idx)])
+    if np.any(np.isfinite(Ls)):
+        result.L = float(np.nanmedian(Ls))
+    refined = _refine(result, rec, cfg, cparams, joints, valid)
+    result.smoothed = temporal.smooth_track(refined, valid, tparams)
+
+
+def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
+            joints: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Least-squares refinement of each chosen frame (reprojection, bones, depths, prior)."""
+    from tracker import refine
+
+    views = rec.views if cfg.measurements.joints == "all-views" else (cfg.cameras.primary,)
+    cams = [rec.cameras[v] for v in views]
+    vidx = [rec.views.index(v) for v in views]
+    out = joints.copy()
+    for t, m in enumerate(result.measurements):
+        if not valid[t]:
+            continue
+        out[t] = refine.refine_frame(joints[t], cams, m.uv_px[vidx], cfg.measurements.pixel_noise_px,
+                                     cparams.proportions, result.L, wrists=m.wrists, wrist_std_m=m.wrist_std_m,
+                                     primary=rec.cameras[cfg.cameras.primary])
+    return out
+
+
+def _log_offline(sink, result: RunResult) -> None:
+    f = result.frames
+    if result.offline is not None:
+        sink.log_track("offline", f, result.offline)
+    if result.smoothed is not None:
+        sink.log_track("smoothed", f, result.smoothed)
+    if result.offline_index is not None:
+        res = np.array([c.residual[i] if i >= 0 else np.nan for c, i in zip(result.candidates, result.offline_index)])
+        sink.log_series("offline_residual_m", f, res)
+        Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(result.candidates, result.offline_index)])
+        sink.log_series("offline_L", f, Ls)
+
+
+# ----------------------------------------------------------------------------- evaluation and summary
+def load_reference(cfg: RecordingConfig, n_frames: int) -> np.ndarray | None:
+    """Reference joints (T, 7, 3) world metres from the config's [reference], or None."""
+    path = cfg.reference.path
+    if path is None:
+        return None
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            ref = np.asarray(z["joints"], dtype=np.float64)
+    else:
+        from tracker.reference_io import load_reference_trc
+
+        _, names, xyz = load_reference_trc(path, cfg.reference.axes)
+        names = list(names)
+        ref = np.full((xyz.shape[0], 7, 3), np.nan)
+        for j, nm in enumerate(JOINT_NAMES):
+            if nm in names:
+                ref[:, j] = xyz[:, names.index(nm)]
+        ref[:, Joint.NECK] = 0.5 * (ref[:, Joint.R_SHOULDER] + ref[:, Joint.L_SHOULDER])
+    out = np.full((n_frames, 7, 3), np.nan)
+    m = min(n_frames, ref.shape[0])
+    out[:m] = ref[:m]
+    return out
+
+
+def arm_errors_mm(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(T, 7, 3) estimate and reference -> (T, 4) elbow and shoulder errors in mm (NaN missing)."""
+    return 1000.0 * np.linalg.norm(est[:, ARM_JOINTS] - ref[:, ARM_JOINTS], axis=-1)
+
+
+def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
+    n = len(result.frames)
+    modes = Counter(m.mode for m in result.measurements)
+    flag_counts = Counter(f.split(":")[0] for fl in result.flags for f in set(fl))
+    flagged = sum(1 for fl in result.flags if fl)
+    s = {
+        "recording": cfg.name,
+        "frames": n,
+        "modes": dict(modes),
+        "frames_flagged": flagged,
+        "flags": dict(flag_counts),
+        "L": round(result.L, 5) if np.isfinite(result.L) else None,
+        "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
+        "proportions_cm": _props(result.proportions),
+        "proportions_default_cm": _props(result.proportions_default),
+        "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
+        "interrupted": result.interrupted,
+    }
+    ref = load_reference(cfg, n)
+    if ref is not None:
+        err = {"online": float(np.nanmedian(arm_errors_mm(result.online, ref)))}
+        if result.offline is not None:
+            err["offline"] = float(np.nanmedian(arm_errors_mm(result.offline, ref)))
+        if result.smoothed is not None:
+            err["smoothed"] = float(np.nanmedian(arm_errors_mm(result.smoothed, ref)))
+        s["median_arm_error_mm"] = {k: round(v, 1) for k, v in err.items()}
+    return s
+
+
+def _props(p: Proportions) -> dict:
+    return {"forearm": round(p.forearm_cm, 2), "upper_arm": round(p.upper_arm_cm, 2),
+            "shoulder_width": round(p.shoulder_width_cm, 2)}
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"recording {s['recording']}: {s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")]
+    lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
+    fl = ", ".join(f"{k} {v}" for k, v in sorted(s["flags"].items())) or "none"
+    lines.append(f"  frames flagged: {s['frames_flagged']} ({fl})")
+    if s["L"] is not None:
+        lines.append(f"  L = {s['L']:.4f} (height {s['height_cm']:.1f} cm)")
+    p, d = s["proportions_cm"], s["proportions_default_cm"]
+    lines.append("  proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
+    if "median_arm_error_mm" in s:
+        lines.append("  median elbow/shoulder error vs reference: "
+                     + ", ".join(f"{k} {v:.1f} mm" for k, v in s["median_arm_error_mm"].items()))
+    lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- CLI
+def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) -> None:
+    from tracker.export import export
+
+    idx = result.offline_index if result.offline_index is not None else result.online_index
+    cands = result.candidates
+    branch = [cands[t].branch[i] if i >= 0 else "" for t, i in enumerate(idx)]
+    Ls = np.array([cands[t].L[i] if i >= 0 else np.nan for t, i in enumerate(idx)])
+    res = np.array([cands[t].residual[i] if i >= 0 else np.nan for t, i in enumerate(idx)])
+    columns = {"branch": branch, "L": Ls, "residual_m": res, "mode": [m.mode for m in result.measurements],
+               "flags": [";".join(f) for f in result.flags]}
+    meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
+            "proportions_cm": _props(result.proportions), "up_axis": "+Z",
+            "choice": "offline+smoothed" if result.smoothed is not None else "online"}
+    for p in paths:
+        export(p, result.frames, result.final, columns=columns, fps=cfg.fps, meta=meta)
+
+
+def _check_export_paths(paths: list[str]) -> list[Path]:
+    out = []
+    for p in paths:
+        path = Path(p)
+        if path.suffix.lower() not in (".csv", ".json", ".trc"):
+            raise ConfigError(f"export format must be .csv, .json or .trc, got {path.name!r}", field="--export")
+        out.append(path)
+    return out
+
+
+def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path], offline: bool, images: bool,
+                 progress: bool) -> RunResult:
+    """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
+    sink = None
+    if out is not None:
+        from tracker.rerun_log import RerunSink
+
+        cams = cfg.load_cameras()
+        sink = RerunSink(out, recording_name=cfg.name, cameras=list(cams.values()), primary=cfg.cameras.primary,
+                         stereo=cfg.cameras.stereo, fps=cfg.fps, images=images)
+    try:
+        result = run(cfg, sink=sink, offline=offline, images=images, progress=progress)
+        if exports:
+            export_result(result, cfg, exports)
+        if sink is not None:
+            s = result.summary
+            sink.log_event(len(result.frames), "INFO", format_summary(s))
+    finally:
+        if sink is not None:
+            sink.close()
+    return result
+
+
+def command(args) -> int:
+    cfg = load_config(args.config, args.set)
+    exports = _check_export_paths(args.export)
+    offline = cfg.tracking.mode == "offline" if args.offline is None else args.offline
+    images = cfg.output.images and not args.no_images
+    out = Path(args.out) if args.out else cfg.root / "recordings" / f"{cfg.name}.rrd"
+    result = run_to_files(cfg, out=out, exports=exports, offline=offline, images=images,
+                          progress=not args.no_progress)
+    print(format_summary(result.summary))
+    print(f"  recording: {out}")
+    for e in exports:
+        print(f"  export: {e}")
+    return 130 if result.interrupted else 0
