@@ -220,9 +220,12 @@ def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str], p
         if ip is None or is_ is None:
             flags.append("no-image")
         else:
-            for side_i, side in enumerate(("right", "left")):
-                m = stereo.hand_depth(cams[P], cams[S], ip, is_, uv[P], conf[P], uv[S], conf[S], side,
-                                      pixel_std_px=noise)
+            hands_p = detectors.detect_hands(ip, uv[P], conf[P])
+            hands_s = detectors.detect_hands(is_, uv[S], conf[S])
+            for side_i, wrist_kp in enumerate((0, 5)):
+                # pixel noise from the blob size (stereo's default), not the keypoints' noise
+                m = stereo.hand_depth_from_detections(cams[P], cams[S], hands_p[side_i], hands_s[side_i],
+                                                      uv[P][wrist_kp])
                 if m is not None and np.all(np.isfinite(m.point_world)):
                     wrists[side_i], wstd[side_i] = m.point_world, m.depth_std_m
             sources.append("wrists:hand-stereo")

@@ -1,0 +1,231 @@
+"""Tests of tracker.export: CSV / JSON / TRC content, empty cells, Y-up TRC, determinism, atomicity."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracker import export as ex
+from tracker.errors import ConfigError, InputError, MediaError
+from tracker.skeleton import JOINT_NAMES
+
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
+
+
+def track(T: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    joints = rng.uniform(-2, 2, (T, 7, 3))
+    joints[1, 5] = np.nan  # LWrist missing in frame 1
+    joints[2, [0, 1]] = np.nan  # right wrist and elbow missing in frame 2
+    return np.arange(T), joints
+
+
+def columns(T: int = 4) -> dict:
+    return {"branch": ["++++", "+-++", "", "----"][:T], "L": np.array([0.97, np.nan, 0.98, 1.0])[:T],
+            "residual": np.array([1e-4, 2e-3, np.nan, 0.0])[:T], "mode": np.array(["chain4"] * T),
+            "flags": [(), ("coast",), ("coast", "reinit"), ()][:T], "index": np.array([0, -1, 2, 3])[:T]}
+
+
+def test_csv_header_and_rows(tmp_path):
+    frames, joints = track()
+    p = tmp_path / "out.csv"
+    ex.export(p, frames, joints, columns=columns(), fps=60, meta={})
+    lines = p.read_text().splitlines()
+    assert lines[0] == "frame,joint,x,y,z,branch,L,residual,mode,flags,index"
+    rows = list(csv.DictReader(lines))
+    assert len(rows) == 4 * 7
+    assert [r["joint"] for r in rows[:7]] == list(JOINT_NAMES)
+    assert [int(r["frame"]) for r in rows[::7]] == [0, 1, 2, 3]
+    r0 = rows[0]
+    assert (float(r0["x"]), float(r0["y"]), float(r0["z"])) == pytest.approx(tuple(joints[0, 0]), abs=1e-6)
+    assert r0["x"] == "%.6f" % joints[0, 0, 0]
+    assert r0["L"] == "0.970000" and r0["residual"] == "0.000100" and r0["index"] == "0"
+    missing = rows[1 * 7 + 5]
+    assert missing["joint"] == "LWrist" and (missing["x"], missing["y"], missing["z"]) == ("", "", "")
+    assert lines[1 * 7 + 5 + 1] == "1,LWrist,,,,+-++,,0.002000,chain4,coast,-1"
+    assert [rows[2 * 7 + j]["x"] for j in range(3)] == ["", "", "%.6f" % joints[2, 2, 0]]
+    assert rows[2 * 7]["flags"] == "coast;reinit" and rows[2 * 7]["residual"] == ""
+    assert "nan" not in p.read_text().lower()
+
+
+def test_json_content(tmp_path):
+    frames, joints = track()
+    p = tmp_path / "out.json"
+    ex.export(p, frames, joints, columns=columns(), fps=60,
+              meta={"L": 0.9722, "height_cm": 175.0, "proportions": {"forearm_cm": 28.26, "upper_arm_cm": 36.9}})
+    d = json.loads(p.read_text())
+    m = d["meta"]
+    assert m["units"] == "m" and m["frame"] == "world (calibration)" and m["up_axis"] == "+Z"
+    assert m["fps"] == 60.0 and m["joint_names"] == list(JOINT_NAMES) and m["height_cm"] == 175.0
+    assert m["proportions"]["forearm_cm"] == 28.26
+    f1 = d["frames"][1]
+    assert f1["frame"] == 1 and f1["time_s"] == pytest.approx(1 / 60)
+    assert f1["joints"]["LWrist"] is None
+    assert f1["joints"]["RWrist"] == pytest.approx(list(joints[1, 0]), abs=1e-6)
+    assert f1["L"] is None and f1["flags"] == ["coast"] and f1["branch"] == "+-++" and f1["index"] == -1
+
+
+def test_trc_y_up_mapping_and_header(tmp_path):
+    frames, joints = track()
+    p = tmp_path / "out.trc"
+    ex.export(p, frames, joints, fps=60, meta={"up_axis": "+Z"})
+    lines = p.read_text().split("\n")
+    assert lines[0] == "PathFileType\t4\t(X/Y/Z)\tout.trc"
+    assert lines[1] == "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames"
+    assert lines[2] == "60\t60\t4\t7\tm\t60\t0\t4"
+    assert lines[3] == "Frame#\tTime\tRWrist\t\t\tRElbow\t\t\tRShoulder\t\t\tLShoulder\t\t\tLElbow\t\t\tLWrist\t\t\tNeck\t\t"
+    assert lines[4] == "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, 8))
+    names, frame_no, trc = ex.read_trc(p)
+    assert names == list(JOINT_NAMES)
+    assert frame_no.tolist() == [1, 2, 3, 4]
+    world = trc[..., [2, 0, 1]]  # world = (trc_Z, trc_X, trc_Y)
+    np.testing.assert_allclose(world, joints, atol=1e-6)
+    assert np.isnan(trc[1, 5]).all() and np.isnan(trc[2, :2]).all()
+    assert lines[5].split("\t")[1] == "%.8f" % (1 / 60)
+    assert all(len(ln.split("\t")) == 2 + 21 for ln in lines[5:-1])  # empty cells keep the columns
+
+
+def test_trc_header_matches_pose2sim_reference(tmp_path):
+    ref = SHARED / "reference" / "triangulated-4cam.trc"
+    if not ref.is_file():
+        pytest.skip(f"../shared/data/pose2sim-balancing not found: {ref}")
+    frames, joints = track()
+    p = tmp_path / "out.trc"
+    ex.export(p, frames, joints, fps=60, meta={})
+    mine = p.read_text().split("\n")
+    theirs = ref.read_text().split("\n")
+    assert mine[1] == theirs[1]
+    assert theirs[2].split("\t")[4] == mine[2].split("\t")[4] == "m"
+    assert mine[0].split("\t")[:3] == theirs[0].split("\t")[:3]
+    # same layout of the marker-name and axis lines: name, two empty cells per marker; X/Y/Z numbered
+    assert theirs[3].startswith("Frame#\tTime\t") and theirs[3].endswith("\t\t")
+    assert theirs[3].count("\t\t\t") == int(theirs[2].split("\t")[3]) - 1  # NumMarkers - 1 separators
+    assert mine[3].count("\t\t\t") == 6
+    assert theirs[4].startswith("\t\tX1\tY1\tZ1\t") and mine[4].startswith("\t\tX1\tY1\tZ1\t")
+    # the reader handles the reference: Z-up world from Y-up TRC puts the neck ~1.4-1.6 m up
+    names, frame_no, trc = ex.read_trc(ref)
+    assert frame_no[0] == 1 and trc.shape == (100, 21, 3)
+    neck_world = trc[:, names.index("Neck")][:, [2, 0, 1]]
+    assert 1.3 < np.nanmedian(neck_world[:, 2]) < 1.7
+    # our own export of the reference arms round-trips exactly through the TRC mapping
+    idx = [names.index(n) for n in JOINT_NAMES]
+    ours = trc[:, idx][..., [2, 0, 1]]
+    ex.export(p, frame_no - 1, ours, fps=60, meta={})
+    _, _, back = ex.read_trc(p)
+    np.testing.assert_allclose(back, trc[:, idx], atol=1e-6)
+
+
+def test_trc_other_up_axes(tmp_path):
+    frames, joints = track()
+    for up, perm_back in (("+Y", [0, 1, 2]), ("+X", [1, 2, 0])):
+        p = tmp_path / f"{up[1]}.trc"
+        ex.export(p, frames, joints, fps=30, meta={"up_axis": up})
+        _, _, trc = ex.read_trc(p)
+        np.testing.assert_allclose(trc[..., perm_back], joints, atol=1e-6)
+
+
+def test_byte_identical_across_runs_and_overwrite(tmp_path):
+    frames, joints = track()
+    for suffix in (".csv", ".json", ".trc"):
+        a, b = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
+        ex.export(a, frames, joints, columns=columns() if suffix != ".trc" else None, fps=60, meta={"L": 0.97})
+        ex.export(b, frames, joints, columns=columns() if suffix != ".trc" else None, fps=60, meta={"L": 0.97})
+        if suffix != ".trc":  # the TRC header names its own file
+            assert a.read_bytes() == b.read_bytes()
+        first = a.read_bytes()
+        ex.export(a, frames, joints, columns=columns() if suffix != ".trc" else None, fps=60, meta={"L": 0.97})
+        assert a.read_bytes() == first
+
+
+def test_atomic_failed_write_leaves_nothing(tmp_path, monkeypatch):
+    frames, joints = track()
+    p = tmp_path / "out.csv"
+
+    def boom(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ex.os, "replace", boom)
+    with pytest.raises(MediaError, match=r"out\.csv: cannot write \(No space left on device\)"):
+        ex.export(p, frames, joints, fps=60, meta={})
+    assert list(tmp_path.iterdir()) == []  # neither the file nor a temporary
+    monkeypatch.undo()
+    ex.export(p, frames, joints, fps=60, meta={})
+    before = p.read_bytes()
+    monkeypatch.setattr(ex.os, "replace", boom)
+    with pytest.raises(MediaError):
+        ex.export(p, frames, joints * 2, fps=60, meta={})
+    assert p.read_bytes() == before  # the previous export is untouched
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["out.csv"]
+
+
+def test_bad_meta_leaves_previous_file(tmp_path):
+    frames, joints = track()
+    p = tmp_path / "out.json"
+    ex.export(p, frames, joints, fps=60, meta={})
+    before = p.read_bytes()
+    with pytest.raises(InputError, match="meta"):
+        ex.export(p, frames, joints, fps=60, meta={"thing": object()})
+    assert p.read_bytes() == before
+
+
+def test_file_permissions_follow_umask(tmp_path):
+    frames, joints = track()
+    p = tmp_path / "out.csv"
+    old = os.umask(0o022)
+    try:
+        ex.export(p, frames, joints, fps=60, meta={})
+    finally:
+        os.umask(old)
+    assert p.stat().st_mode & 0o777 == 0o644
+
+
+def test_errors_name_file_and_field(tmp_path):
+    frames, joints = track()
+    with pytest.raises(InputError, match=r"out\.csv: joints: joints must have shape \(4, 7, 3\)"):
+        ex.export(tmp_path / "out.csv", frames, joints[:, :6], fps=60, meta={})
+    with pytest.raises(InputError, match="frames: frames must be"):
+        ex.export(tmp_path / "out.csv", np.array([0.5, 1, 2, 3]), joints, fps=60, meta={})
+    with pytest.raises(InputError, match=r"L: column must have shape \(4,\)"):
+        ex.export(tmp_path / "out.csv", frames, joints, columns={"L": np.zeros(3)}, fps=60, meta={})
+    with pytest.raises(InputError, match="reserved"):
+        ex.export(tmp_path / "out.csv", frames, joints, columns={"x": np.zeros(4)}, fps=60, meta={})
+    with pytest.raises(InputError, match="fps"):
+        ex.export(tmp_path / "out.csv", frames, joints, fps=0, meta={})
+    with pytest.raises(ConfigError, match=r"out\.xlsx: extension: unknown export format"):
+        ex.export(tmp_path / "out.xlsx", frames, joints, fps=60, meta={})
+    with pytest.raises(ConfigError, match="up_axis"):
+        ex.export(tmp_path / "out.trc", frames, joints, fps=60, meta={"up_axis": "-Q"})
+    with pytest.raises(InputError, match="set by the exporter"):
+        ex.export(tmp_path / "out.json", frames, joints, fps=60, meta={"units": "mm"})
+    with pytest.raises(MediaError, match="output folder does not exist"):
+        ex.export(tmp_path / "no" / "out.csv", frames, joints, fps=60, meta={})
+    assert list(tmp_path.iterdir()) == []
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 6), st.integers(0, 2**31 - 1), st.floats(0.0, 0.7))
+def test_roundtrip_property(T, seed, p_missing):
+    import tempfile
+
+    rng = np.random.default_rng(seed)
+    joints = rng.uniform(-5, 5, (T, 7, 3))
+    joints[rng.uniform(size=(T, 7)) < p_missing] = np.nan
+    frames = np.sort(rng.choice(1000, T, replace=False))
+    with tempfile.TemporaryDirectory() as d:
+        c, t = Path(d) / "a.csv", Path(d) / "a.trc"
+        ex.export(c, frames, joints, fps=25, meta={})
+        ex.export(t, frames, joints, fps=25, meta={})
+        rows = list(csv.DictReader(c.read_text().splitlines()))
+        back = np.array([[float(r[k]) if r[k] else np.nan for k in "xyz"] for r in rows]).reshape(T, 7, 3)
+        np.testing.assert_allclose(back, joints, atol=5e-7)
+        assert [int(r["frame"]) for r in rows[::7]] == frames.tolist()
+        _, fno, trc = ex.read_trc(t)
+        np.testing.assert_allclose(trc[..., [2, 0, 1]], joints, atol=5e-7)
+        assert fno.tolist() == (frames + 1).tolist()

@@ -1,0 +1,407 @@
+"""Tests of tracker.rerun_log: entities, timelines, crash safety (SIGKILL, SIGTERM), repair."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.camera import Camera
+from tracker.skeleton import N_JOINTS
+from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
+
+W, H = 640, 480
+
+
+def make_cameras(rng: np.random.Generator, n: int = 2) -> list[Camera]:
+    """n cameras on a circle of ~3 m around the origin, looking at (0, 0, 1.3) in a Z-up world."""
+    cams = []
+    target = np.array([0.0, 0.0, 1.3])
+    for i in range(n):
+        a = 2 * np.pi * i / n + rng.uniform(-0.2, 0.2)
+        c = np.array([3.0 * np.cos(a), 3.0 * np.sin(a), 1.4 + rng.uniform(-0.1, 0.1)])
+        z = target - c
+        z /= np.linalg.norm(z)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        R = np.stack([x, y, z])
+        K = np.array([[500.0, 0, W / 2], [0, 500.0, H / 2], [0, 0, 1]])
+        cams.append(Camera(f"cam{i}", K, np.zeros(5), R, -R @ c, (W, H)))
+    return cams
+
+
+def make_skeleton(rng: np.random.Generator) -> np.ndarray:
+    """(7, 3) a plausible upper-limb pose near (0, 0, 1.3), metres."""
+    j = np.array([[-0.45, 0.1, 1.1], [-0.35, 0.05, 1.25], [-0.22, 0.0, 1.45], [0.22, 0.0, 1.45],
+                  [0.35, 0.05, 1.25], [0.45, 0.1, 1.1], [0.0, 0.0, 1.45]])
+    return j + rng.normal(0, 0.01, j.shape)
+
+
+def make_record(rng: np.random.Generator, cams: list[Camera], frame: int, *, fps: float = 30.0,
+                n_candidates: int = 6, jpeg: bytes | None = None, events=()) -> FrameRecord:
+    truth = make_skeleton(rng)
+    views = []
+    o, d, labels = [], [], []
+    for cam in cams:
+        uv = cam.project(truth)
+        views.append(ViewObservation(cam.name, uv, np.ones(N_JOINTS), hands=uv[[0, 5]] + 3.0,
+                                     eyes=np.array([[300.0, 100.0], [340.0, 100.0]]), image_jpeg=jpeg))
+        ro, rd = cam.rays(uv[1:5])
+        o.append(ro)
+        d.append(rd)
+        labels += [f"{cam.name}/{n}" for n in ("RElbow", "RShoulder", "LShoulder", "LElbow")]
+    cand = truth[None] + rng.normal(0, 0.05, (n_candidates, N_JOINTS, 3))
+    if n_candidates > 1:
+        cand[1, 4:6] = np.nan  # a candidate that does not estimate the left arm
+    signs = ["".join("+-"[(k >> b) & 1] for b in range(3, -1, -1)) for k in range(n_candidates)]
+    plausible = np.arange(n_candidates) % 2 == 0
+    cands = FrameCandidates(frame, cand, np.full(n_candidates, 0.97), rng.uniform(0, 0.01, n_candidates),
+                            plausible, tuple(signs), tuple(() if p else ("elbow",) for p in plausible),
+                            np.ones(n_candidates), "chain4")
+    idx = 0 if n_candidates else -1
+    choice = Choice(idx, cand[0] if n_candidates else truth, 0.97, 1.5 if frame else np.nan)
+    return FrameRecord(frame, frame / fps, tuple(views), np.concatenate(o), np.concatenate(d), tuple(labels),
+                       truth[[0, 5]], truth[6], cands, choice, "chain4", tuple(events))
+
+
+def make_jpeg(rng: np.random.Generator) -> tuple[np.ndarray, bytes]:
+    """A 640x480 textured frame and its JPEG (q85) bytes."""
+    import cv2
+
+    img = cv2.GaussianBlur(rng.uniform(0, 255, (H, W, 3)).astype(np.uint8), (0, 0), 3)
+    cv2.rectangle(img, (200, 100), (440, 400), (40, 90, 200), -1)
+    return img, cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
+
+
+# ----------------------------------------------------------------------------- read back
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import textwrap  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pyarrow as pa  # noqa: E402
+import pytest  # noqa: E402
+import rerun as rr  # noqa: E402
+from rerun.chunk import RrdReader  # noqa: E402
+
+from tracker import rerun_log as rl  # noqa: E402
+from tracker.errors import ConfigError, InputError  # noqa: E402
+from tracker.viewer import repair, verify  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def read_rows(path: Path) -> dict[str, list[dict]]:
+    """entity path (leading slash) -> rows (dicts of column -> value), static rows first, merged over chunks."""
+    out: dict[str, list[dict]] = {}
+    for ch in RrdReader(path).stream().to_chunks():
+        rb = ch.to_record_batch()
+        cols = [c.cast(pa.int64()) if pa.types.is_duration(c.type) or pa.types.is_timestamp(c.type) else c
+                for c in rb.columns]  # time columns as int64 nanoseconds
+        rows = pa.RecordBatch.from_arrays(cols, names=rb.schema.names).to_pylist()
+        for r in rows:
+            r["_static"] = ch.is_static
+        out.setdefault(ch.entity_path, []).extend(rows)
+    for rows in out.values():
+        rows.sort(key=lambda r: (not r["_static"], r.get("frame") or 0))
+    return out
+
+
+def temporal(rows: list[dict]) -> list[dict]:
+    return [r for r in rows if not r["_static"]]
+
+
+@pytest.fixture(autouse=True)
+def strict():
+    rr.set_strict_mode(True)
+    yield
+    rr.set_strict_mode(False)
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory):
+    """A 5-frame recording of 2 cameras with images, a smoothed track, a series and events."""
+    rr.set_strict_mode(True)
+    rng = np.random.default_rng(1)
+    cams = make_cameras(rng, 2)
+    _, jpeg = make_jpeg(rng)
+    path = tmp_path_factory.mktemp("rrd") / "run.rrd"
+    sink = rl.RerunSink(path, recording_name="test", cameras=cams, primary="cam0", stereo="cam1", fps=30.0,
+                        flush_every=2)
+    records = [make_record(rng, cams, f, jpeg=jpeg, events=[("WARN", "jump")] if f == 3 else ()) for f in range(5)]
+    # frame 4: nothing found at all
+    r4 = records[4]
+    records[4] = FrameRecord(4, r4.time_s, r4.views, r4.ray_origins, r4.ray_dirs, r4.ray_labels, r4.wrists,
+                             r4.neck, FrameCandidates.empty(4, "occluded-left"),
+                             Choice(-1, np.full((7, 3), np.nan), np.nan, np.nan, ("no-candidate",)),
+                             "occluded-left")
+    for r in records:
+        sink.log_frame(r)
+    smooth = np.stack([r.choice.joints for r in records[:4]] + [records[3].choice.joints])
+    smooth[2, 5] = np.nan
+    sink.log_track("smoothed", np.arange(5), smooth)
+    sink.log_series("speed", np.arange(5), np.array([0.0, 1.0, np.nan, 3.0, 4.0]))
+    sink.log_event(2, "ERROR", "offline pass failed")
+    sink.close()
+    sink.close()  # idempotent
+    rr.set_strict_mode(False)
+    return path, cams, records, smooth, read_rows(path)
+
+
+def test_entities_exist(logged):
+    _, _, _, _, rows = logged
+    expected = ["/world", "/world/cams/cam0", "/world/cams/cam0/image", "/world/cams/cam1/image",
+                "/world/cams/cam0/image/keypoints", "/world/cams/cam1/image/detections", "/world/rays",
+                "/world/candidates", "/world/skeleton/chosen", "/world/skeleton/chosen/bones",
+                "/world/skeleton/smoothed", "/world/measured", "/plots/L", "/plots/residual_m",
+                "/plots/plausible", "/plots/branch", "/plots/mahalanobis", "/plots/mode", "/plots/speed", "/events"]
+    missing = [e for e in expected if e not in rows]
+    assert not missing, missing
+
+
+def test_cameras_static_transform_and_pinhole(logged):
+    _, cams, _, _, rows = logged
+    tr = rows["/world/cams/cam1"][0]
+    assert tr["_static"]
+    np.testing.assert_allclose(np.array(tr["Transform3D:translation"][0]), cams[1].t, atol=1e-6)
+    np.testing.assert_allclose(np.array(tr["Transform3D:mat3x3"][0]).reshape(3, 3, order="F"), cams[1].R, atol=1e-6)
+    pin = [r for r in rows["/world/cams/cam0/image"] if r["_static"]][0]
+    np.testing.assert_allclose(np.array(pin["Pinhole:resolution"][0]), [W, H])
+    np.testing.assert_allclose(np.array(pin["Pinhole:image_from_camera"][0]).reshape(3, 3, order="F"), cams[0].K)
+
+
+def test_one_chosen_skeleton_per_frame_and_frame_timeline(logged):
+    _, _, records, _, rows = logged
+    chosen = temporal(rows["/world/skeleton/chosen"])
+    assert [r["frame"] for r in chosen] == [0, 1, 2, 3, 4]
+    for r, rec in zip(chosen[:4], records):
+        pos = np.array(r["Points3D:positions"])
+        assert pos.shape == (7, 3)
+        np.testing.assert_allclose(pos, rec.choice.joints, atol=1e-6)
+        assert r["Points3D:keypoint_ids"] == list(range(7))
+    assert chosen[4].get("Points3D:positions") is None  # frame 4 has no choice: cleared
+    t = [r["time"] for r in chosen]
+    assert [x * 1e-9 for x in t] == pytest.approx([0, 1 / 30, 2 / 30, 3 / 30, 4 / 30], abs=1e-9)
+
+
+def test_candidates_labelled_and_split_at_missing_joints(logged):
+    _, _, records, _, rows = logged
+    cand = temporal(rows["/world/candidates"])
+    assert [r["frame"] for r in cand] == [0, 1, 2, 3, 4]
+    first = cand[0]
+    strips = first["LineStrips3D:strips"]
+    # 6 candidates, candidate 1 lacks LElbow/LWrist: its path RWrist..LShoulder stays (5 points)
+    assert len(strips) == 6 and [len(s) for s in strips] == [7, 5, 7, 7, 7, 7]
+    assert first["LineStrips3D:labels"][0].startswith("++++ L=0.9700 res=")
+    assert first["LineStrips3D:labels"][1].endswith("(rejected)")
+    assert cand[4].get("LineStrips3D:strips") is None  # cleared when a frame has no candidate
+
+
+def test_rays_and_measured(logged):
+    _, _, records, _, rows = logged
+    rays = temporal(rows["/world/rays"])[0]
+    strips = np.array(rays["LineStrips3D:strips"])
+    assert strips.shape == (8, 2, 3)
+    assert rays["LineStrips3D:labels"][:2] == ["cam0/RElbow", "cam0/RShoulder"]
+    rec = records[0]
+    np.testing.assert_allclose(strips[:, 0], rec.ray_origins, atol=1e-5)
+    d = strips[:, 1] - strips[:, 0]
+    np.testing.assert_allclose(d / np.linalg.norm(d, axis=1, keepdims=True), rec.ray_dirs, atol=1e-5)
+    meas = temporal(rows["/world/measured"])[0]
+    np.testing.assert_allclose(np.array(meas["Points3D:positions"]), np.vstack([rec.wrists, rec.neck]), atol=1e-6)
+
+
+def test_views_images_keypoints(logged):
+    _, cams, records, _, rows = logged
+    imgs = temporal(rows["/world/cams/cam0/image"])
+    assert len(imgs) == 5 and imgs[0]["EncodedImage:media_type"] == ["image/jpeg"]
+    assert bytes(imgs[0]["EncodedImage:blob"][0])[:2] == b"\xff\xd8"  # a JPEG
+    kp = temporal(rows["/world/cams/cam1/image/keypoints"])[0]
+    np.testing.assert_allclose(np.array(kp["Points2D:positions"]), records[0].views[1].uv_px, atol=1e-3)
+    assert kp["Points2D:class_ids"] == [rl.CLASS_KEYPOINTS]
+    det = temporal(rows["/world/cams/cam0/image/detections"])[0]
+    assert det["Points2D:labels"] == ["R hand", "L hand", "R eye", "L eye"]
+
+
+def test_scalars_and_events(logged):
+    _, _, records, _, rows = logged
+    L = temporal(rows["/plots/L"])
+    assert [r["frame"] for r in L] == [0, 1, 2, 3]  # frame 4 has L = NaN: no point
+    assert L[0]["Scalars:scalars"] == pytest.approx([0.97])
+    maha = temporal(rows["/plots/mahalanobis"])
+    assert [r["frame"] for r in maha] == [1, 2, 3]  # NaN at start-up
+    res = temporal(rows["/plots/residual_m"])
+    assert res[2]["Scalars:scalars"][0] == pytest.approx(records[2].candidates.residual[0])
+    assert [r["Scalars:scalars"][0] for r in temporal(rows["/plots/branch"])] == [0.0] * 4
+    assert [r["Scalars:scalars"][0] for r in temporal(rows["/plots/plausible"])] == [3, 3, 3, 3, 0]
+    assert [r["Scalars:scalars"][0] for r in temporal(rows["/plots/mode"])] == [0, 0, 0, 0, 1]
+    speed = temporal(rows["/plots/speed"])
+    assert [r["frame"] for r in speed] == [0, 1, 3, 4]
+    ev = [(r["frame"], r["TextLog:level"][0], r["TextLog:text"][0]) for r in temporal(rows["/events"])]
+    assert (3, "WARN", "jump") in ev and (2, "ERROR", "offline pass failed") in ev
+    assert (0, "INFO", "mode chain4 (index 0)") in ev and (4, "INFO", "mode occluded-left (index 1)") in ev
+
+
+def test_track_batched(logged):
+    _, _, _, smooth, rows = logged
+    tr = temporal(rows["/world/skeleton/smoothed"])
+    assert [r["frame"] for r in tr] == [0, 1, 2, 3, 4]
+    assert [len(r["Points3D:positions"]) for r in tr] == [7, 7, 6, 7, 7]
+    assert tr[2]["Points3D:keypoint_ids"] == [0, 1, 2, 3, 4, 6]
+    np.testing.assert_allclose(np.array(tr[3]["Points3D:positions"]), smooth[3], atol=1e-6)
+    ctx = [r for r in rows["/world/skeleton/smoothed"] if r["_static"]]
+    assert ctx, "the track's own annotation context (its colour) is static"
+
+
+def test_file_verifies_with_footer(logged):
+    ok, msg = verify(logged[0])
+    assert ok, msg
+
+
+def test_no_images(tmp_path):
+    rng = np.random.default_rng(2)
+    cams = make_cameras(rng, 2)
+    _, jpeg = make_jpeg(rng)
+    with rl.RerunSink(tmp_path / "a.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam1",
+                      fps=30, images=False) as sink:
+        sink.log_frame(make_record(rng, cams, 0, jpeg=jpeg))
+    rows = read_rows(tmp_path / "a.rrd")
+    assert not temporal(rows.get("/world/cams/cam0/image", []))
+    assert temporal(rows["/world/skeleton/chosen"])
+
+
+def test_bad_arguments(tmp_path):
+    rng = np.random.default_rng(3)
+    cams = make_cameras(rng, 2)
+    with pytest.raises(ConfigError, match="primary: camera 'nope' is not in the calibration"):
+        rl.RerunSink(tmp_path / "a.rrd", recording_name="x", cameras=cams, primary="nope", stereo="cam1", fps=30)
+    with pytest.raises(ConfigError, match="fps"):
+        rl.RerunSink(tmp_path / "a.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam1", fps=0)
+    with pytest.raises(ConfigError, match="up_axis"):
+        rl.RerunSink(tmp_path / "a.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam1", fps=30,
+                     up_axis="up")
+    with rl.RerunSink(tmp_path / "b.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam0",
+                      fps=30) as sink:
+        with pytest.raises(InputError, match=r"joints must have shape \(3, 7, 3\)"):
+            sink.log_track("smoothed", np.arange(3), np.zeros((3, 6, 3)))
+        with pytest.raises(InputError, match="chosen"):
+            sink.log_track("chosen", np.arange(3), np.zeros((3, 7, 3)))
+        with pytest.raises(InputError, match="values must have shape"):
+            sink.log_series("x", np.arange(3), np.zeros(4))
+
+
+def test_branch_index():
+    assert rl.branch_index("++++") == 0
+    assert rl.branch_index("+-++") == 4
+    assert rl.branch_index("----") == 15
+    assert rl.branch_index("R+-|L-+") == 6
+    assert rl.branch_index("exact") == -1
+
+
+def test_float32_only_at_boundary_does_not_mutate_inputs(tmp_path):
+    rng = np.random.default_rng(4)
+    cams = make_cameras(rng, 2)
+    rec = make_record(rng, cams, 0)
+    before = rec.candidates.joints.copy()
+    with rl.RerunSink(tmp_path / "a.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam1",
+                      fps=30) as sink:
+        sink.log_frame(rec)
+    assert rec.candidates.joints.dtype == np.float64
+    np.testing.assert_array_equal(rec.candidates.joints, before)
+
+
+# ----------------------------------------------------------------------------- crash safety
+LOOP = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    import numpy as np
+    from test_rerun_log import make_cameras, make_record
+    from tracker.rerun_log import RerunSink, install_signal_handlers
+    rng = np.random.default_rng(0)
+    cams = make_cameras(rng, 2)
+    sink = RerunSink(sys.argv[1], recording_name="loop", cameras=cams, primary="cam0", stereo="cam1",
+                     fps=30, flush_every=1)
+    if sys.argv[2] == "handlers":
+        install_signal_handlers(sink)
+    try:
+        f = 0
+        while True:
+            sink.log_frame(make_record(rng, cams, f, jpeg=b"\\xff\\xd8" + bytes(2000)))
+            print(f, flush=True)
+            f += 1
+            time.sleep(0.005)
+    finally:
+        if sys.argv[2] == "finally":
+            sink.close()
+""")
+
+
+def run_loop(path: Path, mode: str, sig: int, min_frames: int = 15) -> tuple[int, int]:
+    """Start the logging loop, send ``sig`` once ``min_frames`` frames are flushed; (last frame printed, rc)."""
+    script = path.parent / "loop.py"
+    script.write_text(LOOP.format(tests=str(ROOT / "tests")))
+    proc = subprocess.Popen([sys.executable, str(script), str(path), mode], stdout=subprocess.PIPE, text=True,
+                            cwd=ROOT)
+    last = -1
+    deadline = time.monotonic() + 60
+    try:
+        while last < min_frames - 1 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            last = int(line)
+        proc.send_signal(sig)
+        rest, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert last >= min_frames - 1, "the logging loop did not start"
+    return last, proc.returncode
+
+
+def chosen_frames(path: Path) -> list[int]:
+    return sorted({r["frame"] for r in temporal(read_rows(path).get("/world/skeleton/chosen", []))})
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_sigkill_leaves_readable_prefix_and_repair(tmp_path):
+    path = tmp_path / "killed.rrd"
+    last, rc = run_loop(path, "plain", signal.SIGKILL)
+    assert rc == -signal.SIGKILL
+    frames = chosen_frames(path)  # stream() reads a footerless file
+    assert frames[: last + 1] == list(range(last + 1)), "every frame flushed before the kill is readable"
+    ok, msg = verify(path)
+    assert not ok and "footer" in msg.lower()
+    fixed = tmp_path / "fixed.rrd"
+    from tracker.cli import main
+
+    assert main(["repair", str(path), "-o", str(fixed)]) == 0
+    ok, msg = verify(fixed)
+    assert ok, msg
+    assert chosen_frames(fixed)[: last + 1] == list(range(last + 1))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".fixed")], "no temporary file left"
+
+
+@pytest.mark.parametrize("sig, mode, code", [(signal.SIGTERM, "handlers", 143), (signal.SIGINT, "handlers", None),
+                                             (signal.SIGINT, "finally", None)])
+def test_sigterm_sigint_write_footer(tmp_path, sig, mode, code):
+    path = tmp_path / "stopped.rrd"
+    last, rc = run_loop(path, mode, sig)
+    if code is not None:
+        assert rc == code
+    else:
+        assert rc != 0
+    ok, msg = verify(path)
+    assert ok, msg
+    assert chosen_frames(path)[: last + 1] == list(range(last + 1))
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_repair_in_place(tmp_path):
+    path = tmp_path / "k.rrd"
+    run_loop(path, "plain", signal.SIGKILL, min_frames=3)
+    assert repair(path) == path
+    ok, msg = verify(path)
+    assert ok, msg

@@ -1,0 +1,409 @@
+"""Tests of tracker.temporal: online tracking, Viterbi, RTS smoothing, CV vs CA.
+
+Sequences are built here: a true moving skeleton seen by a camera at the origin (world =
+camera frame), plus wrong-branch distractors obtained by mirroring elbows/shoulders along
+their camera rays (the other root of the ray/sphere intersection), plus noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracker.errors import ConfigError, InputError
+from tracker.skeleton import Proportions
+from tracker.temporal import (
+    OnlineTracker,
+    TrackingParams,
+    choose_offline,
+    chosen_joints,
+    filter_track,
+    kf_update,
+    make_filter,
+    score_candidates,
+    smooth_track,
+    state_dim,
+    track_online,
+    unary_costs,
+)
+from tracker.types import FrameCandidates
+
+FPS = 60.0
+L_TRUE = 0.95
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def arm_track(T: int, fps: float = FPS, L: float = L_TRUE, speed: float = 1.0) -> np.ndarray:
+    """(T, 7, 3) a smooth upper-limb motion about 3 m in front of a camera at the origin (RDF)."""
+    t = np.arange(T) / fps * speed
+    m = Proportions().chain_m() * L
+    fore, upper, width = m[0], m[1], m[2]
+    N = np.stack([0.05 * np.sin(2 * np.pi * 0.3 * t), 0.1 + 0.02 * np.sin(2 * np.pi * 0.5 * t),
+                  3.0 + 0.05 * np.cos(2 * np.pi * 0.2 * t)], axis=-1)
+    yaw = 0.2 * np.sin(2 * np.pi * 0.25 * t)
+    half = 0.5 * width * np.stack([np.cos(yaw), np.zeros_like(yaw), -np.sin(yaw)], axis=-1)
+    SR, SL = N - half, N + half
+    uR = _unit(np.stack([-0.3 - 0.3 * np.sin(2 * np.pi * 0.7 * t), 0.8 + 0.2 * np.cos(2 * np.pi * 0.4 * t),
+                         -0.5 + 0.4 * np.sin(2 * np.pi * 0.6 * t + 1.0)], axis=-1))
+    uL = _unit(np.stack([0.3 + 0.3 * np.sin(2 * np.pi * 0.5 * t + 0.5), 0.7 + 0.2 * np.cos(2 * np.pi * 0.6 * t),
+                         -0.4 + 0.4 * np.sin(2 * np.pi * 0.45 * t)], axis=-1))
+    fR = _unit(np.stack([0.2 + 0.4 * np.sin(2 * np.pi * 0.9 * t), 0.3 - 0.5 * np.cos(2 * np.pi * 0.5 * t),
+                         -0.8 + 0.3 * np.cos(2 * np.pi * 0.8 * t)], axis=-1))
+    fL = _unit(np.stack([-0.2 - 0.4 * np.sin(2 * np.pi * 0.8 * t), 0.3 - 0.5 * np.sin(2 * np.pi * 0.6 * t),
+                         -0.7 + 0.3 * np.sin(2 * np.pi * 0.7 * t)], axis=-1))
+    ER, EL = SR + upper * uR, SL + upper * uL
+    WR, WL = ER + fore * fR, EL + fore * fL
+    return np.stack([WR, ER, SR, SL, EL, WL, N], axis=1)
+
+
+def mirror(point: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """The other intersection of the camera ray through ``point`` with the sphere about ``center``."""
+    k = np.linalg.norm(point)
+    d = point / k
+    return (2.0 * d @ center - k) * d
+
+
+def distractors(sk: np.ndarray) -> list[np.ndarray]:
+    """Wrong-branch skeletons of one frame: elbows / shoulders mirrored along their rays."""
+    out = []
+    a = sk.copy(); a[1] = mirror(sk[1], sk[0]); out.append(a)                      # R elbow
+    b = sk.copy(); b[4] = mirror(sk[4], sk[5]); out.append(b)                      # L elbow
+    c = sk.copy(); c[2] = mirror(sk[2], sk[1]); c[6] = 0.5 * (c[2] + c[3]); out.append(c)   # R shoulder
+    d = sk.copy(); d[3] = mirror(sk[3], sk[4]); d[6] = 0.5 * (d[2] + d[3]); out.append(d)   # L shoulder
+    e = a.copy(); e[4] = b[4]; out.append(e)                                        # both elbows
+    return out
+
+
+def make_seq(truth: np.ndarray, seed: int = 0, noise_m: float = 0.01, residual_std: float = 0.005,
+             drop_rate: float = 0.02) -> tuple[list[FrameCandidates], np.ndarray]:
+    """Candidates per frame (shuffled) and the index of the true candidate per frame.
+
+    As the chain solver's wrong branches do (see the branch L printout in the report), a
+    wrong branch closes the chain at another body scale that changes with the pose: its L
+    is off by 2 to 6 % plus 3 to 6 % oscillating at 0.7 to 1.5 Hz, and it exists only
+    intermittently (runs of 5 to 15 frames missing). Every candidate's closing residual is
+    random (|N(0, 5 mm)|), so the smallest residual of a frame is the truth only about one
+    time in six. The true L is measured with 0.5 % noise.
+    """
+    rng = np.random.default_rng(seed)
+    T = truth.shape[0]
+    nd = 5
+    off = rng.uniform(0.02, 0.06, nd) * rng.choice([-1, 1], nd)
+    amp = rng.uniform(0.03, 0.06, nd)
+    freq = rng.uniform(0.7, 1.5, nd)
+    phase = rng.uniform(0, 2 * np.pi, nd)
+    absent = np.zeros(nd, int)
+    seq, true_idx = [], np.zeros(T, int)
+    for t in range(T):
+        absent = np.maximum(absent - 1, 0)
+        start = (absent == 0) & (rng.random(nd) < drop_rate)
+        absent[start] = rng.integers(5, 16, start.sum())
+        present = np.r_[True, absent == 0]
+        noisy = truth[t] + rng.normal(0, noise_m, (7, 3))
+        joints = np.stack([noisy] + distractors(noisy))   # joints a branch does not move are shared
+        L = np.r_[L_TRUE * (1 + rng.normal(0, 0.005)),
+                  L_TRUE * (1 + off + amp * np.sin(2 * np.pi * freq * t / FPS + phase))]
+        res = np.abs(rng.normal(0, residual_std, nd + 1))
+        ids = np.flatnonzero(present)
+        perm = ids[rng.permutation(ids.size)]
+        K = perm.size
+        true_idx[t] = int(np.flatnonzero(perm == 0)[0])
+        seq.append(FrameCandidates(t, joints[perm], L[perm], res[perm], np.ones(K, bool),
+                                   tuple(f"b{k}" for k in perm), tuple(() for _ in perm), np.zeros(K), "chain4"))
+    return seq, true_idx
+
+
+def joint_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(T,) max joint distance per frame."""
+    return np.nanmax(np.linalg.norm(a - b, axis=-1), axis=-1)
+
+
+PARAMS = TrackingParams(fps=FPS, pixel_noise_px=1.2, L_std=0.01)  # matches make_seq's noise
+
+
+# ----------------------------------------------------------------------------- filter basics
+def test_filter_shapes_stay_1d_after_partial_and_full_updates():
+    truth = arm_track(3)
+    for model, dim in (("cv", 43), ("ca", 64)):
+        p = TrackingParams(fps=FPS, model=model)
+        assert state_dim(p) == dim
+        kf = make_filter(p, truth[0], L_TRUE)
+        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+        kf.predict()
+        z = np.r_[truth[1].ravel(), L_TRUE]
+        kf_update(kf, z, np.arange(22))
+        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+        kf.predict()
+        rows = np.r_[0:9, 21]  # right arm + L only
+        kf_update(kf, z[rows], rows)
+        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+        kf.predict()
+        kf_update(kf, np.zeros(0), np.zeros(0, int))  # nothing measured: posterior = prior
+        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+        assert np.allclose(kf.P, kf.P.T)
+        assert np.abs(kf.x[:21] - truth[2].ravel()).max() < 0.05
+
+
+def test_partial_update_leaves_unmeasured_joints_to_the_prediction():
+    truth = arm_track(2)
+    kf = make_filter(PARAMS, truth[0], L_TRUE)
+    kf.predict()
+    prior = kf.x.copy()
+    z = truth[1].ravel() + 0.05
+    rows = np.arange(9)
+    kf_update(kf, z[rows], rows)
+    assert np.all(np.abs(kf.x[:9] - prior[:9]) > 1e-3)          # measured joints moved
+    assert np.allclose(kf.x[9:21], prior[9:21], atol=1e-12)      # uncorrelated ones did not
+
+
+def test_score_candidates_matches_hand_computation():
+    p = TrackingParams(fps=30.0, pixel_noise_px=1.0, focal_px=1000.0, depth_m=1.0, chain_gain=1.0, L_std=0.1)
+    mean = np.zeros(22)
+    cov = np.eye(22) * 1e-6     # + R = 1e-6 (meas_std 1 mm): S = 2e-6 I on the joints
+    cov[21, 21] = 0.0
+    joints = np.zeros((2, 7, 3))
+    joints[1, 1] = [0.002, 0.0, 0.0]   # 2 mm off on one coordinate
+    c = FrameCandidates(0, joints, np.array([0.0, 0.1]), np.array([0.0, 0.01]), np.array([True, False]),
+                        ("a", "b"), ((), ("x",)), np.array([0.0, 2.0]), "chain4")
+    cost = score_candidates(mean, cov, c, p)
+    logdet = 21 * np.log(2 * np.pi * 2e-6) + np.log(2 * np.pi * 0.01)
+    assert cost[0] == pytest.approx(logdet, rel=1e-9)
+    d2 = 0.002 ** 2 / 2e-6 + 0.1 ** 2 / 0.01
+    unary = (0.01 / 0.01) ** 2 + (2.0 / 1.0) ** 2 + 9.0
+    assert cost[1] == pytest.approx(logdet + d2 + unary, rel=1e-9)
+    assert unary_costs(c, p)[1] == pytest.approx(unary)
+    with pytest.raises(InputError, match="pred_mean"):
+        score_candidates(np.zeros(21), cov, c, p)
+
+
+def test_params_validation_names_the_field():
+    with pytest.raises(ConfigError, match="tracking.fps"):
+        TrackingParams(fps=0.0)
+    with pytest.raises(ConfigError, match="tracking.gate_chi2"):
+        TrackingParams(fps=30.0, gate_chi2=11.34)
+    with pytest.raises(ConfigError, match="tracking.model"):
+        TrackingParams(fps=30.0, model="imm")
+
+
+# ----------------------------------------------------------------------------- branch choice
+def _correct(seq, idx, truth, tol_m=0.1):
+    """(T,) bool: the chosen candidate lies within tol_m of the truth on every joint (a wrong
+    branch is 0.2 to 0.5 m off; near a branch crossing a mirror may be closer, and choosing it
+    there is harmless)."""
+    j, _ = chosen_joints(seq, idx)
+    with np.errstate(invalid="ignore"):
+        return joint_error(j, truth) < tol_m
+
+
+def test_tracker_holds_the_branch_while_the_best_residual_flips():
+    truth = arm_track(90)
+    seq, true_idx = make_seq(truth, seed=1)
+    best_res = np.array([int(np.argmin(c.residual)) for c in seq])
+    assert np.mean(best_res == true_idx) < 0.4          # the per-frame choice is mostly wrong
+    assert np.mean(_correct(seq, best_res, truth)) < 0.5
+    assert np.sum(best_res[1:] != best_res[:-1]) > 30   # and it flips between branches
+    choices = track_online(seq, PARAMS)
+    lock = next(t for t, c in enumerate(choices) if "startup" not in c.flags)
+    assert PARAMS.startup_frames - 1 <= lock <= PARAMS.startup_max_frames
+    online = np.array([c.index for c in choices])
+    assert np.all(_correct(seq, online, truth)[lock:])
+    assert not any("coast" in c.flags for c in choices[lock:])
+    assert all(np.isfinite(c.mahalanobis) for c in choices[lock:])
+    assert abs(choices[-1].L - L_TRUE) < 0.01
+    offline = choose_offline(seq, PARAMS)
+    assert np.all(_correct(seq, offline, truth))
+
+
+def test_online_and_offline_over_several_sequences():
+    """Aggregate over seeds: the offline choice is right everywhere; online, a track can swap
+    onto a wrong branch where it crosses the true one (a known limitation, see the report)."""
+    on, off = [], []
+    for seed in range(6):
+        truth = arm_track(60)
+        seq, _ = make_seq(truth, seed=10 + seed)
+        choices = track_online(seq, PARAMS)
+        lock = next(t for t, c in enumerate(choices) if "startup" not in c.flags)
+        on.append(np.mean(_correct(seq, np.array([c.index for c in choices]), truth)[lock:]))
+        off.append(np.mean(_correct(seq, choose_offline(seq, PARAMS), truth)))
+    assert min(off) > 0.98, off
+    assert np.mean(on) > 0.75, on
+
+
+def test_first_frame_ambiguous_correct_branch_wins_after_startup():
+    truth = arm_track(30)
+    seq, true_idx = make_seq(truth, seed=2)
+    # frame 0: one distractor looks slightly better than the truth (same L, lower residual)
+    c0 = seq[0]
+    wrong = (true_idx[0] + 1) % len(c0)
+    L = c0.L.copy(); L[wrong] = c0.L[true_idx[0]]
+    res = c0.residual.copy(); res[wrong] = 0.0; res[true_idx[0]] = 0.002
+    seq[0] = FrameCandidates(0, c0.joints, L, res, c0.plausible, c0.branch, c0.reasons, c0.reproj_px, c0.mode)
+    assert np.argmin(unary_costs(seq[0], PARAMS)) == wrong       # frame 0 alone picks the distractor
+    tr = OnlineTracker(PARAMS)
+    choices = [tr.step(c) for c in seq]
+    assert choices[0].index == wrong and "startup" in choices[0].flags
+    n0 = PARAMS.startup_frames - 1
+    assert tr.locked
+    assert all("startup" not in c.flags for c in choices[n0:])
+    assert [c.index for c in choices[n0:]] == list(true_idx[n0:])
+
+
+def test_gap_of_20_frames_coasts_then_reinitialises_without_jump():
+    truth = arm_track(80)
+    seq, true_idx = make_seq(truth, seed=3)
+    g0, g1 = 30, 50  # frames 30..49 have no candidate
+    for t in range(g0, g1):
+        seq[t] = FrameCandidates.empty(t, "none")
+    choices = track_online(seq, PARAMS)
+    flags = [c.flags for c in choices]
+    mg = PARAMS.max_gap_frames
+    assert all("coast" in f for f in flags[g0:g1])
+    assert all(c.index == -1 for c in choices[g0:g1])
+    # coasting on the prediction for max_gap frames, then lost (NaN)
+    for t in range(g0, g0 + mg):
+        assert "lost" not in flags[t]
+        assert joint_error(choices[t].joints[None], truth[t][None])[0] < 0.25
+    assert "lost" in flags[g0 + mg]
+    assert all(np.isnan(c.joints).all() for c in choices[g0 + mg:g1])
+    assert "reinit" in flags[g1] and "startup" in flags[g1]
+    assert sum("reinit" in f for f in flags) == 1
+    # re-locked on the true branch, no jump to a wrong branch; L carried over
+    assert [c.index for c in choices[g1:]] == list(true_idx[g1:])
+    after = np.stack([c.joints for c in choices[g1:]])
+    assert joint_error(after, truth[g1:]).max() < 0.06
+    assert abs(choices[-1].L - L_TRUE) < 0.01
+    offline = choose_offline(seq, PARAMS)
+    assert np.all(offline[g0:g1] == -1)
+    keep = offline >= 0
+    assert np.mean(offline[keep] == true_idx[keep]) > 0.98
+
+
+def test_occluded_frames_with_nan_joints():
+    truth = arm_track(60)
+    seq, true_idx = make_seq(truth, seed=4)
+    for t in range(20, 35):  # left arm unseen: candidates estimate only the right side and N
+        c = seq[t]
+        j = c.joints.copy()
+        j[:, 3:6] = np.nan
+        seq[t] = FrameCandidates(t, j, c.L, c.residual, c.plausible, c.branch, c.reasons, c.reproj_px,
+                                 "occluded-left")
+    tr = OnlineTracker(PARAMS)
+    choices = [tr.step(c) for c in seq]
+    kf = tr._kf
+    assert kf.x.shape == (43,) and kf.P.shape == (43, 43)
+    idx = np.array([c.index for c in choices])
+    ok = np.ones(60, bool)
+    for t in range(20, 35):   # candidates that differ only on the left side are the same here
+        ok[t] = np.allclose(np.nan_to_num(seq[t].joints[idx[t]][:3]), np.nan_to_num(seq[t].joints[true_idx[t]][:3]))
+    ok[:20] = idx[:20] == true_idx[:20]
+    ok[35:] = idx[35:] == true_idx[35:]
+    assert np.mean(ok[5:]) > 0.97
+    assert np.isnan(choices[25].joints[3:6]).all()
+
+
+def test_viterbi_beats_greedy_online_on_constructed_case():
+    """A distractor that is the cheaper, equally smooth track for the first 12 frames, then
+    reveals itself (implausible, L drifting). Online locks on it at start-up and follows it
+    until the gate breaks; the global choice sees the whole sequence."""
+    T = 60
+    truth = arm_track(T)
+    rng = np.random.default_rng(5)
+    seq = []
+    for t in range(T):
+        bad = distractors(truth[t])[0]
+        joints = np.stack([truth[t], bad]) + rng.normal(0, 0.005, (2, 7, 3))
+        joints[1, [0, 5]] = joints[0, [0, 5]]
+        early = t < 12
+        L = np.array([L_TRUE, L_TRUE if early else L_TRUE * (1 + 0.003 * (t - 12))])
+        res = np.array([0.008, 0.0]) if early else np.array([0.003, 0.004])
+        plaus = np.array([True, early])
+        seq.append(FrameCandidates(t, joints, L, res, plaus, ("t", "d"), ((), ()), np.zeros(2), "chain4"))
+    online = np.array([c.index for c in track_online(seq, PARAMS)])
+    offline = choose_offline(seq, PARAMS)
+    acc_on, acc_off = np.mean(online == 0), np.mean(offline == 0)
+    assert acc_off > 0.98
+    assert acc_on < 0.6
+    assert acc_off > acc_on + 0.3
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_offline_choice_is_invariant_to_candidate_order(seed):
+    truth = arm_track(25)
+    seq, true_idx = make_seq(truth, seed=seed)
+    idx = choose_offline(seq, PARAMS)
+    rng = np.random.default_rng(seed + 1)
+    seq2, idx_map = [], []
+    for c in seq:
+        perm = rng.permutation(len(c))
+        seq2.append(FrameCandidates(c.frame, c.joints[perm], c.L[perm], c.residual[perm], c.plausible[perm],
+                                    tuple(c.branch[k] for k in perm), tuple(c.reasons[k] for k in perm),
+                                    c.reproj_px[perm], c.mode))
+        idx_map.append(perm)
+    idx2 = choose_offline(seq2, PARAMS)
+    assert [int(m[i]) for m, i in zip(idx_map, idx2)] == list(idx)
+
+
+# ----------------------------------------------------------------------------- motion model, RTS
+def _noisy_track(T, noise, seed, speed=1.0):
+    truth = arm_track(T, speed=speed)
+    rng = np.random.default_rng(seed)
+    return truth, truth + rng.normal(0, noise, truth.shape)
+
+
+def test_cv_vs_ca_model_choice():
+    """Filtered (online) error of both models on arm-like motion at 60 fps with 1 cm noise,
+    at two speeds: the default model must be the better one on both."""
+    res = {}
+    for model in ("cv", "ca"):
+        p = TrackingParams(fps=FPS, model=model, pixel_noise_px=1.1)   # meas_std ~ 1 cm
+        errs = []
+        for seed, speed in ((0, 1.0), (1, 2.0)):
+            truth, meas = _noisy_track(240, 0.01, seed, speed)
+            Xs, _, _ = filter_track(meas, np.ones(240, bool), p)
+            pos = Xs[:, :21].reshape(-1, 7, 3)
+            errs.append(np.sqrt(np.mean((pos[20:] - truth[20:]) ** 2)))
+        res[model] = errs
+    winner = "cv" if sum(res["cv"]) < sum(res["ca"]) else "ca"
+    assert TrackingParams(fps=FPS).model == winner, res
+    raw = 0.01
+    assert max(res[winner]) < raw          # filtering helps at all
+
+
+def test_rts_smoothing_lowers_error_and_fills_short_gaps():
+    truth, meas = _noisy_track(120, 0.015, seed=7)
+    valid = np.ones(120, bool)
+    valid[40:48] = False          # short gap: smoothed through
+    valid[80:100] = False         # long gap (> max_gap_frames): split, NaN inside
+    meas[~valid] = np.nan
+    meas[10:20, 3:6] = np.nan     # partial frames
+    p = TrackingParams(fps=FPS, pixel_noise_px=1.7)
+    sm = smooth_track(meas, valid, p)
+    assert sm.shape == (120, 7, 3)
+    assert np.isnan(sm[80:100]).all()
+    assert np.isfinite(sm[40:48]).all() and np.isfinite(sm[10:20]).all()
+    ok = valid.copy()
+    raw_err = np.sqrt(np.nanmean((meas[ok] - truth[ok]) ** 2))
+    sm_err = np.sqrt(np.mean((sm[ok] - truth[ok]) ** 2))
+    Xs, _, _ = filter_track(meas, valid, p)
+    f_err = np.sqrt(np.mean((Xs[ok][:, :21].reshape(-1, 7, 3) - truth[ok]) ** 2))
+    assert sm_err < 0.6 * raw_err
+    assert sm_err < f_err
+    gap_err = np.linalg.norm(sm[40:48] - truth[40:48], axis=-1).max()
+    assert gap_err < 0.05
+    with pytest.raises(InputError, match="joints must be"):
+        smooth_track(meas[:, :6], valid, p)
+
+
+def test_smooth_chosen_offline_track_end_to_end():
+    truth = arm_track(60)
+    seq, true_idx = make_seq(truth, seed=8, noise_m=0.015)
+    idx = choose_offline(seq, PARAMS)
+    joints, valid = chosen_joints(seq, idx)
+    sm = smooth_track(joints, valid, TrackingParams(fps=FPS, pixel_noise_px=2.5))
+    assert np.sqrt(np.mean((sm - truth) ** 2)) < 0.7 * np.sqrt(np.mean((joints - truth) ** 2))

@@ -1,0 +1,531 @@
+"""The recording description (``configs/*.toml``): frozen dataclasses, validated once.
+
+``load_config(path, overrides)`` reads the TOML, applies ``--set section.key=value``
+overrides, checks every key and value, resolves paths, and (by default) checks the files it
+names: the calibration is loaded and the configured cameras must be in it, keypoint folders,
+videos and the reference must exist. Every failure is one ``ConfigError`` (or the
+``CalibrationError`` of a broken calibration file) naming the file and the key.
+
+Defaults live once, in the dataclass fields below; docs/config-reference.md describes them
+(tests/test_config.py checks that every key is documented).
+
+Paths: a relative path resolves against the repository root, the nearest directory above
+the config file holding ``pyproject.toml`` (else the config's own directory). Paths are
+data: no ``~``, no environment variables, no shell, no eval.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
+
+from tracker.errors import ConfigError, InputError, TrackerError
+from tracker.skeleton import HeightRange, Proportions
+
+def _empty() -> Mapping[str, Any]:
+    return MappingProxyType({})
+
+
+def _spec(kind: str, **kw) -> dict[str, Any]:
+    return {"kind": kind, **kw}
+
+
+# --------------------------------------------------------------------------- sections
+
+@dataclass(frozen=True)
+class CamerasConfig:
+    """``[cameras]``: which calibration, which views.
+
+    calibration : calibration file (.toml Pose2Sim/anipose, .yml/.yaml/.xml OpenCV stereo).
+    primary : the view whose rays place elbows and shoulders.
+    stereo : its stereo partner (hand and eye depth).
+    views : views to use; empty = every view with keypoints.
+    """
+
+    calibration: Path = field(metadata=_spec("path"))
+    primary: str = field(metadata=_spec("str"))
+    stereo: str = field(metadata=_spec("str"))
+    views: tuple[str, ...] = field(default=(), metadata=_spec("strs"))
+
+
+MODELS = ("BODY_25", "BODY_25B", "COCO-18")
+
+
+@dataclass(frozen=True)
+class KeypointsConfig:
+    """``[keypoints]``: the 2D detections.
+
+    format : "openpose" (one folder of per-frame JSON per view) | "csv" (one labels file).
+    model : OpenPose model of the JSON files.
+    min_confidence : keypoints below this confidence are unseen (NaN).
+    paths : {view: folder} for openpose.
+    csv : the labels file for csv (``frame,view,joint,x,y[,confidence]``).
+    """
+
+    format: str = field(default="openpose", metadata=_spec("str", choices=("openpose", "csv")))
+    model: str = field(default="BODY_25B", metadata=_spec("str", choices=MODELS))
+    min_confidence: float = field(default=0.3, metadata=_spec("float", ge=0.0, le=1.0))
+    paths: Mapping[str, Path] = field(default_factory=_empty, metadata=_spec("paths"))
+    csv: Path | None = field(default=None, metadata=_spec("path", optional=True))
+
+
+@dataclass(frozen=True)
+class VideoConfig:
+    """``[video]``: {view: video file or image folder}; optional."""
+
+    paths: Mapping[str, Path] = field(default_factory=_empty, metadata=_spec("paths"))
+
+
+@dataclass(frozen=True)
+class SkeletonConfig:
+    """``[skeleton]``: proportions (cm at L = 1, a person of 180 cm) and the height range."""
+
+    forearm_cm: float = field(default=28.26, metadata=_spec("float", gt=0.0))
+    upper_arm_cm: float = field(default=36.9, metadata=_spec("float", gt=0.0))
+    shoulder_width_cm: float = field(default=47.52, metadata=_spec("float", gt=0.0))
+    height_min_cm: float = field(default=150.0, metadata=_spec("float", gt=0.0))
+    height_max_cm: float = field(default=200.0, metadata=_spec("float", gt=0.0))
+    calibrate: bool = field(default=True, metadata=_spec("bool"))
+
+    def proportions(self) -> Proportions:
+        return Proportions(self.forearm_cm, self.upper_arm_cm, self.shoulder_width_cm)
+
+    def height_range(self) -> HeightRange:
+        return HeightRange(self.height_min_cm, self.height_max_cm)
+
+
+@dataclass(frozen=True)
+class MeasurementsConfig:
+    """``[measurements]``: what is measured and how.
+
+    joints : "primary" (elbows/shoulders from the primary view's rays) | "all-views".
+    wrists : "keypoints" (two-view wrist keypoints) | "hands" (skin-colour hands in the videos).
+    neck : "eyes" (eye keypoints if the model has them, else Haar eyes in the videos) | "none".
+    pixel_noise_px : detector noise, pixels.
+    """
+
+    joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
+    wrists: str = field(default="keypoints", metadata=_spec("str", choices=("keypoints", "hands")))
+    neck: str = field(default="eyes", metadata=_spec("str", choices=("eyes", "none")))
+    pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """``[tracking]``: the temporal filter."""
+
+    mode: str = field(default="offline", metadata=_spec("str", choices=("offline", "online")))
+    gate_chi2: float = field(default=11.34, metadata=_spec("float", gt=0.0))
+    max_gap_frames: int = field(default=15, metadata=_spec("int", ge=0))
+    accel_std_m_s2: float = field(default=8.0, metadata=_spec("float", gt=0.0))
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """``[output]``: what goes into the recording."""
+
+    images: bool = field(default=True, metadata=_spec("bool"))
+    jpeg_quality: int = field(default=80, metadata=_spec("int", ge=1, le=100))
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """``[reference]``: optional ground truth (TRC or tracker.synth .npz)."""
+
+    path: Path | None = field(default=None, metadata=_spec("path", optional=True))
+    axes: str = field(default="pose2sim-yup", metadata=_spec("str", choices=("pose2sim-yup", "world")))
+
+
+SECTIONS: dict[str, type] = {
+    "cameras": CamerasConfig,
+    "keypoints": KeypointsConfig,
+    "video": VideoConfig,
+    "skeleton": SkeletonConfig,
+    "measurements": MeasurementsConfig,
+    "tracking": TrackingConfig,
+    "output": OutputConfig,
+    "reference": ReferenceConfig,
+}
+FREE_SECTIONS = ("limits",)  # free-form tables, passed on as they are
+TOP_KEYS = ("name", "fps")
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """A whole recording description.
+
+    name : used for default output names (letters, digits, ``. _ -``).
+    fps : frame rate, frames per second (> 0).
+    views : the views the pipeline uses (``cameras.views`` or every view with keypoints).
+    limits : the free-form ``[limits]`` table for ``plausibility.JointLimits.from_mapping``.
+    source : the config file (None when built from a mapping); root : where relative paths resolve.
+    """
+
+    name: str
+    fps: float
+    cameras: CamerasConfig
+    keypoints: KeypointsConfig = KeypointsConfig()
+    video: VideoConfig = VideoConfig()
+    skeleton: SkeletonConfig = SkeletonConfig()
+    measurements: MeasurementsConfig = MeasurementsConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    limits: Mapping[str, Any] = field(default_factory=_empty)
+    output: OutputConfig = OutputConfig()
+    reference: ReferenceConfig = ReferenceConfig()
+    views: tuple[str, ...] = ()
+    source: Path | None = None
+    root: Path = Path(".")
+
+    @property
+    def dt_s(self) -> float:
+        """Frame interval, seconds."""
+        return 1.0 / self.fps
+
+    def load_cameras(self):
+        """The calibration's cameras, ``dict[str, Camera]`` (OpenCV stereo files: named primary, stereo)."""
+        from tracker.calibration import load_calibration
+
+        return load_calibration(self.cameras.calibration, names=(self.cameras.primary, self.cameras.stereo))
+
+
+# --------------------------------------------------------------------------- parsing
+
+class _Ctx:
+    def __init__(self, source: Path | None, root: Path, overridden: set[str]) -> None:
+        self.source, self.root, self.overridden = source, root, overridden
+
+    def error(self, key: str, message: str) -> ConfigError:
+        if key in self.overridden or any(key.startswith(o + ".") or o.startswith(key + ".") for o in self.overridden):
+            message += " (set by --set)"
+        return ConfigError(message, path=self.source, field=key)
+
+
+def _suggest(key: str, valid: Sequence[str]) -> str:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(valid)}"
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _resolve_path(ctx: _Ctx, key: str, value: Any, optional: bool) -> Path | None:
+    if not isinstance(value, str):
+        raise ctx.error(key, f"must be a path string, got {value!r}")
+    if value.strip() == "":
+        if optional:
+            return None
+        raise ctx.error(key, "must not be empty")
+    if "\x00" in value:
+        raise ctx.error(key, "path contains a NUL character")
+    p = Path(value)
+    # normpath folds "root/../shared" without resolving symlinks
+    return Path(os.path.normpath(p if p.is_absolute() else ctx.root / p))
+
+
+def _coerce(ctx: _Ctx, key: str, spec: Mapping[str, Any], value: Any) -> Any:
+    kind = spec["kind"]
+    if kind == "float":
+        if not _is_number(value) or not math.isfinite(float(value)):
+            raise ctx.error(key, f"must be a finite number, got {value!r}")
+        out: Any = float(value)
+    elif kind == "int":
+        if isinstance(value, float) and math.isfinite(value) and value == int(value):
+            value = int(value)
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ctx.error(key, f"must be an integer, got {value!r}")
+        out = value
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise ctx.error(key, f"must be true or false, got {value!r}")
+        return value
+    elif kind == "str":
+        if not isinstance(value, str) or not value.strip():
+            raise ctx.error(key, f"must be a non-empty string, got {value!r}")
+        out = value.strip()
+        if "choices" in spec and out not in spec["choices"]:
+            choices = spec["choices"]
+            raise ctx.error(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}"
+                            + _suggest(out, choices).replace("valid keys", "choices"))
+        return out
+    elif kind == "strs":
+        if not isinstance(value, list) or not all(isinstance(v, str) and v.strip() for v in value):
+            raise ctx.error(key, f"must be a list of non-empty strings, got {value!r}")
+        vals = tuple(v.strip() for v in value)
+        if len(set(vals)) != len(vals):
+            raise ctx.error(key, f"lists a view twice: {list(vals)}")
+        return vals
+    elif kind == "path":
+        return _resolve_path(ctx, key, value, spec.get("optional", False))
+    elif kind == "paths":
+        if not isinstance(value, dict):
+            raise ctx.error(key, f"must be a table {{view = \"path\"}}, got {value!r}")
+        out = {}
+        for view, p in value.items():
+            if not view.strip():
+                raise ctx.error(key, "has an empty view name")
+            out[view] = _resolve_path(ctx, f"{key}.{view}", p, optional=False)
+        return MappingProxyType(out)
+    else:  # pragma: no cover - a programming error in the specs above
+        raise AssertionError(kind)
+    if "gt" in spec and not out > spec["gt"]:
+        raise ctx.error(key, f"must be > {spec['gt']}, got {value!r}")
+    if "ge" in spec and not out >= spec["ge"]:
+        raise ctx.error(key, f"must be >= {spec['ge']}, got {value!r}")
+    if "le" in spec and not out <= spec["le"]:
+        raise ctx.error(key, f"must be <= {spec['le']}, got {value!r}")
+    return out
+
+
+def _build_section(ctx: _Ctx, name: str, cls: type, table: Any) -> Any:
+    if not isinstance(table, dict):
+        raise ctx.error(name, f"must be a table [{name}], got {table!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k in table:
+        if k not in fields:
+            raise ctx.error(f"{name}.{k}", "unknown key" + _suggest(k, list(fields)))
+    kwargs = {}
+    for fname, f in fields.items():
+        key = f"{name}.{fname}"
+        if fname not in table:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ctx.error(key, "missing required key")
+            continue
+        kwargs[fname] = _coerce(ctx, key, f.metadata, table[fname])
+    return cls(**kwargs)
+
+
+def _freeze(value: Any) -> Any:
+    if isinstance(value, dict):
+        return MappingProxyType({k: _freeze(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+def find_root(config_path: Path) -> Path:
+    """Nearest directory at or above the config's holding ``pyproject.toml``, else the config's directory."""
+    start = config_path.resolve().parent
+    for d in (start, *start.parents):
+        if (d / "pyproject.toml").is_file():
+            return d
+    return start
+
+
+def parse_overrides(overrides: Sequence[str], source: Path | None = None) -> list[tuple[list[str], Any, str]]:
+    """``["section.key=value", ...]`` -> [(key parts, parsed value, dotted key)].
+
+    The value is parsed as a TOML value (``0.5``, ``true``, ``"x"``, ``[1, 2]``, ``{a = 1}``),
+    falling back to the raw string (so ``--set cameras.primary=cam_02`` works).
+    """
+    out = []
+    for ov in overrides:
+        if not isinstance(ov, str) or "=" not in ov:
+            raise ConfigError(f"override {ov!r} must look like section.key=value", path=source, field="--set")
+        key, raw = ov.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not key or any(not p.strip() for p in parts):
+            raise ConfigError(f"override {ov!r} has an empty key", path=source, field="--set")
+        parts = [p.strip() for p in parts]
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+            value = raw.strip()
+        out.append((parts, value, ".".join(parts)))
+    return out
+
+
+def _check_override_key(parts: list[str], dotted: str, source: Path | None) -> None:
+    top = parts[0]
+    valid_top = list(TOP_KEYS) + list(SECTIONS) + list(FREE_SECTIONS)
+    if top not in valid_top:
+        raise ConfigError("unknown key in --set" + _suggest(top, valid_top), path=source, field=dotted)
+    if top in TOP_KEYS:
+        if len(parts) != 1:
+            raise ConfigError(f"'{top}' is not a table", path=source, field=dotted)
+        return
+    if top in FREE_SECTIONS:
+        return
+    if len(parts) == 1:
+        raise ConfigError("override a key of the section (section.key=value), not the whole section",
+                          path=source, field=dotted)
+    fields = {f.name: f for f in dataclasses.fields(SECTIONS[top])}
+    if parts[1] not in fields:
+        raise ConfigError("unknown key in --set" + _suggest(parts[1], list(fields)), path=source,
+                          field=f"{top}.{parts[1]}")
+    if len(parts) > 2 and fields[parts[1]].metadata["kind"] != "paths":
+        raise ConfigError(f"'{top}.{parts[1]}' is not a table", path=source, field=dotted)
+    if len(parts) > 3:
+        raise ConfigError("too many levels", path=source, field=dotted)
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str], source: Path | None = None) -> set[str]:
+    """Apply ``--set`` overrides to a raw TOML mapping in place; returns the dotted keys set."""
+    done = set()
+    for parts, value, dotted in parse_overrides(overrides, source):
+        _check_override_key(parts, dotted, source)
+        node = data
+        for i, p in enumerate(parts[:-1]):
+            nxt = node.get(p)
+            if nxt is None:
+                nxt = node[p] = {}
+            elif not isinstance(nxt, dict):
+                raise ConfigError(f"'{'.'.join(parts[:i + 1])}' is not a table", path=source, field=dotted)
+            node = nxt
+        node[parts[-1]] = value
+        done.add(dotted)
+    return done
+
+
+def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: Path | None = None,
+                 check_files: bool = True, overridden: set[str] | None = None) -> RecordingConfig:
+    """Validate a raw mapping (as read from TOML) into a RecordingConfig.
+
+    ``root`` (default: the current directory) resolves relative paths. With ``check_files``
+    the calibration is loaded and keypoint, video and reference paths must exist.
+    """
+    root = Path(root) if root is not None else Path.cwd()
+    ctx = _Ctx(source, root, overridden or set())
+    if not isinstance(data, Mapping):
+        raise ctx.error("", "top level must be a table")
+    valid_top = list(TOP_KEYS) + list(SECTIONS) + list(FREE_SECTIONS)
+    for k in data:
+        if k not in valid_top:
+            raise ctx.error(k, "unknown key" + _suggest(k, valid_top))
+    for k in TOP_KEYS:
+        if k not in data:
+            raise ctx.error(k, "missing required key")
+    name = data["name"]
+    if not isinstance(name, str) or not _NAME_RE.match(name) or len(name) > 200:
+        raise ctx.error("name", f"must be letters, digits, '.', '_' or '-' (it names output files), got {name!r}")
+    fps = _coerce(ctx, "fps", {"kind": "float", "gt": 0.0}, data["fps"])
+    if "cameras" not in data:
+        raise ctx.error("cameras", "missing required section [cameras]")
+    sections = {s: _build_section(ctx, s, cls, data[s]) for s, cls in SECTIONS.items() if s in data}
+    limits = data.get("limits", {})
+    if not isinstance(limits, dict):
+        raise ctx.error("limits", f"must be a table, got {limits!r}")
+    cam: CamerasConfig = sections["cameras"]
+    kp: KeypointsConfig = sections.get("keypoints", KeypointsConfig())
+    sk: SkeletonConfig = sections.get("skeleton", SkeletonConfig())
+    vid: VideoConfig = sections.get("video", VideoConfig())
+    meas: MeasurementsConfig = sections.get("measurements", MeasurementsConfig())
+    ref: ReferenceConfig = sections.get("reference", ReferenceConfig())
+    try:
+        sk.proportions()
+        sk.height_range()
+    except InputError as exc:
+        raise ctx.error("skeleton", str(exc)) from None
+    if cam.primary == cam.stereo:
+        raise ctx.error("cameras.stereo", f"must differ from cameras.primary ({cam.primary!r})")
+    if kp.format == "openpose" and not kp.paths:
+        raise ctx.error("keypoints.paths", "format is openpose but no folders are given")
+    if kp.format == "csv" and kp.csv is None:
+        raise ctx.error("keypoints.csv", "format is csv but no file is given")
+    # the views: explicit, or every view with keypoints
+    if cam.views:
+        views = cam.views
+    elif kp.format == "openpose":
+        views = tuple(kp.paths)
+    else:
+        views = ()
+    if check_files:
+        views = _check_files(ctx, cam, kp, vid, ref, views)
+    for role in ("primary", "stereo"):
+        v = getattr(cam, role)
+        if views and v not in views:
+            raise ctx.error(f"cameras.{role}", f"view {v!r} is not among the views used ({', '.join(views)})")
+    if kp.format == "openpose":
+        for v in views:
+            if v not in kp.paths:
+                raise ctx.error(f"keypoints.paths.{v}", f"view {v!r} is used but has no keypoint folder")
+    if meas.wrists == "hands":
+        for v in (cam.primary, cam.stereo):
+            if v not in vid.paths:
+                raise ctx.error(f"video.paths.{v}", "measurements.wrists = \"hands\" needs a video for this view")
+    return RecordingConfig(name=name, fps=fps, limits=_freeze(copy.deepcopy(limits)), views=tuple(views),
+                           source=source, root=root, **sections)
+
+
+def _check_files(ctx: _Ctx, cam: CamerasConfig, kp: KeypointsConfig, vid: VideoConfig,
+                 ref: ReferenceConfig, views: tuple[str, ...]) -> tuple[str, ...]:
+    from tracker.calibration import load_calibration
+    from tracker.keypoints_io import load_csv_labels
+
+    if not cam.calibration.is_file():
+        raise ctx.error("cameras.calibration", f"file not found: {cam.calibration}")
+    cams = load_calibration(cam.calibration, names=(cam.primary, cam.stereo))
+    have = ", ".join(cams)
+
+    def in_calibration(view: str, key: str) -> None:
+        if view not in cams:
+            raise ctx.error(key, f"camera {view!r} is not in the calibration {cam.calibration} (it has {have})")
+
+    in_calibration(cam.primary, "cameras.primary")
+    in_calibration(cam.stereo, "cameras.stereo")
+    for v in cam.views:
+        in_calibration(v, "cameras.views")
+    if kp.format == "openpose":
+        for v, p in kp.paths.items():
+            in_calibration(v, f"keypoints.paths.{v}")
+            if (not views or v in views) and not p.is_dir():
+                raise ctx.error(f"keypoints.paths.{v}", f"keypoint folder not found: {p}")
+    else:
+        assert kp.csv is not None
+        if not kp.csv.is_file():
+            raise ctx.error("keypoints.csv", f"file not found: {kp.csv}")
+        try:
+            uv, _ = load_csv_labels(kp.csv, list(views) if views else None)
+        except TrackerError as exc:
+            raise ctx.error("keypoints.csv", str(exc)) from None
+        for v in uv:
+            in_calibration(v, "keypoints.csv")
+        views = views or tuple(uv)
+    for v, p in vid.paths.items():
+        in_calibration(v, f"video.paths.{v}")
+        if not p.exists():
+            raise ctx.error(f"video.paths.{v}", f"video or image folder not found: {p}")
+    if ref.path is not None and not ref.path.is_file():
+        raise ctx.error("reference.path", f"file not found: {ref.path}")
+    return views
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = (), *, check_files: bool = True) -> RecordingConfig:
+    """Read, override, validate: the one way to get a RecordingConfig from a file.
+
+    Parameters
+    ----------
+    path : the config TOML.
+    overrides : ``section.key=value`` strings (``keypoints.paths.cam_01=...`` works); values
+        are TOML values, or plain strings when they do not parse as TOML.
+    check_files : load the calibration and check that the named files exist (default).
+
+    Raises
+    ------
+    ConfigError naming the file and the key (unknown keys get the closest valid key);
+    CalibrationError when the calibration file itself is broken.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("config file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read ({exc})", path=path) from None
+    try:
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:
+        raise ConfigError(f"invalid TOML ({exc})", path=path) from None
+    overridden = apply_overrides(data, list(overrides), path)
+    return parse_config(data, source=path, root=find_root(path), check_files=check_files, overridden=overridden)

@@ -1,0 +1,50 @@
+"""``tracker demo``: a built-in synthetic stereo recording, tracked end to end.
+
+Generates a seeded recording with ``tracker.synth`` (rendered images, so the hand and eye
+detectors run too) beside the output (``recordings/demo/`` for the default ``recordings/demo.rrd``, git-ignored), runs the
+tracker on it, writes ``recordings/demo.rrd`` and prints the error against the ground truth.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tracker.config import load_config
+from tracker.errors import ConfigError
+from tracker.pipeline import arm_errors_mm, format_summary, load_reference, run_to_files
+
+DEMO_SEED = 7
+
+
+def make_demo(out_dir: Path, frames: int, *, images: bool = True) -> Path:
+    """Write the demo recording into ``out_dir``; returns its config path."""
+    from tracker import synth
+
+    rig = synth.RigSpec()
+    motion = synth.MotionSpec(frames=frames)
+    seq = synth.make_sequence(rig, motion, pixel_noise_px=0.5, seed=DEMO_SEED)
+    return synth.write_recording(seq, out_dir, images=images, name="demo")
+
+
+def command(args) -> int:
+    if args.frames < 10:
+        raise ConfigError(f"--frames must be at least 10, got {args.frames}", field="--frames")
+    out = Path(args.out).resolve()
+    if out.suffix != ".rrd":
+        raise ConfigError(f"--out must end in .rrd, got {args.out!r}", field="--out")
+    cfg_path = make_demo(out.parent / out.stem, args.frames)
+    cfg = load_config(cfg_path)
+    result = run_to_files(cfg, out=out, exports=[out.with_suffix(".csv")], offline=True,
+                          images=not args.no_images, progress=True)
+    print(format_summary(result.summary))
+    ref = load_reference(cfg, len(result.frames))
+    if ref is not None:
+        for name, est in (("online", result.online), ("offline+smoothed", result.final)):
+            e = arm_errors_mm(est, ref)
+            print(f"  {name}: elbow/shoulder error vs ground truth median {np.nanmedian(e):.1f} mm, "
+                  f"90th percentile {np.nanpercentile(e, 90):.1f} mm")
+    print(f"  recording: {out}  (open with: tracker view {out})")
+    print(f"  export: {out.with_suffix('.csv')}")
+    return 0

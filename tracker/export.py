@@ -1,0 +1,279 @@
+"""Export a reconstructed track to CSV, JSON or TRC (no rerun, no OpenCV).
+
+All coordinates are in the calibration's world frame and units (metres). Files are written
+atomically (a temporary file in the same folder, then ``os.replace``): an export is whole or
+absent, and a rerun overwrites it cleanly. Numbers use fixed formats, so the same input gives
+byte-identical files.
+
+Formats
+- CSV, long format: header ``frame,joint,x,y,z`` then the extra columns; one row per frame and
+  joint (``tracker.skeleton.JOINT_NAMES``); ``frame`` is the given frame index (the pipeline numbers
+  frames from 0 in input order); coordinates ``%.6f`` metres; a joint without an estimate has
+  empty x, y, z cells (never NaN or 0); per-frame columns are repeated on each joint's row.
+- JSON: ``{"meta": {...}, "frames": [{"frame", "time_s", "joints": {name: [x, y, z] | null}, <columns>}]}``
+  with ``meta`` holding units ``"m"``, frame ``"world (calibration)"``, up axis, fps, joint names
+  and whatever the caller adds (L / height estimate, proportions, ...).
+- TRC (OpenSim / Pose2Sim): tab-separated, header as Pose2Sim writes it, metres, **Y up**:
+  for a Z-up world the TRC (X, Y, Z) columns are the world's (Y, Z, X). ``Frame#`` is
+  ``frame + 1`` and ``Time`` is ``Frame# / fps``, as in Pose2Sim's output; missing values empty.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from tracker.errors import ConfigError, InputError, MediaError
+from tracker.skeleton import JOINT_NAMES, N_JOINTS
+
+COORD_FMT = "%.6f"  # metres: micrometre resolution
+VALUE_FMT = "%.6f"  # float extra columns
+RESERVED = ("frame", "joint", "x", "y", "z", "time_s", "joints")
+RESERVED_META = ("units", "frame", "fps", "joint_names")
+#: World -> TRC (Y-up) axis order per world up axis (cyclic, so right-handed stays right-handed).
+TRC_AXES = {"+Z": (1, 2, 0), "+Y": (0, 1, 2), "+X": (2, 0, 1)}
+
+
+# ----------------------------------------------------------------------------- validation
+def _check(path: Path, frames, joints, columns: Mapping[str, Any] | None, fps) -> tuple:
+    frames_a = np.asarray(frames)
+    integral = frames_a.ndim == 1 and (np.issubdtype(frames_a.dtype, np.integer) or (
+        np.issubdtype(frames_a.dtype, np.floating) and bool(np.all(np.isfinite(frames_a)))
+        and bool(np.all(frames_a == np.round(frames_a)))))
+    if not integral:
+        raise InputError(f"frames must be (T,) integers, got shape {frames_a.shape} dtype {frames_a.dtype}",
+                         path=path, field="frames")
+    frames_a = frames_a.astype(np.int64)
+    T = len(frames_a)
+    joints_a = np.asarray(joints, dtype=np.float64)
+    if joints_a.shape != (T, N_JOINTS, 3):
+        raise InputError(f"joints must have shape ({T}, {N_JOINTS}, 3), got {joints_a.shape}", path=path,
+                         field="joints")
+    if np.any(np.isinf(joints_a)):
+        raise InputError("joints must be finite or NaN (missing), got inf", path=path, field="joints")
+    try:
+        fps_f = float(fps)
+    except (TypeError, ValueError):
+        raise InputError(f"fps must be a number, got {fps!r}", path=path, field="fps") from None
+    if not (math.isfinite(fps_f) and fps_f > 0):
+        raise InputError(f"fps must be positive, got {fps!r}", path=path, field="fps")
+    cols: dict[str, np.ndarray] = {}
+    for name, values in (columns or {}).items():
+        if not isinstance(name, str) or not name or any(c in name for c in ',"\n\r\t') or name in RESERVED:
+            raise InputError(f"bad column name {name!r} (empty, reserved or with , \" tab newline)", path=path,
+                             field="columns")
+        if isinstance(values, (list, tuple)):  # keep one object per frame (tuples of flags stay whole)
+            arr = np.empty(len(values), dtype=object)
+            arr[:] = [tuple(v) if isinstance(v, list) else v for v in values]
+        else:
+            arr = np.asarray(values)
+        if arr.shape != (T,):
+            raise InputError(f"column must have shape ({T},), got {arr.shape}", path=path, field=name)
+        cols[name] = arr
+    return frames_a, joints_a, cols, fps_f
+
+
+def _cell(v: Any) -> str:
+    """One CSV/TRC cell: empty for missing, fixed format for floats."""
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "1" if v else "0"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return "" if not math.isfinite(v) else VALUE_FMT % v
+    if isinstance(v, (tuple, list, np.ndarray)):
+        return ";".join(_cell(x) for x in v)
+    return str(v)
+
+
+def _json_value(v: Any) -> Any:
+    if v is None or isinstance(v, (str, bool)):
+        return v
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return round(float(v), 6) if math.isfinite(v) else None
+    if isinstance(v, np.ndarray):
+        return [_json_value(x) for x in v.tolist()]
+    if isinstance(v, (tuple, list)):
+        return [_json_value(x) for x in v]
+    if isinstance(v, Mapping):
+        return {str(k): _json_value(x) for k, x in v.items()}
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return _json_value(dataclasses.asdict(v))
+    raise TypeError(f"cannot write {type(v).__name__} to JSON")
+
+
+def _csv_quote(text: str) -> str:
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+# ----------------------------------------------------------------------------- formats
+def format_csv(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.ndarray]) -> str:
+    """CSV text (see module docstring); inputs already validated."""
+    lines = [",".join(["frame", "joint", "x", "y", "z", *columns])]
+    extra = [[_csv_quote(_cell(v)) for v in col.tolist()] for col in columns.values()]
+    for t, f in enumerate(frames.tolist()):
+        tail = [c[t] for c in extra]
+        for j, name in enumerate(JOINT_NAMES):
+            p = joints[t, j]
+            xyz = ["", "", ""] if not np.all(np.isfinite(p)) else [COORD_FMT % v for v in p]
+            lines.append(",".join([str(f), name, *xyz, *tail]))
+    return "\n".join(lines) + "\n"
+
+
+def format_json(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.ndarray], fps: float,
+                meta: Mapping[str, Any]) -> str:
+    """JSON text (see module docstring); inputs already validated."""
+    head = {"units": "m", "frame": "world (calibration)", "up_axis": str(meta.get("up_axis", "+Z")),
+            "fps": fps, "joint_names": list(JOINT_NAMES)}
+    head.update({k: _json_value(v) for k, v in meta.items() if k != "up_axis"})
+    out = []
+    lists = {name: col.tolist() for name, col in columns.items()}
+    for t, f in enumerate(frames.tolist()):
+        js = {name: (None if not np.all(np.isfinite(joints[t, j])) else [round(float(v), 6) for v in joints[t, j]])
+              for j, name in enumerate(JOINT_NAMES)}
+        row = {"frame": f, "time_s": round(f / fps, 9), "joints": js}
+        row.update({name: _json_value(vals[t]) for name, vals in lists.items()})
+        out.append(row)
+    # The header indented, then one compact line per frame: readable, diffable, valid JSON.
+    rows = ",\n".join("  " + json.dumps(r, separators=(", ", ": "), allow_nan=False) for r in out)
+    return ('{\n "meta": ' + json.dumps(head, indent=2, allow_nan=False).replace("\n", "\n ")
+            + ',\n "frames": [\n' + rows + ("\n" if out else "") + " ]\n}\n")
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else repr(float(v))
+
+
+def format_trc(frames: np.ndarray, joints: np.ndarray, fps: float, up_axis: str, file_name: str) -> str:
+    """TRC text in Pose2Sim's layout, Y up (see module docstring); inputs already validated."""
+    axes = TRC_AXES[up_axis]
+    T = len(frames)
+    start = int(frames[0]) if T else 0
+    lines = [f"PathFileType\t4\t(X/Y/Z)\t{file_name}",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             f"{_num(fps)}\t{_num(fps)}\t{T}\t{N_JOINTS}\tm\t{_num(fps)}\t{start}\t{T}",
+             "Frame#\tTime\t" + "\t\t\t".join(JOINT_NAMES) + "\t\t",
+             "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, N_JOINTS + 1))]
+    trc = joints[..., list(axes)]
+    for t, f in enumerate(frames.tolist()):
+        cells = [str(f + 1), "%.8f" % ((f + 1) / fps)]
+        for j in range(N_JOINTS):
+            p = trc[t, j]
+            cells += ["", "", ""] if not np.all(np.isfinite(p)) else [COORD_FMT % v for v in p]
+        lines.append("\t".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------- writing
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise MediaError("output folder does not exist", path=path.parent)
+    tmp = None
+    try:
+        with tempfile.NamedTemporaryFile("w", encoding="utf-8", newline="", dir=path.parent,
+                                         prefix=f".{path.name}.", suffix=".tmp", delete=False) as f:
+            tmp = Path(f.name)
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        raise MediaError(f"cannot write ({exc.strerror or exc})", path=path) from None
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+
+
+def export(path: str | Path, frames, joints, *, columns: Mapping[str, Any] | None = None, fps: float,
+           meta: Mapping[str, Any] | None = None) -> None:
+    """Export a track, the format chosen by the file extension (.csv, .json, .trc).
+
+    Parameters
+    ----------
+    path : output file; its folder must exist.
+    frames : (T,) int frame indices.
+    joints : (T, 7, 3) float64, metres, world frame (the calibration's); NaN = no estimate.
+    columns : extra per-frame columns, each (T,): floats (NaN = empty), ints, bools, strings or
+        tuples of strings (joined with ``;``), e.g. ``branch``, ``L``, ``residual``, ``mode``, ``flags``.
+    fps : frames per second (JSON ``time_s = frame / fps``; TRC rates and times).
+    meta : JSON metadata (``up_axis`` ``"+Z"`` by default, also used for the TRC axes; e.g.
+        ``L``, ``height_cm``, ``proportions``). ``units``, ``frame``, ``fps``, ``joint_names`` are set here.
+
+    Raises InputError for bad arrays, ConfigError for an unknown extension or up axis,
+    MediaError if the file cannot be written (then no partial file is left).
+    """
+    path = Path(path)
+    meta = dict(meta or {})
+    frames_a, joints_a, cols, fps_f = _check(path, frames, joints, columns, fps)
+    up = str(meta.get("up_axis", "+Z"))
+    if up not in TRC_AXES:
+        raise ConfigError(f"up axis must be one of {', '.join(TRC_AXES)}, got {up!r}", path=path, field="up_axis")
+    bad = [k for k in meta if k in RESERVED_META]
+    if bad:
+        raise InputError(f"meta keys {', '.join(bad)} are set by the exporter", path=path, field="meta")
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        text = format_csv(frames_a, joints_a, cols)
+    elif suffix == ".json":
+        try:
+            text = format_json(frames_a, joints_a, cols, fps_f, meta)
+        except TypeError as exc:
+            raise InputError(str(exc), path=path, field="meta") from None
+    elif suffix == ".trc":
+        text = format_trc(frames_a, joints_a, fps_f, up, path.name)
+    else:
+        raise ConfigError(f"unknown export format {path.suffix!r}; use .csv, .json or .trc", path=path,
+                          field="extension")
+    write_atomic(path, text)
+
+
+def read_trc(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Read a TRC file (Pose2Sim layout): marker names, (T,) Frame#, (T, M, 3) TRC coordinates; NaN = empty.
+
+    The coordinates are the file's own (Y up); no axis change is applied.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MediaError(f"cannot read TRC ({exc})", path=path) from None
+    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+        raise MediaError("not a TRC file (no PathFileType header)", path=path)
+    names = [n for n in lines[3].split("\t")[2:] if n]
+    rows = [ln.split("\t") for ln in lines[5:] if ln.strip()]
+    M = len(names)
+    frame_no = np.empty(len(rows), dtype=np.int64)
+    xyz = np.full((len(rows), M, 3), np.nan)
+    for t, cells in enumerate(rows):
+        try:
+            frame_no[t] = int(float(cells[0]))
+            vals = cells[2:2 + 3 * M] + [""] * max(0, 3 * M - len(cells[2:]))
+            xyz[t] = np.array([float(v) if v.strip() else np.nan for v in vals]).reshape(M, 3)
+        except (ValueError, IndexError):
+            raise MediaError(f"bad data row {t + 6}", path=path, field="data") from None
+    return names, frame_no, xyz

@@ -1,0 +1,464 @@
+"""2D keypoint files -> per-frame keypoint records the pipeline consumes.
+
+The record of one view and one frame is ``uv_px (J, 2)`` raw (distorted) pixels and
+``conf (J,)`` in [0, 1] for the J = 9 joints of ``KEYPOINT_NAMES``; a joint unseen or below
+``min_confidence`` is NaN in ``uv_px`` and 0 in ``conf``.
+
+Formats
+- OpenPose JSON, one file per frame (``pose_keypoints_2d``: flat x, y, c triplets), in one
+  folder per view; models BODY_25, BODY_25B, COCO-18 (index maps below). Files are ordered
+  by the last number in their name; frame index ``t`` is frame number ``first + t``.
+- CSV of hand-labelled points: header ``frame,view,joint,x,y[,confidence]``.
+
+Subject choice (OpenPose files listing several people), the rule:
+1. acquire: the person with the most confident complete upper body, i.e. the largest
+   (number of the six arm joints seen, mean confidence of the six arm joints);
+2. follow: afterwards, the person whose anchor (mean of the seen shoulders, else of all seen
+   keypoints) is nearest to the previous choice's anchor, if within the gate
+   ``max(follow_gate * previous upper-body size, min_gate_px)`` (size = diagonal of the
+   bounding box of the previous choice's seen keypoints);
+3. nobody within the gate: re-acquire by rule 1 (counted in ``switches``, logged).
+Frames with nobody keep the previous anchor. The state follows the order of ``read`` calls.
+
+Errors: a missing frame file or an empty ``people`` list is all-NaN plus a logged warning;
+an unreadable or malformed file raises ``KeypointsError`` naming the file (``read_safe``
+returns the message instead).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import re
+from pathlib import Path
+from typing import Iterator, Mapping, Protocol, Sequence
+
+import numpy as np
+
+from tracker.errors import KeypointsError
+
+log = logging.getLogger(__name__)
+
+KEYPOINT_NAMES: tuple[str, ...] = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist",
+                                   "REye", "LEye", "Nose")
+N_KEYPOINTS = len(KEYPOINT_NAMES)
+#: The six arm joints of the chain (indices into KEYPOINT_NAMES).
+ARM = (0, 1, 2, 3, 4, 5)
+SHOULDERS = (2, 3)
+
+#: Model name -> (number of keypoints, index in the model of each KEYPOINT_NAMES entry).
+MODELS: dict[str, tuple[int, tuple[int, ...]]] = {
+    # BODY_25: 0 Nose, 1 Neck, 2 RShoulder, 3 RElbow, 4 RWrist, 5 LShoulder, 6 LElbow, 7 LWrist, ... 15 REye, 16 LEye
+    "BODY_25": (25, (4, 3, 2, 5, 6, 7, 15, 16, 0)),
+    # BODY_25B (COCO order first): 0 Nose, 1 LEye, 2 REye, 3 LEar, 4 REar, 5 LShoulder, 6 RShoulder,
+    # 7 LElbow, 8 RElbow, 9 LWrist, 10 RWrist, ... 17 Neck, 18 Head top
+    "BODY_25B": (25, (10, 8, 6, 5, 7, 9, 2, 1, 0)),
+    # COCO-18: 0 Nose, 1 Neck, 2 RShoulder, 3 RElbow, 4 RWrist, 5 LShoulder, 6 LElbow, 7 LWrist, ... 14 REye, 15 LEye
+    "COCO-18": (18, (4, 3, 2, 5, 6, 7, 14, 15, 0)),
+}
+
+#: Pixel coordinates beyond this magnitude are garbage and read as unseen.
+MAX_PIXEL = 1e6
+#: Largest frame number accepted from a CSV (guards memory against garbage input).
+MAX_FRAME = 1_000_000
+
+_NUM_RE = re.compile(r"\d+")
+
+
+def empty_record() -> tuple[np.ndarray, np.ndarray]:
+    """All-unseen record: uv_px (J, 2) NaN, conf (J,) zeros."""
+    return np.full((N_KEYPOINTS, 2), np.nan), np.zeros(N_KEYPOINTS)
+
+
+def frame_number(path: Path) -> int | None:
+    """The last run of digits in a file's stem (``cam01.0042`` -> 42), or None."""
+    found = _NUM_RE.findall(path.stem)
+    return int(found[-1]) if found else None
+
+
+class KeypointSequence(Protocol):
+    """What ``open_keypoints`` returns per view."""
+
+    frame_numbers: np.ndarray
+
+    def __len__(self) -> int: ...
+    def read(self, t: int) -> tuple[np.ndarray, np.ndarray]: ...
+    def read_safe(self, t: int) -> tuple[np.ndarray, np.ndarray, str | None]: ...
+
+
+# --------------------------------------------------------------------------- OpenPose
+
+def _parse_openpose(path: Path, text: str, model: str) -> list[np.ndarray]:
+    """JSON text -> list of (n_model, 3) arrays, one per person (x, y, c; unseen rows as given)."""
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise KeypointsError(f"invalid JSON ({exc})", path=path) from None
+    if not isinstance(data, dict):
+        raise KeypointsError("top level must be an object", path=path)
+    people = data.get("people")
+    if not isinstance(people, list):
+        raise KeypointsError("must be a list", path=path, field="people")
+    n_model = MODELS[model][0]
+    out = []
+    for i, person in enumerate(people):
+        field = f"people[{i}].pose_keypoints_2d"
+        if not isinstance(person, dict):
+            raise KeypointsError("must be an object", path=path, field=f"people[{i}]")
+        flat = person.get("pose_keypoints_2d")
+        if not isinstance(flat, list):
+            raise KeypointsError("missing or not a list", path=path, field=field)
+        if not flat:
+            continue  # some writers list a person with no keypoints
+        if len(flat) != 3 * n_model:
+            raise KeypointsError(f"has {len(flat)} numbers; model {model} needs {3 * n_model}", path=path, field=field)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat):
+            raise KeypointsError("must hold numbers only", path=path, field=field)
+        out.append(np.asarray(flat, dtype=np.float64).reshape(n_model, 3))
+    return out
+
+
+def _to_record(kp: np.ndarray, model: str, min_confidence: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n_model, 3) x, y, c -> uv (J, 2), conf (J,); unseen (c <= 0, c < min, (0, 0), |x| or |y| >= MAX_PIXEL,
+    non-finite) -> NaN / 0."""
+    sel = kp[list(MODELS[model][1])]
+    uv = sel[:, :2].copy()
+    conf = np.clip(np.nan_to_num(sel[:, 2], nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
+    with np.errstate(invalid="ignore"):
+        seen = (np.all(np.abs(uv) < MAX_PIXEL, axis=1) & (conf > 0.0) & (conf >= min_confidence)
+                & ~np.all(uv == 0.0, axis=1))
+    uv[~seen] = np.nan
+    conf = np.where(seen, conf, 0.0)
+    return uv, conf
+
+
+def _anchor(uv: np.ndarray) -> np.ndarray | None:
+    seen = np.all(np.isfinite(uv), axis=1)
+    sh = [j for j in SHOULDERS if seen[j]]
+    if sh:
+        return uv[sh].mean(axis=0)
+    return uv[seen].mean(axis=0) if seen.any() else None
+
+
+def _size(uv: np.ndarray) -> float:
+    pts = uv[np.all(np.isfinite(uv), axis=1)]
+    if len(pts) < 2:
+        return 0.0
+    ext = pts.max(axis=0) - pts.min(axis=0)
+    return float(np.hypot(ext[0], ext[1]))
+
+
+class OpenPoseSequence:
+    """One view's OpenPose JSON folder, read lazily (one file per ``read``), following one subject.
+
+    Parameters
+    ----------
+    folder : directory of per-frame ``*.json`` files.
+    model : "BODY_25" | "BODY_25B" | "COCO-18".
+    min_confidence : keypoints below this confidence count as unseen.
+    follow_gate, min_gate_px : the following gate (see the module docstring).
+
+    Attributes
+    ----------
+    frame_numbers : (T,) int frame numbers, ``first .. last`` consecutive (gaps read as missing).
+    switches : how many times the subject was re-acquired after the first frame.
+    last_person : index in its file of the person chosen by the last read (-1 = none).
+    """
+
+    def __init__(self, folder: str | Path, model: str = "BODY_25B", min_confidence: float = 0.3,
+                 *, follow_gate: float = 0.5, min_gate_px: float = 30.0) -> None:
+        self.folder = Path(folder)
+        if model not in MODELS:
+            raise KeypointsError(f"unknown model {model!r}; expected one of {', '.join(MODELS)}",
+                                 path=self.folder, field="model")
+        if not (isinstance(min_confidence, (int, float)) and 0.0 <= min_confidence <= 1.0):
+            raise KeypointsError(f"min_confidence must be in [0, 1], got {min_confidence!r}",
+                                 path=self.folder, field="min_confidence")
+        self.model = model
+        self.min_confidence = float(min_confidence)
+        self.follow_gate = float(follow_gate)
+        self.min_gate_px = float(min_gate_px)
+        if not self.folder.is_dir():
+            raise KeypointsError("folder not found", path=self.folder)
+        files: dict[int, Path] = {}
+        try:
+            listing = sorted(self.folder.glob("*.json"))
+        except OSError as exc:
+            raise KeypointsError(f"cannot list folder ({exc})", path=self.folder) from None
+        for f in listing:
+            n = frame_number(f)
+            if n is None:
+                log.warning("%s: no frame number in the name, skipped", f)
+                continue
+            if n in files:
+                raise KeypointsError(f"frame {n} appears twice ({files[n].name}, {f.name})", path=self.folder)
+            files[n] = f
+        if not files:
+            raise KeypointsError("no numbered OpenPose *.json files", path=self.folder)
+        first, last = min(files), max(files)
+        if last - first + 1 > MAX_FRAME:
+            raise KeypointsError(f"frame numbers span {first}..{last}, more than {MAX_FRAME} frames", path=self.folder)
+        self._files = files
+        self.frame_numbers = np.arange(first, last + 1)
+        missing = len(self.frame_numbers) - len(files)
+        if missing:
+            log.warning("%s: %d frame files missing between %d and %d (read as unseen)",
+                        self.folder, missing, first, last)
+        self.switches = 0
+        self.last_person = -1
+        self._anchor: np.ndarray | None = None
+        self._scale = 0.0
+
+    def __len__(self) -> int:
+        return len(self.frame_numbers)
+
+    def reset(self) -> None:
+        """Forget the followed subject (the next read acquires again)."""
+        self._anchor, self._scale, self.last_person = None, 0.0, -1
+
+    def path_of(self, t: int) -> Path | None:
+        """The file of frame index t, or None when missing."""
+        return self._files.get(int(self.frame_numbers[t]))
+
+    def people(self, t: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Every person of frame index t as records (uv (J, 2), conf (J,)); no subject choice."""
+        if not 0 <= t < len(self):
+            raise IndexError(f"frame index {t} out of range 0..{len(self) - 1}")
+        path = self.path_of(t)
+        if path is None:
+            log.warning("%s: frame %d has no file; keypoints unseen", self.folder, self.frame_numbers[t])
+            return []
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            log.warning("%s: frame file vanished; keypoints unseen", path)
+            return []
+        except (OSError, UnicodeDecodeError) as exc:
+            raise KeypointsError(f"cannot read ({exc})", path=path) from None
+        kps = _parse_openpose(path, text, self.model)
+        if not kps:
+            log.warning("%s: no people; keypoints unseen", path)
+        return [_to_record(kp, self.model, self.min_confidence) for kp in kps]
+
+    def _choose(self, recs: list[tuple[np.ndarray, np.ndarray]]) -> int:
+        if not recs:
+            return -1
+        if self._anchor is not None:
+            gate = max(self.follow_gate * self._scale, self.min_gate_px)
+            best, best_d = -1, math.inf
+            for i, (uv, _) in enumerate(recs):
+                a = _anchor(uv)
+                if a is not None:
+                    d = float(np.hypot(*(a - self._anchor)))
+                    if d < best_d:
+                        best, best_d = i, d
+            if best >= 0 and best_d <= gate:
+                return best
+            self.switches += 1
+            log.info("%s: subject lost (nearest at %.0f px, gate %.0f px); re-acquired", self.folder, best_d, gate)
+
+        def score(rec: tuple[np.ndarray, np.ndarray]) -> tuple[int, float]:
+            uv, conf = rec
+            seen = np.all(np.isfinite(uv[list(ARM)]), axis=1)
+            return int(seen.sum()), float(conf[list(ARM)].mean())
+
+        return max(range(len(recs)), key=lambda i: score(recs[i]))
+
+    def read(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """The subject's record of frame index t: uv_px (J, 2) raw pixels (NaN unseen), conf (J,).
+
+        Raises KeypointsError for an unreadable/malformed file; IndexError for t out of range.
+        """
+        recs = self.people(t)
+        i = self._choose(recs)
+        self.last_person = i
+        if i < 0:
+            return empty_record()
+        uv, conf = recs[i]
+        a = _anchor(uv)
+        if a is not None:
+            self._anchor, self._scale = a, _size(uv)
+        return uv, conf
+
+    def read_safe(self, t: int) -> tuple[np.ndarray, np.ndarray, str | None]:
+        """Like ``read`` but a bad file gives an all-NaN record and the error message."""
+        try:
+            uv, conf = self.read(t)
+        except KeypointsError as exc:
+            self.last_person = -1
+            uv, conf = empty_record()
+            return uv, conf, str(exc)
+        return uv, conf, None
+
+    def __iter__(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        for t in range(len(self)):
+            yield self.read(t)
+
+
+# --------------------------------------------------------------------------- CSV labels
+
+CSV_REQUIRED = ("frame", "view", "joint", "x", "y")
+CSV_OPTIONAL = ("confidence",)
+
+
+def _csv_float(value: str, path: Path, line: int, field: str) -> float:
+    s = value.strip()
+    if s == "" or s.lower() == "nan":
+        return math.nan
+    try:
+        v = float(s)
+    except ValueError:
+        raise KeypointsError(f"line {line}: not a number: {value!r}", path=path, field=field) from None
+    if not math.isfinite(v):
+        raise KeypointsError(f"line {line}: must be finite, got {value!r}", path=path, field=field)
+    return v
+
+
+def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min_confidence: float = 0.0
+                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Read hand-labelled points ``frame,view,joint,x,y[,confidence]`` (header required).
+
+    Parameters
+    ----------
+    path : CSV file (UTF-8). ``frame`` integer >= 0, ``joint`` one of KEYPOINT_NAMES, ``x, y``
+        pixels (empty or ``nan`` = unlabelled), ``confidence`` in [0, 1] (default 1).
+    views : views to return (each must have rows); None = every view in the file.
+    min_confidence : labels below it count as unseen.
+
+    Returns
+    -------
+    uv : {view: (T, J, 2) raw pixels, NaN unseen}; conf : {view: (T, J)}, 0 unseen.
+    T = largest frame number + 1, the same for every view.
+
+    Raises
+    ------
+    KeypointsError naming the file, line and field for any bad row or a duplicated label.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise KeypointsError("file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KeypointsError(f"cannot read ({exc})", path=path) from None
+    try:
+        rows = list(csv.reader(text.splitlines()))
+    except csv.Error as exc:
+        raise KeypointsError(f"invalid CSV ({exc})", path=path) from None
+    if not rows:
+        raise KeypointsError("empty file; expected a header frame,view,joint,x,y[,confidence]", path=path)
+    header = [h.strip().lower() for h in rows[0]]
+    for col in CSV_REQUIRED:
+        if col not in header:
+            raise KeypointsError(f"header lacks column '{col}' (got {','.join(header)})", path=path, field="header")
+    unknown = [h for h in header if h not in CSV_REQUIRED + CSV_OPTIONAL]
+    if unknown or len(set(header)) != len(header):
+        raise KeypointsError(f"unknown or repeated columns {unknown or header}", path=path, field="header")
+    col = {h: i for i, h in enumerate(header)}
+    labels: dict[tuple[int, str, int], tuple[float, float, float]] = {}
+    where: dict[tuple[int, str, int], int] = {}
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise KeypointsError(f"line {line}: {len(row)} fields, header has {len(header)}", path=path, field="row")
+        fr = row[col["frame"]].strip()
+        if not fr.isdigit() or not fr.isascii():
+            raise KeypointsError(f"line {line}: frame must be an integer >= 0, got {fr!r}", path=path, field="frame")
+        frame = int(fr)
+        if frame > MAX_FRAME:
+            raise KeypointsError(f"line {line}: frame {frame} exceeds {MAX_FRAME}", path=path, field="frame")
+        view = row[col["view"]].strip()
+        if not view:
+            raise KeypointsError(f"line {line}: empty view", path=path, field="view")
+        joint = row[col["joint"]].strip()
+        if joint not in KEYPOINT_NAMES:
+            raise KeypointsError(f"line {line}: unknown joint {joint!r}; expected one of {', '.join(KEYPOINT_NAMES)}",
+                                 path=path, field="joint")
+        x = _csv_float(row[col["x"]], path, line, "x")
+        y = _csv_float(row[col["y"]], path, line, "y")
+        c = _csv_float(row[col["confidence"]], path, line, "confidence") if "confidence" in col else 1.0
+        if "confidence" in col and math.isnan(c):
+            c = 0.0
+        if not 0.0 <= c <= 1.0:
+            raise KeypointsError(f"line {line}: confidence must be in [0, 1], got {c}", path=path, field="confidence")
+        key = (frame, view, KEYPOINT_NAMES.index(joint))
+        if key in labels:
+            raise KeypointsError(f"line {line}: frame {frame} view {view} joint {joint} already labelled on line "
+                                 f"{where[key]}", path=path, field="frame")
+        labels[key] = (x, y, c)
+        where[key] = line
+    file_views = sorted({k[1] for k in labels})
+    if views is None:
+        views = file_views
+    for v in views:
+        if v not in file_views:
+            raise KeypointsError(f"no labels for view {v!r} (file has {', '.join(file_views) or 'none'})",
+                                 path=path, field="view")
+    T = max((k[0] for k in labels), default=-1) + 1
+    uv = {v: np.full((T, N_KEYPOINTS, 2), np.nan) for v in views}
+    conf = {v: np.zeros((T, N_KEYPOINTS)) for v in views}
+    for (frame, view, j), (x, y, c) in labels.items():
+        if view not in uv:
+            continue
+        if math.isfinite(x) and math.isfinite(y) and c > 0.0 and c >= min_confidence:
+            uv[view][frame, j] = (x, y)
+            conf[view][frame, j] = c
+    return uv, conf
+
+
+class ArraySequence:
+    """A keypoint sequence held in memory (CSV labels, synthetic data): same API as OpenPoseSequence.
+
+    uv : (T, J, 2) raw pixels, NaN unseen; conf : (T, J).
+    """
+
+    def __init__(self, uv: np.ndarray, conf: np.ndarray, first_frame: int = 0, name: str = "") -> None:
+        uv = np.asarray(uv, dtype=np.float64)
+        conf = np.asarray(conf, dtype=np.float64)
+        if uv.ndim != 3 or uv.shape[1:] != (N_KEYPOINTS, 2) or conf.shape != uv.shape[:2]:
+            raise KeypointsError(f"arrays must be (T, {N_KEYPOINTS}, 2) and (T, {N_KEYPOINTS}), got {uv.shape} "
+                                 f"and {conf.shape}", path=name or None)
+        self.uv, self.conf, self.name = uv, conf, name
+        self.frame_numbers = np.arange(first_frame, first_frame + len(uv))
+        self.switches = 0
+
+    def __len__(self) -> int:
+        return len(self.uv)
+
+    def read(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        if not 0 <= t < len(self):
+            raise IndexError(f"frame index {t} out of range 0..{len(self) - 1}")
+        return self.uv[t].copy(), self.conf[t].copy()
+
+    def read_safe(self, t: int) -> tuple[np.ndarray, np.ndarray, str | None]:
+        uv, conf = self.read(t)
+        return uv, conf, None
+
+    def __iter__(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        for t in range(len(self)):
+            yield self.read(t)
+
+
+def open_keypoints(cfg, views: Sequence[str]) -> dict[str, KeypointSequence]:
+    """Open the keypoints of ``views`` as described by a ``config.KeypointsConfig``.
+
+    openpose: one ``OpenPoseSequence`` per view (``cfg.paths[view]``); csv: ``ArraySequence``
+    per view from ``cfg.csv``. Raises KeypointsError (file/folder named) when one is missing.
+    """
+    if cfg.format == "openpose":
+        out: dict[str, KeypointSequence] = {}
+        paths: Mapping[str, Path] = cfg.paths
+        for v in views:
+            if v not in paths:
+                raise KeypointsError(f"no keypoint folder for view {v!r}", field=f"keypoints.paths.{v}")
+            out[v] = OpenPoseSequence(paths[v], cfg.model, cfg.min_confidence)
+        return out
+    if cfg.format == "csv":
+        if cfg.csv is None:
+            raise KeypointsError("format is csv but no file is given", field="keypoints.csv")
+        uv, conf = load_csv_labels(cfg.csv, list(views), min_confidence=cfg.min_confidence)
+        return {v: ArraySequence(uv[v], conf[v], name=f"{cfg.csv}:{v}") for v in views}
+    raise KeypointsError(f"unknown keypoint format {cfg.format!r}", field="keypoints.format")

@@ -1,0 +1,274 @@
+"""Stereo depth of matched image points: hands (for the wrists) and eyes (for N).
+
+Owns the two-view depth measurements of the method (paper 1.2 and 1.5): a point matched in a
+primary and a stereo view is triangulated (``tracker.camera.triangulate``), its depth taken
+along the PRIMARY camera's optical axis, and the 3D point re-placed on the primary view's ray
+through a chosen pixel (the wrist keypoint for a hand, the shoulders' mean for N) at that
+depth. The 1-sigma depth uncertainty comes from first-order propagation of the pixel noise
+through the triangulation (central differences of the depth in the four pixel coordinates).
+
+Frames and units: world = the calibration's frame, metres; pixels raw (distorted) as in
+``tracker.camera``. NaN = missing. All camera geometry goes through ``tracker.camera``; this
+module imports no OpenCV, no IO, no rerun.
+
+For a rectified parallel rig (focal f px, baseline B m) the same uncertainty has the closed
+form of ``disparity_depth``: ``Z = f B / d``, ``sigma_Z = Z**2 / (f B) * sigma_d``. The wide,
+converging pairs of a real multi-camera capture (about 90 degrees apart) are not worth
+rectifying: triangulating the matched points directly is exact and cheaper.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker.camera import Camera, triangulate
+from tracker.detectors import KP_L_WRIST, KP_R_WRIST, EyeDetection, HandDetection, HandParams, detect_hands
+from tracker.errors import InputError
+
+log = logging.getLogger(__name__)
+
+_SIDES = {"right": 0, "r": 0, "left": 1, "l": 1}
+
+
+@dataclass(frozen=True, eq=False)
+class DepthMeasurement:
+    """A point fixed in 3D by its stereo depth.
+
+    point_world : (3,) metres, world frame; on the primary view's ray through the placement
+        pixel, at ``depth_m``. NaN if the measurement failed.
+    depth_m : depth along the primary camera's optical axis (camera z), metres.
+    depth_std_m : 1-sigma uncertainty of ``depth_m`` (pixel noise through the geometry), metres.
+    source : "hand-stereo" | "keypoint-stereo" | "eye-stereo" | ...
+    reproj_px : RMS reprojection error of the triangulated point(s) in the two views, pixels.
+    """
+
+    point_world: np.ndarray
+    depth_m: float
+    depth_std_m: float
+    source: str
+    reproj_px: float
+
+    @property
+    def valid(self) -> bool:
+        return bool(np.isfinite(self.depth_m) and np.all(np.isfinite(self.point_world)))
+
+
+def _pair(name: str, value) -> np.ndarray:
+    p = np.asarray(value, dtype=np.float64)
+    if p.shape != (2,):
+        raise InputError(f"{name} must have shape (2,), got {p.shape}")
+    return p
+
+
+def _pixel_std(pixel_std_px) -> np.ndarray:
+    """(2,) per-view pixel sigma from one number or a (primary, stereo) pair."""
+    try:
+        s = np.asarray(pixel_std_px, dtype=np.float64)
+    except (TypeError, ValueError):
+        s = np.full(3, np.nan)
+    if s.ndim > 1 or s.size not in (1, 2) or not np.all(np.isfinite(s)) or np.any(s < 0):
+        raise InputError(f"pixel_std_px must be one or two (primary, stereo) finite numbers >= 0, got {pixel_std_px!r}")
+    return np.broadcast_to(s.ravel(), (2,)).copy()
+
+
+def _failed(source: str) -> DepthMeasurement:
+    return DepthMeasurement(np.full(3, np.nan), float("nan"), float("nan"), source, float("nan"))
+
+
+def stereo_depth(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixel_std_px,
+                 place_px=None, source: str = "") -> DepthMeasurement:
+    """Depth of a point matched in two views, placed on the primary view's ray.
+
+    Parameters
+    ----------
+    primary, stereo : the two calibrated views; depth is measured along ``primary``'s axis.
+    uv_primary, uv_stereo : (2,) raw pixels of the matched point in each view.
+    pixel_std_px : 1-sigma pixel noise of the match: one number, or (primary, stereo).
+    place_px : (2,) raw pixels in the primary view whose ray receives the point (default
+        ``uv_primary``), e.g. the wrist keypoint when the match is the hand's centroid.
+    source : label stored in the result.
+
+    Returns
+    -------
+    DepthMeasurement. All NaN (``valid`` False) when a pixel is NaN, or the triangulated point
+    is not in front of both cameras.
+    """
+    up = _pair("uv_primary", uv_primary)
+    us = _pair("uv_stereo", uv_stereo)
+    place = up if place_px is None else _pair("place_px", place_px)
+    sig = _pixel_std(pixel_std_px)
+    if not (np.all(np.isfinite(up)) and np.all(np.isfinite(us)) and np.all(np.isfinite(place))):
+        return _failed(source)
+    # base point plus +/- h on each of the 4 pixel coordinates, in one batched triangulation
+    h = 0.25
+    uv = np.repeat(np.stack([up, us])[:, None, :], 9, axis=1)  # (2 views, 9, 2)
+    for k in range(4):
+        view, axis = divmod(k, 2)
+        uv[view, 1 + 2 * k, axis] += h
+        uv[view, 2 + 2 * k, axis] -= h
+    X = triangulate([primary, stereo], uv)  # (9, 3)
+    z = primary.depth(X)
+    X0 = X[0]
+    if not np.all(np.isfinite(X0)) or z[0] <= 0 or stereo.depth(X0) <= 0:
+        return _failed(source)
+    J = (z[1::2] - z[2::2]) / (2 * h)  # d depth / d pixel, (4,) ordered (up_x, up_y, us_x, us_y)
+    std = float(np.sqrt(np.sum((J * np.repeat(sig, 2)) ** 2)))
+    err = np.concatenate([primary.project(X0) - up, stereo.project(X0) - us])
+    reproj = float(np.sqrt(np.mean(np.sum(err.reshape(2, 2) ** 2, axis=1))))
+    point = primary.point_at_depth(place, z[0])
+    return DepthMeasurement(point, float(z[0]), std, source, reproj)
+
+
+def disparity_depth(focal_px: float, baseline_m: float, disparity_px, disparity_std_px=0.0):
+    """Depth on a rectified parallel rig: ``Z = f B / d``, ``sigma_Z = Z**2 / (f B) * sigma_d``.
+
+    Parameters
+    ----------
+    focal_px : rectified focal length, pixels. baseline_m : distance between the centres, metres.
+    disparity_px : (...) disparity ``x_left - x_right`` in pixels (> 0 in front); NaN = missing.
+    disparity_std_px : (...) 1-sigma disparity noise, pixels.
+
+    Returns
+    -------
+    (depth_m, depth_std_m) arrays of the broadcast shape; NaN where the disparity is not > 0.
+    """
+    if not (np.isfinite(focal_px) and focal_px > 0 and np.isfinite(baseline_m) and baseline_m > 0):
+        raise InputError(f"focal_px and baseline_m must be positive, got {focal_px!r} and {baseline_m!r}")
+    d = np.asarray(disparity_px, dtype=np.float64)
+    fb = focal_px * baseline_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(d > 0, fb / d, np.nan)
+    return z, z * z / fb * np.asarray(disparity_std_px, dtype=np.float64)
+
+
+# ============================================================================ hands
+def _side_index(side) -> int:
+    if isinstance(side, str) and side.lower() in _SIDES:
+        return _SIDES[side.lower()]
+    if isinstance(side, (int, np.integer)) and int(side) in (0, 1):
+        return int(side)
+    if isinstance(side, (int, np.integer)) and int(side) == 5:  # Joint.L_WRIST
+        return 1
+    raise InputError(f"side must be 'right' or 'left' (or 0/1), got {side!r}")
+
+
+def hand_depth_from_detections(primary: Camera, stereo: Camera, hand_p: HandDetection, hand_s: HandDetection,
+                               wrist_px_primary, *, pixel_std_px=None, max_reproj_px: float | None = None,
+                               min_quality: float = 0.05) -> DepthMeasurement | None:
+    """Wrist from hands already detected in both views (see ``hand_depth``).
+
+    Parameters
+    ----------
+    hand_p, hand_s : the same hand detected in the primary and the stereo view.
+    wrist_px_primary : (2,) raw pixels of the wrist keypoint in the primary view: the wrist is
+        put on its ray at the hand's depth.
+    pixel_std_px : centroid noise (one number or per view); default ``0.1 * sqrt(area)`` per
+        view: the two views see different parts of the hand, so the centroids do not match exactly.
+    max_reproj_px : reject the match (epipolar check) when the RMS reprojection error is larger;
+        default ``max(6, 0.35 * sqrt(larger blob area))`` (a wide-baseline pair sees different
+        sides of the hand, so the centroids disagree by a fraction of the hand's size).
+    min_quality : detections below this quality are not used.
+
+    Returns
+    -------
+    DepthMeasurement with ``source="hand-stereo"``, or None (not found, failed check).
+    """
+    if not (hand_p.found and hand_s.found) or min(hand_p.quality, hand_s.quality) < min_quality:
+        return None
+    wrist = _pair("wrist_px_primary", wrist_px_primary)
+    if not np.all(np.isfinite(wrist)):
+        return None
+    if pixel_std_px is None:
+        pixel_std_px = (0.1 * np.sqrt(hand_p.area_px), 0.1 * np.sqrt(hand_s.area_px))
+    m = stereo_depth(primary, stereo, hand_p.centroid_px, hand_s.centroid_px, pixel_std_px=pixel_std_px,
+                     place_px=wrist, source="hand-stereo")
+    if not m.valid:
+        return None
+    limit = max_reproj_px if max_reproj_px is not None else max(6.0, 0.35 * np.sqrt(max(hand_p.area_px,
+                                                                                        hand_s.area_px)))
+    if m.reproj_px > limit:
+        log.debug("hand match rejected: reprojection %.1f px > %.1f px", m.reproj_px, limit)
+        return None
+    return m
+
+
+def hand_depth(primary: Camera, stereo: Camera, img_p: np.ndarray, img_s: np.ndarray, uv_p, conf_p, uv_s, conf_s,
+               side, *, params: HandParams = HandParams(), pixel_std_px=None,
+               max_reproj_px: float | None = None) -> DepthMeasurement | None:
+    """Fix a wrist in 3D from the stereo depth of its hand.
+
+    The hand is detected in both images (``detectors.detect_hands``, guided by each view's
+    keypoints), the blob centroids are triangulated, and the wrist is placed on its primary
+    keypoint's ray at the depth (along the primary axis) of the hand.
+
+    Parameters
+    ----------
+    primary, stereo : the two views.
+    img_p, img_s : (H, W, 3) uint8 BGR images of the two views.
+    uv_p, uv_s : (9, 2) raw pixels per view, keypoints_io layout; NaN = unseen.
+    conf_p, conf_s : (9,) confidences.
+    side : "right" or "left" (the subject's).
+
+    Returns
+    -------
+    DepthMeasurement (``source="hand-stereo"``) or None when the hand is not found in both
+    views or the match fails the epipolar (reprojection) check.
+    """
+    s = _side_index(side)
+    hp = detect_hands(img_p, uv_p, conf_p, params=params)[s]
+    hs = detect_hands(img_s, uv_s, conf_s, params=params)[s]
+    wrist = np.asarray(uv_p, dtype=np.float64)[KP_R_WRIST if s == 0 else KP_L_WRIST]
+    return hand_depth_from_detections(primary, stereo, hp, hs, wrist, pixel_std_px=pixel_std_px,
+                                      max_reproj_px=max_reproj_px)
+
+
+def keypoint_depth(primary: Camera, stereo: Camera, uv_p, uv_s, joint: int, *, pixel_std_px=3.0,
+                   conf_p=None, conf_s=None, min_conf: float = 0.05) -> DepthMeasurement | None:
+    """Baseline: a keypoint's own two-view depth (``source="keypoint-stereo"``), or None if unseen.
+
+    uv_p, uv_s : (9, 2) keypoints_io layout per view; joint : row index into it.
+    """
+    a = np.asarray(uv_p, dtype=np.float64)[joint]
+    b = np.asarray(uv_s, dtype=np.float64)[joint]
+    for c in (conf_p, conf_s):
+        if c is not None and not np.nan_to_num(np.asarray(c, dtype=np.float64)[joint]) >= min_conf:
+            return None
+    m = stereo_depth(primary, stereo, a, b, pixel_std_px=pixel_std_px, source="keypoint-stereo")
+    return m if m.valid else None
+
+
+# ============================================================================ eyes
+def eyes_depth(primary: Camera, stereo: Camera, eyes_p: EyeDetection, eyes_s: EyeDetection, neck_px_primary, *,
+               pixel_std_px=1.5) -> DepthMeasurement | None:
+    """N at the mean depth of the two eyes (paper 1.5), on the primary ray through N's pixel.
+
+    Parameters
+    ----------
+    eyes_p, eyes_s : both eyes in each view (rows right, left).
+    neck_px_primary : (2,) raw pixels of N in the primary view (mean of the two shoulders).
+    pixel_std_px : eye-centre noise, one number or (primary, stereo).
+
+    Returns
+    -------
+    DepthMeasurement (``source="eye-stereo"``; depth = mean of the eyes' depths, std =
+    half the root-sum-square of theirs, reproj = RMS over both eyes), or None when an eye is
+    missing in a view or is not in front of both cameras. The eyes lie a few centimetres in
+    front of N for a subject facing the camera: the paper accepts that offset.
+    """
+    if not (eyes_p.found and eyes_s.found):
+        return None
+    neck = _pair("neck_px_primary", neck_px_primary)
+    if not np.all(np.isfinite(neck)):
+        return None
+    ms = [stereo_depth(primary, stereo, eyes_p.eyes_px[k], eyes_s.eyes_px[k], pixel_std_px=pixel_std_px,
+                       source="eye-stereo") for k in range(2)]
+    if not all(m.valid for m in ms):
+        return None
+    depth = 0.5 * (ms[0].depth_m + ms[1].depth_m)
+    std = 0.5 * float(np.hypot(ms[0].depth_std_m, ms[1].depth_std_m))
+    reproj = float(np.sqrt(0.5 * (ms[0].reproj_px ** 2 + ms[1].reproj_px ** 2)))
+    return DepthMeasurement(primary.point_at_depth(neck, depth), float(depth), std, "eye-stereo", reproj)
+

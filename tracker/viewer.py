@@ -1,0 +1,263 @@
+"""``tracker view``, ``tracker screenshot`` and ``tracker repair``: the bundled Rerun viewer and CLI.
+
+The ``rerun`` binary is the one shipped in the ``rerun_cli`` package (found with
+``importlib.util.find_spec``, not ``import rerun``: this module must not import the SDK at
+module level; the screenshot driver lives in ``tracker.rerun_log``). Every server it starts is
+bound to 127.0.0.1. Child processes run in their own process group, which is stopped on
+timeout or interrupt (``venv/bin/rerun`` is a wrapper: killing only it would leave the viewer).
+
+- view: the native viewer (needs a display), or ``--web``: ``rerun --bind 127.0.0.1
+  --serve-web FILE`` serves the bundled web viewer on http://127.0.0.1:9090.
+- screenshot: the real native viewer, headless on Vulkan (Mesa's lavapipe software renderer,
+  Debian package ``mesa-vulkan-drivers``), with the file's blueprint, at ``--frame N`` (default
+  the last frame), saved as a PNG.
+- repair: a file left without footer by a killed run -> ``rerun rrd optimize`` -> checked with
+  ``rerun rrd verify`` -> moved into place atomically.
+"""
+
+from __future__ import annotations
+
+import glob
+import importlib.util
+import logging
+import os
+import re
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from tracker.errors import ConfigError, MediaError, TrackerError
+
+log = logging.getLogger(__name__)
+
+RRD_MAGIC = b"RRF2"
+VULKAN_ICD_GLOBS = ("/usr/share/vulkan/icd.d/*.json", "/etc/vulkan/icd.d/*.json")
+SCREENSHOT_TIMEOUT_S = 90.0
+RRD_TOOL_TIMEOUT_S = 300.0
+
+
+def rerun_binary() -> Path:
+    """Path of the viewer/CLI binary bundled with rerun-sdk (``site-packages/rerun_cli/rerun``)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise TrackerError("the Rerun viewer is not installed (package rerun_cli of rerun-sdk not found)")
+    exe = Path(spec.origin).parent / ("rerun.exe" if os.name == "nt" else "rerun")
+    if not (exe.is_file() and os.access(exe, os.X_OK)):
+        raise TrackerError(f"the Rerun viewer binary is missing or not executable: {exe}")
+    return exe
+
+
+def check_rrd(path: str | Path) -> Path:
+    """Return ``path`` if it is a readable .rrd file (magic ``RRF2``), else raise MediaError."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            head = f.read(4)
+    except FileNotFoundError:
+        raise MediaError("file not found", path=p) from None
+    except IsADirectoryError:
+        raise MediaError("is a directory, not an .rrd file", path=p) from None
+    except OSError as exc:
+        raise MediaError(f"cannot read ({exc.strerror})", path=p) from None
+    if head != RRD_MAGIC:
+        raise MediaError(f"not a Rerun .rrd file (starts with {head!r}, expected {RRD_MAGIC!r})", path=p)
+    return p
+
+
+def _stop_group(proc: subprocess.Popen) -> None:
+    """SIGTERM the child's process group, then SIGKILL it if it is still there after 5 s."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=5)
+    except ProcessLookupError:
+        return
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            return
+        proc.wait(timeout=5)
+
+
+def _run_tool(argv: list[str], *, timeout_s: float = RRD_TOOL_TIMEOUT_S) -> subprocess.CompletedProcess:
+    """Run a headless rerun CLI command in its own process group; output captured."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        _stop_group(proc)
+        raise MediaError(f"timed out after {timeout_s:.0f} s: {' '.join(argv[1:3])}", path=argv[-1]) from None
+    except BaseException:
+        _stop_group(proc)
+        raise
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _last_line(text: bytes | str, n: int = 2) -> str:
+    """The last ``n`` meaningful lines of a rerun tool's output, as one line (INFO logs dropped)."""
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", "replace")
+    lines = [_ANSI.sub("", ln).strip() for ln in text.splitlines()]
+    lines = [ln for ln in lines if ln and " INFO " not in ln and " DEBUG " not in ln]
+    line = "; ".join(lines[-n:]) if lines else "no output"
+    return " ".join(line.split())[:300]
+
+
+# ----------------------------------------------------------------------------- verify / repair
+def verify(path: str | Path) -> tuple[bool, str]:
+    """``rerun rrd verify`` (footers checked): (ok, last line of its output)."""
+    res = _run_tool([str(rerun_binary()), "rrd", "verify", str(path)])
+    return res.returncode == 0, _last_line(res.stderr + res.stdout)
+
+
+def repair(src: str | Path, dst: str | Path | None = None) -> Path:
+    """Rewrite ``src`` (e.g. footerless after SIGKILL) into ``dst`` (default: in place) with a footer.
+
+    The rewrite (``rerun rrd optimize``, which also compacts chunks) goes to a temporary file in
+    the destination folder, is checked with ``rerun rrd verify``, then replaces ``dst``.
+    Returns ``dst``; raises MediaError if the file cannot be read or the result does not verify.
+    """
+    src = check_rrd(src)
+    dst = Path(dst) if dst is not None else src
+    if not dst.parent.is_dir():
+        raise MediaError("output folder does not exist", path=dst.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".rrd", dir=dst.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        res = _run_tool([str(rerun_binary()), "rrd", "optimize", "--continue-on-error", str(src), "-o", str(tmp)])
+        if res.returncode != 0 or tmp.stat().st_size == 0:
+            raise MediaError(f"cannot rewrite the recording: {_last_line(res.stderr)}", path=src)
+        ok, msg = verify(tmp)
+        if not ok:
+            raise MediaError(f"the rewritten recording does not verify: {msg}", path=src)
+        try:
+            mask = os.umask(0o022)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)
+            os.replace(tmp, dst)
+        except OSError as exc:
+            raise MediaError(f"cannot write ({exc.strerror})", path=dst) from None
+    finally:
+        tmp.unlink(missing_ok=True)
+    log.info("repaired %s -> %s", src, dst)
+    return dst
+
+
+# ----------------------------------------------------------------------------- screenshot
+def vulkan_available() -> bool:
+    """True if a Vulkan driver manifest (ICD) is installed, or VK_ICD_FILENAMES names one."""
+    if os.environ.get("VK_ICD_FILENAMES") or os.environ.get("VK_DRIVER_FILES"):
+        return True
+    return any(glob.glob(g) for g in VULKAN_ICD_GLOBS)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"1280x800"`` -> (1280, 800); ConfigError otherwise."""
+    parts = str(text).lower().split("x")
+    try:
+        w, h = (int(v) for v in parts)
+    except ValueError:
+        raise ConfigError(f"size must be WIDTHxHEIGHT, e.g. 1280x800, got {text!r}", field="--size") from None
+    if not (64 <= w <= 8192 and 64 <= h <= 8192):
+        raise ConfigError(f"size must be between 64 and 8192 pixels per side, got {text!r}", field="--size")
+    return w, h
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def screenshot(rrd: str | Path, out: str | Path, *, frame: int | None = None,
+               size: tuple[int, int] = (1280, 800), timeout_s: float = SCREENSHOT_TIMEOUT_S) -> int:
+    """Render ``rrd`` with the real native viewer, headless (Vulkan), and save a PNG to ``out``.
+
+    frame : value on the ``frame`` timeline to show (None = the last one). size : window
+    (width, height) in logical points (the PNG is twice that on the software renderer's
+    pixels_per_point = 2). Returns the frame shown. The viewer runs in its own process group,
+    stopped when done or after ``timeout_s`` seconds.
+    """
+    rrd = check_rrd(rrd)
+    out = Path(out)
+    if not out.parent.is_dir():
+        raise MediaError("output folder does not exist", path=out.parent)
+    if not vulkan_available():
+        raise TrackerError("no Vulkan driver found (/usr/share/vulkan/icd.d/ is empty): the headless viewer "
+                           "needs one; on Debian/Ubuntu: apt-get install mesa-vulkan-drivers")
+    from tracker.rerun_log import capture_screenshot  # the rerun SDK is imported there only
+
+    port = _free_port()
+    argv = [str(rerun_binary()), "--bind", "127.0.0.1", "--port", str(port), "--headless", "--renderer", "vulkan",
+            "--window-size", f"{size[0]}x{size[1]}", "--hide-welcome-screen", str(rrd)]
+    with tempfile.TemporaryFile() as errlog:
+        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=errlog, start_new_session=True)
+        try:
+            deadline = time.monotonic() + timeout_s
+            try:
+                shown = capture_screenshot(f"rerun+http://127.0.0.1:{port}/proxy", out, frame=frame,
+                                           deadline_s=deadline)
+            except MediaError as exc:
+                if proc.poll() is not None:  # the viewer died: its log says why
+                    errlog.seek(0)
+                    raise MediaError(f"the viewer exited with code {proc.returncode}: {_last_line(errlog.read())}",
+                                     path=rrd) from None
+                raise
+        finally:
+            _stop_group(proc)
+    if not out.is_file() or out.stat().st_size == 0:
+        raise MediaError("the viewer wrote no screenshot", path=out)
+    return shown
+
+
+# ----------------------------------------------------------------------------- view
+def view_argv(file: str | Path, *, web: bool) -> list[str]:
+    """Command line of ``tracker view``: native viewer, or the web viewer served on 127.0.0.1 only."""
+    exe = str(rerun_binary())
+    if web:
+        return [exe, "--bind", "127.0.0.1", "--serve-web", str(file)]
+    return [exe, "--bind", "127.0.0.1", str(file)]
+
+
+def _run_foreground(argv: list[str]) -> int:
+    proc = subprocess.Popen(argv, start_new_session=True)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        _stop_group(proc)
+        raise
+
+
+# ----------------------------------------------------------------------------- CLI handlers
+def view_command(args) -> int:
+    """``tracker view FILE [--web]``."""
+    path = check_rrd(args.file)
+    web = bool(getattr(args, "web", False))
+    if not web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise TrackerError("no display (DISPLAY/WAYLAND_DISPLAY unset): use 'tracker view --web FILE' "
+                           "or 'tracker screenshot FILE OUT.png'")
+    if web:
+        log.info("serving the web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)")
+    return _run_foreground(view_argv(path, web=web))
+
+
+def screenshot_command(args) -> int:
+    """``tracker screenshot FILE OUT [--frame N] [--size WxH]``."""
+    size = parse_size(getattr(args, "size", "1280x800") or "1280x800")
+    screenshot(args.file, args.out, frame=getattr(args, "frame", None), size=size)
+    return 0
+
+
+def repair_command(args) -> int:
+    """``tracker repair FILE [-o OUT]``."""
+    repair(args.file, getattr(args, "out", None))
+    return 0
