@@ -260,7 +260,7 @@ def test_openpose_json_layout(tmp_path):
                 assert kp[j].tolist() == [0.0, 0.0, 0.0]
         np.testing.assert_allclose(kp[1, :2], s.cameras[0].project(s.joints[t, 6]), atol=3.0)  # Neck
         assert kp[8, 1] > kp[1, 1]  # MidHip below the neck in the image
-        if 4 <= t < 8:
+        if 4 <= t < 8 or not s.hand_visible[0, t, 1]:
             assert kp[7].tolist() == [0.0, 0.0, 0.0]  # hidden left wrist, as OpenPose writes it
         else:
             assert kp[7, 2] > 0.5

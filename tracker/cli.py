@@ -53,6 +53,17 @@ def _build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--size", default="1280x800")
     sc.set_defaults(handler="tracker.viewer:screenshot_command")
 
+    b = sub.add_parser("batch", help="run many recordings, locally or on a Dask cluster, and summarise them")
+    b.add_argument("configs", nargs="*", metavar="CONFIG")
+    b.add_argument("--glob", default=None, help="select configs by a glob pattern, e.g. 'configs/takes/*.toml'")
+    b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    b.add_argument("--out-dir", default="recordings/batch")
+    b.add_argument("--workers", type=int, default=None, help="processes (default: the number of cores)")
+    b.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a dask.distributed scheduler")
+    b.add_argument("--force", action="store_true", help="redo recordings whose outputs are up to date")
+    b.add_argument("--no-images", action="store_true")
+    b.set_defaults(handler="tracker.batch:command")
+
     rp = sub.add_parser("repair", help="add the footer a killed run left out, so the native viewer opens the file")
     rp.add_argument("file")
     rp.add_argument("-o", "--out", default=None, help="output file (default: repair in place)")
