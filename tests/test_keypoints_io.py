@@ -316,7 +316,7 @@ def test_shared_100_frames_per_view_and_stable_subject(shared):
         assert np.isfinite(mids).all()
         jumps = np.linalg.norm(np.diff(mids, axis=0), axis=1)
         # at 60 fps the shoulders' midpoint of one person moves a few pixels per frame
-        assert jumps.max() < 40.0, (c, jumps.max())
+        assert jumps.max() < 25.0, (c, jumps.max())  # measured 11 to 17 px
         assert seq.switches == 0
 
 

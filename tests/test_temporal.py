@@ -119,8 +119,9 @@ def make_seq(truth: np.ndarray, seed: int = 0, noise_m: float = 0.01, residual_s
 
 
 def joint_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(T,) max joint distance per frame."""
-    return np.nanmax(np.linalg.norm(a - b, axis=-1), axis=-1)
+    """(T,) max joint distance per frame (NaN where a has no joint)."""
+    d = np.linalg.norm(a - b, axis=-1)
+    return np.where(np.isfinite(d).any(axis=-1), np.nanmax(np.where(np.isfinite(d), d, -1.0), axis=-1), np.nan)
 
 
 PARAMS = TrackingParams(fps=FPS, pixel_noise_px=1.2, L_std=0.01)  # matches make_seq's noise
@@ -247,10 +248,12 @@ def test_first_frame_ambiguous_correct_branch_wins_after_startup():
     tr = OnlineTracker(PARAMS)
     choices = [tr.step(c) for c in seq]
     assert choices[0].index == wrong and "startup" in choices[0].flags
-    n0 = PARAMS.startup_frames - 1
     assert tr.locked
-    assert all("startup" not in c.flags for c in choices[n0:])
-    assert [c.index for c in choices[n0:]] == list(true_idx[n0:])
+    lock = next(t for t, c in enumerate(choices) if "startup" not in c.flags)
+    assert PARAMS.startup_frames - 1 <= lock < 20
+    assert all("startup" not in c.flags for c in choices[lock:])
+    assert [c.index for c in choices[lock:]] == list(true_idx[lock:])
+    assert choose_offline(seq, PARAMS)[0] == true_idx[0]    # the global choice gets frame 0 too
 
 
 def test_gap_of_20_frames_coasts_then_reinitialises_without_jump():
@@ -262,7 +265,8 @@ def test_gap_of_20_frames_coasts_then_reinitialises_without_jump():
     choices = track_online(seq, PARAMS)
     flags = [c.flags for c in choices]
     mg = PARAMS.max_gap_frames
-    assert all("coast" in f for f in flags[g0:g1])
+    assert all("coast" in f for f in flags[g0:g0 + mg + 1])
+    assert all("no-candidate" in f for f in flags[g0:g1])
     assert all(c.index == -1 for c in choices[g0:g1])
     # coasting on the prediction for max_gap frames, then lost (NaN)
     for t in range(g0, g0 + mg):
@@ -272,15 +276,19 @@ def test_gap_of_20_frames_coasts_then_reinitialises_without_jump():
     assert all(np.isnan(c.joints).all() for c in choices[g0 + mg:g1])
     assert "reinit" in flags[g1] and "startup" in flags[g1]
     assert sum("reinit" in f for f in flags) == 1
-    # re-locked on the true branch, no jump to a wrong branch; L carried over
-    assert [c.index for c in choices[g1:]] == list(true_idx[g1:])
-    after = np.stack([c.joints for c in choices[g1:]])
-    assert joint_error(after, truth[g1:]).max() < 0.06
+    # the new bank starts from the carried-over L: its first choice agrees with it ...
+    assert abs(seq[g1].L[choices[g1].index] - L_TRUE) < 2 * PARAMS.L_std
+    # ... and once re-locked it stays on the true branch, no jump to a wrong one
+    lock = next(t for t in range(g1, 80) if "startup" not in flags[t])
+    assert lock < g1 + 15
+    assert [c.index for c in choices[lock:]] == list(true_idx[lock:])
+    after = np.stack([c.joints for c in choices[lock:]])
+    assert joint_error(after, truth[lock:]).max() < 0.06
     assert abs(choices[-1].L - L_TRUE) < 0.01
     offline = choose_offline(seq, PARAMS)
     assert np.all(offline[g0:g1] == -1)
     keep = offline >= 0
-    assert np.mean(offline[keep] == true_idx[keep]) > 0.98
+    assert np.all(_correct(seq, offline, truth)[keep])
 
 
 def test_occluded_frames_with_nan_joints():
@@ -310,16 +318,15 @@ def test_viterbi_beats_greedy_online_on_constructed_case():
     """A distractor that is the cheaper, equally smooth track for the first 12 frames, then
     reveals itself (implausible, L drifting). Online locks on it at start-up and follows it
     until the gate breaks; the global choice sees the whole sequence."""
-    T = 60
+    T, T_early = 80, 35   # the distractor looks better for longer than the start-up bank runs
     truth = arm_track(T)
     rng = np.random.default_rng(5)
     seq = []
     for t in range(T):
-        bad = distractors(truth[t])[0]
-        joints = np.stack([truth[t], bad]) + rng.normal(0, 0.005, (2, 7, 3))
-        joints[1, [0, 5]] = joints[0, [0, 5]]
-        early = t < 12
-        L = np.array([L_TRUE, L_TRUE if early else L_TRUE * (1 + 0.003 * (t - 12))])
+        noisy = truth[t] + rng.normal(0, 0.005, (7, 3))
+        joints = np.stack([noisy, distractors(noisy)[0]])
+        early = t < T_early
+        L = np.array([L_TRUE, L_TRUE if early else L_TRUE * (1 + 0.003 * (t - T_early))])
         res = np.array([0.008, 0.0]) if early else np.array([0.003, 0.004])
         plaus = np.array([True, early])
         seq.append(FrameCandidates(t, joints, L, res, plaus, ("t", "d"), ((), ()), np.zeros(2), "chain4"))
@@ -403,7 +410,9 @@ def test_rts_smoothing_lowers_error_and_fills_short_gaps():
 def test_smooth_chosen_offline_track_end_to_end():
     truth = arm_track(60)
     seq, true_idx = make_seq(truth, seed=8, noise_m=0.015)
-    idx = choose_offline(seq, PARAMS)
+    p = TrackingParams(fps=FPS, pixel_noise_px=1.7, L_std=0.01)   # meas_std 15 mm
+    idx = choose_offline(seq, p)
     joints, valid = chosen_joints(seq, idx)
-    sm = smooth_track(joints, valid, TrackingParams(fps=FPS, pixel_noise_px=2.5))
+    assert np.all(_correct(seq, idx, truth))
+    sm = smooth_track(joints, valid, p)
     assert np.sqrt(np.mean((sm - truth) ** 2)) < 0.7 * np.sqrt(np.mean((joints - truth) ** 2))

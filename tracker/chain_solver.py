@@ -54,6 +54,7 @@ import math
 from dataclasses import dataclass
 from itertools import product
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -660,39 +661,84 @@ def _segment(xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cn
 
 
 @njit(cache=True)
-def _grid_level(px, py, pz, ax, ay, az, bx, by, bz, ox, oy, oz, dx, dy, dz, mi, Ls):
-    """One parent node over the grid: children '+' (a*) and '-' (b*); NaN marks an absent joint."""
+def _grid_root_level(k_plus, k_minus, w_dot_d, perp2, mi, Ls):
+    """Level 1 (parent = the fixed end P_A) over the grid; NaN marks an absent joint."""
     for g in range(Ls.shape[0]):
-        wx = ox - px[g]
-        wy = oy - py[g]
-        wz = oz - pz[g]
-        dw = dx * wx + dy * wy + dz * wz
-        ux = wx - dw * dx
-        uy = wy - dw * dy
-        uz = wz - dw * dz
         r = Ls[g] * mi
-        disc = r * r - (ux * ux + uy * uy + uz * uz)
+        disc = r * r - perp2
         root = math.sqrt(max(disc, 0.0))
-        kp = -dw + root
-        km = -dw - root
-        okp = (disc >= 0.0) & (kp > 0.0)  # NaN parents compare False
-        okm = (disc >= 0.0) & (km > 0.0)
-        kp = kp if okp else _NAN
-        km = km if okm else _NAN
-        ax[g] = ox + kp * dx
-        ay[g] = oy + kp * dy
-        az[g] = oz + kp * dz
-        bx[g] = ox + km * dx
-        by[g] = oy + km * dy
-        bz[g] = oz + km * dz
-
+        kp = -w_dot_d + root
+        km = -w_dot_d - root
+        k_plus[g] = kp if (disc >= 0.0) & (kp > 0.0) else _NAN
+        k_minus[g] = km if (disc >= 0.0) & (km > 0.0) else _NAN
 
 
 @njit(cache=True)
-def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, G, root_tol,
+def _grid_level(k_parent, k_plus, k_minus, a, c, uu, uv, vv, mi, Ls):
+    """One parent node over the grid, written in the parent's k only (no aliasing, SIMD-able).
+
+    With the parent at O_{i-1} + k d_{i-1}: w = dO - k d_{i-1} (dO = O_i - O_{i-1}), so
+    d_i . w = a - k c and |w x d_i|^2 = uu - 2 k uv + k^2 vv (U = dO x d_i, V = d_{i-1} x d_i).
+    NaN parents give NaN children.
+    """
+    for g in range(Ls.shape[0]):
+        k = k_parent[g]
+        dw = a - k * c
+        perp2 = uu + k * (k * vv - 2.0 * uv)
+        r = Ls[g] * mi
+        disc = r * r - perp2
+        root = math.sqrt(max(disc, 0.0))
+        kp = -dw + root
+        km = -dw - root
+        k_plus[g] = kp if (disc >= 0.0) & (kp > 0.0) else _NAN
+        k_minus[g] = km if (disc >= 0.0) & (km > 0.0) else _NAN
+
+
+@njit(cache=True)
+def _grid_close(k_leaf, f, bx, by, bz, dx, dy, dz, mn, Ls):
+    """f over the grid for one leaf: |dB + k d_n| - L m_n with dB = O_n - P_B (NaN stays NaN)."""
+    for g in range(Ls.shape[0]):
+        k = k_leaf[g]
+        ex = bx + k * dx
+        ey = by + k * dy
+        ez = bz + k * dz
+        f[g] = math.sqrt(ex * ex + ey * ey + ez * ez) - Ls[g] * mn
+
+
+@njit(cache=True)
+def _parent_disc(lev, b, n, gc, Kt, A, O, D, m, Ls):
+    """Square-root argument of joint ``lev`` on branch b's path at grid point gc (parent present)."""
+    if lev == 0:
+        qx = A[0]
+        qy = A[1]
+        qz = A[2]
+    else:
+        k = Kt[(1 << lev) - 2 + (b >> (n - lev)), gc]
+        qx = O[lev - 1, 0] + k * D[lev - 1, 0]
+        qy = O[lev - 1, 1] + k * D[lev - 1, 1]
+        qz = O[lev - 1, 2] + k * D[lev - 1, 2]
+    wx = O[lev, 0] - qx
+    wy = O[lev, 1] - qy
+    wz = O[lev, 2] - qz
+    dw = D[lev, 0] * wx + D[lev, 1] * wy + D[lev, 2] * wz
+    ux = wx - dw * D[lev, 0]
+    uy = wy - dw * D[lev, 1]
+    uz = wz - dw * D[lev, 2]
+    r = Ls[gc] * m[lev]
+    return r * r - (ux * ux + uy * uy + uz * uz)
+
+
+@njit(cache=True)
+def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs, fs, roots, resid, best,
                  outL, outJ, outR, outN, bestL, bestR):
-    """One frame. Outputs are pre-filled with padding (NaN / 0 / inf) by the caller."""
+    """One frame, with caller-owned work buffers.
+
+    Ls (G,), Kt (2**(n+1) - 2, G), F (2**n, G), ecache (2 (2**(n+1) - 2), G), P (n, 3),
+    xs, fs (G + 2,), roots, resid (R,), best (2,). Outputs are pre-filled with padding
+    (NaN / 0 / inf) by the caller.
+    """
     n = O.shape[0]
+    G = Ls.shape[0]
     for q in range(3):
         if not (math.isfinite(A[q]) and math.isfinite(Bp[q])):
             return
@@ -702,55 +748,51 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, G, root_tol,
                 return
     nb = 1 << n
     nodes = 2 * nb - 2
-    Ls = np.empty(G)
     for g in range(G):
         Ls[g] = Lmin + (Lmax - Lmin) * (g / (G - 1.0))
     Ls[G - 1] = Lmax
-    # --- tree over the grid: node (level i, prefix p) at row (2**(i+1) - 2) + p; NaN = absent
-    X = np.empty((nodes, G))
-    Y = np.empty((nodes, G))
-    Z = np.empty((nodes, G))
-    F = np.empty((nb, G))
-    ecache = np.full((2 * nodes, G), _NAN)  # rows: nodes, then parents
-    X0 = np.full(G, A[0])
-    Y0 = np.full(G, A[1])
-    Z0 = np.full(G, A[2])
-    for i in range(n):
-        npar = 1 << i
+    # --- tree over the grid: k of node (level i, prefix p) in row (2**(i+1) - 2) + p
+    wx = O[0, 0] - A[0]
+    wy = O[0, 1] - A[1]
+    wz = O[0, 2] - A[2]
+    dw = D[0, 0] * wx + D[0, 1] * wy + D[0, 2] * wz
+    ux = wx - dw * D[0, 0]
+    uy = wy - dw * D[0, 1]
+    uz = wz - dw * D[0, 2]
+    _grid_root_level(Kt[0], Kt[1], dw, ux * ux + uy * uy + uz * uz, m[0], Ls)
+    for i in range(1, n):
+        ox = O[i, 0] - O[i - 1, 0]
+        oy = O[i, 1] - O[i - 1, 1]
+        oz = O[i, 2] - O[i - 1, 2]
+        d0x = D[i - 1, 0]
+        d0y = D[i - 1, 1]
+        d0z = D[i - 1, 2]
+        d1x = D[i, 0]
+        d1y = D[i, 1]
+        d1z = D[i, 2]
+        a = d1x * ox + d1y * oy + d1z * oz
+        c = d1x * d0x + d1y * d0y + d1z * d0z
+        Ux = oy * d1z - oz * d1y
+        Uy = oz * d1x - ox * d1z
+        Uz = ox * d1y - oy * d1x
+        Vx = d0y * d1z - d0z * d1y
+        Vy = d0z * d1x - d0x * d1z
+        Vz = d0x * d1y - d0y * d1x
+        uu = Ux * Ux + Uy * Uy + Uz * Uz
+        uv = Ux * Vx + Uy * Vy + Uz * Vz
+        vv = Vx * Vx + Vy * Vy + Vz * Vz
         base_c = (1 << (i + 1)) - 2
         base_p = (1 << i) - 2
-        for p in range(npar):
+        for p in range(1 << i):
             c0 = base_c + 2 * p
-            if i == 0:
-                _grid_level(X0, Y0, Z0, X[c0], Y[c0], Z[c0], X[c0 + 1], Y[c0 + 1], Z[c0 + 1],
-                            O[i, 0], O[i, 1], O[i, 2], D[i, 0], D[i, 1], D[i, 2], m[i], Ls)
-            else:
-                _grid_level(X[base_p + p], Y[base_p + p], Z[base_p + p], X[c0], Y[c0], Z[c0],
-                            X[c0 + 1], Y[c0 + 1], Z[c0 + 1],
-                            O[i, 0], O[i, 1], O[i, 2], D[i, 0], D[i, 1], D[i, 2], m[i], Ls)
+            _grid_level(Kt[base_p + p], Kt[c0], Kt[c0 + 1], a, c, uu, uv, vv, m[i], Ls)
     leaf = nb - 2
-    mn = m[n]
-    bx = Bp[0]
-    by = Bp[1]
-    bz = Bp[2]
     for b in range(nb):
-        xr = X[leaf + b]
-        yr = Y[leaf + b]
-        zr = Z[leaf + b]
-        fr = F[b]
-        for g in range(G):
-            ex = xr[g] - bx
-            ey = yr[g] - by
-            ez = zr[g] - bz
-            fr[g] = math.sqrt(ex * ex + ey * ey + ez * ez) - Ls[g] * mn
+        _grid_close(Kt[leaf + b], F[b], O[n - 1, 0] - Bp[0], O[n - 1, 1] - Bp[1], O[n - 1, 2] - Bp[2],
+                    D[n - 1, 0], D[n - 1, 1], D[n - 1, 2], m[n], Ls)
+    ecache[:, :] = _NAN
     # --- per branch: edges, roots, minima
-    cap = outL.shape[1]
-    P = np.empty((n, 3))
-    xs = np.empty(G + 2)
-    fs = np.empty(G + 2)
-    roots = np.empty(cap)
-    resid = np.empty(cap)
-    best = np.empty(2)
+    cap = roots.shape[0]
     for b in range(nb):
         best[0] = _NAN
         best[1] = _INF
@@ -764,35 +806,19 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, G, root_tol,
                 xa = Ls[g] if ok else Ls[g - 1]  # the branch exists here
                 xc = Ls[g - 1] if ok else Ls[g]  # ... and not here
                 gc = g - 1 if ok else g
-                # the shallowest absent node on the branch's path decides; its edge is shared
-                # by every branch below it (cached per node and grid interval)
+                # the shallowest absent joint on the branch's path decides; its edge is shared by
+                # every branch below it (cached per node and grid interval)
                 lev = n - 1
                 for i in range(n):
-                    if X[(1 << (i + 1)) - 2 + (b >> (n - 1 - i)), gc] != X[(1 << (i + 1)) - 2 + (b >> (n - 1 - i)), gc]:
+                    kk = Kt[(1 << (i + 1)) - 2 + (b >> (n - 1 - i)), gc]
+                    if kk != kk:
                         lev = i
                         break
                 row = (1 << (lev + 1)) - 2 + (b >> (n - 1 - lev))
                 # a negative square-root argument removes both children of the parent at once:
-                # then the edge is the parent's (key: its row + nodes), else this node's own (k <= 0)
-                if lev == 0:
-                    qx = A[0]
-                    qy = A[1]
-                    qz = A[2]
-                else:
-                    prow = (1 << lev) - 2 + (b >> (n - lev))
-                    qx = X[prow, gc]
-                    qy = Y[prow, gc]
-                    qz = Z[prow, gc]
-                wx = O[lev, 0] - qx
-                wy = O[lev, 1] - qy
-                wz = O[lev, 2] - qz
-                dw = D[lev, 0] * wx + D[lev, 1] * wy + D[lev, 2] * wz
-                ux = wx - dw * D[lev, 0]
-                uy = wy - dw * D[lev, 1]
-                uz = wz - dw * D[lev, 2]
-                rr = Ls[gc] * m[lev]
-                if rr * rr - (ux * ux + uy * uy + uz * uz) < 0.0:
-                    row = nodes + (1 << lev) - 1 + (b >> (n - lev))  # parent key (root parent: nodes)
+                # then the edge is the parent's (rows after `nodes`), else this node's own (k <= 0)
+                if _parent_disc(lev, b, n, gc, Kt, A, O, D, m, Ls) < 0.0:
+                    row = nodes + (1 << lev) - 1 + (b >> (n - lev))
                 xe = ecache[row, g]
                 if xe != xe:
                     xe = _edge(xa, xc, b >> (n - 1 - lev), lev + 1, A, O, D, m)
@@ -824,8 +850,7 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, G, root_tol,
             cnt = _segment(xs, fs, cnt_s, b, n, A, Bp, O, D, m, P, root_tol,
                            roots, resid, cnt, cap, best)
         stored = min(cnt, cap)
-        # insertion sort by L
-        for j in range(1, stored):
+        for j in range(1, stored):  # insertion sort by L
             xv = roots[j]
             rv = resid[j]
             k = j - 1
@@ -856,17 +881,42 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, G, root_tol,
 
 
 @njit(cache=True)
+def _solve_range(lo, hi, A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, outR, outN, bestL, bestR):
+    """Frames lo..hi-1 with one set of work buffers."""
+    n = O.shape[1]
+    nb = 1 << n
+    nodes = 2 * nb - 2
+    R = outL.shape[2]
+    Ls = np.empty(G)
+    Kt = np.empty((nodes, G))
+    F = np.empty((nb, G))
+    ecache = np.empty((2 * nodes, G))
+    P = np.empty((n, 3))
+    xs = np.empty(G + 2)
+    fs = np.empty(G + 2)
+    roots = np.empty(R)
+    resid = np.empty(R)
+    best = np.empty(2)
+    for t in range(lo, hi):
+        _solve_frame(A[t], Bp[t], O[t], D[t], m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs, fs,
+                     roots, resid, best, outL[t], outJ[t], outR[t], outN[t], bestL[t], bestR[t])
+
+
+@njit(cache=True)
 def _solve_serial(A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, outR, outN, bestL, bestR):
-    for t in range(A.shape[0]):
-        _solve_frame(A[t], Bp[t], O[t], D[t], m, Lmin, Lmax, G, root_tol,
-                     outL[t], outJ[t], outR[t], outN[t], bestL[t], bestR[t])
+    _solve_range(0, A.shape[0], A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, outR, outN, bestL, bestR)
 
 
 @njit(cache=True, parallel=True)
-def _solve_parallel(A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, outR, outN, bestL, bestR):
-    for t in prange(A.shape[0]):
-        _solve_frame(A[t], Bp[t], O[t], D[t], m, Lmin, Lmax, G, root_tol,
-                     outL[t], outJ[t], outR[t], outN[t], bestL[t], bestR[t])
+def _solve_parallel(A, Bp, O, D, m, Lmin, Lmax, G, root_tol, nchunks,
+                    outL, outJ, outR, outN, bestL, bestR):
+    T = A.shape[0]
+    step = (T + nchunks - 1) // nchunks
+    for c in prange(nchunks):
+        lo = c * step
+        hi = min(T, lo + step)
+        if lo < hi:
+            _solve_range(lo, hi, A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, outR, outN, bestL, bestR)
 
 
 # ----------------------------------------------------------------------------- public API
@@ -924,8 +974,13 @@ def solve_chain(end_a, end_b, origins, directions, bone_m, L_range, *, grid: int
     bestR = np.full((F, nb), np.inf)
     if parallel is None:
         parallel = F >= _PARALLEL_MIN_FRAMES
-    kernel = _solve_parallel if parallel else _solve_serial
-    kernel(A2, B2, O2, D2, m, rng[0], rng[1], int(grid), float(root_tol), outL, outJ, outR, outN, bestL, bestR)
+    if parallel:
+        nchunks = min(F, 8 * numba.get_num_threads())
+        _solve_parallel(A2, B2, O2, D2, m, rng[0], rng[1], int(grid), float(root_tol), nchunks,
+                        outL, outJ, outR, outN, bestL, bestR)
+    else:
+        _solve_serial(A2, B2, O2, D2, m, rng[0], rng[1], int(grid), float(root_tol),
+                      outL, outJ, outR, outN, bestL, bestR)
     return ChainRoots(
         branches=branch_labels(n),
         L=outL.reshape(lead + (nb, R)),

@@ -699,13 +699,8 @@ class _PoseWriter:
 
     @staticmethod
     def _person(uv: np.ndarray, conf: np.ndarray) -> str:
-        seen = np.isfinite(uv[:, 0])
-        vals = []
-        for j in range(25):
-            if seen[j]:
-                vals.append(f"{uv[j, 0]:.3f},{uv[j, 1]:.3f},{conf[j]:.4f}")
-            else:
-                vals.append("0,0,0")
+        vals = [f"{x:.3f},{y:.3f},{c:.4f}" if x == x else "0,0,0"  # x != x: NaN, unseen
+                for (x, y), c in zip(uv.tolist(), conf.tolist())]
         return ('{"person_id":[-1],"pose_keypoints_2d":[' + ",".join(vals) + '],"face_keypoints_2d":[],'
                 '"hand_left_keypoints_2d":[],"hand_right_keypoints_2d":[],"pose_keypoints_3d":[],'
                 '"face_keypoints_3d":[],"hand_left_keypoints_3d":[],"hand_right_keypoints_3d":[]}')
@@ -730,7 +725,8 @@ class _PoseWriter:
                     suv = (uv - ctr) * scale[v, i] + shift[v, i]
                     people.insert(0 if first[v, i] else 1, self._person(suv, conf25[v, i] * cscale[v, i]))
                 text = '{"version":1.3,"people":[' + ",".join(people) + "]}"
-                (d / f"{name}.{start + i:0{self.width}d}.json").write_text(text, encoding="utf-8")
+                with open(f"{d}{os.sep}{name}.{start + i:0{self.width}d}.json", "w", encoding="utf-8") as f:
+                    f.write(text)
 
 
 def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:

@@ -17,6 +17,7 @@ timeout or interrupt (``venv/bin/rerun`` is a wrapper: killing only it would lea
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import importlib.util
 import logging
@@ -26,6 +27,7 @@ import signal
 import socket
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -67,6 +69,23 @@ def check_rrd(path: str | Path) -> Path:
     return p
 
 
+@contextlib.contextmanager
+def _sigterm_raises():
+    """While inside, SIGTERM raises SystemExit(143) so ``finally`` blocks stop our child processes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _stop_group(proc: subprocess.Popen) -> None:
     """SIGTERM the child's process group, then SIGKILL it if it is still there after 5 s."""
     if proc.poll() is not None:
@@ -88,7 +107,8 @@ def _run_tool(argv: list[str], *, timeout_s: float = RRD_TOOL_TIMEOUT_S) -> subp
     """Run a headless rerun CLI command in its own process group; output captured."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
-        out, err = proc.communicate(timeout=timeout_s)
+        with _sigterm_raises():
+            out, err = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         _stop_group(proc)
         raise MediaError(f"timed out after {timeout_s:.0f} s: {' '.join(argv[1:3])}", path=argv[-1]) from None
@@ -199,7 +219,7 @@ def screenshot(rrd: str | Path, out: str | Path, *, frame: int | None = None,
     port = _free_port()
     argv = [str(rerun_binary()), "--bind", "127.0.0.1", "--port", str(port), "--headless", "--renderer", "vulkan",
             "--window-size", f"{size[0]}x{size[1]}", "--hide-welcome-screen", str(rrd)]
-    with tempfile.TemporaryFile() as errlog:
+    with tempfile.TemporaryFile() as errlog, _sigterm_raises():
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=errlog, start_new_session=True)
         try:
             deadline = time.monotonic() + timeout_s
@@ -229,12 +249,19 @@ def view_argv(file: str | Path, *, web: bool) -> list[str]:
 
 
 def _run_foreground(argv: list[str]) -> int:
-    proc = subprocess.Popen(argv, start_new_session=True)
+    """Run an interactive viewer in our process group (Ctrl-C reaches it); stop it if we are stopped."""
+    proc = subprocess.Popen(argv)
     try:
-        return proc.wait()
-    except KeyboardInterrupt:
-        _stop_group(proc)
-        raise
+        with _sigterm_raises():
+            return proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
 
 # ----------------------------------------------------------------------------- CLI handlers
