@@ -174,6 +174,11 @@ def test_keypoints_within_noise(seq):
         assert np.std(err[ok]) == pytest.approx(0.5, rel=0.15)
     s0 = make_sequence(RigSpec(), MotionSpec(frames=10), pixel_noise_px=0.0, seed=1)
     np.testing.assert_allclose(s0.uv_px[0, :, :6], s0.cameras[0].project(s0.joints[:, :6]), atol=1e-9)
+    # with lens distortion the keypoints are raw (distorted) pixels
+    sd = make_sequence(RigSpec(k1=-0.1), MotionSpec(frames=10), pixel_noise_px=0.0, seed=1)
+    assert sd.cameras[0].has_distortion
+    np.testing.assert_allclose(sd.uv_px[1, :, :6], sd.cameras[1].project(sd.joints[:, :6]), atol=1e-9)
+    assert np.abs(sd.uv_px[0, :, :6] - s0.uv_px[0, :, :6]).max() > 1.0
 
 
 def test_hidden_hand_is_nan_everywhere(seq):
@@ -353,6 +358,21 @@ def test_render_skin_at_visible_hands_only(seq):
         tu, tv = np.round(cam.project(seq.joints[t, 6] - 0.25 * seq.torso_R[t, :, 2])).astype(int)
         assert not sk[tv, tu]
     assert checked_visible >= 4 and checked_hidden == 1
+
+
+def test_hand_visible_agrees_with_render(seq):
+    """hand_visible (geometry: hidden, torso and leg occlusion) matches skin in the rendered images."""
+    mismatch = total = 0
+    for v, cam in enumerate(seq.cameras):
+        for t, img in zip(range(0, 90, 6), iter_frames(seq, v, range(0, 90, 6))):
+            sk = skin(img)
+            for s in (0, 1):
+                u, w = np.round(cam.project(seq.hands[t, s])).astype(int)
+                if not (2 <= u < 638 and 2 <= w < 478):
+                    continue
+                total += 1
+                mismatch += bool(sk[w - 2:w + 3, u - 2:u + 3].mean() > 0.5) != bool(seq.hand_visible[v, t, s])
+    assert total > 60 and mismatch <= 2
 
 
 def test_render_haar_face():

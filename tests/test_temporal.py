@@ -416,3 +416,59 @@ def test_smooth_chosen_offline_track_end_to_end():
     assert np.all(_correct(seq, idx, truth))
     sm = smooth_track(joints, valid, p)
     assert np.sqrt(np.mean((sm - truth) ** 2)) < 0.7 * np.sqrt(np.mean((joints - truth) ** 2))
+
+
+# ----------------------------------------------------------------------------- real solver output
+def _synth_candidates(seed: int, frames: int = 60, px: float = 0.5, wrist_noise_m: float = 0.003):
+    """FrameCandidates from the real measurement + chain solver on a synthetic stereo sequence.
+
+    Two things the candidate builder does not do (yet) are done here, as the temporal stage
+    needs them (see the report): ``reproj_px`` is the RMS reprojection error of the arm joints
+    over every view (the builder leaves 0), and near-miss candidates whose L sits on the edge
+    of the height range (the closest approach of a branch that never closes) are dropped:
+    they form a perfectly smooth, constant-L wrong track.
+    """
+    synth = pytest.importorskip("tracker.synth")
+    from tracker.candidates import CandidateParams, build_candidates
+    from tracker.measure import measure_frame
+    from tracker.skeleton import HeightRange
+
+    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=frames, fps=30.0), pixel_noise_px=px, seed=seed)
+    cams = {c.name: c for c in seq.cameras}
+    views = tuple(cams)
+    rng = np.random.default_rng(seed)
+    lo, hi = HeightRange().L_range
+    out = []
+    for t in range(frames):
+        wr = seq.joints[t, [0, 5]] + rng.normal(0, wrist_noise_m, (2, 3))
+        meas = measure_frame(t, cams, views, views[0], views[1], {v: seq.uv_px[i, t] for i, v in enumerate(views)},
+                             pixel_std_px=px, wrists_override=wr, wrist_std_override=np.full(2, 0.01))
+        c = build_candidates(meas, CandidateParams(), seq.cameras[0].forward)
+        keep = np.flatnonzero((c.L > lo * 1.002) & (c.L < hi / 1.002))
+        rep = np.full(keep.size, np.nan)
+        for n, k in enumerate(keep):
+            e = np.concatenate([np.linalg.norm(cam.project(c.joints[k, :6]) - seq.uv_px[i, t, :6], axis=1)
+                                for i, cam in enumerate(seq.cameras)])
+            e = e[np.isfinite(e)]
+            rep[n] = np.sqrt(np.mean(e ** 2)) if e.size else np.nan
+        out.append(FrameCandidates(t, c.joints[keep], c.L[keep], c.residual[keep], c.plausible[keep],
+                                   tuple(c.branch[k] for k in keep), tuple(c.reasons[k] for k in keep), rep, c.mode))
+    return seq, out
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_offline_choice_on_real_solver_output(seed):
+    seq, cands = _synth_candidates(seed)
+    truth = seq.joints
+    cam = seq.cameras[0]
+    p = TrackingParams(fps=30.0, pixel_noise_px=0.5, focal_px=float(cam.K[0, 0]), depth_m=2.5, chain_gain=4.0,
+                       L_std=0.01)
+
+    def median_err(J):
+        return float(np.nanmedian(np.linalg.norm(J[:, 1:5] - truth[:, 1:5], axis=-1)))
+
+    per_frame = np.array([int(np.argmin(c.residual + 1e3 * ~c.plausible)) if len(c) else -1 for c in cands])
+    base = median_err(chosen_joints(cands, per_frame)[0])
+    off = median_err(chosen_joints(cands, choose_offline(cands, p))[0])
+    assert base > 0.05            # the per-frame choice is wrong often
+    assert off < 0.015 and off < 0.3 * base, (off, base)

@@ -38,7 +38,7 @@ Search (per frame, per branch)
 
 Limits: domain pieces or gaps narrower than a grid step, and pairs of roots closer than a
 grid step whose dip between them does not show as a local minimum of the samples, can be
-missed; the default grid (96 points over a 150-200 cm range: 0.5 cm steps) is far finer
+missed; the default grid (64 points over a 150-200 cm range: 0.8 cm of height) is far finer
 than the human-scale features of f. Roots within ~sqrt(eps) of a domain edge (where f has
 an infinite slope) are only located to ~1e-8 relative.
 
@@ -72,7 +72,7 @@ __all__ = [
 ]
 
 #: Grid points over [L_min, L_max] used to bracket roots (they are then refined exactly).
-DEFAULT_GRID = 96
+DEFAULT_GRID = 64
 #: A local minimum of |f| at most this far from zero (metres) counts as a (double) root.
 DEFAULT_ROOT_TOL_M = 1e-9
 #: Tolerance on |d| - 1 for a direction to count as unit.
@@ -626,13 +626,22 @@ def _segment(xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cn
 
     best : (2,) running (best_L, best_|f|). Returns the new root count.
     """
+    last = cnt_s - 1
     for j in range(cnt_s):
         fj = fs[j]
         afj = abs(fj)
         if afj < best[1]:
             best[0] = xs[j]
             best[1] = afj
-        if afj <= root_tol and (j == 0 or j == cnt_s - 1):
+        if 0 < j < last:  # fast path: an interior sample between two of the same sign
+            fl = fs[j - 1]
+            fr = fs[j + 1]
+            if fl * fj > 0.0 and fr * fj > 0.0:
+                if abs(fl) > afj and abs(fr) >= afj:
+                    cnt = _dip(j, xs[j - 1], xs[j + 1], xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol,
+                               roots, resid, cnt, cap, best)
+                continue
+        if afj <= root_tol and (j == 0 or j == last):
             # a root at a domain edge (f there is evaluated with the square root snapped to 0)
             cnt = _add_root(xs[j], afj, roots, resid, cnt, cap)
         elif fj == 0.0:
@@ -654,9 +663,58 @@ def _segment(xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cn
             fn = fs[j + 1]
             if fn != 0.0 and fj != 0.0 and (fn > 0.0) != (fj > 0.0):
                 x = _brent_root(xs[j], xs[j + 1], fj, fn, br, n, A, Bp, O, D, m, P)
-                fx, _mg, _ok = _walk(x, br, n, A, Bp, O, D, m, P, False)
-                cnt = _add_root(x, abs(fx), roots, resid, cnt, cap)
+                fx, _mg, okx = _walk(x, br, n, A, Bp, O, D, m, P, False)
+                if okx and abs(fx) <= 1e-6 * (abs(fj) + abs(fn)) + root_tol:
+                    cnt = _add_root(x, abs(fx), roots, resid, cnt, cap)
+                    best[1] = 0.0
+                else:  # f jumped: the branch has a gap inside this step; scan it finely
+                    cnt = _gap_scan(xs[j], xs[j + 1], br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cnt, cap, best)
+                    # the samples next to the gap are ends of their pieces: look for dips beyond them
+                    if j > 0 and fs[j - 1] * fj > 0.0 and abs(fs[j - 1]) >= afj:
+                        cnt = _dip(1, xs[j - 1], xs[j], xs[j - 1:j + 1], fs[j - 1:j + 1], 2, br, n, A, Bp, O, D, m, P,
+                                   root_tol, roots, resid, cnt, cap, best)
+                    if j + 2 < cnt_s and fs[j + 2] * fn > 0.0 and abs(fs[j + 2]) >= abs(fn):
+                        cnt = _dip(0, xs[j + 1], xs[j + 2], xs[j + 1:j + 3], fs[j + 1:j + 3], 2, br, n, A, Bp, O, D, m,
+                                   P, root_tol, roots, resid, cnt, cap, best)
+    return cnt
+
+
+@njit(cache=True)
+def _gap_scan(lo, hi, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cnt, cap, best):
+    """Roots of f on [lo, hi] when the branch vanishes somewhere inside: 32 sub-samples, the
+    domain edges between them located, sign changes refined on each connected piece."""
+    S = 32
+    px = lo
+    pf, _mg, pok = _walk(lo, br, n, A, Bp, O, D, m, P, False)
+    for s in range(1, S + 1):
+        x = lo + (hi - lo) * (s / S)
+        f, _mg, ok = _walk(x, br, n, A, Bp, O, D, m, P, False)
+        if ok != pok:  # an edge between px and x: compare f on the existing side with f at the edge
+            xa = x if ok else px
+            xe = _edge(xa, px if ok else x, br, n, A, O, D, m)
+            fe, _mg, _oke = _walk(xe, br, n, A, Bp, O, D, m, P, True)
+            fa = f if ok else pf
+            if abs(fe) <= root_tol:
+                cnt = _add_root(xe, abs(fe), roots, resid, cnt, cap)
                 best[1] = 0.0
+            elif fe != 0.0 and (fe > 0.0) != (fa > 0.0) and xe != xa:
+                a, b, f1, f2 = (xe, xa, fe, fa) if xe < xa else (xa, xe, fa, fe)
+                r = _brent_root(a, b, f1, f2, br, n, A, Bp, O, D, m, P)
+                fr, _mg, _okr = _walk(r, br, n, A, Bp, O, D, m, P, False)
+                cnt = _add_root(r, abs(fr), roots, resid, cnt, cap)
+                best[1] = 0.0
+        elif ok and pf != 0.0 and f != 0.0 and (pf > 0.0) != (f > 0.0):
+            r = _brent_root(px, x, pf, f, br, n, A, Bp, O, D, m, P)
+            fr, _mg, okr = _walk(r, br, n, A, Bp, O, D, m, P, False)
+            if okr and abs(fr) <= 1e-6 * (abs(pf) + abs(f)) + root_tol:
+                cnt = _add_root(r, abs(fr), roots, resid, cnt, cap)
+                best[1] = 0.0
+        if ok and abs(f) < best[1]:
+            best[0] = x
+            best[1] = abs(f)
+        px = x
+        pf = f
+        pok = ok
     return cnt
 
 
@@ -706,14 +764,14 @@ def _grid_close(k_leaf, f, bx, by, bz, dx, dy, dz, mn, Ls):
 
 
 @njit(cache=True)
-def _parent_disc(lev, b, n, gc, Kt, A, O, D, m, Ls):
-    """Square-root argument of joint ``lev`` on branch b's path at grid point gc (parent present)."""
+def _parent_disc(lev, q, gc, Kt, A, O, D, m, Ls):
+    """Square-root argument of joint ``lev`` of node prefix q (its parent present) at grid point gc."""
     if lev == 0:
         qx = A[0]
         qy = A[1]
         qz = A[2]
     else:
-        k = Kt[(1 << lev) - 2 + (b >> (n - lev)), gc]
+        k = Kt[(1 << lev) - 2 + (q >> 1), gc]
         qx = O[lev - 1, 0] + k * D[lev - 1, 0]
         qy = O[lev - 1, 1] + k * D[lev - 1, 1]
         qz = O[lev - 1, 2] + k * D[lev - 1, 2]
@@ -729,11 +787,37 @@ def _parent_disc(lev, b, n, gc, Kt, A, O, D, m, Ls):
 
 
 @njit(cache=True)
-def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs, fs, roots, resid, best,
+def _node_edge(lev, q, g, ok_right, Kt, A, O, D, m, Ls, ecache, estamp, stamp):
+    """Edge in grid interval (g-1, g) of node (level lev, prefix q), its parent present there.
+
+    ok_right: the node exists at g (else at g - 1). Cached: a negative square-root argument
+    removes both children of the parent at once, so such an edge is keyed by the parent
+    (rows after the nodes) and shared by both; an edge where k reaches 0 is the node's own.
+    """
+    nodes = Kt.shape[0]
+    gc = g - 1 if ok_right else g
+    row = (1 << (lev + 1)) - 2 + q
+    if _parent_disc(lev, q, gc, Kt, A, O, D, m, Ls) < 0.0:
+        row = nodes + (1 << lev) - 1 + (q >> 1)
+    if estamp[row, g] == stamp:
+        return ecache[row, g]
+    xa = Ls[g] if ok_right else Ls[g - 1]
+    xc = Ls[g - 1] if ok_right else Ls[g]
+    xe = _edge(xa, xc, q, lev + 1, A, O, D, m)
+    ecache[row, g] = xe
+    estamp[row, g] = stamp
+    return xe
+
+
+@njit(cache=True)
+def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, estamp, island, istamp, stamp,
+                 P, xs, fs, roots, resid, best,
                  outL, outJ, outR, outN, bestL, bestR):
     """One frame, with caller-owned work buffers.
 
-    Ls (G,), Kt (2**(n+1) - 2, G), F (2**n, G), ecache (2 (2**(n+1) - 2), G), P (n, 3),
+    Ls (G,), Kt (2**(n+1) - 2, G), F (2**n, G), ecache (2 (2**(n+1) - 2), G) with estamp (same
+    shape, int64; an entry is valid when estamp == stamp, a per-frame number > 0), island (2**n, G)
+    with istamp (likewise), P (n, 3),
     xs, fs (G + 2,), roots, resid (R,), best (2,). Outputs are pre-filled with padding
     (NaN / 0 / inf) by the caller.
     """
@@ -790,7 +874,28 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs,
     for b in range(nb):
         _grid_close(Kt[leaf + b], F[b], O[n - 1, 0] - Bp[0], O[n - 1, 1] - Bp[1], O[n - 1, 2] - Bp[2],
                     D[n - 1, 0], D[n - 1, 1], D[n - 1, 2], m[n], Ls)
-    ecache[:, :] = _NAN
+    # --- islands: a joint born (or dying) between two grid points, where + and - meet, can carry
+    # branches that exist only inside that grid step; test every such node's descendants at
+    # its edge
+    for i in range(n):
+        base = (1 << (i + 1)) - 2
+        for q in range(1 << (i + 1)):
+            row = base + q
+            prow = (1 << i) - 2 + (q >> 1)
+            prev_ex = Kt[row, 0] == Kt[row, 0]
+            for g in range(1, G):
+                ex = Kt[row, g] == Kt[row, g]
+                if ex != prev_ex and (i == 0 or (Kt[prow, g - 1] == Kt[prow, g - 1] and Kt[prow, g] == Kt[prow, g])):
+                    xe = -1.0
+                    for b in range(q << (n - 1 - i), (q + 1) << (n - 1 - i)):
+                        if F[b, g - 1] != F[b, g - 1] and F[b, g] != F[b, g]:
+                            if xe < 0.0:
+                                xe = _node_edge(i, q, g, ex, Kt, A, O, D, m, Ls, ecache, estamp, stamp)
+                            _fi, _mg, oki = _walk(xe, b, n, A, Bp, O, D, m, P, True)
+                            if oki:
+                                island[b, g] = xe
+                                istamp[b, g] = stamp
+                prev_ex = ex
     # --- per branch: edges, roots, minima
     cap = roots.shape[0]
     for b in range(nb):
@@ -804,25 +909,16 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs,
             ok = fg == fg
             if g > 0 and ok != prev_ok:
                 xa = Ls[g] if ok else Ls[g - 1]  # the branch exists here
-                xc = Ls[g - 1] if ok else Ls[g]  # ... and not here
-                gc = g - 1 if ok else g
+                gc = g - 1 if ok else g  # ... and not here
                 # the shallowest absent joint on the branch's path decides; its edge is shared by
-                # every branch below it (cached per node and grid interval)
+                # every branch below it
                 lev = n - 1
                 for i in range(n):
                     kk = Kt[(1 << (i + 1)) - 2 + (b >> (n - 1 - i)), gc]
                     if kk != kk:
                         lev = i
                         break
-                row = (1 << (lev + 1)) - 2 + (b >> (n - 1 - lev))
-                # a negative square-root argument removes both children of the parent at once:
-                # then the edge is the parent's (rows after `nodes`), else this node's own (k <= 0)
-                if _parent_disc(lev, b, n, gc, Kt, A, O, D, m, Ls) < 0.0:
-                    row = nodes + (1 << lev) - 1 + (b >> (n - lev))
-                xe = ecache[row, g]
-                if xe != xe:
-                    xe = _edge(xa, xc, b >> (n - 1 - lev), lev + 1, A, O, D, m)
-                    ecache[row, g] = xe
+                xe = _node_edge(lev, b >> (n - 1 - lev), g, ok, Kt, A, O, D, m, Ls, ecache, estamp, stamp)
                 fe, _mg, oke = _walk(xe, b, n, A, Bp, O, D, m, P, True)
                 if not oke:  # a deeper joint vanished first, within the same grid step
                     xe = _edge(xa, xe, b, n, A, O, D, m)
@@ -841,6 +937,26 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs,
                     cnt = _segment(xs, fs, cnt_s, b, n, A, Bp, O, D, m, P, root_tol,
                                    roots, resid, cnt, cap, best)
                     cnt_s = 0
+            elif g > 0 and not ok and istamp[b, g] == stamp:
+                # an island of the branch inside this grid step (cnt_s == 0 here)
+                xi = island[b, g]
+                xl = _edge(xi, Ls[g - 1], b, n, A, O, D, m)
+                xr = _edge(xi, Ls[g], b, n, A, O, D, m)
+                if xl > xi:
+                    xl = xi
+                if xr < xi:
+                    xr = xi
+                cnt_i = 0
+                for xv in (xl, 0.5 * (xl + xr), xr):
+                    if cnt_i == 0 or xv > xs[cnt_i - 1]:
+                        fv, _mg, okv = _walk(xv, b, n, A, Bp, O, D, m, P, True)
+                        if okv:
+                            xs[cnt_i] = xv
+                            fs[cnt_i] = fv
+                            cnt_i += 1
+                if cnt_i > 0:
+                    cnt = _segment(xs, fs, cnt_i, b, n, A, Bp, O, D, m, P, root_tol,
+                                   roots, resid, cnt, cap, best)
             if ok:
                 xs[cnt_s] = Ls[g]
                 fs[cnt_s] = fg
@@ -891,6 +1007,9 @@ def _solve_range(lo, hi, A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, ou
     Kt = np.empty((nodes, G))
     F = np.empty((nb, G))
     ecache = np.empty((2 * nodes, G))
+    estamp = np.zeros((2 * nodes, G), dtype=np.int64)
+    island = np.empty((nb, G))
+    istamp = np.zeros((nb, G), dtype=np.int64)
     P = np.empty((n, 3))
     xs = np.empty(G + 2)
     fs = np.empty(G + 2)
@@ -898,7 +1017,8 @@ def _solve_range(lo, hi, A, Bp, O, D, m, Lmin, Lmax, G, root_tol, outL, outJ, ou
     resid = np.empty(R)
     best = np.empty(2)
     for t in range(lo, hi):
-        _solve_frame(A[t], Bp[t], O[t], D[t], m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, P, xs, fs,
+        _solve_frame(A[t], Bp[t], O[t], D[t], m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, estamp, island, istamp,
+                     t + 1, P, xs, fs,
                      roots, resid, best, outL[t], outJ[t], outR[t], outN[t], bestL[t], bestR[t])
 
 

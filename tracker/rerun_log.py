@@ -136,7 +136,7 @@ SKELETON_PATH = np.array([Joint.R_WRIST, Joint.R_ELBOW, Joint.R_SHOULDER, Joint.
 RIGHT_PATH = SKELETON_PATH[:4]
 LEFT_PATH = SKELETON_PATH[3:]
 #: Known measurement modes and their plotted index; unknown modes get the next indices in order of appearance.
-MODES: tuple[str, ...] = ("chain4", "occluded-left", "occluded-right", "none")
+MODES: tuple[str, ...] = ("chain4", "occluded-left", "occluded-right", "neck-only", "none")
 
 _UP_AXES = {"+Z": rr.ViewCoordinates.RIGHT_HAND_Z_UP, "+Y": rr.ViewCoordinates.RIGHT_HAND_Y_UP,
             "+X": rr.ViewCoordinates.RIGHT_HAND_X_UP}
@@ -610,3 +610,65 @@ def capture_screenshot(url: str, out: str | Path, *, frame: int | None, deadline
     except (ConnectionError, RuntimeError, TimeoutError, OSError) as exc:
         raise MediaError(f"the viewer failed: {' '.join(str(exc).split())[:200]}", path=out) from None
     return int(frame)
+
+
+# ----------------------------------------------------------------------------- batch summary
+BATCH = "batch"
+BATCH_EVENTS = "batch/events"
+BATCH_TIMELINE = "recording"
+#: Figures of a batch row plotted by :func:`write_batch_summary` (``batch/<figure>``).
+BATCH_FIGURES: tuple[str, ...] = ("frames", "frames_flagged", "L", "height_cm", "median_residual_m", "wall_s")
+
+
+def _batch_value(v) -> float:
+    try:
+        return float(v) if v not in (None, "") else float("nan")
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def write_batch_summary(path: str | Path, rows: Sequence[dict], *, app_id: str = "tracker-batch") -> None:
+    """Write a batch's per-recording figures as time series over recordings, to an .rrd file.
+
+    Parameters
+    ----------
+    path : output .rrd (parent directory created).
+    rows : one mapping per recording, in order, as ``tracker.batch`` writes ``summary.csv``: keys
+        ``name``, ``status`` (ok | error | skipped), ``error`` and the figures of
+        :data:`BATCH_FIGURES` (numbers, or None / "" when unknown: left out of the plot).
+
+    Entities: ``batch/<figure>`` Scalars on the ``recording`` sequence timeline (row index i),
+    and ``batch/events`` TextLog, one line per recording (level ERROR for failed ones).
+    """
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MediaError(f"cannot create the output folder ({exc.strerror})", path=path.parent) from None
+    plots = [rrb.TimeSeriesView(origin=f"{BATCH}/{f}", name=f) for f in BATCH_FIGURES]
+    bp = rrb.Blueprint(rrb.Vertical(rrb.Grid(*plots), rrb.TextLogView(origin=BATCH_EVENTS, name="recordings"),
+                                    row_shares=[3, 1]),
+                       rrb.TimePanel(timeline=BATCH_TIMELINE, state="collapsed"), collapse_panels=True)
+    rec = rr.RecordingStream(app_id)
+    try:
+        rec.save(path, default_blueprint=bp)
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise MediaError(f"cannot write the recording ({exc})", path=path) from None
+    try:
+        rec.send_recording_name("batch summary")
+        idx = np.arange(len(rows), dtype=np.int64)
+        for f in BATCH_FIGURES:
+            v = np.array([_batch_value(r.get(f)) for r in rows], dtype=np.float64)
+            ok = np.isfinite(v)
+            rec.log(f"{BATCH}/{f}", rr.SeriesLines(names=[f]), static=True)
+            if ok.any():
+                rec.send_columns(f"{BATCH}/{f}", indexes=[rr.TimeColumn(BATCH_TIMELINE, sequence=idx[ok])],
+                                 columns=rr.Scalars.columns(scalars=v[ok]))
+        for i, r in enumerate(rows):
+            status = str(r.get("status", ""))
+            text = f"{r.get('name', '')}: {status}" + (f": {r['error']}" if r.get("error") else "")
+            rec.set_time(BATCH_TIMELINE, sequence=i)
+            rec.log(BATCH_EVENTS, rr.TextLog(text, level="ERROR" if status == "error" else "INFO"))
+    finally:
+        rec.flush()
+        rec.disconnect()

@@ -28,8 +28,11 @@ through a sine, so poses dwell near the limits): upper-arm elevation from hangin
 azimuth from sideways to forward (the arm points at the camera, where the depth-mirror
 branches of the chain are near), elbow flexion (8 to 135 degrees) and the plane of the
 bend. The torso yaws (about +/- 11 degrees), leans and sways a few centimetres, the head
-turns a little. During ``MotionSpec.hidden_hand`` one hand goes behind the back (ramping
-in and out over two seconds, swinging out around the torso); that wrist is NaN in every view and its hand is not drawn.
+turns a little. During ``MotionSpec.hidden_hand`` one hand is behind the back (it swings out
+around the torso in the two seconds before and after); that wrist is NaN in every view and
+its hand is not drawn. Keypoints are also unseen (NaN, conf 0) outside the image, behind the
+torso box or a trouser leg (as the renderer paints them), and face points turned away.
+Occlusion by the other arm or the head is not modelled (about 0.3 % of hand-frames).
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ import numpy as np
 from tracker.calibration import save_toml_calibration
 from tracker.camera import Camera
 from tracker.errors import InputError, MediaError
-from tracker.keypoints_io import KEYPOINT_NAMES, MODELS
+from tracker.keypoints_io import MODELS
 from tracker.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, Proportions
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,109 @@
+"""Property tests of tracker.camera: projection/back-projection, triangulation, the paper camera."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracker.camera import Camera, triangulate
+
+TABLE1_CM = np.array([[10.6163, -6.6217, 621.5219], [22.0245, -0.3894, 654.9588],
+                      [68.2245, -0.3894, 654.9588], [92.6618, -17.1078, 675.2153]])
+TABLE1_PX = np.array([[203.2393, 151.0104], [214.1267, 144.3912], [260.5413, 144.3912], [282.2992, 160.6717]])
+
+
+def _look_at_camera(rng, target, dist, dist_coeffs=None, name="c"):
+    az, el = rng.uniform(0, 2 * np.pi), rng.uniform(-0.3, 0.3)
+    C = target + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    z = (target - C) / np.linalg.norm(target - C)
+    x = np.cross([0.0, 0.0, -1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.vstack([x, y, z])
+    f = rng.uniform(600, 1800)
+    K = np.array([[f, 0, rng.uniform(300, 700)], [0, f * rng.uniform(0.98, 1.02), rng.uniform(200, 900)], [0, 0, 1]])
+    d = np.zeros(5) if dist_coeffs is None else dist_coeffs
+    return Camera(name, K, d, R, -R @ C, (1088, 1920))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-0.05, 0.05), st.floats(-0.01, 0.01), st.floats(-1e-3, 1e-3))
+def test_project_rays_round_trip_with_distortion(seed, k1, k2, p):
+    rng = np.random.default_rng(seed)
+    cam = _look_at_camera(rng, np.zeros(3), rng.uniform(2.0, 6.0), np.array([k1, k2, p, -p, 0.0]))
+    pts = rng.uniform(-0.8, 0.8, (5, 3))
+    uv = cam.project(pts)
+    o, d = cam.rays(uv)
+    assert o.shape == (5, 3) and d.shape == (5, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(o, np.broadcast_to(cam.center, (5, 3)), atol=1e-12)
+    # the point lies on its ray, in front of the camera
+    v = pts - o
+    along = np.einsum("ij,ij->i", v, d)
+    assert np.all(along > 0)
+    np.testing.assert_allclose(np.linalg.norm(v - along[:, None] * d, axis=1), 0.0, atol=1e-7)
+    # pixels -> point at the true depth -> pixels
+    back = cam.point_at_depth(uv, cam.depth(pts))
+    np.testing.assert_allclose(back, pts, atol=1e-7)
+    np.testing.assert_allclose(cam.project(back), uv, atol=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 4))
+def test_triangulate_recovers_points_from_2_to_4_views(seed, views):
+    rng = np.random.default_rng(seed)
+    cams = [_look_at_camera(rng, np.zeros(3), rng.uniform(2.5, 5.0), np.array([0.02, -0.005, 0.0, 0.0, 0.0]),
+                            name=f"c{i}") for i in range(views)]
+    pts = rng.uniform(-0.5, 0.5, (6, 3))
+    uv = np.stack([c.project(pts) for c in cams])
+    est = triangulate(cams, uv)
+    assert est.shape == (6, 3)
+    np.testing.assert_allclose(est, pts, atol=1e-6)
+    # extra leading dims are kept
+    est2 = triangulate(cams, uv.reshape(views, 2, 3, 2))
+    assert est2.shape == (2, 3, 3)
+    np.testing.assert_allclose(est2.reshape(6, 3), pts, atol=1e-6)
+
+
+def test_nan_propagation():
+    rng = np.random.default_rng(3)
+    cams = [_look_at_camera(rng, np.zeros(3), 3.0, name=f"c{i}") for i in range(3)]
+    pts = rng.uniform(-0.3, 0.3, (4, 3))
+    uv = np.stack([c.project(pts) for c in cams])
+    uv[0, 1] = np.nan  # point 1: two views left -> still triangulated
+    uv[0, 2] = np.nan
+    uv[1, 2] = np.nan  # point 2: one view left -> NaN
+    est = triangulate(cams, uv)
+    np.testing.assert_allclose(est[[0, 1, 3]], pts[[0, 1, 3]], atol=1e-6)
+    assert np.all(np.isnan(est[2]))
+    o, d = cams[0].rays(np.array([[np.nan, 10.0], [100.0, 200.0]]))
+    assert np.all(np.isnan(d[0])) and np.all(np.isfinite(d[1]))
+    distorted = Camera("d", cams[0].K, np.array([0.05, 0.01, 0.0, 0.0, 0.0]), cams[0].R, cams[0].t, (640, 480))
+    _, dd = distorted.rays(np.array([[np.nan, np.nan], [100.0, 200.0]]))
+    assert np.all(np.isnan(dd[0])) and np.all(np.isfinite(dd[1]))
+    assert np.all(np.isnan(cams[0].project(np.array([[np.nan, 0.0, 1.0]]))))
+
+
+def test_from_paper_reproduces_table1_pixels():
+    cam = Camera.from_paper(658.0, 192.0, 144.0)
+    uv = cam.project(TABLE1_CM / 100.0)  # units cancel in X/Z
+    # the table rounds pixels and 3D to 4 decimals: they agree to about 1e-4 px
+    np.testing.assert_allclose(uv, TABLE1_PX, atol=1.5e-4)
+    assert cam.K[1, 1] == -658.0 and np.allclose(cam.center, 0.0)
+    # y up: a point above the axis lands above the centre row (smaller y)
+    assert cam.project(np.array([0.0, 0.1, 1.0]))[1] < 144.0
+    down = Camera.from_paper(658.0, 192.0, 144.0, y_up=False)
+    assert down.project(np.array([0.0, 0.1, 1.0]))[1] > 144.0
+
+
+def test_bad_camera_inputs():
+    from tracker.errors import InputError
+
+    with pytest.raises(InputError, match="rotation is not a rotation matrix"):
+        Camera("x", np.eye(3), np.zeros(5), np.diag([1.0, 1.0, 2.0]), np.zeros(3), (10, 10))
+    with pytest.raises(InputError, match="matrix must have shape"):
+        Camera("x", np.eye(2), np.zeros(5), np.eye(3), np.zeros(3), (10, 10))
+    with pytest.raises(InputError, match="uv_px must have shape"):
+        triangulate([Camera.from_paper(658.0, 192.0, 144.0)], np.zeros((2, 3, 2)))

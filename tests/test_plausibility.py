@@ -1,0 +1,168 @@
+"""Tests of tracker.plausibility: each limit, the paper's case, the real recording's reference."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracker.camera import Camera
+from tracker.chain_solver import solve_chain
+from tracker.errors import ConfigError, InputError
+from tracker.plausibility import JointLimits, check_pose, pose_angles
+from tracker.skeleton import JOINT_NAMES, Proportions
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
+FWD = np.array([0.0, 0.0, 1.0])  # camera looks along +z (OpenCV frame as world), y down
+
+
+def _neutral_pose() -> np.ndarray:
+    """Facing a camera on -z looking +z (world = camera frame: x right, y down): arms hanging,
+    elbows slightly flexed forward (towards the camera, -z)."""
+    rs = np.array([-0.2, 0.0, 3.0])
+    ls = np.array([0.2, 0.0, 3.0])
+    re = rs + [0.0, 0.3, 0.0]
+    le = ls + [0.0, 0.3, 0.0]
+    rw = re + 0.25 * np.array([0.0, np.cos(0.5), -np.sin(0.5)])
+    lw = le + 0.25 * np.array([0.0, np.cos(0.5), -np.sin(0.5)])
+    return np.array([rw, re, rs, ls, le, lw, (rs + ls) / 2])[None]
+
+
+def test_neutral_pose_plausible_and_angles():
+    J = _neutral_pose()
+    ok, why = check_pose(J, JointLimits(), FWD)
+    assert ok.tolist() == [True] and why == [()]
+    a = pose_angles(J, FWD)
+    np.testing.assert_allclose(a["elbow_flexion"], [[np.degrees(0.5)] * 2], atol=1e-9)
+    np.testing.assert_allclose(a["upper_arm"], [[90.0, 90.0]], atol=1e-9)
+    np.testing.assert_allclose(a["elbow_backbend"], [[0.0, 0.0]], atol=1e-9)
+    assert a["shoulder_tilt"][0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_each_limit_rejects_with_a_reason():
+    base = _neutral_pose()[0]
+    poses, expect = [], []
+    # forearm bent backwards (away from the camera, +z) by 40 deg
+    p = base.copy()
+    p[0] = p[1] + 0.25 * np.array([0.0, np.cos(0.7), np.sin(0.7)])
+    poses.append(p), expect.append("right elbow bends backwards by 40.1 deg > 30 deg")
+    # forearm folded onto the upper arm: flexion 170 deg (forwards, not backwards)
+    p = base.copy()
+    ang = np.radians(170)
+    p[5] = p[4] + 0.25 * np.array([0.0, np.cos(ang), -np.sin(ang)])
+    poses.append(p), expect.append("left elbow flexion 170.0 deg > 160 deg")
+    # right upper arm pointing through the other shoulder
+    p = base.copy()
+    p[1] = p[2] + [0.3, 0.0, 0.0]
+    p[0] = p[1] + [0.0, 0.25, 0.0]
+    poses.append(p), expect.append("right upper arm 180.0 deg from the outward shoulder line > 150 deg")
+    # shoulders turned 75 deg in depth
+    p = base.copy()
+    c = p[6]
+    t = np.radians(75)
+    Ry = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    p = (p - c) @ Ry.T + c
+    poses.append(p), expect.append("shoulder line tilted 75.0 deg in depth > 60 deg")
+    ok, why = check_pose(np.array(poses), JointLimits(), FWD)
+    assert ok.tolist() == [False] * 4
+    for w, e in zip(why, expect):
+        assert e in w, (w, e)
+
+
+def test_residual_test_and_nan_joints_skip():
+    J = np.repeat(_neutral_pose(), 3, axis=0)
+    J[2, 0] = np.nan  # right wrist unknown: its elbow tests are skipped
+    J[2, 1] += [0.0, 0.0, 0.0]
+    ok, why = check_pose(J, JointLimits(), FWD, residual=[0.0, 0.05, np.nan], residual_tol_m=0.01)
+    assert ok.tolist() == [True, False, False]
+    assert why[1] == ("closing residual 0.05 m > 0.01 m",)
+    assert why[2] == ("closing residual nan m > 0.01 m",)
+    a = pose_angles(J, FWD)
+    assert np.isnan(a["elbow_flexion"][2, 0]) and np.isfinite(a["elbow_flexion"][2, 1])
+    ok2, _ = check_pose(J[2:], JointLimits(), FWD)
+    assert ok2.tolist() == [True]
+
+
+def test_limits_from_mapping():
+    lim = JointLimits.from_mapping({"elbow_flexion_max_deg": 150, "shoulder_tilt_max_deg": 45.5})
+    assert lim.elbow_flexion_max_deg == 150.0 and lim.shoulder_tilt_max_deg == 45.5
+    with pytest.raises(ConfigError) as exc:
+        JointLimits.from_mapping({"elbow_max": 1.0}, path="x.toml")
+    assert str(exc.value).startswith("x.toml: limits.elbow_max: unknown key")
+    with pytest.raises(ConfigError, match=r"x.toml: limits.upper_arm_max_deg: must lie in \[0, 180\]"):
+        JointLimits.from_mapping({"upper_arm_max_deg": 200}, path="x.toml")
+    with pytest.raises(ConfigError, match="limits.elbow_flexion_min_deg"):
+        JointLimits.from_mapping({"elbow_flexion_min_deg": 170.0})
+    with pytest.raises(ConfigError, match="finite number"):
+        JointLimits.from_mapping({"upper_arm_max_deg": "wide"})
+    with pytest.raises(InputError, match="joints"):
+        check_pose(np.zeros((2, 6, 3)), lim, FWD)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(-3.0, 3.0), st.floats(0.3, 3.0), st.floats(-0.5, 0.5))
+def test_invariant_under_translation_and_scale(shift, scale, yaw):
+    """Angles depend on directions only; a rigid turn of subject and camera together changes nothing."""
+    J = _neutral_pose()
+    a0 = pose_angles(J, FWD)
+    Ry = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+    J2 = (J * scale + shift) @ Ry.T
+    a1 = pose_angles(J2, Ry @ FWD)
+    for k in a0:
+        np.testing.assert_allclose(a1[k], a0[k], atol=1e-7)
+
+
+def test_paper_table1_exactly_one_plausible():
+    cam = Camera.from_paper(658.0, 192.0, 144.0)
+    px = np.array([[203.2393, 151.0104], [214.1267, 144.3912], [260.5413, 144.3912], [282.2992, 160.6717]])
+    A = np.array([0.0, -20.0, 600.0]) / 100
+    B = np.array([103.2781, -30.4861, 696.7372]) / 100
+    o, d = cam.rays(px)
+    r = solve_chain(A, B, o, d, Proportions().chain_m(), (150 / 180, 200 / 180))
+    cands, res, labels = [], [], []
+    for b, lab in enumerate(r.branches):
+        for j in range(r.n_roots[b]):
+            J = np.full((7, 3), np.nan)
+            J[0], J[5], J[1:5] = A, B, r.joints[b, j]
+            J[6] = (J[2] + J[3]) / 2
+            cands.append(J), res.append(r.residual[b, j]), labels.append(lab)
+    ok, why = check_pose(np.array(cands), JointLimits(), cam.forward, residual=res)
+    assert int(ok.sum()) == 1 and labels[int(np.argmax(ok))] == "++++"
+    # the 15 other branches' closest approaches all fail the residual test
+    others = [b for b in range(16) if r.n_roots[b] == 0]
+    assert len(others) == 15
+    assert np.all(r.best_residual[others] > 0.01)
+
+
+def _read_trc(path: Path) -> tuple[list[str], np.ndarray]:
+    lines = path.read_text().splitlines()
+    names = [n for n in lines[3].split("\t")[2:] if n]
+    rows = [ln.split("\t") for ln in lines[5:] if ln.strip()]
+    xyz = np.array([[float(v) for v in r[2:2 + 3 * len(names)]] for r in rows]).reshape(len(rows), len(names), 3)
+    return names, xyz
+
+
+def test_real_recording_reference_poses_pass():
+    if not DATA.is_dir():
+        pytest.skip(f"../shared/data/pose2sim-balancing not found: {DATA}")
+    from tracker.calibration import load_toml_calibration
+
+    names, xyz = _read_trc(DATA / "reference" / "triangulated-4cam.trc")
+    world = np.stack([xyz[..., 2], xyz[..., 0], xyz[..., 1]], axis=-1)  # TRC is Y-up: world = (Z, X, Y)
+    J = np.stack([world[:, names.index(n)] for n in JOINT_NAMES], axis=1)
+    assert J.shape == (100, 7, 3)
+    cams = load_toml_calibration(DATA / "calibration.toml")
+    s = J[:, 3] - J[:, 2]
+    front = np.cross(s, [0.0, 0.0, 1.0])  # world Z up
+    front /= np.linalg.norm(front, axis=1, keepdims=True)
+    facing = max(cams.values(), key=lambda c: float(np.mean(front @ -c.forward)))
+    assert facing.name == "cam_02"
+    ok, why = check_pose(J, JointLimits(), facing.forward)
+    assert ok.all(), [w for w in why if w][:3]
+    # a camera behind the subject: pass its reversed axis (the chest faces away from it)
+    behind = cams["cam_04"]
+    ok_b, _ = check_pose(J, JointLimits(), -behind.forward)
+    assert ok_b.all()

@@ -1,0 +1,142 @@
+"""Tests of tracker.proportions: both modes recover a detector-like skeleton's proportions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker.chain_solver import solve_chain
+from tracker.errors import InputError
+from tracker.proportions import (
+    bone_lengths,
+    estimate_proportions_from_chains,
+    estimate_proportions_from_points,
+    format_report,
+)
+from tracker.skeleton import HeightRange, Proportions
+
+#: detector-like keypoint proportions (narrow shoulders), as on the shared real recording
+TRUE_PROPS = Proportions(forearm_cm=26.0, upper_arm_cm=31.0, shoulder_width_cm=36.0)
+HEIGHT_CM = 172.0
+L_TRUE = HEIGHT_CM / 180.0
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def person(T: int, props: Proportions = TRUE_PROPS, L: float = L_TRUE, seed: int = 0) -> np.ndarray:
+    """(T, 7, 3) skeleton with bones exactly L * props, ~3 m in front of a camera at the origin (RDF)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) / 30.0
+    m = props.chain_m() * L
+    fore, upper, width = m[0], m[1], m[2]
+
+    def wave(c0, a, n):
+        f = rng.uniform(0.2, 0.7, n)
+        ph = rng.uniform(0, 2 * np.pi, n)
+        return np.asarray(c0) + a * np.sin(2 * np.pi * f * t[:, None] + ph)
+
+    N = wave([0.0, 0.1, 3.0], 0.05, 3)
+    yaw = 0.3 * np.sin(2 * np.pi * 0.15 * t + rng.uniform(0, 6))
+    half = 0.5 * width * np.stack([np.cos(yaw), np.zeros_like(yaw), -np.sin(yaw)], axis=-1)
+    SR, SL = N - half, N + half
+    ER = SR + upper * _unit(wave([-0.3, 0.8, -0.4], 0.4, 3))
+    EL = SL + upper * _unit(wave([0.3, 0.8, -0.4], 0.4, 3))
+    WR = ER + fore * _unit(wave([0.2, 0.2, -0.8], 0.5, 3))
+    WL = EL + fore * _unit(wave([-0.2, 0.2, -0.8], 0.5, 3))
+    return np.stack([WR, ER, SR, SL, EL, WL, N], axis=1)
+
+
+def chain_inputs(joints: np.ndarray, ray_noise_rad: float, wrist_noise_m: float, seed: int) -> list:
+    """Primary-view chain inputs per frame: noisy wrists, noisy rays to the 4 inner joints."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for sk in joints:
+        d = _unit(sk[1:5]) + rng.normal(0, ray_noise_rad, (4, 3))
+        out.append((sk[0] + rng.normal(0, wrist_noise_m, 3), sk[5] + rng.normal(0, wrist_noise_m, 3),
+                    np.zeros((4, 3)), _unit(d)))
+    return out
+
+
+def _rel_err(est: Proportions, true: Proportions) -> np.ndarray:
+    return np.array([est.forearm_cm / true.forearm_cm, est.upper_arm_cm / true.upper_arm_cm,
+                     est.shoulder_width_cm / true.shoulder_width_cm]) - 1.0
+
+
+def _convention(props: Proportions, reference: Proportions = Proportions()) -> tuple[Proportions, float]:
+    """TRUE_PROPS at L_TRUE expressed in the estimate's scale convention (reference total)."""
+    lengths = np.array([props.forearm_cm, props.upper_arm_cm, props.shoulder_width_cm]) * L_TRUE / 100
+    total_ref = 2 * reference.forearm_cm + 2 * reference.upper_arm_cm + reference.shoulder_width_cm
+    L = (2 * lengths[0] + 2 * lengths[1] + lengths[2]) * 100 / total_ref
+    return Proportions(*(lengths * 100 / L)), L
+
+
+def test_bone_lengths_shapes_and_values():
+    sk = person(5)
+    bl = bone_lengths(sk)
+    assert bl["forearm"].shape == (5, 2) and bl["shoulder_width"].shape == (5, 1)
+    assert np.allclose(bl["forearm"], TRUE_PROPS.forearm_cm / 100 * L_TRUE)
+    assert np.allclose(bl["upper_arm"], TRUE_PROPS.upper_arm_cm / 100 * L_TRUE)
+    assert np.allclose(bl["shoulder_width"], TRUE_PROPS.shoulder_width_cm / 100 * L_TRUE)
+    with pytest.raises(InputError, match=r"\(T, 7, 3\)"):
+        bone_lengths(sk[:, :6])
+
+
+def test_points_mode_recovers_proportions_with_noise_and_gaps():
+    sk = person(80, seed=1)
+    rng = np.random.default_rng(2)
+    noisy = sk + rng.normal(0, 0.01, sk.shape)
+    noisy[rng.random((80, 7)) < 0.2] = np.nan            # joints not triangulated
+    noisy[5:9, 1] += 0.3                                  # a few gross outliers
+    rep = estimate_proportions_from_points(noisy, height_cm=HEIGHT_CM)
+    assert rep["method"] == "points"
+    assert np.all(np.abs(_rel_err(rep["proportions"], TRUE_PROPS)) < 0.03), rep["table"]
+    assert rep["L"] == pytest.approx(L_TRUE)
+    # without a height: the reference's total chain length is kept, same shape
+    rep2 = estimate_proportions_from_points(noisy)
+    exp, L_exp = _convention(TRUE_PROPS)
+    assert np.all(np.abs(_rel_err(rep2["proportions"], exp)) < 0.03)
+    assert rep2["L"] == pytest.approx(L_exp, rel=0.03)
+    assert rep2["spread"]["forearm"]["n"] > 80
+    assert abs(rep2["spread"]["upper_arm"]["asymmetry"]) < 0.05
+    assert 0.005 < rep2["spread"]["forearm"]["robust_std_m"] < 0.03
+    assert rep2["table"][2]["default_cm"] == 47.52
+    text = format_report(rep2)
+    assert "shoulder_width" in text and "default 47.52" in text
+
+
+def test_points_mode_rejects_too_few_samples():
+    sk = person(10)
+    sk[:, [1, 4]] = np.nan   # no elbow ever triangulated
+    with pytest.raises(InputError, match="bone forearm: 0 measured samples"):
+        estimate_proportions_from_points(sk)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.001])
+def test_chains_mode_recovers_proportions(noise):
+    """Exact rays: within 2.5 % (0.1 to 2 % over seeds 3..8). Rays with 1 mrad noise (about
+    0.6 px at f = 600 px, 3 mm at 3 m) and 3 mm wrist noise: within 7 %; over seeds 3..8 the
+    forearm comes out 1.4 to 7 % short and the upper arm 1 to 3.5 % long (a bias of this
+    search under noise, along its weakly determined direction: see the report)."""
+    sk = person(90, seed=3)
+    inputs = chain_inputs(sk, ray_noise_rad=noise, wrist_noise_m=3 * noise, seed=4)
+    rep = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(),
+                                           max_frames=60, L_rel_std=0.004 + 4 * noise)
+    exp, L_exp = _convention(TRUE_PROPS)
+    err = _rel_err(rep["proportions"], exp)
+    tol = 0.025 if noise == 0 else 0.07
+    assert np.all(np.abs(err) < tol), (rep["table"], err)
+    assert rep["L"] == pytest.approx(L_exp, rel=tol)
+    assert rep["spread"]["objective"] < rep["spread"]["objective_defaults"]
+    assert rep["spread"]["inlier_fraction"] > (0.9 if noise == 0 else 0.5)
+    # the default proportions do not fit this person
+    assert np.any(np.abs(_rel_err(Proportions(), exp)) > 0.1)
+
+
+def test_chains_mode_needs_frames():
+    sk = person(6)
+    inputs = chain_inputs(sk, 0.0, 0.0, 0)
+    inputs = [(a, b, o, np.full_like(d, np.nan)) for a, b, o, d in inputs]
+    with pytest.raises(InputError, match="at least 5 frames"):
+        estimate_proportions_from_chains(solve_chain, inputs)

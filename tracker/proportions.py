@@ -1,0 +1,277 @@
+"""Self-calibration of one person's bone proportions and body scale L from the sequence itself.
+
+The paper's proportions (28.26 : 36.9 : 47.52 cm at L = 1) fit anatomy, not a 2D detector's
+keypoints (on the shared real recording the detector's shoulder width is about 0.33 m).
+Two estimators, one per measurement mode:
+
+- ``all-views``: joints seen in two or more views are triangulated; the bone lengths are
+  measured directly, median over frames (:func:`estimate_proportions_from_points`).
+- ``primary``: only the primary view's rays and the wrist (and N) depths may inform the
+  estimate. For the right proportions the true branch closes the chain at the same L in
+  every frame, while wrong proportions make the closing L of the true branch wander with the
+  pose; so the search picks the two free ratios (forearm / shoulder width, upper arm /
+  shoulder width; L is absorbed by the solver) that let the most frames agree on one L
+  (:func:`estimate_proportions_from_chains`).
+
+Scale convention: a length is ``L * m``; only the product is observable. Unless a height is
+given, the estimate keeps the total chain length ``2 forearm + 2 upper arm + shoulder width``
+of the reference proportions, so L stays comparable with the reference's L.
+Both return a plain dict (see :func:`format_report`) that the pipeline prints or logs.
+Pure: numpy only, the solver is passed in.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable, Sequence
+
+import numpy as np
+
+from tracker.errors import InputError
+from tracker.skeleton import REFERENCE_HEIGHT_CM, HeightRange, Joint, Proportions
+
+log = logging.getLogger(__name__)
+
+J = Joint
+#: (name, [(a, b), ...] joint pairs pooled for that bone: right and left are symmetric)
+BONE_PAIRS: tuple[tuple[str, tuple[tuple[int, int], ...]], ...] = (
+    ("forearm", ((J.R_WRIST, J.R_ELBOW), (J.L_WRIST, J.L_ELBOW))),
+    ("upper_arm", ((J.R_ELBOW, J.R_SHOULDER), (J.L_ELBOW, J.L_SHOULDER))),
+    ("shoulder_width", ((J.R_SHOULDER, J.L_SHOULDER),)),
+)
+
+
+def _chain_total_cm(p: Proportions) -> float:
+    return 2.0 * p.forearm_cm + 2.0 * p.upper_arm_cm + p.shoulder_width_cm
+
+
+def _scaled(lengths_m: np.ndarray, reference: Proportions, height_cm: float | None) -> tuple[Proportions, float]:
+    """(forearm, upper arm, shoulder) lengths in metres -> (Proportions at L = 1, L)."""
+    f, u, s = (float(v) for v in lengths_m)
+    if height_cm is not None:
+        L = height_cm / REFERENCE_HEIGHT_CM
+    else:
+        L = (2 * f + 2 * u + s) * 100.0 / _chain_total_cm(reference)
+    return Proportions(f * 100.0 / L, u * 100.0 / L, s * 100.0 / L), L
+
+
+def _table(est: Proportions, ref: Proportions) -> list[dict]:
+    rows = []
+    for name in ("forearm", "upper_arm", "shoulder_width"):
+        e, d = getattr(est, f"{name}_cm"), getattr(ref, f"{name}_cm")
+        rows.append({"bone": name, "estimate_cm": e, "default_cm": d, "ratio": e / d})
+    return rows
+
+
+def format_report(report: dict) -> str:
+    """Multi-line text of a proportions report: estimate beside the defaults."""
+    lines = [f"proportions ({report['method']}, {report['n_frames']} frames): L = {report['L']:.4f} "
+             f"({report['L'] * REFERENCE_HEIGHT_CM:.1f} cm)"]
+    for r in report["table"]:
+        lines.append(f"  {r['bone']:<15s} {r['estimate_cm']:7.2f} cm at L=1   (default {r['default_cm']:.2f}, "
+                     f"x{r['ratio']:.3f})")
+    return "\n".join(lines)
+
+
+# ============================================================================ all-views mode
+def bone_lengths(joints: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame bone lengths (metres): {"forearm": (T, 2) right/left, "upper_arm": (T, 2),
+    "shoulder_width": (T, 1)}; NaN where a joint is missing. joints : (T, 7, 3) world metres."""
+    P = np.asarray(joints, dtype=np.float64)
+    if P.ndim != 3 or P.shape[1:] != (7, 3):
+        raise InputError(f"joints must have shape (T, 7, 3), got {P.shape}")
+    return {name: np.stack([np.linalg.norm(P[:, a] - P[:, b], axis=-1) for a, b in pairs], axis=1)
+            for name, pairs in BONE_PAIRS}
+
+
+def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportions = Proportions(),
+                                     height_cm: float | None = None, min_frames: int = 3) -> dict:
+    """Bone proportions and L from triangulated joints (``all-views`` mode).
+
+    Parameters
+    ----------
+    joints : (T, 7, 3) world metres; NaN = joint not triangulated in that frame.
+    reference : the defaults, for the report and the scale convention (module docstring).
+    height_cm : the person's height if known (then L = height / 180 and m = length / L).
+    min_frames : fewest samples a bone needs.
+
+    Returns
+    -------
+    dict with ``method`` ("points"), ``proportions`` (Proportions, cm at L = 1), ``L``,
+    ``defaults``, ``table`` (rows bone / estimate_cm / default_cm / ratio), ``n_frames``
+    (frames with every bone measured) and ``spread``: per bone ``median_m`` (pooled left and
+    right), ``robust_std_m`` (1.4826 MAD), ``iqr_m``, ``n`` samples and ``asymmetry`` (median
+    right / median left - 1; NaN for the shoulder width).
+
+    Raises
+    ------
+    InputError : bad shape, or a bone with fewer than ``min_frames`` samples.
+    """
+    bl = bone_lengths(joints)
+    med, spread = [], {}
+    for name, _ in BONE_PAIRS:
+        x = bl[name]
+        pooled = x[np.isfinite(x)]
+        if pooled.size < min_frames:
+            raise InputError(f"bone {name}: {pooled.size} measured samples, need at least {min_frames}")
+        m = float(np.median(pooled))
+        q1, q3 = np.percentile(pooled, [25, 75])
+        asym = np.nan
+        if x.shape[1] == 2 and np.isfinite(x[:, 0]).any() and np.isfinite(x[:, 1]).any():
+            asym = float(np.nanmedian(x[:, 0]) / np.nanmedian(x[:, 1]) - 1.0)
+        spread[name] = {"median_m": m, "robust_std_m": float(1.4826 * np.median(np.abs(pooled - m))),
+                        "iqr_m": float(q3 - q1), "n": int(pooled.size), "asymmetry": asym}
+        med.append(m)
+    est, L = _scaled(np.array(med), reference, height_cm)
+    n_all = int(np.sum(np.all(np.isfinite(np.concatenate([bl[n] for n, _ in BONE_PAIRS], axis=1)), axis=1)))
+    report = {"method": "points", "proportions": est, "L": L, "defaults": reference,
+              "table": _table(est, reference), "n_frames": n_all, "spread": spread}
+    log.info("%s", format_report(report))
+    return report
+
+
+# ============================================================================ primary mode
+def _chain_m(ratio_f: float, ratio_u: float, total_cm: float) -> np.ndarray:
+    """(5,) chain bone lengths at L = 1 in metres for forearm / shoulder and upper arm / shoulder
+    ratios, scaled so that 2 f + 2 u + s = total_cm."""
+    s = total_cm / (2.0 * ratio_f + 2.0 * ratio_u + 1.0)
+    f, u = ratio_f * s, ratio_u * s
+    return np.array([f, u, s, u, f]) / 100.0
+
+
+def _frame_L_candidates(roots, near_miss_m: float) -> np.ndarray:
+    """(F, K) every root L of every branch per frame, plus the closest approach of branches
+    without a root when it is below near_miss_m (noisy rays often leave the true branch
+    just short); NaN-padded."""
+    L = np.asarray(roots.L, dtype=np.float64)
+    F = L.shape[0]
+    L = L.reshape(F, -1)
+    best_L = getattr(roots, "best_L", None)
+    best_res = getattr(roots, "best_residual", None)
+    if best_L is not None and best_res is not None and near_miss_m > 0:
+        n_roots = np.asarray(roots.n_roots).reshape(F, -1)
+        bl = np.asarray(best_L, dtype=np.float64).reshape(F, -1)
+        br = np.asarray(best_res, dtype=np.float64).reshape(F, -1)
+        extra = np.where((n_roots == 0) & (br < near_miss_m), bl, np.nan)
+        L = np.concatenate([L, extra], axis=1)
+    return L
+
+
+def _agreement(Lc: np.ndarray, L_grid: np.ndarray, rel_std: float, cap: float) -> tuple[float, float, np.ndarray]:
+    """Robust cost of the frames agreeing on one L: min over L* of sum over frames of
+    min(min_k ((log L_k - log L*) / rel_std)^2, cap). Returns (cost, L*, per-frame cost)."""
+    lg = np.log(L_grid)
+    per = np.full((lg.size, Lc.shape[0]), cap)
+    for f, row in enumerate(Lc):
+        v = np.sort(np.log(row[np.isfinite(row) & (row > 0)]))
+        if v.size == 0:
+            continue
+        i = np.searchsorted(v, lg)
+        lo = np.abs(lg - v[np.clip(i - 1, 0, v.size - 1)])
+        hi = np.abs(v[np.clip(i, 0, v.size - 1)] - lg)
+        per[:, f] = np.minimum((np.minimum(lo, hi) / rel_std) ** 2, cap)
+    tot = per.sum(axis=1)
+    g = int(np.argmin(tot))
+    return float(tot[g]), float(L_grid[g]), per[g]
+
+
+def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence, defaults: Proportions = Proportions(),
+                                     height_range: HeightRange = HeightRange(), *, ratio_span: float = 1.6,
+                                     grid: int = 25, levels: int = 3, n_starts: int = 3, max_frames: int = 60,
+                                     L_rel_std: float = 0.01, cap: float = 9.0, near_miss_m: float = 0.02) -> dict:
+    """Bone proportions and L from the primary view's chains (``primary`` mode).
+
+    Parameters
+    ----------
+    solve_fn : ``chain_solver.solve_chain``-like: ``solve_fn(end_a (F, 3), end_b (F, 3),
+        origins (F, 4, 3), directions (F, 4, 3), bone_m (5,), L_range) -> roots`` with
+        ``roots.L`` (F, B, R) NaN-padded (and optionally ``n_roots``, ``best_L``,
+        ``best_residual`` (F, B)).
+    frames_inputs : per frame ``(end_a (3,), end_b (3,), origins (4, 3), directions (4, 3))``:
+        the measured wrists (world metres) and the primary view's rays of RElbow, RShoulder,
+        LShoulder, LElbow. Frames with any NaN are skipped; at most ``max_frames`` frames,
+        evenly spaced, are used.
+    defaults : reference proportions (start of the search, scale convention, report).
+    height_range : the L range searched is this range widened by 15 % on both sides.
+    ratio_span : the ratios forearm / shoulder and upper arm / shoulder are searched within
+        [1 / span, span] times the defaults' on a log grid of ``grid`` x ``grid`` points, scored
+        with a tolerance of 4 L_rel_std (wide basins); from each of the ``n_starts`` best,
+        ``levels`` successively halved 5 x 5 grids with the tolerance annealed to L_rel_std.
+    L_rel_std : relative spread of a frame's closing L at the right proportions (from noise).
+    cap : a frame whose nearest closing L is more than sqrt(cap) L_rel_std away counts as cap.
+    near_miss_m : closest approaches below this count as roots (see ``_frame_L_candidates``).
+
+    Returns
+    -------
+    dict with ``method`` ("chains"), ``proportions``, ``L``, ``defaults``, ``table``,
+    ``n_frames`` and ``spread``: ``objective`` (the robust cost at the optimum),
+    ``objective_defaults`` (the same with the default proportions), ``inlier_fraction``
+    (frames with a closing L within 2 L_rel_std of L) and ``ratios`` (forearm / shoulder,
+    upper arm / shoulder).
+
+    Raises
+    ------
+    InputError : fewer than 5 usable frames.
+    """
+    A, B, O, D = [], [], [], []
+    for fi in frames_inputs:
+        a, b, o, d = (np.asarray(v, dtype=np.float64) for v in fi)
+        if a.shape != (3,) or b.shape != (3,) or o.shape != (4, 3) or d.shape != (4, 3):
+            raise InputError(f"frames_inputs entries must be (3,), (3,), (4, 3), (4, 3); got "
+                             f"{a.shape}, {b.shape}, {o.shape}, {d.shape}")
+        if all(np.all(np.isfinite(v)) for v in (a, b, o, d)):
+            A.append(a); B.append(b); O.append(o); D.append(d)
+    if len(A) < 5:
+        raise InputError(f"proportions from chains need at least 5 frames with both wrists and all four "
+                         f"inner joints seen, got {len(A)}")
+    sel = np.unique(np.linspace(0, len(A) - 1, min(max_frames, len(A))).round().astype(int))
+    A, B, O, D = (np.stack(v)[sel] for v in (A, B, O, D))
+    Lmin, Lmax = height_range.L_range
+    L_range = (Lmin / 1.15, Lmax * 1.15)
+    L_grid = np.exp(np.arange(np.log(L_range[0]), np.log(L_range[1]), L_rel_std / 4.0))
+    total = _chain_total_cm(defaults)
+    r0 = np.array([defaults.forearm_cm, defaults.upper_arm_cm]) / defaults.shoulder_width_cm
+    cache: dict[tuple, tuple[float, float, np.ndarray]] = {}
+    Lc_cache: dict[tuple, np.ndarray] = {}
+
+    def evaluate(lr, rel_std: float) -> tuple[float, float, np.ndarray]:
+        key = (round(float(lr[0]), 12), round(float(lr[1]), 12))
+        if key not in Lc_cache:
+            rf, ru = r0 * np.exp(np.asarray(lr, dtype=np.float64))
+            roots = solve_fn(A, B, O, D, _chain_m(rf, ru, total), L_range)
+            Lc_cache[key] = _frame_L_candidates(roots, near_miss_m)
+        if key + (rel_std,) not in cache:
+            cache[key + (rel_std,)] = _agreement(Lc_cache[key], L_grid, rel_std, cap)
+        return cache[key + (rel_std,)]
+
+    # coarse grid with a widened tolerance (wider basins), then ``levels`` finer grids around
+    # each of the best ``n_starts`` coarse points with the tolerance annealed down to L_rel_std
+    half = np.log(ratio_span)
+    axis = np.linspace(-half, half, grid)
+    coarse_std = L_rel_std * 2.0 ** min(levels, 2)
+    scored = sorted(((evaluate((x, y), coarse_std)[0], (x, y)) for x in axis for y in axis))
+    best = (np.inf, np.nan, None, np.zeros(2))
+    for _, start in scored[:n_starts]:
+        center, h = np.array(start), axis[1] - axis[0]
+        for lev in range(1, levels + 1):
+            rel = L_rel_std * 2.0 ** max(min(levels, 2) - lev, 0)
+            sub = np.linspace(-h, h, 5)
+            cand = [(evaluate((center[0] + x, center[1] + y), rel)[0], (center[0] + x, center[1] + y))
+                    for x in sub for y in sub]
+            center = np.array(min(cand)[1])
+            h = h / 2.0
+        c, Ls, per = evaluate(center, L_rel_std)
+        if c < best[0]:
+            best = (c, Ls, per, center)
+    cost, L, per, lr = best
+    rf, ru = r0 * np.exp(lr)
+    m = _chain_m(rf, ru, total) * 100.0
+    est = Proportions(float(m[0]), float(m[1]), float(m[2]))
+    c_def, _, _ = evaluate((0.0, 0.0), L_rel_std)
+    inlier = float(np.mean(per <= 4.0))
+    report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
+              "table": _table(est, defaults), "n_frames": int(len(sel)),
+              "spread": {"objective": cost, "objective_defaults": c_def, "inlier_fraction": inlier,
+                         "ratios": (float(rf), float(ru)), "evaluations": len(Lc_cache)}}
+    log.info("%s", format_report(report))
+    return report

@@ -1,0 +1,218 @@
+"""Per-frame least-squares refinement of a chosen skeleton (scipy.optimize.least_squares).
+
+The chain solver satisfies noisy equations exactly, which overfits the noise. After the
+temporal choice, this step moves the frame's joints to minimise, all in units of their own
+1-sigma (so the sum of squares is a negative log-likelihood):
+
+- reprojection error of every joint in every view that sees it: ``(project(P_j) - uv) / sigma_px``,
+- bone-length deviation from ``L * m``: ``(|P_a - P_b| - l_ab) / bone_std_m``,
+- the wrist and N depth measurements: ``(depth_cam(P_j) - z) / std`` (camera-z depth),
+- the distance to the filter's prediction, whitened by its covariance:
+  ``C^-1 (P - prior_mean)`` with ``prior_cov = C C^T``.
+
+Parametrisation: the free joints are those with a finite start (``x0``, filled from the
+prior where NaN). When both shoulders are free, N is not a parameter but their midpoint (the
+paper's model), and the shoulder bones become one shoulder-width bone. Jacobian: analytic for
+bones, depths and prior; the projection's 2 x 3 derivative per point by central differences
+of ``Camera.project`` (distortion included), all points of a view in one call. Method "trf".
+Pure: numpy + scipy; frames world metres, pixels raw.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from tracker.camera import Camera
+from tracker.errors import InputError
+from tracker.skeleton import BONES, Joint
+
+log = logging.getLogger(__name__)
+
+N_J = 7
+_H_FD = 1e-6  # metres, central-difference step of the projection derivative
+
+
+def bones6(bone_m: np.ndarray) -> np.ndarray:
+    """(6,) lengths in ``skeleton.BONES`` order from (6,) as is or (5,) chain bones
+    (forearm, upper arm, shoulder width, upper arm, forearm; the width is split at N)."""
+    b = np.asarray(bone_m, dtype=np.float64).ravel()
+    if b.shape == (6,):
+        return b
+    if b.shape == (5,):
+        return np.array([b[0], b[1], b[2] / 2, b[2] / 2, b[3], b[4]])
+    raise InputError(f"bone_m must have 5 (chain) or 6 (skeleton.BONES) lengths, got shape {b.shape}")
+
+
+def _prior_blocks(prior_cov: np.ndarray) -> np.ndarray:
+    """(21, 21) covariance from (21, 21) or per-joint (7, 3, 3)."""
+    c = np.asarray(prior_cov, dtype=np.float64)
+    if c.shape == (N_J, 3, 3):
+        full = np.zeros((21, 21))
+        for j in range(N_J):
+            full[3 * j:3 * j + 3, 3 * j:3 * j + 3] = c[j]
+        return full
+    if c.shape == (21, 21):
+        return c
+    raise InputError(f"prior_cov must be (21, 21) or (7, 3, 3), got {c.shape}")
+
+
+def refine_frame(x0: np.ndarray, cameras: Sequence[Camera], uv_px: np.ndarray, pixel_std_px: float,
+                 bone_m: np.ndarray, bone_std_m: float, depth_meas: Sequence[tuple] = (),
+                 prior_mean: np.ndarray | None = None, prior_cov: np.ndarray | None = None, *,
+                 max_nfev: int = 10, loss: str = "linear", f_scale: float = 3.0) -> np.ndarray:
+    """Refine one frame's joints.
+
+    Parameters
+    ----------
+    x0 : (7, 3) world metres, the chosen candidate; NaN joints are taken from prior_mean (if
+        finite there) or stay NaN (not refined).
+    cameras : V cameras. uv_px : (V, 7, 2) raw pixels per view (Neck = mean of the shoulders), NaN = unseen.
+    pixel_std_px : 1-sigma of a detection, pixels (> 0).
+    bone_m : (5,) chain or (6,) ``skeleton.BONES`` bone lengths in metres, i.e. ``L * m``.
+    bone_std_m : 1-sigma of a bone length, metres (> 0).
+    depth_meas : (joint index, camera, depth_m, std_m) tuples: camera-z depth of a joint (the
+        wrists from hand stereo, N from the eyes).
+    prior_mean : (7, 3) world metres, the filter's prediction (NaN joints: no prior), or None.
+    prior_cov : (21, 21) or per-joint (7, 3, 3) m^2, its covariance; required with prior_mean.
+    max_nfev : iteration budget of ``least_squares`` (the start is close: a few suffice).
+    loss, f_scale : robust loss of ``least_squares`` (in sigma units), e.g. ``"soft_l1"``
+        against outlier detections; ``"linear"`` (default) for Gaussian noise.
+
+    Returns
+    -------
+    (7, 3) refined joints, world metres (N the shoulders' midpoint when both are refined);
+    NaN where the joint could not be placed. Falls back to the start if the problem has
+    fewer residuals than unknowns.
+
+    Raises
+    ------
+    InputError : bad shapes or non-positive standard deviations.
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    uv = np.asarray(uv_px, dtype=np.float64)
+    V = len(cameras)
+    if x0.shape != (N_J, 3):
+        raise InputError(f"x0 must have shape (7, 3), got {x0.shape}")
+    if uv.shape != (V, N_J, 2):
+        raise InputError(f"uv_px must have shape ({V}, 7, 2) for {V} cameras, got {uv.shape}")
+    for name, v in (("pixel_std_px", pixel_std_px), ("bone_std_m", bone_std_m)):
+        if not (np.isfinite(v) and v > 0):
+            raise InputError(f"{name} must be a positive finite number, got {v!r}")
+    bl = bones6(bone_m)
+    start = x0.copy()
+    pm = None
+    if prior_mean is not None:
+        pm = np.asarray(prior_mean, dtype=np.float64)
+        if pm.shape != (N_J, 3):
+            raise InputError(f"prior_mean must have shape (7, 3), got {pm.shape}")
+        if prior_cov is None:
+            raise InputError("prior_cov is required with prior_mean")
+        fill = ~np.isfinite(start).all(axis=1) & np.isfinite(pm).all(axis=1)
+        start[fill] = pm[fill]
+    avail = np.isfinite(start).all(axis=1)
+    derived_neck = bool(avail[Joint.R_SHOULDER] and avail[Joint.L_SHOULDER])
+    free = [j for j in range(N_J) if avail[j] and not (derived_neck and j == Joint.NECK)]
+    if not free:
+        return np.full((N_J, 3), np.nan)
+    n_th = 3 * len(free)
+    # linear map theta -> joints (21,), for the available joints
+    M = np.zeros((3 * N_J, n_th))
+    for i, j in enumerate(free):
+        M[3 * j:3 * j + 3, 3 * i:3 * i + 3] = np.eye(3)
+    placed = avail.copy()
+    if derived_neck:
+        placed[Joint.NECK] = True
+        for s in (Joint.R_SHOULDER, Joint.L_SHOULDER):
+            M[3 * Joint.NECK:3 * Joint.NECK + 3] += 0.5 * M[3 * s:3 * s + 3]
+    theta0 = start[free].ravel()
+
+    # ---- residual blocks (fixed structure)
+    obs = [(v, j) for v in range(V) for j in range(N_J) if placed[j] and np.all(np.isfinite(uv[v, j]))]
+    bones = []
+    for (a, b), length in zip(BONES, bl):
+        if derived_neck and Joint.NECK in (a, b):
+            continue
+        if placed[a] and placed[b]:
+            bones.append((a, b, length))
+    if derived_neck:
+        bones.append((Joint.R_SHOULDER, Joint.L_SHOULDER, bl[2] + bl[3]))
+    depths = []
+    for item in depth_meas:
+        j, cam, z, sd = item
+        if not (np.isfinite(z) and np.isfinite(sd) and sd > 0):
+            continue
+        if placed[int(j)]:
+            depths.append((int(j), cam, float(z), float(sd)))
+    W, prior_rows, mu = None, None, None
+    if pm is not None:
+        cov = _prior_blocks(prior_cov)
+        pj = [j for j in range(N_J) if placed[j] and np.all(np.isfinite(pm[j]))]
+        if pj:
+            prior_rows = np.concatenate([np.arange(3 * j, 3 * j + 3) for j in pj])
+            C = cov[np.ix_(prior_rows, prior_rows)]
+            try:
+                Lc = np.linalg.cholesky(C)
+            except np.linalg.LinAlgError:
+                raise InputError("prior_cov is not positive definite on the refined joints") from None
+            W = np.linalg.inv(Lc)          # r = W (P - mu): r^T r = (P - mu)^T C^-1 (P - mu)
+            mu = pm.reshape(-1)[prior_rows]
+    n_res = 2 * len(obs) + len(bones) + len(depths) + (0 if W is None else W.shape[0])
+    if n_res < n_th:
+        log.debug("refine: %d residuals for %d unknowns, keeping the start", n_res, n_th)
+        out = start.copy()
+        if derived_neck:
+            out[Joint.NECK] = 0.5 * (out[Joint.R_SHOULDER] + out[Joint.L_SHOULDER])
+        out[~placed] = np.nan
+        return out
+    obs_by_view = [[j for (vv, j) in obs if vv == v] for v in range(V)]
+    inv_px = 1.0 / pixel_std_px
+    steps = np.concatenate([np.zeros((1, 3)), _H_FD * np.eye(3), -_H_FD * np.eye(3)])   # (7, 3)
+
+    def joints_of(theta: np.ndarray) -> np.ndarray:
+        P = (M @ theta).reshape(N_J, 3)
+        return P
+
+    def fun(theta: np.ndarray) -> np.ndarray:
+        P = joints_of(theta)
+        r = []
+        for v, js in enumerate(obs_by_view):
+            if js:
+                r.append(((cameras[v].project(P[js]) - uv[v, js]) * inv_px).ravel())
+        for a, b, length in bones:
+            r.append(np.array([(np.linalg.norm(P[a] - P[b]) - length) / bone_std_m]))
+        for j, cam, z, sd in depths:
+            r.append(np.array([(cam.depth(P[j]) - z) / sd]))
+        if W is not None:
+            r.append(W @ (P.reshape(-1)[prior_rows] - mu))
+        return np.concatenate(r)
+
+    def jac(theta: np.ndarray) -> np.ndarray:
+        P = joints_of(theta)
+        rows = []
+        for v, js in enumerate(obs_by_view):
+            if not js:
+                continue
+            pts = P[js][:, None, :] + steps[None]                          # (n, 7, 3)
+            uvp = cameras[v].project(pts)                                  # (n, 7, 2)
+            dproj = (uvp[:, 1:4] - uvp[:, 4:7]) / (2 * _H_FD)              # (n, 3 coords, 2)
+            for k, j in enumerate(js):
+                rows.append(dproj[k].T * inv_px @ M[3 * j:3 * j + 3])     # (2, n_th)
+        for a, b, _ in bones:
+            d = P[a] - P[b]
+            u = d / max(np.linalg.norm(d), 1e-12)
+            rows.append(((u @ M[3 * a:3 * a + 3]) - (u @ M[3 * b:3 * b + 3]))[None] / bone_std_m)
+        for j, cam, _, sd in depths:
+            rows.append((cam.R[2] @ M[3 * j:3 * j + 3])[None] / sd)
+        if W is not None:
+            rows.append(W @ M[prior_rows])
+        return np.vstack(rows)
+
+    res = least_squares(fun, theta0, jac=jac, method="trf", max_nfev=max_nfev, loss=loss, f_scale=f_scale,
+                        x_scale=0.05)
+    out = joints_of(res.x)
+    out[~placed] = np.nan
+    return out
