@@ -10,11 +10,12 @@ metres. Branch labels: one character per joint placed by the solver, in chain or
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from tracker import chain_solver
+from tracker.camera import Camera
 from tracker.measure import Measurement
 from tracker.plausibility import JointLimits, check_pose
 from tracker.skeleton import HeightRange, Joint, Proportions
@@ -251,3 +252,22 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
     ok, reasons = check_pose(jts, params.limits, camera_forward, residual=res_a, residual_tol_m=params.residual_tol_m)
     return FrameCandidates(meas.frame, jts, np.asarray(Ls, dtype=np.float64), res_a, np.asarray(ok, bool),
                            tuple(labels), tuple(tuple(r) for r in reasons), np.zeros(len(jts)), mode)
+
+
+def reprojection_rms(joints: np.ndarray, cameras: list[Camera], uv_px: np.ndarray) -> np.ndarray:
+    """(K, 7, 3) candidates, C cameras, (C, 7, 2) observed pixels -> (K,) RMS pixel error (NaN-safe)."""
+    if len(joints) == 0:
+        return np.zeros(0)
+    errs = []
+    for cam, uv in zip(cameras, uv_px):
+        e = np.linalg.norm(cam.project(joints) - uv[None], axis=-1)  # (K, 7)
+        errs.append(e)
+    e = np.concatenate(errs, axis=1)
+    with np.errstate(invalid="ignore"):
+        cnt = np.sum(np.isfinite(e), axis=1)
+        return np.where(cnt > 0, np.sqrt(np.nansum(e**2, axis=1) / np.maximum(cnt, 1)), 0.0)
+
+
+def with_reprojection(cands: FrameCandidates, cameras: list[Camera], uv: np.ndarray) -> FrameCandidates:
+    """``cands`` with ``reproj_px`` filled from ``cameras`` and their observed pixels (C, 7, 2)."""
+    return replace(cands, reproj_px=reprojection_rms(cands.joints, cameras, uv))

@@ -23,24 +23,32 @@ Search (per frame, per branch)
 ------------------------------
 1. Evaluate the branch tree on a uniform grid of L over ``[L_min, L_max]``; the k_1 pair is
    shared by all branches, the k_2 quadruple by half of them, ... (2 + 4 + ... + 2^n nodes
-   instead of n 2^n).
-2. Where a branch appears or disappears between two grid points, locate the edge of its
+   instead of n 2^n), each node written in its parent's k only, so the loops vectorise.
+2. Where a joint appears or disappears between two grid points, locate the edge of its
    domain to machine precision (Illinois regula falsi on the domain margin
-   ``min_i(D_i, k_i L m_{i-1})``, a continuous function that changes sign exactly there) and
-   add the edge, where the + and - branches of a vanishing square root meet, as a sample.
-3. Every sign change of f between consecutive samples is refined by Brent's method to
-   machine precision.
-4. Every local minimum of ``|f|`` over the samples (without a sign change next to it) is
+   ``min_i(D_i, k_i L m_{i-1})``, a continuous function that changes sign exactly there;
+   one edge per node and grid step, shared by every branch below it) and add the edge,
+   where the + and - branches of a vanishing square root meet, as a sample (f there is
+   evaluated with that square root snapped to 0).
+3. Islands: every branch below a node born inside a grid step is also tested at the node's
+   edge; a branch that exists there but at neither grid point (near-tangent bones: the
+   shoulder line of a subject facing the camera) gets its own short sample run.
+4. Every sign change of f between consecutive samples is refined by Brent's method to
+   machine precision (if f jumps instead, the branch has a gap inside the step: the step is
+   rescanned on 32 sub-samples with their edges).
+5. Every local minimum of ``|f|`` over the samples (without a sign change next to it) is
    refined by Brent's minimiser on ``sign(f) f``: if the minimum crosses zero, both roots
    are bracketed and refined; if it only touches zero (``|f| <= root_tol``, a double or
    near-double root, e.g. a tangency) the minimiser's point is reported as a root. The
    smallest ``|f|`` found on the branch's domain is reported as ``best_L, best_residual``.
 
-Limits: domain pieces or gaps narrower than a grid step, and pairs of roots closer than a
-grid step whose dip between them does not show as a local minimum of the samples, can be
-missed; the default grid (64 points over a 150-200 cm range: 0.8 cm of height) is far finer
-than the human-scale features of f. Roots within ~sqrt(eps) of a domain edge (where f has
-an infinite slope) are only located to ~1e-8 relative.
+Limits: a branch piece that is born and dies again inside one grid step without being alive
+at its parent joint's edge, and pairs of roots closer than a grid step whose dip does not
+show as a local minimum of the samples, can be missed. On random upper-limb poses this
+loses the true pose in ~0.05-0.25 % of frames, all within ~1e-5 in L of a double tangency
+(benchmarks/README.md). Roots within ~sqrt(eps) of a domain edge (where f has an infinite
+slope) are located to ~1e-8 relative only. The default grid (64 points over 150-200 cm:
+0.8 cm of height) only has to separate roots; they are refined exactly.
 
 Why numba: each frame is 2^n branches x grid evaluations plus a few dozen scalar
 refinements; vectorised numpy spends its time in temporaries and Python-level loops over the
@@ -764,6 +772,15 @@ def _grid_close(k_leaf, f, bx, by, bz, dx, dy, dz, mn, Ls):
 
 
 @njit(cache=True)
+def _changes(k):
+    """Whether the NaN-ness of k (G,) changes anywhere (a branch-free, vectorisable count)."""
+    c = 0
+    for g in range(1, k.shape[0]):
+        c += (k[g] == k[g]) != (k[g - 1] == k[g - 1])
+    return c > 0
+
+
+@njit(cache=True)
 def _parent_disc(lev, q, gc, Kt, A, O, D, m, Ls):
     """Square-root argument of joint ``lev`` of node prefix q (its parent present) at grid point gc."""
     if lev == 0:
@@ -881,6 +898,8 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, estamp
         base = (1 << (i + 1)) - 2
         for q in range(1 << (i + 1)):
             row = base + q
+            if not _changes(Kt[row]):
+                continue
             prow = (1 << i) - 2 + (q >> 1)
             prev_ex = Kt[row, 0] == Kt[row, 0]
             for g in range(1, G):

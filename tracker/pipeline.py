@@ -26,7 +26,7 @@ import numpy as np
 
 from tracker import temporal
 from tracker.camera import Camera
-from tracker.candidates import CandidateParams, build_candidates
+from tracker.candidates import CandidateParams, build_candidates, with_reprojection
 from tracker.config import RecordingConfig, load_config
 from tracker.errors import ConfigError, TrackerError
 from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, measure_frame
@@ -126,24 +126,6 @@ def _candidate_params(cfg: RecordingConfig, proportions: Proportions | None = No
         raise ConfigError(str(exc), path=cfg.source, field="limits") from None
     return CandidateParams(proportions=proportions or cfg.skeleton.proportions(),
                            height=cfg.skeleton.height_range(), limits=limits)
-
-
-def reprojection_rms(joints: np.ndarray, cameras: list[Camera], uv_px: np.ndarray) -> np.ndarray:
-    """(K, 7, 3) candidates, C cameras, (C, 7, 2) observed pixels -> (K,) RMS pixel error (NaN-safe)."""
-    if len(joints) == 0:
-        return np.zeros(0)
-    errs = []
-    for cam, uv in zip(cameras, uv_px):
-        e = np.linalg.norm(cam.project(joints) - uv[None], axis=-1)  # (K, 7)
-        errs.append(e)
-    e = np.concatenate(errs, axis=1)
-    with np.errstate(invalid="ignore"):
-        cnt = np.sum(np.isfinite(e), axis=1)
-        return np.where(cnt > 0, np.sqrt(np.nansum(e**2, axis=1) / np.maximum(cnt, 1)), 0.0)
-
-
-def _with_reprojection(cands: FrameCandidates, cameras: list[Camera], uv: np.ndarray) -> FrameCandidates:
-    return replace(cands, reproj_px=reprojection_rms(cands.joints, cameras, uv))
 
 
 def _head_region(uv7: np.ndarray, size_wh: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -344,7 +326,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             t2 = time.perf_counter()
             timings["measure"] += t2 - t1
             cands = build_candidates(meas, cparams, forward, L_prior=L_track)
-            cands = _with_reprojection(cands, score_cams, meas.uv_px[score_idx])
+            cands = with_reprojection(cands, score_cams, meas.uv_px[score_idx])
             t3 = time.perf_counter()
             timings["solve"] += t3 - t2
             choice = tracker.step(cands)
@@ -392,7 +374,9 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                            [c.L for c in choices if np.isfinite(c.L)] or [np.nan])), interrupted=interrupted)
     if offline and n > 0 and not interrupted:
         t0 = time.perf_counter()
-        _offline(result, rec, cfg, cparams, tparams, score_cams, score_idx, forward)
+        from tracker.offline import run_offline
+
+        run_offline(result, rec, cfg, cparams, tparams, score_cams, score_idx, forward)
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     result.timings_s = dict(timings)
@@ -400,51 +384,6 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         _log_offline(sink, result)
     result.summary = summarize(result, cfg)
     return result
-
-
-def _offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
-             tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
-    """Calibrate proportions, recompute candidates, choose globally, refine, smooth (in place)."""
-    from tracker import proportions as prop_mod
-
-    meas = result.measurements
-    if cfg.skeleton.calibrate:
-        est = prop_mod.calibrate(meas, result.candidates, result.online_index, cparams, cfg.measurements.joints)
-        if est is not None:
-            cparams = replace(cparams, proportions=est)
-            result.proportions = est
-            cands = []
-            for m in meas:
-                c = build_candidates(m, cparams, forward, L_prior=result.L)
-                cands.append(_with_reprojection(c, score_cams, m.uv_px[score_idx]))
-            result.candidates = cands
-    idx = temporal.choose_offline(result.candidates, tparams)
-    joints, valid = temporal.chosen_joints(result.candidates, idx)
-    result.offline_index = idx
-    result.offline = joints
-    Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(result.candidates, idx)])
-    if np.any(np.isfinite(Ls)):
-        result.L = float(np.nanmedian(Ls))
-    refined = _refine(result, rec, cfg, cparams, joints, valid)
-    result.smoothed = temporal.smooth_track(refined, valid, tparams)
-
-
-def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
-            joints: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Least-squares refinement of each chosen frame (reprojection, bones, depths, prior)."""
-    from tracker import refine
-
-    views = rec.views if cfg.measurements.joints == "all-views" else (cfg.cameras.primary,)
-    cams = [rec.cameras[v] for v in views]
-    vidx = [rec.views.index(v) for v in views]
-    out = joints.copy()
-    for t, m in enumerate(result.measurements):
-        if not valid[t]:
-            continue
-        out[t] = refine.refine_frame(joints[t], cams, m.uv_px[vidx], cfg.measurements.pixel_noise_px,
-                                     cparams.proportions, result.L, wrists=m.wrists, wrist_std_m=m.wrist_std_m,
-                                     primary=rec.cameras[cfg.cameras.primary])
-    return out
 
 
 def _log_offline(sink, result: RunResult) -> None:
