@@ -114,6 +114,13 @@ def test_summary_rrd_has_a_point_per_recording(local_run):
     assert seen["/batch/frames"] == N_REC - 1  # the failed one has no figures
     assert seen["/batch/L"] == N_REC - 1
     assert seen["/batch/events"] == N_REC
+    L = {}
+    for ch in RrdReader(str(out / "summary.rrd")).stream().to_chunks():
+        if ch.entity_path == "/batch/L" and not ch.is_static:
+            rb = ch.to_record_batch()
+            L.update(zip(rb.column("recording").to_pylist(), (v[0] for v in rb.column("Scalars:scalars").to_pylist())))
+    rows = batch.read_summary(out / "summary.csv")
+    assert L == {i: pytest.approx(float(r["L"])) for i, r in enumerate(rows) if r["status"] == "ok"}
 
 
 def test_rerun_skips_up_to_date_and_redoes_stale(local_run, recordings, tmp_path):
@@ -141,6 +148,9 @@ def test_rerun_skips_up_to_date_and_redoes_stale(local_run, recordings, tmp_path
     # --force: everything runs
     rows = run_batch(recordings, out, workers=2, force=True, overrides=OVERRIDES)
     assert [r["status"] for r in rows].count("ok") == N_REC - 1
+    for r in rows:  # a rerun gives the same exports
+        if r["status"] == "ok":
+            assert (out / f"{r['name']}.csv").read_bytes() == (local_run[0] / f"{r['name']}.csv").read_bytes()
 
 
 # ----------------------------------------------------------------------------- dask

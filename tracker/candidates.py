@@ -42,6 +42,18 @@ class CandidateParams:
     residual_tol_m: float = 0.01
     near_miss_m: float = 0.05
     grid: int = 64
+    L_margin: float = 0.15
+    L_range: tuple[float, float] | None = None
+    edge_tol: float = 2e-3
+
+    def solver_L_range(self) -> tuple[float, float]:
+        """The L interval the solver searches: ``L_range`` if set, else the height range
+        widened by ``L_margin`` on both sides (a 2D detector's keypoints sit inside the
+        anatomical joints, so its chain is shorter than the paper's proportions predict)."""
+        if self.L_range is not None:
+            return float(self.L_range[0]), float(self.L_range[1])
+        lo, hi = self.height.L_range
+        return lo / (1.0 + self.L_margin), hi * (1.0 + self.L_margin)
 
 
 def _bone_m(props: Proportions, a: int, b: int) -> float:
@@ -82,7 +94,8 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
     o, d = meas.ray_o[inner], meas.ray_d[inner]
     if not np.all(np.isfinite(d)):
         return None
-    roots = chain_solver.solve_chain(a, b, o, d, bone, params.height.L_range, grid=params.grid)
+    lo, hi = params.solver_L_range()
+    roots = chain_solver.solve_chain(a, b, o, d, bone, (lo, hi), grid=params.grid)
     pts, Ls, res, labels = [], [], [], []
     for bi, lab in enumerate(roots.branches):
         nr = int(roots.n_roots[bi])
@@ -93,6 +106,10 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
             labels.append(lab)
         if nr == 0 and roots.best_residual[bi] < params.near_miss_m:
             Lb = float(roots.best_L[bi])
+            if not (lo * (1 + params.edge_tol) < Lb < hi * (1 - params.edge_tol)):
+                # closest approach pinned at the end of the searched range: the branch would
+                # close outside it; such near misses form smooth constant-L wrong tracks
+                continue
             jts, valid = chain_solver.solve_open_chain(a, o, d, bone[:-1], Lb)
             if valid[bi]:
                 pts.append(jts[bi])

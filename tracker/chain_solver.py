@@ -282,7 +282,7 @@ def validate_chain_inputs(end_a, end_b, origins, directions, bone_m, L_range=Non
 
 
 # ----------------------------------------------------------------------------- kernels
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _walk(L, b, n, A, Bp, O, D, m, P, snap):
     """Follow branch b at L. Fills P (n, 3); returns (f, margin, valid).
 
@@ -472,7 +472,7 @@ def _brent_min(lo, hi, x, fx, w, fw, v, fv, sgn, br, n, A, Bp, O, D, m, P):
     return x, fx
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _walk_prefix(L, p, depth, A, O, D, m):
     """Existence of the first ``depth`` joints with sign bits p (level i: bit depth-1-i).
 

@@ -111,12 +111,15 @@ class MeasurementsConfig:
     wrists : "keypoints" (two-view wrist keypoints) | "hands" (skin-colour hands in the videos).
     neck : "eyes" (eye keypoints if the model has them, else Haar eyes in the videos) | "none".
     pixel_noise_px : detector noise, pixels.
+    eye_neck_offset_m : how much deeper N lies than the eyes along the primary axis, metres
+        (the paper assumes 0; a facing adult's eyes are about 0.1-0.15 m ahead of the neck base).
     """
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
     wrists: str = field(default="keypoints", metadata=_spec("str", choices=("keypoints", "hands")))
     neck: str = field(default="eyes", metadata=_spec("str", choices=("eyes", "none")))
     pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
+    eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ def make_demo(out_dir: Path, frames: int, *, images: bool = True) -> Path:
 
     rig = synth.RigSpec()
     # one hand hides behind the back for a while, so the occlusion mode (N from the eyes) runs too
-    hidden = (int(0.45 * frames), int(0.6 * frames)) if frames >= 40 else None
+    hidden = (int(0.5 * frames), int(0.6 * frames)) if frames >= 60 else None
     motion = synth.MotionSpec(frames=frames, hidden_hand=hidden)
     seq = synth.make_sequence(rig, motion, pixel_noise_px=0.5, seed=DEMO_SEED)
     return synth.write_recording(seq, out_dir, images=images, name="demo")

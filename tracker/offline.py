@@ -25,6 +25,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: after calibration the solver searches L within this relative window around the calibrated L
+L_WINDOW = 0.06
+
 
 def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str) -> dict | None:
     """This person's proportions from the sequence (``tracker.proportions``), or None if too few frames.
@@ -64,6 +67,8 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             cparams = replace(cparams, proportions=report["proportions"])
             result.proportions = report["proportions"]
             L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
+            if L_ref is not None:
+                cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
             result.candidates = [
                 with_reprojection(build_candidates(m, cparams, forward, L_prior=L_ref or result.L),
                                    score_cams, m.uv_px[score_idx]) for m in meas]

@@ -29,7 +29,7 @@ from tracker.camera import Camera
 from tracker.candidates import CandidateParams, build_candidates, with_reprojection
 from tracker.config import RecordingConfig, load_config
 from tracker.errors import ConfigError, TrackerError
-from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, measure_frame
+from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, shift_neck, measure_frame
 from tracker.plausibility import JointLimits
 from tracker.skeleton import JOINT_NAMES, Joint, Proportions
 from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
@@ -322,7 +322,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                 imgs[v] = img
             t1 = time.perf_counter()
             timings["read"] += t1 - t0
-            meas = _measure(rec, t, kp, imgs, frame_flags, L_track)
+            meas = shift_neck(P, _measure(rec, t, kp, imgs, frame_flags, L_track), cfg.measurements.eye_neck_offset_m)
             t2 = time.perf_counter()
             timings["measure"] += t2 - t1
             cands = build_candidates(meas, cparams, forward, L_prior=L_track)

@@ -617,7 +617,8 @@ BATCH = "batch"
 BATCH_EVENTS = "batch/events"
 BATCH_TIMELINE = "recording"
 #: Figures of a batch row plotted by :func:`write_batch_summary` (``batch/<figure>``).
-BATCH_FIGURES: tuple[str, ...] = ("frames", "frames_flagged", "L", "height_cm", "median_residual_m", "wall_s")
+BATCH_FIGURES: tuple[str, ...] = ("frames", "frames_flagged", "L", "height_cm", "median_residual_m",
+                                  "median_arm_error_mm", "wall_s")
 
 
 def _batch_value(v) -> float:
