@@ -193,6 +193,24 @@ def main() -> None:
                 total += 1
                 found += any(abs(L - rb.L[t, b, j]) <= 1e-6 and np.abs(J - rb.joints[t, b, j]).max() <= 1e-5
                              for L, J in sp[t])
+    # the paper's own chain (Table 1), its pixels jittered by 2 px: 10,000 frames
+    from tracker.camera import Camera
+
+    cam = Camera.from_paper(658.0, 192.0, 144.0)
+    px = np.array([[203.2393, 151.0104], [214.1267, 144.3912], [260.5413, 144.3912], [282.2992, 160.6717]])
+    Op, Dp = cam.rays(px + rng.normal(0.0, 2.0, (a.frames, 4, 2)))
+    Ap = np.broadcast_to(np.array([0.0, -0.2, 6.0]), (a.frames, 3))
+    Bp = np.broadcast_to(np.array([1.032781, -0.304861, 6.967372]), (a.frames, 3))
+    t0 = time.perf_counter()
+    for t in range(S):
+        solve_chain(Ap[t], Bp[t], Op[t], Dp[t], m, L_RANGE)
+    us_single_paper = (time.perf_counter() - t0) / S * 1e6
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        solve_chain(Ap, Bp, Op, Dp, m, L_RANGE)
+        times.append(time.perf_counter() - t0)
+    fps_paper = a.frames / min(times)
     # (d) numpy grid stage alone, on 1000 frames
     M = min(1000, a.frames)
     t0 = time.perf_counter()
@@ -215,6 +233,8 @@ def main() -> None:
         "recall_true_scipy": round(float(sp_true), 4),
         "roots_per_frame": round(float(rb.n_roots.sum() / a.frames), 3),
         "scipy_recall_all_roots": round(found / max(total, 1), 4),
+        "paper_chain_us_per_frame_single": round(us_single_paper, 2),
+        "paper_chain_frames_per_s_batch": round(fps_paper),
         "numpy_grid_only_frames_per_s": round(numpy_fps),
         "first_call_fresh_process_s": round(first_call_seconds(), 3),
     }

@@ -90,6 +90,10 @@ def test_broadcast_and_batch_agree_with_single_frames():
         np.testing.assert_array_equal(r1.L, rb.L[t])
         np.testing.assert_array_equal(r1.best_residual, rb.best_residual[t])
     _assert_padding(rb)
+    ro = solve_chain(np.broadcast_to(A, (70, 3)), B, O, D, m, L_PAPER)  # read-only views are fine
+    np.testing.assert_array_equal(ro.L, rb.L)
+    r_ro = solve_chain(np.broadcast_to(A, (70, 3))[3], B, O[3], D[3], m, L_PAPER)
+    np.testing.assert_array_equal(r_ro.L, rb.L[3])
     grid2 = solve_chain(A, B, O.reshape(7, 10, 4, 3), D.reshape(7, 10, 4, 3), m, L_PAPER)
     assert grid2.L.shape == (7, 10, 16, 4)
     np.testing.assert_array_equal(grid2.L.reshape(70, 16, 4), rb.L)

@@ -147,12 +147,15 @@ _FIELDS = ("", "end_a", "end_b", "origins", "directions", "directions", "directi
 @njit(cache=True)
 def _check_numeric(A, Bf, O, D, m, allow_nan, unit_tol):
     """Flat float64 arrays -> (code, value); code 0 = fine (see validate_chain_inputs)."""
-    arrays = (A, Bf, O)
-    for c in range(3):
-        arr = arrays[c]
-        for v in arr:
-            if math.isinf(v) or (not allow_nan and v != v):
-                return c + 1, v
+    for v in A:
+        if math.isinf(v) or (not allow_nan and v != v):
+            return 1, v
+    for v in Bf:
+        if math.isinf(v) or (not allow_nan and v != v):
+            return 2, v
+    for v in O:
+        if math.isinf(v) or (not allow_nan and v != v):
+            return 3, v
     for j in range(D.shape[0] // 3):
         x = D[3 * j]
         y = D[3 * j + 1]
@@ -177,10 +180,12 @@ def _check_numeric(A, Bf, O, D, m, allow_nan, unit_tol):
 
 
 def _as_f64(name: str, value) -> np.ndarray:
+    """float64, C-contiguous and writeable (read-only views would compile other kernels)."""
     try:
-        return np.asarray(value, dtype=np.float64)
+        arr = np.ascontiguousarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise InputError("must be an array of numbers", field=name) from None
+    return arr if arr.flags.writeable else arr.copy()
 
 
 def validate_chain_inputs(end_a, end_b, origins, directions, bone_m, L_range=None, *,
@@ -273,16 +278,14 @@ def validate_chain_inputs(end_a, end_b, origins, directions, bone_m, L_range=Non
         D = np.broadcast_to(D, lead + (n, 3))
         if B_ is not None:
             B_ = np.broadcast_to(B_, lead + (3,))
-    A = np.ascontiguousarray(A)
-    O = np.ascontiguousarray(O)
-    D = np.ascontiguousarray(D)
-    if B_ is not None:
-        B_ = np.ascontiguousarray(B_)
-    return A, B_, O, D, np.ascontiguousarray(m), rng
+        A, O, D = (_as_f64(k, v) for k, v in (("end_a", A), ("origins", O), ("directions", D)))
+        if B_ is not None:
+            B_ = _as_f64("end_b", B_)
+    return A, B_, O, D, m, rng
 
 
 # ----------------------------------------------------------------------------- kernels
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _walk(L, b, n, A, Bp, O, D, m, P, snap):
     """Follow branch b at L. Fills P (n, 3); returns (f, margin, valid).
 
@@ -472,7 +475,7 @@ def _brent_min(lo, hi, x, fx, w, fw, v, fv, sgn, br, n, A, Bp, O, D, m, P):
     return x, fx
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _walk_prefix(L, p, depth, A, O, D, m):
     """Existence of the first ``depth`` joints with sign bits p (level i: bit depth-1-i).
 

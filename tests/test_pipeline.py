@@ -1,0 +1,203 @@
+"""End to end: `tracker run` / `tracker demo` on synthetic recordings, read back and interrupted."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracker import synth
+from tracker.cli import main
+from tracker.config import load_config
+from tracker.pipeline import arm_errors_mm, load_reference, run
+from tracker.skeleton import JOINT_NAMES
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _tracker(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tracker", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=300, **kw)
+
+
+@pytest.fixture(scope="module")
+def kp_recording(tmp_path_factory) -> Path:
+    """A 40-frame keypoints-only synthetic stereo recording (config path)."""
+    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
+    return synth.write_recording(seq, tmp_path_factory.mktemp("kp"), images=False, name="kp40")
+
+
+@pytest.fixture(scope="module")
+def demo_rrd(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demo") / "demo.rrd"
+    r = _tracker("demo", "--frames", "60", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "error vs ground truth" in r.stdout
+    return out
+
+
+def _chunks_by_entity(path: Path) -> dict[str, list]:
+    from rerun.chunk import RrdReader
+
+    out = defaultdict(list)
+    for ch in RrdReader(str(path)).stream().to_chunks():
+        out[ch.entity_path].append(ch)
+    return out
+
+
+def _frames_of(chunks) -> set[int]:
+    frames = set()
+    for ch in chunks:
+        if ch.is_static:
+            continue
+        rb = ch.to_record_batch()
+        if "frame" in rb.schema.names:
+            frames.update(int(v) for v in rb.column("frame").to_pylist() if v is not None)
+    return frames
+
+
+def test_run_exports_csv_with_header_and_every_joint(kp_recording, tmp_path):
+    out_csv = tmp_path / "out.csv"
+    code = main(["run", str(kp_recording), "--out", str(tmp_path / "r.rrd"), "--export", str(out_csv),
+                 "--no-progress"])
+    assert code == 0
+    rows = list(csv.reader(out_csv.open()))
+    assert rows[0][:5] == ["frame", "joint", "x", "y", "z"]
+    assert len(rows) == 1 + 40 * 7
+    assert [r[1] for r in rows[1:8]] == list(JOINT_NAMES)
+    assert [int(r[0]) for r in rows[1::7]] == list(range(40))
+
+
+def test_run_is_accurate_on_synthetic_stereo(kp_recording):
+    cfg = load_config(kp_recording)
+    res = run(cfg, sink=None, offline=True, images=False)
+    ref = load_reference(cfg, len(res.frames))
+    err = arm_errors_mm(res.final, ref)
+    assert res.final.shape == (40, 7, 3)
+    assert np.nanmedian(err) < 60.0, np.nanmedian(err)
+    assert abs(res.L - 175.0 / 180.0) < 0.05
+
+
+def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):
+    outs = []
+    for k in range(2):
+        d = tmp_path / str(k)  # same file names: the TRC header names its own file, as Pose2Sim's do
+        d.mkdir()
+        paths = [d / f"out.{ext}" for ext in ("csv", "json", "trc")]
+        args = ["run", str(kp_recording), "--out", str(d / "out.rrd"), "--no-progress"]
+        for p in paths:
+            args += ["--export", str(p)]
+        assert main(args) == 0
+        outs.append([p.read_bytes() for p in paths])
+    assert outs[0] == outs[1]
+
+
+def test_demo_rrd_has_the_entities_and_one_chosen_skeleton_per_frame(demo_rrd):
+    ents = _chunks_by_entity(demo_rrd)
+    for e in ("/world", "/world/cams/cam0", "/world/cams/cam0/image", "/world/cams/cam1/image",
+              "/world/cams/cam0/image/keypoints", "/world/rays", "/world/candidates", "/world/skeleton/chosen",
+              "/world/skeleton/smoothed", "/world/measured", "/plots/L", "/plots/residual_m",
+              "/plots/plausible", "/plots/branch", "/plots/mahalanobis", "/plots/mode", "/events"):
+        assert e in ents, f"{e} missing; have {sorted(ents)}"
+    chosen_frames = []
+    for ch in ents["/world/skeleton/chosen"]:
+        rb = ch.to_record_batch()
+        if "frame" in rb.schema.names:
+            chosen_frames += [int(v) for v in rb.column("frame").to_pylist()]
+    assert sorted(chosen_frames) == list(range(60)), "one chosen skeleton per frame"
+    assert _frames_of(ents["/world/cams/cam0/image"]) == set(range(60))  # JPEG per frame
+
+
+def test_demo_screenshot_is_not_blank(demo_rrd, tmp_path):
+    if not list(Path("/usr/share/vulkan/icd.d").glob("lvp_icd*.json")):
+        pytest.skip("Vulkan software renderer missing (apt-get install mesa-vulkan-drivers)")
+    import cv2
+
+    png = tmp_path / "shot.png"
+    r = _tracker("screenshot", str(demo_rrd), str(png), "--frame", "30")
+    assert r.returncode == 0, r.stderr
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[0] >= 400
+    assert float(img.std()) > 10.0
+    assert len(np.unique(img.reshape(-1, 3)[::17], axis=0)) > 200
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("long")
+    return synth.write_keypoints_only(synth.RigSpec(), synth.MotionSpec(frames=3000), d, seed=5, name="long")
+
+
+def _start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "tracker", "run", str(cfg), "--out", str(out), "--online",
+                             "--no-progress", *extra], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def _wait_for_frames(path: Path, proc: subprocess.Popen, min_bytes: int = 200_000, timeout_s: float = 120) -> None:
+    t0 = time.time()
+    while time.time() - t0 < timeout_s:
+        if path.exists() and path.stat().st_size > min_bytes:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    pytest.fail("the run wrote nothing in time")
+
+
+def test_sigkill_leaves_a_readable_prefix_that_repair_fixes(long_recording, tmp_path):
+    out = tmp_path / "killed.rrd"
+    proc = _start_run(long_recording, out)
+    _wait_for_frames(out, proc)
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    frames = _frames_of(_chunks_by_entity(out)["/world/skeleton/chosen"])
+    assert len(frames) >= 20 and frames == set(range(len(frames))), "a contiguous prefix of frames"
+    assert len(frames) < 3000
+    fixed = tmp_path / "fixed.rrd"
+    r = _tracker("repair", str(out), "-o", str(fixed))
+    assert r.returncode == 0, r.stderr
+    from tracker.viewer import verify
+
+    ok, msg = verify(fixed)
+    assert ok, msg
+    assert _frames_of(_chunks_by_entity(fixed)["/world/skeleton/chosen"]) == frames
+
+
+def test_sigint_keeps_what_is_computed(long_recording, tmp_path):
+    out, exp = tmp_path / "int.rrd", tmp_path / "int.csv"
+    proc = _start_run(long_recording, out, "--export", str(exp))
+    _wait_for_frames(out, proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stdout
+    from tracker.viewer import verify
+
+    ok, msg = verify(out)
+    assert ok, msg  # footer written
+    rows = list(csv.reader(exp.open()))
+    assert rows[0][:5] == ["frame", "joint", "x", "y", "z"]
+    n = (len(rows) - 1) // 7
+    assert 0 < n < 3000 and len(rows) == 1 + 7 * n
+
+
+def test_bad_config_is_one_line_and_exit_1(tmp_path):
+    bad = tmp_path / "bad.toml"
+    (tmp_path / "kp").mkdir()
+    bad.write_text('name = "x"\nfps = 30\n[cameras]\ncalibration = "nope.toml"\nprimary = "a"\nstereo = "b"\n'
+                   '[keypoints]\npaths = { a = "kp", b = "kp" }\n')
+    r = _tracker("run", str(bad))
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bad.toml" in lines[0] and "calibration" in lines[0], r.stderr
+    r = _tracker("run")
+    assert r.returncode == 2
