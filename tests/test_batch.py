@@ -30,7 +30,7 @@ FRAMES = 30
 N_REC = 8
 BROKEN = 5  # corrupt calibration
 DUPLICATE = 7  # same name as recording 0
-OVERRIDES = ["tracking.mode=online"]
+OVERRIDES = ["output.jpeg_quality=70"]  # exercises --set; the default (offline) tracking runs
 
 
 # ----------------------------------------------------------------------------- fixtures

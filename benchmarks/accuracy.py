@@ -1,0 +1,187 @@
+"""Accuracy of the branch choice, through the real pipeline (issue 4).
+
+For a recording config and a (primary, stereo) camera pair, runs ``pipeline.run`` with
+``cameras.views = [primary, stereo]`` (so "all-views" means the two views of the pair and the
+two-view DLT is the fair baseline) and reports the median elbow and shoulder error (mm)
+against the reference for
+  (a) smallest closing residual per frame (streaming candidates),
+  (b) the online Kalman tracker,
+  (c) the offline pass: Viterbi + RTS smoother + refinement (the pipeline's final output),
+  (d) the best candidate per frame (oracle, among the candidates the offline pass chose from),
+  (e) two-view DLT of the same joints (``tracker.camera.triangulate`` on the pair),
+plus the share of frames where (b) and (c) picked the oracle's candidate.
+
+Run: .venv/bin/python benchmarks/accuracy.py [--quick]   (prints one JSON line)
+Real data: ../shared/data/pose2sim-balancing (12 ordered pairs, both measurement modes);
+synthetic: tracker.synth narrow-baseline stereo sequences (keypoints only).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tracker import pipeline  # noqa: E402
+from tracker.camera import triangulate  # noqa: E402
+from tracker.config import load_config  # noqa: E402
+
+SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
+REAL_CONFIG = ROOT / "configs" / "pose2sim-balancing.toml"
+CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
+J = pipeline.ARM_JOINTS
+
+
+def _oracle_index(cands, ref_t: np.ndarray) -> int:
+    """Index of the candidate closest to the reference (median over the 4 arm joints), -1 if none."""
+    if len(cands) == 0 or not np.all(np.isfinite(ref_t[J])):
+        return -1
+    e = np.nanmedian(np.linalg.norm(cands.joints[:, J] - ref_t[None, J], axis=-1), axis=1)
+    return int(np.nanargmin(e)) if np.any(np.isfinite(e)) else -1
+
+
+def _pick(cands_seq, idx) -> np.ndarray:
+    out = np.full((len(cands_seq), 7, 3), np.nan)
+    for t, (c, k) in enumerate(zip(cands_seq, idx)):
+        if k >= 0:
+            out[t] = c.joints[k]
+    return out
+
+
+def _med(est: np.ndarray, ref: np.ndarray) -> float:
+    e = pipeline.arm_errors_mm(est, ref)
+    return float(np.nanmedian(e)) if np.any(np.isfinite(e)) else float("nan")
+
+
+def _coverage(est: np.ndarray) -> float:
+    return float(np.mean(np.all(np.isfinite(est[:, J]), axis=(1, 2))))
+
+
+def evaluate(cfg) -> dict:
+    """All figures of one config (must have a reference). Runs the pipeline twice (online
+    candidates are replaced by the offline pass's recomputed ones)."""
+    t0 = time.perf_counter()
+    on = pipeline.run(cfg, sink=None, offline=False, images=False)
+    t1 = time.perf_counter()
+    off = pipeline.run(cfg, sink=None, offline=True, images=False)
+    t2 = time.perf_counter()
+    T = len(off.frames)
+    ref = pipeline.load_reference(cfg, T)
+    cams = cfg.load_cameras()
+    views = tuple(cfg.views) or tuple(cams)
+    ip, is_ = views.index(cfg.cameras.primary), views.index(cfg.cameras.stereo)
+    # (a) smallest residual per frame, among the streaming candidates
+    a_idx = [int(np.argmin(c.residual)) if len(c) else -1 for c in on.candidates]
+    # (d) oracle among the offline candidates; oracle of the streaming ones for (b)'s agreement
+    d_idx = [_oracle_index(c, ref[t]) for t, c in enumerate(off.candidates)]
+    d_on = [_oracle_index(c, ref[t]) for t, c in enumerate(on.candidates)]
+    # (e) two-view DLT of the pair's raw keypoints
+    dlt = np.full((T, 7, 3), np.nan)
+    for t, m in enumerate(off.measurements):
+        dlt[t, J] = triangulate([cams[cfg.cameras.primary], cams[cfg.cameras.stereo]],
+                                np.stack([m.uv_px[ip, J], m.uv_px[is_, J]]))
+    has_ref = np.all(np.isfinite(ref[:, J]), axis=(1, 2))
+
+    def agree(idx, oracle) -> float:
+        ok = [(i == o) for i, o in zip(idx, oracle) if o >= 0]
+        return float(np.mean(ok)) if ok else float("nan")
+
+    res = {
+        "a_smallest_residual": _med(_pick(on.candidates, a_idx), ref),
+        "b_online": _med(on.online, ref),
+        "c_offline_final": _med(off.final, ref),
+        "c_offline_choice": _med(off.offline, ref) if off.offline is not None else float("nan"),
+        "d_oracle": _med(_pick(off.candidates, d_idx), ref),
+        "e_dlt": _med(dlt, ref),
+        "b_picks_oracle": agree(list(on.online_index), d_on),
+        "c_picks_oracle": agree(list(off.offline_index), d_idx),
+        "coverage_b": _coverage(on.online[has_ref]),
+        "coverage_c": _coverage(off.final[has_ref]),
+        "L": off.L,
+        "proportions_cm": pipeline._props(off.proportions),
+        "frames": T,
+        "time_s": {"online_run": round(t1 - t0, 2), "offline_run": round(t2 - t1, 2)},
+    }
+    res["c_over_e"] = res["c_offline_final"] / res["e_dlt"]
+    return res
+
+
+def real_pair(primary: str, stereo: str, joints_mode: str, extra: tuple[str, ...] = ()) -> dict:
+    cfg = load_config(REAL_CONFIG, [f"cameras.primary={primary}", f"cameras.stereo={stereo}",
+                                    f'cameras.views=["{primary}", "{stereo}"]',
+                                    f"measurements.joints={joints_mode}", *extra])
+    return evaluate(cfg)
+
+
+def synthetic(joints_mode: str, seed: int = 0, frames: int = 120, baseline_m: float = 0.1,
+              distance_m: float = 2.5, noise_px: float = 0.75) -> dict:
+    """A narrow-baseline stereo sequence, arms gesturing toward and away from the cameras."""
+    from tracker.synth import MotionSpec, RigSpec, make_sequence, write_recording
+
+    seq = make_sequence(RigSpec(baseline_m=baseline_m, distance_m=distance_m),
+                        MotionSpec(frames=frames, fps=30.0, height_cm=175.0), pixel_noise_px=noise_px, seed=seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_recording(seq, Path(tmp) / "rec", images=False)
+        names = seq.view_names
+        cfg = load_config(path, [f"measurements.joints={joints_mode}", f"cameras.primary={names[0]}",
+                                 f"cameras.stereo={names[1]}", f'cameras.views=["{names[0]}", "{names[1]}"]'])
+        return evaluate(cfg)
+
+
+def _machine() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _round(d):
+    if isinstance(d, dict):
+        return {k: _round(v) for k, v in d.items()}
+    if isinstance(d, float):
+        return round(d, 3)
+    return d
+
+
+def main(argv: list[str]) -> None:
+    logging.basicConfig(level=logging.ERROR)
+    quick = "--quick" in argv
+    out: dict = {"machine": _machine(), "date": time.strftime("%Y-%m-%d")}
+    if SHARED.is_dir():
+        pairs = [("cam_01", "cam_04")] if quick else list(itertools.permutations(CAMS, 2))
+        for mode in ("primary", "all-views"):
+            rows = {f"{p}+{s}": real_pair(p, s, mode) for p, s in pairs}
+            ratios = np.array([r["c_over_e"] for r in rows.values()])
+            out[f"real_{mode}"] = {
+                "pairs": rows,
+                "median_c_over_e": float(np.median(ratios)),
+                "max_c_over_e": float(np.max(ratios)),
+                "median_c_picks_oracle": float(np.median([r["c_picks_oracle"] for r in rows.values()])),
+            }
+    else:
+        out["real"] = f"skipped: {SHARED} not found"
+    syn = {}
+    for mode in ("primary", "all-views"):
+        rows = [synthetic(mode, seed=s) for s in ((0,) if quick else (0, 1, 2))]
+        syn[mode] = {"seeds": rows, "median_c_over_e": float(np.median([r["c_over_e"] for r in rows]))}
+    out["synthetic"] = syn
+    print(json.dumps(_round(out)))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
