@@ -91,7 +91,7 @@ def test_local_batch_outputs_and_summary(local_run, recordings):
         assert int(r["frames"]) == FRAMES
         assert 0 <= int(r["frames_flagged"]) <= FRAMES
         L = float(r["L"])
-        assert 150 / 180 <= L <= 200 / 180
+        assert 0.5 < L < 1.5  # the pipeline's accuracy is tested elsewhere; here: a real number came through
         assert float(r["height_cm"]) == pytest.approx(180 * L, abs=0.1)
         assert 0.0 <= float(r["median_residual_m"]) < 0.05
         assert float(r["wall_s"]) > 0

@@ -48,9 +48,10 @@ class RunResult:
     smoothed: np.ndarray | None
     online_index: np.ndarray
     offline_index: np.ndarray | None
-    candidates: list[FrameCandidates]
-    measurements: list[Measurement]
-    choices: list[Choice]
+    candidates: list[FrameCandidates]   # kept for the offline pass only (empty online: flat memory)
+    measurements: list[Measurement]     # idem
+    modes: list[str]
+    chosen: dict[str, list]             # per frame: branch, L, residual_m of the online choice
     flags: list[tuple[str, ...]]
     proportions: Proportions
     proportions_default: Proportions
@@ -288,10 +289,12 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     tracker = temporal.OnlineTracker(tparams)
     measurements: list[Measurement] = []
     cand_seq: list[FrameCandidates] = []
-    choices: list[Choice] = []
     all_flags: list[tuple[str, ...]] = []
     online = np.full((T, 7, 3), np.nan)
     online_idx = np.full(T, -1)
+    modes: list[str] = []
+    chosen: dict[str, list] = {"branch": [], "L": [], "residual_m": []}
+    keep = offline  # the offline pass needs every frame's candidates; online runs keep none
     bar = _Progress(T, progress)
     prev_mode = None
     L_track = float(np.mean(cparams.height.L_range))
@@ -336,9 +339,14 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             timings["track"] += t4 - t3
             online[t] = choice.joints
             online_idx[t] = choice.index
-            measurements.append(meas)
-            cand_seq.append(cands)
-            choices.append(choice)
+            if keep:
+                measurements.append(meas)
+                cand_seq.append(cands)
+            modes.append(meas.mode)
+            k = choice.index
+            chosen["branch"].append(cands.branch[k] if k >= 0 else "")
+            chosen["L"].append(float(cands.L[k]) if k >= 0 else float("nan"))
+            chosen["residual_m"].append(float(cands.residual[k]) if k >= 0 else float("nan"))
             flags = tuple(frame_flags) + tuple(choice.flags)
             if len(cands) == 0:
                 flags += ("no-solution",)
@@ -366,12 +374,13 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             timings["log"] += time.perf_counter() - t4
             bar.update(t)
     bar.close()
-    n = len(measurements)
+    n = len(modes)
     online, online_idx = online[:n], online_idx[:n]
     frames = np.arange(n)
-    result = RunResult(frames, online, None, None, online_idx, None, cand_seq, measurements, choices, all_flags,
-                       cparams.proportions, cfg.skeleton.proportions(), float(np.nanmedian(
-                           [c.L for c in choices if np.isfinite(c.L)] or [np.nan])), interrupted=interrupted)
+    Ls = np.asarray(chosen["L"], dtype=np.float64)
+    L_med = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else float("nan")
+    result = RunResult(frames, online, None, None, online_idx, None, cand_seq, measurements, modes, chosen, all_flags,
+                       cparams.proportions, cfg.skeleton.proportions(), L_med, interrupted=interrupted)
     if offline and n > 0 and not interrupted:
         t0 = time.perf_counter()
         from tracker.offline import run_offline
@@ -393,10 +402,9 @@ def _log_offline(sink, result: RunResult) -> None:
     if result.smoothed is not None:
         sink.log_track("smoothed", f, result.smoothed)
     if result.offline_index is not None:
-        res = np.array([c.residual[i] if i >= 0 else np.nan for c, i in zip(result.candidates, result.offline_index)])
-        sink.log_series("offline_residual_m", f, res)
-        Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(result.candidates, result.offline_index)])
-        sink.log_series("offline_L", f, Ls)
+        cols = result_columns(result)
+        sink.log_series("offline_residual_m", f, np.asarray(cols["residual_m"], dtype=np.float64))
+        sink.log_series("offline_L", f, np.asarray(cols["L"], dtype=np.float64))
 
 
 # ----------------------------------------------------------------------------- evaluation and summary
@@ -431,7 +439,7 @@ def arm_errors_mm(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     n = len(result.frames)
-    modes = Counter(m.mode for m in result.measurements)
+    modes = Counter(result.modes)
     flag_counts = Counter(f.split(":")[0] for fl in result.flags for f in set(fl))
     flagged = sum(1 for fl in result.flags if fl)
     s = {
@@ -480,19 +488,29 @@ def format_summary(s: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- CLI
+def result_columns(result: RunResult) -> dict[str, list]:
+    """Per-frame export columns of the exported choice: branch, L, residual_m, mode, flags."""
+    if result.offline_index is not None:
+        cands, idx = result.candidates, result.offline_index
+        cols = {"branch": [cands[t].branch[i] if i >= 0 else "" for t, i in enumerate(idx)],
+                "L": [float(cands[t].L[i]) if i >= 0 else float("nan") for t, i in enumerate(idx)],
+                "residual_m": [float(cands[t].residual[i]) if i >= 0 else float("nan") for t, i in enumerate(idx)]}
+    else:
+        cols = {k: list(v) for k, v in result.chosen.items()}
+    cols["mode"] = list(result.modes)
+    cols["flags"] = [";".join(f) for f in result.flags]
+    return cols
+
+
 def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) -> None:
+    """Write the final joints (offline + smoothed if run, else online) to each export path."""
     from tracker.export import export
 
-    idx = result.offline_index if result.offline_index is not None else result.online_index
-    cands = result.candidates
-    branch = [cands[t].branch[i] if i >= 0 else "" for t, i in enumerate(idx)]
-    Ls = np.array([cands[t].L[i] if i >= 0 else np.nan for t, i in enumerate(idx)])
-    res = np.array([cands[t].residual[i] if i >= 0 else np.nan for t, i in enumerate(idx)])
-    columns = {"branch": branch, "L": Ls, "residual_m": res, "mode": [m.mode for m in result.measurements],
-               "flags": [";".join(f) for f in result.flags]}
     meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
             "proportions_cm": _props(result.proportions), "up_axis": "+Z",
             "choice": "offline+smoothed" if result.smoothed is not None else "online"}
+    cols = result_columns(result)
+    columns = {k: (np.asarray(v, dtype=np.float64) if k in ("L", "residual_m") else v) for k, v in cols.items()}
     for p in paths:
         export(p, result.frames, result.final, columns=columns, fps=cfg.fps, meta=meta)
 
