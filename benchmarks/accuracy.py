@@ -68,24 +68,57 @@ def _coverage(est: np.ndarray) -> float:
     return float(np.mean(np.all(np.isfinite(est[:, J]), axis=(1, 2))))
 
 
+def streaming_candidates(result, cfg) -> list:
+    """The streaming pass's candidates, recomputed (the pipeline keeps only the offline ones)."""
+    from tracker.candidates import build_candidates, with_reprojection
+
+    cams = cfg.load_cameras()
+    views = tuple(cfg.views) or tuple(cams)
+    cparams = pipeline._candidate_params(cfg)
+    score_idx = pipeline._scoring_views(cfg, views)
+    score_cams = [cams[views[i]] for i in score_idx]
+    fwd = cams[cfg.cameras.primary].forward
+    L_prev = float(np.mean(cparams.height.L_range))
+    out = []
+    for t, m in enumerate(result.measurements):
+        c = with_reprojection(build_candidates(m, cparams, fwd, L_prior=L_prev), score_cams, m.uv_px[score_idx])
+        out.append(c)
+        L = result.chosen["L"][t]
+        if np.isfinite(L):
+            L_prev = float(L)
+    return out
+
+
+def _online_index(cands_seq, chosen: dict) -> list[int]:
+    """Index of the online choice in the recomputed streaming candidates (branch and L match)."""
+    out = []
+    for c, b, L in zip(cands_seq, chosen["branch"], chosen["L"]):
+        k = -1
+        for i in range(len(c)):
+            if c.branch[i] == b and np.isfinite(L) and abs(c.L[i] - L) < 1e-6:
+                k = i
+                break
+        out.append(k)
+    return out
+
+
 def evaluate(cfg) -> dict:
-    """All figures of one config (must have a reference). Runs the pipeline twice (online
-    candidates are replaced by the offline pass's recomputed ones)."""
+    """All figures of one config (must have a reference)."""
     t0 = time.perf_counter()
-    on = pipeline.run(cfg, sink=None, offline=False, images=False)
-    t1 = time.perf_counter()
     off = pipeline.run(cfg, sink=None, offline=True, images=False)
-    t2 = time.perf_counter()
+    t1 = time.perf_counter()
     T = len(off.frames)
     ref = pipeline.load_reference(cfg, T)
     cams = cfg.load_cameras()
     views = tuple(cfg.views) or tuple(cams)
     ip, is_ = views.index(cfg.cameras.primary), views.index(cfg.cameras.stereo)
+    stream = streaming_candidates(off, cfg)
+    b_idx = _online_index(stream, off.chosen)
     # (a) smallest residual per frame, among the streaming candidates
-    a_idx = [int(np.argmin(c.residual)) if len(c) else -1 for c in on.candidates]
+    a_idx = [int(np.argmin(c.residual)) if len(c) else -1 for c in stream]
     # (d) oracle among the offline candidates; oracle of the streaming ones for (b)'s agreement
     d_idx = [_oracle_index(c, ref[t]) for t, c in enumerate(off.candidates)]
-    d_on = [_oracle_index(c, ref[t]) for t, c in enumerate(on.candidates)]
+    d_on = [_oracle_index(c, ref[t]) for t, c in enumerate(stream)]
     # (e) two-view DLT of the pair's raw keypoints
     dlt = np.full((T, 7, 3), np.nan)
     for t, m in enumerate(off.measurements):
@@ -98,20 +131,20 @@ def evaluate(cfg) -> dict:
         return float(np.mean(ok)) if ok else float("nan")
 
     res = {
-        "a_smallest_residual": _med(_pick(on.candidates, a_idx), ref),
-        "b_online": _med(on.online, ref),
+        "a_smallest_residual": _med(_pick(stream, a_idx), ref),
+        "b_online": _med(off.online, ref),
         "c_offline_final": _med(off.final, ref),
         "c_offline_choice": _med(off.offline, ref) if off.offline is not None else float("nan"),
         "d_oracle": _med(_pick(off.candidates, d_idx), ref),
         "e_dlt": _med(dlt, ref),
-        "b_picks_oracle": agree(list(on.online_index), d_on),
+        "b_picks_oracle": agree(b_idx, d_on),
         "c_picks_oracle": agree(list(off.offline_index), d_idx),
-        "coverage_b": _coverage(on.online[has_ref]),
+        "coverage_b": _coverage(off.online[has_ref]),
         "coverage_c": _coverage(off.final[has_ref]),
         "L": off.L,
         "proportions_cm": pipeline._props(off.proportions),
         "frames": T,
-        "time_s": {"online_run": round(t1 - t0, 2), "offline_run": round(t2 - t1, 2)},
+        "time_s": round(t1 - t0, 2),
     }
     res["c_over_e"] = res["c_offline_final"] / res["e_dlt"]
     return res

@@ -145,9 +145,9 @@ def test_rerun_skips_up_to_date_and_redoes_stale(local_run, recordings, tmp_path
     # other overrides: the outputs are not up to date for them
     job = batch.plan_jobs([recordings[1]], out, overrides=[*OVERRIDES, "tracking.gate_chi2=9.0"])[0]
     assert batch.up_to_date_row(job.job, job.cfg) is None
-    # --force: everything runs
-    rows = run_batch(recordings, out, workers=2, force=True, overrides=OVERRIDES)
-    assert [r["status"] for r in rows].count("ok") == N_REC - 1
+    # --force: up-to-date ones run again
+    rows = run_batch(recordings[:2], out, workers=2, force=True, overrides=OVERRIDES)
+    assert [r["status"] for r in rows] == ["ok", "ok"]
     for r in rows:  # a rerun gives the same exports
         if r["status"] == "ok":
             assert (out / f"{r['name']}.csv").read_bytes() == (local_run[0] / f"{r['name']}.csv").read_bytes()

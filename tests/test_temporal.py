@@ -443,7 +443,7 @@ def _synth_candidates(seed: int, frames: int = 60, px: float = 0.5, wrist_noise_
         wr = seq.joints[t, [0, 5]] + rng.normal(0, wrist_noise_m, (2, 3))
         meas = measure_frame(t, cams, views, views[0], views[1], {v: seq.uv_px[i, t] for i, v in enumerate(views)},
                              pixel_std_px=px, wrists_override=wr, wrist_std_override=np.full(2, 0.01))
-        c = build_candidates(meas, CandidateParams(), seq.cameras[0].forward)
+        c = build_candidates(meas, CandidateParams(L_margin=0.0), seq.cameras[0].forward)
         keep = np.flatnonzero((c.L > lo * 1.002) & (c.L < hi / 1.002))
         rep = np.full(keep.size, np.nan)
         for n, k in enumerate(keep):

@@ -60,6 +60,11 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
              tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place)."""
     meas = result.measurements
+
+    def candidates_with(cp: CandidateParams, L_prior: float) -> list:
+        return [with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior), score_cams, m.uv_px[score_idx])
+                for m in meas]
+
     L_ref = None
     if cfg.skeleton.calibrate:
         report = calibrate_proportions(meas, cparams, cfg.measurements.joints)
@@ -67,11 +72,17 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             cparams = replace(cparams, proportions=report["proportions"])
             result.proportions = report["proportions"]
             L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
+            if cfg.measurements.joints != "all-views":
+                # primary mode: the ratios are well determined, the scale is not (module
+                # docstring); take the smallest well-supported L mode of the recomputed candidates
+                wide = candidates_with(cparams, L_ref or result.L)
+                L_mode = temporal.smallest_supported_L(wide, tparams)
+                if np.isfinite(L_mode):
+                    log.info("primary-mode scale: calibration L %.4f, smallest supported mode %.4f", L_ref, L_mode)
+                    L_ref = L_mode
             if L_ref is not None:
                 cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
-            result.candidates = [
-                with_reprojection(build_candidates(m, cparams, forward, L_prior=L_ref or result.L),
-                                   score_cams, m.uv_px[score_idx]) for m in meas]
+            result.candidates = candidates_with(cparams, L_ref or result.L)
     idx = temporal.choose_offline(result.candidates, tparams, L_ref=L_ref)
     joints, valid = temporal.chosen_joints(result.candidates, idx)
     result.offline_index = idx

@@ -29,6 +29,7 @@ from tracker.camera import Camera
 from tracker.candidates import CandidateParams, build_candidates, with_reprojection
 from tracker.config import RecordingConfig, load_config
 from tracker.errors import ConfigError, TrackerError
+from tracker.keypoints_io import empty_record
 from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, shift_neck, measure_frame
 from tracker.plausibility import JointLimits
 from tracker.skeleton import JOINT_NAMES, Joint, Proportions
@@ -161,11 +162,13 @@ class Recording:
                 raise ConfigError(f"camera {v!r} is not in the calibration {cfg.cameras.calibration}",
                                   path=cfg.source, field="cameras")
         self.keypoints = open_keypoints(cfg.keypoints, self.views)
-        self.n_frames = min(len(s) for s in self.keypoints.values())
+        # a view that stops early does not end the run: its later frames are unseen and flagged
+        self.n_frames = max(len(s) for s in self.keypoints.values())
         self.warnings: list[str] = []
         lens = {v: len(s) for v, s in self.keypoints.items()}
         if len(set(lens.values())) > 1:
-            self.warnings.append(f"views have different keypoint frame counts {lens}; using {self.n_frames}")
+            self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
+                                 "frames, a view's frames past its end are unseen")
         self.frames = {}
         if need_images and cfg.video.paths:
             vids = {v: p for v, p in cfg.video.paths.items() if v in self.views}
@@ -263,7 +266,7 @@ def _events(t: int, meas: Measurement, cands: FrameCandidates, choice: Choice, p
 
 
 def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool = True, progress: bool = False,
-        max_frames: int | None = None) -> RunResult:
+        max_frames: int | None = None, on_frame=None) -> RunResult:
     """Run the whole tracker on a recording.
 
     Parameters
@@ -271,6 +274,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     sink : recording sink (``rerun_log.RerunSink``) or None.
     offline : also run the offline passes (calibration, Viterbi, refinement, smoothing).
     images : pass JPEG images of the primary and stereo views to the sink.
+    max_frames : stop after this many frames. on_frame : called with each frame index when done.
     """
     timings = Counter()
     need_images = (images and sink is not None) or cfg.measurements.wrists == "hands" or cfg.measurements.neck == "eyes"
@@ -312,10 +316,17 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             frame_flags: list[str] = []
             kp = {}
             for v in rec.views:
-                uv, conf, err = rec.keypoints[v].read_safe(t)
-                if err:
-                    frame_flags.append(f"bad-keypoints:{v}")
-                    log.warning("%s", err)
+                src = rec.keypoints[v]
+                if t >= len(src):
+                    uv, conf = empty_record()
+                    frame_flags.append(f"view-ended:{v}")
+                else:
+                    uv, conf, err = src.read_safe(t)
+                    if err:
+                        frame_flags.append(f"bad-keypoints:{v}")
+                        log.warning("%s", err)
+                    elif not np.any(np.isfinite(uv)):
+                        frame_flags.append(f"no-keypoints:{v}")
                 kp[v] = (uv, conf)
             imgs = {}
             for v, src in rec.frames.items():
@@ -373,6 +384,8 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             prev_mode = meas.mode
             timings["log"] += time.perf_counter() - t4
             bar.update(t)
+            if on_frame is not None:
+                on_frame(t)
     bar.close()
     n = len(modes)
     online, online_idx = online[:n], online_idx[:n]

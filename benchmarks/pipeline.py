@@ -1,0 +1,68 @@
+"""Frames per second of `tracker run` on the demo recording (640x480 stereo), with and without
+images in the .rrd, and the .rrd size per minute of recording.
+
+    .venv/bin/python benchmarks/pipeline.py [--frames 300]
+
+Baseline in the same run: decoding the two videos alone (cv2.VideoCapture), the floor any
+pipeline that reads the frames pays. Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from tracker import synth
+from tracker.config import load_config
+from tracker.pipeline import run_to_files
+
+
+def _decode_only(cfg) -> float:
+    t0 = time.perf_counter()
+    n = 0
+    for p in cfg.video.paths.values():
+        cap = cv2.VideoCapture(str(p))
+        while cap.read()[0]:
+            n += 1
+        cap.release()
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=300)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
+    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=args.frames,
+                                                                hidden_hand=(args.frames // 2, args.frames // 2 + 30)),
+                              pixel_noise_px=0.5, seed=7)
+    cfg_path = synth.write_recording(seq, tmp / "rec", images=True, name="bench")
+    cfg = load_config(cfg_path)
+    minutes = args.frames / cfg.fps / 60.0
+    # warm the numba cache and the detectors once
+    run_to_files(cfg, out=None, exports=[], offline=False, images=False, progress=False)
+    out = {"frames": args.frames, "image_wh": list(cfg.load_cameras()["cam0"].size_wh), "fps_recording": cfg.fps}
+    out["decode_only_s"] = round(_decode_only(cfg), 3)
+    for label, images, offline in (("images_online", True, False), ("no_images_online", False, False),
+                                   ("images_offline", True, True)):
+        rrd = tmp / f"{label}.rrd"
+        t0 = time.perf_counter()
+        res = run_to_files(cfg, out=rrd, exports=[], offline=offline, images=images, progress=False)
+        wall = time.perf_counter() - t0
+        out[f"{label}_fps"] = round(args.frames / wall, 1)
+        out[f"{label}_timings_s"] = res.timings_s
+        out[f"{label}_rrd_mb_per_min"] = round(rrd.stat().st_size / 1e6 / minutes, 2)
+    out["images_online_vs_decode_only"] = round(args.frames / out["images_online_fps"] / out["decode_only_s"], 2)
+    out["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
