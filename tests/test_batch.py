@@ -300,3 +300,22 @@ def test_command_exit_code_zero_when_all_ok(monkeypatch, tmp_path, capsys):
     assert "1 ok, 1 skipped, 0 failed" in capsys.readouterr().out
     monkeypatch.setattr(batch, "run_batch", lambda *a, **k: [{"status": "ok"}, {"status": "error"}])
     assert batch.command(args) == 1
+
+
+def test_result_figures_uses_the_chosen_candidates():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    cands = [SimpleNamespace(residual=np.array([0.5, 0.001])), SimpleNamespace(residual=np.array([0.003])),
+             SimpleNamespace(residual=np.array([0.9]))]
+    summary = {"frames": 3, "frames_flagged": 1, "L": 0.97, "height_cm": 174.6,
+               "median_arm_error_mm": {"online": 50.0, "smoothed": 20.0}}
+    res = SimpleNamespace(summary=summary, candidates=cands, offline_index=np.array([1, 0, -1]),
+                          online_index=np.array([0, 0, 0]), smoothed=np.zeros((3, 7, 3)))
+    f = batch.result_figures(res)
+    assert f == {"frames": 3, "frames_flagged": 1, "L": 0.97, "height_cm": 174.6,
+                 "median_residual_m": pytest.approx(0.002), "median_arm_error_mm": 20.0}
+    res.offline_index, res.smoothed, summary["L"] = None, None, None
+    f = batch.result_figures(res)
+    assert f["median_residual_m"] == pytest.approx(0.5) and f["median_arm_error_mm"] == 50.0 and f["L"] is None

@@ -7,6 +7,7 @@ Each subcommand's work lives in its own module; this file only parses arguments 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from importlib import import_module
 
@@ -74,6 +75,7 @@ def _build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="tracker: %(levelname)s: %(message)s")
     module, func = args.handler.split(":")
     try:
         handler = getattr(import_module(module), func)

@@ -169,9 +169,12 @@ class Recording:
         if len(set(lens.values())) > 1:
             self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
                                  "frames, a view's frames past its end are unseen")
+            log.warning(self.warnings[-1])
         self.frames = {}
         if need_images and cfg.video.paths:
-            vids = {v: p for v, p in cfg.video.paths.items() if v in self.views}
+            # only the primary and stereo views' images are used (detection, the recording)
+            pair = (cfg.cameras.primary, cfg.cameras.stereo)
+            vids = {v: p for v, p in cfg.video.paths.items() if v in pair}
             self.frames = open_frames(vids, tuple(vids))
             for v, src in self.frames.items():
                 msg = check_frame_counts(len(src), lens[v], v)
@@ -179,9 +182,7 @@ class Recording:
                     self.warnings.append(msg)
                 msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
                 if msg:
-                    self.warnings.append(msg)
-        for w in self.warnings:
-            log.warning(w)
+                    self.warnings.append(msg)  # already logged by check_image_size
 
     def close(self) -> None:
         for src in self.frames.values():

@@ -1,0 +1,134 @@
+"""Accuracy of the branch choice through the real solver, candidates and temporal stage.
+
+Synthetic sequences (keypoints only, short) check the three situations issue 4 names; a test
+on the shared real recording pins the cam_01 + cam_04 figures of benchmarks/accuracy.py.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from test_temporal import _synth_candidates  # noqa: E402
+
+from tracker.temporal import TrackingParams, choose_offline, chosen_joints, smooth_track, track_online  # noqa: E402
+from tracker.types import FrameCandidates  # noqa: E402
+
+SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
+
+
+def _params(seq) -> TrackingParams:
+    return TrackingParams(fps=30.0, pixel_noise_px=0.5, focal_px=float(seq.cameras[0].K[0, 0]), depth_m=2.5,
+                          chain_gain=4.0, L_std=0.01)
+
+
+def _err(J, truth, frames=slice(None)) -> float:
+    e = np.linalg.norm(J[frames, 1:5] - truth[frames, 1:5], axis=-1)
+    return float(np.nanmedian(e))
+
+
+def _switches(labels: list[str]) -> int:
+    return sum(1 for a, b in zip(labels[:-1], labels[1:]) if a != b)
+
+
+@pytest.fixture(scope="module")
+def synth_seed2():
+    return _synth_candidates(2, frames=45)
+
+
+def test_per_frame_best_residual_flips_but_tracker_does_not(synth_seed2):
+    seq, cands = synth_seed2
+    p = _params(seq)
+    per_frame = [int(np.argmin(c.residual + 1e3 * ~c.plausible)) if len(c) else -1 for c in cands]
+    # the oracle's branch per frame, for reference
+    oracle = [int(np.argmin(np.nanmedian(np.linalg.norm(c.joints[:, 1:5] - seq.joints[t, 1:5], axis=-1), axis=1)))
+              for t, c in enumerate(cands)]
+    lab_pf = [cands[t].branch[k] for t, k in enumerate(per_frame)]
+    lab_or = [cands[t].branch[k] for t, k in enumerate(oracle)]
+    idx = choose_offline(cands, p)
+    lab_off = [cands[t].branch[k] for t, k in enumerate(idx)]
+    # the per-frame smallest residual jumps between branches far more often than the truth does
+    assert _switches(lab_pf) >= _switches(lab_or) + 3, (lab_pf, lab_or)
+    assert _switches(lab_off) <= _switches(lab_or) + 1, (lab_off, lab_or)
+    agree = np.mean([a == b for a, b in zip(idx, oracle)])
+    assert agree >= 0.75, agree
+    joints, _ = chosen_joints(cands, idx)
+    base = _err(chosen_joints(cands, np.array(per_frame))[0], seq.joints)
+    assert _err(joints, seq.joints) < 0.5 * base
+
+
+def test_gap_of_20_frames_is_bridged_and_reacquired(synth_seed2):
+    seq, cands = synth_seed2
+    p = _params(seq)
+    gap = range(12, 32)
+    holed = [FrameCandidates.empty(t, "none") if t in gap else c for t, c in enumerate(cands)]
+    idx = choose_offline(holed, p)
+    assert np.all(idx[list(gap)] == -1)
+    joints, valid = chosen_joints(holed, idx)
+    after = slice(32, 45)
+    assert _err(joints, seq.joints, after) < 0.02   # right branch again after the gap
+    assert _err(joints, seq.joints, slice(0, 12)) < 0.03
+    sm = smooth_track(joints, valid, p)
+    # 20 > max_gap_frames (15): the smoother does not invent the gap, the segments stay finite
+    assert np.all(np.isnan(sm[list(gap)]))
+    assert np.all(np.isfinite(sm[33:44, 1:5]))
+    # the online tracker coasts, drops, re-initialises and locks again
+    choices = track_online(holed, p)
+    flags = [f for c in choices for f in c.flags]
+    assert "lost" in flags and "reinit" in flags
+    on = np.array([c.joints for c in choices])
+    assert _err(on, seq.joints, slice(40, 45)) < 0.03
+
+
+def test_ambiguous_first_frame_resolved_by_startup_bank(synth_seed2):
+    seq, cands = synth_seed2
+    c0 = cands[0]
+    close = np.nanmedian(np.linalg.norm(c0.joints[:, 1:5] - seq.joints[0, 1:5], axis=-1), axis=1)
+    truth0 = int(np.argmin(close))
+    # ambiguous: at least one other plausible candidate explains frame 0 about as well
+    others = [k for k in range(len(c0)) if k != truth0 and c0.plausible[k]]
+    assert others, "frame 0 must have a competing plausible candidate"
+    assert min(abs(c0.residual[k] - c0.residual[truth0]) for k in others) < 0.01
+    p = _params(seq)
+    idx = choose_offline(cands, p)
+    assert idx[0] == truth0       # the whole sequence decides frame 0
+    joints, _ = chosen_joints(cands, idx)
+    assert _err(joints, seq.joints) < 0.02
+    # Known limitation (see benchmarks/README.md "## Accuracy"): the online start-up bank
+    # locks on a wrong hypothesis here; the test pins that it at least tracks something
+    choices = track_online(cands, p)
+    assert sum(c.index >= 0 for c in choices) >= 40
+
+
+@pytest.fixture(scope="module")
+def real_cam01_cam04():
+    if not SHARED.is_dir():
+        pytest.skip(f"../shared/data/pose2sim-balancing not found: {SHARED}")
+    import accuracy
+
+    return {mode: accuracy.real_pair("cam_01", "cam_04", mode) for mode in ("primary", "all-views")}
+
+
+def test_real_pair_primary_figures(real_cam01_cam04):
+    r = real_cam01_cam04["primary"]
+    # measured 56.8 mm (DLT of the pair 30.6 mm), oracle 55 mm, 79 % of the oracle's picks
+    assert 20.0 < r["e_dlt"] < 40.0
+    assert r["c_offline_final"] < 70.0, r
+    assert r["c_offline_final"] < 0.5 * r["a_smallest_residual"], r
+    assert r["c_picks_oracle"] >= 0.7, r
+    assert r["coverage_c"] >= 0.95
+    assert 0.75 < r["L"] < 0.9   # detector keypoints: a chain ~22 % shorter than the paper's proportions
+
+
+def test_real_pair_all_views_figures(real_cam01_cam04):
+    r = real_cam01_cam04["all-views"]
+    # measured 30.1 mm against 30.6 mm for the DLT of the same two views
+    assert r["c_offline_final"] <= 1.0 * r["e_dlt"] + 1.0, r
+    assert r["c_picks_oracle"] >= 0.95
