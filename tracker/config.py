@@ -28,7 +28,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
-from tracker.errors import ConfigError, InputError, TrackerError
+from tracker.errors import ConfigError, InputError, TrackerError, read_text
 from tracker.skeleton import HeightRange, Proportions
 
 def _empty() -> Mapping[str, Any]:
@@ -520,12 +520,7 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), *, check_files:
     CalibrationError when the calibration file itself is broken.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("config file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read ({exc})", path=path) from None
+    text = read_text(path, ConfigError, "config file")
     try:
         data = tomllib.loads(text)
     except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:

@@ -41,3 +41,20 @@ class MediaError(TrackerError):
 
 class InputError(TrackerError):
     """Bad arrays handed to the core (shapes, NaN, non-unit rays, negative lengths)."""
+
+
+def read_text(path, error: type[TrackerError], what: str = "file") -> str:
+    """Read a UTF-8 text file (a BOM is dropped) or raise ``error`` naming the file.
+
+    The one way the loaders read their files, so that a missing or unreadable file gives the
+    same one-line message everywhere.
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise error(f"{what} not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"cannot read ({exc})", path=path) from None

@@ -37,7 +37,7 @@ from typing import Iterator, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from tracker.errors import KeypointsError
+from tracker.errors import KeypointsError, read_text
 
 log = logging.getLogger(__name__)
 
@@ -337,12 +337,7 @@ def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min
     KeypointsError naming the file, line and field for any bad row or a duplicated label.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise KeypointsError("file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise KeypointsError(f"cannot read ({exc})", path=path) from None
+    text = read_text(path, KeypointsError)
     try:
         rows = list(csv.reader(text.splitlines()))
     except csv.Error as exc:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.errors import KeypointsError
+from tracker.errors import KeypointsError, read_text
 
 AXES = ("pose2sim-yup", "world")
 _UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -39,12 +39,7 @@ def load_reference_trc(path: str | Path, axes: str = "pose2sim-yup") -> tuple[np
     path = Path(path)
     if axes not in AXES:
         raise KeypointsError(f"unknown axes {axes!r}; expected one of {', '.join(AXES)}", path=path, field="axes")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise KeypointsError("file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise KeypointsError(f"cannot read ({exc})", path=path) from None
+    text = read_text(path, KeypointsError)
     lines = text.splitlines()
     if len(lines) < 5:
         raise KeypointsError(f"only {len(lines)} lines; a TRC needs a 5-line header", path=path)

@@ -40,7 +40,7 @@ import numpy as np
 
 from tracker.camera import Camera
 from tracker.chain_solver import DEFAULT_GRID, ChainRoots, solve_chain
-from tracker.errors import ConfigError, InputError
+from tracker.errors import ConfigError, InputError, read_text
 from tracker.plausibility import RESIDUAL_TOL_M, JointLimits, check_pose
 from tracker.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, HeightRange, Proportions
 
@@ -196,12 +196,7 @@ def _bone_cm(a: str, b: str, p: Proportions, path, field: str) -> float:
 
 # ----------------------------------------------------------------------------- loading
 def _read(path: Path) -> dict:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read ({exc})", path=path) from None
+    text = read_text(path, ConfigError)
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
