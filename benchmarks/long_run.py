@@ -1,4 +1,4 @@
-"""A long keypoints-only recording streamed through `tracker run --online` into an .rrd:
+"""A long keypoints-only recording streamed through `tracker run --online` into an .rrd + CSV:
 peak RSS growth from frame 1,000 to the end, and frames per second per window.
 
     .venv/bin/python benchmarks/long_run.py [--frames 100000]
@@ -18,8 +18,7 @@ from pathlib import Path
 
 from tracker import synth
 from tracker.config import load_config
-from tracker.pipeline import run
-from tracker.rerun_log import RerunSink
+from tracker.pipeline import run_to_files
 
 
 def rss_mb() -> float:
@@ -52,13 +51,9 @@ def main() -> None:
             fps.append(round(window / (now - last[0]), 1))
             last[0] = now
 
-    sink = RerunSink(tmp / "long.rrd", recording_name="long", cameras=list(cfg.load_cameras().values()),
-                     primary=cfg.cameras.primary, stereo=cfg.cameras.stereo, fps=cfg.fps, images=False)
     t0 = time.perf_counter()
-    try:
-        res = run(cfg, sink=sink, offline=False, images=False, on_frame=on_frame)
-    finally:
-        sink.close()
+    res = run_to_files(cfg, out=tmp / "long.rrd", exports=[tmp / "long.csv"], offline=False, images=False,
+                       progress=False, on_frame=on_frame)
     wall = time.perf_counter() - t0
     first = rss.get(1000, float("nan"))
     print(json.dumps({

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tracker import temporal
-from tracker.candidates import CandidateParams, build_candidates, with_reprojection
+from tracker.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
 from tracker.config import RecordingConfig
 from tracker.errors import TrackerError
 from tracker.measure import Measurement
@@ -27,6 +27,39 @@ log = logging.getLogger(__name__)
 
 #: after calibration the solver searches L within this relative window around the calibrated L
 L_WINDOW = 0.06
+#: 1-sigma of the eye-to-N depth offset (``measurements.eye_neck_offset_m`` is its mean), metres
+NECK_OFFSET_STD_M = 0.02
+
+
+def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams, floor: float = 0.01) -> float:
+    """Relative 1-sigma of the L at which the true branch closes a frame's chain, from the wrist
+    depth noise: each wrist's depth error (``wrist_std_m``) moves a chain end along its ray, which
+    changes the closing L by about that error over the chain's length (``L * sum(m)``, with the
+    middle of the height range). At least ``floor`` (the keypoints' own noise). Dimensionless."""
+    sd = np.array([s for m in measurements for s in m.wrist_std_m if np.isfinite(s) and s > 0])
+    if sd.size == 0:
+        return floor
+    chain = float(np.mean(cparams.height.L_range)) * float(np.sum(cparams.proportions.chain_m()))
+    return max(floor, float(np.median(sd)) * np.sqrt(2.0) / chain)
+
+
+def noise_matched_params(tparams: temporal.TrackingParams, measurements: list[Measurement],
+                         cparams: CandidateParams) -> temporal.TrackingParams:
+    """``tparams`` with the candidate noise raised to what the wrist depths carry.
+
+    A candidate's joints hang on the two wrists: a wrist depth error (``wrist_std_m``, large at a
+    narrow baseline: about 4 cm at 12 cm and 2.5 m) moves the whole chain and its closing L. So
+    the joint noise ``meas_std_m`` is at least the median wrist depth std (through ``chain_gain``)
+    and ``L_std`` at least :func:`closing_L_rel_std` times the middle L. Unchanged on wide
+    baselines, where the pixel noise dominates.
+    """
+    sd = np.array([s for m in measurements for s in m.wrist_std_m if np.isfinite(s) and s > 0])
+    if sd.size == 0:
+        return tparams
+    w = float(np.median(sd))
+    gain = max(tparams.chain_gain, w / max(tparams.meas_std_m / tparams.chain_gain, 1e-12))
+    L_std = max(tparams.L_std, closing_L_rel_std(measurements, cparams) * float(np.mean(cparams.height.L_range)))
+    return replace(tparams, chain_gain=gain, L_std=L_std)
 
 
 def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str) -> dict | None:
@@ -47,43 +80,94 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
             pts[both, Joint.NECK] = 0.5 * (pts[both, Joint.R_SHOULDER] + pts[both, Joint.L_SHOULDER])
             return prop_mod.estimate_proportions_from_points(pts, reference=cparams.proportions)
         inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
-        inputs = [(m.wrists[0], m.wrists[1], m.ray_o[inner], m.ray_d[inner]) for m in measurements
-                  if m.mode == "chain4"]
+        chain4 = [m for m in measurements if m.mode == "chain4"]
+        inputs = [(m.wrists[0], m.wrists[1], m.ray_o[inner], m.ray_d[inner]) for m in chain4]
         return prop_mod.estimate_proportions_from_chains(chain_solver.solve_chain, inputs, cparams.proportions,
-                                                         cparams.height)
+                                                         cparams.height, L_rel_std=closing_L_rel_std(chain4, cparams))
     except TrackerError as exc:
         log.warning("proportions not calibrated: %s", exc)
         return None
+
+
+def _neck_costs(cands: list, meas: list[Measurement], camera, offset_std_m: float) -> list[np.ndarray]:
+    dev = [neck_depth_deviation(c, m, camera) for c, m in zip(cands, meas)]
+    return temporal.neck_depth_costs(dev, [m.neck_std_m for m in meas], offset_std_m)
+
+
+def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: temporal.TrackingParams,
+                 *, n_modes: int = 4, min_neck_frames: float = 0.3) -> tuple | None:
+    """Primary mode: the proportions and body scale L whose best path explains the sequence best.
+
+    hypotheses : candidate Proportions (the defaults, the calibrated ones). For each, the
+    candidates over the whole L range give up to ``n_modes`` L modes; each (proportions, mode)
+    pair is scored by its Viterbi path cost (``temporal.choose_offline_cost``) with the depth of
+    each candidate's N against the N measured from the eyes as an extra unary cost
+    (``temporal.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
+    too far. Returns (proportions, L, cost) of the cheapest, or None when fewer than
+    ``min_neck_frames`` of the frames have a measured N (no evidence beyond the closing L: the
+    caller keeps its heuristic).
+    """
+    has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
+    if has_neck < min_neck_frames:
+        return None
+    best = None
+    for props in hypotheses:
+        wide = candidates_with(props, None)
+        extra = _neck_costs(wide, meas, camera, NECK_OFFSET_STD_M)
+        for L0 in temporal.estimate_L_modes(wide, tparams, n_modes):
+            idx, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+            nk = sum(float(e[i]) for e, i in zip(extra, idx) if i >= 0)
+            un = sum(float(temporal.unary_costs(c, tparams)[i]) for c, i in zip(wide, idx) if i >= 0)
+            dl = sum(float(((c.L[i] - L0) / tparams.L_std) ** 2) for c, i in zip(wide, idx) if i >= 0)
+            log.info("scale hypothesis %s L %.4f: path cost %.1f (neck %.1f, unary %.1f, dL %.1f)", props, L0, cost, nk, un, dl)
+            if best is None or cost < best[2]:
+                best = (props, float(L0), float(cost))
+    return best
 
 
 def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
              tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place)."""
     meas = result.measurements
+    primary = rec.cameras[cfg.cameras.primary]
+    tparams = noise_matched_params(tparams, meas, cparams)
 
     def candidates_with(cp: CandidateParams, L_prior: float) -> list:
         return [with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior), score_cams, m.uv_px[score_idx])
                 for m in meas]
 
     L_ref = None
+    primary_mode = cfg.measurements.joints != "all-views"
     if cfg.skeleton.calibrate:
         report = calibrate_proportions(meas, cparams, cfg.measurements.joints)
-        if report is not None:
-            cparams = replace(cparams, proportions=report["proportions"])
-            result.proportions = report["proportions"]
-            L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
-            if cfg.measurements.joints != "all-views":
-                # primary mode: the ratios are well determined, the scale is not (module
-                # docstring); take the smallest well-supported L mode of the recomputed candidates
-                wide = candidates_with(cparams, L_ref or result.L)
-                L_mode = temporal.smallest_supported_L(wide, tparams)
-                if np.isfinite(L_mode):
-                    log.info("primary-mode scale: calibration L %.4f, smallest supported mode %.4f", L_ref, L_mode)
-                    L_ref = L_mode
+        if report is not None or primary_mode:
+            if primary_mode:
+                # the ratios and the scale are weakly determined by the closing L alone (module
+                # docstring): the defaults and the calibrated proportions compete, each at its L modes
+                hyps = [cparams.proportions] + ([report["proportions"]] if report is not None else [])
+                pick = choose_scale(meas, hyps, lambda pr, _: candidates_with(replace(cparams, proportions=pr),
+                                                                               result.L), primary, tparams)
+                if pick is not None:
+                    props, L_ref, _ = pick
+                    log.info("primary-mode scale: %s, L %.4f", props, L_ref)
+                elif report is not None:
+                    props = report["proportions"]
+                    wide = candidates_with(replace(cparams, proportions=props), result.L)
+                    L_ref = temporal.smallest_supported_L(wide, tparams)
+                    L_ref = L_ref if np.isfinite(L_ref) else None
+                    log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
+                else:
+                    props = cparams.proportions
+            else:
+                props = report["proportions"]
+                L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
+            cparams = replace(cparams, proportions=props)
+            result.proportions = props
             if L_ref is not None:
                 cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
             result.candidates = candidates_with(cparams, L_ref or result.L)
-    idx = temporal.choose_offline(result.candidates, tparams, L_ref=L_ref)
+    extra = _neck_costs(result.candidates, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
+    idx = temporal.choose_offline(result.candidates, tparams, L_ref=L_ref, extra_unary=extra)
     joints, valid = temporal.chosen_joints(result.candidates, idx)
     result.offline_index = idx
     result.offline = joints

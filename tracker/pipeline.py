@@ -37,6 +37,8 @@ from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
 
 log = logging.getLogger(__name__)
 ARM_JOINTS = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+#: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
+FOOTER_MAX_FRAMES = 20_000
 
 
 @dataclass
@@ -540,17 +542,23 @@ def _check_export_paths(paths: list[str]) -> list[Path]:
 
 
 def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path], offline: bool, images: bool,
-                 progress: bool) -> RunResult:
+                 progress: bool, on_frame=None) -> RunResult:
     """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
     sink = None
     if out is not None:
+        from tracker.keypoints_io import open_keypoints
         from tracker.rerun_log import RerunSink
 
         cams = cfg.load_cameras()
+        n_frames = max(len(s) for s in open_keypoints(cfg.keypoints, tuple(cfg.views) or tuple(cams)).values())
+        footer = n_frames <= FOOTER_MAX_FRAMES
+        if not footer:
+            log.warning("%d frames: %s is written without a footer to keep memory flat; `tracker repair %s` "
+                        "adds it for the native viewer", n_frames, out, out)
         sink = RerunSink(out, recording_name=cfg.name, cameras=list(cams.values()), primary=cfg.cameras.primary,
-                         stereo=cfg.cameras.stereo, fps=cfg.fps, images=images)
+                         stereo=cfg.cameras.stereo, fps=cfg.fps, images=images, write_footer=footer)
     try:
-        result = run(cfg, sink=sink, offline=offline, images=images, progress=progress)
+        result = run(cfg, sink=sink, offline=offline, images=images, progress=progress, on_frame=on_frame)
         if exports:
             export_result(result, cfg, exports)
         if sink is not None:

@@ -222,11 +222,16 @@ class RerunSink:
     flush_every : flush the file every this many frames (1: a SIGKILL loses nothing logged;
         10: loses at most 9 frames, and is cheaper and more compact).
     frustum_m : drawn distance of each camera's image plane, metres.
+    write_footer : write the footer (manifest) at close. The SDK keeps per-chunk metadata in
+        memory for it (about 7 kB per frame here), so very long runs turn it off to keep memory
+        flat; such a file reads with ``RrdReader.stream()`` and the web viewer, and ``tracker
+        repair`` adds the footer for the native viewer.
     """
 
     def __init__(self, path: str | Path, *, app_id: str = "tracker", recording_name: str,
                  cameras: Sequence[Camera], primary: str, stereo: str, fps: float, up_axis: str = "+Z",
-                 images: bool = True, flush_every: int = 10, frustum_m: float = 0.5) -> None:
+                 images: bool = True, flush_every: int = 10, frustum_m: float = 0.5,
+                 write_footer: bool = True) -> None:
         names = [c.name for c in cameras]
         for field, cam in (("primary", primary), ("stereo", stereo)):
             if cam not in names:
@@ -254,7 +259,7 @@ class RerunSink:
             raise MediaError(f"cannot create the output folder ({exc.strerror})", path=self.path.parent) from None
         self.rec = rr.RecordingStream(app_id)
         try:
-            self.rec.save(self.path, default_blueprint=default_blueprint(primary, stereo))
+            self.rec.save(self.path, default_blueprint=default_blueprint(primary, stereo), write_footer=write_footer)
         except (OSError, RuntimeError, ValueError) as exc:
             raise MediaError(f"cannot write the recording ({exc})", path=self.path) from None
         self.rec.send_recording_name(recording_name)

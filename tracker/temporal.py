@@ -705,7 +705,7 @@ def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: Trackin
 
 
 def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
-                   L_ref: float | None = None) -> np.ndarray:
+                   L_ref: float | None = None, *, extra_unary: Sequence[np.ndarray] | None = None) -> np.ndarray:
     """Global choice of one candidate per frame: second-order Viterbi over the whole sequence.
 
     L_ref : the person's body scale if known (e.g. from ``tracker.proportions``). By default
@@ -726,18 +726,30 @@ def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
     Frames without candidates are skipped (dt1, dt2 grow); a run of more than ``max_gap_frames``
     empty frames breaks the motion terms (L continuity stays: one person).
 
+    extra_unary : optional per frame (K,) costs added to the unary evidence (e.g.
+        :func:`neck_depth_costs`); NaN counts 0.
+
     Returns
     -------
     (T,) int chosen index per frame, -1 where the frame has no candidate.
     """
+    return choose_offline_cost(seq, params, L_ref, extra_unary=extra_unary)[0]
+
+
+def choose_offline_cost(seq: Sequence[FrameCandidates], params: TrackingParams, L_ref: float | None = None, *,
+                        extra_unary: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, float, float]:
+    """:func:`choose_offline` that also returns the path cost (a negative log-likelihood, lower is
+    better; comparable between candidate sets of the same measurements) and the L_ref it used."""
     p = params
     T = len(seq)
     out = np.full(T, -1, dtype=int)
     nz = [t for t in range(T) if len(seq[t]) > 0]
     if not nz:
-        return out
+        return out, float("inf"), float("nan")
     X = [_cand_z(seq[t]) for t in nz]
     U0 = [unary_costs(seq[t], p) for t in nz]
+    if extra_unary is not None:
+        U0 = [u + np.nan_to_num(np.asarray(extra_unary[t], dtype=np.float64), nan=0.0) for u, t in zip(U0, nz)]
     refs = [L_ref] if L_ref is not None else list(estimate_L_modes(seq, p))
     best: tuple[float, list[int], float] | None = None
     for ref in refs or [np.nan]:
@@ -751,6 +763,27 @@ def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
             best = (cost, idx, float(ref))
     for n, t in enumerate(nz):
         out[t] = best[1][n]
+    return out, best[0], best[2]
+
+
+def neck_depth_costs(neck_dev_m: Sequence[np.ndarray], neck_std_m: Sequence[float], offset_std_m: float = 0.05,
+                     cap: float = 9.0) -> list[np.ndarray]:
+    """Per frame (K,) unary cost of the candidates' N against the N measured from the eyes.
+
+    neck_dev_m : per frame (K,) depth of the candidate's N (shoulder midpoint) minus the depth of
+        the measured N (eyes' depth plus ``eye_neck_offset_m``) along the primary axis, metres;
+        NaN where either is missing (cost 0).
+    neck_std_m : per frame the measured N's depth 1-sigma (stereo), metres.
+    offset_std_m : 1-sigma of the eye-to-N offset itself (head pose, person; metres).
+    Returns ``min((dev / sqrt(std^2 + offset_std^2))^2, cap)`` per candidate (capped: a biased
+    eye depth cannot dominate the path).
+    """
+    out = []
+    for dev, sd in zip(neck_dev_m, neck_std_m):
+        d = np.asarray(dev, dtype=np.float64)
+        s = float(sd) if np.isfinite(sd) and sd > 0 else np.inf
+        var = s * s + offset_std_m ** 2
+        out.append(np.where(np.isfinite(d), np.minimum(d * d / var, cap), 0.0))
     return out
 
 
