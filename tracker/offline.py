@@ -98,7 +98,11 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                  *, n_modes: int = 4, min_neck_frames: float = 0.3) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
-    hypotheses : candidate Proportions (the defaults, the calibrated ones). For each, the
+    hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
+    and the calibrated ones (2); a fitted hypothesis pays the BIC penalty ``k ln(n)`` (n the
+    scalar measurements: 2 pixels per seen inner joint, 3 per wrist, 1 per N), since its ratios
+    were tuned on the same frames (on clean synthetic data the calibration otherwise finds a
+    wrong branch's ratios with a slightly cheaper path). For each, the
     candidates over the whole L range give up to ``n_modes`` L modes; each (proportions, mode)
     pair is scored by its Viterbi path cost (``temporal.choose_offline_cost``) with the depth of
     each candidate's N against the N measured from the eyes as an extra unary cost
@@ -110,16 +114,17 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
     if has_neck < min_neck_frames:
         return None
+    n_obs = sum(2 * int(np.sum(np.all(np.isfinite(m.ray_d[[1, 2, 3, 4]]), axis=1)))
+                + 3 * int(np.sum(np.all(np.isfinite(m.wrists), axis=1))) + int(np.all(np.isfinite(m.neck)))
+                for m in meas)
     best = None
-    for props in hypotheses:
+    for props, k_fit in hypotheses:
         wide = candidates_with(props, None)
         extra = _neck_costs(wide, meas, camera, NECK_OFFSET_STD_M)
         for L0 in temporal.estimate_L_modes(wide, tparams, n_modes):
-            idx, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
-            nk = sum(float(e[i]) for e, i in zip(extra, idx) if i >= 0)
-            un = sum(float(temporal.unary_costs(c, tparams)[i]) for c, i in zip(wide, idx) if i >= 0)
-            dl = sum(float(((c.L[i] - L0) / tparams.L_std) ** 2) for c, i in zip(wide, idx) if i >= 0)
-            log.info("scale hypothesis %s L %.4f: path cost %.1f (neck %.1f, unary %.1f, dL %.1f)", props, L0, cost, nk, un, dl)
+            _, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+            cost += k_fit * np.log(max(n_obs, 1))
+            log.debug("scale hypothesis %s L %.4f: path cost %.1f", props, L0, cost)
             if best is None or cost < best[2]:
                 best = (props, float(L0), float(cost))
     return best
@@ -144,7 +149,7 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             if primary_mode:
                 # the ratios and the scale are weakly determined by the closing L alone (module
                 # docstring): the defaults and the calibrated proportions compete, each at its L modes
-                hyps = [cparams.proportions] + ([report["proportions"]] if report is not None else [])
+                hyps = [(cparams.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
                 pick = choose_scale(meas, hyps, lambda pr, _: candidates_with(replace(cparams, proportions=pr),
                                                                                result.L), primary, tparams)
                 if pick is not None:

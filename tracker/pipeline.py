@@ -191,8 +191,12 @@ class Recording:
             src.close()
 
 
-def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str], prev_L: float) -> Measurement:
-    """One frame's measurement, with hand and eye detection when the config asks for them."""
+def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
+             detections: dict[str, dict[str, np.ndarray]]) -> Measurement:
+    """One frame's measurement, with hand and eye detection when the config asks for them.
+
+    ``detections`` is filled per view with ``hands`` and ``eyes`` (2, 2) pixels for the recording.
+    """
     from tracker import detectors, stereo
 
     cfg = rec.cfg
@@ -211,6 +215,8 @@ def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str], p
         else:
             hands_p = detectors.detect_hands(ip, uv[P], conf[P])
             hands_s = detectors.detect_hands(is_, uv[S], conf[S])
+            for v, hs in ((P, hands_p), (S, hands_s)):
+                detections.setdefault(v, {})["hands"] = np.stack([h.centroid_px for h in hs])
             for side_i, wrist_kp in enumerate((0, 5)):
                 # pixel noise from the blob size (stereo's default), not the keypoints' noise
                 m = stereo.hand_depth_from_detections(cams[P], cams[S], hands_p[side_i], hands_s[side_i],
@@ -230,6 +236,7 @@ def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str], p
             for v in (P, S):
                 region = _head_region(skeleton_pixels(uv[v]), cams[v].size_wh)
                 dets.append(detectors.detect_eyes(images[v], search_xywh=region))
+                detections.setdefault(v, {})["eyes"] = np.asarray(dets[-1].eyes_px, dtype=np.float64)
             nk = skeleton_pixels(uv[P])[Joint.NECK]
             m = stereo.eyes_depth(cams[P], cams[S], dets[0], dets[1], nk, pixel_std_px=noise)
             if m is not None and np.all(np.isfinite(m.point_world)):
@@ -241,6 +248,12 @@ def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str], p
     return measure_frame(t, cams, rec.views, P, S, uv, joints_mode=cfg.measurements.joints, pixel_std_px=noise,
                          wrists_override=wrists, wrist_std_override=wstd, neck_override=neck,
                          neck_std_override=nstd, sources=tuple(sources))
+
+
+def _skeleton_conf(conf9: np.ndarray) -> np.ndarray:
+    """(9,) keypoint confidences -> (7,) skeleton joints' (Neck: the weaker shoulder), 0 = unseen."""
+    c = np.nan_to_num(np.asarray(conf9, dtype=np.float64))
+    return np.concatenate([c[:6], [min(c[2], c[3])]])
 
 
 def _scoring_views(cfg: RecordingConfig, views: tuple[str, ...]) -> list[int]:
@@ -339,7 +352,8 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                 imgs[v] = img
             t1 = time.perf_counter()
             timings["read"] += t1 - t0
-            meas = shift_neck(P, _measure(rec, t, kp, imgs, frame_flags, L_track), cfg.measurements.eye_neck_offset_m)
+            dets: dict[str, dict[str, np.ndarray]] = {}
+            meas = shift_neck(P, _measure(rec, t, kp, imgs, frame_flags, dets), cfg.measurements.eye_neck_offset_m)
             t2 = time.perf_counter()
             timings["measure"] += t2 - t1
             cands = build_candidates(meas, cparams, forward, L_prior=L_track)
@@ -372,8 +386,11 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                     if images and v in logged_views and imgs.get(v) is not None:
                         ok, buf = cv2.imencode(".jpg", imgs[v], jpeg_q)
                         jpeg = buf.tobytes() if ok else None
-                    views.append(ViewObservation(v, meas.uv_px[i], np.nan_to_num(kp[v][1][:7]) if kp[v][1].size >= 7
-                                                 else np.zeros(7), image_jpeg=jpeg))
+                    d = dets.get(v, {})
+                    eyes = d.get("eyes", kp[v][0][[KP_R_EYE, KP_L_EYE]])  # detected, else the eye keypoints
+                    views.append(ViewObservation(v, meas.uv_px[i], _skeleton_conf(kp[v][1]),
+                                                 hands=d.get("hands", np.full((2, 2), np.nan)), eyes=eyes,
+                                                 image_jpeg=jpeg))
                 ro, rd, rl = [], [], []
                 for j in ARM_JOINTS:
                     if np.all(np.isfinite(meas.ray_d[j])):
