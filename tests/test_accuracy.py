@@ -132,3 +132,70 @@ def test_real_pair_all_views_figures(real_cam01_cam04):
     # measured 30.1 mm against 30.6 mm for the DLT of the same two views
     assert r["c_offline_final"] <= 1.0 * r["e_dlt"] + 1.0, r
     assert r["c_picks_oracle"] >= 0.95
+
+
+# ---------------------------------------------------------------- round 2: scale from the eyes, noise model
+def test_neck_depth_costs_values_cap_and_missing():
+    from tracker.temporal import neck_depth_costs
+
+    c = neck_depth_costs([np.array([0.0, 0.05, 1.0, np.nan])], [0.03], offset_std_m=0.04, cap=9.0)[0]
+    assert c.shape == (4,)
+    assert c[0] == 0.0 and c[3] == 0.0            # on the measured N; NaN deviation costs nothing
+    assert c[1] == pytest.approx(0.05 ** 2 / (0.03 ** 2 + 0.04 ** 2))   # = 1.0
+    assert c[2] == 9.0                            # capped
+    # no measured N in the frame (NaN std): only the offset spread counts
+    assert neck_depth_costs([np.array([0.04])], [np.nan], offset_std_m=0.04)[0][0] == pytest.approx(1.0)
+
+
+def test_extra_unary_steers_the_offline_choice(synth_seed2):
+    from tracker.temporal import choose_offline_cost
+
+    seq, cands = synth_seed2
+    p = _params(seq)
+    idx0, cost0, _ = choose_offline_cost(cands, p)
+    # forbid the chosen candidate of every frame from 10 to 20: the path must change there
+    extra = [np.where(np.arange(len(c)) == idx0[t], 1e4, 0.0) if 10 <= t <= 20 and len(c) > 1 else np.zeros(len(c))
+             for t, c in enumerate(cands)]
+    idx1, cost1, _ = choose_offline_cost(cands, p, extra_unary=extra)
+    changed = [t for t in range(10, 21) if len(cands[t]) > 1]
+    assert changed and all(idx1[t] != idx0[t] for t in changed)
+    assert cost1 > cost0
+    assert np.array_equal(choose_offline(cands, p), idx0)   # the wrapper returns the same path
+
+
+def test_noise_matched_params_follow_the_wrist_depth_noise():
+    from tracker.candidates import CandidateParams
+    from tracker.measure import Measurement
+    from tracker.offline import closing_L_rel_std, noise_matched_params
+
+    def meas(std):
+        nan = np.full((7, 3), np.nan)
+        return Measurement(0, np.zeros((1, 7, 2)), np.zeros((2, 3)), np.array([std, std]), np.full(3, np.nan),
+                           float("nan"), nan, nan, nan, "chain4")
+
+    p = TrackingParams(fps=30.0, pixel_noise_px=0.5, focal_px=600.0, depth_m=2.5)
+    cp = CandidateParams()
+    wide = noise_matched_params(p, [meas(0.001)] * 5, cp)     # wide baseline: unchanged
+    assert wide.meas_std_m == pytest.approx(p.meas_std_m) and wide.L_std == p.L_std
+    narrow = noise_matched_params(p, [meas(0.04)] * 5, cp)    # 12 cm baseline at 2.5 m
+    assert narrow.meas_std_m == pytest.approx(0.04)
+    chain = np.mean(cp.height.L_range) * np.sum(cp.proportions.chain_m())
+    assert closing_L_rel_std([meas(0.04)], cp) == pytest.approx(0.04 * np.sqrt(2) / chain)
+    assert narrow.L_std == pytest.approx(0.04 * np.sqrt(2) / chain * np.mean(cp.height.L_range))
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
+    """Keypoints-only 12 cm stereo at 2.5 m (the test_pipeline rig): the default proportions are
+    the truth; the fitted ratios of a wrong branch must not win (seed 3: 84 mm before, 15 mm now)."""
+    from tracker import synth
+    from tracker.config import load_config
+    from tracker.pipeline import arm_errors_mm, load_reference, run
+
+    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=40), pixel_noise_px=0.5, seed=seed)
+    cfg = load_config(synth.write_recording(seq, tmp_path, images=False, name="kp"))
+    res = run(cfg, sink=None, offline=True, images=False)
+    err = np.nanmedian(arm_errors_mm(res.final, load_reference(cfg, 40)))
+    assert err < 30.0, err
+    assert abs(res.L - 175.0 / 180.0) < 0.03, res.L
+    assert abs(res.proportions.forearm_cm - 28.26) < 1.0, res.proportions

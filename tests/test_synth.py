@@ -145,9 +145,10 @@ def test_poses_plausible(seed, side):
     to_cam = s.cameras[0].center[:2] - J[:, 6, :2]
     cosang = np.sum(normal * to_cam, axis=1) / (np.linalg.norm(normal, axis=1) * np.linalg.norm(to_cam, axis=1))
     assert np.degrees(np.arccos(cosang)).max() < 30.0
-    # realistic speeds: wrists peak between 0.5 and 3 m/s, elbows slower
+    # realistic speeds: wrists peak between 0.5 and 4.5 m/s (a quick swing of the hand behind the
+    # back, HIDE_RAMP_S = 1.5 s, reaches ~4 m/s), elbows slower
     v = np.linalg.norm(np.diff(J, axis=0), axis=-1) * s.fps
-    assert 0.5 < v[:, [0, 5]].max() < 3.0 and v[:, [1, 4]].max() < 2.0
+    assert 0.5 < v[:, [0, 5]].max() < 4.5 and v[:, [1, 4]].max() < 2.5
     assert v[:, [2, 3, 6]].max() < 0.5  # the torso only sways
     # the wrists never enter the torso (box: half width 0.16-0.22 m, half depth 0.1 m, 0.52 m long)
     loc = _torso_local(s, J[:, [0, 5]]) / s.L

@@ -90,7 +90,7 @@ LEG_RADIUS_L = 0.075         # the trouser legs drawn from the hips down
 ARM_RANGES = ((0.25, 1.95), (-0.15, 1.35), (0.15, 2.35), (-0.4, 0.8))
 #: the behind-the-back pose of a hidden hand (same four angles).
 HIDDEN_POSE = (0.5, -math.pi / 2, 1.7, math.pi / 2)
-HIDE_RAMP_S = 1.2  # seconds the hiding arm takes to reach behind the back (and to come back)
+HIDE_RAMP_S = 1.5  # seconds the hiding arm takes to reach behind the back (and to come back)
 #: stages of the hiding ramp (fractions of it): swing back with a straight arm, turn the bend plane, bend.
 _HIDE_STAGES = ((0.0, 0.6), (0.45, 0.75), (0.65, 1.0))
 _HIDE_STRAIGHT_FLEX = 0.3

@@ -773,7 +773,7 @@ def neck_depth_costs(neck_dev_m: Sequence[np.ndarray], neck_std_m: Sequence[floa
     neck_dev_m : per frame (K,) depth of the candidate's N (shoulder midpoint) minus the depth of
         the measured N (eyes' depth plus ``eye_neck_offset_m``) along the primary axis, metres;
         NaN where either is missing (cost 0).
-    neck_std_m : per frame the measured N's depth 1-sigma (stereo), metres.
+    neck_std_m : per frame the measured N's depth 1-sigma (stereo), metres (NaN: 0).
     offset_std_m : 1-sigma of the eye-to-N offset itself (head pose, person; metres).
     Returns ``min((dev / sqrt(std^2 + offset_std^2))^2, cap)`` per candidate (capped: a biased
     eye depth cannot dominate the path).
@@ -781,7 +781,7 @@ def neck_depth_costs(neck_dev_m: Sequence[np.ndarray], neck_std_m: Sequence[floa
     out = []
     for dev, sd in zip(neck_dev_m, neck_std_m):
         d = np.asarray(dev, dtype=np.float64)
-        s = float(sd) if np.isfinite(sd) and sd > 0 else np.inf
+        s = float(sd) if np.isfinite(sd) and sd > 0 else 0.0   # unknown stereo std: the offset's alone
         var = s * s + offset_std_m ** 2
         out.append(np.where(np.isfinite(d), np.minimum(d * d / var, cap), 0.0))
     return out
