@@ -89,15 +89,17 @@ def streaming_candidates(result, cfg) -> list:
     return out
 
 
-def _online_index(cands_seq, chosen: dict) -> list[int]:
-    """Index of the online choice in the recomputed streaming candidates (branch and L match)."""
+def _online_index(cands_seq, online: np.ndarray, tol_m: float = 0.005) -> list[int]:
+    """Index of the online choice (T, 7, 3) in the recomputed streaming candidates: the candidate
+    whose arm joints lie within ``tol_m`` of it (the online tracker builds its own candidates after
+    its warm-up, with a narrowed L range and N re-placed, so branch labels and L need not match)."""
     out = []
-    for c, b, L in zip(cands_seq, chosen["branch"], chosen["L"]):
+    for c, est in zip(cands_seq, online):
         k = -1
-        for i in range(len(c)):
-            if c.branch[i] == b and np.isfinite(L) and abs(c.L[i] - L) < 1e-6:
-                k = i
-                break
+        if len(c) and np.all(np.isfinite(est[J])):
+            d = np.max(np.linalg.norm(c.joints[:, J] - est[None, J], axis=-1), axis=1)
+            if np.nanmin(d) < tol_m:
+                k = int(np.nanargmin(d))
         out.append(k)
     return out
 
@@ -113,7 +115,7 @@ def evaluate(cfg) -> dict:
     views = tuple(cfg.views) or tuple(cams)
     ip, is_ = views.index(cfg.cameras.primary), views.index(cfg.cameras.stereo)
     stream = streaming_candidates(off, cfg)
-    b_idx = _online_index(stream, off.chosen)
+    b_idx = _online_index(stream, off.online)
     # (a) smallest residual per frame, among the streaming candidates
     a_idx = [int(np.argmin(c.residual)) if len(c) else -1 for c in stream]
     # (d) oracle among the offline candidates; oracle of the streaming ones for (b)'s agreement

@@ -8,7 +8,7 @@ Works on the ``RunResult`` the streaming pass filled, in place. World metres thr
 from __future__ import annotations
 
 import logging
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,7 +17,7 @@ from tracker import temporal
 from tracker.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
 from tracker.config import RecordingConfig
 from tracker.errors import TrackerError
-from tracker.measure import Measurement
+from tracker.measure import Measurement, shift_neck
 from tracker.skeleton import Joint
 
 if TYPE_CHECKING:
@@ -29,6 +29,12 @@ log = logging.getLogger(__name__)
 L_WINDOW = 0.06
 #: 1-sigma of the eye-to-N depth offset (``measurements.eye_neck_offset_m`` is its mean), metres
 NECK_OFFSET_STD_M = 0.02
+#: fewest chain4 frames with a measured N for :func:`learn_neck_offset` to correct the offset
+NECK_LEARN_MIN_FRAMES = 10
+#: a learned correction smaller than this (metres) is not applied (no re-choice)
+NECK_LEARN_MIN_SHIFT_M = 0.01
+#: 1-sigma of the per-frame eye-to-N depth around a learned offset (head motion), metres
+LEARNED_OFFSET_STD_M = 0.04
 
 
 def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams, floor: float = 0.01) -> float:
@@ -89,13 +95,64 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
         return None
 
 
+def learn_neck_offset(cands: list, index, meas: list[Measurement], camera, *,
+                      min_frames: int = NECK_LEARN_MIN_FRAMES) -> tuple[float, float, int] | None:
+    """This recording's correction to the eye-to-N depth offset, from a first choice.
+
+    The eyes lie ahead of N by an amount that depends on the head's pose and on the viewing
+    direction (on the shared recording 16 cm from cam_01, 25 cm from cam_02, -3 cm from cam_03),
+    so a fixed ``measurements.eye_neck_offset_m`` is biased. In the chain4 frames N is not a
+    measurement: the chosen candidate's N is its shoulders' midpoint, fixed by the wrists and the
+    primary rays. The robust median over those frames of (chosen N depth - measured N depth),
+    along ``camera``'s axis, is the correction to add to the measured N's depth.
+
+    Parameters
+    ----------
+    cands : per frame ``FrameCandidates``; index : (T,) chosen index per frame (-1: none).
+    meas : per frame ``Measurement`` (N as placed so far, world metres).
+    camera : the primary camera.
+
+    Returns
+    -------
+    (correction_m, spread_m, n_frames): the median deviation (metres, positive = N deeper than
+    placed), 1.4826 times its median absolute deviation (metres), and the number of chain4
+    frames used; None with fewer than ``min_frames`` such frames.
+    """
+    devs = []
+    for c, k, m in zip(cands, index, meas):
+        if k < 0 or m.mode != "chain4" or not np.all(np.isfinite(m.neck)):
+            continue
+        d = float(neck_depth_deviation(c, m, camera)[int(k)])
+        if np.isfinite(d):
+            devs.append(d)
+    if len(devs) < min_frames:
+        return None
+    d = np.asarray(devs)
+    med = float(np.median(d))
+    return med, float(1.4826 * np.median(np.abs(d - med))), int(d.size)
+
+
+def relocate_neck(meas: list[Measurement], camera, correction_m: float) -> list[Measurement]:
+    """Every measurement with its N moved ``correction_m`` deeper along its primary ray
+    (``measure.shift_neck``; frames without N are returned as they are)."""
+    return [shift_neck(camera, m, correction_m) for m in meas]
+
+
+def _rebuild_neck_frames(cands: list, meas: list[Measurement], build) -> list:
+    """``cands`` with the frames whose candidates are built from N (occluded and neck-only modes)
+    rebuilt by ``build(measurement)``; chain4 candidates do not depend on N and are kept."""
+    return [build(m) if m.mode in ("occluded-right", "occluded-left", "neck-only") else c
+            for c, m in zip(cands, meas)]
+
+
 def _neck_costs(cands: list, meas: list[Measurement], camera, offset_std_m: float) -> list[np.ndarray]:
     dev = [neck_depth_deviation(c, m, camera) for c, m in zip(cands, meas)]
     return temporal.neck_depth_costs(dev, [m.neck_std_m for m in meas], offset_std_m)
 
 
 def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: temporal.TrackingParams,
-                 *, n_modes: int = 4, min_neck_frames: float = 0.3) -> tuple | None:
+                 *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
+                 cache: dict | None = None, learn_offset: bool = True) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
     hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
@@ -107,9 +164,21 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     pair is scored by its Viterbi path cost (``temporal.choose_offline_cost``) with the depth of
     each candidate's N against the N measured from the eyes as an extra unary cost
     (``temporal.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
-    too far. Returns (proportions, L, cost) of the cheapest, or None when fewer than
+    too far. Returns (proportions, L, cost, wide candidates, path, offset correction) of the
+    cheapest (the path: (T,) chosen index into those candidates), or None when fewer than
     ``min_neck_frames`` of the frames have a measured N (no evidence beyond the closing L: the
     caller keeps its heuristic).
+
+    learn_offset : the eye-to-N offset is not known per recording (it depends on the viewing
+    direction), so each (proportions, mode) hypothesis learns its own from its first path
+    (:func:`learn_neck_offset`) and is scored again with its chain4 frames' N costs centred on it
+    (1-sigma ``LEARNED_OFFSET_STD_M``): the hypotheses then compete on how steady the depth
+    between their shoulder line and the eyes is, not on an assumed offset (a wrong scale or branch
+    puts the shoulder line at a depth that wanders with the pose). The correction is returned.
+
+    offset_std_m : 1-sigma of the eye-to-N offset in the neck cost. cache : a dict kept between
+    calls on the same recording: the wide candidates per hypothesis are built once; on a later
+    call (N re-placed) only the frames built from N are rebuilt.
     """
     has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
     if has_neck < min_neck_frames:
@@ -118,65 +187,118 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                 + 3 * int(np.sum(np.all(np.isfinite(m.wrists), axis=1))) + int(np.all(np.isfinite(m.neck)))
                 for m in meas)
     best = None
-    for props, k_fit in hypotheses:
-        wide = candidates_with(props, None)
-        extra = _neck_costs(wide, meas, camera, NECK_OFFSET_STD_M)
+    for h, (props, k_fit) in enumerate(hypotheses):
+        if cache is not None and h in cache:
+            wide = _rebuild_neck_frames(cache[h], meas, lambda m, pr=props: candidates_with(pr, None, m))
+        else:
+            wide = candidates_with(props, None)
+        if cache is not None:
+            cache[h] = wide
+        dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
+        nstd = [m.neck_std_m for m in meas]
+        extra = temporal.neck_depth_costs(dev, nstd, offset_std_m)
         for L0 in temporal.estimate_L_modes(wide, tparams, n_modes):
-            _, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+            idx, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+            corr = 0.0
+            if learn_offset:
+                learned = learn_neck_offset(wide, idx, meas, camera)
+                if learned is not None:
+                    corr = learned[0]
+                    # this hypothesis's own offset; N-built frames (occluded modes) are not scored
+                    dev_c = [d - corr if m.mode == "chain4" else np.full(len(d), np.nan) for d, m in zip(dev, meas)]
+                    idx, cost, _ = temporal.choose_offline_cost(
+                        wide, tparams, L_ref=float(L0),
+                        extra_unary=temporal.neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
             cost += k_fit * np.log(max(n_obs, 1))
-            log.debug("scale hypothesis %s L %.4f: path cost %.1f", props, L0, cost)
+            log.debug("scale hypothesis %s L %.4f: offset correction %.3f m, path cost %.1f", props, L0, corr, cost)
             if best is None or cost < best[2]:
-                best = (props, float(L0), float(cost))
+                best = (props, float(L0), float(cost), wide, idx, float(corr))
     return best
 
 
 def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
              tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
-    """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place)."""
-    meas = result.measurements
+    """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place).
+
+    Primary mode, with N measured from the eyes: after a first choice the eye-to-N offset is
+    learned from it (:func:`learn_neck_offset`), N is re-placed, the N costs and the candidates
+    built from N are recomputed, and the scale and the path are chosen again (once).
+    ``result.neck_offset_m`` (if the result has the attribute) receives the offset used.
+    """
     primary = rec.cameras[cfg.cameras.primary]
-    tparams = noise_matched_params(tparams, meas, cparams)
-
-    def candidates_with(cp: CandidateParams, L_prior: float) -> list:
-        return [with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior), score_cams, m.uv_px[score_idx])
-                for m in meas]
-
-    L_ref = None
+    tparams = noise_matched_params(tparams, result.measurements, cparams)
+    base_cparams = cparams
     primary_mode = cfg.measurements.joints != "all-views"
-    if cfg.skeleton.calibrate:
-        report = calibrate_proportions(meas, cparams, cfg.measurements.joints)
-        if report is not None or primary_mode:
+
+    def build(cp: CandidateParams, L_prior: float, m: Measurement):
+        return with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior), score_cams, m.uv_px[score_idx])
+
+    report = calibrate_proportions(result.measurements, cparams, cfg.measurements.joints) \
+        if cfg.skeleton.calibrate else None
+    stream_cands = result.candidates
+    L_stream = result.L
+
+    def choose(meas: list[Measurement], offset_std: float):
+        """(cparams, proportions, L_ref, candidates, index, offset correction or None)."""
+        def candidates_with(cp: CandidateParams, L_prior: float, m: Measurement | None = None):
+            if m is not None:
+                return build(cp, L_prior, m)
+            return [build(cp, L_prior, mm) for mm in meas]
+
+        cp, L_ref, props, corr = base_cparams, None, base_cparams.proportions, None
+        cands = stream_cands
+        if cfg.skeleton.calibrate and (report is not None or primary_mode):
             if primary_mode:
                 # the ratios and the scale are weakly determined by the closing L alone (module
                 # docstring): the defaults and the calibrated proportions compete, each at its L modes
-                hyps = [(cparams.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
-                pick = choose_scale(meas, hyps, lambda pr, _: candidates_with(replace(cparams, proportions=pr),
-                                                                               result.L), primary, tparams)
+                hyps = [(cp.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
+                pick = choose_scale(meas, hyps, lambda pr, _, m=None: candidates_with(replace(cp, proportions=pr),
+                                                                                       L_stream, m),
+                                    primary, tparams, offset_std_m=offset_std)
                 if pick is not None:
-                    props, L_ref, _ = pick
+                    props, L_ref, corr = pick[0], pick[1], pick[5]
                     log.info("primary-mode scale: %s, L %.4f", props, L_ref)
                 elif report is not None:
                     props = report["proportions"]
-                    wide = candidates_with(replace(cparams, proportions=props), result.L)
+                    wide = candidates_with(replace(cp, proportions=props), L_stream)
                     L_ref = temporal.smallest_supported_L(wide, tparams)
                     L_ref = L_ref if np.isfinite(L_ref) else None
                     log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
-                else:
-                    props = cparams.proportions
             else:
                 props = report["proportions"]
                 L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
-            cparams = replace(cparams, proportions=props)
-            result.proportions = props
+            cp = replace(cp, proportions=props)
             if L_ref is not None:
-                cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
-            result.candidates = candidates_with(cparams, L_ref or result.L)
-    extra = _neck_costs(result.candidates, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
-    idx = temporal.choose_offline(result.candidates, tparams, L_ref=L_ref, extra_unary=extra)
-    joints, valid = temporal.chosen_joints(result.candidates, idx)
+                cp = replace(cp, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+            cands = candidates_with(cp, L_ref or L_stream)
+        extra = _neck_costs(cands, meas, primary, offset_std) if primary_mode else None
+        idx = temporal.choose_offline(cands, tparams, L_ref=L_ref, extra_unary=extra)
+        return cp, props, L_ref, cands, idx, corr
+
+    meas = result.measurements
+    cparams, props, L_ref, cands, idx, corr = choose(meas, NECK_OFFSET_STD_M)
+    offset = float(cfg.measurements.eye_neck_offset_m)
+    if primary_mode:
+        learned = learn_neck_offset(cands, idx, meas, primary)
+        spread = learned[1] if learned is not None else LEARNED_OFFSET_STD_M
+        if corr is None and learned is not None:
+            corr = learned[0]
+        if corr is not None and abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
+            offset += corr
+            log.info("eye-to-N offset learned: %.3f m (spread %.3f m); choosing again", offset, spread)
+            meas = relocate_neck(meas, primary, corr)
+            result.measurements = meas
+            cands = _rebuild_neck_frames(cands, meas, lambda m: build(cparams, L_ref or L_stream, m))
+            extra = _neck_costs(cands, meas, primary, max(NECK_OFFSET_STD_M, min(spread, LEARNED_OFFSET_STD_M)))
+            idx = temporal.choose_offline(cands, tparams, L_ref=L_ref, extra_unary=extra)
+    if hasattr(result, "neck_offset_m"):
+        result.neck_offset_m = offset
+    result.proportions = props
+    result.candidates = cands
+    joints, valid = temporal.chosen_joints(cands, idx)
     result.offline_index = idx
     result.offline = joints
-    Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(result.candidates, idx)])
+    Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     if np.any(np.isfinite(Ls)):
         result.L = float(np.nanmedian(Ls))
     smoothed = temporal.smooth_track(joints, valid, tparams)
@@ -209,3 +331,67 @@ def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: Ca
     return out
 
 
+
+
+# ============================================================================ online warm-up
+#: frames the streaming pass buffers before the online tracker locks (its only look-ahead)
+WARMUP_FRAMES = 30
+
+
+@dataclass(frozen=True, eq=False)
+class OnlineSetup:
+    """What the online tracker runs with after its warm-up (see :func:`warm_up`).
+
+    tparams : noise-matched tracking parameters. cparams : candidate parameters with the L range
+    narrowed around ``L_ref`` (None: unchanged). neck_correction_m : metres to add to the depth
+    of each later frame's N (learned eye-to-N offset minus the configured one).
+    neck_std_m : 1-sigma of the eye-to-N offset in the online N cost (NaN: no N cost, all-views).
+    candidates, index : the warm-up frames' candidates (rebuilt with ``cparams``) and their choice.
+    measurements : the warm-up measurements with N re-placed.
+    """
+
+    tparams: temporal.TrackingParams
+    cparams: CandidateParams
+    L_ref: float | None
+    neck_correction_m: float
+    neck_std_m: float
+    candidates: list
+    index: np.ndarray
+    measurements: list
+
+
+def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tparams: temporal.TrackingParams,
+            camera, build, *, primary_mode: bool) -> OnlineSetup:
+    """Settle the online tracker's parameters on the first frames (no look-ahead beyond them).
+
+    On the warm-up frames' measurements and streaming candidates (built with ``cparams`` over the
+    whole L range): the noise-matched parameters (:func:`noise_matched_params`); the body scale
+    as the L mode whose Viterbi path is cheapest, in primary mode with the N-from-eyes depth
+    cost and each mode's own learned eye-to-N offset (:func:`choose_scale` with the configured
+    proportions only: the proportion search needs a whole recording); the L range narrowed to
+    ``L_WINDOW`` around it; N re-placed by the learned offset; the candidates rebuilt and chosen
+    again (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
+    """
+    tp = noise_matched_params(tparams, meas, cparams)
+    L_ref, corr = None, 0.0
+    if primary_mode:
+        pick = choose_scale(meas, [(cparams.proportions, 0)], lambda pr, _, m=None: cands if m is None else
+                            build(cparams, np.nan, m), camera, tp)
+        if pick is not None:
+            L_ref, corr = pick[1], pick[5]
+    if L_ref is None:
+        _, _, L0 = temporal.choose_offline_cost(cands, tp)
+        L_ref = float(L0) if np.isfinite(L0) else None
+    cp = cparams
+    if L_ref is not None:
+        cp = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+    if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
+        meas = relocate_neck(meas, camera, corr)
+    else:
+        corr = 0.0
+    L_prior = L_ref if L_ref is not None else float(np.mean(cparams.height.L_range))
+    new = [build(cp, L_prior, m) for m in meas]
+    nstd = (LEARNED_OFFSET_STD_M if corr else NECK_OFFSET_STD_M) if primary_mode else float("nan")
+    extra = _neck_costs(new, meas, camera, nstd) if primary_mode else None
+    idx = temporal.choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
+    return OnlineSetup(tp, cp, L_ref, float(corr), float(nstd), new, idx, meas)

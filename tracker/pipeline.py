@@ -26,7 +26,7 @@ import numpy as np
 
 from tracker import temporal
 from tracker.camera import Camera
-from tracker.candidates import CandidateParams, build_candidates, with_reprojection
+from tracker.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
 from tracker.config import RecordingConfig, load_config
 from tracker.errors import ConfigError, TrackerError
 from tracker.keypoints_io import empty_record
@@ -307,6 +307,12 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     jpeg_q = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.output.jpeg_quality)]
 
     tracker = temporal.OnlineTracker(tparams)
+    from tracker.offline import WARMUP_FRAMES, warm_up
+
+    warmup_frames = WARMUP_FRAMES
+    warm: list[tuple] = []   # buffered warm-up frames: (t, meas, cands, flags, keypoints, jpegs, detections)
+    setup = None             # offline.OnlineSetup once the warm-up is done
+    log_s = [0.0]            # time spent logging inside the current frame
     measurements: list[Measurement] = []
     cand_seq: list[FrameCandidates] = []
     all_flags: list[tuple[str, ...]] = []
@@ -322,6 +328,63 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     if sink is not None:
         for w in rec.warnings:
             sink.log_event(0, "WARN", w)
+    def _emit(frame: tuple, choice: Choice) -> None:
+        """Store one frame's online choice and log it to the sink (in frame order)."""
+        nonlocal prev_mode
+        t_log = time.perf_counter()
+        t, meas, cands, frame_flags, kp, jpegs, dets = frame
+        online[t] = choice.joints
+        online_idx[t] = choice.index
+        modes.append(meas.mode)
+        k = choice.index
+        chosen["branch"].append(cands.branch[k] if k >= 0 else "")
+        chosen["L"].append(float(cands.L[k]) if k >= 0 else float("nan"))
+        chosen["residual_m"].append(float(cands.residual[k]) if k >= 0 else float("nan"))
+        flags = tuple(frame_flags) + tuple(choice.flags)
+        if len(cands) == 0:
+            flags += ("no-solution",)
+        all_flags.append(flags)
+        if sink is not None:
+            views = []
+            for i, v in enumerate(rec.views):
+                d = dets.get(v, {})
+                eyes = d.get("eyes", kp[v][0][[KP_R_EYE, KP_L_EYE]])  # detected, else the eye keypoints
+                views.append(ViewObservation(v, meas.uv_px[i], _skeleton_conf(kp[v][1]),
+                                             hands=d.get("hands", np.full((2, 2), np.nan)), eyes=eyes,
+                                             image_jpeg=jpegs.get(v)))
+            ro, rd, rl = [], [], []
+            for j in ARM_JOINTS:
+                if np.all(np.isfinite(meas.ray_d[j])):
+                    ro.append(meas.ray_o[j])
+                    rd.append(meas.ray_d[j])
+                    rl.append(f"{cfg.cameras.primary}/{JOINT_NAMES[j]}")
+            record = FrameRecord(t, t / cfg.fps, tuple(views), np.array(ro).reshape(-1, 3),
+                                 np.array(rd).reshape(-1, 3), tuple(rl), meas.wrists, meas.neck, cands, choice,
+                                 meas.mode, tuple(_events(t, meas, cands, choice, prev_mode, frame_flags)))
+            sink.log_frame(record)
+        prev_mode = meas.mode
+        log_s[0] += time.perf_counter() - t_log
+
+    def _finish_warmup():
+        """Settle the online parameters on the buffered frames, lock on their choice, emit them."""
+        nonlocal tracker, L_track
+        w_meas = [f[1] for f in warm]
+        su = warm_up(w_meas, [f[2] for f in warm], cparams, tparams, P,
+                     lambda cp, L_prior, m: with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior),
+                                                              score_cams, m.uv_px[score_idx]),
+                     primary_mode=cfg.measurements.joints != "all-views")
+        tracker = temporal.OnlineTracker(su.tparams)
+        var = su.tparams.L_std ** 2 if su.L_ref is not None else None
+        choices = tracker.start_from(su.candidates, su.index, su.L_ref, var)
+        for f, m, c, ch in zip(warm, su.measurements, su.candidates, choices):
+            _emit((f[0], m, c) + f[3:], ch)
+        if su.L_ref is not None:
+            L_track = float(su.L_ref)
+        log.info("online warm-up over %d frames: L %s, N offset correction %.3f m", len(warm), su.L_ref,
+                 su.neck_correction_m)
+        warm.clear()
+        return su
+
     with _Stop() as stop:
         for t in range(T):
             if stop.signum is not None:
@@ -360,52 +423,44 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             cands = with_reprojection(cands, score_cams, meas.uv_px[score_idx])
             t3 = time.perf_counter()
             timings["solve"] += t3 - t2
-            choice = tracker.step(cands)
-            if np.isfinite(choice.L):
-                L_track = float(choice.L)
-            t4 = time.perf_counter()
-            timings["track"] += t4 - t3
-            online[t] = choice.joints
-            online_idx[t] = choice.index
             if keep:
                 measurements.append(meas)
                 cand_seq.append(cands)
-            modes.append(meas.mode)
-            k = choice.index
-            chosen["branch"].append(cands.branch[k] if k >= 0 else "")
-            chosen["L"].append(float(cands.L[k]) if k >= 0 else float("nan"))
-            chosen["residual_m"].append(float(cands.residual[k]) if k >= 0 else float("nan"))
-            flags = tuple(frame_flags) + tuple(choice.flags)
-            if len(cands) == 0:
-                flags += ("no-solution",)
-            all_flags.append(flags)
-            if sink is not None:
-                views = []
-                for i, v in enumerate(rec.views):
-                    jpeg = None
-                    if images and v in logged_views and imgs.get(v) is not None:
+            jpegs = {}
+            if sink is not None and images:
+                for v in logged_views:
+                    if imgs.get(v) is not None:
                         ok, buf = cv2.imencode(".jpg", imgs[v], jpeg_q)
-                        jpeg = buf.tobytes() if ok else None
-                    d = dets.get(v, {})
-                    eyes = d.get("eyes", kp[v][0][[KP_R_EYE, KP_L_EYE]])  # detected, else the eye keypoints
-                    views.append(ViewObservation(v, meas.uv_px[i], _skeleton_conf(kp[v][1]),
-                                                 hands=d.get("hands", np.full((2, 2), np.nan)), eyes=eyes,
-                                                 image_jpeg=jpeg))
-                ro, rd, rl = [], [], []
-                for j in ARM_JOINTS:
-                    if np.all(np.isfinite(meas.ray_d[j])):
-                        ro.append(meas.ray_o[j])
-                        rd.append(meas.ray_d[j])
-                        rl.append(f"{cfg.cameras.primary}/{JOINT_NAMES[j]}")
-                record = FrameRecord(t, t / cfg.fps, tuple(views), np.array(ro).reshape(-1, 3),
-                                     np.array(rd).reshape(-1, 3), tuple(rl), meas.wrists, meas.neck, cands, choice,
-                                     meas.mode, tuple(_events(t, meas, cands, choice, prev_mode, frame_flags)))
-                sink.log_frame(record)
-            prev_mode = meas.mode
-            timings["log"] += time.perf_counter() - t4
+                        jpegs[v] = buf.tobytes() if ok else None
+            frame = (t, meas, cands, frame_flags, kp, jpegs, dets)
+            if setup is None:
+                # warm-up: buffered; the tracker locks on the warm-up's choice (its only look-ahead)
+                warm.append(frame)
+                if len(warm) >= warmup_frames:
+                    setup = _finish_warmup()
+            else:
+                m_on = shift_neck(P, meas, setup.neck_correction_m)
+                c_on = cands
+                if setup.cparams is not cparams or m_on is not meas:
+                    c_on = with_reprojection(build_candidates(m_on, setup.cparams, forward, L_prior=L_track),
+                                             score_cams, m_on.uv_px[score_idx])
+                extra = None
+                if np.isfinite(setup.neck_std_m):
+                    extra = temporal.neck_depth_costs([neck_depth_deviation(c_on, m_on, P)], [m_on.neck_std_m],
+                                                      setup.neck_std_m)[0]
+                choice = tracker.step(c_on, extra)
+                if np.isfinite(choice.L):
+                    L_track = float(choice.L)
+                _emit((t, m_on, c_on, frame_flags, kp, jpegs, dets), choice)
+            t4 = time.perf_counter()
+            timings["track"] += t4 - t3 - log_s[0]
+            timings["log"] += log_s[0]
+            log_s[0] = 0.0
             bar.update(t)
             if on_frame is not None:
                 on_frame(t)
+    if setup is None and warm:   # a recording (or an interrupted run) shorter than the warm-up
+        setup = _finish_warmup()
     bar.close()
     n = len(modes)
     online, online_idx = online[:n], online_idx[:n]

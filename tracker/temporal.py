@@ -393,6 +393,7 @@ class OnlineTracker:
         self._had_track = False
         self._L_prior: tuple[float, float] | None = None
         self._pred: tuple[np.ndarray, np.ndarray] | None = None
+        self._extra: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -427,6 +428,8 @@ class OnlineTracker:
         p = self.params
         z = _cand_z(cands)
         u = unary_costs(cands, p)
+        if self._extra is not None:
+            u = u + np.nan_to_num(self._extra, nan=0.0)
         order = np.argsort(u, kind="stable")
         keep = _dedupe(z, order, tol_m=0.5 * p.meas_std_m, limit=p.max_hypotheses)
         self._bank = []
@@ -467,6 +470,8 @@ class OnlineTracker:
         pm, pc = _prior(kf)
         d2, logdet, dof = _mahalanobis_terms(pm, pc, _cand_z(cands), _R_diag(self.params))
         cost = d2 + logdet + unary_costs(cands, self.params)
+        if self._extra is not None:
+            cost = cost + np.nan_to_num(self._extra, nan=0.0)
         inside = (dof > 0) & (d2 <= self.params.gate(dof))
         if not inside.any():
             return -1, np.nan, np.inf
@@ -479,8 +484,56 @@ class OnlineTracker:
         rows = np.flatnonzero(np.isfinite(z))
         kf_update(kf, z[rows], rows)
 
-    def step(self, cands: FrameCandidates) -> Choice:
-        """Process one frame: predict, score, gate, choose, update (or coast and flag)."""
+    def start_from(self, seq: Sequence[FrameCandidates], index: Sequence[int], L_ref: float | None = None,
+                   L_var: float | None = None) -> list[Choice]:
+        """Lock on a track chosen over a warm-up (e.g. by :func:`choose_offline` on the first frames).
+
+        Runs the filter through the chosen candidates ``seq[t].joints[index[t]]`` (index -1: a
+        predict-only frame) and leaves the tracker locked on it, as if it had chosen them itself.
+        L_ref / L_var : the warm-up's body scale and its variance (default: the first chosen
+        candidate's L with variance ``L_std^2``). Returns one Choice per warm-up frame.
+        """
+        p = self.params
+        out: list[Choice] = []
+        kf = None
+        for cands, k in zip(seq, index):
+            k = int(k)
+            if kf is None:
+                if k < 0:
+                    out.append(Choice(-1, np.full((N_J, 3), np.nan), np.nan, np.nan, ("no-candidate",)))
+                    continue
+                L0 = float(cands.L[k]) if L_ref is None or not np.isfinite(L_ref) else float(L_ref)
+                kf = make_filter(p, np.asarray(cands.joints[k], float), L0, L_var)
+                self._had_track = True
+                out.append(Choice(k, np.asarray(cands.joints[k], float).copy(), L0, np.nan, ("warm-up",)))
+                continue
+            kf.predict()
+            if k < 0:
+                kf.update(None)
+                out.append(Choice(-1, kf.x.reshape(-1)[:N_P].reshape(N_J, 3).copy(), float(kf.x.reshape(-1)[-1]),
+                                  np.nan, ("warm-up", "coast")))
+                continue
+            self._update(kf, cands, k)
+            out.append(Choice(k, np.asarray(cands.joints[k], float).copy(), float(kf.x.reshape(-1)[-1]), np.nan,
+                              ("warm-up",)))
+        self._kf, self._bank, self._coast, self._pred = kf, None, 0, None
+        if kf is not None and L_var is not None:
+            kf.P[-1, -1] = min(kf.P[-1, -1], L_var)
+        return out
+
+    def step(self, cands: FrameCandidates, extra_unary: np.ndarray | None = None) -> Choice:
+        """Process one frame: predict, score, gate, choose, update (or coast and flag).
+
+        extra_unary : optional (K,) costs added to each candidate's (e.g. :func:`neck_depth_costs`
+        of this frame); NaN counts 0.
+        """
+        self._extra = None if extra_unary is None else np.asarray(extra_unary, dtype=np.float64)
+        try:
+            return self._step(cands)
+        finally:
+            self._extra = None
+
+    def _step(self, cands: FrameCandidates) -> Choice:
         p = self.params
         if self._kf is None and not self._bank:
             if len(cands) == 0:
