@@ -35,6 +35,10 @@ NECK_LEARN_MIN_FRAMES = 10
 NECK_LEARN_MIN_SHIFT_M = 0.01
 #: 1-sigma of the per-frame eye-to-N depth around a learned offset (head motion), metres
 LEARNED_OFFSET_STD_M = 0.04
+#: learn the offset per scale hypothesis in the offline scale choice (measured round 3: worse on
+#: the synthetic 12 cm rig, seed 0 38 mm against 15, and on cam_01+cam_02; off: learned once, from
+#: the chosen path, and the path chosen again at the same scale)
+LEARN_OFFSET_PER_SCALE = False
 
 
 def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams, floor: float = 0.01) -> float:
@@ -199,8 +203,9 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
         extra = temporal.neck_depth_costs(dev, nstd, offset_std_m)
         for L0 in temporal.estimate_L_modes(wide, tparams, n_modes):
             idx, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
-            corr = 0.0
+            corr = None   # None: not learned here (the caller may learn it from the chosen path)
             if learn_offset:
+                corr = 0.0
                 learned = learn_neck_offset(wide, idx, meas, camera)
                 if learned is not None:
                     corr = learned[0]
@@ -210,9 +215,9 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                         wide, tparams, L_ref=float(L0),
                         extra_unary=temporal.neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
             cost += k_fit * np.log(max(n_obs, 1))
-            log.debug("scale hypothesis %s L %.4f: offset correction %.3f m, path cost %.1f", props, L0, corr, cost)
+            log.debug("scale hypothesis %s L %.4f: offset correction %s m, path cost %.1f", props, L0, corr, cost)
             if best is None or cost < best[2]:
-                best = (props, float(L0), float(cost), wide, idx, float(corr))
+                best = (props, float(L0), float(cost), wide, idx, corr)
     return best
 
 
@@ -222,7 +227,8 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
 
     Primary mode, with N measured from the eyes: after a first choice the eye-to-N offset is
     learned from it (:func:`learn_neck_offset`), N is re-placed, the N costs and the candidates
-    built from N are recomputed, and the scale and the path are chosen again (once).
+    built from N are recomputed, and the path is chosen again at the same scale (once; with
+    ``LEARN_OFFSET_PER_SCALE`` each scale hypothesis learns its own offset instead).
     ``result.neck_offset_m`` (if the result has the attribute) receives the offset used.
     """
     primary = rec.cameras[cfg.cameras.primary]
@@ -254,7 +260,7 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
                 hyps = [(cp.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
                 pick = choose_scale(meas, hyps, lambda pr, _, m=None: candidates_with(replace(cp, proportions=pr),
                                                                                        L_stream, m),
-                                    primary, tparams, offset_std_m=offset_std)
+                                    primary, tparams, offset_std_m=offset_std, learn_offset=LEARN_OFFSET_PER_SCALE)
                 if pick is not None:
                     props, L_ref, corr = pick[0], pick[1], pick[5]
                     log.info("primary-mode scale: %s, L %.4f", props, L_ref)
@@ -291,8 +297,7 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             cands = _rebuild_neck_frames(cands, meas, lambda m: build(cparams, L_ref or L_stream, m))
             extra = _neck_costs(cands, meas, primary, max(NECK_OFFSET_STD_M, min(spread, LEARNED_OFFSET_STD_M)))
             idx = temporal.choose_offline(cands, tparams, L_ref=L_ref, extra_unary=extra)
-    if hasattr(result, "neck_offset_m"):
-        result.neck_offset_m = offset
+    result.neck_offset_m = offset
     result.proportions = props
     result.candidates = cands
     joints, valid = temporal.chosen_joints(cands, idx)
@@ -342,8 +347,8 @@ WARMUP_FRAMES = 30
 class OnlineSetup:
     """What the online tracker runs with after its warm-up (see :func:`warm_up`).
 
-    tparams : noise-matched tracking parameters. cparams : candidate parameters with the L range
-    narrowed around ``L_ref`` (None: unchanged). neck_correction_m : metres to add to the depth
+    tparams : noise-matched tracking parameters. cparams : candidate parameters (the streaming
+    ones: the L range is not narrowed, see :func:`warm_up`). L_ref : the warm-up's body scale. neck_correction_m : metres to add to the depth
     of each later frame's N (learned eye-to-N offset minus the configured one).
     neck_std_m : 1-sigma of the eye-to-N offset in the online N cost (NaN: no N cost, all-views).
     candidates, index : the warm-up frames' candidates (rebuilt with ``cparams``) and their choice.
@@ -368,9 +373,8 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     whole L range): the noise-matched parameters (:func:`noise_matched_params`); the body scale
     as the L mode whose Viterbi path is cheapest, in primary mode with the N-from-eyes depth
     cost and each mode's own learned eye-to-N offset (:func:`choose_scale` with the configured
-    proportions only: the proportion search needs a whole recording); the L range narrowed to
-    ``L_WINDOW`` around it; N re-placed by the learned offset; the candidates rebuilt and chosen
-    again (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
+    proportions only: the proportion search needs a whole recording), which becomes the tracker's
+    L prior; N re-placed by the learned offset; the candidates rebuilt and chosen again (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
     """
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
@@ -378,13 +382,15 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
         pick = choose_scale(meas, [(cparams.proportions, 0)], lambda pr, _, m=None: cands if m is None else
                             build(cparams, np.nan, m), camera, tp)
         if pick is not None:
-            L_ref, corr = pick[1], pick[5]
+            L_ref, corr = pick[1], (pick[5] or 0.0)
     if L_ref is None:
-        _, _, L0 = temporal.choose_offline_cost(cands, tp)
+        # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
+        # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
+        L0 = temporal.smallest_supported_L(cands, tp) if primary_mode else temporal.choose_offline_cost(cands, tp)[2]
         L_ref = float(L0) if np.isfinite(L0) else None
+    # the L range stays whole: on 30 frames the scale is often wrong (no proportion search), and a
+    # narrowed range then leaves the tracker nothing in its gate (measured: it coasts and is lost)
     cp = cparams
-    if L_ref is not None:
-        cp = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
     if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
         meas = relocate_neck(meas, camera, corr)
     else:

@@ -62,6 +62,7 @@ class RunResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     interrupted: bool = False
     summary: dict = field(default_factory=dict)
+    neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (learned or configured)
 
     @property
     def final(self) -> np.ndarray:
@@ -540,6 +541,7 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
         "proportions_cm": _props(result.proportions),
         "proportions_default_cm": _props(result.proportions_default),
+        "eye_neck_offset_m": None if result.neck_offset_m is None else round(result.neck_offset_m, 3),
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
         "interrupted": result.interrupted,
     }
