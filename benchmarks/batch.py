@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -40,14 +41,18 @@ def cpu_model() -> str:
     return "unknown"
 
 
-def timed_batch(configs, out: Path, overrides, **kw) -> float:
+def timed_batch(configs, out: Path, overrides, **kw) -> tuple[float, float, float]:
+    """(batch wall s, sum of the workers' per-recording wall s, CPU s of reaped child processes)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     rows = run_batch(configs, out, force=True, overrides=overrides, **kw)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
         raise SystemExit(f"benchmark recording failed: {bad[0]['name']}: {bad[0]['error']}")
-    return wall
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return wall, sum(float(r["wall_s"]) for r in rows), cpu
 
 
 def main() -> None:
@@ -68,7 +73,7 @@ def main() -> None:
                    for i in range(args.recordings)]
         # warm the numba on-disk cache once, so no configuration pays the first compilation
         timed_batch(configs[:1], tmp / "warm", args.set, workers=1)
-        times: dict[str, list[float]] = {"local_1": [], "local_2": []}
+        times: dict[str, list[tuple[float, float, float]]] = {"local_1": [], "local_2": []}
         cluster = None
         cluster_start = None
         if not args.no_dask:
@@ -92,14 +97,19 @@ def main() -> None:
         finally:
             if cluster is not None:
                 cluster.close()
-        best = {k: min(v) for k, v in times.items()}
+        best_run = {k: min(v) for k, v in times.items()}  # (wall, worker sum, cpu) of the fastest run
+        best = {k: v[0] for k, v in best_run.items()}
         res = {
             "benchmark": "batch", "date": date.today().isoformat(), "machine": cpu_model(),
             "cores": os.cpu_count(), "recordings": args.recordings, "frames": args.frames,
             "repeats": args.repeats, "overrides": args.set, "load_before": [round(x, 2) for x in load_before],
             "load_after": [round(x, 2) for x in os.getloadavg()],
             "wall_s": {k: round(v, 2) for k, v in best.items()},
-            "all_wall_s": {k: [round(x, 2) for x in v] for k, v in times.items()},
+            "all_wall_s": {k: [round(x[0], 2) for x in v] for k, v in times.items()},
+            # per-recording time inside the workers, summed: grows when recordings slow each other down
+            "worker_sum_s": {k: round(v[1], 2) for k, v in best_run.items()},
+            # CPU of the local lanes (dask workers are not our children: not counted)
+            "cpu_s": {k: round(v[2], 2) for k, v in best_run.items() if k.startswith("local")},
             "recordings_per_min": {k: round(60.0 * args.recordings / v, 1) for k, v in best.items()},
             "speedup_vs_local_1": {k: round(best["local_1"] / v, 2) for k, v in best.items()},
         }
