@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from test_proportions import TRUE_PROPS, chain_inputs, person  # noqa: E402
+from test_proportions import chain_inputs, person  # noqa: E402
 from test_refine import CAMS, frame  # noqa: E402
 from test_temporal import _synth_candidates, chosen_joints  # noqa: E402
 

@@ -98,7 +98,7 @@ def test_ambiguous_first_frame_resolved_by_startup_bank(synth_seed2):
     assert min(abs(c0.residual[k] - c0.residual[truth0]) for k in others) < 0.01
     p = _params(seq)
     idx = choose_offline(cands, p)
-    assert _err(joints0 := chosen_joints(cands, idx)[0], seq.joints, slice(0, 3)) < 0.03  # the sequence decides frame 0
+    assert _err(chosen_joints(cands, idx)[0], seq.joints, slice(0, 3)) < 0.03  # the sequence decides frame 0
     joints, _ = chosen_joints(cands, idx)
     assert _err(joints, seq.joints) < 0.02
     # Known limitation (see benchmarks/README.md "## Accuracy"): the online start-up bank

@@ -160,7 +160,7 @@ def _open_piece(path: tuple[int, ...], start: np.ndarray, L: float, meas: Measur
                   tuple(labels[k] for k in keep))
 
 
-def _combine(pieces: list[_Piece], base: np.ndarray, path_labels: list[list[int]]) -> tuple:
+def _combine(pieces: list[_Piece], base: np.ndarray) -> tuple:
     """Cartesian product of the pieces -> joints (K, 7, 3), L (K,), residual (K,), labels."""
     out_j, out_L, out_r, out_lab = [], [], [], []
     for combo in itertools.product(*[range(len(p.L)) for p in pieces]):
@@ -196,6 +196,20 @@ def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fi
     return "".join(sign.get(j, "T" if np.all(np.isfinite(fixed[j])) else "?") for j in path[1:-1])
 
 
+def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, meas: Measurement,
+                  params: CandidateParams) -> list[tuple[np.ndarray, float, float, str]]:
+    """Every solution of a path whose ends are fixed: (skeleton (7, 3), L, residual m, label)."""
+    pieces = _solve_full_or_half(path, fixed, meas, params)
+    if pieces is None:
+        return []
+    b = base.copy()
+    for j in path:
+        if np.all(np.isfinite(fixed[j])):
+            b[j] = fixed[j]
+    js, Ls, res, labs = _combine(pieces, b)
+    return [(js[k], Ls[k], res[k], _label(path, labs[k], pieces, fixed)) for k in range(len(js))]
+
+
 def build_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray,
                      *, L_prior: float | None = None) -> FrameCandidates:
     """All candidate skeletons of one frame.
@@ -211,31 +225,18 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
     mode = meas.mode
 
     if mode == "chain4":
-        pieces = _solve_full_or_half(FULL_CHAIN, fixed, meas, params)
-        if pieces is not None:
-            b = base.copy()
-            for j in FULL_CHAIN:
-                if np.all(np.isfinite(fixed[j])):
-                    b[j] = fixed[j]
-            js, Ls, res, labs = _combine(pieces, b, [])
-            joints = js
-            labels = [_label(FULL_CHAIN, lab, pieces, fixed) for lab in labs]
+        for sk, L, r, lab in _closed_chain(FULL_CHAIN, fixed, base, meas, params):
+            joints.append(sk)
+            Ls.append(L)
+            res.append(r)
+            labels.append(lab)
     elif mode in ("occluded-right", "occluded-left", "neck-only"):
         fixed[J.NECK] = meas.neck
         base[J.NECK] = meas.neck
         seen_path = {"occluded-right": LEFT_FROM_NECK, "occluded-left": RIGHT_FROM_NECK}.get(mode)
         sides = []
         if seen_path is not None:
-            closed = tuple(reversed(seen_path))  # wrist .. N
-            pieces = _solve_full_or_half(closed, fixed, meas, params)
-            if pieces is not None:
-                b = base.copy()
-                for j in closed:
-                    if np.all(np.isfinite(fixed[j])):
-                        b[j] = fixed[j]
-                js, Ls_seen, res_seen, labs = _combine(pieces, b, [])
-                sides = [(js[k], Ls_seen[k], res_seen[k], _label(closed, labs[k], pieces, fixed))
-                         for k in range(len(js))]
+            sides = _closed_chain(tuple(reversed(seen_path)), fixed, base, meas, params)  # wrist .. N
         elif L_prior is not None and np.isfinite(L_prior):
             sides = [(base.copy(), float(L_prior), 0.0, "")]
         hidden_paths = {"occluded-right": (RIGHT_FROM_NECK,), "occluded-left": (LEFT_FROM_NECK,),

@@ -851,7 +851,6 @@ def _solve_frame(A, Bp, O, D, m, Lmin, Lmax, root_tol, Ls, Kt, F, ecache, estamp
             if not (math.isfinite(O[i, q]) and math.isfinite(D[i, q])):
                 return
     nb = 1 << n
-    nodes = 2 * nb - 2
     for g in range(G):
         Ls[g] = Lmin + (Lmax - Lmin) * (g / (G - 1.0))
     Ls[G - 1] = Lmax

@@ -251,17 +251,25 @@ def _check_keypoints(uv_px, conf) -> tuple[np.ndarray, np.ndarray]:
     return uv, c
 
 
+def _seen_shoulders(uv_px, conf, min_conf: float):
+    """(uv (9, 2), seen (9,), right shoulder (2,), left shoulder (2,)) or None if a shoulder is unseen."""
+    uv, c = _check_keypoints(uv_px, conf)
+    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= min_conf)
+    if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
+        return None
+    return uv, ok, uv[KP_R_SHOULDER], uv[KP_L_SHOULDER]
+
+
 def torso_polygon(uv_px, conf, *, min_conf: float = 0.05) -> np.ndarray | None:
     """(4, 2) pixels of the torso predicted from the shoulders, or None when a shoulder is unseen.
 
     The shoulder line, shrunk by 15 % at each end, swept away from the head (the eyes/nose, or
     image-down without them) by 1.3 shoulder widths (at least 0.9 of an upper arm's length).
     """
-    uv, c = _check_keypoints(uv_px, conf)
-    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= min_conf)
-    if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
+    seen = _seen_shoulders(uv_px, conf, min_conf)
+    if seen is None:
         return None
-    rs, ls = uv[KP_R_SHOULDER], uv[KP_L_SHOULDER]
+    uv, ok, rs, ls = seen
     neck = 0.5 * (rs + ls)
     across = ls - rs
     width = float(np.hypot(*across))
@@ -495,11 +503,10 @@ def eye_search_region(uv_px, conf, *, min_conf: float = 0.05) -> tuple[int, int,
     Centred 0.55 shoulder widths from N towards the head (the eyes/nose keypoints when seen,
     image-up otherwise), side 1.1 shoulder widths.
     """
-    uv, c = _check_keypoints(uv_px, conf)
-    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= min_conf)
-    if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
+    seen = _seen_shoulders(uv_px, conf, min_conf)
+    if seen is None:
         return None
-    rs, ls = uv[KP_R_SHOULDER], uv[KP_L_SHOULDER]
+    uv, ok, rs, ls = seen
     neck = 0.5 * (rs + ls)
     width = float(np.hypot(*(ls - rs)))
     head = [uv[j] for j in (KP_R_EYE, KP_L_EYE, KP_NOSE) if ok[j]]

@@ -121,7 +121,7 @@ class _ViewRenderer:
         cv2.ellipse(img, _fx(c), axes, angle_deg, 0, 360, color, -1, cv2.LINE_AA, _SHIFT)
 
     def draw(self, t: int, out: np.ndarray | None = None) -> np.ndarray:
-        seq, uv, z, L = self.seq, self.uv, self.z, self.L
+        seq, z, L = self.seq, self.z, self.L
         img = out if out is not None else np.empty_like(self.background)
         np.copyto(img, self.background)
         items: list[tuple[float, int, str, int]] = []  # (depth, tiebreak, part, side)

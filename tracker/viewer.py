@@ -226,7 +226,7 @@ def screenshot(rrd: str | Path, out: str | Path, *, frame: int | None = None,
             try:
                 shown = capture_screenshot(f"rerun+http://127.0.0.1:{port}/proxy", out, frame=frame,
                                            deadline_s=deadline)
-            except MediaError as exc:
+            except MediaError:
                 if proc.poll() is not None:  # the viewer died: its log says why
                     errlog.seek(0)
                     raise MediaError(f"the viewer exited with code {proc.returncode}: {_last_line(errlog.read())}",
