@@ -420,7 +420,12 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             meas = shift_neck(P, _measure(rec, t, kp, imgs, frame_flags, dets), cfg.measurements.eye_neck_offset_m)
             t2 = time.perf_counter()
             timings["measure"] += t2 - t1
-            cands = build_candidates(meas, cparams, forward, L_prior=L_track)
+            if setup is not None and not keep:
+                # online only: nobody needs the default-parameter candidates, build the online ones once
+                meas = shift_neck(P, meas, setup.neck_correction_m)
+                cands = build_candidates(meas, setup.cparams, forward, L_prior=L_track)
+            else:
+                cands = build_candidates(meas, cparams, forward, L_prior=L_track)
             cands = with_reprojection(cands, score_cams, meas.uv_px[score_idx])
             t3 = time.perf_counter()
             timings["solve"] += t3 - t2
@@ -440,9 +445,9 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                 if len(warm) >= warmup_frames:
                     setup = _finish_warmup()
             else:
-                m_on = shift_neck(P, meas, setup.neck_correction_m)
+                m_on = meas if not keep else shift_neck(P, meas, setup.neck_correction_m)
                 c_on = cands
-                if setup.cparams is not cparams or m_on is not meas:
+                if keep and (setup.cparams is not cparams or m_on is not meas):
                     c_on = with_reprojection(build_candidates(m_on, setup.cparams, forward, L_prior=L_track),
                                              score_cams, m_on.uv_px[score_idx])
                 extra = None
