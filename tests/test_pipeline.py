@@ -201,3 +201,12 @@ def test_bad_config_is_one_line_and_exit_1(tmp_path):
     assert len(lines) == 1 and "bad.toml" in lines[0] and "calibration" in lines[0], r.stderr
     r = _tracker("run")
     assert r.returncode == 2
+
+
+def test_config_tracking_keys_reach_the_filter(kp_recording):
+    from tracker.pipeline import _tracking_params
+
+    cfg = load_config(kp_recording, ["tracking.gate_chi2=11.34", "tracking.accel_std_m_s2=5", "tracking.max_gap_frames=7"])
+    p = _tracking_params(cfg, cfg.load_cameras())
+    assert abs(p.gate_chi2 - 0.99) < 1e-4  # 11.34 is the 99 % point of chi2(3)
+    assert p.accel_std_m_s2 == 5.0 and p.max_gap_frames == 7

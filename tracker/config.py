@@ -127,7 +127,7 @@ class TrackingConfig:
     """``[tracking]``: the temporal filter."""
 
     mode: str = field(default="offline", metadata=_spec("str", choices=("offline", "online")))
-    gate_chi2: float = field(default=11.34, metadata=_spec("float", gt=0.0))
+    gate_chi2: float = field(default=21.11, metadata=_spec("float", gt=0.0))
     max_gap_frames: int = field(default=15, metadata=_spec("int", ge=0))
     accel_std_m_s2: float = field(default=8.0, metadata=_spec("float", gt=0.0))
 

@@ -118,10 +118,18 @@ class _Progress:
 
 
 def _tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> temporal.TrackingParams:
+    """The temporal stage's settings from the config.
+
+    ``tracking.gate_chi2`` is a threshold on one joint's squared Mahalanobis distance (3 dof);
+    the filter gates on the probability it stands for, applied to every measured dimension.
+    """
+    from scipy.stats import chi2
+
     P = cameras[cfg.cameras.primary]
     return temporal.TrackingParams(
         fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px, focal_px=float(abs(P.K[0, 0])),
-        accel_std_m_s2=cfg.tracking.accel_std_m_s2, max_gap_frames=cfg.tracking.max_gap_frames)
+        accel_std_m_s2=cfg.tracking.accel_std_m_s2, max_gap_frames=cfg.tracking.max_gap_frames,
+        gate_chi2=float(min(chi2.cdf(cfg.tracking.gate_chi2, 3), 1.0 - 1e-12)))
 
 
 def _candidate_params(cfg: RecordingConfig, proportions: Proportions | None = None) -> CandidateParams:
