@@ -426,3 +426,64 @@ def test_bad_grid_and_roots():
         solve_chain(A, B, o, d, m, L_PAPER, max_roots=0)
     out = validate_chain_inputs(A, B, o, d, m, L_PAPER)
     assert out[0].flags.c_contiguous and out[5] == L_PAPER
+
+
+# ----------------------------------------------------------------------------- random degenerate configurations
+@st.composite
+def degenerate_chains(draw):
+    """A random 1..4-joint chain with one degeneracy forced on it: a fixed end at a camera centre,
+    two joints on parallel rays from two cameras, a bone seen end-on, a joint behind the camera,
+    or a height range squeezed towards zero."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    n = draw(st.integers(1, 4))
+    kind = draw(st.sampled_from(["end-at-centre", "parallel-rays", "end-on", "behind", "tiny-L"]))
+    pts = np.cumsum(np.vstack([[rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(2.0, 4.0)],
+                               rng.normal(0.0, 0.2, (n + 1, 3))]), axis=0)
+    C = np.zeros((n, 3))
+    if kind == "parallel-rays" and n >= 2:
+        C[1] = [0.12, 0.0, 0.0]
+        pts[2] = pts[1] + C[1]  # joint 2's ray from camera 2 is parallel to joint 1's from camera 1
+    if kind == "end-on" and n >= 1:
+        pts[1] = pts[0] * (1.0 - 0.3 / np.linalg.norm(pts[0]))  # bone 0 along joint 1's ray
+    if kind == "behind":
+        pts[1, 2] = -abs(pts[1, 2])
+    m = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    A, B = pts[0].copy(), pts[-1].copy()
+    if kind == "end-at-centre":
+        A = C[0].copy()
+    inner = pts[1:-1]
+    d = inner - C
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    if kind == "behind":
+        d[0] = -d[0]  # the camera sees the mirror of a point behind it
+    L_range = (1e-6, 2e-6) if kind == "tiny-L" else (0.8, 1.25)
+    return kind, A, B, C, d, m, L_range
+
+
+@settings(max_examples=150, deadline=None)
+@given(degenerate_chains())
+def test_degenerate_configurations_never_leak_nan(case):
+    """Either roots (finite, with tiny residuals and the right bone lengths) or an explicit no-root
+    result (NaN padding, best_residual inf where the branch never exists): no NaN elsewhere."""
+    kind, A, B, C, d, m, L_range = case
+    r = solve_chain(A, B, C, d, m, L_range)
+    _assert_padding(r)
+    for b in range(len(r.branches)):
+        for k in range(int(r.n_roots[b])):
+            L, P = r.L[b, k], r.joints[b, k]
+            chain = np.vstack([A, P, B])
+            bones = np.linalg.norm(np.diff(chain, axis=0), axis=1)
+            assert np.allclose(bones[:-1], L * m[:-1], rtol=1e-6, atol=1e-9), kind
+            assert abs(bones[-1] - L * m[-1]) == pytest.approx(r.residual[b, k], abs=1e-9)
+            assert r.residual[b, k] < 1e-6, kind
+    if kind == "tiny-L":
+        assert r.n_roots.sum() == 0
+
+
+def test_zero_or_negative_proportions_are_refused():
+    A, B, o, d, m = _paper_inputs()
+    for bad in (0.0, -0.1):
+        mm = m.copy()
+        mm[2] = bad
+        with pytest.raises(InputError, match="bone"):
+            solve_chain(A, B, o, d, mm, L_PAPER)
