@@ -442,10 +442,12 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                 cand_seq.append(cands)
             jpegs = {}
             if sink is not None and images:
+                t_enc = time.perf_counter()
                 for v in logged_views:
                     if imgs.get(v) is not None:
                         ok, buf = cv2.imencode(".jpg", imgs[v], jpeg_q)
                         jpegs[v] = buf.tobytes() if ok else None
+                log_s[0] += time.perf_counter() - t_enc  # encoding is the recording's cost, not the tracker's
             frame = (t, meas, cands, frame_flags, kp, jpegs, dets)
             if setup is None:
                 # warm-up: buffered; the tracker locks on the warm-up's choice (its only look-ahead)

@@ -44,6 +44,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -146,7 +147,17 @@ class TrackingParams:
 
     def gate(self, dof: np.ndarray | int) -> np.ndarray:
         """Chi-square gate threshold on d2 for ``dof`` measured dimensions."""
-        return chi2.ppf(self.gate_chi2, np.maximum(dof, 1))
+        dof = np.maximum(np.asarray(dof, dtype=int), 1)
+        table = _gate_table(self.gate_chi2, int(dof.max()) if dof.size else 1)
+        return table[dof]
+
+
+@lru_cache(maxsize=64)
+def _gate_table(prob: float, max_dof: int) -> np.ndarray:
+    """chi2.ppf(prob, k) for k = 0..max_dof (index 0 unused); scipy's ppf costs ~0.1 ms a call."""
+    table = chi2.ppf(prob, np.maximum(np.arange(max_dof + 1), 1))
+    table.setflags(write=False)
+    return table
 
 
 # ============================================================================ filter building
