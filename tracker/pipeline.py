@@ -30,7 +30,7 @@ from tracker.candidates import CandidateParams, build_candidates, neck_depth_dev
 from tracker.config import RecordingConfig, load_config
 from tracker.errors import ConfigError, TrackerError
 from tracker.keypoints_io import empty_record
-from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, shift_neck, measure_frame
+from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, shift_neck, skeleton_pixels
 from tracker.plausibility import JointLimits
 from tracker.skeleton import JOINT_NAMES, Joint, Proportions
 from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
@@ -132,29 +132,13 @@ def _tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> tempor
         gate_chi2=float(min(chi2.cdf(cfg.tracking.gate_chi2, 3), 1.0 - 1e-12)))
 
 
-def _candidate_params(cfg: RecordingConfig, proportions: Proportions | None = None) -> CandidateParams:
+def _candidate_params(cfg: RecordingConfig) -> CandidateParams:
     try:
         limits = JointLimits.from_mapping(dict(cfg.limits))
     except TrackerError as exc:
         raise ConfigError(str(exc), path=cfg.source, field="limits") from None
-    return CandidateParams(proportions=proportions or cfg.skeleton.proportions(),
+    return CandidateParams(proportions=cfg.skeleton.proportions(),
                            height=cfg.skeleton.height_range(), limits=limits)
-
-
-def _head_region(uv7: np.ndarray, size_wh: tuple[int, int]) -> tuple[int, int, int, int] | None:
-    """Search window for the face above the shoulders' midpoint, sized by the shoulder width (px)."""
-    rs, ls = uv7[Joint.R_SHOULDER], uv7[Joint.L_SHOULDER]
-    if not (np.all(np.isfinite(rs)) and np.all(np.isfinite(ls))):
-        return None
-    w = float(np.linalg.norm(rs - ls))
-    c = 0.5 * (rs + ls)
-    side = max(1.2 * w, 40.0)
-    x0, y0 = int(c[0] - side / 2), int(c[1] - 1.3 * side)
-    x0, y0 = max(x0, 0), max(y0, 0)
-    x1, y1 = min(int(x0 + side), size_wh[0]), min(int(y0 + side), size_wh[1])
-    if x1 - x0 < 16 or y1 - y0 < 16:
-        return None
-    return x0, y0, x1 - x0, y1 - y0
 
 
 class Recording:
@@ -239,11 +223,9 @@ def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
         hands_missing = wrists is not None and not np.all(np.isfinite(wrists))
         if not eyes_kp_ok and hands_missing and images.get(P) is not None and images.get(S) is not None:
             # Haar is costly on a full frame: only when a hand is hidden, in the head's predicted region.
-            from tracker.measure import skeleton_pixels
-
             dets = []
             for v in (P, S):
-                region = _head_region(skeleton_pixels(uv[v]), cams[v].size_wh)
+                region = detectors.eye_search_region(uv[v], conf[v])
                 dets.append(detectors.detect_eyes(images[v], search_xywh=region))
                 detections.setdefault(v, {})["eyes"] = np.asarray(dets[-1].eyes_px, dtype=np.float64)
             nk = skeleton_pixels(uv[P])[Joint.NECK]
@@ -302,7 +284,9 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     max_frames : stop after this many frames. on_frame : called with each frame index when done.
     """
     timings = Counter()
-    need_images = (images and sink is not None) or cfg.measurements.wrists == "hands" or cfg.measurements.neck == "eyes"
+    # frames are decoded only for the recording or for hand detection (eye detection runs only
+    # in hands mode, when a hand is hidden and the eye keypoints are missing)
+    need_images = (images and sink is not None) or cfg.measurements.wrists == "hands"
     rec = Recording(cfg, need_images=need_images)
     T = rec.n_frames if max_frames is None else min(rec.n_frames, max_frames)
     cams = rec.cameras
