@@ -41,12 +41,17 @@ LEARNED_OFFSET_STD_M = 0.04
 LEARN_OFFSET_PER_SCALE = False
 
 
+def _wrist_depth_stds(measurements: list[Measurement]) -> np.ndarray:
+    """Every measured wrist's depth 1-sigma over the sequence, metres (finite, positive)."""
+    return np.array([s for m in measurements for s in m.wrist_std_m if np.isfinite(s) and s > 0])
+
+
 def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams, floor: float = 0.01) -> float:
     """Relative 1-sigma of the L at which the true branch closes a frame's chain, from the wrist
     depth noise: each wrist's depth error (``wrist_std_m``) moves a chain end along its ray, which
     changes the closing L by about that error over the chain's length (``L * sum(m)``, with the
     middle of the height range). At least ``floor`` (the keypoints' own noise). Dimensionless."""
-    sd = np.array([s for m in measurements for s in m.wrist_std_m if np.isfinite(s) and s > 0])
+    sd = _wrist_depth_stds(measurements)
     if sd.size == 0:
         return floor
     chain = float(np.mean(cparams.height.L_range)) * float(np.sum(cparams.proportions.chain_m()))
@@ -63,7 +68,7 @@ def noise_matched_params(tparams: temporal.TrackingParams, measurements: list[Me
     and ``L_std`` at least :func:`closing_L_rel_std` times the middle L. Unchanged on wide
     baselines, where the pixel noise dominates.
     """
-    sd = np.array([s for m in measurements for s in m.wrist_std_m if np.isfinite(s) and s > 0])
+    sd = _wrist_depth_stds(measurements)
     if sd.size == 0:
         return tparams
     w = float(np.median(sd))
