@@ -199,3 +199,67 @@ def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
     assert err < 30.0, err
     assert abs(res.L - 175.0 / 180.0) < 0.03, res.L
     assert abs(res.proportions.forearm_cm - 28.26) < 1.0, res.proportions
+
+
+# ---------------------------------------------------------------- round 4: all-views frames without a chain, bone spread
+def _two_view_frame(hide_wrists=(0,), hide_eyes=True, seed=0):
+    synth = pytest.importorskip("tracker.synth")
+    from tracker.measure import KP_L_EYE, KP_R_EYE, measure_frame
+
+    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=2, fps=30.0), pixel_noise_px=0.0, seed=seed)
+    cams = {c.name: c for c in seq.cameras}
+    views = tuple(cams)
+    kp = {}
+    for i, v in enumerate(views):
+        uv = np.full((9, 2), np.nan)
+        uv[:6] = seq.uv_px[i, 0, :6]
+        if not hide_eyes:
+            uv[[KP_R_EYE, KP_L_EYE]] = seq.uv_px[i, 0, 6]
+        for w in hide_wrists:
+            uv[0 if w == 0 else 5] = np.nan
+        kp[v] = uv
+    return seq, cams, views, kp, measure_frame
+
+
+@pytest.mark.parametrize("hide", [(0,), (1,), (0, 1)])
+def test_all_views_frame_without_chain_keeps_its_triangulated_joints(hide):
+    from tracker.candidates import CandidateParams, build_candidates
+
+    seq, cams, views, kp, measure_frame = _two_view_frame(hide_wrists=hide)
+    m = measure_frame(0, cams, views, views[0], views[1], kp, joints_mode="all-views")
+    assert m.mode == "triangulated"
+    c = build_candidates(m, CandidateParams(), seq.cameras[0].forward)
+    assert len(c) == 1 and c.branch == ("T",) and np.isnan(c.L[0])
+    inner = [1, 2, 3, 4]
+    assert np.max(np.linalg.norm(c.joints[0, inner] - seq.joints[0, inner], axis=-1)) < 1e-6
+    assert np.allclose(c.joints[0, 6], 0.5 * (seq.joints[0, 2] + seq.joints[0, 3]), atol=1e-6)
+    for w, j in ((0, 0), (1, 5)):          # a hidden wrist stays unknown, a seen one is measured
+        assert np.all(np.isnan(c.joints[0, j])) == (w in hide)
+    # primary mode cannot anchor anything here: the frame has no candidate
+    mp = measure_frame(0, cams, views, views[0], views[1], kp, joints_mode="primary")
+    assert mp.mode == "none"
+    assert len(build_candidates(mp, CandidateParams(), seq.cameras[0].forward)) == 0
+
+
+def test_bone_rel_std_measures_the_spread_and_is_clipped():
+    from tracker.offline import bone_rel_std
+    from tracker.skeleton import BONES
+
+    rng = np.random.default_rng(0)
+    T = 400
+    base = rng.normal(0.0, 0.3, (7, 3))
+    base[6] = 0.5 * (base[2] + base[3])
+    rigid = np.repeat(base[None], T, axis=0)
+    assert bone_rel_std(rigid) == 0.02                     # rigid: the lower bound
+    assert bone_rel_std(np.full((T, 7, 3), np.nan)) == 0.15  # nothing measured: the upper bound
+    # scale every bone by its own (1 + 6 %) noise per frame: the estimate finds about 6 %
+    walk = np.empty_like(rigid)
+    for t in range(T):
+        p = {0: base[0]}
+        order = [(0, 1), (1, 2), (2, 6), (6, 3), (3, 4), (4, 5)]
+        assert tuple(order) == BONES
+        for a, b in order:
+            p[b] = p[a] + (base[b] - base[a]) * (1.0 + rng.normal(0.0, 0.06))
+        walk[t] = [p[j] for j in range(7)]
+    assert 0.05 < bone_rel_std(walk) < 0.07
+    assert bone_rel_std(walk, bounds=(0.02, 0.04)) == 0.04

@@ -260,6 +260,12 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
                     Ls.append(L)
                     res.append(r)
                     labels.append("|".join(labs))
+    elif mode == "triangulated":
+        # no chain to close: the triangulated joints and the measured wrist, L not constrained
+        cand = base.copy()
+        tri = np.isfinite(fixed).all(axis=1)
+        cand[tri] = fixed[tri]
+        joints, Ls, res, labels = [cand], [np.nan], [0.0], ["T"]
     if not joints:
         return FrameCandidates.empty(meas.frame, mode)
     jts = np.array(joints)

@@ -10,7 +10,10 @@ Modes
   eyes' depth) -> the seen side is a chain wrist -> elbow -> shoulder -> N (n = 2), the hidden
   side an open chain from N with L from the seen side.
 - ``neck-only``: neither wrist, N known -> two open chains from N with the tracked L.
-- ``none``: nothing to anchor a chain; the tracker coasts.
+- ``triangulated`` (``all-views`` only): no chain can be anchored (a wrist and N missing), but
+  some inner joints are seen twice: the triangulated joints (and the measured wrist) are the
+  frame's one candidate, instead of the tracker coasting over a frame that was measured.
+- ``none``: nothing to anchor a chain and nothing triangulated; the tracker coasts.
 With ``joints = "all-views"`` a joint seen in two or more views is fixed by triangulation,
 which splits the chain into shorter end-determined pieces (the general form of eq. 9).
 """
@@ -151,6 +154,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         mode = "occluded-left"
     elif n_ok:
         mode = "neck-only"
+    elif np.isfinite(fixed).all(axis=1).any():
+        mode = "triangulated"
     else:
         mode = "none"
     return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src))

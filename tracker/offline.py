@@ -39,6 +39,14 @@ LEARNED_OFFSET_STD_M = 0.04
 #: the synthetic 12 cm rig, seed 0 38 mm against 15, and on cam_01+cam_02; off: learned once, from
 #: the chosen path, and the path chosen again at the same scale)
 LEARN_OFFSET_PER_SCALE = False
+#: refinement: bounds of a bone length's 1-sigma relative to its length (see :func:`bone_rel_std`)
+REFINE_BONE_REL_STD = (0.02, 0.15)
+#: refinement: 1-sigma of the smoothed-track prior, in units of the pixel-noise joint std
+REFINE_PRIOR_GAIN = 2.0
+#: refinement: robust loss of the least squares and its scale in sigma units (a detector's
+#: keypoint can be far off: cam_03's right elbow and shoulder on the shared recording sit a median
+#: 44 px from the reference's reprojection, against 5-10 px elsewhere)
+REFINE_LOSS = ("soft_l1", 3.0)
 
 
 def _wrist_depth_stds(measurements: list[Measurement]) -> np.ndarray:
@@ -315,6 +323,29 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     result.smoothed = _refine(result, rec, cfg, cparams, joints, smoothed, valid)
 
 
+def bone_rel_std(joints: np.ndarray, bounds: tuple[float, float] = REFINE_BONE_REL_STD) -> float:
+    """How much the bone lengths of a track vary, relative to their lengths (dimensionless).
+
+    joints : (T, 7, 3) world metres, NaN = not estimated. Per bone of ``skeleton.BONES`` the
+    length in every frame over the bone's median length; the pooled 1.4826 * MAD of those ratios
+    around 1, clipped to ``bounds``. A 2D detector's keypoints are not a rigid skeleton (on the
+    shared real recording the reference bones vary 1.5 to 2.2 cm, 5 to 9 %, frame to frame), while
+    a rigid synthetic one keeps them within the noise; the refinement's bone term takes this width.
+    """
+    from tracker.skeleton import BONES
+
+    rel = []
+    for a, b in BONES:
+        ln = np.linalg.norm(joints[:, a] - joints[:, b], axis=-1)
+        ln = ln[np.isfinite(ln)]
+        if ln.size >= 3 and np.median(ln) > 0:
+            rel.append(ln / np.median(ln) - 1.0)
+    if not rel:
+        return float(bounds[1])
+    r = np.concatenate(rel)
+    return float(np.clip(1.4826 * np.median(np.abs(r - np.median(r))), *bounds))
+
+
 def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
             joints: np.ndarray, prior: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Least-squares refinement of each chosen frame: reprojection in the views the mode allows,
@@ -326,7 +357,8 @@ def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: Ca
     vidx = [rec.views.index(v) for v in views]
     primary = rec.cameras[cfg.cameras.primary]
     bone = result.L * cparams.proportions.chain_m()
-    prior_std = 2.0 * temporal.TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
+    bone_std = bone_rel_std(joints) * float(np.mean(bone))
+    prior_std = REFINE_PRIOR_GAIN * temporal.TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                                               focal_px=float(abs(primary.K[0, 0]))).meas_std_m
     prior_cov = np.tile(np.eye(3) * prior_std**2, (7, 1, 1))
     out = np.array(prior, copy=True)
@@ -337,7 +369,8 @@ def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: Ca
                  for s, j in enumerate((Joint.R_WRIST, Joint.L_WRIST))
                  if np.all(np.isfinite(m.wrists[s])) and np.isfinite(m.wrist_std_m[s]) and m.wrist_std_m[s] > 0]
         out[t] = refine.refine_frame(joints[t], cams, m.uv_px[vidx], cfg.measurements.pixel_noise_px, bone,
-                                     0.02 * float(np.mean(bone)), depth, prior_mean=prior[t], prior_cov=prior_cov)
+                                     bone_std, depth, prior_mean=prior[t], prior_cov=prior_cov,
+                                     loss=REFINE_LOSS[0], f_scale=REFINE_LOSS[1])
     return out
 
 

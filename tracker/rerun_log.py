@@ -136,7 +136,7 @@ SKELETON_PATH = np.array([Joint.R_WRIST, Joint.R_ELBOW, Joint.R_SHOULDER, Joint.
 RIGHT_PATH = SKELETON_PATH[:4]
 LEFT_PATH = SKELETON_PATH[3:]
 #: Known measurement modes and their plotted index; unknown modes get the next indices in order of appearance.
-MODES: tuple[str, ...] = ("chain4", "occluded-left", "occluded-right", "neck-only", "none")
+MODES: tuple[str, ...] = ("chain4", "occluded-left", "occluded-right", "neck-only", "none", "triangulated")
 
 _UP_AXES = {"+Z": rr.ViewCoordinates.RIGHT_HAND_Z_UP, "+Y": rr.ViewCoordinates.RIGHT_HAND_Y_UP,
             "+X": rr.ViewCoordinates.RIGHT_HAND_X_UP}
