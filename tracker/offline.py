@@ -31,14 +31,10 @@ L_WINDOW = 0.06
 NECK_OFFSET_STD_M = 0.02
 #: fewest chain4 frames with a measured N for :func:`learn_neck_offset` to correct the offset
 NECK_LEARN_MIN_FRAMES = 10
-#: a learned correction smaller than this (metres) is not applied (no re-choice)
+#: a learned correction smaller than this (metres) is not applied (online warm-up)
 NECK_LEARN_MIN_SHIFT_M = 0.01
 #: 1-sigma of the per-frame eye-to-N depth around a learned offset (head motion), metres
 LEARNED_OFFSET_STD_M = 0.04
-#: learn the offset per scale hypothesis in the offline scale choice (measured round 3: worse on
-#: the synthetic 12 cm rig, seed 0 38 mm against 15, and on cam_01+cam_02; off: learned once, from
-#: the chosen path, and the path chosen again at the same scale)
-LEARN_OFFSET_PER_SCALE = False
 #: refinement: bounds of a bone length's 1-sigma relative to its length (see :func:`bone_rel_std`)
 REFINE_BONE_REL_STD = (0.02, 0.15)
 #: refinement: 1-sigma of the smoothed-track prior, in units of the pixel-noise joint std
@@ -238,11 +234,8 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
              tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place).
 
-    Primary mode, with N measured from the eyes: after a first choice the eye-to-N offset is
-    learned from it (:func:`learn_neck_offset`), N is re-placed, the N costs and the candidates
-    built from N are recomputed, and the path is chosen again at the same scale (once; with
-    ``LEARN_OFFSET_PER_SCALE`` each scale hypothesis learns its own offset instead).
-    ``result.neck_offset_m`` (if the result has the attribute) receives the offset used.
+    Primary mode: the scale comes from :func:`choose_scale` (with N measured from the eyes) with
+    the configured eye-to-N offset, which ``result.neck_offset_m`` receives.
     """
     primary = rec.cameras[cfg.cameras.primary]
     tparams = noise_matched_params(tparams, result.measurements, cparams)
@@ -258,13 +251,13 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     L_stream = result.L
 
     def choose(meas: list[Measurement], offset_std: float):
-        """(cparams, proportions, L_ref, candidates, index, offset correction or None)."""
+        """(cparams, proportions, L_ref, candidates, index)."""
         def candidates_with(cp: CandidateParams, L_prior: float, m: Measurement | None = None):
             if m is not None:
                 return build(cp, L_prior, m)
             return [build(cp, L_prior, mm) for mm in meas]
 
-        cp, L_ref, props, corr = base_cparams, None, base_cparams.proportions, None
+        cp, L_ref, props = base_cparams, None, base_cparams.proportions
         cands = stream_cands
         if cfg.skeleton.calibrate and (report is not None or primary_mode):
             if primary_mode:
@@ -273,9 +266,9 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
                 hyps = [(cp.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
                 pick = choose_scale(meas, hyps, lambda pr, _, m=None: candidates_with(replace(cp, proportions=pr),
                                                                                        L_stream, m),
-                                    primary, tparams, offset_std_m=offset_std, learn_offset=LEARN_OFFSET_PER_SCALE)
+                                    primary, tparams, offset_std_m=offset_std, learn_offset=False)
                 if pick is not None:
-                    props, L_ref, corr = pick[0], pick[1], pick[5]
+                    props, L_ref = pick[0], pick[1]
                     log.info("primary-mode scale: %s, L %.4f", props, L_ref)
                 elif report is not None:
                     props = report["proportions"]
@@ -292,24 +285,13 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             cands = candidates_with(cp, L_ref or L_stream)
         extra = _neck_costs(cands, meas, primary, offset_std) if primary_mode else None
         idx = temporal.choose_offline(cands, tparams, L_ref=L_ref, extra_unary=extra)
-        return cp, props, L_ref, cands, idx, corr
+        return cp, props, L_ref, cands, idx
 
-    meas = result.measurements
-    cparams, props, L_ref, cands, idx, corr = choose(meas, NECK_OFFSET_STD_M)
+    cparams, props, L_ref, cands, idx = choose(result.measurements, NECK_OFFSET_STD_M)
+    # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
+    # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
+    # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
     offset = float(cfg.measurements.eye_neck_offset_m)
-    if primary_mode:
-        learned = learn_neck_offset(cands, idx, meas, primary)
-        spread = learned[1] if learned is not None else LEARNED_OFFSET_STD_M
-        if corr is None and learned is not None:
-            corr = learned[0]
-        if corr is not None and abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
-            offset += corr
-            log.info("eye-to-N offset learned: %.3f m (spread %.3f m); choosing again", offset, spread)
-            meas = relocate_neck(meas, primary, corr)
-            result.measurements = meas
-            cands = _rebuild_neck_frames(cands, meas, lambda m: build(cparams, L_ref or L_stream, m))
-            extra = _neck_costs(cands, meas, primary, max(NECK_OFFSET_STD_M, min(spread, LEARNED_OFFSET_STD_M)))
-            idx = temporal.choose_offline(cands, tparams, L_ref=L_ref, extra_unary=extra)
     result.neck_offset_m = offset
     result.proportions = props
     result.candidates = cands
