@@ -487,3 +487,24 @@ def test_zero_or_negative_proportions_are_refused():
         mm[2] = bad
         with pytest.raises(InputError, match="bone"):
             solve_chain(A, B, o, d, mm, L_PAPER)
+
+
+def test_root_bracket_across_a_gap():
+    """A counterexample hypothesis found (parallel rays): a sign change whose bracket holds a
+    domain gap; Brent converged on the jump and reported L = 1.00051 with a 3.6 mm residual as a
+    root. The bracket is now scanned instead, which finds the real root at L = 1.00621."""
+    A = np.array([0.1534833009780222, 0.1326877928892412, 2.6147583431470087])
+    B = np.array([-0.12712007178114865, 0.7807105981253035, 1.7652082609491213])
+    C = np.array([[0.0, 0, 0], [0.12, 0, 0], [0, 0, 0], [0, 0, 0]])
+    d = np.array([[-0.0044467841130305, -0.07652232722054766, 0.997057951950539],
+                  [-0.0044467841130305, -0.07652232722054766, 0.997057951950539],
+                  [-0.09204134836716707, 0.09717285012192493, 0.9910024356125143],
+                  [-0.24812769819497962, 0.22959111839684138, 0.9411272834966312]])
+    m = np.array([0.5282676782219683, 0.12, 0.5021620755874044, 0.4719483221765285, 0.595052324903018])
+    r = solve_chain(A, B, C, d, m, (0.8, 1.25))
+    b = r.branches.index("--++")
+    n = int(r.n_roots[b])
+    assert n == 2
+    assert np.all(r.residual[b, :n] < 1e-9)
+    assert r.L[b, :n] == pytest.approx([1.0, 1.0062076450793298], abs=1e-9)
+    assert sum(int(k) for k in r.n_roots) == 8

@@ -611,16 +611,25 @@ def _dip(j, lo, hi, xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol, roots, re
             xm, vm = _brent_min(lo, hi, xs[j], gj, xs[j + 1], sgn * fs[j + 1], xs[j - 1], sgn * fs[j - 1],
                                 sgn, br, n, A, Bp, O, D, m, P)
     if vm < 0.0:  # crossed: two roots around xm (one when xm is the end of the piece)
+        # a sign change bracketed by Brent is a root only if f is continuous there: where the
+        # branch has a gap (a domain edge) inside the bracket, Brent converges on the jump, so
+        # the result is kept only if |f| is tiny, else the bracket is scanned for its real roots
         if xm > lo:
             flo, _mg, _ok = _walk(lo, br, n, A, Bp, O, D, m, P, True)
             r1 = _brent_root(lo, xm, flo, sgn * vm, br, n, A, Bp, O, D, m, P)
-            f1, _mg, _ok = _walk(r1, br, n, A, Bp, O, D, m, P, False)
-            cnt = _add_root(r1, abs(f1), roots, resid, cnt, cap)
+            f1, _mg, ok1 = _walk(r1, br, n, A, Bp, O, D, m, P, False)
+            if ok1 and abs(f1) <= 1e-6 * (abs(flo) + abs(vm)) + root_tol:
+                cnt = _add_root(r1, abs(f1), roots, resid, cnt, cap)
+            else:
+                cnt = _gap_scan(lo, xm, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cnt, cap, best)
         if xm < hi:
             fhi, _mg, _ok = _walk(hi, br, n, A, Bp, O, D, m, P, True)
             r2 = _brent_root(xm, hi, sgn * vm, fhi, br, n, A, Bp, O, D, m, P)
-            f2, _mg, _ok = _walk(r2, br, n, A, Bp, O, D, m, P, False)
-            cnt = _add_root(r2, abs(f2), roots, resid, cnt, cap)
+            f2, _mg, ok2 = _walk(r2, br, n, A, Bp, O, D, m, P, False)
+            if ok2 and abs(f2) <= 1e-6 * (abs(fhi) + abs(vm)) + root_tol:
+                cnt = _add_root(r2, abs(f2), roots, resid, cnt, cap)
+            else:
+                cnt = _gap_scan(xm, hi, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cnt, cap, best)
         best[1] = 0.0
     else:
         if vm < best[1]:
@@ -711,9 +720,10 @@ def _gap_scan(lo, hi, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cnt, cap
             elif fe != 0.0 and (fe > 0.0) != (fa > 0.0) and xe != xa:
                 a, b, f1, f2 = (xe, xa, fe, fa) if xe < xa else (xa, xe, fa, fe)
                 r = _brent_root(a, b, f1, f2, br, n, A, Bp, O, D, m, P)
-                fr, _mg, _okr = _walk(r, br, n, A, Bp, O, D, m, P, False)
-                cnt = _add_root(r, abs(fr), roots, resid, cnt, cap)
-                best[1] = 0.0
+                fr, _mg, okr = _walk(r, br, n, A, Bp, O, D, m, P, False)
+                if okr and abs(fr) <= 1e-6 * (abs(f1) + abs(f2)) + root_tol:  # else a jump, not a root
+                    cnt = _add_root(r, abs(fr), roots, resid, cnt, cap)
+                    best[1] = 0.0
         elif ok and pf != 0.0 and f != 0.0 and (pf > 0.0) != (f > 0.0):
             r = _brent_root(px, x, pf, f, br, n, A, Bp, O, D, m, P)
             fr, _mg, okr = _walk(r, br, n, A, Bp, O, D, m, P, False)
