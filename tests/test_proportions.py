@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tracker.chain_solver import solve_chain
 from tracker.errors import InputError
@@ -140,3 +142,38 @@ def test_chains_mode_needs_frames():
     inputs = [(a, b, o, np.full_like(d, np.nan)) for a, b, o, d in inputs]
     with pytest.raises(InputError, match="at least 5 frames"):
         estimate_proportions_from_chains(solve_chain, inputs)
+
+
+def _agreement_reference(Lc, L_grid, rel_std, cap):
+    """The frame-by-frame loop ``proportions._agreement`` vectorises (a slow reference)."""
+    lg = np.log(L_grid)
+    per = np.full((lg.size, Lc.shape[0]), cap)
+    for f, row in enumerate(Lc):
+        v = np.sort(np.log(row[np.isfinite(row) & (row > 0)]))
+        if v.size == 0:
+            continue
+        i = np.searchsorted(v, lg)
+        lo = np.abs(lg - v[np.clip(i - 1, 0, v.size - 1)])
+        hi = np.abs(v[np.clip(i, 0, v.size - 1)] - lg)
+        per[:, f] = np.minimum((np.minimum(lo, hi) / rel_std) ** 2, cap)
+    tot = per.sum(axis=1)
+    g = int(np.argmin(tot))
+    return float(tot[g]), float(L_grid[g]), per[g]
+
+
+@settings(max_examples=200)
+@given(st.integers(1, 40), st.integers(1, 24), st.floats(0.0, 0.7), st.floats(0.002, 0.05), st.integers(0, 2**32 - 1))
+def test_agreement_matches_the_frame_loop(F, K, missing, rel_std, seed):
+    from tracker.proportions import _agreement
+
+    rng = np.random.default_rng(seed)
+    Lc = rng.uniform(0.5, 1.5, (F, K))
+    Lc[rng.random((F, K)) < missing] = np.nan
+    Lc[rng.random((F, K)) < 0.05] = -1.0            # non-positive L: not a closure
+    Lc[rng.random(F) < 0.1] = np.nan                # frames without any L
+    grid = np.exp(np.arange(np.log(0.6), np.log(1.4), rel_std / 4.0))
+    want = _agreement_reference(Lc, grid, rel_std, 9.0)
+    got = _agreement(Lc, grid, rel_std, 9.0)
+    assert got[0] == pytest.approx(want[0], abs=1e-9)
+    assert got[1] == want[1]
+    assert np.allclose(got[2], want[2], atol=1e-12)

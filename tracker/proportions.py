@@ -159,20 +159,40 @@ def _frame_L_candidates(roots, near_miss_m: float) -> np.ndarray:
 
 def _agreement(Lc: np.ndarray, L_grid: np.ndarray, rel_std: float, cap: float) -> tuple[float, float, np.ndarray]:
     """Robust cost of the frames agreeing on one L: min over L* of sum over frames of
-    min(min_k ((log L_k - log L*) / rel_std)^2, cap). Returns (cost, L*, per-frame cost)."""
+    min(min_k ((log L_k - log L*) / rel_std)^2, cap). Returns (cost, L*, per-frame cost).
+
+    Vectorised over frames: each frame's sorted log L values are shifted into a band of their
+    own (frame f at f * band), so one ``searchsorted`` finds every frame's neighbours of every
+    grid L at once; NaN and non-positive L are left out of their frame.
+    """
     lg = np.log(L_grid)
-    per = np.full((lg.size, Lc.shape[0]), cap)
-    for f, row in enumerate(Lc):
-        v = np.sort(np.log(row[np.isfinite(row) & (row > 0)]))
-        if v.size == 0:
-            continue
-        i = np.searchsorted(v, lg)
-        lo = np.abs(lg - v[np.clip(i - 1, 0, v.size - 1)])
-        hi = np.abs(v[np.clip(i, 0, v.size - 1)] - lg)
-        per[:, f] = np.minimum((np.minimum(lo, hi) / rel_std) ** 2, cap)
-    tot = per.sum(axis=1)
+    F, K = Lc.shape
+    G = lg.size
+    if F == 0 or K == 0:
+        return float(cap * F), float(L_grid[0]), np.full(F, cap)
+    ok = np.isfinite(Lc) & (Lc > 0)
+    n_ok = ok.sum(axis=1)
+    v = np.where(ok, np.log(np.where(ok, Lc, 1.0)), np.inf)
+    v.sort(axis=1)                                   # finite values first in each row
+    span = float(max(np.max(np.abs(v[np.isfinite(v)]), initial=0.0), np.max(np.abs(lg))))
+    band = 4.0 * span + 1.0
+    off = band * np.arange(F)[:, None]
+    # padding beyond a row's finite values repeats its last finite value (never the nearest
+    # then); rows with none get a far value and the cap below
+    last = np.take_along_axis(v, np.maximum(n_ok - 1, 0)[:, None], axis=1)
+    v = np.where(np.arange(K)[None, :] < n_ok[:, None], v, np.where(n_ok[:, None] > 0, last, span + band / 2))
+    flat = (v + off).ravel()
+    q = (lg[None, :] + off).ravel()                  # (F * G,) frame-major queries
+    i = np.searchsorted(flat, q).reshape(F, G)
+    row0 = (np.arange(F) * K)[:, None]
+    lo = np.clip(i - 1, row0, row0 + K - 1)
+    hi = np.clip(i, row0, row0 + K - 1)
+    d = np.minimum(np.abs(lg[None, :] - v.ravel()[lo]), np.abs(v.ravel()[hi] - lg[None, :]))
+    per = np.minimum((d / rel_std) ** 2, cap)
+    per[n_ok == 0] = cap
+    tot = per.sum(axis=0)
     g = int(np.argmin(tot))
-    return float(tot[g]), float(L_grid[g]), per[g]
+    return float(tot[g]), float(L_grid[g]), per[:, g].copy()
 
 
 def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence, defaults: Proportions = Proportions(),
