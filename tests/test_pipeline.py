@@ -84,6 +84,13 @@ def test_run_is_accurate_on_synthetic_stereo(kp_recording):
     assert res.final.shape == (40, 7, 3)
     assert np.nanmedian(err) < 60.0, np.nanmedian(err)
     assert abs(res.L - 175.0 / 180.0) < 0.05
+    # the summary reports the bones as tracked (L times the proportions), which the user can check
+    from tracker.pipeline import format_summary
+
+    b = res.summary["bones_cm"]
+    assert b["forearm"] == pytest.approx(res.L * res.proportions.forearm_cm, abs=0.06)
+    assert b["shoulder_width"] == pytest.approx(res.L * res.proportions.shoulder_width_cm, abs=0.06)
+    assert f"bones forearm {b['forearm']:.1f}, upper arm {b['upper_arm']:.1f}" in format_summary(res.summary)
 
 
 def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):

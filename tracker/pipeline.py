@@ -540,6 +540,10 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
         "proportions_cm": _props(result.proportions),
         "proportions_default_cm": _props(result.proportions_default),
+        # the person's bones as tracked, L * proportions (a detector's keypoints sit inside the
+        # joints, so L * 180 cm is the height of a person with the reference proportions, not this one's)
+        "bones_cm": ({k: round(v * result.L, 1) for k, v in _props(result.proportions).items()}
+                     if np.isfinite(result.L) else None),
         "eye_neck_offset_m": None if result.neck_offset_m is None else round(result.neck_offset_m, 3),
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
         "interrupted": result.interrupted,
@@ -566,7 +570,10 @@ def format_summary(s: dict) -> str:
     fl = ", ".join(f"{k} {v}" for k, v in sorted(s["flags"].items())) or "none"
     lines.append(f"  frames flagged: {s['frames_flagged']} ({fl})")
     if s["L"] is not None:
-        lines.append(f"  L = {s['L']:.4f} (height {s['height_cm']:.1f} cm)")
+        bones = ""
+        if s.get("bones_cm"):
+            bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
+        lines.append(f"  L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
     p, d = s["proportions_cm"], s["proportions_default_cm"]
     lines.append("  proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
     if "median_arm_error_mm" in s:
