@@ -112,7 +112,8 @@ def test_demo_rrd_has_the_entities_and_one_chosen_skeleton_per_frame(demo_rrd):
     for e in ("/world", "/world/cams/cam0", "/world/cams/cam0/image", "/world/cams/cam1/image",
               "/world/cams/cam0/image/keypoints", "/world/rays", "/world/candidates", "/world/skeleton/chosen",
               "/world/skeleton/smoothed", "/world/measured", "/plots/L", "/plots/residual_m",
-              "/plots/plausible", "/plots/branch", "/plots/mahalanobis", "/plots/mode", "/events"):
+              "/plots/plausible", "/plots/branch", "/plots/mahalanobis", "/plots/mode", "/events",
+              "/plots/offline_margin"):
         assert e in ents, f"{e} missing; have {sorted(ents)}"
     chosen_frames = []
     for ch in ents["/world/skeleton/chosen"]:

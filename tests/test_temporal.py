@@ -472,3 +472,79 @@ def test_offline_choice_on_real_solver_output(seed):
     off = median_err(chosen_joints(cands, choose_offline(cands, p))[0])
     assert base > 0.05            # the per-frame choice is wrong often
     assert off < 0.015 and off < 0.3 * base, (off, base)
+
+
+# ---------------------------------------------------------------- min-marginals and choice margins
+def _tiny_sequence(rng, sizes, jitter=0.05):
+    """Frames of random candidates around a slow straight motion (K_t = sizes[t], 0 = empty)."""
+    base = rng.normal(0.0, 0.3, (7, 3)) + np.array([0.0, 0.0, 3.0])
+    seq = []
+    for t, K in enumerate(sizes):
+        J = base[None] + 0.01 * t + rng.normal(0.0, jitter, (K, 7, 3))
+        L = 1.0 + rng.normal(0.0, 0.03, K)
+        seq.append(FrameCandidates(t, J, L, np.abs(rng.normal(0, 0.005, K)), rng.random(K) > 0.3,
+                                   tuple("+" * 4 for _ in range(K)), tuple(() for _ in range(K)),
+                                   np.abs(rng.normal(0, 1.0, K)), "chain4"))
+    return seq
+
+
+@settings(max_examples=40)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 3), min_size=1, max_size=6), st.integers(0, 2))
+def test_min_marginals_match_enumeration_of_every_path(seed, sizes, max_gap):
+    """Every candidate's min-marginal equals the cheapest of all enumerated paths through it
+    (``path_cost`` is the slow reference of the objective), gaps and breaks included."""
+    import itertools
+
+    from tracker.temporal import choose_offline_cost, min_marginal_costs, path_cost
+
+    rng = np.random.default_rng(seed)
+    seq = _tiny_sequence(rng, sizes)
+    p = TrackingParams(fps=30.0, max_gap_frames=max_gap)
+    nz = [t for t, k in enumerate(sizes) if k > 0]
+    mm = min_marginal_costs(seq, p, 1.0)
+    assert [m.shape for m in mm] == [(k,) for k in sizes]
+    if not nz:
+        return
+    best = {(t, k): np.inf for t in nz for k in range(sizes[t])}
+    for combo in itertools.product(*[range(sizes[t]) for t in nz]):
+        index = np.full(len(sizes), -1)
+        index[nz] = combo
+        c = path_cost(seq, index, p, 1.0)
+        for t, k in zip(nz, combo):
+            best[(t, k)] = min(best[(t, k)], c)
+    for (t, k), c in best.items():
+        assert mm[t][k] == pytest.approx(c, rel=1e-9, abs=1e-9), (t, k)
+    _, cost, _ = choose_offline_cost(seq, p, 1.0)
+    assert all(np.min(mm[t]) == pytest.approx(cost, rel=1e-9) for t in nz)
+
+
+def test_choice_margins_measure_how_much_a_whole_alternative_track_loses():
+    """Two smooth tracks 40 cm apart (a mirror branch), the mirror's unary cost higher by 1 per
+    frame: the best path through a mirror candidate is the whole mirror track, which costs T
+    more, so every frame's margin is T (switching tracks costs far more). A near-duplicate of the
+    chosen pose is no alternative (inf)."""
+    from tracker.temporal import choice_margins, choose_offline, unary_costs
+
+    rng = np.random.default_rng(1)
+    T = 8
+    truth = np.array([[0.01 * t, 0.0, 3.0] for t in range(T)])[:, None, :] + rng.normal(0, 0.2, (1, 7, 3))
+    p = TrackingParams(fps=30.0)
+
+    def frame(t, J, res):
+        return FrameCandidates(t, J, np.ones(len(J)), np.asarray(res), np.ones(len(J), bool), ("++++",) * len(J),
+                               ((),) * len(J), np.zeros(len(J)), "chain4")
+
+    extra = np.sqrt(1.0) * p.residual_std_m          # a residual that costs exactly 1
+    seq = [frame(t, np.stack([truth[t], truth[t] + [0.0, 0.0, 0.4]]), [0.0, extra]) for t in range(T)]
+    assert unary_costs(seq[0], p)[1] - unary_costs(seq[0], p)[0] == pytest.approx(1.0)
+    idx = choose_offline(seq, p, 1.0)
+    assert list(idx) == [0] * T
+    m = choice_margins(seq, idx, p, 1.0)
+    assert m == pytest.approx(np.full(T, float(T)), rel=1e-9)
+    # frame 3's only other candidate is the same pose (1 mm away): no alternative there, and the
+    # mirror track now has to jump 40 cm through frame 3, so its other frames lose by far more
+    seq[3] = frame(3, np.stack([truth[3], truth[3] + [0.0, 0.0, 1e-3]]), [0.0, extra])
+    m = choice_margins(seq, choose_offline(seq, p, 1.0), p, 1.0)
+    assert m[3] == np.inf
+    assert np.all(m[[0, 1, 2, 4, 5, 6, 7]] > 3 * T), m
+    assert np.isnan(choice_margins([FrameCandidates.empty(0, "none")], [-1], p, 1.0)[0])

@@ -284,10 +284,10 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
                 cp = replace(cp, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
             cands = candidates_with(cp, L_ref or L_stream)
         extra = _neck_costs(cands, meas, primary, offset_std) if primary_mode else None
-        idx = temporal.choose_offline(cands, tparams, L_ref=L_ref, extra_unary=extra)
-        return cp, props, L_ref, cands, idx
+        idx, _, ref = temporal.choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
+        return cp, props, L_ref, cands, idx, extra, ref
 
-    cparams, props, L_ref, cands, idx = choose(result.measurements, NECK_OFFSET_STD_M)
+    cparams, props, L_ref, cands, idx, extra, ref = choose(result.measurements, NECK_OFFSET_STD_M)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
     # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
     # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
@@ -298,6 +298,11 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     joints, valid = temporal.chosen_joints(cands, idx)
     result.offline_index = idx
     result.offline = joints
+    if np.isfinite(ref):
+        # logged for review (plots/offline_margin): where another pose came close to winning. It
+        # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so
+        # no frame is flagged on it
+        result.offline_margin = temporal.choice_margins(cands, idx, tparams, ref, extra_unary=extra)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     if np.any(np.isfinite(Ls)):
         result.L = float(np.nanmedian(Ls))

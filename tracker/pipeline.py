@@ -63,6 +63,7 @@ class RunResult:
     interrupted: bool = False
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (learned or configured)
+    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (temporal.choice_margins)
 
     @property
     def final(self) -> np.ndarray:
@@ -493,6 +494,8 @@ def _log_offline(sink, result: RunResult) -> None:
         cols = result_columns(result)
         sink.log_series("offline_residual_m", f, np.asarray(cols["residual_m"], dtype=np.float64))
         sink.log_series("offline_L", f, np.asarray(cols["L"], dtype=np.float64))
+    if result.offline_margin is not None:   # inf (no distinct alternative) is left out of the plot
+        sink.log_series("offline_margin", f, result.offline_margin)
 
 
 # ----------------------------------------------------------------------------- evaluation and summary

@@ -712,18 +712,31 @@ def estimate_L_mode(seq: Sequence[FrameCandidates], params: TrackingParams) -> f
     return float(modes[0]) if modes.size else float("nan")
 
 
-def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams
-             ) -> tuple[list[int], float]:
-    """Second-order Viterbi over the non-empty frames ``nz``; returns (indices, path cost)."""
-    if len(nz) == 1:
-        k = int(np.argmin(U[0]))
-        return [k], float(U[0][k])
+def _triples(xh: np.ndarray, xi: np.ndarray, xj: np.ndarray, coef: tuple[float, float, float], w: float,
+              cap: float) -> np.ndarray:
+    """(Kh, Ki, Kj) capped second-order cost ``min(w |c_h x_h + c_i x_i + c_j x_j|^2, cap)`` of
+    every triple (NaN coordinates count 0), computed in chunks of h to bound the memory."""
+    c_h, c_i, c_j = coef
+    Kh, Ki, Kj = xh.shape[0], xi.shape[0], xj.shape[0]
+    out = np.empty((Kh, Ki, Kj))
+    step = max(1, int(2_000_000 // max(1, Ki * Kj * N_P)))
+    ij = c_i * xi[:, None, :] + c_j * xj[None, :, :]                      # (Ki, Kj, 21)
+    for h0 in range(0, Kh, step):
+        a = c_h * xh[h0:h0 + step, None, None, :] + ij[None]               # (kh, Ki, Kj, 21)
+        out[h0:h0 + step] = np.minimum(np.nansum(a * a, axis=3) * w, cap)
+    return out
+
+
+def _steps(X: list[np.ndarray], nz: list[int], p: TrackingParams):
+    """The pairwise and triple terms of the offline path cost, step by step (see
+    :func:`choose_offline`): yields ``(n, pair (K_{n-1}, K_n), tri (K_{n-2}, K_{n-1}, K_n) or None)``
+    for n = 1 .. len(nz) - 1. A step after a break, or the first of the sequence, pays the
+    first-order cost in ``pair`` and has no triple; a break (gap longer than ``max_gap_frames``)
+    has neither."""
     dt = p.dt_s
     cap = float(chi2.ppf(p.gate_chi2, N_P))
     sig_a2 = p.accel_std_m_s2 ** 2
     sm2 = p.meas_std_m ** 2
-    D = None          # D[i, j]: best cost of a path ending (i at n-1, j at n)
-    back: list[np.ndarray] = []   # back[n][i, j] = h at n-2 (or -1)
     prev_break = True
     for n in range(1, len(nz)):
         gap_frames = nz[n] - nz[n - 1]
@@ -731,34 +744,52 @@ def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: Trackin
         brk = gap_frames - 1 > p.max_gap_frames
         xi, xj = X[n - 1][:, :N_P], X[n][:, :N_P]
         pair = _L_cost(X[n - 1][:, N_P], X[n][:, N_P], gap_s, p)
+        tri = None
         if not brk and prev_break:
             pair = pair + _first_order(xi, xj, gap_s, p)
+        elif not brk:
+            dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap_s
+            coef = (2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2)))
+            w = 1.0 / (sig_a2 + sm2 * sum(c * c for c in coef))
+            tri = _triples(X[n - 2][:, :N_P], xi, xj, coef, w, cap)
+        prev_break = brk
+        yield n, pair, tri
+
+
+def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams, keep: bool = False
+             ) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
+    """Forward pass: ``D[i, j]`` the cheapest cost of a path ending (i at n-1, j at n), with its
+    back pointers (h at n-2, -1 where the step has no triple). Returns (back pointers per step,
+    the last D, every D when ``keep``). Needs len(nz) >= 2."""
+    D = None
+    back: list[np.ndarray] = []
+    Ds: list[np.ndarray] = []
+    for n, pair, tri in _steps(X, nz, p):
         if n == 1:
             D_new = U[0][:, None] + pair + U[1][None, :]
             bp = np.full(D_new.shape, -1, dtype=int)
-        elif brk or prev_break:
+        elif tri is None:
             best_h = np.argmin(D, axis=0)            # (Ki,)
             D_new = D[best_h, np.arange(D.shape[1])][:, None] + pair + U[n][None, :]
-            bp = np.repeat(best_h[:, None], xj.shape[0], axis=1)
+            bp = np.repeat(best_h[:, None], X[n].shape[0], axis=1)
         else:
-            xh = X[n - 2][:, :N_P]
-            dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap_s
-            c_h, c_i, c_j = 2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2))
-            w = 1.0 / (sig_a2 + sm2 * (c_h ** 2 + c_i ** 2 + c_j ** 2))
-            Ki, Kj = xi.shape[0], xj.shape[0]
-            D_new = np.empty((Ki, Kj))
-            bp = np.empty((Ki, Kj), dtype=int)
-            for i in range(Ki):
-                a = c_h * xh[:, None, :] + c_i * xi[i][None, None, :] + c_j * xj[None, :, :]  # (Kh, Kj, 21)
-                tri = np.minimum(np.nansum(a * a, axis=2) * w, cap)
-                tot = D[:, i][:, None] + tri                    # (Kh, Kj)
-                h = np.argmin(tot, axis=0)
-                bp[i] = h
-                D_new[i] = tot[h, np.arange(Kj)]
-            D_new += pair + U[n][None, :]
+            tot = D[:, :, None] + tri                 # (Kh, Ki, Kj)
+            bp = np.argmin(tot, axis=0)
+            D_new = np.take_along_axis(tot, bp[None], axis=0)[0] + pair + U[n][None, :]
         back.append(bp)
         D = D_new
-        prev_break = brk
+        if keep:
+            Ds.append(D)
+    return back, D, Ds
+
+
+def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams
+             ) -> tuple[list[int], float]:
+    """Second-order Viterbi over the non-empty frames ``nz``; returns (indices, path cost)."""
+    if len(nz) == 1:
+        k = int(np.argmin(U[0]))
+        return [k], float(U[0][k])
+    back, D, _ = _forward(X, U, nz, p)
     i, j = np.unravel_index(int(np.argmin(D)), D.shape)
     idx = [0] * len(nz)
     idx[-1], idx[-2] = int(j), int(i)
@@ -766,6 +797,35 @@ def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: Trackin
         h = int(back[n - 1][idx[n - 1], idx[n]])
         idx[n - 2] = h
     return idx, float(D[i, j])
+
+
+def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams) -> list[np.ndarray]:
+    """Per non-empty frame n, (K_n,) the cheapest cost of a whole path through each candidate.
+
+    Forward tables ``D_n[i, j]`` (every term up to step n) plus backward tables ``B_n[i, j]``
+    (the cheapest completion after step n given (i at n-1, j at n)):
+    ``B_n[i, j] = min_k U_{n+1}[k] + pair_{n+1}[j, k] + tri_{n+1}[i, j, k] + B_{n+1}[j, k]``.
+    """
+    if len(nz) == 1:
+        return [U[0].copy()]
+    _, _, Ds = _forward(X, U, nz, p, keep=True)
+    steps = list(_steps(X, nz, p))                  # (n, pair, tri) for n = 1 .. N-1
+    N = len(nz)
+    B = np.zeros_like(Ds[-1])
+    mm: list[np.ndarray] = [None] * N  # type: ignore[list-item]
+    for n in range(N - 1, 0, -1):
+        tot = Ds[n - 1] + B                          # (K_{n-1}, K_n): best path through the pair
+        mm[n] = tot.min(axis=0)
+        if n == 1:
+            mm[0] = tot.min(axis=1)
+            break
+        _, pair, tri = steps[n - 1]                  # step n: terms between n-1 and n
+        after = pair + U[n][None, :] + B             # (K_{n-1}, K_n): step n's terms and beyond
+        if tri is None:
+            B = np.broadcast_to(after.min(axis=1)[None, :], (X[n - 2].shape[0], X[n - 1].shape[0])).copy()
+        else:
+            B = (tri + after[None, :, :]).min(axis=2)  # (K_{n-2}, K_{n-1})
+    return mm
 
 
 def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
@@ -807,27 +867,76 @@ def choose_offline_cost(seq: Sequence[FrameCandidates], params: TrackingParams, 
     p = params
     T = len(seq)
     out = np.full(T, -1, dtype=int)
-    nz = [t for t in range(T) if len(seq[t]) > 0]
+    nz, X, U0 = _path_terms(seq, p, extra_unary)
     if not nz:
         return out, float("inf"), float("nan")
-    X = [_cand_z(seq[t]) for t in nz]
-    U0 = [unary_costs(seq[t], p) for t in nz]
-    if extra_unary is not None:
-        U0 = [u + np.nan_to_num(np.asarray(extra_unary[t], dtype=np.float64), nan=0.0) for u, t in zip(U0, nz)]
     refs = [L_ref] if L_ref is not None else list(estimate_L_modes(seq, p))
     best: tuple[float, list[int], float] | None = None
     for ref in refs or [np.nan]:
-        U = []
-        for n in range(len(nz)):
-            dL = (X[n][:, N_P] - ref) / p.L_std
-            U.append(U0[n] + np.where(np.isfinite(dL), dL * dL, 0.0))
-        idx, cost = _viterbi(X, U, nz, p)
+        idx, cost = _viterbi(X, _with_L_ref(X, U0, ref, p), nz, p)
         log.debug("offline choice with L_ref = %.4f: path cost %.1f", ref, cost)
         if best is None or cost < best[0]:
             best = (cost, idx, float(ref))
     for n, t in enumerate(nz):
         out[t] = best[1][n]
     return out, best[0], best[2]
+
+
+def _path_terms(seq: Sequence[FrameCandidates], p: TrackingParams, extra_unary: Sequence[np.ndarray] | None
+                ) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
+    """The non-empty frames, their candidates' (K, 22) states and unary costs (extra included)."""
+    nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
+    X = [_cand_z(seq[t]) for t in nz]
+    U0 = [unary_costs(seq[t], p) for t in nz]
+    if extra_unary is not None:
+        U0 = [u + np.nan_to_num(np.asarray(extra_unary[t], dtype=np.float64), nan=0.0) for u, t in zip(U0, nz)]
+    return nz, X, U0
+
+
+def _with_L_ref(X: list[np.ndarray], U0: list[np.ndarray], ref: float, p: TrackingParams) -> list[np.ndarray]:
+    """Unary costs plus each candidate's distance to the sequence's body scale, ((L - ref) / L_std)^2."""
+    out = []
+    for x, u in zip(X, U0):
+        dL = (x[:, N_P] - ref) / p.L_std
+        out.append(u + np.where(np.isfinite(dL), dL * dL, 0.0))
+    return out
+
+
+def min_marginal_costs(seq: Sequence[FrameCandidates], params: TrackingParams, L_ref: float, *,
+                       extra_unary: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Per frame (K,) the cost of the cheapest whole path (the :func:`choose_offline` objective at
+    ``L_ref``) that goes through each candidate; empty arrays for frames without candidates.
+    The minimum over any frame's array is the cost of the chosen path."""
+    out = [np.zeros(0) for _ in seq]
+    nz, X, U0 = _path_terms(seq, params, extra_unary)
+    if not nz:
+        return out
+    mm = _min_marginals(X, _with_L_ref(X, U0, float(L_ref), params), nz, params)
+    for n, t in enumerate(nz):
+        out[t] = mm[n]
+    return out
+
+
+def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,
+                   extra_unary: Sequence[np.ndarray] | None = None, distinct_m: float = 0.05) -> np.ndarray:
+    """How clearly the offline choice wins in each frame: (T,) cost margins (negative log-likelihood
+    units; 2 = e^1 : 1 against, 10 = e^5 : 1).
+
+    For frame t, the cheapest whole path through any candidate whose pose differs from the chosen
+    one (some joint more than ``distinct_m`` metres away; near-duplicate roots are the same pose)
+    minus the cost of the chosen path. A small margin is an ambiguous frame: another pose explains
+    the sequence almost as well. ``inf`` where no distinct alternative exists, NaN where the frame
+    has no choice.
+    """
+    mm = min_marginal_costs(seq, params, L_ref, extra_unary=extra_unary)
+    out = np.full(len(seq), np.nan)
+    for t, (c, k) in enumerate(zip(seq, index)):
+        if k < 0 or len(c) == 0:
+            continue
+        d = np.linalg.norm(c.joints - c.joints[int(k)][None], axis=-1)          # (K, 7)
+        distinct = np.nanmax(np.where(np.isfinite(d), d, 0.0), axis=1) > distinct_m
+        out[t] = float(np.min(mm[t][distinct]) - mm[t][int(k)]) if distinct.any() else np.inf
+    return out
 
 
 def neck_depth_costs(neck_dev_m: Sequence[np.ndarray], neck_std_m: Sequence[float], offset_std_m: float = 0.05,
