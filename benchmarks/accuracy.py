@@ -12,7 +12,8 @@ against the reference for
 plus the share of frames where (b) and (c) picked the oracle's candidate.
 
 Run: .venv/bin/python benchmarks/accuracy.py [--quick]   (prints one JSON line)
-Real data: ../shared/data/pose2sim-balancing (12 ordered pairs, both measurement modes);
+Real data: ../shared/data/pose2sim-balancing (12 ordered pairs, both measurement modes, and
+primary mode with the bones the pair's all-views run measured, ``skeleton.known_bones``);
 synthetic: tracker.synth narrow-baseline stereo sequences (keypoints only).
 """
 
@@ -159,6 +160,13 @@ def real_pair(primary: str, stereo: str, joints_mode: str, extra: tuple[str, ...
     return evaluate(cfg)
 
 
+def known_bones_overrides(row: dict) -> tuple[str, ...]:
+    """``--set`` overrides holding the bones an evaluated run measured (its proportions times L)."""
+    b = {k: v * row["L"] for k, v in row["proportions_cm"].items()}
+    return (f"skeleton.forearm_cm={b['forearm']:.3f}", f"skeleton.upper_arm_cm={b['upper_arm']:.3f}",
+            f"skeleton.shoulder_width_cm={b['shoulder_width']:.3f}", "skeleton.known_bones=true")
+
+
 def synthetic(joints_mode: str, seed: int = 0, frames: int = 120, baseline_m: float = 0.1,
               distance_m: float = 2.5, noise_px: float = 0.75) -> dict:
     """A narrow-baseline stereo sequence, arms gesturing toward and away from the cameras."""
@@ -199,8 +207,15 @@ def main(argv: list[str]) -> None:
     out: dict = {"machine": _machine(), "date": time.strftime("%Y-%m-%d")}
     if SHARED.is_dir():
         pairs = [("cam_01", "cam_04")] if quick else list(itertools.permutations(CAMS, 2))
-        for mode in ("primary", "all-views"):
-            rows = {f"{p}+{s}": real_pair(p, s, mode) for p, s in pairs}
+        for mode in ("primary", "all-views", "primary-known-bones"):
+            if mode == "primary-known-bones":
+                # the two-step workflow: the bones an all-views run of the pair measured, then one
+                # view with them (``skeleton.known_bones``). Not the issue's primary-mode premise:
+                # the bones come from the second view of the same take.
+                av = out["real_all-views"]["pairs"]
+                rows = {f"{p}+{s}": real_pair(p, s, "primary", known_bones_overrides(av[f"{p}+{s}"])) for p, s in pairs}
+            else:
+                rows = {f"{p}+{s}": real_pair(p, s, mode) for p, s in pairs}
             ratios = np.array([r["c_over_e"] for r in rows.values()])
             out[f"real_{mode}"] = {
                 "pairs": rows,

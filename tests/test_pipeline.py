@@ -93,6 +93,26 @@ def test_run_is_accurate_on_synthetic_stereo(kp_recording):
     assert f"bones forearm {b['forearm']:.1f}, upper arm {b['upper_arm']:.1f}" in format_summary(res.summary)
 
 
+def test_known_bones_hold_L_at_one_and_skip_the_calibration(kp_recording):
+    """``skeleton.known_bones``: the configured lengths are the person's bones (here the synthetic
+    truth: the default proportions at 175 cm), so L stays within the window around 1, the
+    proportions are not re-estimated, and the result is as accurate as with the search."""
+    from tracker.config import KNOWN_BONES_L_WINDOW
+
+    k = 175.0 / 180.0
+    bones = (28.26 * k, 36.9 * k, 47.52 * k)
+    cfg = load_config(kp_recording, [f"skeleton.forearm_cm={bones[0]}", f"skeleton.upper_arm_cm={bones[1]}",
+                                     f"skeleton.shoulder_width_cm={bones[2]}", "skeleton.known_bones=true"])
+    res = run(cfg, sink=None, offline=True, images=False)
+    assert (res.proportions.forearm_cm, res.proportions.upper_arm_cm, res.proportions.shoulder_width_cm) == bones
+    Ls = np.concatenate([c.L[np.isfinite(c.L)] for c in res.candidates])
+    assert Ls.size and np.all(Ls >= 1.0 / (1.0 + KNOWN_BONES_L_WINDOW) - 1e-9)
+    assert np.all(Ls <= 1.0 + KNOWN_BONES_L_WINDOW + 1e-9)
+    assert abs(res.L - 1.0) < 0.02
+    err = arm_errors_mm(res.final, load_reference(cfg, len(res.frames)))
+    assert np.nanmedian(err) < 40.0, np.nanmedian(err)
+
+
 def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):
     outs = []
     for k in range(2):

@@ -87,7 +87,12 @@ class VideoConfig:
 
 @dataclass(frozen=True)
 class SkeletonConfig:
-    """``[skeleton]``: proportions (cm at L = 1, a person of 180 cm) and the height range."""
+    """``[skeleton]``: proportions (cm at L = 1, a person of 180 cm) and the height range.
+
+    known_bones : the three lengths are this person's bones in cm (e.g. the ``bones`` of an
+        all-views run's summary): L is held at 1 within ``KNOWN_BONES_L_WINDOW``, nothing is
+        calibrated and the height range is not used.
+    """
 
     forearm_cm: float = field(default=28.26, metadata=_spec("float", gt=0.0))
     upper_arm_cm: float = field(default=36.9, metadata=_spec("float", gt=0.0))
@@ -95,12 +100,18 @@ class SkeletonConfig:
     height_min_cm: float = field(default=150.0, metadata=_spec("float", gt=0.0))
     height_max_cm: float = field(default=200.0, metadata=_spec("float", gt=0.0))
     calibrate: bool = field(default=True, metadata=_spec("bool"))
+    known_bones: bool = field(default=False, metadata=_spec("bool"))
 
     def proportions(self) -> Proportions:
         return Proportions(self.forearm_cm, self.upper_arm_cm, self.shoulder_width_cm)
 
     def height_range(self) -> HeightRange:
         return HeightRange(self.height_min_cm, self.height_max_cm)
+
+
+#: with ``skeleton.known_bones``, the relative window around L = 1 the solver searches (a
+#: detector's bones vary 5-9 % frame to frame on the shared real recording: benchmarks/README.md)
+KNOWN_BONES_L_WINDOW = 0.05
 
 
 @dataclass(frozen=True)

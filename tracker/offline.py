@@ -245,8 +245,9 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     def build(cp: CandidateParams, L_prior: float, m: Measurement):
         return with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior), score_cams, m.uv_px[score_idx])
 
-    report = calibrate_proportions(result.measurements, cparams, cfg.measurements.joints) \
-        if cfg.skeleton.calibrate else None
+    # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
+    calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
+    report = calibrate_proportions(result.measurements, cparams, cfg.measurements.joints) if calibrate else None
     stream_cands = result.candidates
     L_stream = result.L
 
@@ -257,9 +258,9 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
                 return build(cp, L_prior, m)
             return [build(cp, L_prior, mm) for mm in meas]
 
-        cp, L_ref, props = base_cparams, None, base_cparams.proportions
+        cp, L_ref, props = base_cparams, (1.0 if cfg.skeleton.known_bones else None), base_cparams.proportions
         cands = stream_cands
-        if cfg.skeleton.calibrate and (report is not None or primary_mode):
+        if calibrate and (report is not None or primary_mode):
             if primary_mode:
                 # the ratios and the scale are weakly determined by the closing L alone (module
                 # docstring): the defaults and the calibrated proportions compete, each at its L modes

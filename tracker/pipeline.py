@@ -27,7 +27,7 @@ import numpy as np
 from tracker import temporal
 from tracker.camera import Camera
 from tracker.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
-from tracker.config import RecordingConfig, load_config
+from tracker.config import KNOWN_BONES_L_WINDOW, RecordingConfig, load_config
 from tracker.errors import ConfigError, TrackerError
 from tracker.keypoints_io import empty_record
 from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, shift_neck, skeleton_pixels
@@ -138,8 +138,11 @@ def _candidate_params(cfg: RecordingConfig) -> CandidateParams:
         limits = JointLimits.from_mapping(dict(cfg.limits))
     except TrackerError as exc:
         raise ConfigError(str(exc), path=cfg.source, field="limits") from None
+    L_range = None
+    if cfg.skeleton.known_bones:
+        L_range = (1.0 / (1.0 + KNOWN_BONES_L_WINDOW), 1.0 + KNOWN_BONES_L_WINDOW)
     return CandidateParams(proportions=cfg.skeleton.proportions(),
-                           height=cfg.skeleton.height_range(), limits=limits)
+                           height=cfg.skeleton.height_range(), limits=limits, L_range=L_range)
 
 
 class Recording:
