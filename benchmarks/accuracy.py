@@ -79,7 +79,7 @@ def streaming_candidates(result, cfg) -> list:
     score_idx = pipeline._scoring_views(cfg, views)
     score_cams = [cams[views[i]] for i in score_idx]
     fwd = cams[cfg.cameras.primary].forward
-    L_prev = float(np.mean(cparams.height.L_range))
+    L_prev = cparams.typical_L()
     out = []
     for t, m in enumerate(result.measurements):
         c = with_reprojection(build_candidates(m, cparams, fwd, L_prior=L_prev), score_cams, m.uv_px[score_idx])

@@ -202,9 +202,10 @@ def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
 
 
 # ---------------------------------------------------------------- round 4: all-views frames without a chain, bone spread
-def _two_view_frame(hide_wrists=(0,), hide_eyes=True, seed=0):
+def _two_view_frame(hide_wrists=(0,), seed=0):
+    """One synthetic two-view frame without eyes (so no N) and with the given wrists hidden."""
     synth = pytest.importorskip("tracker.synth")
-    from tracker.measure import KP_L_EYE, KP_R_EYE, measure_frame
+    from tracker.measure import measure_frame
 
     seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=2, fps=30.0), pixel_noise_px=0.0, seed=seed)
     cams = {c.name: c for c in seq.cameras}
@@ -213,8 +214,6 @@ def _two_view_frame(hide_wrists=(0,), hide_eyes=True, seed=0):
     for i, v in enumerate(views):
         uv = np.full((9, 2), np.nan)
         uv[:6] = seq.uv_px[i, 0, :6]
-        if not hide_eyes:
-            uv[[KP_R_EYE, KP_L_EYE]] = seq.uv_px[i, 0, 6]
         for w in hide_wrists:
             uv[0 if w == 0 else 5] = np.nan
         kp[v] = uv

@@ -93,7 +93,7 @@ def test_run_is_accurate_on_synthetic_stereo(kp_recording):
     assert f"bones forearm {b['forearm']:.1f}, upper arm {b['upper_arm']:.1f}" in format_summary(res.summary)
 
 
-def test_known_bones_hold_L_at_one_and_skip_the_calibration(kp_recording):
+def test_known_bones_hold_L_at_one_and_skip_the_calibration(kp_recording, monkeypatch):
     """``skeleton.known_bones``: the configured lengths are the person's bones (here the synthetic
     truth: the default proportions at 175 cm), so L stays within the window around 1, the
     proportions are not re-estimated, and the result is as accurate as with the search."""
@@ -103,6 +103,12 @@ def test_known_bones_hold_L_at_one_and_skip_the_calibration(kp_recording):
     bones = (28.26 * k, 36.9 * k, 47.52 * k)
     cfg = load_config(kp_recording, [f"skeleton.forearm_cm={bones[0]}", f"skeleton.upper_arm_cm={bones[1]}",
                                      f"skeleton.shoulder_width_cm={bones[2]}", "skeleton.known_bones=true"])
+    from tracker import offline
+
+    def no_calibration(*a, **k):
+        raise AssertionError("known bones must not be calibrated")
+
+    monkeypatch.setattr(offline, "calibrate_proportions", no_calibration)
     res = run(cfg, sink=None, offline=True, images=False)
     assert (res.proportions.forearm_cm, res.proportions.upper_arm_cm, res.proportions.shoulder_width_cm) == bones
     Ls = np.concatenate([c.L[np.isfinite(c.L)] for c in res.candidates])

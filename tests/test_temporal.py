@@ -476,12 +476,15 @@ def test_offline_choice_on_real_solver_output(seed):
 
 # ---------------------------------------------------------------- min-marginals and choice margins
 def _tiny_sequence(rng, sizes, jitter=0.05):
-    """Frames of random candidates around a slow straight motion (K_t = sizes[t], 0 = empty)."""
+    """Frames of random candidates around a slow straight motion (K_t = sizes[t], 0 = empty), with
+    some NaN joints and NaN L."""
     base = rng.normal(0.0, 0.3, (7, 3)) + np.array([0.0, 0.0, 3.0])
     seq = []
     for t, K in enumerate(sizes):
         J = base[None] + 0.01 * t + rng.normal(0.0, jitter, (K, 7, 3))
         L = 1.0 + rng.normal(0.0, 0.03, K)
+        J[rng.random((K, 7)) < 0.15] = np.nan           # joints a candidate does not estimate
+        L[rng.random(K) < 0.15] = np.nan                # candidates that do not fix L
         seq.append(FrameCandidates(t, J, L, np.abs(rng.normal(0, 0.005, K)), rng.random(K) > 0.3,
                                    tuple("+" * 4 for _ in range(K)), tuple(() for _ in range(K)),
                                    np.abs(rng.normal(0, 1.0, K)), "chain4"))

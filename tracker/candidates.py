@@ -55,6 +55,12 @@ class CandidateParams:
         lo, hi = self.height.L_range
         return lo / (1.0 + self.L_margin), hi * (1.0 + self.L_margin)
 
+    def typical_L(self) -> float:
+        """The body scale to start from before anything is known: the middle of ``L_range`` if
+        set (e.g. ``skeleton.known_bones``), else of the height range."""
+        lo, hi = self.L_range if self.L_range is not None else self.height.L_range
+        return 0.5 * (float(lo) + float(hi))
+
 
 def _bone_m(props: Proportions, a: int, b: int) -> float:
     """Bone length at L = 1 in metres between adjacent joints a and b of the skeleton."""

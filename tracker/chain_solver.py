@@ -614,6 +614,7 @@ def _dip(j, lo, hi, xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol, roots, re
         # a sign change bracketed by Brent is a root only if f is continuous there: where the
         # branch has a gap (a domain edge) inside the bracket, Brent converges on the jump, so
         # the result is kept only if |f| is tiny, else the bracket is scanned for its real roots
+        cnt0 = cnt
         if xm > lo:
             flo, _mg, _ok = _walk(lo, br, n, A, Bp, O, D, m, P, True)
             r1 = _brent_root(lo, xm, flo, sgn * vm, br, n, A, Bp, O, D, m, P)
@@ -630,7 +631,8 @@ def _dip(j, lo, hi, xs, fs, cnt_s, br, n, A, Bp, O, D, m, P, root_tol, roots, re
                 cnt = _add_root(r2, abs(f2), roots, resid, cnt, cap)
             else:
                 cnt = _gap_scan(xm, hi, br, n, A, Bp, O, D, m, P, root_tol, roots, resid, cnt, cap, best)
-        best[1] = 0.0
+        if cnt > cnt0:   # a root was found (else best stays the closest approach: no false near-miss)
+            best[1] = 0.0
     else:
         if vm < best[1]:
             best[0] = xm

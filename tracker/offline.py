@@ -58,7 +58,7 @@ def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams,
     sd = _wrist_depth_stds(measurements)
     if sd.size == 0:
         return floor
-    chain = float(np.mean(cparams.height.L_range)) * float(np.sum(cparams.proportions.chain_m()))
+    chain = cparams.typical_L() * float(np.sum(cparams.proportions.chain_m()))
     return max(floor, float(np.median(sd)) * np.sqrt(2.0) / chain)
 
 
@@ -77,7 +77,7 @@ def noise_matched_params(tparams: temporal.TrackingParams, measurements: list[Me
         return tparams
     w = float(np.median(sd))
     gain = max(tparams.chain_gain, w / max(tparams.meas_std_m / tparams.chain_gain, 1e-12))
-    L_std = max(tparams.L_std, closing_L_rel_std(measurements, cparams) * float(np.mean(cparams.height.L_range)))
+    L_std = max(tparams.L_std, closing_L_rel_std(measurements, cparams) * cparams.typical_L())
     return replace(tparams, chain_gain=gain, L_std=L_std)
 
 
@@ -151,13 +151,6 @@ def relocate_neck(meas: list[Measurement], camera, correction_m: float) -> list[
     return [shift_neck(camera, m, correction_m) for m in meas]
 
 
-def _rebuild_neck_frames(cands: list, meas: list[Measurement], build) -> list:
-    """``cands`` with the frames whose candidates are built from N (occluded and neck-only modes)
-    rebuilt by ``build(measurement)``; chain4 candidates do not depend on N and are kept."""
-    return [build(m) if m.mode in ("occluded-right", "occluded-left", "neck-only") else c
-            for c, m in zip(cands, meas)]
-
-
 def _neck_costs(cands: list, meas: list[Measurement], camera, offset_std_m: float) -> list[np.ndarray]:
     dev = [neck_depth_deviation(c, m, camera) for c, m in zip(cands, meas)]
     return temporal.neck_depth_costs(dev, [m.neck_std_m for m in meas], offset_std_m)
@@ -165,7 +158,7 @@ def _neck_costs(cands: list, meas: list[Measurement], camera, offset_std_m: floa
 
 def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: temporal.TrackingParams,
                  *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
-                 cache: dict | None = None, learn_offset: bool = True) -> tuple | None:
+                 learn_offset: bool = True) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
     hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
@@ -189,9 +182,8 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     between their shoulder line and the eyes is, not on an assumed offset (a wrong scale or branch
     puts the shoulder line at a depth that wanders with the pose). The correction is returned.
 
-    offset_std_m : 1-sigma of the eye-to-N offset in the neck cost. cache : a dict kept between
-    calls on the same recording: the wide candidates per hypothesis are built once; on a later
-    call (N re-placed) only the frames built from N are rebuilt.
+    candidates_with : ``candidates_with(proportions)`` -> per frame ``FrameCandidates`` over the
+    whole L range. offset_std_m : 1-sigma of the eye-to-N offset in the neck cost.
     """
     has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
     if has_neck < min_neck_frames:
@@ -200,13 +192,8 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                 + 3 * int(np.sum(np.all(np.isfinite(m.wrists), axis=1))) + int(np.all(np.isfinite(m.neck)))
                 for m in meas)
     best = None
-    for h, (props, k_fit) in enumerate(hypotheses):
-        if cache is not None and h in cache:
-            wide = _rebuild_neck_frames(cache[h], meas, lambda m, pr=props: candidates_with(pr, None, m))
-        else:
-            wide = candidates_with(props, None)
-        if cache is not None:
-            cache[h] = wide
+    for props, k_fit in hypotheses:
+        wide = candidates_with(props)
         dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
         nstd = [m.neck_std_m for m in meas]
         extra = temporal.neck_depth_costs(dev, nstd, offset_std_m)
@@ -235,7 +222,10 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place).
 
     Primary mode: the scale comes from :func:`choose_scale` (with N measured from the eyes) with
-    the configured eye-to-N offset, which ``result.neck_offset_m`` receives.
+    the configured eye-to-N offset, which ``result.neck_offset_m`` receives; all-views: from the
+    proportions calibrated on the triangulated joints. With ``skeleton.known_bones`` nothing is
+    calibrated and L_ref = 1 (the solver's window is set by the pipeline).
+    ``result.offline_margin`` receives :func:`temporal.choice_margins` of the choice.
     """
     primary = rec.cameras[cfg.cameras.primary]
     tparams = noise_matched_params(tparams, result.measurements, cparams)
@@ -252,10 +242,8 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     L_stream = result.L
 
     def choose(meas: list[Measurement], offset_std: float):
-        """(cparams, proportions, L_ref, candidates, index)."""
-        def candidates_with(cp: CandidateParams, L_prior: float, m: Measurement | None = None):
-            if m is not None:
-                return build(cp, L_prior, m)
+        """(cparams, proportions, L_ref, candidates, index, extra unary costs or None, L_ref used)."""
+        def candidates_with(cp: CandidateParams, L_prior: float):
             return [build(cp, L_prior, mm) for mm in meas]
 
         cp, L_ref, props = base_cparams, (1.0 if cfg.skeleton.known_bones else None), base_cparams.proportions
@@ -265,8 +253,7 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
                 # the ratios and the scale are weakly determined by the closing L alone (module
                 # docstring): the defaults and the calibrated proportions compete, each at its L modes
                 hyps = [(cp.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
-                pick = choose_scale(meas, hyps, lambda pr, _, m=None: candidates_with(replace(cp, proportions=pr),
-                                                                                       L_stream, m),
+                pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cp, proportions=pr), L_stream),
                                     primary, tparams, offset_std_m=offset_std, learn_offset=False)
                 if pick is not None:
                     props, L_ref = pick[0], pick[1]
@@ -288,7 +275,7 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
         idx, _, ref = temporal.choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
         return cp, props, L_ref, cands, idx, extra, ref
 
-    cparams, props, L_ref, cands, idx, extra, ref = choose(result.measurements, NECK_OFFSET_STD_M)
+    cparams, props, _, cands, idx, extra, ref = choose(result.measurements, NECK_OFFSET_STD_M)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
     # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
     # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
@@ -405,8 +392,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
     if primary_mode:
-        pick = choose_scale(meas, [(cparams.proportions, 0)], lambda pr, _, m=None: cands if m is None else
-                            build(cparams, np.nan, m), camera, tp)
+        pick = choose_scale(meas, [(cparams.proportions, 0)], lambda pr: cands, camera, tp)
         if pick is not None:
             L_ref, corr = pick[1], (pick[5] or 0.0)
     if L_ref is None:
@@ -421,7 +407,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
         meas = relocate_neck(meas, camera, corr)
     else:
         corr = 0.0
-    L_prior = L_ref if L_ref is not None else float(np.mean(cparams.height.L_range))
+    L_prior = L_ref if L_ref is not None else cparams.typical_L()
     new = [build(cp, L_prior, m) for m in meas]
     nstd = (LEARNED_OFFSET_STD_M if corr else NECK_OFFSET_STD_M) if primary_mode else float("nan")
     extra = _neck_costs(new, meas, camera, nstd) if primary_mode else None

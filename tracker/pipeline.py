@@ -62,7 +62,7 @@ class RunResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     interrupted: bool = False
     summary: dict = field(default_factory=dict)
-    neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (learned or configured)
+    neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
     offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (temporal.choice_margins)
 
     @property
@@ -320,7 +320,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     keep = offline  # the offline pass needs every frame's candidates; online runs keep none
     bar = _Progress(T, progress)
     prev_mode = None
-    L_track = float(np.mean(cparams.height.L_range))
+    L_track = cparams.typical_L()
     interrupted = False
     if sink is not None:
         for w in rec.warnings:
@@ -548,7 +548,8 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "proportions_default_cm": _props(result.proportions_default),
         # the person's bones as tracked, L * proportions (a detector's keypoints sit inside the
         # joints, so L * 180 cm is the height of a person with the reference proportions, not this one's)
-        "bones_cm": ({k: round(v * result.L, 1) for k, v in _props(result.proportions).items()}
+        "bones_cm": ({k: round(v * result.L, 1) for k, v in
+                      zip(("forearm", "upper_arm", "shoulder_width"), 100.0 * result.proportions.chain_m()[:3])}
                      if np.isfinite(result.L) else None),
         "eye_neck_offset_m": None if result.neck_offset_m is None else round(result.neck_offset_m, 3),
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},

@@ -727,33 +727,43 @@ def _triples(xh: np.ndarray, xi: np.ndarray, xj: np.ndarray, coef: tuple[float, 
     return out
 
 
-def _steps(X: list[np.ndarray], nz: list[int], p: TrackingParams):
-    """The pairwise and triple terms of the offline path cost, step by step (see
-    :func:`choose_offline`): yields ``(n, pair (K_{n-1}, K_n), tri (K_{n-2}, K_{n-1}, K_n) or None)``
-    for n = 1 .. len(nz) - 1. A step after a break, or the first of the sequence, pays the
-    first-order cost in ``pair`` and has no triple; a break (gap longer than ``max_gap_frames``)
-    has neither."""
+def _step_plan(nz: list[int], p: TrackingParams) -> list[tuple[int, float, bool, tuple | None, float]]:
+    """Per step n = 1 .. len(nz) - 1 of the offline path cost (see :func:`choose_offline`):
+    ``(n, gap_s, first_order, coef, w)``. A step after a break, or the first of the sequence,
+    pays the first-order cost and has no triple (``coef`` None); a break (a gap longer than
+    ``max_gap_frames``) has neither (``first_order`` False, ``coef`` None); every other step
+    pays the second-order cost of its triple with finite-difference coefficients ``coef`` and
+    weight ``w`` (process plus measurement noise of the acceleration)."""
     dt = p.dt_s
-    cap = float(chi2.ppf(p.gate_chi2, N_P))
     sig_a2 = p.accel_std_m_s2 ** 2
     sm2 = p.meas_std_m ** 2
+    plan = []
     prev_break = True
     for n in range(1, len(nz)):
         gap_frames = nz[n] - nz[n - 1]
         gap_s = gap_frames * dt
         brk = gap_frames - 1 > p.max_gap_frames
-        xi, xj = X[n - 1][:, :N_P], X[n][:, :N_P]
-        pair = _L_cost(X[n - 1][:, N_P], X[n][:, N_P], gap_s, p)
-        tri = None
-        if not brk and prev_break:
-            pair = pair + _first_order(xi, xj, gap_s, p)
-        elif not brk:
+        coef, w = None, 0.0
+        if not brk and not prev_break:
             dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap_s
             coef = (2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2)))
             w = 1.0 / (sig_a2 + sm2 * sum(c * c for c in coef))
-            tri = _triples(X[n - 2][:, :N_P], xi, xj, coef, w, cap)
+        plan.append((n, gap_s, (not brk) and prev_break, coef, w))
         prev_break = brk
-        yield n, pair, tri
+    return plan
+
+
+def _step_terms(X: list[np.ndarray], step: tuple, p: TrackingParams) -> tuple[np.ndarray, np.ndarray | None]:
+    """(pair (K_{n-1}, K_n), tri (K_{n-2}, K_{n-1}, K_n) or None) of one planned step."""
+    n, gap_s, first_order, coef, w = step
+    xi, xj = X[n - 1][:, :N_P], X[n][:, :N_P]
+    pair = _L_cost(X[n - 1][:, N_P], X[n][:, N_P], gap_s, p)
+    if first_order:
+        pair = pair + _first_order(xi, xj, gap_s, p)
+    tri = None
+    if coef is not None:
+        tri = _triples(X[n - 2][:, :N_P], xi, xj, coef, w, float(p.gate(N_P)))
+    return pair, tri
 
 
 def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams, keep: bool = False
@@ -764,7 +774,9 @@ def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: Trackin
     D = None
     back: list[np.ndarray] = []
     Ds: list[np.ndarray] = []
-    for n, pair, tri in _steps(X, nz, p):
+    for step in _step_plan(nz, p):
+        n = step[0]
+        pair, tri = _step_terms(X, step, p)
         if n == 1:
             D_new = U[0][:, None] + pair + U[1][None, :]
             bp = np.full(D_new.shape, -1, dtype=int)
@@ -809,7 +821,7 @@ def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: T
     if len(nz) == 1:
         return [U[0].copy()]
     _, _, Ds = _forward(X, U, nz, p, keep=True)
-    steps = list(_steps(X, nz, p))                  # (n, pair, tri) for n = 1 .. N-1
+    plan = _step_plan(nz, p)                        # plan[n - 1]: step n, between frames n-1 and n
     N = len(nz)
     B = np.zeros_like(Ds[-1])
     mm: list[np.ndarray] = [None] * N  # type: ignore[list-item]
@@ -819,7 +831,8 @@ def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: T
         if n == 1:
             mm[0] = tot.min(axis=1)
             break
-        _, pair, tri = steps[n - 1]                  # step n: terms between n-1 and n
+        # the triples are recomputed here rather than kept from the forward pass (K^3 per frame)
+        pair, tri = _step_terms(X, plan[n - 1], p)
         after = pair + U[n][None, :] + B             # (K_{n-1}, K_n): step n's terms and beyond
         if tri is None:
             B = np.broadcast_to(after.min(axis=1)[None, :], (X[n - 2].shape[0], X[n - 1].shape[0])).copy()
@@ -919,8 +932,8 @@ def min_marginal_costs(seq: Sequence[FrameCandidates], params: TrackingParams, L
 
 def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,
                    extra_unary: Sequence[np.ndarray] | None = None, distinct_m: float = 0.05) -> np.ndarray:
-    """How clearly the offline choice wins in each frame: (T,) cost margins (negative log-likelihood
-    units; 2 = e^1 : 1 against, 10 = e^5 : 1).
+    """How clearly the offline choice wins in each frame: (T,) cost margins in the path cost's
+    units, -2 ln of a likelihood ratio (2 = e^1 : 1 against, 9.2 = 100 : 1).
 
     For frame t, the cheapest whole path through any candidate whose pose differs from the chosen
     one (some joint more than ``distinct_m`` metres away; near-duplicate roots are the same pose)
