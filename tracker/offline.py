@@ -286,11 +286,10 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     joints, valid = temporal.chosen_joints(cands, idx)
     result.offline_index = idx
     result.offline = joints
-    if np.isfinite(ref):
-        # logged for review (plots/offline_margin): where another pose came close to winning. It
-        # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so
-        # no frame is flagged on it
-        result.offline_margin = temporal.choice_margins(cands, idx, tparams, ref, extra_unary=extra)
+    # logged for review (plots/offline_margin): where another pose came close to winning. It
+    # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
+    # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
+    result.offline_margin = temporal.choice_margins(cands, idx, tparams, ref, extra_unary=extra)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     if np.any(np.isfinite(Ls)):
         result.L = float(np.nanmedian(Ls))
