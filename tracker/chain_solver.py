@@ -286,18 +286,20 @@ def validate_chain_inputs(end_a, end_b, origins, directions, bone_m, L_range=Non
 
 # ----------------------------------------------------------------------------- kernels
 @njit(cache=True)
-def _walk(L, b, n, A, Bp, O, D, m, P, snap):
-    """Follow branch b at L. Fills P (n, 3); returns (f, margin, valid).
+def _descend(L, b, depth, A, O, D, m, P, snap, store):
+    """Place the first ``depth`` joints of sign pattern b (level i: bit depth-1-i) at L, from A.
 
-    margin = min_i(D_i, k_i L m_{i-1}) over the levels reached (>= 0 iff the branch exists).
-    snap: treat a square-root argument below 1e-12 (L m)^2 as 0 (evaluating f exactly at a
-    domain edge located to a few ulps, where sqrt would amplify the ulps to ~1e-8).
+    Returns (px, py, pz, margin, valid): the last joint placed and
+    margin = min_i(D_i, k_i L m_{i-1}) over the levels reached (>= 0 iff they exist). With
+    ``store`` the joints are written to P (depth, 3). snap: treat a square-root argument below
+    1e-12 (L m)^2 as 0 (evaluating exactly at a domain edge located to a few ulps, where sqrt
+    would amplify the ulps to ~1e-8).
     """
     px = A[0]
     py = A[1]
     pz = A[2]
     margin = _INF
-    for i in range(n):
+    for i in range(depth):
         dx = D[i, 0]
         dy = D[i, 1]
         dz = D[i, 2]
@@ -313,11 +315,11 @@ def _walk(L, b, n, A, Bp, O, D, m, P, snap):
         if disc < margin:
             margin = disc
         if disc < 0.0:
-            return _NAN, margin, False
+            return px, py, pz, margin, False
         if snap and disc < 1e-12 * r * r:
             disc = 0.0
         root = math.sqrt(disc)
-        if (b >> (n - 1 - i)) & 1:
+        if (b >> (depth - 1 - i)) & 1:
             k = -dw - root
         else:
             k = -dw + root
@@ -325,13 +327,24 @@ def _walk(L, b, n, A, Bp, O, D, m, P, snap):
         if t < margin:
             margin = t
         if not k > 0.0:
-            return _NAN, margin, False
+            return px, py, pz, margin, False
         px = O[i, 0] + k * dx
         py = O[i, 1] + k * dy
         pz = O[i, 2] + k * dz
-        P[i, 0] = px
-        P[i, 1] = py
-        P[i, 2] = pz
+        if store:
+            P[i, 0] = px
+            P[i, 1] = py
+            P[i, 2] = pz
+    return px, py, pz, margin, True
+
+
+@njit(cache=True)
+def _walk(L, b, n, A, Bp, O, D, m, P, snap):
+    """Follow branch b at L (:func:`_descend` over all n joints, stored in P (n, 3)) and close
+    the chain on Bp. Returns (f, margin, valid); f = |P_n - Bp| - L m_n, NaN when invalid."""
+    px, py, pz, margin, ok = _descend(L, b, n, A, O, D, m, P, snap, True)
+    if not ok:
+        return _NAN, margin, False
     ex = px - Bp[0]
     ey = py - Bp[1]
     ez = pz - Bp[2]
@@ -479,43 +492,10 @@ def _brent_min(lo, hi, x, fx, w, fw, v, fv, sgn, br, n, A, Bp, O, D, m, P):
 def _walk_prefix(L, p, depth, A, O, D, m):
     """Existence of the first ``depth`` joints with sign bits p (level i: bit depth-1-i).
 
-    Returns (margin, exists); margin = min_i(D_i, k_i L m_{i-1}) over the levels reached.
+    Returns (margin, exists) of :func:`_descend` (nothing stored: O stands in for P).
     """
-    px = A[0]
-    py = A[1]
-    pz = A[2]
-    margin = _INF
-    for i in range(depth):
-        dx = D[i, 0]
-        dy = D[i, 1]
-        dz = D[i, 2]
-        wx = O[i, 0] - px
-        wy = O[i, 1] - py
-        wz = O[i, 2] - pz
-        dw = dx * wx + dy * wy + dz * wz
-        ux = wx - dw * dx
-        uy = wy - dw * dy
-        uz = wz - dw * dz
-        r = L * m[i]
-        disc = r * r - (ux * ux + uy * uy + uz * uz)
-        if disc < margin:
-            margin = disc
-        if disc < 0.0:
-            return margin, False
-        root = math.sqrt(disc)
-        if (p >> (depth - 1 - i)) & 1:
-            k = -dw - root
-        else:
-            k = -dw + root
-        t = k * r
-        if t < margin:
-            margin = t
-        if not k > 0.0:
-            return margin, False
-        px = O[i, 0] + k * dx
-        py = O[i, 1] + k * dy
-        pz = O[i, 2] + k * dz
-    return margin, True
+    _px, _py, _pz, margin, ok = _descend(L, p, depth, A, O, D, m, O, False, False)
+    return margin, ok
 
 
 @njit(cache=True)
