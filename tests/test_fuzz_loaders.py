@@ -22,13 +22,14 @@ import math
 import shutil
 import tempfile
 import warnings
+import zlib
 from pathlib import Path
 from typing import Any, Callable
 
 import cv2
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from tracker.calibration import load_calibration, load_opencv_stereo, load_toml_calibration, save_opencv_stereo
@@ -73,6 +74,32 @@ class Contract:
                     validate(result)
                 except AssertionError as exc:
                     self.violations.append(f"invalid result: {exc} (file {named})")
+
+    def random_bytes(self, target: Path, call: Callable[[], Any], named: Path, validate, *, n: int,
+                     max_size: int) -> None:
+        """``n`` random byte strings (up to ``max_size``) written to ``target``, each loaded by ``call``
+        (seeded by the file name, so each loader draws its own strings, the same every run)."""
+        @seed(zlib.crc32(f"bytes:{target.name}".encode()))
+        @settings(max_examples=n, **SETTINGS)
+        @given(st.binary(max_size=max_size))
+        def run(data):
+            target.write_bytes(data)
+            self.check(call, named, validate)
+
+        run()
+
+    def truncations(self, target: Path, good: bytes, call: Callable[[], Any], named: Path, validate, *,
+                    n: int) -> None:
+        """``n`` prefixes of the valid file ``good`` written to ``target``, each loaded by ``call``
+        (seeded by the file name, like :meth:`random_bytes`)."""
+        @seed(zlib.crc32(f"truncations:{target.name}".encode()))
+        @settings(max_examples=n, **SETTINGS)
+        @given(st.integers(0, len(good)))
+        def run(k):
+            target.write_bytes(good[:k])
+            self.check(call, named, validate)
+
+        run()
 
     def assert_clean(self, min_cases: int) -> None:
         assert self.cases >= min_cases, f"only {self.cases} cases tried"
@@ -146,18 +173,6 @@ def test_fuzz_toml_calibration(work):
     def valid(cams):
         assert cams and all(isinstance(v, Camera) for v in cams.values())
 
-    @settings(max_examples=40, **SETTINGS)
-    @given(st.binary(max_size=300))
-    def random_bytes(data):
-        p.write_bytes(data)
-        c.check(lambda: load_toml_calibration(p), p, valid)
-
-    @settings(max_examples=60, **SETTINGS)
-    @given(st.integers(0, len(good)))
-    def truncated(n):
-        p.write_bytes(good[:n])
-        c.check(lambda: load_toml_calibration(p), p, valid)
-
     @settings(max_examples=150, **SETTINGS)
     @given(st.dictionaries(st.sampled_from(CALIB_KEYS), st.one_of(st.none(), VALUES), min_size=1, max_size=3))
     def mutated(changes):
@@ -170,8 +185,8 @@ def test_fuzz_toml_calibration(work):
         p.write_text(calib_text({"cam_01": table}), encoding="utf-8")
         c.check(lambda: load_calibration(p), p, valid)
 
-    random_bytes()
-    truncated()
+    c.random_bytes(p, lambda: load_toml_calibration(p), p, valid, n=40, max_size=300)
+    c.truncations(p, good, lambda: load_toml_calibration(p), p, valid, n=60)
     mutated()
     c.assert_clean(250)
 
@@ -259,18 +274,6 @@ def test_fuzz_openpose(work):
         for r in recs:
             _valid_record(r)
 
-    @settings(max_examples=40, **SETTINGS)
-    @given(st.binary(max_size=200))
-    def random_bytes(data):
-        f.write_bytes(data)
-        c.check(lambda: _read_all(folder), folder, valid)
-
-    @settings(max_examples=50, **SETTINGS)
-    @given(st.integers(0, len(good)))
-    def truncated(n):
-        f.write_bytes(good[:n])
-        c.check(lambda: _read_all(folder), folder, valid)
-
     @settings(max_examples=100, **SETTINGS)
     @given(JSON_VALUES)
     def random_json(doc):
@@ -297,8 +300,8 @@ def test_fuzz_openpose(work):
         c.check(lambda: _read_all(d), d, valid)
         shutil.rmtree(d, ignore_errors=True)
 
-    random_bytes()
-    truncated()
+    c.random_bytes(f, lambda: _read_all(folder), folder, valid, n=40, max_size=200)
+    c.truncations(f, good, lambda: _read_all(folder), folder, valid, n=50)
     random_json()
     structured()
     names()
@@ -359,12 +362,6 @@ def test_fuzz_trc(work):
         frames, names, xyz = res
         assert frames.ndim == 1 and xyz.shape == (len(frames), len(names), 3)
 
-    @settings(max_examples=50, **SETTINGS)
-    @given(st.integers(0, len(good)))
-    def truncated(n):
-        p.write_bytes(good[:n])
-        c.check(lambda: load_reference_trc(p), p, valid)
-
     @settings(max_examples=80, **SETTINGS)
     @given(st.sampled_from(cells), st.one_of(st.text(max_size=5), st.floats().map(repr),
                                              st.sampled_from(["", "inf", "nan", "1e400", "mm", "\t"])))
@@ -374,7 +371,7 @@ def test_fuzz_trc(work):
         p.write_text("\n".join("\t".join(x) for x in ls) + "\n", encoding="utf-8")
         c.check(lambda: load_reference_trc(p), p, valid)
 
-    truncated()
+    c.truncations(p, good, lambda: load_reference_trc(p), p, valid, n=50)
     mutated()
     c.assert_clean(130)
 
@@ -469,12 +466,6 @@ def test_fuzz_config(work):
     def valid(cfg):
         assert cfg.fps > 0 and cfg.cameras.primary in cfg.views
 
-    @settings(max_examples=40, **SETTINGS)
-    @given(st.binary(max_size=300))
-    def random_bytes(blob):
-        p.write_bytes(blob)
-        c.check(lambda: load_config(p), p, valid)
-
     @settings(max_examples=200, **SETTINGS)
     @given(st.dictionaries(st.sampled_from(CONFIG_KEYS), st.one_of(st.none(), VALUES), min_size=1, max_size=3))
     def mutated(changes):
@@ -500,7 +491,7 @@ def test_fuzz_config(work):
         p.write_text(render(base), encoding="utf-8")
         c.check(lambda: load_config(p, ovs), p, valid, also=(calib,))
 
-    random_bytes()
+    c.random_bytes(p, lambda: load_config(p), p, valid, n=40, max_size=300)
     mutated()
     overrides()
     c.assert_clean(340)
