@@ -18,7 +18,7 @@ from tracker.candidates import CandidateParams, build_candidates, neck_depth_dev
 from tracker.config import RecordingConfig
 from tracker.errors import TrackerError
 from tracker.measure import Measurement, shift_neck
-from tracker.skeleton import Joint
+from tracker.skeleton import BONES, Joint
 
 if TYPE_CHECKING:
     from tracker.pipeline import Recording, RunResult
@@ -228,8 +228,8 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
     ``result.offline_margin`` receives :func:`temporal.choice_margins` of the choice.
     """
     primary = rec.cameras[cfg.cameras.primary]
-    tparams = noise_matched_params(tparams, result.measurements, cparams)
-    base_cparams = cparams
+    meas = result.measurements
+    tparams = noise_matched_params(tparams, meas, cparams)
     primary_mode = cfg.measurements.joints != "all-views"
 
     def build(cp: CandidateParams, L_prior: float, m: Measurement):
@@ -237,50 +237,43 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
 
     # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
     calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
-    report = calibrate_proportions(result.measurements, cparams, cfg.measurements.joints) if calibrate else None
-    stream_cands = result.candidates
+    report = calibrate_proportions(meas, cparams, cfg.measurements.joints) if calibrate else None
     L_stream = result.L
 
-    def choose(meas: list[Measurement], offset_std: float):
-        """(cparams, proportions, L_ref, candidates, index, extra unary costs or None, L_ref used)."""
-        def candidates_with(cp: CandidateParams, L_prior: float):
-            return [build(cp, L_prior, mm) for mm in meas]
+    def candidates_with(cp: CandidateParams, L_prior: float):
+        return [build(cp, L_prior, m) for m in meas]
 
-        cp, L_ref, props = base_cparams, (1.0 if cfg.skeleton.known_bones else None), base_cparams.proportions
-        cands = stream_cands
-        if calibrate and (report is not None or primary_mode):
-            if primary_mode:
-                # the ratios and the scale are weakly determined by the closing L alone (module
-                # docstring): the defaults and the calibrated proportions compete, each at its L modes
-                hyps = [(cp.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
-                pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cp, proportions=pr), L_stream),
-                                    primary, tparams, offset_std_m=offset_std, learn_offset=False)
-                if pick is not None:
-                    props, L_ref = pick[0], pick[1]
-                    log.info("primary-mode scale: %s, L %.4f", props, L_ref)
-                elif report is not None:
-                    props = report["proportions"]
-                    wide = candidates_with(replace(cp, proportions=props), L_stream)
-                    L_ref = temporal.smallest_supported_L(wide, tparams)
-                    L_ref = L_ref if np.isfinite(L_ref) else None
-                    log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
-            else:
+    L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
+    cands = result.candidates
+    if calibrate and (report is not None or primary_mode):
+        if primary_mode:
+            # the ratios and the scale are weakly determined by the closing L alone (module
+            # docstring): the defaults and the calibrated proportions compete, each at its L modes
+            hyps = [(cparams.proportions, 0)] + ([(report["proportions"], 2)] if report is not None else [])
+            pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
+                                primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False)
+            if pick is not None:
+                props, L_ref = pick[0], pick[1]
+                log.info("primary-mode scale: %s, L %.4f", props, L_ref)
+            elif report is not None:
                 props = report["proportions"]
-                L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
-            cp = replace(cp, proportions=props)
-            if L_ref is not None:
-                cp = replace(cp, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
-            cands = candidates_with(cp, L_ref or L_stream)
-        extra = _neck_costs(cands, meas, primary, offset_std) if primary_mode else None
-        idx, _, ref = temporal.choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
-        return cp, props, L_ref, cands, idx, extra, ref
-
-    cparams, props, _, cands, idx, extra, ref = choose(result.measurements, NECK_OFFSET_STD_M)
+                wide = candidates_with(replace(cparams, proportions=props), L_stream)
+                L_ref = temporal.smallest_supported_L(wide, tparams)
+                L_ref = L_ref if np.isfinite(L_ref) else None
+                log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
+        else:
+            props = report["proportions"]
+            L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
+        cparams = replace(cparams, proportions=props)
+        if L_ref is not None:
+            cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+        cands = candidates_with(cparams, L_ref or L_stream)
+    extra = _neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
+    idx, _, ref = temporal.choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
     # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
     # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
-    offset = float(cfg.measurements.eye_neck_offset_m)
-    result.neck_offset_m = offset
+    result.neck_offset_m = float(cfg.measurements.eye_neck_offset_m)
     result.proportions = props
     result.candidates = cands
     joints, valid = temporal.chosen_joints(cands, idx)
@@ -306,8 +299,6 @@ def bone_rel_std(joints: np.ndarray, bounds: tuple[float, float] = REFINE_BONE_R
     shared real recording the reference bones vary 1.5 to 2.2 cm, 5 to 9 %, frame to frame), while
     a rigid synthetic one keeps them within the noise; the refinement's bone term takes this width.
     """
-    from tracker.skeleton import BONES
-
     rel = []
     for a, b in BONES:
         ln = np.linalg.norm(joints[:, a] - joints[:, b], axis=-1)
