@@ -8,13 +8,13 @@ against the reference for
   (b) the online Kalman tracker,
   (c) the offline pass: Viterbi + RTS smoother + refinement (the pipeline's final output),
   (d) the best candidate per frame (oracle, among the candidates the offline pass chose from),
-  (e) two-view DLT of the same joints (``tracker.camera.triangulate`` on the pair),
+  (e) two-view DLT of the same joints (``tracker.geometry.camera.triangulate`` on the pair),
 plus the share of frames where (b) and (c) picked the oracle's candidate.
 
 Run: .venv/bin/python benchmarks/accuracy.py [--quick]   (prints one JSON line)
 Real data: ../shared/data/pose2sim-balancing (12 ordered pairs, both measurement modes, and
 primary mode with the bones the pair's all-views run measured, ``skeleton.known_bones``);
-synthetic: tracker.synth narrow-baseline stereo sequences (keypoints only).
+synthetic: tracker.synthetic.synth narrow-baseline stereo sequences (keypoints only).
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker import pipeline  # noqa: E402
-from tracker.camera import triangulate  # noqa: E402
-from tracker.config import load_config  # noqa: E402
+from tracker.geometry.camera import triangulate  # noqa: E402
+from tracker.io.config import load_config  # noqa: E402
+from tracker.run import pipeline  # noqa: E402
 
 SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
 REAL_CONFIG = ROOT / "configs" / "pose2sim-balancing.toml"
@@ -71,7 +71,7 @@ def _coverage(est: np.ndarray) -> float:
 
 def streaming_candidates(result, cfg) -> list:
     """The streaming pass's candidates, recomputed (the pipeline keeps only the offline ones)."""
-    from tracker.candidates import build_candidates, with_reprojection
+    from tracker.choose.candidates import build_candidates, with_reprojection
 
     cams = cfg.load_cameras()
     views = tuple(cfg.views) or tuple(cams)
@@ -170,7 +170,7 @@ def known_bones_overrides(row: dict) -> tuple[str, ...]:
 def synthetic(joints_mode: str, seed: int = 0, frames: int = 120, baseline_m: float = 0.1,
               distance_m: float = 2.5, noise_px: float = 0.75) -> dict:
     """A narrow-baseline stereo sequence, arms gesturing toward and away from the cameras."""
-    from tracker.synth import MotionSpec, RigSpec, make_sequence, write_recording
+    from tracker.synthetic.synth import MotionSpec, RigSpec, make_sequence, write_recording
 
     seq = make_sequence(RigSpec(baseline_m=baseline_m, distance_m=distance_m),
                         MotionSpec(frames=frames, fps=30.0, height_cm=175.0), pixel_noise_px=noise_px, seed=seed)

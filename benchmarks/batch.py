@@ -26,8 +26,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tracker.batch import run_batch  # noqa: E402
-from tracker.synth import MotionSpec, RigSpec, write_keypoints_only  # noqa: E402
+from tracker.run.batch import run_batch  # noqa: E402
+from tracker.synthetic.synth import MotionSpec, RigSpec, write_keypoints_only  # noqa: E402
 
 
 def cpu_model() -> str:

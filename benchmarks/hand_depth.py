@@ -27,10 +27,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker.calibration import load_toml_calibration  # noqa: E402
-from tracker.detectors import detect_hands  # noqa: E402
-from tracker.keypoints_io import OpenPoseSequence  # noqa: E402
-from tracker.stereo import hand_depth_from_detections, keypoint_depth  # noqa: E402
+from tracker.io.calibration import load_toml_calibration  # noqa: E402
+from tracker.io.keypoints import OpenPoseSequence  # noqa: E402
+from tracker.measure.detectors import detect_hands  # noqa: E402
+from tracker.measure.stereo import hand_depth_from_detections, keypoint_depth  # noqa: E402
 
 DATA = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
 CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
@@ -38,7 +38,7 @@ MIN_CONF = 0.3  # keypoints_io's default
 
 
 def load_keypoints(cam: str, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 9, 2), (T, 9) for one camera via tracker.keypoints_io (its subject choice)."""
+    """(T, 9, 2), (T, 9) for one camera via tracker.io.keypoints (its subject choice)."""
     seq = OpenPoseSequence(DATA / "pose" / f"cam{cam[-2:]}_json", "BODY_25B", min_confidence=MIN_CONF)
     recs = [seq.read(t) for t in range(n_frames)]
     return np.stack([r[0] for r in recs]), np.stack([r[1] for r in recs])

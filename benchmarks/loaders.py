@@ -16,9 +16,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tracker.config import load_config  # noqa: E402
-from tracker.frames import FrameSource  # noqa: E402
-from tracker.keypoints_io import open_keypoints  # noqa: E402
+from tracker.io.config import load_config  # noqa: E402
+from tracker.io.frames import FrameSource  # noqa: E402
+from tracker.io.keypoints import open_keypoints  # noqa: E402
 
 SHARED = REPO / ".." / "shared" / "data" / "pose2sim-balancing"
 

@@ -16,9 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from tracker import synth
-from tracker.config import load_config
-from tracker.pipeline import run_to_files
+from tracker.io.config import load_config
+from tracker.run.pipeline import run_to_files
+from tracker.synthetic import synth
 
 
 def rss_mb() -> float:

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import cv2
 
-from tracker import synth
-from tracker.config import load_config
-from tracker.pipeline import run_to_files
+from tracker.io.config import load_config
+from tracker.run.pipeline import run_to_files
+from tracker.synthetic import synth
 
 
 def _decode_only(cfg) -> float:

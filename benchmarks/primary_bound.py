@@ -32,8 +32,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import accuracy  # noqa: E402
 
-from tracker import pipeline  # noqa: E402
-from tracker.config import load_config  # noqa: E402
+from tracker.io.config import load_config  # noqa: E402
+from tracker.run import pipeline  # noqa: E402
 
 ARM = [1, 2, 3, 4]
 

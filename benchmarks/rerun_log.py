@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from test_rerun_log import make_cameras, make_jpeg, make_record  # noqa: E402
 
-from tracker.rerun_log import RerunSink  # noqa: E402
+from tracker.review.rerun_log import RerunSink  # noqa: E402
 
 N = 300
 

@@ -29,8 +29,8 @@ from scipy.optimize import least_squares
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker.chain_solver import solve_chain  # noqa: E402
-from tracker.skeleton import Proportions  # noqa: E402
+from tracker.geometry.chain_solver import solve_chain  # noqa: E402
+from tracker.geometry.skeleton import Proportions  # noqa: E402
 
 L_RANGE = (150 / 180, 200 / 180)
 
@@ -120,7 +120,7 @@ def numpy_grid_only(A, B, O, D, m, L_range, G=64):
 
 def first_call_seconds() -> float:
     code = ("import time; t0 = time.perf_counter(); import numpy as np; "
-            "from tracker.chain_solver import solve_chain; "
+            "from tracker.geometry.chain_solver import solve_chain; "
             "solve_chain(np.zeros(3), np.array([0.5, 0, 3.0]), np.zeros((4, 3)), "
             "np.tile([0.0, 0.0, 1.0], (4, 1)), np.full(5, 0.3), (0.8, 1.1)); "
             "print(time.perf_counter() - t0)")
@@ -194,7 +194,7 @@ def main() -> None:
                 found += any(abs(L - rb.L[t, b, j]) <= 1e-6 and np.abs(J - rb.joints[t, b, j]).max() <= 1e-5
                              for L, J in sp[t])
     # the paper's own chain (Table 1), its pixels jittered by 2 px: 10,000 frames
-    from tracker.camera import Camera
+    from tracker.geometry.camera import Camera
 
     cam = Camera.from_paper(658.0, 192.0, 144.0)
     px = np.array([[203.2393, 151.0104], [214.1267, 144.3912], [260.5413, 144.3912], [282.2992, 160.6717]])

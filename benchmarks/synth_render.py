@@ -1,4 +1,4 @@
-"""Benchmark of tracker.synth / tracker.render: rendering speed, streaming writer, detectability.
+"""Benchmark of tracker.synthetic.synth / tracker.synthetic.render: rendering speed, streaming writer, detectability.
 
 Prints one JSON line. Speeds are also given as ratios to baselines measured in the same run
 (a 640x480 frame copy and a JPEG q85 encode of the same frame), the machine being shared.
@@ -17,9 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tracker import detectors
-from tracker.render import _ViewRenderer, write_video
-from tracker.synth import MotionSpec, RigSpec, make_sequence, write_keypoints_only
+from tracker.measure import detectors
+from tracker.synthetic.render import _ViewRenderer, write_video
+from tracker.synthetic.synth import MotionSpec, RigSpec, make_sequence, write_keypoints_only
 
 
 def _best_of(fn, repeat: int = 3) -> float:

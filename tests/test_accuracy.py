@@ -18,7 +18,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from test_temporal import _synth_candidates  # noqa: E402
 
-from tracker.temporal import TrackingParams, choose_offline, chosen_joints, smooth_track, track_online  # noqa: E402
+from tracker.choose.temporal import TrackingParams, choose_offline, chosen_joints, smooth_track, track_online  # noqa: E402
 from tracker.types import FrameCandidates  # noqa: E402
 
 SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
@@ -136,7 +136,7 @@ def test_real_pair_all_views_figures(real_cam01_cam04):
 
 # ---------------------------------------------------------------- round 2: scale from the eyes, noise model
 def test_neck_depth_costs_values_cap_and_missing():
-    from tracker.temporal import neck_depth_costs
+    from tracker.choose.temporal import neck_depth_costs
 
     c = neck_depth_costs([np.array([0.0, 0.05, 1.0, np.nan])], [0.03], offset_std_m=0.04, cap=9.0)[0]
     assert c.shape == (4,)
@@ -148,7 +148,7 @@ def test_neck_depth_costs_values_cap_and_missing():
 
 
 def test_extra_unary_steers_the_offline_choice(synth_seed2):
-    from tracker.temporal import choose_offline_cost
+    from tracker.choose.temporal import choose_offline_cost
 
     seq, cands = synth_seed2
     p = _params(seq)
@@ -164,9 +164,9 @@ def test_extra_unary_steers_the_offline_choice(synth_seed2):
 
 
 def test_noise_matched_params_follow_the_wrist_depth_noise():
-    from tracker.candidates import CandidateParams
-    from tracker.measure import Measurement
-    from tracker.offline import closing_L_rel_std, noise_matched_params
+    from tracker.choose.candidates import CandidateParams
+    from tracker.measure.measurement import Measurement
+    from tracker.run.offline import closing_L_rel_std, noise_matched_params
 
     def meas(std):
         nan = np.full((7, 3), np.nan)
@@ -188,9 +188,9 @@ def test_noise_matched_params_follow_the_wrist_depth_noise():
 def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
     """Keypoints-only 12 cm stereo at 2.5 m (the test_pipeline rig): the default proportions are
     the truth; the fitted ratios of a wrong branch must not win (seed 3: 84 mm before, 15 mm now)."""
-    from tracker import synth
-    from tracker.config import load_config
-    from tracker.pipeline import arm_errors_mm, load_reference, run
+    from tracker.io.config import load_config
+    from tracker.run.pipeline import arm_errors_mm, load_reference, run
+    from tracker.synthetic import synth
 
     seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=40), pixel_noise_px=0.5, seed=seed)
     cfg = load_config(synth.write_recording(seq, tmp_path, images=False, name="kp"))
@@ -204,8 +204,8 @@ def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
 # ---------------------------------------------------------------- round 4: all-views frames without a chain, bone spread
 def _two_view_frame(hide_wrists=(0,), seed=0):
     """One synthetic two-view frame without eyes (so no N) and with the given wrists hidden."""
-    synth = pytest.importorskip("tracker.synth")
-    from tracker.measure import measure_frame
+    synth = pytest.importorskip("tracker.synthetic.synth")
+    from tracker.measure.measurement import measure_frame
 
     seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=2, fps=30.0), pixel_noise_px=0.0, seed=seed)
     cams = {c.name: c for c in seq.cameras}
@@ -222,7 +222,7 @@ def _two_view_frame(hide_wrists=(0,), seed=0):
 
 @pytest.mark.parametrize("hide", [(0,), (1,), (0, 1)])
 def test_all_views_frame_without_chain_keeps_its_triangulated_joints(hide):
-    from tracker.candidates import CandidateParams, build_candidates
+    from tracker.choose.candidates import CandidateParams, build_candidates
 
     seq, cams, views, kp, measure_frame = _two_view_frame(hide_wrists=hide)
     m = measure_frame(0, cams, views, views[0], views[1], kp, joints_mode="all-views")
@@ -241,8 +241,8 @@ def test_all_views_frame_without_chain_keeps_its_triangulated_joints(hide):
 
 
 def test_bone_rel_std_measures_the_spread_and_is_clipped():
-    from tracker.offline import bone_rel_std
-    from tracker.skeleton import BONES
+    from tracker.geometry.skeleton import BONES
+    from tracker.run.offline import bone_rel_std
 
     rng = np.random.default_rng(0)
     T = 400

@@ -1,4 +1,4 @@
-"""tracker.batch: many recordings on a local process pool or a dask LocalCluster.
+"""tracker.run.batch: many recordings on a local process pool or a dask LocalCluster.
 
 The end-to-end tests run 8 small synthetic keypoints-only recordings (30 frames; one with a
 corrupt calibration, two with the same name) once on the local pool through the CLI and
@@ -19,12 +19,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker import batch
-from tracker.batch import Job, assign_names, empty_row, run_batch, run_local
 from tracker.cli import main as cli_main
-from tracker.config import load_config
 from tracker.errors import ConfigError, TrackerError
-from tracker.synth import MotionSpec, RigSpec, make_sequence, write_recording
+from tracker.io.config import load_config
+from tracker.run import batch
+from tracker.run.batch import Job, assign_names, empty_row, run_batch, run_local
+from tracker.synthetic.synth import MotionSpec, RigSpec, make_sequence, write_recording
 
 FRAMES = 30
 N_REC = 8

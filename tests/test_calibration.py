@@ -9,10 +9,16 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker.calibration import (check_image_size, load_calibration, load_opencv_stereo, load_toml_calibration,
-                                 save_opencv_stereo, save_toml_calibration)
-from tracker.camera import Camera
 from tracker.errors import CalibrationError
+from tracker.geometry.camera import Camera
+from tracker.io.calibration import (
+    check_image_size,
+    load_calibration,
+    load_opencv_stereo,
+    load_toml_calibration,
+    save_opencv_stereo,
+    save_toml_calibration,
+)
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 
@@ -138,7 +144,7 @@ def test_opencv_stereo_defaults_and_size_keys(tmp_path, caplog):
     base = dict(K1=K, D1=np.zeros((1, 5)), K2=K, D2=np.zeros((1, 5)), R=np.eye(3), T=np.array([[-0.1], [0], [0]]))
     p = tmp_path / "nosize.yml"
     _write_fs(p, **base)
-    with caplog.at_level(logging.WARNING, logger="tracker.calibration"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.calibration"):
         cams = load_opencv_stereo(p)
     assert list(cams) == ["left", "right"]
     assert cams["left"].size_wh == (640, 480)
@@ -193,7 +199,7 @@ def test_unknown_extension(tmp_path):
 def test_check_image_size(caplog):
     cam = _cam(size=(1088, 1920))
     assert check_image_size(cam, (1088, 1920), "v.mp4") is None
-    with caplog.at_level(logging.WARNING, logger="tracker.calibration"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.calibration"):
         msg = check_image_size(cam, (1080, 1920), "v.mp4")
     assert msg is not None and "1080x1920" in msg and "1088x1920" in msg and "v.mp4" in msg
     assert msg in caplog.text

@@ -1,4 +1,4 @@
-"""Property tests of tracker.camera: projection/back-projection, triangulation, the paper camera."""
+"""Property tests of tracker.geometry.camera: projection/back-projection, triangulation, the paper camera."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.camera import Camera, triangulate
+from tracker.geometry.camera import Camera, triangulate
 
 TABLE1_CM = np.array([[10.6163, -6.6217, 621.5219], [22.0245, -0.3894, 654.9588],
                       [68.2245, -0.3894, 654.9588], [92.6618, -17.1078, 675.2153]])

@@ -1,4 +1,4 @@
-"""Tests of tracker.chain_solver: paper case, reference agreement, properties, degenerate cases."""
+"""Tests of tracker.geometry.chain_solver: paper case, reference agreement, properties, degenerate cases."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.camera import Camera
-from tracker.chain_solver import (
+from tracker.errors import InputError
+from tracker.geometry.camera import Camera
+from tracker.geometry.chain_solver import (
     ChainRoots,
     branch_labels,
     closing_residual,
@@ -18,8 +19,7 @@ from tracker.chain_solver import (
     solve_open_chain,
     validate_chain_inputs,
 )
-from tracker.errors import InputError
-from tracker.skeleton import Proportions
+from tracker.geometry.skeleton import Proportions
 
 # Table 1 of PAPER.md, centimetres
 P_TRUE_CM = np.array([

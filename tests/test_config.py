@@ -9,12 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.calibration import save_opencv_stereo, save_toml_calibration
-from tracker.camera import Camera
-from tracker.config import (SECTIONS, KeypointsConfig, RecordingConfig, SkeletonConfig, TrackingConfig, load_config,
-                            parse_config)
 from tracker.errors import ConfigError
-from tracker.skeleton import HeightRange, Proportions
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import HeightRange, Proportions
+from tracker.io.calibration import save_opencv_stereo, save_toml_calibration
+from tracker.io.config import (
+    SECTIONS,
+    KeypointsConfig,
+    RecordingConfig,
+    SkeletonConfig,
+    TrackingConfig,
+    load_config,
+    parse_config,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO / ".." / "shared" / "data" / "pose2sim-balancing"

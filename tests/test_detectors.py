@@ -1,4 +1,4 @@
-"""Tests of tracker.detectors on images drawn here with cv2 (and on the shared recording)."""
+"""Tests of tracker.measure.detectors on images drawn here with cv2 (and on the shared recording)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,18 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker.detectors import (EyeDetection, HandParams, _cascade, detect_eyes, detect_hand,
-                               detect_hands, eye_search_region, skin_mask, torso_polygon)
 from tracker.errors import InputError
+from tracker.measure.detectors import (
+    EyeDetection,
+    HandParams,
+    _cascade,
+    detect_eyes,
+    detect_hand,
+    detect_hands,
+    eye_search_region,
+    skin_mask,
+    torso_polygon,
+)
 
 SKIN = (120, 150, 210)  # BGR; YCrCb (165, 160, 103), inside the default skin box
 BG = (90, 60, 40)  # dark blue-grey background, not skin

@@ -1,4 +1,4 @@
-"""Tests of tracker.export: CSV / JSON / TRC content, empty cells, Y-up TRC, determinism, atomicity."""
+"""Tests of tracker.io.export: CSV / JSON / TRC content, empty cells, Y-up TRC, determinism, atomicity."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker import export as ex
 from tracker.errors import ConfigError, InputError, MediaError
-from tracker.skeleton import JOINT_NAMES
+from tracker.geometry.skeleton import JOINT_NAMES
+from tracker.io import export as ex
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 

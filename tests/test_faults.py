@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker import synth
-from tracker.config import load_config
-from tracker.pipeline import arm_errors_mm, load_reference, run
+from tracker.io.config import load_config
+from tracker.run.pipeline import arm_errors_mm, load_reference, run
+from tracker.synthetic import synth
 
 T = 60
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tracker.errors import MediaError
-from tracker.frames import FrameSource, check_frame_counts, open_frames
+from tracker.io.frames import FrameSource, check_frame_counts, open_frames
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 W, H, N = 64, 48, 12
@@ -58,7 +58,7 @@ def test_video_skip_and_backward(video, caplog):
     assert index_of(src.read(5)) == 5  # skip forward by grabbing
     assert index_of(src.read(9)) == 9
     assert index_of(src.read(2)) == 2  # backwards: a seek
-    with caplog.at_level(logging.WARNING, logger="tracker.frames"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.frames"):
         assert src.read(N) is None
         assert src.read(-1) is None
     assert "out of range" in caplog.text
@@ -76,7 +76,7 @@ def test_image_folder(tmp_path, caplog):
     (d / "img_5.png").write_bytes(b"not a png")
     src = FrameSource(d)
     assert src.kind == "images" and len(src) == 5 and src.size_wh == (W, H) and src.fps is None
-    with caplog.at_level(logging.WARNING, logger="tracker.frames"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.frames"):
         got = [src.read(t) for t in range(5)]
     assert [index_of(g) for g in got[:3]] == [0, 1, 2]
     assert got[3] is None and "cannot decode" in caplog.text  # img_5 sorts before img_10
@@ -112,7 +112,7 @@ def test_truncated_video_gives_none_not_crash(video, tmp_path):
 
 def test_check_frame_counts(caplog):
     assert check_frame_counts(100, 100, "cam_01") is None
-    with caplog.at_level(logging.WARNING, logger="tracker.frames"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.frames"):
         msg = check_frame_counts(98, 100, "cam_01")
     assert msg == "view cam_01: video has 98 frames but keypoints have 100; using the first 98"
     assert msg in caplog.text
@@ -127,7 +127,7 @@ def test_open_frames(video, tmp_path):
 
 @pytest.mark.shared
 def test_shared_videos(shared, caplog):
-    from tracker.calibration import check_image_size, load_calibration
+    from tracker.io.calibration import check_image_size, load_calibration
 
     cams = load_calibration(shared / "calibration.toml")
     for c in ("01", "04"):

@@ -32,13 +32,13 @@ import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from tracker.calibration import load_calibration, load_opencv_stereo, load_toml_calibration, save_opencv_stereo
-from tracker.camera import Camera
-from tracker.config import load_config
 from tracker.errors import TrackerError
-from tracker.frames import FrameSource
-from tracker.keypoints_io import KEYPOINT_NAMES, OpenPoseSequence, load_csv_labels
-from tracker.reference_io import load_reference_trc
+from tracker.geometry.camera import Camera
+from tracker.io.calibration import load_calibration, load_opencv_stereo, load_toml_calibration, save_opencv_stereo
+from tracker.io.config import load_config
+from tracker.io.frames import FrameSource
+from tracker.io.keypoints import KEYPOINT_NAMES, OpenPoseSequence, load_csv_labels
+from tracker.io.reference import load_reference_trc
 
 SETTINGS = dict(deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
@@ -446,7 +446,7 @@ def test_fuzz_config(work):
     root = work / "repö"
     (root / "configs").mkdir(parents=True)
     (root / "pyproject.toml").write_text("[project]\nname = 'x'\n")
-    from tracker.calibration import save_toml_calibration
+    from tracker.io.calibration import save_toml_calibration
 
     save_toml_calibration(root / "calib.toml", [_cam("cam_a"), _cam("cam_b", (-0.2, 0, 0))])
     for v in ("a", "b"):

@@ -11,9 +11,15 @@ import numpy as np
 import pytest
 
 from tracker.errors import KeypointsError
-from tracker.keypoints_io import (KEYPOINT_NAMES, MODELS, ArraySequence, OpenPoseSequence, load_csv_labels,
-                                  open_keypoints)
-from tracker.reference_io import load_reference_trc
+from tracker.io.keypoints import (
+    KEYPOINT_NAMES,
+    MODELS,
+    ArraySequence,
+    OpenPoseSequence,
+    load_csv_labels,
+    open_keypoints,
+)
+from tracker.io.reference import load_reference_trc
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 
@@ -89,7 +95,7 @@ def test_frames_sorted_by_number_and_gaps(tmp_path, caplog):
     assert len(seq) == 4
     assert seq.frame_numbers.tolist() == [9, 10, 11, 12]
     xs = []
-    with caplog.at_level(logging.WARNING, logger="tracker.keypoints_io"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.keypoints"):
         for uv, conf in seq:
             xs.append(uv[2, 0])
     assert xs[0] == pytest.approx(100 + 9 - 50) and xs[1] == pytest.approx(100 + 10 - 50)
@@ -99,7 +105,7 @@ def test_frames_sorted_by_number_and_gaps(tmp_path, caplog):
 
 def test_empty_people_is_nan_with_warning(tmp_path, caplog):
     write_frames(tmp_path / "v", [[]])
-    with caplog.at_level(logging.WARNING, logger="tracker.keypoints_io"):
+    with caplog.at_level(logging.WARNING, logger="tracker.io.keypoints"):
         uv, conf = OpenPoseSequence(tmp_path / "v", "BODY_25B").read(0)
     assert np.all(np.isnan(uv)) and np.all(conf == 0)
     assert "no people" in caplog.text
@@ -322,7 +328,7 @@ def test_shared_100_frames_per_view_and_stable_subject(shared):
 
 @pytest.mark.shared
 def test_shared_trc_reprojects_near_detections(shared):
-    from tracker.calibration import load_calibration
+    from tracker.io.calibration import load_calibration
 
     frames, names, xyz = load_reference_trc(shared / "reference" / "triangulated-4cam.trc")
     assert xyz.shape == (100, 21, 3) and frames.tolist() == list(range(1, 101))

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker import synth
 from tracker.cli import main
-from tracker.config import load_config
-from tracker.pipeline import arm_errors_mm, load_reference, run
-from tracker.skeleton import JOINT_NAMES
+from tracker.geometry.skeleton import JOINT_NAMES
+from tracker.io.config import load_config
+from tracker.run.pipeline import arm_errors_mm, load_reference, run
+from tracker.synthetic import synth
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,7 @@ def test_run_is_accurate_on_synthetic_stereo(kp_recording):
     assert np.nanmedian(err) < 60.0, np.nanmedian(err)
     assert abs(res.L - 175.0 / 180.0) < 0.05
     # the summary reports the bones as tracked (L times the proportions), which the user can check
-    from tracker.pipeline import format_summary
+    from tracker.run.pipeline import format_summary
 
     b = res.summary["bones_cm"]
     assert b["forearm"] == pytest.approx(res.L * res.proportions.forearm_cm, abs=0.06)
@@ -97,13 +97,13 @@ def test_known_bones_hold_L_at_one_and_skip_the_calibration(kp_recording, monkey
     """``skeleton.known_bones``: the configured lengths are the person's bones (here the synthetic
     truth: the default proportions at 175 cm), so L stays within the window around 1, the
     proportions are not re-estimated, and the result is as accurate as with the search."""
-    from tracker.config import KNOWN_BONES_L_WINDOW
+    from tracker.io.config import KNOWN_BONES_L_WINDOW
 
     k = 175.0 / 180.0
     bones = (28.26 * k, 36.9 * k, 47.52 * k)
     cfg = load_config(kp_recording, [f"skeleton.forearm_cm={bones[0]}", f"skeleton.upper_arm_cm={bones[1]}",
                                      f"skeleton.shoulder_width_cm={bones[2]}", "skeleton.known_bones=true"])
-    from tracker import offline
+    from tracker.run import offline
 
     def no_calibration(*a, **k):
         raise AssertionError("known bones must not be calibrated")
@@ -199,7 +199,7 @@ def test_sigkill_leaves_a_readable_prefix_that_repair_fixes(long_recording, tmp_
     fixed = tmp_path / "fixed.rrd"
     r = _tracker("repair", str(out), "-o", str(fixed))
     assert r.returncode == 0, r.stderr
-    from tracker.viewer import verify
+    from tracker.review.viewer import verify
 
     ok, msg = verify(fixed)
     assert ok, msg
@@ -214,7 +214,7 @@ def test_sigint_keeps_what_is_computed(long_recording, tmp_path):
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert "interrupted" in stdout
-    from tracker.viewer import verify
+    from tracker.review.viewer import verify
 
     ok, msg = verify(out)
     assert ok, msg  # footer written
@@ -238,7 +238,7 @@ def test_bad_config_is_one_line_and_exit_1(tmp_path):
 
 
 def test_config_tracking_keys_reach_the_filter(kp_recording):
-    from tracker.pipeline import _tracking_params
+    from tracker.run.pipeline import _tracking_params
 
     cfg = load_config(kp_recording, ["tracking.gate_chi2=11.34", "tracking.accel_std_m_s2=5", "tracking.max_gap_frames=7"])
     p = _tracking_params(cfg, cfg.load_cameras())

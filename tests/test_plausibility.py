@@ -1,4 +1,4 @@
-"""Tests of tracker.plausibility: each limit, the paper's case, the real recording's reference."""
+"""Tests of tracker.geometry.plausibility: each limit, the paper's case, the real recording's reference."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.camera import Camera
-from tracker.chain_solver import solve_chain
 from tracker.errors import ConfigError, InputError
-from tracker.plausibility import JointLimits, check_pose, pose_angles
-from tracker.skeleton import JOINT_NAMES, Proportions
+from tracker.geometry.camera import Camera
+from tracker.geometry.chain_solver import solve_chain
+from tracker.geometry.plausibility import JointLimits, check_pose, pose_angles
+from tracker.geometry.skeleton import JOINT_NAMES, Proportions
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 FWD = np.array([0.0, 0.0, 1.0])  # camera looks along +z (OpenCV frame as world), y down
@@ -148,7 +148,7 @@ def _read_trc(path: Path) -> tuple[list[str], np.ndarray]:
 def test_real_recording_reference_poses_pass():
     if not DATA.is_dir():
         pytest.skip(f"../shared/data/pose2sim-balancing not found: {DATA}")
-    from tracker.calibration import load_toml_calibration
+    from tracker.io.calibration import load_toml_calibration
 
     names, xyz = _read_trc(DATA / "reference" / "triangulated-4cam.trc")
     world = np.stack([xyz[..., 2], xyz[..., 0], xyz[..., 1]], axis=-1)  # TRC is Y-up: world = (Z, X, Y)

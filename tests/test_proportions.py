@@ -1,4 +1,4 @@
-"""Tests of tracker.proportions: both modes recover a detector-like skeleton's proportions."""
+"""Tests of tracker.choose.proportions: both modes recover a detector-like skeleton's proportions."""
 
 from __future__ import annotations
 
@@ -7,15 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.chain_solver import solve_chain
-from tracker.errors import InputError
-from tracker.proportions import (
+from tracker.choose.proportions import (
     bone_lengths,
     estimate_proportions_from_chains,
     estimate_proportions_from_points,
     format_report,
 )
-from tracker.skeleton import HeightRange, Proportions
+from tracker.errors import InputError
+from tracker.geometry.chain_solver import solve_chain
+from tracker.geometry.skeleton import HeightRange, Proportions
 
 #: detector-like keypoint proportions (narrow shoulders), as on the shared real recording
 TRUE_PROPS = Proportions(forearm_cm=26.0, upper_arm_cm=31.0, shoulder_width_cm=36.0)
@@ -164,7 +164,7 @@ def _agreement_reference(Lc, L_grid, rel_std, cap):
 @settings(max_examples=200)
 @given(st.integers(1, 40), st.integers(1, 24), st.floats(0.0, 0.7), st.floats(0.002, 0.05), st.integers(0, 2**32 - 1))
 def test_agreement_matches_the_frame_loop(F, K, missing, rel_std, seed):
-    from tracker.proportions import _agreement
+    from tracker.choose.proportions import _agreement
 
     rng = np.random.default_rng(seed)
     Lc = rng.uniform(0.5, 1.5, (F, K))

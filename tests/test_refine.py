@@ -1,4 +1,4 @@
-"""Tests of tracker.refine: least squares lowers the error of a noisy chosen candidate."""
+"""Tests of tracker.choose.refine: least squares lowers the error of a noisy chosen candidate."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.camera import Camera
+from tracker.choose.refine import bones6, refine_frame
 from tracker.errors import InputError
-from tracker.refine import bones6, refine_frame
-from tracker.skeleton import BONES, Proportions
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import BONES, Proportions
 
 L_TRUE = 0.95
 F_PX = 800.0

@@ -1,11 +1,11 @@
-"""Tests of tracker.rerun_log: entities, timelines, crash safety (SIGKILL, SIGTERM), repair."""
+"""Tests of tracker.review.rerun_log: entities, timelines, crash safety (SIGKILL, SIGTERM), repair."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from tracker.camera import Camera
-from tracker.skeleton import N_JOINTS
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import N_JOINTS
 from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
 
 W, H = 640, 480
@@ -85,9 +85,9 @@ import pytest  # noqa: E402
 import rerun as rr  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
-from tracker import rerun_log as rl  # noqa: E402
 from tracker.errors import ConfigError, InputError  # noqa: E402
-from tracker.viewer import repair, verify  # noqa: E402
+from tracker.review import rerun_log as rl  # noqa: E402
+from tracker.review.viewer import repair, verify  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -317,7 +317,7 @@ LOOP = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     import numpy as np
     from test_rerun_log import make_cameras, make_record
-    from tracker.rerun_log import RerunSink, install_signal_handlers
+    from tracker.review.rerun_log import RerunSink, install_signal_handlers
     rng = np.random.default_rng(0)
     cams = make_cameras(rng, 2)
     sink = RerunSink(sys.argv[1], recording_name="loop", cameras=cams, primary="cam0", stereo="cam1",

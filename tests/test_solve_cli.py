@@ -1,4 +1,4 @@
-"""Tests of `tracker solve` (tracker.solve_file): the paper reproduction and one-line errors."""
+"""Tests of `tracker solve` (tracker.run.solve_file): the paper reproduction and one-line errors."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 
 from tracker.cli import main
 from tracker.errors import ConfigError
-from tracker.solve_file import load_problem, solve_problem
+from tracker.run.solve_file import load_problem, solve_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-table1.toml"
@@ -152,7 +152,7 @@ def test_krt_camera_in_metres_two_views(tmp_path):
     R = np.array([[np.cos(th), 0, -np.sin(th)], [0, 1, 0], [np.sin(th), 0, np.cos(th)]])
     C = np.array([1.5, 0.1, 0.2])
     t = -R @ C
-    from tracker.camera import Camera
+    from tracker.geometry.camera import Camera
 
     right = Camera("right", np.array(K), np.zeros(5), R, t, (384, 288))
     px_l = right.project(truth_m[2:])

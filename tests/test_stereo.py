@@ -1,4 +1,4 @@
-"""Tests of tracker.stereo: exact depth on noise-free synthetic cameras, uncertainty, hands, eyes."""
+"""Tests of tracker.measure.stereo: exact depth on noise-free synthetic cameras, uncertainty, hands, eyes."""
 
 from __future__ import annotations
 
@@ -11,10 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.camera import Camera
-from tracker.detectors import EyeDetection
 from tracker.errors import InputError
-from tracker.stereo import DepthMeasurement, disparity_depth, eyes_depth, hand_depth, keypoint_depth, stereo_depth
+from tracker.geometry.camera import Camera
+from tracker.measure.detectors import EyeDetection
+from tracker.measure.stereo import (
+    DepthMeasurement,
+    disparity_depth,
+    eyes_depth,
+    hand_depth,
+    keypoint_depth,
+    stereo_depth,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"

@@ -1,4 +1,4 @@
-"""Tests of tracker.synth and tracker.render: ground truth, keypoints, files, images."""
+"""Tests of tracker.synthetic.synth and tracker.synthetic.render: ground truth, keypoints, files, images."""
 
 from __future__ import annotations
 
@@ -14,16 +14,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker import synth
-from tracker.calibration import load_toml_calibration
 from tracker.errors import InputError
-from tracker.keypoints_io import KEYPOINT_NAMES, OpenPoseSequence
-from tracker.reference_io import load_reference_trc
-from tracker.render import iter_frames, render_frame
-from tracker.skeleton import JOINT_NAMES, Proportions
-from tracker.synth import MotionSpec, RigSpec, elbow_flexion, make_motion, make_rig, make_sequence
+from tracker.geometry.skeleton import JOINT_NAMES, Proportions
+from tracker.io.calibration import load_toml_calibration
+from tracker.io.keypoints import KEYPOINT_NAMES, OpenPoseSequence
+from tracker.io.reference import load_reference_trc
+from tracker.synthetic import synth
+from tracker.synthetic.render import iter_frames, render_frame
+from tracker.synthetic.synth import MotionSpec, RigSpec, elbow_flexion, make_motion, make_rig, make_sequence
 
-SKIN_LO = np.array([0, 135, 80], np.uint8)   # YCrCb box of tracker.detectors.HandParams
+SKIN_LO = np.array([0, 135, 80], np.uint8)   # YCrCb box of tracker.measure.detectors.HandParams
 SKIN_HI = np.array([255, 180, 130], np.uint8)
 
 

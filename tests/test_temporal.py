@@ -1,4 +1,4 @@
-"""Tests of tracker.temporal: online tracking, Viterbi, RTS smoothing, CV vs CA.
+"""Tests of tracker.choose.temporal: online tracking, Viterbi, RTS smoothing, CV vs CA.
 
 Sequences are built here: a true moving skeleton seen by a camera at the origin (world =
 camera frame), plus wrong-branch distractors obtained by mirroring elbows/shoulders along
@@ -12,9 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.errors import ConfigError, InputError
-from tracker.skeleton import Proportions
-from tracker.temporal import (
+from tracker.choose.temporal import (
     OnlineTracker,
     TrackingParams,
     choose_offline,
@@ -28,6 +26,8 @@ from tracker.temporal import (
     track_online,
     unary_costs,
 )
+from tracker.errors import ConfigError, InputError
+from tracker.geometry.skeleton import Proportions
 from tracker.types import FrameCandidates
 
 FPS = 60.0
@@ -428,10 +428,10 @@ def _synth_candidates(seed: int, frames: int = 60, px: float = 0.5, wrist_noise_
     of the height range (the closest approach of a branch that never closes) are dropped:
     they form a perfectly smooth, constant-L wrong track.
     """
-    synth = pytest.importorskip("tracker.synth")
-    from tracker.candidates import CandidateParams, build_candidates
-    from tracker.measure import measure_frame
-    from tracker.skeleton import HeightRange
+    synth = pytest.importorskip("tracker.synthetic.synth")
+    from tracker.choose.candidates import CandidateParams, build_candidates
+    from tracker.geometry.skeleton import HeightRange
+    from tracker.measure.measurement import measure_frame
 
     seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=frames, fps=30.0), pixel_noise_px=px, seed=seed)
     cams = {c.name: c for c in seq.cameras}
@@ -498,7 +498,7 @@ def test_min_marginals_match_enumeration_of_every_path(seed, sizes, max_gap):
     (``path_cost`` is the slow reference of the objective), gaps and breaks included."""
     import itertools
 
-    from tracker.temporal import choose_offline_cost, min_marginal_costs, path_cost
+    from tracker.choose.temporal import choose_offline_cost, min_marginal_costs, path_cost
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
@@ -526,7 +526,7 @@ def test_choice_margins_measure_how_much_a_whole_alternative_track_loses():
     frame: the best path through a mirror candidate is the whole mirror track, which costs T
     more, so every frame's margin is T (switching tracks costs far more). A near-duplicate of the
     chosen pose is no alternative (inf)."""
-    from tracker.temporal import choice_margins, choose_offline, unary_costs
+    from tracker.choose.temporal import choice_margins, choose_offline, unary_costs
 
     rng = np.random.default_rng(1)
     T = 8

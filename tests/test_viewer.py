@@ -1,4 +1,4 @@
-"""Tests of tracker.viewer: screenshot with the real headless viewer, repair, view command lines, errors."""
+"""Tests of tracker.review.viewer: screenshot with the real headless viewer, repair, view command lines, errors."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker import viewer
 from tracker.cli import main
 from tracker.errors import ConfigError, MediaError
+from tracker.review import viewer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_rerun_log import make_cameras, make_jpeg, make_record  # noqa: E402
@@ -24,7 +24,7 @@ needs_vulkan = pytest.mark.skipif(not LAVAPIPE, reason="Vulkan software renderer
 
 @pytest.fixture(scope="module")
 def small_rrd(tmp_path_factory) -> Path:
-    from tracker.rerun_log import RerunSink
+    from tracker.review.rerun_log import RerunSink
 
     rng = np.random.default_rng(5)
     cams = make_cameras(rng, 2)

@@ -21,7 +21,7 @@ def _build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="solve one end-determined chain given in a TOML/JSON file")
     s.add_argument("file", help="chain description (see configs/paper-table1.toml)")
     s.add_argument("--json", action="store_true", help="print all roots as JSON")
-    s.set_defaults(handler="tracker.solve_file:command")
+    s.set_defaults(handler="tracker.run.solve_file:command")
 
     r = sub.add_parser("run", help="track a recording described by a config TOML")
     r.add_argument("config")
@@ -34,25 +34,25 @@ def _build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--online", dest="offline", action="store_false", help="frame-by-frame choice only")
     r.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    r.set_defaults(handler="tracker.pipeline:command")
+    r.set_defaults(handler="tracker.run.pipeline:command")
 
     d = sub.add_parser("demo", help="generate a synthetic stereo recording, track it, print the error")
     d.add_argument("--frames", type=int, default=120)
     d.add_argument("--out", default="recordings/demo.rrd")
     d.add_argument("--no-images", action="store_true")
-    d.set_defaults(handler="tracker.demo:command")
+    d.set_defaults(handler="tracker.run.demo:command")
 
     v = sub.add_parser("view", help="open an .rrd in the bundled Rerun viewer")
     v.add_argument("file")
     v.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 only")
-    v.set_defaults(handler="tracker.viewer:view_command")
+    v.set_defaults(handler="tracker.review.viewer:view_command")
 
     sc = sub.add_parser("screenshot", help="render an .rrd with the real viewer, headless, to a PNG")
     sc.add_argument("file")
     sc.add_argument("out")
     sc.add_argument("--frame", type=int, default=None)
     sc.add_argument("--size", default="1280x800")
-    sc.set_defaults(handler="tracker.viewer:screenshot_command")
+    sc.set_defaults(handler="tracker.review.viewer:screenshot_command")
 
     b = sub.add_parser("batch", help="run many recordings, locally or on a Dask cluster, and summarise them")
     b.add_argument("configs", nargs="*", metavar="CONFIG")
@@ -63,12 +63,12 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a dask.distributed scheduler")
     b.add_argument("--force", action="store_true", help="redo recordings whose outputs are up to date")
     b.add_argument("--no-images", action="store_true")
-    b.set_defaults(handler="tracker.batch:command")
+    b.set_defaults(handler="tracker.run.batch:command")
 
     rp = sub.add_parser("repair", help="add the footer a killed run left out, so the native viewer opens the file")
     rp.add_argument("file")
     rp.add_argument("-o", "--out", default=None, help="output file (default: repair in place)")
-    rp.set_defaults(handler="tracker.viewer:repair_command")
+    rp.set_defaults(handler="tracker.review.viewer:repair_command")
     return p
 
 

@@ -14,11 +14,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracker import chain_solver
-from tracker.camera import Camera
-from tracker.measure import Measurement
-from tracker.plausibility import JointLimits, check_pose
-from tracker.skeleton import HeightRange, Joint, Proportions
+from tracker.geometry import chain_solver
+from tracker.geometry.camera import Camera
+from tracker.geometry.plausibility import JointLimits, check_pose
+from tracker.geometry.skeleton import HeightRange, Joint, Proportions
+from tracker.measure.measurement import Measurement
 from tracker.types import FrameCandidates
 
 J = Joint

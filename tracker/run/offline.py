@@ -1,4 +1,4 @@
-"""Offline passes over a whole recording, after the streaming pass of ``tracker.pipeline``.
+"""Offline passes over a whole recording, after the streaming pass of ``tracker.run.pipeline``.
 
 Proportion calibration (this person's bone proportions and L), candidates recomputed with
 them, the global (Viterbi) choice, RTS smoothing and the per-frame least-squares refinement.
@@ -13,15 +13,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tracker import temporal
-from tracker.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
-from tracker.config import RecordingConfig
+from tracker.choose import temporal
+from tracker.choose.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
 from tracker.errors import TrackerError
-from tracker.measure import Measurement, shift_neck
-from tracker.skeleton import BONES, Joint
+from tracker.geometry.skeleton import BONES, Joint
+from tracker.io.config import RecordingConfig
+from tracker.measure.measurement import Measurement, shift_neck
 
 if TYPE_CHECKING:
-    from tracker.pipeline import Recording, RunResult
+    from tracker.run.recording import Recording
+    from tracker.run.result import RunResult
 
 log = logging.getLogger(__name__)
 
@@ -82,13 +83,13 @@ def noise_matched_params(tparams: temporal.TrackingParams, measurements: list[Me
 
 
 def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str) -> dict | None:
-    """This person's proportions from the sequence (``tracker.proportions``), or None if too few frames.
+    """This person's proportions from the sequence (``tracker.choose.proportions``), or None if too few frames.
 
     ``primary``: only the primary view's rays and the wrist depths inform it (the paper's premise);
     ``all-views``: bone lengths between joints triangulated from several views.
     """
-    from tracker import chain_solver
-    from tracker import proportions as prop_mod
+    from tracker.choose import proportions as prop_mod
+    from tracker.geometry import chain_solver
 
     try:
         if joints_mode == "all-views":
@@ -315,7 +316,7 @@ def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: Ca
             joints: np.ndarray, prior: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """Least-squares refinement of each chosen frame: reprojection in the views the mode allows,
     bone lengths L * m, the wrist depths, and the smoothed track as the prior."""
-    from tracker import refine
+    from tracker.choose import refine
 
     views = rec.views if cfg.measurements.joints == "all-views" else (cfg.cameras.primary,)
     cams = [rec.cameras[v] for v in views]

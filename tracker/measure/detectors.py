@@ -4,7 +4,7 @@ Owns the pixel-level detection of the two things the method measures by stereo: 
 (skin-coloured blobs beyond the wrists, paper section 1.2) and the eyes (for the depth of N
 when one hand is hidden, section 1.5). Outputs are raw (distorted) pixel coordinates of the
 image handed in, origin at the top-left pixel's centre (OpenCV convention); NaN = not found.
-No camera geometry here (that is ``tracker.stereo`` / ``tracker.camera``), no IO, no rerun.
+No camera geometry here (that is ``tracker.measure.stereo`` / ``tracker.geometry.camera``), no IO, no rerun.
 
 Hands
     Keypoint-guided skin blob. The forearm direction u = (wrist - elbow) / |wrist - elbow| and
@@ -39,7 +39,7 @@ from tracker.errors import InputError
 
 log = logging.getLogger(__name__)
 
-#: keypoint layout of tracker.keypoints_io: per view (9, 2) pixels and (9,) confidences
+#: keypoint layout of tracker.io.keypoints: per view (9, 2) pixels and (9,) confidences
 KP_R_WRIST, KP_R_ELBOW, KP_R_SHOULDER, KP_L_SHOULDER, KP_L_ELBOW, KP_L_WRIST, KP_R_EYE, KP_L_EYE, KP_NOSE = range(9)
 N_KEYPOINTS = 9
 

@@ -29,7 +29,8 @@ from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
 from tracker.errors import ConfigError, InputError, TrackerError, read_text
-from tracker.skeleton import HeightRange, Proportions
+from tracker.geometry.skeleton import HeightRange, Proportions
+
 
 def _empty() -> Mapping[str, Any]:
     return MappingProxyType({})
@@ -153,7 +154,7 @@ class OutputConfig:
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """``[reference]``: optional ground truth (TRC or tracker.synth .npz)."""
+    """``[reference]``: optional ground truth (TRC or tracker.synthetic.synth .npz)."""
 
     path: Path | None = field(default=None, metadata=_spec("path", optional=True))
     axes: str = field(default="pose2sim-yup", metadata=_spec("str", choices=("pose2sim-yup", "world")))
@@ -207,7 +208,7 @@ class RecordingConfig:
 
     def load_cameras(self):
         """The calibration's cameras, ``dict[str, Camera]`` (OpenCV stereo files: named primary, stereo)."""
-        from tracker.calibration import load_calibration
+        from tracker.io.calibration import load_calibration
 
         return load_calibration(self.cameras.calibration, names=(self.cameras.primary, self.cameras.stereo))
 
@@ -474,8 +475,8 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
 
 def _check_files(ctx: _Ctx, cam: CamerasConfig, kp: KeypointsConfig, vid: VideoConfig,
                  ref: ReferenceConfig, views: tuple[str, ...]) -> tuple[str, ...]:
-    from tracker.calibration import load_calibration
-    from tracker.keypoints_io import load_csv_labels
+    from tracker.io.calibration import load_calibration
+    from tracker.io.keypoints import load_csv_labels
 
     if not cam.calibration.is_file():
         raise ctx.error("cameras.calibration", f"file not found: {cam.calibration}")

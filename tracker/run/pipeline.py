@@ -24,51 +24,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tracker import temporal
-from tracker.camera import Camera
-from tracker.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
-from tracker.config import KNOWN_BONES_L_WINDOW, RecordingConfig, load_config
+from tracker.choose import temporal
+from tracker.choose.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
 from tracker.errors import ConfigError, TrackerError
-from tracker.keypoints_io import empty_record
-from tracker.measure import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, shift_neck, skeleton_pixels
-from tracker.plausibility import JointLimits
-from tracker.skeleton import JOINT_NAMES, Joint, Proportions
+from tracker.geometry.camera import Camera
+from tracker.geometry.plausibility import JointLimits
+from tracker.geometry.skeleton import JOINT_NAMES, Joint, Proportions
+from tracker.io.config import KNOWN_BONES_L_WINDOW, RecordingConfig, load_config
+from tracker.io.keypoints import empty_record
+from tracker.measure.measurement import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, shift_neck, skeleton_pixels
+from tracker.run.recording import Recording
+from tracker.run.result import RunResult
 from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
 
 log = logging.getLogger(__name__)
 ARM_JOINTS = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
 #: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
 FOOTER_MAX_FRAMES = 20_000
-
-
-@dataclass
-class RunResult:
-    """What a run computed. Joints: (T, 7, 3) world metres, NaN = no estimate."""
-
-    frames: np.ndarray
-    online: np.ndarray
-    offline: np.ndarray | None
-    smoothed: np.ndarray | None
-    online_index: np.ndarray
-    offline_index: np.ndarray | None
-    candidates: list[FrameCandidates]   # kept for the offline pass only (empty online: flat memory)
-    measurements: list[Measurement]     # idem
-    modes: list[str]
-    chosen: dict[str, list]             # per frame: branch, L, residual_m of the online choice
-    flags: list[tuple[str, ...]]
-    proportions: Proportions
-    proportions_default: Proportions
-    L: float
-    timings_s: dict[str, float] = field(default_factory=dict)
-    interrupted: bool = False
-    summary: dict = field(default_factory=dict)
-    neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
-    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (temporal.choice_margins)
-
-    @property
-    def final(self) -> np.ndarray:
-        """The result a user exports: smoothed offline track if there is one, else online."""
-        return self.smoothed if self.smoothed is not None else self.online
 
 
 class _Stop:
@@ -145,56 +117,13 @@ def _candidate_params(cfg: RecordingConfig) -> CandidateParams:
                            height=cfg.skeleton.height_range(), limits=limits, L_range=L_range)
 
 
-class Recording:
-    """Opened inputs of a recording: cameras, keypoint sequences, optional frame sources."""
-
-    def __init__(self, cfg: RecordingConfig, *, need_images: bool) -> None:
-        from tracker.calibration import check_image_size
-        from tracker.frames import check_frame_counts, open_frames
-        from tracker.keypoints_io import open_keypoints
-
-        self.cfg = cfg
-        self.cameras = cfg.load_cameras()
-        self.views = tuple(cfg.views) or tuple(self.cameras)
-        for v in (cfg.cameras.primary, cfg.cameras.stereo, *self.views):
-            if v not in self.cameras:
-                raise ConfigError(f"camera {v!r} is not in the calibration {cfg.cameras.calibration}",
-                                  path=cfg.source, field="cameras")
-        self.keypoints = open_keypoints(cfg.keypoints, self.views)
-        # a view that stops early does not end the run: its later frames are unseen and flagged
-        self.n_frames = max(len(s) for s in self.keypoints.values())
-        self.warnings: list[str] = []
-        lens = {v: len(s) for v, s in self.keypoints.items()}
-        if len(set(lens.values())) > 1:
-            self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
-                                 "frames, a view's frames past its end are unseen")
-            log.warning(self.warnings[-1])
-        self.frames = {}
-        if need_images and cfg.video.paths:
-            # only the primary and stereo views' images are used (detection, the recording)
-            pair = (cfg.cameras.primary, cfg.cameras.stereo)
-            vids = {v: p for v, p in cfg.video.paths.items() if v in pair}
-            self.frames = open_frames(vids, tuple(vids))
-            for v, src in self.frames.items():
-                msg = check_frame_counts(len(src), lens[v], v)
-                if msg:
-                    self.warnings.append(msg)
-                msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
-                if msg:
-                    self.warnings.append(msg)  # already logged by check_image_size
-
-    def close(self) -> None:
-        for src in self.frames.values():
-            src.close()
-
-
 def _measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
              detections: dict[str, dict[str, np.ndarray]]) -> Measurement:
     """One frame's measurement, with hand and eye detection when the config asks for them.
 
     ``detections`` is filled per view with ``hands`` and ``eyes`` (2, 2) pixels for the recording.
     """
-    from tracker import detectors, stereo
+    from tracker.measure import detectors, stereo
 
     cfg = rec.cfg
     P, S = cfg.cameras.primary, cfg.cameras.stereo
@@ -304,7 +233,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     jpeg_q = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.output.jpeg_quality)]
 
     tracker = temporal.OnlineTracker(tparams)
-    from tracker.offline import WARMUP_FRAMES, warm_up
+    from tracker.run.offline import WARMUP_FRAMES, warm_up
 
     warmup_frames = WARMUP_FRAMES
     warm: list[tuple] = []   # buffered warm-up frames: (t, meas, cands, flags, keypoints, jpegs, detections)
@@ -475,7 +404,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                        cparams.proportions, cfg.skeleton.proportions(), L_med, interrupted=interrupted)
     if offline and n > 0 and not interrupted:
         t0 = time.perf_counter()
-        from tracker.offline import run_offline
+        from tracker.run.offline import run_offline
 
         run_offline(result, rec, cfg, cparams, tparams, score_cams, score_idx, forward)
         timings["offline"] += time.perf_counter() - t0
@@ -511,7 +440,7 @@ def load_reference(cfg: RecordingConfig, n_frames: int) -> np.ndarray | None:
         with np.load(path) as z:
             ref = np.asarray(z["joints"], dtype=np.float64)
     else:
-        from tracker.reference_io import load_reference_trc
+        from tracker.io.reference import load_reference_trc
 
         _, names, xyz = load_reference_trc(path, cfg.reference.axes)
         names = list(names)
@@ -607,7 +536,7 @@ def result_columns(result: RunResult) -> dict[str, list]:
 
 def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) -> None:
     """Write the final joints (offline + smoothed if run, else online) to each export path."""
-    from tracker.export import export
+    from tracker.io.export import export
 
     meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
             "proportions_cm": _props(result.proportions), "up_axis": "+Z",
@@ -633,8 +562,8 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
     """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
     sink = None
     if out is not None:
-        from tracker.keypoints_io import open_keypoints
-        from tracker.rerun_log import RerunSink
+        from tracker.io.keypoints import open_keypoints
+        from tracker.review.rerun_log import RerunSink
 
         cams = cfg.load_cameras()
         n_frames = max(len(s) for s in open_keypoints(cfg.keypoints, tuple(cfg.views) or tuple(cams)).values())

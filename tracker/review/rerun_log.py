@@ -56,9 +56,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from tracker.camera import Camera
 from tracker.errors import ConfigError, InputError, MediaError
-from tracker.skeleton import BONES, JOINT_NAMES, N_JOINTS, Joint
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import BONES, JOINT_NAMES, N_JOINTS, Joint
 from tracker.types import FrameRecord
 
 log = logging.getLogger(__name__)
@@ -639,7 +639,7 @@ def write_batch_summary(path: str | Path, rows: Sequence[dict], *, app_id: str =
     Parameters
     ----------
     path : output .rrd (parent directory created).
-    rows : one mapping per recording, in order, as ``tracker.batch`` writes ``summary.csv``: keys
+    rows : one mapping per recording, in order, as ``tracker.run.batch`` writes ``summary.csv``: keys
         ``name``, ``status`` (ok | error | skipped), ``error`` and the figures of
         :data:`BATCH_FIGURES` (numbers, or None / "" when unknown: left out of the plot).
 

@@ -1,14 +1,14 @@
 """Stereo depth of matched image points: hands (for the wrists) and eyes (for N).
 
 Owns the two-view depth measurements of the method (paper 1.2 and 1.5): a point matched in a
-primary and a stereo view is triangulated (``tracker.camera.triangulate``), its depth taken
+primary and a stereo view is triangulated (``tracker.geometry.camera.triangulate``), its depth taken
 along the PRIMARY camera's optical axis, and the 3D point re-placed on the primary view's ray
 through a chosen pixel (the wrist keypoint for a hand, the shoulders' mean for N) at that
 depth. The 1-sigma depth uncertainty comes from first-order propagation of the pixel noise
 through the triangulation (central differences of the depth in the four pixel coordinates).
 
 Frames and units: world = the calibration's frame, metres; pixels raw (distorted) as in
-``tracker.camera``. NaN = missing. All camera geometry goes through ``tracker.camera``; this
+``tracker.geometry.camera``. NaN = missing. All camera geometry goes through ``tracker.geometry.camera``; this
 module imports no OpenCV, no IO, no rerun.
 
 For a rectified parallel rig (focal f px, baseline B m) the same uncertainty has the closed
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.camera import Camera, triangulate
-from tracker.detectors import KP_L_WRIST, KP_R_WRIST, EyeDetection, HandDetection, HandParams, detect_hands
 from tracker.errors import InputError
+from tracker.geometry.camera import Camera, triangulate
+from tracker.measure.detectors import KP_L_WRIST, KP_R_WRIST, EyeDetection, HandDetection, HandParams, detect_hands
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ byte-identical files.
 
 Formats
 - CSV, long format: header ``frame,joint,x,y,z`` then the extra columns; one row per frame and
-  joint (``tracker.skeleton.JOINT_NAMES``); ``frame`` is the given frame index (the pipeline numbers
+  joint (``tracker.geometry.skeleton.JOINT_NAMES``); ``frame`` is the given frame index (the pipeline numbers
   frames from 0 in input order); coordinates ``%.6f`` metres; a joint without an estimate has
   empty x, y, z cells (never NaN or 0); per-frame columns are repeated on each joint's row.
 - JSON: ``{"meta": {...}, "frames": [{"frame", "time_s", "joints": {name: [x, y, z] | null}, <columns>}]}``
@@ -31,7 +31,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from tracker.errors import ConfigError, InputError, MediaError
-from tracker.skeleton import JOINT_NAMES, N_JOINTS
+from tracker.geometry.skeleton import JOINT_NAMES, N_JOINTS
 
 COORD_FMT = "%.6f"  # metres: micrometre resolution
 VALUE_FMT = "%.6f"  # float extra columns

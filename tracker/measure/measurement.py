@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.camera import Camera, triangulate
-from tracker.skeleton import Joint
+from tracker.geometry.camera import Camera, triangulate
+from tracker.geometry.skeleton import Joint
 
-#: keypoint layout of tracker.keypoints_io (per view, per frame)
+#: keypoint layout of tracker.io.keypoints (per view, per frame)
 KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
 KP_R_EYE, KP_L_EYE = 6, 7
 WRISTS = (Joint.R_WRIST, Joint.L_WRIST)

@@ -38,7 +38,7 @@ from typing import Mapping
 import numpy as np
 
 from tracker.errors import ConfigError, InputError
-from tracker.skeleton import Joint
+from tracker.geometry.skeleton import Joint
 
 __all__ = ["JointLimits", "check_pose", "pose_angles", "RESIDUAL_TOL_M"]
 

@@ -1,6 +1,6 @@
 """``tracker demo``: a built-in synthetic stereo recording, tracked end to end.
 
-Generates a seeded recording with ``tracker.synth`` (rendered images, so the hand and eye
+Generates a seeded recording with ``tracker.synthetic.synth`` (rendered images, so the hand and eye
 detectors run too) beside the output (``recordings/demo/`` for the default ``recordings/demo.rrd``, git-ignored), runs the
 tracker on it, writes ``recordings/demo.rrd`` and prints the error against the ground truth.
 """
@@ -11,16 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.config import load_config
 from tracker.errors import ConfigError
-from tracker.pipeline import arm_errors_mm, format_summary, load_reference, run_to_files
+from tracker.io.config import load_config
+from tracker.run.pipeline import arm_errors_mm, format_summary, load_reference, run_to_files
 
 DEMO_SEED = 7
 
 
 def make_demo(out_dir: Path, frames: int, *, images: bool = True) -> Path:
     """Write the demo recording into ``out_dir``; returns its config path."""
-    from tracker import synth
+    from tracker.synthetic import synth
 
     rig = synth.RigSpec()
     # one hand hides behind the back for a while, so the occlusion mode (N from the eyes) runs too

@@ -11,7 +11,7 @@ Formats
   camera frame) to its own frame with ``X_2 = R X_1 + T``. ``T`` must be in metres.
 
 Every failure reading a file is a ``CalibrationError`` naming the file and the camera/key.
-This module reads files; the camera model lives in ``tracker.camera``.
+This module reads files; the camera model lives in ``tracker.geometry.camera``.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from tracker.camera import Camera
 from tracker.errors import CalibrationError, InputError
+from tracker.geometry.camera import Camera
 
 log = logging.getLogger(__name__)
 

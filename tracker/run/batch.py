@@ -72,8 +72,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.config import RecordingConfig, load_config
 from tracker.errors import ConfigError, MediaError, TrackerError
+from tracker.io.config import RecordingConfig, load_config
 
 log = logging.getLogger(__name__)
 
@@ -224,7 +224,7 @@ def run_job(job: Job) -> dict:
     token = f"{os.getpid()}-{secrets.token_hex(4)}"
     part_rrd, part_csv = job.partial("rrd", token), job.partial("csv", token)
     try:
-        from tracker.pipeline import run_to_files
+        from tracker.run.pipeline import run_to_files
 
         if job.threads:
             _limit_threads(job.threads)
@@ -494,7 +494,7 @@ def summary_csv_text(rows: Sequence[dict]) -> str:
 
 def write_summary(out_dir: str | os.PathLike, rows: Sequence[dict]) -> tuple[Path, Path]:
     """Write ``summary.csv`` (atomically) and ``summary.rrd`` in out_dir; returns both paths."""
-    from tracker.rerun_log import write_batch_summary
+    from tracker.review.rerun_log import write_batch_summary
 
     out = Path(out_dir)
     path = out / "summary.csv"

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from tracker.errors import InputError, MediaError
-from tracker.synth import LEG_RADIUS_L, SynthSequence, face_normals, facing_camera, torso_corners
+from tracker.synthetic.synth import LEG_RADIUS_L, SynthSequence, face_normals, facing_camera, torso_corners
 
 log = logging.getLogger(__name__)
 

@@ -26,9 +26,9 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from tracker.camera import Camera
 from tracker.errors import InputError
-from tracker.skeleton import BONES, Joint
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import BONES, Joint
 
 log = logging.getLogger(__name__)
 

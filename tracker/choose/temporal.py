@@ -845,7 +845,7 @@ def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
                    L_ref: float | None = None, *, extra_unary: Sequence[np.ndarray] | None = None) -> np.ndarray:
     """Global choice of one candidate per frame: second-order Viterbi over the whole sequence.
 
-    L_ref : the person's body scale if known (e.g. from ``tracker.proportions``). By default
+    L_ref : the person's body scale if known (e.g. from ``tracker.choose.proportions``). By default
         the Viterbi runs once per peak of :func:`estimate_L_modes` and the cheapest path wins
         (a joint minimisation over the path and the constant L).
 

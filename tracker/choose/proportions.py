@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.skeleton import REFERENCE_HEIGHT_CM, HeightRange, Joint, Proportions
+from tracker.geometry.skeleton import REFERENCE_HEIGHT_CM, HeightRange, Joint, Proportions
 
 log = logging.getLogger(__name__)
 

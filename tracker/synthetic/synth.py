@@ -11,7 +11,7 @@ Owns the synthetic data of tests, ``tracker demo`` and benchmarks, at two levels
 
 Frames and units
 - world: Z up, metres (like Pose2Sim). The person stands near the origin facing -Y, i.e.
-  toward the rig; their right is world -X. Cameras are OpenCV RDF (``tracker.camera``).
+  toward the rig; their right is world -X. Cameras are OpenCV RDF (``tracker.geometry.camera``).
   Camera 0 is the primary view, camera 1 its stereo partner, ``baseline_m`` to its right
   (+X), optical axes parallel (a rectified pair unless jitter is asked for).
 - joints ``(T, 7, 3)`` in ``skeleton.JOINT_NAMES`` order (Neck = shoulder midpoint);
@@ -49,11 +49,11 @@ from typing import Iterator
 
 import numpy as np
 
-from tracker.calibration import save_toml_calibration
-from tracker.camera import Camera
 from tracker.errors import InputError, MediaError
-from tracker.keypoints_io import MODELS
-from tracker.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, Proportions
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, Proportions
+from tracker.io.calibration import save_toml_calibration
+from tracker.io.keypoints import MODELS
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,7 @@ KP_FROM_BODY25: tuple[int, ...] = MODELS["BODY_25"][1]
 JOINTS_IN_BODY25: tuple[int, ...] = (4, 3, 2, 5, 6, 7, 1)
 #: Frames per noise chunk (fixed: changing it changes every noisy value).
 CHUNK_FRAMES = 1000
-_REPO_ROOT = Path(__file__).resolve().parents[1]
+_REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # ---------------------------------------------------------------- body geometry, metres at L = 1
 NECK_HEIGHT_L = 1.472        # shoulder midpoint above the floor (0.818 of the height)
@@ -858,7 +858,7 @@ def write_recording(seq: SynthSequence, out_dir: str | os.PathLike, *, images: b
         writer.write_chunk(c, start, seq.uv25_px[:, start:stop], seq.conf25[:, start:stop])
     video: dict[str, Path] | None = None
     if images:
-        from tracker.render import write_images, write_video  # noqa: PLC0415  (cv2 drawing only when asked)
+        from tracker.synthetic.render import write_images, write_video  # noqa: PLC0415  (cv2 drawing only when asked)
 
         video = {}
         for v, vn in enumerate(views):

@@ -2,7 +2,7 @@
 
 The ``rerun`` binary is the one shipped in the ``rerun_cli`` package (found with
 ``importlib.util.find_spec``, not ``import rerun``: this module must not import the SDK at
-module level; the screenshot driver lives in ``tracker.rerun_log``). Every server it starts is
+module level; the screenshot driver lives in ``tracker.review.rerun_log``). Every server it starts is
 bound to 127.0.0.1. Child processes run in their own process group, which is stopped on
 timeout or interrupt (``venv/bin/rerun`` is a wrapper: killing only it would leave the viewer).
 
@@ -214,7 +214,7 @@ def screenshot(rrd: str | Path, out: str | Path, *, frame: int | None = None,
     if not vulkan_available():
         raise TrackerError("no Vulkan driver found (/usr/share/vulkan/icd.d/ is empty): the headless viewer "
                            "needs one; on Debian/Ubuntu: apt-get install mesa-vulkan-drivers")
-    from tracker.rerun_log import capture_screenshot  # the rerun SDK is imported there only
+    from tracker.review.rerun_log import capture_screenshot  # the rerun SDK is imported there only
 
     port = _free_port()
     argv = [str(rerun_binary()), "--bind", "127.0.0.1", "--port", str(port), "--headless", "--renderer", "vulkan",

@@ -38,11 +38,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from tracker.camera import Camera
-from tracker.chain_solver import DEFAULT_GRID, ChainRoots, solve_chain
 from tracker.errors import ConfigError, InputError, read_text
-from tracker.plausibility import RESIDUAL_TOL_M, JointLimits, check_pose
-from tracker.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, HeightRange, Proportions
+from tracker.geometry.camera import Camera
+from tracker.geometry.chain_solver import DEFAULT_GRID, ChainRoots, solve_chain
+from tracker.geometry.plausibility import RESIDUAL_TOL_M, JointLimits, check_pose
+from tracker.geometry.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, HeightRange, Proportions
 
 __all__ = ["ChainProblem", "Solution", "load_problem", "solve_problem", "command"]
 

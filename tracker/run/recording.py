@@ -1,0 +1,53 @@
+"""A recording's opened inputs: cameras, keypoint sequences and frame sources, with their warnings."""
+
+from __future__ import annotations
+
+import logging
+
+from tracker.errors import ConfigError
+from tracker.io.config import RecordingConfig
+
+log = logging.getLogger(__name__)
+
+
+class Recording:
+    """Opened inputs of a recording: cameras, keypoint sequences, optional frame sources."""
+
+    def __init__(self, cfg: RecordingConfig, *, need_images: bool) -> None:
+        from tracker.io.calibration import check_image_size
+        from tracker.io.frames import check_frame_counts, open_frames
+        from tracker.io.keypoints import open_keypoints
+
+        self.cfg = cfg
+        self.cameras = cfg.load_cameras()
+        self.views = tuple(cfg.views) or tuple(self.cameras)
+        for v in (cfg.cameras.primary, cfg.cameras.stereo, *self.views):
+            if v not in self.cameras:
+                raise ConfigError(f"camera {v!r} is not in the calibration {cfg.cameras.calibration}",
+                                  path=cfg.source, field="cameras")
+        self.keypoints = open_keypoints(cfg.keypoints, self.views)
+        # a view that stops early does not end the run: its later frames are unseen and flagged
+        self.n_frames = max(len(s) for s in self.keypoints.values())
+        self.warnings: list[str] = []
+        lens = {v: len(s) for v, s in self.keypoints.items()}
+        if len(set(lens.values())) > 1:
+            self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
+                                 "frames, a view's frames past its end are unseen")
+            log.warning(self.warnings[-1])
+        self.frames = {}
+        if need_images and cfg.video.paths:
+            # only the primary and stereo views' images are used (detection, the recording)
+            pair = (cfg.cameras.primary, cfg.cameras.stereo)
+            vids = {v: p for v, p in cfg.video.paths.items() if v in pair}
+            self.frames = open_frames(vids, tuple(vids))
+            for v, src in self.frames.items():
+                msg = check_frame_counts(len(src), lens[v], v)
+                if msg:
+                    self.warnings.append(msg)
+                msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
+                if msg:
+                    self.warnings.append(msg)  # already logged by check_image_size
+
+    def close(self) -> None:
+        for src in self.frames.values():
+            src.close()

@@ -1,0 +1,41 @@
+"""What a run computed: the online and offline tracks, their choices, flags and timings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracker.geometry.skeleton import Proportions
+from tracker.measure.measurement import Measurement
+from tracker.types import FrameCandidates
+
+
+@dataclass
+class RunResult:
+    """What a run computed. Joints: (T, 7, 3) world metres, NaN = no estimate."""
+
+    frames: np.ndarray
+    online: np.ndarray
+    offline: np.ndarray | None
+    smoothed: np.ndarray | None
+    online_index: np.ndarray
+    offline_index: np.ndarray | None
+    candidates: list[FrameCandidates]   # kept for the offline pass only (empty online: flat memory)
+    measurements: list[Measurement]     # idem
+    modes: list[str]
+    chosen: dict[str, list]             # per frame: branch, L, residual_m of the online choice
+    flags: list[tuple[str, ...]]
+    proportions: Proportions
+    proportions_default: Proportions
+    L: float
+    timings_s: dict[str, float] = field(default_factory=dict)
+    interrupted: bool = False
+    summary: dict = field(default_factory=dict)
+    neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
+    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (temporal.choice_margins)
+
+    @property
+    def final(self) -> np.ndarray:
+        """The result a user exports: smoothed offline track if there is one, else online."""
+        return self.smoothed if self.smoothed is not None else self.online
