@@ -36,12 +36,12 @@ sys.path.insert(0, str(ROOT))
 
 from tracker.geometry.camera import triangulate  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
-from tracker.run import pipeline  # noqa: E402
+from tracker.run import params, pipeline, summary  # noqa: E402
 
 SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
 REAL_CONFIG = ROOT / "configs" / "pose2sim-balancing.toml"
 CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
-J = pipeline.ARM_JOINTS
+J = summary.ARM_JOINTS
 
 
 def _oracle_index(cands, ref_t: np.ndarray) -> int:
@@ -61,7 +61,7 @@ def _pick(cands_seq, idx) -> np.ndarray:
 
 
 def _med(est: np.ndarray, ref: np.ndarray) -> float:
-    e = pipeline.arm_errors_mm(est, ref)
+    e = summary.arm_errors_mm(est, ref)
     return float(np.nanmedian(e)) if np.any(np.isfinite(e)) else float("nan")
 
 
@@ -75,8 +75,8 @@ def streaming_candidates(result, cfg) -> list:
 
     cams = cfg.load_cameras()
     views = tuple(cfg.views) or tuple(cams)
-    cparams = pipeline._candidate_params(cfg)
-    score_idx = pipeline._scoring_views(cfg, views)
+    cparams = params.candidate_params(cfg)
+    score_idx = params.scoring_views(cfg, views)
     score_cams = [cams[views[i]] for i in score_idx]
     fwd = cams[cfg.cameras.primary].forward
     L_prev = cparams.typical_L()
@@ -111,7 +111,7 @@ def evaluate(cfg) -> dict:
     off = pipeline.run(cfg, sink=None, offline=True, images=False)
     t1 = time.perf_counter()
     T = len(off.frames)
-    ref = pipeline.load_reference(cfg, T)
+    ref = summary.load_reference(cfg, T)
     cams = cfg.load_cameras()
     views = tuple(cfg.views) or tuple(cams)
     ip, is_ = views.index(cfg.cameras.primary), views.index(cfg.cameras.stereo)
@@ -145,7 +145,7 @@ def evaluate(cfg) -> dict:
         "coverage_b": _coverage(off.online[has_ref]),
         "coverage_c": _coverage(off.final[has_ref]),
         "L": off.L,
-        "proportions_cm": pipeline._props(off.proportions),
+        "proportions_cm": summary._props(off.proportions),
         "frames": T,
         "time_s": round(t1 - t0, 2),
     }

@@ -33,7 +33,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import accuracy  # noqa: E402
 
 from tracker.io.config import load_config  # noqa: E402
-from tracker.run import pipeline  # noqa: E402
+from tracker.run import summary  # noqa: E402
+from tracker.run.recording import Recording  # noqa: E402
 
 ARM = [1, 2, 3, 4]
 
@@ -55,9 +56,9 @@ def reference_bones_cm(ref: np.ndarray) -> dict:
 
 def detection_errors(cfg) -> dict:
     """Per camera: median 2D error (px) per joint RWrist..LWrist, and the arm joints' in mm."""
-    rec = pipeline.Recording(cfg, need_images=False)
+    rec = Recording(cfg, need_images=False)
     T = rec.n_frames
-    ref = pipeline.load_reference(cfg, T)
+    ref = summary.load_reference(cfg, T)
     out = {}
     for v in rec.views:
         cam = rec.cameras[v]
@@ -80,7 +81,7 @@ def main() -> None:
         print(json.dumps({"skipped": f"{accuracy.SHARED} not found"}))
         return
     cfg = load_config(accuracy.REAL_CONFIG, ['cameras.views=["cam_01", "cam_02", "cam_03", "cam_04"]'])
-    ref = pipeline.load_reference(cfg, pipeline.Recording(cfg, need_images=False).n_frames)
+    ref = summary.load_reference(cfg, Recording(cfg, need_images=False).n_frames)
     bones = reference_bones_cm(ref)
     extra = (f"skeleton.forearm_cm={bones['forearm']}", f"skeleton.upper_arm_cm={bones['upper_arm']}",
              f"skeleton.shoulder_width_cm={bones['shoulder_width']}", "skeleton.calibrate=false",

@@ -136,7 +136,7 @@ def test_real_pair_all_views_figures(real_cam01_cam04):
 
 # ---------------------------------------------------------------- round 2: scale from the eyes, noise model
 def test_neck_depth_costs_values_cap_and_missing():
-    from tracker.choose.temporal import neck_depth_costs
+    from tracker.measure.neck import neck_depth_costs
 
     c = neck_depth_costs([np.array([0.0, 0.05, 1.0, np.nan])], [0.03], offset_std_m=0.04, cap=9.0)[0]
     assert c.shape == (4,)
@@ -165,8 +165,8 @@ def test_extra_unary_steers_the_offline_choice(synth_seed2):
 
 def test_noise_matched_params_follow_the_wrist_depth_noise():
     from tracker.choose.candidates import CandidateParams
+    from tracker.choose.scale import closing_L_rel_std, noise_matched_params
     from tracker.measure.measurement import Measurement
-    from tracker.run.offline import closing_L_rel_std, noise_matched_params
 
     def meas(std):
         nan = np.full((7, 3), np.nan)
@@ -189,7 +189,8 @@ def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
     """Keypoints-only 12 cm stereo at 2.5 m (the test_pipeline rig): the default proportions are
     the truth; the fitted ratios of a wrong branch must not win (seed 3: 84 mm before, 15 mm now)."""
     from tracker.io.config import load_config
-    from tracker.run.pipeline import arm_errors_mm, load_reference, run
+    from tracker.run.pipeline import run
+    from tracker.run.summary import arm_errors_mm, load_reference
     from tracker.synthetic import synth
 
     seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=40), pixel_noise_px=0.5, seed=seed)
@@ -241,8 +242,8 @@ def test_all_views_frame_without_chain_keeps_its_triangulated_joints(hide):
 
 
 def test_bone_rel_std_measures_the_spread_and_is_clipped():
+    from tracker.choose.refine import bone_rel_std
     from tracker.geometry.skeleton import BONES
-    from tracker.run.offline import bone_rel_std
 
     rng = np.random.default_rng(0)
     T = 400

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from tracker.io.config import load_config
-from tracker.run.pipeline import arm_errors_mm, load_reference, run
+from tracker.run.pipeline import run
+from tracker.run.summary import arm_errors_mm, load_reference
 from tracker.synthetic import synth
 
 T = 60

@@ -17,7 +17,8 @@ import pytest
 from tracker.cli import main
 from tracker.geometry.skeleton import JOINT_NAMES
 from tracker.io.config import load_config
-from tracker.run.pipeline import arm_errors_mm, load_reference, run
+from tracker.run.pipeline import run
+from tracker.run.summary import arm_errors_mm, load_reference
 from tracker.synthetic import synth
 
 REPO = Path(__file__).resolve().parents[1]
@@ -85,7 +86,7 @@ def test_run_is_accurate_on_synthetic_stereo(kp_recording):
     assert np.nanmedian(err) < 60.0, np.nanmedian(err)
     assert abs(res.L - 175.0 / 180.0) < 0.05
     # the summary reports the bones as tracked (L times the proportions), which the user can check
-    from tracker.run.pipeline import format_summary
+    from tracker.run.summary import format_summary
 
     b = res.summary["bones_cm"]
     assert b["forearm"] == pytest.approx(res.L * res.proportions.forearm_cm, abs=0.06)
@@ -238,7 +239,7 @@ def test_bad_config_is_one_line_and_exit_1(tmp_path):
 
 
 def test_config_tracking_keys_reach_the_filter(kp_recording):
-    from tracker.run.pipeline import _tracking_params
+    from tracker.run.params import tracking_params as _tracking_params
 
     cfg = load_config(kp_recording, ["tracking.gate_chi2=11.34", "tracking.accel_std_m_s2=5", "tracking.max_gap_frames=7"])
     p = _tracking_params(cfg, cfg.load_cameras())

@@ -303,14 +303,3 @@ def with_reprojection(cands: FrameCandidates, cameras: list[Camera], uv: np.ndar
     return replace(cands, reproj_px=reprojection_rms(cands.joints, cameras, uv))
 
 
-def neck_depth_deviation(cands: FrameCandidates, meas: Measurement, camera: Camera) -> np.ndarray:
-    """(K,) depth of each candidate's N minus the depth of the N measured from the eyes
-    (``meas.neck``), along ``camera``'s optical axis (the primary view), metres; NaN where either
-    is missing. A chain4 candidate's N is its shoulders' midpoint, so this scores the depth of its
-    shoulder line against the eyes (the occluded modes fix N there: deviation 0)."""
-    if len(cands) == 0:
-        return np.zeros(0)
-    if not np.all(np.isfinite(meas.neck)):
-        return np.full(len(cands), np.nan)
-    n = np.asarray(cands.joints, dtype=np.float64)[:, J.NECK]
-    return camera.depth(n) - float(camera.depth(meas.neck))

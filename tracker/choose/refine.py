@@ -34,6 +34,14 @@ log = logging.getLogger(__name__)
 
 N_J = 7
 _H_FD = 1e-6  # metres, central-difference step of the projection derivative
+#: refinement: bounds of a bone length's 1-sigma relative to its length (see :func:`bone_rel_std`)
+REFINE_BONE_REL_STD = (0.02, 0.15)
+#: refinement: 1-sigma of the smoothed-track prior, in units of the pixel-noise joint std
+REFINE_PRIOR_GAIN = 2.0
+#: refinement: robust loss of the least squares and its scale in sigma units (a detector's
+#: keypoint can be far off: cam_03's right elbow and shoulder on the shared recording sit a median
+#: 44 px from the reference's reprojection, against 5-10 px elsewhere)
+REFINE_LOSS = ("soft_l1", 3.0)
 
 
 def bones6(bone_m: np.ndarray) -> np.ndarray:
@@ -215,4 +223,56 @@ def refine_frame(x0: np.ndarray, cameras: Sequence[Camera], uv_px: np.ndarray, p
                         x_scale=0.05)
     out = joints_of(res.x)
     out[~placed] = np.nan
+    return out
+
+
+def bone_rel_std(joints: np.ndarray, bounds: tuple[float, float] = REFINE_BONE_REL_STD) -> float:
+    """How much the bone lengths of a track vary, relative to their lengths (dimensionless).
+
+    joints : (T, 7, 3) world metres, NaN = not estimated. Per bone of ``skeleton.BONES`` the
+    length in every frame over the bone's median length; the pooled 1.4826 * MAD of those ratios
+    around 1, clipped to ``bounds``. A 2D detector's keypoints are not a rigid skeleton (on the
+    shared real recording the reference bones vary 1.5 to 2.2 cm, 5 to 9 %, frame to frame), while
+    a rigid synthetic one keeps them within the noise; the refinement's bone term takes this width.
+    """
+    rel = []
+    for a, b in BONES:
+        ln = np.linalg.norm(joints[:, a] - joints[:, b], axis=-1)
+        ln = ln[np.isfinite(ln)]
+        if ln.size >= 3 and np.median(ln) > 0:
+            rel.append(ln / np.median(ln) - 1.0)
+    if not rel:
+        return float(bounds[1])
+    r = np.concatenate(rel)
+    return float(np.clip(1.4826 * np.median(np.abs(r - np.median(r))), *bounds))
+
+
+def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measurements: Sequence,
+                 cameras: Sequence[Camera], view_index: Sequence[int], primary: Camera, bone_m: np.ndarray,
+                 pixel_std_px: float, prior_std_m: float) -> np.ndarray:
+    """Least-squares refinement of each chosen frame (:func:`refine_frame`): reprojection in
+    ``cameras`` (the views the mode allows; ``view_index`` picks their rows of each measurement's
+    ``uv_px``), bone lengths ``bone_m`` (5,) metres with the spread :func:`bone_rel_std` measures
+    on ``joints``, the wrist depths along ``primary``'s axis, and ``prior`` as the prior (isotropic
+    1-sigma ``prior_std_m``).
+
+    joints, prior : (T, 7, 3) world metres (the chosen and the smoothed track); valid : (T,) frames
+    to refine (others keep ``prior``). measurements : per frame ``Measurement``.
+    Returns the refined (T, 7, 3) track.
+    """
+    bone = bone_m
+    bone_std = bone_rel_std(joints) * float(np.mean(bone))
+    prior_std = prior_std_m
+    prior_cov = np.tile(np.eye(3) * prior_std**2, (7, 1, 1))
+    vidx = list(view_index)
+    out = np.array(prior, copy=True)
+    for t, m in enumerate(measurements):
+        if not valid[t]:
+            continue
+        depth = [(j, primary, float(primary.depth(m.wrists[s])), float(m.wrist_std_m[s]))
+                 for s, j in enumerate((Joint.R_WRIST, Joint.L_WRIST))
+                 if np.all(np.isfinite(m.wrists[s])) and np.isfinite(m.wrist_std_m[s]) and m.wrist_std_m[s] > 0]
+        out[t] = refine_frame(joints[t], cameras, m.uv_px[vidx], pixel_std_px, bone,
+                              bone_std, depth, prior_mean=prior[t], prior_cov=prior_cov,
+                              loss=REFINE_LOSS[0], f_scale=REFINE_LOSS[1])
     return out

@@ -952,27 +952,6 @@ def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params:
     return out
 
 
-def neck_depth_costs(neck_dev_m: Sequence[np.ndarray], neck_std_m: Sequence[float], offset_std_m: float = 0.05,
-                     cap: float = 9.0) -> list[np.ndarray]:
-    """Per frame (K,) unary cost of the candidates' N against the N measured from the eyes.
-
-    neck_dev_m : per frame (K,) depth of the candidate's N (shoulder midpoint) minus the depth of
-        the measured N (eyes' depth plus ``eye_neck_offset_m``) along the primary axis, metres;
-        NaN where either is missing (cost 0).
-    neck_std_m : per frame the measured N's depth 1-sigma (stereo), metres (NaN: 0).
-    offset_std_m : 1-sigma of the eye-to-N offset itself (head pose, person; metres).
-    Returns ``min((dev / sqrt(std^2 + offset_std^2))^2, cap)`` per candidate (capped: a biased
-    eye depth cannot dominate the path).
-    """
-    out = []
-    for dev, sd in zip(neck_dev_m, neck_std_m):
-        d = np.asarray(dev, dtype=np.float64)
-        s = float(sd) if np.isfinite(sd) and sd > 0 else 0.0   # unknown stereo std: the offset's alone
-        var = s * s + offset_std_m ** 2
-        out.append(np.where(np.isfinite(d), np.minimum(d * d / var, cap), 0.0))
-    return out
-
-
 def path_cost(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams,
               L_ref: float) -> float:
     """Cost of one path (one index per non-empty frame, -1 on empty ones) under the

@@ -161,15 +161,3 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src))
 
 
-def shift_neck(primary: Camera, meas: Measurement, offset_m: float) -> Measurement:
-    """``meas`` with N moved ``offset_m`` metres deeper along its primary ray.
-
-    The paper puts N at the eyes' mean depth; for a person facing the camera the eyes are
-    some 10-15 cm nearer than the shoulder line (``measurements.eye_neck_offset_m``).
-    """
-    if offset_m == 0.0 or not np.all(np.isfinite(meas.neck)):
-        return meas
-    uv = primary.project(meas.neck)
-    neck = primary.point_at_depth(uv, float(primary.depth(meas.neck)) + offset_m)
-    return Measurement(meas.frame, meas.uv_px, meas.wrists, meas.wrist_std_m, neck, meas.neck_std_m,
-                       meas.ray_o, meas.ray_d, meas.fixed, meas.mode, meas.sources + (f"neck:+{offset_m:.3f}m",))

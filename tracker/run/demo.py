@@ -13,7 +13,8 @@ import numpy as np
 
 from tracker.errors import ConfigError
 from tracker.io.config import load_config
-from tracker.run.pipeline import arm_errors_mm, format_summary, load_reference, run_to_files
+from tracker.run.pipeline import run_to_files
+from tracker.run.summary import arm_errors_mm, format_summary, load_reference
 
 DEMO_SEED = 7
 

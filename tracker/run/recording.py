@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
+
 from tracker.errors import ConfigError
 from tracker.io.config import RecordingConfig
+from tracker.io.keypoints import empty_record
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +50,32 @@ class Recording:
                 msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
                 if msg:
                     self.warnings.append(msg)  # already logged by check_image_size
+
+    def read(self, t: int) -> tuple[dict, dict, list[str]]:
+        """Frame ``t``'s keypoints per view ((9, 2) px, (9,) confidence), images per view (None:
+        unreadable) and the frame's input flags (a view ended, bad or empty keypoints, bad frame)."""
+        frame_flags: list[str] = []
+        kp = {}
+        for v in self.views:
+            src = self.keypoints[v]
+            if t >= len(src):
+                uv, conf = empty_record()
+                frame_flags.append(f"view-ended:{v}")
+            else:
+                uv, conf, err = src.read_safe(t)
+                if err:
+                    frame_flags.append(f"bad-keypoints:{v}")
+                    log.warning("%s", err)
+                elif not np.any(np.isfinite(uv)):
+                    frame_flags.append(f"no-keypoints:{v}")
+            kp[v] = (uv, conf)
+        imgs = {}
+        for v, src in self.frames.items():
+            img = src.read(t)
+            if img is None:
+                frame_flags.append(f"bad-frame:{v}")
+            imgs[v] = img
+        return kp, imgs, frame_flags
 
     def close(self) -> None:
         for src in self.frames.values():

@@ -1,0 +1,155 @@
+"""This person's proportions and body scale L from a whole sequence, and noise matched to it.
+
+The proportion calibration (``tracker.choose.proportions``) proposes ratios; in primary mode
+the defaults and the calibrated ratios compete at each of their L modes, scored by their
+Viterbi path cost with the N-from-eyes depth cost (:func:`choose_scale`). The candidate noise is
+raised to what the wrist depths carry (:func:`noise_matched_params`). World metres; L
+dimensionless (height / 180 cm).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+
+from tracker.choose import temporal
+from tracker.choose.candidates import CandidateParams
+from tracker.choose.temporal import TrackingParams
+from tracker.errors import TrackerError
+from tracker.geometry.skeleton import Joint
+from tracker.measure.measurement import Measurement
+from tracker.measure.neck import (
+    LEARNED_OFFSET_STD_M,
+    NECK_OFFSET_STD_M,
+    learn_neck_offset,
+    neck_depth_costs,
+    neck_depth_deviation,
+)
+
+log = logging.getLogger(__name__)
+
+
+def _wrist_depth_stds(measurements: list[Measurement]) -> np.ndarray:
+    """Every measured wrist's depth 1-sigma over the sequence, metres (finite, positive)."""
+    return np.array([s for m in measurements for s in m.wrist_std_m if np.isfinite(s) and s > 0])
+
+
+def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams, floor: float = 0.01) -> float:
+    """Relative 1-sigma of the L at which the true branch closes a frame's chain, from the wrist
+    depth noise: each wrist's depth error (``wrist_std_m``) moves a chain end along its ray, which
+    changes the closing L by about that error over the chain's length (``L * sum(m)``, with the
+    middle of the height range). At least ``floor`` (the keypoints' own noise). Dimensionless."""
+    sd = _wrist_depth_stds(measurements)
+    if sd.size == 0:
+        return floor
+    chain = cparams.typical_L() * float(np.sum(cparams.proportions.chain_m()))
+    return max(floor, float(np.median(sd)) * np.sqrt(2.0) / chain)
+
+
+def noise_matched_params(tparams: TrackingParams, measurements: list[Measurement],
+                         cparams: CandidateParams) -> TrackingParams:
+    """``tparams`` with the candidate noise raised to what the wrist depths carry.
+
+    A candidate's joints hang on the two wrists: a wrist depth error (``wrist_std_m``, large at a
+    narrow baseline: about 4 cm at 12 cm and 2.5 m) moves the whole chain and its closing L. So
+    the joint noise ``meas_std_m`` is at least the median wrist depth std (through ``chain_gain``)
+    and ``L_std`` at least :func:`closing_L_rel_std` times the middle L. Unchanged on wide
+    baselines, where the pixel noise dominates.
+    """
+    sd = _wrist_depth_stds(measurements)
+    if sd.size == 0:
+        return tparams
+    w = float(np.median(sd))
+    gain = max(tparams.chain_gain, w / max(tparams.meas_std_m / tparams.chain_gain, 1e-12))
+    L_std = max(tparams.L_std, closing_L_rel_std(measurements, cparams) * cparams.typical_L())
+    return replace(tparams, chain_gain=gain, L_std=L_std)
+
+
+def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str) -> dict | None:
+    """This person's proportions from the sequence (``tracker.choose.proportions``), or None if too few frames.
+
+    ``primary``: only the primary view's rays and the wrist depths inform it (the paper's premise);
+    ``all-views``: bone lengths between joints triangulated from several views.
+    """
+    from tracker.choose import proportions as prop_mod
+    from tracker.geometry import chain_solver
+
+    try:
+        if joints_mode == "all-views":
+            pts = np.stack([m.fixed for m in measurements]).copy()
+            pts[:, Joint.R_WRIST] = [m.wrists[0] for m in measurements]
+            pts[:, Joint.L_WRIST] = [m.wrists[1] for m in measurements]
+            both = np.all(np.isfinite(pts[:, [Joint.R_SHOULDER, Joint.L_SHOULDER]]), axis=(1, 2))
+            pts[both, Joint.NECK] = 0.5 * (pts[both, Joint.R_SHOULDER] + pts[both, Joint.L_SHOULDER])
+            return prop_mod.estimate_proportions_from_points(pts, reference=cparams.proportions)
+        inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+        chain4 = [m for m in measurements if m.mode == "chain4"]
+        inputs = [(m.wrists[0], m.wrists[1], m.ray_o[inner], m.ray_d[inner]) for m in chain4]
+        return prop_mod.estimate_proportions_from_chains(chain_solver.solve_chain, inputs, cparams.proportions,
+                                                         cparams.height, L_rel_std=closing_L_rel_std(chain4, cparams))
+    except TrackerError as exc:
+        log.warning("proportions not calibrated: %s", exc)
+        return None
+
+
+def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: TrackingParams,
+                 *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
+                 learn_offset: bool = True) -> tuple | None:
+    """Primary mode: the proportions and body scale L whose best path explains the sequence best.
+
+    hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
+    and the calibrated ones (2); a fitted hypothesis pays the BIC penalty ``k ln(n)`` (n the
+    scalar measurements: 2 pixels per seen inner joint, 3 per wrist, 1 per N), since its ratios
+    were tuned on the same frames (on clean synthetic data the calibration otherwise finds a
+    wrong branch's ratios with a slightly cheaper path). For each, the
+    candidates over the whole L range give up to ``n_modes`` L modes; each (proportions, mode)
+    pair is scored by its Viterbi path cost (``temporal.choose_offline_cost``) with the depth of
+    each candidate's N against the N measured from the eyes as an extra unary cost
+    (``temporal.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
+    too far. Returns (proportions, L, cost, wide candidates, path, offset correction) of the
+    cheapest (the path: (T,) chosen index into those candidates), or None when fewer than
+    ``min_neck_frames`` of the frames have a measured N (no evidence beyond the closing L: the
+    caller keeps its heuristic).
+
+    learn_offset : the eye-to-N offset is not known per recording (it depends on the viewing
+    direction), so each (proportions, mode) hypothesis learns its own from its first path
+    (:func:`learn_neck_offset`) and is scored again with its chain4 frames' N costs centred on it
+    (1-sigma ``LEARNED_OFFSET_STD_M``): the hypotheses then compete on how steady the depth
+    between their shoulder line and the eyes is, not on an assumed offset (a wrong scale or branch
+    puts the shoulder line at a depth that wanders with the pose). The correction is returned.
+
+    candidates_with : ``candidates_with(proportions)`` -> per frame ``FrameCandidates`` over the
+    whole L range. offset_std_m : 1-sigma of the eye-to-N offset in the neck cost.
+    """
+    has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
+    if has_neck < min_neck_frames:
+        return None
+    n_obs = sum(2 * int(np.sum(np.all(np.isfinite(m.ray_d[[1, 2, 3, 4]]), axis=1)))
+                + 3 * int(np.sum(np.all(np.isfinite(m.wrists), axis=1))) + int(np.all(np.isfinite(m.neck)))
+                for m in meas)
+    best = None
+    for props, k_fit in hypotheses:
+        wide = candidates_with(props)
+        dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
+        nstd = [m.neck_std_m for m in meas]
+        extra = neck_depth_costs(dev, nstd, offset_std_m)
+        for L0 in temporal.estimate_L_modes(wide, tparams, n_modes):
+            idx, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+            corr = None   # None: not learned here (the caller may learn it from the chosen path)
+            if learn_offset:
+                corr = 0.0
+                learned = learn_neck_offset(wide, idx, meas, camera)
+                if learned is not None:
+                    corr = learned[0]
+                    # this hypothesis's own offset; N-built frames (occluded modes) are not scored
+                    dev_c = [d - corr if m.mode == "chain4" else np.full(len(d), np.nan) for d, m in zip(dev, meas)]
+                    idx, cost, _ = temporal.choose_offline_cost(
+                        wide, tparams, L_ref=float(L0),
+                        extra_unary=neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
+            cost += k_fit * np.log(max(n_obs, 1))
+            log.debug("scale hypothesis %s L %.4f: offset correction %s m, path cost %.1f", props, L0, corr, cost)
+            if best is None or cost < best[2]:
+                best = (props, float(L0), float(cost), wide, idx, corr)
+    return best

@@ -1,0 +1,87 @@
+"""The online tracker's warm-up: its parameters settled on the first frames, its only look-ahead.
+
+The streaming pass buffers :data:`WARMUP_FRAMES` frames, :func:`warm_up` settles the noise, the
+body scale and the eye-to-N correction on them and chooses their path; the online tracker then
+locks on that choice. World metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker.choose import temporal
+from tracker.choose.candidates import CandidateParams
+from tracker.choose.scale import choose_scale, noise_matched_params
+from tracker.choose.temporal import TrackingParams
+from tracker.measure.measurement import Measurement
+from tracker.measure.neck import (
+    LEARNED_OFFSET_STD_M,
+    NECK_LEARN_MIN_SHIFT_M,
+    NECK_OFFSET_STD_M,
+    neck_costs,
+    relocate_neck,
+)
+
+#: frames the streaming pass buffers before the online tracker locks (its only look-ahead)
+WARMUP_FRAMES = 30
+
+
+@dataclass(frozen=True, eq=False)
+class OnlineSetup:
+    """What the online tracker runs with after its warm-up (see :func:`warm_up`).
+
+    tparams : noise-matched tracking parameters. cparams : candidate parameters (the streaming
+    ones: the L range is not narrowed, see :func:`warm_up`). L_ref : the warm-up's body scale. neck_correction_m : metres to add to the depth
+    of each later frame's N (learned eye-to-N offset minus the configured one).
+    neck_std_m : 1-sigma of the eye-to-N offset in the online N cost (NaN: no N cost, all-views).
+    candidates, index : the warm-up frames' candidates (rebuilt with ``cparams``) and their choice.
+    measurements : the warm-up measurements with N re-placed.
+    """
+
+    tparams: TrackingParams
+    cparams: CandidateParams
+    L_ref: float | None
+    neck_correction_m: float
+    neck_std_m: float
+    candidates: list
+    index: np.ndarray
+    measurements: list
+
+
+def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tparams: TrackingParams,
+            camera, build, *, primary_mode: bool) -> OnlineSetup:
+    """Settle the online tracker's parameters on the first frames (no look-ahead beyond them).
+
+    On the warm-up frames' measurements and streaming candidates (built with ``cparams`` over the
+    whole L range): the noise-matched parameters (:func:`noise_matched_params`); the body scale
+    as the L mode whose Viterbi path is cheapest, in primary mode with the N-from-eyes depth
+    cost and each mode's own learned eye-to-N offset (:func:`choose_scale` with the configured
+    proportions only: the proportion search needs a whole recording), which becomes the tracker's
+    L prior; N re-placed by the learned offset; the candidates rebuilt and chosen again (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
+    """
+    tp = noise_matched_params(tparams, meas, cparams)
+    L_ref, corr = None, 0.0
+    if primary_mode:
+        pick = choose_scale(meas, [(cparams.proportions, 0)], lambda pr: cands, camera, tp)
+        if pick is not None:
+            L_ref, corr = pick[1], (pick[5] or 0.0)
+    if L_ref is None:
+        # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
+        # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
+        L0 = temporal.smallest_supported_L(cands, tp) if primary_mode else temporal.choose_offline_cost(cands, tp)[2]
+        L_ref = float(L0) if np.isfinite(L0) else None
+    # the L range stays whole: on 30 frames the scale is often wrong (no proportion search), and a
+    # narrowed range then leaves the tracker nothing in its gate (measured: it coasts and is lost)
+    cp = cparams
+    if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
+        meas = relocate_neck(meas, camera, corr)
+    else:
+        corr = 0.0
+    L_prior = L_ref if L_ref is not None else cparams.typical_L()
+    new = [build(cp, L_prior, m) for m in meas]
+    nstd = (LEARNED_OFFSET_STD_M if corr else NECK_OFFSET_STD_M) if primary_mode else float("nan")
+    extra = neck_costs(new, meas, camera, nstd) if primary_mode else None
+    idx = temporal.choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
+    return OnlineSetup(tp, cp, L_ref, float(corr), float(nstd), new, idx, meas)

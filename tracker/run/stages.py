@@ -1,0 +1,138 @@
+"""One frame's stages: measure (keypoints and images -> ``Measurement``) and what the sink shows of it.
+
+``measure`` runs the hand and eye detectors the config asks for and hands their stereo
+depths to ``tracker.measure.measurement.measure_frame``; ``frame_record`` gathers a frame's
+views, rays, candidates, choice and events for the recording. World metres, raw pixels.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from tracker.geometry.skeleton import JOINT_NAMES, Joint
+from tracker.measure.measurement import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, skeleton_pixels
+from tracker.run.recording import Recording
+from tracker.run.summary import ARM_JOINTS
+from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
+
+
+class StreamFrame(NamedTuple):
+    """One frame as the streaming pass holds it until it is chosen and logged.
+
+    keypoints : per view (uv (9, 2) px, conf (9,)); jpegs : per view JPEG bytes (or None);
+    detections : per view ``hands`` / ``eyes`` (2, 2) px.
+    """
+
+    t: int
+    meas: Measurement
+    cands: FrameCandidates
+    flags: list[str]
+    keypoints: dict
+    jpegs: dict
+    detections: dict
+
+
+def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
+             detections: dict[str, dict[str, np.ndarray]]) -> Measurement:
+    """One frame's measurement, with hand and eye detection when the config asks for them.
+
+    ``detections`` is filled per view with ``hands`` and ``eyes`` (2, 2) pixels for the recording.
+    """
+    from tracker.measure import detectors, stereo
+
+    cfg = rec.cfg
+    P, S = cfg.cameras.primary, cfg.cameras.stereo
+    cams = rec.cameras
+    uv = {v: kp[v][0] for v in rec.views}
+    conf = {v: kp[v][1] for v in rec.views}
+    noise = cfg.measurements.pixel_noise_px
+    wrists = wstd = None
+    sources: list[str] = []
+    if cfg.measurements.wrists == "hands":
+        wrists, wstd = np.full((2, 3), np.nan), np.full(2, np.nan)
+        ip, is_ = images.get(P), images.get(S)
+        if ip is None or is_ is None:
+            flags.append("no-image")
+        else:
+            hands_p = detectors.detect_hands(ip, uv[P], conf[P])
+            hands_s = detectors.detect_hands(is_, uv[S], conf[S])
+            for v, hs in ((P, hands_p), (S, hands_s)):
+                detections.setdefault(v, {})["hands"] = np.stack([h.centroid_px for h in hs])
+            for side_i, wrist_kp in enumerate((0, 5)):
+                # pixel noise from the blob size (stereo's default), not the keypoints' noise
+                m = stereo.hand_depth_from_detections(cams[P], cams[S], hands_p[side_i], hands_s[side_i],
+                                                      uv[P][wrist_kp])
+                if m is not None and np.all(np.isfinite(m.point_world)):
+                    wrists[side_i], wstd[side_i] = m.point_world, m.depth_std_m
+            sources.append("wrists:hand-stereo")
+    neck = nstd = None
+    if cfg.measurements.neck == "eyes":
+        eyes_kp_ok = all(np.all(np.isfinite(uv[v][[KP_R_EYE, KP_L_EYE]])) for v in (P, S))
+        hands_missing = wrists is not None and not np.all(np.isfinite(wrists))
+        if not eyes_kp_ok and hands_missing and images.get(P) is not None and images.get(S) is not None:
+            # Haar is costly on a full frame: only when a hand is hidden, in the head's predicted region.
+            dets = []
+            for v in (P, S):
+                region = detectors.eye_search_region(uv[v], conf[v])
+                dets.append(detectors.detect_eyes(images[v], search_xywh=region))
+                detections.setdefault(v, {})["eyes"] = np.asarray(dets[-1].eyes_px, dtype=np.float64)
+            nk = skeleton_pixels(uv[P])[Joint.NECK]
+            m = stereo.eyes_depth(cams[P], cams[S], dets[0], dets[1], nk, pixel_std_px=noise)
+            if m is not None and np.all(np.isfinite(m.point_world)):
+                neck, nstd = m.point_world, m.depth_std_m
+                sources.append("neck:eye-detection")
+    else:
+        neck = np.full(3, np.nan)
+        nstd = float("nan")
+    return measure_frame(t, cams, rec.views, P, S, uv, joints_mode=cfg.measurements.joints, pixel_std_px=noise,
+                         wrists_override=wrists, wrist_std_override=wstd, neck_override=neck,
+                         neck_std_override=nstd, sources=tuple(sources))
+
+
+def skeleton_conf(conf9: np.ndarray) -> np.ndarray:
+    """(9,) keypoint confidences -> (7,) skeleton joints' (Neck: the weaker shoulder), 0 = unseen."""
+    c = np.nan_to_num(np.asarray(conf9, dtype=np.float64))
+    return np.concatenate([c[:6], [min(c[2], c[3])]])
+
+
+def events(t: int, meas: Measurement, cands: FrameCandidates, choice: Choice, prev_mode: str | None,
+            frame_flags: list[str]) -> list[tuple[str, str]]:
+    ev = []
+    if meas.mode != prev_mode:
+        level = "INFO" if meas.mode == "chain4" else "WARN"
+        ev.append((level, f"frame {t}: measurement mode {meas.mode}"))
+    if len(cands) == 0:
+        ev.append(("WARN", f"frame {t}: no feasible solution ({meas.mode})"))
+    elif not np.any(cands.plausible):
+        ev.append(("WARN", f"frame {t}: no plausible candidate among {len(cands)}"))
+    for f in choice.flags:
+        if f in ("coast", "reinit", "lost", "dropped"):
+            ev.append(("WARN", f"frame {t}: tracker {f}"))
+    for f in frame_flags:
+        ev.append(("ERROR" if f.startswith("bad") else "WARN", f"frame {t}: {f}"))
+    return ev
+
+
+def frame_record(rec: Recording, frame: StreamFrame, choice: Choice, prev_mode: str | None) -> FrameRecord:
+    """Everything the sink shows of one frame: the views (keypoints, detections, JPEG), the
+    primary rays of the elbows and shoulders, the measured ends, every candidate and the choice."""
+    cfg = rec.cfg
+    t, meas, cands, frame_flags, kp, jpegs, dets = frame
+    views = []
+    for i, v in enumerate(rec.views):
+        d = dets.get(v, {})
+        eyes = d.get("eyes", kp[v][0][[KP_R_EYE, KP_L_EYE]])  # detected, else the eye keypoints
+        views.append(ViewObservation(v, meas.uv_px[i], skeleton_conf(kp[v][1]),
+                                     hands=d.get("hands", np.full((2, 2), np.nan)), eyes=eyes,
+                                     image_jpeg=jpegs.get(v)))
+    ro, rd, rl = [], [], []
+    for j in ARM_JOINTS:
+        if np.all(np.isfinite(meas.ray_d[j])):
+            ro.append(meas.ray_o[j])
+            rd.append(meas.ray_d[j])
+            rl.append(f"{cfg.cameras.primary}/{JOINT_NAMES[j]}")
+    return FrameRecord(t, t / cfg.fps, tuple(views), np.array(ro).reshape(-1, 3),
+                       np.array(rd).reshape(-1, 3), tuple(rl), meas.wrists, meas.neck, cands, choice,
+                       meas.mode, tuple(events(t, meas, cands, choice, prev_mode, frame_flags)))

@@ -1,0 +1,243 @@
+"""The streaming pass: frame by frame, read -> measure -> candidates -> online choice -> sink.
+
+Memory stays flat in the number of frames apart from the small per-frame measurements and
+candidates kept for the offline pass. The first ``WARMUP_FRAMES`` frames are buffered and the
+online tracker locks on their warm-up choice (its only look-ahead, ``tracker.choose.warmup``).
+A SIGINT/SIGTERM finishes the current frame and keeps what is done. World metres.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from collections import Counter
+
+import cv2
+import numpy as np
+
+from tracker.choose import temporal
+from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
+from tracker.io.config import RecordingConfig
+from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
+from tracker.run.params import RunParams
+from tracker.run.recording import Recording
+from tracker.run.result import RunResult
+from tracker.run.stages import StreamFrame, frame_record, measure
+from tracker.types import Choice
+
+log = logging.getLogger(__name__)
+
+
+class _Stop:
+    """SIGINT/SIGTERM during the streaming pass: finish the current frame, keep what is done."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._prev = {}
+
+    def __enter__(self) -> "_Stop":
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._prev[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, frame) -> None:  # noqa: ARG002
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._prev.items():
+            signal.signal(s, h)
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.enabled = total, enabled and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def update(self, i: int) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.2 and i + 1 < self.total:
+            return
+        self.last = now
+        fps = (i + 1) / max(now - self.t0, 1e-9)
+        width = 30
+        done = int(width * (i + 1) / max(self.total, 1))
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {i + 1}/{self.total} frames {fps:6.1f} fps")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+class StreamPass:
+    """The streaming pass's state over one recording; :meth:`step` takes one frame.
+
+    keep : keep every frame's measurement and candidates (the offline pass needs them; an
+    online-only run keeps none). images : pass JPEGs of the logged views to the sink.
+    """
+
+    def __init__(self, rec: Recording, params: RunParams, sink, *, keep: bool, images: bool, n_frames: int) -> None:
+        cfg: RecordingConfig = rec.cfg
+        self.rec, self.params, self.sink, self.keep, self.images = rec, params, sink, keep, images
+        self.timings: Counter = Counter()
+        self.tracker = temporal.OnlineTracker(params.tparams)
+        self.warm: list[StreamFrame] = []   # buffered warm-up frames
+        self.setup: OnlineSetup | None = None
+        self.log_s = 0.0                     # time spent logging inside the current frame
+        self.measurements: list = []
+        self.cand_seq: list = []
+        self.flags: list[tuple[str, ...]] = []
+        self.online = np.full((n_frames, 7, 3), np.nan)
+        self.online_idx = np.full(n_frames, -1)
+        self.modes: list[str] = []
+        self.chosen: dict[str, list] = {"branch": [], "L": [], "residual_m": []}
+        self.prev_mode: str | None = None
+        self.L_track = params.cparams.typical_L()
+        self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
+        self.jpeg_q = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.output.jpeg_quality)]
+        if sink is not None:
+            for w in rec.warnings:
+                sink.log_event(0, "WARN", w)
+
+    def _emit(self, frame: StreamFrame, choice: Choice) -> None:
+        """Store one frame's online choice and log it to the sink (in frame order)."""
+        t_log = time.perf_counter()
+        t, meas, cands = frame.t, frame.meas, frame.cands
+        self.online[t] = choice.joints
+        self.online_idx[t] = choice.index
+        self.modes.append(meas.mode)
+        k = choice.index
+        self.chosen["branch"].append(cands.branch[k] if k >= 0 else "")
+        self.chosen["L"].append(float(cands.L[k]) if k >= 0 else float("nan"))
+        self.chosen["residual_m"].append(float(cands.residual[k]) if k >= 0 else float("nan"))
+        flags = tuple(frame.flags) + tuple(choice.flags)
+        if len(cands) == 0:
+            flags += ("no-solution",)
+        self.flags.append(flags)
+        if self.sink is not None:
+            self.sink.log_frame(frame_record(self.rec, frame, choice, self.prev_mode))
+        self.prev_mode = meas.mode
+        self.log_s += time.perf_counter() - t_log
+
+    def finish_warmup(self) -> None:
+        """Settle the online parameters on the buffered frames, lock on their choice, emit them."""
+        p = self.params
+        su = warm_up([f.meas for f in self.warm], [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
+                     p.candidates, primary_mode=p.primary_mode)
+        self.tracker = temporal.OnlineTracker(su.tparams)
+        var = su.tparams.L_std ** 2 if su.L_ref is not None else None
+        choices = self.tracker.start_from(su.candidates, su.index, su.L_ref, var)
+        for f, m, c, ch in zip(self.warm, su.measurements, su.candidates, choices):
+            self._emit(f._replace(meas=m, cands=c), ch)
+        if su.L_ref is not None:
+            self.L_track = float(su.L_ref)
+        log.info("online warm-up over %d frames: L %s, N offset correction %.3f m", len(self.warm), su.L_ref,
+                 su.neck_correction_m)
+        self.warm.clear()
+        self.setup = su
+
+    def _candidates(self, meas):
+        """This frame's streaming candidates (and its measurement, N re-placed when online-only)."""
+        p, su = self.params, self.setup
+        if su is not None and not self.keep:
+            # online only: nobody needs the default-parameter candidates, build the online ones once
+            meas = shift_neck(p.primary, meas, su.neck_correction_m)
+            return meas, p.candidates(su.cparams, self.L_track, meas)
+        return meas, p.candidates(p.cparams, self.L_track, meas)
+
+    def _choose(self, frame: StreamFrame) -> None:
+        """The online choice of one frame after the warm-up (N re-placed by the learned correction)."""
+        p, su = self.params, self.setup
+        meas, cands = frame.meas, frame.cands
+        m_on = meas if not self.keep else shift_neck(p.primary, meas, su.neck_correction_m)
+        c_on = cands
+        if self.keep and (su.cparams is not p.cparams or m_on is not meas):
+            c_on = p.candidates(su.cparams, self.L_track, m_on)
+        extra = None
+        if np.isfinite(su.neck_std_m):
+            extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
+                                     su.neck_std_m)[0]
+        choice = self.tracker.step(c_on, extra)
+        if np.isfinite(choice.L):
+            self.L_track = float(choice.L)
+        self._emit(frame._replace(meas=m_on, cands=c_on), choice)
+
+    def step(self, t: int) -> None:
+        """Read, measure, solve and choose frame ``t`` (buffered during the warm-up)."""
+        cfg, timings = self.rec.cfg, self.timings
+        t0 = time.perf_counter()
+        kp, imgs, frame_flags = self.rec.read(t)
+        t1 = time.perf_counter()
+        timings["read"] += t1 - t0
+        dets: dict[str, dict[str, np.ndarray]] = {}
+        meas = shift_neck(self.params.primary, measure(self.rec, t, kp, imgs, frame_flags, dets),
+                          cfg.measurements.eye_neck_offset_m)
+        t2 = time.perf_counter()
+        timings["measure"] += t2 - t1
+        meas, cands = self._candidates(meas)
+        t3 = time.perf_counter()
+        timings["solve"] += t3 - t2
+        if self.keep:
+            self.measurements.append(meas)
+            self.cand_seq.append(cands)
+        jpegs = {}
+        if self.sink is not None and self.images:
+            t_enc = time.perf_counter()
+            for v in self.logged_views:
+                if imgs.get(v) is not None:
+                    ok, buf = cv2.imencode(".jpg", imgs[v], self.jpeg_q)
+                    jpegs[v] = buf.tobytes() if ok else None
+            self.log_s += time.perf_counter() - t_enc  # encoding is the recording's cost, not the tracker's
+        frame = StreamFrame(t, meas, cands, frame_flags, kp, jpegs, dets)
+        if self.setup is None:
+            # warm-up: buffered; the tracker locks on the warm-up's choice (its only look-ahead)
+            self.warm.append(frame)
+            if len(self.warm) >= WARMUP_FRAMES:
+                self.finish_warmup()
+        else:
+            self._choose(frame)
+        t4 = time.perf_counter()
+        timings["track"] += t4 - t3 - self.log_s
+        timings["log"] += self.log_s
+        self.log_s = 0.0
+
+    def result(self, interrupted: bool) -> RunResult:
+        """The online track of the frames done (warm-up frames still buffered are chosen first)."""
+        if self.setup is None and self.warm:   # a recording (or an interrupted run) shorter than the warm-up
+            self.finish_warmup()
+        n = len(self.modes)
+        cfg = self.rec.cfg
+        Ls = np.asarray(self.chosen["L"], dtype=np.float64)
+        L_med = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else float("nan")
+        return RunResult(np.arange(n), self.online[:n], None, None, self.online_idx[:n], None, self.cand_seq,
+                         self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
+                         cfg.skeleton.proportions(), L_med, interrupted=interrupted)
+
+
+def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool, n_frames: int,
+           progress: bool = False, on_frame=None) -> tuple[RunResult, Counter]:
+    """Run the streaming pass over the first ``n_frames`` frames; returns the online result and timings (s)."""
+    sp = StreamPass(rec, params, sink, keep=keep, images=images, n_frames=n_frames)
+    bar = _Progress(n_frames, progress)
+    interrupted = False
+    with _Stop() as stop:
+        for t in range(n_frames):
+            if stop.signum is not None:
+                interrupted = True
+                log.warning("signal %d: stopping after frame %d; keeping what is computed", stop.signum, t)
+                break
+            sp.step(t)
+            bar.update(t)
+            if on_frame is not None:
+                on_frame(t)
+    result = sp.result(interrupted)
+    bar.close()
+    return result, sp.timings

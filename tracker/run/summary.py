@@ -1,0 +1,132 @@
+"""A run's figures and exports: errors against a reference, the summary, the export columns.
+
+Joints (T, 7, 3) world metres; errors in mm over the elbows and shoulders (``ARM_JOINTS``).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from tracker.geometry.skeleton import JOINT_NAMES, Joint, Proportions
+from tracker.io.config import RecordingConfig
+from tracker.run.result import RunResult
+
+ARM_JOINTS = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+
+
+def load_reference(cfg: RecordingConfig, n_frames: int) -> np.ndarray | None:
+    """Reference joints (T, 7, 3) world metres from the config's [reference], or None."""
+    path = cfg.reference.path
+    if path is None:
+        return None
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            ref = np.asarray(z["joints"], dtype=np.float64)
+    else:
+        from tracker.io.reference import load_reference_trc
+
+        _, names, xyz = load_reference_trc(path, cfg.reference.axes)
+        names = list(names)
+        ref = np.full((xyz.shape[0], 7, 3), np.nan)
+        for j, nm in enumerate(JOINT_NAMES):
+            if nm in names:
+                ref[:, j] = xyz[:, names.index(nm)]
+        ref[:, Joint.NECK] = 0.5 * (ref[:, Joint.R_SHOULDER] + ref[:, Joint.L_SHOULDER])
+    out = np.full((n_frames, 7, 3), np.nan)
+    m = min(n_frames, ref.shape[0])
+    out[:m] = ref[:m]
+    return out
+
+
+def arm_errors_mm(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(T, 7, 3) estimate and reference -> (T, 4) elbow and shoulder errors in mm (NaN missing)."""
+    return 1000.0 * np.linalg.norm(est[:, ARM_JOINTS] - ref[:, ARM_JOINTS], axis=-1)
+
+
+def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
+    n = len(result.frames)
+    modes = Counter(result.modes)
+    flag_counts = Counter(f.split(":")[0] for fl in result.flags for f in set(fl))
+    flagged = sum(1 for fl in result.flags if fl)
+    s = {
+        "recording": cfg.name,
+        "frames": n,
+        "modes": dict(modes),
+        "frames_flagged": flagged,
+        "flags": dict(flag_counts),
+        "L": round(result.L, 5) if np.isfinite(result.L) else None,
+        "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
+        "proportions_cm": _props(result.proportions),
+        "proportions_default_cm": _props(result.proportions_default),
+        # the person's bones as tracked, L * proportions (a detector's keypoints sit inside the
+        # joints, so L * 180 cm is the height of a person with the reference proportions, not this one's)
+        "bones_cm": ({k: round(v * result.L, 1) for k, v in
+                      zip(("forearm", "upper_arm", "shoulder_width"), 100.0 * result.proportions.chain_m()[:3])}
+                     if np.isfinite(result.L) else None),
+        "eye_neck_offset_m": None if result.neck_offset_m is None else round(result.neck_offset_m, 3),
+        "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
+        "interrupted": result.interrupted,
+    }
+    ref = load_reference(cfg, n)
+    if ref is not None:
+        err = {"online": float(np.nanmedian(arm_errors_mm(result.online, ref)))}
+        if result.offline is not None:
+            err["offline"] = float(np.nanmedian(arm_errors_mm(result.offline, ref)))
+        if result.smoothed is not None:
+            err["smoothed"] = float(np.nanmedian(arm_errors_mm(result.smoothed, ref)))
+        s["median_arm_error_mm"] = {k: round(v, 1) for k, v in err.items()}
+    return s
+
+
+def _props(p: Proportions) -> dict:
+    return {"forearm": round(p.forearm_cm, 2), "upper_arm": round(p.upper_arm_cm, 2),
+            "shoulder_width": round(p.shoulder_width_cm, 2)}
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"recording {s['recording']}: {s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")]
+    lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
+    fl = ", ".join(f"{k} {v}" for k, v in sorted(s["flags"].items())) or "none"
+    lines.append(f"  frames flagged: {s['frames_flagged']} ({fl})")
+    if s["L"] is not None:
+        bones = ""
+        if s.get("bones_cm"):
+            bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
+        lines.append(f"  L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
+    p, d = s["proportions_cm"], s["proportions_default_cm"]
+    lines.append("  proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
+    if "median_arm_error_mm" in s:
+        lines.append("  median elbow/shoulder error vs reference: "
+                     + ", ".join(f"{k} {v:.1f} mm" for k, v in s["median_arm_error_mm"].items()))
+    lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
+    return "\n".join(lines)
+
+
+def result_columns(result: RunResult) -> dict[str, list]:
+    """Per-frame export columns of the exported choice: branch, L, residual_m, mode, flags."""
+    if result.offline_index is not None:
+        cands, idx = result.candidates, result.offline_index
+        cols = {"branch": [cands[t].branch[i] if i >= 0 else "" for t, i in enumerate(idx)],
+                "L": [float(cands[t].L[i]) if i >= 0 else float("nan") for t, i in enumerate(idx)],
+                "residual_m": [float(cands[t].residual[i]) if i >= 0 else float("nan") for t, i in enumerate(idx)]}
+    else:
+        cols = {k: list(v) for k, v in result.chosen.items()}
+    cols["mode"] = list(result.modes)
+    cols["flags"] = [";".join(f) for f in result.flags]
+    return cols
+
+
+def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) -> None:
+    """Write the final joints (offline + smoothed if run, else online) to each export path."""
+    from tracker.io.export import export
+
+    meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
+            "proportions_cm": _props(result.proportions), "up_axis": "+Z",
+            "choice": "offline+smoothed" if result.smoothed is not None else "online"}
+    cols = result_columns(result)
+    columns = {k: (np.asarray(v, dtype=np.float64) if k in ("L", "residual_m") else v) for k, v in cols.items()}
+    for p in paths:
+        export(p, result.frames, result.final, columns=columns, fps=cfg.fps, meta=meta)
