@@ -14,7 +14,7 @@ plus the share of frames where (b) and (c) picked the oracle's candidate.
 Run: .venv/bin/python benchmarks/accuracy.py [--quick]   (prints one JSON line)
 Real data: ../shared/data/pose2sim-balancing (12 ordered pairs, both measurement modes, and
 primary mode with the bones the pair's all-views run measured, ``skeleton.known_bones``);
-synthetic: tracker.synthetic.synth narrow-baseline stereo sequences (keypoints only).
+synthetic: tracker.synthetic narrow-baseline stereo sequences (keypoints only).
 """
 
 from __future__ import annotations
@@ -170,7 +170,10 @@ def known_bones_overrides(row: dict) -> tuple[str, ...]:
 def synthetic(joints_mode: str, seed: int = 0, frames: int = 120, baseline_m: float = 0.1,
               distance_m: float = 2.5, noise_px: float = 0.75) -> dict:
     """A narrow-baseline stereo sequence, arms gesturing toward and away from the cameras."""
-    from tracker.synthetic.synth import MotionSpec, RigSpec, make_sequence, write_recording
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
 
     seq = make_sequence(RigSpec(baseline_m=baseline_m, distance_m=distance_m),
                         MotionSpec(frames=frames, fps=30.0, height_cm=175.0), pixel_noise_px=noise_px, seed=seed)

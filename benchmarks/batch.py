@@ -27,7 +27,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from tracker.run.batch import run_batch  # noqa: E402
-from tracker.synthetic.synth import MotionSpec, RigSpec, write_keypoints_only  # noqa: E402
+from tracker.synthetic.motion import MotionSpec  # noqa: E402
+from tracker.synthetic.rig import RigSpec  # noqa: E402
+from tracker.synthetic.writer import write_keypoints_only  # noqa: E402
 
 
 def cpu_model() -> str:

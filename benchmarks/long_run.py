@@ -18,7 +18,9 @@ from pathlib import Path
 
 from tracker.io.config import load_config
 from tracker.run.pipeline import run_to_files
-from tracker.synthetic import synth
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.writer import write_keypoints_only
 
 
 def rss_mb() -> float:
@@ -35,8 +37,8 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="tracker-long-"))
     t0 = time.perf_counter()
-    cfg_path = synth.write_keypoints_only(synth.RigSpec(), synth.MotionSpec(frames=args.frames), tmp / "rec",
-                                          seed=11, name="long")
+    cfg_path = write_keypoints_only(RigSpec(), MotionSpec(frames=args.frames), tmp / "rec",
+                                    seed=11, name="long")
     write_s = time.perf_counter() - t0
     cfg = load_config(cfg_path)
     marks = sorted({1000, 10_000, 50_000, args.frames - 1} & set(range(args.frames)))

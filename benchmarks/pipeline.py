@@ -21,7 +21,10 @@ import cv2
 
 from tracker.io.config import load_config
 from tracker.run.pipeline import run_to_files
-from tracker.synthetic import synth
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_recording
 
 
 def _decode_only(cfg) -> float:
@@ -40,10 +43,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
-    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=args.frames,
-                                                                hidden_hand=(args.frames // 2, args.frames // 2 + 30)),
-                              pixel_noise_px=0.5, seed=7)
-    cfg_path = synth.write_recording(seq, tmp / "rec", images=True, name="bench")
+    seq = make_sequence(RigSpec(), MotionSpec(frames=args.frames,
+                                              hidden_hand=(args.frames // 2, args.frames // 2 + 30)),
+                        pixel_noise_px=0.5, seed=7)
+    cfg_path = write_recording(seq, tmp / "rec", images=True, name="bench")
     cfg = load_config(cfg_path)
     minutes = args.frames / cfg.fps / 60.0
     # warm the numba cache and the detectors once

@@ -1,4 +1,4 @@
-"""Benchmark of tracker.synthetic.synth / tracker.synthetic.render: rendering speed, streaming writer, detectability.
+"""Benchmark of tracker.synthetic (sequence, writer, render): rendering speed, streaming writer, detectability.
 
 Prints one JSON line. Speeds are also given as ratios to baselines measured in the same run
 (a 640x480 frame copy and a JPEG q85 encode of the same frame), the machine being shared.
@@ -18,8 +18,11 @@ import cv2
 import numpy as np
 
 from tracker.measure import detectors
+from tracker.synthetic.motion import MotionSpec
 from tracker.synthetic.render import _ViewRenderer, write_video
-from tracker.synthetic.synth import MotionSpec, RigSpec, make_sequence, write_keypoints_only
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_keypoints_only
 
 
 def _best_of(fn, repeat: int = 3) -> float:

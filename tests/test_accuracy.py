@@ -190,10 +190,13 @@ def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
     the truth; the fitted ratios of a wrong branch must not win (seed 3: 84 mm before, 15 mm now)."""
     from tracker.io.config import load_config
     from tracker.run.pipeline import arm_errors_mm, load_reference, run
-    from tracker.synthetic import synth
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
 
-    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=40), pixel_noise_px=0.5, seed=seed)
-    cfg = load_config(synth.write_recording(seq, tmp_path, images=False, name="kp"))
+    seq = make_sequence(RigSpec(), MotionSpec(frames=40), pixel_noise_px=0.5, seed=seed)
+    cfg = load_config(write_recording(seq, tmp_path, images=False, name="kp"))
     res = run(cfg, sink=None, offline=True, images=False)
     err = np.nanmedian(arm_errors_mm(res.final, load_reference(cfg, 40)))
     assert err < 30.0, err
@@ -204,10 +207,12 @@ def test_primary_mode_keeps_true_proportions_on_clean_synthetic(seed, tmp_path):
 # ---------------------------------------------------------------- round 4: all-views frames without a chain, bone spread
 def _two_view_frame(hide_wrists=(0,), seed=0):
     """One synthetic two-view frame without eyes (so no N) and with the given wrists hidden."""
-    synth = pytest.importorskip("tracker.synthetic.synth")
+    sequence = pytest.importorskip("tracker.synthetic.sequence")
     from tracker.measure.measurement import measure_frame
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
 
-    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=2, fps=30.0), pixel_noise_px=0.0, seed=seed)
+    seq = sequence.make_sequence(RigSpec(), MotionSpec(frames=2, fps=30.0), pixel_noise_px=0.0, seed=seed)
     cams = {c.name: c for c in seq.cameras}
     views = tuple(cams)
     kp = {}

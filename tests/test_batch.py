@@ -24,7 +24,10 @@ from tracker.errors import ConfigError, TrackerError
 from tracker.io.config import load_config
 from tracker.run import batch
 from tracker.run.batch import Job, assign_names, empty_row, run_batch, run_local
-from tracker.synthetic.synth import MotionSpec, RigSpec, make_sequence, write_recording
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_recording
 
 FRAMES = 30
 N_REC = 8

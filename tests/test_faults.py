@@ -11,7 +11,10 @@ import pytest
 
 from tracker.io.config import load_config
 from tracker.run.pipeline import arm_errors_mm, load_reference, run
-from tracker.synthetic import synth
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_recording
 
 T = 60
 
@@ -21,8 +24,8 @@ def faulty(tmp_path_factory) -> tuple[Path, Path]:
     """A 60-frame image-folder recording with a truncated JSON, a missing JSON, a corrupt image,
     a view that stops 8 frames early and a detection 200 px off."""
     d = tmp_path_factory.mktemp("faulty")
-    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=T), pixel_noise_px=0.5, seed=4)
-    cfg = synth.write_recording(seq, d / "rec", images=True, image_format="folder", image_ext="jpg", name="faulty")
+    seq = make_sequence(RigSpec(), MotionSpec(frames=T), pixel_noise_px=0.5, seed=4)
+    cfg = write_recording(seq, d / "rec", images=True, image_format="folder", image_ext="jpg", name="faulty")
     pose = d / "rec" / "pose"
     p1 = sorted((pose / "cam1_json").glob("*.json"))
     p1[10].write_text(p1[10].read_text()[:50])              # truncated file in the stereo view

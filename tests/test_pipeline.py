@@ -18,7 +18,10 @@ from tracker.cli import main
 from tracker.geometry.skeleton import JOINT_NAMES
 from tracker.io.config import load_config
 from tracker.run.pipeline import arm_errors_mm, load_reference, run
-from tracker.synthetic import synth
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_keypoints_only, write_recording
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,8 +34,8 @@ def _tracker(*args: str, **kw) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def kp_recording(tmp_path_factory) -> Path:
     """A 40-frame keypoints-only synthetic stereo recording (config path)."""
-    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
-    return synth.write_recording(seq, tmp_path_factory.mktemp("kp"), images=False, name="kp40")
+    seq = make_sequence(RigSpec(), MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
+    return write_recording(seq, tmp_path_factory.mktemp("kp"), images=False, name="kp40")
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +170,7 @@ def test_demo_screenshot_is_not_blank(demo_rrd, tmp_path):
 @pytest.fixture(scope="module")
 def long_recording(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("long")
-    return synth.write_keypoints_only(synth.RigSpec(), synth.MotionSpec(frames=3000), d, seed=5, name="long")
+    return write_keypoints_only(RigSpec(), MotionSpec(frames=3000), d, seed=5, name="long")
 
 
 def _start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:

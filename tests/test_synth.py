@@ -1,4 +1,4 @@
-"""Tests of tracker.synthetic.synth and tracker.synthetic.render: ground truth, keypoints, files, images."""
+"""Tests of tracker.synthetic (rig, motion, body, sequence, writer, render): ground truth, keypoints, files, images."""
 
 from __future__ import annotations
 
@@ -19,9 +19,13 @@ from tracker.geometry.skeleton import JOINT_NAMES, Proportions
 from tracker.io.calibration import load_toml_calibration
 from tracker.io.keypoints import KEYPOINT_NAMES, OpenPoseSequence
 from tracker.io.reference import load_reference_trc
-from tracker.synthetic import synth
+from tracker.synthetic import sequence, writer
+from tracker.synthetic.body import BODY25_NAMES
+from tracker.synthetic.motion import MotionSpec, elbow_flexion, make_motion
 from tracker.synthetic.render import iter_frames, render_frame
-from tracker.synthetic.synth import MotionSpec, RigSpec, elbow_flexion, make_motion, make_rig, make_sequence
+from tracker.synthetic.rig import RigSpec, make_rig
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_keypoints_only, write_recording
 
 SKIN_LO = np.array([0, 135, 80], np.uint8)   # YCrCb box of tracker.measure.detectors.HandParams
 SKIN_HI = np.array([255, 180, 130], np.uint8)
@@ -95,7 +99,7 @@ def test_shapes(seq):
     assert seq.joints.dtype == np.float64 and np.all(np.isfinite(seq.joints))
     assert seq.L == pytest.approx(175.0 / 180.0) and seq.fps == 30.0
     # uv_px is the keypoints_io subset of the BODY_25 keypoints
-    idx = [synth.BODY25_NAMES.index(n) for n in KEYPOINT_NAMES]
+    idx = [BODY25_NAMES.index(n) for n in KEYPOINT_NAMES]
     np.testing.assert_array_equal(seq.uv_px, seq.uv25_px[:, :, idx])
     # Neck is the shoulder midpoint
     np.testing.assert_allclose(seq.joints[:, 6], 0.5 * (seq.joints[:, 2] + seq.joints[:, 3]), atol=1e-12)
@@ -201,8 +205,8 @@ def _small(frames=12, **kw):
 def test_write_is_deterministic(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     s = _small()
-    synth.write_recording(s, a, name="x", spurious_rate=0.3)
-    synth.write_recording(_small(), b, name="x", spurious_rate=0.3)
+    write_recording(s, a, name="x", spurious_rate=0.3)
+    write_recording(_small(), b, name="x", spurious_rate=0.3)
     da, db = tree_digest(a), tree_digest(b)
     assert "videos/cam0.mp4" in da and "pose/cam1_json/cam1.0011.json" in da and "reference.npz" in da
     assert da.pop("recording.toml") != db.pop("recording.toml")  # it names its own folder
@@ -210,7 +214,7 @@ def test_write_is_deterministic(tmp_path):
         (b / "recording.toml").read_text().replace(b.as_posix(), "D")
     assert da == db
     c = tmp_path / "c"
-    synth.write_recording(make_sequence(RigSpec(), MotionSpec(frames=12, hidden_hand=(4, 8)), seed=12), c, name="x")
+    write_recording(make_sequence(RigSpec(), MotionSpec(frames=12, hidden_hand=(4, 8)), seed=12), c, name="x")
     assert tree_digest(c)["pose/cam0_json/cam0.0000.json"] != da["pose/cam0_json/cam0.0000.json"]
     # the video reads back: right size, frame count, and the first frame is close to the render
     cap = cv2.VideoCapture(str(a / "videos" / "cam0.mp4"))
@@ -226,11 +230,11 @@ def test_write_is_deterministic(tmp_path):
 
 
 def test_streaming_writer_equals_in_memory(tmp_path, monkeypatch):
-    monkeypatch.setattr(synth, "CHUNK_FRAMES", 7)  # several chunks with a short recording
+    monkeypatch.setattr(sequence, "CHUNK_FRAMES", 7)  # several chunks with a short recording
     rig, mot = RigSpec(n_views=3), MotionSpec(frames=20, hidden_hand=(3, 9))
-    synth.write_recording(make_sequence(rig, mot, seed=3), tmp_path / "mem", images=False, name="r",
-                          spurious_rate=0.5)
-    synth.write_keypoints_only(rig, mot, tmp_path / "stream", seed=3, name="r", spurious_rate=0.5)
+    write_recording(make_sequence(rig, mot, seed=3), tmp_path / "mem", images=False, name="r",
+                    spurious_rate=0.5)
+    write_keypoints_only(rig, mot, tmp_path / "stream", seed=3, name="r", spurious_rate=0.5)
     dm = tree_digest(tmp_path / "mem")
     dm.pop("recording.toml")  # holds its own folder's paths
     ds = tree_digest(tmp_path / "stream")
@@ -238,13 +242,13 @@ def test_streaming_writer_equals_in_memory(tmp_path, monkeypatch):
     assert dm == ds and len(dm) == 3 * 20 + 3
     # the chunk size changes nothing but the noise draw layout: shapes and truth are the same
     s7 = make_sequence(rig, mot, seed=3)
-    monkeypatch.setattr(synth, "CHUNK_FRAMES", 1000)
+    monkeypatch.setattr(sequence, "CHUNK_FRAMES", 1000)
     np.testing.assert_array_equal(make_sequence(rig, mot, seed=3).joints, s7.joints)
 
 
 def test_openpose_json_layout(tmp_path):
     s = _small()
-    synth.write_recording(s, tmp_path, images=False, spurious_rate=1.0)
+    write_recording(s, tmp_path, images=False, spurious_rate=1.0)
     files = sorted((tmp_path / "pose" / "cam0_json").glob("*.json"))
     assert [f.name for f in files[:2]] == ["cam0.0000.json", "cam0.0001.json"] and len(files) == 12
     n_first = 0
@@ -275,7 +279,7 @@ def test_openpose_json_layout(tmp_path):
 
 def test_keypoints_loader_reads_the_subject(tmp_path):
     s = _small()
-    synth.write_recording(s, tmp_path, images=False, spurious_rate=0.5)
+    write_recording(s, tmp_path, images=False, spurious_rate=0.5)
     ops = OpenPoseSequence(tmp_path / "pose" / "cam1_json", "BODY_25", 0.3)
     assert len(ops) == 12
     for t in range(12):
@@ -285,7 +289,7 @@ def test_keypoints_loader_reads_the_subject(tmp_path):
 
 def test_calibration_and_reference_reload(tmp_path):
     s = _small()
-    synth.write_recording(s, tmp_path, images=False, name="demo")
+    write_recording(s, tmp_path, images=False, name="demo")
     cams = load_toml_calibration(tmp_path / "calibration.toml")
     assert list(cams) == ["cam0", "cam1"]
     for c in s.cameras:
@@ -308,7 +312,7 @@ def test_calibration_and_reference_reload(tmp_path):
 
 def test_recording_toml(tmp_path, monkeypatch):
     s = _small(frames=3)
-    cfg = synth.write_recording(s, tmp_path / "rec", image_format="folder", name="synthetic")
+    cfg = write_recording(s, tmp_path / "rec", image_format="folder", name="synthetic")
     data = tomllib.loads(cfg.read_text())
     assert set(data) == {"name", "fps", "cameras", "keypoints", "video", "skeleton", "measurements", "reference"}
     assert data["name"] == "synthetic" and data["fps"] == 30.0
@@ -323,8 +327,8 @@ def test_recording_toml(tmp_path, monkeypatch):
     assert data["measurements"] == {"joints": "primary", "wrists": "hands", "neck": "eyes", "pixel_noise_px": 0.5}
     assert data["reference"]["axes"] == "world" and Path(data["reference"]["path"]).is_file()
     # inside the repository: paths relative to its root; keypoints only: wrists from keypoints, no [video]
-    monkeypatch.setattr(synth, "_REPO_ROOT", tmp_path.resolve())
-    data = tomllib.loads(synth.write_recording(s, tmp_path / "inrepo", images=False).read_text())
+    monkeypatch.setattr(writer, "_REPO_ROOT", tmp_path.resolve())
+    data = tomllib.loads(write_recording(s, tmp_path / "inrepo", images=False).read_text())
     assert data["cameras"]["calibration"] == "inrepo/calibration.toml"
     assert data["keypoints"]["paths"]["cam0"] == "inrepo/pose/cam0_json"
     assert "video" not in data and data["measurements"]["wrists"] == "keypoints"

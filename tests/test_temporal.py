@@ -428,12 +428,14 @@ def _synth_candidates(seed: int, frames: int = 60, px: float = 0.5, wrist_noise_
     of the height range (the closest approach of a branch that never closes) are dropped:
     they form a perfectly smooth, constant-L wrong track.
     """
-    synth = pytest.importorskip("tracker.synthetic.synth")
+    sequence = pytest.importorskip("tracker.synthetic.sequence")
     from tracker.choose.candidates import CandidateParams, build_candidates
     from tracker.geometry.skeleton import HeightRange
     from tracker.measure.measurement import measure_frame
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
 
-    seq = synth.make_sequence(synth.RigSpec(), synth.MotionSpec(frames=frames, fps=30.0), pixel_noise_px=px, seed=seed)
+    seq = sequence.make_sequence(RigSpec(), MotionSpec(frames=frames, fps=30.0), pixel_noise_px=px, seed=seed)
     cams = {c.name: c for c in seq.cameras}
     views = tuple(cams)
     rng = np.random.default_rng(seed)

@@ -154,7 +154,7 @@ class OutputConfig:
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """``[reference]``: optional ground truth (TRC or tracker.synthetic.synth .npz)."""
+    """``[reference]``: optional ground truth (TRC or tracker.synthetic.writer .npz)."""
 
     path: Path | None = field(default=None, metadata=_spec("path", optional=True))
     axes: str = field(default="pose2sim-yup", metadata=_spec("str", choices=("pose2sim-yup", "world")))

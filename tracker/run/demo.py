@@ -1,6 +1,6 @@
 """``tracker demo``: a built-in synthetic stereo recording, tracked end to end.
 
-Generates a seeded recording with ``tracker.synthetic.synth`` (rendered images, so the hand and eye
+Generates a seeded recording with ``tracker.synthetic`` (rendered images, so the hand and eye
 detectors run too) beside the output (``recordings/demo/`` for the default ``recordings/demo.rrd``, git-ignored), runs the
 tracker on it, writes ``recordings/demo.rrd`` and prints the error against the ground truth.
 """
@@ -20,14 +20,17 @@ DEMO_SEED = 7
 
 def make_demo(out_dir: Path, frames: int, *, images: bool = True) -> Path:
     """Write the demo recording into ``out_dir``; returns its config path."""
-    from tracker.synthetic import synth
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
 
-    rig = synth.RigSpec()
+    rig = RigSpec()
     # one hand hides behind the back for a while, so the occlusion mode (N from the eyes) runs too
     hidden = (int(0.5 * frames), int(0.6 * frames)) if frames >= 60 else None
-    motion = synth.MotionSpec(frames=frames, hidden_hand=hidden)
-    seq = synth.make_sequence(rig, motion, pixel_noise_px=0.5, seed=DEMO_SEED)
-    return synth.write_recording(seq, out_dir, images=images, name="demo")
+    motion = MotionSpec(frames=frames, hidden_hand=hidden)
+    seq = make_sequence(rig, motion, pixel_noise_px=0.5, seed=DEMO_SEED)
+    return write_recording(seq, out_dir, images=images, name="demo")
 
 
 def command(args) -> int:

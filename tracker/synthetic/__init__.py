@@ -1,5 +1,8 @@
 """Seeded synthetic recordings with ground truth: rigs, arm motion, noisy keypoints, rendered images.
 
 Writes the recording layout ``tracker run`` reads (calibration TOML, OpenPose JSON, images, reference, config).
+Modules: ``rig`` (cameras), ``motion`` (true joints), ``body`` (body shape, occlusion), ``sequence`` (noisy
+keypoints in memory), ``render`` (images), ``writer`` (files; the only one that imports ``render``),
+``checks`` (argument checks).
 May import ``tracker.geometry``, ``tracker.io``, ``tracker.errors``; never the stages or rerun.
 """

@@ -1,4 +1,4 @@
-"""Render the views of a ``synth.SynthSequence`` to images, videos and image folders.
+"""Render the views of a ``sequence.SynthSequence`` to images, videos and image folders.
 
 Projected 3D geometry drawn as 2D primitives (OpenCV, anti-aliased, 1/16-pixel precision),
 in painter's order by camera depth of each part, far to near: legs (capsules, trousers),
@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 
 from tracker.errors import InputError, MediaError
-from tracker.synthetic.synth import LEG_RADIUS_L, SynthSequence, face_normals, facing_camera, torso_corners
+from tracker.synthetic.body import LEG_RADIUS_L, face_normals, facing_camera, torso_corners
+from tracker.synthetic.sequence import SynthSequence
 
 log = logging.getLogger(__name__)
 
