@@ -24,9 +24,11 @@ from test_proportions import chain_inputs, person  # noqa: E402
 from test_refine import CAMS, frame  # noqa: E402
 from test_temporal import _synth_candidates, chosen_joints  # noqa: E402
 
+from tracker.choose.kalman import TrackingParams  # noqa: E402
+from tracker.choose.online import track_online  # noqa: E402
 from tracker.choose.proportions import estimate_proportions_from_chains  # noqa: E402
 from tracker.choose.refine import refine_frame  # noqa: E402
-from tracker.choose.temporal import TrackingParams, choose_offline, track_online  # noqa: E402
+from tracker.choose.viterbi import choose_offline  # noqa: E402
 from tracker.geometry.chain_solver import solve_chain  # noqa: E402
 from tracker.geometry.skeleton import Proportions  # noqa: E402
 

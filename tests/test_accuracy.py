@@ -18,7 +18,10 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from test_temporal import _synth_candidates  # noqa: E402
 
-from tracker.choose.temporal import TrackingParams, choose_offline, chosen_joints, smooth_track, track_online  # noqa: E402
+from tracker.choose.kalman import TrackingParams  # noqa: E402
+from tracker.choose.online import track_online  # noqa: E402
+from tracker.choose.smoothing import smooth_track  # noqa: E402
+from tracker.choose.viterbi import choose_offline, chosen_joints  # noqa: E402
 from tracker.types import FrameCandidates  # noqa: E402
 
 SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"
@@ -136,7 +139,7 @@ def test_real_pair_all_views_figures(real_cam01_cam04):
 
 # ---------------------------------------------------------------- round 2: scale from the eyes, noise model
 def test_neck_depth_costs_values_cap_and_missing():
-    from tracker.choose.temporal import neck_depth_costs
+    from tracker.choose.viterbi import neck_depth_costs
 
     c = neck_depth_costs([np.array([0.0, 0.05, 1.0, np.nan])], [0.03], offset_std_m=0.04, cap=9.0)[0]
     assert c.shape == (4,)
@@ -148,7 +151,7 @@ def test_neck_depth_costs_values_cap_and_missing():
 
 
 def test_extra_unary_steers_the_offline_choice(synth_seed2):
-    from tracker.choose.temporal import choose_offline_cost
+    from tracker.choose.viterbi import choose_offline_cost
 
     seq, cands = synth_seed2
     p = _params(seq)

@@ -134,7 +134,7 @@ def test_layer_checker_flags_violations():
     assert layer_violations("tracker.io.config", {"tracker.review.rerun_log"}) == ["tracker.review.rerun_log"]
     assert layer_violations("tracker.run.batch", {"tracker.cli"}) == ["tracker.cli"]
     assert layer_violations("tracker.types", {"tracker.geometry.skeleton"}) == ["tracker.geometry.skeleton"]
-    assert layer_violations("tracker.choose.temporal", {"tracker.measure.neck", "tracker.geometry.camera"}) == []
+    assert layer_violations("tracker.choose.viterbi", {"tracker.measure.neck", "tracker.geometry.camera"}) == []
 
 
 @pytest.mark.parametrize("path", MODULES, ids=module_name)

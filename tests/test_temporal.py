@@ -1,4 +1,5 @@
-"""Tests of tracker.choose.temporal: online tracking, Viterbi, RTS smoothing, CV vs CA.
+"""Tests of the temporal stage (tracker.choose.kalman, .online, .viterbi, .smoothing): online tracking,
+Viterbi, RTS smoothing, CV vs CA.
 
 Sequences are built here: a true moving skeleton seen by a camera at the origin (world =
 camera frame), plus wrong-branch distractors obtained by mirroring elbows/shoulders along
@@ -12,20 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.choose.temporal import (
-    OnlineTracker,
-    TrackingParams,
-    choose_offline,
-    chosen_joints,
-    filter_track,
-    kf_update,
-    make_filter,
-    score_candidates,
-    smooth_track,
-    state_dim,
-    track_online,
-    unary_costs,
-)
+from tracker.choose.kalman import TrackingParams, kf_update, make_filter, score_candidates, state_dim, unary_costs
+from tracker.choose.online import OnlineTracker, track_online
+from tracker.choose.smoothing import filter_track, smooth_track
+from tracker.choose.viterbi import choose_offline, chosen_joints
 from tracker.errors import ConfigError, InputError
 from tracker.geometry.skeleton import Proportions
 from tracker.types import FrameCandidates
@@ -498,7 +489,7 @@ def test_min_marginals_match_enumeration_of_every_path(seed, sizes, max_gap):
     (``path_cost`` is the slow reference of the objective), gaps and breaks included."""
     import itertools
 
-    from tracker.choose.temporal import choose_offline_cost, min_marginal_costs, path_cost
+    from tracker.choose.viterbi import choose_offline_cost, min_marginal_costs, path_cost
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
@@ -526,7 +517,8 @@ def test_choice_margins_measure_how_much_a_whole_alternative_track_loses():
     frame: the best path through a mirror candidate is the whole mirror track, which costs T
     more, so every frame's margin is T (switching tracks costs far more). A near-duplicate of the
     chosen pose is no alternative (inf)."""
-    from tracker.choose.temporal import choice_margins, choose_offline, unary_costs
+    from tracker.choose.kalman import unary_costs
+    from tracker.choose.viterbi import choice_margins, choose_offline
 
     rng = np.random.default_rng(1)
     T = 8

@@ -13,8 +13,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tracker.choose import temporal
 from tracker.choose.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
+from tracker.choose.kalman import TrackingParams
+from tracker.choose.scale_modes import estimate_L_modes, smallest_supported_L
+from tracker.choose.smoothing import smooth_track
+from tracker.choose.viterbi import choice_margins, choose_offline, choose_offline_cost, chosen_joints, neck_depth_costs
 from tracker.errors import TrackerError
 from tracker.geometry.skeleton import BONES, Joint
 from tracker.io.config import RecordingConfig
@@ -63,8 +66,8 @@ def closing_L_rel_std(measurements: list[Measurement], cparams: CandidateParams,
     return max(floor, float(np.median(sd)) * np.sqrt(2.0) / chain)
 
 
-def noise_matched_params(tparams: temporal.TrackingParams, measurements: list[Measurement],
-                         cparams: CandidateParams) -> temporal.TrackingParams:
+def noise_matched_params(tparams: TrackingParams, measurements: list[Measurement],
+                         cparams: CandidateParams) -> TrackingParams:
     """``tparams`` with the candidate noise raised to what the wrist depths carry.
 
     A candidate's joints hang on the two wrists: a wrist depth error (``wrist_std_m``, large at a
@@ -154,10 +157,10 @@ def relocate_neck(meas: list[Measurement], camera, correction_m: float) -> list[
 
 def _neck_costs(cands: list, meas: list[Measurement], camera, offset_std_m: float) -> list[np.ndarray]:
     dev = [neck_depth_deviation(c, m, camera) for c, m in zip(cands, meas)]
-    return temporal.neck_depth_costs(dev, [m.neck_std_m for m in meas], offset_std_m)
+    return neck_depth_costs(dev, [m.neck_std_m for m in meas], offset_std_m)
 
 
-def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: temporal.TrackingParams,
+def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: TrackingParams,
                  *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
                  learn_offset: bool = True) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
@@ -168,9 +171,9 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     were tuned on the same frames (on clean synthetic data the calibration otherwise finds a
     wrong branch's ratios with a slightly cheaper path). For each, the
     candidates over the whole L range give up to ``n_modes`` L modes; each (proportions, mode)
-    pair is scored by its Viterbi path cost (``temporal.choose_offline_cost``) with the depth of
+    pair is scored by its Viterbi path cost (``viterbi.choose_offline_cost``) with the depth of
     each candidate's N against the N measured from the eyes as an extra unary cost
-    (``temporal.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
+    (``viterbi.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
     too far. Returns (proportions, L, cost, wide candidates, path, offset correction) of the
     cheapest (the path: (T,) chosen index into those candidates), or None when fewer than
     ``min_neck_frames`` of the frames have a measured N (no evidence beyond the closing L: the
@@ -197,9 +200,9 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
         wide = candidates_with(props)
         dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
         nstd = [m.neck_std_m for m in meas]
-        extra = temporal.neck_depth_costs(dev, nstd, offset_std_m)
-        for L0 in temporal.estimate_L_modes(wide, tparams, n_modes):
-            idx, cost, _ = temporal.choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+        extra = neck_depth_costs(dev, nstd, offset_std_m)
+        for L0 in estimate_L_modes(wide, tparams, n_modes):
+            idx, cost, _ = choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
             corr = None   # None: not learned here (the caller may learn it from the chosen path)
             if learn_offset:
                 corr = 0.0
@@ -208,9 +211,9 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                     corr = learned[0]
                     # this hypothesis's own offset; N-built frames (occluded modes) are not scored
                     dev_c = [d - corr if m.mode == "chain4" else np.full(len(d), np.nan) for d, m in zip(dev, meas)]
-                    idx, cost, _ = temporal.choose_offline_cost(
+                    idx, cost, _ = choose_offline_cost(
                         wide, tparams, L_ref=float(L0),
-                        extra_unary=temporal.neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
+                        extra_unary=neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
             cost += k_fit * np.log(max(n_obs, 1))
             log.debug("scale hypothesis %s L %.4f: offset correction %s m, path cost %.1f", props, L0, corr, cost)
             if best is None or cost < best[2]:
@@ -219,14 +222,14 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
 
 
 def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: CandidateParams,
-             tparams: temporal.TrackingParams, score_cams, score_idx, forward) -> None:
+             tparams: TrackingParams, score_cams, score_idx, forward) -> None:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine (in place).
 
     Primary mode: the scale comes from :func:`choose_scale` (with N measured from the eyes) with
     the configured eye-to-N offset, which ``result.neck_offset_m`` receives; all-views: from the
     proportions calibrated on the triangulated joints. With ``skeleton.known_bones`` nothing is
     calibrated and L_ref = 1 (the solver's window is set by the pipeline).
-    ``result.offline_margin`` receives :func:`temporal.choice_margins` of the choice.
+    ``result.offline_margin`` receives :func:`viterbi.choice_margins` of the choice.
     """
     primary = rec.cameras[cfg.cameras.primary]
     meas = result.measurements
@@ -259,7 +262,7 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             elif report is not None:
                 props = report["proportions"]
                 wide = candidates_with(replace(cparams, proportions=props), L_stream)
-                L_ref = temporal.smallest_supported_L(wide, tparams)
+                L_ref = smallest_supported_L(wide, tparams)
                 L_ref = L_ref if np.isfinite(L_ref) else None
                 log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
         else:
@@ -270,24 +273,24 @@ def run_offline(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
         cands = candidates_with(cparams, L_ref or L_stream)
     extra = _neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
-    idx, _, ref = temporal.choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
+    idx, _, ref = choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
     # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
     # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
     result.neck_offset_m = float(cfg.measurements.eye_neck_offset_m)
     result.proportions = props
     result.candidates = cands
-    joints, valid = temporal.chosen_joints(cands, idx)
+    joints, valid = chosen_joints(cands, idx)
     result.offline_index = idx
     result.offline = joints
     # logged for review (plots/offline_margin): where another pose came close to winning. It
     # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
     # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
-    result.offline_margin = temporal.choice_margins(cands, idx, tparams, ref, extra_unary=extra)
+    result.offline_margin = choice_margins(cands, idx, tparams, ref, extra_unary=extra)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     if np.any(np.isfinite(Ls)):
         result.L = float(np.nanmedian(Ls))
-    smoothed = temporal.smooth_track(joints, valid, tparams)
+    smoothed = smooth_track(joints, valid, tparams)
     result.smoothed = _refine(result, rec, cfg, cparams, joints, smoothed, valid)
 
 
@@ -324,7 +327,7 @@ def _refine(result: RunResult, rec: Recording, cfg: RecordingConfig, cparams: Ca
     primary = rec.cameras[cfg.cameras.primary]
     bone = result.L * cparams.proportions.chain_m()
     bone_std = bone_rel_std(joints) * float(np.mean(bone))
-    prior_std = REFINE_PRIOR_GAIN * temporal.TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
+    prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                                               focal_px=float(abs(primary.K[0, 0]))).meas_std_m
     prior_cov = np.tile(np.eye(3) * prior_std**2, (7, 1, 1))
     out = np.array(prior, copy=True)
@@ -359,7 +362,7 @@ class OnlineSetup:
     measurements : the warm-up measurements with N re-placed.
     """
 
-    tparams: temporal.TrackingParams
+    tparams: TrackingParams
     cparams: CandidateParams
     L_ref: float | None
     neck_correction_m: float
@@ -369,7 +372,7 @@ class OnlineSetup:
     measurements: list
 
 
-def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tparams: temporal.TrackingParams,
+def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tparams: TrackingParams,
             camera, build, *, primary_mode: bool) -> OnlineSetup:
     """Settle the online tracker's parameters on the first frames (no look-ahead beyond them).
 
@@ -389,7 +392,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     if L_ref is None:
         # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
         # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
-        L0 = temporal.smallest_supported_L(cands, tp) if primary_mode else temporal.choose_offline_cost(cands, tp)[2]
+        L0 = smallest_supported_L(cands, tp) if primary_mode else choose_offline_cost(cands, tp)[2]
         L_ref = float(L0) if np.isfinite(L0) else None
     # the L range stays whole: on 30 frames the scale is often wrong (no proportion search), and a
     # narrowed range then leaves the tracker nothing in its gate (measured: it coasts and is lost)
@@ -402,5 +405,5 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     new = [build(cp, L_prior, m) for m in meas]
     nstd = (LEARNED_OFFSET_STD_M if corr else NECK_OFFSET_STD_M) if primary_mode else float("nan")
     extra = _neck_costs(new, meas, camera, nstd) if primary_mode else None
-    idx = temporal.choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
+    idx = choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
     return OnlineSetup(tp, cp, L_ref, float(corr), float(nstd), new, idx, meas)

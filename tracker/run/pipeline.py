@@ -24,8 +24,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tracker.choose import temporal
 from tracker.choose.candidates import CandidateParams, build_candidates, neck_depth_deviation, with_reprojection
+from tracker.choose.kalman import TrackingParams
+from tracker.choose.online import OnlineTracker
+from tracker.choose.viterbi import neck_depth_costs
 from tracker.errors import ConfigError, TrackerError
 from tracker.geometry.camera import Camera
 from tracker.geometry.plausibility import JointLimits
@@ -90,7 +92,7 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def _tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> temporal.TrackingParams:
+def _tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> TrackingParams:
     """The temporal stage's settings from the config.
 
     ``tracking.gate_chi2`` is a threshold on one joint's squared Mahalanobis distance (3 dof);
@@ -99,7 +101,7 @@ def _tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> tempor
     from scipy.stats import chi2
 
     P = cameras[cfg.cameras.primary]
-    return temporal.TrackingParams(
+    return TrackingParams(
         fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px, focal_px=float(abs(P.K[0, 0])),
         accel_std_m_s2=cfg.tracking.accel_std_m_s2, max_gap_frames=cfg.tracking.max_gap_frames,
         gate_chi2=float(min(chi2.cdf(cfg.tracking.gate_chi2, 3), 1.0 - 1e-12)))
@@ -232,7 +234,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
     jpeg_q = [int(cv2.IMWRITE_JPEG_QUALITY), int(cfg.output.jpeg_quality)]
 
-    tracker = temporal.OnlineTracker(tparams)
+    tracker = OnlineTracker(tparams)
     from tracker.run.offline import WARMUP_FRAMES, warm_up
 
     warmup_frames = WARMUP_FRAMES
@@ -299,7 +301,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                      lambda cp, L_prior, m: with_reprojection(build_candidates(m, cp, forward, L_prior=L_prior),
                                                               score_cams, m.uv_px[score_idx]),
                      primary_mode=cfg.measurements.joints != "all-views")
-        tracker = temporal.OnlineTracker(su.tparams)
+        tracker = OnlineTracker(su.tparams)
         var = su.tparams.L_std ** 2 if su.L_ref is not None else None
         choices = tracker.start_from(su.candidates, su.index, su.L_ref, var)
         for f, m, c, ch in zip(warm, su.measurements, su.candidates, choices):
@@ -379,7 +381,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                                              score_cams, m_on.uv_px[score_idx])
                 extra = None
                 if np.isfinite(setup.neck_std_m):
-                    extra = temporal.neck_depth_costs([neck_depth_deviation(c_on, m_on, P)], [m_on.neck_std_m],
+                    extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, P)], [m_on.neck_std_m],
                                                       setup.neck_std_m)[0]
                 choice = tracker.step(c_on, extra)
                 if np.isfinite(choice.L):

@@ -33,7 +33,7 @@ class RunResult:
     interrupted: bool = False
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
-    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (temporal.choice_margins)
+    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
 
     @property
     def final(self) -> np.ndarray:

@@ -1,0 +1,87 @@
+"""Filtering and Rauch-Tung-Striebel smoothing of a chosen track.
+
+A chosen track (T, 7, 3) world metres with a valid (T,) mask in, a forward Kalman filter over
+it (:func:`filter_track`, no L in the state; state layout and noise of
+:mod:`tracker.choose.kalman`) and its RTS-smoothed joints (T, 7, 3) out (:func:`smooth_track`).
+Pure: numpy + filterpy, no IO, no rerun, no cv2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from tracker.choose.kalman import _F_Q, N_J, N_P, TrackingParams, kf_update, make_filter, state_dim
+from tracker.errors import InputError
+
+
+# ============================================================================ filtering / RTS
+def filter_track(joints: np.ndarray, valid: np.ndarray, params: TrackingParams
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Forward Kalman filter over a chosen track (no L in the state).
+
+    joints : (T, 7, 3) world metres, NaN joints = not measured; valid : (T,) bool.
+    Returns Xs (T, dim_x) posterior means, Ps (T, dim_x, dim_x), started (T,) bool (False before
+    the first valid frame, where Xs/Ps are meaningless). Invalid frames are predict-only steps.
+    """
+    J = np.asarray(joints, dtype=np.float64)
+    v = np.asarray(valid, dtype=bool)
+    if J.ndim != 3 or J.shape[1:] != (N_J, 3) or v.shape != (J.shape[0],):
+        raise InputError(f"joints must be (T, 7, 3) and valid (T,), got {J.shape} and {v.shape}")
+    T = J.shape[0]
+    dim_x = state_dim(params, with_L=False)
+    Xs, Ps = np.zeros((T, dim_x)), np.zeros((T, dim_x, dim_x))
+    started = np.zeros(T, dtype=bool)
+    kf = None
+    for t in range(T):
+        z = J[t].reshape(N_P)
+        has = v[t] and np.isfinite(z).any()
+        if kf is None:
+            if not has:
+                continue
+            kf = make_filter(params, J[t], with_L=False)
+        else:
+            kf.predict()
+            if has:
+                rows = np.flatnonzero(np.isfinite(z))
+                kf_update(kf, z[rows], rows)
+            else:
+                kf.update(None)
+        Xs[t], Ps[t], started[t] = kf.x.reshape(-1), kf.P, True
+    return Xs, Ps, started
+
+
+def smooth_track(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) -> np.ndarray:
+    """RTS-smoothed joints (T, 7, 3) of a chosen track.
+
+    joints : (T, 7, 3) world metres (NaN joints not measured); valid : (T,) bool.
+    Gaps are predict-only steps of the forward filter (filterpy ``rts_smoother`` then fills
+    them smoothly); a gap longer than ``max_gap_frames`` splits the track into independent
+    segments, and frames outside every segment (before the first / after the last valid
+    frame, inside long gaps) are NaN, as are joints never measured in a segment.
+    """
+    J = np.asarray(joints, dtype=np.float64)
+    v = np.asarray(valid, dtype=bool)
+    if J.ndim != 3 or J.shape[1:] != (N_J, 3) or v.shape != (J.shape[0],):
+        raise InputError(f"joints must be (T, 7, 3) and valid (T,), got {J.shape} and {v.shape}")
+    T = J.shape[0]
+    out = np.full((T, N_J, 3), np.nan)
+    good = v & np.isfinite(J.reshape(T, -1)).any(axis=1)
+    frames = np.flatnonzero(good)
+    if frames.size == 0:
+        return out
+    # segments of valid frames separated by more than max_gap_frames missing frames
+    cuts = np.flatnonzero(np.diff(frames) - 1 > params.max_gap_frames)
+    starts = np.r_[frames[0], frames[cuts + 1]]
+    ends = np.r_[frames[cuts], frames[-1]]
+    F, Q = _F_Q(params, with_L=False)
+    for a, b in zip(starts, ends):
+        seg = slice(int(a), int(b) + 1)
+        Xs, Ps, _ = filter_track(J[seg], good[seg], params)
+        kf = KalmanFilter(dim_x=Xs.shape[1], dim_z=N_P)
+        kf.F, kf.Q = F, Q
+        xs, _, _, _ = kf.rts_smoother(Xs, Ps)
+        pos = xs[:, :N_P].reshape(-1, N_J, 3)
+        seen = np.isfinite(J[seg][good[seg]]).any(axis=0)  # (7, 3) measured somewhere in the segment
+        out[seg] = np.where(seen[None], pos, np.nan)
+    return out

@@ -1,0 +1,339 @@
+"""The offline global choice: second-order Viterbi over the candidates of a whole sequence, with margins.
+
+One candidate per frame, chosen jointly over the sequence and its constant body scale L
+(:func:`choose_offline`; objective in its docstring, :func:`path_cost` is a slow reference
+of it). Also the min-marginal costs and the per-frame margins of the choice, the unary cost
+of the candidates' N against the N measured from the eyes, and the chosen joints (T, 7, 3),
+world metres. The body scales tried come from :mod:`tracker.choose.scale_modes`; the
+measurement noise and unary evidence from :mod:`tracker.choose.kalman`.
+Pure: numpy + scipy, no IO, no rerun, no cv2.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from tracker.choose.kalman import N_J, N_P, TrackingParams, _cand_z, unary_costs
+from tracker.choose.scale_modes import estimate_L_modes
+from tracker.types import FrameCandidates
+
+log = logging.getLogger(__name__)
+
+
+# ============================================================================ offline Viterbi
+def _first_order(xi: np.ndarray, xj: np.ndarray, gap_s: float, params: TrackingParams) -> np.ndarray:
+    """(Ki, Kj) |x_j - x_i|^2 / (2 sigma_m^2 + (v_std gap)^2) summed over coordinates finite in both."""
+    d = xj[None, :, :] - xi[:, None, :]
+    var = 2.0 * params.meas_std_m ** 2 + (params.velocity_std_m_s * gap_s) ** 2
+    return np.nansum(d * d, axis=2) / var
+
+
+def _L_cost(Li: np.ndarray, Lj: np.ndarray, gap_s: float, params: TrackingParams) -> np.ndarray:
+    var = 2.0 * params.L_std ** 2 + params.L_drift_std ** 2 * gap_s
+    d = Lj[None, :] - Li[:, None]
+    return np.where(np.isfinite(d), d * d / var, 0.0)
+
+
+def _triples(xh: np.ndarray, xi: np.ndarray, xj: np.ndarray, coef: tuple[float, float, float], w: float,
+              cap: float) -> np.ndarray:
+    """(Kh, Ki, Kj) capped second-order cost ``min(w |c_h x_h + c_i x_i + c_j x_j|^2, cap)`` of
+    every triple (NaN coordinates count 0), computed in chunks of h to bound the memory."""
+    c_h, c_i, c_j = coef
+    Kh, Ki, Kj = xh.shape[0], xi.shape[0], xj.shape[0]
+    out = np.empty((Kh, Ki, Kj))
+    step = max(1, int(2_000_000 // max(1, Ki * Kj * N_P)))
+    ij = c_i * xi[:, None, :] + c_j * xj[None, :, :]                      # (Ki, Kj, 21)
+    for h0 in range(0, Kh, step):
+        a = c_h * xh[h0:h0 + step, None, None, :] + ij[None]               # (kh, Ki, Kj, 21)
+        out[h0:h0 + step] = np.minimum(np.nansum(a * a, axis=3) * w, cap)
+    return out
+
+
+def _step_plan(nz: list[int], p: TrackingParams) -> list[tuple[int, float, bool, tuple | None, float]]:
+    """Per step n = 1 .. len(nz) - 1 of the offline path cost (see :func:`choose_offline`):
+    ``(n, gap_s, first_order, coef, w)``. A step after a break, or the first of the sequence,
+    pays the first-order cost and has no triple (``coef`` None); a break (a gap longer than
+    ``max_gap_frames``) has neither (``first_order`` False, ``coef`` None); every other step
+    pays the second-order cost of its triple with finite-difference coefficients ``coef`` and
+    weight ``w`` (process plus measurement noise of the acceleration)."""
+    dt = p.dt_s
+    sig_a2 = p.accel_std_m_s2 ** 2
+    sm2 = p.meas_std_m ** 2
+    plan = []
+    prev_break = True
+    for n in range(1, len(nz)):
+        gap_frames = nz[n] - nz[n - 1]
+        gap_s = gap_frames * dt
+        brk = gap_frames - 1 > p.max_gap_frames
+        coef, w = None, 0.0
+        if not brk and not prev_break:
+            dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap_s
+            coef = (2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2)))
+            w = 1.0 / (sig_a2 + sm2 * sum(c * c for c in coef))
+        plan.append((n, gap_s, (not brk) and prev_break, coef, w))
+        prev_break = brk
+    return plan
+
+
+def _step_terms(X: list[np.ndarray], step: tuple, p: TrackingParams) -> tuple[np.ndarray, np.ndarray | None]:
+    """(pair (K_{n-1}, K_n), tri (K_{n-2}, K_{n-1}, K_n) or None) of one planned step."""
+    n, gap_s, first_order, coef, w = step
+    xi, xj = X[n - 1][:, :N_P], X[n][:, :N_P]
+    pair = _L_cost(X[n - 1][:, N_P], X[n][:, N_P], gap_s, p)
+    if first_order:
+        pair = pair + _first_order(xi, xj, gap_s, p)
+    tri = None
+    if coef is not None:
+        tri = _triples(X[n - 2][:, :N_P], xi, xj, coef, w, float(p.gate(N_P)))
+    return pair, tri
+
+
+def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams, keep: bool = False
+             ) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
+    """Forward pass: ``D[i, j]`` the cheapest cost of a path ending (i at n-1, j at n), with its
+    back pointers (h at n-2, -1 where the step has no triple). Returns (back pointers per step,
+    the last D, every D when ``keep``). Needs len(nz) >= 2."""
+    D = None
+    back: list[np.ndarray] = []
+    Ds: list[np.ndarray] = []
+    for step in _step_plan(nz, p):
+        n = step[0]
+        pair, tri = _step_terms(X, step, p)
+        if n == 1:
+            D_new = U[0][:, None] + pair + U[1][None, :]
+            bp = np.full(D_new.shape, -1, dtype=int)
+        elif tri is None:
+            best_h = np.argmin(D, axis=0)            # (Ki,)
+            D_new = D[best_h, np.arange(D.shape[1])][:, None] + pair + U[n][None, :]
+            bp = np.repeat(best_h[:, None], X[n].shape[0], axis=1)
+        else:
+            tot = D[:, :, None] + tri                 # (Kh, Ki, Kj)
+            bp = np.argmin(tot, axis=0)
+            D_new = np.take_along_axis(tot, bp[None], axis=0)[0] + pair + U[n][None, :]
+        back.append(bp)
+        D = D_new
+        if keep:
+            Ds.append(D)
+    return back, D, Ds
+
+
+def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams
+             ) -> tuple[list[int], float]:
+    """Second-order Viterbi over the non-empty frames ``nz``; returns (indices, path cost)."""
+    if len(nz) == 1:
+        k = int(np.argmin(U[0]))
+        return [k], float(U[0][k])
+    back, D, _ = _forward(X, U, nz, p)
+    i, j = np.unravel_index(int(np.argmin(D)), D.shape)
+    idx = [0] * len(nz)
+    idx[-1], idx[-2] = int(j), int(i)
+    for n in range(len(nz) - 1, 1, -1):
+        h = int(back[n - 1][idx[n - 1], idx[n]])
+        idx[n - 2] = h
+    return idx, float(D[i, j])
+
+
+def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams) -> list[np.ndarray]:
+    """Per non-empty frame n, (K_n,) the cheapest cost of a whole path through each candidate.
+
+    Forward tables ``D_n[i, j]`` (every term up to step n) plus backward tables ``B_n[i, j]``
+    (the cheapest completion after step n given (i at n-1, j at n)):
+    ``B_n[i, j] = min_k U_{n+1}[k] + pair_{n+1}[j, k] + tri_{n+1}[i, j, k] + B_{n+1}[j, k]``.
+    """
+    if len(nz) == 1:
+        return [U[0].copy()]
+    _, _, Ds = _forward(X, U, nz, p, keep=True)
+    plan = _step_plan(nz, p)                        # plan[n - 1]: step n, between frames n-1 and n
+    N = len(nz)
+    B = np.zeros_like(Ds[-1])
+    mm: list[np.ndarray] = [None] * N  # type: ignore[list-item]
+    for n in range(N - 1, 0, -1):
+        tot = Ds[n - 1] + B                          # (K_{n-1}, K_n): best path through the pair
+        mm[n] = tot.min(axis=0)
+        if n == 1:
+            mm[0] = tot.min(axis=1)
+            break
+        # the triples are recomputed here rather than kept from the forward pass (K^3 per frame)
+        pair, tri = _step_terms(X, plan[n - 1], p)
+        after = pair + U[n][None, :] + B             # (K_{n-1}, K_n): step n's terms and beyond
+        if tri is None:
+            B = np.broadcast_to(after.min(axis=1)[None, :], (X[n - 2].shape[0], X[n - 1].shape[0])).copy()
+        else:
+            B = (tri + after[None, :, :]).min(axis=2)  # (K_{n-2}, K_{n-1})
+    return mm
+
+
+def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
+                   L_ref: float | None = None, *, extra_unary: Sequence[np.ndarray] | None = None) -> np.ndarray:
+    """Global choice of one candidate per frame: second-order Viterbi over the whole sequence.
+
+    L_ref : the person's body scale if known (e.g. from ``tracker.choose.proportions``). By default
+        the Viterbi runs once per peak of :func:`estimate_L_modes` and the cheapest path wins
+        (a joint minimisation over the path and the constant L).
+
+    The path cost is the sum of
+    - the unary evidence of each chosen candidate (``unary_costs``) plus its distance to the
+      sequence's body scale ``((L_k - L_ref) / L_std)^2`` (L is constant for one person; the
+      frame-to-frame term below alone would let a slowly drifting wrong branch through),
+    - the L continuity between consecutive chosen candidates ``(L_j - L_i)^2 / (2 L_std^2 + ...)``,
+    - a constant-velocity (second-order) cost on each triple (h, i, j) of consecutive chosen
+      candidates: the finite-difference acceleration ``a = 2 [(x_j - x_i)/dt2 - (x_i - x_h)/dt1]
+      / (dt1 + dt2)`` per coordinate, scored ``a^2 / (accel_std^2 + var_noise)`` with
+      ``var_noise = sigma_m^2 (c_h^2 + c_i^2 + c_j^2)`` the noise the three measurements put in
+      ``a``; each triple's cost is capped at ``chi2.ppf(gate_chi2, 21)`` (one bad frame cannot
+      dominate); the first step of a segment pays a first-order cost instead.
+    Frames without candidates are skipped (dt1, dt2 grow); a run of more than ``max_gap_frames``
+    empty frames breaks the motion terms (L continuity stays: one person).
+
+    extra_unary : optional per frame (K,) costs added to the unary evidence (e.g.
+        :func:`neck_depth_costs`); NaN counts 0.
+
+    Returns
+    -------
+    (T,) int chosen index per frame, -1 where the frame has no candidate.
+    """
+    return choose_offline_cost(seq, params, L_ref, extra_unary=extra_unary)[0]
+
+
+def choose_offline_cost(seq: Sequence[FrameCandidates], params: TrackingParams, L_ref: float | None = None, *,
+                        extra_unary: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, float, float]:
+    """:func:`choose_offline` that also returns the path cost (a negative log-likelihood, lower is
+    better; comparable between candidate sets of the same measurements) and the L_ref it used."""
+    p = params
+    T = len(seq)
+    out = np.full(T, -1, dtype=int)
+    nz, X, U0 = _path_terms(seq, p, extra_unary)
+    if not nz:
+        return out, float("inf"), float("nan")
+    refs = [L_ref] if L_ref is not None else list(estimate_L_modes(seq, p))
+    best: tuple[float, list[int], float] | None = None
+    for ref in refs or [np.nan]:
+        idx, cost = _viterbi(X, _with_L_ref(X, U0, ref, p), nz, p)
+        log.debug("offline choice with L_ref = %.4f: path cost %.1f", ref, cost)
+        if best is None or cost < best[0]:
+            best = (cost, idx, float(ref))
+    for n, t in enumerate(nz):
+        out[t] = best[1][n]
+    return out, best[0], best[2]
+
+
+def _path_terms(seq: Sequence[FrameCandidates], p: TrackingParams, extra_unary: Sequence[np.ndarray] | None
+                ) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
+    """The non-empty frames, their candidates' (K, 22) states and unary costs (extra included)."""
+    nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
+    X = [_cand_z(seq[t]) for t in nz]
+    U0 = [unary_costs(seq[t], p) for t in nz]
+    if extra_unary is not None:
+        U0 = [u + np.nan_to_num(np.asarray(extra_unary[t], dtype=np.float64), nan=0.0) for u, t in zip(U0, nz)]
+    return nz, X, U0
+
+
+def _with_L_ref(X: list[np.ndarray], U0: list[np.ndarray], ref: float, p: TrackingParams) -> list[np.ndarray]:
+    """Unary costs plus each candidate's distance to the sequence's body scale, ((L - ref) / L_std)^2."""
+    out = []
+    for x, u in zip(X, U0):
+        dL = (x[:, N_P] - ref) / p.L_std
+        out.append(u + np.where(np.isfinite(dL), dL * dL, 0.0))
+    return out
+
+
+def min_marginal_costs(seq: Sequence[FrameCandidates], params: TrackingParams, L_ref: float, *,
+                       extra_unary: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Per frame (K,) the cost of the cheapest whole path (the :func:`choose_offline` objective at
+    ``L_ref``) that goes through each candidate; empty arrays for frames without candidates.
+    The minimum over any frame's array is the cost of the chosen path."""
+    out = [np.zeros(0) for _ in seq]
+    nz, X, U0 = _path_terms(seq, params, extra_unary)
+    if not nz:
+        return out
+    mm = _min_marginals(X, _with_L_ref(X, U0, float(L_ref), params), nz, params)
+    for n, t in enumerate(nz):
+        out[t] = mm[n]
+    return out
+
+
+def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,
+                   extra_unary: Sequence[np.ndarray] | None = None, distinct_m: float = 0.05) -> np.ndarray:
+    """How clearly the offline choice wins in each frame: (T,) cost margins in the path cost's
+    units, -2 ln of a likelihood ratio (2 = e^1 : 1 against, 9.2 = 100 : 1).
+
+    For frame t, the cheapest whole path through any candidate whose pose differs from the chosen
+    one (some joint more than ``distinct_m`` metres away; near-duplicate roots are the same pose)
+    minus the cost of the chosen path. A small margin is an ambiguous frame: another pose explains
+    the sequence almost as well. ``inf`` where no distinct alternative exists, NaN where the frame
+    has no choice.
+    """
+    mm = min_marginal_costs(seq, params, L_ref, extra_unary=extra_unary)
+    out = np.full(len(seq), np.nan)
+    for t, (c, k) in enumerate(zip(seq, index)):
+        if k < 0 or len(c) == 0:
+            continue
+        d = np.linalg.norm(c.joints - c.joints[int(k)][None], axis=-1)          # (K, 7)
+        distinct = np.nanmax(np.where(np.isfinite(d), d, 0.0), axis=1) > distinct_m
+        out[t] = float(np.min(mm[t][distinct]) - mm[t][int(k)]) if distinct.any() else np.inf
+    return out
+
+
+def neck_depth_costs(neck_dev_m: Sequence[np.ndarray], neck_std_m: Sequence[float], offset_std_m: float = 0.05,
+                     cap: float = 9.0) -> list[np.ndarray]:
+    """Per frame (K,) unary cost of the candidates' N against the N measured from the eyes.
+
+    neck_dev_m : per frame (K,) depth of the candidate's N (shoulder midpoint) minus the depth of
+        the measured N (eyes' depth plus ``eye_neck_offset_m``) along the primary axis, metres;
+        NaN where either is missing (cost 0).
+    neck_std_m : per frame the measured N's depth 1-sigma (stereo), metres (NaN: 0).
+    offset_std_m : 1-sigma of the eye-to-N offset itself (head pose, person; metres).
+    Returns ``min((dev / sqrt(std^2 + offset_std^2))^2, cap)`` per candidate (capped: a biased
+    eye depth cannot dominate the path).
+    """
+    out = []
+    for dev, sd in zip(neck_dev_m, neck_std_m):
+        d = np.asarray(dev, dtype=np.float64)
+        s = float(sd) if np.isfinite(sd) and sd > 0 else 0.0   # unknown stereo std: the offset's alone
+        var = s * s + offset_std_m ** 2
+        out.append(np.where(np.isfinite(d), np.minimum(d * d / var, cap), 0.0))
+    return out
+
+
+def path_cost(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams,
+              L_ref: float) -> float:
+    """Cost of one path (one index per non-empty frame, -1 on empty ones) under the
+    :func:`choose_offline` objective with a given L_ref: a slow reference for tests."""
+    p = params
+    nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
+    X = [_cand_z(seq[t])[int(index[t])] for t in nz]
+    total = 0.0
+    for n, t in enumerate(nz):
+        dL = (X[n][N_P] - L_ref) / p.L_std
+        total += float(unary_costs(seq[t], p)[int(index[t])]) + (float(dL * dL) if np.isfinite(dL) else 0.0)
+    dt = p.dt_s
+    cap = float(chi2.ppf(p.gate_chi2, N_P))
+    prev_break = True
+    for n in range(1, len(nz)):
+        gap = nz[n] - nz[n - 1]
+        brk = gap - 1 > p.max_gap_frames
+        total += float(_L_cost(X[n - 1][None, N_P], X[n][None, N_P], gap * dt, p)[0, 0])
+        if not brk and prev_break:
+            total += float(_first_order(X[n - 1][None, :N_P], X[n][None, :N_P], gap * dt, p)[0, 0])
+        elif not brk:
+            dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap * dt
+            c_h, c_i, c_j = 2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2))
+            a = c_h * X[n - 2][:N_P] + c_i * X[n - 1][:N_P] + c_j * X[n][:N_P]
+            w = 1.0 / (p.accel_std_m_s2 ** 2 + p.meas_std_m ** 2 * (c_h ** 2 + c_i ** 2 + c_j ** 2))
+            total += min(float(np.nansum(a * a)) * w, cap)
+        prev_break = brk
+    return total
+
+
+def chosen_joints(seq: Sequence[FrameCandidates], index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 7, 3) joints of the chosen candidates (NaN where index is -1) and valid (T,) bool."""
+    T = len(seq)
+    out = np.full((T, N_J, 3), np.nan)
+    for t, k in enumerate(np.asarray(index)):
+        if k >= 0:
+            out[t] = seq[t].joints[k]
+    return out, np.asarray(index) >= 0
