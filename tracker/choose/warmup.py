@@ -11,10 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.choose import temporal
 from tracker.choose.candidates import CandidateParams
+from tracker.choose.kalman import TrackingParams
 from tracker.choose.scale import choose_scale, noise_matched_params
-from tracker.choose.temporal import TrackingParams
+from tracker.choose.scale_modes import smallest_supported_L
+from tracker.choose.viterbi import choose_offline, choose_offline_cost
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import (
     LEARNED_OFFSET_STD_M,
@@ -70,7 +71,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     if L_ref is None:
         # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
         # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
-        L0 = temporal.smallest_supported_L(cands, tp) if primary_mode else temporal.choose_offline_cost(cands, tp)[2]
+        L0 = smallest_supported_L(cands, tp) if primary_mode else choose_offline_cost(cands, tp)[2]
         L_ref = float(L0) if np.isfinite(L0) else None
     # the L range stays whole: on 30 frames the scale is often wrong (no proportion search), and a
     # narrowed range then leaves the tracker nothing in its gate (measured: it coasts and is lost)
@@ -83,5 +84,5 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     new = [build(cp, L_prior, m) for m in meas]
     nstd = (LEARNED_OFFSET_STD_M if corr else NECK_OFFSET_STD_M) if primary_mode else float("nan")
     extra = neck_costs(new, meas, camera, nstd) if primary_mode else None
-    idx = temporal.choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
+    idx = choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
     return OnlineSetup(tp, cp, L_ref, float(corr), float(nstd), new, idx, meas)

@@ -12,10 +12,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracker.choose import temporal
 from tracker.choose.candidates import CandidateParams
+from tracker.choose.kalman import TrackingParams
 from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, choose_scale, noise_matched_params
+from tracker.choose.scale_modes import smallest_supported_L
+from tracker.choose.smoothing import smooth_track
+from tracker.choose.viterbi import choice_margins, choose_offline_cost, chosen_joints
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
@@ -36,7 +39,7 @@ class OfflineTrack:
     index : (T,) chosen candidate per frame (-1: none) into ``candidates`` (recomputed with
     ``proportions``). joints : the chosen joints; smoothed : after RTS smoothing and refinement.
     L : median L of the choice (None: no frame chose a candidate with an L). margin : (T,)
-    :func:`temporal.choice_margins`. neck_offset_m : the eye-to-N offset the pass used.
+    :func:`viterbi.choice_margins`. neck_offset_m : the eye-to-N offset the pass used.
     """
 
     index: np.ndarray
@@ -85,7 +88,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             elif report is not None:
                 props = report["proportions"]
                 wide = candidates_with(replace(cparams, proportions=props), L_stream)
-                L_ref = temporal.smallest_supported_L(wide, tparams)
+                L_ref = smallest_supported_L(wide, tparams)
                 L_ref = L_ref if np.isfinite(L_ref) else None
                 log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
         else:
@@ -96,18 +99,18 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
         cands = candidates_with(cparams, L_ref or L_stream)
     extra = neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
-    idx, _, ref = temporal.choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
+    idx, _, ref = choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
     # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
     # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
-    joints, valid = temporal.chosen_joints(cands, idx)
+    joints, valid = chosen_joints(cands, idx)
     # logged for review (plots/offline_margin): where another pose came close to winning. It
     # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
     # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
-    margin = temporal.choice_margins(cands, idx, tparams, ref, extra_unary=extra)
+    margin = choice_margins(cands, idx, tparams, ref, extra_unary=extra)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
-    smoothed = temporal.smooth_track(joints, valid, tparams)
+    smoothed = smooth_track(joints, valid, tparams)
     refined = _refine(joints, smoothed, valid, meas, params, cfg, L if L is not None else L_stream, props)
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m))
 
@@ -119,7 +122,7 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
     cams = [params.cameras[v] for v in views]
     vidx = [params.views.index(v) for v in views]
     primary = params.primary
-    prior_std = REFINE_PRIOR_GAIN * temporal.TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
+    prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                                                             focal_px=float(abs(primary.K[0, 0]))).meas_std_m
     return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
                         cfg.measurements.pixel_noise_px, prior_std)

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.choose import temporal
 from tracker.choose.candidates import CandidateParams, build_candidates, with_reprojection
+from tracker.choose.kalman import TrackingParams
 from tracker.errors import ConfigError, TrackerError
 from tracker.geometry.camera import Camera
 from tracker.geometry.plausibility import JointLimits
@@ -20,7 +20,7 @@ from tracker.measure.measurement import Measurement
 from tracker.types import FrameCandidates
 
 
-def tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> temporal.TrackingParams:
+def tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> TrackingParams:
     """The temporal stage's settings from the config.
 
     ``tracking.gate_chi2`` is a threshold on one joint's squared Mahalanobis distance (3 dof);
@@ -29,7 +29,7 @@ def tracking_params(cfg: RecordingConfig, cameras: dict[str, Camera]) -> tempora
     from scipy.stats import chi2
 
     P = cameras[cfg.cameras.primary]
-    return temporal.TrackingParams(
+    return TrackingParams(
         fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px, focal_px=float(abs(P.K[0, 0])),
         accel_std_m_s2=cfg.tracking.accel_std_m_s2, max_gap_frames=cfg.tracking.max_gap_frames,
         gate_chi2=float(min(chi2.cdf(cfg.tracking.gate_chi2, 3), 1.0 - 1e-12)))
@@ -69,7 +69,7 @@ class RunParams:
     primary: Camera
     forward: np.ndarray
     cparams: CandidateParams
-    tparams: temporal.TrackingParams
+    tparams: TrackingParams
     score_idx: list[int]
     score_cams: list[Camera]
     primary_mode: bool

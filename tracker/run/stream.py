@@ -17,7 +17,7 @@ from collections import Counter
 import cv2
 import numpy as np
 
-from tracker.choose import temporal
+from tracker.choose.online import OnlineTracker
 from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
 from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
@@ -88,7 +88,7 @@ class StreamPass:
         cfg: RecordingConfig = rec.cfg
         self.rec, self.params, self.sink, self.keep, self.images = rec, params, sink, keep, images
         self.timings: Counter = Counter()
-        self.tracker = temporal.OnlineTracker(params.tparams)
+        self.tracker = OnlineTracker(params.tparams)
         self.warm: list[StreamFrame] = []   # buffered warm-up frames
         self.setup: OnlineSetup | None = None
         self.log_s = 0.0                     # time spent logging inside the current frame
@@ -132,7 +132,7 @@ class StreamPass:
         p = self.params
         su = warm_up([f.meas for f in self.warm], [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
                      p.candidates, primary_mode=p.primary_mode)
-        self.tracker = temporal.OnlineTracker(su.tparams)
+        self.tracker = OnlineTracker(su.tparams)
         var = su.tparams.L_std ** 2 if su.L_ref is not None else None
         choices = self.tracker.start_from(su.candidates, su.index, su.L_ref, var)
         for f, m, c, ch in zip(self.warm, su.measurements, su.candidates, choices):
