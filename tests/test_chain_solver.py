@@ -11,14 +11,8 @@ from hypothesis import strategies as st
 
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera
-from tracker.geometry.chain_solver import (
-    ChainRoots,
-    branch_labels,
-    closing_residual,
-    solve_chain,
-    solve_open_chain,
-    validate_chain_inputs,
-)
+from tracker.geometry.chain_inputs import ChainRoots, branch_labels, validate_chain_inputs
+from tracker.geometry.chain_solver import closing_residual, solve_chain, solve_open_chain
 from tracker.geometry.skeleton import Proportions
 
 # Table 1 of PAPER.md, centimetres

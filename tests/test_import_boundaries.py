@@ -4,7 +4,7 @@ The layout is the data flow (README, "Code layout"); each subpackage may import 
 named in its ``__init__.py``:
 
 - ``errors``, ``types``: the base, imported by all, importing no subpackage.
-- ``geometry`` (the pure core): no IO modules, filterpy or rerun; chain_solver and plausibility no cv2 either.
+- ``geometry`` (the pure core): no IO modules, filterpy or rerun; the chain_* modules and plausibility no cv2 either.
 - ``io``: files in and out; may use geometry, never rerun, filterpy or a later stage.
 - ``measure``: per-frame measurements; geometry only. ``choose``: geometry and measure.
 - ``review``: geometry only; ``rerun_log`` is the one module that imports rerun.
@@ -34,7 +34,8 @@ ALLOWED = {
     "synthetic": {"geometry", "io", "synthetic"},
     "run": {"geometry", "io", "measure", "choose", "review", "synthetic", "run"},
 }
-PURE = ("geometry/chain_solver.py", "geometry/plausibility.py")
+PURE = ("geometry/chain_solver.py", "geometry/chain_inputs.py", "geometry/chain_walk.py", "geometry/chain_branch.py",
+        "geometry/chain_grid.py", "geometry/plausibility.py")
 
 
 def module_name(path: Path) -> str:

@@ -40,7 +40,8 @@ import numpy as np
 
 from tracker.errors import ConfigError, InputError, read_text
 from tracker.geometry.camera import Camera
-from tracker.geometry.chain_solver import DEFAULT_GRID, ChainRoots, solve_chain
+from tracker.geometry.chain_inputs import DEFAULT_GRID, ChainRoots
+from tracker.geometry.chain_solver import solve_chain
 from tracker.geometry.plausibility import RESIDUAL_TOL_M, JointLimits, check_pose
 from tracker.geometry.skeleton import JOINT_NAMES, REFERENCE_HEIGHT_CM, HeightRange, Proportions
 
