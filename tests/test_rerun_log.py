@@ -1,4 +1,7 @@
-"""Tests of tracker.review.rerun_log: entities, timelines, crash safety (SIGKILL, SIGTERM), repair."""
+"""Tests of tracker.review.rerun_log: entities, timelines, crash safety (SIGKILL, SIGTERM), repair.
+
+Entity names, class ids and branch indices come from tracker.review.entities.
+"""
 
 from __future__ import annotations
 
@@ -86,6 +89,7 @@ import rerun as rr  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 from tracker.errors import ConfigError, InputError  # noqa: E402
+from tracker.review import entities  # noqa: E402
 from tracker.review import rerun_log as rl  # noqa: E402
 from tracker.review.viewer import repair, verify  # noqa: E402
 
@@ -219,7 +223,7 @@ def test_views_images_keypoints(logged):
     assert bytes(imgs[0]["EncodedImage:blob"][0])[:2] == b"\xff\xd8"  # a JPEG
     kp = temporal(rows["/world/cams/cam1/image/keypoints"])[0]
     np.testing.assert_allclose(np.array(kp["Points2D:positions"]), records[0].views[1].uv_px, atol=1e-3)
-    assert kp["Points2D:class_ids"] == [rl.CLASS_KEYPOINTS]
+    assert kp["Points2D:class_ids"] == [entities.CLASS_KEYPOINTS]
     det = temporal(rows["/world/cams/cam0/image/detections"])[0]
     assert det["Points2D:labels"] == ["R hand", "L hand", "R eye", "L eye"]
 
@@ -292,11 +296,11 @@ def test_bad_arguments(tmp_path):
 
 
 def test_branch_index():
-    assert rl.branch_index("++++") == 0
-    assert rl.branch_index("+-++") == 4
-    assert rl.branch_index("----") == 15
-    assert rl.branch_index("R+-|L-+") == 6
-    assert rl.branch_index("exact") == -1
+    assert entities.branch_index("++++") == 0
+    assert entities.branch_index("+-++") == 4
+    assert entities.branch_index("----") == 15
+    assert entities.branch_index("R+-|L-+") == 6
+    assert entities.branch_index("exact") == -1
 
 
 def test_float32_only_at_boundary_does_not_mutate_inputs(tmp_path):

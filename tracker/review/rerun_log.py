@@ -1,37 +1,11 @@
 """Rerun recording of a tracking run: the ONLY module of the project that imports ``rerun``.
 
-It owns the entity paths, colours, the annotation context, the default blueprint and the
-float64 -> float32 conversion at the Rerun boundary. It does no geometry beyond drawing
-(ray end points, splitting skeletons at missing joints).
-
-Timelines
-    ``frame`` (sequence, the pipeline's frame index) and ``time`` (duration in seconds;
-    ``FrameRecord.time_s`` per frame, ``frame / fps`` for batched tracks and series).
-
-Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track or series name)
-    - ``world``: ViewCoordinates of the calibration's world (static; RIGHT_HAND_Z_UP for ``+Z``),
-      and the AnnotationContext (joint names, 2D bones from ``skeleton.BONES``).
-    - ``world/cams/<cam>``: Transform3D world -> camera, ChildFromParent with (R, t) (static).
-    - ``world/cams/<cam>/image``: Pinhole K + resolution (static); EncodedImage (JPEG) per frame.
-    - ``world/cams/<cam>/image/keypoints``: Points2D of the 7 joints, raw pixels (viewer draws the bones).
-    - ``world/cams/<cam>/image/detections``: Points2D of the right/left hand centroids and eyes.
-    - ``world/rays``: LineStrips3D, each joint ray from its camera centre, labelled ``<view>/<joint>``.
-    - ``world/candidates``: LineStrips3D, every candidate skeleton dimmed (rejected ones fainter),
-      labelled with branch, L and residual.
-    - ``world/skeleton/chosen``: Points3D of the online choice, right/left coloured apart.
-    - ``world/skeleton/chosen/bones``: LineStrips3D of its right arm (RWrist..Neck) and left arm.
-    - ``world/skeleton/<name>``: Points3D per frame from :meth:`RerunSink.log_track`
-      (``offline``, ``smoothed``), bones from the track's own AnnotationContext (its colour).
-    - ``world/measured``: Points3D of the measured right/left wrist and N.
-    - ``plots/L``: Scalars, body scale L of the choice (height / 180 cm).
-    - ``plots/residual_m``: closing residual of the chosen candidate, metres.
-    - ``plots/plausible``: number of plausible candidates.
-    - ``plots/branch``: chosen branch as an index (:func:`branch_index`).
-    - ``plots/mahalanobis``: Kalman innovation of the choice, squared Mahalanobis distance.
-    - ``plots/mode``: mode as an index (:data:`MODES`, then new modes in order of appearance;
-      each change is also written as text to ``events``).
-    - ``plots/<name>``: Scalars from :meth:`RerunSink.log_series`.
-    - ``events``: TextLog with level (INFO, WARN, ERROR).
+It owns the annotation context, the default blueprint, the sink that logs a run
+(:class:`RerunSink`), the signal handlers, the viewer screenshot driver and the batch summary.
+The entity paths, timelines, class ids and colours it logs under are in
+:mod:`tracker.review.entities` (the full entity list is documented there); the arrays it draws
+(float32 at the Rerun boundary, ray end points, skeletons split at missing joints) are computed
+in :mod:`tracker.review.drawing`.
 
 Crash safety
     The file is written as frames are logged; ``log_frame`` flushes every ``flush_every``
@@ -58,122 +32,52 @@ import rerun.blueprint as rrb
 
 from tracker.errors import ConfigError, InputError, MediaError
 from tracker.geometry.camera import Camera
-from tracker.geometry.skeleton import BONES, JOINT_NAMES, N_JOINTS, Joint
+from tracker.geometry.skeleton import BONES, JOINT_NAMES, N_JOINTS
+from tracker.review.drawing import _batch_value, _f32, candidate_strips, chosen_bones, detection_points, ray_strips
+from tracker.review.entities import (
+    BATCH,
+    BATCH_EVENTS,
+    BATCH_FIGURES,
+    BATCH_TIMELINE,
+    CANDIDATES,
+    CHOSEN,
+    CHOSEN_BONES,
+    CLASS_CHOSEN,
+    CLASS_KEYPOINTS,
+    CLASS_TRACK,
+    EVENTS,
+    FRAME_TIMELINE,
+    JOINT_RGB,
+    MEASURED,
+    MEASURED_RGB,
+    MODES,
+    PLOT_BRANCH,
+    PLOT_L,
+    PLOT_MAHALANOBIS,
+    PLOT_MODE,
+    PLOT_PLAUSIBLE,
+    PLOT_RESIDUAL,
+    PLOTS,
+    RAY_RGBA,
+    RAYS,
+    SERIES_COLORS,
+    TIME_TIMELINE,
+    TRACK_COLORS,
+    WORLD,
+    branch_index,
+    camera_path,
+    detections_path,
+    image_path,
+    keypoints_path,
+    series_path,
+    track_path,
+)
 from tracker.types import FrameRecord
 
 log = logging.getLogger(__name__)
 
-# ----------------------------------------------------------------------------- entity paths
-WORLD = "world"
-CAMS = "world/cams"
-RAYS = "world/rays"
-CANDIDATES = "world/candidates"
-SKELETON = "world/skeleton"
-CHOSEN = "world/skeleton/chosen"
-CHOSEN_BONES = "world/skeleton/chosen/bones"
-MEASURED = "world/measured"
-PLOTS = "plots"
-PLOT_L = "plots/L"
-PLOT_RESIDUAL = "plots/residual_m"
-PLOT_PLAUSIBLE = "plots/plausible"
-PLOT_BRANCH = "plots/branch"
-PLOT_MAHALANOBIS = "plots/mahalanobis"
-PLOT_MODE = "plots/mode"
-EVENTS = "events"
-
-FRAME_TIMELINE = "frame"
-TIME_TIMELINE = "time"
-
-
-def camera_path(name: str) -> str:
-    """``world/cams/<name>``: the camera's Transform3D."""
-    return f"{CAMS}/{name}"
-
-
-def image_path(name: str) -> str:
-    """``world/cams/<name>/image``: Pinhole and JPEG image of that camera."""
-    return f"{CAMS}/{name}/image"
-
-
-def keypoints_path(name: str) -> str:
-    return f"{image_path(name)}/keypoints"
-
-
-def detections_path(name: str) -> str:
-    return f"{image_path(name)}/detections"
-
-
-def track_path(name: str) -> str:
-    return f"{SKELETON}/{name}"
-
-
-def series_path(name: str) -> str:
-    return f"{PLOTS}/{name}"
-
-
-# ----------------------------------------------------------------------------- styling
-CLASS_KEYPOINTS = 1  # 2D keypoints of a view (bones drawn by the viewer)
-CLASS_CHOSEN = 2  # chosen 3D joints (names only; bones are explicit line strips)
-CLASS_TRACK = 3  # a batched track; each track entity has its own context (its colour)
-
-RIGHT_RGB = (235, 64, 52)
-LEFT_RGB = (52, 120, 235)
-NECK_RGB = (245, 245, 245)
-JOINT_RGB = np.array([RIGHT_RGB] * 3 + [LEFT_RGB] * 3 + [NECK_RGB], dtype=np.uint8)
-CANDIDATE_RGBA = (230, 210, 90, 110)  # plausible candidates: dim yellow
-REJECTED_RGBA = (150, 150, 150, 60)  # implausible candidates: faint grey
-RAY_RGBA = (255, 170, 0, 140)
-MEASURED_RGB = (40, 220, 90)
-HAND_RGB = (255, 120, 200)
-EYE_RGB = (80, 230, 230)
-TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120)}
-SERIES_COLORS = {PLOT_L: (230, 210, 90), PLOT_RESIDUAL: (235, 64, 52), PLOT_PLAUSIBLE: (52, 120, 235),
-                 PLOT_BRANCH: (200, 120, 240), PLOT_MAHALANOBIS: (40, 220, 120), PLOT_MODE: (245, 245, 245)}
-
-#: Skeleton drawn as one path RWrist-RElbow-RShoulder-Neck-LShoulder-LElbow-LWrist (the BONES).
-SKELETON_PATH = np.array([Joint.R_WRIST, Joint.R_ELBOW, Joint.R_SHOULDER, Joint.NECK,
-                          Joint.L_SHOULDER, Joint.L_ELBOW, Joint.L_WRIST])
-RIGHT_PATH = SKELETON_PATH[:4]
-LEFT_PATH = SKELETON_PATH[3:]
-#: Known measurement modes and their plotted index; unknown modes get the next indices in order of appearance.
-MODES: tuple[str, ...] = ("chain4", "occluded-left", "occluded-right", "neck-only", "none", "triangulated")
-
 _UP_AXES = {"+Z": rr.ViewCoordinates.RIGHT_HAND_Z_UP, "+Y": rr.ViewCoordinates.RIGHT_HAND_Y_UP,
             "+X": rr.ViewCoordinates.RIGHT_HAND_X_UP}
-
-
-def branch_index(label: str) -> int:
-    """Plot index of a branch label: its signs read as a binary number, ``+`` = 0, ``-`` = 1.
-
-    ``"++++"`` -> 0, ``"+-++"`` -> 4, ``"----"`` -> 15; two chains ``"R+-|L-+"`` -> 0b0110 = 6.
-    Returns -1 for a label without signs.
-    """
-    bits = [c for c in label if c in "+-"]
-    if not bits:
-        return -1
-    return int("".join("1" if c == "-" else "0" for c in bits), 2)
-
-
-def _f32(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float32)
-
-
-def _finite_runs(points: np.ndarray) -> list[np.ndarray]:
-    """Split a (P, 3) polyline at non-finite points into runs of >= 2 points."""
-    ok = np.all(np.isfinite(points), axis=1)
-    if ok.all():
-        return [points]
-    runs, start = [], None
-    for i, good in enumerate(ok):
-        if good and start is None:
-            start = i
-        elif not good and start is not None:
-            if i - start >= 2:
-                runs.append(points[start:i])
-            start = None
-    if start is not None and len(points) - start >= 2:
-        runs.append(points[start:])
-    return runs
 
 
 def _annotation_context() -> rr.AnnotationContext:
@@ -324,54 +228,25 @@ class RerunSink:
                                                           show_labels=False))
         else:
             self._clear(keypoints_path(view.view))
-        det = np.concatenate([np.asarray(view.hands, dtype=np.float64).reshape(2, 2),
-                              np.asarray(view.eyes, dtype=np.float64).reshape(2, 2)])
-        ok = np.all(np.isfinite(det), axis=1)
-        if ok.any():
-            labels = np.array(["R hand", "L hand", "R eye", "L eye"])[ok]
-            colors = np.array([HAND_RGB, HAND_RGB, EYE_RGB, EYE_RGB], dtype=np.uint8)[ok]
-            radii = np.array([-8.0, -8.0, -4.0, -4.0], dtype=np.float32)[ok]
-            self._put(detections_path(view.view), rr.Points2D(_f32(det[ok]), labels=labels, colors=colors,
+        det = detection_points(view)
+        if det is not None:
+            points, labels, colors, radii = det
+            self._put(detections_path(view.view), rr.Points2D(_f32(points), labels=labels, colors=colors,
                                                            radii=radii, show_labels=False))
         else:
             self._clear(detections_path(view.view))
 
     def _log_rays(self, rec: FrameRecord) -> None:
-        o = np.asarray(rec.ray_origins, dtype=np.float64).reshape(-1, 3)
-        d = np.asarray(rec.ray_dirs, dtype=np.float64).reshape(-1, 3)
-        ok = np.all(np.isfinite(o), axis=1) & np.all(np.isfinite(d), axis=1)
-        if not ok.any():
+        rays = ray_strips(rec)
+        if rays is None:
             self._clear(RAYS)
             return
-        # Each ray ends a little beyond the subject: 1.2 x the distance from its origin to the
-        # centroid of the chosen (else measured, else candidate) joints; 5 m if there is none.
-        pts = [np.asarray(rec.choice.joints).reshape(-1, 3), np.asarray(rec.wrists).reshape(-1, 3),
-               np.asarray(rec.candidates.joints).reshape(-1, 3)]
-        length = np.full(len(o), 5.0)
-        for p in pts:
-            p = p[np.all(np.isfinite(p), axis=1)]
-            if len(p):
-                length = 1.2 * np.linalg.norm(p.mean(axis=0) - o, axis=1)
-                break
-        ends = o + d * length[:, None]
-        strips = np.stack([o, ends], axis=1)[ok]
-        labels = [lab for lab, good in zip(rec.ray_labels, ok) if good] if len(rec.ray_labels) == len(o) else None
+        strips, labels = rays
         self._put(RAYS, rr.LineStrips3D(_f32(strips), labels=labels, colors=[RAY_RGBA], radii=0.002,
                                            show_labels=False))
 
     def _log_candidates(self, rec: FrameRecord) -> None:
-        c = rec.candidates
-        strips, labels, colors = [], [], []
-        joints = np.asarray(c.joints, dtype=np.float64)
-        for k in range(len(c)):
-            plausible = bool(c.plausible[k])
-            label = f"{c.branch[k]} L={c.L[k]:.4f} res={1000.0 * c.residual[k]:.2f}mm"
-            if not plausible:
-                label += " (rejected)"
-            for run in _finite_runs(joints[k, SKELETON_PATH]):
-                strips.append(_f32(run))
-                labels.append(label)
-                colors.append(CANDIDATE_RGBA if plausible else REJECTED_RGBA)
+        strips, labels, colors = candidate_strips(rec.candidates)
         if strips:
             self._put(CANDIDATES, rr.LineStrips3D(strips, labels=labels, colors=colors, radii=0.004,
                                                      show_labels=False))
@@ -389,12 +264,7 @@ class RerunSink:
         colors = JOINT_RGB[ok] // 2 if coast else JOINT_RGB[ok]
         self._put(CHOSEN, rr.Points3D(_f32(joints[ok]), class_ids=CLASS_CHOSEN, keypoint_ids=np.flatnonzero(ok),
                                          colors=colors, radii=0.02, show_labels=False))
-        strips, strip_colors, strip_labels = [], [], []
-        for side, path, rgb in (("right", RIGHT_PATH, RIGHT_RGB), ("left", LEFT_PATH, LEFT_RGB)):
-            for run in _finite_runs(joints[path]):
-                strips.append(_f32(run))
-                strip_colors.append(tuple(v // 2 for v in rgb) if coast else rgb)
-                strip_labels.append(side + (" (coast)" if coast else ""))
+        strips, strip_colors, strip_labels = chosen_bones(joints, coast)
         if strips:
             self._put(CHOSEN_BONES, rr.LineStrips3D(strips, colors=strip_colors, labels=strip_labels,
                                                        radii=0.012, show_labels=False))
@@ -618,21 +488,6 @@ def capture_screenshot(url: str, out: str | Path, *, frame: int | None, deadline
 
 
 # ----------------------------------------------------------------------------- batch summary
-BATCH = "batch"
-BATCH_EVENTS = "batch/events"
-BATCH_TIMELINE = "recording"
-#: Figures of a batch row plotted by :func:`write_batch_summary` (``batch/<figure>``).
-BATCH_FIGURES: tuple[str, ...] = ("frames", "frames_flagged", "L", "height_cm", "median_residual_m",
-                                  "median_arm_error_mm", "wall_s")
-
-
-def _batch_value(v) -> float:
-    try:
-        return float(v) if v not in (None, "") else float("nan")
-    except (TypeError, ValueError):
-        return float("nan")
-
-
 def write_batch_summary(path: str | Path, rows: Sequence[dict], *, app_id: str = "tracker-batch") -> None:
     """Write a batch's per-recording figures as time series over recordings, to an .rrd file.
 

@@ -1,0 +1,131 @@
+"""What the recording draws, computed without rerun: arrays ready for :mod:`tracker.review.rerun_log` to log.
+
+It owns the float64 -> float32 conversion at the Rerun boundary (:func:`_f32`; the inputs are
+never modified), splitting polylines at missing joints (:func:`_finite_runs`), the ray end points,
+the candidate and chosen-skeleton line strips (world metres) with their labels and colours, the
+2D detection points (pixels), and the numbers of a batch summary row. It does no geometry beyond
+drawing. Names and colours come from :mod:`tracker.review.entities`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.review.entities import (
+    CANDIDATE_RGBA,
+    EYE_RGB,
+    HAND_RGB,
+    LEFT_PATH,
+    LEFT_RGB,
+    REJECTED_RGBA,
+    RIGHT_PATH,
+    RIGHT_RGB,
+    SKELETON_PATH,
+)
+from tracker.types import FrameCandidates, FrameRecord, ViewObservation
+
+
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def _finite_runs(points: np.ndarray) -> list[np.ndarray]:
+    """Split a (P, 3) polyline at non-finite points into runs of >= 2 points."""
+    ok = np.all(np.isfinite(points), axis=1)
+    if ok.all():
+        return [points]
+    runs, start = [], None
+    for i, good in enumerate(ok):
+        if good and start is None:
+            start = i
+        elif not good and start is not None:
+            if i - start >= 2:
+                runs.append(points[start:i])
+            start = None
+    if start is not None and len(points) - start >= 2:
+        runs.append(points[start:])
+    return runs
+
+
+def detection_points(view: ViewObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The view's finite hand centroids and eyes: (D, 2) pixels (float64), labels, (D, 3) uint8 colours, radii.
+
+    None if none of the four is finite.
+    """
+    det = np.concatenate([np.asarray(view.hands, dtype=np.float64).reshape(2, 2),
+                          np.asarray(view.eyes, dtype=np.float64).reshape(2, 2)])
+    ok = np.all(np.isfinite(det), axis=1)
+    if ok.any():
+        labels = np.array(["R hand", "L hand", "R eye", "L eye"])[ok]
+        colors = np.array([HAND_RGB, HAND_RGB, EYE_RGB, EYE_RGB], dtype=np.uint8)[ok]
+        radii = np.array([-8.0, -8.0, -4.0, -4.0], dtype=np.float32)[ok]
+        return det[ok], labels, colors, radii
+    return None
+
+
+def ray_strips(rec: FrameRecord) -> tuple[np.ndarray, list[str] | None] | None:
+    """The frame's finite joint rays as (K, 2, 3) segments, world metres (float64), and their labels.
+
+    None if no ray is finite; labels are None unless there is one per ray.
+    """
+    o = np.asarray(rec.ray_origins, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(rec.ray_dirs, dtype=np.float64).reshape(-1, 3)
+    ok = np.all(np.isfinite(o), axis=1) & np.all(np.isfinite(d), axis=1)
+    if not ok.any():
+        return None
+    # Each ray ends a little beyond the subject: 1.2 x the distance from its origin to the
+    # centroid of the chosen (else measured, else candidate) joints; 5 m if there is none.
+    pts = [np.asarray(rec.choice.joints).reshape(-1, 3), np.asarray(rec.wrists).reshape(-1, 3),
+           np.asarray(rec.candidates.joints).reshape(-1, 3)]
+    length = np.full(len(o), 5.0)
+    for p in pts:
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if len(p):
+            length = 1.2 * np.linalg.norm(p.mean(axis=0) - o, axis=1)
+            break
+    ends = o + d * length[:, None]
+    strips = np.stack([o, ends], axis=1)[ok]
+    labels = [lab for lab, good in zip(rec.ray_labels, ok) if good] if len(rec.ray_labels) == len(o) else None
+    return strips, labels
+
+
+def candidate_strips(c: FrameCandidates) -> tuple[list[np.ndarray], list[str], list[tuple[int, ...]]]:
+    """Every candidate skeleton as (P, 3) float32 line strips (split at missing joints), labels and RGBA colours.
+
+    A label gives the branch, L and closing residual (mm); implausible candidates are marked
+    ``(rejected)`` and coloured fainter.
+    """
+    strips, labels, colors = [], [], []
+    joints = np.asarray(c.joints, dtype=np.float64)
+    for k in range(len(c)):
+        plausible = bool(c.plausible[k])
+        label = f"{c.branch[k]} L={c.L[k]:.4f} res={1000.0 * c.residual[k]:.2f}mm"
+        if not plausible:
+            label += " (rejected)"
+        for run in _finite_runs(joints[k, SKELETON_PATH]):
+            strips.append(_f32(run))
+            labels.append(label)
+            colors.append(CANDIDATE_RGBA if plausible else REJECTED_RGBA)
+    return strips, labels, colors
+
+
+def chosen_bones(joints: np.ndarray, coast: bool) -> tuple[list[np.ndarray], list[tuple[int, ...]], list[str]]:
+    """The chosen (7, 3) joints' right arm (RWrist..Neck) and left arm as float32 line strips, colours, labels.
+
+    Split at missing joints; while coasting (no candidate chosen) the colours are halved and
+    the labels say ``(coast)``.
+    """
+    strips, strip_colors, strip_labels = [], [], []
+    for side, path, rgb in (("right", RIGHT_PATH, RIGHT_RGB), ("left", LEFT_PATH, LEFT_RGB)):
+        for run in _finite_runs(joints[path]):
+            strips.append(_f32(run))
+            strip_colors.append(tuple(v // 2 for v in rgb) if coast else rgb)
+            strip_labels.append(side + (" (coast)" if coast else ""))
+    return strips, strip_colors, strip_labels
+
+
+def _batch_value(v) -> float:
+    try:
+        return float(v) if v not in (None, "") else float("nan")
+    except (TypeError, ValueError):
+        return float("nan")

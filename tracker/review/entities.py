@@ -1,0 +1,140 @@
+"""Vocabulary of the Rerun recording: entity paths, timelines, class ids, colours and plotted indices.
+
+No rerun import: :mod:`tracker.review.rerun_log` logs under these names, and tests and tools
+read them back by these names.
+
+Timelines
+    ``frame`` (sequence, the pipeline's frame index) and ``time`` (duration in seconds;
+    ``FrameRecord.time_s`` per frame, ``frame / fps`` for batched tracks and series).
+
+Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track or series name)
+    - ``world``: ViewCoordinates of the calibration's world (static; RIGHT_HAND_Z_UP for ``+Z``),
+      and the AnnotationContext (joint names, 2D bones from ``skeleton.BONES``).
+    - ``world/cams/<cam>``: Transform3D world -> camera, ChildFromParent with (R, t) (static).
+    - ``world/cams/<cam>/image``: Pinhole K + resolution (static); EncodedImage (JPEG) per frame.
+    - ``world/cams/<cam>/image/keypoints``: Points2D of the 7 joints, raw pixels (viewer draws the bones).
+    - ``world/cams/<cam>/image/detections``: Points2D of the right/left hand centroids and eyes.
+    - ``world/rays``: LineStrips3D, each joint ray from its camera centre, labelled ``<view>/<joint>``.
+    - ``world/candidates``: LineStrips3D, every candidate skeleton dimmed (rejected ones fainter),
+      labelled with branch, L and residual.
+    - ``world/skeleton/chosen``: Points3D of the online choice, right/left coloured apart.
+    - ``world/skeleton/chosen/bones``: LineStrips3D of its right arm (RWrist..Neck) and left arm.
+    - ``world/skeleton/<name>``: Points3D per frame from ``RerunSink.log_track``
+      (``offline``, ``smoothed``), bones from the track's own AnnotationContext (its colour).
+    - ``world/measured``: Points3D of the measured right/left wrist and N.
+    - ``plots/L``: Scalars, body scale L of the choice (height / 180 cm).
+    - ``plots/residual_m``: closing residual of the chosen candidate, metres.
+    - ``plots/plausible``: number of plausible candidates.
+    - ``plots/branch``: chosen branch as an index (:func:`branch_index`).
+    - ``plots/mahalanobis``: Kalman innovation of the choice, squared Mahalanobis distance.
+    - ``plots/mode``: mode as an index (:data:`MODES`, then new modes in order of appearance;
+      each change is also written as text to ``events``).
+    - ``plots/<name>``: Scalars from ``RerunSink.log_series``.
+    - ``events``: TextLog with level (INFO, WARN, ERROR).
+
+Batch summary (a separate .rrd, ``rerun_log.write_batch_summary``)
+    ``batch/<figure>`` Scalars (:data:`BATCH_FIGURES`) on the ``recording`` sequence timeline
+    (row index), and ``batch/events`` TextLog, one line per recording.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.geometry.skeleton import Joint
+
+# ----------------------------------------------------------------------------- entity paths
+WORLD = "world"
+CAMS = "world/cams"
+RAYS = "world/rays"
+CANDIDATES = "world/candidates"
+SKELETON = "world/skeleton"
+CHOSEN = "world/skeleton/chosen"
+CHOSEN_BONES = "world/skeleton/chosen/bones"
+MEASURED = "world/measured"
+PLOTS = "plots"
+PLOT_L = "plots/L"
+PLOT_RESIDUAL = "plots/residual_m"
+PLOT_PLAUSIBLE = "plots/plausible"
+PLOT_BRANCH = "plots/branch"
+PLOT_MAHALANOBIS = "plots/mahalanobis"
+PLOT_MODE = "plots/mode"
+EVENTS = "events"
+
+FRAME_TIMELINE = "frame"
+TIME_TIMELINE = "time"
+
+
+def camera_path(name: str) -> str:
+    """``world/cams/<name>``: the camera's Transform3D."""
+    return f"{CAMS}/{name}"
+
+
+def image_path(name: str) -> str:
+    """``world/cams/<name>/image``: Pinhole and JPEG image of that camera."""
+    return f"{CAMS}/{name}/image"
+
+
+def keypoints_path(name: str) -> str:
+    return f"{image_path(name)}/keypoints"
+
+
+def detections_path(name: str) -> str:
+    return f"{image_path(name)}/detections"
+
+
+def track_path(name: str) -> str:
+    return f"{SKELETON}/{name}"
+
+
+def series_path(name: str) -> str:
+    return f"{PLOTS}/{name}"
+
+
+# ----------------------------------------------------------------------------- styling
+CLASS_KEYPOINTS = 1  # 2D keypoints of a view (bones drawn by the viewer)
+CLASS_CHOSEN = 2  # chosen 3D joints (names only; bones are explicit line strips)
+CLASS_TRACK = 3  # a batched track; each track entity has its own context (its colour)
+
+RIGHT_RGB = (235, 64, 52)
+LEFT_RGB = (52, 120, 235)
+NECK_RGB = (245, 245, 245)
+JOINT_RGB = np.array([RIGHT_RGB] * 3 + [LEFT_RGB] * 3 + [NECK_RGB], dtype=np.uint8)
+CANDIDATE_RGBA = (230, 210, 90, 110)  # plausible candidates: dim yellow
+REJECTED_RGBA = (150, 150, 150, 60)  # implausible candidates: faint grey
+RAY_RGBA = (255, 170, 0, 140)
+MEASURED_RGB = (40, 220, 90)
+HAND_RGB = (255, 120, 200)
+EYE_RGB = (80, 230, 230)
+TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120)}
+SERIES_COLORS = {PLOT_L: (230, 210, 90), PLOT_RESIDUAL: (235, 64, 52), PLOT_PLAUSIBLE: (52, 120, 235),
+                 PLOT_BRANCH: (200, 120, 240), PLOT_MAHALANOBIS: (40, 220, 120), PLOT_MODE: (245, 245, 245)}
+
+#: Skeleton drawn as one path RWrist-RElbow-RShoulder-Neck-LShoulder-LElbow-LWrist (the BONES).
+SKELETON_PATH = np.array([Joint.R_WRIST, Joint.R_ELBOW, Joint.R_SHOULDER, Joint.NECK,
+                          Joint.L_SHOULDER, Joint.L_ELBOW, Joint.L_WRIST])
+RIGHT_PATH = SKELETON_PATH[:4]
+LEFT_PATH = SKELETON_PATH[3:]
+#: Known measurement modes and their plotted index; unknown modes get the next indices in order of appearance.
+MODES: tuple[str, ...] = ("chain4", "occluded-left", "occluded-right", "neck-only", "none", "triangulated")
+
+
+def branch_index(label: str) -> int:
+    """Plot index of a branch label: its signs read as a binary number, ``+`` = 0, ``-`` = 1.
+
+    ``"++++"`` -> 0, ``"+-++"`` -> 4, ``"----"`` -> 15; two chains ``"R+-|L-+"`` -> 0b0110 = 6.
+    Returns -1 for a label without signs.
+    """
+    bits = [c for c in label if c in "+-"]
+    if not bits:
+        return -1
+    return int("".join("1" if c == "-" else "0" for c in bits), 2)
+
+
+# ----------------------------------------------------------------------------- batch summary
+BATCH = "batch"
+BATCH_EVENTS = "batch/events"
+BATCH_TIMELINE = "recording"
+#: Figures of a batch row plotted by ``rerun_log.write_batch_summary`` (``batch/<figure>``).
+BATCH_FIGURES: tuple[str, ...] = ("frames", "frames_flagged", "L", "height_cm", "median_residual_m",
+                                  "median_arm_error_mm", "wall_s")
