@@ -26,6 +26,7 @@ import numpy as np
 
 from tracker.geometry.camera import Camera, triangulate
 from tracker.geometry.skeleton import Joint
+from tracker.measure.stereo import stereo_depth
 
 #: keypoint layout of tracker.io.keypoints (per view, per frame)
 KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
@@ -65,26 +66,6 @@ def skeleton_pixels(kp_uv: np.ndarray) -> np.ndarray:
     return np.concatenate([kp[..., :6, :], neck[..., None, :]], axis=-2)
 
 
-def depth_std_m(depth_m: float, baseline_m: float, focal_px: float, pixel_std_px: float) -> float:
-    """First-order stereo depth uncertainty: sigma_Z = Z^2 sigma_d / (f b), sigma_d = sqrt(2) sigma_px."""
-    return float(depth_m**2 * np.sqrt(2.0) * pixel_std_px / max(focal_px * baseline_m, 1e-12))
-
-
-def point_from_two_views(primary: Camera, stereo: Camera, uv_p: np.ndarray, uv_s: np.ndarray,
-                         pixel_std_px: float) -> tuple[np.ndarray, float]:
-    """Triangulate a matched pixel pair, keep its depth along the primary axis, and put the
-    point on the primary ray through ``uv_p``. Returns (point (3,) world m, depth std m)."""
-    X = triangulate([primary, stereo], np.stack([uv_p, uv_s]))
-    if not np.all(np.isfinite(X)):
-        return np.full(3, np.nan), float("nan")
-    z = float(primary.depth(X))
-    if z <= 0:
-        return np.full(3, np.nan), float("nan")
-    p = primary.point_at_depth(uv_p, z)
-    base = float(np.linalg.norm(primary.center - stereo.center))
-    return p, depth_std_m(z, base, float(primary.K[0, 0]), pixel_std_px)
-
-
 def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...], primary: str, stereo: str,
                   kp_uv: dict[str, np.ndarray], *, joints_mode: str = "primary", pixel_std_px: float = 2.0,
                   wrists_override: np.ndarray | None = None, wrist_std_override: np.ndarray | None = None,
@@ -113,7 +94,9 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         wstd = np.full(2, np.nan)
         for s, j in enumerate(WRISTS):
             if np.all(np.isfinite(uv[ip, j])) and np.all(np.isfinite(uv[is_, j])):
-                wrists[s], wstd[s] = point_from_two_views(P, S, uv[ip, j], uv[is_, j], pixel_std_px)
+                m = stereo_depth(P, S, uv[ip, j], uv[is_, j], pixel_std_px=pixel_std_px)
+                if m.valid:
+                    wrists[s], wstd[s] = m.point_world, m.depth_std_m
         src.append("wrists:keypoint-stereo")
 
     # N: from the eyes' mean depth, placed on the primary ray through the shoulders' mean pixel
@@ -126,13 +109,12 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
         ok = np.all(np.isfinite(eyes_p), axis=1) & np.all(np.isfinite(eyes_s), axis=1)
         if ok.any() and np.all(np.isfinite(uv[ip, Joint.NECK])):
-            E = triangulate([P, S], np.stack([eyes_p[ok], eyes_s[ok]]))
-            z = P.depth(E)
-            if np.all(np.isfinite(z)) and np.all(z > 0):
-                zm = float(np.mean(z))
+            ms = [stereo_depth(P, S, eyes_p[k], eyes_s[k], pixel_std_px=pixel_std_px) for k in np.flatnonzero(ok)]
+            if all(m.valid for m in ms):
+                # the mean of the seen eyes' depths, and its 1-sigma (independent eyes)
+                zm = float(np.mean([m.depth_m for m in ms]))
                 neck = P.point_at_depth(uv[ip, Joint.NECK], zm)
-                base = float(np.linalg.norm(P.center - S.center))
-                nstd = depth_std_m(zm, base, float(P.K[0, 0]), pixel_std_px) / np.sqrt(ok.sum())
+                nstd = float(np.sqrt(np.sum([m.depth_std_m ** 2 for m in ms]))) / len(ms)
                 src.append("neck:eye-keypoint-stereo")
 
     ray_o, ray_d = P.rays(uv[ip])
