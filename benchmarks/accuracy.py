@@ -12,6 +12,7 @@ against the reference for
 plus the share of frames where (b) and (c) picked the oracle's candidate.
 
 Run: .venv/bin/python benchmarks/accuracy.py [--quick]   (prints one JSON line)
+     .venv/bin/python benchmarks/accuracy.py --markdown FILE   (the README tables from a saved line)
 Real data: ../shared/data/pose2sim-balancing (12 ordered pairs, both measurement modes, and
 primary mode with the bones the pair's all-views run measured, ``skeleton.known_bones``);
 synthetic: tracker.synthetic narrow-baseline stereo sequences (keypoints only).
@@ -204,8 +205,39 @@ def _round(d):
     return d
 
 
+_COLS = ("a_smallest_residual", "b_online", "c_offline_final", "d_oracle", "e_dlt")
+
+
+def markdown(out: dict) -> str:
+    """The tables of benchmarks/README.md ("Accuracy") from one JSON line of :func:`main`."""
+    lines = []
+    for mode in ("primary", "all-views", "primary-known-bones"):
+        block = out.get(f"real_{mode}")
+        if not block:
+            continue
+        lines += [f"real {mode}: median (c)/(e) {block['median_c_over_e']:.3f}, max {block['max_c_over_e']:.3f}, "
+                  f"median (c) picks {100 * block['median_c_picks_oracle']:.0f}%", "",
+                  "| pair | (a) | (b) | (c) | (d) | (e) | (c)/(e) | (b) picks | (c) picks | L |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for pair, r in block["pairs"].items():
+            lines.append(f"| {pair} | " + " | ".join(f"{r[c]:.0f}" for c in _COLS)
+                         + f" | {r['c_over_e']:.2f} | {100 * r['b_picks_oracle']:.0f}% | "
+                         f"{100 * r['c_picks_oracle']:.0f}% | {r['L']:.3f} |")
+        lines.append("")
+    lines += ["| mode | seed | (a) | (b) | (c) | (d) | (e) | (c)/(e) | (c) picks | L (true 0.972) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for mode, block in out["synthetic"].items():
+        for seed, r in enumerate(block["seeds"]):
+            lines.append(f"| {mode} | {seed} | " + " | ".join(f"{r[c]:.0f}" for c in _COLS)
+                         + f" | {r['c_over_e']:.2f} | {100 * r['c_picks_oracle']:.0f}% | {r['L']:.3f} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str]) -> None:
     logging.basicConfig(level=logging.ERROR)
+    if "--markdown" in argv:  # tables from a saved JSON line: --markdown FILE
+        print(markdown(json.loads(Path(argv[argv.index("--markdown") + 1]).read_text())))
+        return
     quick = "--quick" in argv
     out: dict = {"machine": _machine(), "date": time.strftime("%Y-%m-%d")}
     if SHARED.is_dir():
