@@ -195,6 +195,79 @@ def _agreement(Lc: np.ndarray, L_grid: np.ndarray, rel_std: float, cap: float) -
     return float(tot[g]), float(L_grid[g]), per[:, g].copy()
 
 
+def _usable_frames(frames_inputs: Sequence, max_frames: int) -> tuple[np.ndarray, ...]:
+    """(A (F, 3), B (F, 3), O (F, 4, 3), D (F, 4, 3)): the wrists (world metres) and the primary
+    view's rays of the frames without NaN, at most ``max_frames`` evenly spaced ones. Raises
+    InputError on a badly shaped entry or fewer than 5 usable frames."""
+    A, B, O, D = [], [], [], []
+    for fi in frames_inputs:
+        a, b, o, d = (np.asarray(v, dtype=np.float64) for v in fi)
+        if a.shape != (3,) or b.shape != (3,) or o.shape != (4, 3) or d.shape != (4, 3):
+            raise InputError(f"frames_inputs entries must be (3,), (3,), (4, 3), (4, 3); got "
+                             f"{a.shape}, {b.shape}, {o.shape}, {d.shape}")
+        if all(np.all(np.isfinite(v)) for v in (a, b, o, d)):
+            A.append(a); B.append(b); O.append(o); D.append(d)
+    if len(A) < 5:
+        raise InputError(f"proportions from chains need at least 5 frames with both wrists and all four "
+                         f"inner joints seen, got {len(A)}")
+    sel = np.unique(np.linspace(0, len(A) - 1, min(max_frames, len(A))).round().astype(int))
+    A, B, O, D = (np.stack(v)[sel] for v in (A, B, O, D))
+    return A, B, O, D
+
+
+class _ChainAgreement:
+    """Cached score of a log-ratio offset ``lr`` (2,) (log of forearm / shoulder and upper arm /
+    shoulder over the defaults' ``r0`` (2,)): ``self(lr, rel_std)`` -> :func:`_agreement`'s (cost,
+    L, per-frame cost (F,)) of the closing L values (:func:`_frame_L_candidates`) that ``solve_fn``
+    finds on the frames (A, B, O, D) at those ratios, chain total ``total`` cm, over ``L_range``
+    and the (G,) ``L_grid``. The solver runs once per ``lr`` (``Lc_cache``)."""
+
+    def __init__(self, solve_fn: Callable, frames: tuple, r0: np.ndarray, total: float, L_range: tuple,
+                 L_grid: np.ndarray, near_miss_m: float, cap: float):
+        self.solve_fn, self.frames, self.r0, self.total = solve_fn, frames, r0, total
+        self.L_range, self.L_grid, self.near_miss_m, self.cap = L_range, L_grid, near_miss_m, cap
+        self.cache: dict[tuple, tuple[float, float, np.ndarray]] = {}
+        self.Lc_cache: dict[tuple, np.ndarray] = {}
+
+    def __call__(self, lr, rel_std: float) -> tuple[float, float, np.ndarray]:
+        key = (round(float(lr[0]), 12), round(float(lr[1]), 12))
+        if key not in self.Lc_cache:
+            rf, ru = self.r0 * np.exp(np.asarray(lr, dtype=np.float64))
+            A, B, O, D = self.frames
+            roots = self.solve_fn(A, B, O, D, _chain_m(rf, ru, self.total), self.L_range)
+            self.Lc_cache[key] = _frame_L_candidates(roots, self.near_miss_m)
+        if key + (rel_std,) not in self.cache:
+            self.cache[key + (rel_std,)] = _agreement(self.Lc_cache[key], self.L_grid, rel_std, self.cap)
+        return self.cache[key + (rel_std,)]
+
+
+def _search_ratios(evaluate: _ChainAgreement, ratio_span: float, grid: int, levels: int, n_starts: int,
+                   L_rel_std: float) -> tuple:
+    """Coarse-to-fine search of the log-ratio offset (see
+    :func:`estimate_proportions_from_chains`); returns the best (cost, L, per-frame cost (F,),
+    lr (2,))."""
+    # coarse grid with a widened tolerance (wider basins), then ``levels`` finer grids around
+    # each of the best ``n_starts`` coarse points with the tolerance annealed down to L_rel_std
+    half = np.log(ratio_span)
+    axis = np.linspace(-half, half, grid)
+    coarse_std = L_rel_std * 2.0 ** min(levels, 2)
+    scored = sorted(((evaluate((x, y), coarse_std)[0], (x, y)) for x in axis for y in axis))
+    best = (np.inf, np.nan, None, np.zeros(2))
+    for _, start in scored[:n_starts]:
+        center, h = np.array(start), axis[1] - axis[0]
+        for lev in range(1, levels + 1):
+            rel = L_rel_std * 2.0 ** max(min(levels, 2) - lev, 0)
+            sub = np.linspace(-h, h, 5)
+            cand = [(evaluate((center[0] + x, center[1] + y), rel)[0], (center[0] + x, center[1] + y))
+                    for x in sub for y in sub]
+            center = np.array(min(cand)[1])
+            h = h / 2.0
+        c, Ls, per = evaluate(center, L_rel_std)
+        if c < best[0]:
+            best = (c, Ls, per, center)
+    return best
+
+
 def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence, defaults: Proportions = Proportions(),
                                      height_range: HeightRange = HeightRange(), *, ratio_span: float = 1.6,
                                      grid: int = 25, levels: int = 3, n_starts: int = 3, max_frames: int = 60,
@@ -233,65 +306,22 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
     ------
     InputError : fewer than 5 usable frames.
     """
-    A, B, O, D = [], [], [], []
-    for fi in frames_inputs:
-        a, b, o, d = (np.asarray(v, dtype=np.float64) for v in fi)
-        if a.shape != (3,) or b.shape != (3,) or o.shape != (4, 3) or d.shape != (4, 3):
-            raise InputError(f"frames_inputs entries must be (3,), (3,), (4, 3), (4, 3); got "
-                             f"{a.shape}, {b.shape}, {o.shape}, {d.shape}")
-        if all(np.all(np.isfinite(v)) for v in (a, b, o, d)):
-            A.append(a); B.append(b); O.append(o); D.append(d)
-    if len(A) < 5:
-        raise InputError(f"proportions from chains need at least 5 frames with both wrists and all four "
-                         f"inner joints seen, got {len(A)}")
-    sel = np.unique(np.linspace(0, len(A) - 1, min(max_frames, len(A))).round().astype(int))
-    A, B, O, D = (np.stack(v)[sel] for v in (A, B, O, D))
+    A, B, O, D = _usable_frames(frames_inputs, max_frames)
     Lmin, Lmax = height_range.L_range
     L_range = (Lmin / 1.15, Lmax * 1.15)
     L_grid = np.exp(np.arange(np.log(L_range[0]), np.log(L_range[1]), L_rel_std / 4.0))
     total = _chain_total_cm(defaults)
     r0 = np.array([defaults.forearm_cm, defaults.upper_arm_cm]) / defaults.shoulder_width_cm
-    cache: dict[tuple, tuple[float, float, np.ndarray]] = {}
-    Lc_cache: dict[tuple, np.ndarray] = {}
-
-    def evaluate(lr, rel_std: float) -> tuple[float, float, np.ndarray]:
-        key = (round(float(lr[0]), 12), round(float(lr[1]), 12))
-        if key not in Lc_cache:
-            rf, ru = r0 * np.exp(np.asarray(lr, dtype=np.float64))
-            roots = solve_fn(A, B, O, D, _chain_m(rf, ru, total), L_range)
-            Lc_cache[key] = _frame_L_candidates(roots, near_miss_m)
-        if key + (rel_std,) not in cache:
-            cache[key + (rel_std,)] = _agreement(Lc_cache[key], L_grid, rel_std, cap)
-        return cache[key + (rel_std,)]
-
-    # coarse grid with a widened tolerance (wider basins), then ``levels`` finer grids around
-    # each of the best ``n_starts`` coarse points with the tolerance annealed down to L_rel_std
-    half = np.log(ratio_span)
-    axis = np.linspace(-half, half, grid)
-    coarse_std = L_rel_std * 2.0 ** min(levels, 2)
-    scored = sorted(((evaluate((x, y), coarse_std)[0], (x, y)) for x in axis for y in axis))
-    best = (np.inf, np.nan, None, np.zeros(2))
-    for _, start in scored[:n_starts]:
-        center, h = np.array(start), axis[1] - axis[0]
-        for lev in range(1, levels + 1):
-            rel = L_rel_std * 2.0 ** max(min(levels, 2) - lev, 0)
-            sub = np.linspace(-h, h, 5)
-            cand = [(evaluate((center[0] + x, center[1] + y), rel)[0], (center[0] + x, center[1] + y))
-                    for x in sub for y in sub]
-            center = np.array(min(cand)[1])
-            h = h / 2.0
-        c, Ls, per = evaluate(center, L_rel_std)
-        if c < best[0]:
-            best = (c, Ls, per, center)
-    cost, L, per, lr = best
+    evaluate = _ChainAgreement(solve_fn, (A, B, O, D), r0, total, L_range, L_grid, near_miss_m, cap)
+    cost, L, per, lr = _search_ratios(evaluate, ratio_span, grid, levels, n_starts, L_rel_std)
     rf, ru = r0 * np.exp(lr)
     m = _chain_m(rf, ru, total) * 100.0
     est = Proportions(float(m[0]), float(m[1]), float(m[2]))
     c_def, _, _ = evaluate((0.0, 0.0), L_rel_std)
     inlier = float(np.mean(per <= 4.0))
     report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
-              "table": _table(est, defaults), "n_frames": int(len(sel)),
+              "table": _table(est, defaults), "n_frames": int(len(A)),
               "spread": {"objective": cost, "objective_defaults": c_def, "inlier_fraction": inlier,
-                         "ratios": (float(rf), float(ru)), "evaluations": len(Lc_cache)}}
+                         "ratios": (float(rf), float(ru)), "evaluations": len(evaluate.Lc_cache)}}
     log.info("%s", format_report(report))
     return report
