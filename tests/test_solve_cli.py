@@ -1,4 +1,5 @@
-"""Tests of `tracker solve` (tracker.run.solve_file): the paper reproduction and one-line errors."""
+"""Tests of `tracker solve` (tracker.io.chain_file, tracker.run.solve_file): the paper reproduction and one-line
+errors."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import pytest
 
 from tracker.cli import main
 from tracker.errors import ConfigError
-from tracker.run.solve_file import load_problem, solve_problem
+from tracker.io.chain_file import load_problem
+from tracker.run.solve_file import solve_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper-table1.toml"

@@ -316,27 +316,8 @@ def _csv_float(value: str, path: Path, line: int, field: str) -> float:
     return v
 
 
-def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min_confidence: float = 0.0
-                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Read hand-labelled points ``frame,view,joint,x,y[,confidence]`` (header required).
-
-    Parameters
-    ----------
-    path : CSV file (UTF-8). ``frame`` integer >= 0, ``joint`` one of KEYPOINT_NAMES, ``x, y``
-        pixels (empty or ``nan`` = unlabelled), ``confidence`` in [0, 1] (default 1).
-    views : views to return (each must have rows); None = every view in the file.
-    min_confidence : labels below it count as unseen.
-
-    Returns
-    -------
-    uv : {view: (T, J, 2) raw pixels, NaN unseen}; conf : {view: (T, J)}, 0 unseen.
-    T = largest frame number + 1, the same for every view.
-
-    Raises
-    ------
-    KeypointsError naming the file, line and field for any bad row or a duplicated label.
-    """
-    path = Path(path)
+def _csv_table(path: Path) -> tuple[list[list[str]], list[str], dict[str, int]]:
+    """(rows of the file, header included; lower-case header; column index by name) of a labels CSV."""
     text = read_text(path, KeypointsError)
     try:
         rows = list(csv.reader(text.splitlines()))
@@ -352,6 +333,12 @@ def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min
     if unknown or len(set(header)) != len(header):
         raise KeypointsError(f"unknown or repeated columns {unknown or header}", path=path, field="header")
     col = {h: i for i, h in enumerate(header)}
+    return rows, header, col
+
+
+def _csv_labels(rows: list[list[str]], header: list[str], col: dict[str, int], path: Path
+                ) -> dict[tuple[int, str, int], tuple[float, float, float]]:
+    """{(frame, view, joint index): (x px, y px, confidence)} of the data rows (NaN x, y = unlabelled)."""
     labels: dict[tuple[int, str, int], tuple[float, float, float]] = {}
     where: dict[tuple[int, str, int], int] = {}
     for line, row in enumerate(rows[1:], start=2):
@@ -385,6 +372,12 @@ def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min
                                  f"{where[key]}", path=path, field="frame")
         labels[key] = (x, y, c)
         where[key] = line
+    return labels
+
+
+def _label_arrays(labels: dict[tuple[int, str, int], tuple[float, float, float]], views: Sequence[str] | None,
+                  min_confidence: float, path: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The labels as {view: (T, J, 2) pixels, NaN unseen} and {view: (T, J) confidences, 0 unseen}."""
     file_views = sorted({k[1] for k in labels})
     if views is None:
         views = file_views
@@ -402,6 +395,32 @@ def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min
             uv[view][frame, j] = (x, y)
             conf[view][frame, j] = c
     return uv, conf
+
+
+def load_csv_labels(path: str | Path, views: Sequence[str] | None = None, *, min_confidence: float = 0.0
+                    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Read hand-labelled points ``frame,view,joint,x,y[,confidence]`` (header required).
+
+    Parameters
+    ----------
+    path : CSV file (UTF-8). ``frame`` integer >= 0, ``joint`` one of KEYPOINT_NAMES, ``x, y``
+        pixels (empty or ``nan`` = unlabelled), ``confidence`` in [0, 1] (default 1).
+    views : views to return (each must have rows); None = every view in the file.
+    min_confidence : labels below it count as unseen.
+
+    Returns
+    -------
+    uv : {view: (T, J, 2) raw pixels, NaN unseen}; conf : {view: (T, J)}, 0 unseen.
+    T = largest frame number + 1, the same for every view.
+
+    Raises
+    ------
+    KeypointsError naming the file, line and field for any bad row or a duplicated label.
+    """
+    path = Path(path)
+    rows, header, col = _csv_table(path)
+    labels = _csv_labels(rows, header, col, path)
+    return _label_arrays(labels, views, min_confidence, path)
 
 
 class ArraySequence:

@@ -31,6 +31,7 @@ import logging
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -134,32 +135,30 @@ def skin_mask(image_bgr: np.ndarray, params: HandParams = HandParams()) -> np.nd
     return cv2.inRange(ycc, lo, hi)
 
 
-def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandParams = HandParams(),
-                scale_px: float | None = None, avoid_polygon_px=None) -> HandDetection:
-    """Find the hand beyond a wrist as a skin blob.
+class _Disc(NamedTuple):
+    """Where the hand is searched, image pixels: forearm direction u (2,) or None, scale S,
+    predicted hand centre c0 (2,), disc radius r."""
 
-    Parameters
-    ----------
-    image_bgr : (H, W, 3) uint8 BGR image.
-    wrist_px : (2,) raw pixels of the wrist keypoint; NaN -> no detection.
-    elbow_px : (2,) raw pixels of the elbow, or None/NaN: without it the disc is centred on the
-        wrist and nothing is cut at the wrist line.
-    params : detector tuning.
-    scale_px : the scale S in pixels (about the forearm's length); default: the image length
-        of the forearm, or ``params.default_scale_px`` without an elbow.
-    avoid_polygon_px : (P, 2) pixels of a polygon (e.g. the torso) whose skin is never the hand,
-        unless the wrist itself lies inside it.
+    u: np.ndarray | None
+    S: float
+    c0: np.ndarray
+    r: float
 
-    Returns
-    -------
-    HandDetection (``HandDetection.none()`` when nothing skin-coloured is found).
-    """
-    img = _check_image(image_bgr)
-    w = _point("wrist_px", wrist_px)
-    e = _point("elbow_px", elbow_px)
-    if not np.all(np.isfinite(w)):
-        return HandDetection.none()
-    H, W = img.shape[:2]
+
+class _Work(NamedTuple):
+    """The work crop: image box [x0, x1) x [y0, y1) (pixels), shrink f <= 1, work pixels per image pixel fx, fy."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    f: float
+    fx: float
+    fy: float
+
+
+def _hand_disc(w: np.ndarray, e: np.ndarray, params: HandParams, scale_px: float | None) -> _Disc:
+    """The search disc from the wrist w (2,) and elbow e (2,) (raw pixels, e may be NaN)."""
     u = None
     fore = w - e
     fore_len = float(np.hypot(*fore)) if np.all(np.isfinite(fore)) else np.nan
@@ -170,12 +169,19 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
     S = max(float(S), params.min_forearm_px)
     c0 = w + (params.hand_offset * S * u if u is not None else 0.0)
     r = params.hand_radius * S
+    return _Disc(u, S, c0, r)
+
+
+def _work_crop(img: np.ndarray, disc: _Disc, params: HandParams) -> tuple[np.ndarray, _Work] | None:
+    """(crop (h, w, 3) uint8 BGR shrunk to at most ``params.max_work_px`` a side, its box), or None under 2 px."""
+    H, W = img.shape[:2]
+    c0, r = disc.c0, disc.r
     # crop: the disc around the predicted centre (it contains the wrist by construction when u is set)
     x0, y0 = int(np.floor(c0[0] - r)), int(np.floor(c0[1] - r))
     x1, y1 = int(np.ceil(c0[0] + r)) + 1, int(np.ceil(c0[1] + r)) + 1
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
     if x1 - x0 < 2 or y1 - y0 < 2:
-        return HandDetection.none()
+        return None
     crop = img[y0:y1, x0:x1]
     f = min(1.0, params.max_work_px / max(x1 - x0, y1 - y0))  # work scale (<= 1)
     if f < 1.0:
@@ -183,7 +189,15 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
                           interpolation=cv2.INTER_AREA)
     fx = crop.shape[1] / (x1 - x0)
     fy = crop.shape[0] / (y1 - y0)
-    skin = skin_mask(crop, params)
+    return crop, _Work(x0, y0, x1, y1, f, fx, fy)
+
+
+def _search_mask(skin: np.ndarray, work: _Work, disc: _Disc, w: np.ndarray, params: HandParams,
+                 avoid_polygon_px) -> tuple[np.ndarray, bool]:
+    """(keep (h, w) bool in work pixels: in the disc, on the hand side of the wrist line, off the
+    avoided polygon; whether the wrist w (2,) lies inside that polygon)."""
+    x0, y0, _, _, _, fx, fy = work
+    u, S, c0, r = disc
     # geometry masks in work coordinates: pixel centre (i, j) -> image (x0 + (j + .5)/fx - .5, ...)
     hh, ww = skin.shape
     xs = x0 + (np.arange(ww) + 0.5) / fx - 0.5
@@ -204,7 +218,16 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
                 torso = np.zeros_like(skin)
                 cv2.fillPoly(torso, [np.round(pw * 16).astype(np.int32)], 255, shift=4)
                 keep &= torso == 0
-    skin[~keep] = 0
+    return keep, on_torso
+
+
+def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandParams, image_hw: tuple[int, int],
+                    on_torso: bool) -> HandDetection:
+    """The best hand blob of ``skin`` ((h, w) uint8 work mask, 255 = kept skin), reported in image pixels."""
+    H, W = image_hw
+    x0, y0, _, _, f, fx, fy = work
+    S, c0, r = disc.S, disc.c0, disc.r
+    hh, ww = skin.shape
     k = 3 if min(hh, ww) >= 24 else 1
     if k > 1:
         kernel = np.ones((k, k), np.uint8)
@@ -240,6 +263,42 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
         q *= 0.3
     return HandDetection(np.array([cx[best], cy[best]]), (X0, Y0, X1 - X0, Y1 - Y0),
                          int(round(area_img[best])), float(np.clip(q, 0.0, 1.0)), mask)
+
+
+def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandParams = HandParams(),
+                scale_px: float | None = None, avoid_polygon_px=None) -> HandDetection:
+    """Find the hand beyond a wrist as a skin blob.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8 BGR image.
+    wrist_px : (2,) raw pixels of the wrist keypoint; NaN -> no detection.
+    elbow_px : (2,) raw pixels of the elbow, or None/NaN: without it the disc is centred on the
+        wrist and nothing is cut at the wrist line.
+    params : detector tuning.
+    scale_px : the scale S in pixels (about the forearm's length); default: the image length
+        of the forearm, or ``params.default_scale_px`` without an elbow.
+    avoid_polygon_px : (P, 2) pixels of a polygon (e.g. the torso) whose skin is never the hand,
+        unless the wrist itself lies inside it.
+
+    Returns
+    -------
+    HandDetection (``HandDetection.none()`` when nothing skin-coloured is found).
+    """
+    img = _check_image(image_bgr)
+    w = _point("wrist_px", wrist_px)
+    e = _point("elbow_px", elbow_px)
+    if not np.all(np.isfinite(w)):
+        return HandDetection.none()
+    disc = _hand_disc(w, e, params, scale_px)
+    cropped = _work_crop(img, disc, params)
+    if cropped is None:
+        return HandDetection.none()
+    crop, work = cropped
+    skin = skin_mask(crop, params)
+    keep, on_torso = _search_mask(skin, work, disc, w, params, avoid_polygon_px)
+    skin[~keep] = 0
+    return _blob_detection(skin, work, disc, params, img.shape[:2], on_torso)
 
 
 def _check_keypoints(uv_px, conf) -> tuple[np.ndarray, np.ndarray]:
