@@ -136,6 +136,105 @@ def _as_f64(name: str, value) -> np.ndarray:
     return arr if arr.flags.writeable else arr.copy()
 
 
+def _check_ray_shapes(end_a, origins, directions):
+    """end_a (..., 3), origins (..., n, 3) world metres, directions (..., n, 3) -> float64 A, O, D, n.
+
+    Checks shapes only (values come later); n, the number of inner joints, is 1 to 16.
+    """
+    A = _as_f64("end_a", end_a)
+    O = _as_f64("origins", origins)
+    D = _as_f64("directions", directions)
+    if A.ndim < 1 or A.shape[-1] != 3:
+        raise InputError(f"must have shape (..., 3), got {A.shape}", field="end_a")
+    if O.ndim < 2 or O.shape[-1] != 3:
+        raise InputError(f"must have shape (..., n, 3), got {O.shape}", field="origins")
+    if D.ndim < 2 or D.shape[-1] != 3:
+        raise InputError(f"must have shape (..., n, 3), got {D.shape}", field="directions")
+    n = D.shape[-2]
+    if n < 1:
+        raise InputError("must hold at least one inner joint (n >= 1)", field="directions")
+    if n > 16:
+        raise InputError(f"at most 16 inner joints are supported (2**n branches), got {n}", field="directions")
+    if O.shape[-2] != n:
+        raise InputError(f"has {O.shape[-2]} joints but directions has {n}", field="origins")
+    return A, O, D, n
+
+
+def _check_end_b(end_b):
+    """end_b (..., 3) world metres -> float64, or None for an open chain."""
+    if end_b is None:
+        return None
+    B_ = _as_f64("end_b", end_b)
+    if B_.ndim < 1 or B_.shape[-1] != 3:
+        raise InputError(f"must have shape (..., 3), got {B_.shape}", field="end_b")
+    return B_
+
+
+def _check_bone_shape(bone_m, n: int, n_bones: str) -> np.ndarray:
+    """bone_m -> float64 (n + 1,) metres at L = 1, or (n,) too when ``n_bones == "open"``."""
+    m = _as_f64("bone_m", bone_m)
+    if m.ndim != 1 or not (m.shape[0] == n + 1 or (n_bones == "open" and m.shape[0] == n)):
+        expect = f"({n + 1},)" if n_bones == "closed" else f"({n},) or ({n + 1},)"
+        raise InputError(f"must have shape {expect} for n = {n} inner joints, got {m.shape}", field="bone_m")
+    return m
+
+
+def _raise_numeric(code: int, val: float, m: np.ndarray):
+    """Raise the InputError for a non-zero ``_check_numeric`` code (val: the offending value or norm)."""
+    field = _FIELDS[code]
+    if code <= 4:
+        raise InputError(f"contains {'infinite' if math.isinf(val) else 'NaN'} values", field=field)
+    if code == 5:
+        raise InputError("a ray direction has zero length", field=field)
+    if code == 6:
+        raise InputError(f"must be unit vectors (found a norm of {val:.6g})", field=field)
+    if code == 7:
+        raise InputError(f"bone proportions must be finite, got {m.tolist()}", field=field)
+    raise InputError(f"bone proportions must be positive, got {m.tolist()}", field=field)
+
+
+def _check_L_range(L_range):
+    """(L_min, L_max), dimensionless, ``0 < L_min < L_max`` and finite -> (float, float); None passes."""
+    if L_range is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in L_range)
+    except (TypeError, ValueError):
+        raise InputError(f"must be two numbers (L_min, L_max), got {L_range!r}", field="L_range") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise InputError(f"must be finite, got ({lo}, {hi})", field="L_range")
+    if not (0.0 < lo < hi):
+        raise InputError(f"must satisfy 0 < L_min < L_max (empty or inverted), got ({lo}, {hi})",
+                         field="L_range")
+    return (lo, hi)
+
+
+def _broadcast_frames(A, B_, O, D, n: int):
+    """Broadcast A, B_ (..., 3) and O, D (..., n, 3) to common leading (frame) dims ``...``.
+
+    Returned as they are when the leading dims already agree, else as float64 C-contiguous copies;
+    B_ may be None.
+    """
+    lead = A.shape[:-1]
+    same = O.shape[:-2] == lead and D.shape[:-2] == lead and (B_ is None or B_.shape[:-1] == lead)
+    if same:
+        return A, B_, O, D
+    shapes = [A.shape[:-1], O.shape[:-2], D.shape[:-2]] + ([B_.shape[:-1]] if B_ is not None else [])
+    try:
+        lead = np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise InputError(f"leading (frame) dimensions do not broadcast: {shapes}", field="end_a") from None
+    A = np.broadcast_to(A, lead + (3,))
+    O = np.broadcast_to(O, lead + (n, 3))
+    D = np.broadcast_to(D, lead + (n, 3))
+    if B_ is not None:
+        B_ = np.broadcast_to(B_, lead + (3,))
+    A, O, D = (_as_f64(k, v) for k, v in (("end_a", A), ("origins", O), ("directions", D)))
+    if B_ is not None:
+        B_ = _as_f64("end_b", B_)
+    return A, B_, O, D
+
+
 def validate_chain_inputs(end_a, end_b, origins, directions, bone_m, L_range=None, *,
                           allow_nan: bool = False, n_bones: str = "closed"):
     """Check and normalise the solver's inputs; raise :class:`InputError` naming the field.
@@ -163,70 +262,13 @@ def validate_chain_inputs(end_a, end_b, origins, directions, bone_m, L_range=Non
     InputError : wrong shapes, NaN or infinite values, zero or non-unit directions,
         non-positive or NaN proportions, empty or inverted L range.
     """
-    A = _as_f64("end_a", end_a)
-    O = _as_f64("origins", origins)
-    D = _as_f64("directions", directions)
-    if A.ndim < 1 or A.shape[-1] != 3:
-        raise InputError(f"must have shape (..., 3), got {A.shape}", field="end_a")
-    if O.ndim < 2 or O.shape[-1] != 3:
-        raise InputError(f"must have shape (..., n, 3), got {O.shape}", field="origins")
-    if D.ndim < 2 or D.shape[-1] != 3:
-        raise InputError(f"must have shape (..., n, 3), got {D.shape}", field="directions")
-    n = D.shape[-2]
-    if n < 1:
-        raise InputError("must hold at least one inner joint (n >= 1)", field="directions")
-    if n > 16:
-        raise InputError(f"at most 16 inner joints are supported (2**n branches), got {n}", field="directions")
-    if O.shape[-2] != n:
-        raise InputError(f"has {O.shape[-2]} joints but directions has {n}", field="origins")
-    B_ = None
-    if end_b is not None:
-        B_ = _as_f64("end_b", end_b)
-        if B_.ndim < 1 or B_.shape[-1] != 3:
-            raise InputError(f"must have shape (..., 3), got {B_.shape}", field="end_b")
-    m = _as_f64("bone_m", bone_m)
-    if m.ndim != 1 or not (m.shape[0] == n + 1 or (n_bones == "open" and m.shape[0] == n)):
-        expect = f"({n + 1},)" if n_bones == "closed" else f"({n},) or ({n + 1},)"
-        raise InputError(f"must have shape {expect} for n = {n} inner joints, got {m.shape}", field="bone_m")
+    A, O, D, n = _check_ray_shapes(end_a, origins, directions)
+    B_ = _check_end_b(end_b)
+    m = _check_bone_shape(bone_m, n, n_bones)
     flat_b = B_.reshape(-1) if B_ is not None else A.reshape(-1)
     code, val = _check_numeric(A.reshape(-1), flat_b, O.reshape(-1), D.reshape(-1), m, bool(allow_nan), UNIT_TOL)
     if code:
-        field = _FIELDS[code]
-        if code <= 4:
-            raise InputError(f"contains {'infinite' if math.isinf(val) else 'NaN'} values", field=field)
-        if code == 5:
-            raise InputError("a ray direction has zero length", field=field)
-        if code == 6:
-            raise InputError(f"must be unit vectors (found a norm of {val:.6g})", field=field)
-        if code == 7:
-            raise InputError(f"bone proportions must be finite, got {m.tolist()}", field=field)
-        raise InputError(f"bone proportions must be positive, got {m.tolist()}", field=field)
-    rng = None
-    if L_range is not None:
-        try:
-            lo, hi = (float(v) for v in L_range)
-        except (TypeError, ValueError):
-            raise InputError(f"must be two numbers (L_min, L_max), got {L_range!r}", field="L_range") from None
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise InputError(f"must be finite, got ({lo}, {hi})", field="L_range")
-        if not (0.0 < lo < hi):
-            raise InputError(f"must satisfy 0 < L_min < L_max (empty or inverted), got ({lo}, {hi})",
-                             field="L_range")
-        rng = (lo, hi)
-    lead = A.shape[:-1]
-    same = O.shape[:-2] == lead and D.shape[:-2] == lead and (B_ is None or B_.shape[:-1] == lead)
-    if not same:
-        shapes = [A.shape[:-1], O.shape[:-2], D.shape[:-2]] + ([B_.shape[:-1]] if B_ is not None else [])
-        try:
-            lead = np.broadcast_shapes(*shapes)
-        except ValueError:
-            raise InputError(f"leading (frame) dimensions do not broadcast: {shapes}", field="end_a") from None
-        A = np.broadcast_to(A, lead + (3,))
-        O = np.broadcast_to(O, lead + (n, 3))
-        D = np.broadcast_to(D, lead + (n, 3))
-        if B_ is not None:
-            B_ = np.broadcast_to(B_, lead + (3,))
-        A, O, D = (_as_f64(k, v) for k, v in (("end_a", A), ("origins", O), ("directions", D)))
-        if B_ is not None:
-            B_ = _as_f64("end_b", B_)
+        _raise_numeric(code, val, m)
+    rng = _check_L_range(L_range)
+    A, B_, O, D = _broadcast_frames(A, B_, O, D, n)
     return A, B_, O, D, m, rng
