@@ -172,7 +172,11 @@ def _signs_array(signs, n: int) -> np.ndarray:
 
 
 def _chain_forward(A, O, D, m, L, s):
-    """numpy: joints (..., n, 3) for scale L (...) and signs s (n,); NaN where the branch is absent."""
+    """numpy: joints (..., n, 3) for scale L (...) and signs s; NaN where the branch is absent.
+
+    s is (n,) (one branch) or (n, B) (every branch: s[i] broadcasts against L's last axis).
+    Returns the joints and ``alive`` (...) bool, broadcast against the signs.
+    """
     n = D.shape[-2]
     P = A
     out = []
@@ -246,19 +250,4 @@ def solve_open_chain(end_a, origins, directions, bone_m, L) -> tuple[np.ndarray,
     O = np.broadcast_to(O, lead + (n, 3))[..., None, :, :]
     D = np.broadcast_to(D, lead + (n, 3))[..., None, :, :]
     L = np.broadcast_to(L, lead)[..., None]
-    P = A
-    alive = np.ones(lead + (len(signs),), dtype=bool)
-    out = []
-    for i in range(n):
-        w = O[..., i, :] - P
-        dw = np.einsum("...j,...j->...", D[..., i, :], w)
-        u = w - dw[..., None] * D[..., i, :]
-        r = L * m[i]
-        disc = r * r - np.einsum("...j,...j->...", u, u)
-        k = -dw + signs[:, i] * np.sqrt(np.maximum(disc, 0.0))
-        alive = alive & (disc >= 0.0) & (k > 0.0)
-        P = O[..., i, :] + k[..., None] * D[..., i, :]
-        out.append(P)
-    J = np.stack(out, axis=-2)
-    J = np.where(alive[..., None, None], J, np.nan)
-    return J, alive
+    return _chain_forward(A, O, D, m, L, signs.T)
