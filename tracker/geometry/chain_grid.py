@@ -33,16 +33,24 @@ from tracker.geometry.chain_walk import _INF, _NAN, _edge, _walk
 
 
 @njit(cache=True)
+def _k_pair(dw, perp2, r):
+    """Far and near k of one joint, ``-dw +/- sqrt(r^2 - perp2)`` (metres); NaN where absent.
+
+    dw = d . w, perp2 = |w - (d . w) d|^2 (m^2) with w the offset from the parent joint to the
+    ray origin, r = L m the bone (m). Absent: a negative square-root argument, or k <= 0.
+    """
+    disc = r * r - perp2
+    root = math.sqrt(max(disc, 0.0))
+    kp = -dw + root
+    km = -dw - root
+    return (kp if (disc >= 0.0) & (kp > 0.0) else _NAN), (km if (disc >= 0.0) & (km > 0.0) else _NAN)
+
+
+@njit(cache=True)
 def _grid_root_level(k_plus, k_minus, w_dot_d, perp2, mi, Ls):
     """Level 1 (parent = the fixed end P_A) over the grid; NaN marks an absent joint."""
     for g in range(Ls.shape[0]):
-        r = Ls[g] * mi
-        disc = r * r - perp2
-        root = math.sqrt(max(disc, 0.0))
-        kp = -w_dot_d + root
-        km = -w_dot_d - root
-        k_plus[g] = kp if (disc >= 0.0) & (kp > 0.0) else _NAN
-        k_minus[g] = km if (disc >= 0.0) & (km > 0.0) else _NAN
+        k_plus[g], k_minus[g] = _k_pair(w_dot_d, perp2, Ls[g] * mi)
 
 
 @njit(cache=True)
@@ -55,15 +63,7 @@ def _grid_level(k_parent, k_plus, k_minus, a, c, uu, uv, vv, mi, Ls):
     """
     for g in range(Ls.shape[0]):
         k = k_parent[g]
-        dw = a - k * c
-        perp2 = uu + k * (k * vv - 2.0 * uv)
-        r = Ls[g] * mi
-        disc = r * r - perp2
-        root = math.sqrt(max(disc, 0.0))
-        kp = -dw + root
-        km = -dw - root
-        k_plus[g] = kp if (disc >= 0.0) & (kp > 0.0) else _NAN
-        k_minus[g] = km if (disc >= 0.0) & (km > 0.0) else _NAN
+        k_plus[g], k_minus[g] = _k_pair(a - k * c, uu + k * (k * vv - 2.0 * uv), Ls[g] * mi)
 
 
 @njit(cache=True)
