@@ -65,6 +65,29 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-images", action="store_true")
     b.set_defaults(handler="tracker.run.batch:command")
 
+    sr = sub.add_parser("semireal", help="write a semi-real recording: real motion and detector errors seen by a "
+                                         "virtual stereo rig")
+    sr.add_argument("source", help="a recording config with a [reference], or a Pose2Sim folder")
+    sr.add_argument("out_dir", help="the folder to write (calibration, pose JSON, reference.trc, recording.toml)")
+    sr.add_argument("--side", required=True, metavar="CAM", help="the real camera whose side the rig looks from")
+    sr.add_argument("--wide", default=None, metavar="CAM",
+                    help="a wide pair: the second view looks from this real camera's side (no baseline, no rho)")
+    sr.add_argument("--baseline-cm", type=float, default=10.0, help="parallel pair's baseline, cm (default 10)")
+    sr.add_argument("--distance-m", type=float, default=2.5, help="from the person to the rig, m (default 2.5)")
+    sr.add_argument("--rho", type=float, default=0.7, help="correlation of the two views' errors (default 0.7)")
+    sr.add_argument("--shift", type=int, default=None, metavar="FRAMES",
+                    help="time shift of the uncorrelated part (default: drawn from the seed in 25..50)")
+    sr.add_argument("--size", default=None, metavar="WxH", help="virtual image size (default 1280x720)")
+    sr.add_argument("--focal-px", type=float, default=None,
+                    help="focal length (default: the side camera's, scaled to the image's long side)")
+    sr.add_argument("--error-scale", type=float, default=1.0, help="multiplies the real errors (0 = none)")
+    sr.add_argument("--seed", type=int, default=0)
+    sr.add_argument("--frames", type=int, default=None, help="write only the first N frames")
+    sr.add_argument("--name", default=None, help="recording name (default: the folder's name)")
+    sr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a key of the source config")
+    sr.set_defaults(handler="tracker.run.semireal_cmd:command")
+
     rp = sub.add_parser("repair", help="add the footer a killed run left out, so the native viewer opens the file")
     rp.add_argument("file")
     rp.add_argument("-o", "--out", default=None, help="output file (default: repair in place)")
