@@ -51,6 +51,12 @@ def test_mixed_offsets_exact_correlation_shared_bias_same_spread():
                 assert np.nanmean(y) == pytest.approx(np.nanmean(x), abs=2e-4)  # the bias is shared
                 assert np.nanstd(y) == pytest.approx(np.nanstd(x), rel=0.03)  # same spread
 
+    # the whole error mixed: the bias grows by rho + sqrt(1 - rho^2) in the second view
+    e = mixed_offsets(d, 0.7, 40, shared_bias=False)
+    assert np.array_equal(np.isnan(e), np.isnan(d))
+    ratio = np.nanmean(e, axis=0) / np.nanmean(d, axis=0)
+    big = np.abs(bias[0]) > 0.005
+    assert np.allclose(ratio[big], 0.7 + np.sqrt(1 - 0.49), rtol=0.05)
 
 def test_virtual_rig_checks_its_fields():
     with pytest.raises(InputError, match="VirtualRig.rho"):

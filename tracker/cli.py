@@ -80,6 +80,9 @@ def _build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--size", default=None, metavar="WxH", help="virtual image size (default 1280x720)")
     sr.add_argument("--focal-px", type=float, default=None,
                     help="focal length (default: the side camera's, scaled to the image's long side)")
+    sr.add_argument("--mix-whole", action="store_true",
+                    help="mix the whole error into the second view, its bias included (default: the bias is shared, "
+                         "rho mixes what varies about it)")
     sr.add_argument("--error-scale", type=float, default=1.0, help="multiplies the real errors (0 = none)")
     sr.add_argument("--seed", type=int, default=0)
     sr.add_argument("--frames", type=int, default=None, help="write only the first N frames")

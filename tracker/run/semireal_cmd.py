@@ -41,7 +41,7 @@ def rig_from_args(args) -> VirtualRig:
 def _rig(args) -> VirtualRig:
     return VirtualRig(side=args.side, baseline_m=args.baseline_cm / 100.0, distance_m=args.distance_m, rho=args.rho,
                       wide_with=args.wide, image_wh=parse_size(args.size) if args.size else DEFAULT_IMAGE_WH,
-                      focal_px=args.focal_px, shift_frames=args.shift)
+                      focal_px=args.focal_px, shift_frames=args.shift, shared_bias=not args.mix_whole)
 
 
 def command(args) -> int:

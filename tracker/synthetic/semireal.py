@@ -30,6 +30,9 @@ The method (benchmarks/README.md, "Semi-real rigs", states the assumptions):
    ``shift`` frames later (cyclic), made orthogonal to ``u`` over the take and rescaled to its
    variance. So each view's error has the real error's size and bias, and the Pearson
    correlation of the two views' errors, per joint and axis, is ``rho``.
+   ``shared_bias=False`` mixes the whole error instead, ``rho d + sqrt(1 - rho^2) d_o`` with
+   ``d_o`` the shifted ``d`` as it is: the bias is then ``rho + sqrt(1 - rho^2)`` (1.37 to 1.41)
+   times larger in the second view (a sensitivity check, not a model of a detector).
    A wide pair's views take their own cameras' errors (independent).
 5. **Missing stays missing.** A virtual keypoint is missing (NaN, confidence 0) where its real
    camera's keypoint is, where the reference point is missing, and where it falls outside the
@@ -264,6 +267,8 @@ class VirtualRig:
         longest side (the same field of view along the long side: 59 degrees for the shared rig).
     shift_frames : time shift of the second view's uncorrelated part, frames (cyclic); None =
         drawn from the seed in ``SHIFT_RANGE`` (reduced to the recording's length).
+    shared_bias : the second view of a parallel pair keeps the first's mean error and mixes what
+        varies about it (the default); False mixes the whole error (module docstring, step 4).
     """
 
     side: str
@@ -274,6 +279,7 @@ class VirtualRig:
     image_wh: tuple[int, int] = DEFAULT_IMAGE_WH
     focal_px: float | None = None
     shift_frames: int | None = None
+    shared_bias: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.side, str) or not self.side:
@@ -293,6 +299,8 @@ class VirtualRig:
             raise InputError(f"VirtualRig.focal_px must be a positive number, got {self.focal_px!r}")
         if self.shift_frames is not None and (not isinstance(self.shift_frames, int) or self.shift_frames < 1):
             raise InputError(f"VirtualRig.shift_frames must be an integer >= 1, got {self.shift_frames!r}")
+        if not isinstance(self.shared_bias, bool):
+            raise InputError(f"VirtualRig.shared_bias must be true or false, got {self.shared_bias!r}")
 
     @property
     def wide(self) -> bool:
@@ -300,10 +308,12 @@ class VirtualRig:
 
     @property
     def label(self) -> str:
-        """A short name: ``cam_01-b10cm-d2.0m-rho0.70`` or ``wide-cam_01-cam_04-d3.0m``."""
+        """A short name: ``cam_01-b10cm-d2.0m-rho0.70`` (``-whole`` when the whole error is mixed) or
+        ``wide-cam_01-cam_04-d3.0m``."""
         if self.wide:
             return f"wide-{self.side}-{self.wide_with}-d{self.distance_m:.1f}m"
-        return f"{self.side}-b{100 * self.baseline_m:.0f}cm-d{self.distance_m:.1f}m-rho{self.rho:.2f}"
+        return (f"{self.side}-b{100 * self.baseline_m:.0f}cm-d{self.distance_m:.1f}m-rho{self.rho:.2f}"
+                + ("" if self.shared_bias else "-whole"))
 
     def view_names(self) -> tuple[str, str]:
         return (f"from_{self.side}", f"from_{self.wide_with}") if self.wide else ("left", "right")
@@ -377,7 +387,7 @@ def metric_offsets(source: SourceRecording, name: str) -> np.ndarray:
     return off[..., :2]
 
 
-def mixed_offsets(d: np.ndarray, rho: float, shift: int) -> np.ndarray:
+def mixed_offsets(d: np.ndarray, rho: float, shift: int, *, shared_bias: bool = True) -> np.ndarray:
     """The second view's error of a close pair from the first's (method step 4).
 
     Parameters
@@ -390,13 +400,17 @@ def mixed_offsets(d: np.ndarray, rho: float, shift: int) -> np.ndarray:
     -------
     (T, K, 2): ``b + rho u + sqrt(1 - rho^2) u_o`` with ``b`` the mean over the take, ``u = d - b``
     and ``u_o`` the shifted ``u`` made orthogonal to ``u`` and rescaled to its sum of squares, per
-    joint and axis; NaN where ``d`` is.
+    joint and axis; NaN where ``d`` is. Where the shifted frame is missing, ``u_o`` is 0.
+    ``shared_bias=False``: ``rho d + sqrt(1 - rho^2) d_o`` with ``d_o`` the shifted ``d`` as it is
+    (``b`` where that frame is missing).
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a joint never seen: its mean is NaN
         b = np.nanmean(d, axis=0, keepdims=True)
     u = d - b
     uo = np.roll(u, -int(shift), axis=0)
+    if not shared_bias:
+        return rho * d + math.sqrt(1.0 - rho * rho) * (b + np.where(np.isfinite(uo), uo, 0.0))
     both = np.isfinite(u) & np.isfinite(uo)
     u0 = np.where(both, u, 0.0)
     o0 = np.where(both, uo, 0.0)
@@ -497,7 +511,7 @@ def make_semireal(source: SourceRecording, rig: VirtualRig, *, error_scale: floa
         r = nearest_real(cam, source)
         d = metric_offsets(source, r)
         if r in first:  # the second view of a close pair
-            d = mixed_offsets(first[r], rig.rho, shift)
+            d = mixed_offsets(first[r], rig.rho, shift, shared_bias=rig.shared_bias)
         else:
             first[r] = d
         rcam = source.camera(r)
@@ -553,7 +567,7 @@ def _trc_text(name: str, fps: float, pts: np.ndarray) -> str:
     ]
     yup = pts[..., [1, 2, 0]].reshape(T, -1)
     for t, row in enumerate(yup):
-        lines.append(f"{t + 1}\t{t / fps:.6f}\t" + "\t".join(f"{x:.10f}" if x == x else "" for x in row.tolist()))
+        lines.append(f"{t + 1}\t{t / fps:.6f}\t" + "\t".join("" if math.isnan(x) else f"{x:.10f}" for x in row.tolist()))
     return "\n".join(lines) + "\n"
 
 
@@ -563,8 +577,8 @@ def _recording_toml(rec: SemiRealRecording, name: str, out: Path) -> str:
     cfg = rec.config
     lines = [
         f"# Semi-real recording {rec.rig.label}: the real motion and detector errors of {rec.source_name}",
-        f"# seen by a virtual rig (tracker.synthetic.semireal; error from {', '.join(rec.real)}, "
-        f"error scale {rec.error_scale:g}, seed {rec.seed}, shift {rec.shift} frames). See semireal.json.",
+        (f"# seen by a virtual rig (tracker.synthetic.semireal; error from {', '.join(rec.real)}, "
+         f"error scale {rec.error_scale:g}, seed {rec.seed}, shift {rec.shift} frames). See semireal.json."),
         f"name = {_toml_str(name)}", f"fps = {float(rec.fps)!r}", "",
         "[cameras]", f"calibration = {_toml_str(_config_path(out / 'calibration.toml'))}",
         f"primary = {_toml_str(views[0])}", f"stereo = {_toml_str(views[1])}", "",
