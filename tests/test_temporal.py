@@ -545,3 +545,59 @@ def test_choice_margins_measure_how_much_a_whole_alternative_track_loses():
     assert m[3] == np.inf
     assert np.all(m[[0, 1, 2, 4, 5, 6, 7]] > 3 * T), m
     assert np.isnan(choice_margins([FrameCandidates.empty(0, "none")], [-1], p, 1.0)[0])
+
+
+@settings(max_examples=40)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 4), min_size=1, max_size=5), st.integers(0, 2),
+       st.sampled_from([0.03, 0.08, 0.15]))
+def test_runner_ups_match_enumeration_of_every_path(seed, sizes, max_gap, distinct_m):
+    """The runner-up of each frame is, among the candidates more than ``distinct_m`` from the
+    choice on some joint, the one whose cheapest enumerated path is cheapest; its margin is that
+    path's cost minus the chosen path's, and its distance the largest joint distance to the choice.
+    The margins are ``choice_margins``' exactly."""
+    import itertools
+
+    from tracker.choose.viterbi import choice_margins, choice_runner_ups, choose_offline_cost, path_cost
+
+    rng = np.random.default_rng(seed)
+    seq = _tiny_sequence(rng, sizes)
+    p = TrackingParams(fps=30.0, max_gap_frames=max_gap)
+    nz = [t for t, k in enumerate(sizes) if k > 0]
+    idx, cost, _ = choose_offline_cost(seq, p, 1.0)
+    ru = choice_runner_ups(seq, idx, p, 1.0, distinct_m=distinct_m)
+    assert ru.index.shape == ru.margin.shape == ru.distance_m.shape == (len(sizes),)
+    np.testing.assert_array_equal(ru.margin, choice_margins(seq, idx, p, 1.0, distinct_m=distinct_m))
+    best = {(t, k): np.inf for t in nz for k in range(sizes[t])}
+    for combo in itertools.product(*[range(sizes[t]) for t in nz]):
+        index = np.full(len(sizes), -1)
+        index[nz] = combo
+        c = path_cost(seq, index, p, 1.0)
+        for t, k in zip(nz, combo):
+            best[(t, k)] = min(best[(t, k)], c)
+    for t in range(len(sizes)):
+        if t not in nz:
+            assert ru.index[t] == -1 and np.isnan(ru.margin[t]) and np.isnan(ru.distance_m[t])
+            continue
+        J = seq[t].joints
+        far = [max((float(np.linalg.norm(J[k, j] - J[idx[t], j])) for j in range(7)
+                    if np.all(np.isfinite(J[k, j])) and np.all(np.isfinite(J[idx[t], j]))), default=0.0)
+               for k in range(sizes[t])]
+        distinct = [k for k in range(sizes[t]) if far[k] > distinct_m]
+        if not distinct:
+            assert ru.index[t] == -1 and ru.margin[t] == np.inf and np.isnan(ru.distance_m[t])
+            continue
+        r = min(distinct, key=lambda k: best[(t, k)])
+        assert ru.index[t] == r, (t, distinct, [best[(t, k)] for k in distinct])
+        assert ru.margin[t] == pytest.approx(best[(t, r)] - cost, rel=1e-9, abs=1e-9)
+        assert ru.distance_m[t] == pytest.approx(far[r], rel=1e-12)
+        assert ru.distance_m[t] > distinct_m
+
+
+def test_runner_ups_uncertain_threshold():
+    """``uncertain(m)``: a runner-up exists and its margin is below m (inf and NaN never are)."""
+    from tracker.choose.viterbi import RunnerUps
+
+    ru = RunnerUps(np.array([2, -1, -1, 0, 1]), np.array([0.3, np.inf, np.nan, 1.0, 0.99]),
+                   np.array([0.4, np.nan, np.nan, 0.1, 0.2]))
+    assert ru.uncertain(1.0).tolist() == [True, False, False, False, True]
+    assert ru.uncertain(0.0).tolist() == [False] * 5

@@ -2,7 +2,8 @@
 
 One candidate per frame, chosen jointly over the sequence and its constant body scale L
 (:func:`choose_offline`; objective in its docstring, :func:`path_cost` is a slow reference
-of it). Also the min-marginal costs and the per-frame margins of the choice, the unary cost
+of it). Also the min-marginal costs, the per-frame margins of the choice and its runner-up (the best
+path through a distinct pose, :func:`choice_runner_ups`), the unary cost
 of the candidates' N against the N measured from the eyes, and the chosen joints (T, 7, 3),
 world metres. The body scales tried come from :mod:`tracker.choose.scale_modes`; the
 measurement noise and unary evidence from :mod:`tracker.choose.kalman`.
@@ -12,6 +13,7 @@ Pure: numpy + scipy, no IO, no rerun, no cv2.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -268,14 +270,60 @@ def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params:
     has no choice.
     """
     mm = min_marginal_costs(seq, params, L_ref, extra_unary=extra_unary)
-    out = np.full(len(seq), np.nan)
+    return runner_ups(seq, index, mm, distinct_m=distinct_m).margin
+
+
+@dataclass(frozen=True, eq=False)
+class RunnerUps:
+    """Per frame, the best whole path through a pose distinct from the chosen one (the runner-up).
+
+    index : (T,) int the runner-up candidate (the distinct candidate of least min-marginal cost;
+        the first one on ties), -1 where the frame has no choice or no distinct candidate.
+    margin : (T,) its min-marginal cost minus the chosen path's (-2 ln of a likelihood ratio,
+        as :func:`choice_margins`); ``inf`` where no distinct candidate exists, NaN where the
+        frame has no choice.
+    distance_m : (T,) the largest joint distance between the runner-up and the choice, metres
+        (joints missing in either left out), NaN where there is no runner-up.
+    """
+
+    index: np.ndarray
+    margin: np.ndarray
+    distance_m: np.ndarray
+
+    def uncertain(self, max_margin: float) -> np.ndarray:
+        """(T,) bool: a runner-up exists and its margin is below ``max_margin``."""
+        return (self.index >= 0) & (np.nan_to_num(self.margin, nan=np.inf) < max_margin)
+
+
+def runner_ups(seq: Sequence[FrameCandidates], index: Sequence[int], mm: Sequence[np.ndarray], *,
+               distinct_m: float = 0.05) -> RunnerUps:
+    """The runner-up of each frame's choice from the min-marginal costs ``mm``
+    (:func:`min_marginal_costs`; per frame (K,)): among the candidates with some joint more than
+    ``distinct_m`` metres from the chosen one, the one of least min-marginal cost."""
+    T = len(seq)
+    out = RunnerUps(np.full(T, -1, dtype=int), np.full(T, np.nan), np.full(T, np.nan))
     for t, (c, k) in enumerate(zip(seq, index)):
         if k < 0 or len(c) == 0:
             continue
         d = np.linalg.norm(c.joints - c.joints[int(k)][None], axis=-1)          # (K, 7)
-        distinct = np.nanmax(np.where(np.isfinite(d), d, 0.0), axis=1) > distinct_m
-        out[t] = float(np.min(mm[t][distinct]) - mm[t][int(k)]) if distinct.any() else np.inf
+        far = np.nanmax(np.where(np.isfinite(d), d, 0.0), axis=1)              # (K,)
+        distinct = far > distinct_m
+        if not distinct.any():
+            out.margin[t] = np.inf
+            continue
+        r = int(np.flatnonzero(distinct)[np.argmin(mm[t][distinct])])
+        out.index[t] = r
+        out.margin[t] = float(mm[t][r] - mm[t][int(k)])
+        out.distance_m[t] = float(far[r])
     return out
+
+
+def choice_runner_ups(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,
+                      extra_unary: Sequence[np.ndarray] | None = None, distinct_m: float = 0.05) -> RunnerUps:
+    """:func:`choice_margins` with the runner-up's index and distance: :func:`runner_ups` over the
+    min-marginal costs at ``L_ref``. ``choice_runner_ups(...).margin == choice_margins(...)``."""
+    mm = min_marginal_costs(seq, params, L_ref, extra_unary=extra_unary)
+    return runner_ups(seq, index, mm, distinct_m=distinct_m)
 
 
 def path_cost(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams,
