@@ -17,6 +17,7 @@ from tracker.io.config import (
     SECTIONS,
     KeypointsConfig,
     RecordingConfig,
+    ReviewConfig,
     SkeletonConfig,
     TrackingConfig,
     load_config,
@@ -101,6 +102,8 @@ def test_overrides(project):
                           "output.images=false", "name=other", "skeleton.calibrate = false",
                           "limits.elbow.flex_max_deg=150"])
     assert cfg.tracking.mode == "online" and cfg.tracking.gate_chi2 == 9.0
+    assert load_config(p, ["review.uncertain_margin=2", "review.uncertain_distance_m=0.1"]).review == \
+        ReviewConfig(uncertain_margin=2.0, uncertain_distance_m=0.1)
     assert cfg.keypoints.min_confidence == 0.5 and cfg.output.images is False and cfg.name == "other"
     assert cfg.keypoints.paths["cam_a"] == project.resolve() / "data" / "kp_b"
     assert cfg.skeleton.calibrate is False and cfg.limits["elbow"]["flex_max_deg"] == 150
@@ -120,6 +123,9 @@ def test_overrides(project):
     ("noequals", "must look like section.key=value"),
     ("=3", "empty key"),
     ("cameras.primary=cam_z", "cameras.primary: camera 'cam_z' is not in the calibration"),
+    ("review.uncertain_distance_m=0", "review.uncertain_distance_m: must be > 0.0"),
+    ("review.uncertain_margin=-1", "review.uncertain_margin: must be >= 0.0"),
+    ("review.uncertain=1", "review.uncertain: unknown key in --set; did you mean 'uncertain_margin'?"),
 ])
 def test_bad_override(project, override, match):
     with pytest.raises(ConfigError, match=None) as ei:

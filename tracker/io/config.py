@@ -160,6 +160,25 @@ class ReferenceConfig:
     axes: str = field(default="pose2sim-yup", metadata=_spec("str", choices=("pose2sim-yup", "world")))
 
 
+#: default ``review.uncertain_margin``, chosen on the margin distributions of the demo and the
+#: shared recording (benchmarks/README.md, "Uncertain frames")
+UNCERTAIN_MARGIN_DEFAULT = 0.5
+
+
+@dataclass(frozen=True)
+class ReviewConfig:
+    """``[review]``: what the recording points a reviewer to.
+
+    uncertain_margin : a frame is uncertain when the best path through a pose distinct from
+        the offline choice costs less than this much more than the chosen path (-2 ln of a
+        likelihood ratio, ``viterbi.choice_margins``' units).
+    uncertain_distance_m : distinct = some joint more than this far from the choice, metres.
+    """
+
+    uncertain_margin: float = field(default=UNCERTAIN_MARGIN_DEFAULT, metadata=_spec("float", ge=0.0))
+    uncertain_distance_m: float = field(default=0.05, metadata=_spec("float", gt=0.0))
+
+
 SECTIONS: dict[str, type] = {
     "cameras": CamerasConfig,
     "keypoints": KeypointsConfig,
@@ -169,6 +188,7 @@ SECTIONS: dict[str, type] = {
     "tracking": TrackingConfig,
     "output": OutputConfig,
     "reference": ReferenceConfig,
+    "review": ReviewConfig,
 }
 FREE_SECTIONS = ("limits",)  # free-form tables, passed on as they are
 TOP_KEYS = ("name", "fps")
@@ -197,6 +217,7 @@ class RecordingConfig:
     limits: Mapping[str, Any] = field(default_factory=_empty)
     output: OutputConfig = OutputConfig()
     reference: ReferenceConfig = ReferenceConfig()
+    review: ReviewConfig = ReviewConfig()
     views: tuple[str, ...] = ()
     source: Path | None = None
     root: Path = Path(".")
