@@ -409,3 +409,171 @@ def test_repair_in_place(tmp_path):
     assert repair(path) == path
     ok, msg = verify(path)
     assert ok, msg
+
+
+# ----------------------------------------------------------------------------- the doubt and the blueprint
+def read_blueprints(path: Path) -> list[dict[str, dict]]:
+    """Every blueprint store of the file (in no particular order): entity path -> {column: last value}."""
+    out = []
+    reader = RrdReader(path)
+    for store in reader.blueprints():
+        ents: dict[str, dict] = {}
+        for ch in reader.stream(store=store).to_chunks():
+            rb = ch.to_record_batch()
+            cols = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names
+                    if n not in ("rerun.controls.RowId", "log_time", "blueprint")}
+            ents.setdefault(ch.entity_path, {}).update(cols)
+        out.append(ents)
+    return out
+
+
+def by_suffix(bp: dict[str, dict], suffix: str) -> list[dict]:
+    return [v for k, v in bp.items() if k.endswith(suffix)]
+
+
+def test_review_eye_looks_at_the_median_skeleton_from_the_primary_side():
+    from tracker.review.drawing import median_skeleton, review_eye
+
+    rng = np.random.default_rng(11)
+    J = make_skeleton(rng)[None] + rng.normal(0, 0.02, (30, 7, 3))
+    J[3, 2] = np.nan
+    J[:, 6] = np.nan                                   # N never known: left out, no warning
+    med = median_skeleton(J)
+    assert np.isnan(med[6]).all() and np.isfinite(med[:6]).all()
+    np.testing.assert_allclose(med[0], np.median(J[:, 0], axis=0))
+    np.testing.assert_allclose(med[2], np.median(np.delete(J[:, 2], 3, axis=0), axis=0))
+    lo, hi = med[:6].min(axis=0), med[:6].max(axis=0)
+    cam_center = np.array([0.5, -3.0, 0.4])
+    pos, target, up = review_eye(J, cam_center, "+Z")
+    np.testing.assert_allclose(target, 0.5 * (lo + hi))
+    np.testing.assert_allclose(up, [0, 0, 1])
+    d = pos - target
+    dist = np.linalg.norm(d)
+    assert dist == pytest.approx(np.clip(3.0 * np.max(hi - lo), 2.0, 6.0))
+    assert np.degrees(np.arcsin(d[2] / dist)) == pytest.approx(20.0)           # 20 deg above the horizon
+    horiz = (cam_center - target)[:2]
+    np.testing.assert_allclose(d[:2] / np.linalg.norm(d[:2]), horiz / np.linalg.norm(horiz), atol=1e-12)
+    # Y up: the elevation is along +Y; a camera straight above still gives a horizontal direction
+    pos_y, target_y, up_y = review_eye(J, target + [0.0, 5.0, 0.0], "+Y")
+    np.testing.assert_allclose(up_y, [0, 1, 0])
+    dy = (pos_y - target_y) / np.linalg.norm(pos_y - target_y)
+    assert dy[1] == pytest.approx(np.sin(np.radians(20.0)))
+    assert review_eye(np.full((4, 7, 3), np.nan), cam_center) is None
+
+
+def test_sparse_track_keeps_the_masked_frames_and_clears_after_each_run():
+    from tracker.review.drawing import sparse_track
+
+    J = np.arange(8 * 21, dtype=float).reshape(8, 7, 3)
+    mask = np.array([0, 1, 1, 0, 0, 1, 0, 1], bool)
+    f, j = sparse_track(np.arange(10, 18), mask, J)
+    assert f.tolist() == [11, 12, 13, 15, 16, 17]
+    np.testing.assert_array_equal(j[[0, 1, 3, 5]], J[[1, 2, 5, 7]])
+    assert np.isnan(j[[2, 4]]).all()                   # 13 and 16 clear the track
+    f0, j0 = sparse_track(np.arange(3), np.zeros(3, bool), np.zeros((3, 7, 3)))
+    assert f0.shape == (0,) and j0.shape == (0, 7, 3)
+
+
+@pytest.fixture(scope="module")
+def doubt_rrd(tmp_path_factory):
+    """6 frames; frames 1, 2 and 4 uncertain; frame 5 without a choice; then the review blueprint."""
+    rr.set_strict_mode(True)
+    rng = np.random.default_rng(8)
+    cams = make_cameras(rng, 2)
+    path = tmp_path_factory.mktemp("doubt") / "doubt.rrd"
+    sink = rl.RerunSink(path, recording_name="doubt", cameras=cams, primary="cam1", stereo="cam0", fps=60.0)
+    records = [make_record(rng, cams, f, fps=60.0) for f in range(6)]
+    for r in records:
+        sink.log_frame(r)
+    frames = np.arange(6)
+    unc = np.array([0, 1, 1, 0, 1, 0], bool)
+    margin = np.array([5.0, 0.25, 0.5, np.inf, 0.04, np.nan])
+    dist = np.array([0.3, 0.123, 0.4, np.nan, 0.06, np.nan])
+    runner = np.stack([r.candidates.joints[3] for r in records])
+    sink.log_uncertain(frames, unc, margin, dist, runner)
+    sink.log_summary_L(frames, 0.9012)
+    final = np.stack([r.choice.joints for r in records])
+    sink.send_review_blueprint(final, offline=True)
+    sink.close()
+    rr.set_strict_mode(False)
+    return path, cams, runner, final, read_rows(path)
+
+
+def test_uncertain_events_series_and_runner_up(doubt_rrd):
+    path, _, runner, _, rows = doubt_rrd
+    ev = [(r["frame"], r["TextLog:level"][0], r["TextLog:text"][0]) for r in temporal(rows["/events"])
+          if "uncertain" in r["TextLog:text"][0]]
+    assert ev == [(1, "WARN", "frame 1: uncertain: runner-up 12 cm away at margin 0.2"),
+                  (2, "WARN", "frame 2: uncertain: runner-up 40 cm away at margin 0.5"),
+                  (4, "WARN", "frame 4: uncertain: runner-up 6 cm away at margin 0.0")]
+    unc = [(r["frame"], r["Scalars:scalars"][0]) for r in temporal(rows["/plots/uncertain"])]
+    assert unc == [(0, 0.0), (1, 1.0), (2, 1.0), (3, 0.0), (4, 1.0)]          # frame 5: no choice
+    tr = temporal(rows["/world/skeleton/runner_up"])
+    assert [r["frame"] for r in tr] == [1, 2, 3, 4, 5]                          # 3 and 5 clear it
+    for r in tr:
+        pos = r.get("Points3D:positions") or []
+        if r["frame"] in (1, 2, 4):
+            np.testing.assert_allclose(np.array(pos), runner[r["frame"]], atol=1e-6)
+        else:
+            assert pos == []
+    assert rl.read_uncertain_frames(path) == [1, 2, 4]
+    L = temporal(rows["/plots/L_summary"])
+    assert [(r["frame"], r["Scalars:scalars"][0]) for r in L] == [(0, 0.9012), (5, 0.9012)]
+    style = [r for r in rows["/plots/L_summary"] if r["_static"]][0]
+    assert style["SeriesLines:names"] == ["L = 0.9012 (summary)"]
+
+
+def test_review_blueprint_frames_the_person_and_hides_the_candidates(doubt_rrd):
+    from tracker.review.drawing import review_eye
+
+    path, cams, _, final, _ = doubt_rrd
+    bps = read_blueprints(path)
+    assert len(bps) == 2, "the default blueprint at save, the review blueprint at the end"
+    # the eye is known only at the end (which one the viewer shows: tests/test_viewer.py)
+    (first,) = [bp for bp in bps if not by_suffix(bp, "/EyeControls3D")]
+    (last,) = [bp for bp in bps if by_suffix(bp, "/EyeControls3D")]
+    for bp in bps:
+        assert by_suffix(bp, "/overrides/world/candidates/visualizers") == [{"EntityBehavior:visible": [False]}]
+        panel = bp["/time_panel"]
+        assert panel["TimePanelBlueprint:fps"] == [60.0] and panel["TimePanelBlueprint:timeline"] == ["frame"]
+    (eye,) = by_suffix(last, "/EyeControls3D")
+    pos, target, up = review_eye(final, cams[1].center, "+Z")      # primary is cam1
+    np.testing.assert_allclose(eye["EyeControls3D:position"][0], pos, atol=1e-5)
+    np.testing.assert_allclose(eye["EyeControls3D:look_target"][0], target, atol=1e-5)
+    np.testing.assert_allclose(eye["EyeControls3D:eye_up"][0], up, atol=1e-6)
+    queries = [v["ViewContents:query"] for v in by_suffix(last, "/ViewContents") if "ViewContents:query" in v]
+    assert ["plots/offline_L", "plots/L_summary"] in queries          # the L the summary reports
+    assert not any(q == ["plots/L", "plots/L_summary"] for q in queries)
+    assert any("plots/L" in q for q in [v["ViewContents:query"] for v in by_suffix(first, "/ViewContents")])
+    names = sorted(v["ViewBlueprint:display_name"][0] for v in by_suffix(last, "") if "ViewBlueprint:display_name" in v)
+    assert "cam0" in names and "cam1" in names and "3D" in names
+
+
+@pytest.mark.parametrize("n_views", [1, 2, 4])
+def test_default_blueprint_for_1_2_and_4_views(tmp_path, n_views):
+    """One 2D view when primary == stereo (a 1-view recording); primary and stereo otherwise."""
+    rng = np.random.default_rng(20 + n_views)
+    cams = make_cameras(rng, n_views)
+    stereo = cams[-1].name if n_views > 1 else cams[0].name
+    path = tmp_path / "v.rrd"
+    with rl.RerunSink(path, recording_name="v", cameras=cams, primary="cam0", stereo=stereo, fps=25.0) as sink:
+        sink.log_frame(make_record(rng, cams, 0, fps=25.0))
+        sink.send_review_blueprint(make_skeleton(rng), offline=False)
+    (last,) = [bp for bp in read_blueprints(path) if by_suffix(bp, "/EyeControls3D")]
+    views = sorted(v["ViewBlueprint:space_origin"][0] for v in by_suffix(last, "")
+                   if v.get("ViewBlueprint:class_identifier") == ["2D"])
+    assert views == sorted({"world/cams/cam0/image", f"world/cams/{stereo}/image"})
+    assert by_suffix(last, "/EyeControls3D")
+    assert last["/time_panel"]["TimePanelBlueprint:fps"] == [25.0]
+    pin = [r for r in read_rows(path)["/world/cams/cam0/image"] if r["_static"]][0]
+    assert pin["Pinhole:image_plane_distance"] == [pytest.approx(entities.FRUSTUM_3D_M)]   # cameras small
+
+
+def test_log_uncertain_bad_shapes(tmp_path):
+    rng = np.random.default_rng(9)
+    cams = make_cameras(rng, 2)
+    with rl.RerunSink(tmp_path / "a.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam1",
+                      fps=30) as sink:
+        with pytest.raises(InputError, match=r"log_uncertain: .* must have shape \(3,\)"):
+            sink.log_uncertain(np.arange(3), np.zeros(2, bool), np.zeros(3), np.zeros(3), np.zeros((3, 7, 3)))
+    assert rl.read_uncertain_frames(tmp_path / "a.rrd") is None

@@ -108,3 +108,108 @@ def test_screenshot_without_vulkan_is_clear(small_rrd, tmp_path, monkeypatch):
 def test_verify_complete_file(small_rrd):
     ok, msg = viewer.verify(small_rrd)
     assert ok, msg
+
+
+# ----------------------------------------------------------------------------- the doubt and the review blueprint
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data" / "pose2sim-balancing"
+
+
+@pytest.fixture(scope="module")
+def doubt_rrd(tmp_path_factory) -> tuple[Path, np.ndarray, list]:
+    """8 frames, frames 3, 4 and 6 uncertain, then the review blueprint framed on the chosen joints."""
+    from tracker.review.rerun_log import RerunSink
+
+    rng = np.random.default_rng(6)
+    cams = make_cameras(rng, 2)
+    _, jpeg = make_jpeg(rng)
+    path = tmp_path_factory.mktemp("doubt") / "doubt.rrd"
+    with RerunSink(path, recording_name="doubt", cameras=cams, primary="cam0", stereo="cam1", fps=30) as sink:
+        recs = [make_record(rng, cams, f, jpeg=jpeg) for f in range(8)]
+        for r in recs:
+            sink.log_frame(r)
+        unc = np.isin(np.arange(8), [3, 4, 6])
+        sink.log_uncertain(np.arange(8), unc, np.where(unc, 0.2, 7.0), np.full(8, 0.3),
+                           np.stack([r.candidates.joints[2] for r in recs]))
+        final = np.stack([r.choice.joints for r in recs])
+        sink.send_review_blueprint(final, offline=False)
+    return path, final, cams
+
+
+def test_view_uncertain_opens_at_the_first_uncertain_frame(doubt_rrd, small_rrd, monkeypatch, caplog):
+    """``--uncertain`` reads plots/uncertain and drives the native viewer to its first frame; a
+    file without the series opens at the start with a warning; --web says where to go."""
+    calls = []
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(viewer, "_run_at_frame", lambda argv, port, frame: calls.append(("at", argv, port, frame)) or 0)
+    monkeypatch.setattr(viewer, "_run_foreground", lambda argv: calls.append(("fg", argv)) or 0)
+    assert main(["view", str(doubt_rrd[0]), "--uncertain"]) == 0
+    kind, argv, port, frame = calls[-1]
+    assert kind == "at" and frame == 3
+    assert argv[1:] == ["--bind", "127.0.0.1", "--port", str(port), str(doubt_rrd[0])]
+    assert main(["view", str(small_rrd), "--uncertain"]) == 0
+    assert calls[-1] == ("fg", viewer.view_argv(small_rrd, web=False))
+    assert "has no uncertain-frame series" in caplog.text
+    assert main(["view", str(doubt_rrd[0]), "--uncertain", "--web"]) == 0
+    assert calls[-1] == ("fg", viewer.view_argv(doubt_rrd[0], web=True))
+    assert "the first uncertain frame is 3" in caplog.text
+    assert main(["view", str(doubt_rrd[0])]) == 0                      # without --uncertain: the start
+    assert calls[-1] == ("fg", viewer.view_argv(doubt_rrd[0], web=False))
+
+
+@needs_vulkan
+def test_headless_viewer_goes_to_the_frame_and_shows_the_review_blueprint(doubt_rrd):
+    """The real viewer: goto_frame moves its time cursor; the blueprint it shows is the review one
+    sent at the end (the 3D eye of drawing.review_eye, candidates hidden), not the first default."""
+    import subprocess
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    from tracker.review.drawing import review_eye
+    from tracker.review.rerun_log import goto_frame, viewer_frame
+
+    path, final, cams = doubt_rrd
+    port = viewer._free_port()
+    argv = viewer.view_argv(path, web=False, port=port) + ["--headless", "--renderer", "vulkan"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        goto_frame(url, 4, deadline_s=time.monotonic() + 60)
+        assert viewer_frame(url) == 4
+        bp = ViewerClient.connect(url).get_blueprint().blueprint
+    finally:
+        viewer._stop_group(proc)
+    (eye,) = [v["EyeControls3D"] for k, v in bp.items() if k.endswith("/EyeControls3D")]
+    pos, target, up = review_eye(final, cams[0].center, "+Z")
+    np.testing.assert_allclose(eye["position"], pos, atol=1e-4)
+    np.testing.assert_allclose(eye["look_target"], target, atol=1e-4)
+    hidden = [v for k, v in bp.items() if k.endswith("/overrides/world/candidates/visualizers")]
+    assert hidden == [{"EntityBehavior": {"visible": False}}]
+    assert bp["/time_panel"]["TimePanelBlueprint"]["fps"] == 30.0
+
+
+@needs_vulkan
+def test_real_recording_screenshot_has_the_skeleton_in_the_3d_view_centre(tmp_path):
+    """`tracker run` on the shared recording with its videos, `tracker screenshot --frame 50`: the
+    3D view (the left half of the top row, 3/4 of the height) is framed on the person, so its
+    central window holds the skeleton's right/left colours (review/entities.py)."""
+    if not SHARED.is_dir():
+        pytest.skip(f"../shared/data/pose2sim-balancing not found: {SHARED}")
+    import cv2
+
+    from tracker.review.entities import LEFT_RGB, RIGHT_RGB
+
+    rrd, png = tmp_path / "video.rrd", tmp_path / "shot.png"
+    assert main(["run", str(REPO / "configs" / "pose2sim-balancing-video.toml"), "--out", str(rrd),
+                 "--no-progress"]) == 0
+    assert main(["screenshot", str(rrd), str(png), "--frame", "50"]) == 0
+    img = cv2.imread(str(png))[:, :, ::-1].astype(np.int64)
+    H, W = img.shape[:2]
+    top, bottom = 40 * H // 800, H - 40 * H // 800                      # menu bar and time panel
+    x0, x1, y0, y1 = 0, W // 2, top, top + 3 * (bottom - top) // 4
+    cx, cy, hw, hh = (x0 + x1) // 2, (y0 + y1) // 2, (x1 - x0) // 5, (y1 - y0) // 5
+    win = img[cy - hh:cy + hh, cx - hw:cx + hw]
+    n = sum(int(np.count_nonzero(np.linalg.norm(win - np.array(c), axis=2) < 40)) for c in (RIGHT_RGB, LEFT_RGB))
+    # measured: 990 here; 218 with the viewer's own eye before the review blueprint
+    assert n > 500, f"{n} skeleton pixels in the 3D view's centre"

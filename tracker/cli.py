@@ -45,6 +45,8 @@ def _build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("view", help="open an .rrd in the bundled Rerun viewer")
     v.add_argument("file")
     v.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 only")
+    v.add_argument("--uncertain", action="store_true",
+                   help="open at the first uncertain frame (where another pose came close to the offline choice)")
     v.set_defaults(handler="tracker.review.viewer:view_command")
 
     sc = sub.add_parser("screenshot", help="render an .rrd with the real viewer, headless, to a PNG")

@@ -129,3 +129,72 @@ def _batch_value(v) -> float:
         return float(v) if v not in (None, "") else float("nan")
     except (TypeError, ValueError):
         return float("nan")
+
+
+# ----------------------------------------------------------------------------- review framing
+#: up vector of each world up axis (``RerunSink``'s ``up_axis``)
+UP_VECTORS = {"+Z": (0.0, 0.0, 1.0), "+Y": (0.0, 1.0, 0.0), "+X": (1.0, 0.0, 0.0)}
+
+
+def median_skeleton(joints: np.ndarray) -> np.ndarray:
+    """(T, 7, 3) world metres (NaN = missing) -> (7, 3) per-joint median over the frames that
+    have the joint (NaN for a joint no frame has); no warning on all-NaN joints."""
+    J = np.asarray(joints, dtype=np.float64).reshape(-1, 7, 3)
+    out = np.full((7, 3), np.nan)
+    for j in range(7):
+        ok = np.all(np.isfinite(J[:, j]), axis=1)
+        if ok.any():
+            out[j] = np.median(J[ok, j], axis=0)
+    return out
+
+
+def review_eye(joints: np.ndarray, camera_center: np.ndarray, up_axis: str = "+Z", *,
+               elevation_deg: float = 20.0, distance_factor: float = 3.0, min_distance_m: float = 2.0,
+               max_distance_m: float = 6.0) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Where a reviewer's 3D eye goes to see the person: (position, look_target, eye_up), each (3,)
+    world metres (eye_up a unit vector), or None when no joint is known.
+
+    joints : (T, 7, 3) or (7, 3) world metres, NaN = missing; framed on its per-joint median
+        (:func:`median_skeleton`): the target is the centre of the median skeleton's bounding box.
+    camera_center : (3,) the primary camera's centre: the eye looks from that camera's side,
+        ``elevation_deg`` above the horizontal plane of ``up_axis`` (``"+Z"``, ``"+Y"``, ``"+X"``),
+        at ``distance_factor`` times the skeleton's largest extent (clipped to
+        [``min_distance_m``, ``max_distance_m``]). A camera straight above or below the target
+        gives a horizontal direction of its own (the first world axis across the up axis).
+    """
+    up = np.asarray(UP_VECTORS[up_axis], dtype=np.float64)
+    med = median_skeleton(joints)
+    ok = np.all(np.isfinite(med), axis=1)
+    if not ok.any():
+        return None
+    lo, hi = med[ok].min(axis=0), med[ok].max(axis=0)
+    target = 0.5 * (lo + hi)
+    extent = float(np.max(hi - lo))
+    dist = float(np.clip(distance_factor * extent, min_distance_m, max_distance_m))
+    v = np.asarray(camera_center, dtype=np.float64).reshape(3) - target
+    h = v - float(v @ up) * up
+    if not np.all(np.isfinite(h)) or np.linalg.norm(h) < 1e-6:
+        h = np.eye(3)[int(np.argmin(np.abs(up)))]
+        h = h - float(h @ up) * up
+    h /= np.linalg.norm(h)
+    e = np.radians(elevation_deg)
+    position = target + dist * (np.cos(e) * h + np.sin(e) * up)
+    return position, target, up
+
+
+def sparse_track(frames: np.ndarray, mask: np.ndarray, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A track shown only on the frames of ``mask``: those frames' joints, plus an all-NaN frame
+    right after each run of them (it clears the track there; the viewer shows the latest data).
+
+    frames : (T,) int consecutive frame indices; mask : (T,) bool; joints : (T, 7, 3) world metres.
+    Returns (frames (M,), joints (M, 7, 3)).
+    """
+    frames = np.asarray(frames).astype(np.int64).reshape(-1)
+    mask = np.asarray(mask, dtype=bool).reshape(-1)
+    J = np.asarray(joints, dtype=np.float64)
+    keep = mask.copy()
+    ends = np.flatnonzero(mask[:-1] & ~mask[1:]) + 1     # first frame after each run
+    keep[ends] = True
+    out = J[keep].copy()
+    out[~mask[keep]] = np.nan
+    return frames[keep], out

@@ -21,6 +21,8 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
     - ``world/skeleton/chosen/bones``: LineStrips3D of its right arm (RWrist..Neck) and left arm.
     - ``world/skeleton/<name>``: Points3D per frame from ``RerunSink.log_track``
       (``offline``, ``smoothed``), bones from the track's own AnnotationContext (its colour).
+    - ``world/skeleton/runner_up``: Points3D of the offline choice's runner-up on the uncertain
+      frames only (cleared after each run of them), a track in its own colour.
     - ``world/measured``: Points3D of the measured right/left wrist and N.
     - ``plots/L``: Scalars, body scale L of the choice (height / 180 cm).
     - ``plots/residual_m``: closing residual of the chosen candidate, metres.
@@ -29,7 +31,10 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
     - ``plots/mahalanobis``: Kalman innovation of the choice, squared Mahalanobis distance.
     - ``plots/mode``: mode as an index (:data:`MODES`, then new modes in order of appearance;
       each change is also written as text to ``events``).
-    - ``plots/<name>``: Scalars from ``RerunSink.log_series``.
+    - ``plots/<name>``: Scalars from ``RerunSink.log_series``; after an offline pass
+      ``offline_L``, ``offline_residual_m``, ``offline_margin`` and ``uncertain`` (1 on the
+      uncertain frames, 0 on the other frames with an offline choice).
+    - ``plots/L_summary``: the L the summary reports, a constant line (``RerunSink.log_summary_L``).
     - ``events``: TextLog with level (INFO, WARN, ERROR).
 
 Batch summary (a separate .rrd, ``rerun_log.write_batch_summary``)
@@ -60,6 +65,11 @@ PLOT_BRANCH = "plots/branch"
 PLOT_MAHALANOBIS = "plots/mahalanobis"
 PLOT_MODE = "plots/mode"
 EVENTS = "events"
+RUNNER_UP = "world/skeleton/runner_up"
+PLOT_OFFLINE_L = "plots/offline_L"
+PLOT_OFFLINE_MARGIN = "plots/offline_margin"
+PLOT_UNCERTAIN = "plots/uncertain"
+PLOT_L_SUMMARY = "plots/L_summary"
 
 FRAME_TIMELINE = "frame"
 TIME_TIMELINE = "time"
@@ -106,7 +116,11 @@ RAY_RGBA = (255, 170, 0, 140)
 MEASURED_RGB = (40, 220, 90)
 HAND_RGB = (255, 120, 200)
 EYE_RGB = (80, 230, 230)
-TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120)}
+TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120), "runner_up": (230, 60, 230)}
+UNCERTAIN_RGB = (230, 60, 230)
+L_SUMMARY_RGB = (255, 255, 255)
+#: drawn distance of each camera's image plane in the 3D view, metres (small: the person is the subject)
+FRUSTUM_3D_M = 0.15
 SERIES_COLORS = {PLOT_L: (230, 210, 90), PLOT_RESIDUAL: (235, 64, 52), PLOT_PLAUSIBLE: (52, 120, 235),
                  PLOT_BRANCH: (200, 120, 240), PLOT_MAHALANOBIS: (40, 220, 120), PLOT_MODE: (245, 245, 245)}
 

@@ -33,7 +33,16 @@ import rerun.blueprint as rrb
 from tracker.errors import ConfigError, InputError, MediaError
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import BONES, JOINT_NAMES, N_JOINTS
-from tracker.review.drawing import _batch_value, _f32, candidate_strips, chosen_bones, detection_points, ray_strips
+from tracker.review.drawing import (
+    _batch_value,
+    _f32,
+    candidate_strips,
+    chosen_bones,
+    detection_points,
+    ray_strips,
+    review_eye,
+    sparse_track,
+)
 from tracker.review.entities import (
     BATCH,
     BATCH_EVENTS,
@@ -47,22 +56,29 @@ from tracker.review.entities import (
     CLASS_TRACK,
     EVENTS,
     FRAME_TIMELINE,
+    FRUSTUM_3D_M,
     JOINT_RGB,
+    L_SUMMARY_RGB,
     MEASURED,
     MEASURED_RGB,
     MODES,
     PLOT_BRANCH,
     PLOT_L,
+    PLOT_L_SUMMARY,
     PLOT_MAHALANOBIS,
     PLOT_MODE,
+    PLOT_OFFLINE_L,
     PLOT_PLAUSIBLE,
     PLOT_RESIDUAL,
+    PLOT_UNCERTAIN,
     PLOTS,
     RAY_RGBA,
     RAYS,
+    RUNNER_UP,
     SERIES_COLORS,
     TIME_TIMELINE,
     TRACK_COLORS,
+    UNCERTAIN_RGB,
     WORLD,
     branch_index,
     camera_path,
@@ -91,23 +107,43 @@ def _annotation_context() -> rr.AnnotationContext:
     ])
 
 
-def default_blueprint(primary: str, stereo: str) -> rrb.Blueprint:
-    """3D view beside the primary and stereo camera views; time series and the event log below."""
+def default_blueprint(primary: str, stereo: str, *, fps: float | None = None,
+                      eye: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                      offline: bool = False) -> rrb.Blueprint:
+    """3D view beside the primary and stereo camera views (one view when they are the same);
+    time series and the event log below.
+
+    fps : the recording's frame rate, frames per second: the time panel plays at it.
+    eye : (position, look_target, eye_up) of the 3D view's eye, world metres
+        (:func:`tracker.review.drawing.review_eye`); None leaves it to the viewer.
+    offline : the offline pass ran, so the summary reports its L: the L view shows
+        ``plots/offline_L`` (the online ``plots/L`` otherwise), with ``plots/L_summary``.
+
+    The candidates (``world/candidates``) are hidden in the 3D view, one click away (the eye
+    icon of the entity in the blueprint panel).
+    """
     cams = [rrb.Spatial2DView(origin=image_path(primary), name=primary)]
     if stereo != primary:
         cams.append(rrb.Spatial2DView(origin=image_path(stereo), name=stereo))
-    top = rrb.Horizontal(rrb.Spatial3DView(origin=WORLD, name="3D"), *cams,
-                         column_shares=[2] + [1] * len(cams))
+    eye_controls = None
+    if eye is not None:
+        position, target, up = (_f32(np.asarray(v, dtype=np.float64).reshape(3)) for v in eye)
+        eye_controls = rrb.EyeControls3D(position=position, look_target=target, eye_up=up)
+    view3d = rrb.Spatial3DView(origin=WORLD, name="3D", eye_controls=eye_controls,
+                               overrides={CANDIDATES: rrb.EntityBehavior(visible=False)})
+    top = rrb.Horizontal(view3d, *cams, column_shares=[2] + [1] * len(cams))
     bottom = rrb.Horizontal(
-        rrb.TimeSeriesView(origin=PLOT_L, name="L (height / 180 cm)"),
+        rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_OFFLINE_L if offline else PLOT_L, PLOT_L_SUMMARY],
+                           name="L (height / 180 cm)"),
         rrb.TimeSeriesView(origin=PLOT_RESIDUAL, name="closing residual (m)"),
         rrb.TimeSeriesView(origin=PLOT_MAHALANOBIS, name="innovation (Mahalanobis^2)"),
-        rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_PLAUSIBLE, PLOT_BRANCH, PLOT_MODE],
-                           name="plausible / branch / mode"),
+        rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_PLAUSIBLE, PLOT_BRANCH, PLOT_MODE, PLOT_UNCERTAIN],
+                           name="plausible / branch / mode / uncertain"),
         rrb.TextLogView(origin=EVENTS, name="events"),
     )
+    fps = float(fps) if fps is not None and np.isfinite(fps) and fps > 0 else None
     return rrb.Blueprint(rrb.Vertical(top, bottom, row_shares=[3, 1]),
-                         rrb.TimePanel(timeline=FRAME_TIMELINE, state="collapsed"), collapse_panels=True)
+                         rrb.TimePanel(timeline=FRAME_TIMELINE, state="collapsed", fps=fps), collapse_panels=True)
 
 
 class RerunSink:
@@ -125,7 +161,8 @@ class RerunSink:
     images : log the views' JPEG images.
     flush_every : flush the file every this many frames (1: a SIGKILL loses nothing logged;
         10: loses at most 9 frames, and is cheaper and more compact).
-    frustum_m : drawn distance of each camera's image plane, metres.
+    frustum_m : drawn distance of each camera's image plane, metres (small, so the cameras do not
+        crowd the person in the 3D view).
     write_footer : write the footer (manifest) at close. The SDK keeps per-chunk metadata in
         memory for it (about 7 kB per frame here), so very long runs turn it off to keep memory
         flat; such a file reads with ``RrdReader.stream()`` and the web viewer, and ``tracker
@@ -134,7 +171,7 @@ class RerunSink:
 
     def __init__(self, path: str | Path, *, app_id: str = "tracker", recording_name: str,
                  cameras: Sequence[Camera], primary: str, stereo: str, fps: float, up_axis: str = "+Z",
-                 images: bool = True, flush_every: int = 10, frustum_m: float = 0.5,
+                 images: bool = True, flush_every: int = 10, frustum_m: float = FRUSTUM_3D_M,
                  write_footer: bool = True) -> None:
         names = [c.name for c in cameras]
         for field, cam in (("primary", primary), ("stereo", stereo)):
@@ -151,6 +188,7 @@ class RerunSink:
         self.images = bool(images)
         self.flush_every = int(flush_every)
         self.cameras = tuple(cameras)
+        self.primary, self.stereo, self.up_axis = primary, stereo, up_axis
         self._modes = {m: i for i, m in enumerate(MODES)}
         self._last_mode: str | None = None
         self._frames_logged = 0
@@ -163,7 +201,8 @@ class RerunSink:
             raise MediaError(f"cannot create the output folder ({exc.strerror})", path=self.path.parent) from None
         self.rec = rr.RecordingStream(app_id)
         try:
-            self.rec.save(self.path, default_blueprint=default_blueprint(primary, stereo), write_footer=write_footer)
+            self.rec.save(self.path, default_blueprint=default_blueprint(primary, stereo, fps=self.fps),
+                          write_footer=write_footer)
         except (OSError, RuntimeError, ValueError) as exc:
             raise MediaError(f"cannot write the recording ({exc})", path=self.path) from None
         self.rec.send_recording_name(recording_name)
@@ -391,6 +430,63 @@ class RerunSink:
         self.rec.set_time(TIME_TIMELINE, duration=float(frame) / self.fps)
         self.rec.log(EVENTS, rr.TextLog(str(text), level=str(level)))
 
+    def log_summary_L(self, frames, L: float) -> None:
+        """The L the run's summary reports as a constant line at ``plots/L_summary`` over ``frames``
+        ((T,) int), labelled with its value; nothing when L is not finite."""
+        if self._closed:
+            log.warning("log_summary_L after close() ignored")
+            return
+        frames = np.asarray(frames).astype(np.int64).reshape(-1)
+        if len(frames) == 0 or not np.isfinite(L):
+            return
+        self.rec.log(PLOT_L_SUMMARY, rr.SeriesLines(colors=[L_SUMMARY_RGB], names=[f"L = {L:.4f} (summary)"]),
+                     static=True)
+        ends = np.unique(frames[[0, -1]])
+        self.rec.send_columns(PLOT_L_SUMMARY, indexes=self._time_columns(ends),
+                              columns=rr.Scalars.columns(scalars=np.full(len(ends), float(L))))
+
+    def log_uncertain(self, frames, uncertain, margin, distance_m, runner_up) -> None:
+        """The frames where the offline choice's runner-up came close, for a reviewer.
+
+        frames : (T,) int; uncertain : (T,) bool; margin : (T,) the runner-up's margin (-2 ln of
+        a likelihood ratio); distance_m : (T,) its largest joint distance to the choice, metres;
+        runner_up : (T, 7, 3) its joints, world metres (used on the uncertain frames only).
+        Logs ``plots/uncertain`` (1 on uncertain frames, 0 on the others with a finite or
+        infinite margin, i.e. with a choice), one WARN event per uncertain frame, and the
+        ``runner_up`` track on those frames only (:func:`drawing.sparse_track`).
+        """
+        if self._closed:
+            log.warning("log_uncertain after close() ignored")
+            return
+        frames = np.asarray(frames).astype(np.int64).reshape(-1)
+        unc = np.asarray(uncertain, dtype=bool).reshape(-1)
+        margin = np.asarray(margin, dtype=np.float64).reshape(-1)
+        distance_m = np.asarray(distance_m, dtype=np.float64).reshape(-1)
+        if not (unc.shape == margin.shape == distance_m.shape == frames.shape):
+            raise InputError(f"log_uncertain: uncertain, margin and distance_m must have shape {frames.shape}")
+        self.rec.log(PLOT_UNCERTAIN, rr.SeriesLines(colors=[UNCERTAIN_RGB], names=["uncertain"]), static=True)
+        chosen = ~np.isnan(margin)
+        self.log_series(PLOT_UNCERTAIN.split("/", 1)[1], frames[chosen], unc[chosen].astype(np.float64))
+        for f, m, d in zip(frames[unc], margin[unc], distance_m[unc]):
+            self.log_event(int(f), "WARN", f"frame {int(f)}: uncertain: runner-up {100 * d:.0f} cm away "
+                                           f"at margin {m:.1f}")
+        f2, j2 = sparse_track(frames, unc, runner_up)
+        self.log_track(RUNNER_UP.rsplit("/", 1)[1], f2, j2)
+
+    def send_review_blueprint(self, skeleton=None, *, offline: bool = False) -> None:
+        """Send the default blueprint again (made the viewer's default and active one), now framed
+        on the person: the 3D eye from :func:`drawing.review_eye` on ``skeleton`` ((T, 7, 3) or
+        (7, 3) world metres, e.g. the final track) from the primary camera's side; ``offline``
+        as :func:`default_blueprint`. Without a finite joint the eye is left to the viewer."""
+        if self._closed:
+            log.warning("send_review_blueprint after close() ignored")
+            return
+        eye = None
+        if skeleton is not None:
+            cam = next(c for c in self.cameras if c.name == self.primary)
+            eye = review_eye(skeleton, cam.center, self.up_axis)
+        self.rec.send_blueprint(default_blueprint(self.primary, self.stereo, fps=self.fps, eye=eye, offline=offline))
+
     # ------------------------------------------------------------------ end
     def close(self) -> None:
         """Flush and disconnect: the footer is written and the file is complete. Idempotent."""
@@ -434,6 +530,27 @@ def install_signal_handlers(sink: RerunSink) -> None:
 
 
 # ----------------------------------------------------------------------------- screenshots
+#: longest wait for the viewer's picture to stop changing before a screenshot, seconds
+SETTLE_S = 15.0
+
+
+def _settle(client, *, deadline_s: float, interval_s: float = 0.1, repeats: int = 2) -> bool:
+    """Take small screenshots until ``repeats`` in a row are identical (the viewer has painted
+    everything of the frame) or ``deadline_s`` (``time.monotonic()``) passes; True if it settled."""
+    import time
+
+    last, same = None, 0
+    while time.monotonic() < deadline_s:
+        shot = client.take_screenshot(max_size=320)
+        same = same + 1 if shot == last else 0
+        if same >= repeats - 1:
+            return True
+        last = shot
+        time.sleep(interval_s)
+    log.debug("the viewer's picture did not settle before the deadline")
+    return False
+
+
 def capture_screenshot(url: str, out: str | Path, *, frame: int | None, deadline_s: float) -> int:
     """Drive a running viewer (e.g. ``rerun --headless``) to a frame and save a PNG of it.
 
@@ -478,13 +595,77 @@ def capture_screenshot(url: str, out: str | Path, *, frame: int | None, deadline
             raise ConfigError(f"frame {frame} is outside the recording's frames {span.start}..{span.end}",
                               field="--frame")
         client.set_time(FRAME_TIMELINE, sequence=int(frame), play_state="paused")
-        # A first capture makes the viewer paint (and decode the images of) that frame.
-        client.take_screenshot(max_size=64)
-        time.sleep(0.3)
+        # A first capture makes the viewer paint (and decode the images of) that frame; the
+        # per-frame entities can take a few more paints to appear, so wait for the picture to settle.
+        _settle(client, deadline_s=min(deadline_s, time.monotonic() + SETTLE_S))
         client.save_screenshot(str(Path(out).resolve()))
     except (ConnectionError, RuntimeError, TimeoutError, OSError) as exc:
         raise MediaError(f"the viewer failed: {' '.join(str(exc).split())[:200]}", path=out) from None
     return int(frame)
+
+
+# ----------------------------------------------------------------------------- the doubt, read back
+def read_uncertain_frames(path: str | Path) -> list[int] | None:
+    """The uncertain frames recorded in an .rrd (``plots/uncertain`` = 1), sorted; None when the
+    file has no ``plots/uncertain`` series (an online run, or a file from an older version).
+    Reads partial files too (``RrdReader.stream()``); MediaError when the file cannot be read."""
+    from rerun.chunk import RrdReader
+
+    want = "/" + PLOT_UNCERTAIN
+    found, frames = False, set()
+    try:
+        for ch in RrdReader(str(path)).stream().to_chunks():
+            if ch.entity_path != want or ch.is_static:
+                continue
+            rb = ch.to_record_batch()
+            if FRAME_TIMELINE not in rb.schema.names or "Scalars:scalars" not in rb.schema.names:
+                continue
+            found = True
+            for f, v in zip(rb.column(FRAME_TIMELINE).to_pylist(), rb.column("Scalars:scalars").to_pylist()):
+                if f is not None and v and v[0] >= 0.5:
+                    frames.add(int(f))
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise MediaError(f"cannot read the recording ({' '.join(str(exc).split())[:200]})", path=path) from None
+    return sorted(frames) if found else None
+
+
+def goto_frame(url: str, frame: int, *, deadline_s: float) -> None:
+    """Move a running viewer's time cursor to ``frame`` on the ``frame`` timeline, paused, once it
+    has loaded its recording. url : the viewer's gRPC proxy, ``rerun+http://127.0.0.1:<port>/proxy``;
+    deadline_s : ``time.monotonic()`` value after which waiting fails (MediaError)."""
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    client, state = None, None
+    while True:
+        try:
+            if client is None:
+                client = ViewerClient.connect(url)
+            state = client.get_state()
+            if state.active_recording is not None and not state.loading:
+                break
+        except (ConnectionError, RuntimeError, OSError, TimeoutError):
+            client = None
+        if time.monotonic() > deadline_s:
+            raise MediaError(f"timed out waiting for the viewer at {url}", path=url)
+        time.sleep(0.1)
+    try:
+        client.set_time(FRAME_TIMELINE, sequence=int(frame), play_state="paused")
+    except (ConnectionError, RuntimeError, TimeoutError, OSError) as exc:
+        raise MediaError(f"the viewer failed: {' '.join(str(exc).split())[:200]}", path=url) from None
+
+
+def viewer_frame(url: str) -> int | None:
+    """The ``frame`` the running viewer at ``url`` shows (its active recording's time cursor), or None."""
+    from rerun.experimental import ViewerClient
+
+    state = ViewerClient.connect(url).get_state()
+    rec = next((r for r in state.recordings if r.store_id == state.active_recording), None)
+    t = getattr(rec, "current_time", None) if rec is not None else None
+    if t is None:
+        return None
+    return int(t)
 
 
 # ----------------------------------------------------------------------------- batch summary

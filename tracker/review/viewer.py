@@ -7,7 +7,9 @@ bound to 127.0.0.1. Child processes run in their own process group, which is sto
 timeout or interrupt (``venv/bin/rerun`` is a wrapper: killing only it would leave the viewer).
 
 - view: the native viewer (needs a display), or ``--web``: ``rerun --bind 127.0.0.1
-  --serve-web FILE`` serves the bundled web viewer on http://127.0.0.1:9090.
+  --serve-web FILE`` serves the bundled web viewer on http://127.0.0.1:9090. ``--uncertain``
+  reads the recording's uncertain frames and moves the native viewer's time cursor to the first
+  (through its gRPC port, ``rerun_log.goto_frame``; a blueprint cannot set the time cursor).
 - screenshot: the real native viewer, headless on Vulkan (Mesa's lavapipe software renderer,
   Debian package ``mesa-vulkan-drivers``), with the file's blueprint, at ``--frame N`` (default
   the last frame), saved as a PNG.
@@ -240,12 +242,57 @@ def screenshot(rrd: str | Path, out: str | Path, *, frame: int | None = None,
 
 
 # ----------------------------------------------------------------------------- view
-def view_argv(file: str | Path, *, web: bool) -> list[str]:
-    """Command line of ``tracker view``: native viewer, or the web viewer served on 127.0.0.1 only."""
+def view_argv(file: str | Path, *, web: bool, port: int | None = None) -> list[str]:
+    """Command line of ``tracker view``: native viewer, or the web viewer served on 127.0.0.1 only.
+    port : the native viewer's gRPC port (to drive it, e.g. to a frame); None = its default."""
     exe = str(rerun_binary())
     if web:
         return [exe, "--bind", "127.0.0.1", "--serve-web", str(file)]
+    if port is not None:
+        return [exe, "--bind", "127.0.0.1", "--port", str(int(port)), str(file)]
     return [exe, "--bind", "127.0.0.1", str(file)]
+
+
+def first_uncertain_frame(path: Path) -> int | None:
+    """The first uncertain frame of the recording (``plots/uncertain``), or None with a warning
+    saying why there is none."""
+    from tracker.review.rerun_log import read_uncertain_frames  # the rerun SDK is imported there only
+
+    frames = read_uncertain_frames(path)
+    if frames is None:
+        log.warning("%s has no uncertain-frame series (plots/uncertain; an offline run writes it): "
+                    "opening at the start", path)
+        return None
+    if not frames:
+        log.warning("%s: no uncertain frames: opening at the start", path)
+        return None
+    log.info("%s: %d uncertain frames; opening at the first, frame %d", path, len(frames), frames[0])
+    return frames[0]
+
+
+def _run_at_frame(argv: list[str], port: int, frame: int, *, timeout_s: float = SCREENSHOT_TIMEOUT_S) -> int:
+    """Run an interactive native viewer (``argv`` listening on ``port``) and move it to ``frame``
+    once it has loaded; if that fails, say so and leave the viewer as it is."""
+    from tracker.review.rerun_log import goto_frame
+
+    proc = subprocess.Popen(argv)
+    try:
+        with _sigterm_raises():
+            try:
+                goto_frame(f"rerun+http://127.0.0.1:{port}/proxy", frame, deadline_s=time.monotonic() + timeout_s)
+            except MediaError as exc:
+                if proc.poll() is not None:
+                    return proc.returncode
+                log.warning("could not move the viewer to frame %d: %s", frame, exc)
+            return proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
 
 def _run_foreground(argv: list[str]) -> int:
@@ -266,14 +313,21 @@ def _run_foreground(argv: list[str]) -> int:
 
 # ----------------------------------------------------------------------------- CLI handlers
 def view_command(args) -> int:
-    """``tracker view FILE [--web]``."""
+    """``tracker view FILE [--web] [--uncertain]``."""
     path = check_rrd(args.file)
     web = bool(getattr(args, "web", False))
     if not web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise TrackerError("no display (DISPLAY/WAYLAND_DISPLAY unset): use 'tracker view --web FILE' "
                            "or 'tracker screenshot FILE OUT.png'")
+    frame = first_uncertain_frame(path) if getattr(args, "uncertain", False) else None
     if web:
         log.info("serving the web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)")
+        if frame is not None:
+            log.warning("the first uncertain frame is %d: the web viewer opens at the start, go there in its "
+                        "time panel", frame)
+    if frame is not None and not web:
+        port = _free_port()
+        return _run_at_frame(view_argv(path, web=False, port=port), port, frame)
     return _run_foreground(view_argv(path, web=web))
 
 
