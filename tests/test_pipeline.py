@@ -248,3 +248,71 @@ def test_config_tracking_keys_reach_the_filter(kp_recording):
     p = _tracking_params(cfg, cfg.load_cameras())
     assert abs(p.gate_chi2 - 0.99) < 1e-4  # 11.34 is the 99 % point of chi2(3)
     assert p.accel_std_m_s2 == 5.0 and p.max_gap_frames == 7
+
+
+def test_uncertain_frames_reach_the_recording_and_the_summary(kp_recording, tmp_path, capsys):
+    """With ``review.uncertain_margin = 30`` some frames of the fixture are uncertain (their runner-up,
+    > 5 cm away, loses by less than 30): each gets a WARN event naming its runner-up's distance and
+    margin, ``plots/uncertain`` is 1 there and 0 on the other chosen frames, the runner-up's skeleton
+    is drawn there only, and the summary lists them in ranges."""
+    from tracker.run.summary import format_ranges, frame_ranges
+
+    sets = ["review.uncertain_margin=30"]
+    res = run(load_config(kp_recording, sets), sink=None, offline=True, images=False)
+    ru = res.runner_ups
+    unc = np.flatnonzero(res.uncertain)
+    assert 0 < len(unc) < 40, unc
+    assert np.array_equal(res.uncertain, (ru.index >= 0) & (ru.margin < 30))
+    assert np.all(ru.distance_m[unc] > 0.05)
+    ranges = frame_ranges(unc)
+    assert res.summary["uncertain"] == {"frames": len(unc), "ranges": [list(r) for r in ranges],
+                                        "margin_below": 30.0, "distance_m": 0.05}
+    rrd = tmp_path / "u.rrd"
+    assert main(["run", str(kp_recording), "--out", str(rrd), "--no-progress", "--set", sets[0]]) == 0
+    out = capsys.readouterr().out
+    assert f"  {len(unc)} uncertain frames: {format_ranges(ranges)} (a pose more than 5 cm away within margin 30)" \
+        in out.splitlines()
+
+    ents = _chunks_by_entity(rrd)
+    events, series, runner = [], {}, {}
+    for ch in ents["/events"]:
+        rb = ch.to_record_batch()
+        if "TextLog:text" in rb.schema.names:
+            events += [(f, lv[0], tx[0]) for f, lv, tx in zip(rb.column("frame").to_pylist(),
+                                                              rb.column("TextLog:level").to_pylist(),
+                                                              rb.column("TextLog:text").to_pylist())
+                       if "uncertain:" in tx[0]]
+    assert events == [(int(t), "WARN", f"frame {t}: uncertain: runner-up {100 * ru.distance_m[t]:.0f} cm away at "
+                                       f"margin {ru.margin[t]:.1f}") for t in unc]
+    for ch in ents["/plots/uncertain"]:
+        rb = ch.to_record_batch()
+        if "Scalars:scalars" in rb.schema.names:
+            series.update({f: v[0] for f, v in zip(rb.column("frame").to_pylist(),
+                                                   rb.column("Scalars:scalars").to_pylist())})
+    chosen = np.flatnonzero(res.offline_index >= 0)
+    assert series == {int(t): float(res.uncertain[t]) for t in chosen}
+    for ch in ents["/world/skeleton/runner_up"]:
+        rb = ch.to_record_batch()
+        if "Points3D:positions" in rb.schema.names:
+            runner.update(dict(zip(rb.column("frame").to_pylist(), rb.column("Points3D:positions").to_pylist())))
+    shown = sorted(f for f, p in runner.items() if p)
+    assert shown == unc.tolist()
+    for t in unc:
+        J = res.candidates[t].joints[ru.index[t]]
+        np.testing.assert_allclose(np.array(runner[t]), J[np.all(np.isfinite(J), axis=1)], atol=1e-5)
+    # each run of uncertain frames is followed by a clearing (empty) frame, unless it ends the recording
+    cleared = sorted(f for f, p in runner.items() if not p)
+    assert cleared == [b + 1 for _, b in ranges if b + 1 < 40]
+    from tracker.review.rerun_log import read_uncertain_frames
+
+    assert read_uncertain_frames(rrd) == unc.tolist()
+
+
+def test_default_threshold_and_online_runs_have_no_uncertain_series(kp_recording, tmp_path):
+    res = run(load_config(kp_recording), sink=None, offline=True, images=False)
+    assert res.summary["uncertain"]["margin_below"] == 0.5
+    rrd = tmp_path / "o.rrd"
+    assert main(["run", str(kp_recording), "--out", str(rrd), "--no-progress", "--online"]) == 0
+    ents = _chunks_by_entity(rrd)
+    assert "/plots/uncertain" not in ents and "/world/skeleton/runner_up" not in ents
+    assert "/plots/L_summary" in ents

@@ -18,7 +18,7 @@ from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, choose_scale, noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.smoothing import smooth_track
-from tracker.choose.viterbi import choice_margins, choose_offline_cost, chosen_joints
+from tracker.choose.viterbi import RunnerUps, choose_offline_cost, chosen_joints, min_marginal_costs, runner_ups
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
@@ -40,6 +40,8 @@ class OfflineTrack:
     ``proportions``). joints : the chosen joints; smoothed : after RTS smoothing and refinement.
     L : median L of the choice (None: no frame chose a candidate with an L). margin : (T,)
     :func:`viterbi.choice_margins`. neck_offset_m : the eye-to-N offset the pass used.
+    runner_ups : each frame's runner-up, a candidate more than ``review.uncertain_distance_m``
+    from the choice (:func:`viterbi.runner_ups`; None when not computed).
     """
 
     index: np.ndarray
@@ -50,6 +52,7 @@ class OfflineTrack:
     L: float | None
     margin: np.ndarray
     neck_offset_m: float
+    runner_ups: RunnerUps | None = None
 
 
 def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
@@ -107,12 +110,15 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # logged for review (plots/offline_margin): where another pose came close to winning. It
     # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
     # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
-    margin = choice_margins(cands, idx, tparams, ref, extra_unary=extra)
+    mm = min_marginal_costs(cands, tparams, ref, extra_unary=extra)
+    margin = runner_ups(cands, idx, mm).margin                     # = choice_margins(...)
+    doubt = runner_ups(cands, idx, mm, distinct_m=cfg.review.uncertain_distance_m)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     smoothed = smooth_track(joints, valid, tparams)
     refined = _refine(joints, smoothed, valid, meas, params, cfg, L if L is not None else L_stream, props)
-    return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m))
+    return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
+                        doubt)
 
 
 def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,

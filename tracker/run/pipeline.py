@@ -6,9 +6,10 @@ online choice, sink), the offline pass (``run.offline``: calibration, Viterbi, s
 refinement), then the offline tracks to the sink and the summary (``run.summary``).
 :func:`run_to_files` adds the Rerun sink and the exports; :func:`command` is ``tracker run``.
 
-The sink is anything with ``log_frame``, ``log_track``, ``log_series``, ``log_event`` and
-``close`` (``review.rerun_log.RerunSink``, or ``None`` for no recording); this module never
-imports rerun itself.
+The sink is anything with ``log_frame``, ``log_track``, ``log_series``, ``log_event``,
+``log_uncertain``, ``log_summary_L``, ``send_review_blueprint`` and ``close``
+(``review.rerun_log.RerunSink``, or ``None`` for no recording); this module never imports
+rerun itself.
 """
 
 from __future__ import annotations
@@ -54,12 +55,15 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                              on_frame=on_frame)
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
-        _apply_offline(result, run_offline(result.measurements, result.candidates, result.L, params, cfg))
+        off = run_offline(result.measurements, result.candidates, result.L, params, cfg)
+        _apply_offline(result, off)
+        _apply_doubt(result, off, cfg.review.uncertain_margin)
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     result.timings_s = dict(timings)
     if sink is not None:
         _log_offline(sink, result)
+        _log_review(sink, result)
     result.summary = summarize(result, cfg)
     return result
 
@@ -77,6 +81,13 @@ def _apply_offline(result: RunResult, off: OfflineTrack) -> None:
     result.smoothed = off.smoothed
 
 
+def _apply_doubt(result: RunResult, off: OfflineTrack, max_margin: float) -> None:
+    """The offline choice's runner-ups and uncertain frames (margin below ``max_margin``) into the result."""
+    if off.runner_ups is not None:
+        result.runner_ups = off.runner_ups
+        result.uncertain = off.runner_ups.uncertain(max_margin)
+
+
 def _log_offline(sink, result: RunResult) -> None:
     f = result.frames
     if result.offline is not None:
@@ -89,6 +100,20 @@ def _log_offline(sink, result: RunResult) -> None:
         sink.log_series("offline_L", f, np.asarray(cols["L"], dtype=np.float64))
     if result.offline_margin is not None:   # inf (no distinct alternative) is left out of the plot
         sink.log_series("offline_margin", f, result.offline_margin)
+
+
+def _log_review(sink, result: RunResult) -> None:
+    """What points a reviewer somewhere: the uncertain frames with their runner-ups, the
+    summary's L as a line, and the blueprint framed on the final track."""
+    f = result.frames
+    if result.uncertain is not None and result.runner_ups is not None:
+        ru = result.runner_ups
+        runner = np.full((len(f), 7, 3), np.nan)
+        for t in np.flatnonzero(ru.index >= 0):
+            runner[t] = result.candidates[t].joints[ru.index[t]]
+        sink.log_uncertain(f, result.uncertain, ru.margin, ru.distance_m, runner)
+    sink.log_summary_L(f, result.L)
+    sink.send_review_blueprint(result.final, offline=result.offline_index is not None)
 
 
 def _check_export_paths(paths: list[str]) -> list[Path]:

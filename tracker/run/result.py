@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tracker.choose.viterbi import RunnerUps
 from tracker.geometry.skeleton import Proportions
 from tracker.measure.measurement import Measurement
 from tracker.types import FrameCandidates
@@ -34,6 +35,8 @@ class RunResult:
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
     offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
+    runner_ups: RunnerUps | None = None  # each frame's runner-up of the offline choice (viterbi.runner_ups)
+    uncertain: np.ndarray | None = None  # (T,) bool: the runner-up came within review.uncertain_margin
 
     @property
     def final(self) -> np.ndarray:

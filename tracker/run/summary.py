@@ -78,7 +78,45 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         if result.smoothed is not None:
             err["smoothed"] = float(np.nanmedian(arm_errors_mm(result.smoothed, ref)))
         s["median_arm_error_mm"] = {k: round(v, 1) for k, v in err.items()}
+    u = uncertain_summary(result, cfg)
+    if u is not None:
+        s["uncertain"] = u
     return s
+
+
+def frame_ranges(frames) -> list[tuple[int, int]]:
+    """Sorted frame indices -> runs of consecutive frames as (first, last): [31, 32, 33, 70] ->
+    [(31, 33), (70, 70)]."""
+    f = np.unique(np.asarray(frames, dtype=np.int64).reshape(-1))
+    if len(f) == 0:
+        return []
+    cut = np.flatnonzero(np.diff(f) > 1)
+    starts = np.concatenate([[0], cut + 1])
+    ends = np.concatenate([cut, [len(f) - 1]])
+    return [(int(f[a]), int(f[b])) for a, b in zip(starts, ends)]
+
+
+def format_ranges(ranges) -> str:
+    """[(31, 35), (70, 70)] -> ``"31-35, 70"``."""
+    return ", ".join(f"{a}-{b}" if b != a else f"{a}" for a, b in ranges)
+
+
+def uncertain_summary(result: RunResult, cfg: RecordingConfig) -> dict | None:
+    """The uncertain frames of the offline choice (``result.uncertain``) for the summary: their
+    count, their ranges [[first, last], ...] and the thresholds; None without an offline pass."""
+    if result.uncertain is None:
+        return None
+    ranges = frame_ranges(np.flatnonzero(result.uncertain))
+    return {"frames": int(np.count_nonzero(result.uncertain)), "ranges": [list(r) for r in ranges],
+            "margin_below": cfg.review.uncertain_margin, "distance_m": cfg.review.uncertain_distance_m}
+
+
+def format_uncertain(u: dict) -> str:
+    """``"12 uncertain frames: 31-35, 70-76"`` (``"no uncertain frames"`` when there are none)."""
+    if not u["frames"]:
+        return "no uncertain frames"
+    word = "frame" if u["frames"] == 1 else "frames"
+    return f"{u['frames']} uncertain {word}: {format_ranges(u['ranges'])}"
 
 
 def _props(p: Proportions) -> dict:
@@ -101,6 +139,10 @@ def format_summary(s: dict) -> str:
     if "median_arm_error_mm" in s:
         lines.append("  median elbow/shoulder error vs reference: "
                      + ", ".join(f"{k} {v:.1f} mm" for k, v in s["median_arm_error_mm"].items()))
+    if "uncertain" in s:
+        u = s["uncertain"]
+        lines.append(f"  {format_uncertain(u)} (a pose more than {100 * u['distance_m']:.0f} cm away within margin "
+                     f"{u['margin_below']:g})")
     lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
     return "\n".join(lines)
 
