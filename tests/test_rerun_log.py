@@ -452,7 +452,12 @@ def test_review_eye_looks_at_the_median_skeleton_from_the_primary_side():
     assert dist == pytest.approx(np.clip(3.0 * np.max(hi - lo), 2.0, 6.0))
     assert np.degrees(np.arcsin(d[2] / dist)) == pytest.approx(20.0)           # 20 deg above the horizon
     horiz = (cam_center - target)[:2]
-    np.testing.assert_allclose(d[:2] / np.linalg.norm(d[:2]), horiz / np.linalg.norm(horiz), atol=1e-12)
+    a = np.radians(35.0)                                                      # turned 35 deg about +Z
+    turned = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ (horiz / np.linalg.norm(horiz))
+    np.testing.assert_allclose(d[:2] / np.linalg.norm(d[:2]), turned, atol=1e-12)
+    pos0, _, _ = review_eye(J, cam_center, "+Z", azimuth_deg=0.0)            # straight from the camera
+    d0 = (pos0 - target)[:2]
+    np.testing.assert_allclose(d0 / np.linalg.norm(d0), horiz / np.linalg.norm(horiz), atol=1e-12)
     # Y up: the elevation is along +Y; a camera straight above still gives a horizontal direction
     pos_y, target_y, up_y = review_eye(J, target + [0.0, 5.0, 0.0], "+Y")
     np.testing.assert_allclose(up_y, [0, 1, 0])

@@ -149,18 +149,21 @@ def median_skeleton(joints: np.ndarray) -> np.ndarray:
 
 
 def review_eye(joints: np.ndarray, camera_center: np.ndarray, up_axis: str = "+Z", *,
-               elevation_deg: float = 20.0, distance_factor: float = 3.0, min_distance_m: float = 2.0,
-               max_distance_m: float = 6.0) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+               elevation_deg: float = 20.0, azimuth_deg: float = 35.0, distance_factor: float = 3.0,
+               min_distance_m: float = 2.0, max_distance_m: float = 6.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Where a reviewer's 3D eye goes to see the person: (position, look_target, eye_up), each (3,)
     world metres (eye_up a unit vector), or None when no joint is known.
 
     joints : (T, 7, 3) or (7, 3) world metres, NaN = missing; framed on its per-joint median
         (:func:`median_skeleton`): the target is the centre of the median skeleton's bounding box.
     camera_center : (3,) the primary camera's centre: the eye looks from that camera's side,
-        ``elevation_deg`` above the horizontal plane of ``up_axis`` (``"+Z"``, ``"+Y"``, ``"+X"``),
-        at ``distance_factor`` times the skeleton's largest extent (clipped to
-        [``min_distance_m``, ``max_distance_m``]). A camera straight above or below the target
-        gives a horizontal direction of its own (the first world axis across the up axis).
+        turned ``azimuth_deg`` about the up axis (counter-clockwise seen from above) away from the
+        camera's direction, so that depth (what one camera does not see) shows and the eye is
+        off the camera's rays; ``elevation_deg`` above the horizontal plane of ``up_axis``
+        (``"+Z"``, ``"+Y"``, ``"+X"``), at ``distance_factor`` times the skeleton's largest extent
+        (clipped to [``min_distance_m``, ``max_distance_m``]). A camera straight above or below
+        the target gives a horizontal direction of its own (the first world axis across the up axis).
     """
     up = np.asarray(UP_VECTORS[up_axis], dtype=np.float64)
     med = median_skeleton(joints)
@@ -177,6 +180,8 @@ def review_eye(joints: np.ndarray, camera_center: np.ndarray, up_axis: str = "+Z
         h = np.eye(3)[int(np.argmin(np.abs(up)))]
         h = h - float(h @ up) * up
     h /= np.linalg.norm(h)
+    a = np.radians(azimuth_deg)
+    h = np.cos(a) * h + np.sin(a) * np.cross(up, h)           # Rodrigues about up (h is across up)
     e = np.radians(elevation_deg)
     position = target + dist * (np.cos(e) * h + np.sin(e) * up)
     return position, target, up
