@@ -3,7 +3,8 @@
 It owns the float64 -> float32 conversion at the Rerun boundary (:func:`_f32`; the inputs are
 never modified), splitting polylines at missing joints (:func:`_finite_runs`), the ray end points,
 the candidate and chosen-skeleton line strips (world metres) with their labels and colours, the
-2D detection points (pixels), and the numbers of a batch summary row. It does no geometry beyond
+2D detection points (pixels), the fit's bone and residual segments per view (pixels, with the
+residual colour ramp), and the numbers of a batch summary row. It does no geometry beyond
 drawing. Names and colours come from :mod:`tracker.review.entities`.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tracker.geometry.skeleton import BONES
 from tracker.review.entities import (
     CANDIDATE_RGBA,
     EYE_RGB,
@@ -18,6 +20,7 @@ from tracker.review.entities import (
     LEFT_PATH,
     LEFT_RGB,
     REJECTED_RGBA,
+    RESIDUAL_RAMP,
     RIGHT_PATH,
     RIGHT_RGB,
     SKELETON_PATH,
@@ -122,6 +125,49 @@ def chosen_bones(joints: np.ndarray, coast: bool) -> tuple[list[np.ndarray], lis
             strip_colors.append(tuple(v // 2 for v in rgb) if coast else rgb)
             strip_labels.append(side + (" (coast)" if coast else ""))
     return strips, strip_colors, strip_labels
+
+
+# ----------------------------------------------------------------------------- the fit (batched, per view)
+def residual_rgb(residual_px) -> np.ndarray:
+    """(...) residual lengths, px -> (..., 3) uint8 colours of ``entities.RESIDUAL_RAMP``.
+
+    Green below 5 px, yellow from 5 to below 15 px, red from 15 px (and for NaN).
+    """
+    r = np.asarray(residual_px, dtype=np.float64)
+    bounds = np.array([b for b, _ in RESIDUAL_RAMP[:-1]])
+    colours = np.array([c for _, c in RESIDUAL_RAMP], dtype=np.uint8)
+    level = np.where(np.isfinite(r), np.searchsorted(bounds, np.nan_to_num(r), side="right"), len(RESIDUAL_RAMP) - 1)
+    return colours[level]
+
+
+def bone_segments_2d(uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A skeleton's bones in one view over time as 2-point segments, for a partitioned ``send_columns``.
+
+    uv_px : (T, 7, 2) pixels of the joints, NaN = not drawn.
+    Returns (N, 2, 2) float32 segments (frame-major, bones in ``skeleton.BONES`` order, only
+    bones with both ends finite) and (T,) int64 segment counts per frame.
+    """
+    uv = np.asarray(uv_px, dtype=np.float64)
+    ends = np.array(BONES)  # (B, 2) joint indices
+    seg = uv[:, ends]  # (T, B, 2, 2)
+    ok = np.all(np.isfinite(seg), axis=(2, 3))  # (T, B)
+    return _f32(seg[ok]).reshape(-1, 2, 2), ok.sum(axis=1).astype(np.int64)
+
+
+def residual_segments(detected_px: np.ndarray, projected_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segments from each detected keypoint to its reprojection, coloured by their length.
+
+    detected_px, projected_px : (T, 7, 2) pixels, NaN = missing.
+    Returns (N, 2, 2) float32 segments [detected, projected] (frame-major, joints in order, only
+    joints with both finite), (N, 3) uint8 colours (:func:`residual_rgb` of the length in px)
+    and (T,) int64 segment counts per frame.
+    """
+    d = np.asarray(detected_px, dtype=np.float64)
+    p = np.asarray(projected_px, dtype=np.float64)
+    ok = np.all(np.isfinite(d), axis=-1) & np.all(np.isfinite(p), axis=-1)  # (T, 7)
+    seg = np.stack([d[ok], p[ok]], axis=1)  # (N, 2, 2)
+    colours = residual_rgb(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=-1))
+    return _f32(seg).reshape(-1, 2, 2), colours.reshape(-1, 3), ok.sum(axis=1).astype(np.int64)
 
 
 def _batch_value(v) -> float:

@@ -21,7 +21,16 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
     - ``world/skeleton/chosen/bones``: LineStrips3D of its right arm (RWrist..Neck) and left arm.
     - ``world/skeleton/<name>``: Points3D per frame from ``RerunSink.log_track``
       (``offline``, ``smoothed``), bones from the track's own AnnotationContext (its colour).
+    - ``world/skeleton/reference``: the config's ``[reference]`` joints (when it has one), a
+      batched track like the offline ones, in its own colour (``TRACK_COLORS["reference"]``).
     - ``world/measured``: Points3D of the measured right/left wrist and N.
+    - ``world/cams/<cam>/image/fit``: LineStrips2D, the final skeleton (offline + smoothed when
+      run, else online) reprojected into the view (``Camera.project``), one 2-point segment per
+      bone (``skeleton.BONES``) with both ends in front of the camera, raw pixels, ``FIT_RGB``.
+      Sent in batch after the offline pass, one row per frame (an empty row where nothing is drawn).
+    - ``world/cams/<cam>/image/fit/residuals``: LineStrips2D, one segment per joint from the
+      detected keypoint to its reprojection, coloured by its length in px (``drawing.residual_rgb``:
+      green < 5 px <= yellow < 15 px <= red).
     - ``plots/L``: Scalars, body scale L of the choice (height / 180 cm).
     - ``plots/residual_m``: closing residual of the chosen candidate, metres.
     - ``plots/plausible``: number of plausible candidates.
@@ -29,7 +38,14 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
     - ``plots/mahalanobis``: Kalman innovation of the choice, squared Mahalanobis distance.
     - ``plots/mode``: mode as an index (:data:`MODES`, then new modes in order of appearance;
       each change is also written as text to ``events``).
+    - ``plots/error_mm/<track>/<joint>``: per-joint distance to the reference, mm, of the tracks
+      ``online``, ``offline`` and ``final`` (offline + smoothed; an online-only run has only
+      ``online``, which is then the final track).
+    - ``plots/reproj_px/<cam>``: per view, the median over joints of the detected keypoint's
+      distance to the final skeleton's reprojection, px.
     - ``plots/<name>``: Scalars from ``RerunSink.log_series``.
+    - ``summary``: TextDocument (markdown, static): the run's summary (frames, modes, L, median
+      errors against the reference per track and joint group, median reprojection per view).
     - ``events``: TextLog with level (INFO, WARN, ERROR).
 
 Batch summary (a separate .rrd, ``rerun_log.write_batch_summary``)
@@ -60,6 +76,10 @@ PLOT_BRANCH = "plots/branch"
 PLOT_MAHALANOBIS = "plots/mahalanobis"
 PLOT_MODE = "plots/mode"
 EVENTS = "events"
+REFERENCE_TRACK = "reference"  # world/skeleton/reference
+SUMMARY = "summary"
+ERROR_SERIES = "error_mm"  # plots/error_mm/<track>/<joint>
+REPROJ_SERIES = "reproj_px"  # plots/reproj_px/<cam>
 
 FRAME_TIMELINE = "frame"
 TIME_TIMELINE = "time"
@@ -81,6 +101,26 @@ def keypoints_path(name: str) -> str:
 
 def detections_path(name: str) -> str:
     return f"{image_path(name)}/detections"
+
+
+def fit_path(name: str) -> str:
+    """``world/cams/<name>/image/fit``: the final skeleton reprojected into that view."""
+    return f"{image_path(name)}/fit"
+
+
+def residuals_path(name: str) -> str:
+    """``world/cams/<name>/image/fit/residuals``: detected keypoint -> reprojection segments."""
+    return f"{fit_path(name)}/residuals"
+
+
+def error_series_name(track: str, joint: str) -> str:
+    """``error_mm/<track>/<joint>``: a ``log_series`` name (under ``plots/``)."""
+    return f"{ERROR_SERIES}/{track}/{joint}"
+
+
+def reproj_series_name(cam: str) -> str:
+    """``reproj_px/<cam>``: a ``log_series`` name (under ``plots/``)."""
+    return f"{REPROJ_SERIES}/{cam}"
 
 
 def track_path(name: str) -> str:
@@ -106,7 +146,13 @@ RAY_RGBA = (255, 170, 0, 140)
 MEASURED_RGB = (40, 220, 90)
 HAND_RGB = (255, 120, 200)
 EYE_RGB = (80, 230, 230)
-TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120)}
+TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120), "reference": (170, 110, 255)}
+#: colour of each evaluated track's error series (``plots/error_mm/<track>/...``)
+ERROR_TRACK_COLORS = {"online": (245, 245, 245), "offline": (255, 150, 40), "final": (40, 220, 120)}
+FIT_RGB = (255, 60, 255)  # the final skeleton reprojected into a view: magenta
+#: residual colour ramp: (upper bound in px, RGB); a residual gets the first bound it is below
+RESIDUAL_RAMP: tuple[tuple[float, tuple[int, int, int]], ...] = (
+    (5.0, (40, 220, 90)), (15.0, (250, 220, 40)), (float("inf"), (235, 50, 40)))
 SERIES_COLORS = {PLOT_L: (230, 210, 90), PLOT_RESIDUAL: (235, 64, 52), PLOT_PLAUSIBLE: (52, 120, 235),
                  PLOT_BRANCH: (200, 120, 240), PLOT_MAHALANOBIS: (40, 220, 120), PLOT_MODE: (245, 245, 245)}
 

@@ -33,7 +33,16 @@ import rerun.blueprint as rrb
 from tracker.errors import ConfigError, InputError, MediaError
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import BONES, JOINT_NAMES, N_JOINTS
-from tracker.review.drawing import _batch_value, _f32, candidate_strips, chosen_bones, detection_points, ray_strips
+from tracker.review.drawing import (
+    _batch_value,
+    _f32,
+    bone_segments_2d,
+    candidate_strips,
+    chosen_bones,
+    detection_points,
+    ray_strips,
+    residual_segments,
+)
 from tracker.review.entities import (
     BATCH,
     BATCH_EVENTS,
@@ -46,6 +55,7 @@ from tracker.review.entities import (
     CLASS_KEYPOINTS,
     CLASS_TRACK,
     EVENTS,
+    FIT_RGB,
     FRAME_TIMELINE,
     JOINT_RGB,
     MEASURED,
@@ -61,14 +71,17 @@ from tracker.review.entities import (
     RAY_RGBA,
     RAYS,
     SERIES_COLORS,
+    SUMMARY,
     TIME_TIMELINE,
     TRACK_COLORS,
     WORLD,
     branch_index,
     camera_path,
     detections_path,
+    fit_path,
     image_path,
     keypoints_path,
+    residuals_path,
     series_path,
     track_path,
 )
@@ -381,6 +394,62 @@ class RerunSink:
         self.rec.send_columns(series_path(name), indexes=self._time_columns(frames[ok]),
                               columns=rr.Scalars.columns(scalars=values[ok]))
         self.rec.flush()
+
+    def style_series(self, name: str, rgb: tuple[int, int, int], label: str) -> None:
+        """Colour and legend name of the series ``plots/<name>`` (a static ``SeriesLines``)."""
+        if self._closed:
+            return
+        self.rec.log(series_path(name), rr.SeriesLines(colors=[tuple(int(c) for c in rgb)], names=[str(label)]),
+                     static=True)
+
+    def log_fit(self, view: str, frames, projected_px, detected_px) -> None:
+        """Log a view's fit over the whole run, in two ``send_columns`` calls.
+
+        ``world/cams/<view>/image/fit``: the bones of the reprojected skeleton (one segment per
+        bone with both ends finite, ``FIT_RGB``); ``.../fit/residuals``: a segment from each
+        detected keypoint to its reprojection, coloured by its length (``drawing.residual_rgb``).
+        Every frame gets a row, empty where nothing is drawn (so nothing lingers from an earlier frame).
+
+        Parameters
+        ----------
+        view : a calibrated camera name.
+        frames : (T,) int frame indices.
+        projected_px, detected_px : (T, 7, 2) raw pixels, NaN = missing.
+        """
+        if self._closed:
+            log.warning("log_fit(%s) after close() ignored", view)
+            return
+        if view not in {c.name for c in self.cameras}:
+            raise InputError(f"log_fit: {view!r} is not a camera of the recording")
+        frames = np.asarray(frames).astype(np.int64).reshape(-1)
+        proj = np.asarray(projected_px, dtype=np.float64)
+        det = np.asarray(detected_px, dtype=np.float64)
+        for what, a in (("projected_px", proj), ("detected_px", det)):
+            if a.shape != (len(frames), N_JOINTS, 2):
+                raise InputError(f"log_fit({view}): {what} must have shape ({len(frames)}, {N_JOINTS}, 2), "
+                                 f"got {a.shape}")
+        if len(frames) == 0:
+            return
+        T = len(frames)
+        segs, counts = bone_segments_2d(proj)
+        self.rec.send_columns(
+            fit_path(view), indexes=self._time_columns(frames),
+            columns=[*rr.LineStrips2D.columns(strips=segs).partition(counts),
+                     *rr.LineStrips2D.columns(colors=np.tile(np.array(FIT_RGB, np.uint8), (T, 1)),
+                                              radii=np.full(T, -1.5, np.float32))])
+        rsegs, rcolors, rcounts = residual_segments(det, proj)
+        self.rec.send_columns(
+            residuals_path(view), indexes=self._time_columns(frames),
+            columns=[*rr.LineStrips2D.columns(strips=rsegs, colors=rcolors).partition(rcounts),
+                     *rr.LineStrips2D.columns(radii=np.full(T, -1.0, np.float32))])
+        self.rec.flush()
+
+    def log_document(self, markdown: str, path: str = SUMMARY) -> None:
+        """A static markdown ``TextDocument`` at ``path`` (default ``summary``: the run's summary)."""
+        if self._closed:
+            log.warning("log_document(%s) after close() ignored", path)
+            return
+        self.rec.log(path, rr.TextDocument(str(markdown), media_type=rr.MediaType.MARKDOWN), static=True)
 
     def log_event(self, frame: int, level: str, text: str) -> None:
         """Log one event at ``events`` on ``frame`` (time ``frame / fps``); level INFO, WARN or ERROR."""

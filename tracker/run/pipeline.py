@@ -3,11 +3,13 @@
 :func:`run` composes the stages: open the recording (``run.recording``), build the stages'
 settings once (``run.params``), the streaming pass (``run.stream``: measure, candidates,
 online choice, sink), the offline pass (``run.offline``: calibration, Viterbi, smoothing,
-refinement), then the offline tracks to the sink and the summary (``run.summary``).
+refinement), then the evaluation (``run.evaluation``: errors against the reference, the
+final track's fit in every view), the offline tracks and the evaluation to the sink, and the
+summary (``run.summary``).
 :func:`run_to_files` adds the Rerun sink and the exports; :func:`command` is ``tracker run``.
 
-The sink is anything with ``log_frame``, ``log_track``, ``log_series``, ``log_event`` and
-``close`` (``review.rerun_log.RerunSink``, or ``None`` for no recording); this module never
+The sink is anything with ``log_frame``, ``log_track``, ``log_series``, ``log_event``,
+``style_series``, ``log_fit``, ``log_document`` and ``close`` (``review.rerun_log.RerunSink``, or ``None`` for no recording); this module never
 imports rerun itself.
 """
 
@@ -21,12 +23,25 @@ import numpy as np
 
 from tracker.errors import ConfigError
 from tracker.io.config import RecordingConfig, load_config
+from tracker.run.evaluation import (
+    Evaluation,
+    evaluate,
+    evaluated_tracks,
+    evaluation_summary,
+)
 from tracker.run.offline import OfflineTrack, run_offline
 from tracker.run.params import make_params
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.stream import stream
-from tracker.run.summary import export_result, format_summary, result_columns, summarize
+from tracker.run.summary import (
+    export_result,
+    format_summary,
+    load_reference,
+    result_columns,
+    summarize,
+    summary_markdown,
+)
 
 log = logging.getLogger(__name__)
 #: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
@@ -58,9 +73,12 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     result.timings_s = dict(timings)
+    ev = _evaluate(result, cfg, rec.cameras)
     if sink is not None:
         _log_offline(sink, result)
+        _log_evaluation(sink, ev)
     result.summary = summarize(result, cfg)
+    result.summary.update(evaluation_summary(ev))
     return result
 
 
@@ -89,6 +107,43 @@ def _log_offline(sink, result: RunResult) -> None:
         sink.log_series("offline_L", f, np.asarray(cols["L"], dtype=np.float64))
     if result.offline_margin is not None:   # inf (no distinct alternative) is left out of the plot
         sink.log_series("offline_margin", f, result.offline_margin)
+
+
+def _evaluate(result: RunResult, cfg: RecordingConfig, cameras: dict) -> Evaluation:
+    """The run against its reference (when the config has one) and the final track's fit in every view read."""
+    n = len(result.frames)
+    ref = load_reference(cfg, n)
+    tracks = evaluated_tracks(result.online, result.offline, result.final)
+    kp = result.keypoints_px
+    views = result.views if kp is not None else ()
+    return evaluate(result.frames, tracks, result.final, ref, [cameras[v] for v in views], kp)
+
+
+def _log_evaluation(sink, ev: Evaluation) -> None:
+    """The reference skeleton, the per-joint error series, and each view's fit and reprojection series."""
+    from tracker.geometry.skeleton import JOINT_NAMES
+    from tracker.review.entities import (
+        ERROR_TRACK_COLORS,
+        FIT_RGB,
+        REFERENCE_TRACK,
+        error_series_name,
+        reproj_series_name,
+    )
+
+    f = ev.frames
+    if ev.reference is not None:
+        sink.log_track(REFERENCE_TRACK, f, ev.reference)
+    for track, err in ev.errors_mm.items():
+        for j, joint in enumerate(JOINT_NAMES):
+            name = error_series_name(track, joint)
+            sink.style_series(name, ERROR_TRACK_COLORS.get(track, (255, 255, 255)), f"{track} {joint}")
+            sink.log_series(name, f, err[:, j])
+    if ev.projected_px is not None:
+        for v, view in enumerate(ev.views):
+            sink.log_fit(view, f, ev.projected_px[:, v], ev.detected_px[:, v])
+            name = reproj_series_name(view)
+            sink.style_series(name, FIT_RGB, f"{view} reprojection (median px)")
+            sink.log_series(name, f, ev.reproj_median_px[:, v])
 
 
 def _check_export_paths(paths: list[str]) -> list[Path]:
@@ -124,6 +179,7 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
         if sink is not None:
             s = result.summary
             sink.log_event(len(result.frames), "INFO", format_summary(s))
+            sink.log_document(summary_markdown(s))
     finally:
         if sink is not None:
             sink.close()

@@ -34,6 +34,8 @@ class RunResult:
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
     offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
+    views: tuple[str, ...] = ()                # the views read, in the order of keypoints_px
+    keypoints_px: np.ndarray | None = None     # (T, V, 7, 2) float32 raw pixels of each view's joints, NaN unseen
 
     @property
     def final(self) -> np.ndarray:

@@ -97,6 +97,9 @@ class StreamPass:
         self.flags: list[tuple[str, ...]] = []
         self.online = np.full((n_frames, 7, 3), np.nan)
         self.online_idx = np.full(n_frames, -1)
+        # each view's 2D joints (Measurement.uv_px), kept for the fit drawn after the offline pass:
+        # 100k frames x 4 views = 22 MB
+        self.keypoints_px = np.full((n_frames, len(rec.views), 7, 2), np.nan, dtype=np.float32)
         self.modes: list[str] = []
         self.chosen: dict[str, list] = {"branch": [], "L": [], "residual_m": []}
         self.prev_mode: str | None = None
@@ -113,6 +116,7 @@ class StreamPass:
         t, meas, cands = frame.t, frame.meas, frame.cands
         self.online[t] = choice.joints
         self.online_idx[t] = choice.index
+        self.keypoints_px[t] = meas.uv_px
         self.modes.append(meas.mode)
         k = choice.index
         self.chosen["branch"].append(cands.branch[k] if k >= 0 else "")
@@ -219,7 +223,8 @@ class StreamPass:
         L_med = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else float("nan")
         return RunResult(np.arange(n), self.online[:n], None, None, self.online_idx[:n], None, self.cand_seq,
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
-                         cfg.skeleton.proportions(), L_med, interrupted=interrupted)
+                         cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
+                         keypoints_px=self.keypoints_px[:n])
 
 
 def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool, n_frames: int,

@@ -101,8 +101,58 @@ def format_summary(s: dict) -> str:
     if "median_arm_error_mm" in s:
         lines.append("  median elbow/shoulder error vs reference: "
                      + ", ".join(f"{k} {v:.1f} mm" for k, v in s["median_arm_error_mm"].items()))
+    lines += _evaluation_lines(s)
     lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
     return "\n".join(lines)
+
+
+def _mm(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def _evaluation_lines(s: dict) -> list[str]:
+    """The summary's lines for ``run.evaluation.evaluation_summary`` (elbows+shoulders is printed above)."""
+    lines = []
+    for track, groups in (s.get("median_error_mm") or {}).items():
+        lines.append(f"  median error vs reference, {track}: "
+                     + ", ".join(f"{g} {_mm(v)}" for g, v in groups.items() if g != "elbows+shoulders") + " mm")
+    reproj = s.get("median_reproj_px")
+    if reproj:
+        lines.append("  median reprojection of the final track: "
+                     + ", ".join(f"{v} {'-' if px is None else f'{px:.1f}'} px" for v, px in reproj.items()))
+    return lines
+
+
+def summary_markdown(s: dict) -> str:
+    """The run's summary (``summarize`` + ``evaluation_summary``) as a markdown document for the recording."""
+    md = [f"# {s['recording']}", ""]
+    head = f"**{s['frames']} frames**" + (" (interrupted)" if s.get("interrupted") else "")
+    if s.get("L") is not None:
+        head += f", L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm)"
+    md += [head, ""]
+    if s.get("bones_cm"):
+        md += ["Bones as tracked: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} cm" for k, v in s["bones_cm"].items()),
+               ""]
+    errs = s.get("median_error_mm")
+    if errs:
+        groups = list(next(iter(errs.values())))
+        md += ["## Error against the reference (median, mm)", "",
+               "| track | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+        md += [f"| {t} | " + " | ".join(_mm(g.get(k)) for k in groups) + " |" for t, g in errs.items()]
+        md.append("")
+    reproj = s.get("median_reproj_px")
+    if reproj:
+        md += ["## Reprojection of the final track (median over joints, then frames, px)", "",
+               "| view | px |", "|---|---|"]
+        md += [f"| {v} | {'-' if px is None else f'{px:.1f}'} |" for v, px in reproj.items()]
+        md.append("")
+    md += ["## Modes", "", "| mode | frames |", "|---|---|"]
+    md += [f"| {k} | {v} |" for k, v in sorted(s.get("modes", {}).items())]
+    fl = ", ".join(f"{k} {v}" for k, v in sorted(s.get("flags", {}).items())) or "none"
+    md += ["", f"Frames flagged: {s.get('frames_flagged', 0)} ({fl})", ""]
+    if s.get("timings_s"):
+        md.append("Time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
+    return "\n".join(md) + "\n"
 
 
 def result_columns(result: RunResult) -> dict[str, list]:
