@@ -201,7 +201,7 @@ def test_reprojection_series_is_the_median_over_joints(offline_run):
         got = series(rows, f"reproj_px/{view}")
         ok = np.flatnonzero(np.isfinite(d).any(axis=1))
         assert sorted(got) == list(ok)
-        np.testing.assert_allclose([got[t] for t in ok], np.nanmedian(d[ok], axis=1), rtol=1e-9)
+        np.testing.assert_allclose([got[t] for t in ok], np.nanmedian(d[ok], axis=1), atol=1e-3)  # float32 px
         assert res.summary["median_reproj_px"][view] == pytest.approx(np.median(np.nanmedian(d[ok], axis=1)),
                                                                       abs=0.006)
 

@@ -44,10 +44,11 @@ class Evaluation:
         reference, mm; empty without a reference.
     reference : (T, 7, 3) world metres, or None.
     views : V view names, in the order of the pixel arrays.
-    detected_px : (T, V, 7, 2) detected keypoints, raw pixels (None: not kept).
-    projected_px : (T, V, 7, 2) the final joints reprojected, raw pixels (NaN: joint missing or
-        behind the camera).
-    residual_px : (T, V, 7) |detected - projected|, px.
+    detected_px : (T, V, 7, 2) detected keypoints, raw pixels, as given (float32 from the
+        pipeline; None: not kept).
+    projected_px : (T, V, 7, 2) float32, the final joints reprojected, raw pixels (NaN: joint
+        missing or behind the camera).
+    residual_px : (T, V, 7) float32, |detected - projected|, px.
     reproj_median_px : (T, V) median of ``residual_px`` over the joints seen in both.
     """
 
@@ -140,12 +141,14 @@ def evaluate(frames: np.ndarray, tracks: dict[str, np.ndarray], final: np.ndarra
     views = tuple(c.name for c in cameras)
     proj = res = med = None
     if detected_px is not None:
-        detected_px = np.asarray(detected_px, dtype=np.float64)
+        detected_px = np.asarray(detected_px)
         if detected_px.shape != (len(frames), len(cameras), len(JOINT_NAMES), 2):
             raise ValueError(f"detected_px must have shape ({len(frames)}, {len(cameras)}, 7, 2), "
                              f"got {detected_px.shape}")
-        proj = reproject(cameras, final)
+        # float32 storage (computed in float64): 100k frames x 4 views stay under 70 MB in all
+        proj = reproject(cameras, final).astype(np.float32)
         res, med = reprojection_residuals_px(detected_px, proj)
+        res = res.astype(np.float32)
     return Evaluation(frames, errors, reference, views, detected_px, proj, res, med)
 
 
