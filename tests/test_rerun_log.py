@@ -552,6 +552,12 @@ def test_review_blueprint_frames_the_person_and_hides_the_candidates(doubt_rrd):
     assert any("plots/L" in q for q in [v["ViewContents:query"] for v in by_suffix(first, "/ViewContents")])
     names = sorted(v["ViewBlueprint:display_name"][0] for v in by_suffix(last, "") if "ViewBlueprint:display_name" in v)
     assert "cam0" in names and "cam1" in names and "3D" in names
+    # the evaluation and the summary document are one tab away from the events
+    assert {"events", "error vs reference (mm)", "reprojection (px)", "summary"} <= set(names)
+    origins = {v["ViewBlueprint:display_name"][0]: v["ViewBlueprint:space_origin"][0] for v in by_suffix(last, "")
+               if "ViewBlueprint:display_name" in v and "ViewBlueprint:space_origin" in v}
+    assert origins["summary"] == "summary" and origins["error vs reference (mm)"] == "plots/error_mm"
+    assert origins["reprojection (px)"] == "plots/reproj_px"
 
 
 @pytest.mark.parametrize("n_views", [1, 2, 4])

@@ -15,8 +15,14 @@ from tracker.io.calibration import load_toml_calibration
 from tracker.io.config import load_config
 from tracker.io.keypoints import OpenPoseSequence
 from tracker.run.summary import load_reference
-from tracker.synthetic.semireal import (VirtualRig, load_source, make_semireal, metric_offsets, mixed_offsets,
-                                        write_semireal)
+from tracker.synthetic.semireal import (
+    VirtualRig,
+    load_source,
+    make_semireal,
+    metric_offsets,
+    mixed_offsets,
+    write_semireal,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT / ".." / "shared" / "data" / "pose2sim-balancing"

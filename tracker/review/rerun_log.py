@@ -36,10 +36,12 @@ from tracker.geometry.skeleton import BONES, JOINT_NAMES, N_JOINTS
 from tracker.review.drawing import (
     _batch_value,
     _f32,
+    bone_segments_2d,
     candidate_strips,
     chosen_bones,
     detection_points,
     ray_strips,
+    residual_segments,
     review_eye,
     sparse_track,
 )
@@ -54,7 +56,9 @@ from tracker.review.entities import (
     CLASS_CHOSEN,
     CLASS_KEYPOINTS,
     CLASS_TRACK,
+    ERROR_SERIES,
     EVENTS,
+    FIT_RGB,
     FRAME_TIMELINE,
     FRUSTUM_3D_M,
     JOINT_RGB,
@@ -74,8 +78,10 @@ from tracker.review.entities import (
     PLOTS,
     RAY_RGBA,
     RAYS,
+    REPROJ_SERIES,
     RUNNER_UP,
     SERIES_COLORS,
+    SUMMARY,
     TIME_TIMELINE,
     TRACK_COLORS,
     UNCERTAIN_RGB,
@@ -83,8 +89,10 @@ from tracker.review.entities import (
     branch_index,
     camera_path,
     detections_path,
+    fit_path,
     image_path,
     keypoints_path,
+    residuals_path,
     series_path,
     track_path,
 )
@@ -139,7 +147,11 @@ def default_blueprint(primary: str, stereo: str, *, fps: float | None = None,
         rrb.TimeSeriesView(origin=PLOT_MAHALANOBIS, name="innovation (Mahalanobis^2)"),
         rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_PLAUSIBLE, PLOT_BRANCH, PLOT_MODE, PLOT_UNCERTAIN],
                            name="plausible / branch / mode / uncertain"),
-        rrb.TextLogView(origin=EVENTS, name="events"),
+        # the events, the evaluation against the reference and the run's summary share one tab set
+        rrb.Tabs(rrb.TextLogView(origin=EVENTS, name="events"),
+                 rrb.TimeSeriesView(origin=series_path(ERROR_SERIES), name="error vs reference (mm)"),
+                 rrb.TimeSeriesView(origin=series_path(REPROJ_SERIES), name="reprojection (px)"),
+                 rrb.TextDocumentView(origin=SUMMARY, name="summary"), active_tab=0),
     )
     fps = float(fps) if fps is not None and np.isfinite(fps) and fps > 0 else None
     return rrb.Blueprint(rrb.Vertical(top, bottom, row_shares=[3, 1]),
@@ -420,6 +432,62 @@ class RerunSink:
         self.rec.send_columns(series_path(name), indexes=self._time_columns(frames[ok]),
                               columns=rr.Scalars.columns(scalars=values[ok]))
         self.rec.flush()
+
+    def style_series(self, name: str, rgb: tuple[int, int, int], label: str) -> None:
+        """Colour and legend name of the series ``plots/<name>`` (a static ``SeriesLines``)."""
+        if self._closed:
+            return
+        self.rec.log(series_path(name), rr.SeriesLines(colors=[tuple(int(c) for c in rgb)], names=[str(label)]),
+                     static=True)
+
+    def log_fit(self, view: str, frames, projected_px, detected_px) -> None:
+        """Log a view's fit over the whole run, in two ``send_columns`` calls.
+
+        ``world/cams/<view>/image/fit``: the bones of the reprojected skeleton (one segment per
+        bone with both ends finite, ``FIT_RGB``); ``.../fit/residuals``: a segment from each
+        detected keypoint to its reprojection, coloured by its length (``drawing.residual_rgb``).
+        Every frame gets a row, empty where nothing is drawn (so nothing lingers from an earlier frame).
+
+        Parameters
+        ----------
+        view : a calibrated camera name.
+        frames : (T,) int frame indices.
+        projected_px, detected_px : (T, 7, 2) raw pixels, NaN = missing.
+        """
+        if self._closed:
+            log.warning("log_fit(%s) after close() ignored", view)
+            return
+        if view not in {c.name for c in self.cameras}:
+            raise InputError(f"log_fit: {view!r} is not a camera of the recording")
+        frames = np.asarray(frames).astype(np.int64).reshape(-1)
+        proj = np.asarray(projected_px, dtype=np.float64)
+        det = np.asarray(detected_px, dtype=np.float64)
+        for what, a in (("projected_px", proj), ("detected_px", det)):
+            if a.shape != (len(frames), N_JOINTS, 2):
+                raise InputError(f"log_fit({view}): {what} must have shape ({len(frames)}, {N_JOINTS}, 2), "
+                                 f"got {a.shape}")
+        if len(frames) == 0:
+            return
+        T = len(frames)
+        segs, counts = bone_segments_2d(proj)
+        self.rec.send_columns(
+            fit_path(view), indexes=self._time_columns(frames),
+            columns=[*rr.LineStrips2D.columns(strips=segs).partition(counts),
+                     *rr.LineStrips2D.columns(colors=np.tile(np.array(FIT_RGB, np.uint8), (T, 1)),
+                                              radii=np.full(T, -1.5, np.float32))])
+        rsegs, rcolors, rcounts = residual_segments(det, proj)
+        self.rec.send_columns(
+            residuals_path(view), indexes=self._time_columns(frames),
+            columns=[*rr.LineStrips2D.columns(strips=rsegs, colors=rcolors).partition(rcounts),
+                     *rr.LineStrips2D.columns(radii=np.full(T, -1.0, np.float32))])
+        self.rec.flush()
+
+    def log_document(self, markdown: str, path: str = SUMMARY) -> None:
+        """A static markdown ``TextDocument`` at ``path`` (default ``summary``: the run's summary)."""
+        if self._closed:
+            log.warning("log_document(%s) after close() ignored", path)
+            return
+        self.rec.log(path, rr.TextDocument(str(markdown), media_type=rr.MediaType.MARKDOWN), static=True)
 
     def log_event(self, frame: int, level: str, text: str) -> None:
         """Log one event at ``events`` on ``frame`` (time ``frame / fps``); level INFO, WARN or ERROR."""

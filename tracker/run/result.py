@@ -37,6 +37,8 @@ class RunResult:
     offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
     runner_ups: RunnerUps | None = None  # each frame's runner-up of the offline choice (viterbi.runner_ups)
     uncertain: np.ndarray | None = None  # (T,) bool: the runner-up came within review.uncertain_margin
+    views: tuple[str, ...] = ()                # the views read, in the order of keypoints_px
+    keypoints_px: np.ndarray | None = None     # (T, V, 7, 2) float32 raw pixels of each view's joints, NaN unseen
 
     @property
     def final(self) -> np.ndarray:
