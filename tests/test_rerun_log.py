@@ -184,7 +184,7 @@ def test_one_chosen_skeleton_per_frame_and_frame_timeline(logged):
         assert pos.shape == (7, 3)
         np.testing.assert_allclose(pos, rec.choice.joints, atol=1e-6)
         assert r["Points3D:keypoint_ids"] == list(range(7))
-    assert chosen[4].get("Points3D:positions") is None  # frame 4 has no choice: cleared
+    assert chosen[4].get("Points3D:positions") == []  # frame 4 has no choice: an empty batch, nothing drawn
     t = [r["time"] for r in chosen]
     assert [x * 1e-9 for x in t] == pytest.approx([0, 1 / 30, 2 / 30, 3 / 30, 4 / 30], abs=1e-9)
 
@@ -199,7 +199,7 @@ def test_candidates_labelled_and_split_at_missing_joints(logged):
     assert len(strips) == 6 and [len(s) for s in strips] == [7, 5, 7, 7, 7, 7]
     assert first["LineStrips3D:labels"][0].startswith("++++ L=0.9700 res=")
     assert first["LineStrips3D:labels"][1].endswith("(rejected)")
-    assert cand[4].get("LineStrips3D:strips") is None  # cleared when a frame has no candidate
+    assert cand[4].get("LineStrips3D:strips") == []  # an empty batch when a frame has no candidate
 
 
 def test_rays_and_measured(logged):
@@ -588,3 +588,99 @@ def test_log_uncertain_bad_shapes(tmp_path):
         with pytest.raises(InputError, match=r"log_uncertain: .* must have shape \(3,\)"):
             sink.log_uncertain(np.arange(3), np.zeros(2, bool), np.zeros(3), np.zeros(3), np.zeros((3, 7, 3)))
     assert rl.read_uncertain_frames(tmp_path / "a.rrd") is None
+
+
+# ----------------------------------------------------------------------------- buffered = per call
+def _varied_records(rng: np.random.Generator, cams: list[Camera], n: int, jpegs: list[bytes]) -> list[FrameRecord]:
+    """n frames where entities come and go: no choice (4-5), coasting (6), a view with nothing (8-9),
+    no rays (12), nothing measured (15), several events in a frame (3), a mode change (4, 7)."""
+    import dataclasses
+
+    out = []
+    for f in range(n):
+        r = make_record(rng, cams, f, jpeg=jpegs[f % len(jpegs)],
+                        events=[("WARN", "jump"), ("INFO", "second")] if f == 3 else
+                        [("ERROR", "lost")] if f == 20 else ())
+        if f in (4, 5):
+            r = dataclasses.replace(r, candidates=FrameCandidates.empty(f, "occluded-left"),
+                                    choice=Choice(-1, np.full((7, 3), np.nan), np.nan, np.nan, ("no-candidate",)),
+                                    mode="occluded-left")
+        if f == 6:
+            r = dataclasses.replace(r, choice=Choice(-1, r.choice.joints, 0.97, np.nan))
+        if f in (8, 9):
+            v = r.views[1]
+            nan2 = np.full((2, 2), np.nan)
+            views = (r.views[0], dataclasses.replace(v, uv_px=np.full_like(v.uv_px, np.nan), hands=nan2, eyes=nan2,
+                                                     image_jpeg=None))
+            r = dataclasses.replace(r, views=views)
+        if f == 12:
+            r = dataclasses.replace(r, ray_origins=np.full_like(r.ray_origins, np.nan))
+        if f == 15:
+            r = dataclasses.replace(r, wrists=np.full((2, 3), np.nan), neck=np.full(3, np.nan))
+        out.append(r)
+    return out
+
+
+def _latest_at(rows: list[dict], frames: range) -> dict[int, dict]:
+    """frame -> the entity's components as the viewer resolves them there (latest at: a Clear row
+    empties every component, an empty batch is the same as no component)."""
+    state: dict[str, object] = {}
+    out, i, temp = {}, 0, temporal(rows)
+    for f in frames:
+        while i < len(temp) and temp[i]["frame"] <= f:
+            r = temp[i]
+            if r.get("Clear:is_recursive") is not None:
+                state = {}
+            for k, v in r.items():
+                if ":" in k and not k.startswith(("Clear:", "rerun.")) and v is not None:
+                    state[k] = v
+            i += 1
+        out[f] = {k: v for k, v in state.items() if v != []}
+    return out
+
+
+def test_buffered_frames_read_back_as_the_per_call_logging(tmp_path):
+    """The buffered sink (rows sent in columns at each flush) reads back, per entity and frame,
+    with the same values as one rec.log per entity and frame (the former logging), and the same events."""
+    n = 25
+    rng = np.random.default_rng(7)
+    cams = make_cameras(rng, 2)
+    jpegs = [make_jpeg(rng)[1] for _ in range(3)]
+    records = _varied_records(rng, cams, n, jpegs)
+    paths = {}
+    for mode in ("columns", "per_call"):
+        paths[mode] = tmp_path / f"{mode}.rrd"
+        sink = rl.RerunSink(paths[mode], recording_name="cmp", cameras=cams, primary="cam0", stereo="cam1",
+                            fps=30.0, flush_every=10)
+        sink._per_call = mode == "per_call"
+        for r in records:
+            sink.log_frame(r)
+        sink.close()
+    new, old = read_rows(paths["columns"]), read_rows(paths["per_call"])
+    per_frame = [p for p in old if p.startswith("/world") and temporal(old[p])] + \
+        [p for p in old if p.startswith("/plots") and temporal(old[p])]
+    assert sorted(p for p in new if temporal(new[p])) == sorted(per_frame + ["/events"])
+    assert len(per_frame) == 2 * 3 + 5 + 6  # per view image, keypoints, detections; rays..measured; 6 series
+    for p in per_frame:
+        a, b = _latest_at(new[p], range(n)), _latest_at(old[p], range(n))
+        for f in range(n):
+            assert a[f].keys() == b[f].keys(), (p, f)
+            for k in a[f]:
+                assert a[f][k] == b[f][k], (p, f, k)
+    ev = sorted((r["frame"], r["TextLog:level"][0], r["TextLog:text"][0]) for r in temporal(new["/events"]))
+    assert ev == sorted((r["frame"], r["TextLog:level"][0], r["TextLog:text"][0]) for r in temporal(old["/events"]))
+    assert (3, "INFO", "second") in ev and (4, "INFO", "mode occluded-left (index 1)") in ev and len(ev) == 6
+    # the comparison sees the frames where entities come and go
+    kp = _latest_at(new["/world/cams/cam1/image/keypoints"], range(n))
+    assert kp[8] == {} and kp[9] == {} and len(kp[10]["Points2D:positions"]) == 7
+    chosen = _latest_at(new["/world/skeleton/chosen"], range(n))
+    assert chosen[4] == {} and chosen[5] == {}
+    np.testing.assert_allclose(np.array(chosen[6]["Points3D:positions"]), records[6].choice.joints, atol=1e-6)
+    img = _latest_at(new["/world/cams/cam1/image"], range(n))
+    assert bytes(img[9]["EncodedImage:blob"][0]) == jpegs[7 % 3]  # no image at 8-9: the last one stays
+    assert _latest_at(new["/world/rays"], range(n))[12] == {}
+    assert _latest_at(new["/world/measured"], range(n))[15] == {}
+    # fewer, larger chunks: one per entity and flush instead of one per entity and frame
+    n_chunks = {m: sum(1 for ch in RrdReader(p).stream().to_chunks() if ch.entity_path == "/world/candidates")
+                for m, p in paths.items()}
+    assert n_chunks["columns"] <= 3 < n_chunks["per_call"], n_chunks

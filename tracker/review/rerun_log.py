@@ -14,7 +14,11 @@ Crash safety
     since the last flush (``rerun.chunk.RrdReader(path).stream()`` reads it, ``tracker
     repair`` adds the footer). ``flush_every=1`` loses nothing but costs about 1-2 ms per
     frame and makes the file several times larger (one chunk per entity per frame; see
-    benchmarks/README.md). The per-frame scalars are buffered and sent at each flush.
+    benchmarks/README.md). Every per-frame entity (images, keypoints, detections, rays,
+    candidates, the chosen joints and bones, the measured points, the events, the scalars) is
+    buffered and sent at each flush, one ``send_columns`` call per entity (partitioned
+    columns); an entity with nothing at a frame gets an empty row there (nothing drawn), so
+    the file holds one chunk per entity per flush and nothing reaches it between flushes.
     SIGINT and SIGTERM: call :func:`install_signal_handlers` (or ``close()`` in a ``finally``;
     the sink is also a context manager): the footer is written before the process exits.
 """
@@ -158,6 +162,67 @@ def default_blueprint(primary: str, stereo: str, *, fps: float | None = None,
                          rrb.TimePanel(timeline=FRAME_TIMELINE, state="collapsed", fps=fps), collapse_panels=True)
 
 
+#: the fields of each buffered entity kind (its rows all carry these, empty when it has nothing)
+_KEYPOINT_FIELDS = ("positions", "class_ids", "keypoint_ids", "radii", "show_labels")
+_DETECTION_FIELDS = ("positions", "labels", "colors", "radii", "show_labels")
+_STRIP_FIELDS = ("strips", "labels", "colors", "radii", "show_labels")
+_CHOSEN_FIELDS = ("positions", "class_ids", "keypoint_ids", "colors", "radii", "show_labels")
+_MEASURED_FIELDS = ("positions", "labels", "colors", "radii", "show_labels")
+#: an empty batch of each field, for a flush whose rows all lack it
+_EMPTY = {"radii": np.empty(0, np.float32), "colors": np.empty((0, 4), np.uint8),
+          "class_ids": np.empty(0, np.uint16), "keypoint_ids": np.empty(0, np.uint16),
+          "show_labels": np.empty(0, bool)}
+
+
+def _rgba(colors) -> np.ndarray:
+    """(N, 3) RGB or (N, 4) RGBA colours -> (N, 4) uint8 RGBA (alpha 255 for RGB), as Rerun stores them."""
+    c = np.asarray(colors, dtype=np.uint8).reshape(len(colors), -1)
+    return c if c.shape[1] == 4 else np.concatenate([c, np.full((len(c), 1), 255, np.uint8)], axis=1)
+
+
+class _Rows:
+    """One entity's rows since the last flush, sent as one partitioned ``send_columns`` call.
+
+    Each row holds, per field, a sequence of instances (empty when the entity has nothing
+    at that frame, so the viewer draws nothing there instead of the previous row)."""
+
+    def __init__(self, archetype, fields: tuple[str, ...]) -> None:
+        self.archetype, self.fields = archetype, fields
+        self.frames: list[int] = []
+        self.times: list[float] = []
+        self.values: dict[str, list] = {f: [] for f in fields}
+        self.lengths: dict[str, list[int]] = {f: [] for f in fields}
+
+    def add(self, frame: tuple[int, float], fields: dict) -> None:
+        self.frames.append(frame[0])
+        self.times.append(frame[1])
+        for f in self.fields:
+            v = fields.get(f)
+            n = 0 if v is None else len(v)
+            if n:
+                self.values[f].append(v)
+            self.lengths[f].append(n)
+
+    def time_columns(self) -> list:
+        return [rr.TimeColumn(FRAME_TIMELINE, sequence=np.array(self.frames, np.int64)),
+                rr.TimeColumn(TIME_TIMELINE, duration=np.array(self.times, np.float64))]
+
+    def columns(self) -> list:
+        out = []
+        for f in self.fields:
+            parts = self.values[f]
+            if not parts:
+                data = _EMPTY.get(f, [])
+                if f == "positions":
+                    data = np.empty((0, 3 if self.archetype is rr.Points3D else 2), np.float32)
+            elif all(isinstance(p, np.ndarray) for p in parts):
+                data = np.concatenate(parts)
+            else:
+                data = [x for p in parts for x in p]
+            out.extend(self.archetype.columns(**{f: data}).partition(self.lengths[f]))
+        return out
+
+
 class RerunSink:
     """Writes a tracking run to an .rrd file (no viewer, no global recording).
 
@@ -205,7 +270,10 @@ class RerunSink:
         self._last_mode: str | None = None
         self._frames_logged = 0
         self._pending: dict[str, list[tuple[int, float, float]]] = {}
-        self._empty: set[str] = set()  # entities whose last frame logged a Clear
+        self._empty: set[str] = set()  # entities whose last row is empty (nothing drawn)
+        self._rows: dict[str, _Rows] = {}  # per-frame entities buffered since the last flush
+        self._frame = (0, 0.0)  # (frame, time s) of the frame being logged
+        self._per_call = False  # True: one rec.log per entity and frame, as before the buffering (tests)
         self._closed = False
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -237,13 +305,17 @@ class RerunSink:
 
     # ------------------------------------------------------------------ per frame
     def log_frame(self, rec: FrameRecord) -> None:
-        """Log everything of one frame at ``frame = rec.frame``, ``time = rec.time_s`` seconds."""
+        """Log everything of one frame at ``frame = rec.frame``, ``time = rec.time_s`` seconds.
+
+        The frame's entities are buffered and sent in columns (one ``send_columns`` call per
+        entity) at each flush, every ``flush_every`` frames, as the scalars are."""
         if self._closed:
             log.warning("log_frame(%d) after close() ignored", rec.frame)
             return
-        r = self.rec
-        r.set_time(FRAME_TIMELINE, sequence=int(rec.frame))
-        r.set_time(TIME_TIMELINE, duration=float(rec.time_s))
+        self._frame = (int(rec.frame), float(rec.time_s))
+        if self._per_call:
+            self.rec.set_time(FRAME_TIMELINE, sequence=self._frame[0])
+            self.rec.set_time(TIME_TIMELINE, duration=self._frame[1])
         for view in rec.views:
             self._log_view(view)
         self._log_rays(rec)
@@ -252,75 +324,87 @@ class RerunSink:
         self._log_measured(rec)
         self._log_scalars(rec)
         for level, text in rec.events:
-            r.log(EVENTS, rr.TextLog(str(text), level=str(level)))
+            self._put(EVENTS, rr.TextLog, text=[str(text)], level=[str(level)])
         self._frames_logged += 1
         if self._frames_logged % self.flush_every == 0:
             self._flush()
 
-    def _put(self, path: str, archetype) -> None:
-        self.rec.log(path, archetype)
+    def _put(self, path: str, archetype, **fields) -> None:
+        """Buffer one row of ``path`` at the current frame: ``fields`` are the archetype's
+        ``columns()`` arguments, each a sequence of this row's instances (length 1 = one value
+        for all)."""
         self._empty.discard(path)
+        if self._per_call:  # the former one log call per entity and frame (kept for the tests' comparison)
+            if archetype is rr.EncodedImage:
+                self.rec.log(path, rr.EncodedImage(contents=fields["blob"][0], media_type=fields["media_type"][0]))
+            else:
+                self.rec.log(path, archetype(**fields))
+            return
+        self._rows.setdefault(path, _Rows(archetype, tuple(fields))).add(self._frame, fields)
 
-    def _clear(self, path: str) -> None:
-        """Clear an entity that has nothing this frame (once: the Clear holds until the next log)."""
-        if path not in self._empty:
+    def _clear(self, path: str, archetype, fields: Sequence[str]) -> None:
+        """An entity that has nothing this frame: a row with every field empty (once: the empty
+        row holds until the next one), so the viewer draws nothing of it at this frame."""
+        if path in self._empty:
+            return
+        self._empty.add(path)
+        if self._per_call:
             self.rec.log(path, rr.Clear(recursive=False))
-            self._empty.add(path)
+            return
+        self._rows.setdefault(path, _Rows(archetype, tuple(fields))).add(self._frame, {})
 
     def _log_view(self, view) -> None:
-        r = self.rec
         if self.images and view.image_jpeg is not None:
-            r.log(image_path(view.view), rr.EncodedImage(contents=view.image_jpeg, media_type="image/jpeg"))
+            self._put(image_path(view.view), rr.EncodedImage, blob=[view.image_jpeg], media_type=["image/jpeg"])
         uv = np.asarray(view.uv_px, dtype=np.float64)
         ok = np.all(np.isfinite(uv), axis=1)
         if ok.any():
-            self._put(keypoints_path(view.view), rr.Points2D(_f32(uv[ok]), class_ids=CLASS_KEYPOINTS,
-                                                          keypoint_ids=np.flatnonzero(ok), radii=-3.0,
-                                                          show_labels=False))
+            self._put(keypoints_path(view.view), rr.Points2D, positions=_f32(uv[ok]), class_ids=[CLASS_KEYPOINTS],
+                      keypoint_ids=np.flatnonzero(ok), radii=[-3.0], show_labels=[False])
         else:
-            self._clear(keypoints_path(view.view))
+            self._clear(keypoints_path(view.view), rr.Points2D, _KEYPOINT_FIELDS)
         det = detection_points(view)
         if det is not None:
             points, labels, colors, radii = det
-            self._put(detections_path(view.view), rr.Points2D(_f32(points), labels=labels, colors=colors,
-                                                           radii=radii, show_labels=False))
+            self._put(detections_path(view.view), rr.Points2D, positions=_f32(points), labels=list(labels),
+                      colors=_rgba(colors), radii=radii, show_labels=[False])
         else:
-            self._clear(detections_path(view.view))
+            self._clear(detections_path(view.view), rr.Points2D, _DETECTION_FIELDS)
 
     def _log_rays(self, rec: FrameRecord) -> None:
         rays = ray_strips(rec)
         if rays is None:
-            self._clear(RAYS)
+            self._clear(RAYS, rr.LineStrips3D, _STRIP_FIELDS)
             return
         strips, labels = rays
-        self._put(RAYS, rr.LineStrips3D(_f32(strips), labels=labels, colors=[RAY_RGBA], radii=0.002,
-                                           show_labels=False))
+        self._put(RAYS, rr.LineStrips3D, strips=list(_f32(strips)), labels=list(labels or ()),
+                  colors=_rgba([RAY_RGBA]), radii=[0.002], show_labels=[False])
 
     def _log_candidates(self, rec: FrameRecord) -> None:
         strips, labels, colors = candidate_strips(rec.candidates)
         if strips:
-            self._put(CANDIDATES, rr.LineStrips3D(strips, labels=labels, colors=colors, radii=0.004,
-                                                     show_labels=False))
+            self._put(CANDIDATES, rr.LineStrips3D, strips=strips, labels=labels, colors=_rgba(colors), radii=[0.004],
+                      show_labels=[False])
         else:
-            self._clear(CANDIDATES)
+            self._clear(CANDIDATES, rr.LineStrips3D, _STRIP_FIELDS)
 
     def _log_choice(self, rec: FrameRecord) -> None:
         joints = np.asarray(rec.choice.joints, dtype=np.float64).reshape(N_JOINTS, 3)
         ok = np.all(np.isfinite(joints), axis=1)
         if not ok.any():
-            self._clear(CHOSEN)
-            self._clear(CHOSEN_BONES)
+            self._clear(CHOSEN, rr.Points3D, _CHOSEN_FIELDS)
+            self._clear(CHOSEN_BONES, rr.LineStrips3D, _STRIP_FIELDS)
             return
         coast = rec.choice.index < 0
         colors = JOINT_RGB[ok] // 2 if coast else JOINT_RGB[ok]
-        self._put(CHOSEN, rr.Points3D(_f32(joints[ok]), class_ids=CLASS_CHOSEN, keypoint_ids=np.flatnonzero(ok),
-                                         colors=colors, radii=0.02, show_labels=False))
+        self._put(CHOSEN, rr.Points3D, positions=_f32(joints[ok]), class_ids=[CLASS_CHOSEN],
+                  keypoint_ids=np.flatnonzero(ok), colors=_rgba(colors), radii=[0.02], show_labels=[False])
         strips, strip_colors, strip_labels = chosen_bones(joints, coast)
         if strips:
-            self._put(CHOSEN_BONES, rr.LineStrips3D(strips, colors=strip_colors, labels=strip_labels,
-                                                       radii=0.012, show_labels=False))
+            self._put(CHOSEN_BONES, rr.LineStrips3D, strips=strips, labels=strip_labels, colors=_rgba(strip_colors),
+                      radii=[0.012], show_labels=[False])
         else:
-            self._clear(CHOSEN_BONES)
+            self._clear(CHOSEN_BONES, rr.LineStrips3D, _STRIP_FIELDS)
 
     def _log_measured(self, rec: FrameRecord) -> None:
         pts = np.concatenate([np.asarray(rec.wrists, dtype=np.float64).reshape(2, 3),
@@ -328,10 +412,10 @@ class RerunSink:
         ok = np.all(np.isfinite(pts), axis=1)
         if ok.any():
             labels = np.array(["measured RWrist", "measured LWrist", "measured N"])[ok]
-            self._put(MEASURED, rr.Points3D(_f32(pts[ok]), labels=labels, colors=[MEASURED_RGB], radii=0.03,
-                                               show_labels=False))
+            self._put(MEASURED, rr.Points3D, positions=_f32(pts[ok]), labels=list(labels),
+                      colors=_rgba([MEASURED_RGB]), radii=[0.03], show_labels=[False])
         else:
-            self._clear(MEASURED)
+            self._clear(MEASURED, rr.Points3D, _MEASURED_FIELDS)
 
     def _log_scalars(self, rec: FrameRecord) -> None:
         # Scalars are buffered and sent with send_columns at each flush (one call per series
@@ -351,11 +435,13 @@ class RerunSink:
             self._modes[mode] = len(self._modes)
         put(PLOT_MODE, rec, float(self._modes[mode]))
         if mode != self._last_mode:
-            self.rec.log(EVENTS, rr.TextLog(f"mode {mode} (index {self._modes[mode]})", level="INFO"))
+            self._put(EVENTS, rr.TextLog, text=[f"mode {mode} (index {self._modes[mode]})"], level=["INFO"])
             self._last_mode = mode
 
     def _put_scalar(self, path: str, rec: FrameRecord, value: float) -> None:
-        if np.isfinite(value):
+        if self._per_call and np.isfinite(value):
+            self.rec.log(path, rr.Scalars(value))
+        elif np.isfinite(value):
             self._pending.setdefault(path, []).append((int(rec.frame), float(rec.time_s), value))
 
     def _flush(self) -> None:
@@ -366,6 +452,10 @@ class RerunSink:
                                                      rr.TimeColumn(TIME_TIMELINE, duration=t.astype(np.float64))],
                                       columns=rr.Scalars.columns(scalars=v.astype(np.float64)))
         self._pending.clear()
+        for path, rows in self._rows.items():
+            if rows.frames:
+                self.rec.send_columns(path, indexes=rows.time_columns(), columns=rows.columns())
+        self._rows.clear()
         self.rec.flush()
 
     # ------------------------------------------------------------------ batched
