@@ -325,7 +325,7 @@ LOOP = textwrap.dedent("""
     rng = np.random.default_rng(0)
     cams = make_cameras(rng, 2)
     sink = RerunSink(sys.argv[1], recording_name="loop", cameras=cams, primary="cam0", stereo="cam1",
-                     fps=30, flush_every=1)
+                     fps=30, flush_every=10 if sys.argv[2] == "buffered" else 1)
     if sys.argv[2] == "handlers":
         install_signal_handlers(sink)
     try:
@@ -386,6 +386,23 @@ def test_sigkill_leaves_readable_prefix_and_repair(tmp_path):
     assert ok, msg
     assert chosen_frames(fixed)[: last + 1] == list(range(last + 1))
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".fixed")], "no temporary file left"
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_sigkill_buffered_loses_only_the_frames_since_the_last_flush(tmp_path):
+    """flush_every=10 (the default): after a SIGKILL every frame up to the last flush reads back,
+    each entity at each of those frames, and at most the frames since are missing."""
+    path = tmp_path / "killed10.rrd"
+    last, rc = run_loop(path, "buffered", signal.SIGKILL, min_frames=25)
+    assert rc == -signal.SIGKILL
+    flushed = (last + 1) // 10 * 10  # frames 0..flushed-1 were sent before frame `last` was printed
+    rows = read_rows(path)
+    for entity in ("/world/skeleton/chosen", "/world/candidates", "/world/cams/cam0/image",
+                   "/world/cams/cam1/image/keypoints", "/world/rays", "/plots/L"):
+        frames = sorted({r["frame"] for r in temporal(rows[entity])})
+        assert frames[:flushed] == list(range(flushed)), entity
+        assert frames == list(range(len(frames))) and len(frames) % 10 == 0, (entity, len(frames))
+    assert chosen_frames(path)[: flushed] == list(range(flushed))
 
 
 @pytest.mark.parametrize("sig, mode, code", [(signal.SIGTERM, "handlers", 143), (signal.SIGINT, "handlers", None),
