@@ -208,7 +208,7 @@ class _Rows:
                 rr.TimeColumn(TIME_TIMELINE, duration=np.array(self.times, np.float64))]
 
     def columns(self) -> list:
-        out = []
+        groups: dict[tuple[int, ...], dict] = {}  # fields with the same partition share one columns() call
         for f in self.fields:
             parts = self.values[f]
             if not parts:
@@ -219,8 +219,8 @@ class _Rows:
                 data = np.concatenate(parts)
             else:
                 data = [x for p in parts for x in p]
-            out.extend(self.archetype.columns(**{f: data}).partition(self.lengths[f]))
-        return out
+            groups.setdefault(tuple(self.lengths[f]), {})[f] = data
+        return [c for lengths, data in groups.items() for c in self.archetype.columns(**data).partition(lengths)]
 
 
 class RerunSink:
