@@ -19,6 +19,8 @@ Crash safety
     buffered and sent at each flush, one ``send_columns`` call per entity (partitioned
     columns); an entity with nothing at a frame gets an empty row there (nothing drawn), so
     the file holds one chunk per entity per flush and nothing reaches it between flushes.
+    With ``flush_every=1`` there is nothing to batch: each entity is logged as it comes (one
+    ``log`` call per entity, ``Clear`` where it has nothing) and flushed with its frame.
     SIGINT and SIGTERM: call :func:`install_signal_handlers` (or ``close()`` in a ``finally``;
     the sink is also a context manager): the footer is written before the process exits.
 """
@@ -236,8 +238,9 @@ class RerunSink:
     fps : frame rate, frames per second (the ``time`` timeline of batched data is ``frame / fps``).
     up_axis : world up axis of the calibration, ``"+Z"``, ``"+Y"`` or ``"+X"`` (right-handed).
     images : log the views' JPEG images.
-    flush_every : flush the file every this many frames (1: a SIGKILL loses nothing logged;
-        10: loses at most 9 frames, and is cheaper and more compact).
+    flush_every : flush the file every this many frames, sending the frames buffered since the
+        last flush in columns (1: a SIGKILL loses nothing logged, one log call per entity and
+        frame; 10: loses at most the 9 frames since the last flush, cheaper and more compact).
     frustum_m : drawn distance of each camera's image plane, metres (small, so the cameras do not
         crowd the person in the 3D view).
     write_footer : write the footer (manifest) at close. The SDK keeps per-chunk metadata in
@@ -273,7 +276,10 @@ class RerunSink:
         self._empty: set[str] = set()  # entities whose last row is empty (nothing drawn)
         self._rows: dict[str, _Rows] = {}  # per-frame entities buffered since the last flush
         self._frame = (0, 0.0)  # (frame, time s) of the frame being logged
-        self._per_call = False  # True: one rec.log per entity and frame, as before the buffering (tests)
+        # flush_every=1 has nothing to batch: one rec.log per entity and frame is cheaper there (a
+        # flush of ~15 one-row send_columns calls costs more than the log calls); the tests set it
+        # to compare the two paths
+        self._per_call = self.flush_every == 1
         self._closed = False
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -439,9 +445,7 @@ class RerunSink:
             self._last_mode = mode
 
     def _put_scalar(self, path: str, rec: FrameRecord, value: float) -> None:
-        if self._per_call and np.isfinite(value):
-            self.rec.log(path, rr.Scalars(value))
-        elif np.isfinite(value):
+        if np.isfinite(value):
             self._pending.setdefault(path, []).append((int(rec.frame), float(rec.time_s), value))
 
     def _flush(self) -> None:
