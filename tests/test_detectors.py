@@ -222,10 +222,13 @@ def test_eye_search_region_above_shoulders():
 def test_haar_region_speed_on_small_region():
     img, _ = face_image()
     detect_eyes(img, search_xywh=(240, 120, 160, 160))
-    t0 = time.perf_counter()
+    # the fastest of 5 calls: on a shared 2-core machine the mean also measures the other jobs
+    times = []
     for _ in range(5):
+        t0 = time.perf_counter()
         detect_eyes(img, search_xywh=(240, 120, 160, 160))
-    assert (time.perf_counter() - t0) / 5 < 0.05
+        times.append(time.perf_counter() - t0)
+    assert min(times) < 0.05, times
 
 
 # ----------------------------------------------------------------------------- shared data
