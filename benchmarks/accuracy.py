@@ -8,7 +8,11 @@ against the reference for
   (b) the online Kalman tracker,
   (c) the offline pass: Viterbi + RTS smoother + refinement (the pipeline's final output),
   (d) the best candidate per frame (oracle, among the candidates the offline pass chose from),
-  (e) two-view DLT of the same joints (``tracker.geometry.camera.triangulate`` on the pair),
+  (e) the two-view triangulation of the same joints that minimises the reprojection error in
+      pixels (``tracker.geometry.triangulation.triangulate`` on the pair: the strongest standard
+      per-frame baseline),
+  DLT: plain pixel DLT of the same joints (``triangulation.triangulate_dlt``; aniposelib's
+      ``triangulate``), as a second baseline column,
 plus the share of frames where (b) and (c) picked the oracle's candidate.
 
 Run: .venv/bin/python benchmarks/accuracy.py [--quick]   (prints one JSON line)
@@ -35,7 +39,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker.geometry.camera import triangulate  # noqa: E402
+from tracker.geometry.triangulation import triangulate, triangulate_dlt  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
 from tracker.run import params, pipeline, summary  # noqa: E402
 
@@ -123,11 +127,13 @@ def evaluate(cfg) -> dict:
     # (d) oracle among the offline candidates; oracle of the streaming ones for (b)'s agreement
     d_idx = [_oracle_index(c, ref[t]) for t, c in enumerate(off.candidates)]
     d_on = [_oracle_index(c, ref[t]) for t, c in enumerate(stream)]
-    # (e) two-view DLT of the pair's raw keypoints
+    # (e) the reprojection-minimising triangulation of the pair's raw keypoints; plain pixel DLT
+    pair = [cams[cfg.cameras.primary], cams[cfg.cameras.stereo]]
+    uv_pair = np.stack([np.stack([m.uv_px[ip, J], m.uv_px[is_, J]]) for m in off.measurements], axis=1)
+    tri = np.full((T, 7, 3), np.nan)
     dlt = np.full((T, 7, 3), np.nan)
-    for t, m in enumerate(off.measurements):
-        dlt[t, J] = triangulate([cams[cfg.cameras.primary], cams[cfg.cameras.stereo]],
-                                np.stack([m.uv_px[ip, J], m.uv_px[is_, J]]))
+    tri[:, J] = triangulate(pair, uv_pair)        # (2, T, 4, 2) -> (T, 4, 3)
+    dlt[:, J] = triangulate_dlt(pair, uv_pair)
     has_ref = np.all(np.isfinite(ref[:, J]), axis=(1, 2))
 
     def agree(idx, oracle) -> float:
@@ -140,7 +146,8 @@ def evaluate(cfg) -> dict:
         "c_offline_final": _med(off.final, ref),
         "c_offline_choice": _med(off.offline, ref) if off.offline is not None else float("nan"),
         "d_oracle": _med(_pick(off.candidates, d_idx), ref),
-        "e_dlt": _med(dlt, ref),
+        "e_reproj": _med(tri, ref),
+        "dlt": _med(dlt, ref),
         "b_picks_oracle": agree(b_idx, d_on),
         "c_picks_oracle": agree(list(off.offline_index), d_idx),
         "coverage_b": _coverage(off.online[has_ref]),
@@ -150,7 +157,8 @@ def evaluate(cfg) -> dict:
         "frames": T,
         "time_s": round(t1 - t0, 2),
     }
-    res["c_over_e"] = res["c_offline_final"] / res["e_dlt"]
+    res["c_over_e"] = res["c_offline_final"] / res["e_reproj"]
+    res["c_over_dlt"] = res["c_offline_final"] / res["dlt"]
     return res
 
 
@@ -205,7 +213,7 @@ def _round(d):
     return d
 
 
-_COLS = ("a_smallest_residual", "b_online", "c_offline_final", "d_oracle", "e_dlt")
+_COLS = ("a_smallest_residual", "b_online", "c_offline_final", "d_oracle", "e_reproj", "dlt")
 
 
 def markdown(out: dict) -> str:
@@ -215,21 +223,23 @@ def markdown(out: dict) -> str:
         block = out.get(f"real_{mode}")
         if not block:
             continue
-        lines += [f"real {mode}: median (c)/(e) {block['median_c_over_e']:.3f}, max {block['max_c_over_e']:.3f}, "
+        lines += [f"real {mode}: median (c)/(e) {block['median_c_over_e']:.3f}, max {block['max_c_over_e']:.3f}; "
+                  f"(c)/DLT median {block['median_c_over_dlt']:.3f}, max {block['max_c_over_dlt']:.3f}; "
                   f"median (c) picks {100 * block['median_c_picks_oracle']:.0f}%", "",
-                  "| pair | (a) | (b) | (c) | (d) | (e) | (c)/(e) | (b) picks | (c) picks | L |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| pair | (a) | (b) | (c) | (d) | (e) | DLT | (c)/(e) | (c)/DLT | (b) picks | (c) picks | L |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for pair, r in block["pairs"].items():
             lines.append(f"| {pair} | " + " | ".join(f"{r[c]:.0f}" for c in _COLS)
-                         + f" | {r['c_over_e']:.2f} | {100 * r['b_picks_oracle']:.0f}% | "
+                         + f" | {r['c_over_e']:.2f} | {r['c_over_dlt']:.2f} | {100 * r['b_picks_oracle']:.0f}% | "
                          f"{100 * r['c_picks_oracle']:.0f}% | {r['L']:.3f} |")
         lines.append("")
-    lines += ["| mode | seed | (a) | (b) | (c) | (d) | (e) | (c)/(e) | (c) picks | L (true 0.972) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| mode | seed | (a) | (b) | (c) | (d) | (e) | DLT | (c)/(e) | (c)/DLT | (c) picks | L (true 0.972) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for mode, block in out["synthetic"].items():
         for seed, r in enumerate(block["seeds"]):
             lines.append(f"| {mode} | {seed} | " + " | ".join(f"{r[c]:.0f}" for c in _COLS)
-                         + f" | {r['c_over_e']:.2f} | {100 * r['c_picks_oracle']:.0f}% | {r['L']:.3f} |")
+                         + f" | {r['c_over_e']:.2f} | {r['c_over_dlt']:.2f} | {100 * r['c_picks_oracle']:.0f}% | "
+                         f"{r['L']:.3f} |")
     return "\n".join(lines)
 
 
@@ -256,6 +266,8 @@ def main(argv: list[str]) -> None:
                 "pairs": rows,
                 "median_c_over_e": float(np.median(ratios)),
                 "max_c_over_e": float(np.max(ratios)),
+                "median_c_over_dlt": float(np.median([r["c_over_dlt"] for r in rows.values()])),
+                "max_c_over_dlt": float(np.max([r["c_over_dlt"] for r in rows.values()])),
                 "median_c_picks_oracle": float(np.median([r["c_picks_oracle"] for r in rows.values()])),
             }
     else:
@@ -263,7 +275,8 @@ def main(argv: list[str]) -> None:
     syn = {}
     for mode in ("primary", "all-views"):
         rows = [synthetic(mode, seed=s) for s in ((0,) if quick else (0, 1, 2))]
-        syn[mode] = {"seeds": rows, "median_c_over_e": float(np.median([r["c_over_e"] for r in rows]))}
+        syn[mode] = {"seeds": rows, "median_c_over_e": float(np.median([r["c_over_e"] for r in rows])),
+                     "median_c_over_dlt": float(np.median([r["c_over_dlt"] for r in rows]))}
     out["synthetic"] = syn
     print(json.dumps(_round(out)))
 

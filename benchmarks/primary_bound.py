@@ -9,7 +9,8 @@ product must not, to separate what the data allows from what the tracker does:
 2. Per ordered pair, ``measurements.joints = "primary"`` through the real pipeline with the
    reference's own median bone lengths as the proportions (``skeleton.calibrate = false``) and
    the height range narrowed to 176-184 cm around L = 1: (c) the final output, (d) the per-frame
-   oracle among its candidates, (e) the two-view DLT, and (d)/(e). (d) bounds any choice among
+   oracle among its candidates, (e) the two-view reprojection-minimising triangulation (and plain
+   pixel DLT beside it), and (d)/(e). (d) bounds any choice among
    these candidates: where (d)/(e) >= 2 no chooser meets "(c) under 2 times (e) on every pair".
 
 Run: .venv/bin/python benchmarks/primary_bound.py   (about 1 min; prints one JSON line)
@@ -89,9 +90,9 @@ def main() -> None:
     rows = {}
     for p, s in itertools.permutations(accuracy.CAMS, 2):
         r = accuracy.real_pair(p, s, "primary", extra)
-        rows[f"{p}+{s}"] = {k: round(float(r[k]), 3) for k in ("c_offline_final", "d_oracle", "e_dlt", "L",
+        rows[f"{p}+{s}"] = {k: round(float(r[k]), 3) for k in ("c_offline_final", "d_oracle", "e_reproj", "dlt", "L",
                                                               "c_picks_oracle")}
-        rows[f"{p}+{s}"]["d_over_e"] = round(r["d_oracle"] / r["e_dlt"], 3)
+        rows[f"{p}+{s}"]["d_over_e"] = round(r["d_oracle"] / r["e_reproj"], 3)
         rows[f"{p}+{s}"]["c_over_e"] = round(r["c_over_e"], 3)
     d_e = np.array([r["d_over_e"] for r in rows.values()])
     c_e = np.array([r["c_over_e"] for r in rows.values()])

@@ -1,4 +1,6 @@
-"""Property tests of tracker.geometry.camera: projection/back-projection, triangulation, the paper camera."""
+"""Property tests of tracker.geometry.camera: projection/back-projection, the paper camera.
+
+Triangulation is tested in tests/test_triangulation.py."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.geometry.camera import Camera, triangulate
+from tracker.geometry.camera import Camera
 
 TABLE1_CM = np.array([[10.6163, -6.6217, 621.5219], [22.0245, -0.3894, 654.9588],
                       [68.2245, -0.3894, 654.9588], [92.6618, -17.1078, 675.2153]])
@@ -50,34 +52,9 @@ def test_project_rays_round_trip_with_distortion(seed, k1, k2, p):
     np.testing.assert_allclose(cam.project(back), uv, atol=1e-6)
 
 
-@settings(max_examples=30, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(2, 4))
-def test_triangulate_recovers_points_from_2_to_4_views(seed, views):
-    rng = np.random.default_rng(seed)
-    cams = [_look_at_camera(rng, np.zeros(3), rng.uniform(2.5, 5.0), np.array([0.02, -0.005, 0.0, 0.0, 0.0]),
-                            name=f"c{i}") for i in range(views)]
-    pts = rng.uniform(-0.5, 0.5, (6, 3))
-    uv = np.stack([c.project(pts) for c in cams])
-    est = triangulate(cams, uv)
-    assert est.shape == (6, 3)
-    np.testing.assert_allclose(est, pts, atol=1e-6)
-    # extra leading dims are kept
-    est2 = triangulate(cams, uv.reshape(views, 2, 3, 2))
-    assert est2.shape == (2, 3, 3)
-    np.testing.assert_allclose(est2.reshape(6, 3), pts, atol=1e-6)
-
-
 def test_nan_propagation():
     rng = np.random.default_rng(3)
     cams = [_look_at_camera(rng, np.zeros(3), 3.0, name=f"c{i}") for i in range(3)]
-    pts = rng.uniform(-0.3, 0.3, (4, 3))
-    uv = np.stack([c.project(pts) for c in cams])
-    uv[0, 1] = np.nan  # point 1: two views left -> still triangulated
-    uv[0, 2] = np.nan
-    uv[1, 2] = np.nan  # point 2: one view left -> NaN
-    est = triangulate(cams, uv)
-    np.testing.assert_allclose(est[[0, 1, 3]], pts[[0, 1, 3]], atol=1e-6)
-    assert np.all(np.isnan(est[2]))
     o, d = cams[0].rays(np.array([[np.nan, 10.0], [100.0, 200.0]]))
     assert np.all(np.isnan(d[0])) and np.all(np.isfinite(d[1]))
     distorted = Camera("d", cams[0].K, np.array([0.05, 0.01, 0.0, 0.0, 0.0]), cams[0].R, cams[0].t, (640, 480))
@@ -105,5 +82,3 @@ def test_bad_camera_inputs():
         Camera("x", np.eye(3), np.zeros(5), np.diag([1.0, 1.0, 2.0]), np.zeros(3), (10, 10))
     with pytest.raises(InputError, match="matrix must have shape"):
         Camera("x", np.eye(2), np.zeros(5), np.eye(3), np.zeros(3), (10, 10))
-    with pytest.raises(InputError, match="uv_px must have shape"):
-        triangulate([Camera.from_paper(658.0, 192.0, 144.0)], np.zeros((2, 3, 2)))

@@ -4,7 +4,7 @@ The layout is the data flow (README, "Code layout"); each subpackage may import 
 named in its ``__init__.py``:
 
 - ``errors``, ``types``: the base, imported by all, importing no subpackage.
-- ``geometry`` (the pure core): no IO modules, filterpy or rerun; the chain_* modules and plausibility no cv2 either.
+- ``geometry`` (the pure core): no IO modules, filterpy or rerun; the chain_* modules, plausibility and triangulation no cv2 either.
 - ``io``: files in and out; may use geometry, never rerun, filterpy or a later stage.
 - ``measure``: per-frame measurements; geometry only. ``choose``: geometry and measure.
 - ``review``: geometry only; ``rerun_log`` is the one module that imports rerun.
@@ -35,7 +35,7 @@ ALLOWED = {
     "run": {"geometry", "io", "measure", "choose", "review", "synthetic", "run"},
 }
 PURE = ("geometry/chain_solver.py", "geometry/chain_inputs.py", "geometry/chain_walk.py", "geometry/chain_branch.py",
-        "geometry/chain_grid.py", "geometry/plausibility.py")
+        "geometry/chain_grid.py", "geometry/plausibility.py", "geometry/triangulation.py")
 
 
 def module_name(path: Path) -> str:

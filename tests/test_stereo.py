@@ -13,14 +13,17 @@ from hypothesis import strategies as st
 
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera
-from tracker.measure.detectors import EyeDetection
+from tracker.measure.detectors import EyeDetection, HandDetection
 from tracker.measure.stereo import (
     DepthMeasurement,
     disparity_depth,
     eyes_depth,
     hand_depth,
+    hand_depth_from_detections,
+    hands_depth_from_detections,
     keypoint_depth,
     stereo_depth,
+    stereo_depths,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,6 +84,50 @@ def test_stereo_depth_missing_and_behind():
     assert not m.valid and np.all(np.isnan(m.point_world)) and np.isnan(m.depth_m)
     Xb = np.array([0.1, 0.0, -2.0])  # behind both cameras (projects, but z < 0)
     assert not stereo_depth(primary, stereo, primary.project(Xb), stereo.project(Xb), pixel_std_px=1.0).valid
+
+
+def test_stereo_depths_batch_equals_one_by_one():
+    primary, stereo = rig(0.3, 0.1, dist=np.array([-0.05, 0.01, 0.001, -0.001, 0.0]))
+    rng = np.random.default_rng(4)
+    X = rng.uniform([-0.5, -0.4, 1.5], [0.5, 0.4, 4.0], (5, 3))
+    up = primary.project(X) + rng.normal(0, 3.0, (5, 2))
+    us = stereo.project(X) + rng.normal(0, 3.0, (5, 2))
+    up[2] = np.nan                                   # missing in the primary view
+    us[4] = stereo.project(np.array([0.1, 0.0, -2.0]))  # a match that triangulates behind
+    up[4] = primary.project(np.array([0.1, 0.0, -2.0]))
+    place = up + 10.0
+    batch = stereo_depths(primary, stereo, up, us, pixel_std_px=(1.0, 2.0), place_px=place, source="b")
+    assert len(batch) == 5 and [m.valid for m in batch] == [True, True, False, True, False]
+    for i, m in enumerate(batch):
+        one = stereo_depth(primary, stereo, up[i], us[i], pixel_std_px=(1.0, 2.0), place_px=place[i], source="b")
+        assert m.source == one.source == "b"
+        np.testing.assert_allclose([m.depth_m, m.depth_std_m, m.reproj_px], [one.depth_m, one.depth_std_m,
+                                                                            one.reproj_px], rtol=1e-9)
+        np.testing.assert_allclose(m.point_world, one.point_world, atol=1e-9)
+    assert stereo_depths(primary, stereo, np.zeros((0, 2)), np.zeros((0, 2)), pixel_std_px=1.0) == []
+    with pytest.raises(InputError, match=r"uv_stereo must have shape \(M, 2\)"):
+        stereo_depths(primary, stereo, np.zeros((3, 2)), np.zeros((2, 2)), pixel_std_px=1.0)
+
+
+def test_hands_depth_batch_equals_one_by_one():
+    primary, stereo = rig(0.3, 0.1)
+    X = np.array([[0.2, 0.1, 2.0], [-0.3, 0.0, 2.4], [0.0, 0.2, 2.2]])
+    up, us = primary.project(X), stereo.project(X)
+    us[2] += [0.0, 40.0]                                  # third hand: off its epipolar line, rejected
+    hp = [HandDetection(u, (0, 0, 10, 10), 400, 0.9) for u in up]
+    hs = [HandDetection(u, (0, 0, 10, 10), 900, 0.9) for u in us]
+    hs[1] = HandDetection(np.full(2, np.nan), None, 0, 0.0)   # second hand not found in the stereo view
+    wrists = up + [5.0, -3.0]
+    batch = hands_depth_from_detections(primary, stereo, hp, hs, wrists)
+    assert batch[1] is None and batch[2] is None and batch[0] is not None
+    one = hand_depth_from_detections(primary, stereo, hp[0], hs[0], wrists[0])
+    assert abs(batch[0].depth_m - 2.0) < 1e-9 and batch[0].depth_m == pytest.approx(one.depth_m, abs=1e-12)
+    # sigma from the blob areas: 0.1 sqrt(area) per view
+    assert batch[0].depth_std_m == pytest.approx(
+        stereo_depth(primary, stereo, up[0], us[0], pixel_std_px=(2.0, 3.0)).depth_std_m, rel=1e-9)
+    np.testing.assert_allclose(primary.project(batch[0].point_world), wrists[0], atol=1e-6)
+    with pytest.raises(InputError, match="as many hands"):
+        hands_depth_from_detections(primary, stereo, hp, hs[:2], wrists)
 
 
 def test_stereo_depth_bad_input():

@@ -1,4 +1,4 @@
-"""Pinhole camera with OpenCV distortion: projection, back-projection to rays, triangulation.
+"""Pinhole camera with OpenCV distortion: projection (with its derivative), back-projection to rays.
 
 Frames and units
 - world: the calibration's frame, metres. camera: OpenCV RDF (x right, y down, z forward).
@@ -103,6 +103,13 @@ class Camera:
         return bool(np.any(self.dist != 0.0))
 
     @property
+    def dist_brown(self) -> np.ndarray | None:
+        """(5,) (k1, k2, p1, p2, k3) when the model is that one (4 or 5 coefficients), else None."""
+        if self.dist.size > 5:
+            return None
+        return self.dist if self.dist.size == 5 else np.append(self.dist, 0.0)
+
+    @property
     def forward(self) -> np.ndarray:
         """(3,) unit optical axis (camera +z) in world coordinates."""
         return self.R[2].copy()
@@ -140,14 +147,7 @@ class Camera:
                 uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), np.eye(3), d)
                 out[ok] = uv.reshape(-1, 2)
             return out.reshape(xy.shape)
-        k1, k2, p1, p2 = d[:4]
-        k3 = d[4] if d.size == 5 else 0.0
-        x, y = xy[..., 0], xy[..., 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([xd, yd], axis=-1)
+        return _brown_distort(xy, self.dist_brown)[0]
 
     def undistort_normalized(self, uv_px: np.ndarray) -> np.ndarray:
         """(..., 2) raw pixels -> (..., 2) undistorted normalised coordinates on the z = 1 plane."""
@@ -191,42 +191,93 @@ class Camera:
         return (pc - self.t) @ self.R
 
 
-def triangulate(cameras: Sequence[Camera], uv_px: np.ndarray) -> np.ndarray:
-    """N-view DLT triangulation of raw pixels.
+def _brown_distort(xy: np.ndarray, d: np.ndarray, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """OpenCV's (k1, k2, p1, p2, k3) distortion of normalised coordinates.
+
+    xy : (..., 2) undistorted normalised coordinates. d : (..., 5) coefficients, broadcast
+    against xy's leading dimensions (one row per camera for several cameras at once).
+    Returns the (..., 2) distorted normalised coordinates and, with ``jacobian``, their
+    (..., 2, 2) derivative with respect to xy (else None).
+    """
+    k1, k2, p1, p2, k3 = (d[..., i] for i in range(5))
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    out = np.stack([xd, yd], axis=-1)
+    if not jacobian:
+        return out, None
+    d_rad = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+    jac = np.empty(out.shape + (2,))
+    jac[..., 0, 0] = radial + 2 * x * x * d_rad + 2 * p1 * y + 6 * p2 * x
+    jac[..., 0, 1] = jac[..., 1, 0] = 2 * x * y * d_rad + 2 * p1 * x + 2 * p2 * y
+    jac[..., 1, 1] = radial + 2 * y * y * d_rad + 6 * p1 * y + 2 * p2 * x
+    return out, jac
+
+
+class ViewStack:
+    """Several cameras' parameters stacked once, to project points into all of them at once.
+
+    Built by ``ViewStack(cameras)``; :meth:`project` is :func:`project_views` for these cameras.
+    """
+
+    def __init__(self, cameras: Sequence[Camera]):
+        self.cameras = tuple(cameras)
+        brown = [c.dist_brown for c in self.cameras]
+        self.brown = all(b is not None for b in brown)
+        if self.brown:
+            self.R = np.stack([c.R for c in self.cameras])              # (C, 3, 3)
+            self.t = np.stack([c.t for c in self.cameras])              # (C, 3)
+            self.K2 = np.stack([c.K[:2, :2] for c in self.cameras])     # (C, 2, 2)
+            self.pp = np.stack([c.K[:2, 2] for c in self.cameras])      # (C, 2)
+            self.dist = np.stack(brown)                                 # (C, 5)
+
+    def project(self, points_world: np.ndarray, *, jacobian: bool = False):
+        """See :func:`project_views`."""
+        X = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+        cams = self.cameras
+        if self.brown:
+            pc = np.einsum("cij,nj->nci", self.R, X) + self.t
+            z = pc[..., 2]
+            xy = pc[..., :2] / z[..., None]
+            xyd, dd = _brown_distort(xy, self.dist, jacobian)
+            uv = np.einsum("cij,ncj->nci", self.K2, xyd) + self.pp
+            if not jacobian:
+                return uv, z, None
+            # d(x, y) / d(world X) = (R_row_i - x_i R_row_3) / z
+            d_xy = (self.R[None, :, :2, :] - xy[..., None] * self.R[None, :, 2:3, :]) / z[..., None, None]
+            return uv, z, self.K2[None] @ dd @ d_xy
+        uv = np.stack([c.project(X) for c in cams], axis=1)
+        z = np.stack([c.depth(X) for c in cams], axis=1)
+        if not jacobian:
+            return uv, z, None
+        J = np.empty((X.shape[0], len(cams), 2, 3))
+        for c, cam in enumerate(cams):
+            h = 1e-7 * np.maximum(np.abs(z[:, c]), 1e-3)[:, None]  # (n, 1) metres, relative to the depth
+            for k in range(3):
+                e = np.zeros(3)
+                e[k] = 1.0
+                J[:, c, :, k] = (cam.project(X + h * e) - cam.project(X - h * e)) / (2 * h)
+        return uv, z, J
+
+
+def project_views(cameras: Sequence[Camera], points_world: np.ndarray, *,
+                  jacobian: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Project world points into several cameras at once, optionally with the derivative.
 
     Parameters
     ----------
     cameras : C cameras.
-    uv_px : (C, ..., 2) raw pixels per camera; NaN = not seen in that view.
+    points_world : (N, 3) world metres.
+    jacobian : also return d(pixels) / d(world point).
 
     Returns
     -------
-    (..., 3) world points in metres; NaN where fewer than two views see the point.
-    The DLT runs on undistorted normalised coordinates (rows scaled to unit norm).
+    uv : (N, C, 2) raw (distorted) pixels (as ``Camera.project``, to rounding; no culling of z <= 0).
+    depth : (N, C) camera-z depths, metres.
+    J : (N, C, 2, 3) d(u, v) / d(world X, Y, Z) in pixels per metre, or None. Analytic for the
+        (k1, k2, p1, p2[, k3]) model; central differences of ``Camera.project`` (step 1e-7 times
+        the depth) for the 8-, 12- and 14-coefficient OpenCV models.
     """
-    uv = np.asarray(uv_px, dtype=np.float64)
-    if uv.ndim < 2 or uv.shape[0] != len(cameras) or uv.shape[-1] != 2:
-        raise InputError(f"uv_px must have shape ({len(cameras)}, ..., 2), got {uv.shape}")
-    lead = uv.shape[1:-1]
-    n = int(np.prod(lead)) if lead else 1
-    rows = []
-    seen = []
-    for cam, uvc in zip(cameras, uv.reshape(len(cameras), n, 2)):
-        xy = cam.undistort_normalized(uvc)
-        ok = np.all(np.isfinite(xy), axis=1)
-        P = np.hstack([cam.R, cam.t[:, None]])  # normalised projection
-        xy0 = np.where(ok[:, None], xy, 0.0)
-        r1 = xy0[:, 0:1] * P[2] - P[0]
-        r2 = xy0[:, 1:2] * P[2] - P[1]
-        w = ok[:, None].astype(np.float64)
-        rows += [r1 * w, r2 * w]
-        seen.append(ok)
-    A = np.stack(rows, axis=1)  # (n, 2C, 4)
-    A /= np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
-    _, _, vt = np.linalg.svd(A)
-    X = vt[:, -1, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pts = X[:, :3] / X[:, 3:4]
-    count = np.sum(np.stack(seen), axis=0)
-    pts[count < 2] = np.nan
-    return pts.reshape(lead + (3,))
+    return ViewStack(cameras).project(points_world, jacobian=jacobian)

@@ -24,9 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.geometry.camera import Camera, triangulate
+from tracker.geometry.camera import Camera
+from tracker.geometry.triangulation import triangulate
 from tracker.geometry.skeleton import Joint
-from tracker.measure.stereo import stereo_depth
+from tracker.measure.stereo import stereo_depths
 
 #: keypoint layout of tracker.io.keypoints (per view, per frame)
 KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
@@ -85,6 +86,21 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     ip, is_ = views.index(primary), views.index(stereo)
     src = list(sources)
 
+    # the keypoints' two-view depths this frame needs (wrists, eyes), in one batched triangulation
+    pairs_p, pairs_s = [], []
+    if wrists_override is None:
+        pairs_p += [uv[ip, j] for j in WRISTS]
+        pairs_s += [uv[is_, j] for j in WRISTS]
+    eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
+    eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
+    eyes_ok = np.all(np.isfinite(eyes_p), axis=1) & np.all(np.isfinite(eyes_s), axis=1)
+    want_eyes = neck_override is None and eyes_ok.any() and bool(np.all(np.isfinite(uv[ip, Joint.NECK])))
+    if want_eyes:
+        pairs_p += [eyes_p[k] for k in np.flatnonzero(eyes_ok)]
+        pairs_s += [eyes_s[k] for k in np.flatnonzero(eyes_ok)]
+    depths = stereo_depths(P, S, np.reshape(pairs_p, (-1, 2)), np.reshape(pairs_s, (-1, 2)),
+                           pixel_std_px=pixel_std_px) if pairs_p else []
+
     # wrists: fixed ends of the chain
     if wrists_override is not None:
         wrists = np.asarray(wrists_override, dtype=np.float64).copy()
@@ -92,11 +108,10 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     else:
         wrists = np.full((2, 3), np.nan)
         wstd = np.full(2, np.nan)
-        for s, j in enumerate(WRISTS):
-            if np.all(np.isfinite(uv[ip, j])) and np.all(np.isfinite(uv[is_, j])):
-                m = stereo_depth(P, S, uv[ip, j], uv[is_, j], pixel_std_px=pixel_std_px)
-                if m.valid:
-                    wrists[s], wstd[s] = m.point_world, m.depth_std_m
+        for s, m in enumerate(depths[:2]):
+            if m.valid:
+                wrists[s], wstd[s] = m.point_world, m.depth_std_m
+        depths = depths[2:]
         src.append("wrists:keypoint-stereo")
 
     # N: from the eyes' mean depth, placed on the primary ray through the shoulders' mean pixel
@@ -105,11 +120,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         nstd = float(neck_std_override) if neck_std_override is not None else float("nan")
     else:
         neck, nstd = np.full(3, np.nan), float("nan")
-        eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
-        eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
-        ok = np.all(np.isfinite(eyes_p), axis=1) & np.all(np.isfinite(eyes_s), axis=1)
-        if ok.any() and np.all(np.isfinite(uv[ip, Joint.NECK])):
-            ms = [stereo_depth(P, S, eyes_p[k], eyes_s[k], pixel_std_px=pixel_std_px) for k in np.flatnonzero(ok)]
+        if want_eyes:
+            ms = depths
             if all(m.valid for m in ms):
                 # the mean of the seen eyes' depths, and its 1-sigma (independent eyes)
                 zm = float(np.mean([m.depth_m for m in ms]))
@@ -120,11 +132,12 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     ray_o, ray_d = P.rays(uv[ip])
     fixed = np.full((7, 3), np.nan)
     if joints_mode == "all-views":
-        seen = np.all(np.isfinite(uv), axis=2)  # (V, 7)
-        for j in (Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW):
-            vs = [k for k in range(len(views)) if seen[k, j]]
-            if len(vs) >= 2 and seen[ip, j]:
-                fixed[j] = triangulate([cameras[views[k]] for k in vs], uv[vs, j][:, None, :])[0]
+        # the inner joints the primary view sees and at least one other view: the reprojection-
+        # minimising triangulation over every view that sees each one (NaN views are ignored)
+        inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+        pts = triangulate([cameras[v] for v in views], uv[:, inner])  # (4, 3), NaN if < 2 views
+        primary_sees = np.all(np.isfinite(uv[ip, inner]), axis=1)
+        fixed[inner] = np.where(primary_sees[:, None], pts, np.nan)
 
     w_ok = np.all(np.isfinite(wrists), axis=1)
     n_ok = bool(np.all(np.isfinite(neck)))

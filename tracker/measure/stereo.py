@@ -1,8 +1,9 @@
 """Stereo depth of matched image points: hands (for the wrists) and eyes (for N).
 
 Owns the two-view depth measurements of the method (paper 1.2 and 1.5): a point matched in a
-primary and a stereo view is triangulated (``tracker.geometry.camera.triangulate``), its depth taken
-along the PRIMARY camera's optical axis, and the 3D point re-placed on the primary view's ray
+primary and a stereo view is triangulated (``tracker.geometry.triangulation.triangulate``: the
+point that minimises the reprojection error in pixels), its depth taken along the PRIMARY
+camera's optical axis, and the 3D point re-placed on the primary view's ray
 through a chosen pixel (the wrist keypoint for a hand, the shoulders' mean for N) at that
 depth. The 1-sigma depth uncertainty comes from first-order propagation of the pixel noise
 through the triangulation (central differences of the depth in the four pixel coordinates).
@@ -25,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.geometry.camera import Camera, triangulate
+from tracker.geometry.camera import Camera
+from tracker.geometry.triangulation import triangulate
 from tracker.measure.detectors import KP_L_WRIST, KP_R_WRIST, EyeDetection, HandDetection, HandParams, detect_hands
 
 log = logging.getLogger(__name__)
@@ -94,32 +96,66 @@ def stereo_depth(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixe
     Returns
     -------
     DepthMeasurement. All NaN (``valid`` False) when a pixel is NaN, or the triangulated point
-    is not in front of both cameras.
+    is not in front of both cameras. :func:`stereo_depths` measures several points at once.
     """
     up = _pair("uv_primary", uv_primary)
     us = _pair("uv_stereo", uv_stereo)
     place = up if place_px is None else _pair("place_px", place_px)
-    sig = _pixel_std(pixel_std_px)
-    if not (np.all(np.isfinite(up)) and np.all(np.isfinite(us)) and np.all(np.isfinite(place))):
-        return _failed(source)
-    # base point plus +/- h on each of the 4 pixel coordinates, in one batched triangulation
+    return stereo_depths(primary, stereo, up[None], us[None], pixel_std_px=pixel_std_px, place_px=place[None],
+                         source=source)[0]
+
+
+def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixel_std_px,
+                  place_px=None, source: str = "") -> list[DepthMeasurement]:
+    """:func:`stereo_depth` of M matched points in one batched triangulation.
+
+    Parameters
+    ----------
+    uv_primary, uv_stereo : (M, 2) raw pixels per view. place_px : (M, 2) or None (= uv_primary).
+    pixel_std_px : one number or (primary, stereo), shared by the M points, or (M, 2) per point.
+
+    Returns
+    -------
+    M DepthMeasurements, in order (each one as :func:`stereo_depth` returns it).
+    """
+    up = np.asarray(uv_primary, dtype=np.float64)
+    us = np.asarray(uv_stereo, dtype=np.float64)
+    place = up if place_px is None else np.asarray(place_px, dtype=np.float64)
+    for name, arr in (("uv_primary", up), ("uv_stereo", us), ("place_px", place)):
+        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape != up.shape:
+            raise InputError(f"{name} must have shape (M, 2) like uv_primary {up.shape}, got {arr.shape}")
+    M = up.shape[0]
+    sig_arr = np.asarray(pixel_std_px, dtype=np.float64) if not isinstance(pixel_std_px, str) else None
+    if sig_arr is not None and sig_arr.ndim == 2:
+        if sig_arr.shape != (M, 2) or not np.all(np.isfinite(sig_arr)) or np.any(sig_arr < 0):
+            raise InputError(f"pixel_std_px per point must be ({M}, 2) finite numbers >= 0, got shape {sig_arr.shape}")
+        sig = sig_arr
+    else:
+        sig = np.broadcast_to(_pixel_std(pixel_std_px), (M, 2))
+    ok = np.all(np.isfinite(up), axis=1) & np.all(np.isfinite(us), axis=1) & np.all(np.isfinite(place), axis=1)
+    out = [_failed(source)] * M
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return out
+    # per point: the base pixels plus +/- h on each of the 4 pixel coordinates, all in one triangulation
     h = 0.25
-    uv = np.repeat(np.stack([up, us])[:, None, :], 9, axis=1)  # (2 views, 9, 2)
+    uv = np.repeat(np.stack([up[idx], us[idx]])[:, :, None, :], 9, axis=2)  # (2 views, m, 9, 2)
     for k in range(4):
         view, axis = divmod(k, 2)
-        uv[view, 1 + 2 * k, axis] += h
-        uv[view, 2 + 2 * k, axis] -= h
-    X = triangulate([primary, stereo], uv)  # (9, 3)
-    z = primary.depth(X)
-    X0 = X[0]
-    if not np.all(np.isfinite(X0)) or z[0] <= 0 or stereo.depth(X0) <= 0:
-        return _failed(source)
-    J = (z[1::2] - z[2::2]) / (2 * h)  # d depth / d pixel, (4,) ordered (up_x, up_y, us_x, us_y)
-    std = float(np.sqrt(np.sum((J * np.repeat(sig, 2)) ** 2)))
-    err = np.concatenate([primary.project(X0) - up, stereo.project(X0) - us])
-    reproj = float(np.sqrt(np.mean(np.sum(err.reshape(2, 2) ** 2, axis=1))))
-    point = primary.point_at_depth(place, z[0])
-    return DepthMeasurement(point, float(z[0]), std, source, reproj)
+        uv[view, :, 1 + 2 * k, axis] += h
+        uv[view, :, 2 + 2 * k, axis] -= h
+    X = triangulate([primary, stereo], uv)  # (m, 9, 3)
+    z = primary.depth(X)                    # (m, 9)
+    for n, i in enumerate(idx):
+        X0 = X[n, 0]
+        if not np.all(np.isfinite(X0)) or z[n, 0] <= 0 or stereo.depth(X0) <= 0:
+            continue
+        J = (z[n, 1::2] - z[n, 2::2]) / (2 * h)  # d depth / d pixel, (4,) ordered (up_x, up_y, us_x, us_y)
+        std = float(np.sqrt(np.sum((J * np.repeat(sig[i], 2)) ** 2)))
+        err = np.concatenate([primary.project(X0) - up[i], stereo.project(X0) - us[i]])
+        reproj = float(np.sqrt(np.mean(np.sum(err.reshape(2, 2) ** 2, axis=1))))
+        out[i] = DepthMeasurement(primary.point_at_depth(place[i], z[n, 0]), float(z[n, 0]), std, source, reproj)
+    return out
 
 
 def disparity_depth(focal_px: float, baseline_m: float, disparity_px, disparity_std_px=0.0):
@@ -175,24 +211,50 @@ def hand_depth_from_detections(primary: Camera, stereo: Camera, hand_p: HandDete
     Returns
     -------
     DepthMeasurement with ``source="hand-stereo"``, or None (not found, failed check).
+    :func:`hands_depth_from_detections` measures several hands in one triangulation.
     """
-    if not (hand_p.found and hand_s.found) or min(hand_p.quality, hand_s.quality) < min_quality:
-        return None
     wrist = _pair("wrist_px_primary", wrist_px_primary)
-    if not np.all(np.isfinite(wrist)):
-        return None
+    sig = None if pixel_std_px is None else _pixel_std(pixel_std_px)[None]
+    return hands_depth_from_detections(primary, stereo, [hand_p], [hand_s], wrist[None], pixel_std_px=sig,
+                                       max_reproj_px=max_reproj_px, min_quality=min_quality)[0]
+
+
+def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_s, wrists_px_primary, *,
+                                pixel_std_px=None, max_reproj_px: float | None = None,
+                                min_quality: float = 0.05) -> list[DepthMeasurement | None]:
+    """:func:`hand_depth_from_detections` for M hands at once (one batched triangulation).
+
+    hands_p, hands_s : M detections per view; wrists_px_primary : (M, 2) raw pixels;
+    pixel_std_px : (M, 2) per hand and view, or None for the area-based default.
+    Returns M results (DepthMeasurement or None), in order.
+    """
+    wrists = np.asarray(wrists_px_primary, dtype=np.float64).reshape(-1, 2)
+    M = len(hands_p)
+    if len(hands_s) != M or wrists.shape[0] != M:
+        raise InputError(f"hands_p, hands_s and wrists_px_primary must hold as many hands, got "
+                         f"{M}, {len(hands_s)} and {wrists.shape[0]}")
+    use = [i for i in range(M) if hands_p[i].found and hands_s[i].found
+           and min(hands_p[i].quality, hands_s[i].quality) >= min_quality and np.all(np.isfinite(wrists[i]))]
+    out: list[DepthMeasurement | None] = [None] * M
+    if not use:
+        return out
     if pixel_std_px is None:
-        pixel_std_px = (0.1 * np.sqrt(hand_p.area_px), 0.1 * np.sqrt(hand_s.area_px))
-    m = stereo_depth(primary, stereo, hand_p.centroid_px, hand_s.centroid_px, pixel_std_px=pixel_std_px,
-                     place_px=wrist, source="hand-stereo")
-    if not m.valid:
-        return None
-    limit = max_reproj_px if max_reproj_px is not None else max(6.0, 0.35 * np.sqrt(max(hand_p.area_px,
-                                                                                        hand_s.area_px)))
-    if m.reproj_px > limit:
-        log.debug("hand match rejected: reprojection %.1f px > %.1f px", m.reproj_px, limit)
-        return None
-    return m
+        sig = np.array([[0.1 * np.sqrt(hands_p[i].area_px), 0.1 * np.sqrt(hands_s[i].area_px)] for i in use])
+    else:
+        sig = np.asarray(pixel_std_px, dtype=np.float64).reshape(M, 2)[use]
+    ms = stereo_depths(primary, stereo, np.stack([hands_p[i].centroid_px for i in use]),
+                       np.stack([hands_s[i].centroid_px for i in use]), pixel_std_px=sig,
+                       place_px=wrists[use], source="hand-stereo")
+    for i, m in zip(use, ms):
+        if not m.valid:
+            continue
+        limit = max_reproj_px if max_reproj_px is not None else max(
+            6.0, 0.35 * np.sqrt(max(hands_p[i].area_px, hands_s[i].area_px)))
+        if m.reproj_px > limit:
+            log.debug("hand match rejected: reprojection %.1f px > %.1f px", m.reproj_px, limit)
+            continue
+        out[i] = m
+    return out
 
 
 def hand_depth(primary: Camera, stereo: Camera, img_p: np.ndarray, img_s: np.ndarray, uv_p, conf_p, uv_s, conf_s,

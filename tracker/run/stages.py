@@ -60,10 +60,10 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
             hands_s = detectors.detect_hands(is_, uv[S], conf[S])
             for v, hs in ((P, hands_p), (S, hands_s)):
                 detections.setdefault(v, {})["hands"] = np.stack([h.centroid_px for h in hs])
-            for side_i, wrist_kp in enumerate((0, 5)):
-                # pixel noise from the blob size (stereo's default), not the keypoints' noise
-                m = stereo.hand_depth_from_detections(cams[P], cams[S], hands_p[side_i], hands_s[side_i],
-                                                      uv[P][wrist_kp])
+            # both hands in one triangulation; pixel noise from the blob size (stereo's default),
+            # not the keypoints' noise
+            ms = stereo.hands_depth_from_detections(cams[P], cams[S], hands_p[:2], hands_s[:2], uv[P][[0, 5]])
+            for side_i, m in enumerate(ms):
                 if m is not None and np.all(np.isfinite(m.point_world)):
                     wrists[side_i], wstd[side_i] = m.point_world, m.depth_std_m
             sources.append("wrists:hand-stereo")
