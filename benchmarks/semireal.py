@@ -9,7 +9,8 @@ runs ``tracker.run.pipeline.run`` on it in ``primary`` and ``all-views`` mode. P
   error in mm against the reference (``summary.arm_errors_mm``, frames and the 4 joints pooled);
   (e) plain pixel DLT of the rig's two views (the virtual cameras have no distortion, so this is
   the projection-matrix DLT on the keypoints as written); (e') the project's
-  ``camera.triangulate`` (normalised coordinates, rows scaled to unit norm), for comparison;
+  ``geometry.triangulation.triangulate`` (the reprojection minimum; it replaced the normalised
+  ``camera.triangulate`` of the measurements above), for comparison;
   coverage: the share of frames with a reference where all four joints have an estimate;
   the ratios (c)/(e), (b)/(e), (b)/(c).
 
@@ -41,7 +42,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from accuracy import _machine, _round  # noqa: E402
 
-from tracker.geometry.camera import triangulate  # noqa: E402
+from tracker.geometry.triangulation import triangulate  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
 from tracker.run import pipeline, summary  # noqa: E402
 from tracker.synthetic.semireal import VirtualRig, load_source, make_semireal, write_semireal  # noqa: E402

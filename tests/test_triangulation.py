@@ -10,8 +10,13 @@ from scipy.optimize import least_squares
 
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera, project_views
-from tracker.geometry.triangulation import (MIN_DEPTH_FRACTION, refine_reprojection, reprojection_cost,
-                                            triangulate, triangulate_dlt)
+from tracker.geometry.triangulation import (
+    MIN_DEPTH_FRACTION,
+    refine_reprojection,
+    reprojection_cost,
+    triangulate,
+    triangulate_dlt,
+)
 
 
 def _look_at(rng, target, dist, coeffs, name="c", baseline_dir=None):

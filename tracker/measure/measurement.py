@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracker.geometry.camera import Camera
-from tracker.geometry.triangulation import triangulate
 from tracker.geometry.skeleton import Joint
+from tracker.geometry.triangulation import triangulate
 from tracker.measure.stereo import stereo_depths
 
 #: keypoint layout of tracker.io.keypoints (per view, per frame)

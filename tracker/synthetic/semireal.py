@@ -9,7 +9,7 @@ The method (benchmarks/README.md, "Semi-real rigs", states the assumptions):
 
 1. **Reference points.** Per frame, the 3D point of each of the 9 keypoints the tracker reads
    (``KEYPOINT_NAMES``): the reference's marker, or, for a keypoint the reference lacks (the
-   eyes of a Pose2Sim TRC), the DLT triangulation (``geometry.camera.triangulate``) of the real
+   eyes of a Pose2Sim TRC), the reprojection-minimising triangulation (``geometry.triangulation.triangulate``) of the real
    keypoints of every real view that sees it (at least two).
 2. **Rig.** ``m`` = the mean of those points over the take. A parallel pair stands on the line
    from ``m`` towards the ``side`` real camera, ``distance_m`` from ``m``, looking at ``m``,
@@ -57,8 +57,9 @@ from typing import Sequence
 import numpy as np
 
 from tracker.errors import ConfigError, InputError, KeypointsError, MediaError
-from tracker.geometry.camera import Camera, triangulate
+from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import JOINT_NAMES, Joint
+from tracker.geometry.triangulation import triangulate
 from tracker.io.calibration import load_toml_calibration, save_toml_calibration
 from tracker.io.keypoints import KEYPOINT_NAMES, MODELS, OpenPoseSequence
 from tracker.synthetic.checks import _is_number
