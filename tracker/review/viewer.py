@@ -286,13 +286,18 @@ def _run_at_frame(argv: list[str], port: int, frame: int, *, timeout_s: float = 
                 log.warning("could not move the viewer to frame %d: %s", frame, exc)
             return proc.wait()
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Terminate a viewer still running (kill it after 5 s) and reap it."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _run_foreground(argv: list[str]) -> int:
@@ -302,13 +307,7 @@ def _run_foreground(argv: list[str]) -> int:
         with _sigterm_raises():
             return proc.wait()
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        _stop(proc)
 
 
 # ----------------------------------------------------------------------------- CLI handlers

@@ -64,7 +64,7 @@ from tracker.io.calibration import load_toml_calibration, save_toml_calibration
 from tracker.io.keypoints import KEYPOINT_NAMES, MODELS, OpenPoseSequence
 from tracker.synthetic.checks import _is_number
 from tracker.synthetic.rig import _look_rotation
-from tracker.synthetic.writer import _config_path, _toml_str
+from tracker.synthetic.writer import _config_path, _toml_str, _trc_header
 
 log = logging.getLogger(__name__)
 
@@ -559,13 +559,7 @@ def _person_json(uv: np.ndarray, conf: np.ndarray) -> str:
 def _trc_text(name: str, fps: float, pts: np.ndarray) -> str:
     """(T, M, 3) world -> Pose2Sim TRC text (Y up: X, Y, Z = world Y, Z, X), 1e-10 m resolution, empty = missing."""
     T, M = pts.shape[:2]
-    lines = [
-        f"PathFileType\t4\t(X/Y/Z)\t{name}.trc",
-        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-        f"{fps:g}\t{fps:g}\t{T}\t{M}\tm\t{fps:g}\t1\t{T}",
-        "Frame#\tTime\t" + "\t".join(f"{mk}\t\t" for mk in _TRC_MARKERS).rstrip("\t"),
-        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(M)),
-    ]
+    lines = [_trc_header(name, fps, T, _TRC_MARKERS).rstrip("\n")]
     yup = pts[..., [1, 2, 0]].reshape(T, -1)
     for t, row in enumerate(yup):
         lines.append(f"{t + 1}\t{t / fps:.6f}\t" + "\t".join("" if math.isnan(x) else f"{x:.10f}" for x in row.tolist()))

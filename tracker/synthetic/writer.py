@@ -107,13 +107,14 @@ def _reference_arrays(joints, eyes, hands, hand_visible, motion: MotionSpec, see
 _TRC_MARKERS = JOINT_NAMES + ("REye", "LEye")
 
 
-def _trc_header(name: str, fps: float, n_frames: int) -> str:
-    m = len(_TRC_MARKERS)
+def _trc_header(name: str, fps: float, n_frames: int, markers: tuple[str, ...] = _TRC_MARKERS) -> str:
+    """The five header lines of a Pose2Sim TRC file of ``markers``."""
+    m = len(markers)
     lines = [
         f"PathFileType\t4\t(X/Y/Z)\t{name}.trc",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
         f"{fps:g}\t{fps:g}\t{n_frames}\t{m}\tm\t{fps:g}\t1\t{n_frames}",
-        "Frame#\tTime\t" + "\t".join(f"{mk}\t\t" for mk in _TRC_MARKERS).rstrip("\t"),
+        "Frame#\tTime\t" + "\t".join(f"{mk}\t\t" for mk in markers).rstrip("\t"),
         "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(m)),
     ]
     return "\n".join(lines) + "\n"
