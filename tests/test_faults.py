@@ -76,3 +76,24 @@ def test_no_nan_leaks_into_exports(faulty, tmp_path):
     text = out.read_text()
     assert "nan" not in text.lower() and "inf" not in text.lower()
     assert cv2.__version__.startswith("4.")
+
+
+def test_faults_are_grouped_one_line_per_view_and_kind(faulty, caplog):
+    """Each per-frame fault is one warning line per view and kind, with the count and the first
+    file; the per-frame detail stays at DEBUG."""
+    import logging
+
+    cfg_path, _ = faulty
+    cfg = load_config(cfg_path)
+    with caplog.at_level(logging.DEBUG, logger="tracker"):
+        res = run(cfg, sink=None, offline=False, images=True)
+    kinds = {line.split(" in ")[0]: line for line in res.input_issues}
+    assert set(kinds) == {"cam0: no keypoint file", "cam1: bad keypoints", "cam0: undecodable image"}
+    assert kinds["cam0: no keypoint file"] == "cam0: no keypoint file in 1 of 60 frames (first: frame 15)"
+    assert kinds["cam1: bad keypoints"].startswith("cam1: bad keypoints in 1 of 60 frames (first: ")
+    assert "cam1.0010.json" in kinds["cam1: bad keypoints"]
+    assert kinds["cam0: undecodable image"] == "cam0: undecodable image in 1 of 60 frames (first: 0020.jpg)"
+    warned = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert [m for m in warned if m in res.input_issues] == res.input_issues   # each said once
+    assert not [m for m in warned if "keypoints unseen" in m or "cannot decode" in m]
+    assert [r.levelno for r in caplog.records if "cannot decode image" in r.getMessage()] == [logging.DEBUG]

@@ -58,10 +58,12 @@ def test_video_skip_and_backward(video, caplog):
     assert index_of(src.read(5)) == 5  # skip forward by grabbing
     assert index_of(src.read(9)) == 9
     assert index_of(src.read(2)) == 2  # backwards: a seek
-    with caplog.at_level(logging.WARNING, logger="tracker.io.frames"):
+    with caplog.at_level(logging.DEBUG, logger="tracker.io.frames"):
         assert src.read(N) is None
+        assert src.last_issue == ("no video frame", f"frame {N}, past the last {N - 1}")
         assert src.read(-1) is None
     assert "out of range" in caplog.text
+    assert index_of(src.read(3)) == 3 and src.last_issue is None
     src.close()
     with pytest.raises(MediaError, match="closed"):
         src.read(0)
@@ -76,10 +78,14 @@ def test_image_folder(tmp_path, caplog):
     (d / "img_5.png").write_bytes(b"not a png")
     src = FrameSource(d)
     assert src.kind == "images" and len(src) == 5 and src.size_wh == (W, H) and src.fps is None
-    with caplog.at_level(logging.WARNING, logger="tracker.io.frames"):
-        got = [src.read(t) for t in range(5)]
+    issues = []
+    with caplog.at_level(logging.DEBUG, logger="tracker.io.frames"):
+        for t in range(5):
+            issues.append((src.read(t), src.last_issue))
+    got = [g for g, _ in issues]
     assert [index_of(g) for g in got[:3]] == [0, 1, 2]
     assert got[3] is None and "cannot decode" in caplog.text  # img_5 sorts before img_10
+    assert [i for _, i in issues] == [None, None, None, ("undecodable image", "img_5.png"), None]
     assert index_of(got[4]) == 3
     np.testing.assert_array_equal(got[0], frame(0))  # PNG is lossless
 

@@ -94,21 +94,27 @@ def test_frames_sorted_by_number_and_gaps(tmp_path, caplog):
     seq = OpenPoseSequence(folder, "BODY_25", 0.3)
     assert len(seq) == 4
     assert seq.frame_numbers.tolist() == [9, 10, 11, 12]
-    xs = []
-    with caplog.at_level(logging.WARNING, logger="tracker.io.keypoints"):
+    xs, issues = [], []
+    with caplog.at_level(logging.DEBUG, logger="tracker.io.keypoints"):
         for uv, conf in seq:
             xs.append(uv[2, 0])
+            issues.append(seq.last_issue)
     assert xs[0] == pytest.approx(100 + 9 - 50) and xs[1] == pytest.approx(100 + 10 - 50)
     assert np.isnan(xs[2]) and xs[3] == pytest.approx(100 + 12 - 50)
-    assert "no file" in caplog.text
+    assert issues == [None, None, ("no keypoint file", "frame 11"), None]
+    # the per-frame detail is DEBUG only: the run groups it into one warning per view
+    assert [r.levelno for r in caplog.records if "no file" in r.getMessage()] == [logging.DEBUG]
 
 
-def test_empty_people_is_nan_with_warning(tmp_path, caplog):
+def test_empty_people_is_nan_with_an_issue(tmp_path, caplog):
     write_frames(tmp_path / "v", [[]])
-    with caplog.at_level(logging.WARNING, logger="tracker.io.keypoints"):
-        uv, conf = OpenPoseSequence(tmp_path / "v", "BODY_25B").read(0)
+    seq = OpenPoseSequence(tmp_path / "v", "BODY_25B")
+    with caplog.at_level(logging.DEBUG, logger="tracker.io.keypoints"):
+        uv, conf = seq.read(0)
     assert np.all(np.isnan(uv)) and np.all(conf == 0)
-    assert "no people" in caplog.text
+    assert seq.last_issue is not None and seq.last_issue[0] == "no people"
+    assert seq.last_issue[1] == seq.path_of(0).name
+    assert [r.levelno for r in caplog.records if "no people" in r.getMessage()] == [logging.DEBUG]
 
 
 @pytest.mark.parametrize("content, field", [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -40,12 +41,91 @@ def kp_recording(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def demo_rrd(tmp_path_factory) -> Path:
+def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     out = tmp_path_factory.mktemp("demo") / "demo.rrd"
     r = _tracker("demo", "--frames", "60", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    assert "error vs ground truth" in r.stdout
-    return out
+    return out, r
+
+
+@pytest.fixture(scope="module")
+def demo_rrd(demo_run) -> Path:
+    return demo_run[0]
+
+
+def test_demo_prints_each_figure_once(demo_run):
+    """The medians against the ground truth once (the summary's "vs reference" line), then the
+    90th percentiles; no figure twice, no Python warning, no carriage return in piped stderr."""
+    _, r = demo_run
+    out = r.stdout
+    assert out.count("median") == 1 and out.count("vs reference") == 1, out
+    line = next(ln for ln in out.splitlines() if "vs reference" in ln)
+    assert line.strip().startswith("median elbow/shoulder error vs reference: online ")
+    assert "offline " in line and "smoothed " in line
+    p90 = [ln for ln in out.splitlines() if "90th percentile" in ln]
+    assert len(p90) == 1 and "vs ground truth: online " in p90[0] and ", smoothed " in p90[0], out
+    figures = re.findall(r"(\w+) (\d+\.\d) mm", line + p90[0])
+    assert len(figures) == 5 and all(float(v) > 0 for _, v in figures), figures
+    assert "nan" not in out and "Warning" not in r.stderr and "\r" not in r.stderr
+
+
+def _empty_people(folder: Path, frames: range | None = None) -> None:
+    """Rewrite a view's OpenPose files (all of them, or those of ``frames``) with nobody in them."""
+    files = sorted(folder.glob("*.json"))
+    for t in (range(len(files)) if frames is None else frames):
+        files[t].write_text('{"version":1.3,"people":[]}')
+
+
+@pytest.fixture(scope="module")
+def nobody_recording(tmp_path_factory) -> Path:
+    """40 frames whose primary view cam0 has nobody in any frame: nothing can be tracked."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path_factory.mktemp("nobody"), images=False, name="nobody")
+    _empty_people(cfg.parent / "pose" / "cam0_json")
+    return cfg
+
+
+def test_nothing_tracked_exits_1_with_one_grouped_line_and_keeps_the_outputs(nobody_recording, tmp_path):
+    out, exp = tmp_path / "n.rrd", tmp_path / "n.csv"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    r = _tracker("run", str(nobody_recording), "--out", str(out), "--export", str(exp), env=env)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    err = r.stderr.splitlines()
+    grouped = [ln for ln in err if "no people" in ln]
+    assert grouped[0] == "tracker: WARNING: cam0: no people in 40 of 40 frames (first: cam0.0000.json)", r.stderr
+    assert len(grouped) == 2 and grouped[1] == err[-1]  # the warning, then the reason of the exit
+    assert err[-1] == (f"tracker: error: no frame of {nobody_recording} could be tracked: "
+                       "cam0: no people in 40 of 40 frames (first: cam0.0000.json)")
+    # no Python warning with its source line, no nan figure, no carriage return in piped stderr
+    assert "RuntimeWarning" not in r.stderr and not re.search(r"\.py:\d+: \w*Warning:", r.stderr)
+    assert all(ln.startswith("tracker: ") for ln in err), r.stderr
+    assert "\r" not in r.stderr
+    assert "nan" not in r.stdout and "no estimate" in r.stdout
+    # what could be written is written: the summary, a closed .rrd, the export (every row empty)
+    assert "recording nobody: 40 frames" in r.stdout
+    from tracker.review.viewer import verify
+
+    ok, msg = verify(out)
+    assert ok, msg
+    assert _frames_of(_chunks_by_entity(out)["/plots/plausible"]) == set(range(40))
+    rows = list(csv.reader(exp.open()))
+    assert len(rows) == 1 + 40 * 7 and all(r[2] == "" for r in rows[1:])
+
+
+def test_partly_empty_view_is_one_line_with_its_count(tmp_path):
+    """People missing in 10 frames of the stereo view and one frame file gone: one line each, exit 0."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="partly")
+    rec = cfg.parent
+    _empty_people(rec / "pose" / "cam1_json", range(5, 15))
+    sorted((rec / "pose" / "cam0_json").glob("*.json"))[20].unlink()
+    r = _tracker("run", str(cfg), "--out", str(tmp_path / "p.rrd"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert lines.count("tracker: WARNING: cam1: no people in 10 of 40 frames (first: cam1.0005.json)") == 1, lines
+    assert lines.count("tracker: WARNING: cam0: no keypoint file in 1 of 40 frames (first: frame 20)") == 1, lines
+    assert not [ln for ln in lines if "keypoints unseen" in ln]
+    assert len([ln for ln in lines if "1 frame files missing" in ln]) == 1, lines   # said once
 
 
 def _chunks_by_entity(path: Path) -> dict[str, list]:

@@ -1,7 +1,9 @@
-"""The ``tracker`` command line. Exit codes: 0 ok, 1 bad input, 2 usage.
+"""The ``tracker`` command line. Exit codes: 0 ok, 1 bad input or nothing tracked, 2 usage, 130 interrupted.
 
-Each subcommand's work lives in its own module; this file only parses arguments and turns
-``TrackerError`` into one line on stderr.
+Each subcommand's work lives in its own module; this file only parses arguments, sets up what
+stderr shows (log records as ``tracker: LEVEL: message``, notices as ``tracker: message``, a
+Python warning as one such line without its source line) and turns ``TrackerError`` into one
+line on stderr.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import warnings
 from importlib import import_module
 
 from tracker.errors import TrackerError
@@ -72,18 +75,45 @@ def _build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _setup_logging() -> None:
+    """One handler on stderr that keeps the progress bar apart from the records; notices shown."""
+    from tracker.run.progress import NOTICE_LOGGER, CliFormatter, LogHandler
+
+    root = logging.getLogger()
+    if not any(isinstance(h, LogHandler) for h in root.handlers):
+        handler = LogHandler()
+        handler.setFormatter(CliFormatter())
+        root.addHandler(handler)
+    root.setLevel(logging.WARNING)
+    logging.getLogger(NOTICE_LOGGER).setLevel(logging.INFO)
+    warnings.showwarning = _show_warning
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ARG001
+    """A Python warning as the tool's own one-line message: text, category and where, no source line."""
+    from pathlib import Path
+
+    text = " ".join(str(message).split())
+    logging.getLogger("tracker.warnings").warning("%s (%s at %s:%d)", text, category.__name__, Path(filename).name,
+                                                  lineno)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="tracker: %(levelname)s: %(message)s")
+    _setup_logging()
+    from tracker.run.progress import end_active_line
+
     module, func = args.handler.split(":")
     try:
         handler = getattr(import_module(module), func)
         return int(handler(args) or 0)
     except TrackerError as exc:
+        end_active_line()
         print(f"tracker: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        end_active_line()
         print("tracker: interrupted", file=sys.stderr)
         return 130
 

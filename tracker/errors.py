@@ -39,6 +39,10 @@ class MediaError(TrackerError):
     """A video or image folder cannot be read."""
 
 
+class NothingTrackedError(TrackerError):
+    """A run read its inputs but could not track a single frame (the outputs are still written)."""
+
+
 class InputError(TrackerError):
     """Bad arrays handed to the core (shapes, NaN, non-unit rays, negative lengths)."""
 

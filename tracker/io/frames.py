@@ -6,8 +6,9 @@ name). Frames come back as BGR ``uint8 (H, W, 3)`` arrays. Reading in increasing
 decodes sequentially (skipped frames are grabbed, not decoded into arrays); reading
 backwards seeks, which is slower and, for some codecs, approximate.
 
-A frame that cannot be decoded, or an index past the end, gives ``None`` and a logged
-warning; only a path that cannot be opened at all raises ``MediaError``.
+A frame that cannot be decoded, or an index past the end, gives ``None``, a DEBUG record and
+its reason in ``last_issue`` (``run.recording`` groups them into one warning per view); only a
+path that cannot be opened at all raises ``MediaError``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class FrameSource:
         self._cap: cv2.VideoCapture | None = None
         self._images: list[Path] = []
         self._next = 0
+        #: why the last ``read`` gave None: (kind, where), e.g. ("undecodable image", "0020.jpg"), or None
+        self.last_issue: tuple[str, str] | None = None
         if self.path.is_dir():
             self.kind = "images"
             self._images = sorted((p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
@@ -102,14 +105,18 @@ class FrameSource:
         return self._count
 
     def read(self, t: int) -> np.ndarray | None:
-        """Frame t as BGR uint8 (H, W, 3), or None (with a warning) if it cannot be had."""
+        """Frame t as BGR uint8 (H, W, 3), or None if it cannot be had (the reason in
+        ``last_issue``, the detail logged at DEBUG)."""
+        self.last_issue = None
         if not 0 <= t < self._count:
-            log.warning("%s: frame %d out of range 0..%d", self.path, t, self._count - 1)
+            log.debug("%s: frame %d out of range 0..%d", self.path, t, self._count - 1)
+            self.last_issue = ("no video frame", f"frame {t}, past the last {self._count - 1}")
             return None
         if self.kind == "images":
             img = cv2.imread(str(self._images[t]), cv2.IMREAD_COLOR)
             if img is None:
-                log.warning("%s: cannot decode image", self._images[t])
+                log.debug("%s: cannot decode image", self._images[t])
+                self.last_issue = ("undecodable image", self._images[t].name)
             return img
         if self._cap is None:
             raise MediaError("source is closed", path=self.path)
@@ -119,13 +126,15 @@ class FrameSource:
             self._next = t
         while self._next < t:  # skip forward without converting frames
             if not self._cap.grab():
-                log.warning("%s: cannot reach frame %d (stream ended at %d)", self.path, t, self._next)
+                log.debug("%s: cannot reach frame %d (stream ended at %d)", self.path, t, self._next)
+                self.last_issue = ("no video frame", f"frame {t}, the stream ended at {self._next}")
                 return None
             self._next += 1
         ok, img = self._cap.read()
         self._next = t + 1
         if not ok or img is None:
-            log.warning("%s: cannot decode frame %d", self.path, t)
+            log.debug("%s: cannot decode frame %d", self.path, t)
+            self.last_issue = ("undecodable video frame", f"frame {t}")
             return None
         return img
 

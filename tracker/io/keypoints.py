@@ -20,7 +20,8 @@ Subject choice (OpenPose files listing several people), the rule:
 3. nobody within the gate: re-acquire by rule 1 (counted in ``switches``, logged).
 Frames with nobody keep the previous anchor. The state follows the order of ``read`` calls.
 
-Errors: a missing frame file or an empty ``people`` list is all-NaN plus a logged warning;
+Errors: a missing frame file or an empty ``people`` list is all-NaN, logged at DEBUG and left in
+``last_issue`` for the caller to count (``run.recording`` groups them into one warning per view);
 an unreadable or malformed file raises ``KeypointsError`` naming the file (``read_safe``
 returns the message instead).
 """
@@ -208,6 +209,9 @@ class OpenPoseSequence:
                         self.folder, missing, first, last)
         self.switches = 0
         self.last_person = -1
+        #: what the last ``people``/``read`` call found wrong: (kind, where), e.g. ("no people",
+        #: "cam01.0004.json"), or None; the caller counts them (per-frame detail is logged at DEBUG)
+        self.last_issue: tuple[str, str] | None = None
         self._anchor: np.ndarray | None = None
         self._scale = 0.0
 
@@ -226,20 +230,24 @@ class OpenPoseSequence:
         """Every person of frame index t as records (uv (J, 2), conf (J,)); no subject choice."""
         if not 0 <= t < len(self):
             raise IndexError(f"frame index {t} out of range 0..{len(self) - 1}")
+        self.last_issue = None
         path = self.path_of(t)
         if path is None:
-            log.warning("%s: frame %d has no file; keypoints unseen", self.folder, self.frame_numbers[t])
+            log.debug("%s: frame %d has no file; keypoints unseen", self.folder, self.frame_numbers[t])
+            self.last_issue = ("no keypoint file", f"frame {self.frame_numbers[t]}")
             return []
         try:
             text = path.read_text(encoding="utf-8")
         except FileNotFoundError:
-            log.warning("%s: frame file vanished; keypoints unseen", path)
+            log.debug("%s: frame file vanished; keypoints unseen", path)
+            self.last_issue = ("keypoint file vanished", path.name)
             return []
         except (OSError, UnicodeDecodeError) as exc:
             raise KeypointsError(f"cannot read ({exc})", path=path) from None
         kps = _parse_openpose(path, text, self.model)
         if not kps:
-            log.warning("%s: no people; keypoints unseen", path)
+            log.debug("%s: no people; keypoints unseen", path)
+            self.last_issue = ("no people", path.name)
         return [_to_record(kp, self.model, self.min_confidence) for kp in kps]
 
     def _choose(self, recs: list[tuple[np.ndarray, np.ndarray]]) -> int:

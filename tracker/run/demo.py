@@ -2,7 +2,8 @@
 
 Generates a seeded recording with ``tracker.synthetic`` (rendered images, so the hand and eye
 detectors run too) beside the output (``recordings/demo/`` for the default ``recordings/demo.rrd``, git-ignored), runs the
-tracker on it, writes ``recordings/demo.rrd`` and prints the error against the ground truth.
+tracker on it, writes ``recordings/demo.rrd`` and prints the error against the ground truth (the
+summary's medians "vs reference", then the 90th percentiles; each figure once).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 from tracker.errors import ConfigError
 from tracker.io.config import load_config
 from tracker.run.pipeline import run_to_files
-from tracker.run.summary import arm_errors_mm, format_summary, load_reference
+from tracker.run.summary import arm_errors_mm, format_mm, format_summary, load_reference, nan_stat
 
 DEMO_SEED = 7
 
@@ -44,13 +45,13 @@ def command(args) -> int:
     cfg = load_config(cfg_path)
     result = run_to_files(cfg, out=out, exports=[out.with_suffix(".csv")], offline=True,
                           images=not args.no_images, progress=True)
-    print(format_summary(result.summary))
+    print(format_summary(result.summary))   # its medians are the errors against the ground truth
     ref = load_reference(cfg, len(result.frames))
     if ref is not None:
-        for name, est in (("online", result.online), ("offline+smoothed", result.final)):
-            e = arm_errors_mm(est, ref)
-            print(f"  {name}: elbow/shoulder error vs ground truth median {np.nanmedian(e):.1f} mm, "
-                  f"90th percentile {np.nanpercentile(e, 90):.1f} mm")
+        p90 = {name: nan_stat(np.nanpercentile, arm_errors_mm(est, ref), 90)
+               for name, est in (("online", result.online), ("smoothed", result.final))}
+        print("  90th percentile elbow/shoulder error vs ground truth: "
+              + ", ".join(f"{k} {format_mm(v)}" for k, v in p90.items()))
     print(f"  recording: {out}  (open with: tracker view {out})")
     print(f"  export: {out.with_suffix('.csv')}")
     return 0

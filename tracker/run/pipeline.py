@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.errors import ConfigError
+from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
 from tracker.run.offline import OfflineTrack, run_offline
 from tracker.run.params import make_params
+from tracker.run.progress import Phase
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.stream import stream
@@ -54,7 +55,8 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                              on_frame=on_frame)
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
-        _apply_offline(result, run_offline(result.measurements, result.candidates, result.L, params, cfg))
+        with Phase("offline pass", progress):
+            _apply_offline(result, run_offline(result.measurements, result.candidates, result.L, params, cfg))
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     result.timings_s = dict(timings)
@@ -142,4 +144,19 @@ def command(args) -> int:
     print(f"  recording: {out}")
     for e in exports:
         print(f"  export: {e}")
-    return 130 if result.interrupted else 0
+    if result.interrupted:
+        return 130
+    check_tracked(result, cfg)
+    return 0
+
+
+def check_tracked(result: RunResult, cfg: RecordingConfig) -> None:
+    """Raise :class:`NothingTrackedError` (exit 1) when no frame has an estimate, saying why."""
+    n = len(result.frames)
+    if n == 0 or np.isfinite(result.final).any(axis=-1).any():
+        return
+    why = "; ".join(result.input_issues)
+    if not why:
+        flags = result.summary.get("flags") or {}
+        why = ", ".join(f"{k} in {v} of {n} frames" for k, v in sorted(flags.items())) or f"no candidate in {n} frames"
+    raise NothingTrackedError(f"no frame of {cfg.source or cfg.name} could be tracked: {why}")

@@ -1,4 +1,9 @@
-"""A recording's opened inputs: cameras, keypoint sequences and frame sources, with their warnings."""
+"""A recording's opened inputs: cameras, keypoint sequences and frame sources, with their warnings.
+
+Problems found when opening are warned at once; per-frame problems (no people, a missing or bad
+keypoint file, an undecodable frame) are counted per view and kind (:class:`InputIssues`) and
+reported as one line each at the end of the streaming pass, the per-frame detail at DEBUG.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +16,31 @@ from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import empty_record
 
 log = logging.getLogger(__name__)
+
+
+class InputIssues:
+    """Per-frame input problems counted by view and kind, reported as one line each.
+
+    ``add(view, kind, where)`` per frame and problem; :meth:`lines` gives, in order of first
+    appearance, ``"cam_01: no people in 100 of 100 frames (first: cam01.0000.json)"``.
+    """
+
+    def __init__(self) -> None:
+        self._seen: dict[tuple[str, str], list] = {}
+
+    def add(self, view: str, kind: str, where: str) -> None:
+        entry = self._seen.get((view, kind))
+        if entry is None:
+            self._seen[(view, kind)] = [1, where]
+        else:
+            entry[0] += 1
+
+    def __bool__(self) -> bool:
+        return bool(self._seen)
+
+    def lines(self, n_frames: int) -> list[str]:
+        """One line per view and kind; ``n_frames``: the frames read."""
+        return [f"{v}: {k} in {c} of {n_frames} frames (first: {w})" for (v, k), (c, w) in self._seen.items()]
 
 
 class Recording:
@@ -37,6 +67,8 @@ class Recording:
             self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
                                  "frames, a view's frames past its end are unseen")
             log.warning(self.warnings[-1])
+        self.issues = InputIssues()
+        self.frames_read = 0
         self.frames = {}
         if need_images and cfg.video.paths:
             # only the primary and stereo views' images are used (detection, the recording)
@@ -56,26 +88,38 @@ class Recording:
         unreadable) and the frame's input flags (a view ended, bad or empty keypoints, bad frame)."""
         frame_flags: list[str] = []
         kp = {}
+        self.frames_read = max(self.frames_read, t + 1)
         for v in self.views:
             src = self.keypoints[v]
-            if t >= len(src):
+            if t >= len(src):   # said once when opened (different frame counts)
                 uv, conf = empty_record()
                 frame_flags.append(f"view-ended:{v}")
             else:
                 uv, conf, err = src.read_safe(t)
                 if err:
                     frame_flags.append(f"bad-keypoints:{v}")
-                    log.warning("%s", err)
-                elif not np.any(np.isfinite(uv)):
-                    frame_flags.append(f"no-keypoints:{v}")
+                    log.debug("%s", err)
+                    self.issues.add(v, "bad keypoints", err)
+                else:
+                    issue = getattr(src, "last_issue", None)
+                    if issue is not None:
+                        self.issues.add(v, *issue)
+                    if not np.any(np.isfinite(uv)):
+                        frame_flags.append(f"no-keypoints:{v}")
             kp[v] = (uv, conf)
         imgs = {}
         for v, src in self.frames.items():
             img = src.read(t)
             if img is None:
                 frame_flags.append(f"bad-frame:{v}")
+                issue = getattr(src, "last_issue", None)
+                self.issues.add(v, *(issue or ("unreadable frame", f"frame {t}")))
             imgs[v] = img
         return kp, imgs, frame_flags
+
+    def issue_lines(self) -> list[str]:
+        """The per-frame input problems of the frames read so far, one line per view and kind."""
+        return self.issues.lines(self.frames_read)
 
     def close(self) -> None:
         for src in self.frames.values():

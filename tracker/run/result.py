@@ -34,6 +34,7 @@ class RunResult:
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
     offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
+    input_issues: list[str] = field(default_factory=list)  # per-frame input problems, one line per view and kind
 
     @property
     def final(self) -> np.ndarray:

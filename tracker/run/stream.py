@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import signal
-import sys
 import time
 from collections import Counter
 
@@ -22,6 +21,7 @@ from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
 from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
 from tracker.run.params import RunParams
+from tracker.run.progress import Progress
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.stages import StreamFrame, frame_record, measure
@@ -51,30 +51,6 @@ class _Stop:
     def __exit__(self, *exc) -> None:
         for s, h in self._prev.items():
             signal.signal(s, h)
-
-
-class _Progress:
-    def __init__(self, total: int, enabled: bool) -> None:
-        self.total, self.enabled = total, enabled and sys.stderr.isatty()
-        self.t0 = time.perf_counter()
-        self.last = 0.0
-
-    def update(self, i: int) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now - self.last < 0.2 and i + 1 < self.total:
-            return
-        self.last = now
-        fps = (i + 1) / max(now - self.t0, 1e-9)
-        width = 30
-        done = int(width * (i + 1) / max(self.total, 1))
-        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {i + 1}/{self.total} frames {fps:6.1f} fps")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
 
 
 class StreamPass:
@@ -226,7 +202,7 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
            progress: bool = False, on_frame=None) -> tuple[RunResult, Counter]:
     """Run the streaming pass over the first ``n_frames`` frames; returns the online result and timings (s)."""
     sp = StreamPass(rec, params, sink, keep=keep, images=images, n_frames=n_frames)
-    bar = _Progress(n_frames, progress)
+    bar = Progress(n_frames, progress)
     interrupted = False
     with _Stop() as stop:
         for t in range(n_frames):
@@ -240,4 +216,8 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
                 on_frame(t)
     result = sp.result(interrupted)
     bar.close()
+    # per-frame input problems, one line per view and kind (the frames' flags keep the detail)
+    result.input_issues = rec.issue_lines()
+    for line in result.input_issues:
+        log.warning("%s", line)
     return result, sp.timings

@@ -72,13 +72,25 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     }
     ref = load_reference(cfg, n)
     if ref is not None:
-        err = {"online": float(np.nanmedian(arm_errors_mm(result.online, ref)))}
+        err = {"online": nan_stat(np.nanmedian, arm_errors_mm(result.online, ref))}
         if result.offline is not None:
-            err["offline"] = float(np.nanmedian(arm_errors_mm(result.offline, ref)))
+            err["offline"] = nan_stat(np.nanmedian, arm_errors_mm(result.offline, ref))
         if result.smoothed is not None:
-            err["smoothed"] = float(np.nanmedian(arm_errors_mm(result.smoothed, ref)))
-        s["median_arm_error_mm"] = {k: round(v, 1) for k, v in err.items()}
+            err["smoothed"] = nan_stat(np.nanmedian, arm_errors_mm(result.smoothed, ref))
+        s["median_arm_error_mm"] = {k: None if v is None else round(v, 1) for k, v in err.items()}
     return s
+
+
+def nan_stat(fn, values: np.ndarray, *args) -> float | None:
+    """``fn`` (np.nanmedian, np.nanpercentile, ...) over the finite values, or None when there are none."""
+    v = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(v).any():
+        return None
+    return float(fn(v, *args))
+
+
+def format_mm(v: float | None) -> str:
+    return "no estimate" if v is None else f"{v:.1f} mm"
 
 
 def _props(p: Proportions) -> dict:
@@ -100,7 +112,7 @@ def format_summary(s: dict) -> str:
     lines.append("  proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
     if "median_arm_error_mm" in s:
         lines.append("  median elbow/shoulder error vs reference: "
-                     + ", ".join(f"{k} {v:.1f} mm" for k, v in s["median_arm_error_mm"].items()))
+                     + ", ".join(f"{k} {format_mm(v)}" for k, v in s["median_arm_error_mm"].items()))
     lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
     return "\n".join(lines)
 

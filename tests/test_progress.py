@@ -1,0 +1,176 @@
+"""The terminal: the progress bar and the offline phase on a TTY only, log records that do not
+collide with them, Python warnings as one line."""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import pytest
+
+from tracker.run import progress
+from tracker.run.progress import CliFormatter, LogHandler, Phase, Progress
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class FakeTTY(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def fake_tty(monkeypatch) -> FakeTTY:
+    """sys.stderr replaced by a terminal-like buffer (in the test body: pytest's capture resets
+    sys.stderr after the fixtures' setup)."""
+    stream = FakeTTY()
+    monkeypatch.setattr(sys, "stderr", stream)
+    return stream
+
+
+def _logger(name: str) -> logging.Logger:
+    lg = logging.getLogger(name)
+    lg.handlers = []
+    h = LogHandler()
+    h.setFormatter(CliFormatter())
+    lg.addHandler(h)
+    lg.propagate = False
+    lg.setLevel(logging.INFO)
+    return lg
+
+
+def test_a_log_record_clears_the_bar_and_redraws_it(monkeypatch):
+    tty = fake_tty(monkeypatch)
+    lg = _logger("tracker.test.bar")
+    bar = Progress(10, True)
+    assert bar.enabled
+    bar.update(0)
+    lg.warning("cam_01: no people")
+    bar.update(9)
+    bar.close()
+    out = tty.getvalue()
+    bar1 = "[###" + "." * 27 + "] 1/10 frames"
+    assert out.startswith("\r\x1b[K" + bar1)
+    # the record starts on a cleared line, and the bar comes back after it
+    i = out.index("tracker: WARNING: cam_01: no people\n")
+    assert out[i - 4:i] == "\r\x1b[K" and out[i:].split("\n", 1)[1].startswith(bar1)
+    assert "10/10 frames" in out and out.endswith("\n")
+    assert progress._ACTIVE is None
+
+
+def test_phase_ticks_and_ends_with_its_time(monkeypatch):
+    tty = fake_tty(monkeypatch)
+    lg = _logger("tracker.test.phase")
+    with Phase("offline pass", True, tick_s=0.02):
+        time.sleep(0.1)
+        lg.warning("boom")
+    out = tty.getvalue()
+    assert out.startswith("\r\x1b[Koffline pass ...")
+    assert re.search(r"offline pass \.\.\. 0\.\d s", out)
+    assert "\r\x1b[Ktracker: WARNING: boom\n" in out
+    assert re.search(r"\r\x1b\[Koffline pass: 0\.\d\d s\n$", out)
+
+
+def test_nothing_drawn_off_a_terminal(monkeypatch):
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    lg = _logger("tracker.test.pipe")
+    bar = Progress(5, True)
+    assert not bar.enabled
+    for i in range(5):
+        bar.update(i)
+    with Phase("offline pass", True):
+        lg.warning("x")
+    bar.close()
+    assert stream.getvalue() == "tracker: WARNING: x\n"
+
+
+def test_the_same_warning_is_shown_once_and_notices_have_no_level(monkeypatch):
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    lg = _logger("tracker.test.once")
+    lg.warning("calibration.toml: no image size")
+    lg.warning("calibration.toml: no image size")
+    lg.info("compiling")
+    lg.warning("two\nlines")
+    assert stream.getvalue() == ("tracker: WARNING: calibration.toml: no image size\ntracker: compiling\n"
+                                 "tracker: WARNING: two lines\n")
+
+
+def test_a_python_warning_becomes_one_line(capsys):
+    from tracker import cli
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        cli._setup_logging()
+        import numpy as np
+
+        np.nanmedian(np.full(3, np.nan))
+    err = capsys.readouterr().err
+    assert re.fullmatch(r"tracker: WARNING: All-NaN slice encountered \(RuntimeWarning at test_progress\.py:\d+\)\n",
+                        err), err
+
+
+def _pty_run(*args: str, timeout_s: float = 240) -> tuple[int, str, str]:
+    """Run ``tracker`` with stderr on a pseudo-terminal; (exit code, stdout, raw stderr bytes as text)."""
+    import pty
+
+    master, slave = pty.openpty()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "tracker", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=slave, env=env, text=True)
+    os.close(slave)
+    buf = bytearray()
+
+    def read() -> None:
+        while True:
+            try:
+                b = os.read(master, 4096)
+            except OSError:   # EIO once the child closed the terminal
+                return
+            if not b:
+                return
+            buf.extend(b)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    out, _ = proc.communicate(timeout=timeout_s)
+    reader.join(timeout=10)
+    os.close(master)
+    return proc.returncode, out, buf.decode("utf-8", "replace")
+
+
+def test_progress_on_a_pty_and_log_lines_apart(tmp_path):
+    """On a terminal: the bar, the offline phase with its time, and every log record on a line of
+    its own (the bar is cleared before it). The recording has nobody in its primary view, so the
+    offline pass warns while its phase is on screen and the run ends with an error."""
+    pytest.importorskip("pty")
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=60), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="pty")
+    for f in sorted((cfg.parent / "pose" / "cam0_json").glob("*.json")):
+        f.write_text('{"version":1.3,"people":[]}')
+    code, out, err = _pty_run("run", str(cfg), "--out", str(tmp_path / "p.rrd"))
+    assert code == 1, err
+    assert "recording pty: 60 frames" in out and "\r" not in out
+    assert "\r\x1b[K[" in err and "60/60 frames" in err, err
+    assert re.search(r"\r\x1b\[Koffline pass: \d+\.\d\d s", err), err
+    records = [m.start() for m in re.finditer("tracker: ", err)]
+    assert len(records) >= 3, err
+    for i in records:   # each record starts a line: after a newline or a cleared line
+        assert i == 0 or err[:i].endswith("\n") or err[:i].endswith("\r\x1b[K"), repr(err[max(0, i - 40):i + 20])
+    for line in err.replace("\r\n", "\n").split("\n"):   # no bar text after a record on its line
+        if "tracker: " in line:
+            assert not re.search(r"\] \d+/\d+ frames", line.split("tracker: ", 1)[1]), repr(line)
+            assert "offline pass" not in line.split("tracker: ", 1)[1], repr(line)
