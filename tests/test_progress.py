@@ -1,5 +1,5 @@
 """The terminal: the progress bar and the offline phase on a TTY only, log records that do not
-collide with them, Python warnings as one line."""
+collide with them, Python warnings as one line, and the solver's first-run notice."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from tracker.run import progress
+from tracker.run import progress, solver_warmup
 from tracker.run.progress import CliFormatter, LogHandler, Phase, Progress
 
 REPO = Path(__file__).resolve().parents[1]
@@ -174,3 +174,45 @@ def test_progress_on_a_pty_and_log_lines_apart(tmp_path):
         if "tracker: " in line:
             assert not re.search(r"\] \d+/\d+ frames", line.split("tracker: ", 1)[1]), repr(line)
             assert "offline pass" not in line.split("tracker: ", 1)[1], repr(line)
+
+
+def test_warmup_says_so_only_when_numba_compiles(monkeypatch, caplog):
+    """The notice comes from numba's own compile event: a fresh kernel compiles (notice, once),
+    a compiled one does not."""
+    from numba import njit
+
+    @njit(cache=False)
+    def kernel(x):
+        return x + 1.5
+
+    def fresh_solve(_solve_chain):
+        kernel(1.0)
+        kernel(2.0)
+        time.sleep(0.3)   # the run waits on it: it says so
+
+    for compiles in (True, False):
+        monkeypatch.setattr(solver_warmup, "_state", None)
+        monkeypatch.setattr(solver_warmup, "warm_solve", fresh_solve)
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="tracker.notice"):
+            solver_warmup.start(announce_after_s=0.0)
+            solver_warmup.start(announce_after_s=0.0)   # once per process
+            waited = solver_warmup.wait()
+        notices = [r.getMessage() for r in caplog.records if r.name == "tracker.notice"]
+        assert solver_warmup.compiled() is compiles
+        assert notices == ([solver_warmup.MESSAGE] if compiles else [])
+        assert (waited > 0.0) is compiles   # the wait counts only when numba compiled
+    assert solver_warmup.MESSAGE == "compiling the chain solver (first run only) ..."
+
+
+def test_warmup_solve_runs_the_real_solver():
+    from tracker.geometry.chain_solver import solve_chain
+
+    got = []
+
+    def spy(*a, **k):
+        got.append(solve_chain(*a, **k))
+        return got[-1]
+
+    solver_warmup.warm_solve(spy)
+    assert got and got[0].L.shape == (16, 4)

@@ -14,6 +14,7 @@ import numpy as np
 
 from tracker.errors import ConfigError
 from tracker.io.config import load_config
+from tracker.run import solver_warmup
 from tracker.run.pipeline import run_to_files
 from tracker.run.summary import arm_errors_mm, format_mm, format_summary, load_reference, nan_stat
 
@@ -41,6 +42,7 @@ def command(args) -> int:
     out = Path(args.out).resolve()
     if out.suffix != ".rrd":
         raise ConfigError(f"--out must end in .rrd, got {args.out!r}", field="--out")
+    solver_warmup.start()   # compile (first run) or load the solver while the recording is written
     cfg_path = make_demo(out.parent / out.stem, args.frames)
     cfg = load_config(cfg_path)
     result = run_to_files(cfg, out=out, exports=[out.with_suffix(".csv")], offline=True,

@@ -22,6 +22,7 @@ import numpy as np
 from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
 from tracker.run.offline import OfflineTrack, run_offline
+from tracker.run import solver_warmup
 from tracker.run.params import make_params
 from tracker.run.progress import Phase
 from tracker.run.recording import Recording
@@ -106,6 +107,7 @@ def _check_export_paths(paths: list[str]) -> list[Path]:
 def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path], offline: bool, images: bool,
                  progress: bool, on_frame=None) -> RunResult:
     """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
+    solver_warmup.start()   # compiles (first run) or loads the solver while the recording opens
     sink = None
     if out is not None:
         from tracker.io.keypoints import open_keypoints

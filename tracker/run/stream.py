@@ -20,6 +20,7 @@ from tracker.choose.online import OnlineTracker
 from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
 from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
+from tracker.run import solver_warmup
 from tracker.run.params import RunParams
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
@@ -202,6 +203,9 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
            progress: bool = False, on_frame=None) -> tuple[RunResult, Counter]:
     """Run the streaming pass over the first ``n_frames`` frames; returns the online result and timings (s)."""
     sp = StreamPass(rec, params, sink, keep=keep, images=images, n_frames=n_frames)
+    compile_s = solver_warmup.wait()   # the solver's kernels, compiled while the recording opened
+    if compile_s > 0.0:
+        sp.timings["compile"] += compile_s
     bar = Progress(n_frames, progress)
     interrupted = False
     with _Stop() as stop:
