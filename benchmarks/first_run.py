@@ -65,6 +65,8 @@ def main() -> None:
             cold = _demo(tree, out)
             warm = _demo(tree, out)
             runs[str(tree)].append({"cold": cold, "warm": warm})
+            print(f"round {k + 1} {tree}: cold {cold['wall_s']} s, warm {warm['wall_s']} s, load {cold['load_1min']}",
+                  file=sys.stderr, flush=True)
     out = {"rounds": args.rounds, "runs": runs,
            "median_cold_wall_s": {t: sorted(r["cold"]["wall_s"] for r in v)[len(v) // 2] for t, v in runs.items()},
            "median_warm_wall_s": {t: sorted(r["warm"]["wall_s"] for r in v)[len(v) // 2] for t, v in runs.items()},

@@ -176,33 +176,55 @@ def test_progress_on_a_pty_and_log_lines_apart(tmp_path):
             assert "offline pass" not in line.split("tracker: ", 1)[1], repr(line)
 
 
-def test_warmup_says_so_only_when_numba_compiles(monkeypatch, caplog):
-    """The notice comes from numba's own compile event: a fresh kernel compiles (notice, once),
-    a compiled one does not."""
-    from numba import njit
+def test_cache_check_follows_numbas_index(tmp_path, monkeypatch):
+    """cache_is_warm reads numba's own index: absent before the first call, present after it,
+    stale once the source changes."""
+    src = tmp_path / "kernelmod.py"
+    src.write_text("from numba import njit\n\n@njit(cache=True)\ndef k(x):\n    return x + 1.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import importlib
 
-    @njit(cache=False)
-    def kernel(x):
-        return x + 1.5
+    mod = importlib.import_module("kernelmod")
+    assert not solver_warmup.cache_is_warm((mod.k,))
+    assert mod.k(1.0) == 2.0
+    assert solver_warmup.cache_is_warm((mod.k,))
+    time.sleep(0.01)
+    src.write_text(src.read_text().replace("1.0", "2.0") + "\n")
+    sys.modules.pop("kernelmod")
+    mod = importlib.import_module("kernelmod")
+    assert not solver_warmup.cache_is_warm((mod.k,))
+    assert not solver_warmup.cache_is_warm((len,))   # not a numba kernel: cannot tell, so cold
 
-    def fresh_solve(_solve_chain):
-        kernel(1.0)
-        kernel(2.0)
-        time.sleep(0.3)   # the run waits on it: it says so
 
-    for compiles in (True, False):
-        monkeypatch.setattr(solver_warmup, "_state", None)
-        monkeypatch.setattr(solver_warmup, "warm_solve", fresh_solve)
-        caplog.clear()
-        with caplog.at_level(logging.INFO, logger="tracker.notice"):
-            solver_warmup.start(announce_after_s=0.0)
-            solver_warmup.start(announce_after_s=0.0)   # once per process
-            waited = solver_warmup.wait()
-        notices = [r.getMessage() for r in caplog.records if r.name == "tracker.notice"]
-        assert solver_warmup.compiled() is compiles
-        assert notices == ([solver_warmup.MESSAGE] if compiles else [])
-        assert (waited > 0.0) is compiles   # the wait counts only when numba compiled
+@pytest.mark.parametrize("warm", [False, True])
+def test_warmup_says_so_only_when_the_run_waits_on_a_compile(monkeypatch, caplog, warm):
+    spawned = []
+
+    def fake_spawn():   # a helper that takes 0.6 s
+        spawned.append(subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.6)"]))
+        return spawned[-1]
+
+    monkeypatch.setattr(solver_warmup, "_state", None)
+    monkeypatch.setattr(solver_warmup, "cache_is_warm", lambda kernels=None: warm)
+    monkeypatch.setattr(solver_warmup, "_spawn", fake_spawn)
+    with caplog.at_level(logging.INFO, logger="tracker.notice"):
+        solver_warmup.start()
+        solver_warmup.start()   # once per process
+        waited = solver_warmup.wait()
+        again = solver_warmup.wait()
+    notices = [r.getMessage() for r in caplog.records if r.name == "tracker.notice"]
+    assert len(spawned) == (0 if warm else 1)
+    assert solver_warmup.compiling() is (not warm)
+    assert notices == ([] if warm else [solver_warmup.MESSAGE])
+    assert (waited >= 0.3) is (not warm) and again == 0.0
     assert solver_warmup.MESSAGE == "compiling the chain solver (first run only) ..."
+
+
+def test_warmup_helper_runs_as_a_module():
+    r = subprocess.run([sys.executable, "-m", "tracker.run.solver_warmup"], cwd=REPO, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=300)
+    assert r.returncode == 0 and r.stdout == "" and r.stderr == "", r.stderr
+    assert solver_warmup.cache_is_warm()   # it wrote (or found) the solver's cache
 
 
 def test_warmup_solve_runs_the_real_solver():

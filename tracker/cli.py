@@ -104,6 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     _setup_logging()
     from tracker.run.progress import end_active_line
 
+    if args.command in ("run", "demo"):   # first run: compile the solver while the rest starts up
+        from tracker.run import solver_warmup
+
+        solver_warmup.start()
+
     module, func = args.handler.split(":")
     try:
         handler = getattr(import_module(module), func)

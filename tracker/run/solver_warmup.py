@@ -1,22 +1,35 @@
-"""The chain solver's numba kernels made ready in a background thread, while the recording opens.
+"""The chain solver's numba kernels made ready in the background while the recording opens.
 
 numba compiles the kernels on their first call and caches them on disk
 (``tracker/geometry/__pycache__/*.nbi, *.nbc``). On a fresh install that first call takes
-about 20 s; with the cache it takes well under a second. :func:`start` makes one small solve
-call in a daemon thread, so the compilation overlaps reading and opening the recording (and,
-for ``tracker demo``, writing it); :func:`wait` joins it before the first real solve. When numba
-actually compiles (a cache miss, seen through numba's ``numba:compile`` event) and the run has
-waited 0.3 s on it, the user is told once, as a notice: "compiling the chain solver (first run
-only) ...".
+about 20 s; with the cache, loading them takes a few tenths of a second. :func:`start` starts a
+daemon thread that makes one small solve call, so the kernels are loaded while this process goes
+on reading and opening the recording (and, for ``tracker demo``, writing it); :func:`wait` joins
+it before the first real solve. When numba's cache does not hold the solver's entry kernels
+for the current sources, the thread first runs ``python -m tracker.run.solver_warmup``, a helper
+process that compiles them (and so writes the cache), and then loads them. If the run has to wait
+0.3 s for a compilation, the user is told once, as a notice: "compiling the chain solver (first
+run only) ...". Nothing is said when the cache is warm, or when a run stops on bad input before
+its first solve.
 
-One warm-up per process; calling :func:`start` again does nothing.
+Why the compilation runs in a process and not in the thread: numba's compiler is mostly Python,
+so a compiling thread and the main thread share one interpreter lock and slow each other down
+(benchmarks/README.md, Pipeline, "First run").
+
+One warm-up per process; calling :func:`start` again does nothing. A helper still running when
+this process exits is stopped.
 """
 
 from __future__ import annotations
 
+import atexit
 import logging
+import os
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -31,39 +44,28 @@ _state: "_Warmup | None" = None
 
 
 class _Warmup:
-    def __init__(self, announce: bool, announce_after_s: float) -> None:
+    def __init__(self, compile_first: bool, announce: bool, announce_after_s: float) -> None:
+        self.compile_first = compile_first   # the cache lacked the kernels: a helper compiles them
         self.announce, self.announce_after_s = announce, float(announce_after_s)
-        self.compiled = False   # numba compiled (a cache miss), set from numba's compile event
+        self.proc: subprocess.Popen | None = None
+        self.joined = False
         self.done = threading.Event()
-        self.seconds = 0.0
         self.thread = threading.Thread(target=self._run, name="solver-warmup", daemon=True)
 
     def _run(self) -> None:
-        t0 = time.perf_counter()
         try:
-            from numba.core import event
-
+            if self.compile_first:
+                self.proc = _spawn()
+                if self.proc is not None:
+                    self.proc.wait()
+                    if self.proc.returncode != 0:
+                        log.debug("solver warm-up helper exited with %s; compiling here", self.proc.returncode)
             from tracker.geometry.chain_solver import solve_chain
 
-            warmup = self
-
-            class Listener(event.Listener):
-                def on_start(self, ev) -> None:  # a cache miss: numba compiles a kernel
-                    warmup.compiled = True
-
-                def on_end(self, ev) -> None:
-                    pass
-
-            listener = Listener()
-            event.register("numba:compile", listener)
-            try:
-                warm_solve(solve_chain)
-            finally:
-                event.unregister("numba:compile", listener)
-        except Exception:  # noqa: BLE001 - the real solve reports any error; the warm-up only compiles
+            warm_solve(solve_chain)   # loads the kernels from the cache (or compiles them here)
+        except Exception:  # noqa: BLE001 - the real solve reports any error; the warm-up only prepares
             log.debug("solver warm-up failed", exc_info=True)
         finally:
-            self.seconds = time.perf_counter() - t0
             self.done.set()
 
 
@@ -76,39 +78,84 @@ def warm_solve(solve_chain) -> None:
                 np.array([0.28, 0.37, 0.24, 0.24, 0.37]), (0.8, 1.2), parallel=False)
 
 
+def entry_kernels() -> tuple:
+    """The numba dispatchers a solve call enters (their callees are compiled with them)."""
+    from tracker.geometry.chain_grid import _solve_serial
+    from tracker.geometry.chain_inputs import _check_numeric
+
+    return (_solve_serial, _check_numeric)
+
+
+def cache_is_warm(kernels: tuple | None = None) -> bool:
+    """Whether numba's on-disk cache holds every entry kernel for the current source files (its
+    index exists and matches the source's stamp); False when it cannot be told."""
+    try:
+        kernels = entry_kernels() if kernels is None else kernels
+        return all(bool(k._cache._cache_file._load_index()) for k in kernels)
+    except Exception:  # noqa: BLE001 - numba's cache internals: unknown means "compile"
+        log.debug("cannot read numba's cache index", exc_info=True)
+        return False
+
+
+def _spawn() -> subprocess.Popen | None:
+    root = str(Path(__file__).resolve().parents[2])   # the folder holding the tracker package
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    try:
+        return subprocess.Popen([sys.executable, "-m", "tracker.run.solver_warmup"], env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        log.debug("cannot start the solver warm-up process", exc_info=True)
+        return None
+
+
+def _stop_helper() -> None:
+    st = _state
+    if st is not None and st.proc is not None and st.proc.poll() is None:
+        st.proc.terminate()
+
+
 def start(*, announce: bool = True, announce_after_s: float = 0.3) -> None:
-    """Start the warm-up in a background thread (once per process).
+    """Start making the solver ready in a background thread (once per process).
 
     announce : say :data:`MESSAGE` (a notice) when :func:`wait` has waited ``announce_after_s``
-    seconds on a numba compilation.
+    seconds on a compilation.
     """
     global _state
     with _lock:
         if _state is not None:
             return
-        _state = _Warmup(announce, announce_after_s)
+        _state = _Warmup(not cache_is_warm(), announce, announce_after_s)
+        if _state.compile_first:
+            atexit.register(_stop_helper)
         _state.thread.start()
 
 
 def wait() -> float:
-    """Join the warm-up, if one was started; returns the seconds waited when numba compiled, else 0.
+    """Join the warm-up, if one was started; returns the seconds waited on a compilation, else 0.
 
-    While numba is compiling and the warm-up has not finished ``announce_after_s`` seconds into
-    the wait, the user is told once (:data:`MESSAGE`). Told here, where the run would otherwise
-    sit silent, and not from the thread: a run that stops on bad input says nothing about it.
+    Told here, where the run would otherwise sit silent: after ``announce_after_s`` seconds of
+    waiting on a compilation the user reads :data:`MESSAGE`, once.
     """
     st = _state
-    if st is None:
+    if st is None or st.joined:
         return 0.0
+    st.joined = True
     t0 = time.perf_counter()
-    told = not st.announce
+    told = not (st.announce and st.compile_first)
     while not st.done.wait(0.05):
-        if not told and st.compiled and time.perf_counter() - t0 >= st.announce_after_s:
+        if not told and time.perf_counter() - t0 >= st.announce_after_s:
             notice(MESSAGE)
             told = True
-    return time.perf_counter() - t0 if st.compiled else 0.0
+    return time.perf_counter() - t0 if st.compile_first else 0.0
 
 
-def compiled() -> bool:
-    """Whether the warm-up had to compile (a numba cache miss)."""
-    return _state is not None and _state.compiled
+def compiling() -> bool:
+    """Whether the solver's kernels had to be compiled (numba's cache lacked them)."""
+    return _state is not None and _state.compile_first
+
+
+if __name__ == "__main__":   # the helper: compile (and so cache) the kernels, then exit
+    from tracker.geometry.chain_solver import solve_chain
+
+    warm_solve(solve_chain)

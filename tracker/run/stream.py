@@ -204,7 +204,7 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
     """Run the streaming pass over the first ``n_frames`` frames; returns the online result and timings (s)."""
     sp = StreamPass(rec, params, sink, keep=keep, images=images, n_frames=n_frames)
     compile_s = solver_warmup.wait()   # the solver's kernels, compiled while the recording opened
-    if compile_s > 0.0:
+    if compile_s >= 0.01:
         sp.timings["compile"] += compile_s
     bar = Progress(n_frames, progress)
     interrupted = False
