@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.errors import ConfigError
+from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
+from tracker.run import solver_warmup
 from tracker.run.evaluation import (
     Evaluation,
     evaluate,
@@ -32,6 +33,7 @@ from tracker.run.evaluation import (
 )
 from tracker.run.offline import OfflineTrack, run_offline
 from tracker.run.params import make_params
+from tracker.run.progress import Phase
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.stream import stream
@@ -70,7 +72,8 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                              on_frame=on_frame)
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
-        off = run_offline(result.measurements, result.candidates, result.L, params, cfg)
+        with Phase("offline pass", progress):
+            off = run_offline(result.measurements, result.candidates, result.L, params, cfg)
         _apply_offline(result, off)
         _apply_doubt(result, off, cfg.review.uncertain_margin)
         timings["offline"] += time.perf_counter() - t0
@@ -184,6 +187,7 @@ def _check_export_paths(paths: list[str]) -> list[Path]:
 def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path], offline: bool, images: bool,
                  progress: bool, on_frame=None) -> RunResult:
     """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
+    solver_warmup.start()   # compiles (first run) or loads the solver while the recording opens
     sink = None
     if out is not None:
         from tracker.io.keypoints import open_keypoints
@@ -223,4 +227,19 @@ def command(args) -> int:
     print(f"  recording: {out}")
     for e in exports:
         print(f"  export: {e}")
-    return 130 if result.interrupted else 0
+    if result.interrupted:
+        return 130
+    check_tracked(result, cfg)
+    return 0
+
+
+def check_tracked(result: RunResult, cfg: RecordingConfig) -> None:
+    """Raise :class:`NothingTrackedError` (exit 1) when no frame has an estimate, saying why."""
+    n = len(result.frames)
+    if n == 0 or np.isfinite(result.final).any(axis=-1).any():
+        return
+    why = "; ".join(result.input_issues)
+    if not why:
+        flags = result.summary.get("flags") or {}
+        why = ", ".join(f"{k} in {v} of {n} frames" for k, v in sorted(flags.items())) or f"no candidate in {n} frames"
+    raise NothingTrackedError(f"no frame of {cfg.source or cfg.name} could be tracked: {why}")

@@ -39,6 +39,7 @@ class RunResult:
     uncertain: np.ndarray | None = None  # (T,) bool: the runner-up came within review.uncertain_margin
     views: tuple[str, ...] = ()                # the views read, in the order of keypoints_px
     keypoints_px: np.ndarray | None = None     # (T, V, 7, 2) float32 raw pixels of each view's joints, NaN unseen
+    input_issues: list[str] = field(default_factory=list)  # per-frame input problems, one line per view and kind
 
     @property
     def final(self) -> np.ndarray:
