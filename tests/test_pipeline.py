@@ -316,3 +316,109 @@ def test_default_threshold_and_online_runs_have_no_uncertain_series(kp_recording
     ents = _chunks_by_entity(rrd)
     assert "/plots/uncertain" not in ents and "/world/skeleton/runner_up" not in ents
     assert "/plots/L_summary" in ents
+
+
+def _estimated(joints: np.ndarray) -> np.ndarray:
+    """(T,) bool: the frame has some joint estimated."""
+    return np.isfinite(joints).any(axis=(1, 2))
+
+
+def _csv_flags(path: Path) -> dict[int, set[str]]:
+    out: dict[int, set[str]] = defaultdict(set)
+    with path.open() as fh:
+        for row in csv.DictReader(fh):
+            out[int(row["frame"])].update(f for f in row["flags"].split(";") if f)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["primary", "all-views"])
+def test_offline_never_has_fewer_estimated_frames_than_online(kp_recording, mode):
+    res = run(load_config(kp_recording, [f"measurements.joints={mode}"]), sink=None, offline=True, images=False)
+    on, fin = _estimated(res.online), _estimated(res.final)
+    assert on.sum() > 30
+    assert not np.any(on & ~fin), np.flatnonzero(on & ~fin)
+
+
+def test_demo_offline_never_has_fewer_estimated_frames_than_online(demo_rrd):
+    cfg = load_config(demo_rrd.parent / "demo" / "recording.toml")
+    res = run(cfg, sink=None, offline=True, images=False)
+    on, fin = _estimated(res.online), _estimated(res.final)
+    assert on.sum() == 60 and not np.any(on & ~fin)
+    # the frames the narrowed window leaves empty (the hidden hand's) are bridged, and flagged so
+    bridged = [t for t, fl in enumerate(res.flags) if "bridged" in fl]
+    assert bridged and all(res.offline_index[t] < 0 and len(res.candidates[t]) == 0 for t in bridged)
+
+
+def test_frames_the_narrowed_window_loses_take_a_wide_candidate_flagged(kp_recording, tmp_path, monkeypatch):
+    """With the offline L window narrowed to +-0.2 % the rebuilt candidates miss most frames; each
+    of them still gets an estimate (never fewer than the online pass), flagged ``fallback-wide``
+    (a candidate of the wide window, its branch and L in the export) or ``bridged`` (the smoothed
+    track across a short gap), and the frames the window kept are those of a run without the
+    fallback."""
+    from tracker.choose import fill
+    from tracker.run import offline
+
+    monkeypatch.setattr(offline, "L_WINDOW", 0.002)
+    cfg = load_config(kp_recording)
+    out_csv = tmp_path / "narrow.csv"
+    from tracker.run.summary import export_result
+
+    res = run(cfg, sink=None, offline=True, images=False)
+    export_result(res, cfg, [out_csv])
+    on, fin = _estimated(res.online), _estimated(res.final)
+    assert not np.any(on & ~fin), np.flatnonzero(on & ~fin)
+    wide = [t for t, fl in enumerate(res.flags) if "fallback-wide" in fl]
+    bridged = [t for t, fl in enumerate(res.flags) if "bridged" in fl]
+    assert len(wide) >= 10, wide
+    assert all(res.offline_index[t] >= 0 for t in wide)
+    flags = _csv_flags(out_csv)
+    assert [t for t in range(40) if "fallback-wide" in flags[t]] == wide
+    assert [t for t in range(40) if "bridged" in flags[t]] == bridged
+    rows = list(csv.DictReader(out_csv.open()))
+    for r in rows:
+        if int(r["frame"]) in wide:
+            assert r["branch"] and r["L"] and r["x"]
+    # without the fallback (and the cover for the online track's frames) those frames are empty: the
+    # fallback is what fills them, and the frames the window kept are unchanged
+    monkeypatch.setattr(offline, "fill_holes", lambda seq, index, *a, **k: np.full(len(seq), -1))
+    monkeypatch.setattr(offline, "cover_track", lambda track, *a: (track, np.zeros(len(track), bool),
+                                                                   np.zeros(len(track), bool)))
+    bare = run(cfg, sink=None, offline=True, images=False)
+    assert all(len(bare.candidates[t]) == 0 for t in wide)     # the narrowed window has no root there
+    assert not _estimated(bare.final)[wide].any()
+    kept = _estimated(bare.final)
+    np.testing.assert_array_equal(bare.final[kept], res.final[kept])
+    assert res.summary["flags"][fill.FLAG_FALLBACK_WIDE] == len(wide)
+
+
+def test_frames_without_any_candidate_are_bridged_or_held_where_online_coasted(tmp_path):
+    """The primary view loses the person in frames 12-29 (longer than ``max_gap_frames`` = 15: the
+    smoother does not bridge it) and in the last 5 frames: no candidate there, the online tracker
+    coasts. The offline track has an estimate wherever the online one has: across the long gap
+    the smoothed chosen track (``bridged``), after the last candidate its last estimate (``held``)."""
+    import dataclasses
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=60), pixel_noise_px=0.5, seed=3)
+    uv, uv25 = seq.uv_px.copy(), seq.uv25_px.copy()
+    conf, conf25 = seq.conf.copy(), seq.conf25.copy()
+    for sl in (slice(12, 30), slice(55, 60)):
+        uv[0, sl], uv25[0, sl], conf[0, sl], conf25[0, sl] = np.nan, np.nan, 0.0, 0.0
+    seq = dataclasses.replace(seq, uv_px=uv, uv25_px=uv25, conf=conf, conf25=conf25)
+    cfg = load_config(write_recording(seq, tmp_path / "rec", images=False, name="gaps"))
+    res = run(cfg, sink=None, offline=True, images=False)
+    assert all(len(res.candidates[t]) == 0 for t in [*range(12, 30), *range(55, 60)])
+    on, fin = _estimated(res.online), _estimated(res.final)
+    assert on[12:27].all() and on[55:].all()           # the online tracker coasts 15 frames
+    assert not np.any(on & ~fin), np.flatnonzero(on & ~fin)
+    bridged = [t for t, fl in enumerate(res.flags) if "bridged" in fl]
+    held = [t for t, fl in enumerate(res.flags) if "held" in fl]
+    assert set(np.flatnonzero(on[12:30]) + 12) <= set(bridged)
+    assert held == [55, 56, 57, 58, 59]
+    for t in held:
+        np.testing.assert_array_equal(res.final[t], res.final[54])
+    # bridged across the long gap: closer to the truth than holding the last estimate before it
+    ref = load_reference(cfg, 60)
+    gap = [t for t in bridged if 12 <= t < 30]
+    hold = np.repeat(res.final[11:12], len(gap), axis=0)
+    assert np.nanmedian(arm_errors_mm(res.final[gap], ref[gap])) < np.nanmedian(arm_errors_mm(hold, ref[gap]))
+    assert res.summary["flags"]["held"] == 5

@@ -3,6 +3,17 @@
 Proportion calibration (this person's bone proportions and L, ``tracker.choose.scale``),
 candidates recomputed with them, the global (Viterbi) choice with its margins, RTS smoothing and
 the per-frame least-squares refinement (``tracker.choose.refine``). World metres throughout.
+
+Coverage (issue 12, part 5): the offline track never has fewer estimated frames than the online
+one. A frame the rebuilt (narrowed) candidates leave empty keeps the smoothed track across the
+gap (flag ``bridged``); where that does not reach (a gap longer than ``max_gap_frames``, the
+ends), it takes the wide window's candidate that continues the chosen path best
+(``fallback-wide``, ``tracker.choose.fill``). Where the online tracker has an estimate and the
+offline track still has none, the chosen track is smoothed across the gap whatever its length
+(``bridged``), and beyond its first and last choice the nearest estimate is held (``held``).
+Every frame with a streaming candidate has an offline choice or a fallback one, and the online
+tracker coasts only after a choice, so these cover every frame the online track estimates.
+Frames estimated without them keep their result exactly.
 """
 
 from __future__ import annotations
@@ -13,6 +24,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tracker.choose.candidates import CandidateParams
+from tracker.choose.fill import (FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cover_track, fill_holes,
+                                 merge_candidates)
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, choose_scale, noise_matched_params
@@ -41,7 +54,9 @@ class OfflineTrack:
     L : median L of the choice (None: no frame chose a candidate with an L). margin : (T,)
     :func:`viterbi.choice_margins`. neck_offset_m : the eye-to-N offset the pass used.
     runner_ups : each frame's runner-up, a candidate more than ``review.uncertain_distance_m``
-    from the choice (:func:`viterbi.runner_ups`; None when not computed).
+    from the choice (:func:`viterbi.runner_ups`; None when not computed). source : per frame how
+    a frame without its own choice got its estimate: ``"fallback-wide"``, ``"bridged"``,
+    ``"held"`` (``tracker.choose.fill``'s flags), ``""`` for the others (empty: not computed).
     """
 
     index: np.ndarray
@@ -53,10 +68,11 @@ class OfflineTrack:
     margin: np.ndarray
     neck_offset_m: float
     runner_ups: RunnerUps | None = None
+    source: tuple[str, ...] = ()
 
 
 def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
-                cfg: RecordingConfig) -> OfflineTrack:
+                cfg: RecordingConfig, online: np.ndarray | None = None) -> OfflineTrack:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine.
 
     meas, cands : the streaming pass's per-frame measurements and candidates; L_stream : its L.
@@ -64,6 +80,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     the configured eye-to-N offset; all-views: from the proportions calibrated on the
     triangulated joints. With ``skeleton.known_bones`` nothing is calibrated and L_ref = 1 (the
     solver's window is set by ``params.cparams``).
+    online : (T, 7, 3) the online track, world metres: the frames where it has an estimate and the
+    offline track has none are bridged or held (``choose.fill.cover_track``; None: they are not).
     """
     primary = params.primary
     cparams = params.cparams
@@ -77,6 +95,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     def candidates_with(cp: CandidateParams, L_prior: float):
         return [params.candidates(cp, L_prior, m) for m in meas]
 
+    stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
     if calibrate and (report is not None or primary_mode):
         if primary_mode:
@@ -98,6 +117,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             props = report["proportions"]
             L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
         cparams = replace(cparams, proportions=props)
+        wide_cp = cparams
         if L_ref is not None:
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
         cands = candidates_with(cparams, L_ref or L_stream)
@@ -116,9 +136,68 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     smoothed = smooth_track(joints, valid, tparams)
-    refined = _refine(joints, smoothed, valid, meas, params, cfg, L if L is not None else L_stream, props)
+    L_fit = L if L is not None else L_stream
+
+    def refine(j: np.ndarray, prior: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        return _refine(j, prior, ok, meas, params, cfg, L_fit, props)
+
+    refined = refine(joints, smoothed, valid)
+    source = [""] * len(cands)
+    if wide_cp is not None:
+        # the candidates were rebuilt: the frames they left empty, where the smoothed track does not
+        # reach, take the best candidate of the wide window (calibrated proportions, and the
+        # streaming candidates); the other frames keep their result
+        def fallback_of(t: int) -> FrameCandidates:
+            return merge_candidates(params.candidates(wide_cp, L_ref or L_stream, meas[t]), stream_cands[t])
+
+        def extra_of(seq: list[FrameCandidates]) -> list[np.ndarray] | None:
+            return neck_costs(seq, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
+
+        cands, idx, joints, refined = _fallback_wide(cands, idx, refined, fallback_of, extra, extra_of, tparams,
+                                                     ref, refine, source)
+    for t in np.flatnonzero(np.isfinite(refined).any(axis=(1, 2)) & (idx < 0)):
+        source[t] = source[t] or FLAG_BRIDGED
+    if online is not None:   # where the online tracker coasted beyond the smoothed track's reach
+        refined, bridged, held = cover_track(refined, joints, idx >= 0, np.isfinite(online).any(axis=(1, 2)),
+                                             tparams)
+        for t in np.flatnonzero(bridged):
+            source[t] = FLAG_BRIDGED
+        for t in np.flatnonzero(held):
+            source[t] = FLAG_HELD
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
-                        doubt)
+                        doubt, tuple(source))
+
+
+def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.ndarray, fallback_of, extra, extra_of,
+                   tparams: TrackingParams, L_ref: float, refine, source: list[str]):
+    """Frames without a choice that the smoothed and refined track ``refined`` (T, 7, 3) leaves empty,
+    filled from their wide candidates ``fallback_of(t)``: the one that continues the chosen path best
+    (:func:`choose.fill.fill_holes`, every chosen frame pinned; ``extra`` the choice's unary extras
+    per frame or None, ``extra_of`` those of a candidate list, ``L_ref`` the choice's body scale).
+    Those frames' joints are smoothed with the chosen track and refined (``refine(joints, prior,
+    valid)``); every other frame keeps its result. Returns (candidates, index, chosen joints,
+    refined track) with the fallback frames' candidates in place; marks them ``fallback-wide`` in
+    ``source``."""
+    empty = (idx < 0) & ~np.isfinite(refined).any(axis=(1, 2))
+    if not empty.any():
+        return cands, idx, chosen_joints(cands, idx)[0], refined
+    fallback = [fallback_of(t) if empty[t] else FrameCandidates.empty(c.frame, c.mode) for t, c in enumerate(cands)]
+    fb = fill_holes(cands, idx, fallback, tparams, L_ref, extra_unary=extra, extra_fallback=extra_of(fallback))
+    new = fb >= 0
+    cands, idx = list(cands), idx.copy()
+    for t in np.flatnonzero(new):
+        cands[t], idx[t] = fallback[t], int(fb[t])
+        source[t] = FLAG_FALLBACK_WIDE
+    joints, valid = chosen_joints(cands, idx)
+    if not new.any():
+        return cands, idx, joints, refined
+    with_new = refine(joints, smooth_track(joints, valid, tparams), new)
+    take = empty & np.isfinite(with_new).any(axis=(1, 2))     # the new frames, and the gaps they bridge
+    refined = refined.copy()
+    refined[take] = with_new[take]
+    log.info("offline: %d frames without a candidate in the narrowed L window take one of the wide window",
+             int(new.sum()))
+    return cands, idx, joints, refined
 
 
 def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,

@@ -55,7 +55,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                              on_frame=on_frame)
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
-        off = run_offline(result.measurements, result.candidates, result.L, params, cfg)
+        off = run_offline(result.measurements, result.candidates, result.L, params, cfg, online=result.online)
         _apply_offline(result, off)
         _apply_doubt(result, off, cfg.review.uncertain_margin)
         timings["offline"] += time.perf_counter() - t0
@@ -79,6 +79,8 @@ def _apply_offline(result: RunResult, off: OfflineTrack) -> None:
     if off.L is not None:
         result.L = off.L
     result.smoothed = off.smoothed
+    if off.source:   # how the offline pass filled a frame it had no candidate for (choose.fill's flags)
+        result.flags = [fl + ((s,) if s else ()) for fl, s in zip(result.flags, off.source)]
 
 
 def _apply_doubt(result: RunResult, off: OfflineTrack, max_margin: float) -> None:
