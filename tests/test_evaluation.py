@@ -4,13 +4,12 @@ reprojection series and the summary document. The .rrd is read back with ``RrdRe
 
 from __future__ import annotations
 
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import pytest
-from rerun.chunk import RrdReader
 
 from tracker.errors import InputError
 from tracker.geometry.skeleton import BONES, JOINT_NAMES
@@ -38,26 +37,10 @@ from tracker.synthetic.rig import RigSpec
 from tracker.synthetic.sequence import make_sequence
 from tracker.synthetic.writer import write_recording
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_rerun_log import read_rows, temporal  # noqa: E402  (one .rrd reader for the tests)
+
 GREEN, YELLOW, RED = (c for _, c in entities.RESIDUAL_RAMP)
-
-
-def read_rows(path: Path) -> dict[str, list[dict]]:
-    """entity path (leading slash) -> rows (column -> value), static first, then by frame, over all chunks."""
-    out: dict[str, list[dict]] = {}
-    for ch in RrdReader(path).stream().to_chunks():
-        rb = ch.to_record_batch()
-        cols = [c.cast(pa.int64()) if pa.types.is_duration(c.type) or pa.types.is_timestamp(c.type) else c
-                for c in rb.columns]  # time columns as int64 nanoseconds
-        for r in pa.RecordBatch.from_arrays(cols, names=rb.schema.names).to_pylist():
-            r["_static"] = ch.is_static
-            out.setdefault(ch.entity_path, []).append(r)
-    for rows in out.values():
-        rows.sort(key=lambda r: (not r["_static"], r.get("frame") or 0))
-    return out
-
-
-def temporal(rows: list[dict]) -> list[dict]:
-    return [r for r in rows if not r["_static"]]
 
 
 def unpack_rgb(packed: int) -> tuple[int, int, int]:

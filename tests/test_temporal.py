@@ -8,6 +8,8 @@ their camera rays (the other root of the ray/sphere intersection), plus noise.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -468,6 +470,21 @@ def test_offline_choice_on_real_solver_output(seed):
 
 
 # ---------------------------------------------------------------- min-marginals and choice margins
+def _brute_min_marginals(seq, sizes, p) -> dict:
+    """(frame, candidate) -> the cheapest ``path_cost`` (L_ref 1) of every path through it, by enumeration."""
+    from tracker.choose.viterbi import path_cost
+
+    nz = [t for t, k in enumerate(sizes) if k > 0]
+    best = {(t, k): np.inf for t in nz for k in range(sizes[t])}
+    for combo in itertools.product(*[range(sizes[t]) for t in nz]):
+        index = np.full(len(sizes), -1)
+        index[nz] = combo
+        c = path_cost(seq, index, p, 1.0)
+        for t, k in zip(nz, combo):
+            best[(t, k)] = min(best[(t, k)], c)
+    return best
+
+
 def _tiny_sequence(rng, sizes, jitter=0.05):
     """Frames of random candidates around a slow straight motion (K_t = sizes[t], 0 = empty), with
     some NaN joints and NaN L."""
@@ -489,9 +506,8 @@ def _tiny_sequence(rng, sizes, jitter=0.05):
 def test_min_marginals_match_enumeration_of_every_path(seed, sizes, max_gap):
     """Every candidate's min-marginal equals the cheapest of all enumerated paths through it
     (``path_cost`` is the slow reference of the objective), gaps and breaks included."""
-    import itertools
 
-    from tracker.choose.viterbi import choose_offline_cost, min_marginal_costs, path_cost
+    from tracker.choose.viterbi import choose_offline_cost, min_marginal_costs
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
@@ -501,13 +517,7 @@ def test_min_marginals_match_enumeration_of_every_path(seed, sizes, max_gap):
     assert [m.shape for m in mm] == [(k,) for k in sizes]
     if not nz:
         return
-    best = {(t, k): np.inf for t in nz for k in range(sizes[t])}
-    for combo in itertools.product(*[range(sizes[t]) for t in nz]):
-        index = np.full(len(sizes), -1)
-        index[nz] = combo
-        c = path_cost(seq, index, p, 1.0)
-        for t, k in zip(nz, combo):
-            best[(t, k)] = min(best[(t, k)], c)
+    best = _brute_min_marginals(seq, sizes, p)
     for (t, k), c in best.items():
         assert mm[t][k] == pytest.approx(c, rel=1e-9, abs=1e-9), (t, k)
     _, cost, _ = choose_offline_cost(seq, p, 1.0)
@@ -555,9 +565,8 @@ def test_runner_ups_match_enumeration_of_every_path(seed, sizes, max_gap, distin
     choice on some joint, the one whose cheapest enumerated path is cheapest; its margin is that
     path's cost minus the chosen path's, and its distance the largest joint distance to the choice.
     The margins are ``choice_margins``' exactly."""
-    import itertools
 
-    from tracker.choose.viterbi import choice_margins, choice_runner_ups, choose_offline_cost, path_cost
+    from tracker.choose.viterbi import choice_margins, choice_runner_ups, choose_offline_cost
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
@@ -567,13 +576,7 @@ def test_runner_ups_match_enumeration_of_every_path(seed, sizes, max_gap, distin
     ru = choice_runner_ups(seq, idx, p, 1.0, distinct_m=distinct_m)
     assert ru.index.shape == ru.margin.shape == ru.distance_m.shape == (len(sizes),)
     np.testing.assert_array_equal(ru.margin, choice_margins(seq, idx, p, 1.0, distinct_m=distinct_m))
-    best = {(t, k): np.inf for t in nz for k in range(sizes[t])}
-    for combo in itertools.product(*[range(sizes[t]) for t in nz]):
-        index = np.full(len(sizes), -1)
-        index[nz] = combo
-        c = path_cost(seq, index, p, 1.0)
-        for t, k in zip(nz, combo):
-            best[(t, k)] = min(best[(t, k)], c)
+    best = _brute_min_marginals(seq, sizes, p)
     for t in range(len(sizes)):
         if t not in nz:
             assert ru.index[t] == -1 and np.isnan(ru.margin[t]) and np.isnan(ru.distance_m[t])
