@@ -348,7 +348,7 @@ def run_loop(path: Path, mode: str, sig: int, min_frames: int = 15) -> tuple[int
     proc = subprocess.Popen([sys.executable, str(script), str(path), mode], stdout=subprocess.PIPE, text=True,
                             cwd=ROOT)
     last = -1
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180  # generous: under a load of 10+ the imports alone took over 30 s
     try:
         while last < min_frames - 1 and time.monotonic() < deadline:
             line = proc.stdout.readline()
@@ -356,7 +356,7 @@ def run_loop(path: Path, mode: str, sig: int, min_frames: int = 15) -> tuple[int
                 break
             last = int(line)
         proc.send_signal(sig)
-        rest, _ = proc.communicate(timeout=30)
+        rest, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
