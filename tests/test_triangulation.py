@@ -245,3 +245,35 @@ def test_moving_the_world_origin_moves_the_result_with_it(seed, views, model, no
     s = rng.uniform(-5.0, 5.0, 3)
     moved = [Camera(c.name, c.K, c.dist, c.R, c.t - c.R @ s, c.size_wh) for c in cams]  # world' = world + s
     np.testing.assert_allclose(triangulate(moved, uv), triangulate(cams, uv) + s, atol=1e-7)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 4), st.sampled_from(["4", "5"]), st.floats(0.0, 20.0))
+def test_compiled_kernels_match_the_numpy_reference(seed, views, model, noise_px):
+    """The numba DLT and Levenberg-Marquardt (Brown-model views) give the numpy reference's points
+    to rounding, with its validity flags, on noisy points with some views missing."""
+    from tracker.geometry import triangulation as tri
+    from tracker.geometry.camera import ViewStack
+
+    cams = _rig(seed, views, model, spread=3.0)
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(0, 0.4, (30, 3))
+    uv = project_views(cams, pts)[0].transpose(1, 0, 2) + rng.normal(0, noise_px, (views, 30, 2))
+    uv[rng.random((views, 30)) < 0.2] = np.nan
+    seen = tri._seen(uv)
+    vs = ViewStack(cams)
+    dlt_ref = tri._dlt(cams, uv, seen, centred=True)
+    dlt_nb = tri._dlt_start(cams, vs, uv, seen)
+    np.testing.assert_array_equal(np.isnan(dlt_nb), np.isnan(dlt_ref))
+    np.testing.assert_allclose(dlt_nb, dlt_ref, rtol=0, atol=1e-9)
+    z_min = tri.MIN_DEPTH_FRACTION * tri._rig_size(cams, seen)
+    X_ref, ok_ref = tri._refine(vs, uv, seen, dlt_ref.copy(), z_min, tri.MAX_STEPS)
+    X_nb, ok_nb = tri._refine_any(vs, uv, seen, dlt_ref.copy(), z_min, tri.MAX_STEPS)
+    np.testing.assert_array_equal(ok_nb, ok_ref)
+    np.testing.assert_array_equal(np.isnan(X_nb), np.isnan(X_ref))
+    fin = np.all(np.isfinite(X_ref), axis=1)
+    # both are minima of the same cost from the same start: equal to the solver's tolerances
+    np.testing.assert_allclose(X_nb[fin], X_ref[fin], rtol=0, atol=1e-7)
+    c_ref = tri.reprojection_cost(cams, uv, X_ref)
+    c_nb = tri.reprojection_cost(cams, uv, X_nb)
+    np.testing.assert_allclose(c_nb[fin], c_ref[fin], rtol=1e-9, atol=1e-12)

@@ -245,6 +245,8 @@ class ViewStack:
             self.K2 = np.stack([c.K[:2, :2] for c in self.cameras])     # (C, 2, 2)
             self.pp = np.stack([c.K[:2, 2] for c in self.cameras])      # (C, 2)
             self.dist = np.stack(brown)                                 # (C, 5)
+            self.P = np.stack([c.projection_matrix() for c in self.cameras])  # (C, 3, 4)
+            self.centres = np.stack([c.center for c in self.cameras])  # (C, 3)
 
     def project(self, points_world: np.ndarray, *, jacobian: bool = False):
         """See :func:`project_views`."""

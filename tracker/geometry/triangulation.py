@@ -36,6 +36,7 @@ from typing import Sequence
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.geometry import triangulation_kernels as _kernels
 from tracker.geometry.camera import Camera, ViewStack, project_views
 
 #: Levenberg-Marquardt settings: at most this many steps per point and the first damping
@@ -199,7 +200,27 @@ def refine_reprojection(cameras: Sequence[Camera], uv_px, start_world, *, max_st
         raise InputError(f"start_world must hold {uv.shape[1]} points, got {X.shape[0]}")
     seen = _seen(uv)
     z_min = MIN_DEPTH_FRACTION * _rig_size(cameras, seen)
-    return _refine(ViewStack(cameras), uv, seen, X, z_min, max_steps)[0].reshape(lead + (3,))
+    return _refine_any(ViewStack(cameras), uv, seen, X, z_min, max_steps)[0].reshape(lead + (3,))
+
+
+def _refine_any(views: ViewStack, uv: np.ndarray, seen: np.ndarray, X: np.ndarray, z_min: np.ndarray,
+                max_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_refine`, compiled (``triangulation_kernels.refine_points``) for (k1, k2, p1, p2, k3) views."""
+    if not views.brown:
+        return _refine(views, uv, seen, X, z_min, max_steps)
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    valid = _kernels.refine_points(views.R, views.t, views.K2, views.pp, views.dist, np.ascontiguousarray(uv),
+                                   np.ascontiguousarray(seen), X, np.ascontiguousarray(z_min, dtype=np.float64),
+                                   int(max_steps))
+    return X, valid
+
+
+def _dlt_start(cameras: Sequence[Camera], views: ViewStack, uv: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """``_dlt(..., centred=True)``, compiled (``triangulation_kernels.dlt_centred``) for (k1, k2, p1, p2, k3) views."""
+    if not views.brown:
+        return _dlt(cameras, uv, seen, centred=True)
+    ideal = np.stack([cam.undistort_px(uv[c]) for c, cam in enumerate(cameras)])
+    return _kernels.dlt_centred(views.P, views.centres, ideal, np.ascontiguousarray(seen))
 
 
 def _refine(views: ViewStack, uv: np.ndarray, seen: np.ndarray, X: np.ndarray, z_min: np.ndarray,
@@ -320,14 +341,14 @@ def triangulate(cameras: Sequence[Camera], uv_px, *, max_steps: int = MAX_STEPS)
     seen = _seen(uv)
     views = ViewStack(cameras)
     z_min = MIN_DEPTH_FRACTION * _rig_size(cameras, seen)
-    start = _dlt(cameras, uv, seen, centred=True)
-    X, valid = _refine(views, uv, seen, start, z_min, max_steps)
+    start = _dlt_start(cameras, views, uv, seen)
+    X, valid = _refine_any(views, uv, seen, start, z_min, max_steps)
     redo = np.flatnonzero(~valid & np.all(np.isfinite(X), axis=1))
     if redo.size:
         owner, starts = _front_starts(cameras, uv, seen, redo, z_min)
         if owner.size:
             uv_f, seen_f = uv[:, owner], seen[:, owner]
-            Xf = _refine(views, uv_f, seen_f, starts, z_min[owner], max_steps)[0]
+            Xf = _refine_any(views, uv_f, seen_f, starts, z_min[owner], max_steps)[0]
             cf = np.sum(_residuals(views, uv_f, seen_f, Xf)[0] ** 2, axis=(1, 2))
             r_own, z_own, _ = _residuals(views, uv[:, redo], seen[:, redo], X[redo])
             own_cost = dict(zip(redo.tolist(), np.sum(r_own ** 2, axis=(1, 2))))
