@@ -3,6 +3,8 @@ online_refine; issue 12): geometry of the covariances, the bone projection, caus
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -166,3 +168,19 @@ def test_online_estimate_uses_no_future_frame(noisy_narrow):
     part, _ = _online(noisy_narrow, "all-views", True, frames=50)
     assert part.shape == (50, 7, 3)
     np.testing.assert_array_equal(part, whole[:50])
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 300), st.sampled_from([0.0, 10.0, 25.0, 50.0, 90.0, 100.0]),
+       st.floats(0.0, 0.9))
+def test_nan_percentile_columns_is_numpys_nanpercentile(seed, n, q, nan_frac):
+    from tracker.choose.online_bones import nan_percentile_columns
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0.3, 0.05, (n, 6))
+    a[rng.random((n, 6)) < nan_frac] = np.nan
+    a[:, 0] = np.nan  # a column without a value
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        want = np.nanpercentile(a, q, axis=0)
+    np.testing.assert_array_equal(nan_percentile_columns(a, q), want)

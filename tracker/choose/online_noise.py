@@ -58,19 +58,26 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
     JtJ = np.einsum("jvai,jvak->jvik", J, J) / pixel_std_px ** 2             # (7, V, 3, 3)
     fixed = np.isfinite(np.asarray(meas.fixed, float)).all(axis=1)
     center = cameras[primary].center
-    for j in np.flatnonzero(ok):
+    idx = np.flatnonzero(ok)
+    info = np.empty((idx.size, 3, 3))
+    for n, j in enumerate(idx):
         if fixed[j]:
-            info = JtJ[j][seen[j]].sum(axis=0)
+            info[n] = JtJ[j][seen[j]].sum(axis=0)
         else:
-            info = JtJ[j, primary] if seen[j, primary] else np.eye(3) / fallback_std_m ** 2
+            inf_j = JtJ[j, primary] if seen[j, primary] else np.eye(3) / fallback_std_m ** 2
             sd = chain_std_m
             if j in _WRISTS and np.isfinite(meas.wrist_std_m[_WRISTS.index(j)]):
                 sd = float(meas.wrist_std_m[_WRISTS.index(j)])
             elif j == Joint.NECK and np.isfinite(meas.neck_std_m):
                 sd = float(meas.neck_std_m)
-            info = info + _ray_depth_info(x[j], center, max(sd, 1e-6))
-        try:
-            out[j] = np.linalg.inv(info + np.eye(3) * 1e-12)
-        except np.linalg.LinAlgError:
-            pass
+            info[n] = inf_j + _ray_depth_info(x[j], center, max(sd, 1e-6))
+    info += np.eye(3) * 1e-12
+    try:
+        out[idx] = np.linalg.inv(info)        # one batched call; a singular one: joint by joint
+    except np.linalg.LinAlgError:
+        for n, j in enumerate(idx):
+            try:
+                out[j] = np.linalg.inv(info[n])
+            except np.linalg.LinAlgError:
+                pass
     return out
