@@ -19,7 +19,7 @@ Pure apart from OpenCV: arrays in, arrays out; no IO, no rerun.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -56,6 +56,8 @@ class RectifiedPair:
     offset_px: float
     baseline_m: float
     angle_deg: float
+    #: (view, axis) -> the view's rectified extent along the axis (``_rectified_extent``), filled on first use
+    _extents: dict = field(default_factory=dict, init=False, repr=False)
 
     @property
     def cameras(self) -> tuple[Camera, Camera]:
@@ -164,7 +166,11 @@ def rectified_patch(pair: RectifiedPair, view: int, image: np.ndarray, x0: int, 
         raise InputError(f"image must be (H, W) or (H, W, 3), got shape {img.shape}")
     if w < 1 or h < 1:
         raise InputError(f"patch size must be positive, got {w} x {h}")
-    m1, m2 = _box_maps(pair, v, x0, y0, w, h)
+    return _sample(img, *_box_maps(pair, v, x0, y0, w, h))
+
+
+def _sample(img: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(patch (h, w) float32 grey, valid (h, w) bool) of ``img`` at the raw pixels (m1, m2) (h, w) float32."""
     H, W = img.shape[:2]
     valid = (m1 >= 0) & (m1 <= W - 1) & (m2 >= 0) & (m2 <= H - 1)
     src = img if img.dtype in (np.uint8, np.float32) else img.astype(np.float32)
@@ -262,12 +268,16 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
     ax = pair.axis
     # template box (rectified primary), centred on the rounded centre
     ci = np.round(cr).astype(int)
-    tpl, valid = rectified_patch(pair, 0, image_p, ci[0] - r, ci[1] - r, 2 * r + 1, 2 * r + 1)
+    img_p = np.asarray(image_p)
+    if not (img_p.ndim == 2 or (img_p.ndim == 3 and img_p.shape[2] == 3)):
+        raise InputError(f"image must be (H, W) or (H, W, 3), got shape {img_p.shape}")
+    maps = _box_maps(pair, 0, ci[0] - r, ci[1] - r, 2 * r + 1, 2 * r + 1)  # the template's and the mask's
+    tpl, valid = _sample(img_p, *maps)
     if valid.mean() < 0.9:
         return _failed("out-of-image")
     weight = None
     if mask_p is not None:
-        weight = _rectified_mask(pair, mask_p, ci - r, 2 * r + 1)
+        weight = _rectified_mask(mask_p, maps, 2 * r + 1)
     # search strip in the stereo view: along the axis from (centre + offset + lo - 1) to (+ hi + 1)
     v = params.vertical_slack_px
     s_lo = int(np.floor(ci[ax] + pair.offset_px + lo)) - r - 1
@@ -302,7 +312,15 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
 
 
 def _rectified_extent(pair: RectifiedPair, view: int, axis: int) -> tuple[float, float]:
-    """(min, max) rectified coordinate along ``axis`` of the view's image border (sampled at 64 points)."""
+    """(min, max) rectified coordinate along ``axis`` of the view's image border (sampled at 64 points;
+    computed once per pair, view and axis)."""
+    key = (view, axis)
+    if key not in pair._extents:
+        pair._extents[key] = _border_extent(pair, view, axis)
+    return pair._extents[key]
+
+
+def _border_extent(pair: RectifiedPair, view: int, axis: int) -> tuple[float, float]:
     W, H = pair.cameras[view].size_wh
     t = np.linspace(0.0, 1.0, 16)
     xs, ys, zero, one = t * (W - 1), t * (H - 1), np.zeros(16), np.ones(16)
@@ -313,14 +331,15 @@ def _rectified_extent(pair: RectifiedPair, view: int, axis: int) -> tuple[float,
     return (float(r.min()), float(r.max())) if r.size else (np.inf, -np.inf)
 
 
-def _rectified_mask(pair: RectifiedPair, mask_p: tuple[np.ndarray, tuple[int, int]], box_xy: np.ndarray,
+def _rectified_mask(mask_p: tuple[np.ndarray, tuple[int, int]], maps: tuple[np.ndarray, np.ndarray],
                     side: int) -> np.ndarray | None:
-    """The primary hand mask (raw bbox coordinates) resampled on the rectified template box, dilated by 2 px."""
+    """The primary hand mask (raw bbox coordinates) resampled on the rectified template box (its
+    ``_box_maps``, (side, side) raw pixels), dilated by 2 px."""
     mask, (mx, my) = mask_p
     mask = np.asarray(mask, dtype=bool)
     if mask.ndim != 2 or mask.size == 0:
         raise InputError(f"mask_p must be a 2-D bool mask, got shape {mask.shape}")
-    m1, m2 = _box_maps(pair, 0, int(box_xy[0]), int(box_xy[1]), side, side)
+    m1, m2 = maps
     ix = np.round(m1).astype(np.int64) - int(mx)
     iy = np.round(m2).astype(np.int64) - int(my)
     inside = (ix >= 0) & (ix < mask.shape[1]) & (iy >= 0) & (iy < mask.shape[0])

@@ -101,10 +101,10 @@ def _ncc_surface(template: np.ndarray, strip: np.ndarray, weight: np.ndarray) ->
     t = template - float((w * template).sum())
     var_t = float((w * t * t).sum())
     s = strip - float(strip.mean())
-    wt = (w * t).astype(np.float32)
-    num = cv2.matchTemplate(s.astype(np.float32), wt, cv2.TM_CCORR)
-    m1 = cv2.matchTemplate(s.astype(np.float32), w.astype(np.float32), cv2.TM_CCORR)
-    m2 = cv2.matchTemplate((s * s).astype(np.float32), w.astype(np.float32), cv2.TM_CCORR)
+    s32, w32 = s.astype(np.float32), w.astype(np.float32)
+    num = cv2.matchTemplate(s32, (w * t).astype(np.float32), cv2.TM_CCORR)
+    m1 = cv2.matchTemplate(s32, w32, cv2.TM_CCORR)
+    m2 = cv2.matchTemplate((s * s).astype(np.float32), w32, cv2.TM_CCORR)
     var_i = np.maximum(m2.astype(np.float64) - m1.astype(np.float64) ** 2, 1e-12)
     scores = num.astype(np.float64) / np.sqrt(max(var_t, 1e-12) * var_i)
     return np.clip(scores, -1.0, 1.0), float(np.sqrt(var_t)), var_i
@@ -190,8 +190,8 @@ def _match(tpl: np.ndarray, st: np.ndarray, wgt: np.ndarray, params: MatchParams
     gx[:, 1:-1] = 0.5 * (tpl[:, 2:] - tpl[:, :-2])
     e = wgt * gx * gx
     es = float(e.sum())
-    ys, xs = np.mgrid[0:tpl.shape[0], 0:tpl.shape[1]]
-    centre = (float((e * xs).sum() / es), float((e * ys).sum() / es)) if es > 0 else (nan, nan)
+    centre = ((float(e.sum(axis=0) @ np.arange(tpl.shape[1])) / es, float(e.sum(axis=1) @ np.arange(tpl.shape[0])) / es)
+              if es > 0 else (nan, nan))
     scores, s_t, var_i = _ncc_surface(tpl, st, wgt)
     row, col = np.unravel_index(int(np.argmax(scores)), scores.shape)
     curve = scores[row]

@@ -146,15 +146,22 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
         uv[view, :, 2 + 2 * k, axis] -= h
     X = triangulate([primary, stereo], uv)  # (m, 9, 3)
     z = primary.depth(X)                    # (m, 9)
-    for n, i in enumerate(idx):
-        X0 = X[n, 0]
-        if not np.all(np.isfinite(X0)) or z[n, 0] <= 0 or stereo.depth(X0) <= 0:
-            continue
-        J = (z[n, 1::2] - z[n, 2::2]) / (2 * h)  # d depth / d pixel, (4,) ordered (up_x, up_y, us_x, us_y)
-        std = float(np.sqrt(np.sum((J * np.repeat(sig[i], 2)) ** 2)))
-        err = np.concatenate([primary.project(X0) - up[i], stereo.project(X0) - us[i]])
-        reproj = float(np.sqrt(np.mean(np.sum(err.reshape(2, 2) ** 2, axis=1))))
-        out[i] = DepthMeasurement(primary.point_at_depth(place[i], z[n, 0]), float(z[n, 0]), std, source, reproj)
+    X0 = X[:, 0]
+    with np.errstate(invalid="ignore"):
+        good = np.all(np.isfinite(X0), axis=1) & (z[:, 0] > 0) & (stereo.depth(X0) > 0)
+    n_ok = np.flatnonzero(good)
+    if n_ok.size == 0:
+        return out
+    i_ok = idx[n_ok]
+    J = (z[n_ok, 1::2] - z[n_ok, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
+    std = np.sqrt(np.sum((J * np.repeat(sig[i_ok], 2, axis=1)) ** 2, axis=1))
+    Xg = X0[n_ok]
+    err2 = (np.sum((primary.project(Xg) - up[i_ok]) ** 2, axis=1)
+            + np.sum((stereo.project(Xg) - us[i_ok]) ** 2, axis=1))
+    reproj = np.sqrt(0.5 * err2)
+    placed = primary.point_at_depth(place[i_ok], z[n_ok, 0])
+    for k, i in enumerate(i_ok):
+        out[i] = DepthMeasurement(placed[k], float(z[n_ok[k], 0]), float(std[k]), source, float(reproj[k]))
     return out
 
 
