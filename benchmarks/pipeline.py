@@ -1,7 +1,7 @@
 """Frames per second of `tracker run` on the demo recording (640x480 stereo), with and without
 images in the .rrd, and the .rrd size per minute of recording.
 
-    .venv/bin/python benchmarks/pipeline.py [--frames 300] [--recording DIR]
+    .venv/bin/python benchmarks/pipeline.py [--frames 300] [--recording DIR] [--runs images_online,...]
 
 Run it with ``PYTHONPATH`` on another checkout (e.g. ``git archive REV | tar -x -C DIR``) to
 time that code with the same script; alternate the two to compare on a shared machine.
@@ -47,7 +47,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--recording", help="folder of the demo recording: written there once, then reused "
                                         "(alternating runs of two checkouts read the same files)")
+    ap.add_argument("--runs", default="images_online,no_images_online,images_offline",
+                    help="comma-separated runs to time (default all three)")
     args = ap.parse_args()
+    runs = [r for r in args.runs.split(",") if r]
+    unknown = sorted(set(runs) - {"images_online", "no_images_online", "images_offline"})
+    if unknown:
+        ap.error(f"--runs: unknown run(s) {', '.join(unknown)}")
     tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
     rec_dir = Path(args.recording) if args.recording else tmp / "rec"
     cfg_path = rec_dir / "recording.toml"
@@ -65,6 +71,8 @@ def main() -> None:
     out["decode_only_s"], out["decode_only_cpu_s"] = round(wall, 3), round(cpu, 3)
     for label, images, offline in (("images_online", True, False), ("no_images_online", False, False),
                                    ("images_offline", True, True)):
+        if label not in runs:
+            continue
         rrd = tmp / f"{label}.rrd"
         t0, c0 = time.perf_counter(), time.process_time()
         res = run_to_files(cfg, out=rrd, exports=[], offline=offline, images=images, progress=False)
@@ -75,7 +83,7 @@ def main() -> None:
         out[f"{label}_cpu_ms_per_frame"] = round(1000.0 * cpu / args.frames, 2)
         out[f"{label}_timings_s"] = res.timings_s
         out[f"{label}_rrd_mb_per_min"] = round(rrd.stat().st_size / 1e6 / minutes, 2)
-    for label in ("images_online", "no_images_online", "images_offline"):
+    for label in runs:
         # time per frame of the run over the time per frame of decoding the two videos alone
         out[f"{label}_vs_decode_only"] = round(args.frames / out[f"{label}_fps"] / out["decode_only_s"], 2)
         out[f"{label}_cpu_vs_decode_only"] = round(out[f"{label}_cpu_ms_per_frame"] * args.frames / 1000.0

@@ -214,7 +214,7 @@ def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fi
     for p, lab in zip(pieces, sk_labels):
         for j, c in zip(p.joints, lab):
             sign[j] = c
-    return "".join(sign.get(j, "T" if np.all(np.isfinite(fixed[j])) else "?") for j in path[1:-1])
+    return "".join(sign[j] if j in sign else ("T" if np.all(np.isfinite(fixed[j])) else "?") for j in path[1:-1])
 
 
 def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, meas: Measurement,

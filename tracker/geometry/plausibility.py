@@ -162,20 +162,16 @@ def pose_angles(joints: np.ndarray, camera_forward: np.ndarray, *, overhead_skip
     front = _unit(-fwd - np.einsum("ki,i->k", s, -fwd)[:, None] * s)
     up = _cross(front, s)
     down = -up
-    out = {"elbow_flexion": np.full((len(J), 2), np.nan), "elbow_backbend": np.full((len(J), 2), np.nan),
-           "upper_arm": np.full((len(J), 2), np.nan)}
-    sides = ((Joint.R_SHOULDER, Joint.R_ELBOW, Joint.R_WRIST, -s), (Joint.L_SHOULDER, Joint.L_ELBOW, Joint.L_WRIST, s))
-    cos_skip = math.cos(math.radians(overhead_skip_deg))
-    for col, (sh, el, wr, outward) in enumerate(sides):
-        u = _unit(J[:, el] - J[:, sh])
-        f = _unit(J[:, wr] - J[:, el])
-        out["elbow_flexion"][:, col] = _angle_deg(u, f)
-        out["upper_arm"][:, col] = _angle_deg(u, outward)
-        n = _carry(front, down, u)
-        n = _unit(n - np.einsum("ki,ki->k", n, u)[:, None] * u)
-        back = np.degrees(np.arcsin(np.clip(-np.einsum("ki,ki->k", f, n), 0.0, 1.0)))
-        overhead = np.einsum("ki,ki->k", u, up) > cos_skip
-        out["elbow_backbend"][:, col] = np.where(overhead, np.nan, back)
+    # both sides at once, (K, 2, 3): columns right, left
+    u = _unit(J[:, [Joint.R_ELBOW, Joint.L_ELBOW]] - J[:, [Joint.R_SHOULDER, Joint.L_SHOULDER]])
+    f = _unit(J[:, [Joint.R_WRIST, Joint.L_WRIST]] - J[:, [Joint.R_ELBOW, Joint.L_ELBOW]])
+    outward = np.stack([-s, s], axis=1)
+    out = {"elbow_flexion": _angle_deg(u, f), "upper_arm": _angle_deg(u, outward)}
+    n = _carry(np.broadcast_to(front[:, None], u.shape), np.broadcast_to(down[:, None], u.shape), u)
+    n = _unit(n - np.einsum("...i,...i->...", n, u)[..., None] * u)
+    back = np.degrees(np.arcsin(np.clip(-np.einsum("...i,...i->...", f, n), 0.0, 1.0)))
+    overhead = np.einsum("...i,...i->...", u, up[:, None]) > math.cos(math.radians(overhead_skip_deg))
+    out["elbow_backbend"] = np.where(overhead, np.nan, back)
     out["shoulder_tilt"] = np.degrees(np.arcsin(np.clip(np.abs(s @ fwd), 0.0, 1.0)))
     return out
 
