@@ -19,6 +19,9 @@ Two methods, both on raw (distorted) detector pixels:
   pixel errors), it is also started from valid points along a view's ray and the cheapest valid
   minimum is kept. Under independent Gaussian pixel noise of one sigma in every view this is the
   maximum-likelihood point.
+  For views with the (k1, k2, p1, p2[, k3]) model the DLT and the steps run compiled, one point
+  at a time (``tracker.geometry.triangulation_kernels``, numba; the same algorithm, equal to
+  rounding); the numpy functions here stay the reference and serve the other models.
 
 Shapes and frames
 - ``cameras``: a sequence of C ``tracker.geometry.camera.Camera``.

@@ -1,4 +1,5 @@
-"""The chain solver's numba kernels made ready in the background while the recording opens.
+"""The chain solver's numba kernels made ready in the background while the recording opens
+(and the triangulation's, ``tracker.geometry.triangulation_kernels``, with them).
 
 numba compiles the kernels on their first call and caches them on disk
 (``tracker/geometry/__pycache__/*.nbi, *.nbc``). On a fresh install that first call takes
@@ -76,14 +77,31 @@ def warm_solve(solve_chain) -> None:
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     solve_chain(np.array([0.4, 0.0, 2.0]), np.array([-0.4, 0.0, 2.0]), np.zeros((4, 3)), d,
                 np.array([0.28, 0.37, 0.24, 0.24, 0.37]), (0.8, 1.2), parallel=False)
+    warm_triangulation()
+
+
+def warm_triangulation() -> None:
+    """One two-view triangulation with distorted cameras: the compiled DLT and Levenberg-Marquardt
+    (``tracker.geometry.triangulation_kernels``) that every frame's hand and eye depths call."""
+    from tracker.geometry.camera import Camera
+    from tracker.geometry.triangulation import triangulate
+
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    dist = np.array([0.01, 0.0, 0.0, 0.0, 0.0])
+    cams = [Camera("a", K, dist, np.eye(3), np.zeros(3), (640, 480)),
+            Camera("b", K, dist, np.eye(3), np.array([-0.12, 0.0, 0.0]), (640, 480))]
+    X = np.array([[0.1, 0.05, 2.0]])
+    triangulate(cams, np.stack([c.project(X) for c in cams]))
 
 
 def entry_kernels() -> tuple:
-    """The numba dispatchers a solve call enters (their callees are compiled with them)."""
+    """The numba dispatchers a solve call enters (their callees are compiled with them), and the
+    triangulation's (:func:`warm_triangulation`)."""
     from tracker.geometry.chain_grid import _solve_serial
     from tracker.geometry.chain_inputs import _check_numeric
+    from tracker.geometry.triangulation_kernels import dlt_centred, refine_points
 
-    return (_solve_serial, _check_numeric)
+    return (_solve_serial, _check_numeric, refine_points, dlt_centred)
 
 
 def cache_is_warm(kernels: tuple | None = None) -> bool:
