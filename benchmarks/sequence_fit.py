@@ -44,11 +44,12 @@ QUICK = (("cam_01", "cam_04"), ("cam_04", "cam_01"), ("cam_03", "cam_04"), ("cam
 
 
 def parse(name: str) -> tuple[tuple[str, ...], dict]:
-    """A variant by name, or ``seq:acc=0.5/f=1/bone=10/passes=1/dof=0`` (bone, passes: all-views; bonep, passesp: primary) (offline's FIT_* constants)."""
+    """A variant by name, or ``seq:acc=0.5/f=1/bone=10/passes=1/dof=0`` (bone, passes: all-views; bonep, passesp: primary) (offline's FIT_* constants);
+    ``auto:...`` the same constants with ``tracking.refine`` left at its default."""
     if name in VARIANTS:
         return VARIANTS[name]
     keys = {"acc": "FIT_ACCEL_GAIN", "passes": "FIT_PASSES", "dof": "FIT_DOF", "free": "FIT_FREE_BONES", "floor": "FIT_SIGMA_FLOOR", "dscale": "FIT_DEPTH_SCALE",
-            "nfev": "FIT_MAX_NFEV"}
+            "nfev": "FIT_MAX_NFEV", "minspread": "FIT_BONE_MIN_SPREAD"}
     consts: dict = {}
     for item in name.split(":", 1)[1].split("/"):
         k, v = item.split("=")
@@ -61,7 +62,7 @@ def parse(name: str) -> tuple[tuple[str, ...], dict]:
             consts["FIT_LOSS"] = ("soft_l1", float(v)) if float(v) > 0 else ("linear", 1.0)
         else:
             consts[keys[k]] = int(v) if k in ("passes", "dof", "dscale", "nfev") else float(v)
-    return ("tracking.refine=sequence",), consts
+    return (() if name.startswith("auto:") else ("tracking.refine=sequence",)), consts
 
 
 @contextlib.contextmanager

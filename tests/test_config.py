@@ -125,6 +125,8 @@ def test_overrides(project):
     ("cameras.primary=cam_z", "cameras.primary: camera 'cam_z' is not in the calibration"),
     ("review.uncertain_distance_m=0", "review.uncertain_distance_m: must be > 0.0"),
     ("review.uncertain_margin=-1", "review.uncertain_margin: must be >= 0.0"),
+    ("skeleton.prior_scale_log_std=0", "skeleton.prior_scale_log_std: must be > 0.0"),
+    ("skeleton.prior_scale_median=-1", "skeleton.prior_scale_median: must be > 0.0"),
     ("review.uncertain=1", "review.uncertain: unknown key in --set; did you mean 'uncertain_margin'?"),
 ])
 def test_bad_override(project, override, match):

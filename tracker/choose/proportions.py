@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from tracker.choose.proportion_prior import ProportionPrior, gaussian_map
+from tracker.choose.scale_prior import ScalePrior, points_L_log_std, weighted_spread
 from tracker.errors import InputError
 from tracker.geometry.skeleton import REFERENCE_HEIGHT_CM, HeightRange, Joint, Proportions
 
@@ -70,6 +71,9 @@ def format_report(report: dict) -> str:
     L = report["L"]
     scale = f"L = {L:.4f} ({L * REFERENCE_HEIGHT_CM:.1f} cm)" if np.isfinite(L) else "L: no estimate"
     lines = [f"proportions ({report['method']}, {report['n_frames']} frames): {scale}"]
+    if "L_data" in report:
+        lines.append(f"  scale prior: the bones measure L = {report['L_data']:.4f} (+-{report['L_data_log_std']:.3f} in log, "
+                     f"{report['L_prior_sigma']:+.1f} sigma from the prior), L = {L:.4f} is the MAP")
     if "identified" in report:
         lines.append("  " + identifiability_line(report))
     for r in report["table"]:
@@ -100,7 +104,7 @@ def bone_lengths(joints: np.ndarray) -> dict[str, np.ndarray]:
 def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportions = Proportions(),
                                      height_cm: float | None = None, min_frames: int = 3,
                                      prior: ProportionPrior | None = None, min_identify_frames: int = 10,
-                                     frames_per_sample: float = 5.0) -> dict:
+                                     frames_per_sample: float = 5.0, scale_prior: ScalePrior | None = None) -> dict:
     """Bone proportions and L from triangulated joints (``all-views`` mode).
 
     Parameters
@@ -116,6 +120,10 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
         when fewer than ``min_identify_frames`` frames have every bone, or when the MAP is more than
         ``prior.max_sigma`` from the prior while the data's standard error exceeds half the
         prior's (weak evidence). None: the measured medians, as they are.
+    scale_prior : a prior on L (``tracker.choose.scale_prior``): L is then the MAP of the measured
+        chain total's L (1-sigma :func:`scale_prior.points_L_log_std` of the bones' spread: the
+        inflation of bones by a narrow rig's depth errors is what it bounds) and the prior; the
+        proportions (cm at L = 1) are the measured ones either way. Ignored with ``height_cm``.
 
     Returns
     -------
@@ -123,9 +131,12 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
     ``defaults``, ``table`` (rows bone / estimate_cm / default_cm / ratio), ``n_frames``
     (frames with every bone measured) and ``spread``: per bone ``median_m`` (pooled left and
     right), ``robust_std_m`` (1.4826 MAD), ``iqr_m``, ``n`` samples and ``asymmetry`` (median
-    right / median left - 1; NaN for the shoulder width). With a prior also ``identified``
+    right / median left - 1; NaN for the shoulder width); ``bone_rel_spread`` their relative
+    spreads (robust std over median) weighted by each bone's share of the chain. With a prior also ``identified``
     (bool), ``reason`` ("" when identified), ``prior_sigma`` (the measured ratios' distance from
-    the prior, sigmas) and ``map_sigma`` (the estimate's).
+    the prior, sigmas) and ``map_sigma`` (the estimate's). With a scale prior also ``L_data`` (the
+    measured chain total's L), ``L_data_log_std`` and ``L_prior_sigma`` (L_data's signed distance
+    from the scale prior, sigmas).
 
     Raises
     ------
@@ -151,6 +162,13 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
     if prior is not None:
         med, extra = _points_within_prior(np.array(med), spread, n_all, prior, min_identify_frames, frames_per_sample)
     est, L = _scaled(np.array(med), reference, height_cm)
+    rel = [spread[n]["robust_std_m"] / spread[n]["median_m"] for n, _ in BONE_PAIRS]
+    shares = [2.0 * med[0], 2.0 * med[1], med[2]]
+    extra = {**extra, "bone_rel_spread": weighted_spread(rel, shares)}
+    if scale_prior is not None and height_cm is None:
+        sd = points_L_log_std(rel, [spread[n]["n"] for n, _ in BONE_PAIRS], shares, frames_per_sample)
+        extra = {**extra, "L_data": L, "L_data_log_std": sd, "L_prior_sigma": float(scale_prior.sigma(L))}
+        L = scale_prior.map_L(L, sd)
     report = {"method": "points", "proportions": est, "L": L, "defaults": reference,
               "table": _table(est, reference), "n_frames": n_all, "spread": spread, **extra}
     log.info("%s", format_report(report))

@@ -17,6 +17,7 @@ import numpy as np
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior, log_ratios_of
+from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.scale_modes import estimate_L_modes
 from tracker.choose.viterbi import choose_offline_cost
 from tracker.errors import TrackerError
@@ -70,13 +71,15 @@ def noise_matched_params(tparams: TrackingParams, measurements: list[Measurement
 
 
 def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str,
-                          prior: ProportionPrior | None = None) -> dict | None:
+                          prior: ProportionPrior | None = None, scale_prior: ScalePrior | None = None) -> dict | None:
     """This person's proportions from the sequence (``tracker.choose.proportions``), or None if too few frames.
 
     ``primary``: only the primary view's rays and the wrist depths inform it (the paper's premise);
     ``all-views``: bone lengths between joints triangulated from several views.
     prior : the keypoint skeleton's prior: the estimate is its MAP, and the report says whether the
     data identified it (``identified``, ``reason``; the prior's median is kept when not).
+    scale_prior : all-views: L is the MAP of the measured chain total and this prior on L
+    (``tracker.choose.scale_prior``; the report's ``L_data`` keeps the measured one).
     """
     from tracker.choose import proportions as prop_mod
     from tracker.geometry import chain_solver
@@ -88,7 +91,8 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
             pts[:, Joint.L_WRIST] = [m.wrists[1] for m in measurements]
             both = np.all(np.isfinite(pts[:, [Joint.R_SHOULDER, Joint.L_SHOULDER]]), axis=(1, 2))
             pts[both, Joint.NECK] = 0.5 * (pts[both, Joint.R_SHOULDER] + pts[both, Joint.L_SHOULDER])
-            return prop_mod.estimate_proportions_from_points(pts, reference=cparams.proportions, prior=prior)
+            return prop_mod.estimate_proportions_from_points(pts, reference=cparams.proportions, prior=prior,
+                                                             scale_prior=scale_prior)
         inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
         chain4 = [m for m in measurements if m.mode == "chain4"]
         inputs = [(m.wrists[0], m.wrists[1], m.ray_o[inner], m.ray_d[inner]) for m in chain4]

@@ -96,7 +96,9 @@ class SkeletonConfig:
     prior, prior_* : the calibration estimates within a prior on the keypoint skeleton's
         forearm / shoulder width and upper arm / shoulder width ratios (medians, each bone's
         relative 1-sigma, the largest distance in sigmas an estimate may have), and keeps the
-        prior's median when the data do not identify the proportions.
+        prior's median when the data do not identify the proportions. prior_scale_median,
+        prior_scale_log_std : all-views: a log-normal prior on the body scale L
+        (``tracker.choose.scale_prior``), on with ``prior``.
     """
 
     forearm_cm: float = field(default=28.26, metadata=_spec("float", gt=0.0))
@@ -112,6 +114,9 @@ class SkeletonConfig:
     prior_upper_arm_ratio: float = field(default=0.777, metadata=_spec("float", gt=0.0))
     prior_bone_rel_std: float = field(default=0.09, metadata=_spec("float", gt=0.0))
     prior_max_sigma: float = field(default=3.0, metadata=_spec("float", gt=0.0))
+    #: the prior on the body scale L (all-views calibration; ``tracker.choose.scale_prior``: sources)
+    prior_scale_median: float = field(default=0.858, metadata=_spec("float", gt=0.0))
+    prior_scale_log_std: float = field(default=0.112, metadata=_spec("float", gt=0.0))
 
     def proportions(self) -> Proportions:
         return Proportions(self.forearm_cm, self.upper_arm_cm, self.shoulder_width_cm)

@@ -32,6 +32,7 @@ from tracker.choose.proportions import identifiability_line
 from tracker.choose.refine import REFINE_PRIOR_GAIN, bone_rel_std, bones6, refine_track
 from tracker.choose.scale import calibrate_proportions, choose_scale, noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
+from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import FitSettings, depth_scale, fit_sequence, pixel_scale
 from tracker.choose.smoothing import smooth_track
 from tracker.choose.viterbi import RunnerUps, choose_offline_cost, chosen_joints, min_marginal_costs, runner_ups
@@ -97,10 +98,11 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
     calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
     prior = proportion_prior(cfg)
+    scale_prior = body_scale_prior(cfg)
     hand_cm_of = _hand_length(meas, params, cfg) if calibrate else None       # the hand segment (issue 13)
     if hand_cm_of is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
-    report = calibrate_proportions(meas, cparams, cfg.measurements.joints, prior) if calibrate else None
+    report = calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, scale_prior) if calibrate else None
     if report is not None and hand_cm_of is not None:   # the hands ended the calibrated chains
         report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
 
@@ -114,6 +116,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
+    L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
+    bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
     if calibrate and (report is not None or primary_mode):
         if primary_mode:
             # the ratios and the scale are weakly determined by the closing L alone (module
@@ -133,8 +137,13 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                 L_ref = L_ref if np.isfinite(L_ref) else None
                 log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
         else:
+            # the candidates keep the triangulated joints' own scale (their chains close there); the
+            # bones of the refinement or the fit take the MAP within the scale prior
             props = report["proportions"]
-            L_ref = float(report["L"]) if np.isfinite(report["L"]) else None
+            L_data = float(report.get("L_data", report["L"]))
+            L_ref = L_data if np.isfinite(L_data) else None
+            L_log_std = report.get("L_data_log_std")
+            bone_spread = report.get("bone_rel_spread")
         cparams = replace(cparams, proportions=props)
         if hand_cm_of is not None and L_ref is not None:
             cparams = replace(cparams, hand_cm=hand_cm_of(L_ref))
@@ -157,6 +166,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     smoothed = smooth_track(joints, valid, tparams)
+    if L is not None and L_log_std is not None and scale_prior is not None:
+        # the choice's L comes from the triangulated joints, whose depth errors inflate every bone on a
+        # narrow rig (L 1.5-1.9 for a true 0.8-1.0): the MAP within the scale prior (tracker.choose.scale_prior)
+        L = scale_prior.map_L(L, L_log_std)
     L_fit = L if L is not None else L_stream
 
     use_fit = _sequence_fit_applies(cfg, params, smoothed)
@@ -164,7 +177,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     def refine(j: np.ndarray, prior: np.ndarray, ok: np.ndarray) -> np.ndarray:
         if not use_fit:
             return _refine(j, prior, ok, meas, params, cfg, L_fit, props)
-        return _fit(j, prior, ok, meas, params, cfg, L_fit, props)
+        return _fit(j, prior, ok, meas, params, cfg, L_fit, props, bone_spread)
 
     refined = refine(joints, smoothed, valid)
     source = [""] * len(cands)
@@ -199,6 +212,14 @@ def proportion_prior(cfg: RecordingConfig) -> ProportionPrior | None:
     if not sk.prior:
         return None
     return ProportionPrior(sk.prior_forearm_ratio, sk.prior_upper_arm_ratio, sk.prior_bone_rel_std, sk.prior_max_sigma)
+
+
+def body_scale_prior(cfg: RecordingConfig) -> ScalePrior | None:
+    """The ``[skeleton]`` prior on the body scale L (all-views calibration), or None (``skeleton.prior = false``)."""
+    sk = cfg.skeleton
+    if not sk.prior:
+        return None
+    return ScalePrior(sk.prior_scale_median, sk.prior_scale_log_std)
 
 
 def calibration_summary(report: dict | None) -> dict | None:
@@ -310,7 +331,12 @@ FIT_PASSES = (3, 1)
 #: per mode (primary, all-views). all-views: 1000, i.e. no bone term: L * m calibrated on a narrow rig's
 #: triangulated joints is far off (upper arm 41 cm on cam_01-b12cm), and the bones cost the semi-real
 #: rigs median 0.962 against 0.512 without (benchmarks/README.md)
-FIT_BONE_GAIN = (1.0, 1000.0)
+FIT_BONE_GAIN = (1.0, 3.0)
+#: sequence fit, all-views: the bone term is on only where the triangulated bones spread by at least this
+#: (relative robust std, weighted over the chain: ``proportions`` report's ``bone_rel_spread``), i.e. where
+#: the depth errors dwarf the keypoints' own non-rigidity; elsewhere its gain is ``FIT_NO_BONES`` (off)
+FIT_BONE_MIN_SPREAD = 0.45
+FIT_NO_BONES = 1000.0
 #: sequence fit: robust loss and its scale, sigma units
 FIT_LOSS = ("soft_l1", 1.0)
 #: sequence fit: the pixel sigma's dof correction for a joint seen by n views (``pixel_scale``)
@@ -326,7 +352,7 @@ FIT_MAX_NFEV = 15
 
 
 def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
-         cfg: RecordingConfig, L: float, props: Proportions) -> np.ndarray:
+         cfg: RecordingConfig, L: float, props: Proportions, bone_spread: float | None = None) -> np.ndarray:
     """The sequence fit (``choose.sequence_fit``) of the chosen track ``joints`` (T, 7, 3) on the
     frames ``valid`` (T,), in the views the mode allows: bones L * m with their measured spread,
     the wrist (and in primary mode N) depths along the primary axis with their own 1-sigma, the
@@ -347,8 +373,12 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
             z[t, Joint.NECK], zs[t, Joint.NECK] = float(primary.depth(m.neck)), float(m.neck_std_m)
     bone = L * props.chain_m()
     x0 = np.where(valid[:, None, None], joints, np.nan)
+    gain = FIT_BONE_GAIN[0]
+    if not params.primary_mode:
+        with_bones = bone_spread is not None and bone_spread >= FIT_BONE_MIN_SPREAD
+        gain = FIT_BONE_GAIN[1] if with_bones else FIT_NO_BONES
     s = FitSettings(pixel_std_px=cfg.measurements.pixel_noise_px, bone_m=bones6(bone),
-                    bone_std_m=FIT_BONE_GAIN[0 if params.primary_mode else 1] * bone_rel_std(joints) * float(np.mean(bone)),
+                    bone_std_m=gain * bone_rel_std(joints) * float(np.mean(bone)),
                     accel_std_m=FIT_ACCEL_GAIN * cfg.tracking.accel_std_m_s2 / cfg.fps ** 2,
                     loss=FIT_LOSS[0], f_scale=FIT_LOSS[1], bone_prior_std_m=FIT_FREE_BONES,
                     max_nfev=FIT_MAX_NFEV)
