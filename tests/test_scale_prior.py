@@ -99,3 +99,21 @@ def test_all_views_calibration_keeps_clean_L_and_bounds_inflated_L():
     # a known height keeps its L (the prior is not applied)
     rep = estimate_proportions_from_points(_depth_noise(sk, 0.30, 2), height_cm=172.0, scale_prior=PRIOR)
     assert rep["L"] == pytest.approx(172.0 / 180.0) and "L_data" not in rep
+
+
+def test_all_views_fit_takes_bones_only_where_the_triangulated_bones_spread_widely():
+    from tracker.run import offline
+
+    assert offline.fit_bone_gain(False, 0.64) == offline.FIT_BONE_GAIN[1] == 3.0
+    assert offline.fit_bone_gain(False, offline.FIT_BONE_MIN_SPREAD) == 3.0
+    assert offline.fit_bone_gain(False, 0.40) == offline.FIT_NO_BONES
+    assert offline.fit_bone_gain(False, None) == offline.FIT_NO_BONES
+    assert offline.fit_bone_gain(True, 0.05) == offline.FIT_BONE_GAIN[0] == 1.0
+
+
+def test_report_carries_the_weighted_bone_spread():
+    sk = person(200)
+    clean = estimate_proportions_from_points(_depth_noise(sk, 0.005, 3))
+    noisy = estimate_proportions_from_points(_depth_noise(sk, 0.30, 3))
+    assert 0.0 < clean["bone_rel_spread"] < 0.1
+    assert noisy["bone_rel_spread"] > 0.45

@@ -328,9 +328,10 @@ FIT_ACCEL_GAIN = 1.0
 #: worse there: real pairs median 1.022 -> 1.081, semi-real 0.496 -> 0.512; benchmarks/README.md)
 FIT_PASSES = (3, 1)
 #: sequence fit: the bone term's 1-sigma in units of the measured spread (``refine.bone_rel_std``),
-#: per mode (primary, all-views). all-views: 1000, i.e. no bone term: L * m calibrated on a narrow rig's
-#: triangulated joints is far off (upper arm 41 cm on cam_01-b12cm), and the bones cost the semi-real
-#: rigs median 0.962 against 0.512 without (benchmarks/README.md)
+#: per mode (primary, all-views). all-views: 3, with L the MAP within the scale prior (without it L ran to
+#: 1.5-1.9 on narrow rigs and the bones cost the semi-real median 0.962 against 0.512); gated by
+#: ``FIT_BONE_MIN_SPREAD`` (benchmarks/README.md, "All-views on narrow rigs": cam_01-b6cm-d1.5m 1.098 ->
+#: 0.860 times (e), synthetic realistic median 1.06 -> 0.83)
 FIT_BONE_GAIN = (1.0, 3.0)
 #: sequence fit, all-views: the bone term is on only where the triangulated bones spread by at least this
 #: (relative robust std, weighted over the chain: ``proportions`` report's ``bone_rel_spread``), i.e. where
@@ -349,6 +350,15 @@ FIT_SIGMA_FLOOR = 0.0
 FIT_DEPTH_SCALE = True
 #: sequence fit: solver evaluations per window and pass
 FIT_MAX_NFEV = 15
+
+
+def fit_bone_gain(primary_mode: bool, bone_spread: float | None) -> float:
+    """The sequence fit's bone-term gain (1-sigma in units of ``refine.bone_rel_std``): primary
+    ``FIT_BONE_GAIN[0]``; all-views ``FIT_BONE_GAIN[1]`` where the triangulated bones' relative spread
+    ``bone_spread`` is at least ``FIT_BONE_MIN_SPREAD``, else ``FIT_NO_BONES`` (no bone term)."""
+    if primary_mode:
+        return FIT_BONE_GAIN[0]
+    return FIT_BONE_GAIN[1] if bone_spread is not None and bone_spread >= FIT_BONE_MIN_SPREAD else FIT_NO_BONES
 
 
 def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
@@ -373,10 +383,7 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
             z[t, Joint.NECK], zs[t, Joint.NECK] = float(primary.depth(m.neck)), float(m.neck_std_m)
     bone = L * props.chain_m()
     x0 = np.where(valid[:, None, None], joints, np.nan)
-    gain = FIT_BONE_GAIN[0]
-    if not params.primary_mode:
-        with_bones = bone_spread is not None and bone_spread >= FIT_BONE_MIN_SPREAD
-        gain = FIT_BONE_GAIN[1] if with_bones else FIT_NO_BONES
+    gain = fit_bone_gain(params.primary_mode, bone_spread)
     s = FitSettings(pixel_std_px=cfg.measurements.pixel_noise_px, bone_m=bones6(bone),
                     bone_std_m=gain * bone_rel_std(joints) * float(np.mean(bone)),
                     accel_std_m=FIT_ACCEL_GAIN * cfg.tracking.accel_std_m_s2 / cfg.fps ** 2,
