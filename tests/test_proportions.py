@@ -177,3 +177,36 @@ def test_agreement_matches_the_frame_loop(F, K, missing, rel_std, seed):
     assert got[0] == pytest.approx(want[0], abs=1e-9)
     assert got[1] == want[1]
     assert np.allclose(got[2], want[2], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed, noise", [(3, 0.0), (5, 0.002)])
+def test_staged_search_equals_the_exhaustive_one(monkeypatch, seed, noise):
+    """The search that drops a ratio pair on its first frames' cost (a lower bound) ends where the
+    exhaustive search (every pair solved on every frame) does, bit for bit, with and without the
+    prior, on far fewer solved frames."""
+    from tracker.choose import proportions as P
+    from tracker.choose.proportion_prior import ProportionPrior
+
+    sk = person(90, seed=seed)
+    inputs = chain_inputs(sk, ray_noise_rad=noise, wrist_noise_m=3 * noise, seed=seed + 1)
+    solved = []
+
+    def counting_solve(*a, **k):
+        solved.append(len(a[0]))
+        return solve_chain(*a, **k)
+
+    for prior in (None, ProportionPrior()):
+        reps = {}
+        for stages in ((1.0,), P.SEARCH_STAGES):
+            monkeypatch.setattr(P, "SEARCH_STAGES", stages)
+            solved.clear()
+            reps[stages] = (estimate_proportions_from_chains(counting_solve, inputs, Proportions(), HeightRange(),
+                                                             max_frames=60, L_rel_std=0.004 + 4 * noise,
+                                                             prior=prior), sum(solved))
+        (full, n_full), (staged, n_staged) = reps[(1.0,)], reps[P.SEARCH_STAGES]
+        assert staged["proportions"] == full["proportions"]
+        assert staged["L"] == full["L"]
+        assert staged["spread"]["objective"] == full["spread"]["objective"]
+        assert staged.get("identified") == full.get("identified")
+        assert staged["spread"]["evaluations"] < full["spread"]["evaluations"]
+        assert n_staged < 0.6 * n_full, (n_staged, n_full)

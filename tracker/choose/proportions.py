@@ -231,6 +231,8 @@ def _agreement(Lc: np.ndarray, L_grid: np.ndarray, rel_std: float, cap: float) -
     n_ok = ok.sum(axis=1)
     v = np.where(ok, np.log(np.where(ok, Lc, 1.0)), np.inf)
     v.sort(axis=1)                                   # finite values first in each row
+    K = max(int(n_ok.max()), 1)                      # the columns beyond every row's values: padding only
+    v = v[:, :K]
     span = float(max(np.max(np.abs(v[np.isfinite(v)]), initial=0.0), np.max(np.abs(lg))))
     band = 4.0 * span + 1.0
     off = band * np.arange(F)[:, None]
@@ -272,30 +274,102 @@ def _usable_frames(frames_inputs: Sequence, max_frames: int) -> tuple[np.ndarray
     return A, B, O, D
 
 
+#: the proportion search solves a ratio pair's frames in these cumulative shares (interleaved frames):
+#: a pair whose cost on the frames solved so far already exceeds what it must beat is dropped there
+#: (exact: a frame's capped cost is >= 0, so a subset's agreement cost bounds the whole one from below)
+SEARCH_STAGES = (1 / 6, 1 / 3, 2 / 3, 1.0)
+
+
 class _ChainAgreement:
     """Cached score of a log-ratio offset ``lr`` (2,) (log of forearm / shoulder and upper arm /
     shoulder over the defaults' ``r0`` (2,)): ``self(lr, rel_std)`` -> :func:`_agreement`'s (cost,
     L, per-frame cost (F,)) of the closing L values (:func:`_frame_L_candidates`) that ``solve_fn``
     finds on the frames (A, B, O, D) at those ratios, chain total ``total`` cm, over ``L_range``
-    and the (G,) ``L_grid``. The solver runs once per ``lr`` (``Lc_cache``)."""
+    and the (G,) ``L_grid``. The solver runs once per ``lr`` and frame, in the stages of
+    ``SEARCH_STAGES``: ``self.partial(lr, rel_std, s)`` is the agreement cost on the frames of the
+    first ``s + 1`` stages, a lower bound of the full cost (the last stage is the full cost)."""
 
     def __init__(self, solve_fn: Callable, frames: tuple, r0: np.ndarray, total: float, L_range: tuple,
                  L_grid: np.ndarray, near_miss_m: float, cap: float):
         self.solve_fn, self.frames, self.r0, self.total = solve_fn, frames, r0, total
         self.L_range, self.L_grid, self.near_miss_m, self.cap = L_range, L_grid, near_miss_m, cap
+        F = len(frames[0])
+        # frames in an interleaved order (every 6th first), cut into the stages' cumulative counts
+        order = np.argsort(np.arange(F) % 6, kind="stable")
+        ends = sorted({max(1, int(round(F * q))) for q in SEARCH_STAGES} | {F})
+        self.stage_rows = [order[:e] for e in ends]
         self.cache: dict[tuple, tuple[float, float, np.ndarray]] = {}
-        self.Lc_cache: dict[tuple, np.ndarray] = {}
+        self.Lc_cache: dict[tuple, np.ndarray] = {}       # full (F, K) closing L candidates per lr
+        self.part_cache: dict[tuple, list] = {}           # per lr: the solved stages' (rows, (n, K)) blocks
+        self.bound_cache: dict[tuple, float] = {}
+
+    @property
+    def n_stages(self) -> int:
+        return len(self.stage_rows)
+
+    @staticmethod
+    def _key(lr) -> tuple:
+        return (round(float(lr[0]), 12), round(float(lr[1]), 12))
+
+    def _solved(self, lr, stage: int) -> np.ndarray:
+        """(n, K) closing L candidates of the frames ``stage_rows[stage]`` (in that order)."""
+        key = self._key(lr)
+        parts = self.part_cache.setdefault(key, [])
+        while len(parts) <= stage:
+            k = len(parts)
+            new = self.stage_rows[k][len(self.stage_rows[k - 1]) if k else 0:]
+            rf, ru = self.r0 * np.exp(np.asarray(lr, dtype=np.float64))
+            A, B, O, D = (v[new] for v in self.frames)
+            roots = self.solve_fn(A, B, O, D, _chain_m(rf, ru, self.total), self.L_range)
+            parts.append(_frame_L_candidates(roots, self.near_miss_m))
+        return np.concatenate(parts[:stage + 1], axis=0)
+
+    def partial(self, lr, rel_std: float, stage: int) -> float:
+        """The agreement cost on the frames of stages 0..``stage`` (the last stage: the full cost)."""
+        if stage >= self.n_stages - 1:
+            return self(lr, rel_std)[0]
+        key = self._key(lr) + (rel_std, stage)
+        if key not in self.bound_cache:
+            self.bound_cache[key] = _agreement(self._solved(lr, stage), self.L_grid, rel_std, self.cap)[0]
+        return self.bound_cache[key]
 
     def __call__(self, lr, rel_std: float) -> tuple[float, float, np.ndarray]:
-        key = (round(float(lr[0]), 12), round(float(lr[1]), 12))
+        key = self._key(lr)
         if key not in self.Lc_cache:
-            rf, ru = self.r0 * np.exp(np.asarray(lr, dtype=np.float64))
-            A, B, O, D = self.frames
-            roots = self.solve_fn(A, B, O, D, _chain_m(rf, ru, self.total), self.L_range)
-            self.Lc_cache[key] = _frame_L_candidates(roots, self.near_miss_m)
+            # the frames back in their own order: the full cost is the one a single solve gives
+            Lc = self._solved(lr, self.n_stages - 1)
+            full = np.empty_like(Lc)
+            full[self.stage_rows[-1]] = Lc
+            self.Lc_cache[key] = full
         if key + (rel_std,) not in self.cache:
             self.cache[key + (rel_std,)] = _agreement(self.Lc_cache[key], self.L_grid, rel_std, self.cap)
         return self.cache[key + (rel_std,)]
+
+
+def _cheapest(evaluate: _ChainAgreement, points: list, rel: float, n: int, tau: float,
+              penalty: Callable | None) -> list[tuple]:
+    """``sorted((cost / tau + penalty(p), p) for p in points)[:n]``, the full cost computed only for
+    the points whose partial costs (``evaluate.partial``, lower bounds) stay within the n-th best
+    objective found so far."""
+    def pen(p):
+        return float(penalty(np.asarray(p))) if penalty is not None else 0.0
+
+    last = evaluate.n_stages - 1
+    first = sorted((evaluate.partial(p, rel, 0) / tau + pen(p), i) for i, p in enumerate(points))
+    done: list[tuple] = []
+    for lb, i in first:
+        p = points[i]
+        thr = sorted(done)[n - 1][0] if len(done) >= n else np.inf
+        # a margin for the partial and the full sum's roundings (both sum non-negative costs)
+        if lb > thr + 1e-9 * (1.0 + abs(thr)):
+            break
+        for s in range(1, last + 1):
+            lb = evaluate.partial(p, rel, s) / tau + pen(p)
+            if s < last and lb > thr + 1e-9 * (1.0 + abs(thr)):
+                break
+        else:
+            done.append((evaluate(p, rel)[0] / tau + pen(p), p))
+    return sorted(done)[:n]
 
 
 def _search_ratios(evaluate: _ChainAgreement, ratio_span: float, grid: int, levels: int, n_starts: int,
@@ -313,16 +387,15 @@ def _search_ratios(evaluate: _ChainAgreement, ratio_span: float, grid: int, leve
     half = np.log(ratio_span)
     axis = np.linspace(-half, half, grid)
     coarse_std = L_rel_std * 2.0 ** min(levels, 2)
-    scored = sorted(((score((x, y), coarse_std), (x, y)) for x in axis for y in axis))
+    scored = _cheapest(evaluate, [(x, y) for x in axis for y in axis], coarse_std, n_starts, tau, penalty)
     found = []
-    for _, start in scored[:n_starts]:
+    for _, start in scored:
         center, h = np.array(start), axis[1] - axis[0]
         for lev in range(1, levels + 1):
             rel = L_rel_std * 2.0 ** max(min(levels, 2) - lev, 0)
             sub = np.linspace(-h, h, 5)
-            cand = [(score((center[0] + x, center[1] + y), rel), (center[0] + x, center[1] + y))
-                    for x in sub for y in sub]
-            center = np.array(min(cand)[1])
+            cand = [(center[0] + x, center[1] + y) for x in sub for y in sub]
+            center = np.array(_cheapest(evaluate, cand, rel, 1, tau, penalty)[0][1])
             h = h / 2.0
         c, Ls, per = evaluate(center, L_rel_std)
         found.append((score(center, L_rel_std), c, Ls, per, center))
@@ -413,7 +486,8 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
     report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
               "table": _table(est, defaults), "n_frames": int(len(A)),
               "spread": {"objective": cost, "objective_defaults": c_def, "inlier_fraction": inlier,
-                         "ratios": (float(rf), float(ru)), "evaluations": len(evaluate.Lc_cache)}, **extra}
+                         "ratios": (float(rf), float(ru)), "evaluations": len(evaluate.Lc_cache),
+                         "partial_evaluations": len(evaluate.part_cache)}, **extra}
     log.info("%s", format_report(report))
     return report
 
