@@ -345,7 +345,8 @@ def wrist_depth_terms(m, primary: Camera) -> list:
 def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measurements: Sequence,
                  cameras: Sequence[Camera], view_index: Sequence[int], primary: Camera, bone_m: np.ndarray,
                  pixel_std_px: float, prior_std_m: float) -> np.ndarray:
-    """Least-squares refinement of each chosen frame (:func:`refine_frame`): reprojection in
+    """Least-squares refinement of each chosen frame (:func:`refine_frame`'s cost, every frame in one
+    batched solve: ``refine_batch.refine_frames``): reprojection in
     ``cameras`` (the views the mode allows; ``view_index`` picks their rows of each measurement's
     ``uv_px``), bone lengths ``bone_m`` (5,) metres with the spread :func:`bone_rel_std` measures
     on ``joints``, the wrist depths along ``primary``'s axis, and ``prior`` as the prior (isotropic
@@ -361,13 +362,17 @@ def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measu
     prior_cov = np.tile(np.eye(3) * prior_std**2, (7, 1, 1))
     vidx = list(view_index)
     out = np.array(prior, copy=True)
-    for t, m in enumerate(measurements):
-        if not valid[t]:
-            continue
-        depth = wrist_depth_terms(m, primary)
-        if m.hands is not None:   # the hand segment (issue 13): the depths are the hands', not the wrists'
-            depth = hand_depth_terms(m, joints[t], primary)
-        out[t] = refine_frame(joints[t], cameras, m.uv_px[vidx], pixel_std_px, bone,
-                              bone_std, depth, prior_mean=prior[t], prior_cov=prior_cov,
-                              loss=REFINE_LOSS[0], f_scale=REFINE_LOSS[1])
+    frames = np.flatnonzero(np.asarray(valid, dtype=bool)[:len(measurements)])
+    if frames.size == 0:
+        return out
+    depth = []
+    for t in frames:
+        m = measurements[t]
+        # the hand segment (issue 13): the depths are the hands', not the wrists'
+        depth.append(hand_depth_terms(m, joints[t], primary) if m.hands is not None else wrist_depth_terms(m, primary))
+    from tracker.choose.refine_batch import refine_frames
+
+    out[frames] = refine_frames(joints[frames], cameras, np.stack([measurements[t].uv_px[vidx] for t in frames]),
+                                pixel_std_px, bone, bone_std, depth, prior_mean=prior[frames], prior_cov=prior_cov,
+                                loss=REFINE_LOSS[0], f_scale=REFINE_LOSS[1])
     return out
