@@ -1,4 +1,5 @@
-"""Per-frame least-squares refinement of a chosen skeleton (scipy.optimize.least_squares).
+"""Per-frame least-squares refinement of a chosen skeleton (scipy.optimize.least_squares; the offline
+pass solves all its frames at once with the same cost: ``tracker.choose.refine_batch``).
 
 The chain solver satisfies noisy equations exactly, which overfits the noise. After the
 temporal choice, this step moves the frame's joints to minimise, all in units of their own
