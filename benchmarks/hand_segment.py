@@ -43,6 +43,8 @@ VARIANTS = {
     "kp": ("measurements.wrists=keypoints",),
     "hands": ("measurements.wrists=hands", "measurements.hand_segment=false"),
     "seg": ("measurements.wrists=hands", "measurements.hand_segment=true"),
+    "fuse": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=true"),
+    "segfuse": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=true"),
 }
 
 

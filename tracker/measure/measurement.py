@@ -28,6 +28,7 @@ from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import Joint
 from tracker.geometry.triangulation import triangulate
 from tracker.measure.stereo import stereo_depths
+from tracker.measure.wrist_depth import HAND_AS_WRIST_STD_M, fuse_depths
 
 #: keypoint layout of tracker.io.keypoints (per view, per frame)
 KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
@@ -47,7 +48,8 @@ class Measurement:
     mode : see the module docstring. sources : how wrists / N were measured.
     hands : (2, 3) right/left hand centres (world metres, NaN = not measured) when the hand segment
         is on (``measurements.hand_segment``: the hands end the chain, the wrist keypoints are inner
-        joints on their rays; ``wrists`` then holds the same hand centres, the measured chain ends);
+        joints on their rays; ``wrists`` then holds the same hand centres, the measured chain ends,
+        or with ``fuse_keypoint_wrists`` the combined wrists where a hand is);
         None otherwise. hand_std_m : (2,) their depth 1-sigma, or None.
     """
 
@@ -77,7 +79,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
                   kp_uv: dict[str, np.ndarray], *, joints_mode: str = "primary", pixel_std_px: float = 2.0,
                   wrists_override: np.ndarray | None = None, wrist_std_override: np.ndarray | None = None,
                   neck_override: np.ndarray | None = None, neck_std_override: float | None = None,
-                  sources: tuple[str, ...] = (), hand_segment: bool = False) -> Measurement:
+                  sources: tuple[str, ...] = (), hand_segment: bool = False,
+                  fuse_keypoint_wrists: bool = False) -> Measurement:
     """Build one frame's measurement from keypoints (and optional detector-derived depths).
 
     Parameters
@@ -88,6 +91,11 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     neck_override : (3,) N from the eyes' stereo depth, or None to use the eye keypoints.
     hand_segment : ``wrists_override`` are hand centres that end the chain (``Measurement.hands``),
         the wrist keypoints inner joints on their rays.
+    fuse_keypoint_wrists : with ``wrists_override``, each wrist's depth is the hand's (1-sigma its
+        own and ``HAND_AS_WRIST_STD_M`` in quadrature) and the wrist keypoints' two-view depth
+        combined by their variances (``tracker.measure.wrist_depth``), on the primary wrist ray;
+        either alone where the other is missing. With ``hand_segment`` these are ``wrists`` (what
+        the proportions are calibrated on) and ``hands`` keeps the hand centres.
     """
     P, S = cameras[primary], cameras[stereo]
     uv = np.stack([skeleton_pixels(kp_uv[v]) for v in views])  # (V, 7, 2)
@@ -96,7 +104,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
 
     # the keypoints' two-view depths this frame needs (wrists, eyes), in one batched triangulation
     pairs_p, pairs_s = [], []
-    if wrists_override is None:
+    fuse = wrists_override is not None and fuse_keypoint_wrists
+    if wrists_override is None or fuse:
         pairs_p += [uv[ip, j] for j in WRISTS]
         pairs_s += [uv[is_, j] for j in WRISTS]
     eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
@@ -113,6 +122,22 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     if wrists_override is not None:
         wrists = np.asarray(wrists_override, dtype=np.float64).copy()
         wstd = np.asarray(wrist_std_override if wrist_std_override is not None else np.full(2, np.nan), float).copy()
+        raw, raw_std = wrists.copy(), wstd.copy()
+        if fuse:
+            kd, depths = depths[:2], depths[2:]
+            z_k = np.array([m.depth_m if m.valid else np.nan for m in kd])
+            s_k = np.array([m.depth_std_m if m.valid else np.nan for m in kd])
+            z, s = fuse_depths(P.depth(wrists), np.hypot(wstd, HAND_AS_WRIST_STD_M), z_k, s_k)
+            ok = np.isfinite(z)
+            wrists[ok] = P.point_at_depth(uv[ip, list(np.array(WRISTS)[ok])], z[ok])
+            wrists[~ok], wstd = np.nan, s
+            if hand_segment:   # the hands end the chains: a side is measured where its hand is, and a
+                # hand without its wrist's ray ends that side with the combined bone
+                hand_ok = np.all(np.isfinite(raw), axis=1)
+                wrists[~hand_ok], wstd[~hand_ok] = np.nan, np.nan
+                keep = ~ok & hand_ok
+                wrists[keep], wstd[keep] = raw[keep], raw_std[keep]
+            src.append("wrists:hand+keypoint-stereo")
     else:
         wrists = np.full((2, 3), np.nan)
         wstd = np.full(2, np.nan)
@@ -163,7 +188,7 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         mode = "none"
     hands = hstd = None
     if hand_segment and wrists_override is not None:
-        hands, hstd = wrists.copy(), wstd.copy()
+        hands, hstd = raw, raw_std
         src += [f"hand-segment:{side}-wrist-missing" for s, side in enumerate(("right", "left"))
                 if w_ok[s] and not np.all(np.isfinite(ray_d[WRISTS[s]]))]
     return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src), hands, hstd)

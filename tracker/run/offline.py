@@ -101,7 +101,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     if hand_cm_of is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
     report = calibrate_proportions(meas, cparams, cfg.measurements.joints, prior) if calibrate else None
-    if report is not None and hand_cm_of is not None:   # the hands ended the calibrated chains
+    fused = any("wrists:hand+keypoint-stereo" in m.sources for m in meas)
+    if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
         report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
 
     def candidates_with(cp: CandidateParams, L_prior: float):

@@ -100,7 +100,8 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
     return measure_frame(t, cams, rec.views, P, S, uv, joints_mode=cfg.measurements.joints, pixel_std_px=noise,
                          wrists_override=wrists, wrist_std_override=wstd, neck_override=neck,
                          neck_std_override=nstd, sources=tuple(sources),
-                         hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment)
+                         hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment,
+                         fuse_keypoint_wrists=cfg.measurements.fuse_keypoint_wrists)
 
 
 def hands_setup(rec: Recording):
