@@ -96,3 +96,31 @@ def test_measure_frame_one_measurement_alone():
     assert np.allclose(m.wrists[1], hand_pts[1]) and np.isclose(m.wrist_std_m[1], np.hypot(0.004, HAND_AS_WRIST_STD_M))
     # the narrow rig's keypoint depth is poorer than the hand's: a 10 cm baseline at 2.5 m, 2 px
     assert k.depth_std_m > HAND_AS_WRIST_STD_M
+
+
+def test_measure_frame_hand_segment_keeps_the_hands():
+    """With the hand segment the combined wrists are the measured wrists and the hand centres stay the
+    chain's ends; a side without a hand is unmeasured, a hand without its wrist keypoint keeps itself."""
+    a, b = _rig(0.6)
+    kp = _frame(a, b, ARMS)
+    hands = ARMS[[0, 5]] + np.array([[0.0, -0.02, -0.07], [0.01, 0.0, -0.07]])   # beyond the wrists
+    hstd = np.array([0.01, 0.02])
+    kw = dict(wrists_override=hands, wrist_std_override=hstd, neck_override=np.full(3, np.nan), hand_segment=True,
+              fuse_keypoint_wrists=True)
+    m = measure_frame(0, {"p": a, "s": b}, ("p", "s"), "p", "s", kp, **kw)
+    assert np.array_equal(m.hands, hands) and np.array_equal(m.hand_std_m, hstd)
+    k = stereo_depths(a, b, kp["p"][[0, 5]], kp["s"][[0, 5]], pixel_std_px=2.0)
+    z, s = fuse_depths(a.depth(hands), np.hypot(hstd, HAND_AS_WRIST_STD_M),
+                       np.array([d.depth_m for d in k]), np.array([d.depth_std_m for d in k]))
+    assert np.allclose(a.depth(m.wrists), z) and np.allclose(m.wrist_std_m, s)
+    assert np.allclose(a.project(m.wrists), kp["p"][[0, 5]], atol=1e-6)
+    # no right hand: the right side is not measured although its keypoints are; no left wrist
+    # keypoint in the primary view: the left hand is that side's measurement (combined bone)
+    kp2 = {v: u.copy() for v, u in kp.items()}
+    kp2["p"][5] = np.nan
+    h2 = hands.copy()
+    h2[0] = np.nan
+    m2 = measure_frame(0, {"p": a, "s": b}, ("p", "s"), "p", "s", kp2, **{**kw, "wrists_override": h2})
+    assert np.all(np.isnan(m2.wrists[0])) and np.isnan(m2.wrist_std_m[0])
+    assert np.allclose(m2.wrists[1], hands[1]) and np.isclose(m2.wrist_std_m[1], hstd[1])
+    assert m2.mode == "occluded-right" or m2.mode == "none"

@@ -128,9 +128,11 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
             z_k = np.array([m.depth_m if m.valid else np.nan for m in kd])
             s_k = np.array([m.depth_std_m if m.valid else np.nan for m in kd])
             z, s = fuse_depths(P.depth(wrists), np.hypot(wstd, HAND_AS_WRIST_STD_M), z_k, s_k)
-            ok = np.isfinite(z)
-            wrists[ok] = P.point_at_depth(uv[ip, list(np.array(WRISTS)[ok])], z[ok])
-            wrists[~ok], wstd = np.nan, s
+            w_px = uv[ip, list(WRISTS)]
+            ok = np.isfinite(z) & np.all(np.isfinite(w_px), axis=1)
+            wrists[ok] = P.point_at_depth(w_px[ok], z[ok])
+            wstd = np.where(ok, s, np.nan)
+            wrists[~ok] = np.nan
             if hand_segment:   # the hands end the chains: a side is measured where its hand is, and a
                 # hand without its wrist's ray ends that side with the combined bone
                 hand_ok = np.all(np.isfinite(raw), axis=1)
