@@ -277,3 +277,27 @@ def test_missing_wrist_keypoint_is_flagged_in_the_sources():
     off = measure_frame(0, {"p": a, "s": b}, ("p", "s"), "p", "s", kp, wrists_override=P[[7, 8]],
                         wrist_std_override=np.full(2, 0.02), neck_override=np.full(3, np.nan))
     assert off.hands is None and not any(s.startswith("hand-segment") for s in off.sources)
+
+
+@pytest.mark.parametrize("ends", [(False, True), (True, False), (False, False)])
+def test_a_side_ending_at_its_measured_wrist(ends):
+    """``Measurement.hand_ends`` False on a side: that chain ends at the measured wrist (n one less
+    per such side) and the true pose is still a root; the refinement pins that wrist at its depth."""
+    from dataclasses import replace as dc_replace
+
+    from tracker.choose.hand_segment import hand_depth_terms
+
+    rng = np.random.default_rng(5)
+    P = _pose(rng, 1.0)
+    cam = _camera(rng, P[:7].mean(axis=0))
+    m = _measurement(P, cam)
+    m = dc_replace(m, wrists=P[[J.R_WRIST, J.L_WRIST]].copy(), wrist_std_m=np.array([0.005, 0.006]),
+                   hand_ends=np.array(ends))
+    cands = build_candidates(m, PARAMS, cam.forward)
+    assert {len(b) for b in cands.branch} == {6 - sum(not e for e in ends)}
+    assert _found(cands, P, 1.0, list(range(6)))
+    terms = hand_depth_terms(m, P[:7], cam)
+    for s, w in enumerate((J.R_WRIST, J.L_WRIST)):
+        (t,) = [t for t in terms if t[0] == w]
+        assert t[2] == pytest.approx(float(cam.depth(P[w])))
+        assert t[3] == (m.wrist_std_m[s] if not ends[s] else m.hand_std_m[s])

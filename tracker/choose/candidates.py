@@ -244,6 +244,10 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
     if hands:
         fixed = np.concatenate([fixed, meas.hands])
         base = np.concatenate([base, meas.hands])
+        if meas.hand_ends is not None:   # the sides that end at their measured wrist
+            for s, w in enumerate((J.R_WRIST, J.L_WRIST)):
+                if not meas.hand_ends[s]:
+                    fixed[w] = base[w] = meas.wrists[s]
     else:
         fixed[J.R_WRIST], fixed[J.L_WRIST] = meas.wrists[0], meas.wrists[1]
         base[[J.R_WRIST, J.L_WRIST]] = meas.wrists
@@ -255,7 +259,7 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
         nonlocal combined
         if not hands:
             return path
-        path, combined = hand_path(path, meas.ray_d)
+        path, combined = hand_path(path, meas.ray_d, meas.hand_ends)
         return path
 
     if mode == "chain4":

@@ -51,18 +51,20 @@ def _wrist_seen(ray_d: np.ndarray, wrist: int) -> bool:
     return bool(np.all(np.isfinite(ray_d[wrist])))
 
 
-def hand_path(path: tuple[int, ...], ray_d: np.ndarray) -> tuple[tuple[int, ...], tuple[int, ...]]:
+def hand_path(path: tuple[int, ...], ray_d: np.ndarray, hand_ends=None) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """A chain ``path`` over skeleton joints (its wrist ends replaced by the hands' rows) with
     every wrist whose primary ray is missing dropped (the combined forearm + hand bone).
 
     path : joint indices from one fixed end to the other, e.g. ``FULL_CHAIN`` RWrist..LWrist or
         LWrist..N; ray_d : (7, 3) the primary view's ray directions, NaN where unseen.
+    hand_ends : (2,) bool per side (right, left), False = that side keeps its wrist as the end
+        (``Measurement.hand_ends``); None = both end at the hands.
     Returns (the path with the hands, the wrists dropped).
     """
     out, dropped = [], []
     for i, j in enumerate(path):
         side = 0 if j == Joint.R_WRIST else 1 if j == Joint.L_WRIST else None
-        if side is None or i not in (0, len(path) - 1):
+        if side is None or i not in (0, len(path) - 1) or (hand_ends is not None and not hand_ends[side]):
             out.append(j)
             continue
         hand = HANDS[side]
@@ -125,13 +127,19 @@ def split_forearm(props: Proportions, hand_cm: float, min_forearm_cm: float = 10
 def hand_depth_terms(meas, joints: np.ndarray, primary: Camera) -> list[tuple]:
     """The refinement's depth terms in the hand segment: the hand is what was measured, so each
     side with a hand and a wrist keypoint pins the wrist at the depth the chosen chain gives it
-    (on its ray, one hand length from the measured hand centre), with the hand's depth 1-sigma.
+    (on its ray, one hand length from the measured hand centre), with the hand's depth 1-sigma; a
+    side that ends at its measured wrist (``meas.hand_ends``) pins the wrist at that depth.
 
     meas : the frame's ``Measurement`` (``hands``, ``hand_std_m``); joints : (7, 3) its chosen
     pose, world metres. Returns ``(joint, camera, depth m, 1-sigma m)`` tuples.
     """
     terms = []
     for s, (w, _, _) in enumerate(_SIDES):
+        if meas.hand_ends is not None and not meas.hand_ends[s]:   # the measured wrist ended this side
+            std = float(meas.wrist_std_m[s])
+            if np.all(np.isfinite(meas.wrists[s])) and np.isfinite(std) and std > 0:
+                terms.append((w, primary, float(primary.depth(meas.wrists[s])), std))
+            continue
         std = float(meas.hand_std_m[s])
         if (np.all(np.isfinite(meas.hands[s])) and _wrist_seen(meas.ray_d, w) and np.all(np.isfinite(joints[w]))
                 and np.isfinite(std) and std > 0):

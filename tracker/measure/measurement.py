@@ -50,7 +50,10 @@ class Measurement:
         is on (``measurements.hand_segment``: the hands end the chain, the wrist keypoints are inner
         joints on their rays; ``wrists`` then holds the same hand centres, the measured chain ends,
         or with ``fuse_keypoint_wrists`` the combined wrists where a hand is);
-        None otherwise. hand_std_m : (2,) their depth 1-sigma, or None.
+        None otherwise. hand_std_m : (2,) their depth 1-sigma, or None. hand_ends : (2,) bool, per
+        side whether its chain ends at the hand (else at the measured wrist, fixed like the keypoint
+        mode's: with ``fuse_keypoint_wrists``, where the combined wrist depth is tighter than the
+        hand's own); None = at the hands wherever they are measured.
     """
 
     frame: int
@@ -66,6 +69,7 @@ class Measurement:
     sources: tuple[str, ...] = ()
     hands: np.ndarray | None = None
     hand_std_m: np.ndarray | None = None
+    hand_ends: np.ndarray | None = None
 
 
 def skeleton_pixels(kp_uv: np.ndarray) -> np.ndarray:
@@ -188,11 +192,15 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         mode = "triangulated"
     else:
         mode = "none"
-    hands = hstd = None
+    hands = hstd = hand_ends = None
     if hand_segment and wrists_override is not None:
         hands, hstd = raw, raw_std
+        if fuse:   # a wrist measured more tightly than its hand ends its side's chain itself
+            hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std)
+                          & np.all(np.isfinite(ray_d[list(WRISTS)]), axis=1))
         src += [f"hand-segment:{side}-wrist-missing" for s, side in enumerate(("right", "left"))
                 if w_ok[s] and not np.all(np.isfinite(ray_d[WRISTS[s]]))]
-    return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src), hands, hstd)
+    return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src), hands, hstd,
+                       hand_ends)
 
 
