@@ -8,13 +8,17 @@ pair, in
           centre used as the wrist, the state before issue 13),
   seg   : ``measurements.wrists = "hands"`` with ``measurements.hand_segment = true`` (the hand
           centre as the chain's end, the wrist keypoint one more inner joint),
+  fuse  : ``wrists = "hands"``, ``fuse_keypoint_wrists = true`` (the default: each wrist's depth is
+          the hand's and the wrist keypoints' stereo combined by their variances; hands and seg
+          set it false),
+  segfuse : the hand segment with ``fuse_keypoint_wrists = true``,
 and reports per variant the median error (mm) of the exported wrists against the reference
 wrists and of the elbows and shoulders, the ratios of the hands variants to kp, and the
 calibrated forearm and upper arm (cm, bone = proportion x L) against the all-views estimate of
 the same take (all four views, keypoints only).
 
 Run: PYTHONPATH=$PWD .venv/bin/python benchmarks/hand_segment.py [--pairs cam_01:cam_04,...]
-     [--variants kp,hands,seg]   (prints one JSON line per pair, then the summary line)
+     [--variants kp,hands,seg,fuse]   (prints one JSON line per pair, then the summary line)
 """
 
 from __future__ import annotations
@@ -41,8 +45,8 @@ CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
 WRISTS = [Joint.R_WRIST, Joint.L_WRIST]
 VARIANTS = {
     "kp": ("measurements.wrists=keypoints",),
-    "hands": ("measurements.wrists=hands", "measurements.hand_segment=false"),
-    "seg": ("measurements.wrists=hands", "measurements.hand_segment=true"),
+    "hands": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=false"),
+    "seg": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=false"),
     "fuse": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=true"),
     "segfuse": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=true"),
 }
@@ -82,7 +86,7 @@ def all_views_bones() -> dict:
 def main(argv: list[str]) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--pairs", default="", help="comma-separated primary:stereo (default: all 12 ordered pairs)")
-    ap.add_argument("--variants", default="kp,hands,seg")
+    ap.add_argument("--variants", default="kp,hands,seg,fuse")
     a = ap.parse_args(argv)
     pairs = ([tuple(p.split(":")) for p in a.pairs.split(",")] if a.pairs
              else list(itertools.permutations(CAMS, 2)))

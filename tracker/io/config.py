@@ -141,8 +141,8 @@ class MeasurementsConfig:
         (the paper assumes 0; a facing adult's eyes are about 0.1-0.15 m ahead of the neck base).
     hand_segment : with ``wrists = "hands"``, the hand centres end the chain and the wrist
         keypoints are inner joints (issue 13); false: the hand centres are used as the wrists.
-    fuse_keypoint_wrists : with ``wrists = "hands"`` (hand segment off), each wrist's depth combines
-        the hand's depth and the wrist keypoints' own two-view depth by their variances.
+    fuse_keypoint_wrists : with ``wrists = "hands"``, each wrist's depth combines the hand's depth
+        and the wrist keypoints' own two-view depth by their variances (``tracker.measure.wrist_depth``).
     """
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
@@ -152,7 +152,7 @@ class MeasurementsConfig:
     pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
     eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
     hand_segment: bool = field(default=False, metadata=_spec("bool"))
-    fuse_keypoint_wrists: bool = field(default=False, metadata=_spec("bool"))
+    fuse_keypoint_wrists: bool = field(default=True, metadata=_spec("bool"))
 
 
 @dataclass(frozen=True)
