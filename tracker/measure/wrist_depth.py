@@ -16,7 +16,7 @@ import numpy as np
 #: 1-sigma, metres, of the hand centre's depth taken as the wrist's depth, beyond the hand's own
 #: measurement noise: the hand centre lies 7-8 cm from the wrist along the hand, which projects on
 #: the primary axis by the hand's direction. On the shared videos the centroid-triangulated hand
-#: against the reference wrist is 23-55 mm (median 41 mm) off over the 12 ordered pairs
+#: against the reference wrist is 23-55 mm (median 40 mm) off over the 12 ordered pairs
 #: (benchmarks/README.md, "Sub-pixel hand stereo"), a 1-sigma of about 0.04 / 0.674 = 0.06 m.
 HAND_AS_WRIST_STD_M = 0.06
 
