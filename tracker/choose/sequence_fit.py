@@ -36,7 +36,7 @@ import numpy as np
 from scipy import sparse
 from scipy.optimize import least_squares
 
-from tracker.choose.banded_lm import levenberg_marquardt
+from tracker.choose.banded_lm import band_normal_equations, band_width, levenberg_marquardt
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera, ViewStack
 from tracker.geometry.skeleton import BONES, Joint
@@ -66,8 +66,10 @@ class FitSettings:
     lengths are parameters too (sequence constants, per window), each with a prior
     ``(l - bone_m) / bone_prior_std_m`` metres. solver : "lm" (Levenberg-Marquardt, each step
     solved exactly by a banded Cholesky of the normal equations, :func:`choose.banded_lm.levenberg_marquardt`)
-    or "trf" (scipy ``least_squares``, "trf" with "lsmr" and ``x_scale="jac"``); max_nfev is the
-    iteration budget of either.
+    or "trf" (scipy ``least_squares``, "trf" with "lsmr" and ``x_scale="jac"``), or "lm-band" (the same
+    Levenberg-Marquardt with the normal equations' band assembled directly from the Jacobian's entries,
+    no scipy.sparse per iteration: the online sliding window's; fixed bones only); max_nfev is the
+    iteration budget of each.
     """
 
     pixel_std_px: np.ndarray | float
@@ -122,7 +124,8 @@ class _Layout:
     """The parameter layout of one window: joints (n, 7, 3) = reshape(M @ theta).
 
     placed : (n, 7) joints with an estimate; derived : (n,) frames whose N is the shoulders' midpoint;
-    M : sparse (21 n, n_th); theta0 : (n_th,) start.
+    M : sparse (21 n, n_th); cmap, cw : (21 n, 2) M's parameter columns per row (-1: none) and
+    weights; theta0 : (n_th,) start.
     """
 
     def __init__(self, x0: np.ndarray, fit: np.ndarray):
@@ -148,8 +151,12 @@ class _Layout:
                 vals.append(np.full(td.size, 0.5))
         self.n, self.placed, self.derived, self.pid = n, placed, derived, pid
         self.n_th = 3 * int(free.sum())
-        self.M = sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                   shape=(3 * N_J * n, self.n_th))
+        rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        self.M = sparse.csr_matrix((vals, (rows, cols)), shape=(3 * N_J * n, self.n_th))
+        self.cmap, self.cw = np.full((3 * N_J * n, 2), -1, dtype=np.int64), np.zeros((3 * N_J * n, 2))
+        k = np.ones(rows.size, dtype=np.int64)      # a derived N's row holds both shoulders: slots 0, 1
+        k[np.unique(rows, return_index=True)[1]] = 0
+        self.cmap[rows, k], self.cw[rows, k] = cols, vals
         self.theta0 = x0[free].ravel() if self.n_th else np.zeros(0)
 
     def joints(self, theta: np.ndarray) -> np.ndarray:
@@ -319,7 +326,18 @@ def _fit_window(x0: np.ndarray, fit: np.ndarray, views, uv, sig, depth_cam, z, z
         return sparse.vstack([sparse.hstack([Jx, Jl]), lower], format="csr")
 
     x0w = np.concatenate([lay.theta0, terms.bone0]) if free_bones else lay.theta0
-    if s.solver == "lm":
+    if s.solver == "lm-band" and not free_bones:
+        u = band_width(terms.rows, terms.cols, lay.cmap)
+        n_res = terms.n_res
+
+        def normal(theta, r):
+            _, data = terms.evaluate(lay.joints(theta), True)
+            W, g = band_normal_equations(terms.rows, terms.cols, data, r, lay.cmap, lay.cw, n_th, u)
+            W[:, 0] += inv_anchor ** 2
+            return W, g + r[n_res:] * inv_anchor
+
+        x = levenberg_marquardt(fun, None, x0w, s.max_nfev, normal=normal)
+    elif s.solver in ("lm", "lm-band"):
         x = levenberg_marquardt(fun, jac, x0w, s.max_nfev)
     else:
         x = least_squares(fun, x0w, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=s.max_nfev,
@@ -431,3 +449,9 @@ def depth_scale(joints: np.ndarray, camera: Camera, depth_m: np.ndarray, depth_s
         if ok.sum() >= min_count:
             out[j] = np.clip(1.4826 * np.median(u[ok, j]), *bounds)
     return out
+
+
+#: one window's fit and the input check, shared with the online tracker's sliding-window fit
+#: (``choose.online_fit``), so a change to the terms reaches both
+fit_window = _fit_window
+check_inputs = _check

@@ -156,7 +156,9 @@ class MeasurementsConfig:
 class TrackingConfig:
     """``[tracking]``: the temporal filter; ``refine``: the offline pass's final least squares, over the
     whole sequence (``choose.sequence_fit``) or frame by frame (``choose.refine``); "auto": the
-    sequence in all-views, frame by frame in primary mode."""
+    sequence in all-views, frame by frame in primary mode. ``online_fit``: the online estimate from
+    a sliding-window fit of the past frames (``choose.online_fit``); "auto": where ``refine = auto``
+    takes the sequence fit."""
 
     mode: str = field(default="offline", metadata=_spec("str", choices=("offline", "online")))
     gate_chi2: float = field(default=21.11, metadata=_spec("float", gt=0.0))
@@ -164,6 +166,7 @@ class TrackingConfig:
     accel_std_m_s2: float = field(default=8.0, metadata=_spec("float", gt=0.0))
     online_refine: bool = field(default=True, metadata=_spec("bool"))
     refine: str = field(default="auto", metadata=_spec("str", choices=("auto", "sequence", "frame")))
+    online_fit: str = field(default="auto", metadata=_spec("str", choices=("auto", "on", "off")))
 
 
 @dataclass(frozen=True)

@@ -291,11 +291,18 @@ def _sequence_fit_applies(cfg: RecordingConfig, params: RunParams, track: np.nda
     mode = cfg.tracking.refine
     if mode != "auto":
         return mode == "sequence"
+    return narrow_all_views(params, track, "offline refinement")
+
+
+def narrow_all_views(params: RunParams, track: np.ndarray, what: str) -> bool:
+    """``auto``'s rule for the sequence fit (offline) and its sliding-window counterpart (online):
+    all-views on a rig whose widest pair of views sees the person (the median of ``track`` (T, 7, 3),
+    world metres) at less than ``FIT_MAX_VERGENCE_DEG``. ``what`` names the decision in the log."""
     if params.primary_mode or not np.isfinite(track).any():
         return False
     person = np.nanmedian(track.reshape(-1, 3), axis=0)
     angle = widest_vergence_deg(np.stack([params.cameras[v].center for v in params.views]), person)
-    log.info("offline refinement: views %.1f deg apart at the person -> %s", angle,
+    log.info("%s: views %.1f deg apart at the person -> %s", what, angle,
              "sequence fit" if angle < FIT_MAX_VERGENCE_DEG else "per frame")
     return bool(angle < FIT_MAX_VERGENCE_DEG)
 
@@ -325,6 +332,40 @@ FIT_DEPTH_SCALE = True
 FIT_MAX_NFEV = 15
 
 
+def fit_views(params: RunParams, cfg: RecordingConfig) -> tuple[list, list[int]]:
+    """The sequence fit's cameras and their positions in ``params.views``: every view in all-views,
+    the primary alone in primary mode."""
+    views = params.views if not params.primary_mode else (cfg.cameras.primary,)
+    return [params.cameras[v] for v in views], [params.views.index(v) for v in views]
+
+
+def frame_depths(m: Measurement, params: RunParams) -> tuple[np.ndarray, np.ndarray]:
+    """(7,) depth along the primary axis and (7,) its 1-sigma, metres, of one frame's measured
+    joints for the sequence fit: the wrists, and in primary mode N (NaN = none)."""
+    primary = params.primary
+    z, zs = np.full(7, np.nan), np.full(7, np.nan)
+    for s, j in enumerate((Joint.R_WRIST, Joint.L_WRIST)):
+        if np.all(np.isfinite(m.wrists[s])):
+            z[j], zs[j] = float(primary.depth(m.wrists[s])), float(m.wrist_std_m[s])
+    if params.primary_mode and np.all(np.isfinite(m.neck)):
+        z[Joint.NECK], zs[Joint.NECK] = float(primary.depth(m.neck)), float(m.neck_std_m)
+    return z, zs
+
+
+def fit_settings(params: RunParams, cfg: RecordingConfig, L: float, props: Proportions,
+                 joints: np.ndarray) -> FitSettings:
+    """The sequence fit's first-pass settings: keypoint sigma ``measurements.pixel_noise_px``, bones
+    L * m at the spread of ``joints`` (T, 7, 3) world metres (``refine.bone_rel_std``) times the mode's
+    gain, the smoothness of ``tracking.accel_std_m_s2 / fps^2``, the robust loss."""
+    bone = L * props.chain_m()
+    return FitSettings(pixel_std_px=cfg.measurements.pixel_noise_px, bone_m=bones6(bone),
+                       bone_std_m=FIT_BONE_GAIN[0 if params.primary_mode else 1] * bone_rel_std(joints)
+                       * float(np.mean(bone)),
+                       accel_std_m=FIT_ACCEL_GAIN * cfg.tracking.accel_std_m_s2 / cfg.fps ** 2,
+                       loss=FIT_LOSS[0], f_scale=FIT_LOSS[1], bone_prior_std_m=FIT_FREE_BONES,
+                       max_nfev=FIT_MAX_NFEV)
+
+
 def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
          cfg: RecordingConfig, L: float, props: Proportions) -> np.ndarray:
     """The sequence fit (``choose.sequence_fit``) of the chosen track ``joints`` (T, 7, 3) on the
@@ -332,26 +373,15 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
     the wrist (and in primary mode N) depths along the primary axis with their own 1-sigma, the
     smoothness of ``tracking.accel_std_m_s2``, the pixel sigma per view and joint re-measured on
     the first pass's residuals. Frames not fitted keep ``prior`` (T, 7, 3) (the smoothed track)."""
-    views = params.views if not params.primary_mode else (cfg.cameras.primary,)
-    cams = [params.cameras[v] for v in views]
-    vidx = [params.views.index(v) for v in views]
+    cams, vidx = fit_views(params, cfg)
     primary = params.primary
     T = len(meas)
     uv = np.stack([m.uv_px[vidx] for m in meas]) if T else np.zeros((0, len(cams), 7, 2))
     z, zs = np.full((T, 7), np.nan), np.full((T, 7), np.nan)
     for t, m in enumerate(meas):
-        for s, j in enumerate((Joint.R_WRIST, Joint.L_WRIST)):
-            if np.all(np.isfinite(m.wrists[s])):
-                z[t, j], zs[t, j] = float(primary.depth(m.wrists[s])), float(m.wrist_std_m[s])
-        if params.primary_mode and np.all(np.isfinite(m.neck)):
-            z[t, Joint.NECK], zs[t, Joint.NECK] = float(primary.depth(m.neck)), float(m.neck_std_m)
-    bone = L * props.chain_m()
+        z[t], zs[t] = frame_depths(m, params)
     x0 = np.where(valid[:, None, None], joints, np.nan)
-    s = FitSettings(pixel_std_px=cfg.measurements.pixel_noise_px, bone_m=bones6(bone),
-                    bone_std_m=FIT_BONE_GAIN[0 if params.primary_mode else 1] * bone_rel_std(joints) * float(np.mean(bone)),
-                    accel_std_m=FIT_ACCEL_GAIN * cfg.tracking.accel_std_m_s2 / cfg.fps ** 2,
-                    loss=FIT_LOSS[0], f_scale=FIT_LOSS[1], bone_prior_std_m=FIT_FREE_BONES,
-                    max_nfev=FIT_MAX_NFEV)
+    s = fit_settings(params, cfg, L, props, joints)
     fit = x0
     for k in range(FIT_PASSES[0 if params.primary_mode else 1]):
         if k:   # re-measure the noise on the previous pass: pixels per view and joint, depths per joint

@@ -13,16 +13,19 @@ import logging
 import signal
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
 from tracker.choose.online import OnlineTracker
+from tracker.choose.online_fit import OnlineFit
 from tracker.choose.online_refine import OnlineUpdate, make_update
 from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
 from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
 from tracker.run import solver_warmup
 from tracker.run.params import RunParams
+from tracker.run.offline import fit_settings, fit_views, frame_depths, narrow_all_views
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
@@ -71,6 +74,8 @@ class StreamPass:
         self.warm: list[StreamFrame] = []   # buffered warm-up frames
         self.setup: OnlineSetup | None = None
         self.update: OnlineUpdate | None = None   # the online filter's anisotropic update (built at the warm-up)
+        self.fit: OnlineFit | None = None         # the sliding-window fit of the online estimate (idem)
+        self.fit_vidx: list[int] = []
         self.log_s = 0.0                     # time spent logging inside the current frame
         self.measurements: list = []
         self.cand_seq: list = []
@@ -125,14 +130,44 @@ class StreamPass:
                     self.update.observe(c.joints[k])
         ups = None if self.update is None else [self.update.bound(m) for m in su.measurements]
         choices = self.tracker.start_from(su.candidates, su.index, su.L_ref, var, updates=ups)
+        self._start_fit(su, choices)
         for f, m, c, ch in zip(self.warm, su.measurements, su.candidates, choices):
-            self._emit(f._replace(meas=m, cands=c), ch)
+            self._emit(f._replace(meas=m, cands=c), self._fitted(m, ch))
         if su.L_ref is not None:
             self.L_track = float(su.L_ref)
         log.info("online warm-up over %d frames: L %s, N offset correction %.3f m", len(self.warm), su.L_ref,
                  su.neck_correction_m)
         self.warm.clear()
         self.setup = su
+
+    def _start_fit(self, su: OnlineSetup, choices: list[Choice]) -> None:
+        """Build the sliding-window fit when ``tracking.online_fit`` asks for it ("auto": where the
+        offline pass takes the sequence fit, judged on the warm-up's choice), with the sequence fit's
+        settings (bones from the warm-up's scale and spread)."""
+        p, cfg = self.params, self.rec.cfg
+        mode = cfg.tracking.online_fit
+        warm = np.stack([c.joints for c in choices]) if choices else np.full((0, 7, 3), np.nan)
+        if mode == "off" or not np.isfinite(warm).any():
+            return
+        if mode == "auto" and not narrow_all_views(p, warm, "online fit"):
+            return
+        cams, self.fit_vidx = fit_views(p, cfg)
+        L = float(su.L_ref) if su.L_ref is not None else p.cparams.typical_L()
+        self.fit = OnlineFit(cams, fit_settings(p, cfg, L, su.cparams.proportions, warm), p.primary)
+
+    def _fitted(self, meas, choice: Choice) -> Choice:
+        """The choice with its joints from the sliding-window fit (unchanged without one); a new
+        or lost track starts a new window."""
+        if self.fit is None:
+            return choice
+        if "reinit" in choice.flags or "lost" in choice.flags:
+            self.fit.reset()
+        z, zs = frame_depths(meas, self.params)
+        b, bs = None, None
+        if self.update is not None:   # this person's bones learned so far (the online update's)
+            b = self.update.bones.lengths()
+            bs = self.update.bone_rel_std * float(np.nanmean(b)) if np.isfinite(b).any() else None
+        return replace(choice, joints=self.fit.step(choice.joints, meas.uv_px[self.fit_vidx], z, zs, b, bs))
 
     def _candidates(self, meas):
         """This frame's streaming candidates (and its measurement, N re-placed when online-only)."""
@@ -160,7 +195,7 @@ class StreamPass:
             self.update.observe(c_on.joints[choice.index])   # after its own frame: causal
         if np.isfinite(choice.L):
             self.L_track = float(choice.L)
-        self._emit(frame._replace(meas=m_on, cands=c_on), choice)
+        self._emit(frame._replace(meas=m_on, cands=c_on), self._fitted(m_on, choice))
 
     def encoder(self):
         """The JPEG encoder of the logged views (images -> bytes), or None when no JPEGs are logged."""
