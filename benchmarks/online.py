@@ -28,14 +28,30 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from accuracy import CAMS, REAL_CONFIG, SHARED, _machine, _round  # noqa: E402
-from semireal import _coverage, _med, rigs  # noqa: E402
+from accuracy import CAMS  # noqa: E402
+from bench_common import REAL_CONFIG, SHARED  # noqa: E402
+from bench_common import machine as _machine  # noqa: E402
+from bench_common import round_floats as _round  # noqa: E402
+from semireal import rigs  # noqa: E402
 
 from tracker.io.config import load_config  # noqa: E402
 from tracker.run import pipeline, summary  # noqa: E402
 from tracker.synthetic.semireal import load_source, make_semireal, write_semireal  # noqa: E402
 
 MODES = ("all-views", "primary")
+
+
+def _med(est: np.ndarray, ref: np.ndarray) -> float:
+    """Median elbow and shoulder error, mm (NaN when nothing is estimated)."""
+    e = summary.arm_errors_mm(est, ref)
+    return float(np.nanmedian(e)) if np.isfinite(e).any() else float("nan")
+
+
+def _coverage(est: np.ndarray, ref: np.ndarray) -> float:
+    """Share of the frames with a reference where all four arm joints have an estimate."""
+    e = summary.arm_errors_mm(est, ref)
+    has = np.isfinite(ref[:, summary.ARM_JOINTS]).all(axis=(1, 2))
+    return float(np.isfinite(e[has]).all(axis=1).mean()) if has.any() else float("nan")
 QUICK_PAIRS = (("cam_01", "cam_04"), ("cam_02", "cam_03"), ("cam_03", "cam_01"))
 
 

@@ -106,19 +106,26 @@ def band_normal_equations(rows: np.ndarray, cols: np.ndarray, data: np.ndarray, 
     return W, g
 
 
+@njit(cache=True)
 def band_width(rows: np.ndarray, cols: np.ndarray, cmap: np.ndarray) -> int:
     """The half bandwidth u of ``J^T J`` for :func:`band_normal_equations`' J (same arguments)."""
-    if rows.size == 0:
-        return 0
-    c = cmap[cols]                                       # (nnz, 2)
-    hi = np.where(c >= 0, c, -1).max(axis=1)
-    lo = np.where(c >= 0, c, np.iinfo(np.int64).max).min(axis=1)
-    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-    ok = hi >= 0
-    hi_r = np.maximum.reduceat(np.where(ok, hi, -1), starts)
-    lo_r = np.minimum.reduceat(np.where(ok, lo, np.iinfo(np.int64).max), starts)
-    has = hi_r >= 0
-    return int((hi_r[has] - lo_r[has]).max()) if has.any() else 0
+    u = 0
+    nnz = rows.size
+    i = 0
+    while i < nnz:
+        lo, hi = np.iinfo(np.int64).max, -1
+        j = i
+        while j < nnz and rows[j] == rows[i]:
+            for s in range(2):
+                th = cmap[cols[j], s]
+                if th >= 0:
+                    lo = min(lo, th)
+                    hi = max(hi, th)
+            j += 1
+        if hi >= 0:
+            u = max(u, hi - lo)
+        i = j
+    return u
 
 
 def levenberg_marquardt(fun, jac, x0: np.ndarray, max_iter: int, rtol: float = 1e-6, normal=None) -> np.ndarray:
