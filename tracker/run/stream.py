@@ -24,8 +24,8 @@ from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
 from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
 from tracker.run import solver_warmup
-from tracker.run.params import RunParams
 from tracker.run.offline import fit_settings, fit_views, frame_depths, narrow_all_views
+from tracker.run.params import RunParams
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
