@@ -143,7 +143,9 @@ def noisy_narrow(tmp_path_factory):
 
 
 def _online(path, mode: str, refine: bool, frames: int | None = None):
-    cfg = load_config(path, [f"measurements.joints={mode}", f"tracking.online_refine={str(refine).lower()}"])
+    # the online update alone (the sliding-window fit on top of it: tests/test_online_fit.py)
+    cfg = load_config(path, [f"measurements.joints={mode}", f"tracking.online_refine={str(refine).lower()}",
+                             "tracking.online_fit=off"])
     res = run(cfg, sink=None, offline=False, images=False, max_frames=frames)
     return res.online, load_reference(cfg, len(res.frames))
 
