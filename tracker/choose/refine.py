@@ -342,14 +342,25 @@ def wrist_depth_terms(m, primary: Camera) -> list:
             if np.all(np.isfinite(m.wrists[s])) and np.isfinite(m.wrist_std_m[s]) and m.wrist_std_m[s] > 0]
 
 
+def neck_depth_term(m, primary: Camera, offset_std_m: float) -> list:
+    """[(Joint.NECK, primary, depth_m, std_m)] of a frame's measured N (a ``Measurement``), depth along
+    ``primary``'s axis, 1-sigma its stereo one and the N offset's ``offset_std_m`` (metres) combined;
+    [] when N is not measured."""
+    if not np.all(np.isfinite(m.neck)):
+        return []
+    sd = float(m.neck_std_m) if np.isfinite(m.neck_std_m) and m.neck_std_m > 0 else 0.0
+    return [(Joint.NECK, primary, float(primary.depth(m.neck)), float(np.hypot(sd, offset_std_m)))]
+
+
 def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measurements: Sequence,
                  cameras: Sequence[Camera], view_index: Sequence[int], primary: Camera, bone_m: np.ndarray,
-                 pixel_std_px: float, prior_std_m: float) -> np.ndarray:
+                 pixel_std_px: float, prior_std_m: float, neck_offset_std_m: float | None = None) -> np.ndarray:
     """Least-squares refinement of each chosen frame (:func:`refine_frame`): reprojection in
     ``cameras`` (the views the mode allows; ``view_index`` picks their rows of each measurement's
     ``uv_px``), bone lengths ``bone_m`` (5,) metres with the spread :func:`bone_rel_std` measures
     on ``joints``, the wrist depths along ``primary``'s axis, and ``prior`` as the prior (isotropic
-    1-sigma ``prior_std_m``).
+    1-sigma ``prior_std_m``); with ``neck_offset_std_m`` (metres) also the measured N's depth
+    (:func:`neck_depth_term`; primary mode, where N is a measured end).
 
     joints, prior : (T, 7, 3) world metres (the chosen and the smoothed track); valid : (T,) frames
     to refine (others keep ``prior``). measurements : per frame ``Measurement``.
@@ -367,6 +378,8 @@ def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measu
         depth = wrist_depth_terms(m, primary)
         if m.hands is not None:   # the hand segment (issue 13): the depths are the hands', not the wrists'
             depth = hand_depth_terms(m, joints[t], primary)
+        if neck_offset_std_m is not None:
+            depth = depth + neck_depth_term(m, primary, neck_offset_std_m)
         out[t] = refine_frame(joints[t], cameras, m.uv_px[vidx], pixel_std_px, bone,
                               bone_std, depth, prior_mean=prior[t], prior_cov=prior_cov,
                               loss=REFINE_LOSS[0], f_scale=REFINE_LOSS[1])

@@ -135,7 +135,9 @@ class MeasurementsConfig:
         blobs' centroids triangulated), "patch" (the primary hand patch matched along the
         rectified epipolar line, sub-pixel) or "auto" (the patch matcher where the views' rays meet
         at the hand at less than 15 degrees, the centroids where its gate says no or on wider pairs).
-    neck : "eyes" (eye keypoints if the model has them, else Haar eyes in the videos) | "none".
+    neck : how N's depth is measured: "eyes" (eye keypoints if the model has them, else Haar eyes in
+        the videos) | "shoulders" (the mean stereo depth of the two shoulder keypoints) | "auto" (the
+        eyes where both views see them, else the shoulders) | "none".
     pixel_noise_px : detector noise, pixels.
     eye_neck_offset_m : how much deeper N lies than the eyes along the primary axis, metres
         (the paper assumes 0; a facing adult's eyes are about 0.1-0.15 m ahead of the neck base).
@@ -146,7 +148,7 @@ class MeasurementsConfig:
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
     wrists: str = field(default="keypoints", metadata=_spec("str", choices=("keypoints", "hands")))
     hand_depth: str = field(default="auto", metadata=_spec("str", choices=("centroid", "patch", "auto")))
-    neck: str = field(default="eyes", metadata=_spec("str", choices=("eyes", "none")))
+    neck: str = field(default="eyes", metadata=_spec("str", choices=("eyes", "shoulders", "auto", "none")))
     pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
     eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
     hand_segment: bool = field(default=False, metadata=_spec("bool"))

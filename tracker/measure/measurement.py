@@ -33,6 +33,12 @@ from tracker.measure.stereo import stereo_depths
 KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
 KP_R_EYE, KP_L_EYE = 6, 7
 WRISTS = (Joint.R_WRIST, Joint.L_WRIST)
+SHOULDERS = (Joint.R_SHOULDER, Joint.L_SHOULDER)
+#: how N's depth is measured (``measurements.neck``): "eyes" (the paper), "shoulders" (the two shoulder
+#: keypoints' own stereo depths, averaged), "auto" (the eyes where both views see them, else the shoulders)
+NECK_FROM = ("eyes", "shoulders", "auto")
+#: the ``sources`` entries of N measured from the eye keypoints and from the shoulder keypoints
+NECK_EYES, NECK_SHOULDERS = "neck:eye-keypoint-stereo", "neck:shoulder-keypoint-stereo"
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +83,7 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
                   kp_uv: dict[str, np.ndarray], *, joints_mode: str = "primary", pixel_std_px: float = 2.0,
                   wrists_override: np.ndarray | None = None, wrist_std_override: np.ndarray | None = None,
                   neck_override: np.ndarray | None = None, neck_std_override: float | None = None,
-                  sources: tuple[str, ...] = (), hand_segment: bool = False) -> Measurement:
+                  sources: tuple[str, ...] = (), hand_segment: bool = False, neck_from: str = "eyes") -> Measurement:
     """Build one frame's measurement from keypoints (and optional detector-derived depths).
 
     Parameters
@@ -85,7 +91,11 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     kp_uv : per view, (9, 2) raw pixels in keypoints_io order; NaN = unseen.
     wrists_override : (2, 3) wrists from hand stereo (world m), used instead of the wrist keypoints
         when given (``measurements.wrists = "hands"``); NaN rows = hand not found.
-    neck_override : (3,) N from the eyes' stereo depth, or None to use the eye keypoints.
+    neck_override : (3,) N from the eyes' stereo depth, or None to measure it from the keypoints
+        as ``neck_from`` says (:data:`NECK_FROM`).
+    neck_from : "eyes": N at the seen eyes' mean stereo depth; "shoulders": at the mean of the two
+        shoulder keypoints' stereo depths (the same kind of measurement, of N itself: one depth on
+        N's primary ray; the chain still solves each shoulder); "auto": the eyes, else the shoulders.
     hand_segment : ``wrists_override`` are hand centres that end the chain (``Measurement.hands``),
         the wrist keypoints inner joints on their rays.
     """
@@ -102,10 +112,19 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
     eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
     eyes_ok = np.all(np.isfinite(eyes_p), axis=1) & np.all(np.isfinite(eyes_s), axis=1)
-    want_eyes = neck_override is None and eyes_ok.any() and bool(np.all(np.isfinite(uv[ip, Joint.NECK])))
+    neck_px_ok = bool(np.all(np.isfinite(uv[ip, Joint.NECK])))
+    want_eyes = neck_override is None and neck_from != "shoulders" and eyes_ok.any() and neck_px_ok
     if want_eyes:
         pairs_p += [eyes_p[k] for k in np.flatnonzero(eyes_ok)]
         pairs_s += [eyes_s[k] for k in np.flatnonzero(eyes_ok)]
+    n_eyes = len(pairs_p) - (2 if wrists_override is None else 0)
+    # the shoulders' depths whenever they may be needed (in the same batch: the eyes' validity is
+    # known only after it); each shoulder on its own ray, their mean depth placed on N's
+    want_sh = (neck_override is None and neck_from != "eyes" and neck_px_ok
+               and bool(np.all(np.isfinite(uv[is_, list(SHOULDERS)]))))
+    if want_sh:
+        pairs_p += [uv[ip, j] for j in SHOULDERS]
+        pairs_s += [uv[is_, j] for j in SHOULDERS]
     depths = stereo_depths(P, S, np.reshape(pairs_p, (-1, 2)), np.reshape(pairs_s, (-1, 2)),
                            pixel_std_px=pixel_std_px) if pairs_p else []
 
@@ -128,14 +147,15 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         nstd = float(neck_std_override) if neck_std_override is not None else float("nan")
     else:
         neck, nstd = np.full(3, np.nan), float("nan")
-        if want_eyes:
-            ms = depths
-            if all(m.valid for m in ms):
-                # the mean of the seen eyes' depths, and its 1-sigma (independent eyes)
+        for ms, name in ((depths[:n_eyes] if want_eyes else [], NECK_EYES),
+                         (depths[n_eyes:] if want_sh else [], NECK_SHOULDERS)):
+            if ms and all(m.valid for m in ms):
+                # the mean of the points' depths, and its 1-sigma (independent points)
                 zm = float(np.mean([m.depth_m for m in ms]))
                 neck = P.point_at_depth(uv[ip, Joint.NECK], zm)
                 nstd = float(np.sqrt(np.sum([m.depth_std_m ** 2 for m in ms]))) / len(ms)
-                src.append("neck:eye-keypoint-stereo")
+                src.append(name)
+                break
 
     ray_o, ray_d = P.rays(uv[ip])
     fixed = np.full((7, 3), np.nan)

@@ -44,6 +44,14 @@ def shift_neck(primary: Camera, meas: Measurement, offset_m: float) -> Measureme
     return replace(meas, neck=neck, sources=meas.sources + (f"neck:+{offset_m:.3f}m",))
 
 
+def offset_neck(primary: Camera, meas: Measurement, eye_offset_m: float) -> Measurement:
+    """``meas`` with a measured N moved to where N lies: ``eye_offset_m`` deeper when it was measured
+    from the eyes (:func:`shift_neck`); as it is when measured from the shoulders (their midpoint is
+    N) or not at all."""
+    from_shoulders = any(s.startswith("neck:shoulder") for s in meas.sources)
+    return meas if from_shoulders else shift_neck(primary, meas, eye_offset_m)
+
+
 def learn_neck_offset(cands: list, index, meas: list[Measurement], camera, *,
                       min_frames: int = NECK_LEARN_MIN_FRAMES) -> tuple[float, float, int] | None:
     """This recording's correction to the eye-to-N depth offset, from a first choice.

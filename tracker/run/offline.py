@@ -47,6 +47,9 @@ log = logging.getLogger(__name__)
 
 #: after calibration the solver searches L within this relative window around the calibrated L
 L_WINDOW = 0.06
+#: primary mode: the per-frame refinement's N depth term, 1-sigma of the N offset (metres) beside the
+#: stereo one; None: no N term
+REFINE_NECK_STD_M: float | None = 0.04
 
 
 @dataclass(frozen=True, eq=False)
@@ -255,8 +258,9 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
     primary = params.primary
     prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                                                             focal_px=float(abs(primary.K[0, 0]))).meas_std_m
+    neck_std = REFINE_NECK_STD_M if params.primary_mode and REFINE_NECK_STD_M is not None else None
     return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
-                        cfg.measurements.pixel_noise_px, prior_std)
+                        cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std)
 
 
 def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfig):

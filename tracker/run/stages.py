@@ -79,7 +79,7 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
                 flags += [f"hand-segment-combined:{side}" for s, side in enumerate(("right", "left"))
                           if np.all(np.isfinite(wrists[s])) and not np.all(np.isfinite(uv[P][[0, 5][s]]))]
     neck = nstd = None
-    if cfg.measurements.neck == "eyes":
+    if cfg.measurements.neck in ("eyes", "auto"):
         eyes_kp_ok = all(np.all(np.isfinite(uv[v][[KP_R_EYE, KP_L_EYE]])) for v in (P, S))
         hands_missing = wrists is not None and not np.all(np.isfinite(wrists))
         if not eyes_kp_ok and hands_missing and images.get(P) is not None and images.get(S) is not None:
@@ -94,13 +94,14 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
             if m is not None and np.all(np.isfinite(m.point_world)):
                 neck, nstd = m.point_world, m.depth_std_m
                 sources.append("neck:eye-detection")
-    else:
+    elif cfg.measurements.neck == "none":
         neck = np.full(3, np.nan)
         nstd = float("nan")
     return measure_frame(t, cams, rec.views, P, S, uv, joints_mode=cfg.measurements.joints, pixel_std_px=noise,
                          wrists_override=wrists, wrist_std_override=wstd, neck_override=neck,
                          neck_std_override=nstd, sources=tuple(sources),
-                         hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment)
+                         hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment,
+                         neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes")
 
 
 def hands_setup(rec: Recording):

@@ -20,7 +20,7 @@ from tracker.choose.online import OnlineTracker
 from tracker.choose.online_refine import OnlineUpdate, make_update
 from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
-from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, shift_neck
+from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, offset_neck, shift_neck
 from tracker.run import solver_warmup
 from tracker.run.params import RunParams
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
@@ -178,8 +178,8 @@ class StreamPass:
         kp, imgs, frame_flags, jpegs = frame_read
         t1 = time.perf_counter()
         dets: dict[str, dict[str, np.ndarray]] = {}
-        meas = shift_neck(self.params.primary, measure(self.rec, t, kp, imgs, frame_flags, dets),
-                          cfg.measurements.eye_neck_offset_m)
+        meas = offset_neck(self.params.primary, measure(self.rec, t, kp, imgs, frame_flags, dets),
+                           cfg.measurements.eye_neck_offset_m)
         t2 = time.perf_counter()
         timings["measure"] += t2 - t1
         meas, cands = self._candidates(meas)
