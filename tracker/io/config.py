@@ -148,7 +148,7 @@ class MeasurementsConfig:
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
     wrists: str = field(default="keypoints", metadata=_spec("str", choices=("keypoints", "hands")))
     hand_depth: str = field(default="auto", metadata=_spec("str", choices=("centroid", "patch", "auto")))
-    neck: str = field(default="eyes", metadata=_spec("str", choices=("eyes", "shoulders", "auto", "none")))
+    neck: str = field(default="auto", metadata=_spec("str", choices=("eyes", "shoulders", "auto", "none")))
     pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
     eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
     hand_segment: bool = field(default=False, metadata=_spec("bool"))

@@ -39,6 +39,10 @@ SHOULDERS = (Joint.R_SHOULDER, Joint.L_SHOULDER)
 NECK_FROM = ("eyes", "shoulders", "auto")
 #: the ``sources`` entries of N measured from the eye keypoints and from the shoulder keypoints
 NECK_EYES, NECK_SHOULDERS = "neck:eye-keypoint-stereo", "neck:shoulder-keypoint-stereo"
+#: 1-sigma (metres) added in quadrature to the stereo one of N measured from the shoulders: the
+#: detector's shoulder bias, which the pixel noise does not model (benchmarks/neck_sources.py: on the
+#: shared recording's 12 pairs the shoulders' depth sits -10 to +9 cm from N's, spread 1-3 cm)
+NECK_SHOULDER_STD_M = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,7 +99,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         as ``neck_from`` says (:data:`NECK_FROM`).
     neck_from : "eyes": N at the seen eyes' mean stereo depth; "shoulders": at the mean of the two
         shoulder keypoints' stereo depths (the same kind of measurement, of N itself: one depth on
-        N's primary ray; the chain still solves each shoulder); "auto": the eyes, else the shoulders.
+        N's primary ray; the chain still solves each shoulder; primary mode only, in all-views the
+        shoulders are triangulated); "auto": the eyes, else the shoulders.
     hand_segment : ``wrists_override`` are hand centres that end the chain (``Measurement.hands``),
         the wrist keypoints inner joints on their rays.
     """
@@ -119,8 +124,9 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         pairs_s += [eyes_s[k] for k in np.flatnonzero(eyes_ok)]
     n_eyes = len(pairs_p) - (2 if wrists_override is None else 0)
     # the shoulders' depths whenever they may be needed (in the same batch: the eyes' validity is
-    # known only after it); each shoulder on its own ray, their mean depth placed on N's
-    want_sh = (neck_override is None and neck_from != "eyes" and neck_px_ok
+    # known only after it); each shoulder on its own ray, their mean depth placed on N's. Primary
+    # mode only: in all-views the shoulders themselves are triangulated
+    want_sh = (neck_override is None and neck_from != "eyes" and neck_px_ok and joints_mode == "primary"
                and bool(np.all(np.isfinite(uv[is_, list(SHOULDERS)]))))
     if want_sh:
         pairs_p += [uv[ip, j] for j in SHOULDERS]
@@ -154,6 +160,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
                 zm = float(np.mean([m.depth_m for m in ms]))
                 neck = P.point_at_depth(uv[ip, Joint.NECK], zm)
                 nstd = float(np.sqrt(np.sum([m.depth_std_m ** 2 for m in ms]))) / len(ms)
+                if name == NECK_SHOULDERS:
+                    nstd = float(np.hypot(nstd, NECK_SHOULDER_STD_M))
                 src.append(name)
                 break
 

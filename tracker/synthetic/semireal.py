@@ -581,7 +581,7 @@ def _recording_toml(rec: SemiRealRecording, name: str, out: Path) -> str:
         f"paths = {{ {kp} }}", "",
         "[skeleton]", f"height_min_cm = {float(cfg.get('height_min_cm', 150.0))!r}",
         f"height_max_cm = {float(cfg.get('height_max_cm', 200.0))!r}", "",
-        "[measurements]", 'joints = "primary"', 'wrists = "keypoints"', 'neck = "eyes"',
+        "[measurements]", 'joints = "primary"', 'wrists = "keypoints"', 'neck = "auto"',
         f"pixel_noise_px = {float(cfg.get('pixel_noise_px', 2.0))!r}", "",
         "[output]", "images = false", "",
         "[reference]", f"path = {_toml_str(_config_path(out / 'reference.trc'))}", 'axes = "pose2sim-yup"', "",
