@@ -14,7 +14,9 @@ median and max, against two references:
   errors are independent of the pair's (noisier: 28-87 mm from the 4-camera reference, so its
   ratios are pulled towards 1, but it does not reward staying on the pair's own detections).
 
-Run: PYTHONPATH=. .venv/bin/python benchmarks/wide_refine.py   (about 2.5 min on 2 shared cores)
+Run: PYTHONPATH=. .venv/bin/python benchmarks/wide_refine.py [--only SUBSTRING]   (about 2.5 min on 2
+     shared cores for the first 18 variants; --only A|B: the variants whose name contains A or B, with
+     the choice and the smoothed track)
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import accuracy  # noqa: E402
 
-from tracker.choose import refine  # noqa: E402
+from tracker.choose import refine, sequence_fit  # noqa: E402
 from tracker.choose.kalman import TrackingParams  # noqa: E402
+from tracker.geometry.camera import ViewStack  # noqa: E402
 from tracker.geometry.skeleton import Joint  # noqa: E402
 from tracker.geometry.triangulation import triangulate  # noqa: E402
 from tracker.run import offline  # noqa: E402
@@ -62,6 +65,13 @@ VARIANTS = {
     "prior x4": {"prior_gain": 8.0},
     "pixel sigma 8 px": {"pixel_px": 8.0},
     "soft_l1 per joint over its views, scale 3": {"grouped": True},
+    # issue 12 "never worse", second look: noise scales per view and joint measured on the data (the robust
+    # 1-sigma of today's refined track's reprojection residuals, sequence_fit.pixel_scale), one IRLS pass
+    "per view-joint scales: soft_l1 at 3 s_vj px, sigma 2 px": {"vj": "loss"},
+    "per view-joint scales: soft_l1 at 3 s_vj px, bones/prior linear": {"vj": "loss", "other_linear": True},
+    "per view-joint scales: sigma 2 s_vj / median s, soft_l1 at 3 s_vj px": {"vj": "relative"},
+    "per view-joint scales: sigma s_vj px, soft_l1 at 3 s_vj px": {"vj": "absolute"},
+    "per joint: linear refinement where today's raises (e)'s cost > 1 s^2": {"fallback": 1.0},
 }
 
 
@@ -99,11 +109,22 @@ def triangulated(args) -> np.ndarray:
 def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: str = refine.REFINE_LOSS[0],
                    f_scale: float = refine.REFINE_LOSS[1], bone_gain: float = 1.0,
                    prior_gain: float = refine.REFINE_PRIOR_GAIN, pixel_px: float | None = None,
-                   grouped: bool = False) -> np.ndarray:
+                   grouped: bool = False, vj: str | None = None, other_linear: bool = False,
+                   fallback: float | None = None) -> np.ndarray:
     """``refine.refine_track`` as ``offline._refine`` calls it, with one knob changed: the loss and its
     scale (sigma units), the bone 1-sigma in units of the measured spread, the prior's 1-sigma in units
     of the pixel-noise joint std (0: no prior), the pixel sigma; ``grouped``: the robust loss on each
-    joint's stacked reprojection over its views (:func:`grouped_frame`). (T, 7, 3) world metres."""
+    joint's stacked reprojection over its views (:func:`grouped_frame`); ``vj``: per view and joint
+    scales s_vj (px) measured on today's refined track (:func:`measured_scales`), the loss at
+    ``f_scale * s_vj`` px and the pixel sigma 2 px ("loss"), ``2 s_vj / median s`` ("relative") or s_vj
+    ("absolute"; the prior as today); ``other_linear``: bones, depths and prior
+    without the robust loss; ``fallback``: per frame and joint, today's refinement replaced by the
+    linear-loss one where it raises the joint's reprojection cost over (e)'s by more than ``fallback``
+    in units of s_vj^2 (:func:`fallback_track`). (T, 7, 3) world metres."""
+    if fallback is not None:
+        return fallback_track(joints, prior, valid, meas, params, cfg, L, props, fallback)
+    if vj is not None or other_linear:
+        return scaled_track(joints, prior, valid, meas, params, cfg, L, props, vj, f_scale, other_linear)
     cams = [params.cameras[v] for v in params.views]
     primary = params.primary
     px = pixel_px or cfg.measurements.pixel_noise_px
@@ -124,6 +145,120 @@ def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: s
         out[t] = refine.refine_frame(joints[t], cams, m.uv_px, px, bone, bone_std, depth,
                                      prior_mean=prior[t] if with_prior else None, prior_cov=cov if with_prior else None,
                                      loss=loss, f_scale=f_scale)
+    return out
+
+
+def _uv(meas) -> np.ndarray:
+    """(T, V, 7, 2) raw pixels of the measurements."""
+    return np.stack([m.uv_px for m in meas])
+
+
+def measured_scales(track: np.ndarray, cams, meas) -> np.ndarray:
+    """(V, 7) robust 1-sigma (px) per view and joint of ``track``'s reprojection residuals."""
+    return sequence_fit.pixel_scale(track, cams, _uv(meas), dof_views=False)
+
+
+def _soft_l1_per_residual(c: np.ndarray):
+    """A ``least_squares`` loss callable: soft_l1 with its own scale per residual (``c`` (m,), inf = linear)."""
+    lin = ~np.isfinite(c)
+    c2 = np.where(lin, 1.0, c) ** 2
+
+    def rho(z):
+        s = np.sqrt(1 + z / c2)
+        return np.stack([np.where(lin, z, 2 * c2 * (s - 1)), np.where(lin, 1.0, 1 / s),
+                         np.where(lin, 0.0, -0.5 / (c2 * s ** 3))])
+    return rho
+
+
+def scaled_frame(x0, cams, uv, sig_vj, c_vj, bone, bone_std, depth, prior_mean, prior_cov, other_c) -> np.ndarray:
+    """``refine.refine_frame``'s problem with a pixel sigma ``sig_vj`` (V, 7) px and a soft_l1 scale
+    ``c_vj`` (V, 7) px per view and joint; bones, depths and prior with soft_l1 at ``other_c`` sigma
+    (inf: linear). (7, 3) world metres."""
+    x0, uv, bl, pm = refine._checked_inputs(x0, cams, uv, 1.0, bone, bone_std, prior_mean, prior_cov)
+    start = refine._start_of(x0, pm)
+    avail = np.isfinite(start).all(axis=1)
+    dn = bool(avail[Joint.R_SHOULDER] and avail[Joint.L_SHOULDER])
+    free = [j for j in range(7) if avail[j] and not (dn and j == Joint.NECK)]
+    if not free:
+        return np.full((7, 3), np.nan)
+    M, placed = refine._theta_map(free, avail, dn)
+    by_view = [[j for j in range(7) if placed[j] and np.all(np.isfinite(uv[v, j]))] for v in range(len(cams))]
+    W, rows, mu = refine._prior_whitening(pm, prior_cov, placed)
+    pb = refine._Problem(M, cams, uv, by_view, 1.0, refine._bone_terms(bl, placed, dn), bone_std,
+                         refine._depth_terms(depth, placed), W, rows, mu)
+    w = np.concatenate([np.repeat(1.0 / sig_vj[v, js], 2) for v, js in enumerate(by_view)] + [np.zeros(0)])
+    cs = np.concatenate([np.repeat(c_vj[v, js] / sig_vj[v, js], 2) for v, js in enumerate(by_view)] + [np.zeros(0)])
+    n = w.size
+    m = n + len(pb.bones) + len(pb.depths) + (0 if W is None else W.shape[0])
+    if m < 3 * len(free):
+        return refine._start_kept(start, dn, placed)
+    c = np.full(m, other_c)
+    c[:n] = cs
+
+    def res(th):
+        r = refine._residuals(th, pb)
+        r[:n] *= w
+        return r
+
+    def jac(th):
+        J = refine._jacobian(th, pb)
+        J[:n] *= w[:, None]
+        return J
+    fit = least_squares(res, start[free].ravel(), jac=jac, method="trf", max_nfev=10, x_scale=0.05,
+                        loss=_soft_l1_per_residual(c))
+    out = refine._joints_of(fit.x, M)
+    out[~placed] = np.nan
+    return out
+
+
+def _setup(joints, meas, params, cfg, L, props):
+    """The refinement's cameras, bones L * m (5,) m, bone 1-sigma (m) and prior covariance (7, 3, 3) m^2."""
+    cams = [params.cameras[v] for v in params.views]
+    tp = TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
+                        focal_px=float(abs(params.primary.K[0, 0])))
+    bone = L * props.chain_m()
+    bone_std = refine.bone_rel_std(joints) * float(np.mean(bone))
+    cov = np.tile(np.eye(3) * (refine.REFINE_PRIOR_GAIN * tp.meas_std_m) ** 2, (7, 1, 1))
+    return cams, bone, bone_std, cov
+
+
+def scaled_track(joints, prior, valid, meas, params, cfg, L, props, vj, f_scale, other_linear) -> np.ndarray:
+    """The refinement with per view-joint scales (see :func:`refine_variant`'s ``vj``). (T, 7, 3) metres."""
+    cams, bone, bone_std, cov = _setup(joints, meas, params, cfg, L, props)
+    px = cfg.measurements.pixel_noise_px
+    s = np.full((len(cams), 7), px)
+    if vj is not None:
+        s = measured_scales(refine_variant(joints, prior, valid, meas, params, cfg, L, props), cams, meas)
+    sig = {None: np.full_like(s, px), "loss": np.full_like(s, px), "relative": px * s / np.median(s),
+           "absolute": s}[vj]
+    out = np.array(prior, copy=True)
+    for t, m in enumerate(meas):
+        if valid[t]:
+            out[t] = scaled_frame(joints[t], cams, m.uv_px, sig, f_scale * (s if vj else sig), bone, bone_std,
+                                  refine.wrist_depth_terms(m, params.primary), prior[t], cov,
+                                  np.inf if other_linear else f_scale)
+    return out
+
+
+def fallback_track(joints, prior, valid, meas, params, cfg, L, props, tau: float) -> np.ndarray:
+    """Today's refinement, with the joints of the frames where it raises the reprojection cost over
+    (e)'s by more than ``tau`` (units of s_vj^2, s_vj the robust scale of (e)'s residuals per view and
+    joint) taken from the linear-loss refinement. (T, 7, 3) world metres."""
+    cams = [params.cameras[v] for v in params.views]
+    args = (joints, prior, valid, meas, params, cfg, L, props)
+    today, lin = refine_variant(*args), refine_variant(*args, loss="linear")
+    e = triangulated(args)
+    s = measured_scales(e, cams, meas)
+
+    def cost(track):
+        proj, _, _ = ViewStack(cams).project(track.reshape(-1, 3))
+        proj = proj.reshape(track.shape[0], 7, len(cams), 2).transpose(0, 2, 1, 3)
+        return np.sum((proj - _uv(meas)) ** 2, axis=-1) / s[None] ** 2          # (T, V, 7)
+    bad = np.nansum(cost(today) - cost(e), axis=1) > tau                      # (T, 7)
+    out = today.copy()
+    out[bad] = lin[bad]
+    both = np.isfinite(out[:, Joint.R_SHOULDER]).all(axis=1) & np.isfinite(out[:, Joint.L_SHOULDER]).all(axis=1)
+    out[both, Joint.NECK] = 0.5 * (out[both, Joint.R_SHOULDER] + out[both, Joint.L_SHOULDER])
     return out
 
 
@@ -163,8 +298,9 @@ def _median_mm(est: np.ndarray, ref: np.ndarray) -> float:
     return float(np.nanmedian(d))
 
 
-def main() -> None:
+def main(argv: list[str]) -> None:
     logging.basicConfig(level=logging.ERROR)
+    only = argv[argv.index("--only") + 1] if "--only" in argv else None
     data = capture_pairs()
     tri = {k: triangulated(d["args"]) for k, d in data.items()}
     indep = {}
@@ -173,6 +309,8 @@ def main() -> None:
         indep[k] = tri[others]
     out = {"date": time.strftime("%Y-%m-%d"), "pairs": list(data), "variants": {}}
     for name, kw in VARIANTS.items():
+        if only is not None and not any(o in name for o in only.split("|")) and not isinstance(kw, str):
+            continue
         t0 = time.perf_counter()
         rows = {}
         for k, d in data.items():
@@ -192,4 +330,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
