@@ -1,7 +1,7 @@
 """Why the per-frame refinement ends worse than (e) on some wide real pairs (issue 12, "never worse").
 
 On the shared recording's 12 ordered pairs in ``measurements.joints = "all-views"`` (the pairs are
-49-138 degrees apart, so ``tracking.refine = "auto"`` takes ``choose.refine.refine_track``), this
+49-138 degrees apart, so ``tracking.refine = "auto"`` takes ``choose.refine_batch.refine_track``), this
 runs ``benchmarks/accuracy.py``'s ``real_pair`` once per pair, keeps the inputs the offline pass
 hands to ``run.offline._refine`` (chosen track, smoothed track, measurements, L * m), and re-runs
 the refinement with one ingredient changed at a time: the robust loss and its scale, the bone
@@ -111,7 +111,7 @@ def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: s
                    prior_gain: float = refine.REFINE_PRIOR_GAIN, pixel_px: float | None = None,
                    grouped: bool = False, vj: str | None = None, other_linear: bool = False,
                    fallback: float | None = None) -> np.ndarray:
-    """``refine.refine_track`` as ``offline._refine`` calls it, with one knob changed: the loss and its
+    """``refine_batch.refine_track`` as ``offline._refine`` calls it, with one knob changed: the loss and its
     scale (sigma units), the bone 1-sigma in units of the measured spread, the prior's 1-sigma in units
     of the pixel-noise joint std (0: no prior), the pixel sigma; ``grouped``: the robust loss on each
     joint's stacked reprojection over its views (:func:`grouped_frame`); ``vj``: per view and joint

@@ -27,7 +27,6 @@ from typing import NamedTuple, Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from tracker.choose.hand_segment import hand_depth_terms
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import BONES, Joint
@@ -351,43 +350,3 @@ def neck_depth_term(m, primary: Camera, offset_std_m: float) -> list:
         return []
     sd = float(m.neck_std_m) if np.isfinite(m.neck_std_m) and m.neck_std_m > 0 else 0.0
     return [(Joint.NECK, primary, float(primary.depth(m.neck)), float(np.hypot(sd, offset_std_m)))]
-
-
-def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measurements: Sequence,
-                 cameras: Sequence[Camera], view_index: Sequence[int], primary: Camera, bone_m: np.ndarray,
-                 pixel_std_px: float, prior_std_m: float, neck_offset_std_m: float | None = None) -> np.ndarray:
-    """Least-squares refinement of each chosen frame (:func:`refine_frame`'s cost, every frame in one
-    batched solve: ``refine_batch.refine_frames``): reprojection in
-    ``cameras`` (the views the mode allows; ``view_index`` picks their rows of each measurement's
-    ``uv_px``), bone lengths ``bone_m`` (5,) metres with the spread :func:`bone_rel_std` measures
-    on ``joints``, the wrist depths along ``primary``'s axis, and ``prior`` as the prior (isotropic
-    1-sigma ``prior_std_m``); with ``neck_offset_std_m`` (metres) also the measured N's depth
-    (:func:`neck_depth_term`; primary mode, where N is a measured end).
-
-    joints, prior : (T, 7, 3) world metres (the chosen and the smoothed track); valid : (T,) frames
-    to refine (others keep ``prior``). measurements : per frame ``Measurement``.
-    Returns the refined (T, 7, 3) track.
-    """
-    bone = bone_m
-    bone_std = bone_rel_std(joints) * float(np.mean(bone))
-    prior_std = prior_std_m
-    prior_cov = np.tile(np.eye(3) * prior_std**2, (7, 1, 1))
-    vidx = list(view_index)
-    out = np.array(prior, copy=True)
-    frames = np.flatnonzero(np.asarray(valid, dtype=bool)[:len(measurements)])
-    if frames.size == 0:
-        return out
-    depth = []
-    for t in frames:
-        m = measurements[t]
-        # the hand segment (issue 13): the depths are the hands', not the wrists'
-        d = hand_depth_terms(m, joints[t], primary) if m.hands is not None else wrist_depth_terms(m, primary)
-        if neck_offset_std_m is not None:
-            d = d + neck_depth_term(m, primary, neck_offset_std_m)
-        depth.append(d)
-    from tracker.choose.refine_batch import refine_frames
-
-    out[frames] = refine_frames(joints[frames], cameras, np.stack([measurements[t].uv_px[vidx] for t in frames]),
-                                pixel_std_px, bone, bone_std, depth, prior_mean=prior[frames], prior_cov=prior_cov,
-                                loss=REFINE_LOSS[0], f_scale=REFINE_LOSS[1])
-    return out

@@ -29,7 +29,8 @@ from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
 from tracker.choose.proportions import identifiability_line
-from tracker.choose.refine import REFINE_PRIOR_GAIN, bone_rel_std, bones6, refine_track
+from tracker.choose.refine import REFINE_PRIOR_GAIN, bone_rel_std, bones6
+from tracker.choose.refine_batch import refine_track
 from tracker.choose.scale import calibrate_proportions, choose_scale, noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.scale_prior import ScalePrior
