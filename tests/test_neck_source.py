@@ -102,3 +102,16 @@ def test_config_neck_choices():
     assert ok.measurements.neck == "shoulders"
     with pytest.raises(ConfigError, match="measurements.neck"):
         load_config(cfg, ["measurements.neck=ears"])
+
+
+@pytest.mark.parametrize("drop, source", [((), NECK_EYES), ((6, 7), NECK_SHOULDERS)])
+def test_n_is_the_same_with_the_keypoint_wrists_fused_in(drop, source):
+    """Hands mode with ``fuse_keypoint_wrists`` also triangulates the wrist keypoints in the batch:
+    N must still come from the eyes (seen) or the shoulders (eyes unseen), as without the fusion."""
+    t = next(t for t in range(12) if _seen(t, (0, 2, 3, 5, 6, 7)))
+    hands = SEQ.joints[t, [Joint.R_WRIST, Joint.L_WRIST]] + np.array([0.0, 0.0, 0.05])
+    kw = dict(pixel_std_px=1.0, neck_from="auto", wrists_override=hands, wrist_std_override=np.full(2, 0.02))
+    plain = measure_frame(t, CAMS, VIEWS, VIEWS[0], VIEWS[1], _kp(t, drop), **kw)
+    fused = measure_frame(t, CAMS, VIEWS, VIEWS[0], VIEWS[1], _kp(t, drop), fuse_keypoint_wrists=True, **kw)
+    assert source in plain.sources and source in fused.sources
+    assert np.array_equal(fused.neck, plain.neck) and fused.neck_std_m == plain.neck_std_m

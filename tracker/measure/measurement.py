@@ -135,7 +135,7 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     if want_eyes:
         pairs_p += [eyes_p[k] for k in np.flatnonzero(eyes_ok)]
         pairs_s += [eyes_s[k] for k in np.flatnonzero(eyes_ok)]
-    n_eyes = len(pairs_p) - (2 if wrists_override is None else 0)
+    n_eyes = int(eyes_ok.sum()) if want_eyes else 0   # depths left after the wrists' are consumed
     # the shoulders' depths whenever they may be needed (in the same batch: the eyes' validity is
     # known only after it); each shoulder on its own ray, their mean depth placed on N's. Primary
     # mode only: in all-views the shoulders themselves are triangulated
