@@ -6,7 +6,7 @@ both with the offline pass. Reports (b) and (c) as median elbow and shoulder err
 (``summary.arm_errors_mm``), (b)/(c), and the tracking stage's ms per frame (``timings["track"]``).
 With ``--variants 'W:I;W:I:A'`` each rig's "before" online track is also replayed through
 :class:`tracker.choose.online_fit.OnlineFit` with window W, I iterations and smoothness gain A
-(default 1: ``run.offline.FIT_ACCEL_GAIN``), timed per frame (the fit alone), without re-running
+(default 1: ``run.fit_setup.FIT_ACCEL_GAIN``), timed per frame (the fit alone), without re-running
 the tracker: the fit does not feed back into the filter, so the replay is what the stream computes
 (up to the warm-up's bone settings, inert in all-views).
 
@@ -37,7 +37,7 @@ from tracker.choose.online_bones import BoneLengths  # noqa: E402
 from tracker.choose.online_fit import OnlineFit  # noqa: E402
 from tracker.choose.online_refine import ONLINE_BONE_REL_STD  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
-from tracker.run import offline as off  # noqa: E402
+from tracker.run import fit_setup  # noqa: E402
 from tracker.run import pipeline, summary  # noqa: E402
 from tracker.run.params import make_params  # noqa: E402
 from tracker.synthetic.semireal import load_source, make_semireal, write_semireal  # noqa: E402
@@ -55,8 +55,8 @@ def replay(res, cfg, window: int, iters: int, accel_gain: float, bones: float = 
     rec = pipeline.open_recording(cfg, images=False, recorded=False)
     params = make_params(cfg, rec.cameras, rec.views)
     rec.close()
-    cams, vidx = off.fit_views(params, cfg)
-    s = off.fit_settings(params, cfg, res.L if np.isfinite(res.L) else 1.0, res.proportions, res.online[:30])
+    cams, vidx = fit_setup.fit_views(params, cfg)
+    s = fit_setup.fit_settings(params, cfg, res.L if np.isfinite(res.L) else 1.0, res.proportions, res.online[:30])
     s = replace(s, accel_std_m=s.accel_std_m * accel_gain)
     fit = OnlineFit(cams, s, params.primary, window=window, iters=iters)
     out = np.full_like(res.online, np.nan)
@@ -68,7 +68,7 @@ def replay(res, cfg, window: int, iters: int, accel_gain: float, bones: float = 
     for t, m in enumerate(res.measurements):
         if "reinit" in res.flags[t] or "lost" in res.flags[t]:
             fit.reset()
-        z, zs = off.frame_depths(m, params)
+        z, zs = fit_setup.frame_depths(m, params)
         b = learned.lengths() if bones > 0 else None
         bs = bones * float(np.nanmean(b)) if b is not None and np.isfinite(b).any() else None
         out[t] = fit.step(res.online[t], m.uv_px[vidx], z, zs, b, bs)

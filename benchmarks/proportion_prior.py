@@ -12,7 +12,7 @@ maxima of (c)/(e).
 A variant is ``NAME:WINDOW:OVERRIDE,OVERRIDE...``: WINDOW is the relative L window of the
 rebuilt candidates (``run.offline.L_WINDOW``, set for the run), the overrides are ``--set``
 style config keys, e.g. ``prior:0.01:skeleton.prior=true``, or ``offline.NAME=JSON`` to set a
-constant of ``run/offline.py`` for the run (used for the experiments of benchmarks/README.md). Default: the starting settings
+constant of ``run/offline.py`` or ``run/fit_setup.py`` for the run (used for the experiments of benchmarks/README.md). Default: the starting settings
 (``base:0.06:skeleton.prior=false``) and the shipped ones (``new:<L_WINDOW>:``).
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/proportion_prior.py [--quick] [--only real|semireal]
@@ -39,7 +39,7 @@ import accuracy  # noqa: E402
 import semireal  # noqa: E402
 
 from tracker.io.config import load_config  # noqa: E402
-from tracker.run import offline, pipeline, summary  # noqa: E402
+from tracker.run import fit_setup, offline, pipeline, summary  # noqa: E402
 
 QUICK_PAIRS = (("cam_01", "cam_04"), ("cam_04", "cam_01"), ("cam_01", "cam_02"))
 RIG_DIR = Path("/tmp/proportion_prior_rigs")
@@ -104,10 +104,12 @@ def _stats(rows: dict) -> dict:
 def run_variant(spec: str, quick: bool, only: str | None) -> dict:
     name, window, overrides = (spec.split(":", 2) + ["", ""])[:3]
     extra = tuple(o for o in overrides.split(",") if o and not o.startswith("offline."))
-    for o in overrides.split(","):   # offline.NAME=VALUE: a module constant of run/offline.py, for the run
+    for o in overrides.split(","):   # offline.NAME=VALUE: a module constant of run/offline.py or run/fit_setup.py, for the run
         if o.startswith("offline."):
             key, value = o[len("offline."):].split("=", 1)
-            setattr(offline, key, json.loads(value))
+            for owner in (offline, fit_setup):   # the sequence fit's constants live in run/fit_setup.py
+                if hasattr(owner, key):
+                    setattr(owner, key, json.loads(value))
     offline.L_WINDOW = float(window) if window else offline.L_WINDOW
     out: dict = {"variant": name, "L_WINDOW": offline.L_WINDOW, "overrides": list(extra)}
     t0 = time.perf_counter()

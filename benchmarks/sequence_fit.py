@@ -32,7 +32,7 @@ import accuracy
 import figures
 import semireal
 
-from tracker.run import offline
+from tracker.run import fit_setup, offline
 
 #: name -> (config overrides, offline module constants)
 VARIANTS = {
@@ -67,15 +67,20 @@ def parse(name: str) -> tuple[tuple[str, ...], dict]:
 
 @contextlib.contextmanager
 def offline_constants(consts: dict):
-    """Set run.offline's module constants for a variant, restoring them afterwards."""
-    saved = {k: getattr(offline, k) for k in consts}
-    for k, v in consts.items():
-        setattr(offline, k, v)
+    """Set the sequence fit's module constants (``run.fit_setup``, and ``run.offline`` which imports some of
+    them by name) for a variant, restoring them afterwards."""
+    owners = [m for m in (offline, fit_setup)]
+    saved = [(m, k, getattr(m, k)) for k in consts for m in owners if hasattr(m, k)]
+    missing = [k for k in consts if not any(hasattr(m, k) for m in owners)]
+    if missing:
+        raise SystemExit(f"unknown constant(s): {', '.join(missing)}")
+    for m, k, _ in saved:
+        setattr(m, k, consts[k])
     try:
         yield
     finally:
-        for k, v in saved.items():
-            setattr(offline, k, v)
+        for m, k, v in saved:
+            setattr(m, k, v)
 
 
 def run_variant(name: str, pairs, modes) -> dict:

@@ -102,13 +102,13 @@ def test_all_views_calibration_keeps_clean_L_and_bounds_inflated_L():
 
 
 def test_all_views_fit_takes_bones_only_where_the_triangulated_bones_spread_widely():
-    from tracker.run import offline
+    from tracker.run import fit_setup
 
-    assert offline.fit_bone_gain(False, 0.64) == offline.FIT_BONE_GAIN[1] == 3.0
-    assert offline.fit_bone_gain(False, offline.FIT_BONE_MIN_SPREAD) == 3.0
-    assert offline.fit_bone_gain(False, 0.40) == offline.FIT_NO_BONES
-    assert offline.fit_bone_gain(False, None) == offline.FIT_NO_BONES
-    assert offline.fit_bone_gain(True, 0.05) == offline.FIT_BONE_GAIN[0] == 1.0
+    assert fit_setup.fit_bone_gain(False, 0.64) == fit_setup.FIT_BONE_GAIN[1] == 3.0
+    assert fit_setup.fit_bone_gain(False, fit_setup.FIT_BONE_MIN_SPREAD) == 3.0
+    assert fit_setup.fit_bone_gain(False, 0.40) == fit_setup.FIT_NO_BONES
+    assert fit_setup.fit_bone_gain(False, None) == fit_setup.FIT_NO_BONES
+    assert fit_setup.fit_bone_gain(True, 0.05) == fit_setup.FIT_BONE_GAIN[0] == 1.0
 
 
 def test_report_carries_the_weighted_bone_spread():
