@@ -150,9 +150,9 @@ def test_hand_detector_is_fast():
     detect_hand(img, wrist, elbow)
     times = []
     for _ in range(30):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         detect_hand(img, wrist, elbow)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     assert np.median(times) < 3e-3  # ~0.2 ms here; generous for the shared machine
 
 
@@ -222,12 +222,12 @@ def test_eye_search_region_above_shoulders():
 def test_haar_region_speed_on_small_region():
     img, _ = face_image()
     detect_eyes(img, search_xywh=(240, 120, 160, 160))
-    # the fastest of 5 calls: on a shared 2-core machine the mean also measures the other jobs
+    # CPU time, the fastest of 5 calls: on a shared 2-core machine the wall clock and the mean also measure the other jobs
     times = []
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         detect_eyes(img, search_xywh=(240, 120, 160, 160))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     assert min(times) < 0.05, times
 
 

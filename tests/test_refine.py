@@ -81,7 +81,7 @@ def test_refinement_lowers_error_and_keeps_bones(views):
     cams = CAMS[:views]
     bl = Proportions().chain_m() * L_TRUE
     raw, ref, braw, bref = [], [], [], []
-    t0 = time.perf_counter()
+    t0 = time.process_time()   # CPU time: the wall clock also measures the shared machine's other jobs
     n = 30
     for _ in range(n):
         sk, uv, x0 = frame(rng, cams)
@@ -96,7 +96,7 @@ def test_refinement_lowers_error_and_keeps_bones(views):
         ref.append(np.linalg.norm(out - sk, axis=1).mean())
         braw.append(np.abs(bone_err(x0)).max())
         bref.append(np.abs(bone_err(out)).max())
-    ms = (time.perf_counter() - t0) / n * 1e3
+    ms = (time.process_time() - t0) / n * 1e3
     assert np.mean(ref) < 0.7 * np.mean(raw), (np.mean(ref), np.mean(raw))
     assert np.median(bref) < 0.02 and np.median(bref) < 0.5 * np.median(braw)
     assert ms < 40.0   # a few ms on a quiet machine; generous for the shared one

@@ -395,9 +395,9 @@ def test_render_haar_face():
 def test_render_speed(seq):
     frames = list(range(30))
     list(iter_frames(seq, 0, frames[:2]))  # warm up
-    t0 = time.perf_counter()
+    t0 = time.process_time()   # CPU time: the wall clock also measures the shared machine's other jobs
     imgs = list(iter_frames(seq, 0, frames))
-    per_frame = (time.perf_counter() - t0) / len(frames)
+    per_frame = (time.process_time() - t0) / len(frames)
     assert len(imgs) == 30 and per_frame < 0.02  # target 5 ms; generous on a shared machine
     assert not np.array_equal(imgs[0], imgs[29])
 
