@@ -604,3 +604,35 @@ def test_runner_ups_uncertain_threshold():
                    np.array([0.4, np.nan, np.nan, 0.1, 0.2]))
     assert ru.uncertain(1.0).tolist() == [True, False, False, False, True]
     assert ru.uncertain(0.0).tolist() == [False] * 5
+
+
+@settings(max_examples=25)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 4), min_size=1, max_size=9), st.integers(0, 2),
+       st.sampled_from([0, 2_000, 256 << 20]))
+def test_offline_path_shares_its_terms_between_choices_to_the_bit(seed, sizes, max_gap, room):
+    """One ``OfflinePath`` choosing at several L_ref, with and without extra unary costs, then taking
+    the min-marginals, gives exactly (bit for bit) what a fresh computation gives for each call,
+    whatever share of the motion terms it keeps (``room`` bytes)."""
+    from tracker.choose.viterbi import OfflinePath, _Steps
+
+    rng = np.random.default_rng(seed)
+    seq = _tiny_sequence(rng, sizes)
+    p = TrackingParams(fps=30.0, max_gap_frames=max_gap)
+    extra = [np.where(rng.random(len(c)) < 0.2, np.nan, rng.normal(0.0, 2.0, len(c))) for c in seq]
+    shared = OfflinePath(seq, p)
+    shared.steps = _Steps(shared.X, shared.nz, p, max_bytes=room)
+    for L_ref, ex in ((None, None), (1.0, None), (0.97, extra), (1.04, extra), (1.0, None)):
+        fresh = OfflinePath(seq, p)
+        fresh.steps = _Steps(fresh.X, fresh.nz, p, max_bytes=0)
+        got, want = shared.choose(L_ref, extra_unary=ex), fresh.choose(L_ref, extra_unary=ex)
+        assert np.array_equal(got[0], want[0])
+        assert np.float64(got[1]).tobytes() == np.float64(want[1]).tobytes()
+        assert np.float64(got[2]).tobytes() == np.float64(want[2]).tobytes()
+    fresh = OfflinePath(seq, p)
+    fresh.steps = _Steps(fresh.X, fresh.nz, p, max_bytes=0)
+    for a, b in zip(shared.min_marginals(1.02, extra_unary=extra), fresh.min_marginals(1.02, extra_unary=extra)):
+        assert a.shape == b.shape and a.tobytes() == b.tobytes()
+    if room == 0:
+        assert not shared.steps._kept
+    elif room == 256 << 20 and len([k for k in sizes if k]) >= 2:
+        assert len(shared.steps._kept) == len(shared.steps.plan)

@@ -19,7 +19,7 @@ from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior, log_ratios_of
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.scale_modes import estimate_L_modes
-from tracker.choose.viterbi import choose_offline_cost
+from tracker.choose.viterbi import OfflinePath
 from tracker.errors import TrackerError
 from tracker.geometry.skeleton import Joint
 from tracker.measure.measurement import Measurement
@@ -115,7 +115,7 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     were tuned on the same frames (on clean synthetic data the calibration otherwise finds a
     wrong branch's ratios with a slightly cheaper path). For each, the
     candidates over the whole L range give up to ``n_modes`` L modes; each (proportions, mode)
-    pair is scored by its Viterbi path cost (``viterbi.choose_offline_cost``) with the depth of
+    pair is scored by its Viterbi path cost (``viterbi.OfflinePath.choose``) with the depth of
     each candidate's N against the N measured from the eyes as an extra unary cost
     (``neck.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
     too far. Returns (proportions, L, cost, wide candidates, path, offset correction) of the
@@ -147,8 +147,9 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
         dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
         nstd = [m.neck_std_m for m in meas]
         extra = neck_depth_costs(dev, nstd, offset_std_m)
+        path = OfflinePath(wide, tparams)   # the modes' choices share the motion terms
         for L0 in estimate_L_modes(wide, tparams, n_modes):
-            idx, cost, _ = choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
+            idx, cost, _ = path.choose(float(L0), extra_unary=extra)
             corr = None   # None: not learned here (the caller may learn it from the chosen path)
             if learn_offset:
                 corr = 0.0
@@ -157,9 +158,8 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                     corr = learned[0]
                     # this hypothesis's own offset; N-built frames (occluded modes) are not scored
                     dev_c = [d - corr if m.mode == "chain4" else np.full(len(d), np.nan) for d, m in zip(dev, meas)]
-                    idx, cost, _ = choose_offline_cost(
-                        wide, tparams, L_ref=float(L0),
-                        extra_unary=neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
+                    idx, cost, _ = path.choose(float(L0),
+                                               extra_unary=neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
             cost += k_fit * np.log(max(n_obs, 1))
             if prior is not None:
                 cost += float(prior.cost(log_ratios_of(props)))

@@ -94,17 +94,43 @@ def _step_terms(X: list[np.ndarray], step: tuple, p: TrackingParams) -> tuple[np
     return pair, tri
 
 
-def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams, keep: bool = False
-             ) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
+class _Steps:
+    """The motion terms (:func:`_step_terms`) of every planned step of one candidate sequence,
+    computed on first use and kept while they fit in ``max_bytes``: they do not depend on the
+    unary costs or on L_ref, so the choices at several L_ref and the min-marginals of one
+    sequence share them."""
+
+    def __init__(self, X: list[np.ndarray], nz: list[int], p: TrackingParams, max_bytes: int = 256 << 20):
+        self.X, self.p = X, p
+        self.plan = _step_plan(nz, p)
+        self._kept: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._room = max_bytes
+
+    def __call__(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """(pair, tri) of step n (between non-empty frames n - 1 and n)."""
+        got = self._kept.get(n)
+        if got is None:
+            got = _step_terms(self.X, self.plan[n - 1], self.p)
+            size = got[0].nbytes + (got[1].nbytes if got[1] is not None else 0)
+            if size <= self._room:
+                self._kept[n] = got
+                self._room -= size
+        return got
+
+
+def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams, keep: bool = False,
+             steps: _Steps | None = None) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
     """Forward pass: ``D[i, j]`` the cheapest cost of a path ending (i at n-1, j at n), with its
     back pointers (h at n-2, -1 where the step has no triple). Returns (back pointers per step,
-    the last D, every D when ``keep``). Needs len(nz) >= 2."""
+    the last D, every D when ``keep``). Needs len(nz) >= 2. ``steps``: the sequence's motion
+    terms, shared between calls (None: computed here)."""
+    steps = steps if steps is not None else _Steps(X, nz, p, max_bytes=0)
     D = None
     back: list[np.ndarray] = []
     Ds: list[np.ndarray] = []
-    for step in _step_plan(nz, p):
+    for step in steps.plan:
         n = step[0]
-        pair, tri = _step_terms(X, step, p)
+        pair, tri = steps(n)
         if n == 1:
             D_new = U[0][:, None] + pair + U[1][None, :]
             bp = np.full(D_new.shape, -1, dtype=int)
@@ -123,13 +149,13 @@ def _forward(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: Trackin
     return back, D, Ds
 
 
-def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams
-             ) -> tuple[list[int], float]:
+def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams,
+             steps: _Steps | None = None) -> tuple[list[int], float]:
     """Second-order Viterbi over the non-empty frames ``nz``; returns (indices, path cost)."""
     if len(nz) == 1:
         k = int(np.argmin(U[0]))
         return [k], float(U[0][k])
-    back, D, _ = _forward(X, U, nz, p)
+    back, D, _ = _forward(X, U, nz, p, steps=steps)
     i, j = np.unravel_index(int(np.argmin(D)), D.shape)
     idx = [0] * len(nz)
     idx[-1], idx[-2] = int(j), int(i)
@@ -139,7 +165,8 @@ def _viterbi(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: Trackin
     return idx, float(D[i, j])
 
 
-def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams) -> list[np.ndarray]:
+def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: TrackingParams,
+                   steps: _Steps | None = None) -> list[np.ndarray]:
     """Per non-empty frame n, (K_n,) the cheapest cost of a whole path through each candidate.
 
     Forward tables ``D_n[i, j]`` (every term up to step n) plus backward tables ``B_n[i, j]``
@@ -148,8 +175,9 @@ def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: T
     """
     if len(nz) == 1:
         return [U[0].copy()]
-    _, _, Ds = _forward(X, U, nz, p, keep=True)
-    plan = _step_plan(nz, p)                        # plan[n - 1]: step n, between frames n-1 and n
+    # the backward pass takes the triples again: kept from the forward pass when they fit (K^3 per frame)
+    steps = steps if steps is not None else _Steps(X, nz, p)
+    _, _, Ds = _forward(X, U, nz, p, keep=True, steps=steps)
     N = len(nz)
     B = np.zeros_like(Ds[-1])
     mm: list[np.ndarray] = [None] * N  # type: ignore[list-item]
@@ -159,8 +187,7 @@ def _min_marginals(X: list[np.ndarray], U: list[np.ndarray], nz: list[int], p: T
         if n == 1:
             mm[0] = tot.min(axis=1)
             break
-        # the triples are recomputed here rather than kept from the forward pass (K^3 per frame)
-        pair, tri = _step_terms(X, plan[n - 1], p)
+        pair, tri = steps(n)
         after = pair + U[n][None, :] + B             # (K_{n-1}, K_n): step n's terms and beyond
         if tri is None:
             B = np.broadcast_to(after.min(axis=1)[None, :], (X[n - 2].shape[0], X[n - 1].shape[0])).copy()
@@ -205,33 +232,60 @@ def choose_offline_cost(seq: Sequence[FrameCandidates], params: TrackingParams, 
                         extra_unary: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, float, float]:
     """:func:`choose_offline` that also returns the path cost (a negative log-likelihood, lower is
     better; comparable between candidate sets of the same measurements) and the L_ref it used."""
-    p = params
-    T = len(seq)
-    out = np.full(T, -1, dtype=int)
-    nz, X, U0 = _path_terms(seq, p, extra_unary)
-    if not nz:
-        return out, float("inf"), float("nan")
-    refs = [L_ref] if L_ref is not None else list(estimate_L_modes(seq, p))
-    best: tuple[float, list[int], float] | None = None
-    for ref in refs or [np.nan]:
-        idx, cost = _viterbi(X, _with_L_ref(X, U0, ref, p), nz, p)
-        log.debug("offline choice with L_ref = %.4f: path cost %.1f", ref, cost)
-        if best is None or cost < best[0]:
-            best = (cost, idx, float(ref))
-    for n, t in enumerate(nz):
-        out[t] = best[1][n]
-    return out, best[0], best[2]
+    return OfflinePath(seq, params).choose(L_ref, extra_unary=extra_unary)
 
 
-def _path_terms(seq: Sequence[FrameCandidates], p: TrackingParams, extra_unary: Sequence[np.ndarray] | None
-                ) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
-    """The non-empty frames, their candidates' (K, 22) states and unary costs (extra included)."""
-    nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
-    X = [_cand_z(seq[t]) for t in nz]
-    U0 = [unary_costs(seq[t], p) for t in nz]
-    if extra_unary is not None:
-        U0 = [u + np.nan_to_num(np.asarray(extra_unary[t], dtype=np.float64), nan=0.0) for u, t in zip(U0, nz)]
-    return nz, X, U0
+class OfflinePath:
+    """The offline path terms of one candidate sequence ``seq`` under ``params``, computed once:
+    the non-empty frames, their candidates' states and unary costs, and the motion terms of every
+    step (kept between calls, :class:`_Steps`). :meth:`choose` is :func:`choose_offline_cost` and
+    :meth:`min_marginals` :func:`min_marginal_costs` on these terms, to the bit: the choices at
+    several L_ref, with several extra unary costs, and the min-marginals share the work."""
+
+    def __init__(self, seq: Sequence[FrameCandidates], params: TrackingParams) -> None:
+        self.seq, self.params = seq, params
+        self.nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
+        self.X = [_cand_z(seq[t]) for t in self.nz]
+        self.U = [unary_costs(seq[t], params) for t in self.nz]
+        self.steps = _Steps(self.X, self.nz, params)
+
+    def unary(self, extra_unary: Sequence[np.ndarray] | None) -> list[np.ndarray]:
+        """The non-empty frames' unary costs plus ``extra_unary`` (per frame (K,), NaN counts 0; None: none)."""
+        if extra_unary is None:
+            return self.U
+        return [u + np.nan_to_num(np.asarray(extra_unary[t], dtype=np.float64), nan=0.0)
+                for u, t in zip(self.U, self.nz)]
+
+    def choose(self, L_ref: float | None = None, *, extra_unary: Sequence[np.ndarray] | None = None
+               ) -> tuple[np.ndarray, float, float]:
+        """(T,) chosen index per frame (-1: none), the path cost and the L_ref it used
+        (:func:`choose_offline_cost`)."""
+        p, nz = self.params, self.nz
+        out = np.full(len(self.seq), -1, dtype=int)
+        if not nz:
+            return out, float("inf"), float("nan")
+        U0 = self.unary(extra_unary)
+        refs = [L_ref] if L_ref is not None else list(estimate_L_modes(self.seq, p))
+        best: tuple[float, list[int], float] | None = None
+        for ref in refs or [np.nan]:
+            idx, cost = _viterbi(self.X, _with_L_ref(self.X, U0, ref, p), nz, p, self.steps)
+            log.debug("offline choice with L_ref = %.4f: path cost %.1f", ref, cost)
+            if best is None or cost < best[0]:
+                best = (cost, idx, float(ref))
+        for n, t in enumerate(nz):
+            out[t] = best[1][n]
+        return out, best[0], best[2]
+
+    def min_marginals(self, L_ref: float, *, extra_unary: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
+        """Per frame (K,) the cheapest whole path through each candidate (:func:`min_marginal_costs`)."""
+        out = [np.zeros(0) for _ in self.seq]
+        if not self.nz:
+            return out
+        U = _with_L_ref(self.X, self.unary(extra_unary), float(L_ref), self.params)
+        mm = _min_marginals(self.X, U, self.nz, self.params, self.steps)
+        for n, t in enumerate(self.nz):
+            out[t] = mm[n]
+        return out
 
 
 def _with_L_ref(X: list[np.ndarray], U0: list[np.ndarray], ref: float, p: TrackingParams) -> list[np.ndarray]:
@@ -248,14 +302,7 @@ def min_marginal_costs(seq: Sequence[FrameCandidates], params: TrackingParams, L
     """Per frame (K,) the cost of the cheapest whole path (the :func:`choose_offline` objective at
     ``L_ref``) that goes through each candidate; empty arrays for frames without candidates.
     The minimum over any frame's array is the cost of the chosen path."""
-    out = [np.zeros(0) for _ in seq]
-    nz, X, U0 = _path_terms(seq, params, extra_unary)
-    if not nz:
-        return out
-    mm = _min_marginals(X, _with_L_ref(X, U0, float(L_ref), params), nz, params)
-    for n, t in enumerate(nz):
-        out[t] = mm[n]
-    return out
+    return OfflinePath(seq, params).min_marginals(L_ref, extra_unary=extra_unary)
 
 
 def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,

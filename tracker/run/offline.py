@@ -36,7 +36,7 @@ from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
 from tracker.choose.smoothing import smooth_track
-from tracker.choose.viterbi import RunnerUps, choose_offline_cost, chosen_joints, min_marginal_costs, runner_ups
+from tracker.choose.viterbi import OfflinePath, RunnerUps, chosen_joints, runner_ups
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
@@ -158,7 +158,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
         cands = candidates_with(cparams, L_ref or L_stream)
     extra = neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
-    idx, _, ref = choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
+    path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
+    idx, _, ref = path.choose(L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
     # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
     # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
@@ -166,7 +167,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # logged for review (plots/offline_margin): where another pose came close to winning. It
     # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
     # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
-    mm = min_marginal_costs(cands, tparams, ref, extra_unary=extra)
+    mm = path.min_marginals(ref, extra_unary=extra)
     margin = runner_ups(cands, idx, mm).margin                     # = choice_margins(...)
     doubt = runner_ups(cands, idx, mm, distinct_m=cfg.review.uncertain_distance_m)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
