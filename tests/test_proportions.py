@@ -179,6 +179,61 @@ def test_agreement_matches_the_frame_loop(F, K, missing, rel_std, seed):
     assert np.allclose(got[2], want[2], atol=1e-12)
 
 
+def _agreement_numpy(Lc, L_grid, rel_std, cap):
+    """The vectorised numpy version of ``proportions._agreement`` (before its numba kernel): each
+    frame's sorted log L shifted into a band of its own, one ``searchsorted`` for every frame."""
+    lg = np.log(L_grid)
+    F, K = Lc.shape
+    G = lg.size
+    ok = np.isfinite(Lc) & (Lc > 0)
+    n_ok = ok.sum(axis=1)
+    v = np.where(ok, np.log(np.where(ok, Lc, 1.0)), np.inf)
+    v.sort(axis=1)
+    K = max(int(n_ok.max()), 1)
+    v = v[:, :K]
+    span = float(max(np.max(np.abs(v[np.isfinite(v)]), initial=0.0), np.max(np.abs(lg))))
+    band = 4.0 * span + 1.0
+    off = band * np.arange(F)[:, None]
+    last = np.take_along_axis(v, np.maximum(n_ok - 1, 0)[:, None], axis=1)
+    v = np.where(np.arange(K)[None, :] < n_ok[:, None], v, np.where(n_ok[:, None] > 0, last, span + band / 2))
+    flat = (v + off).ravel()
+    q = (lg[None, :] + off).ravel()
+    i = np.searchsorted(flat, q).reshape(F, G)
+    row0 = (np.arange(F) * K)[:, None]
+    lo = np.clip(i - 1, row0, row0 + K - 1)
+    hi = np.clip(i, row0, row0 + K - 1)
+    d = np.minimum(np.abs(lg[None, :] - v.ravel()[lo]), np.abs(v.ravel()[hi] - lg[None, :]))
+    per = np.minimum((d / rel_std) ** 2, cap)
+    per[n_ok == 0] = cap
+    tot = per.sum(axis=0)
+    g = int(np.argmin(tot))
+    return float(tot[g]), float(L_grid[g]), per[:, g].copy()
+
+
+@settings(max_examples=200)
+@given(st.integers(1, 60), st.integers(1, 80), st.floats(0.0, 0.9), st.floats(0.002, 0.05), st.integers(0, 2**32 - 1),
+       st.booleans())
+def test_agreement_kernel_is_the_numpy_version_to_the_bit(F, K, missing, rel_std, seed, on_grid):
+    """The numba kernel gives numpy's costs bit for bit, also with L values on grid points, duplicated
+    values and frames without any L (the search's pruning and the reports rely on the same sums)."""
+    from tracker.choose.proportions import _agreement
+
+    rng = np.random.default_rng(seed)
+    grid = np.exp(np.arange(np.log(0.6), np.log(1.4), rel_std / 4.0))
+    Lc = rng.uniform(0.5, 1.5, (F, K))
+    if on_grid:                                      # exact ties between neighbours
+        Lc[:, ::2] = rng.choice(grid, (F, (K + 1) // 2))
+        Lc[:, 1::3] = Lc[:, :1]
+    Lc[rng.random((F, K)) < missing] = np.nan
+    Lc[rng.random((F, K)) < 0.05] = -1.0
+    Lc[rng.random(F) < 0.1] = np.nan
+    want = _agreement_numpy(Lc, grid, rel_std, 9.0)
+    got = _agreement(Lc, grid, rel_std, 9.0)
+    assert np.float64(got[0]).tobytes() == np.float64(want[0]).tobytes()
+    assert got[1] == want[1]
+    assert got[2].tobytes() == want[2].tobytes()
+
+
 @pytest.mark.parametrize("seed, noise", [(3, 0.0), (5, 0.002)])
 def test_staged_search_equals_the_exhaustive_one(monkeypatch, seed, noise):
     """The search that drops a ratio pair on its first frames' cost (a lower bound) ends where the

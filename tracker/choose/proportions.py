@@ -17,7 +17,7 @@ Scale convention: a length is ``L * m``; only the product is observable. Unless 
 given, the estimate keeps the total chain length ``2 forearm + 2 upper arm + shoulder width``
 of the reference proportions, so L stays comparable with the reference's L.
 Both return a plain dict (see :func:`format_report`) that the pipeline prints or logs.
-Pure: numpy only, the solver is passed in.
+Pure: numpy (and a numba loop, ``agreement_kernel``), the solver is passed in.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from tracker.choose.agreement_kernel import nearest_costs
 from tracker.choose.proportion_prior import ProportionPrior, gaussian_map
 from tracker.choose.scale_prior import ScalePrior, points_L_log_std, weighted_spread
 from tracker.errors import InputError
@@ -232,41 +233,21 @@ def _frame_L_candidates(roots, near_miss_m: float) -> np.ndarray:
     return L
 
 
-def _agreement(Lc: np.ndarray, L_grid: np.ndarray, rel_std: float, cap: float) -> tuple[float, float, np.ndarray]:
+def _agreement(Lc: np.ndarray, L_grid: np.ndarray, rel_std: float, cap: float,
+               lg: np.ndarray | None = None) -> tuple[float, float, np.ndarray]:
     """Robust cost of the frames agreeing on one L: min over L* of sum over frames of
     min(min_k ((log L_k - log L*) / rel_std)^2, cap). Returns (cost, L*, per-frame cost).
 
-    Vectorised over frames: each frame's sorted log L values are shifted into a band of their
-    own (frame f at f * band), so one ``searchsorted`` finds every frame's neighbours of every
-    grid L at once; NaN and non-positive L are left out of their frame.
+    NaN and non-positive L are left out of their frame. The per-frame, per-grid costs come from
+    :func:`tracker.choose.agreement_kernel.nearest_costs` (one numba loop); ``lg``: ``log(L_grid)``
+    when the caller keeps it (None: computed here).
     """
-    lg = np.log(L_grid)
+    lg = np.log(L_grid) if lg is None else lg
     F, K = Lc.shape
-    G = lg.size
     if F == 0 or K == 0:
         return float(cap * F), float(L_grid[0]), np.full(F, cap)
     ok = np.isfinite(Lc) & (Lc > 0)
-    n_ok = ok.sum(axis=1)
-    v = np.where(ok, np.log(np.where(ok, Lc, 1.0)), np.inf)
-    v.sort(axis=1)                                   # finite values first in each row
-    K = max(int(n_ok.max()), 1)                      # the columns beyond every row's values: padding only
-    v = v[:, :K]
-    span = float(max(np.max(np.abs(v[np.isfinite(v)]), initial=0.0), np.max(np.abs(lg))))
-    band = 4.0 * span + 1.0
-    off = band * np.arange(F)[:, None]
-    # padding beyond a row's finite values repeats its last finite value (never the nearest
-    # then); rows with none get a far value and the cap below
-    last = np.take_along_axis(v, np.maximum(n_ok - 1, 0)[:, None], axis=1)
-    v = np.where(np.arange(K)[None, :] < n_ok[:, None], v, np.where(n_ok[:, None] > 0, last, span + band / 2))
-    flat = (v + off).ravel()
-    q = (lg[None, :] + off).ravel()                  # (F * G,) frame-major queries
-    i = np.searchsorted(flat, q).reshape(F, G)
-    row0 = (np.arange(F) * K)[:, None]
-    lo = np.clip(i - 1, row0, row0 + K - 1)
-    hi = np.clip(i, row0, row0 + K - 1)
-    d = np.minimum(np.abs(lg[None, :] - v.ravel()[lo]), np.abs(v.ravel()[hi] - lg[None, :]))
-    per = np.minimum((d / rel_std) ** 2, cap)
-    per[n_ok == 0] = cap
+    per = nearest_costs(np.log(np.where(ok, Lc, 1.0)), ok, lg, float(rel_std), float(cap))
     tot = per.sum(axis=0)
     g = int(np.argmin(tot))
     return float(tot[g]), float(L_grid[g]), per[:, g].copy()
@@ -311,6 +292,7 @@ class _ChainAgreement:
                  L_grid: np.ndarray, near_miss_m: float, cap: float):
         self.solve_fn, self.frames, self.r0, self.total = solve_fn, frames, r0, total
         self.L_range, self.L_grid, self.near_miss_m, self.cap = L_range, L_grid, near_miss_m, cap
+        self.lg = np.log(L_grid)
         F = len(frames[0])
         # frames in an interleaved order (every 6th first), cut into the stages' cumulative counts
         order = np.argsort(np.arange(F) % 6, kind="stable")
@@ -348,7 +330,7 @@ class _ChainAgreement:
             return self(lr, rel_std)[0]
         key = self._key(lr) + (rel_std, stage)
         if key not in self.bound_cache:
-            self.bound_cache[key] = _agreement(self._solved(lr, stage), self.L_grid, rel_std, self.cap)[0]
+            self.bound_cache[key] = _agreement(self._solved(lr, stage), self.L_grid, rel_std, self.cap, self.lg)[0]
         return self.bound_cache[key]
 
     def __call__(self, lr, rel_std: float) -> tuple[float, float, np.ndarray]:
@@ -360,7 +342,7 @@ class _ChainAgreement:
             full[self.stage_rows[-1]] = Lc
             self.Lc_cache[key] = full
         if key + (rel_std,) not in self.cache:
-            self.cache[key + (rel_std,)] = _agreement(self.Lc_cache[key], self.L_grid, rel_std, self.cap)
+            self.cache[key + (rel_std,)] = _agreement(self.Lc_cache[key], self.L_grid, rel_std, self.cap, self.lg)
         return self.cache[key + (rel_std,)]
 
 
@@ -369,11 +351,9 @@ def _cheapest(evaluate: _ChainAgreement, points: list, rel: float, n: int, tau: 
     """``sorted((cost / tau + penalty(p), p) for p in points)[:n]``, the full cost computed only for
     the points whose partial costs (``evaluate.partial``, lower bounds) stay within the n-th best
     objective found so far."""
-    def pen(p):
-        return float(penalty(np.asarray(p))) if penalty is not None else 0.0
-
+    pens = [float(penalty(np.asarray(p))) if penalty is not None else 0.0 for p in points]
     last = evaluate.n_stages - 1
-    first = sorted((evaluate.partial(p, rel, 0) / tau + pen(p), i) for i, p in enumerate(points))
+    first = sorted((evaluate.partial(p, rel, 0) / tau + pens[i], i) for i, p in enumerate(points))
     done: list[tuple] = []
     for lb, i in first:
         p = points[i]
@@ -382,11 +362,11 @@ def _cheapest(evaluate: _ChainAgreement, points: list, rel: float, n: int, tau: 
         if lb > thr + 1e-9 * (1.0 + abs(thr)):
             break
         for s in range(1, last + 1):
-            lb = evaluate.partial(p, rel, s) / tau + pen(p)
+            lb = evaluate.partial(p, rel, s) / tau + pens[i]
             if s < last and lb > thr + 1e-9 * (1.0 + abs(thr)):
                 break
         else:
-            done.append((evaluate(p, rel)[0] / tau + pen(p), p))
+            done.append((evaluate(p, rel)[0] / tau + pens[i], p))
     return sorted(done)[:n]
 
 
