@@ -701,3 +701,16 @@ def test_buffered_frames_read_back_as_the_per_call_logging(tmp_path):
     n_chunks = {m: sum(1 for ch in RrdReader(p).stream().to_chunks() if ch.entity_path == "/world/candidates")
                 for m, p in paths.items()}
     assert n_chunks["columns"] <= 3 < n_chunks["per_call"], n_chunks
+
+
+def test_strips_arrow_is_the_sdk_conversion():
+    """The line strips built in one arrow array are the SDK's own conversion of them (values and
+    type), for strips of several lengths and for none."""
+    rng = np.random.default_rng(4)
+    strips = [rng.normal(size=(n, 3)).astype(np.float32) for n in (2, 5, 3, 2)]
+    for batch in (strips, strips[:1], []):
+        want = rr.components.LineStrip3DBatch(batch).as_arrow_array()
+        got = rl._strips_arrow(batch)
+        assert got.type == want.type
+        assert got.equals(want)
+        assert rr.components.LineStrip3DBatch(got).as_arrow_array().equals(want)

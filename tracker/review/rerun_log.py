@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -177,6 +178,21 @@ _EMPTY = {"radii": np.empty(0, np.float32), "colors": np.empty((0, 4), np.uint8)
           "show_labels": np.empty(0, bool)}
 
 
+#: Rerun's arrow type of a batch of 3D line strips: list<fixed_size_list<float32>[3]>
+_STRIP3D_TYPE = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+
+
+def _strips_arrow(strips: list[np.ndarray]) -> pa.Array:
+    """(P_i, 3) float32 line strips -> the arrow array Rerun's LineStrips3D conversion makes of them
+    (the same values and type), built in one piece: the SDK converts each strip on its own (0.57 s
+    of a 300-frame run went there, benchmarks/README.md)."""
+    offsets = np.zeros(len(strips) + 1, np.int32)
+    np.cumsum([len(x) for x in strips], out=offsets[1:])
+    pts = np.concatenate(strips).reshape(-1) if strips else np.zeros(0, np.float32)
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(pts, pa.float32()), type=_STRIP3D_TYPE.value_type)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner, type=_STRIP3D_TYPE)
+
+
 def _rgba(colors) -> np.ndarray:
     """(N, 3) RGB or (N, 4) RGBA colours -> (N, 4) uint8 RGBA (alpha 255 for RGB), as Rerun stores them."""
     c = np.asarray(colors, dtype=np.uint8).reshape(len(colors), -1)
@@ -214,7 +230,9 @@ class _Rows:
         groups: dict[tuple[int, ...], dict] = {}  # fields with the same partition share one columns() call
         for f in self.fields:
             parts = self.values[f]
-            if not parts:
+            if f == "strips" and self.archetype is rr.LineStrips3D:
+                data = _strips_arrow([x for p in parts for x in p])
+            elif not parts:
                 data = _EMPTY.get(f, [])
                 if f == "positions":
                     data = np.empty((0, 3 if self.archetype is rr.Points3D else 2), np.float32)
@@ -223,7 +241,14 @@ class _Rows:
             else:
                 data = [x for p in parts for x in p]
             groups.setdefault(tuple(self.lengths[f]), {})[f] = data
-        return [c for lengths, data in groups.items() for c in self.archetype.columns(**data).partition(lengths)]
+        out = []
+        for lengths, data in groups.items():
+            # one offsets array per partition (the SDK's partition() takes a cumulative sum per column)
+            offsets = np.zeros(len(lengths) + 1, np.int32)
+            np.cumsum(lengths, out=offsets[1:])
+            out += [rr.ComponentColumn(c.descriptor, c.component_batch, offsets=offsets)
+                    for c in self.archetype.columns(**data)]
+        return out
 
 
 class RerunSink:
