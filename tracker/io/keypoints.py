@@ -115,7 +115,10 @@ def _parse_openpose(path: Path, text: str, model: str) -> list[np.ndarray]:
             continue  # some writers list a person with no keypoints
         if len(flat) != 3 * n_model:
             raise KeypointsError(f"has {len(flat)} numbers; model {model} needs {3 * n_model}", path=path, field=field)
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat):
+        # json gives exactly int and float for numbers: the set of types is the quick test, the
+        # item-by-item one (subclasses, bool) decides otherwise
+        if not set(map(type, flat)) <= _NUMBER_TYPES and not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in flat):
             raise KeypointsError("must hold numbers only", path=path, field=field)
         out.append(np.asarray(flat, dtype=np.float64).reshape(n_model, 3))
     return out
@@ -124,15 +127,21 @@ def _parse_openpose(path: Path, text: str, model: str) -> list[np.ndarray]:
 def _to_record(kp: np.ndarray, model: str, min_confidence: float) -> tuple[np.ndarray, np.ndarray]:
     """(n_model, 3) x, y, c -> uv (J, 2), conf (J,); unseen (c <= 0, c < min, (0, 0), |x| or |y| >= MAX_PIXEL,
     non-finite) -> NaN / 0."""
-    sel = kp[list(MODELS[model][1])]
+    sel = kp[_MODEL_ROWS[model]]
     uv = sel[:, :2].copy()
-    conf = np.clip(np.nan_to_num(sel[:, 2], nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
+    c = sel[:, 2]
+    conf = np.clip(np.where(np.isfinite(c), c, 0.0), 0.0, 1.0)      # non-finite confidence -> 0
     with np.errstate(invalid="ignore"):
         seen = (np.all(np.abs(uv) < MAX_PIXEL, axis=1) & (conf > 0.0) & (conf >= min_confidence)
                 & ~np.all(uv == 0.0, axis=1))
     uv[~seen] = np.nan
     conf = np.where(seen, conf, 0.0)
     return uv, conf
+
+
+#: the rows of each model's keypoints that make the record, as index arrays
+_MODEL_ROWS = {m: np.array(rows) for m, (_, rows) in MODELS.items()}
+_NUMBER_TYPES = {int, float}
 
 
 def _anchor(uv: np.ndarray) -> np.ndarray | None:
@@ -213,6 +222,7 @@ class OpenPoseSequence:
         #: "cam01.0004.json"), or None; the caller counts them (per-frame detail is logged at DEBUG)
         self.last_issue: tuple[str, str] | None = None
         self._anchor: np.ndarray | None = None
+        self._chosen_anchor: np.ndarray | None = None
         self._scale = 0.0
 
     def __len__(self) -> int:
@@ -251,18 +261,20 @@ class OpenPoseSequence:
         return [_to_record(kp, self.model, self.min_confidence) for kp in kps]
 
     def _choose(self, recs: list[tuple[np.ndarray, np.ndarray]]) -> int:
+        self._chosen_anchor = None   # the followed person's anchor, when found here (read reuses it)
         if not recs:
             return -1
         if self._anchor is not None:
             gate = max(self.follow_gate * self._scale, self.min_gate_px)
-            best, best_d = -1, math.inf
+            best, best_d, best_a = -1, math.inf, None
             for i, (uv, _) in enumerate(recs):
                 a = _anchor(uv)
                 if a is not None:
                     d = float(np.hypot(*(a - self._anchor)))
                     if d < best_d:
-                        best, best_d = i, d
+                        best, best_d, best_a = i, d, a
             if best >= 0 and best_d <= gate:
+                self._chosen_anchor = best_a
                 return best
             self.switches += 1
             log.info("%s: subject lost (nearest at %.0f px, gate %.0f px); re-acquired", self.folder, best_d, gate)
@@ -285,7 +297,7 @@ class OpenPoseSequence:
         if i < 0:
             return empty_record()
         uv, conf = recs[i]
-        a = _anchor(uv)
+        a = self._chosen_anchor if self._chosen_anchor is not None else _anchor(uv)
         if a is not None:
             self._anchor, self._scale = a, _size(uv)
         return uv, conf
