@@ -714,3 +714,28 @@ def test_strips_arrow_is_the_sdk_conversion():
         assert got.type == want.type
         assert got.equals(want)
         assert rr.components.LineStrip3DBatch(got).as_arrow_array().equals(want)
+
+
+def test_candidate_strips_split_at_missing_joints_as_the_per_candidate_runs():
+    """Whole candidates come out as one float32 strip of the skeleton path, the others split at
+    their missing joints (runs of >= 2 points), with one label and colour per strip."""
+    from tracker.review.drawing import _finite_runs, candidate_strips
+    from tracker.review.entities import CANDIDATE_RGBA, REJECTED_RGBA, SKELETON_PATH
+    from tracker.types import FrameCandidates
+
+    rng = np.random.default_rng(9)
+    J = rng.normal(0.0, 0.3, (4, 7, 3))
+    J[1, SKELETON_PATH[3]] = np.nan             # the middle of the path missing: two runs of 3
+    J[2, SKELETON_PATH[[1, 5]]] = np.nan        # runs of 1 point dropped: one run of 3
+    J[3] = np.nan
+    c = FrameCandidates(5, J, np.array([1.0, 0.9, 1.1, np.nan]), np.array([0.0, 0.001, 0.002, 0.0]),
+                        np.array([True, False, True, True]), ("++++", "+-++", "--++", "T"), ((),) * 4,
+                        np.zeros(4), "chain4")
+    strips, labels, colors = candidate_strips(c)
+    want = [(k, r.astype(np.float32)) for k in range(4) for r in _finite_runs(J[k, SKELETON_PATH])]
+    assert [len(s) for s in strips] == [7, 3, 3, 3]
+    assert len(strips) == len(want) == len(labels) == len(colors)
+    for s, (k, w) in zip(strips, want):
+        assert s.dtype == np.float32 and s.tobytes() == w.tobytes()
+    assert labels[0] == "++++ L=1.0000 res=0.00mm" and labels[1] == labels[2] == "+-++ L=0.9000 res=1.00mm (rejected)"
+    assert colors[:3] == [CANDIDATE_RGBA, REJECTED_RGBA, REJECTED_RGBA]

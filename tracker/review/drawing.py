@@ -99,14 +99,17 @@ def candidate_strips(c: FrameCandidates) -> tuple[list[np.ndarray], list[str], l
     ``(rejected)`` and coloured fainter.
     """
     strips, labels, colors = [], [], []
-    joints = np.asarray(c.joints, dtype=np.float64)
+    paths = np.asarray(c.joints, dtype=np.float64)[:, SKELETON_PATH]          # (K, P, 3)
+    whole = np.isfinite(paths).all(axis=(1, 2))                               # (K,) no joint missing
+    paths32 = _f32(paths)
     for k in range(len(c)):
         plausible = bool(c.plausible[k])
         label = f"{c.branch[k]} L={c.L[k]:.4f} res={1000.0 * c.residual[k]:.2f}mm"
         if not plausible:
             label += " (rejected)"
-        for run in _finite_runs(joints[k, SKELETON_PATH]):
-            strips.append(_f32(run))
+        runs = [paths32[k]] if whole[k] else [_f32(run) for run in _finite_runs(paths[k])]
+        for run in runs:
+            strips.append(run)
             labels.append(label)
             colors.append(CANDIDATE_RGBA if plausible else REJECTED_RGBA)
     return strips, labels, colors

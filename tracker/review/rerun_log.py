@@ -199,6 +199,13 @@ def _rgba(colors) -> np.ndarray:
     return c if c.shape[1] == 4 else np.concatenate([c, np.full((len(c), 1), 255, np.uint8)], axis=1)
 
 
+#: the constant colours of the rays and the measured points, converted once (never written to)
+_RAY_COLOR = _rgba([RAY_RGBA])
+_MEASURED_COLOR = _rgba([MEASURED_RGB])
+_RAY_COLOR.setflags(write=False)
+_MEASURED_COLOR.setflags(write=False)
+
+
 class _Rows:
     """One entity's rows since the last flush, sent as one partitioned ``send_columns`` call.
 
@@ -410,7 +417,7 @@ class RerunSink:
             return
         strips, labels = rays
         self._put(RAYS, rr.LineStrips3D, strips=list(_f32(strips)), labels=list(labels or ()),
-                  colors=_rgba([RAY_RGBA]), radii=[0.002], show_labels=[False])
+                  colors=_RAY_COLOR, radii=[0.002], show_labels=[False])
 
     def _log_candidates(self, rec: FrameRecord) -> None:
         strips, labels, colors = candidate_strips(rec.candidates)
@@ -448,7 +455,7 @@ class RerunSink:
         if ok.any():
             labels = np.array(names + ["measured N"])[ok]
             self._put(MEASURED, rr.Points3D, positions=_f32(pts[ok]), labels=list(labels),
-                      colors=_rgba([MEASURED_RGB]), radii=[0.03], show_labels=[False])
+                      colors=_MEASURED_COLOR, radii=[0.03], show_labels=[False])
         else:
             self._clear(MEASURED, rr.Points3D, _MEASURED_FIELDS)
 
@@ -462,7 +469,7 @@ class RerunSink:
                 strips.append(_f32(seg))
                 labels.append(name)
         if strips:
-            self._put(HAND_BONES, rr.LineStrips3D, strips=strips, labels=labels, colors=_rgba([MEASURED_RGB]),
+            self._put(HAND_BONES, rr.LineStrips3D, strips=strips, labels=labels, colors=_MEASURED_COLOR,
                       radii=[0.008], show_labels=[False])
         else:
             self._clear(HAND_BONES, rr.LineStrips3D, _STRIP_FIELDS)
