@@ -701,3 +701,41 @@ def test_buffered_frames_read_back_as_the_per_call_logging(tmp_path):
     n_chunks = {m: sum(1 for ch in RrdReader(p).stream().to_chunks() if ch.entity_path == "/world/candidates")
                 for m, p in paths.items()}
     assert n_chunks["columns"] <= 3 < n_chunks["per_call"], n_chunks
+
+
+def test_strips_arrow_is_the_sdk_conversion():
+    """The line strips built in one arrow array are the SDK's own conversion of them (values and
+    type), for strips of several lengths and for none."""
+    rng = np.random.default_rng(4)
+    strips = [rng.normal(size=(n, 3)).astype(np.float32) for n in (2, 5, 3, 2)]
+    for batch in (strips, strips[:1], []):
+        want = rr.components.LineStrip3DBatch(batch).as_arrow_array()
+        got = rl._strips_arrow(batch)
+        assert got.type == want.type
+        assert got.equals(want)
+        assert rr.components.LineStrip3DBatch(got).as_arrow_array().equals(want)
+
+
+def test_candidate_strips_split_at_missing_joints_as_the_per_candidate_runs():
+    """Whole candidates come out as one float32 strip of the skeleton path, the others split at
+    their missing joints (runs of >= 2 points), with one label and colour per strip."""
+    from tracker.review.drawing import _finite_runs, candidate_strips
+    from tracker.review.entities import CANDIDATE_RGBA, REJECTED_RGBA, SKELETON_PATH
+    from tracker.types import FrameCandidates
+
+    rng = np.random.default_rng(9)
+    J = rng.normal(0.0, 0.3, (4, 7, 3))
+    J[1, SKELETON_PATH[3]] = np.nan             # the middle of the path missing: two runs of 3
+    J[2, SKELETON_PATH[[1, 5]]] = np.nan        # runs of 1 point dropped: one run of 3
+    J[3] = np.nan
+    c = FrameCandidates(5, J, np.array([1.0, 0.9, 1.1, np.nan]), np.array([0.0, 0.001, 0.002, 0.0]),
+                        np.array([True, False, True, True]), ("++++", "+-++", "--++", "T"), ((),) * 4,
+                        np.zeros(4), "chain4")
+    strips, labels, colors = candidate_strips(c)
+    want = [(k, r.astype(np.float32)) for k in range(4) for r in _finite_runs(J[k, SKELETON_PATH])]
+    assert [len(s) for s in strips] == [7, 3, 3, 3]
+    assert len(strips) == len(want) == len(labels) == len(colors)
+    for s, (k, w) in zip(strips, want):
+        assert s.dtype == np.float32 and s.tobytes() == w.tobytes()
+    assert labels[0] == "++++ L=1.0000 res=0.00mm" and labels[1] == labels[2] == "+-++ L=0.9000 res=1.00mm (rejected)"
+    assert colors[:3] == [CANDIDATE_RGBA, REJECTED_RGBA, REJECTED_RGBA]
