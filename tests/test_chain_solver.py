@@ -256,6 +256,29 @@ def test_open_chain_recovers_true_pose():
     np.testing.assert_array_equal(v2[0], valid)
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 5), st.integers(0, 2**32 - 1), st.floats(0.3, 3.0))
+def test_open_chain_kernel_matches_numpy_bit_for_bit(n, seed, L_scale):
+    """The one-frame kernel behind solve_open_chain gives the numpy broadcast path's bits, dead
+    branches (NaN rows, valid False) included."""
+    from tracker.geometry.chain_open import open_chain
+    from tracker.geometry.chain_solver import _chain_forward
+
+    rng = np.random.default_rng(seed)
+    P, O, D, m, L_true = _random_chain(rng, n, two_views=bool(seed % 2))
+    L = L_true * L_scale
+    J, valid = open_chain(P[0], O, D, m, L)
+    signs = np.array([[1.0 if c == "+" else -1.0 for c in lab] for lab in branch_labels(n)])
+    J_np, v_np = _chain_forward(P[0][None, :], O[None], D[None], m, np.array([L]), signs.T)
+    assert J.shape == (2 ** n, n, 3) and valid.dtype == bool
+    np.testing.assert_array_equal(valid, v_np)
+    assert np.array_equal(J, J_np, equal_nan=True)
+    # the public entry point takes the kernel for one frame and the broadcast path for a batch
+    J1, v1 = solve_open_chain(P[0], O, D, m, L)
+    J2, v2 = solve_open_chain(P[0][None], O[None], D[None], m, np.array([L]))
+    assert np.array_equal(J1, J2[0], equal_nan=True) and np.array_equal(v1, v2[0])
+
+
 # ----------------------------------------------------------------------------- degenerate cases
 def _ray(C, P):
     d = P - C

@@ -10,6 +10,7 @@ metres. Branch labels: one character per joint placed by the solver, in chain or
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -24,6 +25,7 @@ from tracker.choose.hand_segment import (
 )
 from tracker.geometry import chain_solver
 from tracker.geometry.camera import Camera
+from tracker.geometry.chain_open import open_chain
 from tracker.geometry.plausibility import JointLimits, check_pose
 from tracker.geometry.skeleton import HeightRange, Joint, Proportions
 from tracker.measure.measurement import Measurement
@@ -131,7 +133,7 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
                 # closest approach pinned at the end of the searched range: the branch would
                 # close outside it; such near misses form smooth constant-L wrong tracks
                 continue
-            jts, valid = chain_solver.solve_open_chain(a, o, d, bone[:-1], Lb)
+            jts, valid = open_chain(a, o, d, bone, Lb)   # inputs checked by solve_chain above
             if valid[bi]:
                 pts.append(jts[bi])
                 Ls.append(Lb)
@@ -182,30 +184,47 @@ def _open_piece(path: tuple[int, ...], start: np.ndarray, L: float, meas: Measur
 
 
 def _combine(pieces: list[_Piece], base: np.ndarray) -> tuple:
-    """Cartesian product of the pieces -> joints (K, 7, 3), L (K,), residual (K,), labels."""
-    out_j, out_L, out_r, out_lab = [], [], [], []
-    for combo in itertools.product(*[range(len(p.L)) for p in pieces]):
-        sk = base.copy()
+    """Cartesian product of the pieces -> joints (K, 7, 3), L (K,), residual (K,), labels.
+
+    L is the pieces' bone-weighted mean L, the residual adds their disagreement. Python floats
+    in numpy's order (its sums of a few terms add left to right), the joints gathered at once.
+    """
+    Lv = [p.L.tolist() for p in pieces]
+    rv = [p.residual.tolist() for p in pieces]
+    use_w = [p.weight > 0 for p in pieces]
+    kept, out_L, out_r, out_lab = [], [], [], []
+    for ci, combo in enumerate(itertools.product(*[range(len(p.L)) for p in pieces])):
         Ls, ws, res2 = [], [], 0.0
-        labs = []
-        for p, s in zip(pieces, combo):
-            if p.joints:
-                sk[list(p.joints)] = p.points[s]
-            if np.isfinite(p.L[s]) and p.weight > 0:
-                Ls.append(p.L[s])
-                ws.append(p.weight)
-            res2 += float(p.residual[s]) ** 2
-            labs.append(p.labels[s])
+        for i, s in enumerate(combo):
+            Li = Lv[i][s]
+            if use_w[i] and math.isfinite(Li):
+                Ls.append(Li)
+                ws.append(pieces[i].weight)
+            res2 += rv[i][s] ** 2
         if not Ls:
             continue
-        Ls_a, ws_a = np.array(Ls), np.array(ws)
-        L = float(np.sum(Ls_a * ws_a) / np.sum(ws_a))
-        res2 += float(np.sum((ws_a * (Ls_a - L)) ** 2))  # disagreement between pieces, metres
-        out_j.append(sk)
+        num, den = Ls[0] * ws[0], ws[0]
+        for Li, wi in zip(Ls[1:], ws[1:]):
+            num += Li * wi
+            den += wi
+        L = num / den
+        dis = 0.0
+        for Li, wi in zip(Ls, ws):
+            e = wi * (Li - L)
+            dis += e * e
+        res2 += dis  # disagreement between pieces, metres
+        kept.append(combo)
         out_L.append(L)
-        out_r.append(np.sqrt(res2))
-        out_lab.append(labs)
-    return out_j, out_L, out_r, out_lab
+        out_r.append(math.sqrt(res2))
+        out_lab.append([p.labels[s] for p, s in zip(pieces, combo)])
+    if not kept:
+        return [], [], [], []
+    idx = np.array(kept, dtype=np.intp).reshape(len(kept), len(pieces))
+    out_j = np.repeat(base[None], len(kept), axis=0)
+    for i, p in enumerate(pieces):
+        if p.joints:
+            out_j[:, list(p.joints)] = p.points[idx[:, i]]
+    return list(out_j), out_L, out_r, out_lab
 
 
 def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fixed: np.ndarray) -> str:

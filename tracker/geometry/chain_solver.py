@@ -68,6 +68,7 @@ import numba
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.geometry.chain_open import open_chain
 from tracker.geometry.chain_grid import _solve_parallel, _solve_serial
 from tracker.geometry.chain_inputs import (
     DEFAULT_GRID,
@@ -244,6 +245,8 @@ def solve_open_chain(end_a, origins, directions, bone_m, L) -> tuple[np.ndarray,
     if not np.all(np.isfinite(L)) or np.any(L <= 0):
         raise InputError(f"L must be finite and > 0, got {L.tolist()}", field="L")
     n = D.shape[-2]
+    if A.ndim == 1 and L.ndim == 0:   # one frame: the kernel (the same bits, without numpy's overheads)
+        return open_chain(A, O, D, m, float(L))
     lead = np.broadcast_shapes(A.shape[:-1], L.shape)
     signs = np.array([[1.0 if c == "+" else -1.0 for c in lab] for lab in branch_labels(n)])  # (B, n)
     A = np.broadcast_to(A, lead + (3,))[..., None, :]
