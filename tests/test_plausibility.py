@@ -225,3 +225,26 @@ def test_check_pose_reasons_match_the_per_candidate_reading():
     assert 20 < int(ok.sum()) < 180                # both kinds present
     ok0, why0 = check_pose(joints[:0], limits, FWD, residual=residual[:0])
     assert ok0.shape == (0,) and why0 == []
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 40), st.integers(0, 2**32 - 1), st.floats(0.0, 0.3))
+def test_pose_angles_kernel_matches_numpy_bit_for_bit(K, seed, nan_share):
+    """pose_angles' numba pass gives the plain numpy version's bits, NaN joints, overhead arms,
+    straight arms and coincident joints included."""
+    from tracker.geometry.plausibility import _pose_angles_numpy
+
+    rng = np.random.default_rng(seed)
+    J = np.tile(_neutral_pose(), (K, 1, 1)) + rng.normal(scale=0.2, size=(K, 7, 3))
+    J[rng.random((K, 7)) < nan_share] = np.nan
+    if K > 2:
+        J[0, 1] = J[0, 2] + [0.0, -0.3, 0.0]            # right upper arm straight up (overhead)
+        J[1, 0] = J[1, 1] + (J[1, 1] - J[1, 2])          # straight right arm
+        J[2, 4] = J[2, 3]                                # zero-length left upper arm
+    fwd = rng.normal(size=3)
+    got = pose_angles(J, fwd)
+    want = _pose_angles_numpy(J, fwd / np.linalg.norm(fwd))
+    assert set(got) == set(want)
+    for key in want:
+        assert got[key].shape == want[key].shape
+        assert np.array_equal(got[key], want[key], equal_nan=True), key

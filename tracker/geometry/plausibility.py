@@ -1,6 +1,6 @@
 """Is a candidate upper-limb skeleton humanly possible? Joint limits and the residual test.
 
-Pure (numpy only). Input skeletons are ``(K, 7, 3)`` world metres in
+Pure (numpy, and numba for the vector part of :func:`pose_angles`: ``plausibility_kernel``). Input skeletons are ``(K, 7, 3)`` world metres in
 ``skeleton.JOINT_NAMES`` order (RWrist, RElbow, RShoulder, LShoulder, LElbow, LWrist, Neck);
 a NaN joint skips only the tests that need it.
 
@@ -38,6 +38,7 @@ from typing import Mapping
 import numpy as np
 
 from tracker.errors import ConfigError, InputError
+from tracker.geometry.plausibility_kernel import pose_terms
 from tracker.geometry.skeleton import Joint
 
 __all__ = ["JointLimits", "check_pose", "pose_angles", "RESIDUAL_TOL_M"]
@@ -157,6 +158,22 @@ def pose_angles(joints: np.ndarray, camera_forward: np.ndarray, *, overhead_skip
     if fwd.shape != (3,) or not np.all(np.isfinite(fwd)) or np.linalg.norm(fwd) < 1e-12:
         raise InputError(f"must be a finite non-zero (3,) vector, got {fwd.tolist()}", field="camera_forward")
     fwd = fwd / np.linalg.norm(fwd)
+    K = J.shape[0]
+    flex, arm, back, over = (np.empty((K, 2)) for _ in range(4))
+    s = np.empty((K, 3))
+    pose_terms(np.ascontiguousarray(J), fwd, flex, arm, back, over, s)
+    deg = np.degrees
+    out = {"elbow_flexion": deg(np.arccos(np.clip(flex, -1.0, 1.0))),
+           "upper_arm": deg(np.arccos(np.clip(arm, -1.0, 1.0)))}
+    back = deg(np.arcsin(np.clip(back, 0.0, 1.0)))
+    out["elbow_backbend"] = np.where(over > math.cos(math.radians(overhead_skip_deg)), np.nan, back)
+    out["shoulder_tilt"] = deg(np.arcsin(np.clip(np.abs(s @ fwd), 0.0, 1.0)))
+    return out
+
+
+def _pose_angles_numpy(J: np.ndarray, fwd: np.ndarray, overhead_skip_deg: float = 25.0) -> dict[str, np.ndarray]:
+    """:func:`pose_angles` in plain numpy (the reference of its kernel): J (K, 7, 3) world metres,
+    fwd (3,) unit, both checked."""
     rs, ls = J[:, Joint.R_SHOULDER], J[:, Joint.L_SHOULDER]
     s = _unit(ls - rs)  # (K, 3) right -> left
     front = _unit(-fwd - np.einsum("ki,i->k", s, -fwd)[:, None] * s)
