@@ -11,26 +11,28 @@ joint placed on the primary ray at a measured or chain depth, ``u u^T / sigma_d^
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
 
-from tracker.geometry.camera import Camera, project_views
+from tracker.geometry.camera import Camera, ViewStack
 from tracker.geometry.skeleton import Joint
 
 N_J = 7
-_WRISTS = (Joint.R_WRIST, Joint.L_WRIST)
+_RW, _LW, _NECK = int(Joint.R_WRIST), int(Joint.L_WRIST), int(Joint.NECK)
 
 
 def _ray_depth_info(joint: np.ndarray, center: np.ndarray, std_m: float) -> np.ndarray:
     """(3, 3) 1/m^2: information ``u u^T / std_m^2`` along the unit ray from ``center`` to ``joint``."""
     u = joint - center
-    u = u / max(float(np.linalg.norm(u)), 1e-9)
-    return np.outer(u, u) / std_m ** 2
+    u = u / max(math.sqrt(u.dot(u)), 1e-9)   # np.linalg.norm of a vector, without its checks
+    return (u[:, None] * u[None, :]) / std_m ** 2
 
 
 def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_index: Sequence[int],
-                      primary: int, pixel_std_px: float, chain_std_m: float, fallback_std_m: float) -> np.ndarray:
+                      primary: int, pixel_std_px: float, chain_std_m: float, fallback_std_m: float,
+                      views: ViewStack | None = None) -> np.ndarray:
     """(7, 3, 3) covariance of each joint of a chosen candidate, world m^2.
 
     Parameters
@@ -42,6 +44,7 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
         primary : the position of the primary camera in ``cameras``.
     pixel_std_px : 1-sigma of a keypoint, pixels. chain_std_m : depth 1-sigma of a chain joint
         along the primary ray, metres. fallback_std_m : isotropic 1-sigma of a joint no view pins.
+    views : ``ViewStack(cameras)`` built once by a caller that calls every frame (else built here).
 
     A joint with a finite ``meas.fixed`` takes every view of ``cameras`` that sees it (the
     triangulation); any other joint takes the primary view across its ray and a depth 1-sigma along
@@ -53,23 +56,30 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
     if not ok.any():
         return out
     uv = np.asarray(meas.uv_px, dtype=np.float64)[list(view_index)]         # (V, 7, 2)
-    _, _, J = project_views(cameras, np.where(ok[:, None], x, 0.0), jacobian=True)  # (7, V, 2, 3)
+    stack = views if views is not None else ViewStack(cameras)
+    _, _, J = stack.project(np.where(ok[:, None], x, 0.0), jacobian=True)  # (7, V, 2, 3)
     seen = np.isfinite(uv).all(axis=-1).T                                     # (7, V)
     JtJ = np.einsum("jvai,jvak->jvik", J, J) / pixel_std_px ** 2             # (7, V, 3, 3)
-    fixed = np.isfinite(np.asarray(meas.fixed, float)).all(axis=1)
+    fixed = np.isfinite(np.asarray(meas.fixed, float)).all(axis=1).tolist()
     center = cameras[primary].center
     idx = np.flatnonzero(ok)
     info = np.empty((idx.size, 3, 3))
-    for n, j in enumerate(idx):
+    # per-joint scalars as Python values: an IntEnum or numpy scalar look-up costs more than the arithmetic
+    seen_p = seen[:, primary].tolist()
+    sd_w = [float(v) for v in meas.wrist_std_m]
+    sd_n = float(meas.neck_std_m)
+    for n, j in enumerate(idx.tolist()):
         if fixed[j]:
             info[n] = JtJ[j][seen[j]].sum(axis=0)
         else:
-            inf_j = JtJ[j, primary] if seen[j, primary] else np.eye(3) / fallback_std_m ** 2
+            inf_j = JtJ[j, primary] if seen_p[j] else np.eye(3) / fallback_std_m ** 2
             sd = chain_std_m
-            if j in _WRISTS and np.isfinite(meas.wrist_std_m[_WRISTS.index(j)]):
-                sd = float(meas.wrist_std_m[_WRISTS.index(j)])
-            elif j == Joint.NECK and np.isfinite(meas.neck_std_m):
-                sd = float(meas.neck_std_m)
+            if j == _RW and math.isfinite(sd_w[0]):
+                sd = sd_w[0]
+            elif j == _LW and math.isfinite(sd_w[1]):
+                sd = sd_w[1]
+            elif j == _NECK and math.isfinite(sd_n):
+                sd = sd_n
             info[n] = inf_j + _ray_depth_info(x[j], center, max(sd, 1e-6))
     info += np.eye(3) * 1e-12
     try:

@@ -24,7 +24,7 @@ import numpy as np
 
 from tracker.choose.online_bones import BoneLengths
 from tracker.choose.online_noise import joint_covariances
-from tracker.geometry.camera import Camera
+from tracker.geometry.camera import Camera, ViewStack
 from tracker.geometry.skeleton import BONES
 
 N_J = 7
@@ -37,6 +37,13 @@ ONLINE_BONE_REL_STD = 0.08
 GN_STEPS = 4
 _IA = np.array([b[0] for b in BONES])
 _IB = np.array([b[1] for b in BONES])
+
+
+def _nanmean(b: np.ndarray) -> float:
+    """``float(np.nanmean(b))`` of a 1-D array with a finite value, the same bits (numpy's sum of the
+    values with NaN as 0, over their count) without its overheads."""
+    nan = np.isnan(b)
+    return float(np.where(nan, 0.0, b).sum() / (b.size - int(nan.sum())))
 
 
 def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
@@ -129,15 +136,18 @@ class OnlineUpdate:
 
     def noise(self, joints: np.ndarray, meas) -> np.ndarray:
         """(7, 3, 3) m^2: the covariance of each joint of a chosen candidate (7, 3) of frame ``meas``."""
+        views = self.__dict__.get("_views")
+        if views is None:   # the cameras stacked once, for every frame's Jacobians
+            views = self.__dict__["_views"] = ViewStack(self.cameras)
         return joint_covariances(joints, meas, self.cameras, range(len(self.cameras)), self.primary,
-                                 self.pixel_std_px, self.chain_std_m, self.chain_std_m)
+                                 self.pixel_std_px, self.chain_std_m, self.chain_std_m, views=views)
 
     def constrain(self, joints: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """(7, 3) world metres: the posterior (7, 3) with covariance (21, 21) on the learned bones."""
         b = self.bones.lengths()
         if not np.isfinite(b).any():
             return np.asarray(joints, dtype=np.float64).copy()
-        return project_bones(joints, cov, b, self.bone_rel_std * float(np.nanmean(b)))
+        return project_bones(joints, cov, b, self.bone_rel_std * _nanmean(b))
 
     def observe(self, joints: np.ndarray) -> None:
         """Feed one frame's chosen candidate (7, 3) world metres to the bone lengths."""
