@@ -122,6 +122,24 @@ def test_project_bones_moves_towards_the_lengths_as_the_covariance_allows(scale,
     np.testing.assert_allclose(tight, POSE, atol=1e-3)
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1e-6, 1e-2), st.sampled_from([(), (0,), (6,), (1, 4)]))
+def test_project_bones_kernel_agrees_with_numpy_lu(seed, var, hidden):
+    """The numba Gauss-Newton (Cholesky) and the numpy reference (LU) agree to rounding, with a
+    correlated covariance, joints far from the bones and hidden joints."""
+    rng = np.random.default_rng(seed)
+    joints = POSE + rng.normal(scale=0.05, size=POSE.shape)
+    joints[list(hidden)] = np.nan
+    A = rng.normal(size=(21, 21))
+    cov = var * (A @ A.T / 21 + np.eye(21))
+    bones = np.array([np.linalg.norm(POSE[a] - POSE[b]) for a, b in BONES]) * rng.uniform(0.8, 1.2, 6)
+    got = project_bones(joints, cov, bones, 0.01)
+    want = project_bones(joints, cov, bones, 0.01, kernel=False)
+    assert np.array_equal(np.isnan(got), np.isnan(joints))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.abs(got - joints)[np.isfinite(joints)].max() > 1e-6   # it did move
+
+
 def test_project_bones_keeps_nan_joints_and_nan_bones():
     joints = POSE.copy()
     joints[5] = np.nan

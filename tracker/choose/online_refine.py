@@ -22,6 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
+from tracker.choose.bone_gn_kernel import bone_gn
 from tracker.choose.online_bones import BoneLengths
 from tracker.choose.online_noise import joint_covariances
 from tracker.geometry.camera import Camera, ViewStack
@@ -39,6 +40,41 @@ _IA = np.array([b[0] for b in BONES])
 _IB = np.array([b[1] for b in BONES])
 
 
+def _gn_numpy(mu: np.ndarray, Ci: np.ndarray, ia: np.ndarray, ib: np.ndarray, lb: np.ndarray, w: float,
+              steps: int) -> np.ndarray:
+    """:func:`project_bones`' Gauss-Newton in plain numpy (``bone_gn_kernel.bone_gn``'s reference and
+    fallback): theta (3 F,) from mu (3 F,), inverse covariance Ci, bones at F-positions ia, ib
+    with lengths lb (metres), weight w = 1 / bone_std_m."""
+    th = mu.copy()
+
+    def terms(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        P = t.reshape(-1, 3)
+        d = P[ia] - P[ib]
+        n = np.sqrt(np.add.reduce(d * d, axis=1))              # np.linalg.norm(d, axis=1), its arithmetic
+        np.maximum(n, 1e-9, out=n)
+        r = (n - lb) * w                                       # (nb,) bone residuals, sigma units
+        e = t - mu
+        return r, d / n[:, None] * w, float(e @ Ci @ e + r @ r)
+
+    r, u, cost = terms(th)
+    kk = np.arange(lb.size)[:, None]
+    ca, cb = 3 * ia[:, None] + np.arange(3), 3 * ib[:, None] + np.arange(3)
+    Jb = np.zeros((lb.size, th.size))                          # d r / d theta (a != b: no overlap)
+    for _ in range(steps):
+        Jb[kk, ca] = u                                         # the same entries every step
+        Jb[kk, cb] = -u
+        step = np.linalg.solve(Ci + Jb.T @ Jb, Ci @ (th - mu) + Jb.T @ r)
+        for _ in range(6):                                     # backtracking: the cost never rises
+            r2, u2, c2 = terms(th - step)
+            if c2 <= cost:
+                th, r, u, cost = th - step, r2, u2, c2
+                break
+            step = 0.5 * step
+        else:
+            break
+    return th
+
+
 def _nanmean(b: np.ndarray) -> float:
     """``float(np.nanmean(b))`` of a 1-D array with a finite value, the same bits (numpy's sum of the
     values with NaN as 0, over their count) without its overheads."""
@@ -47,7 +83,7 @@ def _nanmean(b: np.ndarray) -> float:
 
 
 def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
-                  steps: int = GN_STEPS) -> np.ndarray:
+                  steps: int = GN_STEPS, *, kernel: bool = True) -> np.ndarray:
     """An estimate moved onto bone lengths, as far as its covariance allows.
 
     Parameters
@@ -63,6 +99,8 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     bone_std_m)^2`` over the estimated joints, by ``steps`` Gauss-Newton steps from ``joints``, each
     halved until the cost does not rise
     (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints).
+    kernel : run the steps in ``bone_gn_kernel`` (Cholesky; False: numpy's LU, the reference; the
+    two agree to rounding).
     """
     x0 = np.asarray(joints, dtype=np.float64)
     ok = np.isfinite(x0).all(axis=1)
@@ -74,40 +112,18 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     pos = -np.ones(N_J, int)
     pos[free] = np.arange(free.size)
     rows = (3 * free[:, None] + np.arange(3)).ravel()
-    C = np.asarray(cov, dtype=np.float64)[np.ix_(rows, rows)]
+    C = np.asarray(cov, dtype=np.float64)
+    C = np.array(C) if free.size == N_J else C[np.ix_(rows, rows)]
     try:
         Ci = np.linalg.inv(C + np.eye(rows.size) * 1e-12 * max(np.trace(C), 1e-12))
     except np.linalg.LinAlgError:
         return x0.copy()
     mu = x0[free].ravel()
-    th = mu.copy()
     ia, ib, lb = pos[_IA[use]], pos[_IB[use]], b[use]
     w = 1.0 / bone_std_m
-
-    def terms(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        P = t.reshape(-1, 3)
-        d = P[ia] - P[ib]
-        n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
-        r = (n - lb) * w                                       # (nb,) bone residuals, sigma units
-        e = t - mu
-        return r, d / n[:, None] * w, float(e @ Ci @ e + r @ r)
-
-    r, u, cost = terms(th)
-    kk = np.arange(lb.size)[:, None]
-    ca, cb = 3 * ia[:, None] + np.arange(3), 3 * ib[:, None] + np.arange(3)
-    for _ in range(steps):
-        Jb = np.zeros((lb.size, th.size))                      # d r / d theta (a != b: no overlap)
-        Jb[kk, ca] = u
-        Jb[kk, cb] = -u
-        step = np.linalg.solve(Ci + Jb.T @ Jb, Ci @ (th - mu) + Jb.T @ r)
-        for _ in range(6):                                     # backtracking: the cost never rises
-            r2, u2, c2 = terms(th - step)
-            if c2 <= cost:
-                th, r, u, cost = th - step, r2, u2, c2
-                break
-            step = 0.5 * step
-        else:
-            break
+    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, w, int(steps)) if kernel else (None, False)
+    if not ok_k:
+        th = _gn_numpy(mu, Ci, ia, ib, lb, w, steps)
     out = x0.copy()
     out[free] = th.reshape(-1, 3)
     return out
