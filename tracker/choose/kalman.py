@@ -260,10 +260,17 @@ def _cand_z(cands: FrameCandidates) -> np.ndarray:
     return z
 
 
+def nan_to_zero(a) -> np.ndarray:
+    """``np.nan_to_num(a, nan=0.0)`` as float64 (NaN -> 0, +-inf -> the largest finite), without its
+    overheads when every value is finite (then ``a`` itself, not a copy)."""
+    a = np.asarray(a, dtype=np.float64)
+    return a if np.isfinite(a).all() else np.nan_to_num(a, nan=0.0)
+
+
 def unary_costs(cands: FrameCandidates, params: TrackingParams) -> np.ndarray:
     """(K,) single-frame evidence: residual, reprojection and plausibility terms (NaN terms count 0)."""
-    res = np.nan_to_num(np.asarray(cands.residual, dtype=np.float64), nan=0.0)
-    rep = np.nan_to_num(np.asarray(cands.reproj_px, dtype=np.float64), nan=0.0)
+    res = nan_to_zero(cands.residual)
+    rep = nan_to_zero(cands.reproj_px)
     implaus = ~np.asarray(cands.plausible, dtype=bool)
     return ((res / params.residual_std_m) ** 2 + params.reproj_weight * (rep / params.pixel_noise_px) ** 2
             + params.implausible_cost * implaus)
@@ -286,8 +293,12 @@ def _mahalanobis_terms(pred_mean: np.ndarray, pred_cov: np.ndarray, z: np.ndarra
         if rows.size == 0:
             d2[ks], dof[ks] = 0.0, 0
             continue
-        S = pred_cov[np.ix_(rows, rows)] + np.diag(R_diag[rows])
-        y = z[np.ix_(ks, rows)] - pred_mean[rows]
+        if rows.size == pred_mean.size:   # every row: the same values without the fancy-index copies
+            S = pred_cov + np.diag(R_diag)
+            y = (z if len(ks) == K else z[ks]) - pred_mean
+        else:
+            S = pred_cov[np.ix_(rows, rows)] + np.diag(R_diag[rows])
+            y = z[np.ix_(ks, rows)] - pred_mean[rows]
         try:
             c = np.linalg.cholesky(S)
         except np.linalg.LinAlgError:

@@ -27,11 +27,15 @@ from tracker.choose.kalman import (
     _R_diag,
     kf_update,
     make_filter,
+    nan_to_zero,
     unary_costs,
 )
 from tracker.types import Choice, FrameCandidates
 
 log = logging.getLogger(__name__)
+#: row and column of each entry of the 7 joints' (3, 3) blocks in the (22, 22) measurement noise
+_BLOCK_ROWS = np.repeat(np.arange(N_P), 3)
+_BLOCK_COLS = (3 * (np.arange(N_P) // 3)[:, None] + np.arange(3)).reshape(-1)
 
 
 # ============================================================================ online tracker
@@ -127,7 +131,7 @@ class OnlineTracker:
         z = _cand_z(cands)
         u = unary_costs(cands, p)
         if self._extra is not None:
-            u = u + np.nan_to_num(self._extra, nan=0.0)
+            u = u + nan_to_zero(self._extra)
         order = np.argsort(u, kind="stable")
         keep = _dedupe(z, order, tol_m=0.5 * p.meas_std_m, limit=p.max_hypotheses)
         self._bank = []
@@ -169,7 +173,7 @@ class OnlineTracker:
         d2, logdet, dof = _mahalanobis_terms(pm, pc, _cand_z(cands), _R_diag(self.params))
         cost = d2 + logdet + unary_costs(cands, self.params)
         if self._extra is not None:
-            cost = cost + np.nan_to_num(self._extra, nan=0.0)
+            cost = cost + nan_to_zero(self._extra)
         inside = (dof > 0) & (d2 <= self.params.gate(dof))
         if not inside.any():
             return -1, np.nan, np.inf
@@ -189,14 +193,20 @@ class OnlineTracker:
         where the candidate is NaN (see :meth:`step`)."""
         joints = np.asarray(cands.joints[k], float)
         cov = np.asarray(update.noise(joints), float)
-        z = _cand_z(cands)[k]
-        rows = np.flatnonzero(np.isfinite(z))
+        z = np.empty(N_Z)   # _cand_z(cands)[k]
+        z[:N_P] = joints.reshape(N_P)
+        z[N_P] = float(cands.L[k])
+        finite = np.isfinite(z)
         R = np.zeros((N_Z, N_Z))
-        for j in range(N_J):
-            R[3 * j:3 * j + 3, 3 * j:3 * j + 3] = cov[j]
+        R[_BLOCK_ROWS, _BLOCK_COLS] = cov.reshape(-1)   # the joints' (3, 3) blocks on the diagonal
         R[-1, -1] = kf.R[-1, -1]
-        zz = z[rows] if kf.x.ndim == 1 else z[rows].reshape(-1, 1)
-        kf.update(zz, R=R[np.ix_(rows, rows)], H=kf.H[rows])
+        if finite.all():   # every row: the same values without the fancy-index copies
+            zz, R_rows, H_rows = z, R, kf.H
+        else:
+            rows = np.flatnonzero(finite)
+            zz, R_rows, H_rows = z[rows], R[np.ix_(rows, rows)], kf.H[rows]
+        zz = zz if kf.x.ndim == 1 else zz.reshape(-1, 1)
+        kf.update(zz, R=R_rows, H=H_rows)
         post = kf.x.reshape(-1)[:N_P].reshape(N_J, 3).copy()
         post[~np.isfinite(joints).all(axis=1)] = np.nan
         return np.asarray(update.constrain(post, kf.P[:N_P, :N_P]), float)
