@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from functools import lru_cache
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -73,6 +74,7 @@ class CandidateParams:
         return 0.5 * (float(lo) + float(hi))
 
 
+@lru_cache(maxsize=256)
 def _bone_m(props: Proportions, a: int, b: int, hand_cm: float = DEFAULT_HAND_CM) -> float:
     """Bone length at L = 1 in metres between adjacent joints a and b of the skeleton; a hand
     centre (``R_HAND`` / ``L_HAND``) joins its wrist by ``hand_cm``, or its elbow by forearm +
@@ -120,15 +122,17 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
     lo, hi = params.solver_L_range()
     roots = chain_solver.solve_chain(a, b, o, d, bone, (lo, hi), grid=params.grid)
     pts, Ls, res, labels = [], [], [], []
+    n_roots, L_all, res_all = roots.n_roots.tolist(), roots.L.tolist(), roots.residual.tolist()
+    best_res, best_L = roots.best_residual.tolist(), roots.best_L.tolist()
     for bi, lab in enumerate(roots.branches):
-        nr = int(roots.n_roots[bi])
+        nr = n_roots[bi]
         for r in range(nr):
             pts.append(roots.joints[bi, r])
-            Ls.append(roots.L[bi, r])
-            res.append(roots.residual[bi, r])
+            Ls.append(L_all[bi][r])
+            res.append(res_all[bi][r])
             labels.append(lab)
-        if nr == 0 and roots.best_residual[bi] < params.near_miss_m:
-            Lb = float(roots.best_L[bi])
+        if nr == 0 and best_res[bi] < params.near_miss_m:
+            Lb = best_L[bi]
             if not (lo * (1 + params.edge_tol) < Lb < hi * (1 - params.edge_tol)):
                 # closest approach pinned at the end of the searched range: the branch would
                 # close outside it; such near misses form smooth constant-L wrong tracks
@@ -137,7 +141,7 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
             if valid[bi]:
                 pts.append(jts[bi])
                 Ls.append(Lb)
-                res.append(float(roots.best_residual[bi]))
+                res.append(best_res[bi])
                 labels.append(lab)
     if not pts:
         return None
@@ -147,7 +151,8 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
 def _solve_full_or_half(path: tuple[int, ...], fixed: np.ndarray, meas: Measurement,
                         params: CandidateParams) -> list[_Piece] | None:
     """Split a path whose two ends are fixed at every fixed inner joint; solve each piece."""
-    cuts = [i for i, j in enumerate(path) if np.all(np.isfinite(fixed[j]))]
+    fin = np.isfinite(fixed).all(axis=1).tolist()
+    cuts = [i for i, j in enumerate(path) if fin[j]]
     if cuts[0] != 0 or cuts[-1] != len(path) - 1:
         return None
     pieces = []
@@ -164,9 +169,10 @@ def _open_piece(path: tuple[int, ...], start: np.ndarray, L: float, meas: Measur
                 params: CandidateParams) -> _Piece | None:
     """Open chain from a fixed joint along path[1:], each on its ray, with L known; stops at the
     first joint not seen in the primary view."""
+    seen = np.isfinite(meas.ray_d).all(axis=1).tolist()
     joints = []
     for j in path[1:]:
-        if not np.all(np.isfinite(meas.ray_d[j])):
+        if not seen[j]:
             break
         joints.append(j)
     if not joints:
@@ -227,13 +233,13 @@ def _combine(pieces: list[_Piece], base: np.ndarray) -> tuple:
     return list(out_j), out_L, out_r, out_lab
 
 
-def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fixed: np.ndarray) -> str:
+def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fin: list[bool]) -> str:
     """Per inner joint of ``path``: its sign from the piece that placed it, or T if triangulated."""
     sign = {}
     for p, lab in zip(pieces, sk_labels):
         for j, c in zip(p.joints, lab):
             sign[j] = c
-    return "".join(sign[j] if j in sign else ("T" if np.all(np.isfinite(fixed[j])) else "?") for j in path[1:-1])
+    return "".join(sign[j] if j in sign else ("T" if fin[j] else "?") for j in path[1:-1])
 
 
 def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, meas: Measurement,
@@ -243,11 +249,12 @@ def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, me
     if pieces is None:
         return []
     b = base.copy()
+    fin = np.isfinite(fixed).all(axis=1).tolist()
     for j in path:
-        if np.all(np.isfinite(fixed[j])):
+        if fin[j]:
             b[j] = fixed[j]
     js, Ls, res, labs = _combine(pieces, b)
-    return [(js[k], Ls[k], res[k], _label(path, labs[k], pieces, fixed)) for k in range(len(js))]
+    return [(js[k], Ls[k], res[k], _label(path, labs[k], pieces, fin)) for k in range(len(js))]
 
 
 def build_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray,

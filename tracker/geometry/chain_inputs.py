@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from itertools import product
 
 import numpy as np
@@ -83,6 +84,7 @@ class ChainRoots:
         return self.n_roots.sum(axis=-1)
 
 
+@lru_cache(maxsize=32)
 def branch_labels(n: int) -> tuple[str, ...]:
     """(2**n,) branch labels in the solver's order: ``branch_labels(2) == ("++", "+-", "-+", "--")``."""
     return tuple("".join(p) for p in product("+-", repeat=n))
