@@ -3,6 +3,7 @@ online_refine; issue 12): geometry of the covariances, the bone projection, caus
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -73,6 +74,53 @@ def test_chain_joint_takes_its_depth_std_along_the_ray_and_nan_joints_the_fallba
     assert ray @ cov[0] @ ray == pytest.approx(0.05 ** 2, rel=0.05)   # wrist: its stereo depth std
     np.testing.assert_allclose(cov[4], np.eye(3) * 0.3 ** 2)
     assert np.all(np.isfinite(cov))
+
+
+def _covariances_joint_by_joint(joints, meas, cams, primary, px, chain_std, fb):
+    """joint_covariances written joint by joint, plainly (the reference of its batched version)."""
+    from tracker.geometry.camera import project_views
+
+    x = np.asarray(joints, float)
+    out = np.tile(np.eye(3) * fb ** 2, (7, 1, 1))
+    ok = np.isfinite(x).all(axis=1)
+    uv = np.asarray(meas.uv_px, float)
+    _, _, J = project_views(cams, np.where(ok[:, None], x, 0.0), jacobian=True)
+    seen = np.isfinite(uv).all(axis=-1).T
+    JtJ = np.einsum("jvai,jvak->jvik", J, J) / px ** 2
+    fixed = np.isfinite(meas.fixed).all(axis=1)
+    for j in np.flatnonzero(ok):
+        if fixed[j]:
+            info = JtJ[j][seen[j]].sum(axis=0)
+        else:
+            info = JtJ[j, primary] if seen[j, primary] else np.eye(3) / fb ** 2
+            sd = chain_std
+            if j in (0, 5) and np.isfinite(meas.wrist_std_m[0 if j == 0 else 1]):
+                sd = float(meas.wrist_std_m[0 if j == 0 else 1])
+            elif j == 6 and np.isfinite(meas.neck_std_m):
+                sd = float(meas.neck_std_m)
+            u = x[j] - cams[primary].center
+            u = u / max(float(np.linalg.norm(u)), 1e-9)
+            info = info + np.outer(u, u) / max(sd, 1e-6) ** 2
+        out[j] = np.linalg.inv(info + np.eye(3) * 1e-12)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.integers(0, 3))
+def test_joint_covariances_batched_match_joint_by_joint_bit_for_bit(seed, fixed_all, n_hidden):
+    """The batched covariances are the per-joint ones' bits: triangulated or chain joints, joints a
+    view does not see, NaN joints."""
+    rng = np.random.default_rng(seed)
+    cams = _pair(0.1 + 0.3 * rng.random())
+    joints = POSE + rng.normal(scale=0.03, size=POSE.shape)
+    meas = _meas(cams, joints, fixed_all)
+    uv = meas.uv_px.copy()
+    uv[rng.integers(0, 2, n_hidden), rng.integers(0, 7, n_hidden)] = np.nan   # some unseen keypoints
+    meas = dataclasses.replace(meas, uv_px=uv)
+    joints[rng.integers(0, 7, n_hidden)] = np.nan
+    got = joint_covariances(joints, meas, cams, [0, 1], 0, 5.0, 0.05, 0.3)
+    want = _covariances_joint_by_joint(joints, meas, cams, 0, 5.0, 0.05, 0.3)
+    assert np.array_equal(got, want)
 
 
 # ------------------------------------------------------------------ bones

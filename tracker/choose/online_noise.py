@@ -23,11 +23,14 @@ N_J = 7
 _RW, _LW, _NECK = int(Joint.R_WRIST), int(Joint.L_WRIST), int(Joint.NECK)
 
 
-def _ray_depth_info(joint: np.ndarray, center: np.ndarray, std_m: float) -> np.ndarray:
-    """(3, 3) 1/m^2: information ``u u^T / std_m^2`` along the unit ray from ``center`` to ``joint``."""
-    u = joint - center
-    u = u / max(math.sqrt(u.dot(u)), 1e-9)   # np.linalg.norm of a vector, without its checks
-    return (u[:, None] * u[None, :]) / std_m ** 2
+def _ray_depth_infos(joints: np.ndarray, center: np.ndarray, var_m2: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) 1/m^2: information ``u u^T / var_m2`` along each unit ray from ``center`` to
+    ``joints`` (n, 3) world metres; var_m2 (n,) the depth variances."""
+    u = joints - center
+    # each ray's length as np.linalg.norm of one vector takes it (a BLAS dot: its own summation order)
+    norm = np.array([max(math.sqrt(v.dot(v)), 1e-9) for v in u])
+    u = u / norm[:, None]
+    return (u[:, :, None] * u[:, None, :]) / var_m2[:, None, None]
 
 
 def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_index: Sequence[int],
@@ -63,16 +66,21 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
     fixed = np.isfinite(np.asarray(meas.fixed, float)).all(axis=1).tolist()
     center = cameras[primary].center
     idx = np.flatnonzero(ok)
-    info = np.empty((idx.size, 3, 3))
-    # per-joint scalars as Python values: an IntEnum or numpy scalar look-up costs more than the arithmetic
-    seen_p = seen[:, primary].tolist()
-    sd_w = [float(v) for v in meas.wrist_std_m]
-    sd_n = float(meas.neck_std_m)
-    for n, j in enumerate(idx.tolist()):
-        if fixed[j]:
-            info[n] = JtJ[j][seen[j]].sum(axis=0)
-        else:
-            inf_j = JtJ[j, primary] if seen_p[j] else np.eye(3) / fallback_std_m ** 2
+    idx_l = idx.tolist()
+    # fixed joints: the information of every view that sees them, summed view after view (as a
+    # sum over the seen views alone: adding an unseen view's 0 changes no value)
+    info = np.where(seen[idx, :, None, None], JtJ[idx], 0.0).sum(axis=1)    # (n, 3, 3)
+    chain = [n for n, j in enumerate(idx_l) if not fixed[j]]
+    if chain:
+        # chain joints: the primary view across the ray, a depth 1-sigma along it; per-joint scalars
+        # as Python values (an IntEnum or numpy scalar look-up costs more than the arithmetic)
+        cj = idx[chain]
+        seen_p = seen[cj, primary]
+        inf_c = np.where(seen_p[:, None, None], JtJ[cj, primary], np.eye(3) / fallback_std_m ** 2)
+        sd_w = [float(v) for v in meas.wrist_std_m]
+        sd_n = float(meas.neck_std_m)
+        var = []
+        for j in cj.tolist():
             sd = chain_std_m
             if j == _RW and math.isfinite(sd_w[0]):
                 sd = sd_w[0]
@@ -80,7 +88,8 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
                 sd = sd_w[1]
             elif j == _NECK and math.isfinite(sd_n):
                 sd = sd_n
-            info[n] = inf_j + _ray_depth_info(x[j], center, max(sd, 1e-6))
+            var.append(max(sd, 1e-6) ** 2)
+        info[chain] = inf_c + _ray_depth_infos(x[cj], center, np.array(var))
     info += np.eye(3) * 1e-12
     try:
         out[idx] = np.linalg.inv(info)        # one batched call; a singular one: joint by joint
