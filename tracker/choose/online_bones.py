@@ -26,14 +26,16 @@ MIN_SAMPLES = 10
 #: past this many frames the quantiles are recomputed every REFRESH_FRAMES frames (0.5 -> 0.05 ms a frame)
 REFRESH_AFTER = 100
 REFRESH_FRAMES = 10
+_IA = np.array([b[0] for b in BONES])   # each bone's first and second joint
+_IB = np.array([b[1] for b in BONES])
 
 
 def lateral_lengths(joints: np.ndarray, center: np.ndarray) -> np.ndarray:
     """(6,) metres: each ``skeleton.BONES`` bone of joints (7, 3) world metres projected across the
     ray from ``center`` (3,) (the primary camera) through its midpoint; NaN where a joint is NaN."""
     x = np.asarray(joints, dtype=np.float64)
-    a = x[[b[0] for b in BONES]]
-    b = x[[b[1] for b in BONES]]
+    a = x[_IA]
+    b = x[_IB]
     d = a - b
     u = 0.5 * (a + b) - np.asarray(center, dtype=np.float64)
     u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)
@@ -82,8 +84,7 @@ class BoneLengths:
         ln = lateral_lengths(x, self.center)
         if np.isfinite(ln).any():
             self._buf[self._n % len(self._buf), 0] = ln
-            self._buf[self._n % len(self._buf), 1] = np.linalg.norm(x[[b[0] for b in BONES]] - x[[b[1] for b in BONES]],
-                                                                    axis=-1)
+            self._buf[self._n % len(self._buf), 1] = np.linalg.norm(x[_IA] - x[_IB], axis=-1)
             self._n += 1
 
     def lengths(self) -> np.ndarray:

@@ -77,7 +77,25 @@ def warm_solve(solve_chain) -> None:
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     solve_chain(np.array([0.4, 0.0, 2.0]), np.array([-0.4, 0.0, 2.0]), np.zeros((4, 3)), d,
                 np.array([0.28, 0.37, 0.24, 0.24, 0.37]), (0.8, 1.2), parallel=False)
+    warm_candidates()
     warm_triangulation()
+
+
+def warm_candidates() -> None:
+    """The kernels every frame's candidates and online update call besides the solve: the open chain
+    (``chain_open``), the plausibility angles (``plausibility_kernel``) and the bone projection
+    (``tracker.choose.bone_gn_kernel``)."""
+    from tracker.choose.online_refine import project_bones
+    from tracker.geometry.chain_solver import solve_open_chain
+    from tracker.geometry.plausibility import pose_angles
+
+    d = np.array([[0.3, 0.1, 1.0], [0.1, 0.2, 1.0]])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    solve_open_chain(np.array([0.4, 0.0, 2.0]), np.zeros((2, 3)), d, np.array([0.28, 0.37]), 1.0)
+    pose = np.array([[-0.35, 0.4, 2.0], [-0.3, 0.2, 2.0], [-0.2, 0.0, 2.0], [0.2, 0.0, 2.0], [0.3, 0.2, 2.0],
+                     [0.35, 0.4, 2.0], [0.0, 0.0, 2.0]])
+    pose_angles(pose[None], np.array([0.0, 0.0, 1.0]))
+    project_bones(pose, np.eye(21) * 1e-3, np.full(6, 0.3), 0.01)
 
 
 def warm_triangulation() -> None:
@@ -97,11 +115,14 @@ def warm_triangulation() -> None:
 def entry_kernels() -> tuple:
     """The numba dispatchers a solve call enters (their callees are compiled with them), and the
     triangulation's (:func:`warm_triangulation`)."""
+    from tracker.choose.bone_gn_kernel import bone_gn
     from tracker.geometry.chain_grid import _solve_serial
     from tracker.geometry.chain_inputs import _check_numeric
+    from tracker.geometry.chain_open import open_chain_kernel
+    from tracker.geometry.plausibility_kernel import pose_terms
     from tracker.geometry.triangulation_kernels import dlt_centred, refine_points
 
-    return (_solve_serial, _check_numeric, refine_points, dlt_centred)
+    return (_solve_serial, _check_numeric, open_chain_kernel, pose_terms, bone_gn, refine_points, dlt_centred)
 
 
 def cache_is_warm(kernels: tuple | None = None) -> bool:
