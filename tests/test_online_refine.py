@@ -3,6 +3,7 @@ online_refine; issue 12): geometry of the covariances, the bone projection, caus
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -75,6 +76,53 @@ def test_chain_joint_takes_its_depth_std_along_the_ray_and_nan_joints_the_fallba
     assert np.all(np.isfinite(cov))
 
 
+def _covariances_joint_by_joint(joints, meas, cams, primary, px, chain_std, fb):
+    """joint_covariances written joint by joint, plainly (the reference of its batched version)."""
+    from tracker.geometry.camera import project_views
+
+    x = np.asarray(joints, float)
+    out = np.tile(np.eye(3) * fb ** 2, (7, 1, 1))
+    ok = np.isfinite(x).all(axis=1)
+    uv = np.asarray(meas.uv_px, float)
+    _, _, J = project_views(cams, np.where(ok[:, None], x, 0.0), jacobian=True)
+    seen = np.isfinite(uv).all(axis=-1).T
+    JtJ = np.einsum("jvai,jvak->jvik", J, J) / px ** 2
+    fixed = np.isfinite(meas.fixed).all(axis=1)
+    for j in np.flatnonzero(ok):
+        if fixed[j]:
+            info = JtJ[j][seen[j]].sum(axis=0)
+        else:
+            info = JtJ[j, primary] if seen[j, primary] else np.eye(3) / fb ** 2
+            sd = chain_std
+            if j in (0, 5) and np.isfinite(meas.wrist_std_m[0 if j == 0 else 1]):
+                sd = float(meas.wrist_std_m[0 if j == 0 else 1])
+            elif j == 6 and np.isfinite(meas.neck_std_m):
+                sd = float(meas.neck_std_m)
+            u = x[j] - cams[primary].center
+            u = u / max(float(np.linalg.norm(u)), 1e-9)
+            info = info + np.outer(u, u) / max(sd, 1e-6) ** 2
+        out[j] = np.linalg.inv(info + np.eye(3) * 1e-12)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.integers(0, 3))
+def test_joint_covariances_batched_match_joint_by_joint_bit_for_bit(seed, fixed_all, n_hidden):
+    """The batched covariances are the per-joint ones' bits: triangulated or chain joints, joints a
+    view does not see, NaN joints."""
+    rng = np.random.default_rng(seed)
+    cams = _pair(0.1 + 0.3 * rng.random())
+    joints = POSE + rng.normal(scale=0.03, size=POSE.shape)
+    meas = _meas(cams, joints, fixed_all)
+    uv = meas.uv_px.copy()
+    uv[rng.integers(0, 2, n_hidden), rng.integers(0, 7, n_hidden)] = np.nan   # some unseen keypoints
+    meas = dataclasses.replace(meas, uv_px=uv)
+    joints[rng.integers(0, 7, n_hidden)] = np.nan
+    got = joint_covariances(joints, meas, cams, [0, 1], 0, 5.0, 0.05, 0.3)
+    want = _covariances_joint_by_joint(joints, meas, cams, 0, 5.0, 0.05, 0.3)
+    assert np.array_equal(got, want)
+
+
 # ------------------------------------------------------------------ bones
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(-0.2, 0.2), min_size=21, max_size=21))
@@ -120,6 +168,24 @@ def test_project_bones_moves_towards_the_lengths_as_the_covariance_allows(scale,
         np.testing.assert_allclose(got, target, atol=0.01)
     tight = project_bones(POSE, np.eye(21) * 1e-10, target, 0.005)
     np.testing.assert_allclose(tight, POSE, atol=1e-3)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1e-6, 1e-2), st.sampled_from([(), (0,), (6,), (1, 4)]))
+def test_project_bones_kernel_agrees_with_numpy_lu(seed, var, hidden):
+    """The numba Gauss-Newton (Cholesky) and the numpy reference (LU) agree to rounding, with a
+    correlated covariance, joints far from the bones and hidden joints."""
+    rng = np.random.default_rng(seed)
+    joints = POSE + rng.normal(scale=0.05, size=POSE.shape)
+    joints[list(hidden)] = np.nan
+    A = rng.normal(size=(21, 21))
+    cov = var * (A @ A.T / 21 + np.eye(21))
+    bones = np.array([np.linalg.norm(POSE[a] - POSE[b]) for a, b in BONES]) * rng.uniform(0.8, 1.2, 6)
+    got = project_bones(joints, cov, bones, 0.01)
+    want = project_bones(joints, cov, bones, 0.01, kernel=False)
+    assert np.array_equal(np.isnan(got), np.isnan(joints))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.abs(got - joints)[np.isfinite(joints)].max() > 1e-6   # it did move
 
 
 def test_project_bones_keeps_nan_joints_and_nan_bones():

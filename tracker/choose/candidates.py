@@ -10,6 +10,8 @@ metres. Branch labels: one character per joint placed by the solver, in chain or
 from __future__ import annotations
 
 import itertools
+import math
+from functools import lru_cache
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -24,6 +26,7 @@ from tracker.choose.hand_segment import (
 )
 from tracker.geometry import chain_solver
 from tracker.geometry.camera import Camera
+from tracker.geometry.chain_open import open_chain
 from tracker.geometry.plausibility import JointLimits, check_pose
 from tracker.geometry.skeleton import HeightRange, Joint, Proportions
 from tracker.measure.measurement import Measurement
@@ -71,6 +74,7 @@ class CandidateParams:
         return 0.5 * (float(lo) + float(hi))
 
 
+@lru_cache(maxsize=256)
 def _bone_m(props: Proportions, a: int, b: int, hand_cm: float = DEFAULT_HAND_CM) -> float:
     """Bone length at L = 1 in metres between adjacent joints a and b of the skeleton; a hand
     centre (``R_HAND`` / ``L_HAND``) joins its wrist by ``hand_cm``, or its elbow by forearm +
@@ -118,24 +122,26 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
     lo, hi = params.solver_L_range()
     roots = chain_solver.solve_chain(a, b, o, d, bone, (lo, hi), grid=params.grid)
     pts, Ls, res, labels = [], [], [], []
+    n_roots, L_all, res_all = roots.n_roots.tolist(), roots.L.tolist(), roots.residual.tolist()
+    best_res, best_L = roots.best_residual.tolist(), roots.best_L.tolist()
     for bi, lab in enumerate(roots.branches):
-        nr = int(roots.n_roots[bi])
+        nr = n_roots[bi]
         for r in range(nr):
             pts.append(roots.joints[bi, r])
-            Ls.append(roots.L[bi, r])
-            res.append(roots.residual[bi, r])
+            Ls.append(L_all[bi][r])
+            res.append(res_all[bi][r])
             labels.append(lab)
-        if nr == 0 and roots.best_residual[bi] < params.near_miss_m:
-            Lb = float(roots.best_L[bi])
+        if nr == 0 and best_res[bi] < params.near_miss_m:
+            Lb = best_L[bi]
             if not (lo * (1 + params.edge_tol) < Lb < hi * (1 - params.edge_tol)):
                 # closest approach pinned at the end of the searched range: the branch would
                 # close outside it; such near misses form smooth constant-L wrong tracks
                 continue
-            jts, valid = chain_solver.solve_open_chain(a, o, d, bone[:-1], Lb)
+            jts, valid = open_chain(a, o, d, bone, Lb)   # inputs checked by solve_chain above
             if valid[bi]:
                 pts.append(jts[bi])
                 Ls.append(Lb)
-                res.append(float(roots.best_residual[bi]))
+                res.append(best_res[bi])
                 labels.append(lab)
     if not pts:
         return None
@@ -145,7 +151,8 @@ def _solve_segment(path: list[int], ends: tuple[np.ndarray, np.ndarray], meas: M
 def _solve_full_or_half(path: tuple[int, ...], fixed: np.ndarray, meas: Measurement,
                         params: CandidateParams) -> list[_Piece] | None:
     """Split a path whose two ends are fixed at every fixed inner joint; solve each piece."""
-    cuts = [i for i, j in enumerate(path) if np.all(np.isfinite(fixed[j]))]
+    fin = np.isfinite(fixed).all(axis=1).tolist()
+    cuts = [i for i, j in enumerate(path) if fin[j]]
     if cuts[0] != 0 or cuts[-1] != len(path) - 1:
         return None
     pieces = []
@@ -162,9 +169,10 @@ def _open_piece(path: tuple[int, ...], start: np.ndarray, L: float, meas: Measur
                 params: CandidateParams) -> _Piece | None:
     """Open chain from a fixed joint along path[1:], each on its ray, with L known; stops at the
     first joint not seen in the primary view."""
+    seen = np.isfinite(meas.ray_d).all(axis=1).tolist()
     joints = []
     for j in path[1:]:
-        if not np.all(np.isfinite(meas.ray_d[j])):
+        if not seen[j]:
             break
         joints.append(j)
     if not joints:
@@ -182,39 +190,56 @@ def _open_piece(path: tuple[int, ...], start: np.ndarray, L: float, meas: Measur
 
 
 def _combine(pieces: list[_Piece], base: np.ndarray) -> tuple:
-    """Cartesian product of the pieces -> joints (K, 7, 3), L (K,), residual (K,), labels."""
-    out_j, out_L, out_r, out_lab = [], [], [], []
-    for combo in itertools.product(*[range(len(p.L)) for p in pieces]):
-        sk = base.copy()
+    """Cartesian product of the pieces -> joints (K, 7, 3), L (K,), residual (K,), labels.
+
+    L is the pieces' bone-weighted mean L, the residual adds their disagreement. Python floats
+    in numpy's order (its sums of a few terms add left to right), the joints gathered at once.
+    """
+    Lv = [p.L.tolist() for p in pieces]
+    rv = [p.residual.tolist() for p in pieces]
+    use_w = [p.weight > 0 for p in pieces]
+    kept, out_L, out_r, out_lab = [], [], [], []
+    for ci, combo in enumerate(itertools.product(*[range(len(p.L)) for p in pieces])):
         Ls, ws, res2 = [], [], 0.0
-        labs = []
-        for p, s in zip(pieces, combo):
-            if p.joints:
-                sk[list(p.joints)] = p.points[s]
-            if np.isfinite(p.L[s]) and p.weight > 0:
-                Ls.append(p.L[s])
-                ws.append(p.weight)
-            res2 += float(p.residual[s]) ** 2
-            labs.append(p.labels[s])
+        for i, s in enumerate(combo):
+            Li = Lv[i][s]
+            if use_w[i] and math.isfinite(Li):
+                Ls.append(Li)
+                ws.append(pieces[i].weight)
+            res2 += rv[i][s] ** 2
         if not Ls:
             continue
-        Ls_a, ws_a = np.array(Ls), np.array(ws)
-        L = float(np.sum(Ls_a * ws_a) / np.sum(ws_a))
-        res2 += float(np.sum((ws_a * (Ls_a - L)) ** 2))  # disagreement between pieces, metres
-        out_j.append(sk)
+        num, den = Ls[0] * ws[0], ws[0]
+        for Li, wi in zip(Ls[1:], ws[1:]):
+            num += Li * wi
+            den += wi
+        L = num / den
+        dis = 0.0
+        for Li, wi in zip(Ls, ws):
+            e = wi * (Li - L)
+            dis += e * e
+        res2 += dis  # disagreement between pieces, metres
+        kept.append(combo)
         out_L.append(L)
-        out_r.append(np.sqrt(res2))
-        out_lab.append(labs)
-    return out_j, out_L, out_r, out_lab
+        out_r.append(math.sqrt(res2))
+        out_lab.append([p.labels[s] for p, s in zip(pieces, combo)])
+    if not kept:
+        return [], [], [], []
+    idx = np.array(kept, dtype=np.intp).reshape(len(kept), len(pieces))
+    out_j = np.repeat(base[None], len(kept), axis=0)
+    for i, p in enumerate(pieces):
+        if p.joints:
+            out_j[:, list(p.joints)] = p.points[idx[:, i]]
+    return list(out_j), out_L, out_r, out_lab
 
 
-def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fixed: np.ndarray) -> str:
+def _label(path: tuple[int, ...], sk_labels: list[str], pieces: list[_Piece], fin: list[bool]) -> str:
     """Per inner joint of ``path``: its sign from the piece that placed it, or T if triangulated."""
     sign = {}
     for p, lab in zip(pieces, sk_labels):
         for j, c in zip(p.joints, lab):
             sign[j] = c
-    return "".join(sign[j] if j in sign else ("T" if np.all(np.isfinite(fixed[j])) else "?") for j in path[1:-1])
+    return "".join(sign[j] if j in sign else ("T" if fin[j] else "?") for j in path[1:-1])
 
 
 def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, meas: Measurement,
@@ -224,11 +249,12 @@ def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, me
     if pieces is None:
         return []
     b = base.copy()
+    fin = np.isfinite(fixed).all(axis=1).tolist()
     for j in path:
-        if np.all(np.isfinite(fixed[j])):
+        if fin[j]:
             b[j] = fixed[j]
     js, Ls, res, labs = _combine(pieces, b)
-    return [(js[k], Ls[k], res[k], _label(path, labs[k], pieces, fixed)) for k in range(len(js))]
+    return [(js[k], Ls[k], res[k], _label(path, labs[k], pieces, fin)) for k in range(len(js))]
 
 
 def build_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray,

@@ -11,26 +11,31 @@ joint placed on the primary ray at a measured or chain depth, ``u u^T / sigma_d^
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
 
-from tracker.geometry.camera import Camera, project_views
+from tracker.geometry.camera import Camera, ViewStack
 from tracker.geometry.skeleton import Joint
 
 N_J = 7
-_WRISTS = (Joint.R_WRIST, Joint.L_WRIST)
+_RW, _LW, _NECK = int(Joint.R_WRIST), int(Joint.L_WRIST), int(Joint.NECK)
 
 
-def _ray_depth_info(joint: np.ndarray, center: np.ndarray, std_m: float) -> np.ndarray:
-    """(3, 3) 1/m^2: information ``u u^T / std_m^2`` along the unit ray from ``center`` to ``joint``."""
-    u = joint - center
-    u = u / max(float(np.linalg.norm(u)), 1e-9)
-    return np.outer(u, u) / std_m ** 2
+def _ray_depth_infos(joints: np.ndarray, center: np.ndarray, var_m2: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) 1/m^2: information ``u u^T / var_m2`` along each unit ray from ``center`` to
+    ``joints`` (n, 3) world metres; var_m2 (n,) the depth variances."""
+    u = joints - center
+    # each ray's length as np.linalg.norm of one vector takes it (a BLAS dot: its own summation order)
+    norm = np.array([max(math.sqrt(v.dot(v)), 1e-9) for v in u])
+    u = u / norm[:, None]
+    return (u[:, :, None] * u[:, None, :]) / var_m2[:, None, None]
 
 
 def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_index: Sequence[int],
-                      primary: int, pixel_std_px: float, chain_std_m: float, fallback_std_m: float) -> np.ndarray:
+                      primary: int, pixel_std_px: float, chain_std_m: float, fallback_std_m: float,
+                      views: ViewStack | None = None) -> np.ndarray:
     """(7, 3, 3) covariance of each joint of a chosen candidate, world m^2.
 
     Parameters
@@ -42,6 +47,7 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
         primary : the position of the primary camera in ``cameras``.
     pixel_std_px : 1-sigma of a keypoint, pixels. chain_std_m : depth 1-sigma of a chain joint
         along the primary ray, metres. fallback_std_m : isotropic 1-sigma of a joint no view pins.
+    views : ``ViewStack(cameras)`` built once by a caller that calls every frame (else built here).
 
     A joint with a finite ``meas.fixed`` takes every view of ``cameras`` that sees it (the
     triangulation); any other joint takes the primary view across its ray and a depth 1-sigma along
@@ -53,24 +59,37 @@ def joint_covariances(joints: np.ndarray, meas, cameras: Sequence[Camera], view_
     if not ok.any():
         return out
     uv = np.asarray(meas.uv_px, dtype=np.float64)[list(view_index)]         # (V, 7, 2)
-    _, _, J = project_views(cameras, np.where(ok[:, None], x, 0.0), jacobian=True)  # (7, V, 2, 3)
+    stack = views if views is not None else ViewStack(cameras)
+    _, _, J = stack.project(np.where(ok[:, None], x, 0.0), jacobian=True)  # (7, V, 2, 3)
     seen = np.isfinite(uv).all(axis=-1).T                                     # (7, V)
     JtJ = np.einsum("jvai,jvak->jvik", J, J) / pixel_std_px ** 2             # (7, V, 3, 3)
-    fixed = np.isfinite(np.asarray(meas.fixed, float)).all(axis=1)
+    fixed = np.isfinite(np.asarray(meas.fixed, float)).all(axis=1).tolist()
     center = cameras[primary].center
     idx = np.flatnonzero(ok)
-    info = np.empty((idx.size, 3, 3))
-    for n, j in enumerate(idx):
-        if fixed[j]:
-            info[n] = JtJ[j][seen[j]].sum(axis=0)
-        else:
-            inf_j = JtJ[j, primary] if seen[j, primary] else np.eye(3) / fallback_std_m ** 2
+    idx_l = idx.tolist()
+    # fixed joints: the information of every view that sees them, summed view after view (as a
+    # sum over the seen views alone: adding an unseen view's 0 changes no value)
+    info = np.where(seen[idx, :, None, None], JtJ[idx], 0.0).sum(axis=1)    # (n, 3, 3)
+    chain = [n for n, j in enumerate(idx_l) if not fixed[j]]
+    if chain:
+        # chain joints: the primary view across the ray, a depth 1-sigma along it; per-joint scalars
+        # as Python values (an IntEnum or numpy scalar look-up costs more than the arithmetic)
+        cj = idx[chain]
+        seen_p = seen[cj, primary]
+        inf_c = np.where(seen_p[:, None, None], JtJ[cj, primary], np.eye(3) / fallback_std_m ** 2)
+        sd_w = [float(v) for v in meas.wrist_std_m]
+        sd_n = float(meas.neck_std_m)
+        var = []
+        for j in cj.tolist():
             sd = chain_std_m
-            if j in _WRISTS and np.isfinite(meas.wrist_std_m[_WRISTS.index(j)]):
-                sd = float(meas.wrist_std_m[_WRISTS.index(j)])
-            elif j == Joint.NECK and np.isfinite(meas.neck_std_m):
-                sd = float(meas.neck_std_m)
-            info[n] = inf_j + _ray_depth_info(x[j], center, max(sd, 1e-6))
+            if j == _RW and math.isfinite(sd_w[0]):
+                sd = sd_w[0]
+            elif j == _LW and math.isfinite(sd_w[1]):
+                sd = sd_w[1]
+            elif j == _NECK and math.isfinite(sd_n):
+                sd = sd_n
+            var.append(max(sd, 1e-6) ** 2)
+        info[chain] = inf_c + _ray_depth_infos(x[cj], center, np.array(var))
     info += np.eye(3) * 1e-12
     try:
         out[idx] = np.linalg.inv(info)        # one batched call; a singular one: joint by joint
