@@ -33,6 +33,11 @@ from tracker.measure.neck import (
 
 log = logging.getLogger(__name__)
 
+#: primary mode with a measured shoulder width: the L modes scored lie within this relative distance
+#: of the width's L (the detector's shoulder keypoints sit a few cm off the reference's: 28-35 cm
+#: against 33.3 on the shared recording's 12 pairs)
+WIDTH_L_GATE = 0.10
+
 
 def _wrist_depth_stds(measurements: list[Measurement]) -> np.ndarray:
     """Every measured wrist's depth 1-sigma over the sequence, metres (finite, positive)."""
@@ -106,7 +111,8 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
 
 def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: TrackingParams,
                  *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
-                 learn_offset: bool = True, prior: ProportionPrior | None = None) -> tuple | None:
+                 learn_offset: bool = True, prior: ProportionPrior | None = None,
+                 width_m: float | None = None, width_gate: float = WIDTH_L_GATE) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
     hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
@@ -134,6 +140,11 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     whole L range. offset_std_m : 1-sigma of the eye-to-N offset in the neck cost.
     prior : the keypoint skeleton's prior; each hypothesis then also pays its proportions' prior
     cost (``ProportionPrior.cost``, the squared sigmas from the prior's median).
+    width_m : the recording's measured shoulder width (metres,
+        ``tracker.measure.shoulder_width.measured_shoulder_width``) or None. Each hypothesis then
+        scores only the L modes within ``width_gate`` (relative) of the L that width gives
+        (``width_m / shoulder_width``), and that L itself: the closing L alone lets a wrong branch's
+        mode win when the N depth agrees with both.
     """
     has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
     if has_neck < min_neck_frames:
@@ -147,7 +158,11 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
         dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
         nstd = [m.neck_std_m for m in meas]
         extra = neck_depth_costs(dev, nstd, offset_std_m)
-        for L0 in estimate_L_modes(wide, tparams, n_modes):
+        modes = estimate_L_modes(wide, tparams, n_modes)
+        if width_m is not None:
+            L_w = 100.0 * float(width_m) / props.shoulder_width_cm
+            modes = np.r_[[L_w], [L0 for L0 in modes if abs(L0 / L_w - 1.0) <= width_gate]]
+        for L0 in modes:
             idx, cost, _ = choose_offline_cost(wide, tparams, L_ref=float(L0), extra_unary=extra)
             corr = None   # None: not learned here (the caller may learn it from the chosen path)
             if learn_offset:

@@ -41,6 +41,7 @@ from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
+from tracker.measure.shoulder_width import measured_shoulder_width
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
 from tracker.run.params import RunParams
@@ -53,6 +54,11 @@ L_WINDOW = 0.06
 #: primary mode: the per-frame refinement's N depth term, 1-sigma of the N offset (metres) beside the
 #: stereo one; None: no N term
 REFINE_NECK_STD_M: float | None = 0.04
+#: primary mode: the scale choice takes the shoulder width measured from the shoulders' stereo depths
+SCALE_FROM_SHOULDER_WIDTH = True
+#: ... used only when its narrowed L window gives candidates on this share of the frames the streaming
+#: pass has candidates on
+WIDTH_MIN_REACH = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,8 +137,20 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             # (a calibration that kept the prior's median fitted nothing: no BIC penalty)
             k_fit = 2 if report is not None and report.get("identified", True) else 0
             hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
-            pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
-                                primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False, prior=prior)
+            width = _shoulder_width(meas, params, cfg) if SCALE_FROM_SHOULDER_WIDTH else None
+            for w in ((width, None) if width is not None else (None,)):
+                pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
+                                    primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
+                                    prior=prior, width_m=w)
+                if w is None or pick is None:
+                    break
+                # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
+                # the hypotheses') its narrowed window leaves most frames without a candidate
+                narrowed = candidates_with(_narrowed(cparams, pick[0], pick[1]), pick[1])
+                if _reach(narrowed) >= WIDTH_MIN_REACH * _reach(stream_cands):
+                    break
+                log.info("primary-mode scale: the shoulder width's L %.4f closes %d of %d frames; not used",
+                         pick[1], _reach(narrowed), _reach(stream_cands))
             if pick is not None:
                 props, L_ref = pick[0], pick[1]
                 log.info("primary-mode scale: %s, L %.4f", props, L_ref)
@@ -285,6 +303,29 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
     neck_std = REFINE_NECK_STD_M if params.primary_mode and REFINE_NECK_STD_M is not None else None
     return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
                         cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std)
+
+
+def _narrowed(cparams: CandidateParams, props: Proportions, L_ref: float) -> CandidateParams:
+    """``cparams`` with ``props`` and the solver's L window ``L_WINDOW`` around ``L_ref``."""
+    return replace(cparams, proportions=props, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+
+
+def _reach(cands: list[FrameCandidates]) -> int:
+    """The number of frames with at least one candidate."""
+    return sum(1 for c in cands if len(c))
+
+
+def _shoulder_width(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> float | None:
+    """The recording's shoulder width (metres) from the pair's shoulder keypoints
+    (``measure.shoulder_width``), or None where it is not measured well enough."""
+    p, s = cfg.cameras.primary, cfg.cameras.stereo
+    got = measured_shoulder_width([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
+                                  params.views.index(p), params.views.index(s),
+                                  pixel_std_px=cfg.measurements.pixel_noise_px)
+    if got is None:
+        return None
+    log.info("primary-mode scale: shoulder width %.3f m (spread %.3f, %d frames)", *got)
+    return got[0]
 
 
 def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfig):

@@ -1,0 +1,60 @@
+"""The recording's shoulder width from the two shoulder keypoints' stereo depths (primary mode).
+
+Primary mode measures N from the shoulders' stereo depths where the eyes are not seen
+(``measurements.neck``): each shoulder keypoint on its primary ray at its own two-view depth.
+The same two points, taken apart instead of averaged, give the shoulder width in metres, which
+fixes the body scale L of a hypothesis (``L * shoulder_width_cm / 100``) where the closing L of
+the chains and the N depth leave it to the proportions (benchmarks/README.md, "Shoulder width").
+World metres.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from tracker.geometry.camera import Camera
+from tracker.geometry.skeleton import Joint
+from tracker.measure.stereo import stereo_depths
+
+#: fewest frames with both shoulders' stereo depths for a width
+WIDTH_MIN_FRAMES = 20
+#: the width is not used when its robust spread over the frames exceeds this share of it (a
+#: narrow rig's shoulder depths: the per-frame width is then noise, 50-100 % on 7-10 cm rigs)
+WIDTH_MAX_REL_SPREAD = 0.25
+
+
+def measured_shoulder_width(uv_px: Sequence[np.ndarray], primary: Camera, stereo: Camera, ip: int, is_: int, *,
+                            pixel_std_px: float = 2.0, min_frames: int = WIDTH_MIN_FRAMES,
+                            max_rel_spread: float = WIDTH_MAX_REL_SPREAD) -> tuple[float, float, int] | None:
+    """The recording's shoulder width from the shoulder keypoints' two-view depths.
+
+    uv_px : per frame (V, 7, 2) raw pixels of the skeleton joints (``Measurement.uv_px``), NaN unseen.
+    primary, stereo : the pair's cameras; ip, is_ : their indices in V.
+    Each frame where both views see both shoulders and both depths are valid gives the distance
+    between the two shoulder points (each on its primary ray at its stereo depth).
+
+    Returns (median_m, spread_m, n_frames): the median width (metres), 1.4826 times its median
+    absolute deviation (metres) and the frames used; None with fewer than ``min_frames`` frames
+    or a spread above ``max_rel_spread`` times the median.
+    """
+    sh = [int(Joint.R_SHOULDER), int(Joint.L_SHOULDER)]
+    up, us = [], []
+    for uv in uv_px:
+        a, b = uv[ip, sh], uv[is_, sh]
+        if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
+            up.append(a)
+            us.append(b)
+    if len(up) < min_frames:
+        return None
+    ms = stereo_depths(primary, stereo, np.concatenate(up), np.concatenate(us), pixel_std_px=pixel_std_px)
+    w = np.array([np.linalg.norm(ms[2 * k].point_world - ms[2 * k + 1].point_world)
+                  for k in range(len(up)) if ms[2 * k].valid and ms[2 * k + 1].valid])
+    if w.size < min_frames:
+        return None
+    med = float(np.median(w))
+    spread = float(1.4826 * np.median(np.abs(w - med)))
+    if not med > 0 or spread > max_rel_spread * med:
+        return None
+    return med, spread, int(w.size)
