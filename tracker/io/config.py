@@ -150,6 +150,8 @@ class MeasurementsConfig:
         keypoints are inner joints (issue 13); false: the hand centres are used as the wrists.
     fuse_keypoint_wrists : with ``wrists = "hands"``, each wrist's depth combines the hand's depth
         and the wrist keypoints' own two-view depth by their variances (``tracker.measure.wrist_depth``).
+    shoulder_width : primary mode: the offline scale choice takes the recording's shoulder width,
+        measured from the two shoulder keypoints' stereo depths (``tracker.measure.shoulder_width``).
     """
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
@@ -160,6 +162,7 @@ class MeasurementsConfig:
     eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
     hand_segment: bool = field(default=False, metadata=_spec("bool"))
     fuse_keypoint_wrists: bool = field(default=True, metadata=_spec("bool"))
+    shoulder_width: bool = field(default=True, metadata=_spec("bool"))
 
 
 @dataclass(frozen=True)

@@ -54,10 +54,10 @@ L_WINDOW = 0.06
 #: primary mode: the per-frame refinement's N depth term, 1-sigma of the N offset (metres) beside the
 #: stereo one; None: no N term
 REFINE_NECK_STD_M: float | None = 0.04
-#: primary mode: the scale choice takes the shoulder width measured from the shoulders' stereo depths
-SCALE_FROM_SHOULDER_WIDTH = True
-#: ... used only when its narrowed L window gives candidates on this share of the frames the streaming
-#: pass has candidates on
+#: primary mode, ``measurements.shoulder_width``: the shoulder width measured from the shoulders' stereo
+#: depths fixes the scale choice's L (``choose_scale``) only when the L window narrowed around it gives
+#: candidates on at least this share of the frames the streaming pass has candidates on (measured on
+#: the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
 WIDTH_MIN_REACH = 0.05
 
 
@@ -128,6 +128,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
+    narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
     bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
     if calibrate and (report is not None or primary_mode):
@@ -137,7 +138,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             # (a calibration that kept the prior's median fitted nothing: no BIC penalty)
             k_fit = 2 if report is not None and report.get("identified", True) else 0
             hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
-            width = _shoulder_width(meas, params, cfg) if SCALE_FROM_SHOULDER_WIDTH else None
+            width = _shoulder_width(meas, params, cfg) if cfg.measurements.shoulder_width else None
             for w in ((width, None) if width is not None else (None,)):
                 pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
                                     primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
@@ -145,12 +146,14 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                 if w is None or pick is None:
                     break
                 # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
-                # the hypotheses') its narrowed window leaves most frames without a candidate
-                narrowed = candidates_with(_narrowed(cparams, pick[0], pick[1]), pick[1])
-                if _reach(narrowed) >= WIDTH_MIN_REACH * _reach(stream_cands):
+                # the hypotheses') its narrowed window leaves (nearly) every frame without a candidate
+                cp_w = _narrowed(cparams, pick[0], pick[1])
+                narrowed = (cp_w, candidates_with(cp_w, pick[1]))
+                if _reach(narrowed[1]) >= WIDTH_MIN_REACH * _reach(stream_cands):
                     break
                 log.info("primary-mode scale: the shoulder width's L %.4f closes %d of %d frames; not used",
-                         pick[1], _reach(narrowed), _reach(stream_cands))
+                         pick[1], _reach(narrowed[1]), _reach(stream_cands))
+                narrowed = None
             if pick is not None:
                 props, L_ref = pick[0], pick[1]
                 log.info("primary-mode scale: %s, L %.4f", props, L_ref)
@@ -174,7 +177,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         wide_cp = cparams
         if L_ref is not None:
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
-        cands = candidates_with(cparams, L_ref or L_stream)
+        reuse = narrowed is not None and narrowed[0] == cparams
+        cands = narrowed[1] if reuse else candidates_with(cparams, L_ref or L_stream)
     extra = neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
     idx, _, ref = choose_offline_cost(cands, tparams, L_ref=L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed

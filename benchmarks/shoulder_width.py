@@ -1,0 +1,138 @@
+"""Primary mode with and without the shoulder width in the scale choice, in one run (issue 12).
+
+For each of the 12 ordered real pairs of the shared recording and the 12 semi-real rigs of
+``benchmarks/semireal.py``: the streaming pass once (``run.stream``, as ``pipeline.run`` does; it
+does not use the width), then the offline pass (``run.offline.run_offline``) twice on its output,
+with ``measurements.shoulder_width`` off (before) and on (after). Prints one JSON line: per
+recording (c) = the median elbow and shoulder error of the final track (mm, against the
+reference), (e) = the pair's reprojection-minimising triangulation (mm), (c)/(e) and L, before
+and after; the medians and maxima of (c)/(e) over the real pairs and the 10 parallel rigs.
+
+Run: PYTHONPATH=. .venv/bin/python benchmarks/shoulder_width.py [--keep DIR] [--pairs a+b,...]
+     [--rigs 0,1,...] [--markdown]   (about 15 min on the loaded machine; --keep reuses the rigs
+     written there)
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import semireal  # noqa: E402
+from bench_common import SHARED, machine, round_floats  # noqa: E402
+
+from tracker.geometry.triangulation import triangulate  # noqa: E402
+from tracker.io.config import load_config  # noqa: E402
+from tracker.run import offline, pipeline, summary  # noqa: E402
+from tracker.run.params import make_params  # noqa: E402
+from tracker.run.stream import stream  # noqa: E402
+
+CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
+J = summary.ARM_JOINTS
+
+
+def _opt(argv: list[str], name: str) -> list[str]:
+    return [argv[i + 1] for i, a in enumerate(argv) if a == name and i + 1 < len(argv)]
+
+
+def _median_mm(est: np.ndarray, ref: np.ndarray) -> float:
+    e = summary.arm_errors_mm(est, ref)
+    return float(np.nanmedian(e)) if np.any(np.isfinite(e)) else float("nan")
+
+
+def compare(cfg) -> dict:
+    """(c) before and after, (e), L of one primary-mode config (one streaming pass, two offline passes)."""
+    rec = pipeline.open_recording(cfg, images=False, recorded=False)
+    params = make_params(cfg, rec.cameras, rec.views)
+    res, _ = stream(rec, params, None, keep=True, images=False, n_frames=rec.n_frames)
+    rec.close()
+    T = len(res.frames)
+    ref = summary.load_reference(cfg, T)
+    views = tuple(rec.views)
+    ip, is_ = views.index(cfg.cameras.primary), views.index(cfg.cameras.stereo)
+    pair = [rec.cameras[cfg.cameras.primary], rec.cameras[cfg.cameras.stereo]]
+    uv = np.stack([np.stack([m.uv_px[ip, J], m.uv_px[is_, J]]) for m in res.measurements], axis=1)
+    tri = np.full((T, 7, 3), np.nan)
+    tri[:, J] = triangulate(pair, uv)
+    out = {"e": _median_mm(tri, ref)}
+    for key, on in (("before", False), ("after", True)):
+        c_on = replace(cfg, measurements=replace(cfg.measurements, shoulder_width=on))
+        off = offline.run_offline(res.measurements, res.candidates, res.L, params, c_on, online=res.online)
+        c = _median_mm(off.smoothed, ref)
+        out[key] = {"c": c, "c_over_e": c / out["e"], "L": off.L,
+                    "coverage": float(np.mean(np.all(np.isfinite(off.smoothed[:, J]), axis=(1, 2))))}
+    return out
+
+
+def _stats(rows: list[dict], key: str) -> dict:
+    r = np.array([row[key]["c_over_e"] for row in rows], dtype=np.float64)
+    return {"median": float(np.median(r)), "max": float(np.max(r))} if r.size else {}
+
+
+def markdown(out: dict) -> str:
+    lines = ["| recording | (e) mm | (c) mm before -> after | (c)/(e) before -> after | L before -> after |",
+             "|---|---|---|---|---|"]
+    for row in out["pairs"] + out["rigs"]:
+        b, a = row["before"], row["after"]
+        Lb = "-" if b["L"] is None else f"{b['L']:.3f}"
+        La = "-" if a["L"] is None else f"{a['L']:.3f}"
+        lines.append(f"| {row['name']} | {row['e']:.0f} | {b['c']:.0f} -> {a['c']:.0f} | "
+                     f"{b['c_over_e']:.2f} -> **{a['c_over_e']:.2f}** | {Lb} -> {La} |")
+    for k in ("pairs", "parallel_rigs", "wide_rigs"):
+        s = out["summary"].get(k)
+        if s:
+            lines.append(f"\n{k}: (c)/(e) median {s['before']['median']:.3f} -> {s['after']['median']:.3f}, "
+                         f"max {s['before']['max']:.3f} -> {s['after']['max']:.3f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    logging.basicConfig(level=logging.ERROR)
+    if not SHARED.is_dir():
+        print(json.dumps({"skipped": f"{SHARED} not found"}))
+        return
+    every = semireal.rigs()
+    rig_ids = [int(i) for r in _opt(argv, "--rigs") for i in r.split(",")] or list(range(len(every)))
+    pairs = [p for r in _opt(argv, "--pairs") for p in r.split(",")] or \
+        [f"{p}+{s}" for p, s in itertools.permutations(CAMS, 2)]
+    out: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "pairs": [], "rigs": []}
+    t0 = time.perf_counter()
+    keep = _opt(argv, "--keep")
+    with tempfile.TemporaryDirectory() as tmp:
+        for pair in pairs:
+            p, s = pair.split("+")
+            cfg = load_config(semireal.SOURCE, [f"cameras.primary={p}", f"cameras.stereo={s}",
+                                                f'cameras.views=["{p}", "{s}"]', "measurements.joints=primary"])
+            out["pairs"].append({"name": pair, **compare(cfg)})
+        folder = Path(keep[0]) if keep else Path(tmp)
+        source = None
+        for i in rig_ids:
+            seed, rig = every[i]
+            cfg_path = folder / rig.label / "recording.toml"
+            if not cfg_path.is_file():
+                source = source or semireal.load_source(semireal.SOURCE)
+                cfg_path, _ = semireal.build(rig, source, folder, seed)
+            row = compare(load_config(cfg_path, ["measurements.joints=primary"]))
+            out["rigs"].append({"name": rig.label, "wide": rig.label.startswith("wide"), **row})
+    groups = {"pairs": out["pairs"], "parallel_rigs": [r for r in out["rigs"] if not r["wide"]],
+              "wide_rigs": [r for r in out["rigs"] if r["wide"]]}
+    out["summary"] = {k: {"before": _stats(v, "before"), "after": _stats(v, "after")} for k, v in groups.items() if v}
+    out["minutes"] = (time.perf_counter() - t0) / 60.0
+    out = round_floats(out)
+    print(markdown(out) if "--markdown" in argv else json.dumps(out, default=str))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,75 @@
+"""The recording's shoulder width from the shoulders' stereo depths, and the scale choice it gates (issue 12)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracker.choose.candidates import CandidateParams, build_candidates
+from tracker.choose.kalman import TrackingParams
+from tracker.choose.scale import choose_scale
+from tracker.geometry.skeleton import Joint, Proportions
+from tracker.measure.measurement import measure_frame
+from tracker.measure.shoulder_width import measured_shoulder_width
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+
+T = 24
+SEQ = make_sequence(RigSpec(baseline_m=0.6, distance_m=2.5), MotionSpec(frames=T, fps=30.0, height_cm=171.0),
+                    pixel_noise_px=0.0, seed=3)
+CAMS = {c.name: c for c in SEQ.cameras}
+VIEWS = tuple(CAMS)
+P, S = CAMS[VIEWS[0]], CAMS[VIEWS[1]]
+TRUE_W = float(np.median(np.linalg.norm(SEQ.joints[:, Joint.R_SHOULDER] - SEQ.joints[:, Joint.L_SHOULDER], axis=-1)))
+
+
+def _uv(noise_px: float = 0.0, seed: int = 0) -> list[np.ndarray]:
+    """Per frame (V, 7, 2) skeleton pixels; the stereo view's shoulders with Gaussian noise ``noise_px``."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in range(T):
+        uv = np.stack([SEQ.uv_px[i, t, :7] for i in range(len(VIEWS))]).astype(np.float64)
+        uv[1, [Joint.R_SHOULDER, Joint.L_SHOULDER]] += rng.normal(0.0, noise_px, (2, 2)) if noise_px else 0.0
+        out.append(uv)
+    return out
+
+
+def test_noise_free_width_is_the_true_one():
+    got = measured_shoulder_width(_uv(), P, S, 0, 1, min_frames=10)
+    assert got is not None
+    med, spread, n = got
+    assert med == pytest.approx(TRUE_W, abs=1e-3)
+    assert n == T
+    assert 0.0 <= spread < 0.005
+
+
+def test_too_few_frames_or_too_noisy_gives_none():
+    assert measured_shoulder_width(_uv(), P, S, 0, 1, min_frames=T + 1) is None
+    uv = _uv()
+    for u in uv[: T // 2]:
+        u[0, Joint.R_SHOULDER] = np.nan          # unseen in the primary view: not a width frame
+    assert measured_shoulder_width(uv, P, S, 0, 1, min_frames=T // 2 + 1) is None
+    assert measured_shoulder_width(uv, P, S, 0, 1, min_frames=T // 2)[2] == T // 2
+    noisy = _uv(noise_px=25.0, seed=1)
+    loose = measured_shoulder_width(noisy, P, S, 0, 1, min_frames=10, max_rel_spread=10.0)
+    assert loose is not None and loose[1] > 0.02
+    assert measured_shoulder_width(noisy, P, S, 0, 1, min_frames=10, max_rel_spread=0.5 * loose[1] / loose[0]) is None
+
+
+def test_choose_scale_keeps_to_the_widths_L():
+    meas = [measure_frame(t, CAMS, VIEWS, VIEWS[0], VIEWS[1], {v: SEQ.uv_px[i, t] for i, v in enumerate(VIEWS)},
+                          pixel_std_px=1.0, neck_from="shoulders") for t in range(T)]
+    cp = CandidateParams()
+    cands = [build_candidates(m, cp, P.forward) for m in meas]
+    tp = TrackingParams(fps=30.0)
+    props = Proportions()
+    free = choose_scale(meas, [(props, 0)], lambda pr: cands, P, tp, learn_offset=False)
+    assert free is not None
+    for rel in (0.9, 1.0, 1.08):
+        width = rel * free[1] * props.shoulder_width_cm / 100.0   # the width at rel times the free choice's L
+        L_w = 100.0 * width / props.shoulder_width_cm
+        got = choose_scale(meas, [(props, 0)], lambda pr: cands, P, tp, learn_offset=False, width_m=width,
+                           width_gate=0.05)
+        assert got is not None
+        assert abs(got[1] / L_w - 1.0) <= 0.05 + 1e-9
