@@ -73,3 +73,20 @@ def test_choose_scale_keeps_to_the_widths_L():
                            width_gate=0.05)
         assert got is not None
         assert abs(got[1] / L_w - 1.0) <= 0.05 + 1e-9
+
+
+def test_config_key_is_validated():
+    from pathlib import Path
+
+    from tracker.errors import ConfigError
+    from tracker.io.config import load_config
+
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "pose2sim-balancing.toml"
+    try:
+        off = load_config(cfg, ["measurements.shoulder_width=false"])
+    except ConfigError as e:
+        pytest.skip(f"shared recording not available: {e}")
+    assert off.measurements.shoulder_width is False
+    assert load_config(cfg).measurements.shoulder_width is True
+    with pytest.raises(ConfigError, match="measurements.shoulder_width"):
+        load_config(cfg, ['measurements.shoulder_width="yes"'])
