@@ -41,6 +41,7 @@ from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
+from tracker.measure.shoulder_width import measured_shoulder_width
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
 from tracker.run.params import RunParams
@@ -53,6 +54,11 @@ L_WINDOW = 0.06
 #: primary mode: the per-frame refinement's N depth term, 1-sigma of the N offset (metres) beside the
 #: stereo one; None: no N term
 REFINE_NECK_STD_M: float | None = 0.04
+#: primary mode, ``measurements.shoulder_width``: the shoulder width measured from the shoulders' stereo
+#: depths fixes the scale choice's L (``choose_scale``) only when the L window narrowed around it gives
+#: candidates on at least this share of the frames the streaming pass has candidates on (measured on
+#: the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
+WIDTH_MIN_REACH = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +128,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
+    narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
     bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
     if calibrate and (report is not None or primary_mode):
@@ -131,8 +138,22 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             # (a calibration that kept the prior's median fitted nothing: no BIC penalty)
             k_fit = 2 if report is not None and report.get("identified", True) else 0
             hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
-            pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
-                                primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False, prior=prior)
+            width = _shoulder_width(meas, params, cfg) if cfg.measurements.shoulder_width else None
+            for w in ((width, None) if width is not None else (None,)):
+                pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
+                                    primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
+                                    prior=prior, width_m=w)
+                if w is None or pick is None:
+                    break
+                # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
+                # the hypotheses') its narrowed window leaves (nearly) every frame without a candidate
+                cp_w = _narrowed(cparams, pick[0], pick[1])
+                narrowed = (cp_w, candidates_with(cp_w, pick[1]))
+                if _reach(narrowed[1]) >= WIDTH_MIN_REACH * _reach(stream_cands):
+                    break
+                log.info("primary-mode scale: the shoulder width's L %.4f closes %d of %d frames; not used",
+                         pick[1], _reach(narrowed[1]), _reach(stream_cands))
+                narrowed = None
             if pick is not None:
                 props, L_ref = pick[0], pick[1]
                 log.info("primary-mode scale: %s, L %.4f", props, L_ref)
@@ -156,7 +177,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         wide_cp = cparams
         if L_ref is not None:
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
-        cands = candidates_with(cparams, L_ref or L_stream)
+        reuse = narrowed is not None and narrowed[0] == cparams
+        cands = narrowed[1] if reuse else candidates_with(cparams, L_ref or L_stream)
     extra = neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
     idx, _, ref = path.choose(L_ref, extra_unary=extra)
@@ -286,6 +308,29 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
     neck_std = REFINE_NECK_STD_M if params.primary_mode and REFINE_NECK_STD_M is not None else None
     return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
                         cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std)
+
+
+def _narrowed(cparams: CandidateParams, props: Proportions, L_ref: float) -> CandidateParams:
+    """``cparams`` with ``props`` and the solver's L window ``L_WINDOW`` around ``L_ref``."""
+    return replace(cparams, proportions=props, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+
+
+def _reach(cands: list[FrameCandidates]) -> int:
+    """The number of frames with at least one candidate."""
+    return sum(1 for c in cands if len(c))
+
+
+def _shoulder_width(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> float | None:
+    """The recording's shoulder width (metres) from the pair's shoulder keypoints
+    (``measure.shoulder_width``), or None where it is not measured well enough."""
+    p, s = cfg.cameras.primary, cfg.cameras.stereo
+    got = measured_shoulder_width([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
+                                  params.views.index(p), params.views.index(s),
+                                  pixel_std_px=cfg.measurements.pixel_noise_px)
+    if got is None:
+        return None
+    log.info("primary-mode scale: shoulder width %.3f m (spread %.3f, %d frames)", *got)
+    return got[0]
 
 
 def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfig):
