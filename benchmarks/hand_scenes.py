@@ -53,6 +53,15 @@ def measure_scene(spec: HandSceneSpec, seed: int, params: HandDepthParams = Hand
            "found": bool(hp.found and hs.found)}
     if not hp.found:
         return out
+    # the primary centroid's 2D error against the palm centre, metres in the hand's plane: along the
+    # forearm's image direction (elbow -> wrist) and across it (benchmarks/semireal_hands.py draws it)
+    cam0 = scene.cameras[0]
+    z_h = float(cam0.depth(scene.hand_centre))
+    err = (hp.centroid_px - cam0.project(scene.hand_centre)) * z_h / float(cam0.K[0, 0])
+    ax = cam0.project(scene.wrist) - cam0.project(scene.elbow)
+    ax = ax / np.linalg.norm(ax)
+    out["centroid_2d_along_m"], out["centroid_2d_across_m"] = float(err @ ax), float(err @ [-ax[1], ax[0]])
+    out["hand_depth_m"] = z_h
     if hs.found:
         cp, cs = raw_to_rectified(pair, 0, hp.centroid_px), raw_to_rectified(pair, 1, hs.centroid_px)
         d_true, _ = _true_disparity(pair, scene, cp)
