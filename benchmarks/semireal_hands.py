@@ -17,7 +17,8 @@ written), **hands** (``wrists = "hands"``, ``fuse_keypoint_wrists = true``, the 
 **seg** (the same with ``hand_segment = true``). Per variant: (b) online, (c) the final output
 (elbows and shoulders, median mm against the reference), the wrists against the reference
 wrists, coverage of (c); per rig (e) the reprojection-minimising triangulation of the pair's
-keypoints and plain DLT (the same in every variant).
+keypoints and plain DLT, and aniposelib's ``triangulate_optim`` with limb constraints ("optim",
+``bench_common.run_aniposelib``) of the same keypoints (the same in every variant).
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/semireal_hands.py [--rigs 0,3,8] [--variants kp,hands,seg]
      [--out FILE]   (one JSON line per rig as it finishes, then the summary; about 4 min per rig and
@@ -44,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import semireal  # noqa: E402
-from bench_common import fmt, machine  # noqa: E402
+from bench_common import fmt, machine, run_aniposelib  # noqa: E402
 
 from tracker.choose.hand_segment import DEFAULT_HAND_CM  # noqa: E402
 from tracker.geometry.skeleton import Joint  # noqa: E402
@@ -250,6 +251,15 @@ def run_rig(seed: int, rig, source, folder: Path, variants) -> dict:
     for v in variants:
         row[v] = run_variant(cfg_path, v, hands)
         row[v]["c_over_e"] = row[v]["c_final"] / row["e_reproj"]
+    ani = run_aniposelib([(cfg_path.parent / "calibration.toml", [c.name for c in pair], rec.uv_px[:, :, :6], [(0, 1)])])
+    if isinstance(ani, str):
+        row["optim_note"] = ani
+    else:
+        est = np.full_like(ref, np.nan)
+        est[:, :6] = ani[0]["optim_0"]
+        row["optim"] = _med(summary.arm_errors_mm(est, ref))
+        for v in variants:
+            row[v]["c_over_optim"] = row[v]["c_final"] / row["optim"]
     return row
 
 
@@ -264,15 +274,15 @@ def summarize(rows: list[dict], variants) -> dict:
 
 
 def markdown(lines: list[dict]) -> str:
-    rows = [x for x in lines if "rig" in x]
+    rows = sorted((x for x in lines if "rig" in x), key=lambda x: x["seed"])
     variants = [v for v in VARIANTS if any(v in x for x in rows)]
-    hdr = ("| rig | hand depth err mm (1-sigma) | (e) | DLT | " + " | ".join(f"(c) {v}" for v in variants) + " | "
+    hdr = ("| rig | hand depth err mm (1-sigma) | (e) | DLT | optim | " + " | ".join(f"(c) {v}" for v in variants) + " | "
            + " | ".join(f"(c)/(e) {v}" for v in variants) + " | " + " | ".join(f"wrists {v}" for v in variants)
            + " | " + " | ".join(f"(b) {v}" for v in variants) + " |")
-    out = [hdr, "|---" * (4 + 4 * len(variants)) + "|"]
+    out = [hdr, "|---" * (5 + 4 * len(variants)) + "|"]
     for x in rows:
         out.append(f"| {x['rig']} | {x['hand_depth_err_mm']:.1f} ({x['hand_std_mm']:.0f}) | {x['e_reproj']:.0f} | "
-                   f"{x['dlt']:.0f} | "
+                   f"{x['dlt']:.0f} | {fmt(x.get('optim'), '.0f')} | "
                    + " | ".join(fmt(x.get(v, {}).get("c_final"), ".0f") for v in variants) + " | "
                    + " | ".join(fmt(x.get(v, {}).get("c_over_e"), ".2f") for v in variants) + " | "
                    + " | ".join(fmt(x.get(v, {}).get("wrists_mm"), ".0f") for v in variants) + " | "
@@ -280,8 +290,11 @@ def markdown(lines: list[dict]) -> str:
     s = summarize(rows, variants)
     out.append("")
     for v, d in s.items():
+        wr = np.median([x[v]["wrists_mm"] / x["kp"]["wrists_mm"] for x in rows if v in x and "kp" in x])
+        opt = [x[v]["c_over_optim"] for x in rows if "c_over_optim" in x.get(v, {})]
         out.append(f"- {v}: (c)/(e) median {d['median_c_over_e']:.2f}, max {d['max_c_over_e']:.2f}, "
-                   f"above 0.8 on {d['rigs_over_0.8']} of {d['rigs']} rigs")
+                   f"above 0.8 on {d['rigs_over_0.8']} of {d['rigs']} rigs; wrists / kp's median {wr:.2f}"
+                   + (f"; (c)/optim median {np.median(opt):.2f}" if opt else ""))
     return "\n".join(out)
 
 
