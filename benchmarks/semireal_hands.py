@@ -21,8 +21,8 @@ keypoints and plain DLT, and aniposelib's ``triangulate_optim`` with limb constr
 ``bench_common.run_aniposelib``) of the same keypoints (the same in every variant).
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/semireal_hands.py [--rigs 0,3,8] [--variants kp,hands,seg]
-     [--out FILE]   (one JSON line per rig as it finishes, then the summary; about 4 min per rig and
-     variant on the loaded 2-core machine)
+     [--out FILE]   (one JSON line per rig as it finishes, then the summary; 2-7 min per rig for
+     the three variants on the loaded 2-core machine)
      .venv/bin/python benchmarks/semireal_hands.py --markdown FILE   (the README table from the lines)
      .venv/bin/python benchmarks/semireal_hands.py --measure-scenes   (re-measures :data:`SCENES`, ~7 min)
 """
