@@ -58,6 +58,8 @@ class RectifiedPair:
     angle_deg: float
     #: (view, axis) -> the view's rectified extent along the axis (``_rectified_extent``), filled on first use
     _extents: dict = field(default_factory=dict, init=False, repr=False)
+    #: view -> (K, dist, R_rect, P[:, :3]) as contiguous arrays for OpenCV (``_view_consts``), filled on first use
+    _consts: dict = field(default_factory=dict, init=False, repr=False)
 
     @property
     def cameras(self) -> tuple[Camera, Camera]:
@@ -110,17 +112,29 @@ def _pixels(name: str, uv) -> np.ndarray:
     return arr
 
 
+def _view_consts(pair: RectifiedPair, v: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(K (3, 3), dist (D,), R_rect (3, 3), P[:, :3] (3, 3)) of view v, contiguous, built once per pair."""
+    c = pair._consts.get(v)
+    if c is None:
+        cam = pair.cameras[v]
+        c = pair._consts[v] = tuple(np.ascontiguousarray(a) for a in (cam.K, cam.dist, pair.R_rect[v], pair.P[v][:, :3]))
+    return c
+
+
 def raw_to_rectified(pair: RectifiedPair, view: int, uv_px) -> np.ndarray:
     """(..., 2) raw pixels of ``view`` (0 primary, 1 stereo) -> (..., 2) rectified pixels; NaN stays NaN."""
     v = _view(pair, view)
     uv = _pixels("uv_px", uv_px)
-    cam = pair.cameras[v]
+    K, dist, R_rect, Pk = _view_consts(pair, v)
+    if uv.shape == (2,):   # one point (the hands' centres): no masking
+        if not (np.isfinite(uv[0]) and np.isfinite(uv[1])):
+            return np.full(2, np.nan)
+        return cv2.undistortPointsIter(uv.reshape(1, 1, 2), K, dist, R_rect, Pk, _CRIT).reshape(2)
     flat = uv.reshape(-1, 2)
     ok = np.all(np.isfinite(flat), axis=1)
     out = np.full_like(flat, np.nan)
     if ok.any():
-        r = cv2.undistortPointsIter(flat[ok].reshape(-1, 1, 2), cam.K, cam.dist, pair.R_rect[v],
-                                    pair.P[v][:, :3], _CRIT)
+        r = cv2.undistortPointsIter(flat[ok].reshape(-1, 1, 2), K, dist, R_rect, Pk, _CRIT)
         out[ok] = r.reshape(-1, 2)
     return out.reshape(uv.shape)
 
@@ -144,11 +158,11 @@ def rectified_to_raw(pair: RectifiedPair, view: int, uv_rect) -> np.ndarray:
 
 def _box_maps(pair: RectifiedPair, v: int, x0: int, y0: int, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
     """(map_x, map_y) (h, w) float32 raw pixels of the rectified box [x0, x0 + w) x [y0, y0 + h) of view v."""
-    cam = pair.cameras[v]
-    Pk = pair.P[v][:, :3].copy()
+    K, dist, R_rect, Pk = _view_consts(pair, v)
+    Pk = Pk.copy()
     Pk[0, 2] -= x0
     Pk[1, 2] -= y0
-    return cv2.initUndistortRectifyMap(cam.K, cam.dist, pair.R_rect[v], Pk, (int(w), int(h)), cv2.CV_32FC1)
+    return cv2.initUndistortRectifyMap(K, dist, R_rect, Pk, (int(w), int(h)), cv2.CV_32FC1)
 
 
 def rectified_patch(pair: RectifiedPair, view: int, image: np.ndarray, x0: int, y0: int, w: int, h: int

@@ -22,6 +22,7 @@ peak says is left unexplained: noise, blur, perspective), and N_eff = N / ``para
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -95,22 +96,51 @@ class PatchMatch:
     centre_px: tuple[float, float] = (float("nan"), float("nan"))
 
 
-def _ncc_surface(template: np.ndarray, strip: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """(scores (rows, cols) zero-mean weighted NCC, template std, mean strip-window std)."""
-    w = weight / weight.sum()
-    t = template - float((w * template).sum())
-    var_t = float((w * t * t).sum())
+class _Strip(NamedTuple):
+    """What every pass of one match shares about the strip: the strip less its mean, and its
+    square, as float32 (``cv2.matchTemplate``'s inputs)."""
+
+    s32: np.ndarray
+    ss32: np.ndarray
+
+
+def _strip_terms(strip: np.ndarray) -> _Strip:
     s = strip - float(strip.mean())
-    s32, w32 = s.astype(np.float32), w.astype(np.float32)
-    num = cv2.matchTemplate(s32, (w * t).astype(np.float32), cv2.TM_CCORR)
-    m1 = cv2.matchTemplate(s32, w32, cv2.TM_CCORR)
-    m2 = cv2.matchTemplate((s * s).astype(np.float32), w32, cv2.TM_CCORR)
+    return _Strip(s.astype(np.float32), (s * s).astype(np.float32))
+
+
+class _Weighted(NamedTuple):
+    """The template under one weight: wn (h, w) the weight over its sum, t (h, w) the template less
+    its weighted mean, texture its weighted standard deviation (grey levels), total the weight's sum."""
+
+    wn: np.ndarray
+    t: np.ndarray
+    texture: float
+    total: float
+
+
+def _weighted(tpl: np.ndarray, wgt: np.ndarray) -> _Weighted:
+    total = wgt.sum()
+    wn = wgt / total
+    t = tpl - (wn * tpl).sum()
+    return _Weighted(wn, t, float(np.sqrt(max(float((wn * t ** 2).sum()), 0.0))), float(total))
+
+
+def _ncc_surface(tw: _Weighted, strip: _Strip) -> tuple[np.ndarray, float, np.ndarray]:
+    """(scores (rows, cols) zero-mean weighted NCC, template std, (rows, cols) strip-window variance)."""
+    w, t = tw.wn, tw.t
+    wt = w * t
+    var_t = float((wt * t).sum())
+    w32 = w.astype(np.float32)
+    num = cv2.matchTemplate(strip.s32, wt.astype(np.float32), cv2.TM_CCORR)
+    m1 = cv2.matchTemplate(strip.s32, w32, cv2.TM_CCORR)
+    m2 = cv2.matchTemplate(strip.ss32, w32, cv2.TM_CCORR)
     var_i = np.maximum(m2.astype(np.float64) - m1.astype(np.float64) ** 2, 1e-12)
     scores = num.astype(np.float64) / np.sqrt(max(var_t, 1e-12) * var_i)
     return np.clip(scores, -1.0, 1.0), float(np.sqrt(var_t)), var_i
 
 
-def _second_peak(curve: np.ndarray, k: int) -> float:
+def _second_peak(curve: list[float], k: int) -> float:
     """Best score of ``curve`` (cols,) outside the lobe of its peak at ``k`` (-1 if none)."""
     a = k
     while a > 0 and curve[a - 1] <= curve[a]:
@@ -118,19 +148,19 @@ def _second_peak(curve: np.ndarray, k: int) -> float:
     b = k
     while b < len(curve) - 1 and curve[b + 1] <= curve[b]:
         b += 1
-    rest = np.concatenate([curve[:a], curve[b + 1:]])
-    return float(rest.max()) if rest.size else -1.0
+    rest = curve[:a] + curve[b + 1:]
+    return float(max(rest)) if rest else -1.0
 
 
-def _inlier_weight(tpl: np.ndarray, win: np.ndarray, wgt: np.ndarray) -> np.ndarray:
+def _inlier_weight(tw: _Weighted, win: np.ndarray, wgt: np.ndarray) -> np.ndarray:
     """wgt with the pixels that disagree with the match (another surface moving differently) set to 0.
 
-    tpl, win : (h, w) the template and the strip's window at the peak; the per-pixel squared
-    difference of the two, each normalised to zero mean and unit variance, is smoothed over 7 x 7
-    pixels and compared with three times its weighted median.
+    tw : the template under ``wgt``; win (h, w) : the strip's window at the peak. The per-pixel
+    squared difference of the two, each normalised to zero mean and unit variance, is smoothed
+    over 7 x 7 pixels and compared with three times its weighted median.
     """
-    wn = wgt / wgt.sum()
-    t = (tpl - (wn * tpl).sum()) / max(float(np.sqrt((wn * (tpl - (wn * tpl).sum()) ** 2).sum())), 1e-9)
+    wn = tw.wn
+    t = tw.t / max(tw.texture, 1e-9)
     i = (win - (wn * win).sum()) / max(float(np.sqrt((wn * (win - (wn * win).sum()) ** 2).sum())), 1e-9)
     res = cv2.blur(((t - i) ** 2).astype(np.float32), (7, 7)).astype(np.float64)
     inside = wgt > 0
@@ -165,39 +195,42 @@ def match_patch(template, strip, *, weight=None, params: MatchParams = MatchPara
     wgt = np.ones_like(tpl) if weight is None else np.asarray(weight, dtype=np.float64)
     if wgt.shape != tpl.shape or np.any(wgt < 0) or not wgt.sum() > 0:
         raise InputError(f"weight must be (h, w) = {tpl.shape}, >= 0, not all 0, got shape {wgt.shape}")
-    first = _match(tpl, st, wgt, params)
+    strip_terms = _strip_terms(st)
+    gx = np.zeros_like(tpl)
+    gx[:, 1:-1] = 0.5 * (tpl[:, 2:] - tpl[:, :-2])
+    tw = _weighted(tpl, wgt)
+    first = _match(tw, gx, strip_terms, wgt, params)
     if not params.reweight or not np.isfinite(first.shift_px):
         return first
     c = int(round(first.shift_px))
     row = first.row_px + (st.shape[0] - tpl.shape[0]) // 2
-    w2 = _inlier_weight(tpl, st[row:row + tpl.shape[0], c:c + tpl.shape[1]], wgt)
-    if w2.sum() < 0.5 * wgt.sum():
+    w2 = _inlier_weight(tw, st[row:row + tpl.shape[0], c:c + tpl.shape[1]], wgt)
+    if w2.sum() < 0.5 * tw.total:
         return first
-    second = _match(tpl, st, w2, params)
+    second = _match(_weighted(tpl, w2), gx, strip_terms, w2, params)
     if not (np.isfinite(second.shift_px) and abs(second.shift_px - first.shift_px) <= 3.0):
         return first
     return second
 
 
-def _match(tpl: np.ndarray, st: np.ndarray, wgt: np.ndarray, params: MatchParams) -> PatchMatch:
-    """One pass of ``match_patch`` with a given weight."""
+def _match(tw: _Weighted, gx: np.ndarray, strip: _Strip, wgt: np.ndarray, params: MatchParams) -> PatchMatch:
+    """One pass of ``match_patch`` with a given weight ``wgt`` (the template under it: ``tw``;
+    gx (h, w) the template's central difference along the search axis, 0 on the first and last column)."""
     nan = float("nan")
-    wn = wgt / wgt.sum()
-    texture = float(np.sqrt(max(float((wn * (tpl - (wn * tpl).sum()) ** 2).sum()), 0.0)))
+    texture = tw.texture
     if texture < params.min_texture:
         return PatchMatch(nan, nan, 0, nan, nan, texture, "no-texture")
-    gx = np.zeros_like(tpl)
-    gx[:, 1:-1] = 0.5 * (tpl[:, 2:] - tpl[:, :-2])
     e = wgt * gx * gx
     es = float(e.sum())
-    centre = ((float(e.sum(axis=0) @ np.arange(tpl.shape[1])) / es, float(e.sum(axis=1) @ np.arange(tpl.shape[0])) / es)
+    h, w = gx.shape
+    centre = ((float(e.sum(axis=0) @ np.arange(w)) / es, float(e.sum(axis=1) @ np.arange(h)) / es)
               if es > 0 else (nan, nan))
-    scores, s_t, var_i = _ncc_surface(tpl, st, wgt)
-    row, col = np.unravel_index(int(np.argmax(scores)), scores.shape)
+    scores, s_t, var_i = _ncc_surface(tw, strip)
+    row, col = divmod(int(np.argmax(scores)), scores.shape[1])
     curve = scores[row]
     peak = float(curve[col])
     row_off = int(row) - (scores.shape[0] - 1) // 2
-    second = _second_peak(scores.max(axis=0), int(col))
+    second = _second_peak(scores.max(axis=0).tolist(), int(col))
     ratio = peak / second if second > 0 else float("inf")
     if col == 0 or col == len(curve) - 1:
         return PatchMatch(nan, nan, row_off, peak, ratio, texture, "edge", centre)
@@ -207,7 +240,7 @@ def _match(tpl: np.ndarray, st: np.ndarray, wgt: np.ndarray, params: MatchParams
         return PatchMatch(nan, nan, row_off, peak, ratio, texture, "flat", centre)
     delta = float(np.clip(0.5 * (cm - cp) / curv, -0.5, 0.5))
     shift = float(col) + delta
-    n_eff = float(wgt.sum() / wgt.max()) / params.correlation_px
+    n_eff = float(tw.total / wgt.max()) / params.correlation_px
     s_i = float(np.sqrt(var_i[row, col]))
     sig_e2 = max(2.0 * params.noise_std ** 2 / max(s_t * s_i, 1e-12), 2.0 * (1.0 - peak))
     std = float(np.sqrt(sig_e2 / (-curv * n_eff)))
