@@ -56,6 +56,8 @@ class Camera:
     _P: np.ndarray = field(init=False, repr=False)
     _has_dist: bool = field(init=False, repr=False)
     _brown: np.ndarray | None = field(init=False, repr=False)
+    #: inv(K[:2, :2]).T, for undistorting without a distortion
+    _K2_inv_T: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "K", _as_array(f"camera {self.name} matrix", self.K, (3, 3)))
@@ -71,6 +73,7 @@ class Camera:
         if abs(np.linalg.det(self.K)) < 1e-12:
             raise InputError(f"camera {self.name} matrix is singular")
         object.__setattr__(self, "_K_inv", np.linalg.inv(self.K))
+        object.__setattr__(self, "_K2_inv_T", np.linalg.inv(self.K[:2, :2]).T)
         w, h = (int(v) for v in self.size_wh)
         object.__setattr__(self, "size_wh", (w, h))
         d = self.dist
@@ -168,7 +171,7 @@ class Camera:
         if uv.shape[-1:] != (2,):
             raise InputError(f"pixels must have shape (..., 2), got {uv.shape}")
         if not self.has_distortion:
-            return (uv - self.K[:2, 2]) @ np.linalg.inv(self.K[:2, :2]).T
+            return (uv - self.K[:2, 2]) @ self._K2_inv_T
         flat = uv.reshape(-1, 2)
         ok = np.all(np.isfinite(flat), axis=1)
         out = np.full_like(flat, np.nan)

@@ -173,10 +173,28 @@ def reprojection_cost(cameras: Sequence[Camera], uv_px, points_world) -> np.ndar
     return cost.reshape(lead)
 
 
+#: id(camera) tuple -> (the cameras, their ViewStack, (C, C) distances between their centres, m);
+#: an entry holds its cameras, so their ids cannot be reused while it is cached
+_VIEWS: dict[tuple[int, ...], tuple[tuple[Camera, ...], ViewStack, np.ndarray]] = {}
+
+
+def _views_of(cameras: Sequence[Camera]) -> tuple[ViewStack, np.ndarray]:
+    """(ViewStack, (C, C) centre distances in metres) of these cameras, built once per camera tuple."""
+    key = tuple(map(id, cameras))
+    hit = _VIEWS.get(key)
+    if hit is None:
+        cams = tuple(cameras)
+        centres = np.stack([cam.center for cam in cams])
+        hit = (cams, ViewStack(cams), np.linalg.norm(centres[:, None] - centres[None], axis=-1))
+        if len(_VIEWS) >= 32:
+            _VIEWS.pop(next(iter(_VIEWS)), None)
+        _VIEWS[key] = hit
+    return hit[1], hit[2]
+
+
 def _rig_size(cameras: Sequence[Camera], seen: np.ndarray) -> np.ndarray:
     """(N,) D = max(1 m, largest distance between the centres of the views that see each point)."""
-    centres = np.stack([cam.center for cam in cameras])
-    dist = np.linalg.norm(centres[:, None] - centres[None], axis=-1)        # (C, C)
+    dist = _views_of(cameras)[1]                                            # (C, C)
     both = seen.T[:, :, None] & seen.T[:, None, :]                          # (N, C, C)
     return np.maximum(np.max(np.where(both, dist[None], 0.0), axis=(1, 2)), 1.0)
 
@@ -342,7 +360,7 @@ def triangulate(cameras: Sequence[Camera], uv_px, *, max_steps: int = MAX_STEPS)
     """
     uv, lead = _as_views(cameras, uv_px)
     seen = _seen(uv)
-    views = ViewStack(cameras)
+    views = _views_of(cameras)[0]
     z_min = MIN_DEPTH_FRACTION * _rig_size(cameras, seen)
     start = _dlt_start(cameras, views, uv, seen)
     X, valid = _refine_any(views, uv, seen, start, z_min, max_steps)

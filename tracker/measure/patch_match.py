@@ -161,10 +161,13 @@ def _inlier_weight(tw: _Weighted, win: np.ndarray, wgt: np.ndarray) -> np.ndarra
     """
     wn = tw.wn
     t = tw.t / max(tw.texture, 1e-9)
-    i = (win - (wn * win).sum()) / max(float(np.sqrt((wn * (win - (wn * win).sum()) ** 2).sum())), 1e-9)
+    di = win - (wn * win).sum()
+    i = di / max(float(np.sqrt((wn * di ** 2).sum())), 1e-9)
     res = cv2.blur(((t - i) ** 2).astype(np.float32), (7, 7)).astype(np.float64)
-    inside = wgt > 0
-    limit = 3.0 * float(np.median(res[inside])) if inside.any() else 0.0
+    inside = np.sort(res[wgt > 0])
+    n = inside.size
+    # the median (as np.median: the middle value, or the mean of the two middle ones)
+    limit = 3.0 * float(inside[n // 2] if n % 2 else (inside[n // 2 - 1] + inside[n // 2]) / 2) if n else 0.0
     return np.where(res <= max(limit, 0.2), wgt, 0.0)
 
 
