@@ -129,10 +129,19 @@ def _point(name: str, value) -> np.ndarray:
 
 def skin_mask(image_bgr: np.ndarray, params: HandParams = HandParams()) -> np.ndarray:
     """(H, W) uint8 mask (255 = skin) of a BGR image by a YCrCb box."""
-    ycc = cv2.cvtColor(_check_image(image_bgr), cv2.COLOR_BGR2YCrCb)
-    lo = np.array([params.skin_y_min, params.skin_cr[0], params.skin_cb[0]], np.uint8)
-    hi = np.array([255, params.skin_cr[1], params.skin_cb[1]], np.uint8)
-    return cv2.inRange(ycc, lo, hi)
+    return _skin(_check_image(image_bgr), params)
+
+
+def _skin(img: np.ndarray, params: HandParams) -> np.ndarray:
+    """``skin_mask`` of a checked image."""
+    return cv2.inRange(cv2.cvtColor(img, cv2.COLOR_BGR2YCrCb), *_skin_box(params))
+
+
+@lru_cache(maxsize=8)
+def _skin_box(params: HandParams) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) (3,) uint8 YCrCb bounds of skin."""
+    return (np.array([params.skin_y_min, params.skin_cr[0], params.skin_cb[0]], np.uint8),
+            np.array([255, params.skin_cr[1], params.skin_cb[1]], np.uint8))
 
 
 class _Disc(NamedTuple):
@@ -193,7 +202,7 @@ def _work_crop(img: np.ndarray, disc: _Disc, params: HandParams) -> tuple[np.nda
 
 
 def _search_mask(skin: np.ndarray, work: _Work, disc: _Disc, w: np.ndarray, params: HandParams,
-                 avoid_polygon_px) -> tuple[np.ndarray, bool]:
+                 avoid_polygon_px: np.ndarray | None) -> tuple[np.ndarray, bool]:
     """(keep (h, w) bool in work pixels: in the disc, on the hand side of the wrist line, off the
     avoided polygon; whether the wrist w (2,) lies inside that polygon)."""
     x0, y0, _, _, _, fx, fy = work
@@ -207,11 +216,9 @@ def _search_mask(skin: np.ndarray, work: _Work, disc: _Disc, w: np.ndarray, para
     if u is not None:
         keep &= (xs[None, :] - w[0]) * u[0] + (ys[:, None] - w[1]) * u[1] >= -params.wrist_margin * S
     on_torso = False
-    if avoid_polygon_px is not None:
-        poly = np.asarray(avoid_polygon_px, dtype=np.float64)
-        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-            raise InputError(f"avoid_polygon_px must have shape (P >= 3, 2), got {poly.shape}")
-        if np.all(np.isfinite(poly)):
+    poly = avoid_polygon_px   # (P >= 3, 2) float64, checked by detect_hand
+    if poly is not None:
+        if np.isfinite(poly).all():
             on_torso = cv2.pointPolygonTest(poly.astype(np.float32), (float(w[0]), float(w[1])), False) >= 0
             if not on_torso:
                 pw = np.stack([(poly[:, 0] - x0 + 0.5) * fx - 0.5, (poly[:, 1] - y0 + 0.5) * fy - 0.5], axis=1)
@@ -290,13 +297,25 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
     e = _point("elbow_px", elbow_px)
     if not np.all(np.isfinite(w)):
         return HandDetection.none()
+    poly = None
+    if avoid_polygon_px is not None:
+        poly = np.asarray(avoid_polygon_px, dtype=np.float64)
+        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+            raise InputError(f"avoid_polygon_px must have shape (P >= 3, 2), got {poly.shape}")
+    return _detect_hand(img, w, e, params, scale_px, poly)
+
+
+def _detect_hand(img: np.ndarray, w: np.ndarray, e: np.ndarray, params: HandParams, scale_px: float | None,
+                 poly: np.ndarray | None) -> HandDetection:
+    """``detect_hand`` of a checked image, a finite wrist w (2,), an elbow e (2,) (NaN = none) and
+    an avoided polygon (P >= 3, 2) float64 or None."""
     disc = _hand_disc(w, e, params, scale_px)
     cropped = _work_crop(img, disc, params)
     if cropped is None:
         return HandDetection.none()
     crop, work = cropped
-    skin = skin_mask(crop, params)
-    keep, on_torso = _search_mask(skin, work, disc, w, params, avoid_polygon_px)
+    skin = _skin(crop, params)
+    keep, on_torso = _search_mask(skin, work, disc, w, params, poly)
     skin[~keep] = 0
     return _blob_detection(skin, work, disc, params, img.shape[:2], on_torso)
 
@@ -325,25 +344,43 @@ def torso_polygon(uv_px, conf, *, min_conf: float = 0.05) -> np.ndarray | None:
     The shoulder line, shrunk by 15 % at each end, swept away from the head (the eyes/nose, or
     image-down without them) by 1.3 shoulder widths (at least 0.9 of an upper arm's length).
     """
-    seen = _seen_shoulders(uv_px, conf, min_conf)
-    if seen is None:
+    uv, c = _check_keypoints(uv_px, conf)
+    return _torso_polygon(uv, _seen(uv, c, min_conf))
+
+
+def _seen(uv: np.ndarray, c: np.ndarray, min_conf: float) -> list[bool]:
+    """(9,) whether each keypoint is seen: finite pixels and a confidence >= min_conf (NaN counts as 0)."""
+    fin = np.isfinite(uv)
+    ok = fin[:, 0] & fin[:, 1] & ((c >= min_conf) | (np.isnan(c) & (0.0 >= min_conf)))
+    return ok.tolist()
+
+
+def _torso_polygon(uv: np.ndarray, ok: list[bool]) -> np.ndarray | None:
+    """``torso_polygon`` of checked keypoints uv (9, 2) and their seen flags (9,)."""
+    if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
         return None
-    uv, ok, rs, ls = seen
-    neck = 0.5 * (rs + ls)
-    across = ls - rs
-    width = float(np.hypot(*across))
-    down = np.array([0.0, 1.0]) if width < 1e-9 else np.array([-across[1], across[0]]) / width
-    head = [uv[j] for j in (KP_R_EYE, KP_L_EYE, KP_NOSE) if ok[j]]
+    p = uv.tolist()
+    (rx, ry), (lx, ly) = p[KP_R_SHOULDER], p[KP_L_SHOULDER]
+    nx, ny = 0.5 * (rx + lx), 0.5 * (ry + ly)
+    ax, ay = lx - rx, ly - ry
+    width = float(np.hypot(ax, ay))
+    dx, dy = (0.0, 1.0) if width < 1e-9 else (-ay / width, ax / width)
+    head = [p[j] for j in (KP_R_EYE, KP_L_EYE, KP_NOSE) if ok[j]]
     if head:
-        if np.dot(np.mean(head, axis=0) - neck, down) > 0:
-            down = -down
-    elif down[1] < 0:
-        down = -down
-    upper = [float(np.hypot(*(uv[e] - uv[s]))) for s, e in ((KP_R_SHOULDER, KP_R_ELBOW), (KP_L_SHOULDER, KP_L_ELBOW))
-             if ok[s] and ok[e]]
+        hx, hy = head[0]
+        for q in head[1:]:
+            hx, hy = hx + q[0], hy + q[1]
+        hx, hy = hx / len(head), hy / len(head)
+        if (hx - nx) * dx + (hy - ny) * dy > 0:
+            dx, dy = -dx, -dy
+    elif dy < 0:
+        dx, dy = -dx, -dy
+    upper = [float(np.hypot(p[e][0] - p[s][0], p[e][1] - p[s][1]))
+             for s, e in ((KP_R_SHOULDER, KP_R_ELBOW), (KP_L_SHOULDER, KP_L_ELBOW)) if ok[s] and ok[e]]
     height = max(1.3 * width, 0.9 * max(upper) if upper else 0.0)
-    a, b = rs + 0.15 * across, ls - 0.15 * across
-    return np.array([a, b, b + height * down, a + height * down])
+    a = (rx + 0.15 * ax, ry + 0.15 * ay)
+    b = (lx - 0.15 * ax, ly - 0.15 * ay)
+    return np.array([a, b, (b[0] + height * dx, b[1] + height * dy), (a[0] + height * dx, a[1] + height * dy)])
 
 
 def detect_hands(image_bgr: np.ndarray, uv_px, conf, *, params: HandParams = HandParams()
@@ -364,20 +401,19 @@ def detect_hands(image_bgr: np.ndarray, uv_px, conf, *, params: HandParams = Han
     """
     img = _check_image(image_bgr)
     uv, c = _check_keypoints(uv_px, conf)
-    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= params.min_conf)
-    torso = torso_polygon(uv, c, min_conf=params.min_conf)
+    ok = _seen(uv, c, params.min_conf)
+    torso = _torso_polygon(uv, ok)
     out = []
     for wi, ei, si in ((KP_R_WRIST, KP_R_ELBOW, KP_R_SHOULDER), (KP_L_WRIST, KP_L_ELBOW, KP_L_SHOULDER)):
         if not ok[wi]:
             out.append(HandDetection.none())
             continue
-        elbow = uv[ei] if ok[ei] else None
         scale = None
         if ok[ei]:
             scale = float(np.hypot(*(uv[wi] - uv[ei])))
             if ok[si]:
                 scale = max(scale, 0.75 * float(np.hypot(*(uv[ei] - uv[si]))))
-        out.append(detect_hand(img, uv[wi], elbow, params=params, scale_px=scale, avoid_polygon_px=torso))
+        out.append(_detect_hand(img, uv[wi], uv[ei] if ok[ei] else np.full(2, np.nan), params, scale, torso))
     return out[0], out[1]
 
 
