@@ -132,7 +132,7 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
         sig = sig_arr
     else:
         sig = np.broadcast_to(_pixel_std(pixel_std_px), (M, 2))
-    ok = np.all(np.isfinite(up), axis=1) & np.all(np.isfinite(us), axis=1) & np.all(np.isfinite(place), axis=1)
+    ok = np.isfinite(up).all(axis=1) & np.isfinite(us).all(axis=1) & np.isfinite(place).all(axis=1)
     out = [_failed(source)] * M
     idx = np.flatnonzero(ok)
     if idx.size == 0:
@@ -140,29 +140,36 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
     # per point: the base pixels plus +/- h on each of the 4 pixel coordinates, all in one triangulation
     h = 0.25
     uv = np.repeat(np.stack([up[idx], us[idx]])[:, :, None, :], 9, axis=2)  # (2 views, m, 9, 2)
-    for k in range(4):
-        view, axis = divmod(k, 2)
-        uv[view, :, 1 + 2 * k, axis] += h
-        uv[view, :, 2 + 2 * k, axis] -= h
+    uv[_STEP_VIEW, :, _STEP_COPY, _STEP_AXIS] += _STEP_H[:, None]
     X = triangulate([primary, stereo], uv)  # (m, 9, 3)
     z = primary.depth(X)                    # (m, 9)
     X0 = X[:, 0]
     with np.errstate(invalid="ignore"):
-        good = np.all(np.isfinite(X0), axis=1) & (z[:, 0] > 0) & (stereo.depth(X0) > 0)
+        good = np.isfinite(X0).all(axis=1) & (z[:, 0] > 0) & (stereo.depth(X0) > 0)
     n_ok = np.flatnonzero(good)
     if n_ok.size == 0:
         return out
     i_ok = idx[n_ok]
-    J = (z[n_ok, 1::2] - z[n_ok, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
+    zk = z[n_ok]
+    J = (zk[:, 1::2] - zk[:, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
     std = np.sqrt(np.sum((J * np.repeat(sig[i_ok], 2, axis=1)) ** 2, axis=1))
     Xg = X0[n_ok]
     err2 = (np.sum((primary.project(Xg) - up[i_ok]) ** 2, axis=1)
             + np.sum((stereo.project(Xg) - us[i_ok]) ** 2, axis=1))
     reproj = np.sqrt(0.5 * err2)
-    placed = primary.point_at_depth(place[i_ok], z[n_ok, 0])
-    for k, i in enumerate(i_ok):
-        out[i] = DepthMeasurement(placed[k], float(z[n_ok[k], 0]), float(std[k]), source, float(reproj[k]))
+    z0 = zk[:, 0]
+    placed = primary.point_at_depth(place[i_ok], z0)
+    for i, p, zi, si, ri in zip(i_ok.tolist(), placed, z0.tolist(), std.tolist(), reproj.tolist()):
+        out[i] = DepthMeasurement(p, zi, si, source, ri)
     return out
+
+
+#: the 8 perturbed copies of ``stereo_depths``: copy 1 + 2k adds h to pixel coordinate k = (view, axis)
+#: (primary x, primary y, stereo x, stereo y), copy 2 + 2k subtracts it (h = 0.25 px)
+_STEP_VIEW = np.repeat([0, 0, 1, 1], 2)
+_STEP_AXIS = np.repeat([0, 1, 0, 1], 2)
+_STEP_COPY = np.arange(1, 9)
+_STEP_H = np.tile([0.25, -0.25], 4)
 
 
 def disparity_depth(focal_px: float, baseline_m: float, disparity_px, disparity_std_px=0.0):
