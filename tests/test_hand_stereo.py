@@ -21,6 +21,7 @@ from tracker.measure.hand_stereo import (
     rectify_pair,
 )
 from tracker.measure.patch_match import MatchParams, match_patch
+from tracker.measure.stereo import hands_depth_from_detections
 from tracker.synthetic.hand_scene import HandSceneSpec, render_hand_scene
 from tracker.synthetic.rig import RigSpec, make_rig
 
@@ -207,3 +208,26 @@ def test_auto_uses_the_patch_matcher_where_the_views_see_the_hand_alike():
     far, near = narrow.primary.point_at_depth(np.array([320.0, 240.0]), np.array([2.5, 0.3]))
     assert abs(vergence_deg(narrow, far) - 2.75) < 0.3 and vergence_deg(narrow, near) > 20
     assert pair_method(narrow, auto, far) == "patch" and pair_method(narrow, auto, near) == "centroid"
+
+
+def test_auto_keeps_the_centroids_full_depth_where_the_matcher_fails(scene):
+    """"auto" triangulates the centroids without their 1-sigma to decide; where it keeps them (the
+    gate said no, or a wide pair) the measurement is the centroid method's, bit for bit."""
+    pair = rectify_pair(*scene.cameras)
+    hp, hs = _detections(scene)
+    wrists = np.array([hp.centroid_px, hp.centroid_px])
+    full = hands_depth_from_detections(*scene.cameras, [hp, hp], [hs, hs], wrists)
+    lean = hands_depth_from_detections(*scene.cameras, [hp, hp], [hs, hs], wrists, depth_std=False)
+    assert np.isfinite(full[0].depth_std_m) and np.isnan(lean[0].depth_std_m)
+    assert np.array_equal(full[0].point_world, lean[0].point_world) and full[0].reproj_px == lean[0].reproj_px
+    # a gate no texture passes: the matcher fails, "auto" keeps the centroids
+    strict = HandDepthParams(method="auto", match=MatchParams(min_texture=1e6))
+    got = measure_hands(*scene.cameras, pair, *scene.images, [hp, hp], [hs, hs], wrists, strict)
+    for (m, why), want in zip(got, full):
+        assert why == "ok" and m.source == "hand-stereo"
+        assert np.array_equal(m.point_world, want.point_world)
+        assert (m.depth_m, m.depth_std_m, m.reproj_px) == (want.depth_m, want.depth_std_m, want.reproj_px)
+    # the patch method reports the gate instead
+    got = measure_hands(*scene.cameras, pair, *scene.images, [hp], [hs], wrists[:1],
+                        HandDepthParams(method="patch", match=MatchParams(min_texture=1e6)))
+    assert got[0] == (None, "patch:no-texture")

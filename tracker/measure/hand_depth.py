@@ -155,18 +155,30 @@ def measure_hands(primary: Camera, stereo: Camera, pair: RectifiedPair | None, i
         raise InputError(f"hands_p, hands_s and wrists_px_primary must hold as many hands, got "
                          f"{M}, {len(hands_s)} and {wrists.shape[0]}")
     out: list[tuple[DepthMeasurement | None, str]] = []
-    cent = hands_depth_from_detections(primary, stereo, hands_p, hands_s, wrists, min_quality=params.min_quality)
+    # "auto" first needs only the centroids' point (which method); their depth's 1-sigma (8 more
+    # triangulations per hand) only where the centroids' depth is kept
+    lazy = params.method == "auto" and pair is not None
+    cent = hands_depth_from_detections(primary, stereo, hands_p, hands_s, wrists, min_quality=params.min_quality,
+                                       depth_std=not lazy)
+
+    def centroid(i: int, why: str | None) -> tuple[DepthMeasurement | None, str]:
+        if cent[i] is None:
+            return None, why or "epipolar"
+        if lazy:
+            return hands_depth_from_detections(primary, stereo, hands_p[i:i + 1], hands_s[i:i + 1], wrists[i:i + 1],
+                                               min_quality=params.min_quality)[0], "ok"
+        return cent[i], "ok"
+
     for i in range(M):
         why = _why_not_detected(hands_p[i], hands_s[i], wrists[i], params.min_quality)
-        c = (cent[i], "ok") if cent[i] is not None else (None, why or "epipolar")
         method = pair_method(pair, params, None if cent[i] is None else cent[i].point_world)
         if method == "centroid" or why in ("no-wrist", "not-detected:primary") or (
                 why == "low-quality" and hands_p[i].quality < params.min_quality):
-            out.append(c)
+            out.append(centroid(i, why))
             continue
         m = patch_hand(pair, img_p, img_s, hands_p[i], hands_s[i], wrists[i], params)[:2]
-        if m[0] is None and params.method == "auto" and c[0] is not None:
-            out.append(c)  # the matcher's gate said no: keep the centroids' depth
+        if m[0] is None and params.method == "auto" and cent[i] is not None:
+            out.append(centroid(i, why))  # the matcher's gate said no: keep the centroids' depth
         else:
             out.append(m)
     return out

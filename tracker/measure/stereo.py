@@ -106,13 +106,15 @@ def stereo_depth(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixe
 
 
 def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixel_std_px,
-                  place_px=None, source: str = "") -> list[DepthMeasurement]:
+                  place_px=None, source: str = "", depth_std: bool = True) -> list[DepthMeasurement]:
     """:func:`stereo_depth` of M matched points in one batched triangulation.
 
     Parameters
     ----------
     uv_primary, uv_stereo : (M, 2) raw pixels per view. place_px : (M, 2) or None (= uv_primary).
     pixel_std_px : one number or (primary, stereo), shared by the M points, or (M, 2) per point.
+    depth_std : False = skip the 1-sigma (``depth_std_m`` NaN; the point, depth and reprojection
+        error are the same, each point is triangulated on its own): for a caller that may not need it.
 
     Returns
     -------
@@ -139,8 +141,9 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
         return out
     # per point: the base pixels plus +/- h on each of the 4 pixel coordinates, all in one triangulation
     h = 0.25
-    uv = np.repeat(np.stack([up[idx], us[idx]])[:, :, None, :], 9, axis=2)  # (2 views, m, 9, 2)
-    uv[_STEP_VIEW, :, _STEP_COPY, _STEP_AXIS] += _STEP_H[:, None]
+    uv = np.repeat(np.stack([up[idx], us[idx]])[:, :, None, :], 9 if depth_std else 1, axis=2)  # (2 views, m, 9, 2)
+    if depth_std:
+        uv[_STEP_VIEW, :, _STEP_COPY, _STEP_AXIS] += _STEP_H[:, None]
     X = triangulate([primary, stereo], uv)  # (m, 9, 3)
     z = primary.depth(X)                    # (m, 9)
     X0 = X[:, 0]
@@ -151,8 +154,11 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
         return out
     i_ok = idx[n_ok]
     zk = z[n_ok]
-    J = (zk[:, 1::2] - zk[:, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
-    std = np.sqrt(np.sum((J * np.repeat(sig[i_ok], 2, axis=1)) ** 2, axis=1))
+    if depth_std:
+        J = (zk[:, 1::2] - zk[:, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
+        std = np.sqrt(np.sum((J * np.repeat(sig[i_ok], 2, axis=1)) ** 2, axis=1))
+    else:
+        std = np.full(n_ok.size, np.nan)
     Xg = X0[n_ok]
     err2 = (np.sum((primary.project(Xg) - up[i_ok]) ** 2, axis=1)
             + np.sum((stereo.project(Xg) - us[i_ok]) ** 2, axis=1))
@@ -235,11 +241,13 @@ def hand_depth_from_detections(primary: Camera, stereo: Camera, hand_p: HandDete
 
 def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_s, wrists_px_primary, *,
                                 pixel_std_px=None, max_reproj_px: float | None = None,
-                                min_quality: float = 0.05) -> list[DepthMeasurement | None]:
+                                min_quality: float = 0.05, depth_std: bool = True) -> list[DepthMeasurement | None]:
     """:func:`hand_depth_from_detections` for M hands at once (one batched triangulation).
 
     hands_p, hands_s : M detections per view; wrists_px_primary : (M, 2) raw pixels;
     pixel_std_px : (M, 2) per hand and view, or None for the area-based default.
+    depth_std : False = without the 1-sigma (NaN), as :func:`stereo_depths`; each hand is the same
+        alone as in the batch.
     Returns M results (DepthMeasurement or None), in order.
     """
     wrists = np.asarray(wrists_px_primary, dtype=np.float64).reshape(-1, 2)
@@ -258,7 +266,7 @@ def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_
         sig = np.asarray(pixel_std_px, dtype=np.float64).reshape(M, 2)[use]
     ms = stereo_depths(primary, stereo, np.stack([hands_p[i].centroid_px for i in use]),
                        np.stack([hands_s[i].centroid_px for i in use]), pixel_std_px=sig,
-                       place_px=wrists[use], source="hand-stereo")
+                       place_px=wrists[use], source="hand-stereo", depth_std=depth_std)
     for i, m in zip(use, ms):
         if not m.valid:
             continue
