@@ -28,6 +28,7 @@ Eyes
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -221,11 +222,13 @@ def _search_mask(skin: np.ndarray, work: _Work, disc: _Disc, w: np.ndarray, para
         if np.isfinite(poly).all():
             on_torso = cv2.pointPolygonTest(poly.astype(np.float32), (float(w[0]), float(w[1])), False) >= 0
             if not on_torso:
-                pw = np.stack([(poly[:, 0] - x0 + 0.5) * fx - 0.5, (poly[:, 1] - y0 + 0.5) * fy - 0.5], axis=1)
-                torso = np.zeros_like(skin)
-                cv2.fillPoly(torso, [np.round(pw * 16).astype(np.int32)], 255, shift=4)
-                keep &= torso == 0
+                pw = (poly - np.array([x0, y0]) + 0.5) * np.array([fx, fy]) - 0.5
+                # the polygon's pixels are cleared in keep itself (a bool array is one byte a pixel)
+                cv2.fillPoly(keep.view(np.uint8), [np.round(pw * 16).astype(np.int32)], 0, shift=4)
     return keep, on_torso
+
+
+_KERNEL_3 = np.ones((3, 3), np.uint8)
 
 
 def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandParams, image_hw: tuple[int, int],
@@ -237,9 +240,8 @@ def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandPara
     hh, ww = skin.shape
     k = 3 if min(hh, ww) >= 24 else 1
     if k > 1:
-        kernel = np.ones((k, k), np.uint8)
-        skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, kernel)
-        skin = cv2.morphologyEx(skin, cv2.MORPH_CLOSE, kernel)
+        skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, _KERNEL_3)
+        skin = cv2.morphologyEx(skin, cv2.MORPH_CLOSE, _KERNEL_3)
     n, labels, stats, cents = cv2.connectedComponentsWithStats(skin, connectivity=8)
     if n <= 1:
         return HandDetection.none()
@@ -255,10 +257,10 @@ def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandPara
     lab = best + 1
     bx, by, bw, bh = (int(v) for v in stats[lab, :4])
     mask_work = labels[by:by + bh, bx:bx + bw] == lab
-    X0 = x0 + int(np.floor(bx / fx))
-    Y0 = y0 + int(np.floor(by / fy))
-    X1 = min(W, x0 + int(np.ceil((bx + bw) / fx)))
-    Y1 = min(H, y0 + int(np.ceil((by + bh) / fy)))
+    X0 = x0 + math.floor(bx / fx)
+    Y0 = y0 + math.floor(by / fy)
+    X1 = min(W, x0 + math.ceil((bx + bw) / fx))
+    Y1 = min(H, y0 + math.ceil((by + bh) / fy))
     if f < 1.0:
         mask = cv2.resize(mask_work.astype(np.uint8), (X1 - X0, Y1 - Y0), interpolation=cv2.INTER_NEAREST) > 0
     else:
@@ -269,7 +271,7 @@ def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandPara
     if on_torso:
         q *= 0.3
     return HandDetection(np.array([cx[best], cy[best]]), (X0, Y0, X1 - X0, Y1 - Y0),
-                         int(round(area_img[best])), float(np.clip(q, 0.0, 1.0)), mask)
+                         int(round(area_img[best])), min(max(q, 0.0), 1.0), mask)
 
 
 def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandParams = HandParams(),

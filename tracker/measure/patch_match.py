@@ -21,6 +21,7 @@ peak says is left unexplained: noise, blur, perspective), and N_eff = N / ``para
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -123,7 +124,7 @@ def _weighted(tpl: np.ndarray, wgt: np.ndarray) -> _Weighted:
     total = wgt.sum()
     wn = wgt / total
     t = tpl - (wn * tpl).sum()
-    return _Weighted(wn, t, float(np.sqrt(max(float((wn * t ** 2).sum()), 0.0))), float(total))
+    return _Weighted(wn, t, math.sqrt(max(float((wn * t ** 2).sum()), 0.0)), float(total))
 
 
 def _ncc_surface(tw: _Weighted, strip: _Strip) -> tuple[np.ndarray, float, np.ndarray]:
@@ -137,7 +138,7 @@ def _ncc_surface(tw: _Weighted, strip: _Strip) -> tuple[np.ndarray, float, np.nd
     m2 = cv2.matchTemplate(strip.ss32, w32, cv2.TM_CCORR)
     var_i = np.maximum(m2.astype(np.float64) - m1.astype(np.float64) ** 2, 1e-12)
     scores = num.astype(np.float64) / np.sqrt(max(var_t, 1e-12) * var_i)
-    return np.clip(scores, -1.0, 1.0), float(np.sqrt(var_t)), var_i
+    return np.clip(scores, -1.0, 1.0), math.sqrt(var_t), var_i
 
 
 def _second_peak(curve: list[float], k: int) -> float:
@@ -241,12 +242,12 @@ def _match(tw: _Weighted, gx: np.ndarray, strip: _Strip, wgt: np.ndarray, params
     curv = cm - 2.0 * c0 + cp
     if not curv < 0:
         return PatchMatch(nan, nan, row_off, peak, ratio, texture, "flat", centre)
-    delta = float(np.clip(0.5 * (cm - cp) / curv, -0.5, 0.5))
+    delta = min(max(0.5 * (cm - cp) / curv, -0.5), 0.5)
     shift = float(col) + delta
     n_eff = float(tw.total / wgt.max()) / params.correlation_px
-    s_i = float(np.sqrt(var_i[row, col]))
+    s_i = math.sqrt(float(var_i[row, col]))
     sig_e2 = max(2.0 * params.noise_std ** 2 / max(s_t * s_i, 1e-12), 2.0 * (1.0 - peak))
-    std = float(np.sqrt(sig_e2 / (-curv * n_eff)))
+    std = math.sqrt(sig_e2 / (-curv * n_eff))
     reason = "ok"
     if peak < params.min_ncc:
         reason = "low-score"
