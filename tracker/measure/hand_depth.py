@@ -16,6 +16,7 @@ Frames and units: world metres, raw pixels, as ``tracker.measure.stereo``. Pure 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,8 +110,8 @@ def patch_hand(pair: RectifiedPair, img_p, img_s, hp: HandDetection, hs: HandDet
 
     Returns (the wrist's DepthMeasurement or None, reason, the matcher's HandStereo or None).
     """
-    size = float(np.sqrt(max(hp.area_px, 1)))
-    half = float(np.clip(0.75 * size, 6.0, 40.0))
+    size = math.sqrt(max(hp.area_px, 1))
+    half = min(max(0.75 * size, 6.0), 40.0)
     z_lo, z_hi = disparity_window(pair, params.depth_range_m)
     lo, hi = z_lo, z_hi
     if hs.found and hs.quality >= params.min_quality:

@@ -19,6 +19,7 @@ Pure apart from OpenCV: arrays in, arrays out; no IO, no rerun.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -281,7 +282,7 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
         return _failed("out-of-image")
     ax = pair.axis
     # template box (rectified primary), centred on the rounded centre
-    ci = np.round(cr).astype(int)
+    ci = [int(round(x)) for x in cr.tolist()]   # round half to even, as np.round
     img_p = np.asarray(image_p)
     if not (img_p.ndim == 2 or (img_p.ndim == 3 and img_p.shape[2] == 3)):
         raise InputError(f"image must be (H, W) or (H, W, 3), got shape {img_p.shape}")
@@ -294,17 +295,20 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
         weight = _rectified_mask(mask_p, maps, 2 * r + 1)
     # search strip in the stereo view: along the axis from (centre + offset + lo - 1) to (+ hi + 1)
     v = params.vertical_slack_px
-    s_lo = int(np.floor(ci[ax] + pair.offset_px + lo)) - r - 1
-    s_hi = int(np.ceil(ci[ax] + pair.offset_px + hi)) + r + 1
+    s_lo = math.floor(ci[ax] + pair.offset_px + lo) - r - 1
+    s_hi = math.ceil(ci[ax] + pair.offset_px + hi) + r + 1
     lo_img, hi_img = _rectified_extent(pair, 1, ax)  # the stereo image's rectified extent along the axis
-    s_lo, s_hi = max(s_lo, int(np.floor(lo_img)) - r - 1), min(s_hi, int(np.ceil(hi_img)) + r + 1)
+    s_lo, s_hi = max(s_lo, math.floor(lo_img) - r - 1), min(s_hi, math.ceil(hi_img) + r + 1)
     length = s_hi - s_lo + 1
     if length < 2 * r + 4 or length > params.max_search_px:
         return _failed("out-of-image")
+    img_s = np.asarray(image_s)
+    if not (img_s.ndim == 2 or (img_s.ndim == 3 and img_s.shape[2] == 3)):
+        raise InputError(f"image must be (H, W) or (H, W, 3), got shape {img_s.shape}")
     if ax == 0:
-        strip, svalid = rectified_patch(pair, 1, image_s, s_lo, ci[1] - r - v, length, 2 * (r + v) + 1)
+        strip, svalid = _sample(img_s, *_box_maps(pair, 1, s_lo, ci[1] - r - v, length, 2 * (r + v) + 1))
     else:
-        strip, svalid = rectified_patch(pair, 1, image_s, ci[0] - r - v, s_lo, 2 * (r + v) + 1, length)
+        strip, svalid = _sample(img_s, *_box_maps(pair, 1, ci[0] - r - v, s_lo, 2 * (r + v) + 1, length))
         tpl, strip, svalid = tpl.T, strip.T, svalid.T
         weight = None if weight is None else weight.T
     if svalid.mean() < 0.5:
@@ -318,7 +322,7 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
         return _failed("behind", m)
     z_rect = pair.shift_px / d
     cx, cy = m.centre_px if ax == 0 else m.centre_px[::-1]  # template (x, y) -> rectified offset
-    centre_rect = ci - r + np.array([cx, cy])
+    centre_rect = np.array([ci[0] - r + cx, ci[1] - r + cy])
     X = rectified_to_world(pair, centre_rect, z_rect)
     depth = float(pair.primary.depth(X))
     std = abs(depth * m.shift_std_px / d)
