@@ -8,8 +8,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tracker.errors import InputError
+from tracker.measure.detector_kernels import search_keep
 from tracker.measure.detectors import (
     EyeDetection,
     HandParams,
@@ -268,3 +271,22 @@ def test_hand_downsampled_work_scale_consistent():
     assert abs(small.area_px - full.area_px) / full.area_px < 0.15
     x, y, w, h = small.bbox_xywh
     assert small.mask.shape == (h, w)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hh=st.integers(2, 96), ww=st.integers(2, 96), x0=st.integers(0, 600), y0=st.integers(0, 400),
+       f=st.floats(0.2, 1.0), c=st.tuples(st.floats(-50, 700), st.floats(-50, 500)), r=st.floats(1.0, 120.0),
+       cut=st.booleans(), ang=st.floats(-3.2, 3.2), w=st.tuples(st.floats(-50, 700), st.floats(-50, 500)),
+       lim=st.floats(-10.0, 0.0))
+def test_compiled_search_mask_is_the_numpy_expression_bit_for_bit(hh, ww, x0, y0, f, c, r, cut, ang, w, lim):
+    fx, fy = f, f * 0.97
+    ux, uy = np.cos(ang), np.sin(ang)
+    got = search_keep(hh, ww, x0, y0, fx, fy, c[0], c[1], r * r, cut, ux, uy, w[0], w[1], lim)
+    xs = x0 + (np.arange(ww) + 0.5) / fx - 0.5
+    ys = y0 + (np.arange(hh) + 0.5) / fy - 0.5
+    dx, dy = xs[None, :] - c[0], ys[:, None] - c[1]
+    want = dx * dx + dy * dy <= r * r
+    if cut:
+        want &= (xs[None, :] - w[0]) * ux + (ys[:, None] - w[1]) * uy >= lim
+    assert got.shape == (hh, ww) and got.dtype == bool
+    assert np.array_equal(got, want)

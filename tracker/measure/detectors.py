@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.measure.detector_kernels import search_keep
 
 log = logging.getLogger(__name__)
 
@@ -210,21 +211,23 @@ def _search_mask(skin: np.ndarray, work: _Work, disc: _Disc, w: np.ndarray, para
     u, S, c0, r = disc
     # geometry masks in work coordinates: pixel centre (i, j) -> image (x0 + (j + .5)/fx - .5, ...)
     hh, ww = skin.shape
-    xs = x0 + (np.arange(ww) + 0.5) / fx - 0.5
-    ys = y0 + (np.arange(hh) + 0.5) / fy - 0.5
-    dx, dy = xs[None, :] - c0[0], ys[:, None] - c0[1]
-    keep = dx * dx + dy * dy <= r * r
-    if u is not None:
-        keep &= (xs[None, :] - w[0]) * u[0] + (ys[:, None] - w[1]) * u[1] >= -params.wrist_margin * S
+    wx, wy = float(w[0]), float(w[1])
+    cut = u is not None
+    ux, uy = (float(u[0]), float(u[1])) if cut else (0.0, 0.0)
+    keep = search_keep(hh, ww, x0, y0, fx, fy, float(c0[0]), float(c0[1]), r * r, cut, ux, uy, wx, wy,
+                       -params.wrist_margin * S)
     on_torso = False
     poly = avoid_polygon_px   # (P >= 3, 2) float64, checked by detect_hand
     if poly is not None:
-        if np.isfinite(poly).all():
-            on_torso = cv2.pointPolygonTest(poly.astype(np.float32), (float(w[0]), float(w[1])), False) >= 0
+        pts = poly.tolist()
+        if all(math.isfinite(a) and math.isfinite(b) for a, b in pts):
+            on_torso = cv2.pointPolygonTest(poly.astype(np.float32), (wx, wy), False) >= 0
             if not on_torso:
-                pw = (poly - np.array([x0, y0]) + 0.5) * np.array([fx, fy]) - 0.5
+                # work pixels in 1/16 (fillPoly's shift 4), rounded half to even as np.round
+                pw = np.array([[round(((a - x0 + 0.5) * fx - 0.5) * 16), round(((b - y0 + 0.5) * fy - 0.5) * 16)]
+                               for a, b in pts], dtype=np.int32)
                 # the polygon's pixels are cleared in keep itself (a bool array is one byte a pixel)
-                cv2.fillPoly(keep.view(np.uint8), [np.round(pw * 16).astype(np.int32)], 0, shift=4)
+                cv2.fillPoly(keep.view(np.uint8), [pw], 0, shift=4)
     return keep, on_torso
 
 
