@@ -105,7 +105,8 @@ class HandDetection:
 
     @property
     def found(self) -> bool:
-        return bool(np.all(np.isfinite(self.centroid_px)))
+        c = self.centroid_px
+        return math.isfinite(c[0]) and math.isfinite(c[1])
 
     @staticmethod
     def none() -> "HandDetection":
@@ -172,7 +173,7 @@ def _hand_disc(w: np.ndarray, e: np.ndarray, params: HandParams, scale_px: float
     """The search disc from the wrist w (2,) and elbow e (2,) (raw pixels, e may be NaN)."""
     u = None
     fore = w - e
-    fore_len = float(np.hypot(*fore)) if np.all(np.isfinite(fore)) else np.nan
+    fore_len = float(np.hypot(*fore)) if np.isfinite(fore).all() else np.nan
     if np.isfinite(fore_len) and fore_len >= params.min_forearm_px:
         u = fore / fore_len
     S = scale_px if scale_px is not None and np.isfinite(scale_px) and scale_px > 0 else (
@@ -300,7 +301,7 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
     img = _check_image(image_bgr)
     w = _point("wrist_px", wrist_px)
     e = _point("elbow_px", elbow_px)
-    if not np.all(np.isfinite(w)):
+    if not np.isfinite(w).all():
         return HandDetection.none()
     poly = None
     if avoid_polygon_px is not None:
@@ -337,7 +338,7 @@ def _check_keypoints(uv_px, conf) -> tuple[np.ndarray, np.ndarray]:
 def _seen_shoulders(uv_px, conf, min_conf: float):
     """(uv (9, 2), seen (9,), right shoulder (2,), left shoulder (2,)) or None if a shoulder is unseen."""
     uv, c = _check_keypoints(uv_px, conf)
-    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= min_conf)
+    ok = np.isfinite(uv).all(axis=1) & (np.nan_to_num(c) >= min_conf)
     if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
         return None
     return uv, ok, uv[KP_R_SHOULDER], uv[KP_L_SHOULDER]
@@ -441,7 +442,7 @@ class EyeDetection:
 
     @property
     def found(self) -> bool:
-        return bool(np.all(np.isfinite(self.eyes_px)))
+        return bool(np.isfinite(self.eyes_px).all())
 
     @staticmethod
     def none() -> "EyeDetection":
@@ -559,14 +560,14 @@ def detect_eyes(image_bgr: np.ndarray, *, search_xywh=None, keypoints_eyes_px=No
         kp = np.asarray(keypoints_eyes_px, dtype=np.float64)
         if kp.shape != (2, 2):
             raise InputError(f"keypoints_eyes_px must have shape (2, 2), got {kp.shape}")
-        if np.all(np.isfinite(kp)):
+        if np.isfinite(kp).all():
             return EyeDetection(kp.copy(), None, "keypoints", float(np.clip(keypoints_quality, 0.0, 1.0)))
     img = _check_image(image_bgr)
     H, W = img.shape[:2]
     if search_xywh is None:
         region = (0, 0, W, H)
     else:
-        if len(search_xywh) != 4 or not np.all(np.isfinite(np.asarray(search_xywh, dtype=np.float64))):
+        if len(search_xywh) != 4 or not np.isfinite(np.asarray(search_xywh, dtype=np.float64)).all():
             raise InputError(f"search_xywh must be 4 finite numbers (x, y, w, h), got {search_xywh!r}")
         region = _clip_box(search_xywh, W, H)
         if region is None:

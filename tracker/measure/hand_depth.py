@@ -87,13 +87,13 @@ def pair_method(pair: RectifiedPair | None, params: HandDepthParams, point_world
     if pair is None:
         return "centroid"
     angle = pair.angle_deg
-    if point_world is not None and np.all(np.isfinite(point_world)):
+    if point_world is not None and np.isfinite(point_world).all():
         angle = vergence_deg(pair, point_world)
     return "patch" if angle < params.auto_max_angle_deg else "centroid"
 
 
 def _why_not_detected(hp: HandDetection, hs: HandDetection, wrist: np.ndarray, min_quality: float) -> str | None:
-    if not np.all(np.isfinite(wrist)):
+    if not np.isfinite(wrist).all():
         return "no-wrist"
     if not hp.found:
         return "not-detected:primary"

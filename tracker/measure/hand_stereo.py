@@ -132,7 +132,7 @@ def raw_to_rectified(pair: RectifiedPair, view: int, uv_px) -> np.ndarray:
             return np.full(2, np.nan)
         return cv2.undistortPointsIter(uv.reshape(1, 1, 2), K, dist, R_rect, Pk, _CRIT).reshape(2)
     flat = uv.reshape(-1, 2)
-    ok = np.all(np.isfinite(flat), axis=1)
+    ok = np.isfinite(flat).all(axis=1)
     out = np.full_like(flat, np.nan)
     if ok.any():
         r = cv2.undistortPointsIter(flat[ok].reshape(-1, 1, 2), K, dist, R_rect, Pk, _CRIT)
@@ -149,7 +149,7 @@ def rectified_to_raw(pair: RectifiedPair, view: int, uv_rect) -> np.ndarray:
     flat = uv.reshape(-1, 2)
     rays = np.column_stack([(flat[:, 0] - Pk[0, 2]) / Pk[0, 0], (flat[:, 1] - Pk[1, 2]) / Pk[1, 1],
                             np.ones(len(flat))]) @ pair.R_rect[v]  # R_rect^T ray, camera frame
-    ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 1e-9)
+    ok = np.isfinite(rays).all(axis=1) & (rays[:, 2] > 1e-9)
     out = np.full_like(flat, np.nan)
     if ok.any():
         p, _ = cv2.projectPoints(rays[ok], np.zeros(3), np.zeros(3), cam.K, cam.dist)
@@ -271,14 +271,14 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
     c = _pixels("centre_px", centre_px)
     if c.shape != (2,):
         raise InputError(f"centre_px must have shape (2,), got {c.shape}")
-    if not np.all(np.isfinite(c)):
+    if not np.isfinite(c).all():
         return _failed("no-detection")
     lo, hi = sorted(float(v) for v in disparity_range_px)
     if not (np.isfinite(lo) and np.isfinite(hi)):
         raise InputError(f"disparity_range_px must be finite, got {disparity_range_px!r}")
     r = int(max(3, round(half_size_px)))
     cr = raw_to_rectified(pair, 0, c)
-    if not np.all(np.isfinite(cr)):
+    if not np.isfinite(cr).all():
         return _failed("out-of-image")
     ax = pair.axis
     # template box (rectified primary), centred on the rounded centre

@@ -129,8 +129,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         pairs_s += [uv[is_, j] for j in WRISTS]
     eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
     eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
-    eyes_ok = np.all(np.isfinite(eyes_p), axis=1) & np.all(np.isfinite(eyes_s), axis=1)
-    neck_px_ok = bool(np.all(np.isfinite(uv[ip, Joint.NECK])))
+    eyes_ok = np.isfinite(eyes_p).all(axis=1) & np.isfinite(eyes_s).all(axis=1)
+    neck_px_ok = bool(np.isfinite(uv[ip, Joint.NECK]).all())
     want_eyes = neck_override is None and neck_from != "shoulders" and eyes_ok.any() and neck_px_ok
     if want_eyes:
         pairs_p += [eyes_p[k] for k in np.flatnonzero(eyes_ok)]
@@ -140,7 +140,7 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     # known only after it); each shoulder on its own ray, their mean depth placed on N's. Primary
     # mode only: in all-views the shoulders themselves are triangulated
     want_sh = (neck_override is None and neck_from != "eyes" and neck_px_ok and joints_mode == "primary"
-               and bool(np.all(np.isfinite(uv[is_, list(SHOULDERS)]))))
+               and bool(np.isfinite(uv[is_, list(SHOULDERS)]).all()))
     if want_sh:
         pairs_p += [uv[ip, j] for j in SHOULDERS]
         pairs_s += [uv[is_, j] for j in SHOULDERS]
@@ -158,13 +158,13 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
             s_k = np.array([m.depth_std_m if m.valid else np.nan for m in kd])
             z, s = fuse_depths(P.depth(wrists), np.hypot(wstd, HAND_AS_WRIST_STD_M), z_k, s_k)
             w_px = uv[ip, list(WRISTS)]
-            ok = np.isfinite(z) & np.all(np.isfinite(w_px), axis=1)
+            ok = np.isfinite(z) & np.isfinite(w_px).all(axis=1)
             wrists[ok] = P.point_at_depth(w_px[ok], z[ok])
             wstd = np.where(ok, s, np.nan)
             wrists[~ok] = np.nan
             if hand_segment:   # the hands end the chains: a side is measured where its hand is, and a
                 # hand without its wrist's ray ends that side with the combined bone
-                hand_ok = np.all(np.isfinite(raw), axis=1)
+                hand_ok = np.isfinite(raw).all(axis=1)
                 wrists[~hand_ok], wstd[~hand_ok] = np.nan, np.nan
                 keep = ~ok & hand_ok
                 wrists[keep], wstd[keep] = raw[keep], raw_std[keep]
@@ -203,11 +203,11 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         # minimising triangulation over every view that sees each one (NaN views are ignored)
         inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
         pts = triangulate([cameras[v] for v in views], uv[:, inner])  # (4, 3), NaN if < 2 views
-        primary_sees = np.all(np.isfinite(uv[ip, inner]), axis=1)
+        primary_sees = np.isfinite(uv[ip, inner]).all(axis=1)
         fixed[inner] = np.where(primary_sees[:, None], pts, np.nan)
 
-    w_ok = np.all(np.isfinite(wrists), axis=1)
-    n_ok = bool(np.all(np.isfinite(neck)))
+    w_ok = np.isfinite(wrists).all(axis=1)
+    n_ok = bool(np.isfinite(neck).all())
     if w_ok.all():
         mode = "chain4"
     elif w_ok[1] and n_ok:
@@ -225,9 +225,9 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         hands, hstd = raw, raw_std
         if fuse:   # a wrist measured more tightly than its hand ends its side's chain itself
             hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std)
-                          & np.all(np.isfinite(ray_d[list(WRISTS)]), axis=1))
+                          & np.isfinite(ray_d[list(WRISTS)]).all(axis=1))
         src += [f"hand-segment:{side}-wrist-missing" for s, side in enumerate(("right", "left"))
-                if w_ok[s] and not np.all(np.isfinite(ray_d[WRISTS[s]]))]
+                if w_ok[s] and not np.isfinite(ray_d[WRISTS[s]]).all()]
     return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src), hands, hstd,
                        hand_ends)
 

@@ -37,7 +37,7 @@ def shift_neck(primary: Camera, meas: Measurement, offset_m: float) -> Measureme
     The paper puts N at the eyes' mean depth; for a person facing the camera the eyes are
     some 10-15 cm nearer than the shoulder line (``measurements.eye_neck_offset_m``).
     """
-    if offset_m == 0.0 or not np.all(np.isfinite(meas.neck)):
+    if offset_m == 0.0 or not np.isfinite(meas.neck).all():
         return meas
     uv = primary.project(meas.neck)
     neck = primary.point_at_depth(uv, float(primary.depth(meas.neck)) + offset_m)
@@ -77,7 +77,7 @@ def learn_neck_offset(cands: list, index, meas: list[Measurement], camera, *,
     """
     devs = []
     for c, k, m in zip(cands, index, meas):
-        if k < 0 or m.mode != "chain4" or not np.all(np.isfinite(m.neck)):
+        if k < 0 or m.mode != "chain4" or not np.isfinite(m.neck).all():
             continue
         d = float(neck_depth_deviation(c, m, camera)[int(k)])
         if np.isfinite(d):
@@ -109,7 +109,7 @@ def neck_depth_deviation(cands: FrameCandidates, meas: Measurement, camera: Came
     shoulder line against the eyes (the occluded modes fix N there: deviation 0)."""
     if len(cands) == 0:
         return np.zeros(0)
-    if not np.all(np.isfinite(meas.neck)):
+    if not np.isfinite(meas.neck).all():
         return np.full(len(cands), np.nan)
     n = np.asarray(cands.joints, dtype=np.float64)[:, Joint.NECK]
     return camera.depth(n) - float(camera.depth(meas.neck))

@@ -21,6 +21,7 @@ rectifying: triangulating the matched points directly is exact and cheaper.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +56,8 @@ class DepthMeasurement:
 
     @property
     def valid(self) -> bool:
-        return bool(np.isfinite(self.depth_m) and np.all(np.isfinite(self.point_world)))
+        p = self.point_world
+        return bool(math.isfinite(self.depth_m) and math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]))
 
 
 def _pair(name: str, value) -> np.ndarray:
@@ -71,7 +73,7 @@ def _pixel_std(pixel_std_px) -> np.ndarray:
         s = np.asarray(pixel_std_px, dtype=np.float64)
     except (TypeError, ValueError):
         s = np.full(3, np.nan)
-    if s.ndim > 1 or s.size not in (1, 2) or not np.all(np.isfinite(s)) or np.any(s < 0):
+    if s.ndim > 1 or s.size not in (1, 2) or not np.isfinite(s).all() or np.any(s < 0):
         raise InputError(f"pixel_std_px must be one or two (primary, stereo) finite numbers >= 0, got {pixel_std_px!r}")
     return np.broadcast_to(s.ravel(), (2,)).copy()
 
@@ -129,7 +131,7 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
     M = up.shape[0]
     sig_arr = np.asarray(pixel_std_px, dtype=np.float64) if not isinstance(pixel_std_px, str) else None
     if sig_arr is not None and sig_arr.ndim == 2:
-        if sig_arr.shape != (M, 2) or not np.all(np.isfinite(sig_arr)) or np.any(sig_arr < 0):
+        if sig_arr.shape != (M, 2) or not np.isfinite(sig_arr).all() or np.any(sig_arr < 0):
             raise InputError(f"pixel_std_px per point must be ({M}, 2) finite numbers >= 0, got shape {sig_arr.shape}")
         sig = sig_arr
     else:
@@ -256,7 +258,7 @@ def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_
         raise InputError(f"hands_p, hands_s and wrists_px_primary must hold as many hands, got "
                          f"{M}, {len(hands_s)} and {wrists.shape[0]}")
     use = [i for i in range(M) if hands_p[i].found and hands_s[i].found
-           and min(hands_p[i].quality, hands_s[i].quality) >= min_quality and np.all(np.isfinite(wrists[i]))]
+           and min(hands_p[i].quality, hands_s[i].quality) >= min_quality and np.isfinite(wrists[i]).all()]
     out: list[DepthMeasurement | None] = [None] * M
     if not use:
         return out
@@ -345,7 +347,7 @@ def eyes_depth(primary: Camera, stereo: Camera, eyes_p: EyeDetection, eyes_s: Ey
     if not (eyes_p.found and eyes_s.found):
         return None
     neck = _pair("neck_px_primary", neck_px_primary)
-    if not np.all(np.isfinite(neck)):
+    if not np.isfinite(neck).all():
         return None
     ms = [stereo_depth(primary, stereo, eyes_p.eyes_px[k], eyes_s.eyes_px[k], pixel_std_px=pixel_std_px,
                        source="eye-stereo") for k in range(2)]

@@ -70,18 +70,18 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
             pair, hparams = hands_setup(rec)
             res = hand_depth.measure_hands(cams[P], cams[S], pair, ip, is_, hands_p[:2], hands_s[:2], place, hparams)
             for side_i, (m, why) in enumerate(res):
-                if m is not None and np.all(np.isfinite(m.point_world)):
+                if m is not None and np.isfinite(m.point_world).all():
                     wrists[side_i], wstd[side_i] = m.point_world, m.depth_std_m
-                if np.all(np.isfinite(uv[P][5 * side_i])) and np.all(np.isfinite(uv[S][5 * side_i])):
+                if np.isfinite(uv[P][5 * side_i]).all() and np.isfinite(uv[S][5 * side_i]).all():
                     rec.hand_outcomes[why if m is None else f"ok:{m.source}"] += 1  # over wrist-frames seen twice
             sources.append("wrists:hand-stereo")
             if segment:   # the hands end the chain (tracker.choose.hand_segment)
                 flags += [f"hand-segment-combined:{side}" for s, side in enumerate(("right", "left"))
-                          if np.all(np.isfinite(wrists[s])) and not np.all(np.isfinite(uv[P][[0, 5][s]]))]
+                          if np.isfinite(wrists[s]).all() and not np.isfinite(uv[P][[0, 5][s]]).all()]
     neck = nstd = None
     if cfg.measurements.neck in ("eyes", "auto"):
-        eyes_kp_ok = all(np.all(np.isfinite(uv[v][[KP_R_EYE, KP_L_EYE]])) for v in (P, S))
-        hands_missing = wrists is not None and not np.all(np.isfinite(wrists))
+        eyes_kp_ok = all(np.isfinite(uv[v][[KP_R_EYE, KP_L_EYE]]).all() for v in (P, S))
+        hands_missing = wrists is not None and not np.isfinite(wrists).all()
         if not eyes_kp_ok and hands_missing and images.get(P) is not None and images.get(S) is not None:
             # Haar is costly on a full frame: only when a hand is hidden, in the head's predicted region.
             dets = []
@@ -91,7 +91,7 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
                 detections.setdefault(v, {})["eyes"] = np.asarray(dets[-1].eyes_px, dtype=np.float64)
             nk = skeleton_pixels(uv[P])[Joint.NECK]
             m = stereo.eyes_depth(cams[P], cams[S], dets[0], dets[1], nk, pixel_std_px=noise)
-            if m is not None and np.all(np.isfinite(m.point_world)):
+            if m is not None and np.isfinite(m.point_world).all():
                 neck, nstd = m.point_world, m.depth_std_m
                 sources.append("neck:eye-detection")
     elif cfg.measurements.neck == "none":
@@ -181,7 +181,7 @@ def frame_record(rec: Recording, frame: StreamFrame, choice: Choice, prev_mode: 
                                      image_jpeg=jpegs.get(v)))
     ro, rd, rl = [], [], []
     for j in ARM_JOINTS:
-        if np.all(np.isfinite(meas.ray_d[j])):
+        if np.isfinite(meas.ray_d[j]).all():
             ro.append(meas.ray_o[j])
             rd.append(meas.ray_d[j])
             rl.append(f"{cfg.cameras.primary}/{JOINT_NAMES[j]}")
