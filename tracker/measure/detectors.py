@@ -28,6 +28,7 @@ Eyes
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -37,6 +38,7 @@ import cv2
 import numpy as np
 
 from tracker.errors import InputError
+from tracker.measure.detector_kernels import search_keep
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +105,8 @@ class HandDetection:
 
     @property
     def found(self) -> bool:
-        return bool(np.all(np.isfinite(self.centroid_px)))
+        c = self.centroid_px
+        return math.isfinite(c[0]) and math.isfinite(c[1])
 
     @staticmethod
     def none() -> "HandDetection":
@@ -129,10 +132,19 @@ def _point(name: str, value) -> np.ndarray:
 
 def skin_mask(image_bgr: np.ndarray, params: HandParams = HandParams()) -> np.ndarray:
     """(H, W) uint8 mask (255 = skin) of a BGR image by a YCrCb box."""
-    ycc = cv2.cvtColor(_check_image(image_bgr), cv2.COLOR_BGR2YCrCb)
-    lo = np.array([params.skin_y_min, params.skin_cr[0], params.skin_cb[0]], np.uint8)
-    hi = np.array([255, params.skin_cr[1], params.skin_cb[1]], np.uint8)
-    return cv2.inRange(ycc, lo, hi)
+    return _skin(_check_image(image_bgr), params)
+
+
+def _skin(img: np.ndarray, params: HandParams) -> np.ndarray:
+    """``skin_mask`` of a checked image."""
+    return cv2.inRange(cv2.cvtColor(img, cv2.COLOR_BGR2YCrCb), *_skin_box(params))
+
+
+@lru_cache(maxsize=8)
+def _skin_box(params: HandParams) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) (3,) uint8 YCrCb bounds of skin."""
+    return (np.array([params.skin_y_min, params.skin_cr[0], params.skin_cb[0]], np.uint8),
+            np.array([255, params.skin_cr[1], params.skin_cb[1]], np.uint8))
 
 
 class _Disc(NamedTuple):
@@ -161,7 +173,7 @@ def _hand_disc(w: np.ndarray, e: np.ndarray, params: HandParams, scale_px: float
     """The search disc from the wrist w (2,) and elbow e (2,) (raw pixels, e may be NaN)."""
     u = None
     fore = w - e
-    fore_len = float(np.hypot(*fore)) if np.all(np.isfinite(fore)) else np.nan
+    fore_len = float(np.hypot(*fore)) if np.isfinite(fore).all() else np.nan
     if np.isfinite(fore_len) and fore_len >= params.min_forearm_px:
         u = fore / fore_len
     S = scale_px if scale_px is not None and np.isfinite(scale_px) and scale_px > 0 else (
@@ -193,32 +205,34 @@ def _work_crop(img: np.ndarray, disc: _Disc, params: HandParams) -> tuple[np.nda
 
 
 def _search_mask(skin: np.ndarray, work: _Work, disc: _Disc, w: np.ndarray, params: HandParams,
-                 avoid_polygon_px) -> tuple[np.ndarray, bool]:
+                 avoid_polygon_px: np.ndarray | None) -> tuple[np.ndarray, bool]:
     """(keep (h, w) bool in work pixels: in the disc, on the hand side of the wrist line, off the
     avoided polygon; whether the wrist w (2,) lies inside that polygon)."""
     x0, y0, _, _, _, fx, fy = work
     u, S, c0, r = disc
     # geometry masks in work coordinates: pixel centre (i, j) -> image (x0 + (j + .5)/fx - .5, ...)
     hh, ww = skin.shape
-    xs = x0 + (np.arange(ww) + 0.5) / fx - 0.5
-    ys = y0 + (np.arange(hh) + 0.5) / fy - 0.5
-    dx, dy = xs[None, :] - c0[0], ys[:, None] - c0[1]
-    keep = dx * dx + dy * dy <= r * r
-    if u is not None:
-        keep &= (xs[None, :] - w[0]) * u[0] + (ys[:, None] - w[1]) * u[1] >= -params.wrist_margin * S
+    wx, wy = float(w[0]), float(w[1])
+    cut = u is not None
+    ux, uy = (float(u[0]), float(u[1])) if cut else (0.0, 0.0)
+    keep = search_keep(hh, ww, x0, y0, fx, fy, float(c0[0]), float(c0[1]), r * r, cut, ux, uy, wx, wy,
+                       -params.wrist_margin * S)
     on_torso = False
-    if avoid_polygon_px is not None:
-        poly = np.asarray(avoid_polygon_px, dtype=np.float64)
-        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-            raise InputError(f"avoid_polygon_px must have shape (P >= 3, 2), got {poly.shape}")
-        if np.all(np.isfinite(poly)):
-            on_torso = cv2.pointPolygonTest(poly.astype(np.float32), (float(w[0]), float(w[1])), False) >= 0
+    poly = avoid_polygon_px   # (P >= 3, 2) float64, checked by detect_hand
+    if poly is not None:
+        pts = poly.tolist()
+        if all(math.isfinite(a) and math.isfinite(b) for a, b in pts):
+            on_torso = cv2.pointPolygonTest(poly.astype(np.float32), (wx, wy), False) >= 0
             if not on_torso:
-                pw = np.stack([(poly[:, 0] - x0 + 0.5) * fx - 0.5, (poly[:, 1] - y0 + 0.5) * fy - 0.5], axis=1)
-                torso = np.zeros_like(skin)
-                cv2.fillPoly(torso, [np.round(pw * 16).astype(np.int32)], 255, shift=4)
-                keep &= torso == 0
+                # work pixels in 1/16 (fillPoly's shift 4), rounded half to even as np.round
+                pw = np.array([[round(((a - x0 + 0.5) * fx - 0.5) * 16), round(((b - y0 + 0.5) * fy - 0.5) * 16)]
+                               for a, b in pts], dtype=np.int32)
+                # the polygon's pixels are cleared in keep itself (a bool array is one byte a pixel)
+                cv2.fillPoly(keep.view(np.uint8), [pw], 0, shift=4)
     return keep, on_torso
+
+
+_KERNEL_3 = np.ones((3, 3), np.uint8)
 
 
 def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandParams, image_hw: tuple[int, int],
@@ -230,9 +244,8 @@ def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandPara
     hh, ww = skin.shape
     k = 3 if min(hh, ww) >= 24 else 1
     if k > 1:
-        kernel = np.ones((k, k), np.uint8)
-        skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, kernel)
-        skin = cv2.morphologyEx(skin, cv2.MORPH_CLOSE, kernel)
+        skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, _KERNEL_3)
+        skin = cv2.morphologyEx(skin, cv2.MORPH_CLOSE, _KERNEL_3)
     n, labels, stats, cents = cv2.connectedComponentsWithStats(skin, connectivity=8)
     if n <= 1:
         return HandDetection.none()
@@ -248,10 +261,10 @@ def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandPara
     lab = best + 1
     bx, by, bw, bh = (int(v) for v in stats[lab, :4])
     mask_work = labels[by:by + bh, bx:bx + bw] == lab
-    X0 = x0 + int(np.floor(bx / fx))
-    Y0 = y0 + int(np.floor(by / fy))
-    X1 = min(W, x0 + int(np.ceil((bx + bw) / fx)))
-    Y1 = min(H, y0 + int(np.ceil((by + bh) / fy)))
+    X0 = x0 + math.floor(bx / fx)
+    Y0 = y0 + math.floor(by / fy)
+    X1 = min(W, x0 + math.ceil((bx + bw) / fx))
+    Y1 = min(H, y0 + math.ceil((by + bh) / fy))
     if f < 1.0:
         mask = cv2.resize(mask_work.astype(np.uint8), (X1 - X0, Y1 - Y0), interpolation=cv2.INTER_NEAREST) > 0
     else:
@@ -262,7 +275,7 @@ def _blob_detection(skin: np.ndarray, work: _Work, disc: _Disc, params: HandPara
     if on_torso:
         q *= 0.3
     return HandDetection(np.array([cx[best], cy[best]]), (X0, Y0, X1 - X0, Y1 - Y0),
-                         int(round(area_img[best])), float(np.clip(q, 0.0, 1.0)), mask)
+                         int(round(area_img[best])), min(max(q, 0.0), 1.0), mask)
 
 
 def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandParams = HandParams(),
@@ -288,15 +301,27 @@ def detect_hand(image_bgr: np.ndarray, wrist_px, elbow_px=None, *, params: HandP
     img = _check_image(image_bgr)
     w = _point("wrist_px", wrist_px)
     e = _point("elbow_px", elbow_px)
-    if not np.all(np.isfinite(w)):
+    if not np.isfinite(w).all():
         return HandDetection.none()
+    poly = None
+    if avoid_polygon_px is not None:
+        poly = np.asarray(avoid_polygon_px, dtype=np.float64)
+        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+            raise InputError(f"avoid_polygon_px must have shape (P >= 3, 2), got {poly.shape}")
+    return _detect_hand(img, w, e, params, scale_px, poly)
+
+
+def _detect_hand(img: np.ndarray, w: np.ndarray, e: np.ndarray, params: HandParams, scale_px: float | None,
+                 poly: np.ndarray | None) -> HandDetection:
+    """``detect_hand`` of a checked image, a finite wrist w (2,), an elbow e (2,) (NaN = none) and
+    an avoided polygon (P >= 3, 2) float64 or None."""
     disc = _hand_disc(w, e, params, scale_px)
     cropped = _work_crop(img, disc, params)
     if cropped is None:
         return HandDetection.none()
     crop, work = cropped
-    skin = skin_mask(crop, params)
-    keep, on_torso = _search_mask(skin, work, disc, w, params, avoid_polygon_px)
+    skin = _skin(crop, params)
+    keep, on_torso = _search_mask(skin, work, disc, w, params, poly)
     skin[~keep] = 0
     return _blob_detection(skin, work, disc, params, img.shape[:2], on_torso)
 
@@ -313,7 +338,7 @@ def _check_keypoints(uv_px, conf) -> tuple[np.ndarray, np.ndarray]:
 def _seen_shoulders(uv_px, conf, min_conf: float):
     """(uv (9, 2), seen (9,), right shoulder (2,), left shoulder (2,)) or None if a shoulder is unseen."""
     uv, c = _check_keypoints(uv_px, conf)
-    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= min_conf)
+    ok = np.isfinite(uv).all(axis=1) & (np.nan_to_num(c) >= min_conf)
     if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
         return None
     return uv, ok, uv[KP_R_SHOULDER], uv[KP_L_SHOULDER]
@@ -325,25 +350,43 @@ def torso_polygon(uv_px, conf, *, min_conf: float = 0.05) -> np.ndarray | None:
     The shoulder line, shrunk by 15 % at each end, swept away from the head (the eyes/nose, or
     image-down without them) by 1.3 shoulder widths (at least 0.9 of an upper arm's length).
     """
-    seen = _seen_shoulders(uv_px, conf, min_conf)
-    if seen is None:
+    uv, c = _check_keypoints(uv_px, conf)
+    return _torso_polygon(uv, _seen(uv, c, min_conf))
+
+
+def _seen(uv: np.ndarray, c: np.ndarray, min_conf: float) -> list[bool]:
+    """(9,) whether each keypoint is seen: finite pixels and a confidence >= min_conf (NaN counts as 0)."""
+    fin = np.isfinite(uv)
+    ok = fin[:, 0] & fin[:, 1] & ((c >= min_conf) | (np.isnan(c) & (0.0 >= min_conf)))
+    return ok.tolist()
+
+
+def _torso_polygon(uv: np.ndarray, ok: list[bool]) -> np.ndarray | None:
+    """``torso_polygon`` of checked keypoints uv (9, 2) and their seen flags (9,)."""
+    if not (ok[KP_R_SHOULDER] and ok[KP_L_SHOULDER]):
         return None
-    uv, ok, rs, ls = seen
-    neck = 0.5 * (rs + ls)
-    across = ls - rs
-    width = float(np.hypot(*across))
-    down = np.array([0.0, 1.0]) if width < 1e-9 else np.array([-across[1], across[0]]) / width
-    head = [uv[j] for j in (KP_R_EYE, KP_L_EYE, KP_NOSE) if ok[j]]
+    p = uv.tolist()
+    (rx, ry), (lx, ly) = p[KP_R_SHOULDER], p[KP_L_SHOULDER]
+    nx, ny = 0.5 * (rx + lx), 0.5 * (ry + ly)
+    ax, ay = lx - rx, ly - ry
+    width = float(np.hypot(ax, ay))
+    dx, dy = (0.0, 1.0) if width < 1e-9 else (-ay / width, ax / width)
+    head = [p[j] for j in (KP_R_EYE, KP_L_EYE, KP_NOSE) if ok[j]]
     if head:
-        if np.dot(np.mean(head, axis=0) - neck, down) > 0:
-            down = -down
-    elif down[1] < 0:
-        down = -down
-    upper = [float(np.hypot(*(uv[e] - uv[s]))) for s, e in ((KP_R_SHOULDER, KP_R_ELBOW), (KP_L_SHOULDER, KP_L_ELBOW))
-             if ok[s] and ok[e]]
+        hx, hy = head[0]
+        for q in head[1:]:
+            hx, hy = hx + q[0], hy + q[1]
+        hx, hy = hx / len(head), hy / len(head)
+        if (hx - nx) * dx + (hy - ny) * dy > 0:
+            dx, dy = -dx, -dy
+    elif dy < 0:
+        dx, dy = -dx, -dy
+    upper = [float(np.hypot(p[e][0] - p[s][0], p[e][1] - p[s][1]))
+             for s, e in ((KP_R_SHOULDER, KP_R_ELBOW), (KP_L_SHOULDER, KP_L_ELBOW)) if ok[s] and ok[e]]
     height = max(1.3 * width, 0.9 * max(upper) if upper else 0.0)
-    a, b = rs + 0.15 * across, ls - 0.15 * across
-    return np.array([a, b, b + height * down, a + height * down])
+    a = (rx + 0.15 * ax, ry + 0.15 * ay)
+    b = (lx - 0.15 * ax, ly - 0.15 * ay)
+    return np.array([a, b, (b[0] + height * dx, b[1] + height * dy), (a[0] + height * dx, a[1] + height * dy)])
 
 
 def detect_hands(image_bgr: np.ndarray, uv_px, conf, *, params: HandParams = HandParams()
@@ -364,20 +407,19 @@ def detect_hands(image_bgr: np.ndarray, uv_px, conf, *, params: HandParams = Han
     """
     img = _check_image(image_bgr)
     uv, c = _check_keypoints(uv_px, conf)
-    ok = np.all(np.isfinite(uv), axis=1) & (np.nan_to_num(c) >= params.min_conf)
-    torso = torso_polygon(uv, c, min_conf=params.min_conf)
+    ok = _seen(uv, c, params.min_conf)
+    torso = _torso_polygon(uv, ok)
     out = []
     for wi, ei, si in ((KP_R_WRIST, KP_R_ELBOW, KP_R_SHOULDER), (KP_L_WRIST, KP_L_ELBOW, KP_L_SHOULDER)):
         if not ok[wi]:
             out.append(HandDetection.none())
             continue
-        elbow = uv[ei] if ok[ei] else None
         scale = None
         if ok[ei]:
             scale = float(np.hypot(*(uv[wi] - uv[ei])))
             if ok[si]:
                 scale = max(scale, 0.75 * float(np.hypot(*(uv[ei] - uv[si]))))
-        out.append(detect_hand(img, uv[wi], elbow, params=params, scale_px=scale, avoid_polygon_px=torso))
+        out.append(_detect_hand(img, uv[wi], uv[ei] if ok[ei] else np.full(2, np.nan), params, scale, torso))
     return out[0], out[1]
 
 
@@ -400,7 +442,7 @@ class EyeDetection:
 
     @property
     def found(self) -> bool:
-        return bool(np.all(np.isfinite(self.eyes_px)))
+        return bool(np.isfinite(self.eyes_px).all())
 
     @staticmethod
     def none() -> "EyeDetection":
@@ -518,14 +560,14 @@ def detect_eyes(image_bgr: np.ndarray, *, search_xywh=None, keypoints_eyes_px=No
         kp = np.asarray(keypoints_eyes_px, dtype=np.float64)
         if kp.shape != (2, 2):
             raise InputError(f"keypoints_eyes_px must have shape (2, 2), got {kp.shape}")
-        if np.all(np.isfinite(kp)):
+        if np.isfinite(kp).all():
             return EyeDetection(kp.copy(), None, "keypoints", float(np.clip(keypoints_quality, 0.0, 1.0)))
     img = _check_image(image_bgr)
     H, W = img.shape[:2]
     if search_xywh is None:
         region = (0, 0, W, H)
     else:
-        if len(search_xywh) != 4 or not np.all(np.isfinite(np.asarray(search_xywh, dtype=np.float64))):
+        if len(search_xywh) != 4 or not np.isfinite(np.asarray(search_xywh, dtype=np.float64)).all():
             raise InputError(f"search_xywh must be 4 finite numbers (x, y, w, h), got {search_xywh!r}")
         region = _clip_box(search_xywh, W, H)
         if region is None:

@@ -19,6 +19,7 @@ Pure apart from OpenCV: arrays in, arrays out; no IO, no rerun.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -58,6 +59,8 @@ class RectifiedPair:
     angle_deg: float
     #: (view, axis) -> the view's rectified extent along the axis (``_rectified_extent``), filled on first use
     _extents: dict = field(default_factory=dict, init=False, repr=False)
+    #: view -> (K, dist, R_rect, P[:, :3]) as contiguous arrays for OpenCV (``_view_consts``), filled on first use
+    _consts: dict = field(default_factory=dict, init=False, repr=False)
 
     @property
     def cameras(self) -> tuple[Camera, Camera]:
@@ -110,17 +113,29 @@ def _pixels(name: str, uv) -> np.ndarray:
     return arr
 
 
+def _view_consts(pair: RectifiedPair, v: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(K (3, 3), dist (D,), R_rect (3, 3), P[:, :3] (3, 3)) of view v, contiguous, built once per pair."""
+    c = pair._consts.get(v)
+    if c is None:
+        cam = pair.cameras[v]
+        c = pair._consts[v] = tuple(np.ascontiguousarray(a) for a in (cam.K, cam.dist, pair.R_rect[v], pair.P[v][:, :3]))
+    return c
+
+
 def raw_to_rectified(pair: RectifiedPair, view: int, uv_px) -> np.ndarray:
     """(..., 2) raw pixels of ``view`` (0 primary, 1 stereo) -> (..., 2) rectified pixels; NaN stays NaN."""
     v = _view(pair, view)
     uv = _pixels("uv_px", uv_px)
-    cam = pair.cameras[v]
+    K, dist, R_rect, Pk = _view_consts(pair, v)
+    if uv.shape == (2,):   # one point (the hands' centres): no masking
+        if not (np.isfinite(uv[0]) and np.isfinite(uv[1])):
+            return np.full(2, np.nan)
+        return cv2.undistortPointsIter(uv.reshape(1, 1, 2), K, dist, R_rect, Pk, _CRIT).reshape(2)
     flat = uv.reshape(-1, 2)
-    ok = np.all(np.isfinite(flat), axis=1)
+    ok = np.isfinite(flat).all(axis=1)
     out = np.full_like(flat, np.nan)
     if ok.any():
-        r = cv2.undistortPointsIter(flat[ok].reshape(-1, 1, 2), cam.K, cam.dist, pair.R_rect[v],
-                                    pair.P[v][:, :3], _CRIT)
+        r = cv2.undistortPointsIter(flat[ok].reshape(-1, 1, 2), K, dist, R_rect, Pk, _CRIT)
         out[ok] = r.reshape(-1, 2)
     return out.reshape(uv.shape)
 
@@ -134,7 +149,7 @@ def rectified_to_raw(pair: RectifiedPair, view: int, uv_rect) -> np.ndarray:
     flat = uv.reshape(-1, 2)
     rays = np.column_stack([(flat[:, 0] - Pk[0, 2]) / Pk[0, 0], (flat[:, 1] - Pk[1, 2]) / Pk[1, 1],
                             np.ones(len(flat))]) @ pair.R_rect[v]  # R_rect^T ray, camera frame
-    ok = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > 1e-9)
+    ok = np.isfinite(rays).all(axis=1) & (rays[:, 2] > 1e-9)
     out = np.full_like(flat, np.nan)
     if ok.any():
         p, _ = cv2.projectPoints(rays[ok], np.zeros(3), np.zeros(3), cam.K, cam.dist)
@@ -144,11 +159,11 @@ def rectified_to_raw(pair: RectifiedPair, view: int, uv_rect) -> np.ndarray:
 
 def _box_maps(pair: RectifiedPair, v: int, x0: int, y0: int, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
     """(map_x, map_y) (h, w) float32 raw pixels of the rectified box [x0, x0 + w) x [y0, y0 + h) of view v."""
-    cam = pair.cameras[v]
-    Pk = pair.P[v][:, :3].copy()
+    K, dist, R_rect, Pk = _view_consts(pair, v)
+    Pk = Pk.copy()
     Pk[0, 2] -= x0
     Pk[1, 2] -= y0
-    return cv2.initUndistortRectifyMap(cam.K, cam.dist, pair.R_rect[v], Pk, (int(w), int(h)), cv2.CV_32FC1)
+    return cv2.initUndistortRectifyMap(K, dist, R_rect, Pk, (int(w), int(h)), cv2.CV_32FC1)
 
 
 def rectified_patch(pair: RectifiedPair, view: int, image: np.ndarray, x0: int, y0: int, w: int, h: int
@@ -256,18 +271,18 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
     c = _pixels("centre_px", centre_px)
     if c.shape != (2,):
         raise InputError(f"centre_px must have shape (2,), got {c.shape}")
-    if not np.all(np.isfinite(c)):
+    if not np.isfinite(c).all():
         return _failed("no-detection")
     lo, hi = sorted(float(v) for v in disparity_range_px)
     if not (np.isfinite(lo) and np.isfinite(hi)):
         raise InputError(f"disparity_range_px must be finite, got {disparity_range_px!r}")
     r = int(max(3, round(half_size_px)))
     cr = raw_to_rectified(pair, 0, c)
-    if not np.all(np.isfinite(cr)):
+    if not np.isfinite(cr).all():
         return _failed("out-of-image")
     ax = pair.axis
     # template box (rectified primary), centred on the rounded centre
-    ci = np.round(cr).astype(int)
+    ci = [int(round(x)) for x in cr.tolist()]   # round half to even, as np.round
     img_p = np.asarray(image_p)
     if not (img_p.ndim == 2 or (img_p.ndim == 3 and img_p.shape[2] == 3)):
         raise InputError(f"image must be (H, W) or (H, W, 3), got shape {img_p.shape}")
@@ -280,17 +295,20 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
         weight = _rectified_mask(mask_p, maps, 2 * r + 1)
     # search strip in the stereo view: along the axis from (centre + offset + lo - 1) to (+ hi + 1)
     v = params.vertical_slack_px
-    s_lo = int(np.floor(ci[ax] + pair.offset_px + lo)) - r - 1
-    s_hi = int(np.ceil(ci[ax] + pair.offset_px + hi)) + r + 1
+    s_lo = math.floor(ci[ax] + pair.offset_px + lo) - r - 1
+    s_hi = math.ceil(ci[ax] + pair.offset_px + hi) + r + 1
     lo_img, hi_img = _rectified_extent(pair, 1, ax)  # the stereo image's rectified extent along the axis
-    s_lo, s_hi = max(s_lo, int(np.floor(lo_img)) - r - 1), min(s_hi, int(np.ceil(hi_img)) + r + 1)
+    s_lo, s_hi = max(s_lo, math.floor(lo_img) - r - 1), min(s_hi, math.ceil(hi_img) + r + 1)
     length = s_hi - s_lo + 1
     if length < 2 * r + 4 or length > params.max_search_px:
         return _failed("out-of-image")
+    img_s = np.asarray(image_s)
+    if not (img_s.ndim == 2 or (img_s.ndim == 3 and img_s.shape[2] == 3)):
+        raise InputError(f"image must be (H, W) or (H, W, 3), got shape {img_s.shape}")
     if ax == 0:
-        strip, svalid = rectified_patch(pair, 1, image_s, s_lo, ci[1] - r - v, length, 2 * (r + v) + 1)
+        strip, svalid = _sample(img_s, *_box_maps(pair, 1, s_lo, ci[1] - r - v, length, 2 * (r + v) + 1))
     else:
-        strip, svalid = rectified_patch(pair, 1, image_s, ci[0] - r - v, s_lo, 2 * (r + v) + 1, length)
+        strip, svalid = _sample(img_s, *_box_maps(pair, 1, ci[0] - r - v, s_lo, 2 * (r + v) + 1, length))
         tpl, strip, svalid = tpl.T, strip.T, svalid.T
         weight = None if weight is None else weight.T
     if svalid.mean() < 0.5:
@@ -304,7 +322,7 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
         return _failed("behind", m)
     z_rect = pair.shift_px / d
     cx, cy = m.centre_px if ax == 0 else m.centre_px[::-1]  # template (x, y) -> rectified offset
-    centre_rect = ci - r + np.array([cx, cy])
+    centre_rect = np.array([ci[0] - r + cx, ci[1] - r + cy])
     X = rectified_to_world(pair, centre_rect, z_rect)
     depth = float(pair.primary.depth(X))
     std = abs(depth * m.shift_std_px / d)

@@ -21,6 +21,7 @@ rectifying: triangulating the matched points directly is exact and cheaper.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +56,8 @@ class DepthMeasurement:
 
     @property
     def valid(self) -> bool:
-        return bool(np.isfinite(self.depth_m) and np.all(np.isfinite(self.point_world)))
+        p = self.point_world
+        return bool(math.isfinite(self.depth_m) and math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]))
 
 
 def _pair(name: str, value) -> np.ndarray:
@@ -71,7 +73,7 @@ def _pixel_std(pixel_std_px) -> np.ndarray:
         s = np.asarray(pixel_std_px, dtype=np.float64)
     except (TypeError, ValueError):
         s = np.full(3, np.nan)
-    if s.ndim > 1 or s.size not in (1, 2) or not np.all(np.isfinite(s)) or np.any(s < 0):
+    if s.ndim > 1 or s.size not in (1, 2) or not np.isfinite(s).all() or np.any(s < 0):
         raise InputError(f"pixel_std_px must be one or two (primary, stereo) finite numbers >= 0, got {pixel_std_px!r}")
     return np.broadcast_to(s.ravel(), (2,)).copy()
 
@@ -106,13 +108,15 @@ def stereo_depth(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixe
 
 
 def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pixel_std_px,
-                  place_px=None, source: str = "") -> list[DepthMeasurement]:
+                  place_px=None, source: str = "", depth_std: bool = True) -> list[DepthMeasurement]:
     """:func:`stereo_depth` of M matched points in one batched triangulation.
 
     Parameters
     ----------
     uv_primary, uv_stereo : (M, 2) raw pixels per view. place_px : (M, 2) or None (= uv_primary).
     pixel_std_px : one number or (primary, stereo), shared by the M points, or (M, 2) per point.
+    depth_std : False = skip the 1-sigma (``depth_std_m`` NaN; the point, depth and reprojection
+        error are the same, each point is triangulated on its own): for a caller that may not need it.
 
     Returns
     -------
@@ -127,42 +131,53 @@ def stereo_depths(primary: Camera, stereo: Camera, uv_primary, uv_stereo, *, pix
     M = up.shape[0]
     sig_arr = np.asarray(pixel_std_px, dtype=np.float64) if not isinstance(pixel_std_px, str) else None
     if sig_arr is not None and sig_arr.ndim == 2:
-        if sig_arr.shape != (M, 2) or not np.all(np.isfinite(sig_arr)) or np.any(sig_arr < 0):
+        if sig_arr.shape != (M, 2) or not np.isfinite(sig_arr).all() or np.any(sig_arr < 0):
             raise InputError(f"pixel_std_px per point must be ({M}, 2) finite numbers >= 0, got shape {sig_arr.shape}")
         sig = sig_arr
     else:
         sig = np.broadcast_to(_pixel_std(pixel_std_px), (M, 2))
-    ok = np.all(np.isfinite(up), axis=1) & np.all(np.isfinite(us), axis=1) & np.all(np.isfinite(place), axis=1)
+    ok = np.isfinite(up).all(axis=1) & np.isfinite(us).all(axis=1) & np.isfinite(place).all(axis=1)
     out = [_failed(source)] * M
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return out
     # per point: the base pixels plus +/- h on each of the 4 pixel coordinates, all in one triangulation
     h = 0.25
-    uv = np.repeat(np.stack([up[idx], us[idx]])[:, :, None, :], 9, axis=2)  # (2 views, m, 9, 2)
-    for k in range(4):
-        view, axis = divmod(k, 2)
-        uv[view, :, 1 + 2 * k, axis] += h
-        uv[view, :, 2 + 2 * k, axis] -= h
+    uv = np.repeat(np.stack([up[idx], us[idx]])[:, :, None, :], 9 if depth_std else 1, axis=2)  # (2 views, m, 9, 2)
+    if depth_std:
+        uv[_STEP_VIEW, :, _STEP_COPY, _STEP_AXIS] += _STEP_H[:, None]
     X = triangulate([primary, stereo], uv)  # (m, 9, 3)
     z = primary.depth(X)                    # (m, 9)
     X0 = X[:, 0]
     with np.errstate(invalid="ignore"):
-        good = np.all(np.isfinite(X0), axis=1) & (z[:, 0] > 0) & (stereo.depth(X0) > 0)
+        good = np.isfinite(X0).all(axis=1) & (z[:, 0] > 0) & (stereo.depth(X0) > 0)
     n_ok = np.flatnonzero(good)
     if n_ok.size == 0:
         return out
     i_ok = idx[n_ok]
-    J = (z[n_ok, 1::2] - z[n_ok, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
-    std = np.sqrt(np.sum((J * np.repeat(sig[i_ok], 2, axis=1)) ** 2, axis=1))
+    zk = z[n_ok]
+    if depth_std:
+        J = (zk[:, 1::2] - zk[:, 2::2]) / (2 * h)  # d depth / d pixel, (k, 4) ordered (up_x, up_y, us_x, us_y)
+        std = np.sqrt(np.sum((J * np.repeat(sig[i_ok], 2, axis=1)) ** 2, axis=1))
+    else:
+        std = np.full(n_ok.size, np.nan)
     Xg = X0[n_ok]
     err2 = (np.sum((primary.project(Xg) - up[i_ok]) ** 2, axis=1)
             + np.sum((stereo.project(Xg) - us[i_ok]) ** 2, axis=1))
     reproj = np.sqrt(0.5 * err2)
-    placed = primary.point_at_depth(place[i_ok], z[n_ok, 0])
-    for k, i in enumerate(i_ok):
-        out[i] = DepthMeasurement(placed[k], float(z[n_ok[k], 0]), float(std[k]), source, float(reproj[k]))
+    z0 = zk[:, 0]
+    placed = primary.point_at_depth(place[i_ok], z0)
+    for i, p, zi, si, ri in zip(i_ok.tolist(), placed, z0.tolist(), std.tolist(), reproj.tolist()):
+        out[i] = DepthMeasurement(p, zi, si, source, ri)
     return out
+
+
+#: the 8 perturbed copies of ``stereo_depths``: copy 1 + 2k adds h to pixel coordinate k = (view, axis)
+#: (primary x, primary y, stereo x, stereo y), copy 2 + 2k subtracts it (h = 0.25 px)
+_STEP_VIEW = np.repeat([0, 0, 1, 1], 2)
+_STEP_AXIS = np.repeat([0, 1, 0, 1], 2)
+_STEP_COPY = np.arange(1, 9)
+_STEP_H = np.tile([0.25, -0.25], 4)
 
 
 def disparity_depth(focal_px: float, baseline_m: float, disparity_px, disparity_std_px=0.0):
@@ -228,11 +243,13 @@ def hand_depth_from_detections(primary: Camera, stereo: Camera, hand_p: HandDete
 
 def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_s, wrists_px_primary, *,
                                 pixel_std_px=None, max_reproj_px: float | None = None,
-                                min_quality: float = 0.05) -> list[DepthMeasurement | None]:
+                                min_quality: float = 0.05, depth_std: bool = True) -> list[DepthMeasurement | None]:
     """:func:`hand_depth_from_detections` for M hands at once (one batched triangulation).
 
     hands_p, hands_s : M detections per view; wrists_px_primary : (M, 2) raw pixels;
     pixel_std_px : (M, 2) per hand and view, or None for the area-based default.
+    depth_std : False = without the 1-sigma (NaN), as :func:`stereo_depths`; each hand is the same
+        alone as in the batch.
     Returns M results (DepthMeasurement or None), in order.
     """
     wrists = np.asarray(wrists_px_primary, dtype=np.float64).reshape(-1, 2)
@@ -241,7 +258,7 @@ def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_
         raise InputError(f"hands_p, hands_s and wrists_px_primary must hold as many hands, got "
                          f"{M}, {len(hands_s)} and {wrists.shape[0]}")
     use = [i for i in range(M) if hands_p[i].found and hands_s[i].found
-           and min(hands_p[i].quality, hands_s[i].quality) >= min_quality and np.all(np.isfinite(wrists[i]))]
+           and min(hands_p[i].quality, hands_s[i].quality) >= min_quality and np.isfinite(wrists[i]).all()]
     out: list[DepthMeasurement | None] = [None] * M
     if not use:
         return out
@@ -251,7 +268,7 @@ def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_
         sig = np.asarray(pixel_std_px, dtype=np.float64).reshape(M, 2)[use]
     ms = stereo_depths(primary, stereo, np.stack([hands_p[i].centroid_px for i in use]),
                        np.stack([hands_s[i].centroid_px for i in use]), pixel_std_px=sig,
-                       place_px=wrists[use], source="hand-stereo")
+                       place_px=wrists[use], source="hand-stereo", depth_std=depth_std)
     for i, m in zip(use, ms):
         if not m.valid:
             continue
@@ -330,7 +347,7 @@ def eyes_depth(primary: Camera, stereo: Camera, eyes_p: EyeDetection, eyes_s: Ey
     if not (eyes_p.found and eyes_s.found):
         return None
     neck = _pair("neck_px_primary", neck_px_primary)
-    if not np.all(np.isfinite(neck)):
+    if not np.isfinite(neck).all():
         return None
     ms = [stereo_depth(primary, stereo, eyes_p.eyes_px[k], eyes_s.eyes_px[k], pixel_std_px=pixel_std_px,
                        source="eye-stereo") for k in range(2)]
