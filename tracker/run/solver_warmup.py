@@ -79,6 +79,7 @@ def warm_solve(solve_chain) -> None:
                 np.array([0.28, 0.37, 0.24, 0.24, 0.37]), (0.8, 1.2), parallel=False)
     warm_candidates()
     warm_triangulation()
+    warm_hand_detection()
 
 
 def warm_candidates() -> None:
@@ -112,6 +113,16 @@ def warm_triangulation() -> None:
     triangulate(cams, np.stack([c.project(X) for c in cams]))
 
 
+def warm_hand_detection() -> None:
+    """One hand detection on a small image with a skin-coloured patch: the search mask's compiled loop
+    (``tracker.measure.detector_kernels``) that hands mode calls on every frame."""
+    from tracker.measure.detectors import detect_hand
+
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[40:70, 60:90] = (90, 130, 200)
+    detect_hand(img, np.array([70.0, 60.0]), np.array([40.0, 40.0]))
+
+
 def entry_kernels() -> tuple:
     """The numba dispatchers a solve call enters (their callees are compiled with them), and the
     triangulation's (:func:`warm_triangulation`)."""
@@ -121,8 +132,10 @@ def entry_kernels() -> tuple:
     from tracker.geometry.chain_open import open_chain_kernel
     from tracker.geometry.plausibility_kernel import pose_terms
     from tracker.geometry.triangulation_kernels import dlt_centred, refine_points
+    from tracker.measure.detector_kernels import search_keep
 
-    return (_solve_serial, _check_numeric, open_chain_kernel, pose_terms, bone_gn, refine_points, dlt_centred)
+    return (_solve_serial, _check_numeric, open_chain_kernel, pose_terms, bone_gn, refine_points, dlt_centred,
+            search_keep)
 
 
 def cache_is_warm(kernels: tuple | None = None) -> bool:
