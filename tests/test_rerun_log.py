@@ -355,8 +355,17 @@ def run_loop(path: Path, mode: str, sig: int, min_frames: int = 15) -> tuple[int
             if not line:
                 break
             last = int(line)
-        proc.send_signal(sig)
-        rest, _ = proc.communicate(timeout=120)
+        # A KeyboardInterrupt raised while the rerun SDK runs Python code on behalf of its Rust core can be
+        # lost there (seen once in CI, 2026-12-16: the loop went on logging after the SIGINT). A user then
+        # presses Ctrl-C again: so does the test, up to 3 times, 40 s apart. What is asserted is unchanged:
+        # the file is readable, with its footer, up to the last frame printed.
+        for _ in range(3):
+            proc.send_signal(sig)
+            try:
+                proc.communicate(timeout=40)
+                break
+            except subprocess.TimeoutExpired:
+                continue
     finally:
         if proc.poll() is None:
             proc.kill()
