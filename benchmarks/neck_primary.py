@@ -54,13 +54,7 @@ def main(argv: list[str]) -> None:
     keep = _opt(argv, "--keep")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(keep[0]) if keep else Path(tmp)
-        source = None
-        for i in rig_ids:
-            seed, rig = every[i]
-            cfg_path = folder / rig.label / "recording.toml"
-            if not cfg_path.is_file():
-                source = source or semireal.load_source(semireal.SOURCE)
-                cfg_path, _ = semireal.build(rig, source, folder, seed)
+        for rig, cfg_path in semireal.rig_configs(every, rig_ids, folder):
             r = figures.evaluate(load_config(cfg_path, ["measurements.joints=primary"] + sets))
             out["rigs"].append({"rig": rig.label, **{k: r[k] for k in KEYS}})
         for pair in pairs:

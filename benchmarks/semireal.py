@@ -73,6 +73,19 @@ def build(rig: VirtualRig, source, folder: Path, seed: int):
     return write_semireal(rec, folder / rig.label, name=f"sr{seed}"), rec
 
 
+def rig_configs(every: list, rig_ids, folder: Path):
+    """(rig, config path) for ``every[i]`` (seed, rig) of each i in ``rig_ids``: a rig already written in
+    ``folder`` (a ``--keep`` folder) is reused, the others are built (the source is read once, when needed)."""
+    source = None
+    for i in rig_ids:
+        seed, rig = every[i]
+        cfg_path = folder / rig.label / "recording.toml"
+        if not cfg_path.is_file():
+            source = source or load_source(SOURCE)
+            cfg_path, _ = build(rig, source, folder, seed)
+        yield rig, cfg_path
+
+
 def evaluate_rig(rig: VirtualRig, source, folder: Path, seed: int) -> dict:
     """One rig: ``figures.evaluate`` in both modes, with what made the rig."""
     cfg_path, rec = build(rig, source, folder, seed)

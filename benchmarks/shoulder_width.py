@@ -117,13 +117,7 @@ def main(argv: list[str]) -> None:
                                                 f'cameras.views=["{p}", "{s}"]', "measurements.joints=primary"])
             out["pairs"].append({"name": pair, **compare(cfg)})
         folder = Path(keep[0]) if keep else Path(tmp)
-        source = None
-        for i in rig_ids:
-            seed, rig = every[i]
-            cfg_path = folder / rig.label / "recording.toml"
-            if not cfg_path.is_file():
-                source = source or semireal.load_source(semireal.SOURCE)
-                cfg_path, _ = semireal.build(rig, source, folder, seed)
+        for rig, cfg_path in semireal.rig_configs(every, rig_ids, folder):
             row = compare(load_config(cfg_path, ["measurements.joints=primary"]))
             out["rigs"].append({"name": rig.label, "wide": rig.label.startswith("wide"), **row})
     groups = {"pairs": out["pairs"], "parallel_rigs": [r for r in out["rigs"] if not r["wide"]],
