@@ -317,7 +317,10 @@ def test_float32_only_at_boundary_does_not_mutate_inputs(tmp_path):
 
 # ----------------------------------------------------------------------------- crash safety
 LOOP = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    # a process started from a background job (a CI script's `cmd &`) inherits SIGINT ignored, and Python
+    # then never raises KeyboardInterrupt: restore what a script started from a terminal has
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path.insert(0, {tests!r})
     import numpy as np
     from test_rerun_log import make_cameras, make_record
@@ -355,17 +358,8 @@ def run_loop(path: Path, mode: str, sig: int, min_frames: int = 15) -> tuple[int
             if not line:
                 break
             last = int(line)
-        # A KeyboardInterrupt raised while the rerun SDK runs Python code on behalf of its Rust core can be
-        # lost there (seen once in CI, 2026-12-16: the loop went on logging after the SIGINT). A user then
-        # presses Ctrl-C again: so does the test, up to 3 times, 40 s apart. What is asserted is unchanged:
-        # the file is readable, with its footer, up to the last frame printed.
-        for _ in range(3):
-            proc.send_signal(sig)
-            try:
-                proc.communicate(timeout=40)
-                break
-            except subprocess.TimeoutExpired:
-                continue
+        proc.send_signal(sig)
+        proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
