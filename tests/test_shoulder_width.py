@@ -10,7 +10,7 @@ from tracker.choose.kalman import TrackingParams
 from tracker.choose.scale import choose_scale
 from tracker.geometry.skeleton import Joint, Proportions
 from tracker.measure.measurement import measure_frame
-from tracker.measure.shoulder_width import measured_shoulder_width
+from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points
 from tracker.synthetic.motion import MotionSpec
 from tracker.synthetic.rig import RigSpec
 from tracker.synthetic.sequence import make_sequence
@@ -35,8 +35,22 @@ def _uv(noise_px: float = 0.0, seed: int = 0) -> list[np.ndarray]:
     return out
 
 
+def _width(uv: list[np.ndarray], **kw):
+    return measured_shoulder_width(shoulder_points(uv, P, S, 0, 1), **kw)
+
+
+def test_shoulder_points_are_the_true_shoulders():
+    pts = shoulder_points(_uv(), P, S, 0, 1)
+    assert pts.shape == (T, 2, 3)
+    assert np.max(np.abs(pts - SEQ.joints[:, [Joint.R_SHOULDER, Joint.L_SHOULDER]])) < 1e-6
+    uv = _uv()
+    uv[3][1, Joint.L_SHOULDER] = np.nan          # unseen in the stereo view: no point, the other kept
+    pts = shoulder_points(uv, P, S, 0, 1)
+    assert np.isnan(pts[3, 1]).all() and np.isfinite(pts[3, 0]).all()
+
+
 def test_noise_free_width_is_the_true_one():
-    got = measured_shoulder_width(_uv(), P, S, 0, 1, min_frames=10)
+    got = _width(_uv(), min_frames=10)
     assert got is not None
     med, spread, n = got
     assert med == pytest.approx(TRUE_W, abs=1e-3)
@@ -45,16 +59,16 @@ def test_noise_free_width_is_the_true_one():
 
 
 def test_too_few_frames_or_too_noisy_gives_none():
-    assert measured_shoulder_width(_uv(), P, S, 0, 1, min_frames=T + 1) is None
+    assert _width(_uv(), min_frames=T + 1) is None
     uv = _uv()
     for u in uv[: T // 2]:
         u[0, Joint.R_SHOULDER] = np.nan          # unseen in the primary view: not a width frame
-    assert measured_shoulder_width(uv, P, S, 0, 1, min_frames=T // 2 + 1) is None
-    assert measured_shoulder_width(uv, P, S, 0, 1, min_frames=T // 2)[2] == T // 2
+    assert _width(uv, min_frames=T // 2 + 1) is None
+    assert _width(uv, min_frames=T // 2)[2] == T // 2
     noisy = _uv(noise_px=25.0, seed=1)
-    loose = measured_shoulder_width(noisy, P, S, 0, 1, min_frames=10, max_rel_spread=10.0)
+    loose = _width(noisy, min_frames=10, max_rel_spread=10.0)
     assert loose is not None and loose[1] > 0.02
-    assert measured_shoulder_width(noisy, P, S, 0, 1, min_frames=10, max_rel_spread=0.5 * loose[1] / loose[0]) is None
+    assert _width(noisy, min_frames=10, max_rel_spread=0.5 * loose[1] / loose[0]) is None
 
 
 def test_choose_scale_keeps_to_the_widths_L():

@@ -48,7 +48,7 @@ def _chain_total_cm(p: Proportions) -> float:
     return 2.0 * p.forearm_cm + 2.0 * p.upper_arm_cm + p.shoulder_width_cm
 
 
-def _scaled(lengths_m: np.ndarray, reference: Proportions, height_cm: float | None) -> tuple[Proportions, float]:
+def scaled_proportions(lengths_m: np.ndarray, reference: Proportions, height_cm: float | None) -> tuple[Proportions, float]:
     """(forearm, upper arm, shoulder) lengths in metres -> (Proportions at L = 1, L)."""
     f, u, s = (float(v) for v in lengths_m)
     if height_cm is not None:
@@ -162,7 +162,7 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
     extra: dict = {}
     if prior is not None:
         med, extra = _points_within_prior(np.array(med), spread, n_all, prior, min_identify_frames, frames_per_sample)
-    est, L = _scaled(np.array(med), reference, height_cm)
+    est, L = scaled_proportions(np.array(med), reference, height_cm)
     rel = [spread[n]["robust_std_m"] / spread[n]["median_m"] for n, _ in BONE_PAIRS]
     shares = [2.0 * med[0], 2.0 * med[1], med[2]]
     extra = {**extra, "bone_rel_spread": weighted_spread(rel, shares)}

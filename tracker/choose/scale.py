@@ -112,7 +112,7 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
 def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: TrackingParams,
                  *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
                  learn_offset: bool = True, prior: ProportionPrior | None = None,
-                 width_m: float | None = None, width_gate: float = WIDTH_L_GATE) -> tuple | None:
+                 width_m: float | None = None, width_gate: float = WIDTH_L_GATE, more_unary=None) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
     hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
@@ -158,6 +158,8 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
         dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
         nstd = [m.neck_std_m for m in meas]
         extra = neck_depth_costs(dev, nstd, offset_std_m)
+        if more_unary is not None:
+            extra = [a + b for a, b in zip(extra, more_unary(wide))]
         path = OfflinePath(wide, tparams)   # the modes' choices share the motion terms
         modes = estimate_L_modes(wide, tparams, n_modes)
         if width_m is not None:

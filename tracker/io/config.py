@@ -152,6 +152,11 @@ class MeasurementsConfig:
         and the wrist keypoints' own two-view depth by their variances (``tracker.measure.wrist_depth``).
     shoulder_width : primary mode: the offline scale choice takes the recording's shoulder width,
         measured from the two shoulder keypoints' stereo depths (``tracker.measure.shoulder_width``).
+    arm_bones : primary mode, with the shoulder width measured: the forearm and upper arm are
+        measured between the stereo-fixed wrist and shoulder points, the elbow on its ray
+        (``tracker.measure.arm_bones``), and are the proportions of the scale choice.
+    joint_depths : primary mode: the offline choice also scores each candidate's elbow and
+        shoulder depths against those joints' own two-view depths (``tracker.measure.joint_stereo``).
     """
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
@@ -163,6 +168,8 @@ class MeasurementsConfig:
     hand_segment: bool = field(default=False, metadata=_spec("bool"))
     fuse_keypoint_wrists: bool = field(default=True, metadata=_spec("bool"))
     shoulder_width: bool = field(default=True, metadata=_spec("bool"))
+    arm_bones: bool = field(default=True, metadata=_spec("bool"))
+    joint_depths: bool = field(default=True, metadata=_spec("bool"))
 
 
 @dataclass(frozen=True)

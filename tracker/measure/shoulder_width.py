@@ -16,7 +16,7 @@ import numpy as np
 
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import Joint
-from tracker.measure.stereo import stereo_depths
+from tracker.measure.joint_stereo import stereo_points
 
 #: fewest frames with both shoulders' stereo depths for a width
 WIDTH_MIN_FRAMES = 20
@@ -25,32 +25,29 @@ WIDTH_MIN_FRAMES = 20
 WIDTH_MAX_REL_SPREAD = 0.25
 
 
-def measured_shoulder_width(uv_px: Sequence[np.ndarray], primary: Camera, stereo: Camera, ip: int, is_: int, *,
-                            pixel_std_px: float = 2.0, min_frames: int = WIDTH_MIN_FRAMES,
-                            max_rel_spread: float = WIDTH_MAX_REL_SPREAD) -> tuple[float, float, int] | None:
-    """The recording's shoulder width from the shoulder keypoints' two-view depths.
+def shoulder_points(uv_px: Sequence[np.ndarray], primary: Camera, stereo: Camera, ip: int, is_: int, *,
+                    pixel_std_px: float = 2.0) -> np.ndarray:
+    """(T, 2, 3) right/left shoulder points, world metres: each shoulder keypoint on its primary
+    ray at its two-view depth; NaN where a view misses it or the depth is not valid.
 
     uv_px : per frame (V, 7, 2) raw pixels of the skeleton joints (``Measurement.uv_px``), NaN unseen.
     primary, stereo : the pair's cameras; ip, is_ : their indices in V.
-    Each frame where both views see both shoulders and both depths are valid gives the distance
-    between the two shoulder points (each on its primary ray at its stereo depth).
+    """
+    return stereo_points(uv_px, primary, stereo, ip, is_, (int(Joint.R_SHOULDER), int(Joint.L_SHOULDER)),
+                         pixel_std_px=pixel_std_px)[0]
+
+
+def measured_shoulder_width(points: np.ndarray, *, min_frames: int = WIDTH_MIN_FRAMES,
+                            max_rel_spread: float = WIDTH_MAX_REL_SPREAD) -> tuple[float, float, int] | None:
+    """The recording's shoulder width from the shoulder points (:func:`shoulder_points`, (T, 2, 3)
+    world metres): the distance between the two points of each frame that has both.
 
     Returns (median_m, spread_m, n_frames): the median width (metres), 1.4826 times its median
     absolute deviation (metres) and the frames used; None with fewer than ``min_frames`` frames
     or a spread above ``max_rel_spread`` times the median.
     """
-    sh = [int(Joint.R_SHOULDER), int(Joint.L_SHOULDER)]
-    up, us = [], []
-    for uv in uv_px:
-        a, b = uv[ip, sh], uv[is_, sh]
-        if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
-            up.append(a)
-            us.append(b)
-    if len(up) < min_frames:
-        return None
-    ms = stereo_depths(primary, stereo, np.concatenate(up), np.concatenate(us), pixel_std_px=pixel_std_px)
-    w = np.array([np.linalg.norm(ms[2 * k].point_world - ms[2 * k + 1].point_world)
-                  for k in range(len(up)) if ms[2 * k].valid and ms[2 * k + 1].valid])
+    both = np.isfinite(points).all(axis=(1, 2))
+    w = np.linalg.norm(points[both, 0] - points[both, 1], axis=1)
     if w.size < min_frames:
         return None
     med = float(np.median(w))

@@ -28,10 +28,10 @@ from tracker.choose.fill import FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cov
 from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points, split_forearm
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
-from tracker.choose.proportions import identifiability_line
+from tracker.choose.proportions import identifiability_line, scaled_proportions
 from tracker.choose.refine import REFINE_PRIOR_GAIN
 from tracker.choose.refine_batch import refine_track
-from tracker.choose.scale import calibrate_proportions, choose_scale, noise_matched_params
+from tracker.choose.scale import WIDTH_L_GATE, calibrate_proportions, choose_scale, noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
@@ -41,7 +41,9 @@ from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
-from tracker.measure.shoulder_width import measured_shoulder_width
+from tracker.measure.arm_bones import arm_samples, estimate_arm_bones
+from tracker.measure.joint_stereo import DEPTH_COST_PX, INNER_JOINTS, joint_depth_costs, stereo_points
+from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
 from tracker.run.params import RunParams
@@ -128,6 +130,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
+    # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
+    inner = _inner_points(meas, params, cfg) if primary_mode and cfg.measurements.joint_depths else None
     narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
     bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
@@ -138,11 +142,19 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             # (a calibration that kept the prior's median fitted nothing: no BIC penalty)
             k_fit = 2 if report is not None and report.get("identified", True) else 0
             hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
-            width = _shoulder_width(meas, params, cfg) if cfg.measurements.shoulder_width else None
+            shoulders = _shoulder_points(meas, params, cfg) if cfg.measurements.shoulder_width else None
+            width = _shoulder_width(shoulders) if shoulders is not None else None
+            arms = (_arm_bones(meas, shoulders, width, cparams.proportions)
+                    if width is not None and cfg.measurements.arm_bones else None)
+            if arms is not None:
+                # the measured bones compete with the others; with the width they fix L itself
+                hyps = hyps + [(arms, 0)]
+            more_unary = (lambda cs: joint_depth_costs(cs, *inner, primary)) if inner is not None else None  # noqa: E731
             for w in ((width, None) if width is not None else (None,)):
                 pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
                                     primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
-                                    prior=prior, width_m=w)
+                                    prior=prior, width_m=w, width_gate=0.0 if arms is not None else WIDTH_L_GATE,
+                                    more_unary=more_unary)
                 if w is None or pick is None:
                     break
                 # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
@@ -180,6 +192,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         reuse = narrowed is not None and narrowed[0] == cparams
         cands = narrowed[1] if reuse else candidates_with(cparams, L_ref or L_stream)
     extra = neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
+    if inner is not None:
+        extra = [a + b for a, b in zip(extra, joint_depth_costs(cands, *inner, primary))]
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
     idx, _, ref = path.choose(L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
@@ -320,13 +334,40 @@ def _reach(cands: list[FrameCandidates]) -> int:
     return sum(1 for c in cands if len(c))
 
 
-def _shoulder_width(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> float | None:
-    """The recording's shoulder width (metres) from the pair's shoulder keypoints
-    (``measure.shoulder_width``), or None where it is not measured well enough."""
+def _shoulder_points(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> np.ndarray:
+    """(T, 2, 3) the shoulder keypoints at their pair's stereo depths (``measure.shoulder_width``)."""
     p, s = cfg.cameras.primary, cfg.cameras.stereo
-    got = measured_shoulder_width([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
-                                  params.views.index(p), params.views.index(s),
-                                  pixel_std_px=cfg.measurements.pixel_noise_px)
+    return shoulder_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
+                           params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
+
+
+def _arm_bones(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions) -> Proportions | None:
+    """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
+    (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
+    convention of the calibration; None when too few frames give them."""
+    W, O, D, S = arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.ray_o for m in meas]),
+                             np.stack([m.ray_d for m in meas]), shoulders)
+    got = estimate_arm_bones(W, O, D, S)
+    if got is None:
+        return None
+    props, L = scaled_proportions(np.array([got.forearm_m, got.upper_arm_m, width_m]), defaults, None)
+    log.info("primary-mode bones: forearm %.3f m, upper arm %.3f m (%d samples, support %.2f): %s at L %.4f",
+             got.forearm_m, got.upper_arm_m, got.n_samples, got.support, props, L)
+    return props
+
+
+def _inner_points(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The elbows' and shoulders' stereo points and depth 1-sigma (``measure.joint_stereo``) at the
+    detector-like pixel error ``DEPTH_COST_PX``."""
+    p, s = cfg.cameras.primary, cfg.cameras.stereo
+    return stereo_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s], params.views.index(p),
+                         params.views.index(s), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
+
+
+def _shoulder_width(points: np.ndarray) -> float | None:
+    """The recording's shoulder width (metres) from the shoulder points, or None where it is not
+    measured well enough."""
+    got = measured_shoulder_width(points)
     if got is None:
         return None
     log.info("primary-mode scale: shoulder width %.3f m (spread %.3f, %d frames)", *got)

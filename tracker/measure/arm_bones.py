@@ -1,0 +1,125 @@
+"""The forearm and upper arm in metres from the stereo-fixed wrist and shoulder (primary mode).
+
+Primary mode fixes each wrist in 3D by stereo; with ``measurements.shoulder_width`` the two
+shoulder keypoints also get their stereo depth on their primary rays (``shoulder_points``). The
+elbow between them lies on its primary ray ``o + t d``. For the person's forearm length f, the
+sphere ``|E - W| = f`` cuts that ray in up to two points, and each gives an upper arm
+``u = |E - S|``; with the right f, every frame and arm gives (nearly) the same u, with a wrong f
+the u it gives wanders with the pose. So (f, u) is the densest point of those (f, u) pairs over
+the sequence: a two-parameter closing condition with both ends fixed, where the whole chain's
+closing condition leaves the scale to L and the ratios weakly determined
+(``tracker.choose.proportions``). On the shared recording's 12 ordered pairs it lands within
+-5..+4 % (forearm) and -7..+7 % (upper arm) of the all-views bones (benchmarks/README.md,
+"Arm bones from the fixed ends").
+
+Pure numpy. World metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker.geometry.skeleton import Joint
+
+#: the lengths searched, metres (forearm and upper arm alike; adult keypoint bones are 20-35 cm)
+BONE_GRID_M = (0.15, 0.45, 0.002)
+#: the kernel's 1-sigma over the upper arms of one forearm, metres (the wrist and shoulder points
+#: carry 1-5 cm of error on the shared recording's pairs)
+KERNEL_M = 0.015
+#: fewest (frame, arm) samples for an estimate
+MIN_SAMPLES = 40
+#: least share of the samples that must agree (``ArmBones.support``): 0.398-0.75 on the shared
+#: recording's 12 pairs, 0.25-0.34 on the semi-real narrow rigs, whose wrist and shoulder depths
+#: carry tens of centimetres of error (set between the two, on these same recordings)
+MIN_SUPPORT = 0.37
+#: (wrist, elbow, shoulder) joint indices of each arm
+ARMS = ((int(Joint.R_WRIST), int(Joint.R_ELBOW), int(Joint.R_SHOULDER)),
+        (int(Joint.L_WRIST), int(Joint.L_ELBOW), int(Joint.L_SHOULDER)))
+
+
+@dataclass(frozen=True)
+class ArmBones:
+    """forearm_m, upper_arm_m : the densest (f, u), metres; n_samples : (frame, arm) samples used;
+    support : the share of the samples whose upper arm at that forearm lies within one kernel
+    sigma of it (0-1: how many frames agree)."""
+
+    forearm_m: float
+    upper_arm_m: float
+    n_samples: int
+    support: float
+
+
+def arm_samples(wrists: np.ndarray, ray_o: np.ndarray, ray_d: np.ndarray, shoulders: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The complete (frame, arm) samples of a sequence.
+
+    wrists : (T, 2, 3) right/left wrist, world metres (``Measurement.wrists``), NaN unmeasured.
+    ray_o, ray_d : (T, 7, 3) each joint's primary ray (``Measurement.ray_o / ray_d``), NaN unseen.
+    shoulders : (T, 2, 3) right/left shoulder points (``shoulder_points``), NaN unmeasured.
+    Returns (W, O, D, S), each (N, 3): wrist, elbow ray origin, unit direction, shoulder.
+    """
+    W, O, D, S = [], [], [], []
+    for side, (_, e, _) in enumerate(ARMS):
+        W.append(wrists[:, side])
+        O.append(ray_o[:, e])
+        D.append(ray_d[:, e])
+        S.append(shoulders[:, side])
+    W, O, D, S = (np.concatenate(a).reshape(-1, 3) for a in (W, O, D, S))
+    ok = np.isfinite(W).all(1) & np.isfinite(O).all(1) & np.isfinite(D).all(1) & np.isfinite(S).all(1)
+    D = D[ok] / np.linalg.norm(D[ok], axis=1, keepdims=True)
+    return W[ok], O[ok], D, S[ok]
+
+
+def upper_arms_at(f: float, W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """Every upper arm |E - S| that a forearm ``f`` (metres) gives: E where the sphere of radius f
+    around W cuts the elbow ray (up to two per sample, in front of the camera). (M,) metres."""
+    q = W - O
+    dq = np.einsum("ij,ij->i", D, q)
+    disc = dq * dq - np.einsum("ij,ij->i", q, q) + f * f
+    ok = disc >= 0.0
+    r = np.sqrt(disc[ok])
+    out = []
+    for t in (dq[ok] - r, dq[ok] + r):
+        E = O[ok] + t[:, None] * D[ok]
+        out.append(np.where(t > 0.0, np.linalg.norm(E - S[ok], axis=1), np.nan))
+    u = np.concatenate(out)
+    return u[np.isfinite(u)]
+
+
+def estimate_arm_bones(W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray, *,
+                       grid_m: tuple[float, float, float] = BONE_GRID_M, kernel_m: float = KERNEL_M,
+                       min_samples: int = MIN_SAMPLES, min_support: float = MIN_SUPPORT) -> ArmBones | None:
+    """The (forearm, upper arm) that the most samples agree on (module docstring), or None with
+    fewer than ``min_samples`` samples or a support below ``min_support``.
+
+    W, O, D, S : (N, 3) as :func:`arm_samples` returns them, world metres.
+    The density of a forearm f at upper arm u is the sum over its upper arms (:func:`upper_arms_at`)
+    of a Gaussian kernel of ``kernel_m``; the grid's best cell is refined on a grid 10 times finer.
+    """
+    n = len(W)
+    if n < min_samples:
+        return None
+    lo, hi, step = grid_m
+
+    def best_on(fs: np.ndarray, us: np.ndarray) -> tuple[float, float, float]:
+        top = (-1.0, np.nan, np.nan)
+        for f in fs:
+            u = upper_arms_at(float(f), W, O, D, S)
+            if u.size == 0:
+                continue
+            dens = np.exp(-0.5 * ((us[None, :] - u[:, None]) / kernel_m) ** 2).sum(axis=0)
+            j = int(np.argmax(dens))
+            if dens[j] > top[0]:
+                top = (float(dens[j]), float(f), float(us[j]))
+        return top
+
+    grid = np.arange(lo, hi + 0.5 * step, step)
+    _, f0, u0 = best_on(grid, grid)
+    if not np.isfinite(f0):
+        return None
+    fine = np.arange(-step, step + 0.05 * step, 0.1 * step)
+    _, f, u = best_on(f0 + fine, u0 + fine)
+    near = upper_arms_at(f, W, O, D, S)
+    support = float(np.sum(np.abs(near - u) <= kernel_m)) / n
+    return ArmBones(f, u, n, support) if support >= min_support else None
