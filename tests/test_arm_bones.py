@@ -1,0 +1,127 @@
+"""Primary mode's measured arm bones (measure.arm_bones) and the inner joints' stereo depth cost
+(measure.joint_stereo), issue 12 / 13."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracker.geometry.skeleton import Joint
+from tracker.measure.arm_bones import arm_samples, estimate_arm_bones, upper_arms_at
+from tracker.measure.joint_stereo import joint_depth_costs, stereo_points
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.types import FrameCandidates
+
+
+def _arms(f: float, u: float, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """n exact (wrist, elbow ray, shoulder) samples of an arm with forearm f and upper arm u (metres),
+    posed at random 2-3 m in front of a camera at the origin looking along +z."""
+    rng = np.random.default_rng(seed)
+    S = np.c_[rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n), rng.uniform(2.0, 3.0, n)]
+
+    def unit(k):
+        v = rng.normal(size=(k, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+    E = S + u * unit(n)
+    W = E + f * unit(n)
+    D = E / np.linalg.norm(E, axis=1, keepdims=True)
+    return W, np.zeros((n, 3)), D, S
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(0.20, 0.38), st.floats(0.20, 0.38), st.integers(0, 10_000))
+def test_noise_free_arms_give_their_bones(f, u, seed):
+    W, O, D, S = _arms(f, u, 60, seed)
+    got = estimate_arm_bones(W, O, D, S)
+    assert got is not None
+    assert got.forearm_m == pytest.approx(f, abs=1.5e-3)
+    assert got.upper_arm_m == pytest.approx(u, abs=1.5e-3)
+    assert got.n_samples == 60
+    assert got.support > 0.95
+
+
+def test_the_true_forearm_gives_each_sample_its_upper_arm():
+    W, O, D, S = _arms(0.26, 0.29, 30, 1)
+    u = upper_arms_at(0.26, W, O, D, S)
+    # each sample gives the true upper arm at one of its (up to) two elbow points
+    assert np.sum(np.abs(u - 0.29) < 1e-9) == 30
+    assert upper_arms_at(0.001, W, O, D, S).size == 0     # a sphere that misses every ray
+
+
+def test_too_few_or_disagreeing_samples_give_none():
+    W, O, D, S = _arms(0.26, 0.29, 60, 2)
+    assert estimate_arm_bones(W[:30], O[:30], D[:30], S[:30]) is None          # min_samples 40
+    assert estimate_arm_bones(W[:30], O[:30], D[:30], S[:30], min_samples=30) is not None
+    rng = np.random.default_rng(3)
+    junk = S + rng.normal(0.0, 0.15, S.shape)                                  # shoulders 15 cm off
+    assert estimate_arm_bones(W, O, D, junk) is None
+    loose = estimate_arm_bones(W, O, D, junk, min_support=0.0)
+    assert loose is not None and loose.support < 0.37
+
+
+def test_samples_skip_what_is_missing():
+    T = 5
+    wr = np.ones((T, 2, 3))
+    ro = np.zeros((T, 7, 3))
+    rd = np.tile(np.array([0.0, 0.0, 2.0]), (T, 7, 1))
+    sh = np.ones((T, 2, 3))
+    wr[0, 0] = np.nan          # the right wrist of frame 0
+    rd[1, Joint.L_ELBOW] = np.nan
+    sh[2] = np.nan             # both shoulders of frame 2
+    W, O, D, S = arm_samples(wr, ro, rd, sh)
+    assert W.shape == O.shape == D.shape == S.shape == (2 * T - 4, 3)
+    np.testing.assert_allclose(np.linalg.norm(D, axis=1), 1.0)
+
+
+SEQ = make_sequence(RigSpec(baseline_m=0.6, distance_m=2.5), MotionSpec(frames=6, fps=30.0, height_cm=171.0),
+                    pixel_noise_px=0.0, seed=3)
+P, Q = SEQ.cameras[0], SEQ.cameras[1]
+INNER = (int(Joint.R_ELBOW), int(Joint.L_SHOULDER))
+
+
+def test_stereo_points_and_the_depth_cost():
+    uv = [np.stack([SEQ.uv_px[i, t, :7] for i in range(2)]).astype(np.float64) for t in range(6)]
+    uv[2][1, Joint.R_ELBOW] = np.nan
+    pts, sd = stereo_points(uv, P, Q, 0, 1, INNER, pixel_std_px=5.0)
+    assert pts.shape == (6, 2, 3) and sd.shape == (6, 2)
+    truth = SEQ.joints[:, list(INNER)]
+    ok = np.isfinite(sd)
+    assert ok.sum() == 11 and not ok[2, 0]
+    assert np.max(np.abs(pts[ok] - truth[ok])) < 1e-6
+    assert np.all(sd[ok] > 0)
+    # candidates of frame 0: the truth, the elbow pushed 2 sigma deeper, and 10 sigma deeper (capped)
+    z_dir = P.R[2] / np.linalg.norm(P.R[2])     # the primary camera's optical axis, world frame
+    J = np.repeat(SEQ.joints[0][None], 3, axis=0)
+    J[1, Joint.R_ELBOW] += 2.0 * sd[0, 0] * z_dir
+    J[2, Joint.R_ELBOW] += 10.0 * sd[0, 0] * z_dir
+    c0 = FrameCandidates(0, J, np.ones(3), np.zeros(3), np.ones(3, bool), ("a", "b", "c"), ((), (), ()),
+                         np.zeros(3), "chain4")
+    empty = FrameCandidates(1, np.zeros((0, 7, 3)), np.zeros(0), np.zeros(0), np.zeros(0, bool), (), (),
+                            np.zeros(0), "chain4")
+    costs = joint_depth_costs([c0, empty], pts[:2], sd[:2], P, joints=INNER, cap=9.0)
+    np.testing.assert_allclose(costs[0], [0.0, 4.0, 9.0], atol=1e-6)
+    assert costs[1].shape == (0,)
+    # an unmeasured joint costs nothing
+    sd_none = sd.copy()
+    sd_none[0, 0] = np.nan
+    np.testing.assert_allclose(joint_depth_costs([c0], pts[:1], sd_none[:1], P, joints=INNER)[0], 0.0, atol=1e-6)
+
+
+def test_config_keys_are_validated(tmp_path):
+    from tracker.errors import ConfigError
+    from tracker.io.config import load_config
+    from tracker.synthetic.writer import write_recording
+
+    cfg = write_recording(SEQ, tmp_path / "rec", images=False)
+    noise = ["measurements.pixel_noise_px=1.0"]   # the noise-free sequence wrote 0
+    on = load_config(cfg, noise)
+    assert on.measurements.arm_bones is True and on.measurements.joint_depths is True
+    off = load_config(cfg, noise + ["measurements.arm_bones=false", "measurements.joint_depths=false"])
+    assert off.measurements.arm_bones is False and off.measurements.joint_depths is False
+    for key in ("arm_bones", "joint_depths"):
+        with pytest.raises(ConfigError, match=f"measurements.{key}"):
+            load_config(cfg, noise + [f'measurements.{key}="yes"'])
