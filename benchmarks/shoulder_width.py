@@ -10,7 +10,7 @@ and after; the medians and maxima of (c)/(e) over the real pairs and the 10 para
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/shoulder_width.py [--keep DIR] [--pairs a+b,...]
      [--rigs 0,1,...] [--markdown]   (about 15 min on the loaded machine; --keep reuses the rigs
-     written there)
+     written there); --from FILE prints the tables of a saved JSON line
 """
 
 from __future__ import annotations
@@ -52,8 +52,21 @@ def _median_mm(est: np.ndarray, ref: np.ndarray) -> float:
     return float(np.nanmedian(e)) if np.any(np.isfinite(e)) else float("nan")
 
 
-def compare(cfg) -> dict:
-    """(c) before and after, (e), L of one primary-mode config (one streaming pass, two offline passes)."""
+#: the offline pass's ``[measurements]`` settings of the two columns
+BEFORE, AFTER = {"shoulder_width": False}, {"shoulder_width": True}
+
+
+def _bones_cm(track: np.ndarray) -> tuple[float, float]:
+    """Median forearm and upper arm of a (T, 7, 3) track over both arms, cm."""
+    arms = ((0, 1, 2), (5, 4, 3))
+    f = np.nanmedian([np.linalg.norm(track[:, w] - track[:, e], axis=1) for w, e, _ in arms])
+    u = np.nanmedian([np.linalg.norm(track[:, e] - track[:, s], axis=1) for _, e, s in arms])
+    return 100.0 * float(f), 100.0 * float(u)
+
+
+def compare(cfg, before: dict = BEFORE, after: dict = AFTER) -> dict:
+    """(c) before and after, (e), L and the track's bones of one primary-mode config (one streaming
+    pass, two offline passes with the ``[measurements]`` settings ``before`` and ``after``)."""
     rec = pipeline.open_recording(cfg, images=False, recorded=False)
     params = make_params(cfg, rec.cameras, rec.views)
     res, _ = stream(rec, params, None, keep=True, images=False, n_frames=rec.n_frames)
@@ -66,12 +79,12 @@ def compare(cfg) -> dict:
     uv = np.stack([np.stack([m.uv_px[ip, J], m.uv_px[is_, J]]) for m in res.measurements], axis=1)
     tri = np.full((T, 7, 3), np.nan)
     tri[:, J] = triangulate(pair, uv)
-    out = {"e": _median_mm(tri, ref)}
-    for key, on in (("before", False), ("after", True)):
-        c_on = replace(cfg, measurements=replace(cfg.measurements, shoulder_width=on))
+    out = {"e": _median_mm(tri, ref), "ref_bones_cm": _bones_cm(ref)}
+    for key, settings in (("before", before), ("after", after)):
+        c_on = replace(cfg, measurements=replace(cfg.measurements, **settings))
         off = offline.run_offline(res.measurements, res.candidates, res.L, params, c_on, online=res.online)
         c = _median_mm(off.smoothed, ref)
-        out[key] = {"c": c, "c_over_e": c / out["e"], "L": off.L,
+        out[key] = {"c": c, "c_over_e": c / out["e"], "L": off.L, "bones_cm": _bones_cm(off.smoothed),
                     "coverage": float(np.mean(np.all(np.isfinite(off.smoothed[:, J]), axis=(1, 2))))}
     return out
 
@@ -81,15 +94,21 @@ def _stats(rows: list[dict], key: str) -> dict:
     return {"median": float(np.median(r)), "max": float(np.max(r))} if r.size else {}
 
 
+def _bones(d: dict, key: str = "bones_cm") -> str:
+    b = d.get(key)
+    return "-" if b is None else f"{b[0]:.1f} / {b[1]:.1f}"
+
+
 def markdown(out: dict) -> str:
-    lines = ["| recording | (e) mm | (c) mm before -> after | (c)/(e) before -> after | L before -> after |",
-             "|---|---|---|---|---|"]
+    lines = ["| recording | (e) mm | (c) mm before -> after | (c)/(e) before -> after | L before -> after "
+             "| forearm / upper arm cm before -> after (reference) |", "|---|---|---|---|---|---|"]
     for row in out["pairs"] + out["rigs"]:
         b, a = row["before"], row["after"]
         Lb = "-" if b["L"] is None else f"{b['L']:.3f}"
         La = "-" if a["L"] is None else f"{a['L']:.3f}"
         lines.append(f"| {row['name']} | {row['e']:.0f} | {b['c']:.0f} -> {a['c']:.0f} | "
-                     f"{b['c_over_e']:.2f} -> **{a['c_over_e']:.2f}** | {Lb} -> {La} |")
+                     f"{b['c_over_e']:.2f} -> **{a['c_over_e']:.2f}** | {Lb} -> {La} | {_bones(b)} -> "
+                     f"{_bones(a)} ({_bones(row, 'ref_bones_cm')}) |")
     for k in ("pairs", "parallel_rigs", "wide_rigs"):
         s = out["summary"].get(k)
         if s:
@@ -98,8 +117,12 @@ def markdown(out: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str]) -> None:
+def main(argv: list[str], before: dict = BEFORE, after: dict = AFTER) -> None:
     logging.basicConfig(level=logging.ERROR)
+    saved = _opt(argv, "--from")
+    if saved:   # the tables of a saved JSON line
+        print(markdown(json.loads(Path(saved[0]).read_text())))
+        return
     if not SHARED.is_dir():
         print(json.dumps({"skipped": f"{SHARED} not found"}))
         return
@@ -107,7 +130,8 @@ def main(argv: list[str]) -> None:
     rig_ids = [int(i) for r in _opt(argv, "--rigs") for i in r.split(",")] or list(range(len(every)))
     pairs = [p for r in _opt(argv, "--pairs") for p in r.split(",")] or \
         [f"{p}+{s}" for p, s in itertools.permutations(CAMS, 2)]
-    out: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "pairs": [], "rigs": []}
+    out: dict = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "before": before, "after": after,
+                 "pairs": [], "rigs": []}
     t0 = time.perf_counter()
     keep = _opt(argv, "--keep")
     with tempfile.TemporaryDirectory() as tmp:
@@ -115,10 +139,10 @@ def main(argv: list[str]) -> None:
             p, s = pair.split("+")
             cfg = load_config(semireal.SOURCE, [f"cameras.primary={p}", f"cameras.stereo={s}",
                                                 f'cameras.views=["{p}", "{s}"]', "measurements.joints=primary"])
-            out["pairs"].append({"name": pair, **compare(cfg)})
+            out["pairs"].append({"name": pair, **compare(cfg, before, after)})
         folder = Path(keep[0]) if keep else Path(tmp)
         for rig, cfg_path in semireal.rig_configs(every, rig_ids, folder):
-            row = compare(load_config(cfg_path, ["measurements.joints=primary"]))
+            row = compare(load_config(cfg_path, ["measurements.joints=primary"]), before, after)
             out["rigs"].append({"name": rig.label, "wide": rig.label.startswith("wide"), **row})
     groups = {"pairs": out["pairs"], "parallel_rigs": [r for r in out["rigs"] if not r["wide"]],
               "wide_rigs": [r for r in out["rigs"] if r["wide"]]}

@@ -52,15 +52,17 @@ def test_the_true_forearm_gives_each_sample_its_upper_arm():
     assert upper_arms_at(0.001, W, O, D, S).size == 0     # a sphere that misses every ray
 
 
-def test_too_few_or_disagreeing_samples_give_none():
+def test_too_few_samples_or_loose_ends_give_none():
     W, O, D, S = _arms(0.26, 0.29, 60, 2)
     assert estimate_arm_bones(W[:30], O[:30], D[:30], S[:30]) is None          # min_samples 40
     assert estimate_arm_bones(W[:30], O[:30], D[:30], S[:30], min_samples=30) is not None
+    tight, loose = np.full(60, 0.01), np.full(60, 0.05)                       # the wrists' depth 1-sigma
+    assert estimate_arm_bones(W, O, D, S, tight) is not None
+    assert estimate_arm_bones(W, O, D, S, loose) is None                       # a narrow rig's wrists
+    assert estimate_arm_bones(W, O, D, S, loose, max_end_std_m=0.06) is not None
     rng = np.random.default_rng(3)
-    junk = S + rng.normal(0.0, 0.15, S.shape)                                  # shoulders 15 cm off
-    assert estimate_arm_bones(W, O, D, junk) is None
-    loose = estimate_arm_bones(W, O, D, junk, min_support=0.0)
-    assert loose is not None and loose.support < 0.37
+    junk = estimate_arm_bones(W, O, D, S + rng.normal(0.0, 0.15, S.shape))    # shoulders 15 cm off
+    assert junk is not None and junk.support < 0.5
 
 
 def test_samples_skip_what_is_missing():
@@ -72,8 +74,11 @@ def test_samples_skip_what_is_missing():
     wr[0, 0] = np.nan          # the right wrist of frame 0
     rd[1, Joint.L_ELBOW] = np.nan
     sh[2] = np.nan             # both shoulders of frame 2
-    W, O, D, S = arm_samples(wr, ro, rd, sh)
+    ws = np.full((T, 2), 0.01)
+    ws[4, 1] = np.nan
+    W, O, D, S, Ws = arm_samples(wr, ws, ro, rd, sh)
     assert W.shape == O.shape == D.shape == S.shape == (2 * T - 4, 3)
+    assert Ws.shape == (2 * T - 4,) and np.isnan(Ws).sum() == 1
     np.testing.assert_allclose(np.linalg.norm(D, axis=1), 1.0)
 
 

@@ -29,6 +29,16 @@ _DAMPING_MAX = 1e12
 
 
 @njit(cache=True)
+def _n_seen(seen, i):
+    """How many views see point i (``seen`` (C, N) bool)."""
+    n = 0
+    for c in range(seen.shape[0]):
+        if seen[c, i]:
+            n += 1
+    return n
+
+
+@njit(cache=True)
 def _project(R, t, K2, pp, dist, c, X, out_uv, out_J):
     """Pixels of world point X (3,) in view c into out_uv (2,), d uv / d X into out_J (2, 3); returns z (m)."""
     px = R[c, 0, 0] * X[0] + R[c, 0, 1] * X[1] + R[c, 0, 2] * X[2] + t[c, 0]
@@ -142,11 +152,7 @@ def refine_points(R, t, K2, pp, dist, uv, seen, X, z_min, max_steps):
     step = np.empty(3)
     Xn = np.empty(3)
     for i in range(N):
-        n_seen = 0
-        for c in range(C):
-            if seen[c, i]:
-                n_seen += 1
-        if n_seen < 2:
+        if _n_seen(seen, i) < 2:
             X[i, 0] = X[i, 1] = X[i, 2] = np.nan
             continue
         if not (math.isfinite(X[i, 0]) and math.isfinite(X[i, 1]) and math.isfinite(X[i, 2])):
@@ -232,10 +238,7 @@ def dlt_centred(P, centres, ideal, seen):
     A = np.zeros((2 * C, 4))
     T = np.zeros((4, 4))
     for i in range(N):
-        count = 0
-        for c in range(C):
-            if seen[c, i]:
-                count += 1
+        count = _n_seen(seen, i)
         if count < 2:
             continue
         c0 = np.zeros(3)

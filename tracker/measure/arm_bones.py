@@ -30,10 +30,10 @@ BONE_GRID_M = (0.15, 0.45, 0.002)
 KERNEL_M = 0.015
 #: fewest (frame, arm) samples for an estimate
 MIN_SAMPLES = 40
-#: least share of the samples that must agree (``ArmBones.support``): 0.398-0.75 on the shared
-#: recording's 12 pairs, 0.25-0.34 on the semi-real narrow rigs, whose wrist and shoulder depths
-#: carry tens of centimetres of error (set between the two, on these same recordings)
-MIN_SUPPORT = 0.37
+#: the ends must be good to a fraction of a bone: the estimate is not made when the median depth
+#: 1-sigma of the wrists (``Measurement.wrist_std_m``) exceeds this, metres (the shared recording's
+#: pairs: 0.4-1.1 cm; the semi-real 6-15 cm rigs: 9-40 cm; a 12 cm rig at 2.5 m with 0.5 px: about 2 cm)
+MAX_END_STD_M = 0.015
 #: (wrist, elbow, shoulder) joint indices of each arm
 ARMS = ((int(Joint.R_WRIST), int(Joint.R_ELBOW), int(Joint.R_SHOULDER)),
         (int(Joint.L_WRIST), int(Joint.L_ELBOW), int(Joint.L_SHOULDER)))
@@ -51,24 +51,28 @@ class ArmBones:
     support: float
 
 
-def arm_samples(wrists: np.ndarray, ray_o: np.ndarray, ray_d: np.ndarray, shoulders: np.ndarray) -> tuple[np.ndarray, ...]:
+def arm_samples(wrists: np.ndarray, wrist_std: np.ndarray, ray_o: np.ndarray, ray_d: np.ndarray,
+                shoulders: np.ndarray) -> tuple[np.ndarray, ...]:
     """The complete (frame, arm) samples of a sequence.
 
-    wrists : (T, 2, 3) right/left wrist, world metres (``Measurement.wrists``), NaN unmeasured.
+    wrists : (T, 2, 3) right/left wrist, world metres (``Measurement.wrists``), NaN unmeasured;
+    wrist_std : (T, 2) their depth 1-sigma, metres (``Measurement.wrist_std_m``).
     ray_o, ray_d : (T, 7, 3) each joint's primary ray (``Measurement.ray_o / ray_d``), NaN unseen.
     shoulders : (T, 2, 3) right/left shoulder points (``shoulder_points``), NaN unmeasured.
-    Returns (W, O, D, S), each (N, 3): wrist, elbow ray origin, unit direction, shoulder.
+    Returns (W, O, D, S, W_std): (N, 3) wrist, elbow ray origin, unit direction, shoulder, and
+    (N,) the wrist's depth 1-sigma (NaN where not known).
     """
-    W, O, D, S = [], [], [], []
+    W, O, D, S, Ws = [], [], [], [], []
     for side, (_, e, _) in enumerate(ARMS):
         W.append(wrists[:, side])
+        Ws.append(wrist_std[:, side])
         O.append(ray_o[:, e])
         D.append(ray_d[:, e])
         S.append(shoulders[:, side])
     W, O, D, S = (np.concatenate(a).reshape(-1, 3) for a in (W, O, D, S))
     ok = np.isfinite(W).all(1) & np.isfinite(O).all(1) & np.isfinite(D).all(1) & np.isfinite(S).all(1)
     D = D[ok] / np.linalg.norm(D[ok], axis=1, keepdims=True)
-    return W[ok], O[ok], D, S[ok]
+    return W[ok], O[ok], D, S[ok], np.concatenate(Ws)[ok]
 
 
 def upper_arms_at(f: float, W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -87,19 +91,24 @@ def upper_arms_at(f: float, W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.n
     return u[np.isfinite(u)]
 
 
-def estimate_arm_bones(W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray, *,
-                       grid_m: tuple[float, float, float] = BONE_GRID_M, kernel_m: float = KERNEL_M,
-                       min_samples: int = MIN_SAMPLES, min_support: float = MIN_SUPPORT) -> ArmBones | None:
+def estimate_arm_bones(W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray, W_std: np.ndarray | None = None,
+                       *, grid_m: tuple[float, float, float] = BONE_GRID_M, kernel_m: float = KERNEL_M,
+                       min_samples: int = MIN_SAMPLES, max_end_std_m: float = MAX_END_STD_M) -> ArmBones | None:
     """The (forearm, upper arm) that the most samples agree on (module docstring), or None with
-    fewer than ``min_samples`` samples or a support below ``min_support``.
+    fewer than ``min_samples`` samples or with the wrists' median depth 1-sigma ``W_std`` above
+    ``max_end_std_m`` (a narrow rig: the ends are too loose to measure a bone; None = not checked).
 
-    W, O, D, S : (N, 3) as :func:`arm_samples` returns them, world metres.
+    W, O, D, S, W_std : as :func:`arm_samples` returns them, world metres.
     The density of a forearm f at upper arm u is the sum over its upper arms (:func:`upper_arms_at`)
     of a Gaussian kernel of ``kernel_m``; the grid's best cell is refined on a grid 10 times finer.
     """
     n = len(W)
     if n < min_samples:
         return None
+    if W_std is not None:
+        known = W_std[np.isfinite(W_std)]
+        if known.size and float(np.median(known)) > max_end_std_m:
+            return None
     lo, hi, step = grid_m
 
     def best_on(fs: np.ndarray, us: np.ndarray) -> tuple[float, float, float]:
@@ -122,4 +131,4 @@ def estimate_arm_bones(W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarra
     _, f, u = best_on(f0 + fine, u0 + fine)
     near = upper_arms_at(f, W, O, D, S)
     support = float(np.sum(np.abs(near - u) <= kernel_m)) / n
-    return ArmBones(f, u, n, support) if support >= min_support else None
+    return ArmBones(f, u, n, support)

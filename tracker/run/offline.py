@@ -345,9 +345,9 @@ def _arm_bones(meas: list[Measurement], shoulders: np.ndarray, width_m: float, d
     """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
     (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
     convention of the calibration; None when too few frames give them."""
-    W, O, D, S = arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.ray_o for m in meas]),
-                             np.stack([m.ray_d for m in meas]), shoulders)
-    got = estimate_arm_bones(W, O, D, S)
+    got = estimate_arm_bones(*arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.wrist_std_m for m in meas]),
+                                          np.stack([m.ray_o for m in meas]), np.stack([m.ray_d for m in meas]),
+                                          shoulders))
     if got is None:
         return None
     props, L = scaled_proportions(np.array([got.forearm_m, got.upper_arm_m, width_m]), defaults, None)
