@@ -130,3 +130,24 @@ def test_config_keys_are_validated(tmp_path):
     for key in ("arm_bones", "joint_depths"):
         with pytest.raises(ConfigError, match=f"measurements.{key}"):
             load_config(cfg, noise + [f'measurements.{key}="yes"'])
+
+
+def test_a_wide_rig_measures_its_bones_and_says_so(tmp_path):
+    """Primary mode on a 0.6 m synthetic rig: the width and the arm bones are measured, the summary's
+    scale line says so, and the tracked bones are the true ones within 5 %."""
+    from tracker.io.config import load_config
+    from tracker.run.pipeline import run
+    from tracker.run.summary import format_summary, summarize
+    from tracker.synthetic.writer import write_recording
+
+    seq = make_sequence(RigSpec(baseline_m=0.6, distance_m=2.5), MotionSpec(frames=40, fps=30.0, height_cm=171.0),
+                        pixel_noise_px=0.5, seed=5)
+    cfg = load_config(write_recording(seq, tmp_path / "rec", images=False))
+    res = run(cfg, sink=None, offline=True, images=False)
+    scale = res.calibration["scale"]
+    assert "shoulder width" in scale and "arm bones measured between the fixed ends" in scale
+    true_f = np.median(np.linalg.norm(seq.joints[:, Joint.R_WRIST] - seq.joints[:, Joint.R_ELBOW], axis=-1))
+    true_u = np.median(np.linalg.norm(seq.joints[:, Joint.R_ELBOW] - seq.joints[:, Joint.R_SHOULDER], axis=-1))
+    f, u = (res.L * v / 100.0 for v in (res.proportions.forearm_cm, res.proportions.upper_arm_cm))
+    assert f == pytest.approx(true_f, rel=0.05) and u == pytest.approx(true_u, rel=0.05)
+    assert "  scale: shoulder width" in format_summary(summarize(res, cfg))

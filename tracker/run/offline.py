@@ -132,6 +132,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
     # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
     inner = _inner_points(meas, params, cfg) if primary_mode and cfg.measurements.joint_depths else None
+    scale_notes: list[str] = []   # primary mode: what the scale choice measured (the summary's "scale" line)
     narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
     bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
@@ -144,8 +145,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
             shoulders = _shoulder_points(meas, params, cfg) if cfg.measurements.shoulder_width else None
             width = _shoulder_width(shoulders) if shoulders is not None else None
-            arms = (_arm_bones(meas, shoulders, width, cparams.proportions)
+            arms = (_arm_bones(meas, shoulders, width, cparams.proportions, scale_notes)
                     if width is not None and cfg.measurements.arm_bones else None)
+            if width is not None:
+                scale_notes.insert(0, f"shoulder width {100 * width:.1f} cm measured between the shoulders' stereo points")
             if arms is not None:
                 # the measured bones compete with the others; with the width they fix L itself
                 hyps = hyps + [(arms, 0)]
@@ -169,6 +172,9 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             if pick is not None:
                 props, L_ref = pick[0], pick[1]
                 log.info("primary-mode scale: %s, L %.4f", props, L_ref)
+                if arms is not None:
+                    scale_notes.append("the measured bones " + ("chosen" if props == arms else "not chosen")
+                                       + (" (the width's L closes too few frames: not used)" if narrowed is None else ""))
             elif report is not None:
                 props = report["proportions"]
                 wide = candidates_with(replace(cparams, proportions=props), L_stream)
@@ -245,8 +251,11 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             source[t] = FLAG_BRIDGED
         for t in np.flatnonzero(held):
             source[t] = FLAG_HELD
+    calibration = calibration_summary(report)
+    if scale_notes:
+        calibration = {**(calibration or {}), "scale": "; ".join(scale_notes)}
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
-                        doubt, tuple(source), calibration_summary(report))
+                        doubt, tuple(source), calibration)
 
 
 def proportion_prior(cfg: RecordingConfig) -> ProportionPrior | None:
@@ -341,15 +350,19 @@ def _shoulder_points(meas: list[Measurement], params: RunParams, cfg: RecordingC
                            params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
 
 
-def _arm_bones(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions) -> Proportions | None:
+def _arm_bones(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions,
+               notes: list[str]) -> Proportions | None:
     """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
     (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
-    convention of the calibration; None when too few frames give them."""
+    convention of the calibration; None when too few frames give them. Appends what it found to ``notes``."""
     got = estimate_arm_bones(*arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.wrist_std_m for m in meas]),
                                           np.stack([m.ray_o for m in meas]), np.stack([m.ray_d for m in meas]),
                                           shoulders))
     if got is None:
+        notes.append("arm bones not measured (too few frames, or the wrists' depths too loose)")
         return None
+    notes.append(f"arm bones measured between the fixed ends: forearm {100 * got.forearm_m:.1f} cm, upper arm "
+                 f"{100 * got.upper_arm_m:.1f} cm ({got.n_samples} frame-arms, {100 * got.support:.0f} % agree)")
     props, L = scaled_proportions(np.array([got.forearm_m, got.upper_arm_m, width_m]), defaults, None)
     log.info("primary-mode bones: forearm %.3f m, upper arm %.3f m (%d samples, support %.2f): %s at L %.4f",
              got.forearm_m, got.upper_arm_m, got.n_samples, got.support, props, L)

@@ -149,8 +149,11 @@ def format_summary(s: dict) -> str:
         lines.append(f"  L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
     p, d = s["proportions_cm"], s["proportions_default_cm"]
     lines.append("  proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
-    if s.get("calibration"):
-        lines.append("  " + s["calibration"]["line"])
+    cal = s.get("calibration") or {}
+    if cal.get("line"):
+        lines.append("  " + cal["line"])
+    if cal.get("scale"):
+        lines.append("  scale: " + cal["scale"])
     if "median_arm_error_mm" in s:
         lines.append("  median elbow/shoulder error vs reference: "
                      + ", ".join(f"{k} {format_mm(v)}" for k, v in s["median_arm_error_mm"].items()))
@@ -201,8 +204,11 @@ def summary_markdown(s: dict) -> str:
     if s.get("bones_cm"):
         md += ["Bones as tracked: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} cm" for k, v in s["bones_cm"].items()),
                ""]
-    if s.get("calibration"):
-        md += [s["calibration"]["line"][0].upper() + s["calibration"]["line"][1:] + ".", ""]
+    cal = s.get("calibration") or {}
+    if cal.get("line"):
+        md += [cal["line"][0].upper() + cal["line"][1:] + ".", ""]
+    if cal.get("scale"):
+        md += ["Scale: " + cal["scale"] + ".", ""]
     errs = s.get("median_error_mm")
     if errs:
         groups = list(next(iter(errs.values())))
