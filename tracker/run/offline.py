@@ -197,9 +197,14 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
         reuse = narrowed is not None and narrowed[0] == cparams
         cands = narrowed[1] if reuse else candidates_with(cparams, L_ref or L_stream)
-    extra = neck_costs(cands, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
-    if inner is not None:
-        extra = [a + b for a, b in zip(extra, joint_depth_costs(cands, *inner, primary))]
+    def unary_of(seq: list[FrameCandidates]) -> list[np.ndarray] | None:
+        """Primary mode's per-candidate extras: the N depth cost, and the joint depths' (``inner``)."""
+        if not primary_mode:
+            return None
+        out = neck_costs(seq, meas, primary, NECK_OFFSET_STD_M)
+        return out if inner is None else [a + b for a, b in zip(out, joint_depth_costs(seq, *inner, primary))]
+
+    extra = unary_of(cands)
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
     idx, _, ref = path.choose(L_ref, extra_unary=extra)
     # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
@@ -237,10 +242,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         def fallback_of(t: int) -> FrameCandidates:
             return merge_candidates(params.candidates(wide_cp, L_ref or L_stream, meas[t]), stream_cands[t])
 
-        def extra_of(seq: list[FrameCandidates]) -> list[np.ndarray] | None:
-            return neck_costs(seq, meas, primary, NECK_OFFSET_STD_M) if primary_mode else None
-
-        cands, idx, joints, refined = _fallback_wide(cands, idx, refined, fallback_of, extra, extra_of, tparams,
+        cands, idx, joints, refined = _fallback_wide(cands, idx, refined, fallback_of, extra, unary_of, tparams,
                                                      ref, refine, source)
     for t in np.flatnonzero(np.isfinite(refined).any(axis=(1, 2)) & (idx < 0)):
         source[t] = source[t] or FLAG_BRIDGED
