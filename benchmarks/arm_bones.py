@@ -23,4 +23,6 @@ BEFORE = {"arm_bones": False, "joint_depths": False}
 AFTER = {"arm_bones": True, "joint_depths": True}
 
 if __name__ == "__main__":
+    from bench_common import exit_on_help
+    exit_on_help(__doc__)
     shoulder_width.main(sys.argv[1:], BEFORE, AFTER)

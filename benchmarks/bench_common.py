@@ -122,3 +122,12 @@ def markdown_asked(argv: list[str], markdown) -> bool:
     logging.basicConfig(level=logging.ERROR)
     print(markdown(json.loads(Path(argv[argv.index("--markdown") + 1]).read_text())))
     return True
+
+
+def exit_on_help(doc: str | None, argv: list[str] | None = None) -> None:
+    """Print the script's docstring and exit when -h or --help is given (the scripts without argparse
+    would otherwise start their whole run)."""
+    import sys
+    if {"-h", "--help"} & set(sys.argv[1:] if argv is None else argv):
+        print((doc or "").strip())
+        sys.exit(0)

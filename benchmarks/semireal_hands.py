@@ -331,4 +331,6 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    from bench_common import exit_on_help
+    exit_on_help(__doc__)
     main(sys.argv[1:])

@@ -189,4 +189,6 @@ def long_fit(T: int = 10_000) -> dict:
 
 
 if __name__ == "__main__":
+    from bench_common import exit_on_help
+    exit_on_help(__doc__)
     main(sys.argv[1:])
