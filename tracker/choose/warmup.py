@@ -7,15 +7,16 @@ locks on that choice. World metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
-from tracker.choose.scale import choose_scale, noise_matched_params
+from tracker.choose.scale import WIDTH_L_GATE, choose_scale, noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.viterbi import choose_offline, choose_offline_cost
+from tracker.geometry.skeleton import Proportions
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import (
     LEARNED_OFFSET_STD_M,
@@ -52,7 +53,8 @@ class OnlineSetup:
 
 
 def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tparams: TrackingParams,
-            camera, build, *, primary_mode: bool) -> OnlineSetup:
+            camera, build, *, primary_mode: bool, width_m: float | None = None, arms: Proportions | None = None,
+            more_unary=None, width_window: float = 0.06, width_min_reach: float = 0.05) -> OnlineSetup:
     """Settle the online tracker's parameters on the first frames (no look-ahead beyond them).
 
     On the warm-up frames' measurements and streaming candidates (built with ``cparams`` over the
@@ -61,13 +63,42 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     cost and each mode's own learned eye-to-N offset (:func:`choose_scale` with the configured
     proportions only: the proportion search needs a whole recording), which becomes the tracker's
     L prior; N re-placed by the learned offset; the candidates rebuilt and chosen again (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
+
+    Primary mode's evidence measured on the same frames (``run.scale_evidence``, as the offline pass
+    takes it on the whole recording): ``width_m`` the shoulder width (metres; the scale choice then
+    scores the L modes near the width's L, and that L), ``arms`` the measured-bones proportions
+    (a second hypothesis; with it every hypothesis is scored at the width's L only),
+    ``more_unary(cands) -> per frame (K,) costs`` the inner joints' depth cost of the warm-up
+    frames (added to the scale choice's and the final choice's unary). The width is dropped when
+    the L window ``width_window`` (relative) around its L leaves candidates on fewer than
+    ``width_min_reach`` of the frames the streaming candidates cover (its L does not close this
+    person's chains). The winning proportions become the online candidates' (the L range whole).
     """
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
+    props = cparams.proportions
     if primary_mode:
-        pick = choose_scale(meas, [(cparams.proportions, 0)], lambda pr: cands, camera, tp)
+        hyps = [(cparams.proportions, 0)] + ([(arms, 0)] if arms is not None else [])
+
+        def cands_of(pr: Proportions) -> list:
+            if pr == cparams.proportions:
+                return cands
+            cp_pr = replace(cparams, proportions=pr)
+            return [build(cp_pr, cparams.typical_L(), m) for m in meas]
+
+        for w in ((width_m, None) if width_m is not None else (None,)):
+            pick = choose_scale(meas, hyps, cands_of, camera, tp, width_m=w,
+                                width_gate=0.0 if len(hyps) > 1 else WIDTH_L_GATE, more_unary=more_unary)
+            if w is None or pick is None:
+                break
+            # the width's L must close this person's chains (as in the offline pass)
+            L_w = float(pick[1])
+            cp_w = replace(cparams, proportions=pick[0], L_range=(L_w / (1.0 + width_window), L_w * (1.0 + width_window)))
+            got = sum(1 for m in meas if len(build(cp_w, L_w, m)))
+            if got >= width_min_reach * sum(1 for c in cands if len(c)):
+                break
         if pick is not None:
-            L_ref, corr = pick[1], (pick[5] or 0.0)
+            L_ref, corr, props = pick[1], (pick[5] or 0.0), pick[0]
     if L_ref is None:
         # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
         # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
@@ -75,7 +106,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
         L_ref = float(L0) if np.isfinite(L0) else None
     # the L range stays whole: on 30 frames the scale is often wrong (no proportion search), and a
     # narrowed range then leaves the tracker nothing in its gate (measured: it coasts and is lost)
-    cp = cparams
+    cp = cparams if props == cparams.proportions else replace(cparams, proportions=props)
     if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
         meas = relocate_neck(meas, camera, corr)
     else:
@@ -84,5 +115,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     new = [build(cp, L_prior, m) for m in meas]
     nstd = (LEARNED_OFFSET_STD_M if corr else NECK_OFFSET_STD_M) if primary_mode else float("nan")
     extra = neck_costs(new, meas, camera, nstd) if primary_mode else None
+    if extra is not None and more_unary is not None:
+        extra = [a + b for a, b in zip(extra, more_unary(new))]
     idx = choose_offline(new, tp, L_ref=L_ref, extra_unary=extra)
     return OnlineSetup(tp, cp, L_ref, float(corr), float(nstd), new, idx, meas)

@@ -28,7 +28,7 @@ from tracker.choose.fill import FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cov
 from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points, split_forearm
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
-from tracker.choose.proportions import identifiability_line, scaled_proportions
+from tracker.choose.proportions import identifiability_line
 from tracker.choose.refine import REFINE_PRIOR_GAIN
 from tracker.choose.refine_batch import refine_track
 from tracker.choose.scale import WIDTH_L_GATE, calibrate_proportions, choose_scale, noise_matched_params
@@ -41,26 +41,20 @@ from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
-from tracker.measure.arm_bones import arm_samples, estimate_arm_bones
-from tracker.measure.joint_stereo import DEPTH_COST_PX, INNER_JOINTS, joint_depth_costs, stereo_points
-from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points
+from tracker.measure.joint_stereo import joint_depth_costs
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
 from tracker.run.params import RunParams
+from tracker.run.scale_evidence import L_WINDOW, WIDTH_MIN_REACH, scale_evidence
+from tracker.run.scale_evidence import narrowed as _narrowed
+from tracker.run.scale_evidence import reach as _reach
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
 
-#: after calibration the solver searches L within this relative window around the calibrated L
-L_WINDOW = 0.06
 #: primary mode: the per-frame refinement's N depth term, 1-sigma of the N offset (metres) beside the
 #: stereo one; None: no N term
 REFINE_NECK_STD_M: float | None = 0.04
-#: primary mode, ``measurements.shoulder_width``: the shoulder width measured from the shoulders' stereo
-#: depths fixes the scale choice's L (``choose_scale``) only when the L window narrowed around it gives
-#: candidates on at least this share of the frames the streaming pass has candidates on (measured on
-#: the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
-WIDTH_MIN_REACH = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,7 +125,9 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
     # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
-    inner = _inner_points(meas, params, cfg) if primary_mode and cfg.measurements.joint_depths else None
+    # with the shoulder width and the measured bones (run.scale_evidence; empty in all-views)
+    evidence = scale_evidence(meas, params, cfg, cparams.proportions)
+    inner = evidence.inner
     narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
     bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
@@ -142,10 +138,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             # (a calibration that kept the prior's median fitted nothing: no BIC penalty)
             k_fit = 2 if report is not None and report.get("identified", True) else 0
             hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
-            shoulders = _shoulder_points(meas, params, cfg) if cfg.measurements.shoulder_width else None
-            width = _shoulder_width(shoulders) if shoulders is not None else None
-            arms = (_arm_bones(meas, shoulders, width, cparams.proportions)
-                    if width is not None and cfg.measurements.arm_bones else None)
+            width, arms = evidence.width_m, evidence.arms
             if arms is not None:
                 # the measured bones compete with the others; with the width they fix L itself
                 hyps = hyps + [(arms, 0)]
@@ -324,54 +317,16 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
                         cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std)
 
 
-def _narrowed(cparams: CandidateParams, props: Proportions, L_ref: float) -> CandidateParams:
-    """``cparams`` with ``props`` and the solver's L window ``L_WINDOW`` around ``L_ref``."""
-    return replace(cparams, proportions=props, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
 
 
-def _reach(cands: list[FrameCandidates]) -> int:
-    """The number of frames with at least one candidate."""
-    return sum(1 for c in cands if len(c))
 
 
-def _shoulder_points(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> np.ndarray:
-    """(T, 2, 3) the shoulder keypoints at their pair's stereo depths (``measure.shoulder_width``)."""
-    p, s = cfg.cameras.primary, cfg.cameras.stereo
-    return shoulder_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
-                           params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
 
 
-def _arm_bones(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions) -> Proportions | None:
-    """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
-    (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
-    convention of the calibration; None when too few frames give them."""
-    got = estimate_arm_bones(*arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.wrist_std_m for m in meas]),
-                                          np.stack([m.ray_o for m in meas]), np.stack([m.ray_d for m in meas]),
-                                          shoulders))
-    if got is None:
-        return None
-    props, L = scaled_proportions(np.array([got.forearm_m, got.upper_arm_m, width_m]), defaults, None)
-    log.info("primary-mode bones: forearm %.3f m, upper arm %.3f m (%d samples, support %.2f): %s at L %.4f",
-             got.forearm_m, got.upper_arm_m, got.n_samples, got.support, props, L)
-    return props
 
 
-def _inner_points(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The elbows' and shoulders' stereo points and depth 1-sigma (``measure.joint_stereo``) at the
-    detector-like pixel error ``DEPTH_COST_PX``."""
-    p, s = cfg.cameras.primary, cfg.cameras.stereo
-    return stereo_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s], params.views.index(p),
-                         params.views.index(s), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
 
 
-def _shoulder_width(points: np.ndarray) -> float | None:
-    """The recording's shoulder width (metres) from the shoulder points, or None where it is not
-    measured well enough."""
-    got = measured_shoulder_width(points)
-    if got is None:
-        return None
-    log.info("primary-mode scale: shoulder width %.3f m (spread %.3f, %d frames)", *got)
-    return got[0]
 
 
 def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfig):

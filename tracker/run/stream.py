@@ -12,7 +12,7 @@ import contextlib
 import logging
 import signal
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import replace
 
 import numpy as np
@@ -29,11 +29,20 @@ from tracker.run.params import RunParams
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
+from tracker.run.scale_evidence import L_WINDOW, WIDTH_MIN_REACH, depth_cost_fn, inner_points, scale_evidence, shoulder_points_of
+from tracker.measure.shoulder_width import measured_shoulder_width
 from tracker.run.result import RunResult
 from tracker.run.stages import StreamFrame, frame_record, measure
 from tracker.types import Choice
 
 log = logging.getLogger(__name__)
+
+#: primary mode: the online per-frame choice adds the elbows' and shoulders' two-view depth cost
+#: (``measure.joint_stereo``, as the offline pass's choice does)
+#: frames of the running shoulder width
+RUNNING_WIDTH_FRAMES = 900
+import os
+ONLINE_DEPTH_COST = not os.environ.get('S7_NODO')
 
 
 class _Stop:
@@ -89,6 +98,9 @@ class StreamPass:
         self.chosen: dict[str, list] = {"branch": [], "L": [], "residual_m": []}
         self.prev_mode: str | None = None
         self.L_track = params.cparams.typical_L()
+        # primary mode, ``measurements.joint_depths``: the online choice adds the inner joints' depth cost
+        self.widths = None   # primary mode: the shoulder points of the last frames (the running width)
+        self.depth_cost = ONLINE_DEPTH_COST and params.primary_mode and cfg.measurements.joint_depths
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
         self.jpeg_quality = int(cfg.output.jpeg_quality)
         if sink is not None:
@@ -119,8 +131,17 @@ class StreamPass:
     def finish_warmup(self) -> None:
         """Settle the online parameters on the buffered frames, lock on their choice, emit them."""
         p = self.params
-        su = warm_up([f.meas for f in self.warm], [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
-                     p.candidates, primary_mode=p.primary_mode)
+        meas = [f.meas for f in self.warm]
+        # primary mode's scale evidence on the warm-up frames only (run.scale_evidence; none in all-views)
+        ev = scale_evidence(meas, p, self.rec.cfg, p.cparams.proportions)
+        if os.environ.get('S7_NOW'):
+            ev = type(ev)(None, None, ev.inner)
+        if os.environ.get('S7_NODW'):
+            ev = type(ev)(ev.width_m, ev.arms, None)
+        su = warm_up(meas, [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
+                     p.candidates, primary_mode=p.primary_mode, width_m=ev.width_m, arms=ev.arms,
+                     more_unary=depth_cost_fn(ev.inner, p.primary), width_window=L_WINDOW,
+                     width_min_reach=WIDTH_MIN_REACH)
         self.tracker = OnlineTracker(su.tparams)
         var = su.tparams.L_std ** 2 if su.L_ref is not None else None
         if self.rec.cfg.tracking.online_refine:
@@ -137,6 +158,8 @@ class StreamPass:
             self.L_track = float(su.L_ref)
         log.info("online warm-up over %d frames: L %s, N offset correction %.3f m", len(self.warm), su.L_ref,
                  su.neck_correction_m)
+        if p.primary_mode and self.rec.cfg.measurements.shoulder_width:
+            self.widths = deque(shoulder_points_of(meas, p, self.rec.cfg), maxlen=RUNNING_WIDTH_FRAMES)
         self.warm.clear()
         self.setup = su
 
@@ -190,6 +213,18 @@ class StreamPass:
         if np.isfinite(su.neck_std_m):
             extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
                                      su.neck_std_m)[0]
+        if self.widths is not None:   # the running shoulder width's L (causal: frames so far)
+            self.widths.append(shoulder_points_of([m_on], p, self.rec.cfg)[0])
+            got = measured_shoulder_width(np.stack(self.widths)) if len(self.widths) else None
+            sig = float(os.environ.get('S7_RW', '0') or 0)
+            if got is not None and sig > 0 and len(c_on):
+                L_w = 100.0 * got[0] / su.cparams.proportions.shoulder_width_cm
+                d = (np.asarray(c_on.L, float) - L_w) / (sig * L_w)
+                wc = np.where(np.isfinite(d), d * d, 0.0)
+                extra = wc if extra is None else extra + wc
+        if self.depth_cost:   # the elbows' and shoulders' own two-view depths, this frame's
+            dc = depth_cost_fn(inner_points([m_on], p, self.rec.cfg), p.primary)([c_on])[0]
+            extra = dc if extra is None else extra + dc
         choice = self.tracker.step(c_on, extra, None if self.update is None else self.update.bound(m_on))
         if self.update is not None and choice.index >= 0:
             self.update.observe(c_on.joints[choice.index])   # after its own frame: causal

@@ -1,0 +1,129 @@
+"""Primary mode's scale evidence from a run of measurements, shared by the offline pass
+(``run.offline``) and the online tracker's warm-up (``run.stream``, ``choose.warmup``).
+
+The shoulder width from the shoulders' stereo depths (``measure.shoulder_width``), the forearm
+and upper arm between the stereo-fixed wrists and shoulders (``measure.arm_bones``) and the
+elbows' and shoulders' own two-view depths (``measure.joint_stereo``), each gated by the
+``[measurements]`` config keys. The offline pass gives them the whole recording, the warm-up its
+first frames only (no look-ahead beyond them). World metres.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from tracker.choose.candidates import CandidateParams
+from tracker.choose.proportions import scaled_proportions
+from tracker.geometry.skeleton import Proportions
+from tracker.io.config import RecordingConfig
+from tracker.measure.arm_bones import arm_samples, estimate_arm_bones
+from tracker.measure.joint_stereo import DEPTH_COST_PX, INNER_JOINTS, joint_depth_costs, stereo_points
+from tracker.measure.measurement import Measurement
+from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points
+from tracker.run.params import RunParams
+from tracker.types import FrameCandidates
+
+log = logging.getLogger(__name__)
+
+#: after calibration the solver searches L within this relative window around the calibrated L
+L_WINDOW = 0.06
+#: primary mode, ``measurements.shoulder_width``: the shoulder width measured from the shoulders' stereo
+#: depths fixes the scale choice's L (``choose_scale``) only when the L window narrowed around it gives
+#: candidates on at least this share of the frames the streaming pass has candidates on (measured on
+#: the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
+WIDTH_MIN_REACH = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class ScaleEvidence:
+    """What primary mode's scale choice takes beside the N depth, from one run of frames.
+
+    width_m : the measured shoulder width (metres) or None (not measured, or
+    ``measurements.shoulder_width`` off). arms : the measured-bones proportions hypothesis or None
+    (``measurements.arm_bones`` off, no width, or the gates refused). inner : the elbows' and
+    shoulders' stereo points (T, 4, 3) world metres and depth 1-sigma (T, 4) metres, or None
+    (``measurements.joint_depths`` off).
+    """
+
+    width_m: float | None = None
+    arms: Proportions | None = None
+    inner: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def scale_evidence(meas: list[Measurement], params: RunParams, cfg: RecordingConfig,
+                   defaults: Proportions) -> ScaleEvidence:
+    """The evidence of ``meas`` (primary mode; empty otherwise) with the config's keys respected."""
+    if not params.primary_mode or not meas:
+        return ScaleEvidence()
+    m = cfg.measurements
+    inner = inner_points(meas, params, cfg) if m.joint_depths else None
+    shoulders = shoulder_points_of(meas, params, cfg) if m.shoulder_width else None
+    width = shoulder_width_of(shoulders) if shoulders is not None else None
+    arms = arm_bones_of(meas, shoulders, width, defaults) if width is not None and m.arm_bones else None
+    return ScaleEvidence(width, arms, inner)
+
+
+def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera, offset: int = 0):
+    """``cands -> per frame (K,) costs``: the inner joints' depth cost (``joint_depth_costs``) of
+    frames ``offset, offset + 1, ...`` of ``inner``; None without ``inner``."""
+    if inner is None:
+        return None
+    pts, std = inner
+
+    def cost(cands: list[FrameCandidates]) -> list[np.ndarray]:
+        n = len(cands)
+        return joint_depth_costs(cands, pts[offset:offset + n], std[offset:offset + n], camera)
+    return cost
+
+
+def narrowed(cparams: CandidateParams, props: Proportions, L_ref: float) -> CandidateParams:
+    """``cparams`` with ``props`` and the solver's L window ``L_WINDOW`` around ``L_ref``."""
+    return replace(cparams, proportions=props, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+
+
+def reach(cands: list[FrameCandidates]) -> int:
+    """The number of frames with at least one candidate."""
+    return sum(1 for c in cands if len(c))
+
+
+def shoulder_points_of(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> np.ndarray:
+    """(T, 2, 3) the shoulder keypoints at their pair's stereo depths (``measure.shoulder_width``)."""
+    p, s = cfg.cameras.primary, cfg.cameras.stereo
+    return shoulder_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
+                           params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
+
+
+def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float,
+                 defaults: Proportions) -> Proportions | None:
+    """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
+    (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
+    convention of the calibration; None when too few frames give them."""
+    got = estimate_arm_bones(*arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.wrist_std_m for m in meas]),
+                                          np.stack([m.ray_o for m in meas]), np.stack([m.ray_d for m in meas]),
+                                          shoulders))
+    if got is None:
+        return None
+    props, L = scaled_proportions(np.array([got.forearm_m, got.upper_arm_m, width_m]), defaults, None)
+    log.info("primary-mode bones: forearm %.3f m, upper arm %.3f m (%d samples, support %.2f): %s at L %.4f",
+             got.forearm_m, got.upper_arm_m, got.n_samples, got.support, props, L)
+    return props
+
+
+def inner_points(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The elbows' and shoulders' stereo points and depth 1-sigma (``measure.joint_stereo``) at the
+    detector-like pixel error ``DEPTH_COST_PX``."""
+    p, s = cfg.cameras.primary, cfg.cameras.stereo
+    return stereo_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s], params.views.index(p),
+                         params.views.index(s), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
+
+
+def shoulder_width_of(points: np.ndarray) -> float | None:
+    """The shoulder width (metres) from the shoulder points, or None where it is not measured well enough."""
+    got = measured_shoulder_width(points)
+    if got is None:
+        return None
+    log.info("primary-mode scale: shoulder width %.3f m (spread %.3f, %d frames)", *got)
+    return got[0]
