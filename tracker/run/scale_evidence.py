@@ -11,6 +11,7 @@ first frames only (no look-ahead beyond them). World metres.
 from __future__ import annotations
 
 import logging
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -127,3 +128,42 @@ def shoulder_width_of(points: np.ndarray) -> float | None:
         return None
     log.info("primary-mode scale: shoulder width %.3f m (spread %.3f, %d frames)", *got)
     return got[0]
+
+
+#: the online tracker's running shoulder width: the frames it keeps (the last ones, 30 s at 30 fps)
+RUNNING_WIDTH_FRAMES = 900
+#: the running width's L cost: 1-sigma of a candidate's L relative to the width's L. Tight: it
+#: picks, among the candidates, the L the width gives (measured, benchmarks/README.md "Online
+#: tracker: the warm-up's and the running shoulder width": 0.005, 0.01, 0.02, 0.03, 0.08)
+RUNNING_WIDTH_L_STD = 0.01
+
+
+class RunningWidth:
+    """The shoulder width of the frames so far (causal), and an L cost from it for the online choice.
+
+    :meth:`add` takes one frame's shoulder points ((2, 3) world metres, :func:`shoulder_points_of`);
+    :meth:`L_cost` gives a frame's candidates the cost ``((L - L_w) / (rel_std * L_w))^2`` of their
+    L against the width's L ``L_w = width / shoulder_width`` (the width of the kept frames,
+    ``measured_shoulder_width`` with its gates: None before 20 frames or with a loose spread).
+    """
+
+    def __init__(self, frames: int = RUNNING_WIDTH_FRAMES, rel_std: float = RUNNING_WIDTH_L_STD) -> None:
+        self.points: deque = deque(maxlen=frames)
+        self.rel_std = float(rel_std)
+
+    def add(self, points: np.ndarray) -> None:
+        self.points.extend(np.asarray(points, dtype=np.float64).reshape(-1, 2, 3))
+
+    def width_m(self) -> float | None:
+        """The width of the kept frames (metres), or None (too few frames, too loose)."""
+        got = measured_shoulder_width(np.stack(self.points)) if self.points else None
+        return None if got is None else got[0]
+
+    def L_cost(self, L: np.ndarray, shoulder_width_cm: float) -> np.ndarray | None:
+        """(K,) costs of candidates with scales ``L`` (NaN L: 0), or None without a width."""
+        w = self.width_m()
+        if w is None:
+            return None
+        L_w = 100.0 * w / float(shoulder_width_cm)
+        d = (np.asarray(L, dtype=np.float64) - L_w) / (self.rel_std * L_w)
+        return np.where(np.isfinite(d), d * d, 0.0)

@@ -3,6 +3,10 @@
 Memory stays flat in the number of frames apart from the small per-frame measurements and
 candidates kept for the offline pass. The first ``WARMUP_FRAMES`` frames are buffered and the
 online tracker locks on their warm-up choice (its only look-ahead, ``tracker.choose.warmup``).
+Primary mode: the warm-up takes the shoulder width, the measured bones and the inner joints'
+depths of its own frames (``run.scale_evidence``, as the offline pass takes them on the whole
+recording), and each later frame's choice the L cost of the shoulder width of the frames so far
+(``scale_evidence.RunningWidth``; ``measurements.shoulder_width``).
 A SIGINT/SIGTERM finishes the current frame and keeps what is done. World metres.
 """
 
@@ -12,7 +16,7 @@ import contextlib
 import logging
 import signal
 import time
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import replace
 
 import numpy as np
@@ -29,20 +33,13 @@ from tracker.run.params import RunParams
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
-from tracker.run.scale_evidence import L_WINDOW, WIDTH_MIN_REACH, depth_cost_fn, inner_points, scale_evidence, shoulder_points_of
-from tracker.measure.shoulder_width import measured_shoulder_width
 from tracker.run.result import RunResult
+from tracker.run.scale_evidence import (L_WINDOW, WIDTH_MIN_REACH, RunningWidth, depth_cost_fn, scale_evidence,
+                                        shoulder_points_of)
 from tracker.run.stages import StreamFrame, frame_record, measure
 from tracker.types import Choice
 
 log = logging.getLogger(__name__)
-
-#: primary mode: the online per-frame choice adds the elbows' and shoulders' two-view depth cost
-#: (``measure.joint_stereo``, as the offline pass's choice does)
-#: frames of the running shoulder width
-RUNNING_WIDTH_FRAMES = 900
-import os
-ONLINE_DEPTH_COST = not os.environ.get('S7_NODO')
 
 
 class _Stop:
@@ -98,9 +95,8 @@ class StreamPass:
         self.chosen: dict[str, list] = {"branch": [], "L": [], "residual_m": []}
         self.prev_mode: str | None = None
         self.L_track = params.cparams.typical_L()
-        # primary mode, ``measurements.joint_depths``: the online choice adds the inner joints' depth cost
-        self.widths = None   # primary mode: the shoulder points of the last frames (the running width)
-        self.depth_cost = ONLINE_DEPTH_COST and params.primary_mode and cfg.measurements.joint_depths
+        # primary mode, ``measurements.shoulder_width``: the running shoulder width (built at the warm-up)
+        self.widths: RunningWidth | None = None
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
         self.jpeg_quality = int(cfg.output.jpeg_quality)
         if sink is not None:
@@ -134,10 +130,6 @@ class StreamPass:
         meas = [f.meas for f in self.warm]
         # primary mode's scale evidence on the warm-up frames only (run.scale_evidence; none in all-views)
         ev = scale_evidence(meas, p, self.rec.cfg, p.cparams.proportions)
-        if os.environ.get('S7_NOW'):
-            ev = type(ev)(None, None, ev.inner)
-        if os.environ.get('S7_NODW'):
-            ev = type(ev)(ev.width_m, ev.arms, None)
         su = warm_up(meas, [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
                      p.candidates, primary_mode=p.primary_mode, width_m=ev.width_m, arms=ev.arms,
                      more_unary=depth_cost_fn(ev.inner, p.primary), width_window=L_WINDOW,
@@ -159,7 +151,8 @@ class StreamPass:
         log.info("online warm-up over %d frames: L %s, N offset correction %.3f m", len(self.warm), su.L_ref,
                  su.neck_correction_m)
         if p.primary_mode and self.rec.cfg.measurements.shoulder_width:
-            self.widths = deque(shoulder_points_of(meas, p, self.rec.cfg), maxlen=RUNNING_WIDTH_FRAMES)
+            self.widths = RunningWidth()
+            self.widths.add(shoulder_points_of(meas, p, self.rec.cfg))
         self.warm.clear()
         self.setup = su
 
@@ -213,18 +206,11 @@ class StreamPass:
         if np.isfinite(su.neck_std_m):
             extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
                                      su.neck_std_m)[0]
-        if self.widths is not None:   # the running shoulder width's L (causal: frames so far)
-            self.widths.append(shoulder_points_of([m_on], p, self.rec.cfg)[0])
-            got = measured_shoulder_width(np.stack(self.widths)) if len(self.widths) else None
-            sig = float(os.environ.get('S7_RW', '0') or 0)
-            if got is not None and sig > 0 and len(c_on):
-                L_w = 100.0 * got[0] / su.cparams.proportions.shoulder_width_cm
-                d = (np.asarray(c_on.L, float) - L_w) / (sig * L_w)
-                wc = np.where(np.isfinite(d), d * d, 0.0)
+        if self.widths is not None:   # the running shoulder width's L (causal: the frames so far)
+            self.widths.add(shoulder_points_of([m_on], p, self.rec.cfg))
+            wc = self.widths.L_cost(c_on.L, su.cparams.proportions.shoulder_width_cm) if len(c_on) else None
+            if wc is not None:
                 extra = wc if extra is None else extra + wc
-        if self.depth_cost:   # the elbows' and shoulders' own two-view depths, this frame's
-            dc = depth_cost_fn(inner_points([m_on], p, self.rec.cfg), p.primary)([c_on])[0]
-            extra = dc if extra is None else extra + dc
         choice = self.tracker.step(c_on, extra, None if self.update is None else self.update.bound(m_on))
         if self.update is not None and choice.index >= 0:
             self.update.observe(c_on.joints[choice.index])   # after its own frame: causal
