@@ -47,6 +47,10 @@ def test_warm_up_keeps_to_the_widths_L():
         assert got.L_ref is not None
         assert abs(got.L_ref / L_w - 1.0) <= WIDTH_L_GATE + 1e-9
         assert got.cparams.proportions == props   # one hypothesis: the configured proportions
+        lo, hi = got.cparams.L_range                # the online candidates' L range around the width's L
+        assert lo == pytest.approx(got.L_ref / (1.0 + warmup.WIDTH_L_WINDOW))
+        assert hi == pytest.approx(got.L_ref * (1.0 + warmup.WIDTH_L_WINDOW))
+    assert free.cparams.L_range == CandidateParams().L_range   # no width: the whole range
 
 
 def test_warm_up_with_measured_bones_scores_at_the_widths_L_only():
@@ -63,6 +67,7 @@ def test_warm_up_drops_a_width_whose_L_closes_nothing():
     free = _setup()
     got = _setup(width_m=3.0)   # L about 6: no chain closes in the window around it
     assert got.L_ref == pytest.approx(free.L_ref)
+    assert got.cparams.L_range == CandidateParams().L_range
 
 
 def test_warm_up_adds_the_depth_cost_to_its_choice():

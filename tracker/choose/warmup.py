@@ -28,6 +28,10 @@ from tracker.measure.neck import (
 
 #: frames the streaming pass buffers before the online tracker locks (its only look-ahead)
 WARMUP_FRAMES = 30
+#: primary mode, the warm-up's scale from the shoulder width: the online candidates' L range, relative,
+#: around it (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up": 0.10
+#: and 0.15 against the whole range; wider than the offline pass's 0.06, the 30 frames' width is a few % off)
+WIDTH_L_WINDOW = 0.15
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,11 +76,12 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     frames (added to the scale choice's and the final choice's unary). The width is dropped when
     the L window ``width_window`` (relative) around its L leaves candidates on fewer than
     ``width_min_reach`` of the frames the streaming candidates cover (its L does not close this
-    person's chains). The winning proportions become the online candidates' (the L range whole).
+    person's chains). The winning proportions become the online candidates'; their L range is
+    narrowed to ``WIDTH_L_WINDOW`` around the L where the width was used, else stays whole.
     """
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
-    props = cparams.proportions
+    props, window = cparams.proportions, None
     if primary_mode:
         hyps = [(cparams.proportions, 0)] + ([(arms, 0)] if arms is not None else [])
 
@@ -86,6 +91,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
             cp_pr = replace(cparams, proportions=pr)
             return [build(cp_pr, cparams.typical_L(), m) for m in meas]
 
+        used_width = False
         for w in ((width_m, None) if width_m is not None else (None,)):
             pick = choose_scale(meas, hyps, cands_of, camera, tp, width_m=w,
                                 width_gate=0.0 if len(hyps) > 1 else WIDTH_L_GATE, more_unary=more_unary)
@@ -96,17 +102,22 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
             cp_w = replace(cparams, proportions=pick[0], L_range=(L_w / (1.0 + width_window), L_w * (1.0 + width_window)))
             got = sum(1 for m in meas if len(build(cp_w, L_w, m)))
             if got >= width_min_reach * sum(1 for c in cands if len(c)):
+                used_width = True
                 break
         if pick is not None:
             L_ref, corr, props = pick[1], (pick[5] or 0.0), pick[0]
+            window = WIDTH_L_WINDOW if used_width else None
     if L_ref is None:
         # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
         # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
         L0 = smallest_supported_L(cands, tp) if primary_mode else choose_offline_cost(cands, tp)[2]
         L_ref = float(L0) if np.isfinite(L0) else None
-    # the L range stays whole: on 30 frames the scale is often wrong (no proportion search), and a
-    # narrowed range then leaves the tracker nothing in its gate (measured: it coasts and is lost)
+    # without the width the L range stays whole: on 30 frames the scale is often wrong (no proportion
+    # search), and a narrowed range then leaves the tracker nothing in its gate (measured: it coasts
+    # and is lost); the width's L is narrowed to WIDTH_L_WINDOW around it
     cp = cparams if props == cparams.proportions else replace(cparams, proportions=props)
+    if window is not None:
+        cp = replace(cp, L_range=(L_ref / (1.0 + window), L_ref * (1.0 + window)))
     if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
         meas = relocate_neck(meas, camera, corr)
     else:
