@@ -3,6 +3,10 @@
 Memory stays flat in the number of frames apart from the small per-frame measurements and
 candidates kept for the offline pass. The first ``WARMUP_FRAMES`` frames are buffered and the
 online tracker locks on their warm-up choice (its only look-ahead, ``tracker.choose.warmup``).
+Primary mode: the warm-up takes the shoulder width, the measured bones and the inner joints'
+depths of its own frames (``run.scale_evidence``, as the offline pass takes them on the whole
+recording), and each later frame's choice the L cost of the shoulder width of the frames so far
+(``scale_evidence.RunningWidth``; ``measurements.shoulder_width``).
 A SIGINT/SIGTERM finishes the current frame and keeps what is done. World metres.
 """
 
@@ -30,6 +34,8 @@ from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
+from tracker.run.scale_evidence import (L_WINDOW, WIDTH_MIN_REACH, RunningWidth, depth_cost_fn, scale_evidence,
+                                        shoulder_points_of)
 from tracker.run.stages import StreamFrame, frame_record, measure
 from tracker.types import Choice
 
@@ -89,6 +95,8 @@ class StreamPass:
         self.chosen: dict[str, list] = {"branch": [], "L": [], "residual_m": []}
         self.prev_mode: str | None = None
         self.L_track = params.cparams.typical_L()
+        # primary mode, ``measurements.shoulder_width``: the running shoulder width (built at the warm-up)
+        self.widths: RunningWidth | None = None
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
         self.jpeg_quality = int(cfg.output.jpeg_quality)
         if sink is not None:
@@ -119,8 +127,13 @@ class StreamPass:
     def finish_warmup(self) -> None:
         """Settle the online parameters on the buffered frames, lock on their choice, emit them."""
         p = self.params
-        su = warm_up([f.meas for f in self.warm], [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
-                     p.candidates, primary_mode=p.primary_mode)
+        meas = [f.meas for f in self.warm]
+        # primary mode's scale evidence on the warm-up frames only (run.scale_evidence; none in all-views)
+        ev = scale_evidence(meas, p, self.rec.cfg, p.cparams.proportions)
+        su = warm_up(meas, [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
+                     p.candidates, primary_mode=p.primary_mode, width_m=ev.width_m, arms=ev.arms,
+                     more_unary=depth_cost_fn(ev.inner, p.primary), width_window=L_WINDOW,
+                     width_min_reach=WIDTH_MIN_REACH)
         self.tracker = OnlineTracker(su.tparams)
         var = su.tparams.L_std ** 2 if su.L_ref is not None else None
         if self.rec.cfg.tracking.online_refine:
@@ -137,6 +150,9 @@ class StreamPass:
             self.L_track = float(su.L_ref)
         log.info("online warm-up over %d frames: L %s, N offset correction %.3f m", len(self.warm), su.L_ref,
                  su.neck_correction_m)
+        if p.primary_mode and self.rec.cfg.measurements.shoulder_width:
+            self.widths = RunningWidth()
+            self.widths.add(shoulder_points_of(meas, p, self.rec.cfg))
         self.warm.clear()
         self.setup = su
 
@@ -190,6 +206,11 @@ class StreamPass:
         if np.isfinite(su.neck_std_m):
             extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
                                      su.neck_std_m)[0]
+        if self.widths is not None:   # the running shoulder width's L (causal: the frames so far)
+            self.widths.add(shoulder_points_of([m_on], p, self.rec.cfg))
+            wc = self.widths.L_cost(c_on.L, su.cparams.proportions.shoulder_width_cm) if len(c_on) else None
+            if wc is not None:
+                extra = wc if extra is None else extra + wc
         choice = self.tracker.step(c_on, extra, None if self.update is None else self.update.bound(m_on))
         if self.update is not None and choice.index >= 0:
             self.update.observe(c_on.joints[choice.index])   # after its own frame: causal
