@@ -47,11 +47,25 @@ def measured_shoulder_width(points: np.ndarray, *, min_frames: int = WIDTH_MIN_F
     or a spread above ``max_rel_spread`` times the median.
     """
     both = np.isfinite(points).all(axis=(1, 2))
-    w = np.linalg.norm(points[both, 0] - points[both, 1], axis=1)
+    return width_stats(np.linalg.norm(points[both, 0] - points[both, 1], axis=1), min_frames=min_frames,
+                       max_rel_spread=max_rel_spread)
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D finite array, by one sort (np.median's overhead is 4-5x a sort of a
+    few hundred values, and the online tracker takes this every frame)."""
+    s = np.sort(x)
+    n = s.size
+    return float(s[n // 2]) if n % 2 else float((s[n // 2 - 1] + s[n // 2]) / 2.0)
+
+
+def width_stats(w: np.ndarray, *, min_frames: int = WIDTH_MIN_FRAMES,
+                max_rel_spread: float = WIDTH_MAX_REL_SPREAD) -> tuple[float, float, int] | None:
+    """:func:`measured_shoulder_width` of per-frame widths ``w`` (metres, finite)."""
     if w.size < min_frames:
         return None
-    med = float(np.median(w))
-    spread = float(1.4826 * np.median(np.abs(w - med)))
+    med = _median(w)
+    spread = 1.4826 * _median(np.abs(w - med))
     if not med > 0 or spread > max_rel_spread * med:
         return None
     return med, spread, int(w.size)

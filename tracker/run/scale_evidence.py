@@ -11,7 +11,6 @@ first frames only (no look-ahead beyond them). World metres.
 from __future__ import annotations
 
 import logging
-from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -23,7 +22,7 @@ from tracker.io.config import RecordingConfig
 from tracker.measure.arm_bones import arm_samples, estimate_arm_bones
 from tracker.measure.joint_stereo import DEPTH_COST_PX, INNER_JOINTS, joint_depth_costs, stereo_points
 from tracker.measure.measurement import Measurement
-from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points
+from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points, width_stats
 from tracker.run.params import RunParams
 from tracker.types import FrameCandidates
 
@@ -157,15 +156,22 @@ class RunningWidth:
     """
 
     def __init__(self, frames: int = RUNNING_WIDTH_FRAMES, rel_std: float = RUNNING_WIDTH_L_STD) -> None:
-        self.points: deque = deque(maxlen=frames)
+        # each frame's width (NaN: a shoulder missing) in a ring of the last ``frames`` frames
+        self.widths = np.full(int(frames), np.nan)
+        self.n = 0
         self.rel_std = float(rel_std)
 
     def add(self, points: np.ndarray) -> None:
-        self.points.extend(np.asarray(points, dtype=np.float64).reshape(-1, 2, 3))
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2, 3)
+        w = np.linalg.norm(pts[:, 0] - pts[:, 1], axis=1)   # NaN where a point is missing
+        for v in w[-self.widths.size:]:
+            self.widths[self.n % self.widths.size] = v
+            self.n += 1
 
     def width_m(self) -> float | None:
         """The width of the kept frames (metres), or None (too few frames, too loose)."""
-        got = measured_shoulder_width(np.stack(self.points)) if self.points else None
+        w = self.widths[np.isfinite(self.widths)]
+        got = width_stats(w) if w.size else None
         return None if got is None else got[0]
 
     def L_cost(self, L: np.ndarray, shoulder_width_cm: float) -> np.ndarray | None:

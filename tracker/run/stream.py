@@ -39,6 +39,9 @@ from tracker.run.scale_evidence import (L_WINDOW, WIDTH_MIN_REACH, RunningWidth,
 from tracker.run.stages import StreamFrame, frame_record, measure
 from tracker.types import Choice
 
+#: the running shoulder width takes the frames' shoulder points in batches of this many frames
+WIDTH_BATCH = 10
+
 log = logging.getLogger(__name__)
 
 
@@ -97,6 +100,7 @@ class StreamPass:
         self.L_track = params.cparams.typical_L()
         # primary mode, ``measurements.shoulder_width``: the running shoulder width (built at the warm-up)
         self.widths: RunningWidth | None = None
+        self.width_wait: list = []   # the measurements not yet in ``widths``
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
         self.jpeg_quality = int(cfg.output.jpeg_quality)
         if sink is not None:
@@ -207,7 +211,13 @@ class StreamPass:
             extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
                                      su.neck_std_m)[0]
         if self.widths is not None:   # the running shoulder width's L (causal: the frames so far)
-            self.widths.add(shoulder_points_of([m_on], p, self.rec.cfg))
+            # the shoulders' stereo in batches of WIDTH_BATCH frames: one call costs about 3 ms on
+            # the shared machine, nearly all of it per-call overhead; the median over up to 900
+            # frames does not feel a few frames' delay
+            self.width_wait.append(m_on)
+            if len(self.width_wait) >= WIDTH_BATCH:
+                self.widths.add(shoulder_points_of(self.width_wait, p, self.rec.cfg))
+                self.width_wait.clear()
             wc = self.widths.L_cost(c_on.L, su.cparams.proportions.shoulder_width_cm) if len(c_on) else None
             if wc is not None:
                 extra = wc if extra is None else extra + wc
