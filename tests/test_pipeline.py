@@ -463,9 +463,9 @@ def test_frames_the_narrowed_window_loses_take_a_wide_candidate_flagged(kp_recor
     track across a short gap), and the frames the window kept are those of a run without the
     fallback."""
     from tracker.choose import fill
-    from tracker.run import offline
+    from tracker.run import offline, scale_evidence
 
-    monkeypatch.setattr(offline, "L_WINDOW", 0.002)
+    monkeypatch.setattr(scale_evidence, "L_WINDOW", 0.002)   # the offline pass's narrowed window
     cfg = load_config(kp_recording)
     out_csv = tmp_path / "narrow.csv"
     from tracker.run.summary import export_result

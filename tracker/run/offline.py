@@ -41,11 +41,10 @@ from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
-from tracker.measure.joint_stereo import joint_depth_costs
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
 from tracker.run.params import RunParams
-from tracker.run.scale_evidence import L_WINDOW, WIDTH_MIN_REACH, scale_evidence
+from tracker.run.scale_evidence import WIDTH_MIN_REACH, depth_cost_fn, scale_evidence
 from tracker.run.scale_evidence import narrowed as _narrowed
 from tracker.run.scale_evidence import reach as _reach
 from tracker.types import FrameCandidates
@@ -127,7 +126,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
     # with the shoulder width and the measured bones (run.scale_evidence; empty in all-views)
     evidence = scale_evidence(meas, params, cfg, cparams.proportions)
-    inner = evidence.inner
+    depth_cost = depth_cost_fn(evidence.inner, primary)   # cands -> the joint depth costs, or None
     scale_notes = list(evidence.notes)   # primary mode: what the scale choice measured (the summary's "scale" line)
     narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
@@ -143,12 +142,11 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             if arms is not None:
                 # the measured bones compete with the others; with the width they fix L itself
                 hyps = hyps + [(arms, 0)]
-            more_unary = (lambda cs: joint_depth_costs(cs, *inner, primary)) if inner is not None else None  # noqa: E731
             for w in ((width, None) if width is not None else (None,)):
                 pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
                                     primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
                                     prior=prior, width_m=w, width_gate=0.0 if arms is not None else WIDTH_L_GATE,
-                                    more_unary=more_unary)
+                                    more_unary=depth_cost)
                 if w is None or pick is None:
                     break
                 # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
@@ -185,15 +183,15 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             cparams = replace(cparams, hand_cm=hand_cm_of(L_ref))
         wide_cp = cparams
         if L_ref is not None:
-            cparams = replace(cparams, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
+            cparams = _narrowed(cparams, props, L_ref)
         reuse = narrowed is not None and narrowed[0] == cparams
         cands = narrowed[1] if reuse else candidates_with(cparams, L_ref or L_stream)
     def unary_of(seq: list[FrameCandidates]) -> list[np.ndarray] | None:
-        """Primary mode's per-candidate extras: the N depth cost, and the joint depths' (``inner``)."""
+        """Primary mode's per-candidate extras: the N depth cost, and the joint depths' (``depth_cost``)."""
         if not primary_mode:
             return None
         out = neck_costs(seq, meas, primary, NECK_OFFSET_STD_M)
-        return out if inner is None else [a + b for a, b in zip(out, joint_depth_costs(seq, *inner, primary))]
+        return out if depth_cost is None else [a + b for a, b in zip(out, depth_cost(seq))]
 
     extra = unary_of(cands)
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms

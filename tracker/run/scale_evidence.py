@@ -51,6 +51,7 @@ class ScaleEvidence:
     width_m: float | None = None
     arms: Proportions | None = None
     inner: tuple[np.ndarray, np.ndarray] | None = None
+    shoulders: np.ndarray | None = None
     notes: tuple[str, ...] = ()
 
 
@@ -67,7 +68,7 @@ def scale_evidence(meas: list[Measurement], params: RunParams, cfg: RecordingCon
     if width is not None:
         notes.append(f"shoulder width {100 * width:.1f} cm measured between the shoulders' stereo points")
     arms = arm_bones_of(meas, shoulders, width, defaults, notes) if width is not None and m.arm_bones else None
-    return ScaleEvidence(width, arms, inner, tuple(notes))
+    return ScaleEvidence(width, arms, inner, shoulders, tuple(notes))
 
 
 def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera, offset: int = 0):

@@ -156,7 +156,7 @@ class StreamPass:
                  su.neck_correction_m)
         if p.primary_mode and self.rec.cfg.measurements.shoulder_width:
             self.widths = RunningWidth()
-            self.widths.add(shoulder_points_of(meas, p, self.rec.cfg))
+            self.widths.add(ev.shoulders)   # the warm-up's own shoulder points (scale_evidence)
         self.warm.clear()
         self.setup = su
 
