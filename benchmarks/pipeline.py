@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -40,6 +41,12 @@ def _decode_only(cfg) -> tuple[float, float]:
             n += 1
         cap.release()
     return time.perf_counter() - t0, time.process_time() - c0
+
+
+def _children_cpu() -> float:
+    """CPU seconds of this process's reaped children (the image worker process of each run)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def main() -> None:
@@ -74,11 +81,12 @@ def main() -> None:
         if label not in runs:
             continue
         rrd = tmp / f"{label}.rrd"
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu()
         res = run_to_files(cfg, out=rrd, exports=[], offline=offline, images=images, progress=False)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0 + _children_cpu() - k0   # with the image worker's (run.measure_worker)
         out[f"{label}_fps"] = round(args.frames / wall, 1)
-        # CPU time of the whole process (every thread; the rerun SDK's own threads included): on a
+        # CPU time of the whole process and its image worker (every thread; the rerun SDK's own threads included): on a
         # shared machine it varies less than the wall time, and it shows what threads cost
         out[f"{label}_cpu_ms_per_frame"] = round(1000.0 * cpu / args.frames, 2)
         out[f"{label}_timings_s"] = res.timings_s

@@ -157,6 +157,10 @@ class MeasurementsConfig:
         (``tracker.measure.arm_bones``), and are the proportions of the scale choice.
     joint_depths : primary mode: the offline choice also scores each candidate's elbow and
         shoulder depths against those joints' own two-view depths (``tracker.measure.joint_stereo``).
+    image_worker : "auto": where the videos are read, decoding, JPEG encoding and the image
+        measures (hands, eyes) run in a forked worker process beside the main one, on Linux with 2
+        or more CPUs (``tracker.run.measure_worker``); "off": in a reader thread and the main
+        thread. The results are the same either way.
     """
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
@@ -170,6 +174,7 @@ class MeasurementsConfig:
     shoulder_width: bool = field(default=True, metadata=_spec("bool"))
     arm_bones: bool = field(default=True, metadata=_spec("bool"))
     joint_depths: bool = field(default=True, metadata=_spec("bool"))
+    image_worker: str = field(default="auto", metadata=_spec("str", choices=("auto", "off")))
 
 
 @dataclass(frozen=True)

@@ -37,12 +37,32 @@ class StreamFrame(NamedTuple):
     detections: dict
 
 
+class ImageMeasures(NamedTuple):
+    """What one frame's images measured, for ``measure_frame``: the wrists (2, 3) world metres
+    and their depth 1-sigma (2,) m from the hands (None: not hands mode), N (3,) and its depth
+    1-sigma from the eyes (None: from the keypoints), and how (``Measurement.sources``)."""
+
+    wrists: np.ndarray | None
+    wrist_std_m: np.ndarray | None
+    neck: np.ndarray | None
+    neck_std_m: float | None
+    sources: tuple[str, ...]
+
+
 def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
-             detections: dict[str, dict[str, np.ndarray]]) -> Measurement:
+            detections: dict[str, dict[str, np.ndarray]]) -> Measurement:
     """One frame's measurement, with hand and eye detection when the config asks for them.
 
     ``detections`` is filled per view with ``hands`` and ``eyes`` (2, 2) pixels for the recording.
     """
+    return measure_keypoints(rec, t, kp, measure_images(rec, t, kp, images, flags, detections))
+
+
+def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
+                   detections: dict[str, dict[str, np.ndarray]]) -> ImageMeasures:
+    """The image part of :func:`measure`: the hands' and eyes' detection and depth (what needs
+    the frames; ``run.measure_worker`` runs it in a worker process). Fills ``detections`` and
+    ``flags`` and counts the hands' outcomes in ``rec.hand_outcomes``."""
     from tracker.measure import detectors, hand_depth, stereo
 
     cfg = rec.cfg
@@ -97,9 +117,19 @@ def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
     elif cfg.measurements.neck == "none":
         neck = np.full(3, np.nan)
         nstd = float("nan")
-    return measure_frame(t, cams, rec.views, P, S, uv, joints_mode=cfg.measurements.joints, pixel_std_px=noise,
-                         wrists_override=wrists, wrist_std_override=wstd, neck_override=neck,
-                         neck_std_override=nstd, sources=tuple(sources),
+    return ImageMeasures(wrists, wstd, neck, nstd, tuple(sources))
+
+
+def measure_keypoints(rec: Recording, t: int, kp: dict, im: ImageMeasures) -> Measurement:
+    """The keypoint part of :func:`measure`: ``measure_frame`` on the views' keypoints with the
+    images' measures ``im``."""
+    cfg = rec.cfg
+    P, S = cfg.cameras.primary, cfg.cameras.stereo
+    uv = {v: kp[v][0] for v in rec.views}
+    return measure_frame(t, rec.cameras, rec.views, P, S, uv, joints_mode=cfg.measurements.joints,
+                         pixel_std_px=cfg.measurements.pixel_noise_px,
+                         wrists_override=im.wrists, wrist_std_override=im.wrist_std_m, neck_override=im.neck,
+                         neck_std_override=im.neck_std_m, sources=im.sources,
                          hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment,
                          fuse_keypoint_wrists=cfg.measurements.fuse_keypoint_wrists,
                          neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes")

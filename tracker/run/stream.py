@@ -30,13 +30,14 @@ from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, offset_
 from tracker.run import solver_warmup
 from tracker.run.fit_setup import fit_settings, fit_views, frame_depths, narrow_all_views
 from tracker.run.params import RunParams
+from tracker.run.measure_worker import MeasureAhead, MeasuredFrame, can_fork
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.scale_evidence import (L_WINDOW, WIDTH_MIN_REACH, RunningWidth, depth_cost_fn, scale_evidence,
                                         shoulder_points_of)
-from tracker.run.stages import StreamFrame, frame_record, measure
+from tracker.run.stages import StreamFrame, frame_record, measure, measure_keypoints
 from tracker.types import Choice
 
 #: the running shoulder width takes the frames' shoulder points in batches of this many frames
@@ -234,18 +235,24 @@ class StreamPass:
             return None
         return jpeg_encoder(self.logged_views, self.jpeg_quality)
 
-    def step(self, t: int, frame_read: ReadFrame | None = None) -> None:
-        """Read (unless ``frame_read`` holds frame ``t`` read ahead), measure, solve and choose
-        frame ``t`` (buffered during the warm-up)."""
+    def step(self, t: int, frame_read: ReadFrame | MeasuredFrame | None = None) -> None:
+        """Read (unless ``frame_read`` holds frame ``t`` read ahead, or read and image-measured
+        by the worker process), measure, solve and choose frame ``t`` (buffered during the warm-up)."""
         cfg, timings = self.rec.cfg, self.timings
         if frame_read is None:   # read here (stream() reads ahead in a thread and counts its time)
             frame_read = read_frame(self.rec, t, self.encoder(), timings)
             timings["log"] += timings.pop("encode")
+        im = None
+        if isinstance(frame_read, MeasuredFrame):   # the images measured by the worker process
+            frame_read, im, dets = frame_read
         kp, imgs, frame_flags, jpegs = frame_read
         t1 = time.perf_counter()
-        dets: dict[str, dict[str, np.ndarray]] = {}
-        meas = offset_neck(self.params.primary, measure(self.rec, t, kp, imgs, frame_flags, dets),
-                           cfg.measurements.eye_neck_offset_m)
+        if im is None:
+            dets: dict[str, dict[str, np.ndarray]] = {}
+            meas = measure(self.rec, t, kp, imgs, frame_flags, dets)
+        else:
+            meas = measure_keypoints(self.rec, t, kp, im)
+        meas = offset_neck(self.params.primary, meas, cfg.measurements.eye_neck_offset_m)
         t2 = time.perf_counter()
         timings["measure"] += t2 - t1
         meas, cands = self._candidates(meas)
@@ -293,7 +300,11 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
     interrupted = False
     # frames are read ahead in a thread when there are images to decode (and encode): keypoints
     # alone are parsed under the interpreter lock, a thread would only add its overhead
-    ahead = Prefetcher(rec, n_frames, sp.encoder()) if rec.frames else None
+    ahead = None
+    if rec.frames:
+        # the images' work in a forked process where it can run (run.measure_worker), else read ahead here
+        worker = rec.cfg.measurements.image_worker == "auto" and can_fork() and n_frames > 1
+        ahead = (MeasureAhead if worker else Prefetcher)(rec, n_frames, sp.encoder())
     with _Stop() as stop, (ahead or contextlib.nullcontext()):
         for t in range(n_frames):
             if stop.signum is not None:
@@ -308,6 +319,7 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
         sp.timings["read"] += ahead.timings["read"]
         sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost, as before
         sp.timings["read_wait"] += ahead.timings["wait"]
+        sp.timings["measure"] += ahead.timings.get("measure", 0.0)   # the worker's image measures
     result = sp.result(interrupted)
     bar.close()
     # per-frame input problems, one line per view and kind (the frames' flags keep the detail)
