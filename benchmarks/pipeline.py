@@ -7,7 +7,8 @@ Run it with ``PYTHONPATH`` on another checkout (e.g. ``git archive REV | tar -x 
 time that code with the same script; alternate the two to compare on a shared machine.
 
 Baseline in the same run: decoding the two videos alone (cv2.VideoCapture), the floor any
-pipeline that reads the frames pays. Prints one JSON line.
+pipeline that reads the frames pays; decoded before each timed run and after the last, the
+ratios use the median (``decode_only_s_each`` lists them). Prints one JSON line.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from tracker.io.config import load_config
 from tracker.run.pipeline import run_to_files
@@ -74,8 +76,9 @@ def main() -> None:
     # warm the numba cache, the detectors and the imports (rerun's takes about 0.6 s, once per process)
     run_to_files(cfg, out=tmp / "warm.rrd", exports=[], offline=False, images=False, progress=False)
     out = {"frames": args.frames, "image_wh": list(cfg.load_cameras()["cam0"].size_wh), "fps_recording": cfg.fps}
-    wall, cpu = _decode_only(cfg)
-    out["decode_only_s"], out["decode_only_cpu_s"] = round(wall, 3), round(cpu, 3)
+    # the baseline is the noisiest figure of the run (one pass of 0.4-0.7 s on the shared machine):
+    # decoded once before each timed run and once after the last, the ratios take the median
+    decodes = [_decode_only(cfg)]
     for label, images, offline in (("images_online", True, False), ("no_images_online", False, False),
                                    ("images_offline", True, True)):
         if label not in runs:
@@ -91,6 +94,10 @@ def main() -> None:
         out[f"{label}_cpu_ms_per_frame"] = round(1000.0 * cpu / args.frames, 2)
         out[f"{label}_timings_s"] = res.timings_s
         out[f"{label}_rrd_mb_per_min"] = round(rrd.stat().st_size / 1e6 / minutes, 2)
+        decodes.append(_decode_only(cfg))
+    out["decode_only_s"] = round(float(np.median([w for w, _ in decodes])), 3)
+    out["decode_only_cpu_s"] = round(float(np.median([c for _, c in decodes])), 3)
+    out["decode_only_s_each"] = [round(w, 3) for w, _ in decodes]
     for label in runs:
         # time per frame of the run over the time per frame of decoding the two videos alone
         out[f"{label}_vs_decode_only"] = round(args.frames / out[f"{label}_fps"] / out["decode_only_s"], 2)

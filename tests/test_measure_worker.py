@@ -170,3 +170,74 @@ def test_the_stream_gives_the_same_track_with_and_without_the_worker(video_cfg, 
     # the worker's log records are said here, as the main thread's were
     assert ma == mb and any(m.startswith("hand depth") for m in mb)
     assert tb["measure"] > 0 and tb["read"] > 0 and "read_wait" in tb
+
+
+@pytest.fixture(scope="module")
+def long_video_cfg(tmp_path_factory) -> Path:
+    """A 240-frame rendered stereo recording (long enough to be stopped while it runs)."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=240), pixel_noise_px=0.5, seed=4)
+    return write_recording(seq, tmp_path_factory.mktemp("mwl"), images=True, name="mw240")
+
+
+def _group_gone(pgid: int, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_sigterm_stops_the_worker_with_its_run_and_keeps_the_recording(long_video_cfg, tmp_path):
+    from tracker.review.viewer import verify
+
+    out = tmp_path / "term.rrd"
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-m", "tracker", "run", str(long_video_cfg), "--out", str(out),
+                             "--online", "--no-progress"], cwd=repo, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120 and proc.poll() is None:
+            if out.exists() and out.stat().st_size > 300_000:   # frames with images are being logged
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before it could be stopped: " + proc.stderr.read()[-500:]
+        proc.send_signal(signal.SIGTERM)   # the main process only: it stops its worker itself
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode in (130, 143), stderr
+    assert "interrupted" in stdout
+    assert "Traceback" not in stderr and "image worker" not in stderr
+    assert _group_gone(proc.pid), "the image worker outlived its stopped run"
+    ok, msg = verify(out)
+    assert ok, msg
+
+
+def test_fork_map_is_the_plain_loop():
+    from tracker.run.fork_map import fork_map
+
+    items = [np.arange(i, i + 5, dtype=np.float64) for i in range(101)]
+    fn = lambda x: (np.sqrt(x) * 1.1, float(x.sum()))   # noqa: E731
+    want = [fn(x) for x in items]
+    got = fork_map(fn, items)
+    assert len(got) == 101 and all(a[0].tobytes() == b[0].tobytes() and a[1] == b[1] for a, b in zip(got, want))
+    # a failure in the child's half is computed again here: the same results, or the same error
+    parent = os.getpid()
+
+    def fails_in_child(x):
+        if os.getpid() != parent:
+            raise RuntimeError("child only")
+        return float(x.sum())
+
+    assert fork_map(fails_in_child, items) == [float(x.sum()) for x in items]
+
+    def always(x):
+        raise ValueError("bad item")
+
+    with pytest.raises(ValueError, match="bad item"):
+        fork_map(always, items)

@@ -43,6 +43,7 @@ from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
+from tracker.run.fork_map import fork_map
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import WIDTH_MIN_REACH, depth_cost_fn, scale_evidence
 from tracker.run.scale_evidence import narrowed as _narrowed
@@ -119,7 +120,9 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             # no closed chain fixes L (neck-only), the one mode whose candidates depend on L_prior
             return [params.candidates(cp, L_prior, m) if m.mode == "neck-only" else c
                     for m, c in zip(meas, stream_cands)]
-        return [params.candidates(cp, L_prior, m) for m in meas]
+        # per frame and pure: half of the frames in a forked child, beside this process (run.fork_map)
+        return fork_map(lambda m: params.candidates(cp, L_prior, m), meas,
+                        enabled=cfg.measurements.image_worker == "auto")
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
