@@ -265,3 +265,24 @@ def test_staged_search_equals_the_exhaustive_one(monkeypatch, seed, noise):
         assert staged.get("identified") == full.get("identified")
         assert staged["spread"]["evaluations"] < full["spread"]["evaluations"]
         assert n_staged < 0.6 * n_full, (n_staged, n_full)
+
+
+def test_a_parallel_map_of_the_coarse_grid_gives_the_same_calibration():
+    """The ratio search's coarse first stage through ``map_fn`` (``run.fork_map`` in the offline
+    pass): the same report as the plain loop, bit for bit."""
+    from tracker.run.fork_map import fork_map
+
+    sk = person(60, seed=3)
+    inputs = chain_inputs(sk, ray_noise_rad=0.004, wrist_noise_m=0.012, seed=4)
+    calls = []
+
+    def mapped(fn, items):
+        calls.append(len(items))
+        return fork_map(fn, items)
+
+    kw = dict(max_frames=60, L_rel_std=0.02)
+    plain = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), **kw)
+    par = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), map_fn=mapped, **kw)
+    assert calls and calls[0] == 25 * 25
+    assert par["proportions"] == plain["proportions"] and par["L"] == plain["L"]
+    assert par["spread"] == plain["spread"]

@@ -289,8 +289,10 @@ class _ChainAgreement:
     first ``s + 1`` stages, a lower bound of the full cost (the last stage is the full cost)."""
 
     def __init__(self, solve_fn: Callable, frames: tuple, r0: np.ndarray, total: float, L_range: tuple,
-                 L_grid: np.ndarray, near_miss_m: float, cap: float):
+                 L_grid: np.ndarray, near_miss_m: float, cap: float, map_fn: Callable | None = None):
         self.solve_fn, self.frames, self.r0, self.total = solve_fn, frames, r0, total
+        # map_fn(fn, items) -> [fn(x) for x in items], perhaps in parallel (``prime``)
+        self.map_fn = map_fn if map_fn is not None else (lambda fn, items: [fn(x) for x in items])
         self.L_range, self.L_grid, self.near_miss_m, self.cap = L_range, L_grid, near_miss_m, cap
         self.lg = np.log(L_grid)
         F = len(frames[0])
@@ -311,18 +313,33 @@ class _ChainAgreement:
     def _key(lr) -> tuple:
         return (round(float(lr[0]), 12), round(float(lr[1]), 12))
 
+    def _stage_block(self, lr, k: int) -> np.ndarray:
+        """(n, K) closing L candidates of the frames that stage ``k`` adds, at log-ratios ``lr``."""
+        new = self.stage_rows[k][len(self.stage_rows[k - 1]) if k else 0:]
+        rf, ru = self.r0 * np.exp(np.asarray(lr, dtype=np.float64))
+        A, B, O, D = (v[new] for v in self.frames)
+        roots = self.solve_fn(A, B, O, D, _chain_m(rf, ru, self.total), self.L_range)
+        return _frame_L_candidates(roots, self.near_miss_m)
+
     def _solved(self, lr, stage: int) -> np.ndarray:
         """(n, K) closing L candidates of the frames ``stage_rows[stage]`` (in that order)."""
         key = self._key(lr)
         parts = self.part_cache.setdefault(key, [])
         while len(parts) <= stage:
-            k = len(parts)
-            new = self.stage_rows[k][len(self.stage_rows[k - 1]) if k else 0:]
-            rf, ru = self.r0 * np.exp(np.asarray(lr, dtype=np.float64))
-            A, B, O, D = (v[new] for v in self.frames)
-            roots = self.solve_fn(A, B, O, D, _chain_m(rf, ru, self.total), self.L_range)
-            parts.append(_frame_L_candidates(roots, self.near_miss_m))
+            parts.append(self._stage_block(lr, len(parts)))
         return np.concatenate(parts[:stage + 1], axis=0)
+
+    def prime(self, points: list) -> None:
+        """The first stage of every point in ``points`` solved through ``map_fn`` (the same blocks
+        :meth:`_solved` computes one by one; a parallel map takes them side by side)."""
+        todo, seen = [], set()
+        for p in points:
+            key = self._key(p)
+            if key not in self.part_cache and key not in seen:
+                seen.add(key)
+                todo.append(p)
+        for p, block in zip(todo, self.map_fn(lambda q: self._stage_block(q, 0), todo)):
+            self.part_cache[self._key(p)] = [block]
 
     def partial(self, lr, rel_std: float, stage: int) -> float:
         """The agreement cost on the frames of stages 0..``stage`` (the last stage: the full cost)."""
@@ -385,7 +402,9 @@ def _search_ratios(evaluate: _ChainAgreement, ratio_span: float, grid: int, leve
     half = np.log(ratio_span)
     axis = np.linspace(-half, half, grid)
     coarse_std = L_rel_std * 2.0 ** min(levels, 2)
-    scored = _cheapest(evaluate, [(x, y) for x in axis for y in axis], coarse_std, n_starts, tau, penalty)
+    coarse = [(x, y) for x in axis for y in axis]
+    evaluate.prime(coarse)   # _cheapest starts with every coarse point's first stage
+    scored = _cheapest(evaluate, coarse, coarse_std, n_starts, tau, penalty)
     found = []
     for _, start in scored:
         center, h = np.array(start), axis[1] - axis[0]
@@ -405,7 +424,8 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
                                      grid: int = 25, levels: int = 3, n_starts: int = 3, max_frames: int = 60,
                                      L_rel_std: float = 0.01, cap: float = 9.0, near_miss_m: float = 0.02,
                                      prior: ProportionPrior | None = None, min_identify_frames: int = 20,
-                                     min_evidence: float = 5.99, ambiguity: float = 2.0) -> dict:
+                                     min_evidence: float = 5.99, ambiguity: float = 2.0,
+                                     map_fn: Callable | None = None) -> dict:
     """Bone proportions and L from the primary view's chains (``primary`` mode).
 
     Parameters
@@ -439,6 +459,8 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
           ``ambiguity`` of the MAP's objective;
         - far: the MAP is more than ``prior.max_sigma`` from the prior.
         None: the data cost alone, as before.
+    map_fn : ``map_fn(fn, items) -> [fn(x) for x in items]``, for the coarse grid's first stage
+        (a parallel map gives the same result sooner; None: the plain loop).
 
     Returns
     -------
@@ -466,7 +488,7 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
     L_range = (Lmin / 1.15, Lmax * 1.15)
     L_grid = np.exp(np.arange(np.log(L_range[0]), np.log(L_range[1]), L_rel_std / 4.0))
     r0 = np.array([defaults.forearm_cm, defaults.upper_arm_cm]) / defaults.shoulder_width_cm
-    evaluate = _ChainAgreement(solve_fn, (A, B, O, D), r0, total, L_range, L_grid, near_miss_m, cap)
+    evaluate = _ChainAgreement(solve_fn, (A, B, O, D), r0, total, L_range, L_grid, near_miss_m, cap, map_fn)
     found = _search_ratios(evaluate, ratio_span, grid, levels, n_starts, L_rel_std)
     extra: dict = {}
     if prior is not None:

@@ -109,7 +109,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     hand_cm_of = _hand_length(meas, params, cfg) if calibrate else None       # the hand segment (issue 13)
     if hand_cm_of is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
-    report = calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, scale_prior) if calibrate else None
+    forks = cfg.measurements.image_worker == "auto"   # pure per-item work half in a forked child (run.fork_map)
+    report = (calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, scale_prior,
+                                    map_fn=lambda fn, items: fork_map(fn, items, enabled=forks))
+              if calibrate else None)
     fused = any("wrists:hand+keypoint-stereo" in m.sources for m in meas)
     if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
         report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
@@ -121,8 +124,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             return [params.candidates(cp, L_prior, m) if m.mode == "neck-only" else c
                     for m, c in zip(meas, stream_cands)]
         # per frame and pure: half of the frames in a forked child, beside this process (run.fork_map)
-        return fork_map(lambda m: params.candidates(cp, L_prior, m), meas,
-                        enabled=cfg.measurements.image_worker == "auto")
+        return fork_map(lambda m: params.candidates(cp, L_prior, m), meas, enabled=forks)
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
