@@ -23,7 +23,7 @@ import traceback
 import warnings
 from typing import Callable, Sequence
 
-from tracker.run.measure_worker import _HEADER, _read_exact, _write, can_fork
+from tracker.run.measure_worker import HEADER, can_fork, read_exact, write_message
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabl
                     out = ("ok", [fn(x) for x in items[mid:]])
                 except BaseException as exc:  # noqa: BLE001 - said by the parent, which recomputes
                     out = ("error", "".join(traceback.format_exception(exc)))
-                _write(w, out)
+                write_message(w, out)
                 code = 0
             except BaseException:  # noqa: BLE001 - the parent sees the pipe close and recomputes
                 pass
@@ -69,9 +69,9 @@ def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabl
         try:
             first = [fn(x) for x in items[:mid]]
             msg = None
-            head = _read_exact(r, _HEADER.size)
+            head = read_exact(r, HEADER.size)
             if head is not None:
-                body = _read_exact(r, _HEADER.unpack(head)[0])
+                body = read_exact(r, HEADER.unpack(head)[0])
                 msg = pickle.loads(body) if body is not None else None
         finally:
             os.close(r)

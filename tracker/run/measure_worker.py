@@ -48,8 +48,9 @@ from tracker.run.stages import ImageMeasures, measure_images
 
 log = logging.getLogger(__name__)
 
-_HEADER = struct.Struct("<Q")
-_inherited: list = []   # the child's references to what it must not finalise   # each message: its pickle's length, then the pickle
+#: each message on a pipe (here and ``run.fork_map``): its pickle's length, then the pickle
+HEADER = struct.Struct("<Q")
+_inherited: list = []   # the child's references to what it must not finalise
 
 
 class MeasuredFrame(NamedTuple):
@@ -114,15 +115,17 @@ class _Records(logging.Handler):
         return out
 
 
-def _write(fd: int, obj) -> None:
+def write_message(fd: int, obj) -> None:
+    """``obj`` pickled onto the pipe ``fd`` as one message (raises OSError when nobody reads)."""
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    view = memoryview(_HEADER.pack(len(data)) + data)
+    view = memoryview(HEADER.pack(len(data)) + data)
     while view:
         n = os.write(fd, view)
         view = view[n:]
 
 
-def _read_exact(fd: int, n: int) -> bytes | None:
+def read_exact(fd: int, n: int) -> bytes | None:
+    """``n`` bytes from the pipe ``fd``, or None when it closes first."""
     chunks, got = [], 0
     while got < n:
         b = os.read(fd, min(n - got, 1 << 20))
@@ -141,7 +144,7 @@ def _child(rec: Recording, n_frames: int, encode, fd: int, depth: int) -> None:
         while True:
             item = out.get()
             try:
-                _write(fd, item)
+                write_message(fd, item)
             except OSError:   # the parent is gone or stopped reading
                 os._exit(0)
             if item is None or item[0] in ("end", "error"):
@@ -255,10 +258,10 @@ class MeasureAhead:
         return frame
 
     def _recv(self):
-        head = _read_exact(self._fd, _HEADER.size)
+        head = read_exact(self._fd, HEADER.size)
         if head is None:
             raise RuntimeError(f"the image worker (pid {self.pid}) ended before frame {self._next}")
-        body = _read_exact(self._fd, _HEADER.unpack(head)[0])
+        body = read_exact(self._fd, HEADER.unpack(head)[0])
         if body is None:
             raise RuntimeError(f"the image worker (pid {self.pid}) ended inside frame {self._next}")
         return pickle.loads(body)
