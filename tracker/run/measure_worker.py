@@ -136,6 +136,55 @@ def read_exact(fd: int, n: int) -> bytes | None:
     return b"".join(chunks)
 
 
+def single_cv_thread() -> int:
+    """Set OpenCV to one thread before a fork; returns the thread count to restore afterwards.
+
+    OpenCV's own thread pool does not survive a fork (its threads are not in the child, and a
+    parallel call or a reconfiguration there waits for them forever): one thread in the parent
+    while a child lives, so neither side uses the pool; the results do not depend on it, and the
+    child is the parallelism."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    return threads
+
+
+def fork_child(work: Callable[[int], None], what: str | None) -> tuple[int, int]:
+    """Fork a child that runs ``work(fd)`` (``fd``: the write end of a pipe) and exits; returns
+    (the child's pid, the read end) in the parent. Call :func:`single_cv_thread` first.
+
+    In the child: the inherited objects frozen out of the garbage collector (never collected nor
+    finalised there), SIGINT ignored (the parent decides when to stop), SIGTERM the default, and
+    ``os._exit`` at the end, so nothing of the parent is flushed twice. An exception from ``work``
+    is said on stderr as ``what: traceback`` (``what`` None: silently; the parent sees the pipe close).
+    """
+    r, w = os.pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    with warnings.catch_warnings():
+        # Python 3.12+ warns on any fork of a process with threads (the Rerun SDK's, this
+        # package's reader); the child uses none of them (module docstring)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            os.close(r)
+            gc.freeze()
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            work(w)
+            code = 0
+        except BaseException:  # noqa: BLE001 - the child's own failure: the parent reports the end
+            if what is not None:
+                os.write(2, (f"{what}: " + traceback.format_exc()).encode())
+        finally:
+            os._exit(code)
+    os.close(w)
+    return pid, r
+
+
 def _child(rec: Recording, n_frames: int, encode, fd: int, depth: int) -> None:
     """The worker's whole life (in the forked child): frames 0 .. n_frames - 1 to ``fd``."""
     out: queue.Queue = queue.Queue(maxsize=max(1, depth))
@@ -201,37 +250,8 @@ class MeasureAhead:
                  depth: int = DEPTH) -> None:
         self.rec, self.n_frames, self._next, self._done = rec, n_frames, 0, False
         self.timings: dict[str, float] = {"read": 0.0, "encode": 0.0, "measure": 0.0, "wait": 0.0}
-        import cv2
-
-        # OpenCV's own thread pool does not survive a fork (its threads are not in the child, and
-        # a parallel call or a reconfiguration there waits for them forever): one thread in the
-        # parent while the child lives (restored by close), so neither side uses the pool; the
-        # results do not depend on it, and the child is the parallelism
-        self._cv_threads = cv2.getNumThreads()
-        cv2.setNumThreads(1)
-        r, w = os.pipe()
-        sys.stdout.flush()
-        sys.stderr.flush()
-        with warnings.catch_warnings():
-            # Python 3.12+ warns on any fork of a process with threads (the Rerun SDK's, this
-            # package's reader); the child uses none of them (module docstring)
-            warnings.simplefilter("ignore", DeprecationWarning)
-            pid = os.fork()
-        if pid == 0:   # the child
-            code = 1
-            try:
-                os.close(r)
-                gc.freeze()   # the parent's objects are never collected (nor finalised) here
-                signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides when to stop
-                signal.signal(signal.SIGTERM, signal.SIG_DFL)
-                _child(rec, n_frames, encode, w, depth)
-                code = 0
-            except BaseException:  # noqa: BLE001 - the child's own failure: said on stderr, the parent reports the end
-                os.write(2, ("image worker: " + traceback.format_exc()).encode())
-            finally:
-                os._exit(code)
-        os.close(w)
-        self.pid, self._fd = pid, r
+        self._cv_threads = single_cv_thread()   # restored by close, once the child is reaped
+        self.pid, self._fd = fork_child(lambda w: _child(rec, n_frames, encode, w, depth), "image worker")
 
     def get(self, t: int) -> MeasuredFrame:
         """Frame ``t`` (taken in order, from 0)."""
