@@ -29,8 +29,8 @@ from tracker.io.config import RecordingConfig
 from tracker.measure.neck import neck_depth_costs, neck_depth_deviation, offset_neck, shift_neck
 from tracker.run import solver_warmup
 from tracker.run.fit_setup import fit_settings, fit_views, frame_depths, narrow_all_views
-from tracker.run.params import RunParams
 from tracker.run.measure_worker import MeasureAhead, MeasuredFrame, can_fork
+from tracker.run.params import RunParams
 from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
