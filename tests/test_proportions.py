@@ -267,22 +267,35 @@ def test_staged_search_equals_the_exhaustive_one(monkeypatch, seed, noise):
         assert n_staged < 0.6 * n_full, (n_staged, n_full)
 
 
-def test_a_parallel_map_of_the_coarse_grid_gives_the_same_calibration():
-    """The ratio search's coarse first stage through ``map_fn`` (``run.fork_map`` in the offline
-    pass): the same report as the plain loop, bit for bit."""
-    from tracker.run.fork_map import fork_map
+def test_the_search_through_a_forked_worker_gives_the_same_calibration():
+    """The ratio search's solves through ``map_of`` (``run.fork_map.forked_map`` in the offline pass,
+    stage blocks fetched ahead): the same report as the plain loop, bit for bit, with and without
+    the prior, and the worker computed blocks of every stage."""
+    from contextlib import contextmanager
+
+    from tracker.run.fork_map import forked_map
 
     sk = person(60, seed=3)
     inputs = chain_inputs(sk, ray_noise_rad=0.004, wrist_noise_m=0.012, seed=4)
-    calls = []
+    stages = []
 
-    def mapped(fn, items):
-        calls.append(len(items))
-        return fork_map(fn, items)
+    @contextmanager
+    def map_of(fn):
+        with forked_map(fn) as m:
+            def counted(items):
+                stages.extend(t[1] for t in items[len(items) // 2:])   # the child's half
+                return m(items)
+            yield counted
 
-    kw = dict(max_frames=60, L_rel_std=0.02)
-    plain = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), **kw)
-    par = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), map_fn=mapped, **kw)
-    assert calls and calls[0] == 25 * 25
-    assert par["proportions"] == plain["proportions"] and par["L"] == plain["L"]
-    assert par["spread"] == plain["spread"]
+    from tracker.choose.proportion_prior import ProportionPrior
+
+    for prior in (None, ProportionPrior()):
+        kw = dict(max_frames=60, L_rel_std=0.02, prior=prior)
+        plain = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), **kw)
+        stages.clear()
+        par = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), map_of=map_of, **kw)
+        assert par["proportions"] == plain["proportions"] and par["L"] == plain["L"]
+        assert par["spread"] == plain["spread"]
+        assert {k: v for k, v in par.items() if k not in ("spread",)} == \
+            {k: v for k, v in plain.items() if k not in ("spread",)}
+        assert stages.count(0) >= 25 * 25 // 2 and set(stages) == {0, 1, 2, 3}, sorted(set(stages))

@@ -90,3 +90,28 @@ def test_bad_shapes_raise():
         refine_frames(x0, CAMS, uv, 0.0, BONE, 0.02)
     with pytest.raises(InputError, match="loss"):
         refine_frames(x0, CAMS, uv, 1.5, BONE, 0.02, loss="huber")
+
+
+def test_halves_through_a_forked_map_give_the_one_batch_result():
+    """``map_fn`` (``run.fork_map``, as the offline pass passes it): the iterations on two halves of
+    the frames, the second in a forked child, end bit for bit where the one batch ends."""
+    from tracker.choose import refine_batch
+    from tracker.run.fork_map import fork_map
+
+    T = 2 * refine_batch.SPLIT_MIN_FRAMES + 3
+    x0, uv, depth, prior = problems(T, seed=5)
+    kw = dict(prior_mean=prior, prior_cov=PRIOR_COV, loss="soft_l1", f_scale=3.0)
+    calls = []
+
+    def halves(fn, items):
+        calls.append(len(items))
+        return fork_map(fn, items, min_items=2)
+
+    one = refine_frames(x0, CAMS, uv, 1.5, BONE, 0.02, depth, **kw)
+    two = refine_frames(x0, CAMS, uv, 1.5, BONE, 0.02, depth, map_fn=halves, **kw)
+    assert calls == [2]
+    assert one.tobytes() == two.tobytes()
+    # below twice the split size the one batch runs, map_fn unused
+    few = refine_frames(x0[:20], CAMS, uv[:20], 1.5, BONE, 0.02, depth[:20], map_fn=halves,
+                        **{**kw, "prior_mean": prior[:20]})
+    assert calls == [2] and np.isfinite(few).any()

@@ -23,6 +23,7 @@ Pure: numpy (and a numba loop, ``agreement_kernel``), the solver is passed in.
 from __future__ import annotations
 
 import logging
+from contextlib import nullcontext
 from typing import Callable, Sequence
 
 import numpy as np
@@ -289,10 +290,10 @@ class _ChainAgreement:
     first ``s + 1`` stages, a lower bound of the full cost (the last stage is the full cost)."""
 
     def __init__(self, solve_fn: Callable, frames: tuple, r0: np.ndarray, total: float, L_range: tuple,
-                 L_grid: np.ndarray, near_miss_m: float, cap: float, map_fn: Callable | None = None):
+                 L_grid: np.ndarray, near_miss_m: float, cap: float):
         self.solve_fn, self.frames, self.r0, self.total = solve_fn, frames, r0, total
-        # map_fn(fn, items) -> [fn(x) for x in items], perhaps in parallel (``prime``)
-        self.map_fn = map_fn if map_fn is not None else (lambda fn, items: [fn(x) for x in items])
+        # blocks(tasks) -> [self.block(t) for t in tasks], perhaps in parallel (``fetch``)
+        self.blocks: Callable[[list], list] = lambda tasks: [self.block(t) for t in tasks]
         self.L_range, self.L_grid, self.near_miss_m, self.cap = L_range, L_grid, near_miss_m, cap
         self.lg = np.log(L_grid)
         F = len(frames[0])
@@ -321,6 +322,14 @@ class _ChainAgreement:
         roots = self.solve_fn(A, B, O, D, _chain_m(rf, ru, self.total), self.L_range)
         return _frame_L_candidates(roots, self.near_miss_m)
 
+    def block(self, task: tuple) -> np.ndarray:
+        """:meth:`_stage_block` of ``task`` = (lr, stage): pure, the unit of work of ``blocks``."""
+        return self._stage_block(task[0], task[1])
+
+    def has(self, lr, stage: int) -> bool:
+        """Whether the block of ``stage`` at ``lr`` is solved (stages are solved in order)."""
+        return len(self.part_cache.get(self._key(lr), ())) > stage
+
     def _solved(self, lr, stage: int) -> np.ndarray:
         """(n, K) closing L candidates of the frames ``stage_rows[stage]`` (in that order)."""
         key = self._key(lr)
@@ -329,17 +338,18 @@ class _ChainAgreement:
             parts.append(self._stage_block(lr, len(parts)))
         return np.concatenate(parts[:stage + 1], axis=0)
 
-    def prime(self, points: list) -> None:
-        """The first stage of every point in ``points`` solved through ``map_fn`` (the same blocks
-        :meth:`_solved` computes one by one; a parallel map takes them side by side)."""
+    def fetch(self, points: list, stage: int) -> None:
+        """The block of ``stage`` solved through ``blocks`` for each point of ``points`` whose earlier
+        stages are solved and this one is not: the blocks :meth:`_solved` would compute one by one
+        (a parallel ``blocks`` takes them side by side; the results are the same)."""
         todo, seen = [], set()
         for p in points:
             key = self._key(p)
-            if key not in self.part_cache and key not in seen:
+            if len(self.part_cache.get(key, ())) == stage and key not in seen:
                 seen.add(key)
                 todo.append(p)
-        for p, block in zip(todo, self.map_fn(lambda q: self._stage_block(q, 0), todo)):
-            self.part_cache[self._key(p)] = [block]
+        for p, block in zip(todo, self.blocks([(q, stage) for q in todo])):
+            self.part_cache.setdefault(self._key(p), []).append(block)
 
     def partial(self, lr, rel_std: float, stage: int) -> float:
         """The agreement cost on the frames of stages 0..``stage`` (the last stage: the full cost)."""
@@ -363,24 +373,41 @@ class _ChainAgreement:
         return self.cache[key + (rel_std,)]
 
 
+#: the proportion search solves a stage's blocks ahead for up to this many points in the order it
+#: visits them (those whose bound so far stays within reach), so a parallel ``blocks`` has work for two
+LOOKAHEAD = 24
+
+
 def _cheapest(evaluate: _ChainAgreement, points: list, rel: float, n: int, tau: float,
               penalty: Callable | None) -> list[tuple]:
     """``sorted((cost / tau + penalty(p), p) for p in points)[:n]``, the full cost computed only for
     the points whose partial costs (``evaluate.partial``, lower bounds) stay within the n-th best
-    objective found so far."""
+    objective found so far. The blocks a stage needs are fetched ahead (``evaluate.fetch``) for the
+    next ``LOOKAHEAD`` points that the bound does not yet exclude: some are solved in vain, none
+    changes a decision."""
     pens = [float(penalty(np.asarray(p))) if penalty is not None else 0.0 for p in points]
     last = evaluate.n_stages - 1
+    evaluate.fetch(points, 0)
     first = sorted((evaluate.partial(p, rel, 0) / tau + pens[i], i) for i, p in enumerate(points))
     done: list[tuple] = []
-    for lb, i in first:
+
+    def within(lb: float, thr: float) -> bool:
+        # a margin for the partial and the full sum's roundings (both sum non-negative costs)
+        return lb <= thr + 1e-9 * (1.0 + abs(thr))
+
+    for pos, (lb, i) in enumerate(first):
         p = points[i]
         thr = sorted(done)[n - 1][0] if len(done) >= n else np.inf
-        # a margin for the partial and the full sum's roundings (both sum non-negative costs)
-        if lb > thr + 1e-9 * (1.0 + abs(thr)):
+        if not within(lb, thr):
             break
         for s in range(1, last + 1):
+            if not evaluate.has(p, s):
+                ahead = [points[j] for _, j in first[pos:pos + LOOKAHEAD]
+                         if evaluate.has(points[j], s - 1) and not evaluate.has(points[j], s)
+                         and within(evaluate.partial(points[j], rel, s - 1) / tau + pens[j], thr)]
+                evaluate.fetch(ahead, s)
             lb = evaluate.partial(p, rel, s) / tau + pens[i]
-            if s < last and lb > thr + 1e-9 * (1.0 + abs(thr)):
+            if s < last and not within(lb, thr):
                 break
         else:
             done.append((evaluate(p, rel)[0] / tau + pens[i], p))
@@ -403,7 +430,6 @@ def _search_ratios(evaluate: _ChainAgreement, ratio_span: float, grid: int, leve
     axis = np.linspace(-half, half, grid)
     coarse_std = L_rel_std * 2.0 ** min(levels, 2)
     coarse = [(x, y) for x in axis for y in axis]
-    evaluate.prime(coarse)   # _cheapest starts with every coarse point's first stage
     scored = _cheapest(evaluate, coarse, coarse_std, n_starts, tau, penalty)
     found = []
     for _, start in scored:
@@ -425,7 +451,7 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
                                      L_rel_std: float = 0.01, cap: float = 9.0, near_miss_m: float = 0.02,
                                      prior: ProportionPrior | None = None, min_identify_frames: int = 20,
                                      min_evidence: float = 5.99, ambiguity: float = 2.0,
-                                     map_fn: Callable | None = None) -> dict:
+                                     map_of: Callable | None = None) -> dict:
     """Bone proportions and L from the primary view's chains (``primary`` mode).
 
     Parameters
@@ -459,8 +485,9 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
           ``ambiguity`` of the MAP's objective;
         - far: the MAP is more than ``prior.max_sigma`` from the prior.
         None: the data cost alone, as before.
-    map_fn : ``map_fn(fn, items) -> [fn(x) for x in items]``, for the coarse grid's first stage
-        (a parallel map gives the same result sooner; None: the plain loop).
+    map_of : ``map_of(fn)``, a context manager giving ``map(items) -> [fn(x) for x in items]``
+        for the search's solves (``run.fork_map.forked_map``: halves in a forked worker; the same
+        result sooner; None: the plain loop).
 
     Returns
     -------
@@ -488,20 +515,24 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
     L_range = (Lmin / 1.15, Lmax * 1.15)
     L_grid = np.exp(np.arange(np.log(L_range[0]), np.log(L_range[1]), L_rel_std / 4.0))
     r0 = np.array([defaults.forearm_cm, defaults.upper_arm_cm]) / defaults.shoulder_width_cm
-    evaluate = _ChainAgreement(solve_fn, (A, B, O, D), r0, total, L_range, L_grid, near_miss_m, cap, map_fn)
-    found = _search_ratios(evaluate, ratio_span, grid, levels, n_starts, L_rel_std)
-    extra: dict = {}
-    if prior is not None:
-        found, extra = _chains_within_prior(evaluate, found, prior, np.log(r0), len(A), L_rel_std,
-                                            (ratio_span, grid, levels, n_starts), min_identify_frames,
-                                            min_evidence, ambiguity)
-        if not extra["identified"]:
-            return _prior_kept(prior, defaults, total, extra.pop("L_prior"), len(A), extra.pop("reason"), **extra)
+    evaluate = _ChainAgreement(solve_fn, (A, B, O, D), r0, total, L_range, L_grid, near_miss_m, cap)
+    with (map_of(evaluate.block) if map_of is not None else nullcontext(None)) as blocks:
+        if blocks is not None:
+            evaluate.blocks = blocks
+        found = _search_ratios(evaluate, ratio_span, grid, levels, n_starts, L_rel_std)
+        extra: dict = {}
+        if prior is not None:
+            found, extra = _chains_within_prior(evaluate, found, prior, np.log(r0), len(A), L_rel_std,
+                                                (ratio_span, grid, levels, n_starts), min_identify_frames,
+                                                min_evidence, ambiguity)
+            if not extra["identified"]:
+                return _prior_kept(prior, defaults, total, extra.pop("L_prior"), len(A), extra.pop("reason"),
+                                   **extra)
+        c_def, _, _ = evaluate((0.0, 0.0), L_rel_std)
     _, cost, L, per, lr = found[0]
     rf, ru = r0 * np.exp(lr)
     m = _chain_m(rf, ru, total) * 100.0
     est = Proportions(float(m[0]), float(m[1]), float(m[2]))
-    c_def, _, _ = evaluate((0.0, 0.0), L_rel_std)
     inlier = float(np.mean(per <= 4.0))
     report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
               "table": _table(est, defaults), "n_frames": int(len(A)),

@@ -16,7 +16,7 @@ same problems), without scipy's per-call overhead. World metres, raw pixels.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -27,6 +27,8 @@ from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import BONES, Joint
 
 N_J = R.N_J
+#: frames per half from which ``refine_frames`` splits its iterations through ``map_fn``
+SPLIT_MIN_FRAMES = 50
 #: bone slots: the six ``skeleton.BONES``, then the shoulder width (when N is the shoulders' midpoint)
 _BONE_A = np.array([a for a, _ in BONES] + [Joint.R_SHOULDER])
 _BONE_B = np.array([b for _, b in BONES] + [Joint.L_SHOULDER])
@@ -243,7 +245,7 @@ def refine_frames(x0: np.ndarray, cameras: Sequence[Camera], uv_px: np.ndarray, 
                   bone_m: np.ndarray, bone_std_m: float, depth_meas: Sequence[Sequence[tuple]] | None = None,
                   prior_mean: np.ndarray | None = None, prior_cov: np.ndarray | None = None, *,
                   loss: str = "linear", f_scale: float = 3.0, max_iter: int = 50, xtol: float = 1e-9,
-                  ftol: float = 1e-12) -> np.ndarray:
+                  ftol: float = 1e-12, map_fn: Callable | None = None) -> np.ndarray:
     """:func:`refine.refine_frame` on T frames at once, iterated to convergence.
 
     x0 : (T, 7, 3) world metres; uv_px : (T, V, 7, 2) raw pixels; depth_meas : per frame the
@@ -251,6 +253,9 @@ def refine_frames(x0: np.ndarray, cameras: Sequence[Camera], uv_px: np.ndarray, 
     None; prior_cov : (21, 21) or (7, 3, 3) m^2, every frame's. The other parameters as in
     refine_frame. max_iter : iterations; a frame stops when its step is below ``xtol`` metres in
     every coordinate or its cost falls by less than ``ftol`` relatively.
+    map_fn : ``map_fn(fn, items) -> [fn(x) for x in items]``, perhaps in parallel: from
+    ``2 * SPLIT_MIN_FRAMES`` frames on, the iterations run on two halves of the frames through it
+    (each frame's iterations are its own, so the result is the one batch's; None: one batch).
     Returns (T, 7, 3) world metres, NaN where a joint could not be placed; a frame with fewer
     residuals than unknowns keeps its start, as in refine_frame.
     """
@@ -272,7 +277,14 @@ def refine_frames(x0: np.ndarray, cameras: Sequence[Camera], uv_px: np.ndarray, 
     s = solve
     pb = _Stacked(cameras, uv_px[s], 1.0 / pixel_std_px, M[s], obs[s], bone_len[s], bone_on[s], float(bone_std_m),
                   tuple(a[s] for a in depth), dcams, W[s], mu[s], prior_on[s])
-    theta = _lm(pb, theta0[s].copy(), free[s], loss, f_scale, max_iter, xtol, ftol)
+    theta, fr = theta0[s].copy(), free[s]
+    n = len(theta)
+    if map_fn is None or n < 2 * SPLIT_MIN_FRAMES:
+        theta = _lm(pb, theta, fr, loss, f_scale, max_iter, xtol, ftol)
+    else:
+        halves = [np.arange(n) < n // 2, np.arange(n) >= n // 2]
+        got = map_fn(lambda h: _lm(pb.take(h), theta[h], fr[h], loss, f_scale, max_iter, xtol, ftol), halves)
+        theta = np.concatenate(got, axis=0)
     res = pb.joints(theta)
     res[~placed[s]] = np.nan
     out[s] = res
@@ -304,7 +316,8 @@ def refine_costs(joints: np.ndarray, x0: np.ndarray, cameras: Sequence[Camera], 
 
 def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measurements: Sequence,
                  cameras: Sequence[Camera], view_index: Sequence[int], primary: Camera, bone_m: np.ndarray,
-                 pixel_std_px: float, prior_std_m: float, neck_offset_std_m: float | None = None) -> np.ndarray:
+                 pixel_std_px: float, prior_std_m: float, neck_offset_std_m: float | None = None,
+                 map_fn: Callable | None = None) -> np.ndarray:
     """Least-squares refinement of each chosen frame (``refine.refine_frame``'s cost, every frame in one
     batched solve: :func:`refine_frames`): reprojection in
     ``cameras`` (the views the mode allows; ``view_index`` picks their rows of each measurement's
@@ -315,6 +328,7 @@ def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measu
 
     joints, prior : (T, 7, 3) world metres (the chosen and the smoothed track); valid : (T,) frames
     to refine (others keep ``prior``). measurements : per frame ``Measurement``.
+    map_fn : passed to :func:`refine_frames` (its halves perhaps in parallel; None: one batch).
     Returns the refined (T, 7, 3) track.
     """
     bone = bone_m
@@ -336,5 +350,5 @@ def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measu
         depth.append(d)
     out[frames] = refine_frames(joints[frames], cameras, np.stack([measurements[t].uv_px[vidx] for t in frames]),
                                 pixel_std_px, bone, bone_std, depth, prior_mean=prior[frames], prior_cov=prior_cov,
-                                loss=R.REFINE_LOSS[0], f_scale=R.REFINE_LOSS[1])
+                                loss=R.REFINE_LOSS[0], f_scale=R.REFINE_LOSS[1], map_fn=map_fn)
     return out

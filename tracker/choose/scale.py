@@ -77,7 +77,7 @@ def noise_matched_params(tparams: TrackingParams, measurements: list[Measurement
 
 def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str,
                           prior: ProportionPrior | None = None, scale_prior: ScalePrior | None = None,
-                          map_fn=None) -> dict | None:
+                          map_of=None) -> dict | None:
     """This person's proportions from the sequence (``tracker.choose.proportions``), or None if too few frames.
 
     ``primary``: only the primary view's rays and the wrist depths inform it (the paper's premise);
@@ -86,7 +86,8 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
     data identified it (``identified``, ``reason``; the prior's median is kept when not).
     scale_prior : all-views: L is the MAP of the measured chain total and this prior on L
     (``tracker.choose.scale_prior``; the report's ``L_data`` keeps the measured one).
-    map_fn : primary: ``map_fn(fn, items)``, a (parallel) map for the ratio search's coarse grid.
+    map_of : primary: ``map_of(fn)``, a context giving a (parallel) map of ``fn`` for the ratio search's
+    solves (``proportions.estimate_proportions_from_chains``).
     """
     from tracker.choose import proportions as prop_mod
     from tracker.geometry import chain_solver
@@ -105,7 +106,7 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
         inputs = [(m.wrists[0], m.wrists[1], m.ray_o[inner], m.ray_d[inner]) for m in chain4]
         return prop_mod.estimate_proportions_from_chains(chain_solver.solve_chain, inputs, cparams.proportions,
                                                          cparams.height, L_rel_std=closing_L_rel_std(chain4, cparams),
-                                                         prior=prior, map_fn=map_fn)
+                                                         prior=prior, map_of=map_of)
     except TrackerError as exc:
         log.warning("proportions not calibrated: %s", exc)
         return None

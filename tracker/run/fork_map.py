@@ -1,13 +1,15 @@
-"""``[fn(x) for x in items]`` with the second half computed by a forked child, beside this process.
+"""Pure work computed by a forked child beside this process: :class:`Forked` (one call),
+:func:`fork_map` (``[fn(x) for x in items]`` with the second half in the child) and
+:class:`ForkWorker` / :func:`forked_map` (one child serving many such maps of one function).
 
-For the offline pass's per-frame work that is pure and costly (the candidates rebuilt per scale
-hypothesis: benchmarks/README.md, "Pipeline", "A measuring process"): the child inherits ``fn``
-and the items by the fork, computes the items from the middle on and sends their results back
-through a pipe while this process computes the first half. The results are those of the plain
-loop, in order (the same code on the same inputs). The fork is ``run.measure_worker``'s
-(``fork_child``, with OpenCV single-threaded while the child lives). Where the platform cannot fork (``measure_worker.can_fork``),
-for fewer than ``min_items`` items, or when ``fn`` or a result does not survive the trip, it is
-the plain loop.
+For the offline pass's costly pure work (benchmarks/README.md, "Pipeline", "A measuring process"
+and "The offline pass on two cores"): the child inherits the function and its inputs by the fork,
+computes, and sends the result back through a pipe while this process goes on. The result is the
+plain call's (the same code on the same inputs). The child's log records are said by this process
+when it takes the result, so a run's log holds them once. The fork is ``run.measure_worker``'s
+(``fork_child``, with OpenCV single-threaded while a child lives). Where the platform cannot fork
+(``measure_worker.can_fork``), when disabled, or when the child fails or its result does not survive
+pickling, the call is made here instead: the same result, or the same error, raised here.
 """
 
 from __future__ import annotations
@@ -15,10 +17,13 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import signal
 import traceback
-from typing import Callable, Sequence
+from contextlib import contextmanager
+from typing import Callable, Iterator, Sequence
 
-from tracker.run.measure_worker import HEADER, can_fork, fork_child, read_exact, single_cv_thread, write_message
+from tracker.run.measure_worker import (HEADER, _reemit, _Records, can_fork, fork_child, read_exact,
+                                        single_cv_thread, write_message)
 
 log = logging.getLogger(__name__)
 
@@ -26,39 +31,188 @@ log = logging.getLogger(__name__)
 MIN_ITEMS = 40
 
 
+class Forked:
+    """``fn()`` started in a forked child at construction; :meth:`result` returns its value.
+
+    With ``enabled`` False or no fork possible, ``fn`` runs in :meth:`result` (lazily, here). Take
+    the result once; a pending child ties OpenCV to one thread until then.
+    """
+
+    def __init__(self, fn: Callable[[], object], *, enabled: bool = True) -> None:
+        self.fn = fn
+        self.pid: int | None = None
+        if not enabled or not can_fork():
+            return
+
+        def work(w: int) -> None:
+            records = _Records()
+            root = logging.getLogger()
+            for h in list(root.handlers):
+                root.removeHandler(h)
+            root.addHandler(records)
+            try:
+                out = ("ok", fn(), records.take())
+            except BaseException as exc:  # noqa: BLE001 - the parent computes it again and raises its own
+                out = ("error", "".join(traceback.format_exception(exc)), [])
+            write_message(w, out)
+
+        self.threads = single_cv_thread()
+        # a child whose write fails (the parent gone) ends silently: the parent would compute it
+        self.pid, self.r = fork_child(work, None)
+
+    def result(self):
+        if self.pid is None:
+            return self.fn()
+        msg = None
+        try:
+            head = read_exact(self.r, HEADER.size)
+            if head is not None:
+                body = read_exact(self.r, HEADER.unpack(head)[0])
+                msg = pickle.loads(body) if body is not None else None
+        finally:
+            self._reap()
+        if msg is None or msg[0] != "ok":
+            log.debug("forked call failed (%s); computed here", None if msg is None else msg[1])
+            return self.fn()
+        _reemit(msg[2])
+        return msg[1]
+
+    def cancel(self) -> None:
+        """Stop a pending child without its result (this process failed meanwhile)."""
+        if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self._reap()
+
+    def _reap(self) -> None:
+        import cv2
+
+        os.close(self.r)
+        os.waitpid(self.pid, 0)
+        self.pid = None
+        cv2.setNumThreads(self.threads)
+
+
 def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabled: bool = True) -> list:
-    """``[fn(x) for x in items]``, the second half in a forked child when ``enabled`` and possible."""
+    """``[fn(x) for x in items]``, the second half in a forked child (:class:`Forked`) when
+    ``enabled``, possible and ``items`` has at least ``min_items`` (and 2) entries."""
     n = len(items)
     if not enabled or n < max(min_items, 2) or not can_fork():
         return [fn(x) for x in items]
-    import cv2
-
     mid = n // 2
-
-    def child_half(w: int) -> None:
-        try:
-            out = ("ok", [fn(x) for x in items[mid:]])
-        except BaseException as exc:  # noqa: BLE001 - said by the parent, which recomputes
-            out = ("error", "".join(traceback.format_exception(exc)))
-        write_message(w, out)
-
-    threads = single_cv_thread()
+    rest = Forked(lambda: [fn(x) for x in items[mid:]])
     try:
-        # a child whose write fails (the parent gone) ends silently: the parent recomputes its half
-        pid, r = fork_child(child_half, None)
+        first = [fn(x) for x in items[:mid]]
+    except BaseException:
+        rest.cancel()
+        raise
+    second = rest.result()
+    if len(second) != n - mid:   # never from the child's own loop; guards a changed contract
+        second = [fn(x) for x in items[mid:]]
+    return first + second
+
+
+class ForkWorker:
+    """A forked child that computes ``fn(x)`` for the items this process sends it, for as long as
+    the worker is open: :meth:`map` gives it the second half of a list while this process computes
+    the first. For many short maps over one fixed ``fn`` (the proportion search's stage blocks),
+    where a fork per map would cost more than it saves. A failed child is not used again (its
+    items are computed here); :meth:`close` ends it.
+    """
+
+    def __init__(self, fn: Callable, *, enabled: bool = True) -> None:
+        self.fn = fn
+        self.pid: int | None = None
+        if not enabled or not can_fork():
+            return
+        req_r, req_w = os.pipe()
+
+        def serve(w: int) -> None:
+            os.close(req_w)
+            records = _Records()
+            root = logging.getLogger()
+            for h in list(root.handlers):
+                root.removeHandler(h)
+            root.addHandler(records)
+            while True:
+                head = read_exact(req_r, HEADER.size)
+                if head is None:
+                    return
+                body = read_exact(req_r, HEADER.unpack(head)[0])
+                items = pickle.loads(body) if body is not None else None
+                if items is None:   # closed
+                    return
+                try:
+                    out = ("ok", [fn(x) for x in items], records.take())
+                except BaseException as exc:  # noqa: BLE001 - the parent computes them again and raises its own
+                    out = ("error", "".join(traceback.format_exception(exc)), [])
+                write_message(w, out)
+
+        self.threads = single_cv_thread()
+        self.pid, self.r = fork_child(serve, None)
+        os.close(req_r)
+        self.w = req_w
+
+    def map(self, items: Sequence) -> list:
+        """``[fn(x) for x in items]``; from 2 items on, the second half in the child."""
+        n = len(items)
+        if self.pid is None or n < 2:
+            return [self.fn(x) for x in items]
+        mid = n // 2
         try:
-            first = [fn(x) for x in items[:mid]]
-            msg = None
-            head = read_exact(r, HEADER.size)
+            write_message(self.w, list(items[mid:]))
+        except OSError:
+            self.close()
+            return [self.fn(x) for x in items]
+        try:
+            first = [self.fn(x) for x in items[:mid]]
+        except BaseException:
+            self.close(kill=True)
+            raise
+        msg = None
+        try:
+            head = read_exact(self.r, HEADER.size)
             if head is not None:
-                body = read_exact(r, HEADER.unpack(head)[0])
+                body = read_exact(self.r, HEADER.unpack(head)[0])
                 msg = pickle.loads(body) if body is not None else None
-        finally:
-            os.close(r)
-            os.waitpid(pid, 0)
+        except BaseException:
+            self.close(kill=True)
+            raise
+        if msg is None or msg[0] != "ok" or len(msg[1]) != n - mid:
+            log.debug("fork worker failed (%s); computed here", None if msg is None else msg[1])
+            self.close(kill=True)
+            return first + [self.fn(x) for x in items[mid:]]
+        _reemit(msg[2])
+        return first + msg[1]
+
+    def close(self, kill: bool = False) -> None:
+        """End the child (``kill``: without waiting for its current items)."""
+        if self.pid is None:
+            return
+        import cv2
+
+        try:
+            if kill:
+                os.kill(self.pid, signal.SIGKILL)
+            else:
+                write_message(self.w, None)
+        except OSError:
+            pass
+        os.close(self.w)
+        os.close(self.r)
+        os.waitpid(self.pid, 0)
+        self.pid = None
+        cv2.setNumThreads(self.threads)
+
+
+@contextmanager
+def forked_map(fn: Callable, *, enabled: bool = True) -> Iterator[Callable[[Sequence], list]]:
+    """A context giving ``map(items) -> [fn(x) for x in items]``, halves computed by a
+    :class:`ForkWorker` while it is open (``enabled`` False or no fork: the plain loop)."""
+    worker = ForkWorker(fn, enabled=enabled)
+    try:
+        yield worker.map
     finally:
-        cv2.setNumThreads(threads)
-    if msg is None or msg[0] != "ok" or len(msg[1]) != n - mid:
-        log.debug("fork_map: the child's half failed (%s); computed here", None if msg is None else msg[1])
-        return first + [fn(x) for x in items[mid:]]
-    return first + msg[1]
+        worker.close()

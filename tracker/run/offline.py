@@ -43,7 +43,7 @@ from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
-from tracker.run.fork_map import fork_map
+from tracker.run.fork_map import Forked, fork_map, forked_map
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import WIDTH_MIN_REACH, depth_cost_fn, scale_evidence
 from tracker.run.scale_evidence import narrowed as _narrowed
@@ -109,10 +109,19 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     hand_cm_of = _hand_length(meas, params, cfg) if calibrate else None       # the hand segment (issue 13)
     if hand_cm_of is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
-    forks = cfg.measurements.image_worker == "auto"   # pure per-item work half in a forked child (run.fork_map)
-    report = (calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, scale_prior,
-                                    map_fn=lambda fn, items: fork_map(fn, items, enabled=forks))
-              if calibrate else None)
+    forks = cfg.measurements.image_worker == "auto"   # pure work in a forked child beside this one (run.fork_map)
+    # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
+    # with the shoulder width and the measured bones (run.scale_evidence; empty in all-views): they
+    # do not depend on the calibration, so a child measures them meanwhile
+    evidence_of = Forked(lambda props=cparams.proportions: scale_evidence(meas, params, cfg, props),
+                         enabled=forks and params.primary_mode and bool(meas))
+    try:
+        report = (calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, scale_prior,
+                                        map_of=lambda fn: forked_map(fn, enabled=forks))
+                  if calibrate else None)
+    except BaseException:
+        evidence_of.cancel()
+        raise
     fused = any("wrists:hand+keypoint-stereo" in m.sources for m in meas)
     if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
         report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
@@ -128,9 +137,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     stream_cands, wide_cp = cands, None
     L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
-    # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
-    # with the shoulder width and the measured bones (run.scale_evidence; empty in all-views)
-    evidence = scale_evidence(meas, params, cfg, cparams.proportions)
+    evidence = evidence_of.result()
     depth_cost = depth_cost_fn(evidence.inner, primary)   # cands -> the joint depth costs, or None
     scale_notes = list(evidence.notes)   # primary mode: what the scale choice measured (the summary's "scale" line)
     narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
@@ -224,7 +231,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     def refine(j: np.ndarray, prior: np.ndarray, ok: np.ndarray) -> np.ndarray:
         if not use_fit:
-            return _refine(j, prior, ok, meas, params, cfg, L_fit, props)
+            return _refine(j, prior, ok, meas, params, cfg, L_fit, props,
+                           map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
         return _fit(j, prior, ok, meas, params, cfg, L_fit, props, bone_spread)
 
     refined = refine(joints, smoothed, valid)
@@ -316,8 +324,9 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
 
 
 def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
-            cfg: RecordingConfig, L: float, props: Proportions) -> np.ndarray:
-    """Refinement in the views the mode allows, bones L * m, the smoothed track as the prior."""
+            cfg: RecordingConfig, L: float, props: Proportions, map_fn=None) -> np.ndarray:
+    """Refinement in the views the mode allows, bones L * m, the smoothed track as the prior
+    (``map_fn``: the batch's halves, perhaps in parallel; ``refine_batch.refine_frames``)."""
     views = params.views if not params.primary_mode else (cfg.cameras.primary,)
     cams = [params.cameras[v] for v in views]
     vidx = [params.views.index(v) for v in views]
@@ -326,7 +335,7 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
                                                             focal_px=float(abs(primary.K[0, 0]))).meas_std_m
     neck_std = REFINE_NECK_STD_M if params.primary_mode and REFINE_NECK_STD_M is not None else None
     return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
-                        cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std)
+                        cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std, map_fn=map_fn)
 
 
 def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfig):

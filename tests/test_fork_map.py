@@ -1,0 +1,105 @@
+"""Tests of tracker.run.fork_map: work computed by a forked child is the plain call's, the child's
+log records are said once by this process, and a failed child's work is computed here."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import numpy as np
+import pytest
+
+from tracker.run.fork_map import Forked, ForkWorker, forked_map
+from tracker.run.measure_worker import can_fork
+
+pytestmark = pytest.mark.skipif(not can_fork(), reason="needs fork (Linux, 2 or more CPUs)")
+log = logging.getLogger("tracker.test_fork_map")
+
+
+def test_forked_gives_the_call_and_its_log_once(caplog):
+    parent = os.getpid()
+
+    def work():
+        log.warning("computed in %s", "child" if os.getpid() != parent else "parent")
+        return np.sqrt(np.arange(10.0)) * 1.1
+
+    with caplog.at_level(logging.INFO):
+        f = Forked(work)
+        assert f.pid is not None and f.pid != parent
+        got = f.result()
+    assert got.tobytes() == (np.sqrt(np.arange(10.0)) * 1.1).tobytes()
+    assert [r.getMessage() for r in caplog.records if r.name == log.name] == ["computed in child"]
+    assert f.pid is None
+
+
+def test_a_failed_child_is_computed_here_and_an_error_raised_here():
+    parent = os.getpid()
+
+    def child_fails():
+        if os.getpid() != parent:
+            raise RuntimeError("child only")
+        return "here"
+
+    assert Forked(child_fails).result() == "here"
+
+    def always():
+        raise ValueError("bad input")
+
+    with pytest.raises(ValueError, match="bad input"):
+        Forked(always).result()
+    assert Forked(lambda: 3, enabled=False).pid is None and Forked(lambda: 3, enabled=False).result() == 3
+
+
+def test_cancel_ends_a_pending_child():
+    import time
+
+    f = Forked(lambda: time.sleep(30))
+    pid = f.pid
+    t0 = time.perf_counter()
+    f.cancel()
+    assert time.perf_counter() - t0 < 5 and f.pid is None
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_fork_worker_serves_many_maps_with_the_plain_results(caplog):
+    parent = os.getpid()
+    where = []
+
+    def fn(x):
+        if os.getpid() != parent:
+            log.info("item %d in the child", x)
+        return np.full(3, x, dtype=np.float64) ** 0.5
+
+    with caplog.at_level(logging.INFO):
+        with forked_map(fn) as m:
+            for n in (0, 1, 2, 7, 40):
+                got = m(list(range(n)))
+                where.append(len(got))
+                assert all(g.tobytes() == fn(x).tobytes() for g, x in zip(got, range(n)))
+    assert where == [0, 1, 2, 7, 40]
+    child = [r.getMessage() for r in caplog.records if r.name == log.name]
+    # the child computed the second half of each map of 2 or more items, said here once
+    assert child == [f"item {x} in the child" for n in (2, 7, 40) for x in range(n // 2, n)]
+
+
+def test_a_fork_worker_whose_child_fails_computes_here_and_stops_using_it():
+    parent = os.getpid()
+
+    def fn(x):
+        if os.getpid() != parent and x == 5:
+            os._exit(3)   # the child dies
+        return x * 2
+
+    w = ForkWorker(fn)
+    assert w.pid is not None
+    assert w.map(list(range(8))) == [x * 2 for x in range(8)]
+    assert w.pid is None                     # closed: later maps run here
+    assert w.map([1, 2, 3]) == [2, 4, 6]
+    w.close()
+
+    def bad(x):
+        raise KeyError(x)
+
+    with forked_map(bad) as m, pytest.raises(KeyError):
+        m([1, 2, 3, 4])
