@@ -103,3 +103,29 @@ def test_a_fork_worker_whose_child_fails_computes_here_and_stops_using_it():
 
     with forked_map(bad) as m, pytest.raises(KeyError):
         m([1, 2, 3, 4])
+
+
+def test_a_child_forked_after_a_parallel_solve_solves_serially(capfd):
+    """numba's OpenMP layer terminates a forked child on its first parallel call ("Terminating:
+    fork() called from a process already using GNU OpenMP"): after the parent ran the parallel
+    kernel, a child's solve of 64 or more frames runs serially and gives the parent's roots."""
+    from tracker.geometry.chain_solver import solve_chain
+
+    rng = np.random.default_rng(2)
+    F = 80
+    A = np.array([0.3, 0.0, 2.0]) + 0.01 * rng.standard_normal((F, 3))
+    B = np.array([-0.3, 0.0, 2.0]) + 0.01 * rng.standard_normal((F, 3))
+    P = np.array([[0.3, 0.25, 2.1], [0.18, 0.5, 2.1], [-0.18, 0.5, 2.1], [-0.3, 0.25, 2.1]])
+    P = P + 0.01 * rng.standard_normal((F, 4, 3))
+    O, D = np.zeros((F, 4, 3)), P / np.linalg.norm(P, axis=-1, keepdims=True)
+    m = np.array([0.26, 0.30, 0.36, 0.30, 0.26])
+    here = solve_chain(A, B, O, D, m, (0.7, 1.3), parallel=True)
+    parent = os.getpid()
+
+    def child_solve():
+        assert os.getpid() != parent
+        return solve_chain(A, B, O, D, m, (0.7, 1.3)).L
+
+    got = Forked(child_solve).result()
+    assert got.tobytes() == here.L.tobytes()
+    assert "Terminating" not in capfd.readouterr().err

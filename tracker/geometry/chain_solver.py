@@ -86,6 +86,9 @@ __all__ = [
 
 #: Frames per call from which the batch kernel runs frames in parallel.
 _PARALLEL_MIN_FRAMES = 64
+#: False in a forked child (``run.measure_worker.fork_child``): numba's OpenMP layer does not survive
+#: a fork (the child would be terminated on its first parallel call), so the serial kernel runs there
+PARALLEL_ALLOWED = True
 
 
 # ----------------------------------------------------------------------------- public API
@@ -107,7 +110,8 @@ def solve_chain(end_a, end_b, origins, directions, bone_m, L_range, *, grid: int
     max_roots : int >= 1, roots stored per branch (R).
     root_tol : metres; a local minimum of |f| at most this far from 0 counts as a double root.
     allow_nan : accept NaN inputs; frames with any NaN get no roots (else InputError).
-    parallel : run frames on all cores (default: when there are >= 64 frames).
+    parallel : run frames on all cores (default: when there are >= 64 frames; never in a forked
+        child, ``PARALLEL_ALLOWED``).
 
     Returns
     -------
@@ -143,7 +147,7 @@ def solve_chain(end_a, end_b, origins, directions, bone_m, L_range, *, grid: int
     bestR = np.full((F, nb), np.inf)
     if parallel is None:
         parallel = F >= _PARALLEL_MIN_FRAMES
-    if parallel:
+    if parallel and PARALLEL_ALLOWED:
         nchunks = min(F, 8 * numba.get_num_threads())
         _solve_parallel(A2, B2, O2, D2, m, rng[0], rng[1], int(grid), float(root_tol), nchunks,
                         outL, outJ, outR, outN, bestL, bestR)

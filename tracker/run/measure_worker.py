@@ -42,6 +42,7 @@ import warnings
 from collections import Counter
 from typing import Callable, NamedTuple
 
+from tracker.geometry import chain_solver
 from tracker.run.prefetch import DEPTH, Prefetcher, ReadFrame
 from tracker.run.recording import Recording
 from tracker.run.stages import ImageMeasures, measure_images
@@ -172,6 +173,7 @@ def fork_child(work: Callable[[int], None], what: str | None) -> tuple[int, int]
         try:
             os.close(r)
             gc.freeze()
+            chain_solver.PARALLEL_ALLOWED = False   # numba's OpenMP threads are not in the child
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             work(w)
