@@ -29,6 +29,14 @@ log = logging.getLogger(__name__)
 
 #: below this many items the fork (a few ms) is not worth it
 MIN_ITEMS = 40
+#: the share of a map's items that the child computes (0.6 and 0.7 measured slower on the demo's
+#: offline pass: benchmarks/README.md, "The offline pass on two cores")
+CHILD_SHARE = 0.5
+
+
+def _split(n: int) -> int:
+    """The index from which the child computes ``n`` (>= 2) items: at least one item on each side."""
+    return min(n - 1, max(1, n - int(round(n * CHILD_SHARE))))
 
 
 class Forked:
@@ -41,6 +49,7 @@ class Forked:
     def __init__(self, fn: Callable[[], object], *, enabled: bool = True) -> None:
         self.fn = fn
         self.pid: int | None = None
+        self.owner = os.getpid()
         if not enabled or not can_fork():
             return
 
@@ -77,9 +86,12 @@ class Forked:
         _reemit(msg[2])
         return msg[1]
 
+    def __del__(self) -> None:   # a result never taken (an error in between): the child is stopped
+        self.cancel()
+
     def cancel(self) -> None:
         """Stop a pending child without its result (this process failed meanwhile)."""
-        if self.pid is not None:
+        if getattr(self, "pid", None) is not None and self.owner == os.getpid():
             try:
                 os.kill(self.pid, signal.SIGKILL)
             except ProcessLookupError:
@@ -101,7 +113,7 @@ def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabl
     n = len(items)
     if not enabled or n < max(min_items, 2) or not can_fork():
         return [fn(x) for x in items]
-    mid = n // 2
+    mid = _split(n)
     rest = Forked(lambda: [fn(x) for x in items[mid:]])
     try:
         first = [fn(x) for x in items[:mid]]
@@ -125,6 +137,7 @@ class ForkWorker:
     def __init__(self, fn: Callable, *, enabled: bool = True) -> None:
         self.fn = fn
         self.pid: int | None = None
+        self.owner = os.getpid()
         if not enabled or not can_fork():
             return
         req_r, req_w = os.pipe()
@@ -160,7 +173,7 @@ class ForkWorker:
         n = len(items)
         if self.pid is None or n < 2:
             return [self.fn(x) for x in items]
-        mid = n // 2
+        mid = _split(n)
         try:
             write_message(self.w, list(items[mid:]))
         except OSError:
@@ -187,9 +200,12 @@ class ForkWorker:
         _reemit(msg[2])
         return first + msg[1]
 
+    def __del__(self) -> None:
+        self.close(kill=True)
+
     def close(self, kill: bool = False) -> None:
         """End the child (``kill``: without waiting for its current items)."""
-        if self.pid is None:
+        if getattr(self, "pid", None) is None or self.owner != os.getpid():
             return
         import cv2
 

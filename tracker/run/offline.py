@@ -215,9 +215,13 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # logged for review (plots/offline_margin): where another pose came close to winning. It
     # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
     # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
-    mm = path.min_marginals(ref, extra_unary=extra)
-    margin = runner_ups(cands, idx, mm).margin                     # = choice_margins(...)
-    doubt = runner_ups(cands, idx, mm, distinct_m=cfg.review.uncertain_distance_m)
+    def review_of(cands=cands, idx=idx) -> tuple:
+        mm = path.min_marginals(ref, extra_unary=extra)
+        return (runner_ups(cands, idx, mm).margin,                  # = choice_margins(...)
+                runner_ups(cands, idx, mm, distinct_m=cfg.review.uncertain_distance_m))
+
+    # a child computes them while this one smooths and refines (a failure here: the object's end stops it)
+    review = Forked(review_of, enabled=forks)
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     smoothed = smooth_track(joints, valid, tparams)
@@ -255,6 +259,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             source[t] = FLAG_BRIDGED
         for t in np.flatnonzero(held):
             source[t] = FLAG_HELD
+    margin, doubt = review.result()
     calibration = calibration_summary(report)
     if scale_notes:
         calibration = {**(calibration or {}), "scale": "; ".join(scale_notes)}
