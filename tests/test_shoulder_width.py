@@ -104,3 +104,31 @@ def test_config_key_is_validated():
     assert load_config(cfg).measurements.shoulder_width is True
     with pytest.raises(ConfigError, match="measurements.shoulder_width"):
         load_config(cfg, ['measurements.shoulder_width="yes"'])
+
+
+def test_choose_scale_scores_hypotheses_in_parallel_to_the_same_pick():
+    """``map_fn`` (``run.fork_map``, as the offline pass passes it): each hypothesis scored in its own
+    process gives the plain loop's pick, L, cost and path; the hypotheses really compete."""
+    from tracker.run.fork_map import fork_map
+
+    meas = [measure_frame(t, CAMS, VIEWS, VIEWS[0], VIEWS[1], {v: SEQ.uv_px[i, t] for i, v in enumerate(VIEWS)},
+                          pixel_std_px=1.0, neck_from="shoulders") for t in range(T)]
+    tp = TrackingParams(fps=30.0)
+    hyps = [(Proportions(), 0), (Proportions(30.0, 33.0, 40.0), 2), (Proportions(24.0, 28.0, 34.0), 0)]
+
+    def with_props(pr):
+        return [build_candidates(m, CandidateParams(proportions=pr), P.forward) for m in meas]
+
+    calls = []
+
+    def mapped(fn, items):
+        calls.append(len(items))
+        return fork_map(fn, items, min_items=2)
+
+    plain = choose_scale(meas, hyps, with_props, P, tp, learn_offset=False)
+    par = choose_scale(meas, hyps, with_props, P, tp, learn_offset=False, map_fn=mapped)
+    assert calls == [3]
+    assert par[0] == plain[0] and par[1] == plain[1] and par[2] == plain[2]
+    assert np.array_equal(par[4], plain[4])
+    costs = {h[0]: choose_scale(meas, [h], with_props, P, tp, learn_offset=False)[2] for h in hyps}
+    assert len(set(costs.values())) == 3 and plain[2] == min(costs.values())

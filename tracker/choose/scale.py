@@ -115,7 +115,8 @@ def calibrate_proportions(measurements: list[Measurement], cparams: CandidatePar
 def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, camera, tparams: TrackingParams,
                  *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
                  learn_offset: bool = True, prior: ProportionPrior | None = None,
-                 width_m: float | None = None, width_gate: float = WIDTH_L_GATE, more_unary=None) -> tuple | None:
+                 width_m: float | None = None, width_gate: float = WIDTH_L_GATE, more_unary=None,
+                 map_fn=None) -> tuple | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
     hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
@@ -148,6 +149,8 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
         scores only the L modes within ``width_gate`` (relative) of the L that width gives
         (``width_m / shoulder_width``), and that L itself: the closing L alone lets a wrong branch's
         mode win when the N depth agrees with both.
+    map_fn : ``map_fn(fn, hypotheses) -> [fn(h) for h in hypotheses]``, perhaps in parallel (each
+        hypothesis is scored on its own; None: the plain loop).
     """
     has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
     if has_neck < min_neck_frames:
@@ -155,8 +158,10 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     n_obs = sum(2 * int(np.sum(np.all(np.isfinite(m.ray_d[[1, 2, 3, 4]]), axis=1)))
                 + 3 * int(np.sum(np.all(np.isfinite(m.wrists), axis=1))) + int(np.all(np.isfinite(m.neck)))
                 for m in meas)
-    best = None
-    for props, k_fit in hypotheses:
+    def scored(hyp: tuple) -> tuple:
+        """(wide candidates, [(L0, path cost, idx, offset correction) per scored L mode]) of one hypothesis."""
+        props, k_fit = hyp
+        out = []
         wide = candidates_with(props)
         dev = [neck_depth_deviation(c, m, camera) for c, m in zip(wide, meas)]
         nstd = [m.neck_std_m for m in meas]
@@ -184,6 +189,13 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
             if prior is not None:
                 cost += float(prior.cost(log_ratios_of(props)))
             log.debug("scale hypothesis %s L %.4f: offset correction %s m, path cost %.1f", props, L0, corr, cost)
+            out.append((float(L0), float(cost), idx, corr))
+        return wide, out
+
+    best = None
+    runs = map_fn(scored, hypotheses) if map_fn is not None else [scored(h) for h in hypotheses]
+    for (props, _), (wide, modes_scored) in zip(hypotheses, runs):
+        for L0, cost, idx, corr in modes_scored:
             if best is None or cost < best[2]:
-                best = (props, float(L0), float(cost), wide, idx, corr)
+                best = (props, L0, cost, wide, idx, corr)
     return best

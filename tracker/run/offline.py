@@ -158,7 +158,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                 pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
                                     primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
                                     prior=prior, width_m=w, width_gate=0.0 if arms is not None else WIDTH_L_GATE,
-                                    more_unary=depth_cost)
+                                    more_unary=depth_cost,
+                                    map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
                 if w is None or pick is None:
                     break
                 # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
