@@ -159,9 +159,11 @@ class MeasurementsConfig:
         shoulder depths against those joints' own two-view depths (``tracker.measure.joint_stereo``).
     image_worker : "auto": where the videos are read, decoding, JPEG encoding and the image
         measures (hands, eyes) run in a forked worker process beside the main one, on Linux with 2
-        or more CPUs (``tracker.run.measure_worker``), and the offline pass rebuilds a scale
-        hypothesis's candidates half in a forked child (``tracker.run.fork_map``); "off": in a
-        reader thread and the main thread. The results are the same either way.
+        or more CPUs (``tracker.run.measure_worker``), and the offline pass gives forked children
+        its pure work (``tracker.run.fork_map``: the proportion search's solves, the scale
+        evidence, the scale hypotheses, half of each candidate rebuild and of the refinement, the
+        min-marginals); "off": in a reader thread and the main thread, all in one process. The
+        results are the same either way.
     """
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
