@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,3 +131,52 @@ def test_a_child_forked_after_a_parallel_solve_solves_serially(capfd):
     got = Forked(child_solve).result()
     assert got.tobytes() == here.L.tobytes()
     assert "Terminating" not in capfd.readouterr().err
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
+    """Ctrl-C (SIGINT to the process group) while the offline pass has forked children: the run
+    exits 130 with one line, and no process of its group outlives it."""
+    import subprocess
+    import sys
+    import time
+
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=300), pixel_noise_px=0.5, seed=6)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="kp300")
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-m", "tracker", "run", str(cfg), "--out", str(tmp_path / "a.rrd"),
+                             "--no-progress"], cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        # keypoints only: no image worker, so a child is the offline pass's
+        while time.monotonic() - t0 < 120 and proc.poll() is None and not _children(proc.pid):
+            time.sleep(0.01)
+        assert proc.poll() is None, "the run ended before its offline pass forked: " + proc.stderr.read()[-500:]
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, stderr
+    assert "tracker: interrupted" in stderr and "Traceback" not in stderr, stderr
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("a forked child outlived its interrupted run")

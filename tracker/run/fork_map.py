@@ -78,8 +78,10 @@ class Forked:
             if head is not None:
                 body = read_exact(self.r, HEADER.unpack(head)[0])
                 msg = pickle.loads(body) if body is not None else None
-        finally:
-            self._reap()
+        except BaseException:   # interrupted while waiting (Ctrl-C): the child is not waited for
+            self.cancel()
+            raise
+        self._reap()
         if msg is None or msg[0] != "ok":
             log.debug("forked call failed (%s); computed here", None if msg is None else msg[1])
             return self.fn()

@@ -163,19 +163,27 @@ def fork_child(work: Callable[[int], None], what: str | None) -> tuple[int, int]
     r, w = os.pipe()
     sys.stdout.flush()
     sys.stderr.flush()
-    with warnings.catch_warnings():
-        # Python 3.12+ warns on any fork of a process with threads (the Rerun SDK's, this
-        # package's reader); the child uses none of them (module docstring)
-        warnings.simplefilter("ignore", DeprecationWarning)
-        pid = os.fork()
+    # a Ctrl-C reaches the whole process group: blocked in this thread across the fork, so the
+    # child cannot take it before it ignores it (it raised in the child's own after-fork hooks)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        with warnings.catch_warnings():
+            # Python 3.12+ warns on any fork of a process with threads (the Rerun SDK's, this
+            # package's reader); the child uses none of them (module docstring)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        raise
     if pid == 0:
         code = 1
         try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             os.close(r)
             gc.freeze()
             chain_solver.PARALLEL_ALLOWED = False   # numba's OpenMP threads are not in the child
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
             work(w)
             code = 0
         except BaseException:  # noqa: BLE001 - the child's own failure: the parent reports the end
@@ -183,7 +191,14 @@ def fork_child(work: Callable[[int], None], what: str | None) -> tuple[int, int]
                 os.write(2, (f"{what}: " + traceback.format_exc()).encode())
         finally:
             os._exit(code)
-    os.close(w)
+    try:
+        os.close(w)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)   # a Ctrl-C that came meanwhile is raised here
+    except BaseException:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        os.close(r)
+        raise
     return pid, r
 
 
