@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.run.fork_map import Forked, ForkWorker, forked_map
+from tracker.run.fork_map import Forked, ForkWorker, fork_each, forked_map
 from tracker.run.measure_worker import can_fork
 
 pytestmark = pytest.mark.skipif(not can_fork(), reason="needs fork (Linux, 2 or more CPUs)")
@@ -180,3 +180,21 @@ def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
         time.sleep(0.05)
     else:
         raise AssertionError("a forked child outlived its interrupted run")
+
+
+def test_fork_each_gives_each_item_after_the_first_its_own_child():
+    parent = os.getpid()
+    got = fork_each(lambda x: (x * x, os.getpid()), [3, 4, 5])
+    assert [g[0] for g in got] == [9, 16, 25]
+    pids = [g[1] for g in got]
+    assert pids[0] == parent and len({parent, *pids[1:]}) == 3
+    assert fork_each(lambda x: (x, os.getpid()), [1, 2], enabled=False) == [(1, parent), (2, parent)]
+    assert fork_each(lambda x: x, []) == []
+
+    def bad(x):
+        if x == 0:
+            raise ValueError("first item")
+        return x
+
+    with pytest.raises(ValueError, match="first item"):
+        fork_each(bad, [0, 1, 2])

@@ -107,9 +107,9 @@ def test_config_key_is_validated():
 
 
 def test_choose_scale_scores_hypotheses_in_parallel_to_the_same_pick():
-    """``map_fn`` (``run.fork_map``, as the offline pass passes it): each hypothesis scored in its own
-    process gives the plain loop's pick, L, cost and path; the hypotheses really compete."""
-    from tracker.run.fork_map import fork_map
+    """``map_fn`` (``run.fork_map.fork_each``, as the offline pass passes it): each hypothesis scored in
+    its own process gives the plain loop's pick, L, cost and path; the hypotheses really compete."""
+    from tracker.run.fork_map import fork_each
 
     meas = [measure_frame(t, CAMS, VIEWS, VIEWS[0], VIEWS[1], {v: SEQ.uv_px[i, t] for i, v in enumerate(VIEWS)},
                           pixel_std_px=1.0, neck_from="shoulders") for t in range(T)]
@@ -123,7 +123,7 @@ def test_choose_scale_scores_hypotheses_in_parallel_to_the_same_pick():
 
     def mapped(fn, items):
         calls.append(len(items))
-        return fork_map(fn, items, min_items=2)
+        return fork_each(fn, items)
 
     plain = choose_scale(meas, hyps, with_props, P, tp, learn_offset=False)
     par = choose_scale(meas, hyps, with_props, P, tp, learn_offset=False, map_fn=mapped)

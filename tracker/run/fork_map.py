@@ -1,5 +1,6 @@
 """Pure work computed by a forked child beside this process: :class:`Forked` (one call),
-:func:`fork_map` (``[fn(x) for x in items]`` with the second half in the child) and
+:func:`fork_map` (``[fn(x) for x in items]`` with the second half in the child), :func:`fork_each`
+(a child per item after the first) and
 :class:`ForkWorker` / :func:`forked_map` (one child serving many such maps of one function).
 
 For the offline pass's costly pure work (benchmarks/README.md, "Pipeline", "A measuring process"
@@ -126,6 +127,20 @@ def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabl
     if len(second) != n - mid:   # never from the child's own loop; guards a changed contract
         second = [fn(x) for x in items[mid:]]
     return first + second
+
+
+def fork_each(fn: Callable, items: Sequence, *, enabled: bool = True) -> list:
+    """``[fn(x) for x in items]`` with every item after the first computed by its own forked child
+    (:class:`Forked`), all side by side: for a few costly items of uneven cost (the scale
+    hypotheses: the first reuses the streaming pass's candidates, the others rebuild theirs)."""
+    rest = [Forked(lambda x=x: fn(x), enabled=enabled) for x in items[1:]]
+    try:
+        first = [fn(x) for x in items[:1]]
+        return first + [f.result() for f in rest]
+    except BaseException:
+        for f in rest:
+            f.cancel()
+        raise
 
 
 class ForkWorker:

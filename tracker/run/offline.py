@@ -43,7 +43,7 @@ from tracker.measure.measurement import Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
-from tracker.run.fork_map import Forked, fork_map, forked_map
+from tracker.run.fork_map import Forked, fork_each, fork_map, forked_map
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import WIDTH_MIN_REACH, depth_cost_fn, scale_evidence
 from tracker.run.scale_evidence import narrowed as _narrowed
@@ -159,7 +159,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                                     primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
                                     prior=prior, width_m=w, width_gate=0.0 if arms is not None else WIDTH_L_GATE,
                                     more_unary=depth_cost,
-                                    map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
+                                    map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
                 if w is None or pick is None:
                     break
                 # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
