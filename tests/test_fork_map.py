@@ -133,9 +133,14 @@ def test_a_child_forked_after_a_parallel_solve_solves_serially(capfd):
     assert "Terminating" not in capfd.readouterr().err
 
 
-def _children(pid: int) -> list[int]:
+def _forked_children(pid: int) -> list[int]:
+    """The children of ``pid`` that are forks of it (the same command line; the solver warm-up's
+    compiling helper, a child too on a cold cache, runs another one)."""
     try:
-        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+        me = Path(f"/proc/{pid}/cmdline").read_bytes()
+        kids = [int(c) for t in Path(f"/proc/{pid}/task").iterdir()
+                for c in (t / "children").read_text().split()]
+        return [k for k in kids if Path(f"/proc/{k}/cmdline").read_bytes() == me]
     except OSError:
         return []
 
@@ -152,6 +157,10 @@ def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
     from tracker.synthetic.sequence import make_sequence
     from tracker.synthetic.writer import write_recording
 
+    from tracker.geometry.chain_solver import solve_chain
+    from tracker.run.solver_warmup import warm_solve
+
+    warm_solve(solve_chain)   # the kernels in numba's cache: the run below compiles nothing
     seq = make_sequence(RigSpec(), MotionSpec(frames=300), pixel_noise_px=0.5, seed=6)
     cfg = write_recording(seq, tmp_path / "rec", images=False, name="kp300")
     repo = Path(__file__).resolve().parents[1]
@@ -161,7 +170,7 @@ def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
     try:
         t0 = time.monotonic()
         # keypoints only: no image worker, so a child is the offline pass's
-        while time.monotonic() - t0 < 120 and proc.poll() is None and not _children(proc.pid):
+        while time.monotonic() - t0 < 120 and proc.poll() is None and not _forked_children(proc.pid):
             time.sleep(0.01)
         assert proc.poll() is None, "the run ended before its offline pass forked: " + proc.stderr.read()[-500:]
         os.killpg(proc.pid, signal.SIGINT)
@@ -169,7 +178,7 @@ def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == 130, (stdout[-800:], stderr)
     assert "tracker: interrupted" in stderr and "Traceback" not in stderr, stderr
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:

@@ -592,3 +592,21 @@ def test_streaming_candidates_are_what_the_offline_pass_would_rebuild(kp_recordi
         for f in ("joints", "L", "residual", "plausible", "reproj_px"):
             assert getattr(d, f).tobytes() == getattr(c, f).tobytes(), (m.frame, f)
         assert (d.branch, d.reasons, d.mode, d.frame) == (c.branch, c.reasons, c.mode, c.frame)
+
+
+def test_a_signal_during_the_last_frame_stops_the_run_before_the_offline_pass(kp_recording):
+    """Ctrl-C while the streaming pass does its last frame: every frame is kept, the offline pass is
+    not run, and the result says it was interrupted (before, the signal was lost and the run went on)."""
+    cfg = load_config(kp_recording)
+    n = 40
+
+    def last_frame_signal(t: int) -> None:
+        if t == n - 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    res = run(cfg, offline=True, images=False, max_frames=n, on_frame=last_frame_signal)
+    assert res.interrupted
+    assert len(res.frames) == n
+    assert res.offline is None or not np.isfinite(np.asarray(res.offline)).any()
+    full = run(cfg, offline=True, images=False, max_frames=n)
+    assert not full.interrupted and np.isfinite(np.asarray(full.offline)).any()

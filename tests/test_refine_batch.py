@@ -93,8 +93,8 @@ def test_bad_shapes_raise():
 
 
 def test_halves_through_a_forked_map_give_the_one_batch_result():
-    """``map_fn`` (``run.fork_map``, as the offline pass passes it): the iterations on two halves of
-    the frames, the second in a forked child, end bit for bit where the one batch ends."""
+    """``map_fn`` (``run.fork_map``, as the offline pass passes it): the layout and the iterations on
+    two halves of the frames, the second in a forked child, end bit for bit where the one batch ends."""
     from tracker.choose import refine_batch
     from tracker.run.fork_map import fork_map
 
@@ -109,9 +109,9 @@ def test_halves_through_a_forked_map_give_the_one_batch_result():
 
     one = refine_frames(x0, CAMS, uv, 1.5, BONE, 0.02, depth, **kw)
     two = refine_frames(x0, CAMS, uv, 1.5, BONE, 0.02, depth, map_fn=halves, **kw)
-    assert calls == [2]
+    assert calls == [2, 2]   # the layout's halves, then the iterations'
     assert one.tobytes() == two.tobytes()
     # below twice the split size the one batch runs, map_fn unused
     few = refine_frames(x0[:20], CAMS, uv[:20], 1.5, BONE, 0.02, depth[:20], map_fn=halves,
                         **{**kw, "prior_mean": prior[:20]})
-    assert calls == [2] and np.isfinite(few).any()
+    assert calls == [2, 2] and np.isfinite(few).any()

@@ -34,8 +34,59 @@ _BONE_A = np.array([a for a, _ in BONES] + [Joint.R_SHOULDER])
 _BONE_B = np.array([b for _, b in BONES] + [Joint.L_SHOULDER])
 
 
-def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, prior_mean, prior_cov):
-    """Per-frame structure of the stacked problem, built with refine_frame's own helpers.
+def _frame_layout(t, x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, prior_mean, prior_cov,
+                  depth_cams) -> tuple:
+    """Frame ``t``'s part of :func:`_layout`, built with refine_frame's own helpers: ("none",) without
+    a free joint; ("kept", out (7, 3), placed (7,)) when under-determined; else ("solve", placed, rows)
+    with rows = (theta0 (21,), M (21, 21), free (21,), obs (V, 7), bone_len (7,), bone_on (7,), depth
+    terms [(joint, index into ``depth_cams``, z, sd)], W (21, 21), mu (21,), prior_on (21,))."""
+    V = len(cameras)
+    pm_t = None if prior_mean is None else prior_mean[t]
+    x, uv, bl, pm = R._checked_inputs(x0[t], cameras, uv_px[t], pixel_std_px, bone_m, bone_std_m, pm_t, prior_cov)
+    start = R._start_of(x, pm)
+    avail = np.isfinite(start).all(axis=1)
+    derived_neck = bool(avail[Joint.R_SHOULDER] and avail[Joint.L_SHOULDER])
+    free = [j for j in range(N_J) if avail[j] and not (derived_neck and j == Joint.NECK)]
+    if not free:
+        return ("none",)
+    n_th = 3 * len(free)
+    Mt, placed = R._theta_map(free, avail, derived_neck)
+    seen = placed[None] & np.isfinite(uv).all(axis=2)                  # (V, 7)
+    bones = R._bone_terms(bl, placed, derived_neck)
+    depths = R._depth_terms(depth_meas[t], placed)
+    Wt, rows, mut = R._prior_whitening(pm, prior_cov, placed)
+    n_res = 2 * int(seen.sum()) + len(bones) + len(depths) + (0 if Wt is None else Wt.shape[0])
+    if n_res < n_th:
+        return ("kept", R._start_kept(start, derived_neck, placed), placed)
+    theta0, M = np.zeros(3 * N_J), np.zeros((3 * N_J, 3 * N_J))
+    free_cols = np.zeros(3 * N_J, dtype=bool)
+    bone_len, bone_on = np.ones(7), np.zeros(7, dtype=bool)
+    W, mu, prior_on = np.zeros((3 * N_J, 3 * N_J)), np.zeros(3 * N_J), np.zeros(3 * N_J, dtype=bool)
+    obs = np.zeros((V, N_J), dtype=bool)
+    cols = np.concatenate([np.arange(3 * j, 3 * j + 3) for j in free])
+    M[:, cols] = Mt
+    free_cols[cols] = True
+    theta0[cols] = start[free].ravel()
+    obs[:] = seen
+    # the bone slots refine_frame's list fills (same lengths: BONES order, then the width)
+    for k, (a, b) in enumerate(BONES):
+        if not (derived_neck and Joint.NECK in (a, b)) and placed[a] and placed[b]:
+            bone_on[k], bone_len[k] = True, bl[k]
+    if derived_neck:
+        bone_on[6], bone_len[6] = True, bl[2] + bl[3]
+    assert int(bone_on.sum()) == len(bones)
+    terms = [(j, next(i for i, c in enumerate(depth_cams) if c is cam), z, sd) for j, cam, z, sd in depths]
+    if Wt is not None:
+        W[np.ix_(rows, rows)] = Wt
+        mu[rows] = mut
+        prior_on[rows] = True
+    return ("solve", placed, (theta0, M, free_cols, obs, bone_len, bone_on, terms, W, mu, prior_on))
+
+
+def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, prior_mean, prior_cov, map_fn=None):
+    """Per-frame structure of the stacked problem (:func:`_frame_layout` per frame; with ``map_fn``
+    from ``2 * SPLIT_MIN_FRAMES`` frames on, the frames' two halves through it, then put together
+    in frame order: the same arrays).
 
     Returns (theta0 (T, 21), M (T, 21, 21), free (T, 21) bool, obs (T, V, 7) bool, bone_len (T, 7),
     bone_on (T, 7) bool, depth slots (jidx, cidx, z, sd, on) (T, D), depth cameras, W (T, 21, 21),
@@ -45,6 +96,20 @@ def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, pr
     """
     T = len(x0)
     V = len(cameras)
+    depth_cams: list[Camera] = []   # every camera a depth term names, in order (identity, not equality)
+    for terms in depth_meas:
+        for _, cam, _, _ in terms:
+            if not any(c is cam for c in depth_cams):
+                depth_cams.append(cam)
+    args = (x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, prior_mean, prior_cov, depth_cams)
+
+    def part(frames: range) -> list:
+        return [_frame_layout(t, *args) for t in frames]
+
+    if map_fn is None or T < 2 * SPLIT_MIN_FRAMES:
+        recs = part(range(T))
+    else:
+        recs = [r for half in map_fn(part, [range(T // 2), range(T // 2, T)]) for r in half]
     theta0 = np.zeros((T, 3 * N_J))
     M = np.zeros((T, 3 * N_J, 3 * N_J))
     free_cols = np.zeros((T, 3 * N_J), dtype=bool)
@@ -59,51 +124,24 @@ def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, pr
     placed_all = np.zeros((T, N_J), dtype=bool)
     dcams: list[Camera] = []
     dterms: list[list] = []
-    for t in range(T):
-        pm_t = None if prior_mean is None else prior_mean[t]
-        x, uv, bl, pm = R._checked_inputs(x0[t], cameras, uv_px[t], pixel_std_px, bone_m, bone_std_m, pm_t,
-                                          prior_cov)
-        start = R._start_of(x, pm)
-        avail = np.isfinite(start).all(axis=1)
-        derived_neck = bool(avail[Joint.R_SHOULDER] and avail[Joint.L_SHOULDER])
-        free = [j for j in range(N_J) if avail[j] and not (derived_neck and j == Joint.NECK)]
+    for t, rec in enumerate(recs):
         dterms.append([])
-        if not free:
+        if rec[0] == "none":
             continue
-        n_th = 3 * len(free)
-        Mt, placed = R._theta_map(free, avail, derived_neck)
-        placed_all[t] = placed
-        seen = placed[None] & np.isfinite(uv).all(axis=2)                  # (V, 7)
-        bones = R._bone_terms(bl, placed, derived_neck)
-        depths = R._depth_terms(depth_meas[t], placed)
-        Wt, rows, mut = R._prior_whitening(pm, prior_cov, placed)
-        n_res = 2 * int(seen.sum()) + len(bones) + len(depths) + (0 if Wt is None else Wt.shape[0])
-        if n_res < n_th:
-            out[t] = R._start_kept(start, derived_neck, placed)
+        placed_all[t] = rec[1] if rec[0] == "solve" else rec[2]
+        if rec[0] == "kept":
+            out[t] = rec[1]
             continue
         solve[t] = True
-        cols = np.concatenate([np.arange(3 * j, 3 * j + 3) for j in free])
-        M[t][:, cols] = Mt
-        free_cols[t, cols] = True
-        theta0[t, cols] = start[free].ravel()
-        obs[t] = seen
-        # the bone slots refine_frame's list fills (same lengths: BONES order, then the width)
-        for k, (a, b) in enumerate(BONES):
-            if not (derived_neck and Joint.NECK in (a, b)) and placed[a] and placed[b]:
-                bone_on[t, k], bone_len[t, k] = True, bl[k]
-        if derived_neck:
-            bone_on[t, 6], bone_len[t, 6] = True, bl[2] + bl[3]
-        assert int(bone_on[t].sum()) == len(bones)
-        for j, cam, z, sd in depths:
+        (theta0[t], M[t], free_cols[t], obs[t], bone_len[t], bone_on[t], terms, W[t], mu[t],
+         prior_on[t]) = rec[2]
+        for j, k, z, sd in terms:
+            cam = depth_cams[k]
             ci = next((i for i, c in enumerate(dcams) if c is cam), None)
             if ci is None:
                 dcams.append(cam)
                 ci = len(dcams) - 1
             dterms[t].append((j, ci, z, sd))
-        if Wt is not None:
-            W[t][np.ix_(rows, rows)] = Wt
-            mu[t, rows] = mut
-            prior_on[t, rows] = True
     D = max([len(d) for d in dterms] + [1])
     jidx, cidx = np.zeros((T, D), dtype=int), np.zeros((T, D), dtype=int)
     z, sd, on = np.zeros((T, D)), np.ones((T, D)), np.zeros((T, D), dtype=bool)
@@ -271,7 +309,8 @@ def refine_frames(x0: np.ndarray, cameras: Sequence[Camera], uv_px: np.ndarray, 
     if prior_mean is not None:
         prior_mean = np.asarray(prior_mean, dtype=np.float64)
     (theta0, M, free, obs, bone_len, bone_on, depth, dcams, W, mu, prior_on, solve, out,
-     placed) = _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, prior_mean, prior_cov)
+     placed) = _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, prior_mean, prior_cov,
+                       map_fn)
     if not solve.any():
         return out
     s = solve

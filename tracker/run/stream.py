@@ -315,6 +315,10 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
             bar.update(t)
             if on_frame is not None:
                 on_frame(t)
+        if stop.signum is not None and not interrupted:
+            # a signal during the last frame: every frame is done, but the run stops here (no offline pass)
+            interrupted = True
+            log.warning("signal %d: stopping after the last frame; keeping what is computed", stop.signum)
     if ahead is not None:   # the reader thread's own time (beside the main thread's) and what waiting cost
         sp.timings["read"] += ahead.timings["read"]
         sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost, as before
