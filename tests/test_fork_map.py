@@ -164,9 +164,11 @@ def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
     seq = make_sequence(RigSpec(), MotionSpec(frames=300), pixel_noise_px=0.5, seed=6)
     cfg = write_recording(seq, tmp_path / "rec", images=False, name="kp300")
     repo = Path(__file__).resolve().parents[1]
+    # started as from a terminal: a background job (CI's `cmd &`) inherits SIGINT ignored, and
+    # Python then installs no KeyboardInterrupt handler (the run rightly ignores Ctrl-C there)
     proc = subprocess.Popen([sys.executable, "-m", "tracker", "run", str(cfg), "--out", str(tmp_path / "a.rrd"),
                              "--no-progress"], cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         t0 = time.monotonic()
         # keypoints only: no image worker, so a child is the offline pass's
