@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 import signal
 import traceback
 from contextlib import contextmanager
 from typing import Callable, Iterator, Sequence
 
-from tracker.run.measure_worker import (HEADER, _reemit, _Records, can_fork, fork_child, read_exact,
+from tracker.run.measure_worker import (_reemit, _Records, can_fork, capture_logs, fork_child, read_message,
                                         single_cv_thread, write_message)
 
 log = logging.getLogger(__name__)
@@ -33,6 +32,23 @@ MIN_ITEMS = 40
 #: the share of a map's items that the child computes (0.6 and 0.7 measured slower on the demo's
 #: offline pass: benchmarks/README.md, "The offline pass on two cores")
 CHILD_SHARE = 0.5
+
+
+def _outcome(call: Callable[[], object], records: _Records) -> tuple:
+    """In a child: ("ok", ``call()``, its log records), or ("error", the traceback, []) (the parent
+    then computes it again and raises its own error)."""
+    try:
+        return ("ok", call(), records.take())
+    except BaseException as exc:  # noqa: BLE001 - said by the parent's own computation
+        return ("error", "".join(traceback.format_exception(exc)), [])
+
+
+def _received(fd: int):
+    """The child's message on ``fd``, or None when the pipe closed first (the child died)."""
+    try:
+        return read_message(fd)
+    except EOFError:
+        return None
 
 
 def _split(n: int) -> int:
@@ -55,16 +71,7 @@ class Forked:
             return
 
         def work(w: int) -> None:
-            records = _Records()
-            root = logging.getLogger()
-            for h in list(root.handlers):
-                root.removeHandler(h)
-            root.addHandler(records)
-            try:
-                out = ("ok", fn(), records.take())
-            except BaseException as exc:  # noqa: BLE001 - the parent computes it again and raises its own
-                out = ("error", "".join(traceback.format_exception(exc)), [])
-            write_message(w, out)
+            write_message(w, _outcome(fn, capture_logs()))
 
         self.threads = single_cv_thread()
         # a child whose write fails (the parent gone) ends silently: the parent would compute it
@@ -73,12 +80,8 @@ class Forked:
     def result(self):
         if self.pid is None:
             return self.fn()
-        msg = None
         try:
-            head = read_exact(self.r, HEADER.size)
-            if head is not None:
-                body = read_exact(self.r, HEADER.unpack(head)[0])
-                msg = pickle.loads(body) if body is not None else None
+            msg = _received(self.r)
         except BaseException:   # interrupted while waiting (Ctrl-C): the child is not waited for
             self.cancel()
             raise
@@ -123,10 +126,7 @@ def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabl
     except BaseException:
         rest.cancel()
         raise
-    second = rest.result()
-    if len(second) != n - mid:   # never from the child's own loop; guards a changed contract
-        second = [fn(x) for x in items[mid:]]
-    return first + second
+    return first + rest.result()
 
 
 def fork_each(fn: Callable, items: Sequence, *, enabled: bool = True) -> list:
@@ -161,24 +161,12 @@ class ForkWorker:
 
         def serve(w: int) -> None:
             os.close(req_w)
-            records = _Records()
-            root = logging.getLogger()
-            for h in list(root.handlers):
-                root.removeHandler(h)
-            root.addHandler(records)
+            records = capture_logs()
             while True:
-                head = read_exact(req_r, HEADER.size)
-                if head is None:
+                items = _received(req_r)
+                if items is None:   # closed (or the parent gone)
                     return
-                body = read_exact(req_r, HEADER.unpack(head)[0])
-                items = pickle.loads(body) if body is not None else None
-                if items is None:   # closed
-                    return
-                try:
-                    out = ("ok", [fn(x) for x in items], records.take())
-                except BaseException as exc:  # noqa: BLE001 - the parent computes them again and raises its own
-                    out = ("error", "".join(traceback.format_exception(exc)), [])
-                write_message(w, out)
+                write_message(w, _outcome(lambda: [fn(x) for x in items], records))
 
         self.threads = single_cv_thread()
         self.pid, self.r = fork_child(serve, None)
@@ -201,16 +189,12 @@ class ForkWorker:
         except BaseException:
             self.close(kill=True)
             raise
-        msg = None
         try:
-            head = read_exact(self.r, HEADER.size)
-            if head is not None:
-                body = read_exact(self.r, HEADER.unpack(head)[0])
-                msg = pickle.loads(body) if body is not None else None
+            msg = _received(self.r)
         except BaseException:
             self.close(kill=True)
             raise
-        if msg is None or msg[0] != "ok" or len(msg[1]) != n - mid:
+        if msg is None or msg[0] != "ok":
             log.debug("fork worker failed (%s); computed here", None if msg is None else msg[1])
             self.close(kill=True)
             return first + [self.fn(x) for x in items[mid:]]

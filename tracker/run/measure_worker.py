@@ -116,6 +116,17 @@ class _Records(logging.Handler):
         return out
 
 
+def capture_logs() -> _Records:
+    """In a forked child: the root logger's handlers replaced by one that keeps the records for
+    the parent to say (the inherited handlers would write them beside the parent's)."""
+    records = _Records()
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    root.addHandler(records)
+    return records
+
+
 def write_message(fd: int, obj) -> None:
     """``obj`` pickled onto the pipe ``fd`` as one message (raises OSError when nobody reads)."""
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
@@ -135,6 +146,15 @@ def read_exact(fd: int, n: int) -> bytes | None:
         chunks.append(b)
         got += len(b)
     return b"".join(chunks)
+
+
+def read_message(fd: int):
+    """One message :func:`write_message` wrote on the pipe ``fd``; EOFError when it closes first."""
+    head = read_exact(fd, HEADER.size)
+    body = read_exact(fd, HEADER.unpack(head)[0]) if head is not None else None
+    if body is None:
+        raise EOFError("the pipe closed before a whole message")
+    return pickle.loads(body)
 
 
 def single_cv_thread() -> int:
@@ -223,11 +243,7 @@ def _child(rec: Recording, n_frames: int, encode, fd: int, depth: int) -> None:
     vids = {v: p for v, p in rec.cfg.video.paths.items() if v in rec.frames}
     _inherited.append(rec.frames)   # never released here: releasing waits for those threads
     rec.frames = open_frames(vids, tuple(rec.frames))
-    records = _Records()
-    root = logging.getLogger()
-    for h in list(root.handlers):
-        root.removeHandler(h)
-    root.addHandler(records)
+    records = capture_logs()
     reads = _CountedReads(rec)
     threading.Thread(target=send, name="tracker-measure-send", daemon=True).start()
     t = -1
