@@ -89,7 +89,8 @@ def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, pr
     in frame order: the same arrays).
 
     Returns (theta0 (T, 21), M (T, 21, 21), free (T, 21) bool, obs (T, V, 7) bool, bone_len (T, 7),
-    bone_on (T, 7) bool, depth slots (jidx, cidx, z, sd, on) (T, D), depth cameras, W (T, 21, 21),
+    bone_on (T, 7) bool, depth slots (jidx, cidx, z, sd, on) (T, D), depth cameras (every camera a
+    frame's depth terms name, in order of first appearance: cidx indexes them), W (T, 21, 21),
     mu (T, 21), prior_on (T, 21) bool, solve (T,) bool: frames to solve, out (T, 7, 3): the result
     of the frames not solved (NaN without a free joint; the start when under-determined), placed
     (T, 7) bool).
@@ -122,7 +123,6 @@ def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, pr
     solve = np.zeros(T, dtype=bool)
     out = np.full((T, N_J, 3), np.nan)
     placed_all = np.zeros((T, N_J), dtype=bool)
-    dcams: list[Camera] = []
     dterms: list[list] = []
     for t, rec in enumerate(recs):
         dterms.append([])
@@ -133,22 +133,15 @@ def _layout(x0, cameras, uv_px, pixel_std_px, bone_m, bone_std_m, depth_meas, pr
             out[t] = rec[1]
             continue
         solve[t] = True
-        (theta0[t], M[t], free_cols[t], obs[t], bone_len[t], bone_on[t], terms, W[t], mu[t],
+        (theta0[t], M[t], free_cols[t], obs[t], bone_len[t], bone_on[t], dterms[t], W[t], mu[t],
          prior_on[t]) = rec[2]
-        for j, k, z, sd in terms:
-            cam = depth_cams[k]
-            ci = next((i for i, c in enumerate(dcams) if c is cam), None)
-            if ci is None:
-                dcams.append(cam)
-                ci = len(dcams) - 1
-            dterms[t].append((j, ci, z, sd))
     D = max([len(d) for d in dterms] + [1])
     jidx, cidx = np.zeros((T, D), dtype=int), np.zeros((T, D), dtype=int)
     z, sd, on = np.zeros((T, D)), np.ones((T, D)), np.zeros((T, D), dtype=bool)
     for t, terms in enumerate(dterms):
         for k, (j, ci, zz, s) in enumerate(terms):
             jidx[t, k], cidx[t, k], z[t, k], sd[t, k], on[t, k] = j, ci, zz, s, True
-    return (theta0, M, free_cols, obs, bone_len, bone_on, (jidx, cidx, z, sd, on), dcams, W, mu, prior_on,
+    return (theta0, M, free_cols, obs, bone_len, bone_on, (jidx, cidx, z, sd, on), depth_cams, W, mu, prior_on,
             solve, out, placed_all)
 
 
