@@ -12,6 +12,8 @@ pair, in
           the hand's and the wrist keypoints' stereo combined by their variances; hands and seg
           set it false),
   segfuse : the hand segment with ``fuse_keypoint_wrists = true``,
+  auto  : ``hand_segment = "auto"`` (the default) with the fusion: fuse or segfuse per pair, as
+          ``tracker.run.hand_model`` chooses (its line in the output says which and why),
 and reports per variant the median error (mm) of the exported wrists against the reference
 wrists and of the elbows and shoulders, the ratios of the hands variants to kp, and the
 calibrated forearm and upper arm (cm, bone = proportion x L) against the all-views estimate of
@@ -49,6 +51,7 @@ VARIANTS = {
     "seg": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=false"),
     "fuse": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=true"),
     "segfuse": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=true"),
+    "auto": ("measurements.wrists=hands", "measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=true"),
 }
 
 
@@ -71,6 +74,8 @@ def run_variant(primary: str, stereo: str, variant: str) -> dict:
     out = {"wrists_mm": _median_mm(res.final, ref, WRISTS),
            "arms_mm": _median_mm(res.final, ref, list(summary.ARM_JOINTS)),
            "bones_cm": _bones_cm(res), "time_s": round(time.perf_counter() - t0, 1)}
+    if res.hand_model is not None:
+        out["hand_model"] = res.hand_model.line()
     hands = getattr(res, "hands", None)
     if hands is not None:
         out["hands_mm"] = _median_mm(hands, ref, [0, 5]) if hands.shape[1] == 7 else float("nan")

@@ -14,7 +14,9 @@ candidates, online and offline passes) is the product's.
 
 Variants, primary mode, per rig: **kp** (``wrists = "keypoints"``, the semi-real recording as
 written), **hands** (``wrists = "hands"``, ``fuse_keypoint_wrists = true``, the default),
-**seg** (the same with ``hand_segment = true``). Per variant: (b) online, (c) the final output
+**seg** (the same with ``hand_segment = true``), **auto** (``hand_segment = "auto"``: the run keeps
+whichever of the two agrees better with the elbows' and shoulders' own stereo depths,
+``tracker.run.hand_model``). Per variant: (b) online, (c) the final output
 (elbows and shoulders, median mm against the reference), the wrists against the reference
 wrists, coverage of (c); per rig (e) the reprojection-minimising triangulation of the pair's
 keypoints and plain DLT, and aniposelib's ``triangulate_optim`` with limb constraints ("optim",
@@ -61,6 +63,7 @@ VARIANTS = {
     "kp": ("measurements.wrists=keypoints",),
     "hands": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=true"),
     "seg": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=true"),
+    "auto": ("measurements.wrists=hands", "measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=true"),
 }
 J = summary.ARM_JOINTS
 WRISTS = [Joint.R_WRIST, Joint.L_WRIST]
@@ -173,18 +176,21 @@ def injected_measure(hands, segment: bool):
         cfg = rec.cfg
         P, S = cfg.cameras.primary, cfg.cameras.stereo
         uv = {v: kp[v][0] for v in rec.views}
-        wrists, wstd = hands.wrists_override(t, rec.cameras[P], uv[P][[0, 5]], segment=segment)
+        wrists, wstd = hands.wrists_override(t, rec.cameras[P], uv[P][[0, 5]], segment=segment is True)
+        # "auto" (run.hand_model): the same hands at their own pixels too, as stages.measure_images keeps them
+        seg_hands = hands.wrists_override(t, rec.cameras[P], uv[P][[0, 5]], segment=True) if segment == "auto" else None
         for s in range(2):
             if np.all(np.isfinite(uv[P][5 * s])) and np.all(np.isfinite(uv[S][5 * s])):
                 rec.hand_outcomes["ok:hand-patch" if np.all(np.isfinite(wrists[s])) else "semireal:none"] += 1
-        if segment:
+        if segment is True:
             flags += [f"hand-segment-combined:{side}" for s, side in enumerate(("right", "left"))
                       if np.all(np.isfinite(wrists[s])) and not np.all(np.isfinite(uv[P][[0, 5][s]]))]
         return measure_frame(t, rec.cameras, rec.views, P, S, uv, joints_mode=cfg.measurements.joints,
                              pixel_std_px=cfg.measurements.pixel_noise_px, wrists_override=wrists,
                              wrist_std_override=wstd, sources=("wrists:semireal-hand-model",),
-                             hand_segment=segment, fuse_keypoint_wrists=cfg.measurements.fuse_keypoint_wrists,
-                             neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes")
+                             hand_segment=segment is True, fuse_keypoint_wrists=cfg.measurements.fuse_keypoint_wrists,
+                             neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes",
+                             segment_hands=seg_hands)
 
     return measure
 
@@ -226,6 +232,10 @@ def run_variant(cfg_path: Path, variant: str, hands) -> dict:
            "wrists_mm": _med(1000 * np.linalg.norm(res.final[:, WRISTS] - ref[:, WRISTS], axis=-1)),
            "coverage_c": float(np.mean(np.all(np.isfinite(res.final[has_ref][:, J]), axis=(1, 2)))),
            "L": float(res.L), "time_s": round(time.perf_counter() - t0, 1)}
+    if res.hand_model is not None:   # "auto": which model the run kept, and the two agreements
+        out["hand_model"] = res.hand_model.model
+        out["agreement"] = res.hand_model.agreement
+        out["hand_weight"] = res.hand_model.hand_weight
     if getattr(res, "hands", None) is not None:
         out["hands_mm"] = _med(1000 * np.linalg.norm(res.hands - hands.centres[: len(res.frames)], axis=-1))
     return out

@@ -242,8 +242,9 @@ def test_hand_segment_off_keeps_the_old_layout(rendered):
     assert not any(k.startswith(("RHand", "LHand")) for k in summary.result_columns(res))
 
 
-@pytest.mark.parametrize("value, match", [("maybe", "measurements.hand_segment: must be true or false"),
-                                          ("1", "measurements.hand_segment: must be true or false")])
+@pytest.mark.parametrize("value, match", [("maybe", "measurements.hand_segment: must be true, false or 'auto', got 'maybe'"),
+                                          ("1", "measurements.hand_segment: must be true, false or 'auto', got 1"),
+                                          ("'Auto'", "measurements.hand_segment: must be true, false or 'auto'")])
 def test_bad_hand_segment_value_names_the_key(rendered, value, match):
     from tracker.errors import ConfigError
     from tracker.io.config import load_config

@@ -146,8 +146,11 @@ class MeasurementsConfig:
     pixel_noise_px : detector noise, pixels.
     eye_neck_offset_m : how much deeper N lies than the eyes along the primary axis, metres
         (the paper assumes 0; a facing adult's eyes are about 0.1-0.15 m ahead of the neck base).
-    hand_segment : with ``wrists = "hands"``, the hand centres end the chain and the wrist
-        keypoints are inner joints (issue 13); false: the hand centres are used as the wrists.
+    hand_segment : with ``wrists = "hands"``, true: the hand centres end the chain and the wrist
+        keypoints are inner joints (issue 13); false: the hand centres are used as the wrists;
+        "auto": primary mode, offline, where the hands' depths carry the wrists (a narrow rig), the
+        offline pass runs both models and keeps the one whose elbows and shoulders agree better
+        with their own two-view depths (``tracker.run.hand_model``); elsewhere as false.
     fuse_keypoint_wrists : with ``wrists = "hands"``, each wrist's depth combines the hand's depth
         and the wrist keypoints' own two-view depth by their variances (``tracker.measure.wrist_depth``).
     shoulder_width : primary mode: the offline scale choice takes the recording's shoulder width,
@@ -172,7 +175,7 @@ class MeasurementsConfig:
     neck: str = field(default="auto", metadata=_spec("str", choices=("eyes", "shoulders", "auto", "none")))
     pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
     eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
-    hand_segment: bool = field(default=False, metadata=_spec("bool"))
+    hand_segment: bool | str = field(default="auto", metadata=_spec("bool-or", choices=("auto",)))
     fuse_keypoint_wrists: bool = field(default=True, metadata=_spec("bool"))
     shoulder_width: bool = field(default=True, metadata=_spec("bool"))
     arm_bones: bool = field(default=True, metadata=_spec("bool"))
@@ -345,6 +348,12 @@ def _coerce(ctx: _Ctx, key: str, spec: Mapping[str, Any], value: Any) -> Any:
         if not isinstance(value, bool):
             raise ctx.error(key, f"must be true or false, got {value!r}")
         return value
+    elif kind == "bool-or":   # true, false or one of the named choices
+        if isinstance(value, bool):
+            return value
+        if not isinstance(value, str) or value.strip() not in spec["choices"]:
+            raise ctx.error(key, f"must be true, false or {' or '.join(map(repr, spec['choices']))}, got {value!r}")
+        return value.strip()
     elif kind == "str":
         if not isinstance(value, str) or not value.strip():
             raise ctx.error(key, f"must be a non-empty string, got {value!r}")

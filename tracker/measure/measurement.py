@@ -64,6 +64,10 @@ class Measurement:
         side whether its chain ends at the hand (else at the measured wrist, fixed like the keypoint
         mode's: with ``fuse_keypoint_wrists``, where the combined wrist depth is tighter than the
         hand's own); None = at the hands wherever they are measured.
+    segment_hands : with ``measurements.hand_segment = "auto"`` (this measurement the hand-as-wrist
+        model's), the hand centres at their own pixels (2, 3) world metres and their depth 1-sigma
+        (2,), NaN = not measured: what :func:`as_hand_segment` builds the hand segment's twin from.
+        None otherwise.
     """
 
     frame: int
@@ -80,6 +84,7 @@ class Measurement:
     hands: np.ndarray | None = None
     hand_std_m: np.ndarray | None = None
     hand_ends: np.ndarray | None = None
+    segment_hands: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def skeleton_pixels(kp_uv: np.ndarray) -> np.ndarray:
@@ -94,7 +99,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
                   wrists_override: np.ndarray | None = None, wrist_std_override: np.ndarray | None = None,
                   neck_override: np.ndarray | None = None, neck_std_override: float | None = None,
                   sources: tuple[str, ...] = (), hand_segment: bool = False,
-                  fuse_keypoint_wrists: bool = False, neck_from: str = "eyes") -> Measurement:
+                  fuse_keypoint_wrists: bool = False, neck_from: str = "eyes",
+                  segment_hands: tuple[np.ndarray, np.ndarray] | None = None) -> Measurement:
     """Build one frame's measurement from keypoints (and optional detector-derived depths).
 
     Parameters
@@ -115,6 +121,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         combined by their variances (``tracker.measure.wrist_depth``), on the primary wrist ray;
         either alone where the other is missing. With ``hand_segment`` these are ``wrists`` (what
         the proportions are calibrated on) and ``hands`` keeps the hand centres.
+    segment_hands : kept as ``Measurement.segment_hands`` (the hands at their own pixels, for the
+        hand segment's twin, :func:`as_hand_segment`); None: none.
     """
     P, S = cameras[primary], cameras[stereo]
     uv = np.stack([skeleton_pixels(kp_uv[v]) for v in views])  # (V, 7, 2)
@@ -162,12 +170,8 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
             wrists[ok] = P.point_at_depth(w_px[ok], z[ok])
             wstd = np.where(ok, s, np.nan)
             wrists[~ok] = np.nan
-            if hand_segment:   # the hands end the chains: a side is measured where its hand is, and a
-                # hand without its wrist's ray ends that side with the combined bone
-                hand_ok = np.isfinite(raw).all(axis=1)
-                wrists[~hand_ok], wstd[~hand_ok] = np.nan, np.nan
-                keep = ~ok & hand_ok
-                wrists[keep], wstd[keep] = raw[keep], raw_std[keep]
+            if hand_segment:
+                wrists, wstd = _segment_wrists(wrists, wstd, raw, raw_std)
             src.append("wrists:hand+keypoint-stereo")
     else:
         wrists = np.full((2, 3), np.nan)
@@ -206,29 +210,79 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
         primary_sees = np.isfinite(uv[ip, inner]).all(axis=1)
         fixed[inner] = np.where(primary_sees[:, None], pts, np.nan)
 
-    w_ok = np.isfinite(wrists).all(axis=1)
-    n_ok = bool(np.isfinite(neck).all())
-    if w_ok.all():
-        mode = "chain4"
-    elif w_ok[1] and n_ok:
-        mode = "occluded-right"
-    elif w_ok[0] and n_ok:
-        mode = "occluded-left"
-    elif n_ok:
-        mode = "neck-only"
-    elif np.isfinite(fixed).all(axis=1).any():
-        mode = "triangulated"
-    else:
-        mode = "none"
+    mode = _mode(wrists, neck, fixed)
     hands = hstd = hand_ends = None
     if hand_segment and wrists_override is not None:
         hands, hstd = raw, raw_std
-        if fuse:   # a wrist measured more tightly than its hand ends its side's chain itself
-            hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std)
-                          & np.isfinite(ray_d[list(WRISTS)]).all(axis=1))
-        src += [f"hand-segment:{side}-wrist-missing" for s, side in enumerate(("right", "left"))
-                if w_ok[s] and not np.isfinite(ray_d[WRISTS[s]]).all()]
+        hand_ends, extra = _segment_ends(wrists, wstd, raw_std, ray_d, fuse)
+        src += extra
     return Measurement(frame, uv, wrists, wstd, neck, nstd, ray_o, ray_d, fixed, mode, tuple(src), hands, hstd,
+                       hand_ends, segment_hands)
+
+
+def _mode(wrists: np.ndarray, neck: np.ndarray, fixed: np.ndarray) -> str:
+    """The frame's measurement mode (module docstring) from its measured wrists (2, 3), N (3,) and
+    triangulated joints (7, 3), NaN = not measured."""
+    w_ok = np.isfinite(wrists).all(axis=1)
+    n_ok = bool(np.isfinite(neck).all())
+    if w_ok.all():
+        return "chain4"
+    if w_ok[1] and n_ok:
+        return "occluded-right"
+    if w_ok[0] and n_ok:
+        return "occluded-left"
+    if n_ok:
+        return "neck-only"
+    if np.isfinite(fixed).all(axis=1).any():
+        return "triangulated"
+    return "none"
+
+
+def _segment_wrists(wrists: np.ndarray, wstd: np.ndarray, raw: np.ndarray, raw_std: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The hand segment's chain ends from the combined wrists (2, 3) and their 1-sigma (2,) of
+    ``fuse_keypoint_wrists``: a side is measured where its hand ``raw`` (2, 3) is, and a hand without
+    its combined wrist (no wrist ray) ends that side itself, with the combined bone. World metres."""
+    wrists, wstd = wrists.copy(), wstd.copy()
+    ok = np.isfinite(wrists).all(axis=1)
+    hand_ok = np.isfinite(raw).all(axis=1)
+    wrists[~hand_ok], wstd[~hand_ok] = np.nan, np.nan
+    keep = ~ok & hand_ok
+    wrists[keep], wstd[keep] = raw[keep], raw_std[keep]
+    return wrists, wstd
+
+
+def _segment_ends(wrists: np.ndarray, wstd: np.ndarray, raw_std: np.ndarray, ray_d: np.ndarray,
+                  fuse: bool) -> tuple[np.ndarray | None, list[str]]:
+    """The hand segment's ``Measurement.hand_ends`` (with the fusion: a wrist measured more tightly
+    than its hand ends its side's chain itself; None without) and the sources' notes of a measured
+    side without its wrist keypoint."""
+    hand_ends = None
+    if fuse:
+        hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std)
+                      & np.isfinite(ray_d[list(WRISTS)]).all(axis=1))
+    w_ok = np.isfinite(wrists).all(axis=1)
+    notes = [f"hand-segment:{side}-wrist-missing" for s, side in enumerate(("right", "left"))
+             if w_ok[s] and not np.isfinite(ray_d[WRISTS[s]]).all()]
+    return hand_ends, notes
+
+
+def as_hand_segment(m: Measurement) -> Measurement:
+    """The hand segment's measurement of a frame measured with the hand as the wrist (``measure_frame``
+    with ``wrists_override`` on the wrist keypoints' rays and ``m.segment_hands`` the same hands at
+    their own pixels): what ``measure_frame(..., hand_segment=True)`` gives on the same inputs, N as
+    ``m`` has it. ``m`` itself when it has no ``segment_hands``. World metres."""
+    if m.segment_hands is None:
+        return m
+    raw, raw_std = (np.asarray(a, dtype=np.float64) for a in m.segment_hands)
+    fuse = "wrists:hand+keypoint-stereo" in m.sources
+    if fuse:
+        wrists, wstd = _segment_wrists(m.wrists, m.wrist_std_m, raw, raw_std)
+    else:
+        wrists, wstd = raw.copy(), raw_std.copy()
+    hand_ends, notes = _segment_ends(wrists, wstd, raw_std, m.ray_d, fuse)
+    return Measurement(m.frame, m.uv_px, wrists, wstd, m.neck, m.neck_std_m, m.ray_o, m.ray_d, m.fixed,
+                       _mode(wrists, m.neck, m.fixed), m.sources + tuple(notes), raw.copy(), raw_std.copy(),
                        hand_ends)
 
 

@@ -24,13 +24,14 @@ import numpy as np
 
 from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
-from tracker.run import solver_warmup
+from tracker.run import hand_model, solver_warmup
 from tracker.run.evaluation import (
     Evaluation,
     evaluate,
     evaluated_tracks,
     evaluation_summary,
 )
+from tracker.run.fork_map import fork_map
 from tracker.run.offline import OfflineTrack, run_offline
 from tracker.run.params import make_params
 from tracker.run.progress import Phase
@@ -83,6 +84,8 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         t0 = time.perf_counter()
         with Phase("offline pass", progress):
             off = run_offline(result.measurements, result.candidates, result.L, params, cfg, online=result.online)
+            if hand_model.applies(cfg, params, result.measurements):
+                off = _choose_hand_model(result, params, cfg, off)
         _apply_offline(result, off)
         _apply_doubt(result, off, cfg.review.uncertain_margin)
         timings["offline"] += time.perf_counter() - t0
@@ -104,6 +107,27 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         (log.warning if (hands["share"] or 0.0) < 0.9 else log.info)("%s", format_hands(hands).strip())
     result.summary.update(evaluation_summary(ev))
     return result
+
+
+def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig, off: OfflineTrack) -> OfflineTrack:
+    """``measurements.hand_segment = "auto"`` (``run.hand_model``): the offline pass on the hand
+    segment's twins of the measurements too, where the hands carry the wrists, and the better of the
+    two by the elbows' and shoulders' own stereo depths. The chosen model's measurements replace the
+    result's (its hands are exported); the summary says which and why."""
+    forks = cfg.measurements.image_worker == "auto"
+
+    def offline_of(meas: list) -> OfflineTrack:
+        cands = fork_map(lambda m: params.candidates(params.cparams, result.L, m), meas, enabled=forks)
+        return run_offline(meas, cands, result.L, params, cfg, online=result.online)
+
+    off, result.measurements, choice = hand_model.choose_hand_model(result.measurements, params, cfg, off, offline_of,
+                                                                    lambda o: o.smoothed)
+    result.hand_model = choice
+    if choice.model == hand_model.SEGMENT:   # the frame flags the segment's measure stage would have set
+        result.flags = [fl + tuple(f"hand-segment-combined:{n.split(':')[1].split('-')[0]}" for n in m.sources
+                                   if n.startswith("hand-segment:") and n.endswith("-wrist-missing"))
+                        for fl, m in zip(result.flags, result.measurements)]
+    return off
 
 
 def _apply_offline(result: RunResult, off: OfflineTrack) -> None:

@@ -42,6 +42,7 @@ class RunResult:
     input_issues: list[str] = field(default_factory=list)  # per-frame input problems, one line per view and kind
     calibration: dict | None = None  # the proportion calibration's verdict (run.offline.calibration_summary)
     hands: np.ndarray | None = None  # (T, 2, 3) measured hand centres (hand segment, offline runs), NaN unmeasured
+    hand_model: object | None = None  # measurements.hand_segment = "auto": run.hand_model.HandModelChoice
 
     @property
     def final(self) -> np.ndarray:

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import JOINT_NAMES, Joint
 from tracker.measure.measurement import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, skeleton_pixels
 from tracker.run.recording import Recording
@@ -40,13 +41,16 @@ class StreamFrame(NamedTuple):
 class ImageMeasures(NamedTuple):
     """What one frame's images measured, for ``measure_frame``: the wrists (2, 3) world metres
     and their depth 1-sigma (2,) m from the hands (None: not hands mode), N (3,) and its depth
-    1-sigma from the eyes (None: from the keypoints), and how (``Measurement.sources``)."""
+    1-sigma from the eyes (None: from the keypoints), and how (``Measurement.sources``); with
+    ``measurements.hand_segment = "auto"`` also the hands at their own pixels and their 1-sigma
+    (``Measurement.segment_hands``; the wrists are then the same hands on the wrist keypoints' rays)."""
 
     wrists: np.ndarray | None
     wrist_std_m: np.ndarray | None
     neck: np.ndarray | None
     neck_std_m: float | None
     sources: tuple[str, ...]
+    segment_hands: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
@@ -71,7 +75,7 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
     uv = {v: kp[v][0] for v in rec.views}
     conf = {v: kp[v][1] for v in rec.views}
     noise = cfg.measurements.pixel_noise_px
-    wrists = wstd = None
+    wrists = wstd = segment_hands = None
     sources: list[str] = []
     if cfg.measurements.wrists == "hands":
         wrists, wstd = np.full((2, 3), np.nan), np.full(2, np.nan)
@@ -84,9 +88,16 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
             for v, hs in ((P, hands_p), (S, hands_s)):
                 detections.setdefault(v, {})["hands"] = np.stack([h.centroid_px for h in hs])
             # the hand segment places each hand at its own centroid (the hand centre ends the chain);
-            # otherwise at the wrist keypoint's pixel (the hand's depth stands for the wrist's)
+            # otherwise at the wrist keypoint's pixel (the hand's depth stands for the wrist's). "auto"
+            # measures at the centroid (the wrist's pixel where there is none: the same reasons) and
+            # keeps both placements: the hand's depth does not depend on the ray it is placed on
             segment = cfg.measurements.hand_segment
-            place = np.stack([h.centroid_px for h in hands_p[:2]]) if segment else uv[P][[0, 5]]
+            wrist_px = uv[P][[0, 5]]
+            centroid_px = np.stack([h.centroid_px for h in hands_p[:2]])
+            if segment == "auto":
+                place = np.where(np.isfinite(centroid_px).all(axis=1, keepdims=True), centroid_px, wrist_px)
+            else:
+                place = centroid_px if segment else wrist_px
             pair, hparams = hands_setup(rec)
             res = hand_depth.measure_hands(cams[P], cams[S], pair, ip, is_, hands_p[:2], hands_s[:2], place, hparams)
             for side_i, (m, why) in enumerate(res):
@@ -95,7 +106,11 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
                 if np.isfinite(uv[P][5 * side_i]).all() and np.isfinite(uv[S][5 * side_i]).all():
                     rec.hand_outcomes[why if m is None else f"ok:{m.source}"] += 1  # over wrist-frames seen twice
             sources.append("wrists:hand-stereo")
-            if segment:   # the hands end the chain (tracker.choose.hand_segment)
+            if segment == "auto":
+                segment_hands = (wrists, wstd)
+                wrists = on_wrist_rays(cams[P], wrists, wrist_px)
+                wstd = np.where(np.isfinite(wrists).all(axis=1), wstd, np.nan)
+            elif segment:   # the hands end the chain (tracker.choose.hand_segment)
                 flags += [f"hand-segment-combined:{side}" for s, side in enumerate(("right", "left"))
                           if np.isfinite(wrists[s]).all() and not np.isfinite(uv[P][[0, 5][s]]).all()]
     neck = nstd = None
@@ -117,7 +132,18 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
     elif cfg.measurements.neck == "none":
         neck = np.full(3, np.nan)
         nstd = float("nan")
-    return ImageMeasures(wrists, wstd, neck, nstd, tuple(sources))
+    return ImageMeasures(wrists, wstd, neck, nstd, tuple(sources), segment_hands)
+
+
+def on_wrist_rays(primary: Camera, hands: np.ndarray, wrist_px: np.ndarray) -> np.ndarray:
+    """The hands (2, 3) world metres placed on the primary wrist keypoints' rays (``wrist_px`` (2, 2)
+    raw pixels) at their own depths along the primary axis: the hand-as-wrist model's wrists. NaN
+    where a hand or its wrist keypoint is missing."""
+    out = np.full((2, 3), np.nan)
+    ok = np.isfinite(hands).all(axis=1) & np.isfinite(wrist_px).all(axis=1)
+    if ok.any():
+        out[ok] = primary.point_at_depth(wrist_px[ok], primary.depth(hands[ok]))
+    return out
 
 
 def measure_keypoints(rec: Recording, t: int, kp: dict, im: ImageMeasures) -> Measurement:
@@ -130,9 +156,10 @@ def measure_keypoints(rec: Recording, t: int, kp: dict, im: ImageMeasures) -> Me
                          pixel_std_px=cfg.measurements.pixel_noise_px,
                          wrists_override=im.wrists, wrist_std_override=im.wrist_std_m, neck_override=im.neck,
                          neck_std_override=im.neck_std_m, sources=im.sources,
-                         hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment,
+                         hand_segment=cfg.measurements.wrists == "hands" and cfg.measurements.hand_segment is True,
                          fuse_keypoint_wrists=cfg.measurements.fuse_keypoint_wrists,
-                         neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes")
+                         neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes",
+                         segment_hands=im.segment_hands)
 
 
 def hands_setup(rec: Recording):

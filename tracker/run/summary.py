@@ -68,6 +68,7 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
                      if np.isfinite(result.L) else None),
         "eye_neck_offset_m": None if result.neck_offset_m is None else round(result.neck_offset_m, 3),
         "calibration": result.calibration,
+        "hand_model": None if result.hand_model is None else result.hand_model.line(),
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
         "interrupted": result.interrupted,
     }
@@ -154,6 +155,8 @@ def format_summary(s: dict) -> str:
         lines.append("  " + cal["line"])
     if cal.get("scale"):
         lines.append("  scale: " + cal["scale"])
+    if s.get("hand_model"):
+        lines.append("  " + s["hand_model"])
     if "median_arm_error_mm" in s:
         lines.append("  median elbow/shoulder error vs reference: "
                      + ", ".join(f"{k} {format_mm(v)}" for k, v in s["median_arm_error_mm"].items()))
@@ -209,6 +212,8 @@ def summary_markdown(s: dict) -> str:
         md += [cal["line"][0].upper() + cal["line"][1:] + ".", ""]
     if cal.get("scale"):
         md += ["Scale: " + cal["scale"] + ".", ""]
+    if s.get("hand_model"):
+        md += [s["hand_model"][0].upper() + s["hand_model"][1:] + ".", ""]
     errs = s.get("median_error_mm")
     if errs:
         groups = list(next(iter(errs.values())))
