@@ -230,6 +230,22 @@ def test_known_bones_hold_L_at_one_and_skip_the_calibration(kp_recording, monkey
     assert np.nanmedian(err) < 40.0, np.nanmedian(err)
 
 
+def test_known_bones_in_all_views_report_the_given_bones(kp_recording):
+    """All-views with ``skeleton.known_bones``: the candidates are the triangulated joints, whose own
+    L is not the person's; the run reports L = 1 and the given bones as tracked."""
+    k = 175.0 / 180.0
+    bones = (28.26 * k, 36.9 * k, 47.52 * k)
+    cfg = load_config(kp_recording, [f"skeleton.forearm_cm={bones[0]}", f"skeleton.upper_arm_cm={bones[1]}",
+                                     f"skeleton.shoulder_width_cm={bones[2]}", "skeleton.known_bones=true",
+                                     "measurements.joints=all-views"])
+    res = run(cfg, sink=None, offline=True, images=False)
+    Ls = np.array([c.L[i] for c, i in zip(res.candidates, res.offline_index) if i >= 0])
+    assert abs(np.nanmedian(Ls) - 1.0) > 0.003      # the triangulated joints' own L (the keypoints' noise)
+    assert res.L == 1.0
+    assert res.summary["bones_cm"] == {"forearm": round(bones[0], 1), "upper_arm": round(bones[1], 1),
+                                       "shoulder_width": round(bones[2], 1)}
+
+
 def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):
     outs = []
     for k in range(2):

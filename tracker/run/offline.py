@@ -230,6 +230,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         # the choice's L comes from the triangulated joints, whose depth errors inflate every bone on a
         # narrow rig (L 1.5-1.9 for a true 0.8-1.0): the MAP within the scale prior (tracker.choose.scale_prior)
         L = scale_prior.map_L(L, L_log_std)
+    if cfg.skeleton.known_bones and not primary_mode and L is not None:
+        # all-views with the person's bones given: the triangulated candidates' L is their own (1.6-2.0 on
+        # a narrow rig for the given bones' 1, benchmarks/README.md "Session 11"), not the person's
+        L = 1.0
     L_fit = L if L is not None else L_stream
 
     use_fit = _sequence_fit_applies(cfg, params, smoothed)
