@@ -189,3 +189,27 @@ def test_auto_on_rendered_images_compares_only_where_the_hands_carry_the_wrists(
             assert all(np.isfinite(v) for v in ch.agreement.values())
             assert ch.model == min(ch.agreement, key=ch.agreement.get)
             assert (res.hands is not None) == (ch.model == hand_model.SEGMENT)
+
+
+def test_a_kept_segment_is_exported_and_drawn(rendered, tmp_path, monkeypatch):   # noqa: F811
+    """When "auto" keeps the hand segment (forced here: its agreement made the smaller), the
+    exports carry the hands and the ``.rrd`` draws the smoothed track's hand bones."""
+    import csv
+
+    from test_rerun_log import read_rows, temporal
+
+    from tracker.io.config import load_config
+    from tracker.run.pipeline import run_to_files
+
+    seq = iter([1.0, 0.5])
+    monkeypatch.setattr(hand_model, "agreement", lambda track, inner, primary: next(seq))
+    cfg = load_config(rendered[0], ["measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=false"])
+    out, csv_p = tmp_path / "r.rrd", tmp_path / "r.csv"
+    res = run_to_files(cfg, out=out, exports=[csv_p], offline=True, images=False, progress=False)
+    assert res.hand_model.model == hand_model.SEGMENT and res.hands is not None
+    assert all(m.hands is not None for m in res.measurements)
+    rows = list(csv.DictReader(csv_p.open()))
+    assert "RHand_x" in rows[0] and any(r["RHand_x"] for r in rows)
+    hb = temporal(read_rows(out)["/world/skeleton/smoothed/hands"])
+    assert len(hb) == len(res.frames) and any(r.get("LineStrips3D:labels") for r in hb)
+    assert "hand model: hand-segment" in res.summary["hand_model"]

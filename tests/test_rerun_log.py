@@ -258,6 +258,27 @@ def test_track_batched(logged):
     assert ctx, "the track's own annotation context (its colour) is static"
 
 
+def test_hands_of_a_track_batched(tmp_path):
+    """``log_hands``: per frame the bones wrist -> hand centre of the sides with both ends; a frame
+    with none draws nothing (an empty row, not the previous frame's bones)."""
+    rng = np.random.default_rng(4)
+    cams = make_cameras(rng, 2)
+    wrists = rng.normal(0.0, 0.3, (4, 2, 3))
+    hands = wrists + 0.08
+    hands[1, 0] = np.nan
+    hands[2] = np.nan
+    with rl.RerunSink(tmp_path / "h.rrd", recording_name="x", cameras=cams, primary="cam0", stereo="cam1",
+                      fps=30) as sink:
+        sink.log_hands("smoothed", np.arange(4), wrists, hands)
+        with pytest.raises(InputError, match=r"hands must have shape \(4, 2, 3\)"):
+            sink.log_hands("smoothed", np.arange(4), wrists, hands[:, :1])
+    tr = temporal(read_rows(tmp_path / "h.rrd")["/world/skeleton/smoothed/hands"])
+    assert [r["frame"] for r in tr] == [0, 1, 2, 3]
+    assert [r["LineStrips3D:labels"] or [] for r in tr] == [["RHand", "LHand"], ["LHand"], [], ["RHand", "LHand"]]
+    np.testing.assert_allclose(np.array(tr[1]["LineStrips3D:strips"][0]), np.stack([wrists[1, 1], hands[1, 1]]),
+                               atol=1e-6)
+
+
 def test_file_verifies_with_footer(logged):
     ok, msg = verify(logged[0])
     assert ok, msg

@@ -557,6 +557,34 @@ class RerunSink:
                                           show_labels=np.zeros(len(frames), bool))])
         self.rec.flush()
 
+    def log_hands(self, name: str, frames, wrists, hands) -> None:
+        """The hand segment of a whole track at ``world/skeleton/<name>/hands``, in one ``send_columns``
+        call: per frame and side the bone from the track's wrist to the measured hand centre.
+
+        frames : (T,) int frame indices. wrists, hands : (T, 2, 3) right/left, world metres; a side
+        with a NaN end has no bone that frame.
+        """
+        if self._closed:
+            log.warning("log_hands(%s) after close() ignored", name)
+            return
+        frames = np.asarray(frames).astype(np.int64).reshape(-1)
+        wrists, hands = (np.asarray(a, dtype=np.float64) for a in (wrists, hands))
+        for what, a in (("wrists", wrists), ("hands", hands)):
+            if a.shape != (len(frames), 2, 3):
+                raise InputError(f"hands of track {name}: {what} must have shape ({len(frames)}, 2, 3), got {a.shape}")
+        rows = _Rows(rr.LineStrips3D, _STRIP_FIELDS)
+        for t, f in enumerate(frames.tolist()):
+            strips = [_f32(np.stack([wrists[t, s], hands[t, s]])) for s in range(2)
+                      if np.all(np.isfinite(wrists[t, s])) and np.all(np.isfinite(hands[t, s]))]
+            labels = [n for s, n in enumerate(("RHand", "LHand"))
+                      if np.all(np.isfinite(wrists[t, s])) and np.all(np.isfinite(hands[t, s]))]
+            rows.add((f, f / self.fps), {"strips": strips, "labels": labels, "colors": _MEASURED_COLOR if strips else None,
+                                         "radii": [0.008] if strips else None,
+                                         "show_labels": [False] if strips else None})
+        if rows.frames:
+            self.rec.send_columns(f"{track_path(name)}/hands", indexes=rows.time_columns(), columns=rows.columns())
+            self.rec.flush()
+
     def log_series(self, name: str, frames, values) -> None:
         """Log a whole scalar series at ``plots/<name>`` in one ``send_columns`` call.
 

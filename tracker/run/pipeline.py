@@ -10,7 +10,7 @@ summary (``run.summary``).
 
 The sink is anything with ``log_frame``, ``log_track``, ``log_series``, ``log_event``,
 ``log_uncertain``, ``log_summary_L``, ``send_review_blueprint``, ``style_series``, ``log_fit``,
-``log_document`` and ``close`` (``review.rerun_log.RerunSink``, or ``None`` for no recording);
+``log_document``, ``log_hands`` and ``close`` (``review.rerun_log.RerunSink``, or ``None`` for no recording);
 this module never imports rerun itself.
 """
 
@@ -159,6 +159,10 @@ def _log_offline(sink, result: RunResult) -> None:
         sink.log_track("offline", f, result.offline)
     if result.smoothed is not None:
         sink.log_track("smoothed", f, result.smoothed)
+        if result.hands is not None and getattr(result.hand_model, "model", None) == hand_model.SEGMENT:
+            # "auto" kept the hand segment: the streaming pass's per-frame entities are the hand-as-wrist
+            # model's, so the smoothed track's hands are drawn here
+            sink.log_hands("smoothed", f, result.smoothed[:, [0, 5]], result.hands)
     if result.offline_index is not None:
         cols = result_columns(result)
         sink.log_series("offline_residual_m", f, np.asarray(cols["residual_m"], dtype=np.float64))
