@@ -22,9 +22,10 @@ wrists, coverage of (c); per rig (e) the reprojection-minimising triangulation o
 keypoints and plain DLT, and aniposelib's ``triangulate_optim`` with limb constraints ("optim",
 ``bench_common.run_aniposelib``) of the same keypoints (the same in every variant).
 
-Run: PYTHONPATH=. .venv/bin/python benchmarks/semireal_hands.py [--rigs 0,3,8] [--variants kp,hands,seg]
-     [--out FILE]   (one JSON line per rig as it finishes, then the summary; 2-7 min per rig for
-     the three variants on the loaded 2-core machine)
+Run: PYTHONPATH=. .venv/bin/python benchmarks/semireal_hands.py [--rigs 0,3,8] [--variants kp,hands,seg,auto]
+     [--hand-seeds K] [--out FILE]   (one JSON line per rig as it finishes, then the summary; 2-7 min per
+     rig for the three variants on the loaded 2-core machine; --hand-seeds K: the hands drawn with
+     seed rig index + K instead of the index: the same rigs, other draws of the hand model)
      .venv/bin/python benchmarks/semireal_hands.py --markdown FILE   (the README table from the lines)
      .venv/bin/python benchmarks/semireal_hands.py --measure-scenes   (re-measures :data:`SCENES`, ~7 min)
 """
@@ -241,11 +242,13 @@ def run_variant(cfg_path: Path, variant: str, hands) -> dict:
     return out
 
 
-def run_rig(seed: int, rig, source, folder: Path, variants) -> dict:
+def run_rig(seed: int, rig, source, folder: Path, variants, hand_seed: int | None = None) -> dict:
+    """One rig: its recording (seeded ``seed``), the hands drawn with ``hand_seed`` (default ``seed``), the variants."""
     rec = make_semireal(source, rig, seed=seed)
     cfg_path = write_semireal(rec, folder / rig.label, name=f"sr{seed}")
     hands = draw_hands(rec.cameras, rec.joints, rec.uv_px[0][:, [0, 5]], rig.baseline_m, scene_errors(),
-                       hand_cm=DEFAULT_HAND_CM, std_floor_m=HandDepthParams().wrist_std_floor_m, seed=seed)
+                       hand_cm=DEFAULT_HAND_CM, std_floor_m=HandDepthParams().wrist_std_floor_m,
+                       seed=seed if hand_seed is None else hand_seed)
     pair = list(rec.cameras)
     uv = rec.uv_px[:, :, [1, 2, 3, 4]]       # elbows and shoulders (KEYPOINT_NAMES order)
     ref = rec.joints
@@ -253,7 +256,7 @@ def run_rig(seed: int, rig, source, folder: Path, variants) -> dict:
     dlt = np.full_like(ref, np.nan)
     tri[:, J], dlt[:, J] = triangulate(pair, uv), triangulate_dlt(pair, uv)
     dz = np.abs(hands.depth_m - pair[0].depth(hands.centres))
-    row = {"rig": rig.label, "seed": seed, "e_reproj": _med(summary.arm_errors_mm(tri, ref)),
+    row = {"rig": rig.label, "seed": seed, "hand_seed": seed if hand_seed is None else hand_seed, "e_reproj": _med(summary.arm_errors_mm(tri, ref)),
            "dlt": _med(summary.arm_errors_mm(dlt, ref)), "hand_m": hands.hand_m,
            "hand_coverage": float(np.mean(np.isfinite(hands.depth_m))),
            "hand_depth_err_mm": 1000 * _med(dz), "hand_std_mm": 1000 * _med(hands.depth_std_m),
@@ -322,12 +325,14 @@ def main(argv: list[str]) -> None:
         want = [int(i) for i in argv[argv.index("--rigs") + 1].split(",")]
         par = [r for r in par if r[0] in want]
     variants = argv[argv.index("--variants") + 1].split(",") if "--variants" in argv else list(VARIANTS)
+    # --hand-seeds K: the hands drawn with seed (rig index + K): the same rigs, other draws of the hand model
+    offset = int(argv[argv.index("--hand-seeds") + 1]) if "--hand-seeds" in argv else None
     dest = open(argv[argv.index("--out") + 1], "a") if "--out" in argv else None  # noqa: SIM115
     source = semireal.load_source(semireal.SOURCE)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed, rig in par:
-            rows.append(run_rig(seed, rig, source, Path(tmp), variants))
+            rows.append(run_rig(seed, rig, source, Path(tmp), variants, None if offset is None else seed + offset))
             line = json.dumps(rows[-1])
             print(line, flush=True)
             if dest:
