@@ -213,3 +213,28 @@ def test_a_kept_segment_is_exported_and_drawn(rendered, tmp_path, monkeypatch): 
     hb = temporal(read_rows(out)["/world/skeleton/smoothed/hands"])
     assert len(hb) == len(res.frames) and any(r.get("LineStrips3D:labels") for r in hb)
     assert "hand model: hand-segment" in res.summary["hand_model"]
+
+
+def test_a_failing_segment_pass_keeps_the_hand_as_the_wrist(rendered, monkeypatch, caplog):   # noqa: F811
+    """The second model's offline pass failing loses nothing: the first is kept, and the log and the
+    summary say why."""
+    from tracker.io.config import load_config
+    from tracker.run import pipeline
+
+    real = pipeline.run_offline
+    calls = []
+
+    def flaky(meas, *a, **k):
+        calls.append(meas)
+        if len(calls) == 2:
+            raise ValueError("no candidate in any frame")
+        return real(meas, *a, **k)
+
+    monkeypatch.setattr(pipeline, "run_offline", flaky)
+    cfg = load_config(rendered[0], ["measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=false"])
+    res = pipeline.run(cfg, sink=None, offline=True, images=False)
+    assert len(calls) == 2 and res.smoothed is not None and np.isfinite(res.smoothed).any()
+    assert res.hand_model.model == hand_model.AS_WRIST and res.hands is None
+    assert res.summary["hand_model"] == ("hand model: hand-as-wrist (the hand segment's offline pass failed: "
+                                         "no candidate in any frame)")
+    assert "keeping the hand as the wrist" in caplog.text

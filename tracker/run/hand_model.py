@@ -52,14 +52,18 @@ AS_WRIST, SEGMENT = "hand-as-wrist", "hand-segment"
 @dataclass(frozen=True)
 class HandModelChoice:
     """What "auto" decided: ``model`` (:data:`AS_WRIST` or :data:`SEGMENT`), the hands' median
-    weight in the wrists' depths, and each model's :func:`agreement` (None: not run)."""
+    weight in the wrists' depths, each model's :func:`agreement` (None: not run), and why the
+    segment's pass failed (None: it did not)."""
 
     model: str
     hand_weight: float
     agreement: dict[str, float | None]
+    failed: str | None = None
 
     def line(self) -> str:
         """One line for the log and the summary."""
+        if self.failed is not None:
+            return f"hand model: {self.model} (the hand segment's offline pass failed: {self.failed})"
         a = ", ".join(f"{k} {v:.3f}" for k, v in self.agreement.items() if v is not None)
         why = (f"elbows and shoulders against their own stereo depths (median |dz| / sigma): {a}" if a else
                f"the hands carry {100 * self.hand_weight:.0f} % of the wrists' depth (under "
@@ -118,7 +122,11 @@ def choose_hand_model(meas: list[Measurement], params: RunParams, cfg: Recording
     if not (w >= HAND_WEIGHT_MIN):
         return first, meas, HandModelChoice(AS_WRIST, w, {AS_WRIST: None, SEGMENT: None})
     twins = [as_hand_segment(m) for m in meas]
-    second = run_offline(twins)
+    try:
+        second = run_offline(twins)
+    except Exception as exc:   # the hand as the wrist is already computed: keep it, say why
+        log.warning("hand model: the hand segment's offline pass failed (%s); keeping the hand as the wrist", exc)
+        return first, meas, HandModelChoice(AS_WRIST, w, {AS_WRIST: None, SEGMENT: None}, failed=str(exc))
     inner = inner_points(meas, params, cfg)
     a = {AS_WRIST: agreement(final_of(first), inner, params.primary),
          SEGMENT: agreement(final_of(second), inner, params.primary)}
