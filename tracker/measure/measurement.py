@@ -28,7 +28,7 @@ from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import Joint
 from tracker.geometry.triangulation import triangulate
 from tracker.measure.stereo import stereo_depths
-from tracker.measure.wrist_depth import HAND_AS_WRIST_STD_M, fuse_depths
+from tracker.measure.wrist_depth import fuse_depths, hand_as_wrist_std
 
 #: keypoint layout of tracker.io.keypoints (per view, per frame)
 KP_NAMES = ("RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist", "REye", "LEye", "Nose")
@@ -40,6 +40,8 @@ SHOULDERS = (Joint.R_SHOULDER, Joint.L_SHOULDER)
 NECK_FROM = ("eyes", "shoulders", "auto")
 #: the ``sources`` entries of N measured from the eye keypoints and from the shoulder keypoints
 NECK_EYES, NECK_SHOULDERS = "neck:eye-keypoint-stereo", "neck:shoulder-keypoint-stereo"
+#: the ``sources`` entry of wrists whose depth combines the hand's and the wrist keypoints' (``fuse_keypoint_wrists``)
+WRISTS_FUSED = "wrists:hand+keypoint-stereo"
 #: 1-sigma (metres) added in quadrature to the stereo one of N measured from the shoulders: the
 #: detector's shoulder bias, which the pixel noise does not model (benchmarks/neck_sources.py: on the
 #: shared recording's 12 pairs the shoulders' depth sits -10 to +9 cm from N's, spread 1-3 cm)
@@ -164,7 +166,7 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
             kd, depths = depths[:2], depths[2:]
             z_k = np.array([m.depth_m if m.valid else np.nan for m in kd])
             s_k = np.array([m.depth_std_m if m.valid else np.nan for m in kd])
-            z, s = fuse_depths(P.depth(wrists), np.hypot(wstd, HAND_AS_WRIST_STD_M), z_k, s_k)
+            z, s = fuse_depths(P.depth(wrists), hand_as_wrist_std(wstd), z_k, s_k)
             w_px = uv[ip, list(WRISTS)]
             ok = np.isfinite(z) & np.isfinite(w_px).all(axis=1)
             wrists[ok] = P.point_at_depth(w_px[ok], z[ok])
@@ -172,7 +174,7 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
             wrists[~ok] = np.nan
             if hand_segment:
                 wrists, wstd = _segment_wrists(wrists, wstd, raw, raw_std)
-            src.append("wrists:hand+keypoint-stereo")
+            src.append(WRISTS_FUSED)
     else:
         wrists = np.full((2, 3), np.nan)
         wstd = np.full(2, np.nan)
@@ -261,10 +263,15 @@ def _segment_ends(wrists: np.ndarray, wstd: np.ndarray, raw_std: np.ndarray, ray
     if fuse:
         hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std)
                       & np.isfinite(ray_d[list(WRISTS)]).all(axis=1))
+    return hand_ends, [f"hand-segment:{side}-wrist-missing" for side in combined_sides(wrists, ray_d)]
+
+
+def combined_sides(wrists: np.ndarray, ray_d: np.ndarray) -> list[str]:
+    """The hand segment's sides ("right", "left") measured without their wrist keypoint, whose chains
+    end at the hand with forearm + hand as one bone: a chain end in ``wrists`` (2, 3) and no primary
+    wrist ray in ``ray_d`` (7, 3)."""
     w_ok = np.isfinite(wrists).all(axis=1)
-    notes = [f"hand-segment:{side}-wrist-missing" for s, side in enumerate(("right", "left"))
-             if w_ok[s] and not np.isfinite(ray_d[WRISTS[s]]).all()]
-    return hand_ends, notes
+    return [side for s, side in enumerate(("right", "left")) if w_ok[s] and not np.isfinite(ray_d[WRISTS[s]]).all()]
 
 
 def as_hand_segment(m: Measurement) -> Measurement:
@@ -275,7 +282,7 @@ def as_hand_segment(m: Measurement) -> Measurement:
     if m.segment_hands is None:
         return m
     raw, raw_std = (np.asarray(a, dtype=np.float64) for a in m.segment_hands)
-    fuse = "wrists:hand+keypoint-stereo" in m.sources
+    fuse = WRISTS_FUSED in m.sources
     if fuse:
         wrists, wstd = _segment_wrists(m.wrists, m.wrist_std_m, raw, raw_std)
     else:

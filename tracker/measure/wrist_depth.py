@@ -21,6 +21,12 @@ import numpy as np
 HAND_AS_WRIST_STD_M = 0.06
 
 
+def hand_as_wrist_std(hand_std_m: np.ndarray) -> np.ndarray:
+    """The 1-sigma (metres) of a hand's depth taken as its wrist's: the hand's own 1-sigma and
+    ``HAND_AS_WRIST_STD_M`` in quadrature. (M,) in, (M,) out."""
+    return np.hypot(hand_std_m, HAND_AS_WRIST_STD_M)
+
+
 def fuse_depths(z_a: np.ndarray, std_a: np.ndarray, z_b: np.ndarray, std_b: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Inverse-variance combination of two depth measurements of the same points.

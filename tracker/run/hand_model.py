@@ -35,8 +35,8 @@ import numpy as np
 
 from tracker.io.config import RecordingConfig
 from tracker.measure.joint_stereo import INNER_JOINTS
-from tracker.measure.measurement import Measurement, as_hand_segment
-from tracker.measure.wrist_depth import HAND_AS_WRIST_STD_M
+from tracker.measure.measurement import WRISTS_FUSED, Measurement, as_hand_segment
+from tracker.measure.wrist_depth import hand_as_wrist_std
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import inner_points
 
@@ -81,7 +81,7 @@ def applies(cfg: RecordingConfig, params: RunParams, meas: list[Measurement]) ->
 
 def hand_weight(meas: list[Measurement]) -> float:
     """The median share of the hand in the wrists' depths: 1 where the wrist is the hand alone, else
-    ``wrist_std^2 / (hand_std^2 + HAND_AS_WRIST_STD_M^2)`` of the combination by variances
+    ``wrist_std^2 / hand_as_wrist_std(hand_std)^2`` of the combination by variances
     (``measure.wrist_depth``); over the frame-sides with both a wrist and a hand. NaN: none."""
     w = []
     for m in meas:
@@ -89,8 +89,8 @@ def hand_weight(meas: list[Measurement]) -> float:
             continue
         hstd = np.asarray(m.segment_hands[1], dtype=np.float64)
         ok = np.isfinite(hstd) & np.isfinite(m.wrist_std_m)
-        if "wrists:hand+keypoint-stereo" in m.sources:
-            w += list(m.wrist_std_m[ok] ** 2 / (hstd[ok] ** 2 + HAND_AS_WRIST_STD_M ** 2))
+        if WRISTS_FUSED in m.sources:
+            w += list(m.wrist_std_m[ok] ** 2 / hand_as_wrist_std(hstd[ok]) ** 2)
         else:
             w += [1.0] * int(ok.sum())
     return float(np.median(w)) if w else float("nan")

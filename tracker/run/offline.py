@@ -39,7 +39,7 @@ from tracker.choose.smoothing import smooth_track
 from tracker.choose.viterbi import OfflinePath, RunnerUps, chosen_joints, runner_ups
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
-from tracker.measure.measurement import Measurement
+from tracker.measure.measurement import WRISTS_FUSED, Measurement
 from tracker.measure.neck import NECK_OFFSET_STD_M, neck_costs
 from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIGMA_FLOOR, fit_settings,
                                     fit_views, frame_depths, narrow_all_views)
@@ -122,7 +122,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     except BaseException:
         evidence_of.cancel()
         raise
-    fused = any("wrists:hand+keypoint-stereo" in m.sources for m in meas)
+    fused = any(WRISTS_FUSED in m.sources for m in meas)
     if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
         report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
+from tracker.measure.measurement import combined_sides
 from tracker.run import hand_model, solver_warmup
 from tracker.run.evaluation import (
     Evaluation,
@@ -124,8 +125,7 @@ def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig, off: Off
                                                                     lambda o: o.smoothed)
     result.hand_model = choice
     if choice.model == hand_model.SEGMENT:   # the frame flags the segment's measure stage would have set
-        result.flags = [fl + tuple(f"hand-segment-combined:{n.split(':')[1].split('-')[0]}" for n in m.sources
-                                   if n.startswith("hand-segment:") and n.endswith("-wrist-missing"))
+        result.flags = [fl + tuple(f"hand-segment-combined:{side}" for side in combined_sides(m.wrists, m.ray_d))
                         for fl, m in zip(result.flags, result.measurements)]
     return off
 
