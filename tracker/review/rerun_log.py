@@ -572,15 +572,15 @@ class RerunSink:
         for what, a in (("wrists", wrists), ("hands", hands)):
             if a.shape != (len(frames), 2, 3):
                 raise InputError(f"hands of track {name}: {what} must have shape ({len(frames)}, 2, 3), got {a.shape}")
+        ok = np.isfinite(wrists).all(axis=2) & np.isfinite(hands).all(axis=2)   # (T, 2)
         rows = _Rows(rr.LineStrips3D, _STRIP_FIELDS)
         for t, f in enumerate(frames.tolist()):
-            strips = [_f32(np.stack([wrists[t, s], hands[t, s]])) for s in range(2)
-                      if np.all(np.isfinite(wrists[t, s])) and np.all(np.isfinite(hands[t, s]))]
-            labels = [n for s, n in enumerate(("RHand", "LHand"))
-                      if np.all(np.isfinite(wrists[t, s])) and np.all(np.isfinite(hands[t, s]))]
-            rows.add((f, f / self.fps), {"strips": strips, "labels": labels, "colors": _MEASURED_COLOR if strips else None,
-                                         "radii": [0.008] if strips else None,
-                                         "show_labels": [False] if strips else None})
+            sides = np.flatnonzero(ok[t])
+            fields = {} if not sides.size else {
+                "strips": [_f32(np.stack([wrists[t, s], hands[t, s]])) for s in sides],
+                "labels": [("RHand", "LHand")[s] for s in sides], "colors": _MEASURED_COLOR, "radii": [0.008],
+                "show_labels": [False]}
+            rows.add((f, f / self.fps), fields)
         if rows.frames:
             self.rec.send_columns(f"{track_path(name)}/hands", indexes=rows.time_columns(), columns=rows.columns())
             self.rec.flush()
