@@ -24,11 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import accuracy  # noqa: E402
 import bench_common  # noqa: E402
+from primary_bound import four_view_config, keypoint_errors  # noqa: E402
 
 from tracker.geometry.skeleton import JOINT_NAMES  # noqa: E402
-from tracker.io.config import load_config  # noqa: E402
 from tracker.run import summary  # noqa: E402
 from tracker.run.recording import Recording  # noqa: E402
 
@@ -41,20 +40,13 @@ def _ranks(x: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     logging.basicConfig(level=logging.ERROR)
-    if not accuracy.SHARED.is_dir():
-        print(json.dumps({"skipped": f"{accuracy.SHARED} not found"}))
+    cfg = four_view_config()
+    if cfg is None:
         return
-    cfg = load_config(accuracy.REAL_CONFIG, ['cameras.views=["cam_01", "cam_02", "cam_03", "cam_04"]'])
     rec = Recording(cfg, need_images=False)
-    T = rec.n_frames
-    ref = summary.load_reference(cfg, T)
+    ref = summary.load_reference(cfg, rec.n_frames)
     per, all_c, all_e = {}, [], []
-    for v in rec.views:
-        cam = rec.cameras[v]
-        reads = [rec.keypoints[v].read_safe(t) for t in range(T)]
-        uv = np.stack([r[0][:6] for r in reads])
-        conf = np.stack([r[1][:6] for r in reads])
-        err = np.linalg.norm(uv - np.stack([cam.project(ref[t, :6]) for t in range(T)]), axis=-1)
+    for v, (err, conf) in keypoint_errors(rec, ref).items():
         for j in ARM:
             ok = np.isfinite(err[:, j]) & (conf[:, j] > 0)
             per[f"{v} {JOINT_NAMES[j]}"] = {"median_conf": round(float(np.median(conf[ok, j])), 3),

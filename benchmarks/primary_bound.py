@@ -56,17 +56,35 @@ def reference_bones_cm(ref: np.ndarray) -> dict:
     return out
 
 
+def four_view_config():
+    """The shared recording's config with its four views, or None (printed as skipped) without ../shared."""
+    if not accuracy.SHARED.is_dir():
+        print(json.dumps({"skipped": f"{accuracy.SHARED} not found"}))
+        return None
+    return load_config(accuracy.REAL_CONFIG, ['cameras.views=["cam_01", "cam_02", "cam_03", "cam_04"]'])
+
+
+def keypoint_errors(rec: Recording, ref: np.ndarray) -> dict:
+    """Per view: ((T, 6) px error of each detected keypoint RWrist..LWrist against the reference
+    ``ref`` (T, 7, 3) reprojected into that view, NaN unseen; (T, 6) their confidences)."""
+    out = {}
+    for v in rec.views:
+        cam = rec.cameras[v]
+        reads = [rec.keypoints[v].read_safe(t) for t in range(rec.n_frames)]
+        uv = np.stack([r[0][:6] for r in reads])      # (T, 6, 2)
+        pr = np.stack([cam.project(ref[t, :6]) for t in range(rec.n_frames)])
+        out[v] = (np.linalg.norm(uv - pr, axis=-1), np.stack([r[1][:6] for r in reads]))
+    return out
+
+
 def detection_errors(cfg) -> dict:
     """Per camera: median 2D error (px) per joint RWrist..LWrist, and the arm joints' in mm."""
     rec = Recording(cfg, need_images=False)
     T = rec.n_frames
     ref = summary.load_reference(cfg, T)
     out = {}
-    for v in rec.views:
+    for v, (e, _) in keypoint_errors(rec, ref).items():
         cam = rec.cameras[v]
-        uv = np.stack([rec.keypoints[v].read_safe(t)[0][:6] for t in range(T)])      # (T, 6, 2)
-        pr = np.stack([cam.project(ref[t, :6]) for t in range(T)])
-        e = np.linalg.norm(uv - pr, axis=-1)
         depth = float(np.nanmedian([cam.depth(ref[t, 2]) for t in range(T)]))
         arm_px = float(np.nanmedian(e[:, ARM]))
         out[v] = {"median_px": [round(float(x), 1) for x in np.nanmedian(e, axis=0)],
@@ -79,10 +97,9 @@ def detection_errors(cfg) -> dict:
 
 def main() -> None:
     logging.basicConfig(level=logging.ERROR)
-    if not accuracy.SHARED.is_dir():
-        print(json.dumps({"skipped": f"{accuracy.SHARED} not found"}))
+    cfg = four_view_config()
+    if cfg is None:
         return
-    cfg = load_config(accuracy.REAL_CONFIG, ['cameras.views=["cam_01", "cam_02", "cam_03", "cam_04"]'])
     ref = summary.load_reference(cfg, Recording(cfg, need_images=False).n_frames)
     bones = reference_bones_cm(ref)
     extra = (f"skeleton.forearm_cm={bones['forearm']}", f"skeleton.upper_arm_cm={bones['upper_arm']}",
