@@ -11,7 +11,8 @@ confidence >= 0.3 as in the config, world metres):
 - **other two**: the same of the two cameras not in the pair: errors independent of the pair's,
   but a two-view triangulation's noise.
 
-Per reference: the median |second difference| over frames (mm; a 60 fps take's motion is smooth, so
+First, what the Pose2Sim reference is: for each of its points, the camera subset whose triangulation
+lies nearest. Then per reference: the median |second difference| over frames (mm; a 60 fps take's motion is smooth, so
 this is mostly noise), its median distance to the Pose2Sim reference, and for each ordered pair the
 final output (c) of ``tracker run`` in all-views (the pair's two views, the product's defaults) over
 (e), the pair's reprojection-minimising triangulation.
@@ -52,6 +53,21 @@ def roughness_mm(X: np.ndarray) -> float:
     return float(np.nanmedian(np.linalg.norm(A[2:] - 2.0 * A[1:-1] + A[:-2], axis=-1))) * 1000.0
 
 
+def closest_subsets(cams, uv: dict, views: tuple, ref: np.ndarray) -> dict:
+    """Which camera subset's triangulation each elbow and shoulder point of ``ref`` (T, 6, 3) lies
+    nearest: the share of points per subset (those over 2 %) and the median and 90th percentile of the
+    nearest distance, mm. A per-point camera exclusion (Pose2Sim's) shows as a mix of subsets."""
+    subsets = [s for k in range(2, len(views) + 1) for s in itertools.combinations(views, k)]
+    dist = np.stack([np.linalg.norm(detector_bias.triangulate([cams[v] for v in s], [uv[v] for v in s]) - ref,
+                                    axis=-1)[:, ARM] for s in subsets]) * 1000.0
+    dist = np.where(np.isfinite(dist), dist, np.inf)
+    best, near = np.argmin(dist, axis=0), np.min(dist, axis=0)
+    near = near[np.isfinite(near)]
+    shares = {"+".join(subsets[i]): float(np.mean(best == i)) for i in range(len(subsets))}
+    return {"shares": {k: v for k, v in shares.items() if v > 0.02},
+            "nearest_mm": {"median": float(np.median(near)), "p90": float(np.percentile(near, 90))}}
+
+
 def all_views_final(primary: str, stereo: str) -> np.ndarray:
     """(T, 6, 3) the final track of ``tracker run`` in all-views on one ordered pair, world metres."""
     cfg = load_config(accuracy.REAL_CONFIG, [f"cameras.primary={primary}", f"cameras.stereo={stereo}",
@@ -76,6 +92,7 @@ def main(argv: list[str]) -> None:
     refs = {"pose2sim": pose2sim, "4-view": four}
     out = {"roughness_mm": {"pose2sim": roughness_mm(pose2sim), "4-view": roughness_mm(four)},
            "distance_to_pose2sim_mm": {"4-view": detector_bias.arm_error_mm(four, pose2sim)},
+           "pose2sim_closest_subsets": closest_subsets(cams, uv, views, pose2sim),
            "pairs": {}}
     for p, s in itertools.permutations(views, 2):
         pc = [cams[p], cams[s]]
