@@ -54,6 +54,7 @@ BONE_ID = (0, 1, 2, 1, 0)
 PIXEL_STD = 6.0      # px, about the detections' spread around their own bias (4-22 px per camera)
 BONE_STD = 0.015     # m, about the reference's own bone spread (1.4-2.5 cm)
 ACCEL_STD = 0.02     # m per frame^2 at 60 fps
+MAX_NFEV = 100       # solver evaluations
 #: the fits run by default: ``bias_fit`` keyword arguments, ";" between variants
 DEFAULT_VARIANTS = "sbias=0;sbias=1;sbias=2;sbias=3;sbias=8;sbias=3,bone_std=0.03;sbias=3,bone_std=0.008;" \
     "sbias=3,accel=0.005;sbias=3,accel=0.1;sbias=3,pixel=12"
@@ -169,7 +170,7 @@ def bias_fit(cams, uv: list[np.ndarray], sbias: float, pixel: float = PIXEL_STD,
                     cols.append(xcol(t + dt, j) + k)
                 row += 1
     jac = sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(row, p0.size)).tocsr()
-    sol = least_squares(residuals, p0, jac_sparsity=jac, method="trf", x_scale="jac", max_nfev=100)
+    sol = least_squares(residuals, p0, jac_sparsity=jac, method="trf", x_scale="jac", max_nfev=MAX_NFEV)
     X = sol.x[:n_x].reshape(T, 6, 3)
     X[~np.isfinite(X0).all(-1)] = np.nan
     b = sol.x[n_x:n_x + n_b].reshape(2, 6, 2) if n_b else np.zeros((2, 6, 2))
