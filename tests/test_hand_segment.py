@@ -18,7 +18,7 @@ from tracker.choose.hand_segment import (
 )
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import Joint, Proportions
-from tracker.measure.measurement import Measurement
+from tracker.measure.measurement import Measurement, combined_sides, wrist_rays_seen
 
 J = Joint
 PROPS = Proportions(forearm_cm=26.0, upper_arm_cm=30.0, shoulder_width_cm=36.0)
@@ -278,6 +278,16 @@ def test_missing_wrist_keypoint_is_flagged_in_the_sources():
     off = measure_frame(0, {"p": a, "s": b}, ("p", "s"), "p", "s", kp, wrists_override=P[[7, 8]],
                         wrist_std_override=np.full(2, 0.02), neck_override=np.full(3, np.nan))
     assert off.hands is None and not any(s.startswith("hand-segment") for s in off.sources)
+    # the one rule behind that note, the stage's and the pipeline's "hand-segment-combined" flags
+    assert wrist_rays_seen(m.ray_d).tolist() == [False, True]
+    assert combined_sides(m.wrists, wrist_rays_seen(m.ray_d)) == ["right"]
+
+
+def test_combined_sides_need_a_chain_end_and_no_wrist_keypoint():
+    ends = np.array([[0.1, 0.2, 2.0], [np.nan, np.nan, np.nan]])
+    assert combined_sides(ends, np.array([False, False])) == ["right"]   # no left chain end
+    assert combined_sides(ends, np.array([True, False])) == []
+    assert combined_sides(np.zeros((2, 3)), np.array([False, False])) == ["right", "left"]
 
 
 @pytest.mark.parametrize("ends", [(False, True), (True, False), (False, False)])

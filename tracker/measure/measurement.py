@@ -259,19 +259,24 @@ def _segment_ends(wrists: np.ndarray, wstd: np.ndarray, raw_std: np.ndarray, ray
     """The hand segment's ``Measurement.hand_ends`` (with the fusion: a wrist measured more tightly
     than its hand ends its side's chain itself; None without) and the sources' notes of a measured
     side without its wrist keypoint."""
+    seen = wrist_rays_seen(ray_d)
     hand_ends = None
     if fuse:
-        hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std)
-                      & np.isfinite(ray_d[list(WRISTS)]).all(axis=1))
-    return hand_ends, [f"hand-segment:{side}-wrist-missing" for side in combined_sides(wrists, ray_d)]
+        hand_ends = ~(np.isfinite(wstd) & np.isfinite(raw_std) & (wstd < raw_std) & seen)
+    return hand_ends, [f"hand-segment:{side}-wrist-missing" for side in combined_sides(wrists, seen)]
 
 
-def combined_sides(wrists: np.ndarray, ray_d: np.ndarray) -> list[str]:
+def wrist_rays_seen(ray_d: np.ndarray) -> np.ndarray:
+    """(2,) bool, right/left: the primary view has the wrist keypoint's ray in ``ray_d`` (7, 3)."""
+    return np.isfinite(ray_d[list(WRISTS)]).all(axis=1)
+
+
+def combined_sides(chain_ends: np.ndarray, wrist_seen: np.ndarray) -> list[str]:
     """The hand segment's sides ("right", "left") measured without their wrist keypoint, whose chains
-    end at the hand with forearm + hand as one bone: a chain end in ``wrists`` (2, 3) and no primary
-    wrist ray in ``ray_d`` (7, 3)."""
-    w_ok = np.isfinite(wrists).all(axis=1)
-    return [side for s, side in enumerate(("right", "left")) if w_ok[s] and not np.isfinite(ray_d[WRISTS[s]]).all()]
+    end at the hand with forearm + hand as one bone: a chain end in ``chain_ends`` (2, 3), and
+    ``wrist_seen`` (2,) bool false (the primary view has no wrist keypoint)."""
+    ok = np.isfinite(chain_ends).all(axis=1)
+    return [side for s, side in enumerate(("right", "left")) if ok[s] and not wrist_seen[s]]
 
 
 def as_hand_segment(m: Measurement) -> Measurement:

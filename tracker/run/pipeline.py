@@ -24,7 +24,7 @@ import numpy as np
 
 from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
-from tracker.measure.measurement import combined_sides
+from tracker.measure.measurement import combined_sides, wrist_rays_seen
 from tracker.run import hand_model, solver_warmup
 from tracker.run.evaluation import (
     Evaluation,
@@ -125,7 +125,8 @@ def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig, off: Off
                                                                     lambda o: o.smoothed)
     result.hand_model = choice
     if choice.model == hand_model.SEGMENT:   # the frame flags the segment's measure stage would have set
-        result.flags = [fl + tuple(f"hand-segment-combined:{side}" for side in combined_sides(m.wrists, m.ray_d))
+        result.flags = [fl + tuple(f"hand-segment-combined:{side}"
+                                   for side in combined_sides(m.wrists, wrist_rays_seen(m.ray_d)))
                         for fl, m in zip(result.flags, result.measurements)]
     return off
 

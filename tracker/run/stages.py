@@ -14,7 +14,8 @@ import numpy as np
 
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import JOINT_NAMES, Joint
-from tracker.measure.measurement import KP_L_EYE, KP_R_EYE, Measurement, measure_frame, skeleton_pixels
+from tracker.measure.measurement import (KP_L_EYE, KP_R_EYE, Measurement, combined_sides, measure_frame,
+                                         skeleton_pixels)
 from tracker.run.recording import Recording
 from tracker.run.summary import ARM_JOINTS
 from tracker.types import Choice, FrameCandidates, FrameRecord, ViewObservation
@@ -111,8 +112,8 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
                 wrists = on_wrist_rays(cams[P], wrists, wrist_px)
                 wstd = np.where(np.isfinite(wrists).all(axis=1), wstd, np.nan)
             elif segment:   # the hands end the chain (tracker.choose.hand_segment)
-                flags += [f"hand-segment-combined:{side}" for s, side in enumerate(("right", "left"))
-                          if np.isfinite(wrists[s]).all() and not np.isfinite(uv[P][[0, 5][s]]).all()]
+                flags += [f"hand-segment-combined:{side}"
+                          for side in combined_sides(wrists, np.isfinite(wrist_px).all(axis=1))]
     neck = nstd = None
     if cfg.measurements.neck in ("eyes", "auto"):
         eyes_kp_ok = all(np.isfinite(uv[v][[KP_R_EYE, KP_L_EYE]]).all() for v in (P, S))
