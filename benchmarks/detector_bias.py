@@ -63,19 +63,10 @@ DEFAULT_VARIANTS = "sbias=0;sbias=1;sbias=2;sbias=3;sbias=8;sbias=3,bone_std=0.0
 def detections(rec: Recording, min_conf: float) -> dict[str, np.ndarray]:
     """Per view (T, 6, 2) pixels RWrist..LWrist, NaN where unseen or below ``min_conf``."""
     out = {}
-    for v in rec.views:
-        reads = [rec.keypoints[v].read_safe(t) for t in range(rec.n_frames)]
-        uv = np.stack([r[0][:6] for r in reads]).astype(float)
-        uv[np.stack([r[1][:6] for r in reads]) < min_conf] = np.nan
+    for v, (uv, conf) in primary_bound.arm_keypoints(rec).items():
+        uv = uv.astype(float)
+        uv[conf < min_conf] = np.nan
         out[v] = uv
-    return out
-
-
-def project(cam, X: np.ndarray) -> np.ndarray:
-    """(..., 3) world metres -> (..., 2) pixels, NaN rows kept NaN."""
-    out = np.full(X.shape[:-1] + (2,), np.nan)
-    ok = np.isfinite(X).all(-1)
-    out[ok] = cam.project(X[ok])
     return out
 
 
@@ -91,7 +82,7 @@ def arm_error_mm(X: np.ndarray, ref: np.ndarray) -> float:
 
 def bias_of(cam, uv: np.ndarray, X: np.ndarray) -> np.ndarray:
     """(6, 2) median 2D offset of the detections ``uv`` (T, 6, 2) from ``X`` (T, 6, 3) reprojected."""
-    return np.nanmedian(uv - project(cam, X), axis=0)
+    return np.nanmedian(uv - cam.project(X.reshape(-1, 3)).reshape(X.shape[:-1] + (2,)), axis=0)   # NaN stays NaN
 
 
 def _filled(X: np.ndarray) -> np.ndarray:

@@ -64,16 +64,23 @@ def four_view_config():
     return load_config(accuracy.REAL_CONFIG, ['cameras.views=["cam_01", "cam_02", "cam_03", "cam_04"]'])
 
 
+def arm_keypoints(rec: Recording) -> dict:
+    """Per view: ((T, 6, 2) raw pixels of the keypoints RWrist..LWrist, NaN unseen; (T, 6) their
+    confidences), every frame of the recording."""
+    out = {}
+    for v in rec.views:
+        reads = [rec.keypoints[v].read_safe(t) for t in range(rec.n_frames)]
+        out[v] = (np.stack([r[0][:6] for r in reads]), np.stack([r[1][:6] for r in reads]))
+    return out
+
+
 def keypoint_errors(rec: Recording, ref: np.ndarray) -> dict:
     """Per view: ((T, 6) px error of each detected keypoint RWrist..LWrist against the reference
     ``ref`` (T, 7, 3) reprojected into that view, NaN unseen; (T, 6) their confidences)."""
     out = {}
-    for v in rec.views:
-        cam = rec.cameras[v]
-        reads = [rec.keypoints[v].read_safe(t) for t in range(rec.n_frames)]
-        uv = np.stack([r[0][:6] for r in reads])      # (T, 6, 2)
-        pr = np.stack([cam.project(ref[t, :6]) for t in range(rec.n_frames)])
-        out[v] = (np.linalg.norm(uv - pr, axis=-1), np.stack([r[1][:6] for r in reads]))
+    for v, (uv, conf) in arm_keypoints(rec).items():
+        pr = np.stack([rec.cameras[v].project(ref[t, :6]) for t in range(rec.n_frames)])
+        out[v] = (np.linalg.norm(uv - pr, axis=-1), conf)
     return out
 
 
