@@ -212,7 +212,7 @@ def test_auto_uses_the_patch_matcher_where_the_views_see_the_hand_alike():
 
 def test_auto_keeps_the_centroids_full_depth_where_the_matcher_fails(scene):
     """"auto" triangulates the centroids without their 1-sigma to decide; where it keeps them (the
-    gate said no, or a wide pair) the measurement is the centroid method's, bit for bit."""
+    gate said no, or a wide pair) the measurement is the centroid method's (to rounding)."""
     pair = rectify_pair(*scene.cameras)
     hp, hs = _detections(scene)
     wrists = np.array([hp.centroid_px, hp.centroid_px])
@@ -225,8 +225,12 @@ def test_auto_keeps_the_centroids_full_depth_where_the_matcher_fails(scene):
     got = measure_hands(*scene.cameras, pair, *scene.images, [hp, hp], [hs, hs], wrists, strict)
     for (m, why), want in zip(got, full):
         assert why == "ok" and m.source == "hand-stereo"
-        assert np.array_equal(m.point_world, want.point_world)
-        assert (m.depth_m, m.depth_std_m, m.reproj_px) == (want.depth_m, want.depth_std_m, want.reproj_px)
+        # the centroids' method, to rounding: "auto" triangulates this hand alone, ``full`` both in one
+        # batch, and batched linear algebra may round the last bit by batch size (numpy 2.4); 1e-12 m
+        # and 1e-9 relative are far below any depth difference between the methods (millimetres)
+        np.testing.assert_allclose(m.point_world, want.point_world, rtol=0, atol=1e-12)
+        np.testing.assert_allclose([m.depth_m, m.depth_std_m, m.reproj_px],
+                                   [want.depth_m, want.depth_std_m, want.reproj_px], rtol=1e-9, atol=1e-12)
     # the patch method reports the gate instead
     got = measure_hands(*scene.cameras, pair, *scene.images, [hp], [hs], wrists[:1],
                         HandDepthParams(method="patch", match=MatchParams(min_texture=1e6)))

@@ -140,7 +140,9 @@ def test_never_worse_in_reprojection_than_the_dlt_start(seed, views, model, nois
     est = triangulate(cams, uv)
     c_est, c_dlt = reprojection_cost(cams, uv, est), reprojection_cost(cams, uv, dlt)
     assert np.all(np.isfinite(est))
-    assert np.all(c_est <= c_dlt), (c_est - c_dlt).max()
+    # never worse, to rounding: at zero noise both costs are ~1e-26 px^2 and differ by round-off of
+    # pixel coordinates near 1e3 px (about 1e-13 px each); 1e-18 px^2 is a 1e-9 px residual
+    assert np.all(c_est <= c_dlt + 1e-18), (c_est - c_dlt).max()
     # the local refinement stays on the start's side of every camera; triangulate may leave a
     # DLT that lies behind a camera for a cheaper minimum in front, never the other way
     z_dlt = project_views(cams, dlt)[1]

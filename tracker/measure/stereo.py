@@ -249,7 +249,7 @@ def hands_depth_from_detections(primary: Camera, stereo: Camera, hands_p, hands_
     hands_p, hands_s : M detections per view; wrists_px_primary : (M, 2) raw pixels;
     pixel_std_px : (M, 2) per hand and view, or None for the area-based default.
     depth_std : False = without the 1-sigma (NaN), as :func:`stereo_depths`; each hand is the same
-        alone as in the batch.
+        alone as in the batch, to rounding (batched linear algebra may round the last bit by batch size).
     Returns M results (DepthMeasurement or None), in order.
     """
     wrists = np.asarray(wrists_px_primary, dtype=np.float64).reshape(-1, 2)
