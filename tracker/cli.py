@@ -17,17 +17,51 @@ from importlib import import_module
 from tracker.errors import TrackerError
 
 
-def _build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="tracker", description=__doc__.splitlines()[0] if __doc__ else None)
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def _plain(text: str | None) -> str | None:
+    """Docstring text for the terminal: reST inline literals (````x````) shown as plain ``x``."""
+    return None if text is None else text.replace("``", "")
 
-    s = sub.add_parser("solve", help="solve one end-determined chain given in a TOML/JSON file")
+
+def _version() -> str:
+    """The installed distribution's version, else the package's ``__version__`` (a source checkout)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("tracker")
+    except PackageNotFoundError:
+        from tracker import __version__
+
+        return __version__
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: print ``tracker <version>`` and exit 0 (the version looked up only when asked)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="print the version and exit"):
+        super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"tracker {_version()}")
+        parser.exit()
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tracker", description=_plain(__doc__.splitlines()[0]) if __doc__ else None)
+    p.add_argument("--version", action=_VersionAction)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", help="the subcommand to run")
+
+    def add_command(name: str, help: str) -> argparse.ArgumentParser:
+        """A subcommand whose --help starts with the same one line the command list shows."""
+        return sub.add_parser(name, help=_plain(help), description=_plain(help))
+
+    s = add_command("solve", help="solve one end-determined chain given in a TOML/JSON file")
     s.add_argument("file", help="chain description (see configs/paper-table1.toml)")
     s.add_argument("--json", action="store_true", help="print all roots as JSON")
     s.set_defaults(handler="tracker.run.solve_file:command")
 
-    r = sub.add_parser("run", help="track a recording described by a config TOML")
-    r.add_argument("config")
+    r = add_command("run", help="track a recording described by a config TOML")
+    r.add_argument("config", help="the recording's config TOML")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", help="output .rrd (default recordings/<name>.rrd)")
     r.add_argument("--export", action="append", default=[], metavar="FILE", help="export .csv, .json or .trc (repeatable)")
@@ -39,42 +73,47 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler="tracker.run.pipeline:command")
 
-    d = sub.add_parser("demo", help="generate a synthetic stereo recording, track it, print the error")
-    d.add_argument("--frames", type=int, default=120)
-    d.add_argument("--out", default="recordings/demo.rrd")
-    d.add_argument("--no-images", action="store_true")
+    d = add_command("demo", help="generate a synthetic stereo recording, track it, print the error")
+    d.add_argument("--frames", type=int, default=120, help="frames to generate, at least 10 (default 120)")
+    d.add_argument("--out", default="recordings/demo.rrd",
+                   help="output .rrd; the recording is written beside it (default recordings/demo.rrd)")
+    d.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--realistic-errors", action="store_true",
                    help="keypoints with a 2D detector's errors (tracker.synthetic.detector_errors.DetectorErrors "
                         "defaults: bias 3-20 px, drift 5 px over 0.5 s, views correlated 0.7, 1 %% outliers)")
     d.set_defaults(handler="tracker.run.demo:command")
 
-    v = sub.add_parser("view", help="open an .rrd in the bundled Rerun viewer")
-    v.add_argument("file")
+    v = add_command("view", help="open an .rrd in the bundled Rerun viewer")
+    v.add_argument("file", help="the .rrd to open")
     v.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 only")
     v.add_argument("--uncertain", action="store_true",
                    help="open at the first uncertain frame (where another pose came close to the offline choice)")
     v.set_defaults(handler="tracker.review.viewer:view_command")
 
-    sc = sub.add_parser("screenshot", help="render an .rrd with the real viewer, headless, to a PNG")
-    sc.add_argument("file")
-    sc.add_argument("out")
-    sc.add_argument("--frame", type=int, default=None)
-    sc.add_argument("--size", default="1280x800")
+    sc = add_command("screenshot", help="render an .rrd with the real viewer, headless, to a PNG")
+    sc.add_argument("file", help="the .rrd to render")
+    sc.add_argument("out", help="the PNG to write")
+    sc.add_argument("--frame", type=int, default=None,
+                    help="value on the frame timeline to show (default: the last frame)")
+    sc.add_argument("--size", default="1280x800", metavar="WxH", help="image size in pixels (default 1280x800)")
     sc.set_defaults(handler="tracker.review.viewer:screenshot_command")
 
-    b = sub.add_parser("batch", help="run many recordings, locally or on a Dask cluster, and summarise them")
-    b.add_argument("configs", nargs="*", metavar="CONFIG")
+    b = add_command("batch", help="run many recordings, locally or on a Dask cluster, and summarise them")
+    b.add_argument("configs", nargs="*", metavar="CONFIG", help="recording config TOMLs to run")
     b.add_argument("--glob", default=None, help="select configs by a glob pattern, e.g. 'configs/takes/*.toml'")
-    b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    b.add_argument("--out-dir", default="recordings/batch")
+    b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config key in every recording (repeatable)")
+    b.add_argument("--out-dir", default="recordings/batch",
+                   help="folder for the outputs and the summary (default recordings/batch)")
     b.add_argument("--workers", type=int, default=None, help="processes (default: the number of cores)")
     b.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a dask.distributed scheduler")
     b.add_argument("--force", action="store_true", help="redo recordings whose outputs are up to date")
-    b.add_argument("--no-images", action="store_true")
+    b.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd files")
     b.set_defaults(handler="tracker.run.batch:command")
 
-    sr = sub.add_parser("semireal", help="write a semi-real recording: real motion and detector errors seen by a "
-                                         "virtual stereo rig")
+    sr = add_command("semireal", help="write a semi-real recording: real motion and detector errors seen by a "
+                                      "virtual stereo rig")
     sr.add_argument("source", help="a recording config with a [reference], or a Pose2Sim folder")
     sr.add_argument("out_dir", help="the folder to write (calibration, pose JSON, reference.trc, recording.toml)")
     sr.add_argument("--side", required=True, metavar="CAM", help="the real camera whose side the rig looks from")
@@ -92,15 +131,16 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="mix the whole error into the second view, its bias included (default: the bias is shared, "
                          "rho mixes what varies about it)")
     sr.add_argument("--error-scale", type=float, default=1.0, help="multiplies the real errors (0 = none)")
-    sr.add_argument("--seed", type=int, default=0)
+    sr.add_argument("--seed", type=int, default=0,
+                    help="seed that draws the time shift when --shift is not given (default 0)")
     sr.add_argument("--frames", type=int, default=None, help="write only the first N frames")
     sr.add_argument("--name", default=None, help="recording name (default: the folder's name)")
     sr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a key of the source config")
     sr.set_defaults(handler="tracker.run.semireal_cmd:command")
 
-    rp = sub.add_parser("repair", help="add the footer a killed run left out, so the native viewer opens the file")
-    rp.add_argument("file")
+    rp = add_command("repair", help="add the footer a killed run left out, so the native viewer opens the file")
+    rp.add_argument("file", help="the .rrd to repair")
     rp.add_argument("-o", "--out", default=None, help="output file (default: repair in place)")
     rp.set_defaults(handler="tracker.review.viewer:repair_command")
     return p

@@ -52,7 +52,7 @@ def command(args) -> int:
     cfg_path = make_demo(out.parent / out.stem, args.frames, realistic_errors=getattr(args, "realistic_errors", False))
     cfg = load_config(cfg_path)
     result = run_to_files(cfg, out=out, exports=[out.with_suffix(".csv")], offline=True,
-                          images=not args.no_images, progress=True)
+                          images=not args.no_images, progress=not getattr(args, "no_progress", False))
     print(format_summary(result.summary))   # its medians are the errors against the ground truth
     ref = load_reference(cfg, len(result.frames))
     if ref is not None:

@@ -89,6 +89,11 @@ def to_json(problem: ChainProblem, roots: ChainRoots, sols: list[Solution]) -> d
     }
 
 
+def _primary_label(name: str) -> str:
+    """"primary camera NAME", but not "primary camera camera" for a lone ``[camera]`` left unnamed."""
+    return "primary camera" if name.strip().lower() == "camera" else f"primary camera {name!r}"
+
+
 def format_table(problem: ChainProblem, roots: ChainRoots, sols: list[Solution], elapsed_s: float) -> str:
     """Readable report in the spirit of the paper's Table 2."""
     u, un = problem.unit_m, problem.unit_name
@@ -96,7 +101,7 @@ def format_table(problem: ChainProblem, roots: ChainRoots, sols: list[Solution],
     Lr = problem.height.L_range
     n_ok = sum(s.plausible for s in sols)
     lines = [
-        f"chain {' - '.join(problem.chain)}  (primary camera {problem.primary})",
+        f"chain {' - '.join(problem.chain)}  ({_primary_label(problem.primary)})",
         f"height {lo:g}-{hi:g} cm (L {Lr[0]:.4f}-{Lr[1]:.4f}), grid {problem.grid}, roots refined to machine precision",
         f"{len(roots.branches)} branches examined, {len(sols)} root(s), {n_ok} plausible, "
         f"{elapsed_s * 1e3:.2f} ms (solve + plausibility)",
