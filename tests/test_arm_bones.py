@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tracker.geometry.skeleton import Joint
-from tracker.measure.arm_bones import arm_samples, estimate_arm_bones, upper_arms_at
+from tracker.measure.arm_bones import arm_samples, estimate_arm_bones, upper_arms_at, upper_arms_by_sample
 from tracker.measure.joint_stereo import joint_depth_costs, stereo_points
 from tracker.synthetic.motion import MotionSpec
 from tracker.synthetic.rig import RigSpec
@@ -63,6 +63,86 @@ def test_too_few_samples_or_loose_ends_give_none():
     rng = np.random.default_rng(3)
     junk = estimate_arm_bones(W, O, D, S + rng.normal(0.0, 0.15, S.shape))    # shoulders 15 cm off
     assert junk is not None and junk.support < 0.5
+
+
+def _folded_arms(f: float, u: float, n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """n exact samples of an arm with forearm f and upper arm u (metres, u <= f) posed so that the
+    wrist and the shoulder project to the same point of the elbow ray (the wrist about as deep as
+    the shoulder along the ray, as a person facing the camera holds it): the sphere of radius f
+    cuts the ray twice, and both elbow points give the same upper arm u."""
+    rng = np.random.default_rng(seed)
+
+    def unit(k):
+        v = rng.normal(size=(k, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+    S = np.c_[rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n), rng.uniform(2.0, 3.0, n)]
+    a = unit(n)
+    E = S - u * a
+    D = E / np.linalg.norm(E, axis=1, keepdims=True)
+    c = u * np.einsum("ij,ij->i", a, D) / f           # D.(W - E) = D.(S - E); |c| <= u / f <= 1
+    w = unit(n)
+    w -= np.einsum("ij,ij->i", w, D)[:, None] * D
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    W = E + f * (c[:, None] * D + np.sqrt(1.0 - c * c)[:, None] * w)
+    return W, np.zeros((n, 3)), D, S
+
+
+def test_upper_arms_by_sample_are_the_upper_arms_at_a_forearm():
+    W, O, D, S = _arms(0.26, 0.29, 30, 4)
+    by = upper_arms_by_sample(0.26, W, O, D, S)
+    assert by.shape == (30, 2)
+    np.testing.assert_array_equal(by.T.reshape(-1)[np.isfinite(by.T.reshape(-1))], upper_arms_at(0.26, W, O, D, S))
+    assert np.all(np.nanmin(np.abs(by - 0.29), axis=1) < 1e-9)     # each sample: the truth at one point
+    assert np.isnan(upper_arms_by_sample(0.001, W, O, D, S)).all()
+
+
+def test_support_counts_a_sample_once_when_both_elbow_points_agree():
+    """Issue 26: "138 % agree". Both elbow points of a folded arm give the same upper arm; they were
+    counted as two agreeing samples against the n samples (here 200 %)."""
+    W, O, D, S = _folded_arms(0.24, 0.22, 60, 0)
+    by = upper_arms_by_sample(0.24, W, O, D, S)
+    assert np.all(np.abs(by - 0.22) < 1e-9)                         # both points: the true upper arm
+    got = estimate_arm_bones(W, O, D, S)
+    assert got is not None and got.n_samples == 60
+    assert got.support == 1.0
+    # half folded, half the usual poses of the same (small) person, and the true bones are found
+    W2, O2, D2, S2 = (np.concatenate(p) for p in zip(_arms(0.21, 0.20, 60, 1), _folded_arms(0.21, 0.20, 60, 2)))
+    got = estimate_arm_bones(W2, O2, D2, S2)
+    assert got.forearm_m == pytest.approx(0.21, abs=1.5e-3) and got.upper_arm_m == pytest.approx(0.20, abs=1.5e-3)
+    assert got.n_samples == 120 and got.support == 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(f=st.floats(0.15, 0.45), u=st.floats(0.15, 0.45), n_usual=st.integers(0, 60), n_folded=st.integers(0, 60),
+       n_junk=st.integers(0, 60), n_missing=st.integers(0, 5), copies=st.integers(1, 3), seed=st.integers(0, 10_000))
+def test_support_is_a_share_of_the_samples(f, u, n_usual, n_folded, n_junk, n_missing, copies, seed):
+    """Whatever the samples (bones far from the defaults, folded arms, outliers, NaN rows, the
+    whole set duplicated), support is the share of the n_samples samples that agree: in [0, 1],
+    a whole number of samples, and the same share of a set repeated ``copies`` times."""
+    rng = np.random.default_rng(seed)
+    f_fold, u_fold = max(f, u), min(f, u)                            # the folded pose needs u <= f
+    parts = [_arms(f, u, n_usual, seed), _folded_arms(f_fold, u_fold, n_folded, seed + 1)]
+    junk = _arms(f, u, n_junk, seed + 2)
+    parts.append((junk[0] + rng.normal(0.0, 0.2, junk[0].shape), junk[1], junk[2],
+                  junk[3] + rng.normal(0.0, 0.2, junk[3].shape)))
+    parts.append(tuple(np.full((n_missing, 3), np.nan) for _ in range(4)))
+    W, O, D, S = (np.concatenate(p) for p in zip(*parts))
+    n = len(W)
+    got = estimate_arm_bones(W, O, D, S)
+    if n < 40:
+        assert got is None
+        return
+    if got is None:                       # no forearm of the grid cuts any elbow ray
+        return
+    assert got.n_samples == n
+    assert 0.0 <= got.support <= 1.0
+    k = got.support * got.n_samples
+    assert k == pytest.approx(round(k), abs=1e-6)
+    if copies > 1:
+        rep = estimate_arm_bones(*(np.tile(a, (copies, 1)) for a in (W, O, D, S)))
+        assert rep is not None and rep.n_samples == copies * n and 0.0 <= rep.support <= 1.0
+        if (rep.forearm_m, rep.upper_arm_m) == (got.forearm_m, got.upper_arm_m):
+            assert rep.support == pytest.approx(got.support)
 
 
 def test_samples_skip_what_is_missing():

@@ -42,8 +42,9 @@ ARMS = ((int(Joint.R_WRIST), int(Joint.R_ELBOW), int(Joint.R_SHOULDER)),
 @dataclass(frozen=True)
 class ArmBones:
     """forearm_m, upper_arm_m : the densest (f, u), metres; n_samples : (frame, arm) samples used;
-    support : the share of the samples whose upper arm at that forearm lies within one kernel
-    sigma of it (0-1: how many frames agree)."""
+    support : the share of those ``n_samples`` samples with an upper arm at that forearm within
+    one kernel sigma of it (0-1: how many frames agree). A sample counts once even where both of
+    its elbow points (:func:`upper_arms_at`) agree."""
 
     forearm_m: float
     upper_arm_m: float
@@ -75,19 +76,26 @@ def arm_samples(wrists: np.ndarray, wrist_std: np.ndarray, ray_o: np.ndarray, ra
     return W[ok], O[ok], D, S[ok], np.concatenate(Ws)[ok]
 
 
-def upper_arms_at(f: float, W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """Every upper arm |E - S| that a forearm ``f`` (metres) gives: E where the sphere of radius f
-    around W cuts the elbow ray (up to two per sample, in front of the camera). (M,) metres."""
+def upper_arms_by_sample(f: float, W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """The upper arms |E - S| that a forearm ``f`` (metres) gives, sample by sample: (N, 2) metres,
+    the near and the far elbow point where the sphere of radius f around W cuts the elbow ray, NaN
+    where it misses the ray or the point is behind the camera."""
     q = W - O
     dq = np.einsum("ij,ij->i", D, q)
     disc = dq * dq - np.einsum("ij,ij->i", q, q) + f * f
     ok = disc >= 0.0
+    out = np.full((len(W), 2), np.nan)
     r = np.sqrt(disc[ok])
-    out = []
-    for t in (dq[ok] - r, dq[ok] + r):
+    for k, t in enumerate((dq[ok] - r, dq[ok] + r)):
         E = O[ok] + t[:, None] * D[ok]
-        out.append(np.where(t > 0.0, np.linalg.norm(E - S[ok], axis=1), np.nan))
-    u = np.concatenate(out)
+        out[ok, k] = np.where(t > 0.0, np.linalg.norm(E - S[ok], axis=1), np.nan)
+    return out
+
+
+def upper_arms_at(f: float, W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """Every upper arm |E - S| that a forearm ``f`` (metres) gives: E where the sphere of radius f
+    around W cuts the elbow ray (up to two per sample, in front of the camera). (M,) metres, M <= 2 N."""
+    u = upper_arms_by_sample(f, W, O, D, S).T.reshape(-1)
     return u[np.isfinite(u)]
 
 
@@ -129,6 +137,13 @@ def estimate_arm_bones(W: np.ndarray, O: np.ndarray, D: np.ndarray, S: np.ndarra
         return None
     fine = np.arange(-step, step + 0.05 * step, 0.1 * step)
     _, f, u = best_on(f0 + fine, u0 + fine)
-    near = upper_arms_at(f, W, O, D, S)
-    support = float(np.sum(np.abs(near - u) <= kernel_m)) / n
+    # issue 26: the share counts samples, not elbow points. Each sample gives up to two upper arms
+    # (the sphere cuts the ray twice); both agree with u where the wrist and the shoulder project to
+    # about the same point of the elbow ray (about equally deep along it: a person facing the camera)
+    # or the ray grazes the sphere, and counting the points against the n samples gave shares up
+    # to 200 %. A sample now agrees when either of its points is within the kernel's sigma:
+    # support <= 1, and unchanged wherever at most one point of each sample agreed (every case the
+    # old count was right). No gate reads it (the run's note and log only).
+    near = np.abs(upper_arms_by_sample(f, W, O, D, S) - u) <= kernel_m      # NaN compares False
+    support = float(np.count_nonzero(near.any(axis=1))) / n
     return ArmBones(f, u, n, support)
