@@ -212,3 +212,70 @@ def test_shared_calibration(shared):
         assert c.size_wh == (1088, 1920)
         # cameras stand 2.7 to 4.4 m from the subject (near the world origin)
         assert 2.0 < np.linalg.norm(c.center) < 5.5
+
+
+# Finite values whose products or squares overflow (the camera centre -R^T t, K [R | t], the
+# triangulation's squared distances) used to end in a bare numpy LinAlgError in `tracker run`.
+@pytest.mark.parametrize("old, new, field, what", [
+    ("[ 0.5, 0.1, 3.0]", "[ 1e308, 0.0, 0.0]", "cam_01.translation", "translation"),
+    ("[ 0.5, 0.1, 3.0]", "[ 1e200, 0.0, 0.0]", "cam_01.translation", "translation"),
+    ("[ 0.5, 0.1, 3.0]", "[ 0.5, -2e8, 3.0]", "cam_01.translation", "translation"),
+    ("[ 0.1, -0.2, 0.3]", "[ 1e200, 0.0, 0.0]", "cam_01.rotation", "rotation"),
+    ("[ 0.1, -0.2, 0.3]", "[ 0.1, 5e3, 0.3]", "cam_01.rotation", "rotation"),
+    ("[ 800.0, 0.0, 320.0]", "[ 1e200, 0.0, 320.0]", "cam_01.matrix", "matrix"),
+    ("[ 800.0, 0.0, 320.0]", "[ 800.0, 0.0, 1e308]", "cam_01.matrix", "matrix"),
+])
+def test_toml_implausible_magnitudes(tmp_path, old, new, field, what):
+    p = tmp_path / "huge.toml"
+    p.write_text(GOOD.replace(old, new))
+    with pytest.raises(CalibrationError) as ei:
+        load_toml_calibration(p)
+    msg = str(ei.value)
+    assert msg.startswith(f"{p}: {field}: camera a {what} ") and "at most" in msg, msg
+    assert "\n" not in msg
+
+
+def test_toml_large_but_plausible_loads(tmp_path):
+    """A georeferenced world (UTM-like, ~5000 km from the origin), an unwrapped angle and a long lens load."""
+    p = tmp_path / "far.toml"
+    p.write_text(GOOD.replace("[ 0.5, 0.1, 3.0]", "[ 4.5e5, 5.6e6, 3.0]").replace("[ 0.1, -0.2, 0.3]", "[ 0.1, -0.2, 12.0]")
+                 .replace("[ 800.0, 0.0, 320.0], [ 0.0, 800.0, 240.0]", "[ 2e5, 0.0, 320.0], [ 0.0, 2e5, 240.0]"))
+    cam = load_toml_calibration(p)["a"]
+    np.testing.assert_allclose(np.linalg.norm(cam.center), np.linalg.norm([4.5e5, 5.6e6, 3.0]))
+
+
+def test_opencv_stereo_implausible_translation(tmp_path):
+    K = np.array([[700.0, 0, 320.0], [0, 700.0, 240.0], [0, 0, 1]])
+    p = tmp_path / "s.yml"
+    _write_fs(p, K1=K, D1=np.zeros(5), K2=K, D2=np.zeros(5), R=np.eye(3), T=np.array([1e308, 0.0, 0.0]),
+              image_size=np.array([640.0, 480.0]))
+    with pytest.raises(CalibrationError) as ei:
+        load_opencv_stereo(p)
+    assert str(ei.value).startswith(f"{p}: T: camera right translation "), str(ei.value)
+    _write_fs(p, K1=K * 1e300, D1=np.zeros(5), K2=K, D2=np.zeros(5), R=np.eye(3), T=np.zeros(3),
+              image_size=np.array([640.0, 480.0]))
+    with pytest.raises(CalibrationError) as ei:
+        load_opencv_stereo(p)
+    assert str(ei.value).startswith(f"{p}: K1: camera left matrix "), str(ei.value)
+
+
+def test_cli_run_implausible_translation(shared, tmp_path, capsys):
+    """`tracker run` on the shared recording with cam_01's t = 1e308 m: exit 1 and the loader's one line
+    (it was a numpy LinAlgError traceback from the triangulation)."""
+    from tracker.cli import main
+
+    calib = tmp_path / "calib.toml"
+    text = (shared / "calibration.toml").read_text()
+    old = "translation = [ 0.3211048899999996, 0.9563320600000009, 2.8907130499999996]"
+    assert text.count(old) == 1
+    calib.write_text(text.replace(old, "translation = [ 1e308, 0.0, 0.0]"))
+    paths = "\n".join(f'cam_0{i} = "{(shared / "pose" / f"cam0{i}_json").as_posix()}"' for i in range(1, 5))
+    cfg = tmp_path / "rec.toml"
+    cfg.write_text(f'name = "rec"\nfps = 60.0\n\n[cameras]\ncalibration = "{calib.as_posix()}"\nprimary = "cam_01"\n'
+                   f'stereo = "cam_04"\n\n[keypoints]\nformat = "openpose"\nmodel = "BODY_25B"\n\n'
+                   f'[keypoints.paths]\n{paths}\n')
+    assert main(["run", str(cfg), "--out", str(tmp_path / "r.rrd"), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "LinAlgError" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("tracker: error: ")]
+    assert len(lines) == 1 and f"{calib}: cam_01.translation: camera cam_01 translation" in lines[0], err

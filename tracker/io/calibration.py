@@ -35,6 +35,17 @@ TOML_SUFFIXES = (".toml",)
 OPENCV_SUFFIXES = (".yml", ".yaml", ".xml")
 #: Largest image side accepted from a calibration file, pixels (guards against garbage sizes).
 MAX_IMAGE_SIDE_PX = 100_000
+#: Largest |component| of a translation accepted, metres. |t| is the camera's distance from the world
+#: origin: a few metres for any rig (the shared one: 3-5 m), and 1e8 m is beyond Earth's
+#: diameter (1.3e7 m), so even a georeferenced (UTM) world loads. Finite but huge values (1e154 m
+#: and up) overflow the centre -R^T t, K [R | t] and the triangulation's squared distances.
+MAX_TRANSLATION_M = 1e8
+#: Largest |K| entry accepted, pixels: a focal length of 1e8 px on the largest image
+#: (MAX_IMAGE_SIDE_PX) is a field of view under 0.06 degrees, beyond any real lens.
+MAX_INTRINSIC_PX = 1e8
+#: Largest Rodrigues-vector component accepted, radians: tools write angles in [0, pi]; 1e3 rad
+#: leaves room for unwrapped angles (cv2.Rodrigues gives NaN from about 1e154 rad).
+MAX_ROTATION_RAD = 1e3
 
 # Exceptions that bad values can raise while building a Camera (converted to CalibrationError).
 _BAD_VALUE = (InputError, TypeError, ValueError, OverflowError, cv2.error)
@@ -74,6 +85,14 @@ def _numeric(value, path: Path, field: str) -> np.ndarray:
         raise CalibrationError(f"must be a regular array of numbers, got {value!r}", path=path, field=field) from None
 
 
+def _check_magnitude(arr: np.ndarray, limit: float, unit: str, path: Path, field: str, what: str) -> None:
+    """CalibrationError unless every entry of ``arr`` (finite) is at most ``limit`` (in ``unit``) in absolute value."""
+    worst = float(np.max(np.abs(arr), initial=0.0))
+    if worst > limit:
+        raise CalibrationError(f"{what} entries must be at most {limit:g} {unit} in absolute value, got {worst:g}",
+                               path=path, field=field)
+
+
 def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
     """Read a Pose2Sim/anipose calibration TOML; returns cameras keyed by their ``name``.
 
@@ -81,7 +100,8 @@ def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
     ------
     CalibrationError
         The file is missing, unreadable, truncated, or a table lacks a key / holds a bad value
-        (wrong type, NaN, inf, non-rotation, fisheye); the message names the file and table.key.
+        (wrong type, NaN, inf, implausibly large, non-rotation, fisheye); the message names the file
+        and table.key.
     """
     path = Path(path)
     try:
@@ -109,6 +129,9 @@ def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
         for k, arr in arrays.items():
             if not np.all(np.isfinite(arr)):
                 raise CalibrationError("must be finite (no NaN or inf)", path=path, field=f"{key}.{k}")
+        for k, limit, unit in (("matrix", MAX_INTRINSIC_PX, "px"), ("rotation", MAX_ROTATION_RAD, "rad"),
+                               ("translation", MAX_TRANSLATION_M, "m")):
+            _check_magnitude(arrays[k], limit, unit, path, f"{key}.{k}", f"camera {name} {k}")
         try:
             cam = Camera.from_rodrigues(name, arrays["matrix"], arrays["distortions"], arrays["rotation"],
                                         arrays["translation"], size)
@@ -218,8 +241,13 @@ def load_opencv_stereo(path: str | Path, names: Sequence[str] = ("left", "right"
         except (IndexError, CalibrationError):
             raise CalibrationError("no image size and K1 gives none", path=path, field="image_size") from None
         log.warning("%s: no image size; guessed %dx%d from the principal point", path, *size)
+    for k, limit, unit, what in (("K1", MAX_INTRINSIC_PX, "px", f"camera {names[0]} matrix"),
+                                 ("K2", MAX_INTRINSIC_PX, "px", f"camera {names[1]} matrix"),
+                                 ("T", MAX_TRANSLATION_M, "m", f"camera {names[1]} translation")):
+        _check_magnitude(mats[k], limit, unit, path, k, what)
     R = mats["R"]
-    if R.size == 3:  # a Rodrigues vector
+    if R.size == 3:  # a Rodrigues vector (a matrix is checked by Camera: "not a rotation matrix")
+        _check_magnitude(R, MAX_ROTATION_RAD, "rad", path, "R", f"camera {names[1]} rotation")
         try:
             R = cv2.Rodrigues(R.reshape(3))[0]
         except cv2.error as exc:
