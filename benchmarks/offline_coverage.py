@@ -7,7 +7,7 @@ final estimate is missing while the online one exists, the first stage that lost
 
 - ``no-stream-candidate``: the streaming pass had no candidate either (the online tracker coasted);
 - ``narrowed-window``: the streaming pass had candidates, the offline pass's (rebuilt with the
-  calibrated proportions in L +-6 % around the calibrated L, ``run.scale_evidence.L_WINDOW``) had none;
+  calibrated proportions in L +-6 % around the calibrated L, ``choose.body_model.L_WINDOW``) had none;
 - ``viterbi``: the offline candidates exist and the Viterbi chose none;
 - ``smoother``: chosen (or bridged), and the RTS smoother left it NaN (a long gap, or the joint
   not measured in the segment);

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.choose import body_model as body_mod
 from tracker.choose import scale as scale_mod
 from tracker.io.config import load_config
 from tracker.run import offline as off_mod
@@ -37,7 +38,7 @@ from tracker.synthetic.writer import write_recording
 #: (part, module, attribute) wrapped for timing; the offline module's own names (it imports them)
 PARTS = (
     ("proportion search", off_mod, "calibrate_proportions"),
-    ("scale choice", off_mod, "choose_scale"),
+    ("scale choice", body_mod, "choose_scale"),
     ("candidate rebuilds", RunParams, "candidates"),
     ("viterbi in the scale choice", scale_mod, "choose_offline_cost"),
     ("viterbi choice", off_mod, "choose_offline_cost"),

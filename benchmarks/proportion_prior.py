@@ -10,9 +10,9 @@ L, the proportions and the calibration's identifiability verdict; per variant th
 maxima of (c)/(e).
 
 A variant is ``NAME:WINDOW:OVERRIDE,OVERRIDE...``: WINDOW is the relative L window of the
-rebuilt candidates (``run.scale_evidence.L_WINDOW``, set for the run), the overrides are ``--set``
+rebuilt candidates (``choose.body_model.L_WINDOW``, set for the run), the overrides are ``--set``
 style config keys, e.g. ``prior:0.01:skeleton.prior=true``, or ``offline.NAME=JSON`` to set a
-constant of ``run/offline.py``, ``run/fit_setup.py`` or ``run/scale_evidence.py`` for the run (used for the experiments of benchmarks/README.md). Default: the starting settings
+constant of ``run/offline.py``, ``run/fit_setup.py`` or ``choose/body_model.py`` for the run (used for the experiments of benchmarks/README.md). Default: the starting settings
 (``base:0.06:skeleton.prior=false``) and the shipped ones (``new:<L_WINDOW>:``).
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/proportion_prior.py [--quick] [--only real|semireal]
@@ -39,7 +39,8 @@ import accuracy  # noqa: E402
 import semireal  # noqa: E402
 
 from tracker.io.config import load_config  # noqa: E402
-from tracker.run import fit_setup, offline, pipeline, scale_evidence, summary  # noqa: E402
+from tracker.choose import body_model  # noqa: E402
+from tracker.run import fit_setup, offline, pipeline, summary  # noqa: E402
 
 QUICK_PAIRS = (("cam_01", "cam_04"), ("cam_04", "cam_01"), ("cam_01", "cam_02"))
 RIG_DIR = Path("/tmp/proportion_prior_rigs")
@@ -104,14 +105,14 @@ def _stats(rows: dict) -> dict:
 def run_variant(spec: str, quick: bool, only: str | None) -> dict:
     name, window, overrides = (spec.split(":", 2) + ["", ""])[:3]
     extra = tuple(o for o in overrides.split(",") if o and not o.startswith("offline."))
-    for o in overrides.split(","):   # offline.NAME=VALUE: a module constant of run/offline.py, run/fit_setup.py or run/scale_evidence.py, for the run
+    for o in overrides.split(","):   # offline.NAME=VALUE: a module constant of run/offline.py, run/fit_setup.py or choose/body_model.py, for the run
         if o.startswith("offline."):
             key, value = o[len("offline."):].split("=", 1)
-            for owner in (offline, fit_setup, scale_evidence):   # the fit's and the L window's constants moved out
+            for owner in (offline, fit_setup, body_model):   # the fit's and the L window's constants moved out
                 if hasattr(owner, key):
                     setattr(owner, key, json.loads(value))
-    scale_evidence.L_WINDOW = float(window) if window else scale_evidence.L_WINDOW
-    out: dict = {"variant": name, "L_WINDOW": scale_evidence.L_WINDOW, "overrides": list(extra)}
+    body_model.L_WINDOW = float(window) if window else body_model.L_WINDOW
+    out: dict = {"variant": name, "L_WINDOW": body_model.L_WINDOW, "overrides": list(extra)}
     t0 = time.perf_counter()
     if only in (None, "real"):
         pairs = QUICK_PAIRS if quick else list(itertools.permutations(accuracy.CAMS, 2))
@@ -156,7 +157,7 @@ def main(argv: list[str]) -> None:
     only = argv[argv.index("--only") + 1] if "--only" in argv else None
     skip = {argv.index("--only") + 1} if "--only" in argv else set()
     specs = [a for i, a in enumerate(argv) if not a.startswith("--") and i not in skip]
-    specs = specs or ["base:0.06:skeleton.prior=false", f"new:{scale_evidence.L_WINDOW}:"]
+    specs = specs or ["base:0.06:skeleton.prior=false", f"new:{body_model.L_WINDOW}:"]
     out = {"machine": accuracy._machine(), "date": time.strftime("%Y-%m-%d"),
            "variants": [run_variant(s, quick, only) for s in specs]}
     print(json.dumps(accuracy._round(out)))

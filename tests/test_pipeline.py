@@ -478,10 +478,10 @@ def test_frames_the_narrowed_window_loses_take_a_wide_candidate_flagged(kp_recor
     (a candidate of the wide window, its branch and L in the export) or ``bridged`` (the smoothed
     track across a short gap), and the frames the window kept are those of a run without the
     fallback."""
-    from tracker.choose import fill
-    from tracker.run import offline, scale_evidence
+    from tracker.choose import body_model, fill
+    from tracker.run import offline
 
-    monkeypatch.setattr(scale_evidence, "L_WINDOW", 0.002)   # the offline pass's narrowed window
+    monkeypatch.setattr(body_model, "L_WINDOW", 0.002)   # the offline pass's narrowed window
     cfg = load_config(kp_recording)
     out_csv = tmp_path / "narrow.csv"
     from tracker.run.summary import export_result

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker.choose import warmup
+from tracker.choose import body_model, warmup
 from tracker.choose.candidates import CandidateParams, build_candidates
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.scale import WIDTH_L_GATE
@@ -48,8 +48,8 @@ def test_warm_up_keeps_to_the_widths_L():
         assert abs(got.L_ref / L_w - 1.0) <= WIDTH_L_GATE + 1e-9
         assert got.cparams.proportions == props   # one hypothesis: the configured proportions
         lo, hi = got.cparams.L_range                # the online candidates' L range around the width's L
-        assert lo == pytest.approx(got.L_ref / (1.0 + warmup.WIDTH_L_WINDOW))
-        assert hi == pytest.approx(got.L_ref * (1.0 + warmup.WIDTH_L_WINDOW))
+        assert lo == pytest.approx(got.L_ref / (1.0 + body_model.ONLINE_L_WINDOW))
+        assert hi == pytest.approx(got.L_ref * (1.0 + body_model.ONLINE_L_WINDOW))
     assert free.cparams.L_range == CandidateParams().L_range   # no width: the whole range
 
 

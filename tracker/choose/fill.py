@@ -1,7 +1,7 @@
 """Coverage of the offline choice: frames the narrowed candidates left empty, filled from wider ones.
 
 After the proportion calibration the offline pass rebuilds every frame's candidates in a narrow
-L window around the calibrated L (``run.scale_evidence.L_WINDOW``). A frame whose chain has no root
+L window around the calibrated L (``choose.body_model.L_WINDOW``). A frame whose chain has no root
 there has no candidate, and the Viterbi chooses nothing in it, though the streaming pass (wide L
 window) had candidates. :func:`fill_holes` picks, in each such frame, the fallback candidate
 (from a wider window) that continues the chosen path best: the :mod:`tracker.choose.viterbi`

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.scale_modes import estimate_L_modes
 from tracker.choose.viterbi import OfflinePath
 from tracker.errors import TrackerError
-from tracker.geometry.skeleton import Joint
+from tracker.geometry.skeleton import Joint, Proportions
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import (
     LEARNED_OFFSET_STD_M,
@@ -37,6 +38,20 @@ log = logging.getLogger(__name__)
 #: of the width's L (the detector's shoulder keypoints sit a few cm off the reference's: 28-35 cm
 #: against 33.3 on the shared recording's 12 pairs)
 WIDTH_L_GATE = 0.10
+
+
+class ScaleChoice(NamedTuple):
+    """:func:`choose_scale`'s pick: proportions (cm at L = 1), L (dimensionless), its path cost,
+    the hypothesis's candidates over the whole L range, index (T,) the chosen candidate per
+    frame into them, and offset_correction_m, the learned eye-to-N offset correction (metres;
+    None: not learned)."""
+
+    proportions: Proportions
+    L: float
+    cost: float
+    candidates: list
+    index: np.ndarray
+    offset_correction_m: float | None
 
 
 def _wrist_depth_stds(measurements: list[Measurement]) -> np.ndarray:
@@ -116,7 +131,7 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                  *, n_modes: int = 4, min_neck_frames: float = 0.3, offset_std_m: float = NECK_OFFSET_STD_M,
                  learn_offset: bool = True, prior: ProportionPrior | None = None,
                  width_m: float | None = None, width_gate: float = WIDTH_L_GATE, more_unary=None,
-                 map_fn=None) -> tuple | None:
+                 map_fn=None) -> ScaleChoice | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
     hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
@@ -128,8 +143,7 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     pair is scored by its Viterbi path cost (``viterbi.OfflinePath.choose``) with the depth of
     each candidate's N against the N measured from the eyes as an extra unary cost
     (``neck.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
-    too far. Returns (proportions, L, cost, wide candidates, path, offset correction) of the
-    cheapest (the path: (T,) chosen index into those candidates), or None when fewer than
+    too far. Returns the cheapest as a :class:`ScaleChoice`, or None when fewer than
     ``min_neck_frames`` of the frames have a measured N (no evidence beyond the closing L: the
     caller keeps its heuristic).
 
@@ -197,5 +211,5 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
     for (props, _), (wide, modes_scored) in zip(hypotheses, runs):
         for L0, cost, idx, corr in modes_scored:
             if best is None or cost < best[2]:
-                best = (props, L0, cost, wide, idx, corr)
+                best = ScaleChoice(props, L0, cost, wide, idx, corr)
     return best

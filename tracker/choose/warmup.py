@@ -11,9 +11,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tracker.choose.body_model import ONLINE_L_WINDOW, narrowed, reach, scale_with_width, width_gate
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
-from tracker.choose.scale import WIDTH_L_GATE, choose_scale, noise_matched_params
+from tracker.choose.scale import ScaleChoice, choose_scale, noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.viterbi import choose_offline, choose_offline_cost
 from tracker.geometry.skeleton import Proportions
@@ -28,10 +29,6 @@ from tracker.measure.neck import (
 
 #: frames the streaming pass buffers before the online tracker locks (its only look-ahead)
 WARMUP_FRAMES = 30
-#: primary mode, the warm-up's scale from the shoulder width: the online candidates' L range, relative,
-#: around it (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up": 0.10
-#: and 0.15 against the whole range; wider than the offline pass's 0.06, the 30 frames' width is a few % off)
-WIDTH_L_WINDOW = 0.15
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,7 +55,7 @@ class OnlineSetup:
 
 def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tparams: TrackingParams,
             camera, build, *, primary_mode: bool, width_m: float | None = None, arms: Proportions | None = None,
-            more_unary=None, width_window: float = 0.06, width_min_reach: float = 0.05) -> OnlineSetup:
+            more_unary=None) -> OnlineSetup:
     """Settle the online tracker's parameters on the first frames (no look-ahead beyond them).
 
     On the warm-up frames' measurements and streaming candidates (built with ``cparams`` over the
@@ -73,11 +70,10 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     scores the L modes near the width's L, and that L), ``arms`` the measured-bones proportions
     (a second hypothesis; with it every hypothesis is scored at the width's L only),
     ``more_unary(cands) -> per frame (K,) costs`` the inner joints' depth cost of the warm-up
-    frames (added to the scale choice's and the final choice's unary). The width is dropped when
-    the L window ``width_window`` (relative) around its L leaves candidates on fewer than
-    ``width_min_reach`` of the frames the streaming candidates cover (its L does not close this
-    person's chains). The winning proportions become the online candidates'; their L range is
-    narrowed to ``WIDTH_L_WINDOW`` around the L where the width was used, else stays whole.
+    frames (added to the scale choice's and the final choice's unary). The width is dropped where
+    its L does not close this person's chains (``body_model.scale_with_width``, as in the offline
+    pass). The winning proportions become the online candidates'; their L range is narrowed to
+    ``body_model.ONLINE_L_WINDOW`` around the L where the width was used, else stays whole.
     """
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
@@ -91,22 +87,16 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
             cp_pr = replace(cparams, proportions=pr)
             return [build(cp_pr, cparams.typical_L(), m) for m in meas]
 
-        used_width = False
-        for w in ((width_m, None) if width_m is not None else (None,)):
-            pick = choose_scale(meas, hyps, cands_of, camera, tp, width_m=w,
-                                width_gate=0.0 if len(hyps) > 1 else WIDTH_L_GATE, more_unary=more_unary)
-            if w is None or pick is None:
-                break
-            # the width's L must close this person's chains (as in the offline pass)
-            L_w = float(pick[1])
-            cp_w = replace(cparams, proportions=pick[0], L_range=(L_w / (1.0 + width_window), L_w * (1.0 + width_window)))
-            got = sum(1 for m in meas if len(build(cp_w, L_w, m)))
-            if got >= width_min_reach * sum(1 for c in cands if len(c)):
-                used_width = True
-                break
+        def choose(w: float | None) -> ScaleChoice | None:
+            return choose_scale(meas, hyps, cands_of, camera, tp, width_m=w, width_gate=width_gate(arms),
+                                more_unary=more_unary)
+
+        # the width's L must close this person's chains (as in the offline pass)
+        pick, with_width = scale_with_width(choose, width_m, cparams, lambda cp, L: [build(cp, L, m) for m in meas],
+                                            reach(cands))
         if pick is not None:
-            L_ref, corr, props = pick[1], (pick[5] or 0.0), pick[0]
-            window = WIDTH_L_WINDOW if used_width else None
+            L_ref, corr, props = pick.L, (pick.offset_correction_m or 0.0), pick.proportions
+            window = ONLINE_L_WINDOW if with_width is not None else None
     if L_ref is None:
         # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
         # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
@@ -114,10 +104,10 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
         L_ref = float(L0) if np.isfinite(L0) else None
     # without the width the L range stays whole: on 30 frames the scale is often wrong (no proportion
     # search), and a narrowed range then leaves the tracker nothing in its gate (measured: it coasts
-    # and is lost); the width's L is narrowed to WIDTH_L_WINDOW around it
+    # and is lost); the width's L is narrowed to ONLINE_L_WINDOW around it
     cp = cparams if props == cparams.proportions else replace(cparams, proportions=props)
     if window is not None:
-        cp = replace(cp, L_range=(L_ref / (1.0 + window), L_ref * (1.0 + window)))
+        cp = narrowed(cp, props, L_ref, window)
     if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
         meas = relocate_neck(meas, camera, corr)
     else:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tracker.choose.body_model import BodyModel, all_views_body, narrowed, primary_body, reach
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.fill import FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cover_track, fill_holes, merge_candidates
 from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points, split_forearm
@@ -31,8 +32,7 @@ from tracker.choose.proportion_prior import ProportionPrior
 from tracker.choose.proportions import identifiability_line
 from tracker.choose.refine import REFINE_PRIOR_GAIN
 from tracker.choose.refine_batch import refine_track
-from tracker.choose.scale import WIDTH_L_GATE, calibrate_proportions, choose_scale, noise_matched_params
-from tracker.choose.scale_modes import smallest_supported_L
+from tracker.choose.scale import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
 from tracker.choose.smoothing import smooth_track
@@ -45,9 +45,7 @@ from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIG
                                     fit_views, frame_depths, narrow_all_views)
 from tracker.run.fork_map import Forked, fork_each, fork_map, forked_map
 from tracker.run.params import RunParams
-from tracker.run.scale_evidence import WIDTH_MIN_REACH, depth_cost_fn, scale_evidence
-from tracker.run.scale_evidence import narrowed as _narrowed
-from tracker.run.scale_evidence import reach as _reach
+from tracker.run.scale_evidence import depth_cost_fn, scale_evidence
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
@@ -136,69 +134,29 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         return fork_map(lambda m: params.candidates(cp, L_prior, m), meas, enabled=forks)
 
     stream_cands, wide_cp = cands, None
-    L_ref, props = (1.0 if cfg.skeleton.known_bones else None), cparams.proportions
     evidence = evidence_of.result()
     depth_cost = depth_cost_fn(evidence.inner, primary)   # cands -> the joint depth costs, or None
-    scale_notes = list(evidence.notes)   # primary mode: what the scale choice measured (the summary's "scale" line)
-    narrowed = None   # primary mode with the shoulder width: (candidate params, candidates) already built
-    L_log_std = None   # all-views: the 1-sigma (log) of the choice's L, from the bones' spread (scale prior)
-    bone_spread = None   # all-views: the triangulated bones' relative spread (the sequence fit's bone term)
+    body = BodyModel(cparams.proportions, 1.0 if cfg.skeleton.known_bones else None,
+                     source="given" if cfg.skeleton.known_bones else "defaults", notes=evidence.notes)
+    with_width = None   # primary mode with the shoulder width: (candidate params, candidates) already built
+    if calibrate and primary_mode:
+        body, with_width = primary_body(meas, cparams.proportions, report, evidence.arms, evidence.width_m, cparams,
+                                        primary, tparams, candidates_with, L_stream, reach(stream_cands),
+                                        notes=evidence.notes, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
+                                        prior=prior, more_unary=depth_cost,
+                                        map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
+    elif calibrate and report is not None:
+        body = replace(all_views_body(report), notes=evidence.notes)
+    props, L_ref = body.proportions, body.L
     if calibrate and (report is not None or primary_mode):
-        if primary_mode:
-            # the ratios and the scale are weakly determined by the closing L alone (module
-            # docstring): the defaults and the calibrated proportions compete, each at its L modes
-            # (a calibration that kept the prior's median fitted nothing: no BIC penalty)
-            k_fit = 2 if report is not None and report.get("identified", True) else 0
-            hyps = [(cparams.proportions, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
-            width, arms = evidence.width_m, evidence.arms
-            if arms is not None:
-                # the measured bones compete with the others; with the width they fix L itself
-                hyps = hyps + [(arms, 0)]
-            for w in ((width, None) if width is not None else (None,)):
-                pick = choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
-                                    primary, tparams, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
-                                    prior=prior, width_m=w, width_gate=0.0 if arms is not None else WIDTH_L_GATE,
-                                    more_unary=depth_cost,
-                                    map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
-                if w is None or pick is None:
-                    break
-                # the width's L must close this person's chains: else (a shoulder-to-arm ratio unlike
-                # the hypotheses') its narrowed window leaves (nearly) every frame without a candidate
-                cp_w = _narrowed(cparams, pick[0], pick[1])
-                narrowed = (cp_w, candidates_with(cp_w, pick[1]))
-                if _reach(narrowed[1]) >= WIDTH_MIN_REACH * _reach(stream_cands):
-                    break
-                log.info("primary-mode scale: the shoulder width's L %.4f closes %d of %d frames; not used",
-                         pick[1], _reach(narrowed[1]), _reach(stream_cands))
-                narrowed = None
-            if pick is not None:
-                props, L_ref = pick[0], pick[1]
-                log.info("primary-mode scale: %s, L %.4f", props, L_ref)
-                if arms is not None:
-                    scale_notes.append("the measured bones " + ("chosen" if props == arms else "not chosen")
-                                       + (" (the width's L closes too few frames: not used)" if narrowed is None else ""))
-            elif report is not None:
-                props = report["proportions"]
-                wide = candidates_with(replace(cparams, proportions=props), L_stream)
-                L_ref = smallest_supported_L(wide, tparams)
-                L_ref = L_ref if np.isfinite(L_ref) else None
-                log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L_ref)
-        else:
-            # the candidates keep the triangulated joints' own scale (their chains close there); the
-            # bones of the refinement or the fit take the MAP within the scale prior
-            props = report["proportions"]
-            L_data = float(report.get("L_data", report["L"]))
-            L_ref = L_data if np.isfinite(L_data) else None
-            L_log_std = report.get("L_data_log_std")
-            bone_spread = report.get("bone_rel_spread")
         cparams = replace(cparams, proportions=props)
         if hand_cm_of is not None and L_ref is not None:
             cparams = replace(cparams, hand_cm=hand_cm_of(L_ref))
         wide_cp = cparams
         if L_ref is not None:
-            cparams = _narrowed(cparams, props, L_ref)
-        reuse = narrowed is not None and narrowed[0] == cparams
-        cands = narrowed[1] if reuse else candidates_with(cparams, L_ref or L_stream)
+            cparams = narrowed(cparams, props, L_ref)
+        reuse = with_width is not None and with_width[0] == cparams
+        cands = with_width[1] if reuse else candidates_with(cparams, L_ref or L_stream)
     def unary_of(seq: list[FrameCandidates]) -> list[np.ndarray] | None:
         """Primary mode's per-candidate extras: the N depth cost, and the joint depths' (``depth_cost``)."""
         if not primary_mode:
@@ -226,10 +184,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     smoothed = smooth_track(joints, valid, tparams)
-    if L is not None and L_log_std is not None and scale_prior is not None:
+    if L is not None and body.L_log_std is not None and scale_prior is not None:
         # the choice's L comes from the triangulated joints, whose depth errors inflate every bone on a
         # narrow rig (L 1.5-1.9 for a true 0.8-1.0): the MAP within the scale prior (tracker.choose.scale_prior)
-        L = scale_prior.map_L(L, L_log_std)
+        L = scale_prior.map_L(L, body.L_log_std)
     if cfg.skeleton.known_bones and not primary_mode and L is not None:
         # all-views with the person's bones given: the triangulated candidates' L is their own (1.6-2.0 on
         # a narrow rig for the given bones' 1, benchmarks/README.md "Session 11"), not the person's
@@ -242,7 +200,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         if not use_fit:
             return _refine(j, prior, ok, meas, params, cfg, L_fit, props,
                            map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
-        return _fit(j, prior, ok, meas, params, cfg, L_fit, props, bone_spread)
+        return _fit(j, prior, ok, meas, params, cfg, L_fit, props, body.bone_rel_spread)
 
     refined = refine(joints, smoothed, valid)
     source = [""] * len(cands)
@@ -266,8 +224,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
             source[t] = FLAG_HELD
     margin, doubt = review.result()
     calibration = calibration_summary(report)
-    if scale_notes:
-        calibration = {**(calibration or {}), "scale": "; ".join(scale_notes)}
+    if body.notes:
+        calibration = {**(calibration or {}), "scale": "; ".join(body.notes)}
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
                         doubt, tuple(source), calibration)
 

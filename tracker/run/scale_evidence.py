@@ -11,11 +11,10 @@ first frames only (no look-ahead beyond them). World metres.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.choose.candidates import CandidateParams
 from tracker.choose.proportions import scaled_proportions
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
@@ -27,15 +26,6 @@ from tracker.run.params import RunParams
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
-
-#: after calibration the solver searches L within this relative window around the calibrated L
-L_WINDOW = 0.06
-#: primary mode, ``measurements.shoulder_width``: the shoulder width measured from the shoulders' stereo
-#: depths fixes the scale choice's L (``choose_scale``) only when the L window narrowed around it gives
-#: candidates on at least this share of the frames the streaming pass has candidates on (measured on
-#: the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
-WIDTH_MIN_REACH = 0.05
-
 
 @dataclass(frozen=True, eq=False)
 class ScaleEvidence:
@@ -82,16 +72,6 @@ def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera, offset: i
         n = len(cands)
         return joint_depth_costs(cands, pts[offset:offset + n], std[offset:offset + n], camera)
     return cost
-
-
-def narrowed(cparams: CandidateParams, props: Proportions, L_ref: float) -> CandidateParams:
-    """``cparams`` with ``props`` and the solver's L window ``L_WINDOW`` around ``L_ref``."""
-    return replace(cparams, proportions=props, L_range=(L_ref / (1.0 + L_WINDOW), L_ref * (1.0 + L_WINDOW)))
-
-
-def reach(cands: list[FrameCandidates]) -> int:
-    """The number of frames with at least one candidate."""
-    return sum(1 for c in cands if len(c))
 
 
 def shoulder_points_of(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> np.ndarray:

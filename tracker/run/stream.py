@@ -35,8 +35,7 @@ from tracker.run.prefetch import Prefetcher, ReadFrame, jpeg_encoder, read_frame
 from tracker.run.progress import Progress
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
-from tracker.run.scale_evidence import (L_WINDOW, WIDTH_MIN_REACH, RunningWidth, depth_cost_fn, scale_evidence,
-                                        shoulder_points_of)
+from tracker.run.scale_evidence import RunningWidth, depth_cost_fn, scale_evidence, shoulder_points_of
 from tracker.run.stages import StreamFrame, frame_record, measure, measure_keypoints
 from tracker.types import Choice
 
@@ -137,8 +136,7 @@ class StreamPass:
         ev = scale_evidence(meas, p, self.rec.cfg, p.cparams.proportions)
         su = warm_up(meas, [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
                      p.candidates, primary_mode=p.primary_mode, width_m=ev.width_m, arms=ev.arms,
-                     more_unary=depth_cost_fn(ev.inner, p.primary), width_window=L_WINDOW,
-                     width_min_reach=WIDTH_MIN_REACH)
+                     more_unary=depth_cost_fn(ev.inner, p.primary))
         self.tracker = OnlineTracker(su.tparams)
         var = su.tparams.L_std ** 2 if su.L_ref is not None else None
         if self.rec.cfg.tracking.online_refine:

@@ -1,0 +1,159 @@
+"""The body model of one recording: this person's bone proportions and body scale L, decided once.
+
+:class:`BodyModel` is the one typed decision the offline pass and the online warm-up take
+(``run.offline``, ``choose.warmup``): proportions, L (height / 180 cm, dimensionless), its
+1-sigma in log, where it came from, whether the data identified it, and what was measured.
+Primary mode decides it with :func:`primary_body` (the defaults, the calibrated and the measured
+proportions compete in :func:`tracker.choose.scale.choose_scale`, the shoulder width used where
+its L closes this person's chains: :func:`scale_with_width`); all-views with :func:`all_views_body`
+(the proportions calibrated on the triangulated joints). The solver's L window is then narrowed
+around the decided L by one rule, :func:`narrowed`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from tracker.choose.candidates import CandidateParams
+from tracker.choose.scale import WIDTH_L_GATE, ScaleChoice, choose_scale
+from tracker.choose.scale_modes import smallest_supported_L
+from tracker.geometry.skeleton import Proportions
+from tracker.types import FrameCandidates
+
+log = logging.getLogger(__name__)
+
+#: the offline pass: the solver searches L within this relative window around the decided L
+L_WINDOW = 0.06
+#: the online tracker after a warm-up that used the shoulder width: its L window around that L
+#: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up": 0.10 and
+#: 0.15 against the whole range; wider than the offline pass's, the 30 frames' width is a few % off)
+ONLINE_L_WINDOW = 0.15
+#: primary mode: the shoulder width fixes the scale choice's L only when the L window narrowed around
+#: it gives candidates on at least this share of the frames the streaming pass has candidates on
+#: (measured on the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
+WIDTH_MIN_REACH = 0.05
+
+#: where a body model's proportions came from
+SOURCES = ("defaults", "calibrated", "measured-bones", "given")
+
+
+@dataclass(frozen=True, eq=False)
+class BodyModel:
+    """One recording's body: proportions (cm at L = 1), L (None: not decided), and their evidence.
+
+    L_log_std : 1-sigma of log L (all-views: from the triangulated bones' spread; None: not
+    measured). source : one of :data:`SOURCES`. identified : False when the calibration kept its
+    prior's median (the data did not identify the ratios). notes : what the decision measured,
+    for the summary's ``scale`` line. bone_rel_spread : all-views, the triangulated bones'
+    relative spread (the sequence fit's bone term; None: not measured).
+    """
+
+    proportions: Proportions
+    L: float | None
+    L_log_std: float | None = None
+    source: str = "defaults"
+    identified: bool = True
+    notes: tuple[str, ...] = ()
+    bone_rel_spread: float | None = None
+
+
+def narrowed(cparams: CandidateParams, props: Proportions, L: float, window: float | None = None) -> CandidateParams:
+    """``cparams`` with ``props`` and the solver's L window ``window`` (relative; None: ``L_WINDOW``) around ``L``.
+
+    The one narrowing rule, shared by the offline pass and the warm-up.
+    """
+    window = L_WINDOW if window is None else float(window)
+    return replace(cparams, proportions=props, L_range=(L / (1.0 + window), L * (1.0 + window)))
+
+
+def reach(cands: list[FrameCandidates]) -> int:
+    """The number of frames with at least one candidate."""
+    return sum(1 for c in cands if len(c))
+
+
+def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width_m: float | None, cparams: CandidateParams,
+                     candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], stream_reach: int
+                     ) -> tuple[ScaleChoice | None, tuple[CandidateParams, list[FrameCandidates]] | None]:
+    """Primary mode's scale choice with the shoulder width where its L closes this person's chains.
+
+    ``choose(width_m or None)`` is :func:`choose_scale` with the width given or not; the width is
+    used when the window :func:`narrowed` around the chosen L gives candidates
+    (``candidates_with(cparams, L_prior)``) on at least ``WIDTH_MIN_REACH`` of ``stream_reach``
+    frames (else a shoulder-to-arm ratio unlike the hypotheses' leaves nearly every frame without
+    a candidate), else the choice is made again without it. Returns (the choice or None, the
+    narrowed parameters and candidates where the width was used, else None).
+    """
+    for w in ((width_m, None) if width_m is not None else (None,)):
+        pick = choose(w)
+        if w is None or pick is None:
+            return pick, None
+        cp_w = narrowed(cparams, pick.proportions, pick.L)
+        cands_w = candidates_with(cp_w, pick.L)
+        if reach(cands_w) >= WIDTH_MIN_REACH * stream_reach:
+            return pick, (cp_w, cands_w)
+        log.info("primary-mode scale: the shoulder width's L %.4f closes %d of %d frames; not used",
+                 pick.L, reach(cands_w), stream_reach)
+    return None, None   # not reached: the last pass has no width
+
+
+def width_gate(arms: Proportions | None) -> float:
+    """The scale choice's L gate around the width's L: none (0) when measured bones compete (with
+    the width they fix L itself), else ``WIDTH_L_GATE``."""
+    return 0.0 if arms is not None else WIDTH_L_GATE
+
+
+def primary_body(meas: list, defaults: Proportions, report: dict | None, arms: Proportions | None,
+                 width_m: float | None, cparams: CandidateParams, camera, tparams,
+                 candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], L_stream: float,
+                 stream_reach: int, notes: tuple[str, ...] = (), **choose_kw
+                 ) -> tuple[BodyModel, tuple[CandidateParams, list[FrameCandidates]] | None]:
+    """Primary mode's body model of a whole recording, and the width's narrowed candidates (or None).
+
+    The hypotheses are the defaults, the calibrated proportions of ``report``
+    (``scale.calibrate_proportions``; a fit that kept the prior's median pays no BIC penalty) and
+    the measured bones ``arms``, each at its L modes (:func:`scale_with_width`; ``choose_kw`` goes
+    to :func:`choose_scale`). Without N from the eyes the calibrated proportions take the smallest
+    well-supported L mode of their candidates over the whole window (L None when none has an L).
+    """
+    k_fit = 2 if report is not None and report.get("identified", True) else 0
+    hyps = ([(defaults, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
+            + ([(arms, 0)] if arms is not None else []))
+
+    def choose(w: float | None) -> ScaleChoice | None:
+        return choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
+                            camera, tparams, width_m=w, width_gate=width_gate(arms), **choose_kw)
+
+    pick, with_width = scale_with_width(choose, width_m, cparams, candidates_with, stream_reach)
+    identified = bool(report.get("identified", True)) if report is not None else True
+    notes = list(notes)
+    if pick is not None:
+        props, L = pick.proportions, float(pick.L)
+        log.info("primary-mode scale: %s, L %.4f", props, L)
+        if arms is not None:
+            notes.append("the measured bones " + ("chosen" if props == arms else "not chosen")
+                         + (" (the width's L closes too few frames: not used)" if with_width is None else ""))
+        source = ("measured-bones" if arms is not None and props == arms else
+                  "calibrated" if report is not None and props == report["proportions"] else "defaults")
+        return BodyModel(props, L, source=source, identified=identified, notes=tuple(notes)), with_width
+    if report is None:
+        return BodyModel(defaults, None, notes=tuple(notes)), None
+    props = report["proportions"]
+    L0 = smallest_supported_L(candidates_with(replace(cparams, proportions=props), L_stream), tparams)
+    L = float(L0) if np.isfinite(L0) else None
+    log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L)
+    return BodyModel(props, L, source="calibrated", identified=identified, notes=tuple(notes)), None
+
+
+def all_views_body(report: dict) -> BodyModel:
+    """All-views' body model from the proportions calibrated on the triangulated joints: the
+    candidates keep those joints' own scale (``L_data``, where their chains close), with its
+    log 1-sigma and the bones' spread for the scale prior and the sequence fit."""
+    L_data = float(report.get("L_data", report["L"]))
+    return BodyModel(report["proportions"], L_data if np.isfinite(L_data) else None,
+                     L_log_std=report.get("L_data_log_std"), source="calibrated",
+                     identified=bool(report.get("identified", True)),
+                     bone_rel_spread=report.get("bone_rel_spread"))
