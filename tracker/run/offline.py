@@ -83,6 +83,24 @@ class OfflineTrack:
     calibration: dict | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class _Decided:
+    """The offline pass's body model and the candidates it chose among (see :func:`_decide`).
+
+    cparams : the candidate parameters of ``cands`` (narrowed around ``body.L`` where it is
+    decided); wide_cp : the same before narrowing (None: the candidates were not rebuilt).
+    report : the proportion calibration's report (None: not calibrated). depth_cost : primary
+    mode's inner-joint depth cost ``cands -> per frame (K,)`` or None.
+    """
+
+    body: BodyModel
+    cparams: CandidateParams
+    wide_cp: CandidateParams | None
+    cands: list[FrameCandidates]
+    report: dict | None
+    depth_cost: object
+
+
 def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
                 cfg: RecordingConfig, online: np.ndarray | None = None) -> OfflineTrack:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine.
@@ -95,74 +113,19 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     online : (T, 7, 3) the online track, world metres: the frames where it has an estimate and the
     offline track has none are bridged or held (``choose.fill.cover_track``; None: they are not).
     """
-    primary = params.primary
-    cparams = params.cparams
-    tparams = noise_matched_params(params.tparams, meas, cparams)
-    primary_mode = params.primary_mode
-
-    # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
-    calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
-    prior = proportion_prior(cfg)
-    scale_prior = body_scale_prior(cfg)
-    hand_cm_of = _hand_length(meas, params, cfg) if calibrate else None       # the hand segment (issue 13)
-    if hand_cm_of is not None:
-        cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
+    primary, primary_mode = params.primary, params.primary_mode
+    tparams = noise_matched_params(params.tparams, meas, params.cparams)
     forks = cfg.measurements.image_worker == "auto"   # pure work in a forked child beside this one (run.fork_map)
-    # primary mode: the elbows' and shoulders' own stereo depths score the branches (measure.joint_stereo)
-    # with the shoulder width and the measured bones (run.scale_evidence; empty in all-views): they
-    # do not depend on the calibration, so a child measures them meanwhile
-    evidence_of = Forked(lambda props=cparams.proportions: scale_evidence(meas, params, cfg, props),
-                         enabled=forks and params.primary_mode and bool(meas))
-    try:
-        report = (calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, scale_prior,
-                                        map_of=lambda fn: forked_map(fn, enabled=forks))
-                  if calibrate else None)
-    except BaseException:
-        evidence_of.cancel()
-        raise
-    fused = any(WRISTS_FUSED in m.sources for m in meas)
-    if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
-        report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
-
-    def candidates_with(cp: CandidateParams, L_prior: float):
-        if cp == params.cparams and len(stream_cands) == len(meas):
-            # the streaming pass built these with the same settings: they are the same, except where
-            # no closed chain fixes L (neck-only), the one mode whose candidates depend on L_prior
-            return [params.candidates(cp, L_prior, m) if m.mode == "neck-only" else c
-                    for m, c in zip(meas, stream_cands)]
-        # per frame and pure: half of the frames in a forked child, beside this process (run.fork_map)
-        return fork_map(lambda m: params.candidates(cp, L_prior, m), meas, enabled=forks)
-
-    stream_cands, wide_cp = cands, None
-    evidence = evidence_of.result()
-    depth_cost = depth_cost_fn(evidence.inner, primary)   # cands -> the joint depth costs, or None
-    body = BodyModel(cparams.proportions, 1.0 if cfg.skeleton.known_bones else None,
-                     source="given" if cfg.skeleton.known_bones else "defaults", notes=evidence.notes)
-    with_width = None   # primary mode with the shoulder width: (candidate params, candidates) already built
-    if calibrate and primary_mode:
-        body, with_width = primary_body(meas, cparams.proportions, report, evidence.arms, evidence.width_m, cparams,
-                                        primary, tparams, candidates_with, L_stream, reach(stream_cands),
-                                        notes=evidence.notes, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
-                                        prior=prior, more_unary=depth_cost,
-                                        map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
-    elif calibrate and report is not None:
-        body = replace(all_views_body(report), notes=evidence.notes)
+    d = _decide(meas, cands, L_stream, params, cfg, tparams, forks)
+    body, stream_cands, cands = d.body, cands, d.cands
     props, L_ref = body.proportions, body.L
-    if calibrate and (report is not None or primary_mode):
-        cparams = replace(cparams, proportions=props)
-        if hand_cm_of is not None and L_ref is not None:
-            cparams = replace(cparams, hand_cm=hand_cm_of(L_ref))
-        wide_cp = cparams
-        if L_ref is not None:
-            cparams = narrowed(cparams, props, L_ref)
-        reuse = with_width is not None and with_width[0] == cparams
-        cands = with_width[1] if reuse else candidates_with(cparams, L_ref or L_stream)
+
     def unary_of(seq: list[FrameCandidates]) -> list[np.ndarray] | None:
-        """Primary mode's per-candidate extras: the N depth cost, and the joint depths' (``depth_cost``)."""
+        """Primary mode's per-candidate extras: the N depth cost, and the joint depths' (``d.depth_cost``)."""
         if not primary_mode:
             return None
         out = neck_costs(seq, meas, primary, NECK_OFFSET_STD_M)
-        return out if depth_cost is None else [a + b for a, b in zip(out, depth_cost(seq))]
+        return out if d.depth_cost is None else [a + b for a, b in zip(out, d.depth_cost(seq))]
 
     extra = unary_of(cands)
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
@@ -181,19 +144,9 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     # a child computes them while this one smooths and refines (a failure here: the object's end stops it)
     review = Forked(review_of, enabled=forks)
-    Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
-    L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     smoothed = smooth_track(joints, valid, tparams)
-    if L is not None and body.L_log_std is not None and scale_prior is not None:
-        # the choice's L comes from the triangulated joints, whose depth errors inflate every bone on a
-        # narrow rig (L 1.5-1.9 for a true 0.8-1.0): the MAP within the scale prior (tracker.choose.scale_prior)
-        L = scale_prior.map_L(L, body.L_log_std)
-    if cfg.skeleton.known_bones and not primary_mode and L is not None:
-        # all-views with the person's bones given: the triangulated candidates' L is their own (1.6-2.0 on
-        # a narrow rig for the given bones' 1, benchmarks/README.md "Session 11"), not the person's
-        L = 1.0
+    L = _track_L(cands, idx, body, cfg, primary_mode)
     L_fit = L if L is not None else L_stream
-
     use_fit = _sequence_fit_applies(cfg, params, smoothed)
 
     def refine(j: np.ndarray, prior: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -204,30 +157,119 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     refined = refine(joints, smoothed, valid)
     source = [""] * len(cands)
-    if wide_cp is not None:
+    if d.wide_cp is not None:
         # the candidates were rebuilt: the frames they left empty, where the smoothed track does not
         # reach, take the best candidate of the wide window (calibrated proportions, and the
         # streaming candidates); the other frames keep their result
         def fallback_of(t: int) -> FrameCandidates:
-            return merge_candidates(params.candidates(wide_cp, L_ref or L_stream, meas[t]), stream_cands[t])
+            return merge_candidates(params.candidates(d.wide_cp, L_ref or L_stream, meas[t]), stream_cands[t])
 
         cands, idx, joints, refined = _fallback_wide(cands, idx, refined, fallback_of, extra, unary_of, tparams,
                                                      ref, refine, source)
-    for t in np.flatnonzero(np.isfinite(refined).any(axis=(1, 2)) & (idx < 0)):
-        source[t] = source[t] or FLAG_BRIDGED
-    if online is not None:   # where the online tracker coasted beyond the smoothed track's reach
-        refined, bridged, held = cover_track(refined, joints, idx >= 0, np.isfinite(online).any(axis=(1, 2)),
-                                             tparams)
-        for t in np.flatnonzero(bridged):
-            source[t] = FLAG_BRIDGED
-        for t in np.flatnonzero(held):
-            source[t] = FLAG_HELD
+    refined = _covered(refined, joints, idx, online, tparams, source)
     margin, doubt = review.result()
-    calibration = calibration_summary(report)
+    calibration = calibration_summary(d.report)
     if body.notes:
         calibration = {**(calibration or {}), "scale": "; ".join(body.notes)}
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
                         doubt, tuple(source), calibration)
+
+
+def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stream: float, params: RunParams,
+            cfg: RecordingConfig, tparams: TrackingParams, forks: bool) -> _Decided:
+    """The offline pass's body model (``choose.body_model``) and the candidates rebuilt with it.
+
+    The proportion calibration and primary mode's scale evidence (``run.scale_evidence``, measured in
+    a forked child meanwhile: it does not depend on the calibration) decide the body; the candidates
+    are then rebuilt with its proportions in the L window narrowed around its L (the streaming ones
+    where the settings are theirs). With ``skeleton.known_bones`` or without calibration they stay.
+    """
+    primary, primary_mode, cparams = params.primary, params.primary_mode, params.cparams
+    # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
+    calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
+    prior = proportion_prior(cfg)
+    hand_cm_of = _hand_length(meas, params, cfg) if calibrate else None       # the hand segment (issue 13)
+    if hand_cm_of is not None:
+        cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
+    evidence_of = Forked(lambda props=cparams.proportions: scale_evidence(meas, params, cfg, props),
+                         enabled=forks and primary_mode and bool(meas))
+    try:
+        report = (calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, body_scale_prior(cfg),
+                                        map_of=lambda fn: forked_map(fn, enabled=forks))
+                  if calibrate else None)
+    except BaseException:
+        evidence_of.cancel()
+        raise
+    fused = any(WRISTS_FUSED in m.sources for m in meas)
+    if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
+        report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
+
+    def candidates_with(cp: CandidateParams, L_prior: float) -> list[FrameCandidates]:
+        if cp == params.cparams and len(stream_cands) == len(meas):
+            # the streaming pass built these with the same settings: they are the same, except where
+            # no closed chain fixes L (neck-only), the one mode whose candidates depend on L_prior
+            return [params.candidates(cp, L_prior, m) if m.mode == "neck-only" else c
+                    for m, c in zip(meas, stream_cands)]
+        # per frame and pure: half of the frames in a forked child, beside this process (run.fork_map)
+        return fork_map(lambda m: params.candidates(cp, L_prior, m), meas, enabled=forks)
+
+    evidence = evidence_of.result()
+    depth_cost = depth_cost_fn(evidence.inner, primary)   # cands -> the joint depth costs, or None
+    body = BodyModel(cparams.proportions, 1.0 if cfg.skeleton.known_bones else None,
+                     source="given" if cfg.skeleton.known_bones else "defaults", notes=evidence.notes)
+    with_width = None   # primary mode with the shoulder width: (candidate params, candidates) already built
+    if calibrate and primary_mode:
+        body, with_width = primary_body(meas, cparams.proportions, report, evidence.arms, evidence.width_m, cparams,
+                                        primary, tparams, candidates_with, L_stream, reach(stream_cands),
+                                        notes=evidence.notes, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
+                                        prior=prior, more_unary=depth_cost,
+                                        map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
+    elif calibrate and report is not None:
+        body = replace(all_views_body(report), notes=evidence.notes)
+    if not (calibrate and (report is not None or primary_mode)):
+        return _Decided(body, cparams, None, stream_cands, report, depth_cost)
+    cparams = replace(cparams, proportions=body.proportions)
+    if hand_cm_of is not None and body.L is not None:
+        cparams = replace(cparams, hand_cm=hand_cm_of(body.L))
+    wide_cp = cparams
+    if body.L is not None:
+        cparams = narrowed(cparams, body.proportions, body.L)
+    reuse = with_width is not None and with_width[0] == cparams
+    cands = with_width[1] if reuse else candidates_with(cparams, body.L or L_stream)
+    return _Decided(body, cparams, wide_cp, cands, report, depth_cost)
+
+
+def _track_L(cands: list[FrameCandidates], idx: np.ndarray, body: BodyModel, cfg: RecordingConfig,
+             primary_mode: bool) -> float | None:
+    """The offline track's body scale: the median L of the chosen candidates (None: no frame chose
+    one with an L); all-views: the MAP within the scale prior (the triangulated joints' depth errors
+    inflate every bone on a narrow rig: L 1.5-1.9 for a true 0.8-1.0, ``choose.scale_prior``), or 1
+    with the person's bones given (benchmarks/README.md "Session 11")."""
+    Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
+    L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
+    scale_prior = body_scale_prior(cfg)
+    if L is not None and body.L_log_std is not None and scale_prior is not None:
+        L = scale_prior.map_L(L, body.L_log_std)
+    if cfg.skeleton.known_bones and not primary_mode and L is not None:
+        L = 1.0
+    return L
+
+
+def _covered(refined: np.ndarray, joints: np.ndarray, idx: np.ndarray, online: np.ndarray | None,
+             tparams: TrackingParams, source: list[str]) -> np.ndarray:
+    """``refined`` (T, 7, 3) with the frames it estimates without a choice marked ``bridged`` in
+    ``source``, and, with the online track ``online`` (T, 7, 3), the frames where only the online
+    tracker has an estimate bridged or held (``choose.fill.cover_track``). World metres."""
+    for t in np.flatnonzero(np.isfinite(refined).any(axis=(1, 2)) & (idx < 0)):
+        source[t] = source[t] or FLAG_BRIDGED
+    if online is None:
+        return refined
+    refined, bridged, held = cover_track(refined, joints, idx >= 0, np.isfinite(online).any(axis=(1, 2)), tparams)
+    for t in np.flatnonzero(bridged):
+        source[t] = FLAG_BRIDGED
+    for t in np.flatnonzero(held):
+        source[t] = FLAG_HELD
+    return refined
 
 
 def proportion_prior(cfg: RecordingConfig) -> ProportionPrior | None:
