@@ -491,18 +491,11 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
 
     Returns
     -------
-    dict with ``method`` ("chains"), ``proportions``, ``L``, ``defaults``, ``table``,
-    ``n_frames`` and ``spread``: ``objective`` (the robust cost at the optimum),
-    ``objective_defaults`` (the same with the default proportions), ``inlier_fraction``
-    (frames with a closing L within 2 L_rel_std of L) and ``ratios`` (forearm / shoulder,
-    upper arm / shoulder). With a prior also ``identified`` (bool), ``reason`` ("" when
-    identified), ``prior_sigma`` (the estimate's distance from the prior, sigmas), ``evidence``
-    and ``tau``.
-
-    Raises
-    ------
-    InputError : fewer than 5 usable frames (with a prior: fewer than 5 frames give the prior's
-    proportions, not identified, with L NaN).
+    dict: ``method`` ("chains"), ``proportions``, ``L``, ``defaults``, ``table``, ``n_frames``,
+    ``spread`` (``objective`` at the optimum, ``objective_defaults``, ``inlier_fraction``: frames
+    closing within 2 L_rel_std of L, ``ratios`` forearm and upper arm / shoulder); with a prior
+    ``identified``, ``reason`` ("" when identified), ``prior_sigma`` (sigmas), ``evidence``, ``tau``.
+    Raises InputError below 5 usable frames (with a prior: the prior's proportions, L NaN).
     """
     total = _chain_total_cm(defaults)
     if prior is not None:
@@ -529,13 +522,20 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
                 return _prior_kept(prior, defaults, total, extra.pop("L_prior"), len(A), extra.pop("reason"),
                                    **extra)
         c_def, _, _ = evaluate((0.0, 0.0), L_rel_std)
-    _, cost, L, per, lr = found[0]
+    return _chains_report(found[0], r0, total, defaults, len(A), c_def, evaluate, extra)
+
+
+def _chains_report(best: tuple, r0: np.ndarray, total: float, defaults: Proportions, n_frames: int, c_def: float,
+                   evaluate: _ChainAgreement, extra: dict) -> dict:
+    """:func:`estimate_proportions_from_chains`' report of the search's ``best`` (start, cost, L,
+    per-frame costs, log ratios to ``r0``); ``c_def`` the defaults' cost, ``extra`` the prior's keys."""
+    _, cost, L, per, lr = best
     rf, ru = r0 * np.exp(lr)
     m = _chain_m(rf, ru, total) * 100.0
     est = Proportions(float(m[0]), float(m[1]), float(m[2]))
     inlier = float(np.mean(per <= 4.0))
     report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
-              "table": _table(est, defaults), "n_frames": int(len(A)),
+              "table": _table(est, defaults), "n_frames": int(n_frames),
               "spread": {"objective": cost, "objective_defaults": c_def, "inlier_fraction": inlier,
                          "ratios": (float(rf), float(ru)), "evaluations": len(evaluate.Lc_cache),
                          "partial_evaluations": len(evaluate.part_cache)}, **extra}

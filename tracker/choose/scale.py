@@ -188,17 +188,7 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
             L_w = 100.0 * float(width_m) / props.shoulder_width_cm
             modes = np.r_[[L_w], [L0 for L0 in modes if abs(L0 / L_w - 1.0) <= width_gate]]
         for L0 in modes:
-            idx, cost, _ = path.choose(float(L0), extra_unary=extra)
-            corr = None   # None: not learned here (the caller may learn it from the chosen path)
-            if learn_offset:
-                corr = 0.0
-                learned = learn_neck_offset(wide, idx, meas, camera)
-                if learned is not None:
-                    corr = learned[0]
-                    # this hypothesis's own offset; N-built frames (occluded modes) are not scored
-                    dev_c = [d - corr if m.mode == "chain4" else np.full(len(d), np.nan) for d, m in zip(dev, meas)]
-                    idx, cost, _ = path.choose(float(L0),
-                                               extra_unary=neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
+            idx, cost, corr = _mode_path(path, float(L0), extra, wide, dev, nstd, meas, camera, learn_offset)
             cost += k_fit * np.log(max(n_obs, 1))
             if prior is not None:
                 cost += float(prior.cost(log_ratios_of(props)))
@@ -213,3 +203,21 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
             if best is None or cost < best[2]:
                 best = ScaleChoice(props, L0, cost, wide, idx, corr)
     return best
+
+
+def _mode_path(path: OfflinePath, L0: float, extra: list, wide: list, dev: list, nstd: list, meas: list[Measurement],
+               camera, learn_offset: bool) -> tuple[np.ndarray, float, float | None]:
+    """One L mode's cheapest path of :func:`choose_scale`: (T,) index, its cost, and the eye-to-N
+    offset correction (metres) it learned (None: ``learn_offset`` off). With ``learn_offset`` the
+    path is chosen again with its chain4 frames' N costs centred on the learned offset (1-sigma
+    ``LEARNED_OFFSET_STD_M``; N-built frames, the occluded modes, are not scored)."""
+    idx, cost, _ = path.choose(L0, extra_unary=extra)
+    if not learn_offset:
+        return idx, cost, None   # the caller may learn it from the chosen path
+    learned = learn_neck_offset(wide, idx, meas, camera)
+    if learned is None:
+        return idx, cost, 0.0
+    corr = learned[0]
+    dev_c = [d - corr if m.mode == "chain4" else np.full(len(d), np.nan) for d, m in zip(dev, meas)]
+    idx, cost, _ = path.choose(L0, extra_unary=neck_depth_costs(dev_c, nstd, LEARNED_OFFSET_STD_M))
+    return idx, cost, corr
