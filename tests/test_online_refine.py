@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles import project_bones_numpy
 
+from tracker.choose.bone_gn_kernel import bone_gn
 from tracker.choose.online_bones import MIN_SAMPLES, BoneLengths, lateral_lengths
 from tracker.choose.online_noise import joint_covariances
-from tracker.choose.online_refine import OnlineUpdate, project_bones
+from tracker.choose.online_refine import GN_STEPS, OnlineUpdate, project_bones
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import BONES
 from tracker.io.config import load_config
@@ -172,9 +174,9 @@ def test_project_bones_moves_towards_the_lengths_as_the_covariance_allows(scale,
 
 @settings(max_examples=100, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(1e-6, 1e-2), st.sampled_from([(), (0,), (6,), (1, 4)]))
-def test_project_bones_kernel_agrees_with_numpy_lu(seed, var, hidden):
-    """The numba Gauss-Newton (Cholesky) and the numpy reference (LU) agree to rounding, with a
-    correlated covariance, joints far from the bones and hidden joints."""
+def test_project_bones_agrees_with_the_numpy_oracle(seed, var, hidden):
+    """project_bones (its numba Gauss-Newton, Cholesky) and the plain-numpy oracle (LU) agree to
+    rounding, with a correlated covariance, joints far from the bones and hidden joints."""
     rng = np.random.default_rng(seed)
     joints = POSE + rng.normal(scale=0.05, size=POSE.shape)
     joints[list(hidden)] = np.nan
@@ -182,10 +184,26 @@ def test_project_bones_kernel_agrees_with_numpy_lu(seed, var, hidden):
     cov = var * (A @ A.T / 21 + np.eye(21))
     bones = np.array([np.linalg.norm(POSE[a] - POSE[b]) for a, b in BONES]) * rng.uniform(0.8, 1.2, 6)
     got = project_bones(joints, cov, bones, 0.01)
-    want = project_bones(joints, cov, bones, 0.01, kernel=False)
+    want = project_bones_numpy(joints, cov, bones, 0.01)
     assert np.array_equal(np.isnan(got), np.isnan(joints))
+    # not bit for bit: the kernel's Cholesky and its sums in loops round differently from LAPACK's
+    # LU and numpy's BLAS products (~1e-15 m)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert np.abs(got - joints)[np.isfinite(joints)].max() > 1e-6   # it did move
+
+
+def test_project_bones_falls_back_to_lu_where_cholesky_fails():
+    """A covariance that is not positive semi-definite: the kernel's Cholesky stops at a pivot
+    that is not positive and the steps run with numpy's LU, the oracle's bits exactly."""
+    rng = np.random.default_rng(3)
+    joints = POSE + rng.normal(scale=0.05, size=POSE.shape)
+    bones = np.array([np.linalg.norm(POSE[a] - POSE[b]) for a, b in BONES]) * 1.1
+    for cov in (-np.eye(21) * 1e-2, np.diag(np.r_[np.full(20, 1e-3), -1e-4])):
+        mu, Ci = joints.ravel(), np.linalg.inv(cov + np.eye(21) * 1e-12 * max(np.trace(cov), 1e-12))
+        ia, ib = np.array([a for a, _ in BONES]), np.array([b for _, b in BONES])
+        assert not bone_gn(mu, Ci, ia, ib, bones, 100.0, GN_STEPS)[1]   # the kernel gives up
+        got = project_bones(joints, cov, bones, 0.01)
+        assert got.tobytes() == project_bones_numpy(joints, cov, bones, 0.01).tobytes()
 
 
 def test_project_bones_keeps_nan_joints_and_nan_bones():
@@ -212,8 +230,8 @@ def noisy_narrow(tmp_path_factory):
 
 def _online(path, mode: str, refine: bool, frames: int | None = None):
     # the online update alone (the sliding-window fit on top of it: tests/test_online_fit.py)
-    cfg = load_config(path, [f"measurements.joints={mode}", f"tracking.online_refine={str(refine).lower()}",
-                             "tracking.online_fit=off"])
+    cfg = load_config(path, [f"measurements.joints={mode}", f"experimental.online_refine={str(refine).lower()}",
+                             "experimental.online_fit=off"])
     res = run(cfg, sink=None, offline=False, images=False, max_frames=frames)
     return res.online, load_reference(cfg, len(res.frames))
 

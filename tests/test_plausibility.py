@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles import cross, pose_angles_numpy
 
 from tracker.errors import ConfigError, InputError
 from tracker.geometry.camera import Camera
@@ -173,13 +174,12 @@ _coord = st.one_of(st.floats(-1e6, 1e6, width=64), st.just(float("nan")))
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(_coord, _coord, _coord, _coord, _coord, _coord), min_size=1, max_size=9))
-def test_cross_is_numpys_bit_for_bit(rows):
-    from tracker.geometry.plausibility import _cross
-
+def test_oracle_cross_is_numpys_bit_for_bit(rows):
+    """The oracle's cross product (tests/oracles.py) is np.cross's bits: the kernel's reference is numpy's."""
     ab = np.array(rows, dtype=np.float64)
     a, b = ab[:, :3], ab[:, 3:]
-    assert _cross(a, b).tobytes() == np.cross(a, b).tobytes()
-    assert _cross(a[0], b[0]).tobytes() == np.cross(a[0], b[0]).tobytes()
+    assert cross(a, b).tobytes() == np.cross(a, b).tobytes()
+    assert cross(a[0], b[0]).tobytes() == np.cross(a[0], b[0]).tobytes()
 
 
 def _reasons_one_by_one(joints, limits, fwd, residual, tol):
@@ -229,11 +229,9 @@ def test_check_pose_reasons_match_the_per_candidate_reading():
 
 @settings(max_examples=150, deadline=None)
 @given(st.integers(1, 40), st.integers(0, 2**32 - 1), st.floats(0.0, 0.3))
-def test_pose_angles_kernel_matches_numpy_bit_for_bit(K, seed, nan_share):
-    """pose_angles' numba pass gives the plain numpy version's bits, NaN joints, overhead arms,
-    straight arms and coincident joints included."""
-    from tracker.geometry.plausibility import _pose_angles_numpy
-
+def test_pose_angles_matches_the_numpy_oracle_bit_for_bit(K, seed, nan_share):
+    """pose_angles (its numba pass) gives the plain-numpy oracle's bits, NaN joints, overhead arms,
+    straight arms and coincident joints included (the kernel keeps numpy's order of operations)."""
     rng = np.random.default_rng(seed)
     J = np.tile(_neutral_pose(), (K, 1, 1)) + rng.normal(scale=0.2, size=(K, 7, 3))
     J[rng.random((K, 7)) < nan_share] = np.nan
@@ -243,7 +241,7 @@ def test_pose_angles_kernel_matches_numpy_bit_for_bit(K, seed, nan_share):
         J[2, 4] = J[2, 3]                                # zero-length left upper arm
     fwd = rng.normal(size=3)
     got = pose_angles(J, fwd)
-    want = _pose_angles_numpy(J, fwd / np.linalg.norm(fwd))
+    want = pose_angles_numpy(J, fwd / np.linalg.norm(fwd))
     assert set(got) == set(want)
     for key in want:
         assert got[key].shape == want[key].shape

@@ -7,9 +7,11 @@ Unknowns theta (3 F,) world metres: the F estimated joints, flattened joint-majo
 Each step solves ``(Ci + Jb^T Jb) s = Ci (theta - mu) + Jb^T r`` by Cholesky (the matrix is
 symmetric positive definite) and halves s up to 6 times until the cost does not rise.
 
-The plain numpy version (``online_refine._project_bones_numpy``) solves with LAPACK's LU; the
-two agree to rounding (~1e-15 m). The result is only reported (the filter keeps its own
-posterior), so no choice depends on those last bits.
+Its plain-numpy reference, ``bone_gn_numpy`` in ``tests/oracles.py`` (tests/test_online_refine.py
+compares ``project_bones`` with it), solves with LAPACK's LU; the two agree to rounding (~1e-15 m).
+The result is only reported (the filter keeps its own posterior), so no choice depends on those
+last bits. Where a Cholesky pivot is not positive (a covariance that is not positive
+semi-definite), ``project_bones`` runs the same steps with numpy's LU (``online_refine._gn_lu``).
 """
 
 from __future__ import annotations

@@ -40,11 +40,15 @@ _IA = np.array([b[0] for b in BONES])
 _IB = np.array([b[1] for b in BONES])
 
 
-def _gn_numpy(mu: np.ndarray, Ci: np.ndarray, ia: np.ndarray, ib: np.ndarray, lb: np.ndarray, w: float,
-              steps: int) -> np.ndarray:
-    """:func:`project_bones`' Gauss-Newton in plain numpy (``bone_gn_kernel.bone_gn``'s reference and
-    fallback): theta (3 F,) from mu (3 F,), inverse covariance Ci, bones at F-positions ia, ib
-    with lengths lb (metres), weight w = 1 / bone_std_m."""
+def _gn_lu(mu: np.ndarray, Ci: np.ndarray, ia: np.ndarray, ib: np.ndarray, lb: np.ndarray, w: float,
+           steps: int) -> np.ndarray:
+    """:func:`project_bones`' Gauss-Newton with numpy's LU, only where ``bone_gn_kernel.bone_gn``'s
+    Cholesky meets a pivot that is not positive (``Ci + Jb^T Jb`` not numerically positive definite:
+    a covariance that is not positive semi-definite; for a valid one the regularisation of ``Ci``
+    keeps the pivots positive: no frame of the tests' online runs gets here). LU solves such a
+    system too, as the numpy version the kernel replaced did. theta (3 F,) from mu (3 F,), inverse
+    covariance Ci, bones at F-positions ia, ib with lengths lb (metres), weight w = 1 / bone_std_m.
+    (The kernel's reference in the tests is ``tests/oracles.py``.)"""
     th = mu.copy()
 
     def terms(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -83,7 +87,7 @@ def _nanmean(b: np.ndarray) -> float:
 
 
 def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
-                  steps: int = GN_STEPS, *, kernel: bool = True) -> np.ndarray:
+                  steps: int = GN_STEPS) -> np.ndarray:
     """An estimate moved onto bone lengths, as far as its covariance allows.
 
     Parameters
@@ -98,9 +102,9 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     (7, 3) world metres: ``argmin_P (P - joints)^T cov^-1 (P - joints) + sum_b ((|P_a - P_b| - l_b) /
     bone_std_m)^2`` over the estimated joints, by ``steps`` Gauss-Newton steps from ``joints``, each
     halved until the cost does not rise
-    (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints).
-    kernel : run the steps in ``bone_gn_kernel`` (Cholesky; False: numpy's LU, the reference; the
-    two agree to rounding).
+    (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints). The steps run in
+    ``bone_gn_kernel`` (Cholesky; numpy's LU only where Cholesky fails, see :func:`_gn_lu`); its
+    plain-numpy reference (LU) is ``tests/oracles.py``, the two agree to rounding.
     """
     x0 = np.asarray(joints, dtype=np.float64)
     ok = np.isfinite(x0).all(axis=1)
@@ -121,9 +125,9 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     mu = x0[free].ravel()
     ia, ib, lb = pos[_IA[use]], pos[_IB[use]], b[use]
     w = 1.0 / bone_std_m
-    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, w, int(steps)) if kernel else (None, False)
-    if not ok_k:
-        th = _gn_numpy(mu, Ci, ia, ib, lb, w, steps)
+    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, w, int(steps))
+    if not ok_k:   # a Cholesky pivot not positive
+        th = _gn_lu(mu, Ci, ia, ib, lb, w, steps)
     out = x0.copy()
     out[free] = th.reshape(-1, 3)
     return out

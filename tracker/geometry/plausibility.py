@@ -39,7 +39,6 @@ import numpy as np
 
 from tracker.errors import ConfigError, InputError
 from tracker.geometry.plausibility_kernel import pose_terms
-from tracker.geometry.skeleton import Joint
 
 __all__ = ["JointLimits", "check_pose", "pose_angles", "RESIDUAL_TOL_M"]
 
@@ -106,37 +105,6 @@ class JointLimits:
             raise ConfigError(str(exc).split(": ", 1)[-1], path=path, field=f"{table}.{exc.field}") from None
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle between unit vectors (..., 3), degrees; NaN propagates."""
-    c = np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)
-    return np.degrees(np.arccos(c))
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The cross product of (..., 3) vectors: numpy's own products and differences, bit for bit,
-    without its axis handling, which costs more than the arithmetic on a few candidates."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _carry(v: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Apply the smallest rotation taking unit a to unit b (..., 3) to v; NaN where b = -a."""
-    axis = _cross(a, b)
-    c = np.einsum("...i,...i->...", a, b)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = 1.0 / (1.0 + c)
-    k = np.where(1.0 + c > 1e-9, k, np.nan)[..., None]
-    # Rodrigues for the minimal rotation: R v = v + axis x v + (axis x (axis x v)) / (1 + c)
-    axv = _cross(axis, v)
-    return v + axv + k * _cross(axis, axv)
-
-
 def pose_angles(joints: np.ndarray, camera_forward: np.ndarray, *, overhead_skip_deg: float = 25.0) -> dict[str, np.ndarray]:
     """The measures of the module docstring, degrees, per candidate and side.
 
@@ -168,28 +136,6 @@ def pose_angles(joints: np.ndarray, camera_forward: np.ndarray, *, overhead_skip
     back = deg(np.arcsin(np.clip(back, 0.0, 1.0)))
     out["elbow_backbend"] = np.where(over > math.cos(math.radians(overhead_skip_deg)), np.nan, back)
     out["shoulder_tilt"] = deg(np.arcsin(np.clip(np.abs(s @ fwd), 0.0, 1.0)))
-    return out
-
-
-def _pose_angles_numpy(J: np.ndarray, fwd: np.ndarray, overhead_skip_deg: float = 25.0) -> dict[str, np.ndarray]:
-    """:func:`pose_angles` in plain numpy (the reference of its kernel): J (K, 7, 3) world metres,
-    fwd (3,) unit, both checked."""
-    rs, ls = J[:, Joint.R_SHOULDER], J[:, Joint.L_SHOULDER]
-    s = _unit(ls - rs)  # (K, 3) right -> left
-    front = _unit(-fwd - np.einsum("ki,i->k", s, -fwd)[:, None] * s)
-    up = _cross(front, s)
-    down = -up
-    # both sides at once, (K, 2, 3): columns right, left
-    u = _unit(J[:, [Joint.R_ELBOW, Joint.L_ELBOW]] - J[:, [Joint.R_SHOULDER, Joint.L_SHOULDER]])
-    f = _unit(J[:, [Joint.R_WRIST, Joint.L_WRIST]] - J[:, [Joint.R_ELBOW, Joint.L_ELBOW]])
-    outward = np.stack([-s, s], axis=1)
-    out = {"elbow_flexion": _angle_deg(u, f), "upper_arm": _angle_deg(u, outward)}
-    n = _carry(np.broadcast_to(front[:, None], u.shape), np.broadcast_to(down[:, None], u.shape), u)
-    n = _unit(n - np.einsum("...i,...i->...", n, u)[..., None] * u)
-    back = np.degrees(np.arcsin(np.clip(-np.einsum("...i,...i->...", f, n), 0.0, 1.0)))
-    overhead = np.einsum("...i,...i->...", u, up[:, None]) > math.cos(math.radians(overhead_skip_deg))
-    out["elbow_backbend"] = np.where(overhead, np.nan, back)
-    out["shoulder_tilt"] = np.degrees(np.arcsin(np.clip(np.abs(s @ fwd), 0.0, 1.0)))
     return out
 
 

@@ -9,10 +9,11 @@ versions give other bits than libm's):
 - ``back`` (K, 2): -f . n (n the carried neutral direction); ``over`` (K, 2): u . up;
 - ``s`` (K, 3): the unit shoulder line (right to left).
 
-Each value is computed as numpy computes it in ``plausibility._pose_angles_numpy``, operation for
-operation (a unit vector is v / sqrt((x^2 + y^2) + z^2), np.linalg.norm's order; a dot product
-(x + z) + y, np.einsum's), so the angles are the same bits; the kernel only skips numpy's call
-overheads on a few dozen candidates (about 60 calls of a few microseconds each).
+Each value is computed as numpy computes it in the plain-numpy reference ``pose_angles_numpy``
+(``tests/oracles.py``; tests/test_plausibility.py compares ``pose_angles`` with it bit for bit),
+operation for operation (a unit vector is v / sqrt((x^2 + y^2) + z^2), np.linalg.norm's order; a
+dot product (x + z) + y, np.einsum's), so the angles are the same bits; the kernel only skips
+numpy's call overheads on a few dozen candidates (about 60 calls of a few microseconds each).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def pose_terms(J, fwd, flex, arm, back, over, s_out):
                 arm[k, side] = _dot(ux, uy, uz, -sx, -sy, -sz)
             else:
                 arm[k, side] = _dot(ux, uy, uz, sx, sy, sz)
-            # the smallest rotation taking down to u, applied to front (Rodrigues, as _carry)
+            # the smallest rotation taking down to u, applied to front (Rodrigues, as the oracle's carry)
             ax, ay, az = _cross(dnx, dny, dnz, ux, uy, uz)
             cc = _dot(dnx, dny, dnz, ux, uy, uz)
             kk = 1.0 / (1.0 + cc)
