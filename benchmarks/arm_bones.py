@@ -1,7 +1,7 @@
 """Primary mode with and without the measured arm bones and the joints' own stereo depths, in one run.
 
-``benchmarks/shoulder_width.py``'s comparison with other columns: before = ``measurements.arm_bones``
-and ``measurements.joint_depths`` false (the state before, the shoulder width on), after = both on
+``benchmarks/shoulder_width.py``'s comparison with other columns: before = ``experimental.arm_bones``
+and ``experimental.joint_depths`` false (the state before, the shoulder width on), after = both on
 (the defaults; ``tracker.measure.arm_bones``, ``tracker.measure.joint_stereo``). The 12 ordered real
 pairs of the shared recording and the 12 semi-real rigs: per recording (c), (e), (c)/(e), L and the
 final track's forearm and upper arm beside the reference's.

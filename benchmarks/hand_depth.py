@@ -3,7 +3,7 @@
 Three parts (all by default; ``--only scenes|demo|real``):
 
 Rendered scenes (``benchmarks/hand_scenes.py``, ``tracker.synthetic.hand_scene``): baselines
-6, 10, 15 cm (and wider ones, for the crossover of ``measurements.hand_depth = "auto"``) at
+6, 10, 15 cm (and wider ones, for the crossover of ``HandDepthParams(method="auto")``, the pipeline's fixed method) at
 1.5, 2.5 and 4 m, seeds 0..S-1: median |disparity error| in px against the known disparity and
 median |depth error| in mm, for the patch matcher and the centroids, and the matcher's coverage.
 

@@ -4,9 +4,9 @@ For each ordered camera pair (primary, stereo) of ../shared/data/pose2sim-balanc
 ``pipeline.run`` on ``configs/pose2sim-balancing-video.toml`` with ``cameras.views`` set to the
 pair, in
   kp    : ``measurements.wrists = "keypoints"`` (the wrists' two-view keypoint depth; the baseline),
-  hands : ``measurements.wrists = "hands"`` with ``measurements.hand_segment = false`` (the hand
+  hands : ``measurements.wrists = "hands"`` with ``experimental.hand_segment = false`` (the hand
           centre used as the wrist, the state before issue 13),
-  seg   : ``measurements.wrists = "hands"`` with ``measurements.hand_segment = true`` (the hand
+  seg   : ``measurements.wrists = "hands"`` with ``experimental.hand_segment = true`` (the hand
           centre as the chain's end, the wrist keypoint one more inner joint),
   fuse  : ``wrists = "hands"``, ``fuse_keypoint_wrists = true`` (the default: each wrist's depth is
           the hand's and the wrist keypoints' stereo combined by their variances; hands and seg
@@ -47,11 +47,11 @@ CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
 WRISTS = [Joint.R_WRIST, Joint.L_WRIST]
 VARIANTS = {
     "kp": ("measurements.wrists=keypoints",),
-    "hands": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=false"),
-    "seg": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=false"),
-    "fuse": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=true"),
-    "segfuse": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=true"),
-    "auto": ("measurements.wrists=hands", "measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=true"),
+    "hands": ("measurements.wrists=hands", "experimental.hand_segment=false", "experimental.fuse_keypoint_wrists=false"),
+    "seg": ("measurements.wrists=hands", "experimental.hand_segment=true", "experimental.fuse_keypoint_wrists=false"),
+    "fuse": ("measurements.wrists=hands", "experimental.hand_segment=false", "experimental.fuse_keypoint_wrists=true"),
+    "segfuse": ("measurements.wrists=hands", "experimental.hand_segment=true", "experimental.fuse_keypoint_wrists=true"),
+    "auto": ("measurements.wrists=hands", "experimental.hand_segment=auto", "experimental.fuse_keypoint_wrists=true"),
 }
 
 

@@ -3,7 +3,7 @@
 tests/test_pipeline.py's 40-frame 12 cm stereo rig (``RigSpec()``, 0.5 px noise, seed 3): the
 world origin is moved by each shift (calibration and reference together: the keypoints do not
 change, so a triangulation or a tracker should not care) and ``pipeline.run`` (primary mode,
-keypoints) is run with ``skeleton.prior`` true and false. Prints per shift the median elbow and
+keypoints) is run with ``experimental.prior`` true and false. Prints per shift the median elbow and
 shoulder error (mm), L (truth 0.9722) and the forearm (truth 28.26 cm at L = 1).
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/knife_edge.py [SEED ...]   (about 1 min a seed)
@@ -53,7 +53,7 @@ def main(argv):
             for prior in ("true", "false"):
                 with tempfile.TemporaryDirectory() as tmp:
                     cfg = load_config(write_recording(shifted(seq, s), Path(tmp), images=False, name="kp"),
-                                      [f"skeleton.prior={prior}"])
+                                      [f"experimental.prior={prior}"])
                     res = run(cfg, sink=None, offline=True, images=False)
                     err = float(np.nanmedian(arm_errors_mm(res.final, load_reference(cfg, 40))))
                 cells.append(f"{err:.1f} / {res.L:.3f} / {res.proportions.forearm_cm:.2f}")

@@ -1,4 +1,4 @@
-"""The offline pass with and without its forked children (``measurements.image_worker``) on a long
+"""The offline pass with and without its forked children (``experimental.image_worker``) on a long
 keypoints-only synthetic take: wall time of the offline pass, of the whole run, and peak RSS of the
 main process and of its largest child. Each setting runs in its own process, alternating.
 
@@ -24,7 +24,7 @@ import json, resource, sys, tempfile, time
 from pathlib import Path
 from tracker.io.config import load_config
 from tracker.run.pipeline import run_to_files
-cfg = load_config(sys.argv[1], overrides=[f'measurements.image_worker="{sys.argv[2]}"'])
+cfg = load_config(sys.argv[1], overrides=[f'experimental.image_worker="{sys.argv[2]}"'])
 t = time.perf_counter()
 r = run_to_files(cfg, out=Path(tempfile.mkdtemp()) / "a.rrd", exports=[], offline=True, images=False, progress=False)
 print(json.dumps({"image_worker": sys.argv[2], "offline_s": round(r.timings_s["offline"], 2),

@@ -3,7 +3,7 @@
 For every semi-real rig of ``benchmarks/semireal.py`` (the same rigs and seeds) and every ordered
 real pair of the shared recording (``benchmarks/accuracy.py``'s configs: the pair's two views), in
 ``all-views`` and ``primary`` mode, runs ``pipeline.run`` (offline pass included) twice: with
-``tracking.online_refine=false`` (the raw chosen candidate, the tracker before issue 12's online
+``experimental.online_refine=false`` (the raw chosen candidate, the tracker before issue 12's online
 part) and ``true`` (the causal per-frame refinement of ``tracker.choose.online_refine``). Reports
 (b) and (c) as median elbow and shoulder error in mm against the reference
 (``summary.arm_errors_mm``), (b)/(c), the coverage of (b), and the tracking stage's time per
@@ -59,7 +59,7 @@ def _one(cfg_path: Path, overrides: list[str], ref: np.ndarray | None) -> dict:
     """(b), (c), coverage and ms/frame of the tracking stage, refinement off and on."""
     out = {}
     for on in (False, True):
-        cfg = load_config(cfg_path, overrides + [f"tracking.online_refine={'true' if on else 'false'}"])
+        cfg = load_config(cfg_path, overrides + [f"experimental.online_refine={'true' if on else 'false'}"])
         res = pipeline.run(cfg, sink=None, offline=True, images=False)
         r = ref if ref is not None else summary.load_reference(cfg, len(res.frames))
         n = max(len(res.frames), 1)

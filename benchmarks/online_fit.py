@@ -1,7 +1,7 @@
-"""The online sliding-window fit (``tracking.online_fit``, ``choose.online_fit``) on the semi-real rigs.
+"""The online sliding-window fit (``experimental.online_fit``, ``choose.online_fit``) on the semi-real rigs.
 
 Per rig of ``benchmarks/semireal.py`` (same rigs and seeds) and mode, ``pipeline.run`` twice:
-``tracking.online_fit=off`` (before) and the product setting (``auto``, or ``on`` with ``--force``),
+``experimental.online_fit=off`` (before) and the product setting (``auto``, or ``on`` with ``--force``),
 both with the offline pass. Reports (b) and (c) as median elbow and shoulder error in mm
 (``summary.arm_errors_mm``), (b)/(c), and the tracking stage's ms per frame (``timings["track"]``).
 With ``--variants 'W:I;W:I:A'`` each rig's "before" online track is also replayed through
@@ -80,7 +80,7 @@ def replay(res, cfg, window: int, iters: int, accel_gain: float, bones: float = 
 def _one(cfg_path: Path, overrides: list[str], ref, product: str, variants) -> dict:
     row = {}
     for key, val in (("before", "off"), ("after", product)):
-        cfg = load_config(cfg_path, overrides + [f"tracking.online_fit={val}"])
+        cfg = load_config(cfg_path, overrides + [f"experimental.online_fit={val}"])
         res = pipeline.run(cfg, sink=None, offline=True, images=False)
         r = ref if ref is not None else summary.load_reference(cfg, len(res.frames))
         n = max(len(res.frames), 1)

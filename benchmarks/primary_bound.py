@@ -7,7 +7,7 @@ product must not, to separate what the data allows from what the tracker does:
    pixel error per joint, and the elbows' and shoulders' as millimetres at the subject's depth
    (the lateral error a one-view method inherits whatever it does along the ray).
 2. Per ordered pair, ``measurements.joints = "primary"`` through the real pipeline with the
-   reference's own median bone lengths as the proportions (``skeleton.calibrate = false``) and
+   reference's own median bone lengths as the proportions (``experimental.calibrate = false``) and
    the height range narrowed to 176-184 cm around L = 1: (c) the final output, (d) the per-frame
    oracle among its candidates, (e) the two-view reprojection-minimising triangulation (and plain
    pixel DLT beside it), and (d)/(e). (d) bounds any choice among
@@ -110,7 +110,7 @@ def main() -> None:
     ref = summary.load_reference(cfg, Recording(cfg, need_images=False).n_frames)
     bones = reference_bones_cm(ref)
     extra = (f"skeleton.forearm_cm={bones['forearm']}", f"skeleton.upper_arm_cm={bones['upper_arm']}",
-             f"skeleton.shoulder_width_cm={bones['shoulder_width']}", "skeleton.calibrate=false",
+             f"skeleton.shoulder_width_cm={bones['shoulder_width']}", "experimental.calibrate=false",
              "skeleton.height_min_cm=176", "skeleton.height_max_cm=184")
     rows = {}
     for p, s in itertools.permutations(accuracy.CAMS, 2):

@@ -11,9 +11,9 @@ maxima of (c)/(e).
 
 A variant is ``NAME:WINDOW:OVERRIDE,OVERRIDE...``: WINDOW is the relative L window of the
 rebuilt candidates (``choose.body_model.L_WINDOW``, set for the run), the overrides are ``--set``
-style config keys, e.g. ``prior:0.01:skeleton.prior=true``, or ``offline.NAME=JSON`` to set a
+style config keys, e.g. ``prior:0.01:experimental.prior=true``, or ``offline.NAME=JSON`` to set a
 constant of ``run/offline.py``, ``run/fit_setup.py`` or ``choose/body_model.py`` for the run (used for the experiments of benchmarks/README.md). Default: the starting settings
-(``base:0.06:skeleton.prior=false``) and the shipped ones (``new:<L_WINDOW>:``).
+(``base:0.06:experimental.prior=false``) and the shipped ones (``new:<L_WINDOW>:``).
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/proportion_prior.py [--quick] [--only real|semireal]
      [VARIANT ...]     (about 2-4 min a variant on the shared 2-core machine; --quick: 3 pairs, 3 rigs)
@@ -157,7 +157,7 @@ def main(argv: list[str]) -> None:
     only = argv[argv.index("--only") + 1] if "--only" in argv else None
     skip = {argv.index("--only") + 1} if "--only" in argv else set()
     specs = [a for i, a in enumerate(argv) if not a.startswith("--") and i not in skip]
-    specs = specs or ["base:0.06:skeleton.prior=false", f"new:{body_model.L_WINDOW}:"]
+    specs = specs or ["base:0.06:experimental.prior=false", f"new:{body_model.L_WINDOW}:"]
     out = {"machine": accuracy._machine(), "date": time.strftime("%Y-%m-%d"),
            "variants": [run_variant(s, quick, only) for s in specs]}
     print(json.dumps(accuracy._round(out)))

@@ -62,9 +62,9 @@ from tracker.synthetic.semireal_hands import HandErrors, draw_hands  # noqa: E40
 
 VARIANTS = {
     "kp": ("measurements.wrists=keypoints",),
-    "hands": ("measurements.wrists=hands", "measurements.hand_segment=false", "measurements.fuse_keypoint_wrists=true"),
-    "seg": ("measurements.wrists=hands", "measurements.hand_segment=true", "measurements.fuse_keypoint_wrists=true"),
-    "auto": ("measurements.wrists=hands", "measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=true"),
+    "hands": ("measurements.wrists=hands", "experimental.hand_segment=false", "experimental.fuse_keypoint_wrists=true"),
+    "seg": ("measurements.wrists=hands", "experimental.hand_segment=true", "experimental.fuse_keypoint_wrists=true"),
+    "auto": ("measurements.wrists=hands", "experimental.hand_segment=auto", "experimental.fuse_keypoint_wrists=true"),
 }
 J = summary.ARM_JOINTS
 WRISTS = [Joint.R_WRIST, Joint.L_WRIST]
@@ -215,6 +215,8 @@ def variant_config(cfg_path: Path, variant: str):
     are set after the config is read: the config (rightly) refuses hands mode without videos, and
     here the hands come from :func:`injected_measure`."""
     cfg = load_config(cfg_path, ["measurements.joints=primary"])
+    # every key of VARIANTS is a field of cfg.measurements (wrists; the switches hand_segment and
+    # fuse_keypoint_wrists, which a config sets in [experimental])
     kv = dict(o.split(".", 1)[1].split("=") for o in VARIANTS[variant])
     val = {k: (v == "true") if v in ("true", "false") else v for k, v in kv.items()}
     return dataclasses.replace(cfg, measurements=dataclasses.replace(cfg.measurements, **val))

@@ -1,6 +1,6 @@
 """All-views on narrow rigs with correlated errors (issue 12): the scale prior and the sequence fit's bone term.
 
-For each variant (``tracking.refine`` and ``tracker.run.offline``'s FIT_* constants, named as in
+For each variant (``experimental.refine`` and ``tracker.run.offline``'s FIT_* constants, named as in
 ``benchmarks/sequence_fit.py``'s ``parse``), runs the pipeline in all-views on
 - the 12 semi-real rigs of ``benchmarks/semireal.py`` (10 parallel, 2 wide; default generator),
 - ``benchmarks/accuracy.py``'s synthetic narrow stereo with realistic errors, seeds 0-2 (and

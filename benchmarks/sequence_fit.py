@@ -1,6 +1,6 @@
 """The sequence fit's variants on the shared recording's 12 ordered pairs (issue 12, part 3).
 
-For each variant (``tracking.refine`` and the fit's module constants of ``tracker.run.offline``),
+For each variant (``experimental.refine`` and the fit's module constants of ``tracker.run.offline``),
 runs ``benchmarks/accuracy.py``'s ``real_pair`` on every ordered pair in both measurement modes
 and prints one JSON line: per mode and pair the (c) final error (mm) over (e) the pair's
 reprojection-minimising triangulation, their median and max, and the offline pass's time.
@@ -36,8 +36,8 @@ from tracker.run import fit_setup, offline
 
 #: name -> (config overrides, offline module constants)
 VARIANTS = {
-    "frame": (("tracking.refine=frame",), {}),
-    "seq": (("tracking.refine=sequence",), {}),
+    "frame": (("experimental.refine=frame",), {}),
+    "seq": (("experimental.refine=sequence",), {}),
     "auto": ((), {}),
 }
 QUICK = (("cam_01", "cam_04"), ("cam_04", "cam_01"), ("cam_03", "cam_04"), ("cam_01", "cam_03"))
@@ -45,7 +45,7 @@ QUICK = (("cam_01", "cam_04"), ("cam_04", "cam_01"), ("cam_03", "cam_04"), ("cam
 
 def parse(name: str) -> tuple[tuple[str, ...], dict]:
     """A variant by name, or ``seq:acc=0.5/f=1/bone=10/passes=1/dof=0`` (bone, passes: all-views; bonep, passesp: primary) (offline's FIT_* constants);
-    ``auto:...`` the same constants with ``tracking.refine`` left at its default."""
+    ``auto:...`` the same constants with ``experimental.refine`` left at its default."""
     if name in VARIANTS:
         return VARIANTS[name]
     keys = {"acc": "FIT_ACCEL_GAIN", "passes": "FIT_PASSES", "dof": "FIT_DOF", "free": "FIT_FREE_BONES", "floor": "FIT_SIGMA_FLOOR", "dscale": "FIT_DEPTH_SCALE",
@@ -62,7 +62,7 @@ def parse(name: str) -> tuple[tuple[str, ...], dict]:
             consts["FIT_LOSS"] = ("soft_l1", float(v)) if float(v) > 0 else ("linear", 1.0)
         else:
             consts[keys[k]] = int(v) if k in ("passes", "dof", "dscale", "nfev") else float(v)
-    return (() if name.startswith("auto:") else ("tracking.refine=sequence",)), consts
+    return (() if name.startswith("auto:") else ("experimental.refine=sequence",)), consts
 
 
 @contextlib.contextmanager

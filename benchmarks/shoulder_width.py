@@ -3,7 +3,7 @@
 For each of the 12 ordered real pairs of the shared recording and the 12 semi-real rigs of
 ``benchmarks/semireal.py``: the streaming pass once (``run.stream``, as ``pipeline.run`` does; it
 does not use the width), then the offline pass (``run.offline.run_offline``) twice on its output,
-with ``measurements.shoulder_width`` off (before) and on (after). Prints one JSON line: per
+with ``experimental.shoulder_width`` off (before) and on (after). Prints one JSON line: per
 recording (c) = the median elbow and shoulder error of the final track (mm, against the
 reference), (e) = the pair's reprojection-minimising triangulation (mm), (c)/(e) and L, before
 and after; the medians and maxima of (c)/(e) over the real pairs and the 10 parallel rigs.

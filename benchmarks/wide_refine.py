@@ -1,7 +1,7 @@
 """Why the per-frame refinement ends worse than (e) on some wide real pairs (issue 12, "never worse").
 
 On the shared recording's 12 ordered pairs in ``measurements.joints = "all-views"`` (the pairs are
-49-138 degrees apart, so ``tracking.refine = "auto"`` takes ``choose.refine_batch.refine_track``), this
+49-138 degrees apart, so ``experimental.refine = "auto"`` takes ``choose.refine_batch.refine_track``), this
 runs ``benchmarks/accuracy.py``'s ``real_pair`` once per pair, keeps the inputs the offline pass
 hands to ``run.offline._refine`` (chosen track, smoothed track, measurements, L * m), and re-runs
 the refinement with one ingredient changed at a time: the robust loss and its scale, the bone

@@ -1,5 +1,5 @@
 """Hands mode's wrist depth on the demo's narrow rig (issue 13): the hand's depth alone against the
-hand and the wrist keypoints' stereo combined (``measurements.fuse_keypoint_wrists``).
+hand and the wrist keypoints' stereo combined (``experimental.fuse_keypoint_wrists``).
 
 The demo's recording (``tracker.run.demo``: ``RigSpec()``, a 12 cm rig at 2.5 m, rendered hands,
 0.5 px keypoint noise) with seeds 7 (the demo's), 8 and 9 is written once per seed under --out,
@@ -32,8 +32,8 @@ from tracker.run import pipeline, summary  # noqa: E402
 
 VARIANTS = {
     "kp": ("measurements.wrists=keypoints",),
-    "hands": ("measurements.wrists=hands", "measurements.fuse_keypoint_wrists=false"),
-    "fuse": ("measurements.wrists=hands", "measurements.fuse_keypoint_wrists=true"),
+    "hands": ("measurements.wrists=hands", "experimental.fuse_keypoint_wrists=false"),
+    "fuse": ("measurements.wrists=hands", "experimental.fuse_keypoint_wrists=true"),
 }
 
 

@@ -205,11 +205,11 @@ def test_config_keys_are_validated(tmp_path):
     noise = ["measurements.pixel_noise_px=1.0"]   # the noise-free sequence wrote 0
     on = load_config(cfg, noise)
     assert on.measurements.arm_bones is True and on.measurements.joint_depths is True
-    off = load_config(cfg, noise + ["measurements.arm_bones=false", "measurements.joint_depths=false"])
+    off = load_config(cfg, noise + ["experimental.arm_bones=false", "experimental.joint_depths=false"])
     assert off.measurements.arm_bones is False and off.measurements.joint_depths is False
     for key in ("arm_bones", "joint_depths"):
-        with pytest.raises(ConfigError, match=f"measurements.{key}"):
-            load_config(cfg, noise + [f'measurements.{key}="yes"'])
+        with pytest.raises(ConfigError, match=f"experimental.{key}"):
+            load_config(cfg, noise + [f'experimental.{key}="yes"'])
 
 
 def test_a_wide_rig_measures_its_bones_and_says_so(tmp_path):

@@ -14,8 +14,11 @@ from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import HeightRange, Proportions
 from tracker.io.calibration import save_opencv_stereo, save_toml_calibration
 from tracker.io.config import (
+    EXPERIMENTAL,
+    REMOVED,
     SECTIONS,
     KeypointsConfig,
+    MeasurementsConfig,
     RecordingConfig,
     ReviewConfig,
     SkeletonConfig,
@@ -99,7 +102,7 @@ def test_overrides(project):
     p = project / "configs" / "rec.toml"
     cfg = load_config(p, ["tracking.mode=online", "tracking.gate_chi2=9", "keypoints.min_confidence=0.5",
                           "cameras.views=[\"cam_a\", \"cam_b\"]", "keypoints.paths.cam_a=data/kp_b",
-                          "output.images=false", "name=other", "skeleton.calibrate = false",
+                          "output.images=false", "name=other", "experimental.calibrate = false",
                           "limits.elbow.flex_max_deg=150"])
     assert cfg.tracking.mode == "online" and cfg.tracking.gate_chi2 == 9.0
     assert load_config(p, ["review.uncertain_margin=2", "review.uncertain_distance_m=0.1"]).review == \
@@ -125,9 +128,17 @@ def test_overrides(project):
     ("cameras.primary=cam_z", "cameras.primary: camera 'cam_z' is not in the calibration"),
     ("review.uncertain_distance_m=0", "review.uncertain_distance_m: must be > 0.0"),
     ("review.uncertain_margin=-1", "review.uncertain_margin: must be >= 0.0"),
-    ("skeleton.prior_scale_log_std=0", "skeleton.prior_scale_log_std: must be > 0.0"),
-    ("skeleton.prior_scale_median=-1", "skeleton.prior_scale_median: must be > 0.0"),
+    ("skeleton.prior_scale_log_std=0", "skeleton.prior_scale_log_std: removed"),
     ("review.uncertain=1", "review.uncertain: unknown key in --set; did you mean 'uncertain_margin'?"),
+    ("measurements.hand_segment=true", "measurements.hand_segment: moved to [experimental] (a benchmark switch; "
+     "its default is the product): experimental.hand_segment; see docs/config-reference.md"),
+    ("measurements.hand_depth=patch", "measurements.hand_depth: removed (no benchmark sets it), "
+     "fixed at 'auto'; see docs/config-reference.md"),
+    ("skeleton.prior_scale_median=1", "skeleton.prior_scale_median: removed"),
+    ("experimental.hand_segmnt=true", "experimental.hand_segmnt: unknown key in --set; did you mean 'hand_segment'?"),
+    ("experimental.hand_segment=maybe", "experimental.hand_segment: must be true, false or 'auto', got 'maybe' (set by --set)"),
+    ("experimental.refine.x=1", "'experimental.refine' is not a table"),
+    ("experimental=1", "override a key of the section"),
 ])
 def test_bad_override(project, override, match):
     with pytest.raises(ConfigError, match=None) as ei:
@@ -172,6 +183,15 @@ def test_bad_override(project, override, match):
      "limits: must be a table"),
     (lambda s: s + "\n[limitz]\n", "limitz: unknown key; did you mean 'limits'?"),
     (lambda s: s + "\n[tracking\n", "invalid TOML"),
+    (lambda s: s + "\n[tracking]\nonline_fit = \"off\"\n",
+     "tracking.online_fit: moved to [experimental] (a benchmark switch; its default is the product): "
+     "experimental.online_fit; see docs/config-reference.md"),
+    (lambda s: s + "\n[skeleton]\nprior_bone_rel_std = 0.1\n",
+     "skeleton.prior_bone_rel_std: removed (no benchmark sets it), fixed at 0.09"),
+    (lambda s: s + "\n[experimental]\nshoulder_widht = false\n",
+     "experimental.shoulder_widht: unknown key; did you mean 'shoulder_width'?"),
+    (lambda s: s + "\n[experimental]\nshoulder_width = 1\n", "experimental.shoulder_width: must be true or false"),
+    (lambda s: s.replace("fps = 30", "fps = 30\nexperimental = 3"), "experimental: must be a table"),
 ])
 def test_bad_config(project, edit, match):
     p = project / "configs" / "rec.toml"
@@ -181,6 +201,42 @@ def test_bad_config(project, edit, match):
     msg = str(ei.value)
     assert str(p) in msg and match in msg, msg
     assert "\n" not in msg
+
+
+def test_retired_keys_table():
+    """Every benchmark switch is a field of its section (readers keep ``cfg.section.key``) that the
+    user's table refuses; every removed key is a class constant of its section, not a field."""
+    assert len(set(EXPERIMENTAL.values())) == len(EXPERIMENTAL)
+    for (section, key), exp in EXPERIMENTAL.items():
+        assert key in {f.name for f in dataclasses.fields(SECTIONS[section])}, (section, key)
+    for section, key in REMOVED:
+        assert key not in {f.name for f in dataclasses.fields(SECTIONS[section])}, (section, key)
+        assert (section, key) not in EXPERIMENTAL
+        assert isinstance(getattr(SECTIONS[section](**({"calibration": Path("c"), "primary": "a", "stereo": "b"}
+                                                        if section == "cameras" else {})), key), (str, float))
+    assert MeasurementsConfig.hand_depth == "auto" and SkeletonConfig.prior_bone_rel_std == 0.09
+
+
+def test_experimental_table_lands_on_the_sections(project):
+    """``[experimental]`` (or ``--set experimental.KEY``) sets the section's attribute; the rest stays default."""
+    p = project / "configs" / "rec.toml"
+    p.write_text(BASE + '\n[experimental]\nhand_segment = true\nrefine = "frame"\ncalibrate = false\n')
+    cfg = load_config(p, ["experimental.online_fit=off", "experimental.shoulder_width=false"])
+    assert cfg.measurements.hand_segment is True and cfg.measurements.shoulder_width is False
+    assert cfg.tracking.refine == "frame" and cfg.tracking.online_fit == "off" and cfg.skeleton.calibrate is False
+    assert cfg.measurements == MeasurementsConfig(hand_segment=True, shoulder_width=False)
+    assert cfg.tracking == TrackingConfig(refine="frame", online_fit="off")
+    # every switch, each to a non-default value
+    flips = {}
+    for (section, key), exp in EXPERIMENTAL.items():
+        f = {f.name: f for f in dataclasses.fields(SECTIONS[section])}[key]
+        flips[exp] = (section, key, (not f.default) if isinstance(f.default, bool)
+                      else True if f.metadata["kind"] == "bool-or"
+                      else next(c for c in f.metadata["choices"] if c != f.default))
+    sets = [f"experimental.{exp}={str(v).lower() if isinstance(v, bool) else v}" for exp, (_, _, v) in flips.items()]
+    cfg = load_config(project / "configs" / "rec.toml", sets)
+    for exp, (section, key, v) in flips.items():
+        assert getattr(getattr(cfg, section), key) == v, exp
 
 
 def test_video_and_reference_paths(project):

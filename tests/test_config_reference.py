@@ -1,10 +1,13 @@
 """docs/config-reference.md against the loader's own definitions (issue 28, item 5).
 
 The single source of truth is ``tracker.io.config``: ``TOP_KEYS``, the dataclass of each entry of
-``SECTIONS`` (its fields, their defaults and their ``metadata`` specs) and ``FREE_SECTIONS``,
-whose one table, ``[limits]``, is read by ``JointLimits.from_mapping`` (its fields). The page is
-parsed in one simple way: under a heading ``## [section]`` (or ``## Top level``) a table whose
-header starts with ``| key |`` has one row per key, `` `key` | type | `default` | meaning``.
+``SECTIONS`` (its fields, their defaults and their ``metadata`` specs; a user's table has the
+fields less the benchmark switches, ``section_keys``), ``EXPERIMENTAL`` (the switches: (section,
+key) -> key of ``[experimental]``, whose field is the section's), ``REMOVED`` (class constants) and
+``FREE_SECTIONS``, whose one table, ``[limits]``, is read by ``JointLimits.from_mapping`` (its
+fields). The page is parsed in one simple way: under a heading ``## [section]`` (or ``## Top
+level``) a table whose header starts with ``| key |`` has one row per key,
+`` `key` | type | `default` | meaning``; ``[experimental]``'s rows end with the user's table the key was in.
 
 Checked here: every key the loader accepts is documented and every documented key exists;
 each documented default (and each listed choice) is the loader's; every ```toml block loads
@@ -12,7 +15,8 @@ through ``load_config`` (a block without ``name`` is a fragment, merged onto the
 full example) with its values in the loaded config; every ``--set`` example loads (onto
 configs/pose2sim-balancing.toml) and arrives; the two error messages quoted are the loader's;
 the files, modules, constants (``VALUE UNIT (`module.NAME`)``) and benchmark sections the page
-names exist, and each cited constant has the value quoted. The files a config names are made
+names exist, and each cited constant has the value quoted; the user's keys come first and every
+retired key (moved or removed) is named in the ``[experimental]`` section, with its error quoted. The files a config names are made
 in ``tmp_path``.
 """
 
@@ -38,13 +42,18 @@ from tracker.geometry.camera import Camera
 from tracker.geometry.plausibility import JointLimits
 from tracker.io.calibration import save_toml_calibration
 from tracker.io.config import (
+    EXPERIMENTAL,
+    EXPERIMENTAL_TABLE,
     FREE_SECTIONS,
+    REMOVED,
     SECTIONS,
     TOP_KEYS,
     RecordingConfig,
     apply_overrides,
+    experimental_keys,
     load_config,
     parse_overrides,
+    section_keys,
 )
 from tracker.run.params import candidate_params
 from tracker.synthetic.detector_errors import DetectorErrors
@@ -58,7 +67,7 @@ FREE_TABLES = {"limits": JointLimits}
 OTHER_TABLES = {"parameter of `DetectorErrors`": DetectorErrors}
 REQUIRED = "*required*"
 #: a placeholder in the syntax line, not an example
-PLACEHOLDER_RE = re.compile(r"[A-Z_.]+=[A-Z_]+")
+PLACEHOLDER_RE = re.compile(r"(?:[a-z_]+\.)?[A-Z_.]+=[A-Z_]+")
 
 
 # --------------------------------------------------------------------------- the page, parsed
@@ -142,11 +151,29 @@ def loader_keys() -> dict[str, dataclasses.Field]:
     assert set(FREE_SECTIONS) == set(FREE_TABLES), "a new free-form section: teach FREE_TABLES its keys"
     top = {f.name: f for f in dataclasses.fields(RecordingConfig)}
     keys = {k: top[k] for k in TOP_KEYS}
-    for name, cls in SECTIONS.items():
-        keys.update({f"{name}.{f.name}": f for f in dataclasses.fields(cls)})
+    for name in SECTIONS:
+        keys.update({f"{name}.{k}": f for k, f in section_keys(name).items()})
     for name, cls in FREE_TABLES.items():
         keys.update({f"{name}.{f.name}": f for f in dataclasses.fields(cls)})
+    keys.update({f"{EXPERIMENTAL_TABLE}.{k}": f for k, (_, f) in experimental_keys().items()})
     return keys
+
+
+def user_keys() -> list[str]:
+    """The keys a recording's config is made of: every key but ``[experimental]``'s."""
+    return [k for k in loader_keys() if not k.startswith(EXPERIMENTAL_TABLE + ".")]
+
+
+def retired_keys() -> list[str]:
+    """The old names the loader refuses with a pointer to this page: moved and removed."""
+    return [f"{s}.{k}" for s, k in (*EXPERIMENTAL, *REMOVED)]
+
+
+def experimental_text() -> str:
+    """The page's ``## [experimental]`` section."""
+    m = re.search(r"^## \[experimental\]\s*$(.*?)(?=^## |\Z)", DOC, flags=re.M | re.S)
+    assert m, "no '## [experimental]' section"
+    return m.group(1)
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -271,6 +298,11 @@ def assert_arrived(cfg: RecordingConfig, data: dict[str, Any]) -> None:
     for top, value in data.items():
         if top in TOP_KEYS:
             assert getattr(cfg, top) == (float(value) if top == "fps" else value), top
+        elif top == EXPERIMENTAL_TABLE:
+            for k, v in value.items():
+                section, f = experimental_keys()[k]
+                got = getattr(getattr(cfg, section), f.name)
+                assert got == _expected(_kind(f), v, cfg.root), f"{top}.{k}: {got!r} != {v!r}"
         elif top in SECTIONS:
             section = getattr(cfg, top)
             for k, v in value.items():
@@ -308,18 +340,60 @@ def test_every_documented_key_exists():
 
 def test_every_section_has_its_heading():
     headings = re.findall(r"^## \[(\w+)\]\s*$", DOC, flags=re.M)
-    assert sorted(headings) == sorted([*SECTIONS, *FREE_SECTIONS])
+    assert sorted(headings) == sorted([*SECTIONS, *FREE_SECTIONS, EXPERIMENTAL_TABLE])
     assert re.search(r"^## Top level\s*$", DOC, flags=re.M)
+    # the user's keys first, the benchmark switches after them
+    assert headings[-1] == EXPERIMENTAL_TABLE, headings
+
+
+def _dotted(text: str) -> set[str]:
+    sections = {*SECTIONS, *FREE_SECTIONS, EXPERIMENTAL_TABLE}
+    return {m for m in re.findall(r"`([a-z_]+\.[a-z_0-9]+)(?:\.[\w]+)?`", text) if m.split(".")[0] in sections}
 
 
 def test_dotted_keys_in_the_text_exist():
-    """Any backticked ``section.key`` anywhere on the page (prose included) is a real key."""
+    """Any backticked ``section.key`` anywhere on the page (prose included) is a real key; a retired
+    key's old name only in the ``[experimental]`` section, which says where it went."""
     keys = loader_keys()
-    sections = {*SECTIONS, *FREE_SECTIONS}
-    named = {m for m in re.findall(r"`([a-z_]+\.[a-z_0-9]+)(?:\.[\w]+)?`", DOC) if m.split(".")[0] in sections}
+    named = _dotted(DOC.replace(experimental_text(), ""))
     assert named, "no section.key in the text?"
     unknown = sorted(n for n in named if n not in keys)
     assert not unknown, f"docs/config-reference.md names keys the loader rejects: {unknown}"
+    unknown = sorted(n for n in _dotted(experimental_text()) if n not in keys and n not in retired_keys())
+    assert not unknown, f"docs/config-reference.md's [experimental] names keys the loader does not know: {unknown}"
+
+
+def test_experimental_rows_say_where_each_key_was():
+    """The ``was in`` column is ``EXPERIMENTAL``'s section of each switch; every removed key is named."""
+    was = {exp: sec for (sec, _), exp in EXPERIMENTAL.items()}
+    rows = [r for heading, header, rs in doc_tables() if heading == f"[{EXPERIMENTAL_TABLE}]" for r in rs]
+    assert rows
+    for heading, header, rs in doc_tables():
+        if heading == f"[{EXPERIMENTAL_TABLE}]":
+            assert header[4] == "was in", header
+    for r in rows:
+        key = re.fullmatch(r"`(\w+)`", r[0]).group(1)
+        assert r[4] == f"`[{was[key]}]`", (key, r[4])
+    missing = sorted(f"{s}.{k}" for s, k in REMOVED if f"`{s}.{k}`" not in experimental_text())
+    assert not missing, f"removed keys the [experimental] section does not list: {missing}"
+
+
+def test_retired_key_messages_are_the_loaders(tmp_path, monkeypatch):
+    """The two quoted errors (a moved key, a removed key) are what the loader says, word for word."""
+    quoted = re.findall(r"`(configs/x\.toml: (\w+)\.(\w+): (?:moved|removed)[^`]*)`", experimental_text())
+    assert {m[0].split(": ")[2].split(" ")[0] for m in quoted} == {"moved", "removed"}, quoted
+    for message, section, key in quoted:
+        data = _full_example()
+        value = getattr(SECTIONS[section], key) if (section, key) in REMOVED else \
+            _default({f.name: f for f in dataclasses.fields(SECTIONS[section])}[key])
+        data.setdefault(section, {})[key] = value
+        root = _repo(tmp_path / key)
+        _make_files(root, data)
+        (root / "configs" / "x.toml").write_text(_dump_toml(data))
+        monkeypatch.chdir(root)
+        with pytest.raises(ConfigError) as err:
+            load_config(Path("configs/x.toml"))
+        assert str(err.value) == message
 
 
 # --------------------------------------------------------------------------- (b) the defaults
@@ -465,7 +539,7 @@ FILE_SUFFIXES = {"toml", "md", "py", "json", "yml", "yaml", "xml", "csv", "trc",
 
 
 def test_named_modules_exist():
-    sections = {*SECTIONS, *FREE_SECTIONS}
+    sections = {*SECTIONS, *FREE_SECTIONS, EXPERIMENTAL_TABLE}
     refs = {r for r in re.findall(r"`([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+)`", DOC)
             if r.split(".")[0] not in sections and r.rsplit(".", 1)[-1] not in FILE_SUFFIXES}
     assert "tracker.io.config.load_config" in refs

@@ -435,7 +435,7 @@ def test_fuzz_frames(work):
 
 CONFIG_KEYS = ["name", "fps", "cameras.calibration", "cameras.primary", "cameras.stereo", "cameras.views",
                "keypoints.format", "keypoints.model", "keypoints.min_confidence", "keypoints.paths", "keypoints.csv",
-               "video.paths", "skeleton.forearm_cm", "skeleton.height_min_cm", "skeleton.calibrate",
+               "video.paths", "skeleton.forearm_cm", "skeleton.height_min_cm", "experimental.calibrate",
                "measurements.wrists", "measurements.pixel_noise_px", "tracking.mode", "tracking.max_gap_frames",
                "tracking.gate_chi2", "output.jpeg_quality", "reference.path", "reference.axes", "limits", "bogus",
                "tracking.bogus"]

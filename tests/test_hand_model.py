@@ -115,7 +115,7 @@ def _choice(rendered_path, weight_min, monkeypatch, agreements):
     from tracker.run.params import make_params
     from tracker.run.recording import Recording
 
-    cfg = load_config(rendered_path, ["measurements.hand_segment=auto", "measurements.wrists=hands"])
+    cfg = load_config(rendered_path, ["experimental.hand_segment=auto", "measurements.wrists=hands"])
     rec = Recording(cfg, need_images=False)
     params = make_params(cfg, rec.cameras, rec.views)
     rec.close()
@@ -169,10 +169,10 @@ def test_auto_on_rendered_images_compares_only_where_the_hands_carry_the_wrists(
 
     path, _ = rendered
     for fuse in ("true", "false"):
-        over = [f"measurements.fuse_keypoint_wrists={fuse}"]
-        res = pipeline.run(load_config(path, ["measurements.hand_segment=auto", *over]), sink=None, offline=True,
+        over = [f"experimental.fuse_keypoint_wrists={fuse}"]
+        res = pipeline.run(load_config(path, ["experimental.hand_segment=auto", *over]), sink=None, offline=True,
                            images=False)
-        off = pipeline.run(load_config(path, ["measurements.hand_segment=false", *over]), sink=None, offline=True,
+        off = pipeline.run(load_config(path, ["experimental.hand_segment=false", *over]), sink=None, offline=True,
                            images=False)
         assert off.hand_model is None and "hand model" not in format_summary(off.summary)
         ch = res.hand_model
@@ -203,7 +203,7 @@ def test_a_kept_segment_is_exported_and_drawn(rendered, tmp_path, monkeypatch): 
 
     seq = iter([1.0, 0.5])
     monkeypatch.setattr(hand_model, "agreement", lambda track, inner, primary: next(seq))
-    cfg = load_config(rendered[0], ["measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=false"])
+    cfg = load_config(rendered[0], ["experimental.hand_segment=auto", "experimental.fuse_keypoint_wrists=false"])
     out, csv_p = tmp_path / "r.rrd", tmp_path / "r.csv"
     res = run_to_files(cfg, out=out, exports=[csv_p], offline=True, images=False, progress=False)
     assert res.hand_model.model == hand_model.SEGMENT and res.hands is not None
@@ -231,7 +231,7 @@ def test_a_failing_segment_pass_keeps_the_hand_as_the_wrist(rendered, monkeypatc
         return real(meas, *a, **k)
 
     monkeypatch.setattr(pipeline, "run_offline", flaky)
-    cfg = load_config(rendered[0], ["measurements.hand_segment=auto", "measurements.fuse_keypoint_wrists=false"])
+    cfg = load_config(rendered[0], ["experimental.hand_segment=auto", "experimental.fuse_keypoint_wrists=false"])
     res = pipeline.run(cfg, sink=None, offline=True, images=False)
     assert len(calls) == 2 and res.smoothed is not None and np.isfinite(res.smoothed).any()
     assert res.hand_model.model == hand_model.AS_WRIST and res.hands is None

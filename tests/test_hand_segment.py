@@ -207,7 +207,7 @@ def test_exports_and_recording_carry_the_hands(rendered, tmp_path):
     from tracker.run.pipeline import run_to_files
 
     path, seq = rendered
-    cfg = load_config(path, ["measurements.hand_segment=true"])
+    cfg = load_config(path, ["experimental.hand_segment=true"])
     out, csv_p, json_p = tmp_path / "r.rrd", tmp_path / "r.csv", tmp_path / "r.json"
     res = run_to_files(cfg, out=out, exports=[csv_p, json_p], offline=True, images=False, progress=False)
     assert res.hands is not None and res.hands.shape == (24, 2, 3)
@@ -236,21 +236,21 @@ def test_hand_segment_off_keeps_the_old_layout(rendered):
     from tracker.io.config import load_config
     from tracker.run import pipeline, summary
 
-    cfg = load_config(rendered[0], ["measurements.hand_segment=false"])
+    cfg = load_config(rendered[0], ["experimental.hand_segment=false"])
     res = pipeline.run(cfg, sink=None, offline=True, images=False, max_frames=8)
     assert res.hands is None
     assert not any(k.startswith(("RHand", "LHand")) for k in summary.result_columns(res))
 
 
-@pytest.mark.parametrize("value, match", [("maybe", "measurements.hand_segment: must be true, false or 'auto', got 'maybe'"),
-                                          ("1", "measurements.hand_segment: must be true, false or 'auto', got 1"),
-                                          ("'Auto'", "measurements.hand_segment: must be true, false or 'auto'")])
+@pytest.mark.parametrize("value, match", [("maybe", "experimental.hand_segment: must be true, false or 'auto', got 'maybe'"),
+                                          ("1", "experimental.hand_segment: must be true, false or 'auto', got 1"),
+                                          ("'Auto'", "experimental.hand_segment: must be true, false or 'auto'")])
 def test_bad_hand_segment_value_names_the_key(rendered, value, match):
     from tracker.errors import ConfigError
     from tracker.io.config import load_config
 
     with pytest.raises(ConfigError) as ei:
-        load_config(rendered[0], [f"measurements.hand_segment={value}"])
+        load_config(rendered[0], [f"experimental.hand_segment={value}"])
     assert match in str(ei.value) and "recording.toml" in str(ei.value), str(ei.value)
     assert "\n" not in str(ei.value)
 

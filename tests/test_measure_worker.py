@@ -154,7 +154,7 @@ def test_the_stream_gives_the_same_track_with_and_without_the_worker(video_cfg, 
 
     out = {}
     for mode in ("off", "auto"):
-        cfg = load_config(video_cfg, [f'measurements.image_worker="{mode}"'])
+        cfg = load_config(video_cfg, [f'experimental.image_worker="{mode}"'])
         rec = open_recording(cfg, images=True, recorded=False)
         caplog.clear()
         with caplog.at_level(logging.INFO, logger="tracker"):

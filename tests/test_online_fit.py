@@ -131,7 +131,7 @@ def _online(path, fit: str, frames: int | None = None, mode: str = "all-views"):
     from tracker.io.config import load_config
     from tracker.run.pipeline import run
     from tracker.run.summary import load_reference
-    cfg = load_config(path, [f"measurements.joints={mode}", f"tracking.online_fit={fit}"])
+    cfg = load_config(path, [f"measurements.joints={mode}", f"experimental.online_fit={fit}"])
     res = run(cfg, sink=None, offline=False, images=False, max_frames=frames)
     return res.online, load_reference(cfg, len(res.frames))
 
@@ -155,5 +155,5 @@ def test_online_fit_config_key_is_validated(tmp_path, narrow_rec):
     from tracker.errors import ConfigError
     from tracker.io.config import load_config
     with pytest.raises(ConfigError) as e:
-        load_config(narrow_rec, ["tracking.online_fit=sometimes"])
+        load_config(narrow_rec, ["experimental.online_fit=sometimes"])
     assert "online_fit" in str(e.value) and "\n" not in str(e.value)

@@ -97,13 +97,13 @@ def test_config_key_is_validated():
 
     cfg = Path(__file__).resolve().parents[1] / "configs" / "pose2sim-balancing.toml"
     try:
-        off = load_config(cfg, ["measurements.shoulder_width=false"])
+        off = load_config(cfg, ["experimental.shoulder_width=false"])
     except ConfigError as e:
         pytest.skip(f"shared recording not available: {e}")
     assert off.measurements.shoulder_width is False
     assert load_config(cfg).measurements.shoulder_width is True
-    with pytest.raises(ConfigError, match="measurements.shoulder_width"):
-        load_config(cfg, ['measurements.shoulder_width="yes"'])
+    with pytest.raises(ConfigError, match="experimental.shoulder_width"):
+        load_config(cfg, ['experimental.shoulder_width="yes"'])
 
 
 def test_choose_scale_scores_hypotheses_in_parallel_to_the_same_pick():

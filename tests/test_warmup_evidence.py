@@ -106,7 +106,7 @@ def test_stream_warm_up_follows_the_config_keys(wide_recording, monkeypatch, on)
     k = str(on).lower()
     cfg = load_config(path, ["measurements.joints=primary", f"cameras.primary={names[0]}",
                              f"cameras.stereo={names[1]}", f'cameras.views=["{names[0]}", "{names[1]}"]',
-                             f"measurements.shoulder_width={k}", f"measurements.joint_depths={k}"])
+                             f"experimental.shoulder_width={k}", f"experimental.joint_depths={k}"])
     rec = pipeline.open_recording(cfg, images=False, recorded=False)
     params = make_params(cfg, rec.cameras, rec.views)
     sp = stream.StreamPass(rec, params, None, keep=True, images=False, n_frames=rec.n_frames)

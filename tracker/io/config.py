@@ -7,7 +7,13 @@ videos and the reference must exist. Every failure is one ``ConfigError`` (or th
 ``CalibrationError`` of a broken calibration file) naming the file and the key.
 
 Defaults live once, in the dataclass fields below; docs/config-reference.md describes them
-(tests/test_config.py checks that every key is documented).
+(tests/test_config_reference.py checks the page against these definitions).
+
+The user's keys are the fields of each section's dataclass, less the benchmark switches of
+``EXPERIMENTAL``: those are set only in the ``[experimental]`` table (``--set experimental.KEY=VALUE``),
+which benchmarks and tests use, and land on their section's attribute (``cfg.measurements.hand_segment``).
+In their old tables they are an error that says where they moved; the keys of ``REMOVED`` (no
+benchmark set them) are class constants at their old defaults, and an error too.
 
 Paths: a relative path resolves against the repository root, the nearest directory above
 the config file holding ``pyproject.toml`` (else the config's own directory). Paths are
@@ -26,7 +32,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 from tracker.errors import ConfigError, InputError, TrackerError, read_text
 from tracker.geometry.skeleton import HeightRange, Proportions
@@ -65,14 +71,16 @@ MODELS = ("BODY_25", "BODY_25B", "COCO-18")
 class KeypointsConfig:
     """``[keypoints]``: the 2D detections.
 
-    format : "openpose" (one folder of per-frame JSON per view) | "csv" (one labels file).
-    model : OpenPose model of the JSON files.
+    format : "openpose" (one folder of per-frame JSON per view) | "csv" (one labels file) |
+        "detect" (detected in the videos of ``[video.paths]``, written as OpenPose BODY_25 JSON
+        beside the outputs and reused: ``tracker.run.detect``).
+    model : OpenPose model of the JSON files (openpose; detect writes and reads BODY_25).
     min_confidence : keypoints below this confidence are unseen (NaN).
     paths : {view: folder} for openpose.
     csv : the labels file for csv (``frame,view,joint,x,y[,confidence]``).
     """
 
-    format: str = field(default="openpose", metadata=_spec("str", choices=("openpose", "csv")))
+    format: str = field(default="openpose", metadata=_spec("str", choices=("openpose", "csv", "detect")))
     model: str = field(default="BODY_25B", metadata=_spec("str", choices=MODELS))
     min_confidence: float = field(default=0.3, metadata=_spec("float", ge=0.0, le=1.0))
     paths: Mapping[str, Path] = field(default_factory=_empty, metadata=_spec("paths"))
@@ -93,12 +101,16 @@ class SkeletonConfig:
     known_bones : the three lengths are this person's bones in cm (e.g. the ``bones`` of an
         all-views run's summary): L is held at 1 within ``KNOWN_BONES_L_WINDOW``, nothing is
         calibrated and the height range is not used.
-    prior, prior_* : the calibration estimates within a prior on the keypoint skeleton's
-        forearm / shoulder width and upper arm / shoulder width ratios (medians, each bone's
-        relative 1-sigma, the largest distance in sigmas an estimate may have), and keeps the
-        prior's median when the data do not identify the proportions. prior_scale_median,
-        prior_scale_log_std : all-views: a log-normal prior on the body scale L
-        (``tracker.choose.scale_prior``), on with ``prior``.
+
+    Benchmark switches (``[experimental]``): calibrate : estimate the proportions and L from the
+    sequence. prior : the calibration estimates within a prior on the keypoint skeleton's forearm /
+    shoulder width and upper arm / shoulder width ratios and keeps the prior's median when the data
+    do not identify the proportions; all-views: also a log-normal prior on the body scale L
+    (``tracker.choose.scale_prior``).
+
+    Constants (removed keys): prior_forearm_ratio, prior_upper_arm_ratio : the ratios' prior
+    medians; prior_bone_rel_std : each bone's relative 1-sigma; prior_max_sigma : the largest
+    distance in sigmas an estimate may have; prior_scale_median, prior_scale_log_std : the prior on L.
     """
 
     forearm_cm: float = field(default=28.26, metadata=_spec("float", gt=0.0))
@@ -106,17 +118,18 @@ class SkeletonConfig:
     shoulder_width_cm: float = field(default=47.52, metadata=_spec("float", gt=0.0))
     height_min_cm: float = field(default=150.0, metadata=_spec("float", gt=0.0))
     height_max_cm: float = field(default=200.0, metadata=_spec("float", gt=0.0))
-    calibrate: bool = field(default=True, metadata=_spec("bool"))
+    calibrate: bool = field(default=True, metadata=_spec("bool"))          # [experimental]
     known_bones: bool = field(default=False, metadata=_spec("bool"))
     #: the keypoint skeleton's prior (``tracker.choose.proportion_prior``: sources, why these figures)
-    prior: bool = field(default=True, metadata=_spec("bool"))
-    prior_forearm_ratio: float = field(default=0.659, metadata=_spec("float", gt=0.0))
-    prior_upper_arm_ratio: float = field(default=0.777, metadata=_spec("float", gt=0.0))
-    prior_bone_rel_std: float = field(default=0.09, metadata=_spec("float", gt=0.0))
-    prior_max_sigma: float = field(default=3.0, metadata=_spec("float", gt=0.0))
+    prior: bool = field(default=True, metadata=_spec("bool"))              # [experimental]
+    # removed keys, constants (docs/config-reference.md, "[experimental]", has their sources)
+    prior_forearm_ratio: ClassVar[float] = 0.659
+    prior_upper_arm_ratio: ClassVar[float] = 0.777
+    prior_bone_rel_std: ClassVar[float] = 0.09
+    prior_max_sigma: ClassVar[float] = 3.0
     #: the prior on the body scale L (all-views calibration; ``tracker.choose.scale_prior``: sources)
-    prior_scale_median: float = field(default=0.858, metadata=_spec("float", gt=0.0))
-    prior_scale_log_std: float = field(default=0.112, metadata=_spec("float", gt=0.0))
+    prior_scale_median: ClassVar[float] = 0.858
+    prior_scale_log_std: ClassVar[float] = 0.112
 
     def proportions(self) -> Proportions:
         return Proportions(self.forearm_cm, self.upper_arm_cm, self.shoulder_width_cm)
@@ -136,16 +149,17 @@ class MeasurementsConfig:
 
     joints : "primary" (elbows/shoulders from the primary view's rays) | "all-views".
     wrists : "keypoints" (two-view wrist keypoints) | "hands" (skin-colour hands in the videos).
-    hand_depth : with ``wrists = "hands"``, how a hand's depth is measured: "centroid" (the
-        blobs' centroids triangulated), "patch" (the primary hand patch matched along the
-        rectified epipolar line, sub-pixel) or "auto" (the patch matcher where the views' rays meet
-        at the hand at less than 15 degrees, the centroids where its gate says no or on wider pairs).
+    hand_depth : (a constant, a removed key) with ``wrists = "hands"``, how a hand's depth is
+        measured: "auto" (``tracker.measure.hand_depth``: the patch matcher where the views' rays
+        meet at the hand at less than 15 degrees, the centroids where its gate says no or on wider pairs).
     neck : how N's depth is measured: "eyes" (eye keypoints if the model has them, else Haar eyes in
         the videos) | "shoulders" (the mean stereo depth of the two shoulder keypoints) | "auto" (the
         eyes where both views see them, else the shoulders) | "none".
     pixel_noise_px : detector noise, pixels.
     eye_neck_offset_m : how much deeper N lies than the eyes along the primary axis, metres
         (the paper assumes 0; a facing adult's eyes are about 0.1-0.15 m ahead of the neck base).
+
+    Benchmark switches (``[experimental]``; their defaults are the product):
     hand_segment : with ``wrists = "hands"``, true: the hand centres end the chain and the wrist
         keypoints are inner joints (issue 13); false: the hand centres are used as the wrists;
         "auto": primary mode, offline, where the hands' depths carry the wrists (a narrow rig), the
@@ -171,10 +185,11 @@ class MeasurementsConfig:
 
     joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
     wrists: str = field(default="keypoints", metadata=_spec("str", choices=("keypoints", "hands")))
-    hand_depth: str = field(default="auto", metadata=_spec("str", choices=("centroid", "patch", "auto")))
+    hand_depth: ClassVar[str] = "auto"     # a removed key, a constant
     neck: str = field(default="auto", metadata=_spec("str", choices=("eyes", "shoulders", "auto", "none")))
     pixel_noise_px: float = field(default=2.0, metadata=_spec("float", gt=0.0))
     eye_neck_offset_m: float = field(default=0.12, metadata=_spec("float", ge=-0.5, le=0.5))
+    # [experimental]
     hand_segment: bool | str = field(default="auto", metadata=_spec("bool-or", choices=("auto",)))
     fuse_keypoint_wrists: bool = field(default=True, metadata=_spec("bool"))
     shoulder_width: bool = field(default=True, metadata=_spec("bool"))
@@ -185,16 +200,21 @@ class MeasurementsConfig:
 
 @dataclass(frozen=True)
 class TrackingConfig:
-    """``[tracking]``: the temporal filter; ``refine``: the offline pass's final least squares, over the
-    whole sequence (``choose.sequence_fit``) or frame by frame (``choose.refine``); "auto": the
-    sequence in all-views, frame by frame in primary mode. ``online_fit``: the online estimate from
-    a sliding-window fit of the past frames (``choose.online_fit``); "auto": where ``refine = auto``
+    """``[tracking]``: the temporal filter.
+
+    Benchmark switches (``[experimental]``; their defaults are the product): ``online_refine``: the
+    online update with each joint's own covariance and the learned bones (``choose.online_refine``).
+    ``refine``: the offline pass's final least squares, over the whole sequence
+    (``choose.sequence_fit``) or frame by frame (``choose.refine``); "auto": the sequence in
+    all-views on a narrow rig, frame by frame elsewhere. ``online_fit``: the online estimate from a
+    sliding-window fit of the past frames (``choose.online_fit``); "auto": where ``refine = auto``
     takes the sequence fit."""
 
     mode: str = field(default="offline", metadata=_spec("str", choices=("offline", "online")))
     gate_chi2: float = field(default=21.11, metadata=_spec("float", gt=0.0))
     max_gap_frames: int = field(default=15, metadata=_spec("int", ge=0))
     accel_std_m_s2: float = field(default=8.0, metadata=_spec("float", gt=0.0))
+    # [experimental]
     online_refine: bool = field(default=True, metadata=_spec("bool"))
     refine: str = field(default="auto", metadata=_spec("str", choices=("auto", "sequence", "frame")))
     online_fit: str = field(default="auto", metadata=_spec("str", choices=("auto", "on", "off")))
@@ -249,6 +269,61 @@ SECTIONS: dict[str, type] = {
 FREE_SECTIONS = ("limits",)  # free-form tables, passed on as they are
 TOP_KEYS = ("name", "fps")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+EXPERIMENTAL_TABLE = "experimental"
+
+#: The benchmark switches, retired from the user's tables (issue 28): (section, key) -> the key of
+#: ``[experimental]``. Each compares a part of the tracker with the state before it; its default is
+#: the product. The value is checked by, and lands on, the section's field of that name.
+EXPERIMENTAL: dict[tuple[str, str], str] = {
+    ("skeleton", "calibrate"): "calibrate",
+    ("skeleton", "prior"): "prior",
+    ("measurements", "hand_segment"): "hand_segment",
+    ("measurements", "fuse_keypoint_wrists"): "fuse_keypoint_wrists",
+    ("measurements", "shoulder_width"): "shoulder_width",
+    ("measurements", "arm_bones"): "arm_bones",
+    ("measurements", "joint_depths"): "joint_depths",
+    ("measurements", "image_worker"): "image_worker",
+    ("tracking", "online_refine"): "online_refine",
+    ("tracking", "refine"): "refine",
+    ("tracking", "online_fit"): "online_fit",
+}
+#: Removed keys (no benchmark set them): (section, key); each is a class constant of its section at
+#: its old default (``MeasurementsConfig.hand_depth == "auto"``), which the code reads as before.
+REMOVED: tuple[tuple[str, str], ...] = (
+    ("measurements", "hand_depth"),
+    ("skeleton", "prior_forearm_ratio"),
+    ("skeleton", "prior_upper_arm_ratio"),
+    ("skeleton", "prior_bone_rel_std"),
+    ("skeleton", "prior_max_sigma"),
+    ("skeleton", "prior_scale_median"),
+    ("skeleton", "prior_scale_log_std"),
+)
+_DOC = "docs/config-reference.md"
+
+
+def section_keys(section: str) -> dict[str, dataclasses.Field]:
+    """The keys a user's ``[section]`` accepts: its dataclass's fields less the benchmark switches."""
+    return {f.name: f for f in dataclasses.fields(SECTIONS[section]) if (section, f.name) not in EXPERIMENTAL}
+
+
+def experimental_keys() -> dict[str, tuple[str, dataclasses.Field]]:
+    """The keys of ``[experimental]``: {key: (section, the section's field it sets)}."""
+    out = {}
+    for (section, name), key in EXPERIMENTAL.items():
+        fields = {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+        out[key] = (section, fields[name])
+    return out
+
+
+def _retired(section: str, key: str) -> str | None:
+    """The one-line reason a retired key is refused, or None for any other key."""
+    if (section, key) in EXPERIMENTAL:
+        return (f"moved to [{EXPERIMENTAL_TABLE}] (a benchmark switch; its default is the product): "
+                f"{EXPERIMENTAL_TABLE}.{EXPERIMENTAL[(section, key)]}; see {_DOC}")
+    if (section, key) in REMOVED:
+        value = getattr(SECTIONS[section], key)
+        return f"removed (no benchmark sets it), fixed at {value!r}; see {_DOC}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -392,14 +467,15 @@ def _coerce(ctx: _Ctx, key: str, spec: Mapping[str, Any], value: Any) -> Any:
     return out
 
 
-def _build_section(ctx: _Ctx, name: str, cls: type, table: Any) -> Any:
+def _build_section(ctx: _Ctx, name: str, cls: type, table: Any, experimental: Mapping[str, Any]) -> Any:
+    """The section's dataclass from its table and the values ``[experimental]`` gave its fields."""
     if not isinstance(table, dict):
         raise ctx.error(name, f"must be a table [{name}], got {table!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = section_keys(name)
     for k in table:
         if k not in fields:
-            raise ctx.error(f"{name}.{k}", "unknown key" + _suggest(k, list(fields)))
-    kwargs = {}
+            raise ctx.error(f"{name}.{k}", _retired(name, k) or "unknown key" + _suggest(k, list(fields)))
+    kwargs = dict(experimental)
     for fname, f in fields.items():
         key = f"{name}.{fname}"
         if fname not in table:
@@ -408,6 +484,20 @@ def _build_section(ctx: _Ctx, name: str, cls: type, table: Any) -> Any:
             continue
         kwargs[fname] = _coerce(ctx, key, f.metadata, table[fname])
     return cls(**kwargs)
+
+
+def _experimental(ctx: _Ctx, table: Any) -> dict[str, dict[str, Any]]:
+    """``[experimental]`` checked: {section: {field: value}}."""
+    if not isinstance(table, dict):
+        raise ctx.error(EXPERIMENTAL_TABLE, f"must be a table [{EXPERIMENTAL_TABLE}], got {table!r}")
+    keys = experimental_keys()
+    out: dict[str, dict[str, Any]] = {}
+    for k, v in table.items():
+        if k not in keys:
+            raise ctx.error(f"{EXPERIMENTAL_TABLE}.{k}", "unknown key" + _suggest(k, list(keys)))
+        section, f = keys[k]
+        out.setdefault(section, {})[f.name] = _coerce(ctx, f"{EXPERIMENTAL_TABLE}.{k}", f.metadata, v)
+    return out
 
 
 def _freeze(value: Any) -> Any:
@@ -453,7 +543,7 @@ def parse_overrides(overrides: Sequence[str], source: Path | None = None) -> lis
 
 def _check_override_key(parts: list[str], dotted: str, source: Path | None) -> None:
     top = parts[0]
-    valid_top = list(TOP_KEYS) + list(SECTIONS) + list(FREE_SECTIONS)
+    valid_top = list(TOP_KEYS) + list(SECTIONS) + list(FREE_SECTIONS) + [EXPERIMENTAL_TABLE]
     if top not in valid_top:
         raise ConfigError("unknown key in --set" + _suggest(top, valid_top), path=source, field=dotted)
     if top in TOP_KEYS:
@@ -465,10 +555,18 @@ def _check_override_key(parts: list[str], dotted: str, source: Path | None) -> N
     if len(parts) == 1:
         raise ConfigError("override a key of the section (section.key=value), not the whole section",
                           path=source, field=dotted)
-    fields = {f.name: f for f in dataclasses.fields(SECTIONS[top])}
+    if top == EXPERIMENTAL_TABLE:
+        keys = experimental_keys()
+        if parts[1] not in keys:
+            raise ConfigError("unknown key in --set" + _suggest(parts[1], list(keys)), path=source,
+                              field=f"{top}.{parts[1]}")
+        if len(parts) > 2:
+            raise ConfigError(f"'{top}.{parts[1]}' is not a table", path=source, field=dotted)
+        return
+    fields = section_keys(top)
     if parts[1] not in fields:
-        raise ConfigError("unknown key in --set" + _suggest(parts[1], list(fields)), path=source,
-                          field=f"{top}.{parts[1]}")
+        raise ConfigError(_retired(top, parts[1]) or "unknown key in --set" + _suggest(parts[1], list(fields)),
+                          path=source, field=f"{top}.{parts[1]}")
     if len(parts) > 2 and fields[parts[1]].metadata["kind"] != "paths":
         raise ConfigError(f"'{top}.{parts[1]}' is not a table", path=source, field=dotted)
     if len(parts) > 3:
@@ -504,7 +602,7 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
     ctx = _Ctx(source, root, overridden or set())
     if not isinstance(data, Mapping):
         raise ctx.error("", "top level must be a table")
-    valid_top = list(TOP_KEYS) + list(SECTIONS) + list(FREE_SECTIONS)
+    valid_top = list(TOP_KEYS) + list(SECTIONS) + list(FREE_SECTIONS) + [EXPERIMENTAL_TABLE]
     for k in data:
         if k not in valid_top:
             raise ctx.error(k, "unknown key" + _suggest(k, valid_top))
@@ -517,7 +615,9 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
     fps = _coerce(ctx, "fps", {"kind": "float", "gt": 0.0}, data["fps"])
     if "cameras" not in data:
         raise ctx.error("cameras", "missing required section [cameras]")
-    sections = {s: _build_section(ctx, s, cls, data[s]) for s, cls in SECTIONS.items() if s in data}
+    experimental = _experimental(ctx, data.get(EXPERIMENTAL_TABLE, {}))
+    sections = {s: _build_section(ctx, s, cls, data.get(s, {}), experimental.get(s, {}))
+                for s, cls in SECTIONS.items() if s in data or s in experimental}
     limits = data.get("limits", {})
     if not isinstance(limits, dict):
         raise ctx.error("limits", f"must be a table, got {limits!r}")
@@ -538,11 +638,15 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
         raise ctx.error("keypoints.paths", "format is openpose but no folders are given")
     if kp.format == "csv" and kp.csv is None:
         raise ctx.error("keypoints.csv", "format is csv but no file is given")
+    if kp.format == "detect" and not vid.paths:
+        raise ctx.error("video.paths", 'keypoints.format = "detect" needs [video.paths], the videos to detect in')
     # the views: explicit, or every view with keypoints
     if cam.views:
         views = cam.views
     elif kp.format == "openpose":
         views = tuple(kp.paths)
+    elif kp.format == "detect":
+        views = tuple(vid.paths)
     else:
         views = ()
     loaded = None
@@ -557,6 +661,10 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
         for v in views:
             if v not in kp.paths:
                 raise ctx.error(f"keypoints.paths.{v}", f"view {v!r} is used but has no keypoint folder")
+    if kp.format == "detect":
+        for v in views:
+            if v not in vid.paths:
+                raise ctx.error(f"video.paths.{v}", f'view {v!r} is used but has no video to detect keypoints in')
     if meas.wrists == "hands":
         for v in (cam.primary, cam.stereo):
             if v not in vid.paths:
@@ -588,7 +696,7 @@ def _check_files(ctx: _Ctx, cam: CamerasConfig, kp: KeypointsConfig, vid: VideoC
             in_calibration(v, f"keypoints.paths.{v}")
             if (not views or v in views) and not p.is_dir():
                 raise ctx.error(f"keypoints.paths.{v}", f"keypoint folder not found: {p}")
-    else:
+    elif kp.format == "csv":
         assert kp.csv is not None
         if not kp.csv.is_file():
             raise ctx.error("keypoints.csv", f"file not found: {kp.csv}")
