@@ -1,4 +1,5 @@
-"""Tests of tracker.io.export: CSV / JSON / TRC content, empty cells, Y-up TRC, determinism, atomicity."""
+"""Tests of tracker.io.export: CSV / JSON / TRC content, empty cells, Y-up TRC, one time convention,
+units and column meanings, determinism, atomicity."""
 
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ def test_csv_header_and_rows(tmp_path):
     p = tmp_path / "out.csv"
     ex.export(p, frames, joints, columns=columns(), fps=60, meta={})
     lines = p.read_text().splitlines()
-    assert lines[0] == "frame,joint,x,y,z,branch,L,residual,mode,flags,index"
+    assert lines[0] == "frame,joint,x,y,z,time_s,branch,L,residual,mode,flags,index"
     rows = list(csv.DictReader(lines))
     assert len(rows) == 4 * 7
     assert [r["joint"] for r in rows[:7]] == list(JOINT_NAMES)
@@ -49,7 +50,9 @@ def test_csv_header_and_rows(tmp_path):
     assert r0["L"] == "0.970000" and r0["residual"] == "0.000100" and r0["index"] == "0"
     missing = rows[1 * 7 + 5]
     assert missing["joint"] == "LWrist" and (missing["x"], missing["y"], missing["z"]) == ("", "", "")
-    assert lines[1 * 7 + 5 + 1] == "1,LWrist,,,,+-++,,0.002000,chain4,coast,-1"
+    assert lines[1 * 7 + 5 + 1] == "1,LWrist,,,,0.016666667,+-++,,0.002000,chain4,coast,-1"
+    assert [r["time_s"] for r in rows[::7]] == ["0.000000000", "0.016666667", "0.033333333", "0.050000000"]
+    assert {r["time_s"] for r in rows[7:14]} == {"0.016666667"}  # repeated on each joint's row
     assert [rows[2 * 7 + j]["x"] for j in range(3)] == ["", "", "%.6f" % joints[2, 2, 0]]
     assert rows[2 * 7]["flags"] == "coast;reinit" and rows[2 * 7]["residual"] == ""
     assert "nan" not in p.read_text().lower()
@@ -70,6 +73,88 @@ def test_json_content(tmp_path):
     assert f1["joints"]["LWrist"] is None
     assert f1["joints"]["RWrist"] == pytest.approx(list(joints[1, 0]), abs=1e-6)
     assert f1["L"] is None and f1["flags"] == ["coast"] and f1["branch"] == "+-++" and f1["index"] == -1
+    assert d["frames"][0]["time_s"] == 0.0
+
+
+def test_json_meta_states_time_units_and_columns(tmp_path):
+    """The JSON's meta says the time convention, the units, and what each known column holds
+    (``branch``: the chain solution's sign per inner joint); a caller's unknown column gets none."""
+    frames, joints = track()
+    p = tmp_path / "out.json"
+    ex.export(p, frames, joints, columns=columns(), fps=60, meta={})
+    m = json.loads(p.read_text())["meta"]
+    assert m["units"] == "m" and m["time_units"] == "s"
+    assert m["time"] == ex.TIME_CONVENTION and "frame / fps" in m["time"] and "frame 0 at 0.0 s" in m["time"]
+    cols = m["columns"]
+    assert set(cols) == {"frame", "joint", "x", "y", "z", "time_s", "joints", "branch", "L", "mode", "flags"}
+    assert all("metres" in cols[k] for k in ("x", "y", "z", "joints")) and cols["time_s"].startswith("seconds")
+    b = cols["branch"]
+    assert "+ the far root" in b and "- the near root" in b and "RElbow, RShoulder, LShoulder, LElbow" in b
+    for name in ("units", "time_units", "time", "columns"):
+        with pytest.raises(InputError, match="set by the exporter"):
+            ex.export(p, frames, joints, fps=60, meta={name: "x"})
+
+
+def test_branch_doc_matches_the_solver_labels():
+    """What BRANCH_DOC says, the solver does: ``+`` is the far root, ``-`` the near one, one
+    character per inner joint in chain order (a one-joint open chain: the camera at the origin
+    looking along +x, the fixed end 1 m ahead, a 0.5 m bone: roots at 0.5 m and 1.5 m)."""
+    from tracker.geometry.chain_inputs import branch_labels
+    from tracker.geometry.chain_solver import solve_open_chain
+
+    joints, valid = solve_open_chain(np.array([1.0, 0, 0]), np.zeros((1, 3)), np.array([[1.0, 0, 0]]),
+                                     np.array([0.5]), 1.0)
+    assert branch_labels(1) == ("+", "-") and valid.all()
+    far, near = joints[0, 0], joints[1, 0]
+    np.testing.assert_allclose([far[0], near[0]], [1.5, 0.5], atol=1e-12)
+    assert "+ the far root, - the near root" in ex.BRANCH_DOC
+    assert "``+`` the far root, ``-`` the near root" in " ".join((ex.__doc__ or "").split())
+
+
+def _times(tmp_path: Path, frames, joints, fps) -> tuple[list[str], list[float], list[str]]:
+    """(CSV time_s cells per frame, JSON time_s per frame, TRC Time cells per row) of one export."""
+    c, j, t = (tmp_path / f"run.{e}" for e in ("csv", "json", "trc"))
+    for p in (c, j, t):
+        ex.export(p, frames, joints, columns=None, fps=fps, meta={})
+    rows = list(csv.DictReader(c.read_text().splitlines()))
+    assert all(len({r["time_s"] for r in rows[k:k + 7]}) == 1 for k in range(0, len(rows), 7))
+    csv_t = [r["time_s"] for r in rows[::7]]
+    json_t = [fr["time_s"] for fr in json.loads(j.read_text())["frames"]]
+    trc_t = [ln.split("\t")[1] for ln in t.read_text().splitlines()[5:]]
+    return csv_t, json_t, trc_t
+
+
+def test_csv_json_trc_give_the_same_time_for_the_same_frame(tmp_path):
+    """One run's three exports: frame i at i / fps in each (frame 0 at 0.0 s), the TRC's Frame#
+    i + 1. The CSV's %.9f is the JSON's round(t, 9) to the digit (equal floats); the TRC prints
+    %.8f (Pose2Sim's format), so it agrees with them to its last digit: within 5e-9 s, the half
+    unit of its 8th decimal, plus the JSON's own 9-decimal rounding (5e-10)."""
+    frames, joints = track()
+    csv_t, json_t, trc_t = _times(tmp_path, frames, joints, 60)
+    assert csv_t[0] == "0.000000000" and json_t[0] == 0.0 and trc_t[0] == "0.00000000"  # not 1 / fps
+    assert [float(x) for x in csv_t] == json_t == [round(f / 60, 9) for f in frames.tolist()]
+    assert trc_t == ["%.8f" % (f / 60) for f in frames.tolist()]
+    for a, b in zip(json_t, trc_t):
+        assert abs(a - float(b)) <= 5e-9 + 5e-10
+    _, frame_no, _ = ex.read_trc(tmp_path / "run.trc")
+    assert frame_no.tolist() == (frames + 1).tolist()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.integers(0, 100_000), min_size=1, max_size=5, unique=True),
+       st.sampled_from([23.976, 25, 29.97, 30, 50, 59.94, 60, 100, 120, 240]))
+def test_same_time_for_the_same_frame_property(frame_list, fps):
+    """Any frame indices (gaps, a late start) and common rates: the same time in all three files."""
+    import tempfile
+
+    frames = np.array(sorted(frame_list))
+    joints = np.random.default_rng(len(frames)).uniform(-2, 2, (len(frames), 7, 3))
+    with tempfile.TemporaryDirectory() as d:
+        csv_t, json_t, trc_t = _times(Path(d), frames, joints, fps)
+    exact = [f / fps for f in frames.tolist()]
+    assert [float(x) for x in csv_t] == json_t
+    for e, a, b in zip(exact, json_t, trc_t):   # each is frame / fps to its printed digits
+        assert abs(a - e) <= 5e-10 * (1 + 1e-6) and abs(float(b) - e) <= 5e-9 * (1 + 1e-6)
 
 
 def test_trc_y_up_mapping_and_header(tmp_path):
@@ -88,7 +173,7 @@ def test_trc_y_up_mapping_and_header(tmp_path):
     world = trc[..., [2, 0, 1]]  # world = (trc_Z, trc_X, trc_Y)
     np.testing.assert_allclose(world, joints, atol=1e-6)
     assert np.isnan(trc[1, 5]).all() and np.isnan(trc[2, :2]).all()
-    assert lines[5].split("\t")[1] == "%.8f" % (1 / 60)
+    assert [ln.split("\t")[1] for ln in lines[5:7]] == ["0.00000000", "%.8f" % (1 / 60)]  # frame / fps
     assert all(len(ln.split("\t")) == 2 + 21 for ln in lines[5:-1])  # empty cells keep the columns
 
 

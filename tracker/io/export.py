@@ -1,21 +1,47 @@
 """Export a reconstructed track to CSV, JSON or TRC (no rerun, no OpenCV).
 
-All coordinates are in the calibration's world frame and units (metres). Files are written
-atomically (a temporary file in the same folder, then ``os.replace``): an export is whole or
-absent, and a rerun overwrites it cleanly. Numbers use fixed formats, so the same input gives
-byte-identical files.
+All coordinates are in the calibration's world frame and units (metres); times are in seconds.
+Files are written atomically (a temporary file in the same folder, then ``os.replace``): an
+export is whole or absent, and a rerun overwrites it cleanly. Numbers use fixed formats, so the
+same input gives byte-identical files.
+
+Time (one convention in all three formats): frame index ``frame`` (the pipeline numbers frames
+from 0 in input order) is at ``time_s = frame / fps`` seconds, so frame 0 is at 0.0 s. The CSV's
+``time_s``, the JSON's ``time_s`` and the TRC's ``Time`` of the same frame are the same time
+(printed to 9, 9 and 8 decimals). The TRC's ``Frame#`` is ``frame + 1`` (TRC frames count from
+1), so its ``Time`` is ``(Frame# - 1) / fps``; Pose2Sim's own TRCs use ``Frame# / fps``, one frame
+later (OpenSim reads the Time column as it is).
 
 Formats
-- CSV, long format: header ``frame,joint,x,y,z`` then the extra columns; one row per frame and
-  joint (``tracker.geometry.skeleton.JOINT_NAMES``); ``frame`` is the given frame index (the pipeline numbers
-  frames from 0 in input order); coordinates ``%.6f`` metres; a joint without an estimate has
-  empty x, y, z cells (never NaN or 0); per-frame columns are repeated on each joint's row.
+- CSV, long format: header ``frame,joint,x,y,z,time_s`` then the extra columns; one row per frame
+  and joint (``tracker.geometry.skeleton.JOINT_NAMES``); ``frame`` is the given frame index;
+  coordinates ``%.6f`` metres, ``time_s`` ``%.9f`` seconds; a joint without an estimate has empty
+  x, y, z cells (never NaN or 0); per-frame columns (``time_s`` too) are repeated on each joint's
+  row. The names ``x, y, z`` carry no unit suffix because the readers (tests, batch, README) use
+  them: the units are stated here and in the JSON's ``meta`` (``units``, ``time_units``,
+  ``columns``); a column with a unit of its own says it in its name (``time_s``, ``residual_m``).
 - JSON: ``{"meta": {...}, "frames": [{"frame", "time_s", "joints": {name: [x, y, z] | null}, <columns>}]}``
-  with ``meta`` holding units ``"m"``, frame ``"world (calibration)"``, up axis, fps, joint names
-  and whatever the caller adds (L / height estimate, proportions, ...).
-- TRC (OpenSim / Pose2Sim): tab-separated, header as Pose2Sim writes it, metres, **Y up**:
+  with ``meta`` holding units ``"m"``, ``time_units`` ``"s"``, the ``time`` convention, frame
+  ``"world (calibration)"``, up axis, fps, joint names, ``columns`` (what each CSV / JSON column
+  holds and in which unit, for the columns present, ``branch`` among them) and whatever the caller
+  adds (L / height estimate, proportions, ...).
+- TRC (OpenSim / Pose2Sim): tab-separated, header as Pose2Sim writes it, ``Units`` ``m``, **Y up**:
   for a Z-up world the TRC (X, Y, Z) columns are the world's (Y, Z, X). ``Frame#`` is
-  ``frame + 1`` and ``Time`` is ``Frame# / fps``, as in Pose2Sim's output; missing values empty.
+  ``frame + 1`` and ``Time`` is ``frame / fps`` seconds (above); missing values empty. The TRC
+  header has no free-text field its readers tolerate, so the convention is stated here and in
+  the JSON's ``meta["time"]``.
+
+The ``branch`` column (the exported candidate's sign branch of the chain solution, as
+``tracker.choose.candidates`` labels it): one character per inner joint of the solved chain, in
+chain order, for the root of that joint's depth along its camera ray (``k = -(d . w) +/- sqrt(D)``,
+``tracker.geometry.chain_solver``): ``+`` the far root, ``-`` the near root, ``T`` a joint fixed by
+triangulation (``all-views``). In ``chain4`` the inner joints are RElbow, RShoulder, LShoulder,
+LElbow (with the hand segment a wrist the primary view sees is an inner joint too, before RElbow
+or after LElbow); in ``occluded-*`` the seen side's closed chain from its wrist to N (elbow,
+shoulder), then ``|``, then the hidden side's open chain from N (shoulder, elbow, wrist, up to the
+first joint the primary view misses); in ``neck-only`` the right and the left open chain from N,
+joined by ``|``; ``T`` in ``triangulated``; empty where the frame has no chain solution of its
+own (no estimate, or an estimate bridged or held by the offline pass).
 """
 
 from __future__ import annotations
@@ -35,8 +61,40 @@ from tracker.geometry.skeleton import JOINT_NAMES, N_JOINTS
 
 COORD_FMT = "%.6f"  # metres: micrometre resolution
 VALUE_FMT = "%.6f"  # float extra columns
+TIME_FMT = "%.9f"  # CSV time_s, seconds: the JSON's round(frame / fps, 9) to the digit
+TRC_TIME_FMT = "%.8f"  # TRC Time, seconds
 RESERVED = ("frame", "joint", "x", "y", "z", "time_s", "joints")
-RESERVED_META = ("units", "frame", "fps", "joint_names")
+RESERVED_META = ("units", "time_units", "time", "frame", "fps", "joint_names", "columns")
+#: The time convention of every format (module docstring), as the JSON's ``meta["time"]`` states it.
+TIME_CONVENTION = ("time_s = frame / fps seconds: frame 0 at 0.0 s; the CSV's time_s, the JSON's time_s "
+                   "and the TRC's Time are the same for the same frame (the TRC's Frame# is frame + 1)")
+#: What the ``branch`` column holds (module docstring), for the JSON's ``meta["columns"]``.
+BRANCH_DOC = ("sign branch of the chain solution: one character per inner joint of the solved chain, in "
+              "chain order, for the root of its depth along its camera ray: + the far root, - the near root, "
+              "T fixed by triangulation (all-views). chain4: RElbow, RShoulder, LShoulder, LElbow (with the "
+              "hand segment a wrist the primary view sees is inner too, first / last); occluded-*: the seen "
+              "side's closed chain from its wrist to N (elbow, shoulder), |, the hidden side's open chain from "
+              "N (shoulder, elbow, wrist, up to the first joint the primary view misses); neck-only: right | "
+              "left, both open from N; triangulated: T; empty: no chain solution of the frame's own (no "
+              "estimate, or bridged / held)")
+#: Units and meaning of the columns the exporter knows, for the JSON's ``meta["columns"]``; a
+#: caller's column not listed here is exported without a description.
+COLUMN_DOCS = {
+    "frame": "frame index, from 0 in input order",
+    "joint": "joint name (CSV rows; the JSON's joints keys)",
+    "x": "metres, world frame (the calibration's)",
+    "y": "metres, world frame (the calibration's)",
+    "z": "metres, world frame (the calibration's)",
+    "joints": "per joint [x, y, z] in metres, world frame; null = no estimate",
+    "time_s": "seconds, frame / fps (frame 0 at 0.0 s)",
+    "branch": BRANCH_DOC,
+    "L": "body scale of the exported candidate, height / 180 cm (dimensionless); empty / null = none",
+    "residual_m": "closing residual of the exported candidate's chain, metres; empty / null = none",
+    "mode": "the frame's measurement mode (chain4, occluded-right, occluded-left, neck-only, triangulated, none)",
+    "flags": "what the frame went through, joined with ; (empty = nothing)",
+    **{f"{h}_{a}": f"measured {side} hand centre, {a}, metres, world frame; empty / null = not measured"
+       for h, side in (("RHand", "right"), ("LHand", "left")) for a in "xyz"},
+}
 #: World -> TRC (Y-up) axis order per world up axis (cyclic, so right-handed stays right-handed).
 TRC_AXES = {"+Z": (1, 2, 0), "+Y": (0, 1, 2), "+X": (2, 0, 1)}
 
@@ -122,12 +180,12 @@ def _csv_quote(text: str) -> str:
 
 
 # ----------------------------------------------------------------------------- formats
-def format_csv(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.ndarray]) -> str:
+def format_csv(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.ndarray], fps: float) -> str:
     """CSV text (see module docstring); inputs already validated."""
-    lines = [",".join(["frame", "joint", "x", "y", "z", *columns])]
+    lines = [",".join(["frame", "joint", "x", "y", "z", "time_s", *columns])]
     extra = [[_csv_quote(_cell(v)) for v in col.tolist()] for col in columns.values()]
     for t, f in enumerate(frames.tolist()):
-        tail = [c[t] for c in extra]
+        tail = [TIME_FMT % (f / fps), *(c[t] for c in extra)]
         for j, name in enumerate(JOINT_NAMES):
             p = joints[t, j]
             xyz = ["", "", ""] if not np.all(np.isfinite(p)) else [COORD_FMT % v for v in p]
@@ -138,8 +196,10 @@ def format_csv(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.
 def format_json(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.ndarray], fps: float,
                 meta: Mapping[str, Any]) -> str:
     """JSON text (see module docstring); inputs already validated."""
-    head = {"units": "m", "frame": "world (calibration)", "up_axis": str(meta.get("up_axis", "+Z")),
-            "fps": fps, "joint_names": list(JOINT_NAMES)}
+    present = ["frame", "joint", "x", "y", "z", "time_s", "joints", *columns]  # the CSV's and the JSON's
+    head = {"units": "m", "time_units": "s", "time": TIME_CONVENTION, "frame": "world (calibration)",
+            "up_axis": str(meta.get("up_axis", "+Z")), "fps": fps, "joint_names": list(JOINT_NAMES),
+            "columns": {name: COLUMN_DOCS[name] for name in present if name in COLUMN_DOCS}}
     head.update({k: _json_value(v) for k, v in meta.items() if k != "up_axis"})
     out = []
     lists = {name: col.tolist() for name, col in columns.items()}
@@ -171,7 +231,7 @@ def format_trc(frames: np.ndarray, joints: np.ndarray, fps: float, up_axis: str,
              "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, N_JOINTS + 1))]
     trc = joints[..., list(axes)]
     for t, f in enumerate(frames.tolist()):
-        cells = [str(f + 1), "%.8f" % ((f + 1) / fps)]
+        cells = [str(f + 1), TRC_TIME_FMT % (f / fps)]  # Time = frame / fps, as the CSV and JSON
         for j in range(N_JOINTS):
             p = trc[t, j]
             cells += ["", "", ""] if not np.all(np.isfinite(p)) else [COORD_FMT % v for v in p]
@@ -219,10 +279,13 @@ def export(path: str | Path, frames, joints, *, columns: Mapping[str, Any] | Non
     frames : (T,) int frame indices.
     joints : (T, 7, 3) float64, metres, world frame (the calibration's); NaN = no estimate.
     columns : extra per-frame columns, each (T,): floats (NaN = empty), ints, bools, strings or
-        tuples of strings (joined with ``;``), e.g. ``branch``, ``L``, ``residual``, ``mode``, ``flags``.
-    fps : frames per second (JSON ``time_s = frame / fps``; TRC rates and times).
+        tuples of strings (joined with ``;``), e.g. ``branch`` (the chain solution's sign per inner
+        joint, module docstring), ``L``, ``residual_m``, ``mode``, ``flags``.
+    fps : frames per second: every format's time is ``frame / fps`` seconds (CSV and JSON
+        ``time_s``, TRC ``Time``; frame 0 at 0.0 s); also the TRC's rates.
     meta : JSON metadata (``up_axis`` ``"+Z"`` by default, also used for the TRC axes; e.g.
-        ``L``, ``height_cm``, ``proportions``). ``units``, ``frame``, ``fps``, ``joint_names`` are set here.
+        ``L``, ``height_cm``, ``proportions``). ``units``, ``time_units``, ``time``, ``frame``,
+        ``fps``, ``joint_names`` and ``columns`` are set here.
 
     Raises InputError for bad arrays, ConfigError for an unknown extension or up axis,
     MediaError if the file cannot be written (then no partial file is left).
@@ -238,7 +301,7 @@ def export(path: str | Path, frames, joints, *, columns: Mapping[str, Any] | Non
         raise InputError(f"meta keys {', '.join(bad)} are set by the exporter", path=path, field="meta")
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        text = format_csv(frames_a, joints_a, cols)
+        text = format_csv(frames_a, joints_a, cols, fps_f)
     elif suffix == ".json":
         try:
             text = format_json(frames_a, joints_a, cols, fps_f, meta)
