@@ -257,17 +257,12 @@ def _closed_chain(path: tuple[int, ...], fixed: np.ndarray, base: np.ndarray, me
     return [(js[k], Ls[k], res[k], _label(path, labs[k], pieces, fin)) for k in range(len(js))]
 
 
-def build_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray,
-                     *, L_prior: float | None = None) -> FrameCandidates:
-    """All candidate skeletons of one frame.
-
-    camera_forward : (3,) primary camera's optical axis in the world (for the facing test).
-    L_prior : the tracked body scale, needed when no closed chain fixes L (``neck-only``).
-    """
-    hands = meas.hands is not None    # the hand segment: the hands end the chain (choose.hand_segment)
+def _chain_ends(meas: Measurement) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed joints and the base skeleton of one frame: (7, 3) each, or (9, 3) with the hand
+    segment (the hands appended), world metres, NaN = not fixed."""
     fixed = meas.fixed.copy()
     base = np.full((7, 3), np.nan)
-    if hands:
+    if meas.hands is not None:
         fixed = np.concatenate([fixed, meas.hands])
         base = np.concatenate([base, meas.hands])
         if meas.hand_ends is not None:   # the sides that end at their measured wrist
@@ -277,61 +272,62 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
     else:
         fixed[J.R_WRIST], fixed[J.L_WRIST] = meas.wrists[0], meas.wrists[1]
         base[[J.R_WRIST, J.L_WRIST]] = meas.wrists
+    return fixed, base
+
+
+def _chain_path(path: tuple[int, ...], meas: Measurement, hands: bool) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(the path the solver walks, the sides whose wrist the hands combine) of one chain path; with
+    the hand segment the hands end the chain (``choose.hand_segment.hand_path``)."""
+    if not hands:
+        return path, ()
+    return hand_path(path, meas.ray_d, meas.hand_ends)
+
+
+def _occluded_candidates(meas: Measurement, params: CandidateParams, fixed: np.ndarray, base: np.ndarray,
+                         hands: bool, L_prior: float | None) -> tuple[list, list, list, list, tuple[int, ...]]:
+    """Candidates of an ``occluded-*`` or ``neck-only`` frame: the seen side closed at N (or L_prior),
+    the hidden side(s) open from N. Sets N in ``fixed`` and ``base``. Returns (skeletons, L, residual m,
+    labels, combined sides)."""
     joints, Ls, res, labels = [], [], [], []
-    mode = meas.mode
     combined: tuple[int, ...] = ()
+    mode = meas.mode
+    fixed[J.NECK] = meas.neck
+    base[J.NECK] = meas.neck
+    seen_path = {"occluded-right": LEFT_FROM_NECK, "occluded-left": RIGHT_FROM_NECK}.get(mode)
+    sides = []
+    if seen_path is not None:
+        path, combined = _chain_path(tuple(reversed(seen_path)), meas, hands)
+        sides = _closed_chain(path, fixed, base, meas, params)  # wrist .. N
+    elif L_prior is not None and np.isfinite(L_prior):
+        sides = [(base.copy(), float(L_prior), 0.0, "")]
+    hidden_paths = {"occluded-right": (RIGHT_FROM_NECK,), "occluded-left": (LEFT_FROM_NECK,),
+                    "neck-only": (RIGHT_FROM_NECK, LEFT_FROM_NECK)}[mode]
+    for sk, L, r, lab in sides:
+        opens = []
+        for hp in hidden_paths:
+            p = _open_piece(hp, meas.neck, L, meas, params)
+            if p is None:
+                break
+            opens.append(p)
+        else:
+            for combo in itertools.product(*[range(len(p.labels)) for p in opens]):
+                s2 = sk.copy()
+                labs = [lab] if lab else []
+                for p, s in zip(opens, combo):
+                    if p.joints:
+                        s2[list(p.joints)] = p.points[s]
+                    labs.append(p.labels[s])
+                joints.append(s2)
+                Ls.append(L)
+                res.append(r)
+                labels.append("|".join(labs))
+    return joints, Ls, res, labels, combined
 
-    def chain_path(path: tuple[int, ...]) -> tuple[int, ...]:
-        nonlocal combined
-        if not hands:
-            return path
-        path, combined = hand_path(path, meas.ray_d, meas.hand_ends)
-        return path
 
-    if mode == "chain4":
-        for sk, L, r, lab in _closed_chain(chain_path(FULL_CHAIN), fixed, base, meas, params):
-            joints.append(sk)
-            Ls.append(L)
-            res.append(r)
-            labels.append(lab)
-    elif mode in ("occluded-right", "occluded-left", "neck-only"):
-        fixed[J.NECK] = meas.neck
-        base[J.NECK] = meas.neck
-        seen_path = {"occluded-right": LEFT_FROM_NECK, "occluded-left": RIGHT_FROM_NECK}.get(mode)
-        sides = []
-        if seen_path is not None:
-            sides = _closed_chain(chain_path(tuple(reversed(seen_path))), fixed, base, meas, params)  # wrist .. N
-        elif L_prior is not None and np.isfinite(L_prior):
-            sides = [(base.copy(), float(L_prior), 0.0, "")]
-        hidden_paths = {"occluded-right": (RIGHT_FROM_NECK,), "occluded-left": (LEFT_FROM_NECK,),
-                        "neck-only": (RIGHT_FROM_NECK, LEFT_FROM_NECK)}[mode]
-        for sk, L, r, lab in sides:
-            opens = []
-            for hp in hidden_paths:
-                p = _open_piece(hp, meas.neck, L, meas, params)
-                if p is None:
-                    break
-                opens.append(p)
-            else:
-                for combo in itertools.product(*[range(len(p.labels)) for p in opens]):
-                    s2 = sk.copy()
-                    labs = [lab] if lab else []
-                    for p, s in zip(opens, combo):
-                        if p.joints:
-                            s2[list(p.joints)] = p.points[s]
-                        labs.append(p.labels[s])
-                    joints.append(s2)
-                    Ls.append(L)
-                    res.append(r)
-                    labels.append("|".join(labs))
-    elif mode == "triangulated":
-        # no chain to close: the triangulated joints and the measured wrist, L not constrained
-        cand = base.copy()
-        tri = np.isfinite(fixed).all(axis=1)
-        cand[tri] = fixed[tri]
-        joints, Ls, res, labels = [cand], [np.nan], [0.0], ["T"]
-    if not joints:
-        return FrameCandidates.empty(meas.frame, mode)
+def _checked_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray, joints: list,
+                        Ls: list, res: list, labels: list, hands: bool, combined: tuple[int, ...]) -> FrameCandidates:
+    """The frame's candidates from the solved skeletons: wrists placed from the hands (hand segment),
+    N at the shoulders' midpoint, the plausibility checks. joints : K skeletons (7, 3) (or (9, 3))."""
     jts = np.array(joints)
     bend_ok, bend_why = np.ones(len(jts), bool), [()] * len(jts)
     if hands:
@@ -345,7 +341,39 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
     ok, reasons = check_pose(jts, params.limits, camera_forward, residual=res_a, residual_tol_m=params.residual_tol_m)
     return FrameCandidates(meas.frame, jts, np.asarray(Ls, dtype=np.float64), res_a, np.asarray(ok, bool) & bend_ok,
                            tuple(labels), tuple(tuple(r) + b for r, b in zip(reasons, bend_why)), np.zeros(len(jts)),
-                           mode)
+                           meas.mode)
+
+
+def build_candidates(meas: Measurement, params: CandidateParams, camera_forward: np.ndarray,
+                     *, L_prior: float | None = None) -> FrameCandidates:
+    """All candidate skeletons of one frame.
+
+    camera_forward : (3,) primary camera's optical axis in the world (for the facing test).
+    L_prior : the tracked body scale, needed when no closed chain fixes L (``neck-only``).
+    """
+    hands = meas.hands is not None    # the hand segment: the hands end the chain (choose.hand_segment)
+    fixed, base = _chain_ends(meas)
+    joints, Ls, res, labels = [], [], [], []
+    mode = meas.mode
+    combined: tuple[int, ...] = ()
+    if mode == "chain4":
+        path, combined = _chain_path(FULL_CHAIN, meas, hands)
+        for sk, L, r, lab in _closed_chain(path, fixed, base, meas, params):
+            joints.append(sk)
+            Ls.append(L)
+            res.append(r)
+            labels.append(lab)
+    elif mode in ("occluded-right", "occluded-left", "neck-only"):
+        joints, Ls, res, labels, combined = _occluded_candidates(meas, params, fixed, base, hands, L_prior)
+    elif mode == "triangulated":
+        # no chain to close: the triangulated joints and the measured wrist, L not constrained
+        cand = base.copy()
+        tri = np.isfinite(fixed).all(axis=1)
+        cand[tri] = fixed[tri]
+        joints, Ls, res, labels = [cand], [np.nan], [0.0], ["T"]
+    if not joints:
+        return FrameCandidates.empty(meas.frame, mode)
+    return _checked_candidates(meas, params, camera_forward, joints, Ls, res, labels, hands, combined)
 
 
 def reprojection_rms(joints: np.ndarray, cameras: list[Camera], uv_px: np.ndarray) -> np.ndarray:

@@ -295,11 +295,7 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
         weight = _rectified_mask(mask_p, maps, 2 * r + 1)
     # search strip in the stereo view: along the axis from (centre + offset + lo - 1) to (+ hi + 1)
     v = params.vertical_slack_px
-    s_lo = math.floor(ci[ax] + pair.offset_px + lo) - r - 1
-    s_hi = math.ceil(ci[ax] + pair.offset_px + hi) + r + 1
-    lo_img, hi_img = _rectified_extent(pair, 1, ax)  # the stereo image's rectified extent along the axis
-    s_lo, s_hi = max(s_lo, math.floor(lo_img) - r - 1), min(s_hi, math.ceil(hi_img) + r + 1)
-    length = s_hi - s_lo + 1
+    s_lo, length = _search_span(pair, ci[ax], r, lo, hi)
     if length < 2 * r + 4 or length > params.max_search_px:
         return _failed("out-of-image")
     img_s = np.asarray(image_s)
@@ -316,6 +312,24 @@ def hand_patch_depth(pair: RectifiedPair, image_p: np.ndarray, image_s: np.ndarr
     m = match_patch(tpl, strip, weight=weight, params=params)
     if m.reason != "ok":
         return _failed(m.reason, m)
+    return _matched_hand(pair, m, ci, r, s_lo)
+
+
+def _search_span(pair: RectifiedPair, c_ax: int, r: int, lo: float, hi: float) -> tuple[int, int]:
+    """(first rectified coordinate, length) along ``pair.axis`` of the search strip in the stereo view,
+    pixels: from (centre + offset + lo - 1) to (+ hi + 1), widened by the patch half ``r`` and clipped
+    to the stereo image's rectified extent. c_ax : the template's rounded centre along the axis."""
+    s_lo = math.floor(c_ax + pair.offset_px + lo) - r - 1
+    s_hi = math.ceil(c_ax + pair.offset_px + hi) + r + 1
+    lo_img, hi_img = _rectified_extent(pair, 1, pair.axis)  # the stereo image's rectified extent along the axis
+    s_lo, s_hi = max(s_lo, math.floor(lo_img) - r - 1), min(s_hi, math.ceil(hi_img) + r + 1)
+    return s_lo, s_hi - s_lo + 1
+
+
+def _matched_hand(pair: RectifiedPair, m: PatchMatch, ci: list[int], r: int, s_lo: int) -> HandStereo:
+    """The hand's measurement from an accepted match ``m`` of the template centred on ``ci`` (2,)
+    rectified primary pixels, half size ``r``, in the strip starting at ``s_lo`` along the axis."""
+    ax = pair.axis
     # position of the template's first column in the strip -> stereo centre along the axis
     d = (s_lo + m.shift_px + r) - ci[ax] - pair.offset_px
     if d * pair.shift_px <= 0:

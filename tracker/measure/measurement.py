@@ -96,6 +96,96 @@ def skeleton_pixels(kp_uv: np.ndarray) -> np.ndarray:
     return np.concatenate([kp[..., :6, :], neck[..., None, :]], axis=-2)
 
 
+def _keypoint_depths(P: Camera, S: Camera, uv: np.ndarray, ip: int, is_: int, eyes_p: np.ndarray,
+                     eyes_s: np.ndarray, eyes_ok: np.ndarray, *, wrists: bool, eyes: bool, shoulders: bool,
+                     pixel_std_px: float) -> list:
+    """The keypoints' two-view depths a frame needs, in one batched triangulation, in this order:
+    the two wrists (``wrists``), the seen eyes (``eyes``), the two shoulders (``shoulders``).
+
+    uv : (V, 7, 2) skeleton pixels; ip, is_ : the primary and stereo views' indices in it.
+    eyes_p, eyes_s : (2, 2) the eye keypoints' raw pixels; eyes_ok : (2,) both views see that eye.
+    """
+    pairs_p, pairs_s = [], []
+    if wrists:
+        pairs_p += [uv[ip, j] for j in WRISTS]
+        pairs_s += [uv[is_, j] for j in WRISTS]
+    if eyes:
+        pairs_p += [eyes_p[k] for k in np.flatnonzero(eyes_ok)]
+        pairs_s += [eyes_s[k] for k in np.flatnonzero(eyes_ok)]
+    if shoulders:
+        pairs_p += [uv[ip, j] for j in SHOULDERS]
+        pairs_s += [uv[is_, j] for j in SHOULDERS]
+    return stereo_depths(P, S, np.reshape(pairs_p, (-1, 2)), np.reshape(pairs_s, (-1, 2)),
+                         pixel_std_px=pixel_std_px) if pairs_p else []
+
+
+def _override_wrists(P: Camera, uv_primary: np.ndarray, wrists_override: np.ndarray,
+                     wrist_std_override: np.ndarray | None, depths: list, *, fuse: bool, hand_segment: bool,
+                     src: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+    """The wrists from ``wrists_override`` (2, 3) world metres, with ``fuse`` combined with the wrist
+    keypoints' depths (the first two of ``depths``, consumed). uv_primary : (7, 2) primary pixels.
+    Returns (wrists (2, 3), wrist_std_m (2,), the override's own wrists (2, 3) and 1-sigma (2,), the depths left)."""
+    wrists = np.asarray(wrists_override, dtype=np.float64).copy()
+    wstd = np.asarray(wrist_std_override if wrist_std_override is not None else np.full(2, np.nan), float).copy()
+    raw, raw_std = wrists.copy(), wstd.copy()
+    if fuse:
+        kd, depths = depths[:2], depths[2:]
+        z_k = np.array([m.depth_m if m.valid else np.nan for m in kd])
+        s_k = np.array([m.depth_std_m if m.valid else np.nan for m in kd])
+        z, s = fuse_depths(P.depth(wrists), hand_as_wrist_std(wstd), z_k, s_k)
+        w_px = uv_primary[list(WRISTS)]
+        ok = np.isfinite(z) & np.isfinite(w_px).all(axis=1)
+        wrists[ok] = P.point_at_depth(w_px[ok], z[ok])
+        wstd = np.where(ok, s, np.nan)
+        wrists[~ok] = np.nan
+        if hand_segment:
+            wrists, wstd = _segment_wrists(wrists, wstd, raw, raw_std)
+        src.append(WRISTS_FUSED)
+    return wrists, wstd, raw, raw_std, depths
+
+
+def _keypoint_wrists(depths: list, src: list[str]) -> tuple[np.ndarray, np.ndarray, list]:
+    """The wrists (2, 3) world metres and their depth 1-sigma (2,) from the wrist keypoints' stereo
+    depths (the first two of ``depths``, consumed), NaN = not measured; and the depths left."""
+    wrists = np.full((2, 3), np.nan)
+    wstd = np.full(2, np.nan)
+    for s, m in enumerate(depths[:2]):
+        if m.valid:
+            wrists[s], wstd[s] = m.point_world, m.depth_std_m
+    depths = depths[2:]
+    src.append("wrists:keypoint-stereo")
+    return wrists, wstd, depths
+
+
+def _keypoint_neck(P: Camera, neck_px: np.ndarray, eye_depths: list, shoulder_depths: list,
+                   src: list[str]) -> tuple[np.ndarray, float]:
+    """N (3,) world metres and its depth 1-sigma (m) from the eyes' stereo depths, else the shoulders';
+    placed on the primary ray through ``neck_px`` (2,), the shoulders' mean pixel. NaN = not measured."""
+    neck, nstd = np.full(3, np.nan), float("nan")
+    for ms, name in ((eye_depths, NECK_EYES), (shoulder_depths, NECK_SHOULDERS)):
+        if ms and all(m.valid for m in ms):
+            # the mean of the points' depths, and its 1-sigma (independent points)
+            zm = float(np.mean([m.depth_m for m in ms]))
+            neck = P.point_at_depth(neck_px, zm)
+            nstd = float(np.sqrt(np.sum([m.depth_std_m ** 2 for m in ms]))) / len(ms)
+            if name == NECK_SHOULDERS:
+                nstd = float(np.hypot(nstd, NECK_SHOULDER_STD_M))
+            src.append(name)
+            break
+    return neck, nstd
+
+
+def _triangulated_inner(cameras: dict[str, Camera], views: tuple[str, ...], uv: np.ndarray, ip: int) -> np.ndarray:
+    """(7, 3) the inner joints the primary view sees and at least one other view, world metres, NaN elsewhere:
+    the reprojection-minimising triangulation over every view that sees each one (NaN views are ignored)."""
+    fixed = np.full((7, 3), np.nan)
+    inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+    pts = triangulate([cameras[v] for v in views], uv[:, inner])  # (4, 3), NaN if < 2 views
+    primary_sees = np.isfinite(uv[ip, inner]).all(axis=1)
+    fixed[inner] = np.where(primary_sees[:, None], pts, np.nan)
+    return fixed
+
+
 def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...], primary: str, stereo: str,
                   kp_uv: dict[str, np.ndarray], *, joints_mode: str = "primary", pixel_std_px: float = 2.0,
                   wrists_override: np.ndarray | None = None, wrist_std_override: np.ndarray | None = None,
@@ -132,86 +222,38 @@ def measure_frame(frame: int, cameras: dict[str, Camera], views: tuple[str, ...]
     src = list(sources)
 
     # the keypoints' two-view depths this frame needs (wrists, eyes), in one batched triangulation
-    pairs_p, pairs_s = [], []
     fuse = wrists_override is not None and fuse_keypoint_wrists
-    if wrists_override is None or fuse:
-        pairs_p += [uv[ip, j] for j in WRISTS]
-        pairs_s += [uv[is_, j] for j in WRISTS]
     eyes_p = kp_uv[primary][[KP_R_EYE, KP_L_EYE]]
     eyes_s = kp_uv[stereo][[KP_R_EYE, KP_L_EYE]]
     eyes_ok = np.isfinite(eyes_p).all(axis=1) & np.isfinite(eyes_s).all(axis=1)
     neck_px_ok = bool(np.isfinite(uv[ip, Joint.NECK]).all())
     want_eyes = neck_override is None and neck_from != "shoulders" and eyes_ok.any() and neck_px_ok
-    if want_eyes:
-        pairs_p += [eyes_p[k] for k in np.flatnonzero(eyes_ok)]
-        pairs_s += [eyes_s[k] for k in np.flatnonzero(eyes_ok)]
     n_eyes = int(eyes_ok.sum()) if want_eyes else 0   # depths left after the wrists' are consumed
     # the shoulders' depths whenever they may be needed (in the same batch: the eyes' validity is
     # known only after it); each shoulder on its own ray, their mean depth placed on N's. Primary
     # mode only: in all-views the shoulders themselves are triangulated
     want_sh = (neck_override is None and neck_from != "eyes" and neck_px_ok and joints_mode == "primary"
                and bool(np.isfinite(uv[is_, list(SHOULDERS)]).all()))
-    if want_sh:
-        pairs_p += [uv[ip, j] for j in SHOULDERS]
-        pairs_s += [uv[is_, j] for j in SHOULDERS]
-    depths = stereo_depths(P, S, np.reshape(pairs_p, (-1, 2)), np.reshape(pairs_s, (-1, 2)),
-                           pixel_std_px=pixel_std_px) if pairs_p else []
+    depths = _keypoint_depths(P, S, uv, ip, is_, eyes_p, eyes_s, eyes_ok, wrists=wrists_override is None or fuse,
+                              eyes=want_eyes, shoulders=want_sh, pixel_std_px=pixel_std_px)
 
     # wrists: fixed ends of the chain
     if wrists_override is not None:
-        wrists = np.asarray(wrists_override, dtype=np.float64).copy()
-        wstd = np.asarray(wrist_std_override if wrist_std_override is not None else np.full(2, np.nan), float).copy()
-        raw, raw_std = wrists.copy(), wstd.copy()
-        if fuse:
-            kd, depths = depths[:2], depths[2:]
-            z_k = np.array([m.depth_m if m.valid else np.nan for m in kd])
-            s_k = np.array([m.depth_std_m if m.valid else np.nan for m in kd])
-            z, s = fuse_depths(P.depth(wrists), hand_as_wrist_std(wstd), z_k, s_k)
-            w_px = uv[ip, list(WRISTS)]
-            ok = np.isfinite(z) & np.isfinite(w_px).all(axis=1)
-            wrists[ok] = P.point_at_depth(w_px[ok], z[ok])
-            wstd = np.where(ok, s, np.nan)
-            wrists[~ok] = np.nan
-            if hand_segment:
-                wrists, wstd = _segment_wrists(wrists, wstd, raw, raw_std)
-            src.append(WRISTS_FUSED)
+        wrists, wstd, raw, raw_std, depths = _override_wrists(P, uv[ip], wrists_override, wrist_std_override, depths,
+                                                              fuse=fuse, hand_segment=hand_segment, src=src)
     else:
-        wrists = np.full((2, 3), np.nan)
-        wstd = np.full(2, np.nan)
-        for s, m in enumerate(depths[:2]):
-            if m.valid:
-                wrists[s], wstd[s] = m.point_world, m.depth_std_m
-        depths = depths[2:]
-        src.append("wrists:keypoint-stereo")
+        wrists, wstd, depths = _keypoint_wrists(depths, src)
 
     # N: from the eyes' mean depth, placed on the primary ray through the shoulders' mean pixel
     if neck_override is not None:
         neck = np.asarray(neck_override, dtype=np.float64).copy()
         nstd = float(neck_std_override) if neck_std_override is not None else float("nan")
     else:
-        neck, nstd = np.full(3, np.nan), float("nan")
-        for ms, name in ((depths[:n_eyes] if want_eyes else [], NECK_EYES),
-                         (depths[n_eyes:] if want_sh else [], NECK_SHOULDERS)):
-            if ms and all(m.valid for m in ms):
-                # the mean of the points' depths, and its 1-sigma (independent points)
-                zm = float(np.mean([m.depth_m for m in ms]))
-                neck = P.point_at_depth(uv[ip, Joint.NECK], zm)
-                nstd = float(np.sqrt(np.sum([m.depth_std_m ** 2 for m in ms]))) / len(ms)
-                if name == NECK_SHOULDERS:
-                    nstd = float(np.hypot(nstd, NECK_SHOULDER_STD_M))
-                src.append(name)
-                break
+        neck, nstd = _keypoint_neck(P, uv[ip, Joint.NECK], depths[:n_eyes] if want_eyes else [],
+                                    depths[n_eyes:] if want_sh else [], src)
 
     ray_o, ray_d = P.rays(uv[ip])
-    fixed = np.full((7, 3), np.nan)
-    if joints_mode == "all-views":
-        # the inner joints the primary view sees and at least one other view: the reprojection-
-        # minimising triangulation over every view that sees each one (NaN views are ignored)
-        inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
-        pts = triangulate([cameras[v] for v in views], uv[:, inner])  # (4, 3), NaN if < 2 views
-        primary_sees = np.isfinite(uv[ip, inner]).all(axis=1)
-        fixed[inner] = np.where(primary_sees[:, None], pts, np.nan)
-
+    fixed = _triangulated_inner(cameras, views, uv, ip) if joints_mode == "all-views" else np.full((7, 3), np.nan)
     mode = _mode(wrists, neck, fixed)
     hands = hstd = hand_ends = None
     if hand_segment and wrists_override is not None:
