@@ -1,6 +1,6 @@
 """Import boundaries of the package, checked on the ast of every tracker/**/*.py.
 
-The layout is the data flow (README, "Code layout"); each subpackage may import only the layers
+The layout is the data flow (docs/architecture.md); each subpackage may import only the layers
 named in its ``__init__.py``:
 
 - ``errors``, ``types``: the base, imported by all, importing no subpackage.
