@@ -217,9 +217,29 @@ def test_warmup_says_so_only_when_the_run_waits_on_a_compile(monkeypatch, caplog
     notices = [r.getMessage() for r in caplog.records if r.name == "tracker.notice"]
     assert len(spawned) == (0 if warm else 1)
     assert solver_warmup.compiling() is (not warm)
-    assert notices == ([] if warm else [solver_warmup.MESSAGE])
+    # the helper's 0.6 s plus its interpreter's start: under 5 s, so no progress line in between
+    assert [n.split(" (")[0] for n in notices] == ([] if warm else [solver_warmup.MESSAGE.split(" (")[0],
+                                                                    "chain solver compiled"])
     assert (waited >= 0.3) is (not warm) and again == 0.0
-    assert solver_warmup.MESSAGE == "compiling the chain solver (first run only) ..."
+    assert solver_warmup.MESSAGE.startswith("compiling the chain solver (first run only; 20-60 s")
+
+
+def test_warmup_prints_a_line_every_few_seconds_while_it_compiles(monkeypatch, caplog):
+    """A long compile never leaves the terminal silent for more than PROGRESS_EVERY_S (issue 29)."""
+    monkeypatch.setattr(solver_warmup, "_state", None)
+    monkeypatch.setattr(solver_warmup, "PROGRESS_EVERY_S", 0.2)
+    monkeypatch.setattr(solver_warmup, "cache_is_warm", lambda kernels=None: False)
+    monkeypatch.setattr(solver_warmup, "_spawn", lambda: subprocess.Popen([sys.executable, "-c",
+                                                                           "import time; time.sleep(1.2)"]))
+    with caplog.at_level(logging.INFO, logger="tracker.notice"):
+        solver_warmup.start(announce_after_s=0.1)
+        solver_warmup.wait()
+    times = [r.created for r in caplog.records if r.name == "tracker.notice"]
+    msgs = [r.getMessage() for r in caplog.records if r.name == "tracker.notice"]
+    assert msgs[0] == solver_warmup.MESSAGE and msgs[-1].startswith("chain solver compiled (")
+    assert len(msgs) >= 5 and all(m.startswith("compiling the chain solver: ") for m in msgs[1:-1]), msgs
+    # no gap between lines beyond the period plus the 0.05 s poll and scheduling slack on a loaded machine
+    assert max(b - a for a, b in zip(times, times[1:])) < 0.2 + 0.25, msgs
 
 
 def test_warmup_helper_runs_as_a_module():

@@ -9,9 +9,9 @@ on reading and opening the recording (and, for ``tracker demo``, writing it); :f
 it before the first real solve. When numba's cache does not hold the solver's entry kernels
 for the current sources, the thread first runs ``python -m tracker.run.solver_warmup``, a helper
 process that compiles them (and so writes the cache), and then loads them. If the run has to wait
-0.3 s for a compilation, the user is told once, as a notice: "compiling the chain solver (first
-run only) ...". Nothing is said when the cache is warm, or when a run stops on bad input before
-its first solve.
+0.3 s for a compilation, the user is told, as a notice (:data:`MESSAGE`, with how long it takes),
+then every :data:`PROGRESS_EVERY_S` seconds how long it has waited, and when it is done. Nothing is
+said when the cache is warm, or when a run stops on bad input before its first solve.
 
 Why the compilation runs in a process and not in the thread: numba's compiler is mostly Python,
 so a compiling thread and the main thread share one interpreter lock and slow each other down
@@ -38,7 +38,9 @@ from tracker.run.progress import notice
 
 log = logging.getLogger(__name__)
 
-MESSAGE = "compiling the chain solver (first run only) ..."
+MESSAGE = "compiling the chain solver (first run only; 20-60 s on 2 cores, measured by benchmarks/first_run.py) ..."
+#: while the run waits on the compilation, a line at least this often (seconds), so it never looks hung
+PROGRESS_EVERY_S = 5.0
 
 _lock = threading.Lock()
 _state: "_Warmup | None" = None
@@ -187,19 +189,28 @@ def wait() -> float:
     """Join the warm-up, if one was started; returns the seconds waited on a compilation, else 0.
 
     Told here, where the run would otherwise sit silent: after ``announce_after_s`` seconds of
-    waiting on a compilation the user reads :data:`MESSAGE`, once.
+    waiting on a compilation the user reads :data:`MESSAGE`, then a line every
+    ``PROGRESS_EVERY_S`` seconds, then one when it is done.
     """
     st = _state
     if st is None or st.joined:
         return 0.0
     st.joined = True
     t0 = time.perf_counter()
-    told = not (st.announce and st.compile_first)
+    announce = st.announce and st.compile_first
+    told, next_line = False, 0.0
     while not st.done.wait(0.05):
-        if not told and time.perf_counter() - t0 >= st.announce_after_s:
+        waited = time.perf_counter() - t0
+        if announce and not told and waited >= st.announce_after_s:
             notice(MESSAGE)
-            told = True
-    return time.perf_counter() - t0 if st.compile_first else 0.0
+            told, next_line = True, waited + PROGRESS_EVERY_S
+        elif told and waited >= next_line:
+            notice(f"compiling the chain solver: {waited:.0f} s so far ...")
+            next_line += PROGRESS_EVERY_S
+    waited = time.perf_counter() - t0
+    if told:
+        notice(f"chain solver compiled ({waited:.0f} s waited; cached for the next runs)")
+    return waited if st.compile_first else 0.0
 
 
 def compiling() -> bool:
