@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tracker.choose.body_model import narrowed
 from tracker.choose.candidates import CandidateParams, build_candidates, with_reprojection
 from tracker.choose.kalman import TrackingParams
 from tracker.errors import ConfigError, TrackerError
@@ -40,11 +41,9 @@ def candidate_params(cfg: RecordingConfig) -> CandidateParams:
         limits = JointLimits.from_mapping(dict(cfg.limits))
     except TrackerError as exc:
         raise ConfigError(str(exc), path=cfg.source, field="limits") from None
-    L_range = None
-    if cfg.skeleton.known_bones:
-        L_range = (1.0 / (1.0 + KNOWN_BONES_L_WINDOW), 1.0 + KNOWN_BONES_L_WINDOW)
-    return CandidateParams(proportions=cfg.skeleton.proportions(),
-                           height=cfg.skeleton.height_range(), limits=limits, L_range=L_range)
+    cp = CandidateParams(proportions=cfg.skeleton.proportions(), height=cfg.skeleton.height_range(), limits=limits)
+    # the person's bones given: L is held at 1 by the one L-window rule
+    return narrowed(cp, cp.proportions, 1.0, KNOWN_BONES_L_WINDOW) if cfg.skeleton.known_bones else cp
 
 
 def scoring_views(cfg: RecordingConfig, views: tuple[str, ...]) -> list[int]:
