@@ -46,21 +46,22 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
-def _build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="tracker", description=_plain(__doc__.splitlines()[0]) if __doc__ else None)
-    p.add_argument("--version", action=_VersionAction)
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", help="the subcommand to run")
+def _add_command(sub: argparse._SubParsersAction, name: str, help: str) -> argparse.ArgumentParser:
+    """A subcommand whose --help starts with the same one line the command list shows."""
+    return sub.add_parser(name, help=_plain(help), description=_plain(help))
 
-    def add_command(name: str, help: str) -> argparse.ArgumentParser:
-        """A subcommand whose --help starts with the same one line the command list shows."""
-        return sub.add_parser(name, help=_plain(help), description=_plain(help))
 
-    s = add_command("solve", help="solve one end-determined chain given in a TOML/JSON file")
+def _add_solve(sub: argparse._SubParsersAction) -> None:
+    """The ``solve`` subcommand."""
+    s = _add_command(sub, "solve", help="solve one end-determined chain given in a TOML/JSON file")
     s.add_argument("file", help="chain description (see configs/paper-table1.toml)")
     s.add_argument("--json", action="store_true", help="print all roots as JSON")
     s.set_defaults(handler="tracker.run.solve_file:command")
 
-    r = add_command("run", help="track a recording described by a config TOML")
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    """The ``run`` subcommand."""
+    r = _add_command(sub, "run", help="track a recording described by a config TOML")
     r.add_argument("config", help="the recording's config TOML")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", help="output .rrd (default recordings/<name>.rrd)")
@@ -73,7 +74,24 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler="tracker.run.pipeline:command")
 
-    d = add_command("demo", help="generate a synthetic stereo recording, track it, print the error")
+
+def _add_detect(sub: argparse._SubParsersAction) -> None:
+    """The ``detect`` subcommand."""
+    dt = _add_command(sub, "detect", help="detect the person's 2D keypoints in the videos of [video.paths] and write them "
+                                    "as OpenPose JSON (the keypoints.format = \"detect\" step alone)")
+    dt.add_argument("config", help="the recording's config TOML (its [video.paths] are read)")
+    dt.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
+    dt.add_argument("--out-dir", default=None,
+                    help="the outputs' folder; the keypoints go to OUT_DIR/keypoints-detected/<name>/<view> "
+                         "(default: recordings/ of the repository, where tracker run writes by default)")
+    dt.add_argument("--force", action="store_true", help="detect again even where a complete set exists")
+    dt.add_argument("--no-progress", action="store_true", help="no progress line")
+    dt.set_defaults(handler="tracker.run.detect:command")
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    """The ``demo`` subcommand."""
+    d = _add_command(sub, "demo", help="generate a synthetic stereo recording, track it, print the error")
     d.add_argument("--frames", type=int, default=120, help="frames to generate, at least 10 (default 120)")
     d.add_argument("--out", default="recordings/demo.rrd",
                    help="output .rrd; the recording is written beside it (default recordings/demo.rrd)")
@@ -84,14 +102,20 @@ def _build_parser() -> argparse.ArgumentParser:
                         "defaults: bias 3-20 px, drift 5 px over 0.5 s, views correlated 0.7, 1 %% outliers)")
     d.set_defaults(handler="tracker.run.demo:command")
 
-    v = add_command("view", help="open an .rrd in the bundled Rerun viewer")
+
+def _add_view(sub: argparse._SubParsersAction) -> None:
+    """The ``view`` subcommand."""
+    v = _add_command(sub, "view", help="open an .rrd in the bundled Rerun viewer")
     v.add_argument("file", help="the .rrd to open")
     v.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 only")
     v.add_argument("--uncertain", action="store_true",
                    help="open at the first uncertain frame (where another pose came close to the offline choice)")
     v.set_defaults(handler="tracker.review.viewer:view_command")
 
-    sc = add_command("screenshot", help="render an .rrd with the real viewer, headless, to a PNG")
+
+def _add_screenshot(sub: argparse._SubParsersAction) -> None:
+    """The ``screenshot`` subcommand."""
+    sc = _add_command(sub, "screenshot", help="render an .rrd with the real viewer, headless, to a PNG")
     sc.add_argument("file", help="the .rrd to render")
     sc.add_argument("out", help="the PNG to write")
     sc.add_argument("--frame", type=int, default=None,
@@ -99,7 +123,10 @@ def _build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--size", default="1280x800", metavar="WxH", help="image size in pixels (default 1280x800)")
     sc.set_defaults(handler="tracker.review.viewer:screenshot_command")
 
-    b = add_command("batch", help="run many recordings, locally or on a Dask cluster, and summarise them")
+
+def _add_batch(sub: argparse._SubParsersAction) -> None:
+    """The ``batch`` subcommand."""
+    b = _add_command(sub, "batch", help="run many recordings, locally or on a Dask cluster, and summarise them")
     b.add_argument("configs", nargs="*", metavar="CONFIG", help="recording config TOMLs to run")
     b.add_argument("--glob", default=None, help="select configs by a glob pattern, e.g. 'configs/takes/*.toml'")
     b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -112,8 +139,11 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd files")
     b.set_defaults(handler="tracker.run.batch:command")
 
-    sr = add_command("semireal", help="write a semi-real recording: real motion and detector errors seen by a "
-                                      "virtual stereo rig")
+
+def _add_semireal(sub: argparse._SubParsersAction) -> None:
+    """The ``semireal`` subcommand."""
+    sr = _add_command(sub, "semireal", help="write a semi-real recording: real motion and detector errors seen by a "
+                                           "virtual stereo rig")
     sr.add_argument("source", help="a recording config with a [reference], or a Pose2Sim folder")
     sr.add_argument("out_dir", help="the folder to write (calibration, pose JSON, reference.trc, recording.toml)")
     sr.add_argument("--side", required=True, metavar="CAM", help="the real camera whose side the rig looks from")
@@ -139,10 +169,29 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="override a key of the source config")
     sr.set_defaults(handler="tracker.run.semireal_cmd:command")
 
-    rp = add_command("repair", help="add the footer a killed run left out, so the native viewer opens the file")
+
+def _add_repair(sub: argparse._SubParsersAction) -> None:
+    """The ``repair`` subcommand."""
+    rp = _add_command(sub, "repair", help="add the footer a killed run left out, so the native viewer opens the file")
     rp.add_argument("file", help="the .rrd to repair")
     rp.add_argument("-o", "--out", default=None, help="output file (default: repair in place)")
     rp.set_defaults(handler="tracker.review.viewer:repair_command")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    """The ``tracker`` parser: ``--version`` and one subparser per subcommand."""
+    p = argparse.ArgumentParser(prog="tracker", description=_plain(__doc__.splitlines()[0]) if __doc__ else None)
+    p.add_argument("--version", action=_VersionAction)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", help="the subcommand to run")
+    _add_solve(sub)
+    _add_run(sub)
+    _add_detect(sub)
+    _add_demo(sub)
+    _add_view(sub)
+    _add_screenshot(sub)
+    _add_batch(sub)
+    _add_semireal(sub)
+    _add_repair(sub)
     return p
 
 

@@ -9,6 +9,7 @@ Formats
   folder per view; models BODY_25, BODY_25B, COCO-18 (index maps below). Files are ordered
   by the last number in their name; frame index ``t`` is frame number ``first + t``.
 - CSV of hand-labelled points: header ``frame,view,joint,x,y[,confidence]``.
+- detect: the detection stage's OpenPose BODY_25 JSON (``tracker.io.detections``), read as OpenPose.
 
 Subject choice (OpenPose files listing several people), the rule:
 1. acquire: the person with the most confident complete upper body, i.e. the largest
@@ -476,12 +477,27 @@ class ArraySequence:
             yield self.read(t)
 
 
-def open_keypoints(cfg, views: Sequence[str]) -> dict[str, KeypointSequence]:
+def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | None = None
+                   ) -> dict[str, KeypointSequence]:
     """Open the keypoints of ``views`` as described by a ``config.KeypointsConfig``.
 
     openpose: one ``OpenPoseSequence`` per view (``cfg.paths[view]``); csv: ``ArraySequence``
-    per view from ``cfg.csv``. Raises KeypointsError (file/folder named) when one is missing.
+    per view from ``cfg.csv``; detect: one ``OpenPoseSequence`` per view of the detection stage's
+    folders (``folders``, from ``tracker.run.detect.ensure_detected``), model
+    ``tracker.io.detections.DETECTED_MODEL``. Raises KeypointsError (file/folder named) when one is missing.
     """
+    if cfg.format == "detect":
+        from tracker.io.detections import DETECTED_MODEL
+
+        if folders is None:
+            raise KeypointsError("format is detect: the keypoints are detected from the videos first "
+                                 "(tracker detect CONFIG, or tracker run)", field="keypoints.format")
+        found: dict[str, KeypointSequence] = {}
+        for v in views:
+            if v not in folders:
+                raise KeypointsError(f"no detected keypoints for view {v!r}", field=f"video.paths.{v}")
+            found[v] = OpenPoseSequence(folders[v], DETECTED_MODEL, cfg.min_confidence)
+        return found
     if cfg.format == "openpose":
         out: dict[str, KeypointSequence] = {}
         paths: Mapping[str, Path] = cfg.paths

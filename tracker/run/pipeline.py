@@ -55,11 +55,14 @@ log = logging.getLogger(__name__)
 FOOTER_MAX_FRAMES = 20_000
 
 
-def open_recording(cfg: RecordingConfig, *, images: bool, recorded: bool) -> Recording:
+def open_recording(cfg: RecordingConfig, *, images: bool, recorded: bool, out_dir: Path | None = None,
+                   progress: bool = False) -> Recording:
     """The recording's inputs, its videos opened when they are needed: for the ``.rrd``'s
     images (``images`` and ``recorded``: a sink is written) or for hand detection (eye detection
-    runs only in hands mode, when a hand is hidden and the eye keypoints are missing)."""
-    return Recording(cfg, need_images=(images and recorded) or cfg.measurements.wrists == "hands")
+    runs only in hands mode, when a hand is hidden and the eye keypoints are missing).
+    ``out_dir``, ``progress``: where ``keypoints.format = "detect"`` keeps its detections, and its progress."""
+    return Recording(cfg, need_images=(images and recorded) or cfg.measurements.wrists == "hands",
+                     out_dir=out_dir, progress=progress)
 
 
 def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool = True, progress: bool = False,
@@ -76,7 +79,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         sink), else it is opened here. It is closed at the end of the streaming pass.
     """
     if rec is None:
-        rec = open_recording(cfg, images=images, recorded=sink is not None)
+        rec = open_recording(cfg, images=images, recorded=sink is not None, progress=progress)
     params = make_params(cfg, rec.cameras, rec.views)
     T = rec.n_frames if max_frames is None else min(rec.n_frames, max_frames)
     result, timings = stream(rec, params, sink, keep=offline, images=images, n_frames=T, progress=progress,
@@ -237,7 +240,8 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
                  progress: bool, on_frame=None) -> RunResult:
     """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
     solver_warmup.start()   # compiles (first run) or loads the solver while the recording opens
-    rec = open_recording(cfg, images=images, recorded=out is not None)   # opened once: its warnings said once
+    rec = open_recording(cfg, images=images, recorded=out is not None,   # opened once: its warnings said once
+                         out_dir=out.parent if out is not None else None, progress=progress)
     sink = None
     try:
         if out is not None:

@@ -47,7 +47,9 @@ class InputIssues:
 class Recording:
     """Opened inputs of a recording: cameras, keypoint sequences, optional frame sources."""
 
-    def __init__(self, cfg: RecordingConfig, *, need_images: bool) -> None:
+    def __init__(self, cfg: RecordingConfig, *, need_images: bool, out_dir=None, progress: bool = False) -> None:
+        """``out_dir`` (``keypoints.format = "detect"``): the outputs' folder, where the detections are
+        written and reused (default ``run.detect.default_out_dir``); ``progress``: the detection's."""
         from tracker.io.calibration import check_image_size
         from tracker.io.frames import check_frame_counts, open_frames
         from tracker.io.keypoints import open_keypoints
@@ -59,7 +61,14 @@ class Recording:
             if v not in self.cameras:
                 raise ConfigError(f"camera {v!r} is not in the calibration {cfg.cameras.calibration}",
                                   path=cfg.source, field="cameras")
-        self.keypoints = open_keypoints(cfg.keypoints, self.views)
+        folders = None
+        self.detections: dict = {}   # {view: run.detect.ViewDetection} (format detect)
+        if cfg.keypoints.format == "detect":   # detected once, then read as OpenPose JSON
+            from tracker.run.detect import ensure_detected
+
+            self.detections = ensure_detected(cfg, self.views, out_dir=out_dir, progress=progress)
+            folders = {v: d.folder for v, d in self.detections.items()}
+        self.keypoints = open_keypoints(cfg.keypoints, self.views, folders=folders)
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
         self.warnings: list[str] = []

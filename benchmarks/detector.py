@@ -1,0 +1,176 @@
+"""The embedded 2D detector against OpenPose's keypoints on the shared take (issue 27, item 1).
+
+Writes two copies of configs/pose2sim-balancing-video.toml to a work folder (default
+/tmp/tracker-bench-detector; paths made absolute, images off): one reading the shipped OpenPose
+JSON (``keypoints.format = "openpose"``), one detecting in the videos (``"detect"``). Then:
+
+1. detection: ``tracker.run.detect.ensure_detected`` from scratch (``force``), its wall time and
+   CPU per frame, the person found per view, and a second call that must reuse every view;
+2. 2D: per camera, the arm keypoints' median error against the reference reprojected into the view
+   (``primary_bound.detection_errors``), and the detected keypoints' median distance to OpenPose's;
+3. ``pipeline.run`` (offline, no sink) with each source in primary mode (the config's cam_01 +
+   cam_04, four views), all-views with the four cameras, and (not with --quick) all-views on each of
+   the 6 camera pairs: the summary's median elbow/shoulder error of the final track (``smoothed``),
+   the final wrists/elbows/shoulders/neck medians, the run's time, and detect / openpose ratios.
+
+Run: PYTHONPATH=. .venv/bin/python benchmarks/detector.py [--quick] [--work DIR]
+     (needs ../shared and the detector: pip install --no-deps -r constraints-detect.txt; prints a table
+     and one JSON line)
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import re
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import bench_common  # noqa: E402
+import primary_bound  # noqa: E402
+
+from tracker.io.config import load_config  # noqa: E402
+from tracker.io.keypoints import OpenPoseSequence  # noqa: E402
+from tracker.run import detect, pipeline  # noqa: E402
+
+SOURCE_CONFIG = ROOT / "configs" / "pose2sim-balancing-video.toml"
+CAMS = ("cam_01", "cam_02", "cam_03", "cam_04")
+
+
+def write_configs(work: Path) -> dict[str, Path]:
+    """The two configs (``openpose``, ``detect``) in ``work``, their relative paths made absolute."""
+    work.mkdir(parents=True, exist_ok=True)
+    text = SOURCE_CONFIG.read_text()
+    shared = (ROOT / ".." / "shared").resolve()
+    text = text.replace('"../shared', f'"{shared}')
+    text = re.sub(r"(?m)^images = true", "images = false", text)
+    out = {}
+    for fmt in ("openpose", "detect"):
+        t = re.sub(r'(?m)^name = ".*"', f'name = "p2s-{fmt}"', text)
+        t = re.sub(r'(?m)^format = "openpose"', f'format = "{fmt}"', t)
+        path = work / f"{fmt}.toml"
+        path.write_text(t)
+        out[fmt] = path
+    return out
+
+
+def detection_cost(cfg) -> dict:
+    """Detection from scratch and the reuse after it."""
+    t0 = time.perf_counter()
+    found = detect.ensure_detected(cfg, force=True)
+    wall = time.perf_counter() - t0
+    frames = sum(d.frames for d in found.values())
+    t1 = time.perf_counter()
+    again = detect.ensure_detected(cfg)
+    reuse = time.perf_counter() - t1
+    return {"wall_s": round(wall, 2), "frames": frames, "processes": min(len(found), detect.usable_cores()),
+            "cpu_ms_per_frame": round(1000 * sum(d.cpu_s for d in found.values()) / max(frames, 1), 1),
+            "found": {v: f"{d.found}/{d.frames}" for v, d in found.items()},
+            "reused_all": all(d.reused for d in again.values()), "reuse_s": round(reuse, 3),
+            "_folders": {v: d.folder for v, d in found.items()}}
+
+
+def vs_openpose(cfg_op, folders: dict) -> dict:
+    """Per view: median distance (px) of the detected arm keypoints to OpenPose's, all frames, and the
+    share of frames over 100 px (left/right flips, the other person)."""
+    out = {}
+    for v in CAMS:
+        a = OpenPoseSequence(folders[v], "BODY_25", cfg_op.keypoints.min_confidence)
+        b = OpenPoseSequence(cfg_op.keypoints.paths[v], cfg_op.keypoints.model, cfg_op.keypoints.min_confidence)
+        d = np.array([np.linalg.norm(a.read(t)[0][:6] - b.read(t)[0][:6], axis=1) for t in range(min(len(a), len(b)))])
+        with warnings.catch_warnings():   # a frame with no arm joint seen in one of the two is NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            frame = np.nanmedian(d, axis=1)
+        out[v] = {"median_px": round(float(np.nanmedian(d)), 1),
+                  "first10_median_px": round(float(np.nanmedian(d[:10])), 1),
+                  "frames_over_100px": int(np.sum(frame > 100))}
+    return out
+
+
+def run_one(path: Path, overrides: list[str]) -> dict:
+    cfg = load_config(path, overrides)
+    t0 = time.perf_counter()
+    res = pipeline.run(cfg, sink=None, offline=True, images=False, progress=False)
+    s = res.summary
+    final = (s.get("median_error_mm") or {}).get("final", {})
+    return {"arm_mm": s["median_arm_error_mm"].get("smoothed"),
+            "final_mm": {k: v for k, v in final.items() if k != "elbows+shoulders"},
+            "run_s": round(time.perf_counter() - t0, 2), "read_s": round(s["timings_s"].get("read", float("nan")), 2)}
+
+
+def runs(paths: dict[str, Path], quick: bool) -> dict:
+    setups = {"primary": ["measurements.joints=primary"],
+              "all-views 4 cams": ["measurements.joints=all-views"]}
+    if not quick:
+        for p, q in itertools.combinations(CAMS, 2):
+            setups[f"all-views {p}+{q}"] = ["measurements.joints=all-views", f"cameras.primary={p}",
+                                            f"cameras.stereo={q}", f'cameras.views=["{p}", "{q}"]']
+    out = {}
+    for name, ov in setups.items():
+        row = {fmt: run_one(paths[fmt], ov) for fmt in ("openpose", "detect")}
+        row["ratio"] = round(row["detect"]["arm_mm"] / row["openpose"]["arm_mm"], 3)
+        out[name] = row
+    pairs = [r for k, r in out.items() if "+" in k]
+    if pairs:
+        med = {fmt: float(np.median([r[fmt]["arm_mm"] for r in pairs])) for fmt in ("openpose", "detect")}
+        out["all-views, median over the 6 pairs"] = {"openpose": {"arm_mm": med["openpose"]},
+                                                     "detect": {"arm_mm": med["detect"]},
+                                                     "ratio": round(med["detect"] / med["openpose"], 3)}
+    return out
+
+
+def table(res: dict) -> str:
+    lines = ["| run | OpenPose mm | detected mm | ratio | OpenPose run s | detect run s |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for name, r in res["runs"].items():
+        lines.append(f"| {name} | {r['openpose']['arm_mm']:.1f} | {r['detect']['arm_mm']:.1f} | {r['ratio']:.2f} | "
+                     f"{r['openpose'].get('run_s', '')} | {r['detect'].get('run_s', '')} |")
+    lines.append("")
+    lines.append("| camera | arm px vs reference, OpenPose | detected | detected vs OpenPose px (first 10) | "
+                 "frames > 100 px off |")
+    lines.append("| --- | --- | --- | --- | --- |")
+    for v in CAMS:
+        o, d, x = res["2d_openpose"][v], res["2d_detect"][v], res["detected_vs_openpose"][v]
+        lines.append(f"| {v} | {o['arm_median_px']} | {d['arm_median_px']} | {x['median_px']} "
+                     f"({x['first10_median_px']}) | {x['frames_over_100px']} |")
+    c = res["detection"]
+    lines.append("")
+    lines.append(f"detection: {c['frames']} frames in {c['wall_s']} s on {c['processes']} processes, "
+                 f"{c['cpu_ms_per_frame']} ms CPU a frame (decoding included); person found {c['found']}; "
+                 f"rerun reused every view: {c['reused_all']} ({c['reuse_s']} s)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip the 6 pairs")
+    ap.add_argument("--work", default="/tmp/tracker-bench-detector", help="folder for the configs and detections")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    if not (ROOT / ".." / "shared" / "data" / "pose2sim-balancing").is_dir():
+        print(json.dumps({"skipped": "../shared/data/pose2sim-balancing not found"}))
+        return
+    paths = write_configs(Path(args.work))
+    cfg_op, cfg_det = load_config(paths["openpose"]), load_config(paths["detect"])
+    res: dict = {"date": time.strftime("%Y-%m-%d"), "machine": bench_common.machine()}
+    res["detection"] = detection_cost(cfg_det)
+    res["detected_vs_openpose"] = vs_openpose(cfg_op, res["detection"]["_folders"])
+    res["2d_openpose"] = primary_bound.detection_errors(cfg_op)
+    res["2d_detect"] = primary_bound.detection_errors(cfg_det)
+    res["runs"] = runs(paths, args.quick)
+    print(table(res))
+    print(json.dumps(bench_common.round_floats(res, 2), default=str))
+
+
+if __name__ == "__main__":
+    main()

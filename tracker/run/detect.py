@@ -1,0 +1,344 @@
+"""The detection stage: the person's body keypoints from the videos of ``[video.paths]``
+(``keypoints.format = "detect"``, and ``tracker detect CONFIG`` for this step alone).
+
+For each view used, the video (or image folder) is read frame by frame (``tracker.io.frames``),
+the detector (``tracker.measure.pose_detector.PoseDetector``) finds the person, and the detections
+are written once as OpenPose JSON beside the outputs (``tracker.io.detections``:
+``<out_dir>/keypoints-detected/<name>/<view>/``). A later run whose manifest matches the video (its
+path, size and modification time) and the detector reads them without detecting again. The run
+then reads them as OpenPose BODY_25 (``tracker.io.keypoints.open_keypoints``).
+
+The views to detect run one process each, as many at once as this process may use cores
+(``os.sched_getaffinity``), spawned rather than forked (mediapipe's graph runs threads of its own);
+one view, or one core, runs here. Progress: a status line on a terminal, redrawn at most 5 times a
+second; off a terminal one notice line at least every ``NOTICE_EVERY_S``.
+
+Errors: a view without a video is a ``ConfigError``; a video that is missing, cannot be opened or
+has no frame that decodes is one ``MediaError`` line naming the file and the config field
+(``video.paths.<view>``). Frames that do not decode are written with nobody (read downstream as
+missing keypoints, flagged ``no-keypoints:<view>``) and counted in one warning per view.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import queue as queue_mod
+import time
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+from tracker.errors import ConfigError, MediaError
+from tracker.io import detections
+from tracker.io.config import RecordingConfig
+from tracker.measure.pose_detector import PoseDetector, native_stderr_quiet
+from tracker.run.progress import StatusLine, notice
+
+log = logging.getLogger(__name__)
+
+#: off a terminal, a progress notice at least this often (seconds)
+NOTICE_EVERY_S = 5.0
+#: the detector a view is detected with (tests replace it); called with no argument
+make_detector: Callable[[], PoseDetector] = PoseDetector
+
+
+@dataclass(frozen=True)
+class ViewDetection:
+    """One view's detections: where, how many frames, in how many a person was found."""
+
+    view: str
+    folder: Path
+    frames: int
+    found: int
+    undecodable: int = 0
+    reused: bool = False
+    seconds: float = 0.0
+    cpu_s: float = 0.0
+
+    def line(self) -> str:
+        how = "reused" if self.reused else f"detected in {self.seconds:.1f} s"
+        bad = f", {self.undecodable} undecodable" if self.undecodable else ""
+        return f"{self.view}: person in {self.found} of {self.frames} frames{bad} ({how}): {self.folder}"
+
+
+@dataclass(frozen=True)
+class _Job:
+    view: str
+    video: str
+    folder: str
+    field: str
+    fingerprint: dict
+    frames: int   # as the video declares it (the progress's total)
+
+
+def default_out_dir(cfg: RecordingConfig) -> Path:
+    """Where ``tracker run`` writes by default (``recordings/`` under the repository root)."""
+    return Path(cfg.root) / "recordings"
+
+
+def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) -> tuple[str, ...]:
+    """The views to detect: ``views``, else the config's views (``keypoints.format = "detect"``:
+    those of ``[video.paths]``), else every view with a video."""
+    if views is None:
+        views = cfg.views or tuple(cfg.video.paths)
+    return tuple(views)
+
+
+def _video_error(exc: MediaError, field: str) -> MediaError:
+    """``exc`` (from ``FrameSource``) again, with the config field named."""
+    text = str(exc)
+    if exc.path and text.startswith(exc.path + ": "):
+        text = text[len(exc.path) + 2:]
+    return MediaError(text, path=exc.path, field=field)
+
+
+def _expected(fingerprint: dict) -> dict:
+    return {"detector": PoseDetector.NAME, "model": detections.DETECTED_MODEL, "video": fingerprint}
+
+
+def _plan(cfg: RecordingConfig, views: Sequence[str], out_dir: Path, force: bool
+          ) -> tuple[list[_Job], dict[str, ViewDetection]]:
+    """The views to detect (jobs) and those whose complete detections are reused."""
+    from tracker.io.frames import FrameSource
+
+    jobs: list[_Job] = []
+    reused: dict[str, ViewDetection] = {}
+    for v in views:
+        field = f"video.paths.{v}"
+        video = cfg.video.paths.get(v)
+        if video is None:
+            raise ConfigError(f'view {v!r} has no video to detect keypoints in (keypoints.format = "detect" '
+                              'reads [video.paths])', path=cfg.source, field=field)
+        video = Path(video)
+        try:
+            fp = detections.video_fingerprint(video)
+        except FileNotFoundError:
+            raise MediaError("video or image folder not found", path=video, field=field) from None
+        except OSError as exc:
+            raise MediaError(f"cannot read ({exc})", path=video, field=field) from None
+        folder = detections.detection_folder(out_dir, cfg.name, v)
+        if not force and detections.is_complete(folder, _expected(fp)):
+            m = detections.read_manifest(folder) or {}
+            reused[v] = ViewDetection(v, folder, int(m.get("frames", 0)), int(m.get("found", 0)),
+                                      int(m.get("undecodable", 0)), reused=True)
+            continue
+        try:   # opened here too, so that a bad video is said before any detection starts
+            with FrameSource(video) as src:
+                n = len(src)
+        except MediaError as exc:
+            raise _video_error(exc, field) from None
+        jobs.append(_Job(v, str(video), str(folder), field, fp, n))
+    return jobs, reused
+
+
+def _detect_view(job: _Job, report: Callable[[str, int, int], None]) -> ViewDetection:
+    """Detect one view's video, write its frames and then its manifest."""
+    from tracker.io.frames import FrameSource
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    folder = Path(job.folder)
+    try:
+        src = FrameSource(job.video)
+    except MediaError as exc:
+        raise _video_error(exc, job.field) from None
+    detections.clear(folder)   # a half-written set is never taken for a complete one
+    n = len(src)
+    issues: list[tuple[int, str]] = []
+    stem = Path(job.video).stem if src.kind == "video" else job.view
+
+    def frames():
+        for t in range(n):
+            img = src.read(t)
+            if img is None:
+                issues.append((t, (src.last_issue or ("unreadable frame", ""))[0]))
+            yield img
+
+    try:
+        with native_stderr_quiet(), make_detector() as det:
+            uv, conf = det.detect_frames(frames(), on_frame=lambda t: report(job.view, t + 1, n))
+            version = getattr(det, "version", "")
+    finally:
+        src.close()
+    # a video that declares more frames than it holds: the missing tail is not written
+    bad = {t for t, _ in issues}
+    end = n
+    while end > 0 and end - 1 in bad and dict(issues)[end - 1] == "no video frame":
+        end -= 1
+    if end == 0 or len(bad) >= n:
+        raise MediaError("no frame could be decoded", path=job.video, field=job.field)
+    uv, conf = uv[:end], conf[:end]
+    undecodable = sum(1 for t in bad if t < end)
+    found = int(sum(1 for t in range(end) if (conf[t] > 0).any()))
+    detections.write_frames(folder, stem, uv, conf)
+    detections.write_manifest(folder, {**_expected(job.fingerprint), "frames": end, "stem": stem, "found": found,
+                                       "undecodable": undecodable, "mediapipe": version,
+                                       "size_wh": list(src.size_wh)})
+    report(job.view, n, n)
+    return ViewDetection(job.view, folder, end, found, undecodable, seconds=time.perf_counter() - t0,
+                         cpu_s=time.process_time() - c0)
+
+
+# --------------------------------------------------------------------------- worker processes
+
+_QUEUE = None
+
+
+def _init_worker(q) -> None:
+    global _QUEUE
+    _QUEUE = q
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)   # one core per process: the decoding's threads would compete
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def _worker(job: _Job) -> ViewDetection:
+    last = [0.0]
+
+    def report(view: str, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if done >= total or now - last[0] >= 0.2:
+            last[0] = now
+            try:
+                _QUEUE.put_nowait((view, done, total))
+            except Exception:  # noqa: BLE001 - progress is never worth a failure
+                pass
+
+    return _detect_view(job, report)
+
+
+def usable_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+class _Progress:
+    """The stage's progress: per view frames done, shown as a status line or periodic notices."""
+
+    def __init__(self, jobs: list[_Job], enabled: bool) -> None:
+        self.done = {j.view: 0 for j in jobs}
+        self.total = {j.view: j.frames for j in jobs}
+        self.enabled = enabled
+        self.line = StatusLine(enabled)
+        self.t0 = self.last_draw = self.last_notice = time.perf_counter()
+
+    def update(self, view: str, done: int, total: int) -> None:
+        self.done[view], self.total[view] = done, total
+        self.tick()
+
+    def text(self) -> str:
+        done, total = sum(self.done.values()), sum(self.total.values())
+        fps = done / max(time.perf_counter() - self.t0, 1e-9)
+        views = "  ".join(f"{v} {d}/{self.total[v] or '?'}" for v, d in self.done.items())
+        return f"detecting keypoints: {done}/{total or '?'} frames {fps:5.1f} fps  {views}"
+
+    def tick(self, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self.line.enabled:
+            if force or now - self.last_draw >= 0.2:
+                self.last_draw = now
+                text = self.text()
+                if force or text != self.line.text:
+                    self.line.show(text)
+        elif force or now - self.last_notice >= NOTICE_EVERY_S:
+            self.last_notice = now
+            notice("%s", self.text())
+
+    def close(self) -> None:
+        if self.line.enabled:
+            self.line.finish(self.text())
+
+
+def _run_jobs(jobs: list[_Job], workers: int, prog: _Progress) -> list[ViewDetection]:
+    if workers <= 1 or len(jobs) <= 1:
+        return [_detect_view(j, prog.update) for j in jobs]
+    ctx = multiprocessing.get_context("spawn")
+    q = ctx.Queue()
+    out: dict[str, ViewDetection] = {}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(q,)) as ex:
+        futures = {ex.submit(_worker, j): j for j in jobs}
+        pending = set(futures)
+        try:
+            while pending:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_EXCEPTION)
+                while True:
+                    try:
+                        prog.update(*q.get_nowait())
+                    except queue_mod.Empty:
+                        break
+                prog.tick()
+                for f in finished:
+                    out[futures[f].view] = f.result()   # a worker's error is raised here
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+    return [out[j.view] for j in jobs]
+
+
+def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *, out_dir: str | Path | None = None,
+                    progress: bool = False, workers: int | None = None, force: bool = False
+                    ) -> dict[str, ViewDetection]:
+    """Detect the views whose complete detections are not on disk; {view: ViewDetection}, in view order.
+
+    Parameters
+    ----------
+    views : the views (default :func:`detection_views`).
+    out_dir : the outputs' folder (default :func:`default_out_dir`); the detections go to
+        ``out_dir/keypoints-detected/<name>/<view>``.
+    progress : show progress (a status line on a terminal, notices otherwise).
+    workers : processes at most (default: the usable cores); 1 runs every view here.
+    force : detect again even where a complete set exists.
+    """
+    views = detection_views(cfg, views)
+    if not views:
+        raise ConfigError("no view has a video to detect keypoints in", path=cfg.source, field="video.paths")
+    out_dir = Path(out_dir) if out_dir is not None else default_out_dir(cfg)
+    jobs, reused = _plan(cfg, views, out_dir, force)
+    done: dict[str, ViewDetection] = dict(reused)
+    if jobs:
+        n_workers = min(len(jobs), workers if workers is not None else usable_cores())
+        if progress:
+            notice("detecting keypoints in %d video%s (%s), %d process%s", len(jobs), "s" * (len(jobs) > 1),
+                   ", ".join(j.view for j in jobs), max(1, n_workers), "es" * (n_workers > 1))
+        prog = _Progress(jobs, progress)
+        try:
+            for r in _run_jobs(jobs, n_workers, prog):
+                done[r.view] = r
+        finally:
+            prog.close()
+    for v in views:
+        r = done[v]
+        if r.undecodable:
+            log.warning("%s: %d of %d frames of the video could not be decoded (read as nobody)",
+                        v, r.undecodable, r.frames)
+        if r.found < r.frames:
+            log.info("%s: no person found in %d of %d frames", v, r.frames - r.found, r.frames)
+    return {v: done[v] for v in views}
+
+
+def command(args) -> int:
+    """``tracker detect CONFIG``: the detection step alone."""
+    from tracker.io.config import load_config
+
+    cfg = load_config(args.config, args.set)
+    if cfg.keypoints.format != "detect":
+        notice('keypoints.format is "%s": tracker run reads those keypoints; set keypoints.format = "detect" to '
+               "use the ones detected here", cfg.keypoints.format)
+    views = [v for v in detection_views(cfg) if v in cfg.video.paths]
+    if cfg.keypoints.format != "detect" and len(views) < len(detection_views(cfg)):
+        skipped = [v for v in detection_views(cfg) if v not in cfg.video.paths]
+        notice("no video for %s: not detected", ", ".join(skipped))
+    found = ensure_detected(cfg, views, out_dir=args.out_dir, progress=not args.no_progress, force=args.force)
+    for r in found.values():
+        print(r.line())
+    return 0
