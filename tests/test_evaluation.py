@@ -18,10 +18,12 @@ from tracker.review import entities
 from tracker.review.drawing import bone_segments_2d, residual_rgb, residual_segments
 from tracker.run.evaluation import (
     JOINT_GROUPS,
+    TRACK_LABELS,
     evaluate,
     evaluated_tracks,
     evaluation_summary,
     group_medians,
+    group_percentiles,
     joint_errors_mm,
     reproject,
 )
@@ -108,12 +110,24 @@ def test_summary_has_medians_per_track_and_group_and_prints_them(offline_run):
         e = 1000.0 * np.linalg.norm(est - ref, axis=-1)
         for group, joints in JOINT_GROUPS.items():
             assert med[track][group] == pytest.approx(np.nanmedian(e[:, list(joints)]), abs=0.051), (track, group)
-    # elbows+shoulders is the figure the summary already had (median_arm_error_mm)
+    p90 = res.summary["p90_error_mm"]
+    assert set(p90) == set(med)
+    for track, est in (("online", res.online), ("offline", res.offline), ("final", res.final)):
+        e = 1000.0 * np.linalg.norm(est - ref, axis=-1)
+        for group, joints in JOINT_GROUPS.items():
+            assert p90[track][group] == pytest.approx(np.nanpercentile(e[:, list(joints)], 90), abs=0.051)
+    # elbows+shoulders is the figure the summary already had (median_arm_error_mm, whose key for the
+    # final track stays "smoothed": run.batch reads it)
     assert med["final"]["elbows+shoulders"] == res.summary["median_arm_error_mm"]["smoothed"]
     text = format_summary(res.summary)
-    g = med["final"]
+    g, q = med["final"], p90["final"]
+    # the final track's figure leads, right after the recording's line
+    assert text.splitlines()[1] == (f"  final track: elbows/shoulders {g['elbows+shoulders']:.1f} mm median, "
+                                    f"{q['elbows+shoulders']:.1f} mm 90th percentile vs reference; wrists "
+                                    f"{g['wrists']:.1f} mm median, {q['wrists']:.1f} mm 90th percentile")
     assert (f"median error vs reference, final: wrists {g['wrists']:.1f}, elbows {g['elbows']:.1f}, "
             f"shoulders {g['shoulders']:.1f}, neck {g['neck']:.1f} mm") in text
+    assert "median error vs reference, offline choice: " in text and "smoothed" not in text
     assert "median reprojection of the final track: cam" in text
 
 
@@ -125,8 +139,14 @@ def test_summary_document_is_markdown_with_the_medians(offline_run):
     text = doc[0]["TextDocument:text"][0]
     assert text.startswith("# kp40\n")
     assert "| track | wrists | elbows | shoulders | neck | elbows+shoulders |" in text
-    for track, g in res.summary["median_error_mm"].items():
-        assert f"| {track} | " + " | ".join(f"{g[k]:.1f}" for k in JOINT_GROUPS) + " |" in text
+    assert "## Error against the reference (median, mm)" in text
+    assert "## Error against the reference (90th percentile, mm)" in text
+    for key in ("median_error_mm", "p90_error_mm"):
+        for track, g in res.summary[key].items():
+            assert f"| {TRACK_LABELS[track]} | " + " | ".join(f"{g[k]:.1f}" for k in JOINT_GROUPS) + " |" in text
+    # one name per track, and the final track's figure first
+    assert "smoothed" not in text and "| offline choice |" in text
+    assert text.index("**Final track**: elbows/shoulders ") < text.index("L = ") < text.index("## Modes")
     for view, px in res.summary["median_reproj_px"].items():
         assert f"| {view} | {px:.1f} |" in text
 
@@ -195,6 +215,10 @@ def test_online_only_run_has_online_errors_and_a_fit(recording, tmp_path):
     res = run_to_files(cfg, out=out, exports=[], offline=False, images=False, progress=False)
     rows = read_rows(out)
     assert set(res.summary["median_error_mm"]) == {"online"}, "final is the online track: reported once"
+    head = format_summary(res.summary).splitlines()[1]
+    g = res.summary["median_error_mm"]["online"]
+    assert head.startswith(f"  final track (the online track: no offline pass): elbows/shoulders "
+                           f"{g['elbows+shoulders']:.1f} mm median, "), head
     assert "/plots/error_mm/online/RElbow" in rows
     assert not any(p.startswith("/plots/error_mm/final") for p in rows)
     fit = temporal(rows["/world/cams/cam1/image/fit"])
@@ -244,11 +268,14 @@ def test_group_medians_and_tracks_without_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         m = group_medians(err)
+        q = group_percentiles(err)
         ev = evaluate(np.arange(5), {"online": np.full((5, 7, 3), np.nan)}, np.full((5, 7, 3), np.nan),
                       np.zeros((5, 7, 3)), [], None)
         s = evaluation_summary(ev)
     assert m["elbows"] == 3.0 and m["wrists"] is None and m["neck"] is None
-    assert s == {"median_error_mm": {"online": {g: None for g in JOINT_GROUPS}}}
+    assert q["elbows"] == pytest.approx(np.percentile([1, 2, 3, 4, 50], 90)) and q["wrists"] is None
+    assert s == {"median_error_mm": {"online": {g: None for g in JOINT_GROUPS}},
+                 "p90_error_mm": {"online": {g: None for g in JOINT_GROUPS}}}
     on, off = np.zeros((2, 7, 3)), np.ones((2, 7, 3))
     assert list(evaluated_tracks(on, None, on)) == ["online"]
     assert list(evaluated_tracks(on, off, off + 1)) == ["online", "offline", "final"]

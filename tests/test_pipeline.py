@@ -54,23 +54,69 @@ def demo_rrd(demo_run) -> Path:
 
 
 def test_demo_prints_each_figure_once(demo_run):
-    """The medians against the ground truth once (the summary's "vs reference" line), then the
-    90th percentiles; no figure twice, no Python warning, no carriage return in piped stderr."""
+    """The elbow/shoulder median and 90th percentile of each track against the ground truth once
+    (the final track's in the headline, the others' for comparison), the per-group medians once per
+    track; no figure twice, no Python warning, no carriage return in piped stderr."""
     _, r = demo_run
     out = r.stdout
-    # the elbow/shoulder medians once; the per-joint-group lines (run.evaluation) give other figures
-    assert out.count("median elbow/shoulder") == 1 and "median elbow/shoulder error vs ground truth" not in out, out
-    groups = [ln for ln in out.splitlines() if ln.strip().startswith("median error vs reference, ")]
-    assert [ln.split(",")[1].split(":")[0].strip() for ln in groups] == ["online", "offline", "final"], out
+    lines = out.splitlines()
+    head = lines[1]
+    assert re.fullmatch(r"  final track: elbows/shoulders \d+\.\d mm median, \d+\.\d mm 90th percentile vs reference; "
+                        r"wrists \d+\.\d mm median, \d+\.\d mm 90th percentile", head), out
+    others = [ln for ln in lines if ln.startswith("  for comparison, elbows/shoulders vs reference: ")]
+    assert len(others) == 1, out
+    assert re.fullmatch(r"  for comparison, elbows/shoulders vs reference: online \d+\.\d mm median, \d+\.\d mm 90th "
+                        r"percentile; offline choice \d+\.\d mm median, \d+\.\d mm 90th percentile", others[0]), out
+    assert out.count("elbows/shoulders") == 2 and out.count("90th percentile") == 4, out
+    groups = [ln for ln in lines if ln.strip().startswith("median error vs reference, ")]
+    assert [ln.split(", ", 1)[1].split(":")[0] for ln in groups] == ["final", "online", "offline choice"], out
     assert not any("elbows+shoulders" in ln for ln in groups), out
-    line = next(ln for ln in out.splitlines() if "median elbow/shoulder error vs reference" in ln)
-    assert line.strip().startswith("median elbow/shoulder error vs reference: online ")
-    assert "offline " in line and "smoothed " in line
-    p90 = [ln for ln in out.splitlines() if "90th percentile" in ln]
-    assert len(p90) == 1 and "vs ground truth: online " in p90[0] and ", smoothed " in p90[0], out
-    figures = re.findall(r"(\w+) (\d+\.\d) mm", line + p90[0])
-    assert len(figures) == 5 and all(float(v) > 0 for _, v in figures), figures
+    figures = re.findall(r"(\d+\.\d) mm", head + others[0])
+    assert len(figures) == 8 and all(float(v) > 0 for v in figures), figures
     assert "nan" not in out and "Warning" not in r.stderr and "\r" not in r.stderr
+
+
+def test_demo_summary_leads_with_the_final_track_and_names_each_track_once(demo_run):
+    """Issue 29 item 4: the final track's error first, then L and the proportions; ``final``,
+    ``online`` and ``offline choice``, never ``smoothed``; the files last."""
+    _, r = demo_run
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("recording demo: 60 frames"), r.stdout
+    assert lines[1].startswith("  final track: elbows/shoulders "), r.stdout
+    assert lines[2].startswith("  L = "), r.stdout
+    assert any(ln.startswith("  proportions (cm at L=1): ") for ln in lines[3:5]), r.stdout
+    assert "smoothed" not in r.stdout
+    assert not re.search(r"\boffline\b(?! choice)", "\n".join(ln for ln in lines if not ln.startswith("  time: ")))
+    assert lines[-2].startswith("  recording: ") and lines[-1].startswith("  export: "), r.stdout
+
+
+def test_demo_final_track_flags_leave_out_the_online_trackers_own(demo_run):
+    """The final track's frames flagged are its own (input faults, bridged, held, fallback-wide,
+    no estimate); the online tracker's warm-up, coast, ... are the online track's."""
+    from tracker.run.summary import ONLINE_FLAGS
+
+    _, r = demo_run
+    final = [ln for ln in r.stdout.splitlines() if ln.startswith("  frames flagged, final: ")]
+    online = [ln for ln in r.stdout.splitlines() if ln.startswith("  frames flagged, online: ")]
+    assert len(final) == 1 and len(online) == 1, r.stdout
+
+    def kinds(line: str) -> set[str]:
+        return set(re.findall(r"([a-z-]+) \d+", line.split("(", 1)[1]))
+
+    assert not kinds(final[0]) & ONLINE_FLAGS, final[0]
+    assert "warm-up" in kinds(online[0]) and kinds(online[0]) <= ONLINE_FLAGS, online[0]
+    n_final, n_online = (int(re.search(r": (\d+) of 60", ln).group(1)) for ln in (final[0], online[0]))
+    assert n_final < n_online, r.stdout
+
+
+@pytest.mark.xfail(strict=True, reason="tracker/choose/proportions.py logs the kept prior with log.warning "
+                                       "(_prior_kept, and the points variant); the summary says it in its own line")
+def test_demo_says_the_kept_prior_without_a_warning(demo_run):
+    """Keeping the prior when the data do not identify the proportions is the design, not a
+    problem: no WARNING for it (the summary's "proportions not identified" line says it)."""
+    _, r = demo_run
+    assert "proportions not identified" in r.stdout, r.stdout   # the demo keeps the prior
+    assert not [ln for ln in r.stderr.splitlines() if "WARNING" in ln and "proportions not identified" in ln], r.stderr
 
 
 def _empty_people(folder: Path, frames: range | None = None) -> None:

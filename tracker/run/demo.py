@@ -2,21 +2,19 @@
 
 Generates a seeded recording with ``tracker.synthetic`` (rendered images, so the hand and eye
 detectors run too) beside the output (``recordings/demo/`` for the default ``recordings/demo.rrd``, git-ignored), runs the
-tracker on it, writes ``recordings/demo.rrd`` and prints the error against the ground truth (the
-summary's medians "vs reference", then the 90th percentiles; each figure once).
+tracker on it, writes ``recordings/demo.rrd`` and prints the summary, which leads with the final
+track's error against the ground truth (its median and 90th percentile "vs reference"; each figure once).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from tracker.errors import ConfigError
 from tracker.io.config import load_config
 from tracker.run import solver_warmup
 from tracker.run.pipeline import run_to_files
-from tracker.run.summary import arm_errors_mm, format_mm, format_summary, load_reference, nan_stat
+from tracker.run.summary import format_summary
 
 DEMO_SEED = 7
 
@@ -53,13 +51,7 @@ def command(args) -> int:
     cfg = load_config(cfg_path)
     result = run_to_files(cfg, out=out, exports=[out.with_suffix(".csv")], offline=True,
                           images=not args.no_images, progress=not getattr(args, "no_progress", False))
-    print(format_summary(result.summary))   # its medians are the errors against the ground truth
-    ref = load_reference(cfg, len(result.frames))
-    if ref is not None:
-        p90 = {name: nan_stat(np.nanpercentile, arm_errors_mm(est, ref), 90)
-               for name, est in (("online", result.online), ("smoothed", result.final))}
-        print("  90th percentile elbow/shoulder error vs ground truth: "
-              + ", ".join(f"{k} {format_mm(v)}" for k, v in p90.items()))
+    print(format_summary(result.summary))   # its errors "vs reference" are against the ground truth
     print(f"  recording: {out}  (open with: tracker view {out})")
     print(f"  export: {out.with_suffix('.csv')}")
     return 0

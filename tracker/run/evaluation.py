@@ -5,8 +5,9 @@ the offline pass; the sink draws it (``review.rerun_log.RerunSink.log_evaluation
 summary reports its medians (:func:`evaluation_summary`).
 
 - **Errors**: the distance of each joint of the online, offline and final tracks to the
-  reference, (T, 7) mm, and their medians per joint group (:data:`JOINT_GROUPS`).
-- **Fit**: the final skeleton (offline + smoothed when run, else online) reprojected into every
+  reference, (T, 7) mm, and their medians and 90th percentiles per joint group (:data:`JOINT_GROUPS`).
+- **Fit**: the final skeleton (``RunResult.final``: the offline choice smoothed and refined when the
+  offline pass ran, else the online track) reprojected into every
   view the run read (``Camera.project``, raw distorted pixels), the distance of each detected
   keypoint to its reprojection (px), and per view the median of that over the joints.
 
@@ -31,6 +32,10 @@ JOINT_GROUPS: dict[str, tuple[int, ...]] = {
     "neck": (Joint.NECK,),
     "elbows+shoulders": (Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW),
 }
+#: each track's one name in the summary, by its key in ``Evaluation.errors_mm`` (the keys name the
+#: recording's entities, ``plots/error_mm/<key>/...``): ``offline`` is the offline pass's choice of
+#: candidates before smoothing and refinement, ``final`` the exported track
+TRACK_LABELS: dict[str, str] = {"online": "online", "offline": "offline choice", "final": "final"}
 #: a reprojection is drawn only for points at least this far in front of the camera (m)
 MIN_DEPTH_M = 1e-3
 
@@ -109,6 +114,18 @@ def group_medians(errors_mm: np.ndarray) -> dict[str, float | None]:
     return out
 
 
+def group_percentiles(errors_mm: np.ndarray, q: float = 90.0) -> dict[str, float | None]:
+    """(T, 7) per-joint errors, mm -> the ``q``-th percentile (``np.percentile``'s linear
+    interpolation) over frames and the group's joints, per :data:`JOINT_GROUPS`; None for a group
+    without any finite error."""
+    out = {}
+    for name, joints in JOINT_GROUPS.items():
+        v = np.asarray(errors_mm, dtype=np.float64)[:, list(joints)]
+        v = v[np.isfinite(v)]
+        out[name] = float(np.percentile(v, q)) if v.size else None
+    return out
+
+
 def reproject(cameras: Sequence[Camera], joints: np.ndarray) -> np.ndarray:
     """(T, 7, 3) world metres -> (T, V, 7, 2) raw pixels in each camera (NaN: missing or behind it)."""
     joints = np.asarray(joints, dtype=np.float64)
@@ -155,16 +172,21 @@ def evaluate(frames: np.ndarray, tracks: dict[str, np.ndarray], final: np.ndarra
 def evaluation_summary(ev: Evaluation) -> dict:
     """The summary's figures of an evaluation (rounded; None = nothing to measure).
 
-    ``median_error_mm``: track -> joint group -> median mm (only with a reference);
+    ``median_error_mm``, ``p90_error_mm``: track -> joint group -> median and 90th percentile, mm
+    (only with a reference; tracks by their keys, printed as :data:`TRACK_LABELS`);
     ``median_reproj_px``: view -> median over frames of the per-frame median over joints, px.
     """
     s: dict = {}
     if ev.errors_mm:
-        s["median_error_mm"] = {t: {g: None if v is None else round(v, 1) for g, v in group_medians(e).items()}
-                                for t, e in ev.errors_mm.items()}
+        s["median_error_mm"] = {t: _rounded(group_medians(e)) for t, e in ev.errors_mm.items()}
+        s["p90_error_mm"] = {t: _rounded(group_percentiles(e)) for t, e in ev.errors_mm.items()}
     if ev.reproj_median_px is not None:
         s["median_reproj_px"] = {}
         for v, name in enumerate(ev.views):
             m = _nanmedian(ev.reproj_median_px[:, v])
             s["median_reproj_px"][name] = None if not np.isfinite(m) else round(m, 2)
     return s
+
+
+def _rounded(groups: dict[str, float | None]) -> dict[str, float | None]:
+    return {g: None if v is None else round(v, 1) for g, v in groups.items()}

@@ -1,5 +1,11 @@
 """A run's figures and exports: errors against a reference, the summary, the export columns.
 
+The summary names each track once: ``online`` (the online tracker's choice), ``offline choice``
+(the offline pass's chosen candidates, before smoothing and refinement) and ``final`` (the exported
+track, ``RunResult.final``: the offline choice smoothed and refined, or the online track when no
+offline pass ran). It leads with the final track's figure (:func:`headline`), and its flags are the
+final track's own (:func:`final_flags`).
+
 Joints (T, 7, 3) world metres; errors in mm over the elbows and shoulders (``ARM_JOINTS``).
 """
 
@@ -12,6 +18,7 @@ import numpy as np
 
 from tracker.geometry.skeleton import JOINT_NAMES, Joint, Proportions
 from tracker.io.config import RecordingConfig
+from tracker.run.evaluation import TRACK_LABELS
 from tracker.run.result import RunResult
 
 ARM_JOINTS = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
@@ -46,17 +53,62 @@ def arm_errors_mm(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return 1000.0 * np.linalg.norm(est[:, ARM_JOINTS] - ref[:, ARM_JOINTS], axis=-1)
 
 
+#: flags the online tracker sets on its own choice (``choose.online``: warm-up, startup, coast,
+#: lost, reinit, no-candidate; ``run.stream``: no-solution, the streaming candidates were empty):
+#: they describe the online track. The final track of an offline pass is built from the offline
+#: pass's own choice; its flags are the input's, the measurement's, the offline pass's
+#: (``choose.fill``: bridged, held, fallback-wide) and :data:`NO_ESTIMATE`.
+ONLINE_FLAGS = frozenset({"warm-up", "startup", "coast", "no-candidate", "no-solution", "lost", "reinit"})
+#: the summary's flag of a frame in which the final track has no joint estimated
+NO_ESTIMATE = "no-estimate"
+
+
+def estimated_frames(joints: np.ndarray) -> np.ndarray:
+    """(T, 7, 3) joints -> (T,) bool: the frame has some joint estimated."""
+    return np.isfinite(np.asarray(joints, dtype=np.float64)).any(axis=(1, 2))
+
+
+def final_flags(result: RunResult) -> list[tuple[str, ...]]:
+    """Per frame, the flags that describe the final track (``RunResult.final``): the input's
+    (``view-ended:cam1``, ``bad-frame:cam0``, ...), the measurement's, the offline pass's
+    (``bridged``, ``held``, ``fallback-wide``), and :data:`NO_ESTIMATE` where it has no joint.
+    After an offline pass the online tracker's own flags (:data:`ONLINE_FLAGS`) are left out
+    (:func:`online_flags`); without one the final track is the online track and they are its own."""
+    offline = result.smoothed is not None
+    est = estimated_frames(result.final)
+    return [tuple(f for f in fl if not (offline and f in ONLINE_FLAGS)) + (() if e else (NO_ESTIMATE,))
+            for fl, e in zip(result.flags, est)]
+
+
+def online_flags(result: RunResult) -> list[tuple[str, ...]]:
+    """Per frame, the online tracker's own flags (:data:`ONLINE_FLAGS`)."""
+    return [tuple(f for f in fl if f in ONLINE_FLAGS) for fl in result.flags]
+
+
+def flag_counts(flags) -> tuple[int, dict[str, int]]:
+    """Per-frame flags -> (the frames with any flag, the frames per kind of flag: ``view-ended:cam0``
+    and ``view-ended:cam1`` are one ``view-ended``)."""
+    kinds = [{f.split(":")[0] for f in fl} for fl in flags]
+    return sum(1 for k in kinds if k), dict(Counter(k for ks in kinds for k in ks))
+
+
 def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
+    """The run's summary figures (JSON-able). ``frames_flagged`` and ``flags`` are the final track's
+    (:func:`final_flags`); after an offline pass ``online_frames_flagged`` and ``online_flags`` are the
+    online tracker's own. ``median_arm_error_mm`` (elbows and shoulders, with a reference) names the
+    final track ``smoothed`` (``run.batch.result_figures`` reads that key); the summary prints it
+    as ``final`` (``run.evaluation.TRACK_LABELS``)."""
     n = len(result.frames)
-    modes = Counter(result.modes)
-    flag_counts = Counter(f.split(":")[0] for fl in result.flags for f in set(fl))
-    flagged = sum(1 for fl in result.flags if fl)
+    offline = result.smoothed is not None
+    flagged, counts = flag_counts(final_flags(result))
     s = {
         "recording": cfg.name,
         "frames": n,
-        "modes": dict(modes),
+        "offline_pass": offline,
+        "final_estimated_frames": int(np.count_nonzero(estimated_frames(result.final))),
+        "modes": dict(Counter(result.modes)),
         "frames_flagged": flagged,
-        "flags": dict(flag_counts),
+        "flags": counts,
         "L": round(result.L, 5) if np.isfinite(result.L) else None,
         "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
         "proportions_cm": _props(result.proportions),
@@ -72,6 +124,8 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
         "interrupted": result.interrupted,
     }
+    if offline:
+        s["online_frames_flagged"], s["online_flags"] = flag_counts(online_flags(result))
     ref = load_reference(cfg, n)
     if ref is not None:
         err = {"online": nan_stat(np.nanmedian, arm_errors_mm(result.online, ref))}
@@ -138,34 +192,99 @@ def _props(p: Proportions) -> dict:
             "shoulder_width": round(p.shoulder_width_cm, 2)}
 
 
-def format_summary(s: dict) -> str:
-    lines = [f"recording {s['recording']}: {s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")]
-    lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
-    fl = ", ".join(f"{k} {v}" for k, v in sorted(s["flags"].items())) or "none"
-    lines.append(f"  frames flagged: {s['frames_flagged']} ({fl})")
-    if s["L"] is not None:
+def _final_key(s: dict) -> str:
+    """The final track's key in the summary's per-track figures: ``final``, or ``online`` when it is
+    the online track (no offline pass: ``run.evaluation.evaluated_tracks`` reports it once)."""
+    return "final" if s.get("offline_pass", "final" in (s.get("median_error_mm") or {})) else "online"
+
+
+def _track_name(s: dict) -> str:
+    return "final track" if _final_key(s) == "final" else "final track (the online track: no offline pass)"
+
+
+def _stat_pair(med: dict, p90: dict, group: str) -> str:
+    """``"18.9 mm median, 58.8 mm 90th percentile"`` of one joint group."""
+    if med.get(group) is None:
+        return "no estimate"
+    tail = "" if p90.get(group) is None else f", {p90[group]:.1f} mm 90th percentile"
+    return f"{med[group]:.1f} mm median{tail}"
+
+
+def headline(s: dict) -> str:
+    """The summary's first figure, the final track's: its error against the reference where there
+    is one (elbows and shoulders, then wrists), else how many frames it has an estimate in."""
+    key, n, est = _final_key(s), s["frames"], s.get("final_estimated_frames")
+    med = (s.get("median_error_mm") or {}).get(key)
+    if med is not None:
+        p90 = (s.get("p90_error_mm") or {}).get(key) or {}
+        cover = "" if est is None or est == n else f"; estimated in {est} of {n} frames"
+        return (f"{_track_name(s)}: elbows/shoulders {_stat_pair(med, p90, 'elbows+shoulders')} vs reference; "
+                f"wrists {_stat_pair(med, p90, 'wrists')}{cover}")
+    if est is None:
+        return f"{_track_name(s)}: no reference to measure its error against"
+    if est == 0:
+        return f"{_track_name(s)}: no estimate in any of the {n} frames"
+    return (f"{_track_name(s)}: estimated in {est} of {n} frames ({100.0 * est / n:.1f} %); "
+            "no reference to measure its error against")
+
+
+def _flags_text(flagged: int, counts: dict, n: int) -> str:
+    return f"{flagged} of {n} (" + (", ".join(f"{k} {v}" for k, v in sorted(counts.items())) or "none") + ")"
+
+
+def _flag_lines(s: dict) -> list[str]:
+    """``frames flagged, final: ...`` (the final track's own flags) and, after an offline pass,
+    ``frames flagged, online: ...`` (the online tracker's own)."""
+    n = s["frames"]
+    out = [f"frames flagged, {TRACK_LABELS[_final_key(s)]}: "
+           + _flags_text(s.get("frames_flagged", 0), s.get("flags") or {}, n)]
+    if "online_flags" in s:
+        out.append("frames flagged, online: " + _flags_text(s.get("online_frames_flagged", 0), s["online_flags"], n))
+    return out
+
+
+def _scale_lines(s: dict) -> list[str]:
+    """L and height (with the tracked bones and where the scale came from), the proportions and
+    whether the data identified them."""
+    out = []
+    if s.get("L") is not None:
         bones = ""
         if s.get("bones_cm"):
             bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
-        lines.append(f"  L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
-    p, d = s["proportions_cm"], s["proportions_default_cm"]
-    lines.append("  proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
+        out.append(f"L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
     cal = s.get("calibration") or {}
-    if cal.get("line"):
-        lines.append("  " + cal["line"])
     if cal.get("scale"):
-        lines.append("  scale: " + cal["scale"])
+        out.append("scale: " + cal["scale"])
+    p, d = s["proportions_cm"], s["proportions_default_cm"]
+    out.append("proportions (cm at L=1): " + ", ".join(f"{k} {p[k]:.2f} (default {d[k]:.2f})" for k in p))
+    if cal.get("line"):
+        out.append(cal["line"])
+    return out
+
+
+def _tracks_in_order(s: dict, figures: dict) -> list[str]:
+    """The tracks of ``figures`` (by key), the final one first."""
+    key = _final_key(s)
+    return ([key] if key in figures else []) + [t for t in figures if t != key]
+
+
+def format_summary(s: dict) -> str:
+    """The printed summary: the recording, the final track's figure (:func:`headline`), L and the
+    proportions, then modes, flags, hands, uncertain frames, the fit per view, the other tracks'
+    errors for comparison and the time. One name per track (``run.evaluation.TRACK_LABELS``)."""
+    lines = [f"recording {s['recording']}: {s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")]
+    lines.append("  " + headline(s))
+    lines += ["  " + ln for ln in _scale_lines(s)]
+    lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
+    lines += ["  " + ln for ln in _flag_lines(s)]
     if s.get("hand_model"):
         lines.append("  " + s["hand_model"])
-    if "median_arm_error_mm" in s:
-        lines.append("  median elbow/shoulder error vs reference: "
-                     + ", ".join(f"{k} {format_mm(v)}" for k, v in s["median_arm_error_mm"].items()))
+    if s.get("hands"):
+        lines.append(format_hands(s["hands"]))
     if "uncertain" in s:
         u = s["uncertain"]
         lines.append(f"  {format_uncertain(u)} (a pose more than {100 * u['distance_m']:.0f} cm away within margin "
                      f"{u['margin_below']:g})")
-    if s.get("hands"):
-        lines.append(format_hands(s["hands"]))
     lines += _evaluation_lines(s)
     lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
     return "\n".join(lines)
@@ -185,54 +304,65 @@ def _mm(v) -> str:
 
 
 def _evaluation_lines(s: dict) -> list[str]:
-    """The summary's lines for ``run.evaluation.evaluation_summary`` (elbows+shoulders is printed above)."""
+    """The summary's lines for ``run.evaluation.evaluation_summary``: the final track's fit per
+    view, the other tracks' elbow/shoulder errors for comparison, then each track's median per joint
+    group (the final track's first)."""
     lines = []
-    for track, groups in (s.get("median_error_mm") or {}).items():
-        lines.append(f"  median error vs reference, {track}: "
-                     + ", ".join(f"{g} {_mm(v)}" for g, v in groups.items() if g != "elbows+shoulders") + " mm")
     reproj = s.get("median_reproj_px")
     if reproj:
         lines.append("  median reprojection of the final track: "
                      + ", ".join(f"{v} {'-' if px is None else f'{px:.1f}'} px" for v, px in reproj.items()))
+    med, p90 = s.get("median_error_mm") or {}, s.get("p90_error_mm") or {}
+    others = _tracks_in_order(s, med)[1:] if _final_key(s) in med else list(med)
+    if others:
+        lines.append("  for comparison, elbows/shoulders vs reference: " + "; ".join(
+            f"{TRACK_LABELS.get(t, t)} {_stat_pair(med[t], p90.get(t) or {}, 'elbows+shoulders')}" for t in others))
+    for track in _tracks_in_order(s, med):
+        lines.append(f"  median error vs reference, {TRACK_LABELS.get(track, track)}: "
+                     + ", ".join(f"{g} {_mm(v)}" for g, v in med[track].items() if g != "elbows+shoulders") + " mm")
     return lines
 
 
 def summary_markdown(s: dict) -> str:
-    """The run's summary (``summarize`` + ``evaluation_summary``) as a markdown document for the recording."""
+    """The run's summary (``summarize`` + ``evaluation_summary``) as a markdown document for the
+    recording, in the printed summary's order and with its names."""
     md = [f"# {s['recording']}", ""]
-    head = f"**{s['frames']} frames**" + (" (interrupted)" if s.get("interrupted") else "")
-    if s.get("L") is not None:
-        head += f", L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm)"
-    md += [head, ""]
-    if s.get("bones_cm"):
-        md += ["Bones as tracked: " + ", ".join(f"{k.replace('_', ' ')} {v:.1f} cm" for k, v in s["bones_cm"].items()),
-               ""]
-    cal = s.get("calibration") or {}
-    if cal.get("line"):
-        md += [cal["line"][0].upper() + cal["line"][1:] + ".", ""]
-    if cal.get("scale"):
-        md += ["Scale: " + cal["scale"] + ".", ""]
+    md += [f"**{s['frames']} frames**" + (" (interrupted)" if s.get("interrupted") else ""), ""]
+    head = headline(s)
+    name, _, rest = head.partition(": ")
+    md += [f"**{name[0].upper() + name[1:]}**: {rest}.", ""]
+    for ln in _scale_lines(s):
+        md += [ln[0].upper() + ln[1:] + ".", ""]
+    md += ["## Modes", "", "| mode | frames |", "|---|---|"]
+    md += [f"| {k} | {v} |" for k, v in sorted(s.get("modes", {}).items())]
+    md.append("")
+    for ln in _flag_lines(s):
+        md += [ln[0].upper() + ln[1:] + ".", ""]
     if s.get("hand_model"):
         md += [s["hand_model"][0].upper() + s["hand_model"][1:] + ".", ""]
-    errs = s.get("median_error_mm")
-    if errs:
-        groups = list(next(iter(errs.values())))
-        md += ["## Error against the reference (median, mm)", "",
-               "| track | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
-        md += [f"| {t} | " + " | ".join(_mm(g.get(k)) for k in groups) + " |" for t, g in errs.items()]
-        md.append("")
+    if s.get("hands"):
+        md += [format_hands(s["hands"]).strip(), ""]
+    if "uncertain" in s:
+        u = s["uncertain"]
+        text = format_uncertain(u)
+        md += [(f"{text[0].upper()}{text[1:]} (a pose more than {100 * u['distance_m']:.0f} cm away within margin "
+                f"{u['margin_below']:g})."), ""]
     reproj = s.get("median_reproj_px")
     if reproj:
         md += ["## Reprojection of the final track (median over joints, then frames, px)", "",
                "| view | px |", "|---|---|"]
         md += [f"| {v} | {'-' if px is None else f'{px:.1f}'} |" for v, px in reproj.items()]
         md.append("")
-    md += ["## Modes", "", "| mode | frames |", "|---|---|"]
-    md += [f"| {k} | {v} |" for k, v in sorted(s.get("modes", {}).items())]
-    fl = ", ".join(f"{k} {v}" for k, v in sorted(s.get("flags", {}).items())) or "none"
-    md += ["", f"Frames flagged: {s.get('frames_flagged', 0)} ({fl})", ""]
-    if s.get("hands"):
-        md += [format_hands(s["hands"]).strip(), ""]
+    for key, title in (("median_error_mm", "median"), ("p90_error_mm", "90th percentile")):
+        errs = s.get(key)
+        if not errs:
+            continue
+        groups = list(next(iter(errs.values())))
+        md += [f"## Error against the reference ({title}, mm)", "",
+               "| track | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+        md += [f"| {TRACK_LABELS.get(t, t)} | " + " | ".join(_mm(errs[t].get(k)) for k in groups) + " |"
+               for t in _tracks_in_order(s, errs)]
+        md.append("")
     if s.get("timings_s"):
         md.append("Time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
     return "\n".join(md) + "\n"
