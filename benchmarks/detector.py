@@ -11,7 +11,11 @@ JSON (``keypoints.format = "openpose"``), one detecting in the videos (``"detect
 3. ``pipeline.run`` (offline, no sink) with each source in primary mode (the config's cam_01 +
    cam_04, four views), all-views with the four cameras, and (not with --quick) all-views on each of
    the 6 camera pairs: the summary's median elbow/shoulder error of the final track (``smoothed``),
-   the final wrists/elbows/shoulders/neck medians, the run's time, and detect / openpose ratios.
+   the final wrists/elbows/shoulders/neck medians, the run's time, and detect / openpose ratios;
+4. left/right flips: per view, the frames where the detector's own labels (the stored ones with the
+   manifest's recorded swaps undone) are flipped against OpenPose's (nearer to its mirror), and how
+   many of them each run flagged ``lr-swap:<view>`` (the detection stage swapped them back: with 4
+   views after the detection, with 2 in each pair run), with the flagged frames that were not flipped.
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/detector.py [--quick] [--work DIR]
      (needs ../shared and the detector: pip install --no-deps -r constraints-detect.txt; prints a table
@@ -97,15 +101,46 @@ def vs_openpose(cfg_op, folders: dict) -> dict:
     return out
 
 
+#: the record's mirror (RWrist RElbow RShoulder LShoulder LElbow LWrist REye LEye Nose)
+MIRROR9 = [5, 4, 3, 2, 1, 0, 7, 6, 8]
+
+
+def flipped_frames(cfg_op, folders: dict) -> dict[str, list[int]]:
+    """Per view, the frames whose detector labels are left/right flipped against OpenPose's: the stored
+    labels with the manifest's swaps undone nearer (mean of the six arm joints) to OpenPose's mirror."""
+    from tracker.io.detections import read_manifest
+
+    out = {}
+    for v in CAMS:
+        swapped = set((read_manifest(folders[v]) or {}).get("lr_swapped", []))
+        a = OpenPoseSequence(folders[v], "BODY_25", cfg_op.keypoints.min_confidence)
+        b = OpenPoseSequence(cfg_op.keypoints.paths[v], cfg_op.keypoints.model, cfg_op.keypoints.min_confidence)
+        found = []
+        for t in range(min(len(a), len(b))):
+            uv, ref = a.read(t)[0], b.read(t)[0]
+            if t in swapped:
+                uv = uv[MIRROR9]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                keep = np.nanmean(np.linalg.norm(uv[:6] - ref[:6], axis=1))
+                flip = np.nanmean(np.linalg.norm(uv[MIRROR9][:6] - ref[:6], axis=1))
+            if flip < keep:
+                found.append(t)
+        out[v] = found
+    return out
+
+
 def run_one(path: Path, overrides: list[str]) -> dict:
     cfg = load_config(path, overrides)
     t0 = time.perf_counter()
     res = pipeline.run(cfg, sink=None, offline=True, images=False, progress=False)
     s = res.summary
     final = (s.get("median_error_mm") or {}).get("final", {})
-    return {"arm_mm": s["median_arm_error_mm"].get("smoothed"),
+    return {"arm_mm": s["median_arm_error_mm"].get("final"),
             "final_mm": {k: v for k, v in final.items() if k != "elbows+shoulders"},
-            "run_s": round(time.perf_counter() - t0, 2), "read_s": round(s["timings_s"].get("read", float("nan")), 2)}
+            "run_s": round(time.perf_counter() - t0, 2), "read_s": round(s["timings_s"].get("read", float("nan")), 2),
+            "lr_swap": {v: [t for t, f in enumerate(res.flags) if f"lr-swap:{v}" in f] for v in CAMS
+                        if any(f"lr-swap:{v}" in f for f in res.flags)}}
 
 
 def runs(paths: dict[str, Path], quick: bool) -> dict:
@@ -129,6 +164,20 @@ def runs(paths: dict[str, Path], quick: bool) -> dict:
     return out
 
 
+def flip_rows(runs_: dict, flipped: dict[str, list[int]]) -> dict:
+    """Per run and view with flipped frames or flags: repaired (flagged and flipped) of flipped, false flags."""
+    out = {}
+    for name, r in runs_.items():
+        for fmt in ("openpose", "detect"):
+            flagged = r[fmt].get("lr_swap", {}) if isinstance(r[fmt], dict) else {}
+            for v in CAMS:
+                f, g = set(flagged.get(v, [])), set(flipped[v]) if fmt == "detect" else set()
+                in_run = fmt == "openpose" or "+" not in name or v in name
+                if in_run and (f or g):
+                    out[f"{name} {fmt} {v}"] = {"repaired": len(f & g), "flipped": len(g), "false": len(f - g)}
+    return out
+
+
 def table(res: dict) -> str:
     lines = ["| run | OpenPose mm | detected mm | ratio | OpenPose run s | detect run s |",
              "| --- | --- | --- | --- | --- | --- |"]
@@ -143,6 +192,12 @@ def table(res: dict) -> str:
         o, d, x = res["2d_openpose"][v], res["2d_detect"][v], res["detected_vs_openpose"][v]
         lines.append(f"| {v} | {o['arm_median_px']} | {d['arm_median_px']} | {x['median_px']} "
                      f"({x['first10_median_px']}) | {x['frames_over_100px']} |")
+    lines.append("")
+    lines.append("flipped frames (detector vs OpenPose): " + ", ".join(f"{v} {len(f)}" for v, f in res["flipped"].items()))
+    lines.append("| run, source, view | repaired (flagged lr-swap) | of flipped | false flags |")
+    lines.append("| --- | --- | --- | --- |")
+    for k, x in res["flips"].items():
+        lines.append(f"| {k} | {x['repaired']} | {x['flipped']} | {x['false']} |")
     c = res["detection"]
     lines.append("")
     lines.append(f"detection: {c['frames']} frames in {c['wall_s']} s on {c['processes']} processes, "
@@ -168,6 +223,8 @@ def main(argv: list[str] | None = None) -> None:
     res["2d_openpose"] = primary_bound.detection_errors(cfg_op)
     res["2d_detect"] = primary_bound.detection_errors(cfg_det)
     res["runs"] = runs(paths, args.quick)
+    res["flipped"] = flipped_frames(cfg_op, res["detection"]["_folders"])
+    res["flips"] = flip_rows(res["runs"], res["flipped"])
     print(table(res))
     print(json.dumps(bench_common.round_floats(res, 2), default=str))
 

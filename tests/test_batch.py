@@ -313,7 +313,7 @@ def test_result_figures_uses_the_chosen_candidates():
     cands = [SimpleNamespace(residual=np.array([0.5, 0.001])), SimpleNamespace(residual=np.array([0.003])),
              SimpleNamespace(residual=np.array([0.9]))]
     summary = {"frames": 3, "frames_flagged": 1, "L": 0.97, "height_cm": 174.6,
-               "median_arm_error_mm": {"online": 50.0, "smoothed": 20.0}}
+               "median_arm_error_mm": {"online": 50.0, "final": 20.0}}
     res = SimpleNamespace(summary=summary, candidates=cands, offline_index=np.array([1, 0, -1]),
                           online_index=np.array([0, 0, 0]), smoothed=np.zeros((3, 7, 3)))
     f = batch.result_figures(res)

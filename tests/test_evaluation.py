@@ -116,9 +116,8 @@ def test_summary_has_medians_per_track_and_group_and_prints_them(offline_run):
         e = 1000.0 * np.linalg.norm(est - ref, axis=-1)
         for group, joints in JOINT_GROUPS.items():
             assert p90[track][group] == pytest.approx(np.nanpercentile(e[:, list(joints)], 90), abs=0.051)
-    # elbows+shoulders is the figure the summary already had (median_arm_error_mm, whose key for the
-    # final track stays "smoothed": run.batch reads it)
-    assert med["final"]["elbows+shoulders"] == res.summary["median_arm_error_mm"]["smoothed"]
+    # elbows+shoulders is the figure the summary already had (median_arm_error_mm["final"])
+    assert med["final"]["elbows+shoulders"] == res.summary["median_arm_error_mm"]["final"]
     text = format_summary(res.summary)
     g, q = med["final"], p90["final"]
     # the final track's figure leads, right after the recording's line

@@ -109,8 +109,6 @@ def test_demo_final_track_flags_leave_out_the_online_trackers_own(demo_run):
     assert n_final < n_online, r.stdout
 
 
-@pytest.mark.xfail(strict=True, reason="tracker/choose/proportions.py logs the kept prior with log.warning "
-                                       "(_prior_kept, and the points variant); the summary says it in its own line")
 def test_demo_says_the_kept_prior_without_a_warning(demo_run):
     """Keeping the prior when the data do not identify the proportions is the design, not a
     problem: no WARNING for it (the summary's "proportions not identified" line says it)."""

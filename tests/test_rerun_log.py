@@ -593,7 +593,7 @@ def test_review_blueprint_frames_the_person_and_hides_the_candidates(doubt_rrd):
     assert any("plots/L" in q for q in [v["ViewContents:query"] for v in by_suffix(first, "/ViewContents")])
     names = sorted(v["ViewBlueprint:display_name"][0] for v in by_suffix(last, "") if "ViewBlueprint:display_name" in v)
     assert "cam0" in names and "cam1" in names and "3D" in names
-    # the evaluation and the summary document are one tab away from the events
+    # without a reference the evaluation and the summary document wait in the tabs beside the events
     assert {"events", "error vs reference (mm)", "reprojection (px)", "summary"} <= set(names)
     origins = {v["ViewBlueprint:display_name"][0]: v["ViewBlueprint:space_origin"][0] for v in by_suffix(last, "")
                if "ViewBlueprint:display_name" in v and "ViewBlueprint:space_origin" in v}
@@ -629,6 +629,197 @@ def test_log_uncertain_bad_shapes(tmp_path):
         with pytest.raises(InputError, match=r"log_uncertain: .* must have shape \(3,\)"):
             sink.log_uncertain(np.arange(3), np.zeros(2, bool), np.zeros(3), np.zeros(3), np.zeros((3, 7, 3)))
     assert rl.read_uncertain_frames(tmp_path / "a.rrd") is None
+
+
+# ----------------------------------------------------------------------------- what stands out (issue 29)
+def _rgb(packed: int) -> tuple[int, int, int]:
+    """A colour as Rerun stores it (u32 0xRRGGBBAA) -> (r, g, b)."""
+    return (packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255
+
+
+def _radius(rows: list[dict], archetype: str) -> float:
+    """The one radius every temporal row of an entity carries (asserted the same in all)."""
+    radii = {round(r[f"{archetype}:radii"][0], 6) for r in temporal(rows) if r.get(f"{archetype}:radii")}
+    assert len(radii) == 1, radii
+    return radii.pop()
+
+
+def _parent(bp: dict[str, dict], view_key: str) -> dict:
+    """The container that holds the view at ``view_key`` (``/view/<id>``)."""
+    (parent,) = [v for v in bp.values() if view_key.lstrip("/") in (v.get("ContainerBlueprint:contents") or [])]
+    return parent
+
+
+def _view_key(bp: dict[str, dict], name: str) -> str:
+    (key,) = [k for k, v in bp.items() if v.get("ViewBlueprint:display_name") == [name]]
+    return key
+
+
+@pytest.fixture(scope="module")
+def evaluated_rrd(tmp_path_factory):
+    """A run with an offline pass and a reference, as the pipeline logs it: 6 frames online, the
+    offline and smoothed (final) tracks, the reference, the per-joint error series of the three
+    tracks, frames 2-3 uncertain with a runner-up, then the review blueprint."""
+    from tracker.geometry.skeleton import JOINT_NAMES
+
+    rr.set_strict_mode(True)
+    rng = np.random.default_rng(29)
+    cams = make_cameras(rng, 2)
+    path = tmp_path_factory.mktemp("evaluated") / "ev.rrd"
+    sink = rl.RerunSink(path, recording_name="ev", cameras=cams, primary="cam0", stereo="cam1", fps=30.0)
+    records = [make_record(rng, cams, f) for f in range(6)]
+    for r in records:
+        sink.log_frame(r)
+    f = np.arange(6)
+    online = np.stack([r.choice.joints for r in records])
+    final = online + 0.01
+    final[4, 1] = np.nan                     # no right elbow: the right arm is RShoulder-Neck only
+    sink.log_track("offline", f, online + 0.02)
+    sink.log_track("smoothed", f, final)
+    sink.log_track(entities.REFERENCE_TRACK, f, online - 0.01)
+    for track in ("online", "offline", "final"):
+        for joint in JOINT_NAMES:
+            name = entities.error_series_name(track, joint)
+            sink.style_series(name, entities.ERROR_TRACK_COLORS[track], f"{track} {joint}")
+            sink.log_series(name, f, rng.uniform(0.0, 50.0, 6))
+    unc = np.isin(f, [2, 3])
+    sink.log_uncertain(f, unc, np.where(unc, 0.2, 9.0), np.full(6, 0.1), online + 0.05)
+    sink.send_review_blueprint(final, offline=True)
+    sink.close()
+    rr.set_strict_mode(False)
+    return path, final, read_rows(path), read_blueprints(path)
+
+
+def test_final_track_is_the_thickest_skeleton_and_the_online_choice_thin_and_muted(evaluated_rrd):
+    _, final, rows, _ = evaluated_rrd
+    smoothed, bones = rows["/world/skeleton/smoothed"], rows["/world/skeleton/smoothed/bones"]
+    chosen, chosen_bones = rows["/world/skeleton/chosen"], rows["/world/skeleton/chosen/bones"]
+    # radii: the final track's bones and joints are the largest of every skeleton
+    assert _radius(bones, "LineStrips3D") > _radius(chosen_bones, "LineStrips3D")
+    assert _radius(smoothed, "Points3D") > _radius(chosen, "Points3D")
+    for other in ("offline", "reference", "runner_up"):
+        assert _radius(smoothed, "Points3D") > _radius(rows[f"/world/skeleton/{other}"], "Points3D"), other
+    assert _radius(bones, "LineStrips3D") >= 2 * _radius(chosen_bones, "LineStrips3D")
+    # the final track: right/left coloured apart as the chosen skeleton was, its name says "final"
+    tb = temporal(bones)
+    assert [r["frame"] for r in tb] == list(range(6))
+    assert tb[0]["LineStrips3D:labels"] == ["final right", "final left"]
+    assert [_rgb(c) for c in tb[0]["LineStrips3D:colors"]] == [entities.RIGHT_RGB, entities.LEFT_RGB]
+    np.testing.assert_allclose(np.array(tb[0]["LineStrips3D:strips"][0]), final[0, entities.RIGHT_PATH], atol=1e-6)
+    assert [len(s) for s in tb[4]["LineStrips3D:strips"]] == [2, 4]    # split at the missing elbow
+    pts = temporal(smoothed)[0]
+    assert [_rgb(c) for c in pts["Points3D:colors"]] == [tuple(int(v) for v in c) for c in entities.JOINT_RGB]
+    (ctx,) = [r for r in smoothed if r["_static"]]
+    (cls,) = ctx["AnnotationContext:context"][0]           # one context, one class
+    assert cls["class_description"]["info"]["label"].startswith("final")
+    assert cls["class_description"]["keypoint_connections"] == []      # its bones are the thick strips
+    # the online choice: muted, none of the final track's colours
+    online = {_rgb(c) for r in temporal(chosen) + temporal(chosen_bones)
+              for c in (r.get("Points3D:colors") or r.get("LineStrips3D:colors") or [])}
+    assert online and not online & {entities.RIGHT_RGB, entities.LEFT_RGB}
+    assert temporal(chosen_bones)[0]["LineStrips3D:labels"] == ["online right", "online left"]
+    # the measured points in a colour of their own
+    measured = {_rgb(c) for r in temporal(rows["/world/measured"]) for c in r["Points3D:colors"] or []}
+    assert measured == {entities.MEASURED_RGB}
+    assert not measured & ({tuple(int(v) for v in c) for c in entities.JOINT_RGB} | online)
+
+
+def test_reference_and_runner_up_have_distinct_colours(evaluated_rrd):
+    _, _, rows, _ = evaluated_rrd
+
+    def colours(path: str) -> set[tuple[int, int, int]]:
+        return {_rgb(c) for r in temporal(rows[path]) for c in r.get("Points3D:colors") or []}
+
+    ref, runner = colours("/world/skeleton/reference"), colours("/world/skeleton/runner_up")
+    assert len(ref) == 1 and len(runner) == 1
+    (a,), (b,) = ref, runner
+    assert np.linalg.norm(np.subtract(a, b)) > 150, (a, b)       # not two shades of one violet
+    for path, rgb in (("/world/skeleton/reference", a), ("/world/skeleton/runner_up", b)):
+        (ctx,) = [r for r in rows[path] if r["_static"]]
+        assert _rgb(ctx["AnnotationContext:context"][0][0]["class_description"]["info"]["color"]) == rgb
+        assert rgb not in (entities.RIGHT_RGB, entities.LEFT_RGB, entities.MEASURED_RGB)
+
+
+def test_legend_says_which_colour_is_which_track(evaluated_rrd, doubt_rrd):
+    _, _, rows, bps = evaluated_rrd
+    (last,) = [bp for bp in bps if by_suffix(bp, "/EyeControls3D")]
+    text = [r for r in rows["/legend"] if r["_static"]][-1]["TextDocument:text"][0]   # the review's, last
+    for words in ("final track", "thickest", "red = right", "online choice: thin", "reference: gold",
+                  "runner-up", "magenta", "green dots", "error vs reference"):
+        assert words in text, words
+    # shown under the 3D view, not in a tab
+    key = _view_key(last, "legend")
+    assert last[key]["ViewBlueprint:space_origin"] == ["legend"]
+    assert last[key]["ViewBlueprint:class_identifier"] == ["TextDocument"]
+    parent = _parent(last, key)
+    assert parent["ContainerBlueprint:container_kind"] == [rrb_kind("Vertical")]
+    assert _view_key(last, "3D").lstrip("/") in parent["ContainerBlueprint:contents"]
+    # the world's annotation context labels the online choice's class
+    (ctx,) = [r for r in rows["/world"] if r.get("AnnotationContext:context")]
+    labels = {c["class_id"]: c["class_description"]["info"]["label"] for c in ctx["AnnotationContext:context"][0]}
+    assert labels[entities.CLASS_CHOSEN].startswith("online choice")
+    # a run without a reference, runner-up or offline pass says so
+    text = [r for r in doubt_rrd[4]["/legend"] if r["_static"]][-1]["TextDocument:text"][0]
+    assert "reference" not in text and "online choice, no offline pass" in text
+
+
+def rrb_kind(name: str) -> int:
+    import rerun.blueprint as rrb
+
+    return rrb.components.ContainerKind[name].value
+
+
+def test_error_plots_visible_by_default_with_a_reference(evaluated_rrd, doubt_rrd):
+    """With a reference the error plots are a view of the bottom row (not a tab); without one they
+    wait in the tabs; the events keep only the frame, level and message columns."""
+    _, _, _, bps = evaluated_rrd
+    (last,) = [bp for bp in bps if by_suffix(bp, "/EyeControls3D")]
+    key = _view_key(last, "error vs reference (mm)")
+    assert last[key]["ViewBlueprint:space_origin"] == ["plots/error_mm"]
+    assert _parent(last, key)["ContainerBlueprint:container_kind"] == [rrb_kind("Horizontal")]
+    ev = _view_key(last, "events")
+    assert _parent(last, ev) is _parent(last, key)                      # side by side
+    shares = _parent(last, key)["ContainerBlueprint:col_shares"]
+    assert shares[_parent(last, ev)["ContainerBlueprint:contents"].index(ev.lstrip("/"))] == max(shares)
+    (cols,) = [v for k, v in last.items() if k.startswith(ev) and k.endswith("/TextLogColumns")]
+    assert {c["kind"]: c["visible"] for c in cols["TextLogColumns:text_log_columns"]} == {1: False, 2: True, 3: True}
+    # the final track's error lines are wider than the other tracks'
+    rows = evaluated_rrd[2]
+    style = {t: [r for r in rows[f"/plots/error_mm/{t}/RWrist"] if r["_static"]][0]["SeriesLines:widths"][0]
+             for t in ("online", "offline", "final")}
+    assert style["final"] > style["offline"] and style["final"] > style["online"]
+    # no reference: the error view is one of the tabs
+    (plain,) = [bp for bp in read_blueprints(doubt_rrd[0]) if by_suffix(bp, "/EyeControls3D")]
+    assert _parent(plain, _view_key(plain, "error vs reference (mm)"))["ContainerBlueprint:container_kind"] == \
+        [rrb_kind("Tabs")]
+
+
+def test_blueprint_builder_with_and_without_a_reference():
+    """The builder's own structure: the error view in the bottom row only with a reference."""
+    import rerun.blueprint as rrb
+
+    def views(c, tabbed=False):
+        for x in getattr(c, "contents", []):
+            if isinstance(x, rrb.Container):
+                yield from views(x, tabbed or x.kind == rrb.components.ContainerKind.Tabs)
+            else:
+                yield x, tabbed
+
+    for reference in (True, False):
+        bp = rl.default_blueprint("cam0", "cam1", fps=30.0, reference=reference)
+        found = {str(v.name): tabbed for v, tabbed in views(bp.root_container)}
+        assert found[rl.ERROR_VIEW] is (not reference)
+        assert found[rl.LEGEND_VIEW] is False and found["3D"] is False
+
+
+def test_online_only_run_draws_the_online_choice_as_the_final_track(doubt_rrd):
+    """No smoothed track: the online choice is the final one, and the review blueprint draws it at
+    the final track's radii (overrides in the 3D view)."""
+    (last,) = [bp for bp in read_blueprints(doubt_rrd[0]) if by_suffix(bp, "/EyeControls3D")]
+    (bones,) = [v for k, v in last.items() if "/overrides/world/skeleton/chosen/bones/visualizers/" in k]
+    assert bones["LineStrips3D:radii"] == [pytest.approx(entities.FINAL_BONE_RADIUS_M)]
+    (pts,) = [v for k, v in last.items() if "/overrides/world/skeleton/chosen/visualizers/" in k]
+    assert pts["Points3D:radii"] == [pytest.approx(entities.FINAL_POINT_RADIUS_M)]
 
 
 # ----------------------------------------------------------------------------- buffered = per call

@@ -51,7 +51,7 @@ def _with_reference(**kw) -> dict:
                                                   ("offline", (22.5, 31.7, 33.7, 30.2, 32.8)),
                                                   ("final", (13.4, 16.3, 21.2, 27.9, 18.9)))}
     p90 = {t: {g: 3.0 * v for g, v in gs.items()} for t, gs in med.items()}
-    return _summary(L=0.9865, height_cm=177.6, median_arm_error_mm={"online": 24.8, "offline": 32.8, "smoothed": 18.9},
+    return _summary(L=0.9865, height_cm=177.6, median_arm_error_mm={"online": 24.8, "offline": 32.8, "final": 18.9},
                     median_error_mm=med, p90_error_mm=p90, median_reproj_px={"cam0": 0.1, "cam1": 0.8},
                     uncertain={"frames": 2, "ranges": [[3, 4]], "margin_below": 0.5, "distance_m": 0.05}, **kw)
 
@@ -89,8 +89,8 @@ def test_the_summary_keeps_its_order():
 
 
 def test_one_name_per_track_in_the_printed_summary_and_the_document():
-    """``final`` is never called ``smoothed``, nor ``offline`` the offline choice (its summary keys
-    stay: ``median_arm_error_mm["smoothed"]`` is read by ``run.batch``)."""
+    """``final`` is never called ``smoothed``, nor ``offline`` the offline choice (the final figure
+    is ``median_arm_error_mm["final"]``)."""
     s = _with_reference()
     for text in (format_summary(s), summary_markdown(s)):
         assert "smoothed" not in text

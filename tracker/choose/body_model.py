@@ -39,6 +39,9 @@ WIDTH_MIN_REACH = 0.05
 
 #: where a body model's proportions came from
 SOURCES = ("defaults", "calibrated", "measured-bones", "given")
+_SOURCE_LABEL = {"defaults": "the configured ones (they explained the sequence better than the calibration's)",
+                 "calibrated": "the calibration's", "measured-bones": "the bones measured between the fixed ends",
+                 "given": "the given bones"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +141,7 @@ def primary_body(meas: list, defaults: Proportions, report: dict | None, arms: P
                          + (" (the width's L closes too few frames: not used)" if with_width is None else ""))
         source = ("measured-bones" if arms is not None and props == arms else
                   "calibrated" if report is not None and props == report["proportions"] else "defaults")
+        notes.append("proportions used: " + _SOURCE_LABEL[source])
         return BodyModel(props, L, source=source, identified=identified, notes=tuple(notes)), with_width
     if report is None:
         return BodyModel(defaults, None, notes=tuple(notes)), None

@@ -199,7 +199,8 @@ def _points_within_prior(med: np.ndarray, spread: dict, n_all: int, prior: Propo
                   f"evidence (standard error of the forearm ratio {np.sqrt(data_cov[0, 0]):.2f} in log)")
     if reason:
         est_log = prior.mean_log
-        log.warning("proportions not identified (points): %s; keeping the prior", reason)
+        # a designed outcome, not a fault: the summary's calibration line says it (run.offline.calibration_summary)
+        log.info("proportions not identified (points): %s; keeping the prior", reason)
     r = np.exp(est_log)
     total = 2.0 * med[0] + 2.0 * med[1] + med[2]
     s = total / (2.0 * r[0] + 2.0 * r[1] + 1.0)
@@ -555,7 +556,8 @@ def _prior_kept(prior: ProportionPrior, defaults: Proportions, total: float, L: 
     report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
               "table": _table(est, defaults), "n_frames": int(n), "spread": {},
               **extra, "identified": False, "reason": reason, "prior_sigma": 0.0, "rejected_sigma": rejected}
-    log.warning("proportions not identified (chains, %d frames): %s; keeping the prior (forearm %.2f, upper arm "
+    # a designed outcome, not a fault: the summary's calibration line says it (run.offline.calibration_summary)
+    log.info("proportions not identified (chains, %d frames): %s; keeping the prior (forearm %.2f, upper arm "
                 "%.2f, shoulder width %.2f cm at L = 1)", n, reason, est.forearm_cm, est.upper_arm_cm,
                 est.shoulder_width_cm)
     log.info("%s", format_report(report))

@@ -2,7 +2,7 @@
 
 It owns the float64 -> float32 conversion at the Rerun boundary (:func:`_f32`; the inputs are
 never modified), splitting polylines at missing joints (:func:`_finite_runs`), the ray end points,
-the candidate and chosen-skeleton line strips (world metres) with their labels and colours, the
+the candidate and skeleton line strips (world metres) with their labels and colours, the legend, the
 2D detection points (pixels), the fit's bone and residual segments per view (pixels, with the
 residual colour ramp), and the numbers of a batch summary row. It does no geometry beyond
 drawing. Names and colours come from :mod:`tracker.review.entities`.
@@ -16,13 +16,15 @@ from tracker.geometry.skeleton import BONES
 from tracker.review.entities import (
     CANDIDATE_RGBA,
     EYE_RGB,
+    FINAL_LABEL,
+    FINAL_TRACK,
     HAND_RGB,
     LEFT_PATH,
-    LEFT_RGB,
+    ONLINE_LEFT_RGB,
+    ONLINE_RIGHT_RGB,
     REJECTED_RGBA,
     RESIDUAL_RAMP,
     RIGHT_PATH,
-    RIGHT_RGB,
     SKELETON_PATH,
 )
 from tracker.types import FrameCandidates, FrameRecord, ViewObservation
@@ -115,19 +117,53 @@ def candidate_strips(c: FrameCandidates) -> tuple[list[np.ndarray], list[str], l
     return strips, labels, colors
 
 
-def chosen_bones(joints: np.ndarray, coast: bool) -> tuple[list[np.ndarray], list[tuple[int, ...]], list[str]]:
-    """The chosen (7, 3) joints' right arm (RWrist..Neck) and left arm as float32 line strips, colours, labels.
+def chosen_bones(joints: np.ndarray, coast: bool, *, colors: tuple[tuple[int, int, int], tuple[int, int, int]] =
+                 (ONLINE_RIGHT_RGB, ONLINE_LEFT_RGB), name: str = ""
+                 ) -> tuple[list[np.ndarray], list[tuple[int, ...]], list[str]]:
+    """The (7, 3) joints' right arm (RWrist..Neck) and left arm as float32 line strips, colours, labels.
 
-    Split at missing joints; while coasting (no candidate chosen) the colours are halved and
-    the labels say ``(coast)``.
+    colors : (right, left) RGB, by default the online choice's muted ones; name : prefix of the
+    labels (``"final"`` -> ``"final right"``). Split at missing joints; while coasting (no candidate
+    chosen) the colours are halved and the labels say ``(coast)``.
     """
     strips, strip_colors, strip_labels = [], [], []
-    for side, path, rgb in (("right", RIGHT_PATH, RIGHT_RGB), ("left", LEFT_PATH, LEFT_RGB)):
+    prefix = f"{name} " if name else ""
+    for side, path, rgb in (("right", RIGHT_PATH, colors[0]), ("left", LEFT_PATH, colors[1])):
         for run in _finite_runs(joints[path]):
             strips.append(_f32(run))
-            strip_colors.append(tuple(v // 2 for v in rgb) if coast else rgb)
-            strip_labels.append(side + (" (coast)" if coast else ""))
+            strip_colors.append(tuple(v // 2 for v in rgb) if coast else tuple(rgb))
+            strip_labels.append(prefix + side + (" (coast)" if coast else ""))
     return strips, strip_colors, strip_labels
+
+
+def legend_markdown(*, final: str = "offline", reference: bool = True, runner_up: bool = True) -> str:
+    """The viewer's legend (markdown, one short line per group, for the panel under the 3D view):
+    which colour and thickness is which track.
+
+    final : ``"offline"`` (the final track is ``world/skeleton/smoothed``, the online choice is
+    drawn thin), ``"online"`` (an online-only run: the online choice is the final track, drawn
+    thick by the blueprint) or ``"unknown"`` (the recording is still being written: both said).
+    reference, runner_up : whether those tracks are in the recording (left out of it otherwise).
+    """
+    if final == "online":
+        lines = ["**final track** (exported; online choice, no offline pass): **thick, dull red = right, blue = left**"]
+    else:
+        lines = [f"**{FINAL_LABEL} track** (exported, `{FINAL_TRACK}`): **thickest, red = right, blue = left**",
+                 "online choice: thin, dull red/blue" + (" (final if no offline pass)"
+                                                          if final == "unknown" else "")]
+    others = (["reference: gold"] if reference else []) + (["runner-up (uncertain frames): magenta"]
+                                                           if runner_up else [])
+    if final == "online":
+        lines[0] += "".join(f" · {o}" for o in others)
+    elif others:
+        lines[1] += "".join(f" · {o}" for o in others)
+    lines.append("measured wrists, N: green dots · rays: orange · hidden (eye icon): candidates"
+                 + ("" if final == "online" else ", offline choice"))
+    lines.append("images: keypoints (dots), final reprojected (magenta), residuals green/yellow/red at 5, 15 px")
+    if reference:
+        lines.append("error vs reference: grey (the online choice, the final track)" if final == "online" else
+                     "error vs reference: final red (wide), offline dull orange, online grey")
+    return "".join(f"- {line}\n" for line in lines)
 
 
 # ----------------------------------------------------------------------------- the fit (batched, per view)

@@ -17,10 +17,18 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
     - ``world/rays``: LineStrips3D, each joint ray from its camera centre, labelled ``<view>/<joint>``.
     - ``world/candidates``: LineStrips3D, every candidate skeleton dimmed (rejected ones fainter),
       labelled with branch, L and residual.
-    - ``world/skeleton/chosen``: Points3D of the online choice, right/left coloured apart.
-    - ``world/skeleton/chosen/bones``: LineStrips3D of its right arm (RWrist..Neck) and left arm.
+    - ``world/skeleton/chosen``: Points3D of the online choice, drawn small and in muted
+      right/left colours (``ONLINE_RIGHT_RGB``, ``ONLINE_LEFT_RGB``): in a run with an offline pass
+      it is not what is exported. In an online-only run it is the final track, and the review
+      blueprint draws it thick (component overrides in the 3D view).
+    - ``world/skeleton/chosen/bones``: LineStrips3D of its right arm (RWrist..Neck) and left arm, thin.
     - ``world/skeleton/<name>``: Points3D per frame from ``RerunSink.log_track``
       (``offline``, ``smoothed``), bones from the track's own AnnotationContext (its colour).
+      ``offline`` (the offline choice before smoothing) is hidden in the 3D view by default.
+    - ``world/skeleton/smoothed``: the final track (:data:`FINAL_TRACK`, the one exported), shown
+      as "final": the largest points, right/left coloured apart (``RIGHT_RGB``, ``LEFT_RGB``), its
+      class labelled :data:`FINAL_LABEL`, and its bones as thick line strips at
+      ``world/skeleton/smoothed/bones`` (:data:`FINAL_BONES`, labelled ``final right`` / ``final left``).
     - ``world/skeleton/runner_up``: Points3D of the offline choice's runner-up on the uncertain
       frames only (cleared after each run of them), a track in its own colour.
     - ``world/skeleton/reference``: the config's ``[reference]`` joints (when it has one), a
@@ -51,6 +59,9 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
       distance to the final skeleton's reprojection, px.
     - ``summary``: TextDocument (markdown, static): the run's summary (frames, modes, L, median
       errors against the reference per track and joint group, median reprojection per view).
+    - ``legend``: TextDocument (markdown, static), shown under the 3D view: which colour and
+      thickness is which track (:func:`tracker.review.drawing.legend_markdown`); rewritten by the
+      review blueprint with the tracks the run logged.
     - ``events``: TextLog with level (INFO, WARN, ERROR).
 
 Batch summary (a separate .rrd, ``rerun_log.write_batch_summary``)
@@ -90,6 +101,13 @@ PLOT_UNCERTAIN = "plots/uncertain"
 PLOT_L_SUMMARY = "plots/L_summary"
 REFERENCE_TRACK = "reference"  # world/skeleton/reference
 SUMMARY = "summary"
+LEGEND = "legend"
+#: the final track: the one exported (``RunResult.final`` = the smoothed offline track), drawn to stand out
+FINAL_TRACK = "smoothed"
+FINAL_BONES = "world/skeleton/smoothed/bones"
+#: what the viewer calls the final track (its class label, its bones' labels, the legend)
+FINAL_LABEL = "final"
+OFFLINE_TRACK = "offline"  # world/skeleton/offline, hidden in the 3D view by default
 ERROR_SERIES = "error_mm"  # plots/error_mm/<track>/<joint>
 REPROJ_SERIES = "reproj_px"  # plots/reproj_px/<cam>
 
@@ -151,21 +169,38 @@ CLASS_TRACK = 3  # a batched track; each track entity has its own context (its c
 RIGHT_RGB = (235, 64, 52)
 LEFT_RGB = (52, 120, 235)
 NECK_RGB = (245, 245, 245)
+#: per joint (``JOINT_NAMES`` order), the right/left colours of the final track
 JOINT_RGB = np.array([RIGHT_RGB] * 3 + [LEFT_RGB] * 3 + [NECK_RGB], dtype=np.uint8)
+#: the online choice: the same sides, muted (greyed), so that it does not compete with the final track
+ONLINE_RIGHT_RGB = (185, 110, 105)
+ONLINE_LEFT_RGB = (105, 135, 185)
+ONLINE_NECK_RGB = (175, 175, 175)
+ONLINE_JOINT_RGB = np.array([ONLINE_RIGHT_RGB] * 3 + [ONLINE_LEFT_RGB] * 3 + [ONLINE_NECK_RGB], dtype=np.uint8)
 CANDIDATE_RGBA = (230, 210, 90, 110)  # plausible candidates: dim yellow
 REJECTED_RGBA = (150, 150, 150, 60)  # implausible candidates: faint grey
 RAY_RGBA = (255, 170, 0, 140)
 MEASURED_RGB = (40, 220, 90)
 HAND_RGB = (255, 120, 200)
 EYE_RGB = (80, 230, 230)
-TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": (40, 220, 120), "runner_up": (230, 60, 230),
-                "reference": (170, 110, 255)}
+#: class colour of each batched track (the final track's points carry RIGHT/LEFT/NECK colours)
+TRACK_COLORS = {"offline": (255, 150, 40), "smoothed": RIGHT_RGB, "runner_up": (230, 60, 230),
+                "reference": (255, 210, 40)}
 UNCERTAIN_RGB = (230, 60, 230)
 L_SUMMARY_RGB = (255, 255, 255)
 #: drawn distance of each camera's image plane in the 3D view, metres (small: the person is the subject)
 FRUSTUM_3D_M = 0.15
+#: radii in the 3D view, metres: the final track is the thickest skeleton, the online choice thin
+FINAL_BONE_RADIUS_M = 0.014
+FINAL_POINT_RADIUS_M = 0.022
+ONLINE_BONE_RADIUS_M = 0.005
+ONLINE_POINT_RADIUS_M = 0.009
+TRACK_POINT_RADIUS_M = 0.015  # the other batched tracks (offline, runner-up, reference): their bones thin
+MEASURED_RADIUS_M = 0.02
 #: colour of each evaluated track's error series (``plots/error_mm/<track>/...``)
-ERROR_TRACK_COLORS = {"online": (245, 245, 245), "offline": (255, 150, 40), "final": (40, 220, 120)}
+#: (the final track's bright and wider, the other two muted: it is the one that matters)
+ERROR_TRACK_COLORS = {"online": (120, 120, 120), "offline": (190, 125, 60), "final": RIGHT_RGB}
+ERROR_FINAL = "final"  # the final track's name in plots/error_mm/<track>/<joint>
+FINAL_ERROR_WIDTH_PX = 2.5
 FIT_RGB = (255, 60, 255)  # the final skeleton reprojected into a view: magenta
 #: residual colour ramp: (upper bound in px, RGB); a residual gets the first bound it is below
 RESIDUAL_RAMP: tuple[tuple[float, tuple[int, int, int]], ...] = (

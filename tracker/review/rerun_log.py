@@ -47,6 +47,7 @@ from tracker.review.drawing import (
     candidate_strips,
     chosen_bones,
     detection_points,
+    legend_markdown,
     ray_strips,
     residual_segments,
     review_eye,
@@ -63,17 +64,31 @@ from tracker.review.entities import (
     CLASS_CHOSEN,
     CLASS_KEYPOINTS,
     CLASS_TRACK,
+    ERROR_FINAL,
     ERROR_SERIES,
     EVENTS,
+    FINAL_BONE_RADIUS_M,
+    FINAL_BONES,
+    FINAL_ERROR_WIDTH_PX,
+    FINAL_LABEL,
+    FINAL_POINT_RADIUS_M,
+    FINAL_TRACK,
     FIT_RGB,
     FRAME_TIMELINE,
     FRUSTUM_3D_M,
     HAND_BONES,
     JOINT_RGB,
     L_SUMMARY_RGB,
+    LEFT_RGB,
+    LEGEND,
     MEASURED,
+    MEASURED_RADIUS_M,
     MEASURED_RGB,
     MODES,
+    OFFLINE_TRACK,
+    ONLINE_BONE_RADIUS_M,
+    ONLINE_JOINT_RGB,
+    ONLINE_POINT_RADIUS_M,
     PLOT_BRANCH,
     PLOT_L,
     PLOT_L_SUMMARY,
@@ -86,12 +101,15 @@ from tracker.review.entities import (
     PLOTS,
     RAY_RGBA,
     RAYS,
+    REFERENCE_TRACK,
     REPROJ_SERIES,
+    RIGHT_RGB,
     RUNNER_UP,
     SERIES_COLORS,
     SUMMARY,
     TIME_TIMELINE,
     TRACK_COLORS,
+    TRACK_POINT_RADIUS_M,
     UNCERTAIN_RGB,
     WORLD,
     branch_index,
@@ -118,25 +136,40 @@ def _annotation_context() -> rr.AnnotationContext:
     return rr.AnnotationContext([
         rr.ClassDescription(info=rr.AnnotationInfo(id=CLASS_KEYPOINTS, label="keypoints", color=(255, 255, 0)),
                             keypoint_annotations=names, keypoint_connections=list(BONES)),
-        rr.ClassDescription(info=rr.AnnotationInfo(id=CLASS_CHOSEN, label="chosen", color=(255, 255, 255)),
+        rr.ClassDescription(info=rr.AnnotationInfo(id=CLASS_CHOSEN, label="online choice (thin, muted)",
+                                                   color=tuple(int(c) for c in ONLINE_JOINT_RGB[-1])),
                             keypoint_annotations=names),
     ])
 
 
+#: the display name of each track in the viewer's legend and its class label
+TRACK_LABELS = {FINAL_TRACK: f"{FINAL_LABEL} (smoothed, exported)", OFFLINE_TRACK: "offline choice (before smoothing)",
+                REFERENCE_TRACK: "reference", RUNNER_UP.rsplit("/", 1)[1]: "runner-up (uncertain frames)"}
+#: the names of the error view (its own view with a reference, else a tab) and of the legend under the 3D view
+ERROR_VIEW = "error vs reference (mm)"
+LEGEND_VIEW = "legend"
+
+
 def default_blueprint(primary: str, stereo: str, *, fps: float | None = None,
                       eye: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                      offline: bool = False) -> rrb.Blueprint:
-    """3D view beside the primary and stereo camera views (one view when they are the same);
-    time series and the event log below.
+                      offline: bool = False, reference: bool = False, online_final: bool = False) -> rrb.Blueprint:
+    """The 3D view (the legend under it) beside the primary and stereo camera views (one view when
+    they are the same); below, the error against the reference (when there is one), the events and
+    the other plots and the summary in tabs.
 
     fps : the recording's frame rate, frames per second: the time panel plays at it.
     eye : (position, look_target, eye_up) of the 3D view's eye, world metres
         (:func:`tracker.review.drawing.review_eye`); None leaves it to the viewer.
     offline : the offline pass ran, so the summary reports its L: the L view shows
         ``plots/offline_L`` (the online ``plots/L`` otherwise), with ``plots/L_summary``.
+    reference : the recording has a reference: the error plots (``plots/error_mm``) get their own
+        view in the bottom row, visible by default (else they sit in a tab).
+    online_final : the online choice is the final track (no smoothed track): the 3D view draws
+        ``world/skeleton/chosen`` and its bones at the final track's radii (component overrides).
 
-    The candidates (``world/candidates``) are hidden in the 3D view, one click away (the eye
-    icon of the entity in the blueprint panel).
+    The candidates (``world/candidates``) and the offline choice before smoothing
+    (``world/skeleton/offline``) are hidden in the 3D view, one click away (the eye icon of the
+    entity in the blueprint panel).
     """
     cams = [rrb.Spatial2DView(origin=image_path(primary), name=primary)]
     if stereo != primary:
@@ -145,22 +178,37 @@ def default_blueprint(primary: str, stereo: str, *, fps: float | None = None,
     if eye is not None:
         position, target, up = (_f32(np.asarray(v, dtype=np.float64).reshape(3)) for v in eye)
         eye_controls = rrb.EyeControls3D(position=position, look_target=target, eye_up=up)
-    view3d = rrb.Spatial3DView(origin=WORLD, name="3D", eye_controls=eye_controls,
-                               overrides={CANDIDATES: rrb.EntityBehavior(visible=False)})
-    top = rrb.Horizontal(view3d, *cams, column_shares=[2] + [1] * len(cams))
-    bottom = rrb.Horizontal(
-        rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_OFFLINE_L if offline else PLOT_L, PLOT_L_SUMMARY],
-                           name="L (height / 180 cm)"),
-        rrb.TimeSeriesView(origin=PLOT_RESIDUAL, name="closing residual (m)"),
-        rrb.TimeSeriesView(origin=PLOT_MAHALANOBIS, name="innovation (Mahalanobis^2)"),
-        rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_PLAUSIBLE, PLOT_BRANCH, PLOT_MODE, PLOT_UNCERTAIN],
-                           name="plausible / branch / mode / uncertain"),
-        # the events, the evaluation against the reference and the run's summary share one tab set
-        rrb.Tabs(rrb.TextLogView(origin=EVENTS, name="events"),
-                 rrb.TimeSeriesView(origin=series_path(ERROR_SERIES), name="error vs reference (mm)"),
-                 rrb.TimeSeriesView(origin=series_path(REPROJ_SERIES), name="reprojection (px)"),
-                 rrb.TextDocumentView(origin=SUMMARY, name="summary"), active_tab=0),
-    )
+    overrides: dict = {CANDIDATES: rrb.EntityBehavior(visible=False),
+                       track_path(OFFLINE_TRACK): rrb.EntityBehavior(visible=False)}
+    if online_final:
+        overrides[CHOSEN] = rr.Points3D.from_fields(radii=[FINAL_POINT_RADIUS_M])
+        overrides[CHOSEN_BONES] = rr.LineStrips3D.from_fields(radii=[FINAL_BONE_RADIUS_M])
+    view3d = rrb.Spatial3DView(origin=WORLD, name="3D", eye_controls=eye_controls, overrides=overrides)
+    legend = rrb.TextDocumentView(origin=LEGEND, name=LEGEND_VIEW)
+    top = rrb.Horizontal(rrb.Vertical(view3d, legend, row_shares=[3, 1]), *cams,
+                         column_shares=[2] + [1] * len(cams))
+    # 3 tracks x 7 joints: the plot's own legend would cover it; the colours are the tracks' (the
+    # legend panel says which), a hover names the series
+    error = rrb.TimeSeriesView(origin=series_path(ERROR_SERIES), name=ERROR_VIEW,
+                               plot_legend=rrb.PlotLegend(visible=False))
+    # the events: only the frame, level and message columns, so that the message has the width
+    events = rrb.TextLogView(origin=EVENTS, name="events", columns=rrb.archetypes.TextLogColumns(
+        timeline_columns=[rrb.encodings.TimelineColumn(timeline=FRAME_TIMELINE, visible=True)],
+        text_log_columns=[rrb.encodings.TextLogColumn("LogLevel"), rrb.encodings.TextLogColumn("Body"),
+                          rrb.encodings.TextLogColumn("EntityPath", visible=False)]))
+    plots = [rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_OFFLINE_L if offline else PLOT_L, PLOT_L_SUMMARY],
+                                name="L (height / 180 cm)"),
+             rrb.TimeSeriesView(origin=PLOT_RESIDUAL, name="closing residual (m)"),
+             rrb.TimeSeriesView(origin=PLOT_MAHALANOBIS, name="innovation (Mahalanobis^2)"),
+             rrb.TimeSeriesView(origin=PLOTS, contents=[PLOT_PLAUSIBLE, PLOT_BRANCH, PLOT_MODE, PLOT_UNCERTAIN],
+                                name="plausible / branch / mode / uncertain"),
+             rrb.TimeSeriesView(origin=series_path(REPROJ_SERIES), name="reprojection (px)"),
+             rrb.TextDocumentView(origin=SUMMARY, name="summary")]
+    if reference:
+        bottom = rrb.Horizontal(error, events, rrb.Tabs(*plots, active_tab=0), column_shares=[2, 2.5, 1.5])
+    else:
+        bottom = rrb.Horizontal(plots[0], events, rrb.Tabs(*plots[1:], error, active_tab=0),
+                                column_shares=[1.5, 2.5, 1.5])
     fps = float(fps) if fps is not None and np.isfinite(fps) and fps > 0 else None
     return rrb.Blueprint(rrb.Vertical(top, bottom, row_shares=[3, 1]),
                          rrb.TimePanel(timeline=FRAME_TIMELINE, state="collapsed", fps=fps), collapse_panels=True)
@@ -309,6 +357,9 @@ class RerunSink:
         self._empty: set[str] = set()  # entities whose last row is empty (nothing drawn)
         self._rows: dict[str, _Rows] = {}  # per-frame entities buffered since the last flush
         self._frame = (0, 0.0)  # (frame, time s) of the frame being logged
+        self._tracks: set[str] = set()  # the batched tracks logged (log_track), for the legend and blueprint
+        self._error_series = False  # a plots/error_mm/... series was logged (there is a reference)
+        self._runner_up = False  # the runner-up track has a frame (an uncertain frame)
         # flush_every=1 has nothing to batch: one rec.log per entity and frame is cheaper there (a
         # flush of ~15 one-row send_columns calls costs more than the log calls); the tests set it
         # to compare the two paths
@@ -341,6 +392,11 @@ class RerunSink:
                                                       image_plane_distance=float(frustum_m)), static=True)
         for path, rgb in SERIES_COLORS.items():
             rec.log(path, rr.SeriesLines(colors=[rgb], names=[path.rsplit("/", 1)[-1]]), static=True)
+        self._log_legend(final="unknown", reference=False, runner_up=False)
+
+    def _log_legend(self, **what) -> None:
+        """The legend (static ``TextDocument`` at ``legend``, :func:`drawing.legend_markdown` of ``what``)."""
+        self.rec.log(LEGEND, rr.TextDocument(legend_markdown(**what), media_type=rr.MediaType.MARKDOWN), static=True)
 
     # ------------------------------------------------------------------ per frame
     def log_frame(self, rec: FrameRecord) -> None:
@@ -435,13 +491,14 @@ class RerunSink:
             self._clear(CHOSEN_BONES, rr.LineStrips3D, _STRIP_FIELDS)
             return
         coast = rec.choice.index < 0
-        colors = JOINT_RGB[ok] // 2 if coast else JOINT_RGB[ok]
+        colors = ONLINE_JOINT_RGB[ok] // 2 if coast else ONLINE_JOINT_RGB[ok]
         self._put(CHOSEN, rr.Points3D, positions=_f32(joints[ok]), class_ids=[CLASS_CHOSEN],
-                  keypoint_ids=np.flatnonzero(ok), colors=_rgba(colors), radii=[0.02], show_labels=[False])
-        strips, strip_colors, strip_labels = chosen_bones(joints, coast)
+                  keypoint_ids=np.flatnonzero(ok), colors=_rgba(colors), radii=[ONLINE_POINT_RADIUS_M],
+                  show_labels=[False])
+        strips, strip_colors, strip_labels = chosen_bones(joints, coast, name="online")
         if strips:
             self._put(CHOSEN_BONES, rr.LineStrips3D, strips=strips, labels=strip_labels, colors=_rgba(strip_colors),
-                      radii=[0.012], show_labels=[False])
+                      radii=[ONLINE_BONE_RADIUS_M], show_labels=[False])
         else:
             self._clear(CHOSEN_BONES, rr.LineStrips3D, _STRIP_FIELDS)
 
@@ -455,7 +512,7 @@ class RerunSink:
         if ok.any():
             labels = np.array(names + ["measured N"])[ok]
             self._put(MEASURED, rr.Points3D, positions=_f32(pts[ok]), labels=list(labels),
-                      colors=_MEASURED_COLOR, radii=[0.03], show_labels=[False])
+                      colors=_MEASURED_COLOR, radii=[MEASURED_RADIUS_M], show_labels=[False])
         else:
             self._clear(MEASURED, rr.Points3D, _MEASURED_FIELDS)
 
@@ -527,6 +584,12 @@ class RerunSink:
         frames : (T,) int frame indices.
         joints : (T, 7, 3) world metres; NaN = no estimate (that joint is left out of the frame).
         color : RGB of the track's points and bones (default from ``TRACK_COLORS``, else white).
+
+        The final track (``name == FINAL_TRACK``, the smoothed one that is exported) is drawn to
+        stand out: its class is labelled "final", its points are the largest and coloured
+        right/left apart (``JOINT_RGB``), and its bones are thick line strips at
+        ``world/skeleton/smoothed/bones`` (one more ``send_columns`` call) instead of the viewer's
+        thin keypoint connections. The other tracks get thin keypoint connections in their colour.
         """
         if self._closed:
             log.warning("log_track(%s) after close() ignored", name)
@@ -537,25 +600,48 @@ class RerunSink:
         joints = np.asarray(joints, dtype=np.float64)
         if joints.shape != (len(frames), N_JOINTS, 3):
             raise InputError(f"track {name}: joints must have shape ({len(frames)}, {N_JOINTS}, 3), got {joints.shape}")
+        final = name == FINAL_TRACK and color is None
         rgb = tuple(int(v) for v in (color if color is not None else TRACK_COLORS.get(name, (255, 255, 255))))
         path = track_path(name)
+        self._tracks.add(name)
         names = [rr.AnnotationInfo(id=j, label=n) for j, n in enumerate(JOINT_NAMES)]
         self.rec.log(path, rr.AnnotationContext([rr.ClassDescription(
-            info=rr.AnnotationInfo(id=CLASS_TRACK, label=name, color=rgb),
-            keypoint_annotations=names, keypoint_connections=list(BONES))]), static=True)
+            info=rr.AnnotationInfo(id=CLASS_TRACK, label=TRACK_LABELS.get(name, name), color=rgb),
+            keypoint_annotations=names, keypoint_connections=[] if final else list(BONES))]), static=True)
         if len(frames) == 0:
             return
         ok = np.all(np.isfinite(joints), axis=2)  # (T, 7)
         lengths = ok.sum(axis=1)
         ids = np.broadcast_to(np.arange(N_JOINTS), ok.shape)[ok]
-        self.rec.send_columns(
-            path, indexes=self._time_columns(frames),
-            columns=[*rr.Points3D.columns(positions=_f32(joints[ok]), keypoint_ids=ids,
-                                          class_ids=np.full(len(ids), CLASS_TRACK)).partition(lengths),
-                     *rr.Points3D.columns(colors=np.tile(np.array(rgb, np.uint8), (len(frames), 1)),
-                                          radii=np.full(len(frames), 0.015, np.float32),
-                                          show_labels=np.zeros(len(frames), bool))])
+        if final:   # per joint its side's colour, partitioned with the positions
+            points = rr.Points3D.columns(positions=_f32(joints[ok]), keypoint_ids=ids,
+                                         class_ids=np.full(len(ids), CLASS_TRACK),
+                                         colors=np.broadcast_to(JOINT_RGB, (len(frames), N_JOINTS, 3))[ok])
+            styles = rr.Points3D.columns(radii=np.full(len(frames), FINAL_POINT_RADIUS_M, np.float32),
+                                         show_labels=np.zeros(len(frames), bool))
+        else:
+            points = rr.Points3D.columns(positions=_f32(joints[ok]), keypoint_ids=ids,
+                                         class_ids=np.full(len(ids), CLASS_TRACK))
+            styles = rr.Points3D.columns(colors=np.tile(np.array(rgb, np.uint8), (len(frames), 1)),
+                                         radii=np.full(len(frames), TRACK_POINT_RADIUS_M, np.float32),
+                                         show_labels=np.zeros(len(frames), bool))
+        self.rec.send_columns(path, indexes=self._time_columns(frames),
+                              columns=[*points.partition(lengths), *styles])
+        if final:
+            self._log_final_bones(frames, joints)
         self.rec.flush()
+
+    def _log_final_bones(self, frames: np.ndarray, joints: np.ndarray) -> None:
+        """The final track's bones at ``world/skeleton/smoothed/bones``: per frame its right arm
+        (RWrist..Neck) and left arm as thick line strips, red/blue, labelled ``final right`` /
+        ``final left``; a frame without two adjacent joints gets an empty row."""
+        rows = _Rows(rr.LineStrips3D, _STRIP_FIELDS)
+        for t, f in enumerate(frames.tolist()):
+            strips, colors, labels = chosen_bones(joints[t], False, colors=(RIGHT_RGB, LEFT_RGB), name=FINAL_LABEL)
+            fields = {} if not strips else {"strips": strips, "labels": labels, "colors": _rgba(colors),
+                                            "radii": [FINAL_BONE_RADIUS_M], "show_labels": [False]}
+            rows.add((f, f / self.fps), fields)
+        self.rec.send_columns(FINAL_BONES, indexes=rows.time_columns(), columns=rows.columns())
 
     def log_hands(self, name: str, frames, wrists, hands) -> None:
         """The hand segment of a whole track at ``world/skeleton/<name>/hands``, in one ``send_columns``
@@ -602,16 +688,20 @@ class RerunSink:
         ok = np.isfinite(values)
         if not ok.any():
             return
+        if name.startswith(ERROR_SERIES + "/"):
+            self._error_series = True
         self.rec.send_columns(series_path(name), indexes=self._time_columns(frames[ok]),
                               columns=rr.Scalars.columns(scalars=values[ok]))
         self.rec.flush()
 
     def style_series(self, name: str, rgb: tuple[int, int, int], label: str) -> None:
-        """Colour and legend name of the series ``plots/<name>`` (a static ``SeriesLines``)."""
+        """Colour and legend name of the series ``plots/<name>`` (a static ``SeriesLines``). The
+        final track's error series (``error_mm/final/...``) are drawn wider than the other tracks'."""
         if self._closed:
             return
-        self.rec.log(series_path(name), rr.SeriesLines(colors=[tuple(int(c) for c in rgb)], names=[str(label)]),
-                     static=True)
+        width = FINAL_ERROR_WIDTH_PX if name.startswith(f"{ERROR_SERIES}/{ERROR_FINAL}/") else 1.0
+        self.rec.log(series_path(name), rr.SeriesLines(colors=[tuple(int(c) for c in rgb)], names=[str(label)],
+                                                       widths=[width]), static=True)
 
     def log_fit(self, view: str, frames, projected_px, detected_px) -> None:
         """Log a view's fit over the whole run, in two ``send_columns`` calls.
@@ -713,12 +803,18 @@ class RerunSink:
                                            f"at margin {m:.1f}")
         f2, j2 = sparse_track(frames, unc, runner_up)
         self.log_track(RUNNER_UP.rsplit("/", 1)[1], f2, j2)
+        self._runner_up = bool(unc.any())
 
     def send_review_blueprint(self, skeleton=None, *, offline: bool = False) -> None:
         """Send the default blueprint again (made the viewer's default and active one), now framed
         on the person: the 3D eye from :func:`drawing.review_eye` on ``skeleton`` ((T, 7, 3) or
         (7, 3) world metres, e.g. the final track) from the primary camera's side; ``offline``
-        as :func:`default_blueprint`. Without a finite joint the eye is left to the viewer."""
+        as :func:`default_blueprint`. Without a finite joint the eye is left to the viewer.
+
+        It knows what the run logged before it: with a reference (``log_track("reference")`` or
+        an ``error_mm`` series) the error plots get their own view; without a final track
+        (``log_track("smoothed")``) the online choice is the final one and is drawn thick. The
+        legend is rewritten to say so."""
         if self._closed:
             log.warning("send_review_blueprint after close() ignored")
             return
@@ -726,7 +822,12 @@ class RerunSink:
         if skeleton is not None:
             cam = next(c for c in self.cameras if c.name == self.primary)
             eye = review_eye(skeleton, cam.center, self.up_axis)
-        self.rec.send_blueprint(default_blueprint(self.primary, self.stereo, fps=self.fps, eye=eye, offline=offline))
+        reference = REFERENCE_TRACK in self._tracks or self._error_series
+        online_final = FINAL_TRACK not in self._tracks
+        self._log_legend(final="online" if online_final else "offline", reference=reference,
+                         runner_up=self._runner_up)
+        self.rec.send_blueprint(default_blueprint(self.primary, self.stereo, fps=self.fps, eye=eye, offline=offline,
+                                                  reference=reference, online_final=online_final))
 
     # ------------------------------------------------------------------ end
     def close(self) -> None:

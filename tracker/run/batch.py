@@ -189,7 +189,7 @@ def result_figures(result) -> dict:
     res = [float(c.residual[i]) for c, i in zip(result.candidates, np.asarray(idx).tolist()) if i >= 0]
     res = [r for r in res if math.isfinite(r)]
     err = s.get("median_arm_error_mm") or {}
-    arm = err.get("smoothed" if result.smoothed is not None else "online")
+    arm = err.get("final" if result.smoothed is not None else "online")
     return {
         "frames": int(s.get("frames", len(result.candidates))),
         "frames_flagged": int(s.get("frames_flagged", 0)),

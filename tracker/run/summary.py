@@ -132,7 +132,7 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         if result.offline is not None:
             err["offline"] = nan_stat(np.nanmedian, arm_errors_mm(result.offline, ref))
         if result.smoothed is not None:
-            err["smoothed"] = nan_stat(np.nanmedian, arm_errors_mm(result.smoothed, ref))
+            err["final"] = nan_stat(np.nanmedian, arm_errors_mm(result.smoothed, ref))
         s["median_arm_error_mm"] = {k: None if v is None else round(v, 1) for k, v in err.items()}
     u = uncertain_summary(result, cfg)
     if u is not None:
@@ -378,7 +378,7 @@ def result_columns(result: RunResult) -> dict[str, list]:
     else:
         cols = {k: list(v) for k, v in result.chosen.items()}
     cols["mode"] = list(result.modes)
-    cols["flags"] = [";".join(f) for f in result.flags]
+    cols["flags"] = [";".join(f) for f in final_flags(result)]   # the exported track's own flags
     if result.hands is not None and len(result.hands) == len(result.modes):
         # the hand segment (issue 13): the measured hand centres, world metres, beside the joints
         for s, name in enumerate(("RHand", "LHand")):
@@ -393,7 +393,7 @@ def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) ->
 
     meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
             "proportions_cm": _props(result.proportions), "up_axis": "+Z",
-            "choice": "offline+smoothed" if result.smoothed is not None else "online"}
+            "choice": "final (offline, smoothed and refined)" if result.smoothed is not None else "online"}
     cols = result_columns(result)
     columns = {k: (np.asarray(v, dtype=np.float64) if k in ("L", "residual_m") or k.endswith(("_x", "_y", "_z"))
                    else v) for k, v in cols.items()}
