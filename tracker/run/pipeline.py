@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -89,31 +90,31 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         with Phase("offline pass", progress):
             off = run_offline(result.measurements, result.candidates, result.L, params, cfg, online=result.online)
             if hand_model.applies(cfg, params, result.measurements):
-                off = _choose_hand_model(result, params, cfg, off)
-        _apply_offline(result, off)
-        _apply_doubt(result, off, cfg.review.uncertain_margin)
+                result, off = _choose_hand_model(result, params, cfg, off)
+        result = _with_offline(result, off, cfg.review.uncertain_margin)
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     if any(m.hands is not None for m in result.measurements):   # the hand segment: the hands are exported
-        result.hands = np.stack([m.hands if m.hands is not None else np.full((2, 3), np.nan)
-                                 for m in result.measurements])
-    result.timings_s = dict(timings)
+        result = replace(result, hands=np.stack([m.hands if m.hands is not None else np.full((2, 3), np.nan)
+                                                 for m in result.measurements]))
+    result = replace(result, timings_s=dict(timings))
     ev = _evaluate(result, cfg, rec.cameras)
     if sink is not None:
         _log_offline(sink, result)
         _log_evaluation(sink, ev)
         _log_review(sink, result)
-    result.summary = summarize(result, cfg)
+    summary = summarize(result, cfg)
     hands = hand_coverage(rec)
     if hands is not None:
-        result.summary["hands"] = hands
+        summary["hands"] = hands
         # said as a problem when fewer than 90 % of the hands seen by both views were measured (issue 13's target)
         (log.warning if (hands["share"] or 0.0) < 0.9 else log.info)("%s", format_hands(hands).strip())
-    result.summary.update(evaluation_summary(ev))
-    return result
+    summary.update(evaluation_summary(ev))
+    return replace(result, summary=summary)
 
 
-def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig, off: OfflineTrack) -> OfflineTrack:
+def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig,
+                       off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:
     """``measurements.hand_segment = "auto"`` (``run.hand_model``): the offline pass on the hand
     segment's twins of the measurements too, where the hands carry the wrists, and the better of the
     two by the elbows' and shoulders' own stereo depths. The chosen model's measurements replace the
@@ -124,37 +125,27 @@ def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig, off: Off
         cands = fork_map(lambda m: params.candidates(params.cparams, result.L, m), meas, enabled=forks)
         return run_offline(meas, cands, result.L, params, cfg, online=result.online)
 
-    off, result.measurements, choice = hand_model.choose_hand_model(result.measurements, params, cfg, off, offline_of,
-                                                                    lambda o: o.smoothed)
-    result.hand_model = choice
+    off, meas, choice = hand_model.choose_hand_model(result.measurements, params, cfg, off, offline_of,
+                                                     lambda o: o.smoothed)
+    flags = result.flags
     if choice.model == hand_model.SEGMENT:   # the frame flags the segment's measure stage would have set
-        result.flags = [fl + tuple(f"hand-segment-combined:{side}"
-                                   for side in combined_sides(m.wrists, wrist_rays_seen(m.ray_d)))
-                        for fl, m in zip(result.flags, result.measurements)]
-    return off
+        flags = [fl + tuple(f"hand-segment-combined:{side}" for side in combined_sides(m.wrists, wrist_rays_seen(m.ray_d)))
+                 for fl, m in zip(flags, meas)]
+    return replace(result, measurements=meas, hand_model=choice, flags=flags), off
 
 
-def _apply_offline(result: RunResult, off: OfflineTrack) -> None:
-    """The offline pass's choice into the run's result (its candidates replace the streaming ones)."""
-    result.neck_offset_m = off.neck_offset_m
-    result.calibration = off.calibration
-    result.proportions = off.proportions
-    result.candidates = off.candidates
-    result.offline_index = off.index
-    result.offline = off.joints
-    result.offline_margin = off.margin
-    if off.L is not None:
-        result.L = off.L
-    result.smoothed = off.smoothed
+def _with_offline(result: RunResult, off: OfflineTrack, max_margin: float) -> RunResult:
+    """The run's result with the offline pass's choice (its candidates replace the streaming ones),
+    its fill flags, and its runner-ups with the uncertain frames (margin below ``max_margin``)."""
+    flags = result.flags
     if off.source:   # how the offline pass filled a frame it had no candidate for (choose.fill's flags)
-        result.flags = [fl + ((s,) if s else ()) for fl, s in zip(result.flags, off.source)]
-
-
-def _apply_doubt(result: RunResult, off: OfflineTrack, max_margin: float) -> None:
-    """The offline choice's runner-ups and uncertain frames (margin below ``max_margin``) into the result."""
+        flags = [fl + ((s,) if s else ()) for fl, s in zip(flags, off.source)]
+    doubt = {}
     if off.runner_ups is not None:
-        result.runner_ups = off.runner_ups
-        result.uncertain = off.runner_ups.uncertain(max_margin)
+        doubt = {"runner_ups": off.runner_ups, "uncertain": off.runner_ups.uncertain(max_margin)}
+    return replace(result, neck_offset_m=off.neck_offset_m, calibration=off.calibration, proportions=off.proportions,
+                   candidates=off.candidates, offline_index=off.index, offline=off.joints, offline_margin=off.margin,
+                   L=off.L if off.L is not None else result.L, smoothed=off.smoothed, flags=flags, **doubt)
 
 
 def _log_offline(sink, result: RunResult) -> None:

@@ -1,4 +1,8 @@
-"""What a run computed: the online and offline tracks, their choices, flags and timings."""
+"""What a run computed: the online and offline tracks, their choices, flags and timings.
+
+Frozen: the streaming pass builds it, and each later stage (the offline pass, the evaluation, the
+summary) returns a new one with ``dataclasses.replace``; nothing changes a result after it is built.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ from tracker.measure.measurement import Measurement
 from tracker.types import FrameCandidates
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class RunResult:
     """What a run computed. Joints: (T, 7, 3) world metres, NaN = no estimate."""
 

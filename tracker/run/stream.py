@@ -322,10 +322,9 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
         sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost, as before
         sp.timings["read_wait"] += ahead.timings["wait"]
         sp.timings["measure"] += ahead.timings.get("measure", 0.0)   # the worker's image measures
-    result = sp.result(interrupted)
-    bar.close()
     # per-frame input problems, one line per view and kind (the frames' flags keep the detail)
-    result.input_issues = rec.issue_lines()
+    result = replace(sp.result(interrupted), input_issues=rec.issue_lines())
+    bar.close()
     for line in result.input_issues:
         log.warning("%s", line)
     return result, sp.timings
