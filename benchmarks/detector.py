@@ -169,9 +169,12 @@ def flip_rows(runs_: dict, flipped: dict[str, list[int]]) -> dict:
     out = {}
     for name, r in runs_.items():
         for fmt in ("openpose", "detect"):
-            flagged = r[fmt].get("lr_swap", {}) if isinstance(r[fmt], dict) else {}
+            if "run_s" not in r[fmt]:    # the median over the pairs
+                continue
+            flagged = r[fmt].get("lr_swap", {})
             for v in CAMS:
-                f, g = set(flagged.get(v, [])), set(flipped[v]) if fmt == "detect" else set()
+                f = set(flagged.get(v, []))
+                g = set(flipped[v]) if fmt == "detect" else set()
                 in_run = fmt == "openpose" or "+" not in name or v in name
                 if in_run and (f or g):
                     out[f"{name} {fmt} {v}"] = {"repaired": len(f & g), "flipped": len(g), "false": len(f - g)}
@@ -193,7 +196,8 @@ def table(res: dict) -> str:
         lines.append(f"| {v} | {o['arm_median_px']} | {d['arm_median_px']} | {x['median_px']} "
                      f"({x['first10_median_px']}) | {x['frames_over_100px']} |")
     lines.append("")
-    lines.append("flipped frames (detector vs OpenPose): " + ", ".join(f"{v} {len(f)}" for v, f in res["flipped"].items()))
+    lines.append("flipped frames (detector vs OpenPose): "
+                 + ", ".join(f"{v} {len(f)}" for v, f in res["flipped"].items()))
     lines.append("| run, source, view | repaired (flagged lr-swap) | of flipped | false flags |")
     lines.append("| --- | --- | --- | --- |")
     for k, x in res["flips"].items():

@@ -16,6 +16,12 @@ time in ns; for an image folder the number of images, their total size and lates
 detector and the frame count. A set is reused when its manifest matches the video and the detector
 and every frame file is there (:func:`is_complete`); otherwise the folder's frame files are
 removed (:func:`clear`) and the view is detected again.
+
+The labels are the repaired ones once the detection stage has checked the views together for
+left/right flips (``tracker.run.detect.repair_flips``): the manifest's ``lr_swapped`` lists the
+frames whose left and right keypoints were exchanged from the detector's output, ``lr_repair``
+what the check was made with. :func:`read_frames` reads a view's frames back and
+:func:`rewrite_frames` writes some again (after the manifest is removed, before it is rewritten).
 """
 
 from __future__ import annotations
@@ -119,6 +125,43 @@ def write_frames(folder: str | Path, stem: str, uv: np.ndarray, conf: np.ndarray
     except OSError as exc:
         raise KeypointsError(f"cannot write the detected keypoints ({exc})", path=folder) from None
     return out
+
+
+def _read_person(path: Path) -> np.ndarray:
+    """One frame file written by :func:`write_frames` -> (N_DETECTED, 3) x, y, c (nobody: zeros)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        people = data["people"]
+        if not people:
+            return np.zeros((N_DETECTED, 3))
+        flat = np.asarray(people[0]["pose_keypoints_2d"], dtype=np.float64)
+        return flat.reshape(N_DETECTED, 3)
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError, KeyError, IndexError, TypeError) as exc:
+        raise KeypointsError(f"cannot read the detected keypoints ({type(exc).__name__}: {exc})", path=path) from None
+
+
+def read_frames(folder: str | Path, stem: str, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames ``0 .. frames - 1`` as :func:`write_frames` wrote them: (T, N_DETECTED, 2) pixels (NaN
+    unseen) and (T, N_DETECTED) confidences (0 unseen); each person's first listed (there is one)."""
+    kp = np.stack([_read_person(frame_file(folder, stem, t)) for t in range(frames)]) if frames > 0 \
+        else np.zeros((0, N_DETECTED, 3))
+    uv, conf = kp[..., :2].copy(), kp[..., 2].copy()
+    unseen = ~(conf > 0.0)
+    uv[unseen] = np.nan
+    conf[unseen] = 0.0
+    return uv, conf
+
+
+def rewrite_frames(folder: str | Path, stem: str, uv: np.ndarray, conf: np.ndarray, frames) -> None:
+    """Write again the listed frames ``t`` of (T, N_DETECTED, 2) pixels and (T, N_DETECTED) confidences,
+    each file replaced at once. The manifest is removed first (the set is not complete until the
+    caller writes it again: an interrupted rewrite is detected again)."""
+    try:
+        manifest_path(folder).unlink(missing_ok=True)
+        for t in frames:
+            _write_atomic(frame_file(folder, stem, int(t)), frame_json(uv[t], conf[t]))
+    except OSError as exc:
+        raise KeypointsError(f"cannot write the detected keypoints ({exc})", path=folder) from None
 
 
 def write_manifest(folder: str | Path, info: Mapping[str, Any]) -> Path:

@@ -13,6 +13,19 @@ The views to detect run one process each, as many at once as this process may us
 one view, or one core, runs here. Progress: a status line on a terminal, redrawn at most 5 times a
 second; off a terminal one notice line at least every ``NOTICE_EVERY_S``.
 
+Left/right flips: once every view is detected (or reused), the views' detections are checked
+together against the calibration (``tracker.measure.lr_flips.repair_lr_flips``: three views or
+more, each view against the others' triangulation; two, their agreement and each track's
+continuity), and the frames where a view's left and right labels are swapped are written again
+with the labels swapped back: the JSON holds the repaired labels. Each view's manifest records
+those frames (``lr_swapped``, the frame indices) and what the check was made with (``lr_repair``:
+its version, the views, the calibration file's fingerprint, ``keypoints.min_confidence``); a run
+with the same repeats nothing, one with other views or another calibration checks again from
+the detector's own labels (the stored ones with the recorded swaps undone). The run flags those
+frames ``lr-swap:<view>`` (``run.recording``); ``tracker detect`` prints the count per view. No
+calibration to read (``tracker detect`` before one exists): a warning, and the labels stay the
+detector's until a run with the calibration.
+
 Errors: a view without a video is a ``ConfigError``; a video that is missing, cannot be opened or
 has no frame that decodes is one ``MediaError`` line naming the file and the config field
 (``video.paths.<view>``). Frames that do not decode are written with nobody (read downstream as
@@ -27,13 +40,16 @@ import os
 import queue as queue_mod
 import time
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
-from tracker.errors import ConfigError, MediaError
+import numpy as np
+
+from tracker.errors import ConfigError, MediaError, TrackerError
 from tracker.io import detections
 from tracker.io.config import RecordingConfig
+from tracker.measure.lr_flips import repair_lr_flips, swap_lr
 from tracker.measure.pose_detector import PoseDetector, native_stderr_quiet
 from tracker.run.progress import StatusLine, notice
 
@@ -43,6 +59,8 @@ log = logging.getLogger(__name__)
 NOTICE_EVERY_S = 5.0
 #: the detector a view is detected with (tests replace it); called with no argument
 make_detector: Callable[[], PoseDetector] = PoseDetector
+#: the left/right repair's version in the manifests (a change checks every view again)
+LR_REPAIR_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -57,11 +75,14 @@ class ViewDetection:
     reused: bool = False
     seconds: float = 0.0
     cpu_s: float = 0.0
+    #: the frames whose left and right labels were swapped back (``lr-swap:<view>``)
+    lr_swapped: tuple[int, ...] = ()
 
     def line(self) -> str:
         how = "reused" if self.reused else f"detected in {self.seconds:.1f} s"
         bad = f", {self.undecodable} undecodable" if self.undecodable else ""
-        return f"{self.view}: person in {self.found} of {self.frames} frames{bad} ({how}): {self.folder}"
+        lr = f", left/right swapped back in {len(self.lr_swapped)}" if self.lr_swapped else ""
+        return f"{self.view}: person in {self.found} of {self.frames} frames{bad}{lr} ({how}): {self.folder}"
 
 
 @dataclass(frozen=True)
@@ -175,7 +196,7 @@ def _detect_view(job: _Job, report: Callable[[str, int, int], None]) -> ViewDete
     detections.write_frames(folder, stem, uv, conf)
     detections.write_manifest(folder, {**_expected(job.fingerprint), "frames": end, "stem": stem, "found": found,
                                        "undecodable": undecodable, "mediapipe": version,
-                                       "size_wh": list(src.size_wh)})
+                                       "size_wh": list(src.size_wh), "lr_swapped": []})
     report(job.view, n, n)
     return ViewDetection(job.view, folder, end, found, undecodable, seconds=time.perf_counter() - t0,
                          cpu_s=time.process_time() - c0)
@@ -285,10 +306,84 @@ def _run_jobs(jobs: list[_Job], workers: int, prog: _Progress) -> list[ViewDetec
     return [out[j.view] for j in jobs]
 
 
+# --------------------------------------------------------------------------- left/right flips
+
+def _lr_key(cfg: RecordingConfig, views: Sequence[str]) -> dict:
+    """What a left/right check is made with (its manifest record): a change checks again."""
+    try:
+        calib = detections.video_fingerprint(cfg.cameras.calibration)
+    except OSError:
+        calib = {"path": str(cfg.cameras.calibration)}
+    return {"version": LR_REPAIR_VERSION, "views": list(views), "calibration": calib,
+            "min_confidence": float(cfg.keypoints.min_confidence)}
+
+
+def _raw_views(found: dict[str, ViewDetection], manifests: dict[str, dict]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The detector's own labels of every view: (V, T, 25, 2), (V, T, 25) (a shorter view padded
+    unseen) and the (V, T) swaps recorded in the manifests, undone here."""
+    T = max(d.frames for d in found.values())
+    V = len(found)
+    uv = np.full((V, T, detections.N_DETECTED, 2), np.nan)
+    conf = np.zeros((V, T, detections.N_DETECTED))
+    stored = np.zeros((V, T), dtype=bool)
+    for i, (v, d) in enumerate(found.items()):
+        m = manifests[v]
+        uv[i, :d.frames], conf[i, :d.frames] = detections.read_frames(d.folder, m["stem"], d.frames)
+        frames = [t for t in m.get("lr_swapped", []) if isinstance(t, int) and 0 <= t < d.frames]
+        stored[i, frames] = True
+    uv, conf = swap_lr(uv, conf, stored)
+    return uv, conf, stored
+
+
+def repair_flips(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict | None = None
+                 ) -> dict[str, ViewDetection]:
+    """Check the views' detections together for left/right flips and write the swapped frames again
+    (module docstring); ``found`` again, each with its ``lr_swapped`` frames.
+
+    ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
+    if cameras is None:
+        try:
+            cameras = cfg.load_cameras()
+        except TrackerError as exc:
+            log.warning("left/right flips not repaired (%s); a run with the calibration repairs them", exc)
+            cameras = {}
+    manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
+    views = [v for v in found if v in cameras]
+    key = _lr_key(cfg, views)
+    if len(views) >= 2 and not all(manifests[v].get("lr_repair") == key for v in views):
+        _repair_views(cfg, {v: found[v] for v in views}, manifests, [cameras[v] for v in views], key)
+    out = {}
+    for v, d in found.items():
+        swapped = tuple(int(t) for t in manifests[v].get("lr_swapped", []))
+        out[v] = replace(d, lr_swapped=swapped)
+        if swapped:
+            log.info("%s: left/right labels swapped back in %d of %d frames (flagged lr-swap:%s)",
+                     v, len(swapped), d.frames, v)
+    return out
+
+
+def _repair_views(cfg: RecordingConfig, found: dict[str, ViewDetection], manifests: dict[str, dict],
+                  cameras: list, key: dict) -> None:
+    """Repair from the detector's own labels; rewrite the frames whose labels change and update
+    ``manifests`` (on disk: removed before the frames are rewritten, written again after)."""
+    uv, conf, stored = _raw_views(found, manifests)
+    rep = repair_lr_flips(cameras, uv, conf, min_confidence=cfg.keypoints.min_confidence)
+    for i, (v, d) in enumerate(found.items()):
+        new = rep.swapped[i, :d.frames]
+        changed = np.flatnonzero(new != stored[i, :d.frames])
+        if changed.size:   # the manifest goes first: an interrupted rewrite is detected again
+            detections.rewrite_frames(d.folder, manifests[v]["stem"], rep.uv[i], rep.conf[i], changed)
+        manifests[v] = {**manifests[v], "lr_swapped": np.flatnonzero(new).tolist(), "lr_repair": key}
+        manifests[v].pop("manifest", None)
+        detections.write_manifest(d.folder, manifests[v])
+
+
 def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *, out_dir: str | Path | None = None,
-                    progress: bool = False, workers: int | None = None, force: bool = False
-                    ) -> dict[str, ViewDetection]:
-    """Detect the views whose complete detections are not on disk; {view: ViewDetection}, in view order.
+                    progress: bool = False, workers: int | None = None, force: bool = False,
+                    cameras: dict | None = None) -> dict[str, ViewDetection]:
+    """Detect the views whose complete detections are not on disk, then repair their left/right flips
+    (:func:`repair_flips`); {view: ViewDetection}, in view order.
 
     Parameters
     ----------
@@ -298,6 +393,7 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
     progress : show progress (a status line on a terminal, notices otherwise).
     workers : processes at most (default: the usable cores); 1 runs every view here.
     force : detect again even where a complete set exists.
+    cameras : the calibration's cameras (default: ``cfg.load_cameras()``), for the left/right repair.
     """
     views = detection_views(cfg, views)
     if not views:
@@ -316,6 +412,7 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
                 done[r.view] = r
         finally:
             prog.close()
+    done = repair_flips(cfg, {v: done[v] for v in views}, cameras)
     for v in views:
         r = done[v]
         if r.undecodable:

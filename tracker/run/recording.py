@@ -66,8 +66,11 @@ class Recording:
         if cfg.keypoints.format == "detect":   # detected once, then read as OpenPose JSON
             from tracker.run.detect import ensure_detected
 
-            self.detections = ensure_detected(cfg, self.views, out_dir=out_dir, progress=progress)
+            self.detections = ensure_detected(cfg, self.views, out_dir=out_dir, progress=progress,
+                                              cameras=self.cameras)
             folders = {v: d.folder for v, d in self.detections.items()}
+        # the frames whose left/right labels the detection stage swapped back, flagged lr-swap:<view>
+        self.lr_swapped = {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped}
         self.keypoints = open_keypoints(cfg.keypoints, self.views, folders=folders)
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
@@ -99,7 +102,8 @@ class Recording:
 
     def read(self, t: int) -> tuple[dict, dict, list[str]]:
         """Frame ``t``'s keypoints per view ((9, 2) px, (9,) confidence), images per view (None:
-        unreadable) and the frame's input flags (a view ended, bad or empty keypoints, bad frame)."""
+        unreadable) and the frame's input flags (a view ended, bad or empty keypoints, left/right
+        labels swapped back by the detection stage, bad frame)."""
         frame_flags: list[str] = []
         kp = {}
         self.frames_read = max(self.frames_read, t + 1)
@@ -120,6 +124,8 @@ class Recording:
                         self.issues.add(v, *issue)
                     if not np.any(np.isfinite(uv)):
                         frame_flags.append(f"no-keypoints:{v}")
+                    elif t in self.lr_swapped.get(v, ()):
+                        frame_flags.append(f"lr-swap:{v}")
             kp[v] = (uv, conf)
         imgs = {}
         for v, src in self.frames.items():
