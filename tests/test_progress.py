@@ -152,7 +152,7 @@ def _pty_run(*args: str, timeout_s: float = 240) -> tuple[int, str, str]:
 def test_progress_on_a_pty_and_log_lines_apart(tmp_path):
     """On a terminal: the bar, the offline phase with its time, and every log record on a line of
     its own (the bar is cleared before it). The recording has nobody in its primary view, so the
-    offline pass warns while its phase is on screen and the run ends with an error."""
+    streaming pass warns and the run ends with an error (two records at least)."""
     pytest.importorskip("pty")
     from tracker.synthetic.motion import MotionSpec
     from tracker.synthetic.rig import RigSpec
@@ -169,7 +169,7 @@ def test_progress_on_a_pty_and_log_lines_apart(tmp_path):
     assert "\r\x1b[K[" in err and "60/60 frames" in err, err
     assert re.search(r"\r\x1b\[Koffline pass: \d+\.\d\d s", err), err
     records = [m.start() for m in re.finditer("tracker: ", err)]
-    assert len(records) >= 3, err
+    assert len(records) >= 2, err
     for i in records:   # each record starts a line: after a newline or a cleared line
         assert i == 0 or err[:i].endswith("\n") or err[:i].endswith("\r\x1b[K"), repr(err[max(0, i - 40):i + 20])
     for line in err.replace("\r\n", "\n").split("\n"):   # no bar text after a record on its line

@@ -105,7 +105,7 @@ def test_points_weak_evidence_is_pulled_to_the_prior():
 
 def test_points_absurd_on_weak_evidence_keep_the_prior_and_say_so(caplog):
     sk = _noisy_person(12, ABSURD, 0.03, 3)
-    with caplog.at_level(logging.WARNING, logger="tracker.choose.proportions"):
+    with caplog.at_level(logging.INFO, logger="tracker.choose.proportions"):
         rep = estimate_proportions_from_points(sk, prior=PRIOR, frames_per_sample=12.0)
     assert not rep["identified"]
     assert "sigma from the prior" in rep["reason"] and "weak evidence" in rep["reason"]
@@ -166,7 +166,7 @@ def test_chains_absurd_calibration_keeps_the_prior_and_says_so(caplog):
     kw = dict(FAST, ratio_span=2.5)
     raw = estimate_proportions_from_chains(solve, frames, Proportions(), HeightRange(150, 200), **kw)
     assert _sigma(raw["proportions"]) > 5.0 and raw["proportions"].shoulder_width_cm > 55.0
-    with caplog.at_level(logging.WARNING, logger="tracker.choose.proportions"):
+    with caplog.at_level(logging.INFO, logger="tracker.choose.proportions"):
         rep = estimate_proportions_from_chains(solve, frames, Proportions(), HeightRange(150, 200), prior=PRIOR, **kw)
     assert not rep["identified"]
     assert "sigma from the prior (more than 3)" in rep["reason"]

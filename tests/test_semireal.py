@@ -226,7 +226,7 @@ def test_tracker_runs_on_a_written_rig(source, tmp_path, capsys):
                "--export", str(csv_path), "--set", "measurements.joints=all-views"])
     text = capsys.readouterr().out
     assert rc == 0 and rrd.stat().st_size > 0
-    assert "recording rig: 40 frames" in text and "median elbow/shoulder error vs reference" in text
+    assert "recording rig: 40 frames" in text and "final track: elbows/shoulders" in text and "vs reference" in text
     rows = list(csv.DictReader(csv_path.open()))
     assert len(rows) == 40 * 7
     xs = [r["x"] for r in rows if r["joint"] == "RElbow"]
