@@ -48,7 +48,7 @@ def parse(name: str) -> tuple[tuple[str, ...], dict]:
     ``auto:...`` the same constants with ``experimental.refine`` left at its default."""
     if name in VARIANTS:
         return VARIANTS[name]
-    keys = {"acc": "FIT_ACCEL_GAIN", "passes": "FIT_PASSES", "dof": "FIT_DOF", "free": "FIT_FREE_BONES", "floor": "FIT_SIGMA_FLOOR", "dscale": "FIT_DEPTH_SCALE",
+    keys = {"acc": "FIT_ACCEL_GAIN", "passes": "FIT_PASSES", "dof": "FIT_DOF", "floor": "FIT_SIGMA_FLOOR", "dscale": "FIT_DEPTH_SCALE",
             "nfev": "FIT_MAX_NFEV", "minspread": "FIT_BONE_MIN_SPREAD"}
     consts: dict = {}
     for item in name.split(":", 1)[1].split("/"):

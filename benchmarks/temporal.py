@@ -27,7 +27,7 @@ from test_temporal import _synth_candidates, chosen_joints  # noqa: E402
 from tracker.choose.kalman import TrackingParams  # noqa: E402
 from tracker.choose.online import track_online  # noqa: E402
 from tracker.choose.proportions import estimate_proportions_from_chains  # noqa: E402
-from tracker.choose.refine import refine_frame  # noqa: E402
+from tracker.choose.refine import depth_arrays, refine_frames  # noqa: E402
 from tracker.choose.viterbi import choose_offline  # noqa: E402
 from tracker.geometry.chain_solver import solve_chain  # noqa: E402
 from tracker.geometry.skeleton import Proportions  # noqa: E402
@@ -77,15 +77,14 @@ def main() -> None:
 
     rng = np.random.default_rng(0)
     bl = Proportions().chain_m() * 0.95
-    t_ref, n = 0.0, 100
-    for _ in range(n):
-        sk1, uv, x0 = frame(rng, CAMS)
-        prior = sk1 + rng.normal(0, 0.03, (7, 3))
-        t0 = time.perf_counter()
-        refine_frame(x0, CAMS, uv, 2.0, bl, 0.01, [(0, CAMS[0], CAMS[0].depth(sk1[0]), 0.02)], prior,
-                     np.eye(21) * 0.03 ** 2)
-        t_ref += time.perf_counter() - t0
-    out["refine_ms_per_frame"] = t_ref / n * 1e3
+    n = 100
+    frames = [frame(rng, CAMS) for _ in range(n)]
+    prior = np.stack([f[0] + rng.normal(0, 0.03, (7, 3)) for f in frames])
+    z, zs = depth_arrays([[(0, CAMS[0], CAMS[0].depth(f[0][0]), 0.02)] for f in frames], CAMS[0])
+    t0 = time.perf_counter()   # the product's way: every frame in one banded solve (choose.refine.refine_frames)
+    refine_frames(np.stack([f[2] for f in frames]), CAMS, np.stack([f[1] for f in frames]), 2.0, bl, 0.01, CAMS[0],
+                  z, zs, prior, np.tile(np.eye(3) * 0.03 ** 2, (7, 1, 1)))
+    out["refine_ms_per_frame"] = (time.perf_counter() - t0) / n * 1e3
     t0 = time.perf_counter()
     estimate_proportions_from_chains(solve_chain, chain_inputs(person(90, seed=3), 0.001, 0.003, 4), max_frames=60,
                                      L_rel_std=0.008)

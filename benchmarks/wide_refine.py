@@ -1,11 +1,14 @@
 """Why the per-frame refinement ends worse than (e) on some wide real pairs (issue 12, "never worse").
 
 On the shared recording's 12 ordered pairs in ``measurements.joints = "all-views"`` (the pairs are
-49-138 degrees apart, so ``experimental.refine = "auto"`` takes ``choose.refine_batch.refine_track``), this
+49-138 degrees apart, so ``experimental.refine = "auto"`` takes ``choose.refine.refine_track``), this
 runs ``benchmarks/accuracy.py``'s ``real_pair`` once per pair, keeps the inputs the offline pass
 hands to ``run.offline._refine`` (chosen track, smoothed track, measurements, L * m), and re-runs
 the refinement with one ingredient changed at a time: the robust loss and its scale, the bone
-term's width, the smoothed-track prior's width. Per variant it prints (c) / (e) per pair, their
+term's width, the smoothed-track prior's width. Every variant is the product's problem
+(``choose.track_fit.Problem``, as ``refine.refine_frames`` builds it); the variants the product's
+losses cannot express (huber, per view-joint scales, per joint) are solved by scipy's ``least_squares``
+on its raw residuals with their own loss. Per variant it prints (c) / (e) per pair, their
 median and max, against two references:
 
 - ``4cam``: the recording's reference, a 4-camera triangulation that includes the pair's own two
@@ -39,6 +42,7 @@ import accuracy  # noqa: E402
 
 from tracker.choose import refine, sequence_fit  # noqa: E402
 from tracker.choose.kalman import TrackingParams  # noqa: E402
+from tracker.choose.track_fit import Problem, check_inputs  # noqa: E402
 from tracker.geometry.camera import ViewStack  # noqa: E402
 from tracker.geometry.skeleton import Joint  # noqa: E402
 from tracker.geometry.triangulation import triangulate  # noqa: E402
@@ -80,9 +84,9 @@ def capture_pairs() -> dict:
     seen: dict = {}
     orig = offline._refine
 
-    def keep(*args):
+    def keep(*args, **kw):
         seen["args"] = args
-        return orig(*args)
+        return orig(*args, **kw)
 
     offline._refine = keep
     out = {}
@@ -111,16 +115,17 @@ def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: s
                    prior_gain: float = refine.REFINE_PRIOR_GAIN, pixel_px: float | None = None,
                    grouped: bool = False, vj: str | None = None, other_linear: bool = False,
                    fallback: float | None = None) -> np.ndarray:
-    """``refine_batch.refine_track`` as ``offline._refine`` calls it, with one knob changed: the loss and its
-    scale (sigma units), the bone 1-sigma in units of the measured spread, the prior's 1-sigma in units
-    of the pixel-noise joint std (0: no prior), the pixel sigma; ``grouped``: the robust loss on each
-    joint's stacked reprojection over its views (:func:`grouped_frame`); ``vj``: per view and joint
-    scales s_vj (px) measured on today's refined track (:func:`measured_scales`), the loss at
-    ``f_scale * s_vj`` px and the pixel sigma 2 px ("loss"), ``2 s_vj / median s`` ("relative") or s_vj
-    ("absolute"; the prior as today); ``other_linear``: bones, depths and prior
-    without the robust loss; ``fallback``: per frame and joint, today's refinement replaced by the
-    linear-loss one where it raises the joint's reprojection cost over (e)'s by more than ``fallback``
-    in units of s_vj^2 (:func:`fallback_track`). (T, 7, 3) world metres."""
+    """``refine.refine_track`` as ``offline._refine`` calls it, with one knob changed: the loss and its
+    scale (sigma units; "huber": scipy's on every residual), the bone 1-sigma in units of the measured
+    spread, the prior's 1-sigma in units of the pixel-noise joint std (0: no prior), the pixel sigma;
+    ``grouped``: the robust loss on each joint's stacked reprojection over its views
+    (:func:`grouped_frame`); ``vj``: per view and joint scales s_vj (px) measured on today's refined
+    track (:func:`measured_scales`), the loss at ``f_scale * s_vj`` px and the pixel sigma 2 px
+    ("loss"), ``2 s_vj / median s`` ("relative") or s_vj ("absolute"; the prior as today);
+    ``other_linear``: bones, depths and prior without the robust loss; ``fallback``: per frame and
+    joint, today's refinement replaced by the linear-loss one where it raises the joint's
+    reprojection cost over (e)'s by more than ``fallback`` in units of s_vj^2 (:func:`fallback_track`).
+    (T, 7, 3) world metres."""
     if fallback is not None:
         return fallback_track(joints, prior, valid, meas, params, cfg, L, props, fallback)
     if vj is not None or other_linear:
@@ -133,18 +138,21 @@ def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: s
     bone = L * props.chain_m()
     bone_std = bone_gain * refine.bone_rel_std(joints) * float(np.mean(bone))
     cov = np.tile(np.eye(3) * (prior_gain * tp.meas_std_m) ** 2, (7, 1, 1))
+    with_prior = prior_gain > 0
     out = np.array(prior, copy=True)
-    for t, m in enumerate(meas):
-        if not valid[t]:
-            continue
-        depth = refine.wrist_depth_terms(m, primary)
-        with_prior = prior_gain > 0
-        if grouped:
-            out[t] = grouped_frame(joints[t], cams, m.uv_px, px, bone, bone_std, depth, prior[t], cov, f_scale)
-            continue
-        out[t] = refine.refine_frame(joints[t], cams, m.uv_px, px, bone, bone_std, depth,
-                                     prior_mean=prior[t] if with_prior else None, prior_cov=cov if with_prior else None,
-                                     loss=loss, f_scale=f_scale)
+    frames = [t for t in range(len(meas)) if valid[t]]
+    if not frames:
+        return out
+    z, zs = refine.depth_arrays([refine.wrist_depth_terms(meas[t], primary) for t in frames], primary)
+    if loss in ("linear", "soft_l1_each") and not grouped:     # the product's own losses: its solver
+        out[frames] = refine.refine_frames(joints[frames], cams, _uv(meas)[frames], px, bone, bone_std, primary, z,
+                                           zs, prior[frames] if with_prior else None, cov if with_prior else None,
+                                           loss=loss, f_scale=f_scale)
+        return out
+    for k, t in enumerate(frames):
+        pb = frame_problem(joints[t], cams, meas[t].uv_px, px, bone, bone_std, primary, z[k], zs[k],
+                           prior[t] if with_prior else None, cov)
+        out[t] = grouped_frame(pb, f_scale) if grouped else scipy_frame(pb, loss, np.full(pb.terms.n_res, f_scale))
     return out
 
 
@@ -170,45 +178,55 @@ def _soft_l1_per_residual(c: np.ndarray):
     return rho
 
 
-def scaled_frame(x0, cams, uv, sig_vj, c_vj, bone, bone_std, depth, prior_mean, prior_cov, other_c) -> np.ndarray:
-    """``refine.refine_frame``'s problem with a pixel sigma ``sig_vj`` (V, 7) px and a soft_l1 scale
-    ``c_vj`` (V, 7) px per view and joint; bones, depths and prior with soft_l1 at ``other_c`` sigma
-    (inf: linear). (7, 3) world metres."""
-    x0, uv, bl, pm = refine._checked_inputs(x0, cams, uv, 1.0, bone, bone_std, prior_mean, prior_cov)
-    start = refine._start_of(x0, pm)
-    avail = np.isfinite(start).all(axis=1)
-    dn = bool(avail[Joint.R_SHOULDER] and avail[Joint.L_SHOULDER])
-    free = [j for j in range(7) if avail[j] and not (dn and j == Joint.NECK)]
-    if not free:
-        return np.full((7, 3), np.nan)
-    M, placed = refine._theta_map(free, avail, dn)
-    by_view = [[j for j in range(7) if placed[j] and np.all(np.isfinite(uv[v, j]))] for v in range(len(cams))]
-    W, rows, mu = refine._prior_whitening(pm, prior_cov, placed)
-    pb = refine._Problem(M, cams, uv, by_view, 1.0, refine._bone_terms(bl, placed, dn), bone_std,
-                         refine._depth_terms(depth, placed), W, rows, mu)
-    w = np.concatenate([np.repeat(1.0 / sig_vj[v, js], 2) for v, js in enumerate(by_view)] + [np.zeros(0)])
-    cs = np.concatenate([np.repeat(c_vj[v, js] / sig_vj[v, js], 2) for v, js in enumerate(by_view)] + [np.zeros(0)])
-    n = w.size
-    m = n + len(pb.bones) + len(pb.depths) + (0 if W is None else W.shape[0])
-    if m < 3 * len(free):
-        return refine._start_kept(start, dn, placed)
-    c = np.full(m, other_c)
-    c[:n] = cs
+#: scipy's evaluations per frame for the variants it solves (the removed ``refine_frame``'s budget was 10)
+SCIPY_NFEV = 50
 
-    def res(th):
-        r = refine._residuals(th, pb)
-        r[:n] *= w
-        return r
 
-    def jac(th):
-        J = refine._jacobian(th, pb)
-        J[:n] *= w[:, None]
-        return J
-    fit = least_squares(res, start[free].ravel(), jac=jac, method="trf", max_nfev=10, x_scale=0.05,
-                        loss=_soft_l1_per_residual(c))
-    out = refine._joints_of(fit.x, M)
-    out[~placed] = np.nan
+def frame_problem(x0, cams, uv, px, bone, bone_std, depth_cam, z, zs, prior_mean, prior_cov) -> Problem:
+    """One frame's refinement problem, as ``refine.refine_frames`` builds it: x0 (7, 3) world metres,
+    uv (V, 7, 2) raw pixels, px the pixel 1-sigma (a number or (V, 7) px), z, zs (7,) depths along
+    ``depth_cam`` (metres), prior_mean (7, 3) or None with its (7, 3, 3) m^2 covariance."""
+    s = refine.refinement_settings(px, bone, bone_std)
+    x, v, u, zz, zzs, sig, pr = check_inputs(x0[None], np.ones(1, bool), cams, uv[None], z[None], zs[None], s,
+                                             None if prior_mean is None else prior_mean[None],
+                                             None if prior_mean is None else prior_cov)
+    return Problem(x, v, [ViewStack([c]) for c in cams], u, sig, s, depth_cam, zz, zzs, pr)
+
+
+def scipy_frame(pb: Problem, loss, c: np.ndarray | None = None, jac="exact") -> np.ndarray:
+    """(7, 3) world metres: scipy's ``least_squares`` ("trf", ``SCIPY_NFEV`` evaluations) on ``pb``'s raw
+    residuals with ``loss`` (a name at scale ``c[0]``, or a callable); the start where ``pb`` has fewer
+    residuals than unknowns, NaN where not placed."""
+    if pb.n_th == 0 or not pb.solvable.all():
+        return pb.joints(pb.theta0)[0]
+    named = isinstance(loss, str)
+    fit = least_squares(lambda th: pb.residuals(th, robust=False), pb.theta0, method="trf", max_nfev=SCIPY_NFEV,
+                        jac=(lambda th: pb.jacobian(th, robust=False).toarray()) if jac == "exact" else jac,
+                        x_scale=0.05, loss=loss, f_scale=float(c[0]) if named and c is not None else 1.0)
+    return pb.joints(fit.x)[0]
+
+
+def _reprojection_rows(pb: Problem, per_view_joint: np.ndarray) -> np.ndarray:
+    """(rows,) a (V, 7) per view and joint value on each of ``pb``'s reprojection rows (2 per point, in
+    its row order), NaN on the other rows."""
+    out = np.full(pb.terms.n_res, np.nan)
+    vals = [np.repeat(per_view_joint[v, j], 2) for v, (_, j, _, _) in enumerate(pb.terms.obs)]
+    n = sum(a.size for a in vals)
+    out[:n] = np.concatenate(vals + [np.zeros(0)])
     return out
+
+
+def scaled_frame(x0, cams, uv, sig_vj, c_vj, bone, bone_std, depth, prior_mean, prior_cov, other_c) -> np.ndarray:
+    """The refinement's problem with a pixel sigma ``sig_vj`` (V, 7) px and a soft_l1 scale ``c_vj``
+    (V, 7) px per view and joint; bones, depths and prior with soft_l1 at ``other_c`` sigma (inf:
+    linear); depth: (joint, camera, depth_m, std_m) terms along one camera. (7, 3) world metres."""
+    cam = depth[0][1] if depth else cams[0]
+    z, zs = refine.depth_arrays([depth], cam)
+    pb = frame_problem(np.asarray(x0, dtype=float), cams, np.asarray(uv, dtype=float), sig_vj, bone, bone_std,
+                       cam, z[0], zs[0], prior_mean, prior_cov)
+    c = _reprojection_rows(pb, c_vj / sig_vj)
+    c[np.isnan(c)] = other_c
+    return scipy_frame(pb, _soft_l1_per_residual(c))
 
 
 def _setup(joints, meas, params, cfg, L, props):
@@ -262,35 +280,26 @@ def fallback_track(joints, prior, valid, meas, params, cfg, L, props, tau: float
     return out
 
 
-def grouped_frame(x0, cams, uv, px, bone, bone_std, depth, prior_mean, prior_cov, f_scale) -> np.ndarray:
-    """``refine.refine_frame``'s problem with soft_l1 applied per joint to the sum of its squared
-    pixel residuals over all views (one weight per joint, so the two views' split stays least squares)
+def grouped_frame(pb: Problem, f_scale: float) -> np.ndarray:
+    """The refinement's problem ``pb`` with soft_l1 applied per joint to the sum of its squared pixel
+    residuals over all views (one weight per joint, so the two views' split stays least squares)
     instead of per residual component; finite-difference Jacobian. (7, 3) world metres."""
-    x0, uv, bl, pm = refine._checked_inputs(x0, cams, uv, px, bone, bone_std, prior_mean, prior_cov)
-    start = refine._start_of(x0, pm)
-    avail = np.isfinite(start).all(axis=1)
-    dn = bool(avail[Joint.R_SHOULDER] and avail[Joint.L_SHOULDER])
-    free = [j for j in range(7) if avail[j] and not (dn and j == Joint.NECK)]
-    M, placed = refine._theta_map(free, avail, dn)
-    by_view = [[j for j in range(7) if placed[j] and np.all(np.isfinite(uv[v, j]))] for v in range(len(cams))]
-    W, rows, mu = refine._prior_whitening(pm, prior_cov, placed)
-    pb = refine._Problem(M, cams, uv, by_view, 1 / px, refine._bone_terms(bl, placed, dn), bone_std,
-                         refine._depth_terms(depth, placed), W, rows, mu)
-    group = np.repeat(np.array([j for js in by_view for j in js], dtype=int), 2)
-    n = group.size
+    group = _reprojection_rows(pb, np.tile(np.arange(7.0), (len(pb.terms.obs), 1)))
+    n = int(np.isfinite(group).sum())
+    group = group[:n].astype(int)
 
     def res(theta):
-        r = refine._residuals(theta, pb)
+        r = pb.residuals(theta, robust=False)
         s = np.zeros(7)
         np.add.at(s, group, r[:n] ** 2)
         z = s / f_scale ** 2     # soft_l1: rho(z) = 2 (sqrt(1 + z) - 1), carried by scaling the joint's residuals
         k = np.where(s > 0, np.sqrt(2 * (np.sqrt(1 + z) - 1) / np.maximum(z, 1e-300)), 1.0)
         return np.concatenate([r[:n] * k[group], r[n:]])
 
-    fit = least_squares(res, start[free].ravel(), jac="2-point", method="trf", max_nfev=10, x_scale=0.05)
-    out = refine._joints_of(fit.x, M)
-    out[~placed] = np.nan
-    return out
+    if pb.n_th == 0 or not pb.solvable.all():
+        return pb.joints(pb.theta0)[0]
+    fit = least_squares(res, pb.theta0, jac="2-point", method="trf", max_nfev=SCIPY_NFEV, x_scale=0.05)
+    return pb.joints(fit.x)[0]
 
 
 def _median_mm(est: np.ndarray, ref: np.ndarray) -> float:

@@ -1,61 +1,14 @@
-"""Tests of tracker.choose.online_fit (the sliding-window fit of the online estimate) and of the banded
-normal equations it solves with (tracker.choose.banded_lm.band_normal_equations)."""
+"""Tests of tracker.choose.online_fit, the sliding-window fit of the online estimate (its problem and
+solver, ``choose.track_fit``'s: tests/test_track_fit.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from scipy import sparse
+from test_sequence_fit import BONE6, CAMS, _settings, _unit, pixels, track
 
-from test_sequence_fit import BONE6, CAMS, _depth_of, _settings, _unit, pixels, track
-from tracker.choose.banded_lm import band_normal_equations, band_width
 from tracker.choose.online_fit import OnlineFit
-from tracker.choose.sequence_fit import _Layout, _Terms, fit_sequence
 from tracker.errors import InputError
-from tracker.geometry.camera import ViewStack
-
-
-@settings(max_examples=15, deadline=None)
-@given(st.integers(0, 10_000))
-def test_band_normal_equations_match_the_sparse_product(seed):
-    """J^T J's band and J^T r assembled from the entries equal scipy's products, N derived or free."""
-    rng = np.random.default_rng(seed)
-    T = 6
-    P = track(T, seed=seed) + rng.normal(0, 0.02, (T, 7, 3))
-    P[:, 6] = 0.5 * (P[:, 2] + P[:, 3])
-    if seed % 2:
-        P[3, 2] = np.nan                  # N a free parameter in frame 3
-    uv = pixels(np.nan_to_num(P, nan=1.0)) + rng.normal(0, 3, (T, 2, 7, 2))
-    zm, zs = _depth_of(np.nan_to_num(P, nan=1.0), rng, 0.03)
-    lay = _Layout(P, np.ones(T, bool))
-    terms = _Terms(lay, [ViewStack([c]) for c in CAMS], uv, np.full((2, 7), 1.5), CAMS[0], zm, zs,
-                   _settings(bone_std_m=0.02))
-    r, data = terms.evaluate(lay.joints(lay.theta0), True)
-    J = sparse.csr_matrix((data, (terms.rows, terms.cols)), shape=(terms.n_res, terms.n_x)) @ lay.M
-    A = (J.T @ J).toarray()
-    u = band_width(terms.rows, terms.cols, lay.cmap)
-    W, g = band_normal_equations(terms.rows, terms.cols, data, r, lay.cmap, lay.cw, lay.n_th, u)
-    assert W.shape == (lay.n_th, u + 1)
-    i, j = np.tril_indices(lay.n_th)
-    inside = i - j <= u
-    np.testing.assert_array_equal(A[i[~inside], j[~inside]], 0.0)       # nothing beyond the band
-    np.testing.assert_allclose(W[i[inside], (i - j)[inside]], A[i[inside], j[inside]], rtol=1e-10, atol=1e-8)
-    np.testing.assert_allclose(g, J.T @ r, rtol=1e-10, atol=1e-8)
-
-
-def test_band_solver_gives_the_sparse_solver_result():
-    rng = np.random.default_rng(2)
-    T = 30
-    P = track(T, seed=4)
-    uv = pixels(P) + rng.normal(0, 2.0, (T, 2, 7, 2))
-    x0 = P + _unit(P - CAMS[0].center) * rng.normal(0, 0.05, (T, 7, 1))
-    x0[:, 6] = 0.5 * (x0[:, 2] + x0[:, 3])
-    a = fit_sequence(x0, np.ones(T, bool), CAMS, uv, _settings(pixel_std_px=2.0, max_nfev=5, solver="lm"))
-    b = fit_sequence(x0, np.ones(T, bool), CAMS, uv, _settings(pixel_std_px=2.0, max_nfev=5, solver="lm-band"))
-    assert np.max(np.abs(a - x0)) > 1e-3          # the fit moved
-    np.testing.assert_allclose(b, a, atol=1e-7)
 
 
 def _noisy(T: int, seed: int):

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from scipy import sparse
 
 from tracker.choose.refine import bones6
-from tracker.choose.sequence_fit import FitSettings, _Layout, _Terms, fit_sequence, pixel_scale, window_bounds
+from tracker.choose.sequence_fit import fit_sequence, pixel_scale, window_bounds
+from tracker.choose.track_fit import FitSettings
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera, ViewStack
 from tracker.geometry.skeleton import Proportions
@@ -103,38 +101,6 @@ def test_realistic_noise_lowers_the_error_of_the_start():
     assert e1 < 0.6 * e0, (e0, e1)
 
 
-def _jacobians(P: np.ndarray, uv, zm, zs):
-    lay = _Layout(P, np.ones(P.shape[0], bool))
-    views = [ViewStack([c]) for c in CAMS]
-    terms = _Terms(lay, views, uv, np.full((2, 7), 1.5), CAMS[0], zm, zs, _settings())
-    theta = lay.theta0
-
-    def f(th):
-        return terms.evaluate(lay.joints(th), False)[0]
-
-    _, data = terms.evaluate(lay.joints(theta), True)
-    J = (sparse.csr_matrix((data, (terms.rows, terms.cols)), shape=(terms.n_res, terms.n_x)) @ lay.M).toarray()
-    h = 1e-6
-    Jn = np.stack([(f(theta + h * e) - f(theta - h * e)) / (2 * h) for e in np.eye(theta.size)], 1)
-    return J, Jn
-
-
-@settings(max_examples=10, deadline=None)
-@given(st.integers(0, 10_000))
-def test_sparse_jacobian_matches_finite_differences(seed):
-    rng = np.random.default_rng(seed)
-    P = track(5, seed=seed) + rng.normal(0, 0.02, (5, 7, 3))
-    P[:, 6] = 0.5 * (P[:, 2] + P[:, 3])
-    if seed % 2:
-        P[2, 3] = np.nan          # a missing shoulder: N becomes a free parameter in that frame
-    uv = pixels(np.nan_to_num(P, nan=1.0)) + rng.normal(0, 3, (5, 2, 7, 2))
-    uv[1, 1, 4] = np.nan
-    zm, zs = _depth_of(np.nan_to_num(P, nan=1.0), rng, 0.03)
-    J, Jn = _jacobians(P, uv, zm, zs)
-    assert J.shape == Jn.shape
-    np.testing.assert_allclose(J, Jn, atol=1e-4 * max(1.0, np.abs(Jn).max()))
-
-
 def test_nan_frames_and_joints_are_handled():
     T = 40
     P = track(1)[0] + (np.arange(T) / FPS)[:, None, None] * np.array([0.3, -0.1, 0.5])
@@ -201,20 +167,6 @@ def test_bad_input_raises_a_clear_error(kw, arg, msg):
     assert msg in str(e.value) and "\n" not in str(e.value)
 
 
-def test_free_bone_lengths_recover_from_wrong_l_times_m():
-    """Bones 10 % too long: fixed, they pull the fit away; as sequence constants the fit finds them."""
-    rng = np.random.default_rng(3)
-    T = 90
-    P = track(T, seed=1)
-    uv = pixels(P) + rng.normal(0, 2.0, (T, 2, 7, 2))
-    x0 = P + rng.normal(0, 0.03, P.shape)
-    fixed = fit_sequence(x0, np.ones(T, bool), CAMS, uv, _settings(pixel_std_px=2.0, bone_m=BONE6 * 1.1))
-    free = fit_sequence(x0, np.ones(T, bool), CAMS, uv,
-                        _settings(pixel_std_px=2.0, bone_m=BONE6 * 1.1, bone_prior_std_m=0.05))
-    e0, e_fixed, e_free = (np.median(np.linalg.norm(x - P, axis=-1)) for x in (x0, fixed, free))
-    assert e_free < 0.7 * e0 and e_free < 0.5 * e_fixed, (e0, e_fixed, e_free)
-
-
 def test_auto_refinement_takes_the_fit_on_narrow_all_views_rigs_only(tmp_path):
     """tracking.refine = "auto": the sequence fit on a narrow all-views rig, the per-frame refinement
     on a wide one and in primary mode; "sequence" / "frame" force it."""
@@ -238,5 +190,5 @@ def test_auto_refinement_takes_the_fit_on_narrow_all_views_rigs_only(tmp_path):
     assert applies(0.12, "measurements.joints=all-views")
     assert not applies(2.5, "measurements.joints=all-views")
     assert not applies(0.12, "measurements.joints=primary")
-    assert applies(2.5, "measurements.joints=all-views", "tracking.refine=sequence")
-    assert not applies(0.12, "measurements.joints=all-views", "tracking.refine=frame")
+    assert applies(2.5, "measurements.joints=all-views", "experimental.refine=sequence")
+    assert not applies(0.12, "measurements.joints=all-views", "experimental.refine=frame")

@@ -1,6 +1,6 @@
 """Tests of benchmarks/wide_refine.py's per view-joint scaled refinement (the variants of issue 12's
-"never worse" look): with uniform scales it is ``refine.refine_frame`` with soft_l1, and its
-per-residual soft_l1 loss is scipy's."""
+"never worse" look): with uniform scales it is the product's refinement (``refine.refine_frames``, soft-l1
+on every residual), and its per-residual soft_l1 loss is scipy's."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ wide_refine = pytest.importorskip("wide_refine")
 
 from test_refine import CAMS, L_TRUE, frame  # noqa: E402
 
-from tracker.choose.refine import refine_frame  # noqa: E402
+from tracker.choose.refine import depth_arrays, refine_frames  # noqa: E402
 from tracker.geometry.skeleton import Proportions  # noqa: E402
 
 
@@ -48,14 +48,16 @@ def _inputs(seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_uniform_scales_are_refine_frame(seed):
+def test_uniform_scales_are_the_product_refinement(seed):
     sk, uv, x0, bl, prior, cov = _inputs(seed)
     depth = [(0, CAMS[0], CAMS[0].depth(sk[0]), 0.02)]
-    ref = refine_frame(x0, CAMS, uv, 2.0, bl, 0.01, depth, prior, cov, loss="soft_l1", f_scale=3.0)
+    z, zs = depth_arrays([depth], CAMS[0])
+    ref = refine_frames(x0[None], CAMS, uv[None], 2.0, bl, 0.01, CAMS[0], z, zs, prior[None], cov,
+                        loss="soft_l1_each", f_scale=3.0)[0]
     s = np.full((2, 7), 2.0)
     out = wide_refine.scaled_frame(x0, CAMS, uv, s, 3 * s, bl, 0.01, depth, prior, cov, 3.0)
     assert out.shape == (7, 3)
-    assert np.abs(out - ref).max() < 1e-4   # metres; the two solvers differ only in rounding
+    assert np.abs(out - ref).max() < 1e-4   # metres: scipy's budget against the product's convergence
 
 
 def test_wide_scale_on_a_bad_view_follows_the_good_one():

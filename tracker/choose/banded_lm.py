@@ -1,17 +1,17 @@
-"""Levenberg-Marquardt for long banded least squares (the sequence fit's solver).
+"""The numba kernels of the track fit's banded solver (``choose.track_fit.solve``).
 
 A track's normal equations couple only frames within the smoothness term's reach, so they are a
-band a few frames' parameters wide whatever the length: each damped Gauss-Newton step is solved
-exactly by a banded Cholesky (numba, O(n u^2), no BLAS threads: LAPACK's ``solveh_banded`` took
-540 ms a solve on the shared 2-core machine against 5 ms single-threaded). Pure: numpy, scipy.sparse,
-numba.
+band a few frames' parameters wide whatever the length, and without the smoothness term a set of
+independent per-frame blocks: each damped Gauss-Newton step is solved exactly by a banded Cholesky
+per block (numba, O(n u^2), no BLAS threads: LAPACK's ``solveh_banded`` took 540 ms a solve on the
+shared 2-core machine against 5 ms single-threaded), with the band assembled directly from the
+Jacobian's entries. Pure: numpy, numba.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy import sparse
 
 
 @njit(cache=True)
@@ -48,24 +48,22 @@ def _band_cholesky_solve(W: np.ndarray, b: np.ndarray) -> np.ndarray:
     return y
 
 
-def _band_of(A) -> np.ndarray:
-    """The lower band W (n, u + 1), ``W[i, k] = A[i, i - k]``, of a sparse symmetric (n, n) A."""
-    Lo = sparse.tril(A, format="coo")
-    u = int((Lo.row - Lo.col).max()) if Lo.nnz else 0
-    W = np.zeros((A.shape[0], u + 1))
-    W[Lo.row, Lo.row - Lo.col] = Lo.data
-    return W
-
-
-def _solve_spd_banded(A, b: np.ndarray) -> np.ndarray:
-    """Solve A x = b for a sparse symmetric positive definite (n, n) A through its band
-    (:func:`_band_cholesky_solve`; numba, no BLAS threads): a track's normal equations couple only
-    frames within the smoothness term's reach, so the band is a few frames' parameters wide whatever
-    the length. Raises LinAlgError when A is not positive definite."""
-    x = _band_cholesky_solve(_band_of(A), np.ascontiguousarray(b, dtype=np.float64))
-    if not np.all(np.isfinite(x)):
-        raise np.linalg.LinAlgError("not positive definite")
-    return x
+@njit(cache=True)
+def band_solve(W: np.ndarray, b: np.ndarray, starts: np.ndarray, which: np.ndarray):
+    """Solve A x = b block by block: A (n, n) symmetric given by its lower band W (n, u + 1)
+    (``W[i, k] = A[i, i - k]``), block c the rows ``starts[c]:starts[c + 1]`` (no entry couples two
+    blocks), only the blocks with ``which[c]``. Returns x (n,) (0 in the blocks not solved, NaN in
+    a block that is not positive definite) and ok (C,) bool, the blocks solved with a finite x."""
+    x = np.zeros(b.size)
+    ok = np.zeros(which.size, np.bool_)
+    for c in range(which.size):
+        if not which[c]:
+            continue
+        a, e = starts[c], starts[c + 1]
+        y = _band_cholesky_solve(W[a:e], b[a:e])
+        x[a:e] = y
+        ok[c] = np.all(np.isfinite(y))
+    return x, ok
 
 
 @njit(cache=True)
@@ -126,49 +124,3 @@ def band_width(rows: np.ndarray, cols: np.ndarray, cmap: np.ndarray) -> int:
             u = max(u, hi - lo)
         i = j
     return u
-
-
-def levenberg_marquardt(fun, jac, x0: np.ndarray, max_iter: int, rtol: float = 1e-6, normal=None) -> np.ndarray:
-    """Minimise ``|fun(x)|^2`` from x0 (n,): damped Gauss-Newton steps ``(J^T J + lam D) dx = -J^T r``
-    (D the diagonal of J^T J), each solved exactly by a banded Cholesky. A step is taken
-    when it lowers the cost (lam / 3), else lam x 4; stops after max_iter Jacobians or a relative
-    decrease below rtol. ``jac(x)`` gives the sparse J; or ``normal(x, r)`` gives the lower band
-    (n, u + 1) of ``J^T J`` and ``J^T r`` directly (:func:`band_normal_equations`; jac unused)."""
-    x = x0.copy()
-    r = fun(x)
-    cost, lam = float(r @ r), 1e-3
-    for _ in range(max_iter):
-        if normal is None:
-            J = jac(x)
-            g = J.T @ r
-            A = (J.T @ J).tocsc()
-            D = sparse.diags(np.maximum(A.diagonal(), 1e-12))
-        else:
-            W, g = normal(x, r)
-            dW = np.maximum(W[:, 0], 1e-12)
-        while lam < 1e10:
-            if normal is None:
-                try:
-                    dx = _solve_spd_banded(A + lam * D, -g)
-                except np.linalg.LinAlgError:       # not positive definite in floating point: damp more
-                    lam *= 4.0
-                    continue
-            else:
-                Wl = W.copy()
-                Wl[:, 0] += lam * dW
-                dx = _band_cholesky_solve(Wl, -g)
-                if not np.all(np.isfinite(dx)):
-                    lam *= 4.0
-                    continue
-            r_new = fun(x + dx)
-            c_new = float(r_new @ r_new)
-            if c_new < cost:
-                break
-            lam *= 4.0
-        else:
-            return x
-        x, r, done = x + dx, r_new, (cost - c_new) <= rtol * cost
-        cost, lam = c_new, max(lam / 3.0, 1e-9)
-        if done:
-            break
-    return x

@@ -1,8 +1,8 @@
 """The sequence fit's causal counterpart for the online tracker (issue 12): a sliding-window fit.
 
 At each frame t the last ``window`` frames ending at t (past frames only) are fitted with the
-sequence fit's own terms and solver (:func:`tracker.choose.sequence_fit.fit_window`: reprojection
-with the robust loss, bones, the wrist/N depths, acceleration smoothness, the weak anchor; the
+sequence fit's own terms and solver (:func:`tracker.choose.track_fit.fit_window`: reprojection
+with the robust loss, bones, the wrist/N depths, the second differences, the weak anchor; the
 banded Levenberg-Marquardt), a few iterations from the previous window's solution (the new frame
 starts at the online tracker's estimate). The online estimate of frame t is the window's last
 frame; the earlier frames' solutions are only the next window's start. Pure: numpy; world metres,
@@ -17,7 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tracker.choose.sequence_fit import N_J, FitSettings, check_inputs, fit_window
+from tracker.choose.track_fit import N_J, FitSettings, check_inputs, fit_window
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera, ViewStack
 
@@ -41,8 +41,7 @@ class OnlineFit:
             raise InputError(f"online fit: window must be >= 3 and iters >= 1, got {window}, {iters}")
         self.cameras = list(cameras)
         self.views = [ViewStack([c]) for c in self.cameras]
-        self.settings = replace(settings, window=window, overlap=0, max_nfev=iters,
-                                solver="lm-band" if settings.bone_prior_std_m is None else settings.solver)
+        self.settings = replace(settings, window=window, overlap=0, max_nfev=iters)
         self.depth_camera = depth_camera
         self.window = window
         self._x: deque = deque(maxlen=window)     # (7, 3) each: the latest solution (the next start)
@@ -85,8 +84,8 @@ class OnlineFit:
             b = np.where(np.isfinite(b), b, b[::-1])   # a bone not learned yet: its other side's
             if np.all(np.isfinite(b)):
                 s = replace(s, bone_m=b, bone_std_m=float(bone_std_m))
-        x0, valid, uv, zz, zzs, sig = check_inputs(x0, valid, self.cameras, uv, zz, zzs, s)
-        fit = fit_window(x0, valid, self.views, uv, sig, self.depth_camera, zz, zzs, s)
+        x0, valid, uv, zz, zzs, sig, _ = check_inputs(x0, valid, self.cameras, uv, zz, zzs, s, what="online fit")
+        fit = fit_window(x0, valid, self.views, uv, sig, s, self.depth_camera, zz, zzs)
         ok = np.isfinite(fit).all(axis=2)
         for k in range(len(self._x)):              # the next window's start
             self._x[k] = np.where(ok[k][:, None], fit[k], self._x[k])

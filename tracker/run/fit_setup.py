@@ -10,7 +10,7 @@ import logging
 import numpy as np
 
 from tracker.choose.refine import bone_rel_std, bones6
-from tracker.choose.sequence_fit import FitSettings
+from tracker.choose.track_fit import FitSettings
 from tracker.geometry.camera import widest_vergence_deg
 from tracker.geometry.skeleton import Joint, Proportions
 from tracker.io.config import RecordingConfig
@@ -62,8 +62,6 @@ FIT_NO_BONES = 1000.0
 FIT_LOSS = ("soft_l1", 1.0)
 #: sequence fit: the pixel sigma's dof correction for a joint seen by n views (``pixel_scale``)
 FIT_DOF = True
-#: sequence fit: None (bones L * m) or the bone lengths free, with this prior 1-sigma around L * m, metres
-FIT_FREE_BONES: float | None = None
 #: sequence fit: the re-measured pixel sigma's floor in units of ``measurements.pixel_noise_px``
 FIT_SIGMA_FLOOR = 0.0
 #: sequence fit: re-measure the depth measurements' 1-sigma per joint between passes (``depth_scale``)
@@ -112,5 +110,4 @@ def fit_settings(params: RunParams, cfg: RecordingConfig, L: float, props: Propo
                        bone_std_m=fit_bone_gain(params.primary_mode, bone_spread) * bone_rel_std(joints)
                        * float(np.mean(bone)),
                        accel_std_m=FIT_ACCEL_GAIN * cfg.tracking.accel_std_m_s2 / cfg.fps ** 2,
-                       loss=FIT_LOSS[0], f_scale=FIT_LOSS[1], bone_prior_std_m=FIT_FREE_BONES,
-                       max_nfev=FIT_MAX_NFEV)
+                       loss=FIT_LOSS[0], f_scale=FIT_LOSS[1], max_nfev=FIT_MAX_NFEV)

@@ -30,8 +30,7 @@ from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
 from tracker.choose.proportions import identifiability_line
-from tracker.choose.refine import REFINE_PRIOR_GAIN
-from tracker.choose.refine_batch import refine_track
+from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
@@ -336,7 +335,7 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
 def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
             cfg: RecordingConfig, L: float, props: Proportions, map_fn=None) -> np.ndarray:
     """Refinement in the views the mode allows, bones L * m, the smoothed track as the prior
-    (``map_fn``: the batch's halves, perhaps in parallel; ``refine_batch.refine_frames``)."""
+    (``map_fn``: the batch's halves, perhaps in parallel; ``refine.refine_frames``)."""
     views = params.views if not params.primary_mode else (cfg.cameras.primary,)
     cams = [params.cameras[v] for v in views]
     vidx = [params.views.index(v) for v in views]
