@@ -3,7 +3,7 @@ second one (cache in place).
 
     .venv/bin/python benchmarks/first_run.py [--rounds 3] [--tree DIR ...]
 
-Each round deletes ``<tree>/tracker/geometry/__pycache__/*.nbi, *.nbc`` (the state of a fresh
+Each round deletes ``<tree>/tracker/{geometry,choose,measure}/__pycache__/*.nbi, *.nbc`` (the state of a fresh
 install), runs ``python -m tracker demo --no-images`` from the tree in a fresh process and times it,
 then runs it once more with the cache in place. With several ``--tree`` (e.g. a checkout of an
 older commit as the baseline), the trees alternate within each round, so load on a shared machine
@@ -21,6 +21,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -29,9 +30,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _clear_cache(tree: Path) -> int:
     n = 0
-    for p in (tree / "tracker" / "geometry" / "__pycache__").glob("*.nb[ic]"):
-        p.unlink()
-        n += 1
+    for pkg in ("geometry", "choose", "measure"):   # every package with cached numba kernels
+        for p in (tree / "tracker" / pkg / "__pycache__").glob("*.nb[ic]"):
+            p.unlink()
+            n += 1
     return n
 
 
@@ -40,14 +42,31 @@ def _demo(tree: Path, out: Path) -> dict:
     env.pop("NUMBA_CACHE_DIR", None)
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "tracker", "demo", "--no-images", "--out", str(out)], cwd=tree,
-                       env=env, capture_output=True, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "tracker", "demo", "--no-images", "--out", str(out)], cwd=tree,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stamps: list[float] = []   # when each stderr line arrived (s from the start)
+    err_lines: list[str] = []
+
+    def read_err() -> None:
+        for line in proc.stderr:
+            stamps.append(time.perf_counter() - t0)
+            err_lines.append(line)
+    reader = threading.Thread(target=read_err)
+    reader.start()
+    stdout = proc.stdout.read()
+    proc.wait()
+    reader.join()
     wall = time.perf_counter() - t0
-    if r.returncode != 0:
-        raise SystemExit(f"{tree}: tracker demo failed ({r.returncode}): {r.stderr.strip()[-400:]}")
-    times = dict((k, float(v)) for k, v in re.findall(r"(\w+) (\d+\.\d+) s", r.stdout.split("time:", 1)[-1]))
+    stderr = "".join(err_lines)
+    if proc.returncode != 0:
+        raise SystemExit(f"{tree}: tracker demo failed ({proc.returncode}): {stderr.strip()[-400:]}")
+    times = dict((k, float(v)) for k, v in re.findall(r"(\w+) (\d+\.\d+) s", stdout.split("time:", 1)[-1]))
+    # the longest silence while the run waited on the compile: between its first and last notice
+    told = [t for t, ln in zip(stamps, err_lines) if "chain solver" in ln]
+    gap = max((b - a for a, b in zip(told, told[1:])), default=0.0)
     return {"wall_s": round(wall, 2), "compile_s": times.get("compile", 0.0), "solve_s": times.get("solve"),
-            "said_compiling": "compiling the chain solver" in r.stderr, "load_1min": round(load, 2)}
+            "said_compiling": "compiling the chain solver" in stderr, "compile_lines": len(told),
+            "max_compile_silence_s": round(gap, 2), "load_1min": round(load, 2)}
 
 
 def main() -> None:

@@ -208,6 +208,65 @@ def test_run_exports_csv_with_header_and_every_joint(kp_recording, tmp_path):
     assert [int(r[0]) for r in rows[1::7]] == list(range(40))
 
 
+def test_run_writes_a_csv_beside_the_rrd_by_default_and_says_how_to_open_it(kp_recording, tmp_path, capsys):
+    """Issue 29, small things: as the demo, ``tracker run`` exports ``<out>.csv`` unless ``--export``
+    or ``--no-export`` says otherwise, and prints the recording's size, its rate over 60 s and the
+    ``tracker view`` hint (one helper, ``pipeline.outputs_text``, for both)."""
+    from tracker.run.pipeline import _size_text
+
+    out = tmp_path / "r.rrd"
+    assert main(["run", str(kp_recording), "--out", str(out), "--no-progress"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert out.with_suffix(".csv").is_file()
+    assert lines[-2:] == [f"  recording: {out}  (open with: tracker view {out})",
+                          f"  export: {out.with_suffix('.csv')}"]
+    size = out.stat().st_size
+    assert lines[-3] == (f"  recording size: {_size_text(size)} for 40 frames ({_size_text(size / 40)} a frame; a 60 s "
+                         f"take at 30 fps: about {_size_text(size / 40 * 30 * 60)})")   # keypoints alone: no image hint
+    out2 = tmp_path / "none.rrd"
+    assert main(["run", str(kp_recording), "--out", str(out2), "--no-progress", "--no-export"]) == 0
+    assert out2.is_file() and not out2.with_suffix(".csv").exists()
+    assert capsys.readouterr().out.splitlines()[-1] == f"  recording: {out2}  (open with: tracker view {out2})"
+    with pytest.raises(SystemExit) as exc:   # one or the other
+        main(["run", str(kp_recording), "--no-export", "--export", str(tmp_path / "x.csv")])
+    assert exc.value.code == 2
+
+
+def test_max_image_px_bounds_the_recordings_images_only(tmp_path):
+    """``output.max_image_px``: the .rrd's JPEGs are at most that long a side, the Pinhole's resolution
+    and K and the logged 2D keypoints scaled alike; the run itself (its export) is the full-size run's."""
+    import cv2
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=30), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=True, name="img30")    # 640 x 480 videos
+    rows = {}
+    for max_px in (0, 160):
+        out = tmp_path / f"m{max_px}.rrd"
+        assert main(["run", str(cfg), "--out", str(out), "--no-progress",
+                     "--set", f"output.max_image_px={max_px}"]) == 0
+        rows[max_px] = _chunks_by_entity(out)
+    assert (tmp_path / "m0.csv").read_bytes() == (tmp_path / "m160.csv").read_bytes()
+    for max_px, (w, h) in ((0, (640, 480)), (160, (160, 120))):
+        ents = rows[max_px]
+        (pin,) = [ch.to_record_batch() for ch in ents["/world/cams/cam0/image"] if ch.is_static]
+        assert pin.column("Pinhole:resolution").to_pylist() == [[[float(w), float(h)]]]
+        K = np.array(pin.column("Pinhole:image_from_camera").to_pylist()[0][0]).reshape(3, 3, order="F")
+        np.testing.assert_allclose(K, np.diag([w / 640, h / 480, 1.0]) @ seq.cameras[0].K, rtol=1e-6)
+        blobs = [b for ch in ents["/world/cams/cam0/image"] if not ch.is_static
+                 for b in ch.to_record_batch().column("EncodedImage:blob").to_pylist()]
+        assert len(blobs) == 30
+        img = cv2.imdecode(np.frombuffer(bytes(blobs[0][0]), np.uint8), cv2.IMREAD_COLOR)
+        assert img.shape == (h, w, 3)
+
+    def keypoints(ents):
+        rb = [ch.to_record_batch() for ch in ents["/world/cams/cam0/image/keypoints"]]
+        by_frame = {f: p for b in rb for f, p in zip(b.column("frame").to_pylist(),
+                                                    b.column("Points2D:positions").to_pylist())}
+        return np.array(by_frame[5], dtype=np.float64)
+
+    np.testing.assert_allclose(keypoints(rows[160]), 0.25 * keypoints(rows[0]), rtol=1e-5)
+
+
 @pytest.fixture(scope="module")
 def kp_run(kp_recording):
     cfg = load_config(kp_recording)

@@ -296,6 +296,73 @@ def test_no_images(tmp_path):
     assert temporal(rows["/world/skeleton/chosen"])
 
 
+def test_logged_image_size_bounds_the_longest_side():
+    from tracker.review.drawing import logged_image_size
+
+    assert logged_image_size((1920, 1080), 1280) == (1280, 720)
+    assert logged_image_size((1080, 1920), 1280) == (720, 1280)
+    assert logged_image_size((640, 480), 1280) == (640, 480)      # already small: full size
+    assert logged_image_size((1920, 1080), 0) == (1920, 1080)     # 0 = full size
+    assert logged_image_size((1000, 3), 100) == (100, 1)           # at least 1 px a side
+
+
+def test_jpeg_encoder_downscales_the_recordings_copy_only():
+    import cv2
+
+    from tracker.run.prefetch import jpeg_encoder
+
+    img, _ = make_jpeg(np.random.default_rng(4))
+    before = img.copy()
+    small = jpeg_encoder(["cam0"], 85, max_px=320)({"cam0": img, "cam1": img})
+    assert set(small) == {"cam0"}
+    assert cv2.imdecode(np.frombuffer(small["cam0"], np.uint8), cv2.IMREAD_COLOR).shape == (240, 320, 3)
+    np.testing.assert_array_equal(img, before)                    # the image measured is untouched
+    full = jpeg_encoder(["cam0"], 85)({"cam0": img})
+    assert cv2.imdecode(np.frombuffer(full["cam0"], np.uint8), cv2.IMREAD_COLOR).shape == (H, W, 3)
+
+
+def test_max_image_px_scales_the_pinhole_and_every_2d_overlay_alike(tmp_path):
+    """``max_image_px``: each camera's Pinhole (K, resolution) and the 2D entities under its image
+    (keypoints, detections, the fit and its residuals) are in the stored image's pixels, so that a
+    3D point projects through the logged K onto its logged 2D point; the 3D entities are unchanged."""
+    rows = {}
+    for max_px in (0, 320):
+        rng = np.random.default_rng(6)
+        cams = make_cameras(rng, 2)
+        _, jpeg = make_jpeg(rng)
+        rec = make_record(rng, cams, 0, jpeg=jpeg)
+        path = tmp_path / f"m{max_px}.rrd"
+        with rl.RerunSink(path, recording_name="x", cameras=cams, primary="cam0", stereo="cam1", fps=30,
+                          max_image_px=max_px) as sink:
+            sink.log_frame(rec)
+            proj = np.stack([cams[0].project(rec.choice.joints)] * 2)
+            sink.log_fit("cam0", [0, 1], proj, proj + 2.0)
+        rows[max_px] = read_rows(path)
+    full, small = rows[0], rows[320]
+    pin = [r for r in small["/world/cams/cam0/image"] if r["_static"]][0]
+    assert pin["Pinhole:resolution"][0] == [320, 240]
+    K = np.array(pin["Pinhole:image_from_camera"][0]).reshape(3, 3, order="F")
+    np.testing.assert_allclose(K, np.diag([0.5, 0.5, 1.0]) @ cams[0].K, rtol=1e-6)
+    for ent, col in (("keypoints", "Points2D:positions"), ("detections", "Points2D:positions"),
+                     ("fit", "LineStrips2D:strips"), ("fit/residuals", "LineStrips2D:strips")):
+        a = np.array(temporal(full[f"/world/cams/cam0/image/{ent}"])[0][col], dtype=np.float64)
+        b = np.array(temporal(small[f"/world/cams/cam0/image/{ent}"])[0][col], dtype=np.float64)
+        assert a.size and a.shape == b.shape, ent
+        np.testing.assert_allclose(b, 0.5 * a, rtol=1e-5, err_msg=ent)
+    res = [temporal(rows[m]["/world/cams/cam0/image/fit/residuals"])[0]["LineStrips2D:colors"] for m in rows]
+    assert res[0] == res[1]                          # coloured by the full-resolution residual
+    joints = np.array(temporal(small["/world/skeleton/chosen"])[0]["Points3D:positions"])
+    np.testing.assert_allclose(joints, np.array(temporal(full["/world/skeleton/chosen"])[0]["Points3D:positions"]))
+    # the logged 3D joints project through the logged K onto the logged fit (its bones' end points)
+    xc = (cams[0].R @ joints.T).T + cams[0].t
+    uv = (K @ xc.T).T
+    uv = uv[:, :2] / uv[:, 2:]
+    fit = np.array(temporal(small["/world/cams/cam0/image/fit"])[0]["LineStrips2D:strips"])
+    from tracker.geometry.skeleton import BONES
+
+    np.testing.assert_allclose(fit[0], uv[list(BONES[0])], atol=0.05)
+
+
 def test_bad_arguments(tmp_path):
     rng = np.random.default_rng(3)
     cams = make_cameras(rng, 2)

@@ -87,9 +87,58 @@ def test_parse_size():
 
 def test_view_argv_binds_localhost(small_rrd):
     web = viewer.view_argv(small_rrd, web=True)
-    assert web[1:] == ["--bind", "127.0.0.1", "--serve-web", str(small_rrd)]
+    assert web[1:] == ["--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", "9090", "--port", "9876",
+                       str(small_rrd)]
     assert Path(web[0]).name == "rerun" and Path(web[0]).parent.name == "rerun_cli"
     assert viewer.view_argv(small_rrd, web=False)[1:3] == ["--bind", "127.0.0.1"]
+
+
+class _Stream:
+    def __init__(self, tty: bool) -> None:
+        self.tty = tty
+
+    def isatty(self) -> bool:
+        return self.tty
+
+
+def test_viewer_env_turns_colour_off_when_not_a_terminal(monkeypatch):
+    """rerun 0.41 colours its log lines even when piped; NO_COLOR=1 (which it honours) turns that off."""
+    monkeypatch.delenv("NO_COLOR", raising=False)
+    monkeypatch.setenv("TRACKER_TEST_VAR", "kept")
+    env = viewer.viewer_env(_Stream(False))
+    assert env["NO_COLOR"] == "1" and env["TRACKER_TEST_VAR"] == "kept"
+    assert viewer.viewer_env(_Stream(True)) is None           # a terminal: rerun's colours as they are
+    monkeypatch.setenv("NO_COLOR", "1")
+    assert viewer.viewer_env(_Stream(False)) is None          # already off: our environment as is
+
+
+def test_view_web_says_which_two_ports_to_forward_and_pipes_without_colour(small_rrd, monkeypatch, capsys):
+    """``tracker view --web``: the command line run, its environment and the one line saying where to
+    open it and which two ports (HTTP 9090, gRPC 9876) a remote user forwards; no viewer is started."""
+    popened = []
+
+    class FakePopen:
+        def __init__(self, argv, **kw):
+            popened.append((argv, kw))
+            self.returncode = 0
+
+        def wait(self, timeout=None):
+            return 0
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(viewer.subprocess, "Popen", FakePopen)
+    monkeypatch.delenv("NO_COLOR", raising=False)
+    assert main(["view", str(small_rrd), "--web"]) == 0   # pytest's captured stderr is not a terminal
+    (argv, kw), = popened
+    assert argv == viewer.view_argv(small_rrd, web=True)
+    assert kw["env"]["NO_COLOR"] == "1"
+    err = capsys.readouterr().err
+    line = ("tracker: serving the web viewer on http://127.0.0.1:9090 (Ctrl-C to stop): open "
+            "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A9876%2Fproxy; from another machine, "
+            "forward both ports first: ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST\n")
+    assert line in err and "\x1b" not in err
 
 
 def test_view_without_display_says_so(small_rrd, monkeypatch):
@@ -147,7 +196,7 @@ def test_view_uncertain_opens_at_the_first_uncertain_frame(doubt_rrd, small_rrd,
     calls = []
     monkeypatch.setenv("DISPLAY", ":0")
     monkeypatch.setattr(viewer, "_run_at_frame", lambda argv, port, frame: calls.append(("at", argv, port, frame)) or 0)
-    monkeypatch.setattr(viewer, "_run_foreground", lambda argv: calls.append(("fg", argv)) or 0)
+    monkeypatch.setattr(viewer, "_run_foreground", lambda argv, env=None: calls.append(("fg", argv)) or 0)
     assert main(["view", str(doubt_rrd[0]), "--uncertain"]) == 0
     kind, argv, port, frame = calls[-1]
     assert kind == "at" and frame == 3

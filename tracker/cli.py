@@ -61,18 +61,38 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     """The ``run`` subcommand."""
-    r = _add_command(sub, "run", help="track a recording described by a config TOML")
-    r.add_argument("config", help="the recording's config TOML")
+    r = _add_command(sub, "run", help="track a recording described by a config TOML, or by a calibration and "
+                                    "its videos")
+    r.add_argument("config", nargs="?", default=None,
+                   help="the recording's config TOML (or none: --calibration and --video build one)")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
     r.add_argument("--out", help="output .rrd (default recordings/<name>.rrd)")
-    r.add_argument("--export", action="append", default=[], metavar="FILE", help="export .csv, .json or .trc (repeatable)")
+    export = r.add_mutually_exclusive_group()
+    export.add_argument("--export", action="append", default=[], metavar="FILE",
+                        help="export .csv, .json or .trc (repeatable; default: the .rrd's path with .csv)")
+    export.add_argument("--no-export", action="store_true", help="write no export (not even the default CSV)")
     mode = r.add_mutually_exclusive_group()
     mode.add_argument("--offline", dest="offline", action="store_true", default=None,
                       help="global choice over the sequence + smoothing (default: the config's tracking.mode)")
     mode.add_argument("--online", dest="offline", action="store_false", help="frame-by-frame choice only")
     r.add_argument("--no-images", action="store_true", help="do not store camera images in the .rrd")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    r.set_defaults(handler="tracker.run.pipeline:command")
+    _add_quick_config(r)
+    r.set_defaults(handler="tracker.run.quick_config:command", usage_error=r.error)
+
+
+def _add_quick_config(r: argparse.ArgumentParser) -> None:
+    """``tracker run``'s options that build a config from a calibration and the videos (``run.quick_config``)."""
+    q = r.add_argument_group("without a config", "a config is built from these, written to recordings/<name>.toml "
+                                                 "and run (keypoints detected in the videos)")
+    q.add_argument("--calibration", metavar="FILE", help="the cameras' calibration (instead of CONFIG)")
+    q.add_argument("--video", action="append", default=[], metavar="NAME=PATH",
+                   help="a camera's video, NAME as in the calibration (two or more)")
+    q.add_argument("--fps", type=float, default=None, help="frame rate (default: the first video's)")
+    q.add_argument("--primary", metavar="CAM", default=None, help="the primary view (default: the first video's)")
+    q.add_argument("--stereo", metavar="CAM", default=None, help="its stereo partner (default: the second video's)")
+    q.add_argument("--joints", choices=("primary", "all-views"), default=None,
+                   help="measurements.joints (default: all-views with 3 or more videos, else primary)")
 
 
 def _add_detect(sub: argparse._SubParsersAction) -> None:

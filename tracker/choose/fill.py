@@ -141,3 +141,17 @@ def cover_track(track: np.ndarray, joints: np.ndarray, valid: np.ndarray, need: 
         X[bridged] = across[bridged]
     X, held = hold_track(X, need)
     return X, bridged, held
+
+
+def coverage_need(cands: list[FrameCandidates], max_gap_frames: int) -> np.ndarray:
+    """(T,) bool: the frames a track of these candidates should estimate, from the streaming
+    candidates alone (no online setting): from the first frame with a candidate to the last one
+    plus ``max_gap_frames`` (how long a tracker coasts after its last candidate). The online
+    tracker estimates only such frames: it starts at a choice and is lost after ``max_gap_frames``
+    coasting frames."""
+    T = len(cands)
+    need = np.zeros(T, dtype=bool)
+    has = np.flatnonzero([len(c) > 0 for c in cands]) if T else np.zeros(0, dtype=int)
+    if has.size:
+        need[has[0]:min(T, has[-1] + int(max_gap_frames) + 1)] = True
+    return need

@@ -222,10 +222,15 @@ class TrackingConfig:
 
 @dataclass(frozen=True)
 class OutputConfig:
-    """``[output]``: what goes into the recording."""
+    """``[output]``: what goes into the recording.
+
+    max_image_px : longest side of each image stored in the .rrd, pixels (larger frames are
+        downscaled for the recording only; the keypoints and measurements keep full resolution); 0 = full size.
+    """
 
     images: bool = field(default=True, metadata=_spec("bool"))
     jpeg_quality: int = field(default=80, metadata=_spec("int", ge=1, le=100))
+    max_image_px: int = field(default=1280, metadata=_spec("int", ge=0))
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,24 @@ def _f32(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
 
+def logged_image_scale(size_wh, max_px: int) -> float:
+    """Stored pixels per full-resolution pixel of an image of ``size_wh`` in the recording
+    (``output.max_image_px``): ``max_px`` over its longest side, 1 when ``max_px`` is 0 or the image
+    is already that small. The JPEG encoder (``run.prefetch.jpeg_encoder``) scales the image by it,
+    the sink its Pinhole's K and the 2D overlays (one factor for both axes, so an image whose size
+    differs a little from the calibration's, e.g. 1080 against 1088 px, still scales alike)."""
+    longest = max(int(size_wh[0]), int(size_wh[1]))
+    return 1.0 if max_px <= 0 or longest <= max_px else max_px / longest
+
+
+def logged_image_size(size_wh, max_px: int) -> tuple[int, int]:
+    """The (width, height) an image of ``size_wh`` pixels is stored at: each side times
+    :func:`logged_image_scale`, rounded (at least 1 px); full size when the scale is 1."""
+    w, h = int(size_wh[0]), int(size_wh[1])
+    s = logged_image_scale((w, h), max_px)
+    return (w, h) if s == 1.0 else (max(1, round(w * s)), max(1, round(h * s)))
+
+
 def _finite_runs(points: np.ndarray) -> list[np.ndarray]:
     """Split a (P, 3) polyline at non-finite points into runs of >= 2 points."""
     ok = np.all(np.isfinite(points), axis=1)

@@ -11,7 +11,9 @@ Entity paths (module constants; ``<cam>`` is a camera name, ``<name>`` a track o
     - ``world``: ViewCoordinates of the calibration's world (static; RIGHT_HAND_Z_UP for ``+Z``),
       and the AnnotationContext (joint names, 2D bones from ``skeleton.BONES``).
     - ``world/cams/<cam>``: Transform3D world -> camera, ChildFromParent with (R, t) (static).
-    - ``world/cams/<cam>/image``: Pinhole K + resolution (static); EncodedImage (JPEG) per frame.
+    - ``world/cams/<cam>/image``: Pinhole K + resolution (static); EncodedImage (JPEG) per frame. The
+      2D entities below are in the stored image's pixels: the raw pixels times the factor that
+      ``output.max_image_px`` scales the image by (K and the resolution scaled alike; 1 at full size).
     - ``world/cams/<cam>/image/keypoints``: Points2D of the 7 joints, raw pixels (viewer draws the bones).
     - ``world/cams/<cam>/image/detections``: Points2D of the right/left hand centroids and eyes.
     - ``world/rays``: LineStrips3D, each joint ray from its camera centre, labelled ``<view>/<joint>``.

@@ -48,6 +48,8 @@ from tracker.review.drawing import (
     chosen_bones,
     detection_points,
     legend_markdown,
+    logged_image_scale,
+    logged_image_size,
     ray_strips,
     residual_segments,
     review_eye,
@@ -319,6 +321,11 @@ class RerunSink:
     fps : frame rate, frames per second (the ``time`` timeline of batched data is ``frame / fps``).
     up_axis : world up axis of the calibration, ``"+Z"``, ``"+Y"`` or ``"+X"`` (right-handed).
     images : log the views' JPEG images.
+    max_image_px : the images' longest side in the recording, pixels (``output.max_image_px``; 0 =
+        full size). The JPEGs come scaled (``run.prefetch.jpeg_encoder``); with images, each camera's
+        Pinhole (K and resolution) and the 2D overlays under its image (keypoints, detections, fit,
+        residuals) are scaled by the same factor (``drawing.logged_image_scale``), so the 2D and 3D
+        views stay aligned. The values logged are the scaled ones; the run's own are full resolution.
     flush_every : flush the file every this many frames, sending the frames buffered since the
         last flush in columns (1: a SIGKILL loses nothing logged, one log call per entity and
         frame; 10: loses at most the 9 frames since the last flush, cheaper and more compact).
@@ -333,7 +340,7 @@ class RerunSink:
     def __init__(self, path: str | Path, *, app_id: str = "tracker", recording_name: str,
                  cameras: Sequence[Camera], primary: str, stereo: str, fps: float, up_axis: str = "+Z",
                  images: bool = True, flush_every: int = 10, frustum_m: float = FRUSTUM_3D_M,
-                 write_footer: bool = True) -> None:
+                 write_footer: bool = True, max_image_px: int = 0) -> None:
         names = [c.name for c in cameras]
         for field, cam in (("primary", primary), ("stereo", stereo)):
             if cam not in names:
@@ -344,11 +351,18 @@ class RerunSink:
             raise ConfigError(f"fps must be a positive number, got {fps!r}", field="fps")
         if int(flush_every) < 1:
             raise ConfigError(f"flush_every must be >= 1, got {flush_every!r}", field="flush_every")
+        if int(max_image_px) < 0:
+            raise ConfigError(f"max_image_px must be >= 0, got {max_image_px!r}", field="output.max_image_px")
         self.path = Path(path)
         self.fps = float(fps)
         self.images = bool(images)
         self.flush_every = int(flush_every)
         self.cameras = tuple(cameras)
+        # per camera, the stored image's (width, height) and its pixels per full-resolution pixel
+        # (full size and 1 without images)
+        max_px = int(max_image_px) if self.images else 0
+        self._image_size = {c.name: logged_image_size(c.size_wh, max_px) for c in cameras}
+        self._px_scale = {c.name: logged_image_scale(c.size_wh, max_px) for c in cameras}
         self.primary, self.stereo, self.up_axis = primary, stereo, up_axis
         self._modes = {m: i for i, m in enumerate(MODES)}
         self._last_mode: str | None = None
@@ -387,12 +401,19 @@ class RerunSink:
             rec.log(camera_path(cam.name), rr.Transform3D(translation=_f32(cam.t), mat3x3=_f32(cam.R),
                                                            relation=rr.TransformRelation.ChildFromParent),
                     static=True)
-            rec.log(image_path(cam.name), rr.Pinhole(image_from_camera=_f32(cam.K), resolution=list(cam.size_wh),
+            K = np.diag([self._px_scale[cam.name]] * 2 + [1.0]) @ np.asarray(cam.K, dtype=np.float64)
+            rec.log(image_path(cam.name), rr.Pinhole(image_from_camera=_f32(K),
+                                                      resolution=list(self._image_size[cam.name]),
                                                       camera_xyz=rr.ViewCoordinates.RDF,
                                                       image_plane_distance=float(frustum_m)), static=True)
         for path, rgb in SERIES_COLORS.items():
             rec.log(path, rr.SeriesLines(colors=[rgb], names=[path.rsplit("/", 1)[-1]]), static=True)
         self._log_legend(final="unknown", reference=False, runner_up=False)
+
+    def _scaled(self, view: str, px: np.ndarray) -> np.ndarray:
+        """Full-resolution pixels (..., 2) of ``view`` in its stored image's pixels."""
+        s = self._px_scale.get(view, 1.0)
+        return px if s == 1.0 else np.asarray(px, dtype=np.float64) * s
 
     def _log_legend(self, **what) -> None:
         """The legend (static ``TextDocument`` at ``legend``, :func:`drawing.legend_markdown` of ``what``)."""
@@ -454,14 +475,16 @@ class RerunSink:
         uv = np.asarray(view.uv_px, dtype=np.float64)
         ok = np.all(np.isfinite(uv), axis=1)
         if ok.any():
-            self._put(keypoints_path(view.view), rr.Points2D, positions=_f32(uv[ok]), class_ids=[CLASS_KEYPOINTS],
+            self._put(keypoints_path(view.view), rr.Points2D, positions=_f32(self._scaled(view.view, uv[ok])),
+                      class_ids=[CLASS_KEYPOINTS],
                       keypoint_ids=np.flatnonzero(ok), radii=[-3.0], show_labels=[False])
         else:
             self._clear(keypoints_path(view.view), rr.Points2D, _KEYPOINT_FIELDS)
         det = detection_points(view)
         if det is not None:
             points, labels, colors, radii = det
-            self._put(detections_path(view.view), rr.Points2D, positions=_f32(points), labels=list(labels),
+            self._put(detections_path(view.view), rr.Points2D, positions=_f32(self._scaled(view.view, points)),
+                      labels=list(labels),
                       colors=_rgba(colors), radii=radii, show_labels=[False])
         else:
             self._clear(detections_path(view.view), rr.Points2D, _DETECTION_FIELDS)
@@ -732,13 +755,14 @@ class RerunSink:
         if len(frames) == 0:
             return
         T = len(frames)
-        segs, counts = bone_segments_2d(proj)
+        segs, counts = bone_segments_2d(self._scaled(view, proj))
         self.rec.send_columns(
             fit_path(view), indexes=self._time_columns(frames),
             columns=[*rr.LineStrips2D.columns(strips=segs).partition(counts),
                      *rr.LineStrips2D.columns(colors=np.tile(np.array(FIT_RGB, np.uint8), (T, 1)),
                                               radii=np.full(T, -1.5, np.float32))])
-        rsegs, rcolors, rcounts = residual_segments(det, proj)
+        rsegs, rcolors, rcounts = residual_segments(det, proj)   # coloured by the full-resolution lengths
+        rsegs = _f32(self._scaled(view, rsegs))
         self.rec.send_columns(
             residuals_path(view), indexes=self._time_columns(frames),
             columns=[*rr.LineStrips2D.columns(strips=rsegs, colors=rcolors).partition(rcounts),

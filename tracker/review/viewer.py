@@ -7,7 +7,10 @@ bound to 127.0.0.1. Child processes run in their own process group, which is sto
 timeout or interrupt (``venv/bin/rerun`` is a wrapper: killing only it would leave the viewer).
 
 - view: the native viewer (needs a display), or ``--web``: ``rerun --bind 127.0.0.1
-  --serve-web FILE`` serves the bundled web viewer on http://127.0.0.1:9090. ``--uncertain``
+  --serve-web --web-viewer-port 9090 --port 9876 FILE`` serves the bundled web viewer over HTTP on
+  port 9090 and the recording over gRPC on port 9876 (the page fetches it from there): a remote user
+  forwards both (:func:`web_serving_text` says how). Piped, rerun's log lines come without colour
+  codes (``NO_COLOR=1`` for the child, which rerun's logger honours). ``--uncertain``
   reads the recording's uncertain frames and moves the native viewer's time cursor to the first
   (through its gRPC port, ``rerun_log.goto_frame``; a blueprint cannot set the time cursor). With
   ``--web`` it says where the uncertain frames are and how to reach them: rerun 0.41's web viewer
@@ -31,6 +34,7 @@ import re
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -44,6 +48,10 @@ RRD_MAGIC = b"RRF2"
 VULKAN_ICD_GLOBS = ("/usr/share/vulkan/icd.d/*.json", "/etc/vulkan/icd.d/*.json")
 SCREENSHOT_TIMEOUT_S = 90.0
 RRD_TOOL_TIMEOUT_S = 300.0
+#: ``tracker view --web``: the web viewer's HTTP port and the gRPC port its page loads the recording
+#: from (rerun 0.41's defaults for ``--web-viewer-port`` and ``--port``, passed explicitly)
+WEB_VIEWER_PORT = 9090
+GRPC_PORT = 9876
 
 
 def rerun_binary() -> Path:
@@ -250,10 +258,35 @@ def view_argv(file: str | Path, *, web: bool, port: int | None = None) -> list[s
     port : the native viewer's gRPC port (to drive it, e.g. to a frame); None = its default."""
     exe = str(rerun_binary())
     if web:
-        return [exe, "--bind", "127.0.0.1", "--serve-web", str(file)]
+        return [exe, "--bind", "127.0.0.1", "--serve-web", "--web-viewer-port", str(WEB_VIEWER_PORT),
+                "--port", str(GRPC_PORT), str(file)]
     if port is not None:
         return [exe, "--bind", "127.0.0.1", "--port", str(int(port)), str(file)]
     return [exe, "--bind", "127.0.0.1", str(file)]
+
+
+def viewer_env(stream=None) -> dict[str, str] | None:
+    """The viewer's environment: ours plus ``NO_COLOR=1`` when ``stream`` (default stderr, where
+    rerun logs) is not a terminal, so piped or redirected log lines carry no ANSI colour codes
+    (rerun 0.41 colours them even when piped, and honours NO_COLOR); None = inherit ours as is."""
+    stream = sys.stderr if stream is None else stream
+    try:
+        tty = stream.isatty()
+    except (AttributeError, ValueError):   # closed or not a file
+        tty = False
+    if tty or os.environ.get("NO_COLOR"):
+        return None
+    return {**os.environ, "NO_COLOR": "1"}
+
+
+def web_serving_text(http_port: int = WEB_VIEWER_PORT, grpc_port: int = GRPC_PORT) -> str:
+    """What ``tracker view --web`` says: the page to open, and the two ports a user on another
+    machine must forward (the page is served on ``http_port``; it loads the recording from the gRPC
+    server on ``grpc_port``, so forwarding only the page shows an empty viewer)."""
+    page = f"http://127.0.0.1:{http_port}/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A{grpc_port}%2Fproxy"
+    return (f"serving the web viewer on http://127.0.0.1:{http_port} (Ctrl-C to stop): open {page}; "
+            f"from another machine, forward both ports first: ssh -L {http_port}:127.0.0.1:{http_port} "
+            f"-L {grpc_port}:127.0.0.1:{grpc_port} HOST")
 
 
 def uncertain_frames(path: Path) -> list[int]:
@@ -302,7 +335,7 @@ def _run_at_frame(argv: list[str], port: int, frame: int, *, timeout_s: float = 
     once it has loaded; if that fails, say so and leave the viewer as it is."""
     from tracker.review.rerun_log import goto_frame
 
-    proc = subprocess.Popen(argv)
+    proc = subprocess.Popen(argv, env=viewer_env())
     try:
         with _sigterm_raises():
             try:
@@ -327,9 +360,10 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
-def _run_foreground(argv: list[str]) -> int:
-    """Run an interactive viewer in our process group (Ctrl-C reaches it); stop it if we are stopped."""
-    proc = subprocess.Popen(argv)
+def _run_foreground(argv: list[str], env: dict[str, str] | None = None) -> int:
+    """Run an interactive viewer in our process group (Ctrl-C reaches it); stop it if we are stopped.
+    env : the child's environment (None: ours)."""
+    proc = subprocess.Popen(argv, env=env)
     try:
         with _sigterm_raises():
             return proc.wait()
@@ -349,13 +383,13 @@ def view_command(args) -> int:
     frame = frames[0] if frames else None
     if web:
         notice = logging.getLogger("tracker.notice")   # shown by the CLI (run.progress.NOTICE_LOGGER)
-        notice.info("serving the web viewer on http://127.0.0.1:9090 (Ctrl-C to stop)")
+        notice.info("%s", web_serving_text())
         if frames:
             log.warning("%s", web_uncertain_hint(path, frames))
     if frame is not None and not web:
         port = _free_port()
         return _run_at_frame(view_argv(path, web=False, port=port), port, frame)
-    return _run_foreground(view_argv(path, web=web))
+    return _run_foreground(view_argv(path, web=web), env=viewer_env())
 
 
 def screenshot_command(args) -> int:

@@ -13,7 +13,7 @@ from pathlib import Path
 from tracker.errors import ConfigError
 from tracker.io.config import load_config
 from tracker.run import solver_warmup
-from tracker.run.pipeline import run_to_files
+from tracker.run.pipeline import outputs_text, run_to_files
 from tracker.run.summary import format_summary
 
 DEMO_SEED = 7
@@ -52,6 +52,6 @@ def command(args) -> int:
     result = run_to_files(cfg, out=out, exports=[out.with_suffix(".csv")], offline=True,
                           images=not args.no_images, progress=not getattr(args, "no_progress", False))
     print(format_summary(result.summary))   # its errors "vs reference" are against the ground truth
-    print(f"  recording: {out}  (open with: tracker view {out})")
-    print(f"  export: {out.with_suffix('.csv')}")
+    print(outputs_text(out, [out.with_suffix(".csv")], frames=len(result.frames), fps=cfg.fps,
+                       images=not args.no_images))
     return 0

@@ -25,7 +25,8 @@ import numpy as np
 
 from tracker.choose.body_model import BodyModel, all_views_body, narrowed, primary_body, reach
 from tracker.choose.candidates import CandidateParams
-from tracker.choose.fill import FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cover_track, fill_holes, merge_candidates
+from tracker.choose.fill import (FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cover_track, coverage_need, fill_holes,
+                                 merge_candidates)
 from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points, split_forearm
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
@@ -101,7 +102,7 @@ class _Decided:
 
 
 def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
-                cfg: RecordingConfig, online: np.ndarray | None = None) -> OfflineTrack:
+                cfg: RecordingConfig) -> OfflineTrack:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine.
 
     meas, cands : the streaming pass's per-frame measurements and candidates; L_stream : its L.
@@ -109,8 +110,9 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     the configured eye-to-N offset; all-views: from the proportions calibrated on the
     triangulated joints. With ``skeleton.known_bones`` nothing is calibrated and L_ref = 1 (the
     solver's window is set by ``params.cparams``).
-    online : (T, 7, 3) the online track, world metres: the frames where it has an estimate and the
-    offline track has none are bridged or held (``choose.fill.cover_track``; None: they are not).
+    L_stream is the streaming pass's body scale before any online choice (the warm-up's), so that
+    no online-only setting reaches this pass. Every frame a tracker of ``cands`` would estimate
+    (``choose.fill.coverage_need``) gets an estimate: bridged or held where nothing else reaches.
     """
     primary, primary_mode = params.primary, params.primary_mode
     tparams = noise_matched_params(params.tparams, meas, params.cparams)
@@ -165,7 +167,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
         cands, idx, joints, refined = _fallback_wide(cands, idx, refined, fallback_of, extra, unary_of, tparams,
                                                      ref, refine, source)
-    refined = _covered(refined, joints, idx, online, tparams, source)
+    refined = _covered(refined, joints, idx, coverage_need(stream_cands, tparams.max_gap_frames), tparams, source)
     margin, doubt = review.result()
     calibration = calibration_summary(d.report)
     if body.notes:
@@ -254,16 +256,14 @@ def _track_L(cands: list[FrameCandidates], idx: np.ndarray, body: BodyModel, cfg
     return L
 
 
-def _covered(refined: np.ndarray, joints: np.ndarray, idx: np.ndarray, online: np.ndarray | None,
+def _covered(refined: np.ndarray, joints: np.ndarray, idx: np.ndarray, need: np.ndarray,
              tparams: TrackingParams, source: list[str]) -> np.ndarray:
     """``refined`` (T, 7, 3) with the frames it estimates without a choice marked ``bridged`` in
-    ``source``, and, with the online track ``online`` (T, 7, 3), the frames where only the online
-    tracker has an estimate bridged or held (``choose.fill.cover_track``). World metres."""
+    ``source``, and the frames of ``need`` (T,) it leaves empty bridged or held
+    (``choose.fill.cover_track``). World metres."""
     for t in np.flatnonzero(np.isfinite(refined).any(axis=(1, 2)) & (idx < 0)):
         source[t] = source[t] or FLAG_BRIDGED
-    if online is None:
-        return refined
-    refined, bridged, held = cover_track(refined, joints, idx >= 0, np.isfinite(online).any(axis=(1, 2)), tparams)
+    refined, bridged, held = cover_track(refined, joints, idx >= 0, need, tparams)
     for t in np.flatnonzero(bridged):
         source[t] = FLAG_BRIDGED
     for t in np.flatnonzero(held):

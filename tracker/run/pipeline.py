@@ -88,7 +88,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
         with Phase("offline pass", progress):
-            off = run_offline(result.measurements, result.candidates, result.L, params, cfg, online=result.online)
+            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params, cfg)
             if hand_model.applies(cfg, params, result.measurements):
                 result, off = _choose_hand_model(result, params, cfg, off)
         result = _with_offline(result, off, cfg.review.uncertain_margin)
@@ -121,9 +121,11 @@ def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig,
     result's (its hands are exported); the summary says which and why."""
     forks = cfg.measurements.image_worker == "auto"
 
+    L0 = _offline_start_L(result, params)
+
     def offline_of(meas: list) -> OfflineTrack:
-        cands = fork_map(lambda m: params.candidates(params.cparams, result.L, m), meas, enabled=forks)
-        return run_offline(meas, cands, result.L, params, cfg, online=result.online)
+        cands = fork_map(lambda m: params.candidates(params.cparams, L0, m), meas, enabled=forks)
+        return run_offline(meas, cands, L0, params, cfg)
 
     off, meas, choice = hand_model.choose_hand_model(result.measurements, params, cfg, off, offline_of,
                                                      lambda o: o.smoothed)
@@ -132,6 +134,12 @@ def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig,
         flags = [fl + tuple(f"hand-segment-combined:{side}" for side in combined_sides(m.wrists, wrist_rays_seen(m.ray_d)))
                  for fl, m in zip(flags, meas)]
     return replace(result, measurements=meas, hand_model=choice, flags=flags), off
+
+
+def _offline_start_L(result: RunResult, params) -> float:
+    """The offline pass's starting body scale: the warm-up's (settled before any online choice, so no
+    online-only setting reaches the offline pass), else the middle of the solver's window."""
+    return float(result.L_warmup) if result.L_warmup is not None else params.cparams.typical_L()
 
 
 def _with_offline(result: RunResult, off: OfflineTrack, max_margin: float) -> RunResult:
@@ -244,7 +252,8 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
                             "adds it for the native viewer", rec.n_frames, out, out)
             sink = RerunSink(out, recording_name=cfg.name, cameras=list(rec.cameras.values()),
                              primary=cfg.cameras.primary, stereo=cfg.cameras.stereo, fps=cfg.fps, images=images,
-                             write_footer=footer)
+                             write_footer=footer,   # keypoints alone (no frames): the 2D views at full resolution
+                             max_image_px=cfg.output.max_image_px if rec.frames else 0)
     except BaseException:
         rec.close()
         raise
@@ -262,18 +271,44 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
     return result
 
 
+def _size_text(n_bytes: float) -> str:
+    """``1234567`` -> ``"1.2 MB"`` (decimal units, as ``ls -h --si`` and file managers say)."""
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n_bytes >= scale:
+            return f"{n_bytes / scale:.1f} {unit}"
+    return f"{int(n_bytes)} B"
+
+
+def outputs_text(out: Path | None, exports: list[Path], *, frames: int, fps: float, images: bool = True) -> str:
+    """The lines after the summary of ``tracker run`` and ``tracker demo``: the recording's size and what
+    a 60 s take would reach at its rate (its bytes per frame so far x fps x 60; with ``images``, the key
+    that bounds it), the recording with how to open it, then each export."""
+    lines = []
+    if out is not None:
+        size = out.stat().st_size if out.is_file() else 0
+        if size and frames > 0:
+            per_frame = size / frames
+            hint = "; output.max_image_px bounds the images" if images else ""
+            lines.append(f"  recording size: {_size_text(size)} for {frames} frames ({_size_text(per_frame)} a frame; "
+                         f"a 60 s take at {fps:g} fps: about {_size_text(per_frame * fps * 60)}{hint})")
+        lines.append(f"  recording: {out}  (open with: tracker view {out})")
+    lines += [f"  export: {e}" for e in exports]
+    return "\n".join(lines)
+
+
 def command(args) -> int:
     cfg = load_config(args.config, args.set)
-    exports = _check_export_paths(args.export)
+    out = Path(args.out) if args.out else cfg.root / "recordings" / f"{cfg.name}.rrd"
+    if args.export:
+        exports = _check_export_paths(args.export)
+    else:   # as the demo: a CSV beside the .rrd unless --no-export
+        exports = [] if getattr(args, "no_export", False) else [out.with_suffix(".csv")]
     offline = cfg.tracking.mode == "offline" if args.offline is None else args.offline
     images = cfg.output.images and not args.no_images
-    out = Path(args.out) if args.out else cfg.root / "recordings" / f"{cfg.name}.rrd"
     result = run_to_files(cfg, out=out, exports=exports, offline=offline, images=images,
                           progress=not args.no_progress)
     print(format_summary(result.summary))
-    print(f"  recording: {out}")
-    for e in exports:
-        print(f"  export: {e}")
+    print(outputs_text(out, exports, frames=len(result.frames), fps=cfg.fps, images=images and bool(cfg.video.paths)))
     if result.interrupted:
         return 130
     check_tracked(result, cfg)

@@ -19,6 +19,7 @@ from typing import Callable, NamedTuple
 
 import cv2
 
+from tracker.review.drawing import logged_image_size
 from tracker.run.recording import Recording
 
 #: frames read ahead at most: 8 frames of 2 views of 640x480 hold about 15 MB
@@ -35,15 +36,22 @@ class ReadFrame(NamedTuple):
     jpegs: dict
 
 
-def jpeg_encoder(views: list[str], quality: int) -> Callable[[dict], dict]:
-    """A function (images per view -> JPEG bytes per view of ``views``) at ``quality`` (0-100)."""
+def jpeg_encoder(views: list[str], quality: int, max_px: int = 0) -> Callable[[dict], dict]:
+    """A function (images per view -> JPEG bytes per view of ``views``) at ``quality`` (0-100),
+    each image first downscaled (area interpolation) to its longest side at most ``max_px`` pixels
+    (``output.max_image_px``, ``review.drawing.logged_image_size``; 0 = full size). Only the
+    recording's copy is scaled: the images measured are the ones passed in, untouched."""
     params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)]
 
     def encode(images: dict) -> dict:
         out = {}
         for v in views:
-            if images.get(v) is not None:
-                ok, buf = cv2.imencode(".jpg", images[v], params)
+            img = images.get(v)
+            if img is not None:
+                size = logged_image_size((img.shape[1], img.shape[0]), max_px)
+                if size != (img.shape[1], img.shape[0]):
+                    img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)   # the array passed in is kept
+                ok, buf = cv2.imencode(".jpg", img, params)
                 out[v] = buf.tobytes() if ok else None
         return out
 

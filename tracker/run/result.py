@@ -47,6 +47,7 @@ class RunResult:
     calibration: dict | None = None  # the proportion calibration's verdict (run.offline.calibration_summary)
     hands: np.ndarray | None = None  # (T, 2, 3) measured hand centres (hand segment, offline runs), NaN unmeasured
     hand_model: object | None = None  # measurements.hand_segment = "auto": run.hand_model.HandModelChoice
+    L_warmup: float | None = None  # the warm-up's body scale (before any online choice; the offline pass's start)
 
     @property
     def final(self) -> np.ndarray:

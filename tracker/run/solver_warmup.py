@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 
 MESSAGE = "compiling the chain solver (first run only; 20-60 s on 2 cores, measured by benchmarks/first_run.py) ..."
 #: while the run waits on the compilation, a line at least this often (seconds), so it never looks hung
-PROGRESS_EVERY_S = 5.0
+PROGRESS_EVERY_S = 4.0
 
 _lock = threading.Lock()
 _state: "_Warmup | None" = None
@@ -82,6 +82,7 @@ def warm_solve(solve_chain) -> None:
     warm_candidates()
     warm_triangulation()
     warm_hand_detection()
+    warm_track_fit()
 
 
 def warm_candidates() -> None:
@@ -115,6 +116,28 @@ def warm_triangulation() -> None:
     triangulate(cams, np.stack([c.project(X) for c in cams]))
 
 
+def warm_track_fit() -> None:
+    """A two-frame refinement and a four-frame sequence fit: the track estimator's banded solver
+    (``tracker.choose.banded_lm``) that the offline pass calls."""
+    from tracker.choose.refine import refine_frames
+    from tracker.choose.sequence_fit import fit_sequence
+    from tracker.choose.track_fit import FitSettings
+    from tracker.geometry.camera import Camera
+
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    cams = [Camera("a", K, np.zeros(5), np.eye(3), np.zeros(3), (640, 480)),
+            Camera("b", K, np.zeros(5), np.eye(3), np.array([-0.3, 0.0, 0.0]), (640, 480))]
+    pose = np.array([[-0.35, 0.4, 2.0], [-0.3, 0.2, 2.0], [-0.2, 0.0, 2.0], [0.2, 0.0, 2.0], [0.3, 0.2, 2.0],
+                     [0.35, 0.4, 2.0], [0.0, 0.0, 2.0]])
+    track = np.stack([pose + 0.01 * t for t in range(4)])
+    uv = np.stack([np.stack([c.project(X) for c in cams]) for X in track])     # (4, 2, 7, 2)
+    bones = np.full(5, 0.3)
+    refine_frames(track[:2] + 0.01, cams, uv[:2], 2.0, bones, 0.02, prior_mean=track[:2],
+                  prior_cov=np.broadcast_to(np.eye(3) * 1e-4, (7, 3, 3)).copy())
+    fit_sequence(track + 0.01, np.ones(4, bool), cams, uv,
+                 FitSettings(pixel_std_px=2.0, bone_m=np.full(6, 0.3), bone_std_m=0.02, accel_std_m=0.01))
+
+
 def warm_hand_detection() -> None:
     """One hand detection on a small image with a skin-coloured patch: the search mask's compiled loop
     (``tracker.measure.detector_kernels``) that hands mode calls on every frame."""
@@ -126,8 +149,9 @@ def warm_hand_detection() -> None:
 
 
 def entry_kernels() -> tuple:
-    """The numba dispatchers a solve call enters (their callees are compiled with them), and the
-    triangulation's (:func:`warm_triangulation`)."""
+    """The numba dispatchers a solve call enters (their callees are compiled with them), the
+    triangulation's (:func:`warm_triangulation`) and the track estimator's (:func:`warm_track_fit`)."""
+    from tracker.choose.banded_lm import band_normal_equations, band_solve, band_width
     from tracker.choose.bone_gn_kernel import bone_gn
     from tracker.geometry.chain_grid import _solve_serial
     from tracker.geometry.chain_inputs import _check_numeric
@@ -137,7 +161,7 @@ def entry_kernels() -> tuple:
     from tracker.measure.detector_kernels import search_keep
 
     return (_solve_serial, _check_numeric, open_chain_kernel, pose_terms, bone_gn, refine_points, dlt_centred,
-            search_keep)
+            search_keep, band_solve, band_normal_equations, band_width)
 
 
 def cache_is_warm(kernels: tuple | None = None) -> bool:

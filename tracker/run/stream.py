@@ -103,6 +103,7 @@ class StreamPass:
         self.width_wait: list = []   # the measurements not yet in ``widths``
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
         self.jpeg_quality = int(cfg.output.jpeg_quality)
+        self.max_image_px = int(cfg.output.max_image_px)
         if sink is not None:
             for w in rec.warnings:
                 sink.log_event(0, "WARN", w)
@@ -231,7 +232,7 @@ class StreamPass:
         """The JPEG encoder of the logged views (images -> bytes), or None when no JPEGs are logged."""
         if self.sink is None or not self.images:
             return None
-        return jpeg_encoder(self.logged_views, self.jpeg_quality)
+        return jpeg_encoder(self.logged_views, self.jpeg_quality, self.max_image_px)
 
     def step(self, t: int, frame_read: ReadFrame | MeasuredFrame | None = None) -> None:
         """Read (unless ``frame_read`` holds frame ``t`` read ahead, or read and image-measured
@@ -283,7 +284,8 @@ class StreamPass:
         return RunResult(np.arange(n), self.online[:n], None, None, self.online_idx[:n], None, self.cand_seq,
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
                          cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
-                         keypoints_px=self.keypoints_px[:n])
+                         keypoints_px=self.keypoints_px[:n],
+                         L_warmup=None if self.setup is None else self.setup.L_ref)
 
 
 def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool, n_frames: int,
