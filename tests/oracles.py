@@ -18,15 +18,10 @@ import math
 
 import numpy as np
 
-from tracker.choose.online_refine import GN_STEPS
-from tracker.geometry.skeleton import BONES, Joint
+from tracker.choose.online_refine import GN_STEPS, bone_problem
+from tracker.geometry.skeleton import Joint
 
 # --- the bone projection (tracker.choose.online_refine / bone_gn_kernel) ---------------------------
-
-_N_J = 7
-_IA = np.array([b[0] for b in BONES])
-_IB = np.array([b[1] for b in BONES])
-
 
 def bone_gn_numpy(mu: np.ndarray, Ci: np.ndarray, ia: np.ndarray, ib: np.ndarray, lb: np.ndarray, w: float,
                   steps: int) -> np.ndarray:
@@ -65,29 +60,15 @@ def bone_gn_numpy(mu: np.ndarray, Ci: np.ndarray, ia: np.ndarray, ib: np.ndarray
 
 def project_bones_numpy(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
                         steps: int = GN_STEPS) -> np.ndarray:
-    """``tracker.choose.online_refine.project_bones`` with its steps in :func:`bone_gn_numpy` (what
-    ``project_bones(..., kernel=False)`` ran): the reference the kernel path is compared with."""
+    """``tracker.choose.online_refine.project_bones`` with its steps in :func:`bone_gn_numpy` (the
+    same problem, ``online_refine.bone_problem``): the reference the kernel path is compared with."""
     x0 = np.asarray(joints, dtype=np.float64)
-    ok = np.isfinite(x0).all(axis=1)
-    b = np.asarray(bones6, dtype=np.float64)
-    use = ok[_IA] & ok[_IB] & np.isfinite(b)
-    if not use.any():
+    pb = bone_problem(x0, cov, bones6)
+    if pb is None:
         return x0.copy()
-    free = np.flatnonzero(ok)
-    pos = -np.ones(_N_J, int)
-    pos[free] = np.arange(free.size)
-    rows = (3 * free[:, None] + np.arange(3)).ravel()
-    C = np.asarray(cov, dtype=np.float64)
-    C = np.array(C) if free.size == _N_J else C[np.ix_(rows, rows)]
-    try:
-        Ci = np.linalg.inv(C + np.eye(rows.size) * 1e-12 * max(np.trace(C), 1e-12))
-    except np.linalg.LinAlgError:
-        return x0.copy()
-    mu = x0[free].ravel()
-    ia, ib, lb = pos[_IA[use]], pos[_IB[use]], b[use]
-    th = bone_gn_numpy(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, steps)
+    free, mu, Ci, ia, ib, lb = pb
     out = x0.copy()
-    out[free] = th.reshape(-1, 3)
+    out[free] = bone_gn_numpy(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, steps).reshape(-1, 3)
     return out
 
 

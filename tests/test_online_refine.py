@@ -192,9 +192,9 @@ def test_project_bones_agrees_with_the_numpy_oracle(seed, var, hidden):
     assert np.abs(got - joints)[np.isfinite(joints)].max() > 1e-6   # it did move
 
 
-def test_project_bones_falls_back_to_lu_where_cholesky_fails():
+def test_project_bones_keeps_the_estimate_where_the_covariance_is_not_psd():
     """A covariance that is not positive semi-definite: the kernel's Cholesky stops at a pivot
-    that is not positive and the steps run with numpy's LU, the oracle's bits exactly."""
+    that is not positive, and the estimate comes back unchanged (its cost has no minimum)."""
     rng = np.random.default_rng(3)
     joints = POSE + rng.normal(scale=0.05, size=POSE.shape)
     bones = np.array([np.linalg.norm(POSE[a] - POSE[b]) for a, b in BONES]) * 1.1
@@ -202,8 +202,7 @@ def test_project_bones_falls_back_to_lu_where_cholesky_fails():
         mu, Ci = joints.ravel(), np.linalg.inv(cov + np.eye(21) * 1e-12 * max(np.trace(cov), 1e-12))
         ia, ib = np.array([a for a, _ in BONES]), np.array([b for _, b in BONES])
         assert not bone_gn(mu, Ci, ia, ib, bones, 100.0, GN_STEPS)[1]   # the kernel gives up
-        got = project_bones(joints, cov, bones, 0.01)
-        assert got.tobytes() == project_bones_numpy(joints, cov, bones, 0.01).tobytes()
+        np.testing.assert_array_equal(project_bones(joints, cov, bones, 0.01), joints)
 
 
 def test_project_bones_keeps_nan_joints_and_nan_bones():

@@ -11,7 +11,7 @@ Its plain-numpy reference, ``bone_gn_numpy`` in ``tests/oracles.py`` (tests/test
 compares ``project_bones`` with it), solves with LAPACK's LU; the two agree to rounding (~1e-15 m).
 The result is only reported (the filter keeps its own posterior), so no choice depends on those
 last bits. Where a Cholesky pivot is not positive (a covariance that is not positive
-semi-definite), ``project_bones`` runs the same steps with numpy's LU (``online_refine._gn_lu``).
+semi-definite), it returns ``ok = False`` and ``project_bones`` keeps the estimate as it is.
 """
 
 from __future__ import annotations

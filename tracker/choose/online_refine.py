@@ -40,50 +40,33 @@ _IA = np.array([b[0] for b in BONES])
 _IB = np.array([b[1] for b in BONES])
 
 
-def _gn_lu(mu: np.ndarray, Ci: np.ndarray, ia: np.ndarray, ib: np.ndarray, lb: np.ndarray, w: float,
-           steps: int) -> np.ndarray:
-    """:func:`project_bones`' Gauss-Newton with numpy's LU, only where ``bone_gn_kernel.bone_gn``'s
-    Cholesky meets a pivot that is not positive (``Ci + Jb^T Jb`` not numerically positive definite:
-    a covariance that is not positive semi-definite; for a valid one the regularisation of ``Ci``
-    keeps the pivots positive: no frame of the tests' online runs gets here). LU solves such a
-    system too, as the numpy version the kernel replaced did. theta (3 F,) from mu (3 F,), inverse
-    covariance Ci, bones at F-positions ia, ib with lengths lb (metres), weight w = 1 / bone_std_m.
-    (The kernel's reference in the tests is ``tests/oracles.py``.)"""
-    th = mu.copy()
-
-    def terms(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        P = t.reshape(-1, 3)
-        d = P[ia] - P[ib]
-        n = np.sqrt(np.add.reduce(d * d, axis=1))              # np.linalg.norm(d, axis=1), its arithmetic
-        np.maximum(n, 1e-9, out=n)
-        r = (n - lb) * w                                       # (nb,) bone residuals, sigma units
-        e = t - mu
-        return r, d / n[:, None] * w, float(e @ Ci @ e + r @ r)
-
-    r, u, cost = terms(th)
-    kk = np.arange(lb.size)[:, None]
-    ca, cb = 3 * ia[:, None] + np.arange(3), 3 * ib[:, None] + np.arange(3)
-    Jb = np.zeros((lb.size, th.size))                          # d r / d theta (a != b: no overlap)
-    for _ in range(steps):
-        Jb[kk, ca] = u                                         # the same entries every step
-        Jb[kk, cb] = -u
-        step = np.linalg.solve(Ci + Jb.T @ Jb, Ci @ (th - mu) + Jb.T @ r)
-        for _ in range(6):                                     # backtracking: the cost never rises
-            r2, u2, c2 = terms(th - step)
-            if c2 <= cost:
-                th, r, u, cost = th - step, r2, u2, c2
-                break
-            step = 0.5 * step
-        else:
-            break
-    return th
-
-
 def _nanmean(b: np.ndarray) -> float:
     """``float(np.nanmean(b))`` of a 1-D array with a finite value, the same bits (numpy's sum of the
     values with NaN as 0, over their count) without its overheads."""
     nan = np.isnan(b)
     return float(np.where(nan, 0.0, b).sum() / (b.size - int(nan.sum())))
+
+
+def bone_problem(x0: np.ndarray, cov: np.ndarray, bones6: np.ndarray):
+    """:func:`project_bones`' problem: (free joint indices, mu (3 F,) metres, the inverse covariance
+    (3 F, 3 F) regularised, bone ends ia, ib at F-positions, lengths lb metres), or None where nothing
+    is to be moved (no bone with both joints estimated, or a singular covariance)."""
+    ok = np.isfinite(x0).all(axis=1)
+    b = np.asarray(bones6, dtype=np.float64)
+    use = ok[_IA] & ok[_IB] & np.isfinite(b)
+    if not use.any():
+        return None
+    free = np.flatnonzero(ok)
+    pos = -np.ones(N_J, int)
+    pos[free] = np.arange(free.size)
+    rows = (3 * free[:, None] + np.arange(3)).ravel()
+    C = np.asarray(cov, dtype=np.float64)
+    C = np.array(C) if free.size == N_J else C[np.ix_(rows, rows)]
+    try:
+        Ci = np.linalg.inv(C + np.eye(rows.size) * 1e-12 * max(np.trace(C), 1e-12))
+    except np.linalg.LinAlgError:
+        return None
+    return free, x0[free].ravel(), Ci, pos[_IA[use]], pos[_IB[use]], b[use]
 
 
 def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
@@ -102,32 +85,20 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     (7, 3) world metres: ``argmin_P (P - joints)^T cov^-1 (P - joints) + sum_b ((|P_a - P_b| - l_b) /
     bone_std_m)^2`` over the estimated joints, by ``steps`` Gauss-Newton steps from ``joints``, each
     halved until the cost does not rise
-    (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints). The steps run in
-    ``bone_gn_kernel`` (Cholesky; numpy's LU only where Cholesky fails, see :func:`_gn_lu`); its
-    plain-numpy reference (LU) is ``tests/oracles.py``, the two agree to rounding.
+    (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints, or when ``cov`` is
+    not positive semi-definite). The steps run in ``bone_gn_kernel`` (Cholesky); its plain-numpy
+    reference (LU) is ``tests/oracles.py``, the two agree to rounding.
     """
     x0 = np.asarray(joints, dtype=np.float64)
-    ok = np.isfinite(x0).all(axis=1)
-    b = np.asarray(bones6, dtype=np.float64)
-    use = ok[_IA] & ok[_IB] & np.isfinite(b)
-    if not use.any():
+    pb = bone_problem(x0, cov, bones6)
+    if pb is None:
         return x0.copy()
-    free = np.flatnonzero(ok)
-    pos = -np.ones(N_J, int)
-    pos[free] = np.arange(free.size)
-    rows = (3 * free[:, None] + np.arange(3)).ravel()
-    C = np.asarray(cov, dtype=np.float64)
-    C = np.array(C) if free.size == N_J else C[np.ix_(rows, rows)]
-    try:
-        Ci = np.linalg.inv(C + np.eye(rows.size) * 1e-12 * max(np.trace(C), 1e-12))
-    except np.linalg.LinAlgError:
+    free, mu, Ci, ia, ib, lb = pb
+    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, int(steps))
+    if not ok_k:
+        # a Cholesky pivot not positive: the covariance is not positive semi-definite, so the cost has
+        # no minimum to move to; the estimate stays as it is, as with a singular covariance
         return x0.copy()
-    mu = x0[free].ravel()
-    ia, ib, lb = pos[_IA[use]], pos[_IB[use]], b[use]
-    w = 1.0 / bone_std_m
-    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, w, int(steps))
-    if not ok_k:   # a Cholesky pivot not positive
-        th = _gn_lu(mu, Ci, ia, ib, lb, w, steps)
     out = x0.copy()
     out[free] = th.reshape(-1, 3)
     return out
