@@ -7,7 +7,7 @@ Primary mode decides it with :func:`primary_body` (the defaults, the calibrated 
 proportions compete in :func:`tracker.choose.scale.choose_scale`, the shoulder width used where
 its L closes this person's chains: :func:`scale_with_width`); all-views with :func:`all_views_body`
 (the proportions calibrated on the triangulated joints). The solver's L window is then narrowed
-around the decided L by one rule, :func:`narrowed`.
+around the decided L by one rule, :func:`narrowed`, never beyond the window it had.
 """
 
 from __future__ import annotations
@@ -67,10 +67,15 @@ class BodyModel:
 def narrowed(cparams: CandidateParams, props: Proportions, L: float, window: float | None = None) -> CandidateParams:
     """``cparams`` with ``props`` and the solver's L window ``window`` (relative; None: ``L_WINDOW``) around ``L``.
 
-    The one narrowing rule, shared by the offline pass and the warm-up.
+    The one narrowing rule, shared by the offline pass and the warm-up. The new window lies within
+    the one ``cparams`` searched (``solver_L_range``: the configured height range with the
+    keypoints' margin), so no stage searches an L the recording's range excludes; an ``L`` outside
+    it is first moved to its nearest end.
     """
     window = L_WINDOW if window is None else float(window)
-    return replace(cparams, proportions=props, L_range=(L / (1.0 + window), L * (1.0 + window)))
+    lo0, hi0 = cparams.solver_L_range()
+    L = min(max(float(L), lo0), hi0)
+    return replace(cparams, proportions=props, L_range=(max(L / (1.0 + window), lo0), min(L * (1.0 + window), hi0)))
 
 
 def reach(cands: list[FrameCandidates]) -> int:

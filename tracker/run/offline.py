@@ -146,7 +146,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # a child computes them while this one smooths and refines (a failure here: the object's end stops it)
     review = Forked(review_of, enabled=forks)
     smoothed = smooth_track(joints, valid, tparams)
-    L = _track_L(cands, idx, body, cfg, primary_mode)
+    L = _track_L(cands, idx, body, cfg, primary_mode, params.cparams.solver_L_range())
     L_fit = L if L is not None else L_stream
     use_fit = _sequence_fit_applies(cfg, params, smoothed)
 
@@ -241,11 +241,12 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
 
 
 def _track_L(cands: list[FrameCandidates], idx: np.ndarray, body: BodyModel, cfg: RecordingConfig,
-             primary_mode: bool) -> float | None:
+             primary_mode: bool, window: tuple[float, float]) -> float | None:
     """The offline track's body scale: the median L of the chosen candidates (None: no frame chose
     one with an L); all-views: the MAP within the scale prior (the triangulated joints' depth errors
     inflate every bone on a narrow rig: L 1.5-1.9 for a true 0.8-1.0, ``choose.scale_prior``), or 1
-    with the person's bones given (benchmarks/README.md "Session 11")."""
+    with the person's bones given (benchmarks/README.md "Session 11"). Always within ``window``, the
+    solver's L window (the configured height range with the keypoints' margin)."""
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     scale_prior = body_scale_prior(cfg)
@@ -253,7 +254,7 @@ def _track_L(cands: list[FrameCandidates], idx: np.ndarray, body: BodyModel, cfg
         L = scale_prior.map_L(L, body.L_log_std)
     if cfg.skeleton.known_bones and not primary_mode and L is not None:
         L = 1.0
-    return L
+    return None if L is None else min(max(L, window[0]), window[1])
 
 
 def _covered(refined: np.ndarray, joints: np.ndarray, idx: np.ndarray, need: np.ndarray,

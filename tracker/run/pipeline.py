@@ -42,6 +42,7 @@ from tracker.run.result import RunResult
 from tracker.run.stages import hand_coverage
 from tracker.run.stream import stream
 from tracker.run.summary import (
+    L_edge_line,
     export_result,
     format_hands,
     format_summary,
@@ -110,6 +111,8 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         # said as a problem when fewer than 90 % of the hands seen by both views were measured (issue 13's target)
         (log.warning if (hands["share"] or 0.0) < 0.9 else log.info)("%s", format_hands(hands).strip())
     summary.update(evaluation_summary(ev))
+    if L_edge_line(summary):   # the data contradict the configured range: said as a problem
+        log.warning("%s", L_edge_line(summary))
     return replace(result, summary=summary)
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from tracker.geometry.skeleton import JOINT_NAMES, Joint, Proportions
 from tracker.io.config import RecordingConfig
 from tracker.run.evaluation import TRACK_LABELS
+from tracker.run.params import candidate_params
 from tracker.run.result import RunResult
 
 ARM_JOINTS = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
@@ -92,6 +93,31 @@ def flag_counts(flags) -> tuple[int, dict[str, int]]:
     return sum(1 for k in kinds if k), dict(Counter(k for ks in kinds for k in ks))
 
 
+#: an L within this relative distance of the solver's window's end sits at the edge: the data may
+#: point beyond the configured height range
+L_EDGE_REL = 0.01
+
+
+def L_window_figures(L: float, cfg: RecordingConfig) -> dict:
+    """``L_window``: the L window the configured height range allows (the solver's: the range with
+    the keypoints' margin, ``CandidateParams.solver_L_range``), and ``L_at_window_edge``: whether L
+    lies within ``L_EDGE_REL`` of an end of it (the person may be outside the range)."""
+    lo, hi = candidate_params(cfg).solver_L_range()
+    edge = bool(np.isfinite(L) and (L <= lo * (1.0 + L_EDGE_REL) or L >= hi / (1.0 + L_EDGE_REL)))
+    return {"L_window": [round(lo, 4), round(hi, 4)], "L_at_window_edge": edge}
+
+
+def L_edge_line(s: dict) -> str:
+    """The summary's line for an L at the edge of its window ("" when it is not)."""
+    if not s.get("L_at_window_edge"):
+        return ""
+    lo, hi = s["L_window"]
+    h = s.get("height_range_cm") or ["?", "?"]
+    return (f"L {s['L']:.4f} is at the edge of the window the height range allows (L {lo:.3f}-{hi:.3f}: "
+            f"{h[0]:g}-{h[1]:g} cm with the keypoints' margin): this person may be outside the range, so the scale "
+            "and the bones are doubtful; widen skeleton.height_min_cm / skeleton.height_max_cm")
+
+
 def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     """The run's summary figures (JSON-able). ``frames_flagged`` and ``flags`` are the final track's
     (:func:`final_flags`); after an offline pass ``online_frames_flagged`` and ``online_flags`` are the
@@ -111,6 +137,8 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "flags": counts,
         "L": round(result.L, 5) if np.isfinite(result.L) else None,
         "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
+        **L_window_figures(result.L, cfg),
+        "height_range_cm": [float(cfg.skeleton.height_min_cm), float(cfg.skeleton.height_max_cm)],
         "proportions_cm": _props(result.proportions),
         "proportions_default_cm": _props(result.proportions_default),
         # the person's bones as tracked, L * proportions (a detector's keypoints sit inside the
@@ -252,6 +280,8 @@ def _scale_lines(s: dict) -> list[str]:
         if s.get("bones_cm"):
             bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
         out.append(f"L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
+        if L_edge_line(s):
+            out.append(L_edge_line(s))
     cal = s.get("calibration") or {}
     if cal.get("scale"):
         out.append("scale: " + cal["scale"])

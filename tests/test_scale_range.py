@@ -1,0 +1,75 @@
+"""Every L a run uses and exports lies within the window its configured height range allows, and a
+run whose data push L to that window's edge says so (issue 26, part 1)."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from tracker.choose.body_model import narrowed
+from tracker.choose.candidates import CandidateParams
+from tracker.io.config import load_config
+from tracker.run.pipeline import run
+from tracker.run.summary import format_summary
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+from tracker.synthetic.writer import write_recording
+
+
+@pytest.mark.parametrize("L", [0.3, 0.70, 0.9, 1.3, 5.0])
+@pytest.mark.parametrize("window", [0.06, 0.15])
+def test_the_narrowed_window_never_leaves_the_solvers(L, window):
+    cp = CandidateParams()
+    lo0, hi0 = cp.solver_L_range()
+    lo, hi = narrowed(cp, cp.proportions, L, window).L_range
+    assert lo0 <= lo < hi <= hi0, (lo, hi)
+
+
+def _recording(tmp_path, height_cm: float, joints: str):
+    seq = make_sequence(RigSpec(baseline_m=0.3, distance_m=2.5), MotionSpec(frames=40, height_cm=height_cm),
+                        pixel_noise_px=1.0, seed=4)
+    return load_config(write_recording(seq, tmp_path, images=False, name="h"), [f"measurements.joints={joints}"])
+
+
+@pytest.mark.parametrize("joints", ["primary", "all-views"])
+def test_a_person_below_the_range_keeps_L_in_the_window(tmp_path, joints):
+    """A 110 cm person (L 0.61) against the default 150-200 cm (the window is L 0.725-1.278): the
+    run's L stays in the window, and so does every L its offline pass searched (the narrowed
+    window). The triangulated candidates' own L (all-views) is a measurement and is not bounded."""
+    cfg = _recording(tmp_path, 110.0, joints)
+    res = run(cfg, sink=None, offline=True, images=False)
+    lo, hi = res.summary["L_window"]
+    assert lo - 1e-9 <= res.L <= hi + 1e-9
+    if joints == "primary":   # the chain solver's roots: within the window it searched
+        Ls = np.array([c.L[i] for c, i in zip(res.candidates, res.offline_index) if i >= 0])
+        assert Ls.size and np.all((Ls >= lo - 1e-9) & (Ls <= hi + 1e-9))
+
+
+@pytest.mark.parametrize("joints", [
+    pytest.param("primary", marks=pytest.mark.xfail(strict=True, reason=(
+        "primary mode finds a wrong branch's L inside the window for a person outside the range, and no "
+        "check of the data says so yet (issue 26, part 2: the verdict)"))),
+    "all-views"])
+def test_a_person_below_the_range_is_said_to_be_at_the_edge(tmp_path, caplog, joints):
+    """All-views measures this person's L (0.6) from the triangulated bones: held at the window's
+    end, the run says that the data point outside the configured range, in the summary and as a
+    WARNING."""
+    cfg = _recording(tmp_path, 110.0, joints)
+    with caplog.at_level(logging.WARNING, logger="tracker"):
+        res = run(cfg, sink=None, offline=True, images=False)
+    assert res.summary["L_at_window_edge"] is True
+    text = format_summary(res.summary)
+    assert "is at the edge of the window the height range allows" in text and "150-200 cm" in text, text
+    assert any("at the edge of the window" in r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING)
+
+
+def test_a_person_inside_the_range_is_not_at_the_edge(tmp_path, caplog):
+    cfg = _recording(tmp_path, 175.0, "all-views")
+    with caplog.at_level(logging.WARNING, logger="tracker"):
+        res = run(cfg, sink=None, offline=True, images=False)
+    assert res.summary["L_at_window_edge"] is False
+    assert "at the edge" not in format_summary(res.summary)
+    assert not any("at the edge" in r.getMessage() for r in caplog.records)
