@@ -23,6 +23,7 @@ from tracker.io.keypoints import KEYPOINT_NAMES, MODELS, OpenPoseSequence, open_
 from tracker.measure import pose_detector
 from tracker.measure.pose_detector import BODY25_NAMES, MP_TO_BODY25, N_BODY25, landmarks_to_body25
 from tracker.run import detect
+from detector_fakes import FakeDetector
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 W, H, N = 64, 48, 6
@@ -184,7 +185,7 @@ def _video(path: Path, n: int = N) -> Path:
     return path
 
 
-class FakeDetector:
+class CountingDetector(FakeDetector):
     """Counts what it is asked; a person at a fixed place, except in frame 1 (nobody)."""
 
     made = 0
@@ -192,33 +193,20 @@ class FakeDetector:
 
     def __init__(self) -> None:
         type(self).made += 1
-        self.version = "fake"
 
-    def detect_frames(self, frames, on_frame=None):
-        uvs, confs = [], []
-        for t, img in enumerate(frames):
-            type(self).frames += 1
-            uv = np.tile(np.array([[10.0 + t, 20.0]]), (N_BODY25, 1)) + np.arange(N_BODY25)[:, None]
-            conf = np.full(N_BODY25, 0.9 if img is not None and t != 1 else 0.0)
-            uvs.append(np.where(conf[:, None] > 0, uv, np.nan))
-            confs.append(conf)
-            if on_frame:
-                on_frame(t)
-        return np.stack(uvs), np.stack(confs)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        pass
+    def frame(self, t: int, image):
+        type(self).frames += 1
+        uv = np.tile(np.array([[10.0 + t, 20.0]]), (N_BODY25, 1)) + np.arange(N_BODY25)[:, None]
+        conf = np.full(N_BODY25, 0.9 if image is not None and t != 1 else 0.0)
+        return np.where(conf[:, None] > 0, uv, np.nan), conf
 
 
 @pytest.fixture
 def fake(monkeypatch):
-    FakeDetector.made = FakeDetector.frames = 0
-    monkeypatch.setattr(detect, "make_detector", FakeDetector)
+    CountingDetector.made = CountingDetector.frames = 0
+    monkeypatch.setattr(detect, "make_detector", CountingDetector)
     monkeypatch.setattr(detect, "usable_cores", lambda: 1)   # the fake lives in this process only
-    return FakeDetector
+    return CountingDetector
 
 
 def _cfg(tmp_path: Path, videos: dict[str, str]):

@@ -17,6 +17,7 @@ from tracker.cli import _build_parser, main
 from tracker.errors import ConfigError, MediaError
 from tracker.io.config import load_config
 from tracker.run import quick_config as qc
+from detector_fakes import FakeDetector
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 W, H = 64, 48
@@ -235,36 +236,23 @@ def test_a_config_alone_still_runs_through_the_normal_path(monkeypatch):
 E2E_FRAMES = 20
 
 
-class ShippedKeypoints:
+class ShippedKeypoints(FakeDetector):
     """A detector that returns the shipped OpenPose keypoints of the views, in the order they are detected."""
 
     views: ClassVar[list[str]] = []
 
     def __init__(self) -> None:
-        self.version = "fake"
-        self.view = type(self).views.pop(0)
-
-    def detect_frames(self, frames, on_frame=None):
         from tracker.io.keypoints import MODELS, OpenPoseSequence
 
-        seq = OpenPoseSequence(SHARED / "pose" / f"{self.view.replace('_', '')}_json", "BODY_25B", 0.0)
-        rows = list(MODELS["BODY_25"][1])
-        uvs, confs = [], []
-        for t, _img in enumerate(frames):
-            uv9, conf9 = seq.read(t)
-            uv, conf = np.full((25, 2), np.nan), np.zeros(25)
-            uv[rows], conf[rows] = uv9, np.nan_to_num(conf9)
-            uvs.append(uv)
-            confs.append(conf)
-            if on_frame:
-                on_frame(t)
-        return np.stack(uvs), np.stack(confs)
+        self.view = type(self).views.pop(0)
+        self.seq = OpenPoseSequence(SHARED / "pose" / f"{self.view.replace('_', '')}_json", "BODY_25B", 0.0)
+        self.rows = list(MODELS["BODY_25"][1])
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        pass
+    def frame(self, t: int, image):
+        uv9, conf9 = self.seq.read(t)
+        uv, conf = np.full((25, 2), np.nan), np.zeros(25)
+        uv[self.rows], conf[self.rows] = uv9, np.nan_to_num(conf9)
+        return uv, conf
 
 
 def _first_frames(src: Path, dst: Path, n: int) -> Path:
