@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from tracker.geometry.skeleton import Proportions
+from tracker.io.config import SkeletonConfig
 from tracker.run.result import RunResult
 from tracker.run.summary import (
     NO_ESTIMATE,
@@ -125,7 +126,7 @@ def test_the_final_tracks_flags_leave_out_the_online_trackers_own():
     the offline pass's bridged/held/fallback-wide and its frames without an estimate."""
     flags = [("warm-up",), ("warm-up", "coast"), ("startup", "reinit"), ("coast", "no-candidate", "no-solution"),
              ("coast", "bridged"), ("view-ended:cam1", "lost"), ("fallback-wide",), (), ("held", "coast")]
-    cfg = SimpleNamespace(name="r", reference=SimpleNamespace(path=None))
+    cfg = SimpleNamespace(name="r", reference=SimpleNamespace(path=None), skeleton=SkeletonConfig(), limits={})
     s = summarize(_result(flags), cfg)
     assert s["frames_flagged"] == 4 and s["flags"] == {"bridged": 1, "view-ended": 1, "fallback-wide": 1, "held": 1,
                                                        NO_ESTIMATE: 1}
@@ -144,5 +145,5 @@ def test_the_final_tracks_flags_leave_out_the_online_trackers_own():
 
 def test_two_views_flagged_in_one_frame_count_the_frame_once():
     s = summarize(_result([("view-ended:cam1", "view-ended:cam2"), ()] + [()]),
-                  SimpleNamespace(name="r", reference=SimpleNamespace(path=None)))
+                  SimpleNamespace(name="r", reference=SimpleNamespace(path=None), skeleton=SkeletonConfig(), limits={}))
     assert s["flags"] == {"view-ended": 1, NO_ESTIMATE: 1} and s["frames_flagged"] == 2

@@ -30,7 +30,11 @@ log = logging.getLogger(__name__)
 L_WINDOW = 0.06
 #: the online tracker after a warm-up that used the shoulder width: its L window around that L
 #: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up": 0.10 and
-#: 0.15 against the whole range; wider than the offline pass's, the 30 frames' width is a few % off)
+#: 0.15 against the whole range; wider than the offline pass's, the 30 frames' width is a few % off).
+#: It may reach beyond the solver's window: held within it, the online track in primary mode got worse
+#: (real pairs: median b 104.9 -> 109.3 mm, one pair 74.8 -> 119.9 mm; benchmarks/README.md "Session
+#: 13"), so the person's keypoint L there lies near the window's end; issue 26 is to settle what the
+#: height range bounds
 ONLINE_L_WINDOW = 0.15
 #: primary mode: the shoulder width fixes the scale choice's L only when the L window narrowed around
 #: it gives candidates on at least this share of the frames the streaming pass has candidates on
@@ -64,15 +68,19 @@ class BodyModel:
     bone_rel_spread: float | None = None
 
 
-def narrowed(cparams: CandidateParams, props: Proportions, L: float, window: float | None = None) -> CandidateParams:
+def narrowed(cparams: CandidateParams, props: Proportions, L: float, window: float | None = None, *,
+             within_solver: bool = True) -> CandidateParams:
     """``cparams`` with ``props`` and the solver's L window ``window`` (relative; None: ``L_WINDOW``) around ``L``.
 
     The one narrowing rule, shared by the offline pass and the warm-up. The new window lies within
     the one ``cparams`` searched (``solver_L_range``: the configured height range with the
     keypoints' margin), so no stage searches an L the recording's range excludes; an ``L`` outside
-    it is first moved to its nearest end.
+    it is first moved to its nearest end. ``within_solver=False`` (the online tracker's window
+    only) leaves the window whole around ``L``: see :data:`ONLINE_L_WINDOW`.
     """
     window = L_WINDOW if window is None else float(window)
+    if not within_solver:
+        return replace(cparams, proportions=props, L_range=(L / (1.0 + window), L * (1.0 + window)))
     lo0, hi0 = cparams.solver_L_range()
     L = min(max(float(L), lo0), hi0)
     return replace(cparams, proportions=props, L_range=(max(L / (1.0 + window), lo0), min(L * (1.0 + window), hi0)))
@@ -92,13 +100,19 @@ def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width
     used when the window :func:`narrowed` around the chosen L gives candidates
     (``candidates_with(cparams, L_prior)``) on at least ``WIDTH_MIN_REACH`` of ``stream_reach``
     frames (else a shoulder-to-arm ratio unlike the hypotheses' leaves nearly every frame without
-    a candidate), else the choice is made again without it. Returns (the choice or None, the
+    a candidate) and its L lies in the solver's window, else the choice is made again without it.
+    Returns (the choice or None, the
     narrowed parameters and candidates where the width was used, else None).
     """
     for w in ((width_m, None) if width_m is not None else (None,)):
         pick = choose(w)
         if w is None or pick is None:
             return pick, None
+        lo0, hi0 = cparams.solver_L_range()
+        if not lo0 <= pick.L <= hi0:   # outside the height range's window: not this person's scale there
+            log.info("primary-mode scale: the shoulder width's L %.4f is outside the window L %.3f-%.3f; not used",
+                     pick.L, lo0, hi0)
+            continue
         cp_w = narrowed(cparams, pick.proportions, pick.L)
         cands_w = candidates_with(cp_w, pick.L)
         if reach(cands_w) >= WIDTH_MIN_REACH * stream_reach:

@@ -107,7 +107,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     # and is lost); the width's L is narrowed to ONLINE_L_WINDOW around it
     cp = cparams if props == cparams.proportions else replace(cparams, proportions=props)
     if window is not None:
-        cp = narrowed(cp, props, L_ref, window)
+        cp = narrowed(cp, props, L_ref, window, within_solver=False)   # see body_model.ONLINE_L_WINDOW
     if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
         meas = relocate_neck(meas, camera, corr)
     else:
