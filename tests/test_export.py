@@ -76,6 +76,57 @@ def test_json_content(tmp_path):
     assert d["frames"][0]["time_s"] == 0.0
 
 
+def _sigma(T: int = 4) -> np.ndarray:
+    """A per-joint column (T, 7): frame t, joint j -> (t + 1) / 1000 + j / 1e5 metres; NaN at frame 1's LWrist."""
+    s = (np.arange(T)[:, None] + 1) / 1000 + np.arange(7)[None] / 1e5
+    s[1, 5] = np.nan
+    return s
+
+
+def test_per_joint_column_csv_row_carries_its_joints_own_value(tmp_path):
+    """A (T, 7) column: each joint's CSV row holds that joint's value (empty for NaN), after the
+    per-frame columns in the header's order; the TRC does not change."""
+    frames, joints = track()
+    p = tmp_path / "out.csv"
+    ex.export(p, frames, joints, columns={**columns(), "sigma_m": _sigma()}, fps=60, meta={})
+    lines = p.read_text().splitlines()
+    assert lines[0] == "frame,joint,x,y,z,time_s,branch,L,residual,mode,flags,index,sigma_m"
+    rows = list(csv.DictReader(lines))
+    sig = _sigma()
+    for r in rows:
+        t, j = int(r["frame"]), JOINT_NAMES.index(r["joint"])
+        assert r["sigma_m"] == ("" if np.isnan(sig[t, j]) else "%.6f" % sig[t, j])
+        assert r["L"] == rows[7 * t]["L"]             # the per-frame ones still repeat
+    assert rows[7 + 5]["sigma_m"] == "" and rows[7 + 4]["sigma_m"] == "0.002040"
+    assert lines[1 * 7 + 5 + 1] == "1,LWrist,,,,0.016666667,+-++,,0.002000,chain4,coast,-1,"
+    trc_a, trc_b = tmp_path / "a.trc", tmp_path / "b.trc"
+    ex.export(trc_a, frames, joints, columns={"sigma_m": _sigma()}, fps=60)
+    ex.export(trc_b, frames, joints, fps=60)
+    assert trc_a.read_text().replace("a.trc", "b.trc") == trc_b.read_text()
+
+
+def test_per_joint_column_json_is_a_joint_mapping(tmp_path):
+    frames, joints = track()
+    p = tmp_path / "out.json"
+    ex.export(p, frames, joints, columns={**columns(), "sigma_m": _sigma()}, fps=60, meta={})
+    d = json.loads(p.read_text())
+    sig = _sigma()
+    for t, f in enumerate(d["frames"]):
+        assert list(f["sigma_m"]) == list(JOINT_NAMES)
+        assert f["sigma_m"] == {n: (None if np.isnan(sig[t, j]) else round(float(sig[t, j]), 6))
+                                for j, n in enumerate(JOINT_NAMES)}
+    assert d["frames"][1]["sigma_m"]["LWrist"] is None and d["frames"][1]["L"] is None
+    doc = d["meta"]["columns"]["sigma_m"]
+    assert "metres" in doc and "not a measured error" in doc
+
+
+def test_per_joint_column_must_be_numbers_of_the_right_shape(tmp_path):
+    frames, joints = track()
+    for bad in (np.zeros((4, 6)), np.zeros((3, 7)), np.full((4, 7), "a"), np.zeros((4, 7, 1))):
+        with pytest.raises(InputError, match="column must have shape"):
+            ex.export(tmp_path / "x.csv", frames, joints, columns={"sigma_m": bad}, fps=60)
+
+
 def test_json_meta_states_time_units_and_columns(tmp_path):
     """The JSON's meta says the time convention, the units, and what each known column holds
     (``branch``: the chain solution's sign per inner joint); a caller's unknown column gets none."""

@@ -208,6 +208,50 @@ def test_run_exports_csv_with_header_and_every_joint(kp_recording, tmp_path):
     assert [int(r[0]) for r in rows[1::7]] == list(range(40))
 
 
+def test_offline_export_carries_the_smoothers_sigma_per_joint(kp_recording, tmp_path):
+    """Issue 29 item 5: an offline run's result and exports carry the RTS smoother's per-joint 1-sigma
+    (metres): (T, 7), positive, NaN where the final track has no estimate of the joint or the frame's
+    estimate is held / fallback-wide; the CSV row of a joint holds its own, the JSON a joint mapping;
+    an online run has no such column. The final track does not depend on it (bit for bit)."""
+    import json
+
+    from tracker.choose.smoothing import smooth_track
+    from tracker.run import offline
+    from tracker.run.summary import export_result, result_columns
+
+    cfg = load_config(kp_recording)
+    res = run(cfg, sink=None, offline=True, images=False)
+    sig = res.sigma_m
+    assert sig.shape == (40, 7)
+    fin = np.isfinite(res.final).all(axis=2)
+    assert not np.any(np.isfinite(sig) & ~fin)
+    other = [t for t, fl in enumerate(res.flags) if {"held", "fallback-wide"} & set(fl)]
+    assert np.isnan(sig[other]).all()
+    assert np.isfinite(sig).sum() > 0.8 * fin.sum() and np.all(sig[np.isfinite(sig)] > 0)
+    assert np.nanmax(sig) < 0.2
+    paths = [tmp_path / "out.csv", tmp_path / "out.json"]
+    export_result(res, cfg, paths)
+    lines = paths[0].read_text().splitlines()
+    assert lines[0].startswith("frame,joint,x,y,z,time_s,branch,L,residual_m,mode,flags")
+    assert lines[0].endswith(",sigma_m")
+    for r in csv.DictReader(lines):
+        v = sig[int(r["frame"]), JOINT_NAMES.index(r["joint"])]
+        assert r["sigma_m"] == ("" if np.isnan(v) else "%.6f" % v)
+    frames = json.loads(paths[1].read_text())["frames"]
+    assert all(f["sigma_m"] == {n: (None if np.isnan(v) else round(float(v), 6)) for n, v in zip(JOINT_NAMES, sig[t])}
+               for t, f in enumerate(frames))
+    online = run(cfg, sink=None, offline=False, images=False)
+    assert online.sigma_m is None and "sigma_m" not in result_columns(online)
+    # the final track without the sigma path: smooth_track's joints, the same to the bit
+    orig = offline.smooth_track_std
+    offline.smooth_track_std = lambda j, v, p: (smooth_track(j, v, p), np.full((len(j), 7), np.nan))
+    try:
+        bare = run(cfg, sink=None, offline=True, images=False)
+    finally:
+        offline.smooth_track_std = orig
+    assert bare.final.tobytes() == res.final.tobytes()
+
+
 def test_run_writes_a_csv_beside_the_rrd_by_default_and_says_how_to_open_it(kp_recording, tmp_path, capsys):
     """Issue 29, small things: as the demo, ``tracker run`` exports ``<out>.csv`` unless ``--export``
     or ``--no-export`` says otherwise, and prints the recording's size, its rate over 60 s and the
@@ -604,6 +648,8 @@ def test_frames_the_narrowed_window_loses_take_a_wide_candidate_flagged(kp_recor
     for r in rows:
         if int(r["frame"]) in wide:
             assert r["branch"] and r["L"] and r["x"]
+            assert r["sigma_m"] == ""   # not from the main smoothing: the smoother's sigma does not apply
+    assert np.isnan(res.sigma_m[wide]).all()
     # without the fallback (and the cover for the online track's frames) those frames are empty: the
     # fallback is what fills them, and the frames the window kept are unchanged
     monkeypatch.setattr(offline, "fill_holes", lambda seq, index, *a, **k: np.full(len(seq), -1))

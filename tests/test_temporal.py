@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from tracker.choose.kalman import TrackingParams, kf_update, make_filter, score_candidates, state_dim, unary_costs
 from tracker.choose.online import OnlineTracker, track_online
-from tracker.choose.smoothing import filter_track, smooth_track
+from tracker.choose.smoothing import filter_track, smooth_track, smooth_track_std
 from tracker.choose.viterbi import choose_offline, chosen_joints
 from tracker.errors import ConfigError, InputError
 from tracker.geometry.skeleton import Proportions
@@ -398,6 +398,45 @@ def test_rts_smoothing_lowers_error_and_fills_short_gaps():
     assert gap_err < 0.05
     with pytest.raises(InputError, match="joints must be"):
         smooth_track(meas[:, :6], valid, p)
+
+
+def test_smoother_sigma_per_joint():
+    """``smooth_track_std``: the same joints as ``smooth_track`` to the bit, and per frame and joint
+    the smoothed covariance's 1-sigma (metres): positive, NaN where the joint is NaN, larger inside a
+    short gap (predict-only steps) than next to measured frames, equal to the diagonal's root mean."""
+    truth, meas = _noisy_track(120, 0.015, seed=7)
+    valid = np.ones(120, bool)
+    valid[40:48] = False          # short gap: smoothed through
+    valid[80:100] = False         # long gap (> max_gap_frames): split, NaN inside
+    meas[~valid] = np.nan
+    meas[10:20, 3:6] = np.nan     # partial frames
+    meas[100:, 4] = np.nan        # joint 4 never measured in the last segment
+    p = TrackingParams(fps=FPS, pixel_noise_px=1.7)
+    pos, sigma = smooth_track_std(meas, valid, p)
+    sm = smooth_track(meas, valid, p)
+    assert pos.shape == (120, 7, 3) and sigma.shape == (120, 7)
+    np.testing.assert_array_equal(pos, sm)                    # bit for bit, NaN in the same places
+    assert pos.tobytes() == sm.tobytes()
+    np.testing.assert_array_equal(np.isnan(sigma), ~np.isfinite(pos).all(axis=2))
+    assert np.isnan(sigma[80:100]).all() and np.isnan(sigma[100:, 4]).all()
+    assert np.all(sigma[np.isfinite(sigma)] > 0)
+    assert np.isfinite(sigma[40:48]).all()
+    # mid-gap above the measured neighbours, for every joint; the gap's sigma peaks inside it
+    assert np.all(sigma[44] > 1.5 * sigma[38]) and np.all(sigma[44] > 1.5 * sigma[50])
+    assert np.all(sigma[43:45].max(axis=0) >= sigma[40:48].max(axis=0) - 1e-12)
+    # under the measurement noise on measured frames (the smoother averages), the same order of magnitude
+    assert np.all(sigma[60] < p.meas_std_m) and np.all(sigma[60] > 0.1 * p.meas_std_m)
+    # the root of the mean of the joint's three position variances of the smoothed covariance
+    Xs, Ps, _ = filter_track(meas[:80], valid[:80], p)
+    from filterpy.kalman import KalmanFilter
+
+    from tracker.choose.kalman import _F_Q
+    kf = KalmanFilter(dim_x=Xs.shape[1], dim_z=21)
+    kf.F, kf.Q = _F_Q(p, with_L=False)
+    _, Pss, _, _ = kf.rts_smoother(Xs, Ps)
+    np.testing.assert_allclose(sigma[44, 2], np.sqrt(np.mean(np.diag(Pss[44])[6:9])), rtol=1e-12)
+    empty_pos, empty_sigma = smooth_track_std(np.full((5, 7, 3), np.nan), np.zeros(5, bool), p)
+    assert np.isnan(empty_pos).all() and np.isnan(empty_sigma).all() and empty_sigma.shape == (5, 7)
 
 
 def test_smooth_chosen_offline_track_end_to_end():

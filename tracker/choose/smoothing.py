@@ -2,7 +2,8 @@
 
 A chosen track (T, 7, 3) world metres with a valid (T,) mask in, a forward Kalman filter over
 it (:func:`filter_track`, no L in the state; state layout and noise of
-:mod:`tracker.choose.kalman`) and its RTS-smoothed joints (T, 7, 3) out (:func:`smooth_track`).
+:mod:`tracker.choose.kalman`) and its RTS-smoothed joints (T, 7, 3) out (:func:`smooth_track`;
+with their per-joint 1-sigma (T, 7): :func:`smooth_track_std`).
 Pure: numpy + filterpy, no IO, no rerun, no cv2.
 """
 
@@ -60,16 +61,33 @@ def smooth_track(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) 
     segments, and frames outside every segment (before the first / after the last valid
     frame, inside long gaps) are NaN, as are joints never measured in a segment.
     """
+    return _smooth(joints, valid, params)[0]
+
+
+def smooth_track_std(joints: np.ndarray, valid: np.ndarray, params: TrackingParams
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`smooth_track`'s joints (T, 7, 3), the same to the bit, and their 1-sigma (T, 7).
+
+    sigma : per frame and joint, metres, the square root of the mean of the joint's three position
+    variances in the RTS-smoothed covariance: the filter's noise model's own uncertainty (it grows
+    across predict-only gaps), not a measured error. NaN where the joint is NaN.
+    """
+    return _smooth(joints, valid, params)
+
+
+def _smooth(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothed joints (T, 7, 3) and their 1-sigma (T, 7) (:func:`smooth_track_std`)."""
     J = np.asarray(joints, dtype=np.float64)
     v = np.asarray(valid, dtype=bool)
     if J.ndim != 3 or J.shape[1:] != (N_J, 3) or v.shape != (J.shape[0],):
         raise InputError(f"joints must be (T, 7, 3) and valid (T,), got {J.shape} and {v.shape}")
     T = J.shape[0]
     out = np.full((T, N_J, 3), np.nan)
+    sigma = np.full((T, N_J), np.nan)
     good = v & np.isfinite(J.reshape(T, -1)).any(axis=1)
     frames = np.flatnonzero(good)
     if frames.size == 0:
-        return out
+        return out, sigma
     # segments of valid frames separated by more than max_gap_frames missing frames
     cuts = np.flatnonzero(np.diff(frames) - 1 > params.max_gap_frames)
     starts = np.r_[frames[0], frames[cuts + 1]]
@@ -80,8 +98,10 @@ def smooth_track(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) 
         Xs, Ps, _ = filter_track(J[seg], good[seg], params)
         kf = KalmanFilter(dim_x=Xs.shape[1], dim_z=N_P)
         kf.F, kf.Q = F, Q
-        xs, _, _, _ = kf.rts_smoother(Xs, Ps)
+        xs, Pss, _, _ = kf.rts_smoother(Xs, Ps)
         pos = xs[:, :N_P].reshape(-1, N_J, 3)
         seen = np.isfinite(J[seg][good[seg]]).any(axis=0)  # (7, 3) measured somewhere in the segment
         out[seg] = np.where(seen[None], pos, np.nan)
-    return out
+        var = np.diagonal(Pss, axis1=1, axis2=2)[:, :N_P].reshape(-1, N_J, 3)   # (n, 7, 3) position variances
+        sigma[seg] = np.where(seen.all(axis=1)[None], np.sqrt(var.mean(axis=2)), np.nan)
+    return out, sigma

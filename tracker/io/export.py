@@ -17,10 +17,11 @@ Formats
   and joint (``tracker.geometry.skeleton.JOINT_NAMES``); ``frame`` is the given frame index;
   coordinates ``%.6f`` metres, ``time_s`` ``%.9f`` seconds; a joint without an estimate has empty
   x, y, z cells (never NaN or 0); per-frame columns (``time_s`` too) are repeated on each joint's
-  row. The names ``x, y, z`` carry no unit suffix because the readers (tests, batch, README) use
+  row, and a per-joint column (T, 7), e.g. ``sigma_m``, holds the row's joint's own value. The names ``x, y, z`` carry no unit suffix because the readers (tests, batch, README) use
   them: the units are stated here and in the JSON's ``meta`` (``units``, ``time_units``,
   ``columns``); a column with a unit of its own says it in its name (``time_s``, ``residual_m``).
 - JSON: ``{"meta": {...}, "frames": [{"frame", "time_s", "joints": {name: [x, y, z] | null}, <columns>}]}``
+  (a per-joint column as ``{name: value | null}``)
   with ``meta`` holding units ``"m"``, ``time_units`` ``"s"``, the ``time`` convention, frame
   ``"world (calibration)"``, up axis, fps, joint names, ``columns`` (what each CSV / JSON column
   holds and in which unit, for the columns present, ``branch`` among them) and whatever the caller
@@ -92,6 +93,11 @@ COLUMN_DOCS = {
     "residual_m": "closing residual of the exported candidate's chain, metres; empty / null = none",
     "mode": "the frame's measurement mode (chain4, occluded-right, occluded-left, neck-only, triangulated, none)",
     "flags": "what the frame went through, joined with ; (empty = nothing)",
+    "sigma_m": ("per joint: the offline RTS smoother's 1-sigma of the joint's position, metres (root of the mean "
+                "of its x, y, z variances); the smoother's model, not a measured error; it grows across gaps. "
+                "Empty / null = no estimate, or the frame's estimate did not come from that smoothing "
+                "(fallback-wide, and frames bridged or held by the coverage step). CSV: the row's joint's value; "
+                "JSON: {joint: value}"),
     **{f"{h}_{a}": f"measured {side} hand centre, {a}, metres, world frame; empty / null = not measured"
        for h, side in (("RHand", "right"), ("LHand", "left")) for a in "xyz"},
 }
@@ -132,8 +138,10 @@ def _check(path: Path, frames, joints, columns: Mapping[str, Any] | None, fps) -
             arr[:] = [tuple(v) if isinstance(v, list) else v for v in values]
         else:
             arr = np.asarray(values)
-        if arr.shape != (T,):
-            raise InputError(f"column must have shape ({T},), got {arr.shape}", path=path, field=name)
+        per_joint = arr.shape == (T, N_JOINTS) and np.issubdtype(arr.dtype, np.number)
+        if arr.shape != (T,) and not per_joint:
+            raise InputError(f"column must have shape ({T},) or ({T}, {N_JOINTS}) numbers, got {arr.shape}",
+                             path=path, field=name)
         cols[name] = arr
     return frames_a, joints_a, cols, fps_f
 
@@ -183,13 +191,16 @@ def _csv_quote(text: str) -> str:
 def format_csv(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np.ndarray], fps: float) -> str:
     """CSV text (see module docstring); inputs already validated."""
     lines = [",".join(["frame", "joint", "x", "y", "z", "time_s", *columns])]
-    extra = [[_csv_quote(_cell(v)) for v in col.tolist()] for col in columns.values()]
+    # per frame, per column: one cell (a per-frame column) or one per joint (a per-joint column, (T, 7))
+    extra = [[_csv_quote(_cell(v)) if col.ndim == 1 else [_cell(x) for x in v] for v in col.tolist()]
+             for col in columns.values()]
     for t, f in enumerate(frames.tolist()):
-        tail = [TIME_FMT % (f / fps), *(c[t] for c in extra)]
+        time_s = TIME_FMT % (f / fps)
         for j, name in enumerate(JOINT_NAMES):
             p = joints[t, j]
             xyz = ["", "", ""] if not np.all(np.isfinite(p)) else [COORD_FMT % v for v in p]
-            lines.append(",".join([str(f), name, *xyz, *tail]))
+            tail = [c[t] if isinstance(c[t], str) else c[t][j] for c in extra]
+            lines.append(",".join([str(f), name, *xyz, time_s, *tail]))
     return "\n".join(lines) + "\n"
 
 
@@ -207,7 +218,8 @@ def format_json(frames: np.ndarray, joints: np.ndarray, columns: Mapping[str, np
         js = {name: (None if not np.all(np.isfinite(joints[t, j])) else [round(float(v), 6) for v in joints[t, j]])
               for j, name in enumerate(JOINT_NAMES)}
         row = {"frame": f, "time_s": round(f / fps, 9), "joints": js}
-        row.update({name: _json_value(vals[t]) for name, vals in lists.items()})
+        row.update({name: _json_value(vals[t] if columns[name].ndim == 1 else dict(zip(JOINT_NAMES, vals[t])))
+                    for name, vals in lists.items()})
         out.append(row)
     # The header indented, then one compact line per frame: readable, diffable, valid JSON.
     rows = ",\n".join("  " + json.dumps(r, separators=(", ", ": "), allow_nan=False) for r in out)
@@ -280,7 +292,9 @@ def export(path: str | Path, frames, joints, *, columns: Mapping[str, Any] | Non
     joints : (T, 7, 3) float64, metres, world frame (the calibration's); NaN = no estimate.
     columns : extra per-frame columns, each (T,): floats (NaN = empty), ints, bools, strings or
         tuples of strings (joined with ``;``), e.g. ``branch`` (the chain solution's sign per inner
-        joint, module docstring), ``L``, ``residual_m``, ``mode``, ``flags``.
+        joint, module docstring), ``L``, ``residual_m``, ``mode``, ``flags``; or per joint, (T, 7)
+        numbers (e.g. ``sigma_m``): the CSV's row of a joint holds its own value, the JSON a
+        ``{joint: value | null}`` mapping per frame, the TRC leaves them out.
     fps : frames per second: every format's time is ``frame / fps`` seconds (CSV and JSON
         ``time_s``, TRC ``Time``; frame 0 at 0.0 s); also the TRC's rates.
     meta : JSON metadata (``up_axis`` ``"+Z"`` by default, also used for the TRC axes; e.g.

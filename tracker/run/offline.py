@@ -35,7 +35,7 @@ from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
-from tracker.choose.smoothing import smooth_track
+from tracker.choose.smoothing import smooth_track, smooth_track_std
 from tracker.choose.viterbi import OfflinePath, RunnerUps, chosen_joints, runner_ups
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
@@ -68,6 +68,13 @@ class OfflineTrack:
     a frame without its own choice got its estimate: ``"fallback-wide"``, ``"bridged"``,
     ``"held"`` (``tracker.choose.fill``'s flags), ``""`` for the others (empty: not computed).
     calibration : :func:`calibration_summary` of the proportion calibration (None: not calibrated).
+    sigma_m : (T, 7) the RTS smoother's per-joint 1-sigma, metres, under the filter's noise model
+    (:func:`choose.smoothing.smooth_track_std`): the model's stated uncertainty of the smoothed track
+    the refinement starts from, not a measured error (the refinement does not update it). NaN where
+    ``smoothed`` has no estimate of the joint, and on the frames whose estimate did not come from that
+    smoothing: ``fallback-wide`` frames and the gaps they bridge, and the frames ``bridged`` or
+    ``held`` by the coverage step (``choose.fill.cover_track``); a frame the main smoothing bridges
+    keeps its (larger) sigma. None: not computed.
     """
 
     index: np.ndarray
@@ -81,6 +88,7 @@ class OfflineTrack:
     runner_ups: RunnerUps | None = None
     source: tuple[str, ...] = ()
     calibration: dict | None = None
+    sigma_m: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +153,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
     # a child computes them while this one smooths and refines (a failure here: the object's end stops it)
     review = Forked(review_of, enabled=forks)
-    smoothed = smooth_track(joints, valid, tparams)
+    smoothed, sigma = smooth_track_std(joints, valid, tparams)
     L = _track_L(cands, idx, body, cfg, primary_mode, params.cparams.solver_L_range())
     L_fit = L if L is not None else L_stream
     use_fit = _sequence_fit_applies(cfg, params, smoothed)
@@ -157,6 +165,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         return _fit(j, prior, ok, meas, params, cfg, L_fit, props, body.bone_rel_spread)
 
     refined = refine(joints, smoothed, valid)
+    own = np.isfinite(refined).any(axis=(1, 2))   # the frames this smoothing estimates (later steps fill others)
     source = [""] * len(cands)
     if d.wide_cp is not None:
         # the candidates were rebuilt: the frames they left empty, where the smoothed track does not
@@ -168,12 +177,13 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         cands, idx, joints, refined = _fallback_wide(cands, idx, refined, fallback_of, extra, unary_of, tparams,
                                                      ref, refine, source)
     refined = _covered(refined, joints, idx, coverage_need(stream_cands, tparams.max_gap_frames), tparams, source)
+    sigma = np.where(own[:, None] & np.isfinite(refined).all(axis=2), sigma, np.nan)
     margin, doubt = review.result()
     calibration = calibration_summary(d.report)
     if body.notes:
         calibration = {**(calibration or {}), "scale": "; ".join(body.notes)}
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
-                        doubt, tuple(source), calibration)
+                        doubt, tuple(source), calibration, sigma)
 
 
 def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stream: float, params: RunParams,

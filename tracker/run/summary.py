@@ -399,7 +399,8 @@ def summary_markdown(s: dict) -> str:
 
 
 def result_columns(result: RunResult) -> dict[str, list]:
-    """Per-frame export columns of the exported choice: branch, L, residual_m, mode, flags."""
+    """Per-frame export columns of the exported choice: branch, L, residual_m, mode, flags (then the
+    hands' centres with the hand segment, and ``sigma_m`` (T, 7) per joint in offline runs)."""
     if result.offline_index is not None:
         cands, idx = result.candidates, result.offline_index
         cols = {"branch": [cands[t].branch[i] if i >= 0 else "" for t, i in enumerate(idx)],
@@ -414,6 +415,8 @@ def result_columns(result: RunResult) -> dict[str, list]:
         for s, name in enumerate(("RHand", "LHand")):
             for a, axis in enumerate("xyz"):
                 cols[f"{name}_{axis}"] = result.hands[:, s, a].astype(np.float64)
+    if result.sigma_m is not None and len(result.sigma_m) == len(result.modes):
+        cols["sigma_m"] = np.asarray(result.sigma_m, dtype=np.float64)   # (T, 7) the smoother's 1-sigma per joint
     return cols
 
 
@@ -425,7 +428,7 @@ def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) ->
             "proportions_cm": _props(result.proportions), "up_axis": "+Z",
             "choice": "final (offline, smoothed and refined)" if result.smoothed is not None else "online"}
     cols = result_columns(result)
-    columns = {k: (np.asarray(v, dtype=np.float64) if k in ("L", "residual_m") or k.endswith(("_x", "_y", "_z"))
+    columns = {k: (np.asarray(v, dtype=np.float64) if k in ("L", "residual_m", "sigma_m") or k.endswith(("_x", "_y", "_z"))
                    else v) for k, v in cols.items()}
     for p in paths:
         export(p, result.frames, result.final, columns=columns, fps=cfg.fps, meta=meta)
