@@ -72,13 +72,19 @@ class _Warmup:
             self.done.set()
 
 
-def warm_solve(solve_chain) -> None:
-    """One small solve of a 4-joint chain, one frame, serial: the kernels the streaming pass and
-    the offline pass call (the parallel batch kernel is left to compile when first used)."""
+def warm_solve(solve_chain, batch: bool = False) -> None:
+    """A small solve of a 4-joint chain, one frame, serial, and with ``batch`` two in the parallel
+    batch kernel (only in the helper process: its threads are not started in this one before the
+    streaming pass forks its worker; here the first batch call loads it from the cache): the kernels
+    the streaming pass and the offline pass call, and the rest of theirs (:func:`warm_candidates`, ...)."""
     d = np.array([[0.3, 0.1, 1.0], [0.1, 0.2, 1.0], [-0.1, 0.2, 1.0], [-0.3, 0.1, 1.0]])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     solve_chain(np.array([0.4, 0.0, 2.0]), np.array([-0.4, 0.0, 2.0]), np.zeros((4, 3)), d,
                 np.array([0.28, 0.37, 0.24, 0.24, 0.37]), (0.8, 1.2), parallel=False)
+    if batch:   # the batch kernel too: the offline pass's proportion search solves many frames at once
+        solve_chain(np.tile([0.4, 0.0, 2.0], (2, 1)), np.tile([-0.4, 0.0, 2.0], (2, 1)), np.zeros((2, 4, 3)),
+                    np.stack([d, d]), np.array([0.28, 0.37, 0.24, 0.24, 0.37]), (0.8, 1.2), parallel=True)
+    warm_proportions()
     warm_candidates()
     warm_triangulation()
     warm_hand_detection()
@@ -116,6 +122,16 @@ def warm_triangulation() -> None:
     triangulate(cams, np.stack([c.project(X) for c in cams]))
 
 
+def warm_proportions() -> None:
+    """The proportion search's agreement costs (``tracker.choose.agreement_kernel``), which the
+    offline pass's calibration calls."""
+    from tracker.choose.agreement_kernel import nearest_costs
+
+    Lc = np.array([[0.9, 1.0], [0.95, np.nan]])
+    ok = np.isfinite(Lc)
+    nearest_costs(np.log(np.where(ok, Lc, 1.0)), ok, np.log(np.array([0.9, 1.0])), 0.01, 9.0)
+
+
 def warm_track_fit() -> None:
     """A two-frame refinement and a four-frame sequence fit: the track estimator's banded solver
     (``tracker.choose.banded_lm``) that the offline pass calls."""
@@ -151,9 +167,10 @@ def warm_hand_detection() -> None:
 def entry_kernels() -> tuple:
     """The numba dispatchers a solve call enters (their callees are compiled with them), the
     triangulation's (:func:`warm_triangulation`) and the track estimator's (:func:`warm_track_fit`)."""
+    from tracker.choose.agreement_kernel import nearest_costs
     from tracker.choose.banded_lm import band_normal_equations, band_solve, band_width
     from tracker.choose.bone_gn_kernel import bone_gn
-    from tracker.geometry.chain_grid import _solve_serial
+    from tracker.geometry.chain_grid import _solve_parallel, _solve_serial
     from tracker.geometry.chain_inputs import _check_numeric
     from tracker.geometry.chain_open import open_chain_kernel
     from tracker.geometry.plausibility_kernel import pose_terms
@@ -161,7 +178,7 @@ def entry_kernels() -> tuple:
     from tracker.measure.detector_kernels import search_keep
 
     return (_solve_serial, _check_numeric, open_chain_kernel, pose_terms, bone_gn, refine_points, dlt_centred,
-            search_keep, band_solve, band_normal_equations, band_width)
+            search_keep, band_solve, band_normal_equations, band_width, _solve_parallel, nearest_costs)
 
 
 def cache_is_warm(kernels: tuple | None = None) -> bool:
@@ -245,4 +262,4 @@ def compiling() -> bool:
 if __name__ == "__main__":   # the helper: compile (and so cache) the kernels, then exit
     from tracker.geometry.chain_solver import solve_chain
 
-    warm_solve(solve_chain)
+    warm_solve(solve_chain, batch=True)
