@@ -22,34 +22,17 @@ from detector_fakes import FakeDetector
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 W, H = 64, 48
 
-CALIB = """\
-[cam_a]
-name = "cam_a"
-size = [64.0, 48.0]
-matrix = [[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]]
-distortions = [0.0, 0.0, 0.0, 0.0]
-rotation = [0.0, 0.0, 0.0]
-translation = [0.0, 0.0, 3.0]
-fisheye = false
+def _camera_table(name: str, rotation: tuple, translation: tuple) -> str:
+    """One camera of the test calibration (TOML): 64 x 48 px, f = 50 px, no distortion."""
+    return (f'[{name}]\nname = "{name}"\nsize = [64.0, 48.0]\n'
+            "matrix = [[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]]\n"
+            "distortions = [0.0, 0.0, 0.0, 0.0]\n"
+            f"rotation = {list(rotation)}\ntranslation = {list(translation)}\nfisheye = false\n")
 
-[cam_b]
-name = "cam_b"
-size = [64.0, 48.0]
-matrix = [[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]]
-distortions = [0.0, 0.0, 0.0, 0.0]
-rotation = [0.0, 0.3, 0.0]
-translation = [-0.5, 0.0, 3.0]
-fisheye = false
 
-[cam_c]
-name = "cam_c"
-size = [64.0, 48.0]
-matrix = [[50.0, 0.0, 32.0], [0.0, 50.0, 24.0], [0.0, 0.0, 1.0]]
-distortions = [0.0, 0.0, 0.0, 0.0]
-rotation = [0.0, -0.3, 0.0]
-translation = [0.5, 0.0, 3.0]
-fisheye = false
-"""
+CALIB = "\n".join([_camera_table("cam_a", (0.0, 0.0, 0.0), (0.0, 0.0, 3.0)),
+                    _camera_table("cam_b", (0.0, 0.3, 0.0), (-0.5, 0.0, 3.0)),
+                    _camera_table("cam_c", (0.0, -0.3, 0.0), (0.5, 0.0, 3.0))])
 
 
 def _video(path: Path, fps: float = 25.0, n: int = 4) -> Path:

@@ -375,14 +375,20 @@ def test_cv_vs_ca_model_choice():
     assert max(res[winner]) < raw          # filtering helps at all
 
 
-def test_rts_smoothing_lowers_error_and_fills_short_gaps():
+def _gappy_track():
+    """A 120-frame noisy track with a short gap (40-47: smoothed through), a long one (80-99, longer
+    than max_gap_frames: the track splits, NaN inside) and partial frames (10-19 miss joints 3-5)."""
     truth, meas = _noisy_track(120, 0.015, seed=7)
     valid = np.ones(120, bool)
-    valid[40:48] = False          # short gap: smoothed through
-    valid[80:100] = False         # long gap (> max_gap_frames): split, NaN inside
+    valid[40:48] = False
+    valid[80:100] = False
     meas[~valid] = np.nan
-    meas[10:20, 3:6] = np.nan     # partial frames
-    p = TrackingParams(fps=FPS, pixel_noise_px=1.7)
+    meas[10:20, 3:6] = np.nan
+    return truth, meas, valid, TrackingParams(fps=FPS, pixel_noise_px=1.7)
+
+
+def test_rts_smoothing_lowers_error_and_fills_short_gaps():
+    truth, meas, valid, p = _gappy_track()
     sm = smooth_track(meas, valid, p)
     assert sm.shape == (120, 7, 3)
     assert np.isnan(sm[80:100]).all()
@@ -404,14 +410,8 @@ def test_smoother_sigma_per_joint():
     """``smooth_track_std``: the same joints as ``smooth_track`` to the bit, and per frame and joint
     the smoothed covariance's 1-sigma (metres): positive, NaN where the joint is NaN, larger inside a
     short gap (predict-only steps) than next to measured frames, equal to the diagonal's root mean."""
-    truth, meas = _noisy_track(120, 0.015, seed=7)
-    valid = np.ones(120, bool)
-    valid[40:48] = False          # short gap: smoothed through
-    valid[80:100] = False         # long gap (> max_gap_frames): split, NaN inside
-    meas[~valid] = np.nan
-    meas[10:20, 3:6] = np.nan     # partial frames
+    _, meas, valid, p = _gappy_track()
     meas[100:, 4] = np.nan        # joint 4 never measured in the last segment
-    p = TrackingParams(fps=FPS, pixel_noise_px=1.7)
     pos, sigma = smooth_track_std(meas, valid, p)
     sm = smooth_track(meas, valid, p)
     assert pos.shape == (120, 7, 3) and sigma.shape == (120, 7)

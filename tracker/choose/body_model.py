@@ -101,8 +101,8 @@ def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width
     (``candidates_with(cparams, L_prior)``) on at least ``WIDTH_MIN_REACH`` of ``stream_reach``
     frames (else a shoulder-to-arm ratio unlike the hypotheses' leaves nearly every frame without
     a candidate) and its L lies in the solver's window, else the choice is made again without it.
-    Returns (the choice or None, the
-    narrowed parameters and candidates where the width was used, else None).
+    Returns (the choice or None, the narrowed parameters and candidates where the width was used,
+    else None).
     """
     for w in ((width_m, None) if width_m is not None else (None,)):
         pick = choose(w)

@@ -27,13 +27,13 @@ what the check was made with. :func:`read_frames` reads a view's frames back and
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from tracker.errors import KeypointsError
+from tracker.io.export import write_atomic
 
 DETECTED_DIR = "keypoints-detected"
 #: the OpenPose model whose layout the detections are written in (``tracker.io.keypoints.MODELS``)
@@ -99,12 +99,6 @@ def frame_json(uv: np.ndarray, conf: np.ndarray) -> str:
     return json.dumps({"version": 1.3, "people": people}, separators=(",", ":"))
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def write_frames(folder: str | Path, stem: str, uv: np.ndarray, conf: np.ndarray) -> list[Path]:
     """Write (T, K, 2) pixels (NaN unseen) and (T, K) confidences as T OpenPose JSON files.
 
@@ -159,7 +153,7 @@ def rewrite_frames(folder: str | Path, stem: str, uv: np.ndarray, conf: np.ndarr
     try:
         manifest_path(folder).unlink(missing_ok=True)
         for t in frames:
-            _write_atomic(frame_file(folder, stem, int(t)), frame_json(uv[t], conf[t]))
+            write_atomic(frame_file(folder, stem, int(t)), frame_json(uv[t], conf[t]))
     except OSError as exc:
         raise KeypointsError(f"cannot write the detected keypoints ({exc})", path=folder) from None
 
@@ -168,7 +162,7 @@ def write_manifest(folder: str | Path, info: Mapping[str, Any]) -> Path:
     """Write the manifest (last, once every frame file is written): ``info`` plus the manifest version."""
     path = manifest_path(folder)
     try:
-        _write_atomic(path, json.dumps({"manifest": MANIFEST_VERSION, **info}, indent=1, sort_keys=True))
+        write_atomic(path, json.dumps({"manifest": MANIFEST_VERSION, **info}, indent=1, sort_keys=True))
     except OSError as exc:
         raise KeypointsError(f"cannot write the manifest ({exc})", path=path) from None
     return path

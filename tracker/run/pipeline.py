@@ -111,8 +111,9 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         # said as a problem when fewer than 90 % of the hands seen by both views were measured (issue 13's target)
         (log.warning if (hands["share"] or 0.0) < 0.9 else log.info)("%s", format_hands(hands).strip())
     summary.update(evaluation_summary(ev))
-    if L_edge_line(summary):   # the data contradict the configured range: said as a problem
-        log.warning("%s", L_edge_line(summary))
+    edge = L_edge_line(summary)
+    if edge:   # the data contradict the configured range: said as a problem
+        log.warning("%s", edge)
     return replace(result, summary=summary)
 
 

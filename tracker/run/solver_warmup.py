@@ -91,6 +91,21 @@ def warm_solve(solve_chain, batch: bool = False) -> None:
     warm_track_fit()
 
 
+#: the warm-up's skeleton (7, 3) world metres: both arms out in front of the cameras at 2 m
+_POSE = np.array([[-0.35, 0.4, 2.0], [-0.3, 0.2, 2.0], [-0.2, 0.0, 2.0], [0.2, 0.0, 2.0], [0.3, 0.2, 2.0],
+                  [0.35, 0.4, 2.0], [0.0, 0.0, 2.0]])
+
+
+def _camera_pair(baseline_m: float, k1: float = 0.0) -> list:
+    """Two parallel 640 x 480 cameras (f = 800 px, radial distortion ``k1``) ``baseline_m`` apart."""
+    from tracker.geometry.camera import Camera
+
+    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    dist = np.array([k1, 0.0, 0.0, 0.0, 0.0])
+    return [Camera("a", K, dist, np.eye(3), np.zeros(3), (640, 480)),
+            Camera("b", K, dist, np.eye(3), np.array([-baseline_m, 0.0, 0.0]), (640, 480))]
+
+
 def warm_candidates() -> None:
     """The kernels every frame's candidates and online update call besides the solve: the open chain
     (``chain_open``), the plausibility angles (``plausibility_kernel``) and the bone projection
@@ -102,22 +117,16 @@ def warm_candidates() -> None:
     d = np.array([[0.3, 0.1, 1.0], [0.1, 0.2, 1.0]])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     solve_open_chain(np.array([0.4, 0.0, 2.0]), np.zeros((2, 3)), d, np.array([0.28, 0.37]), 1.0)
-    pose = np.array([[-0.35, 0.4, 2.0], [-0.3, 0.2, 2.0], [-0.2, 0.0, 2.0], [0.2, 0.0, 2.0], [0.3, 0.2, 2.0],
-                     [0.35, 0.4, 2.0], [0.0, 0.0, 2.0]])
-    pose_angles(pose[None], np.array([0.0, 0.0, 1.0]))
-    project_bones(pose, np.eye(21) * 1e-3, np.full(6, 0.3), 0.01)
+    pose_angles(_POSE[None], np.array([0.0, 0.0, 1.0]))
+    project_bones(_POSE, np.eye(21) * 1e-3, np.full(6, 0.3), 0.01)
 
 
 def warm_triangulation() -> None:
     """One two-view triangulation with distorted cameras: the compiled DLT and Levenberg-Marquardt
     (``tracker.geometry.triangulation_kernels``) that every frame's hand and eye depths call."""
-    from tracker.geometry.camera import Camera
     from tracker.geometry.triangulation import triangulate
 
-    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
-    dist = np.array([0.01, 0.0, 0.0, 0.0, 0.0])
-    cams = [Camera("a", K, dist, np.eye(3), np.zeros(3), (640, 480)),
-            Camera("b", K, dist, np.eye(3), np.array([-0.12, 0.0, 0.0]), (640, 480))]
+    cams = _camera_pair(0.12, k1=0.01)
     X = np.array([[0.1, 0.05, 2.0]])
     triangulate(cams, np.stack([c.project(X) for c in cams]))
 
@@ -138,14 +147,9 @@ def warm_track_fit() -> None:
     from tracker.choose.refine import refine_frames
     from tracker.choose.sequence_fit import fit_sequence
     from tracker.choose.track_fit import FitSettings
-    from tracker.geometry.camera import Camera
 
-    K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
-    cams = [Camera("a", K, np.zeros(5), np.eye(3), np.zeros(3), (640, 480)),
-            Camera("b", K, np.zeros(5), np.eye(3), np.array([-0.3, 0.0, 0.0]), (640, 480))]
-    pose = np.array([[-0.35, 0.4, 2.0], [-0.3, 0.2, 2.0], [-0.2, 0.0, 2.0], [0.2, 0.0, 2.0], [0.3, 0.2, 2.0],
-                     [0.35, 0.4, 2.0], [0.0, 0.0, 2.0]])
-    track = np.stack([pose + 0.01 * t for t in range(4)])
+    cams = _camera_pair(0.3)
+    track = np.stack([_POSE + 0.01 * t for t in range(4)])
     uv = np.stack([np.stack([c.project(X) for c in cams]) for X in track])     # (4, 2, 7, 2)
     bones = np.full(5, 0.3)
     refine_frames(track[:2] + 0.01, cams, uv[:2], 2.0, bones, 0.02, prior_mean=track[:2],

@@ -121,9 +121,8 @@ def L_edge_line(s: dict) -> str:
 def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     """The run's summary figures (JSON-able). ``frames_flagged`` and ``flags`` are the final track's
     (:func:`final_flags`); after an offline pass ``online_frames_flagged`` and ``online_flags`` are the
-    online tracker's own. ``median_arm_error_mm`` (elbows and shoulders, with a reference) names the
-    final track ``smoothed`` (``run.batch.result_figures`` reads that key); the summary prints it
-    as ``final`` (``run.evaluation.TRACK_LABELS``)."""
+    online tracker's own. ``median_arm_error_mm`` (elbows and shoulders, with a reference) has the
+    online, offline and final tracks' medians (``run.batch.result_figures`` reads ``final``)."""
     n = len(result.frames)
     offline = result.smoothed is not None
     flagged, counts = flag_counts(final_flags(result))
@@ -193,6 +192,12 @@ def uncertain_summary(result: RunResult, cfg: RecordingConfig) -> dict | None:
     ranges = frame_ranges(np.flatnonzero(result.uncertain))
     return {"frames": int(np.count_nonzero(result.uncertain)), "ranges": [list(r) for r in ranges],
             "margin_below": cfg.review.uncertain_margin, "distance_m": cfg.review.uncertain_distance_m}
+
+
+def _uncertain_line(u: dict) -> str:
+    """The summary's uncertain-frames line: :func:`format_uncertain` and what "uncertain" means."""
+    return (f"{format_uncertain(u)} (a pose more than {100 * u['distance_m']:.0f} cm away within margin "
+            f"{u['margin_below']:g})")
 
 
 def format_uncertain(u: dict) -> str:
@@ -280,8 +285,9 @@ def _scale_lines(s: dict) -> list[str]:
         if s.get("bones_cm"):
             bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
         out.append(f"L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
-        if L_edge_line(s):
-            out.append(L_edge_line(s))
+        edge = L_edge_line(s)
+        if edge:
+            out.append(edge)
     cal = s.get("calibration") or {}
     if cal.get("scale"):
         out.append("scale: " + cal["scale"])
@@ -312,9 +318,7 @@ def format_summary(s: dict) -> str:
     if s.get("hands"):
         lines.append(format_hands(s["hands"]))
     if "uncertain" in s:
-        u = s["uncertain"]
-        lines.append(f"  {format_uncertain(u)} (a pose more than {100 * u['distance_m']:.0f} cm away within margin "
-                     f"{u['margin_below']:g})")
+        lines.append("  " + _uncertain_line(s["uncertain"]))
     lines += _evaluation_lines(s)
     lines.append("  time: " + ", ".join(f"{k} {v:.2f} s" for k, v in s["timings_s"].items()))
     return "\n".join(lines)
@@ -373,10 +377,8 @@ def summary_markdown(s: dict) -> str:
     if s.get("hands"):
         md += [format_hands(s["hands"]).strip(), ""]
     if "uncertain" in s:
-        u = s["uncertain"]
-        text = format_uncertain(u)
-        md += [(f"{text[0].upper()}{text[1:]} (a pose more than {100 * u['distance_m']:.0f} cm away within margin "
-                f"{u['margin_below']:g})."), ""]
+        text = _uncertain_line(s["uncertain"])
+        md += [f"{text[0].upper()}{text[1:]}.", ""]
     reproj = s.get("median_reproj_px")
     if reproj:
         md += ["## Reprojection of the final track (median over joints, then frames, px)", "",
