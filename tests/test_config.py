@@ -206,8 +206,8 @@ def test_bad_config(project, edit, match):
 def test_retired_keys_table():
     """Every benchmark switch is a field of its section (readers keep ``cfg.section.key``) that the
     user's table refuses; every removed key is a class constant of its section, not a field."""
-    assert len(set(EXPERIMENTAL.values())) == len(EXPERIMENTAL)
-    for (section, key), exp in EXPERIMENTAL.items():
+    assert len({key for _, key in EXPERIMENTAL}) == len(EXPERIMENTAL)   # one [experimental] key each
+    for section, key in EXPERIMENTAL:
         assert key in {f.name for f in dataclasses.fields(SECTIONS[section])}, (section, key)
     for section, key in REMOVED:
         assert key not in {f.name for f in dataclasses.fields(SECTIONS[section])}, (section, key)
@@ -228,9 +228,9 @@ def test_experimental_table_lands_on_the_sections(project):
     assert cfg.tracking == TrackingConfig(refine="frame", online_fit="off")
     # every switch, each to a non-default value
     flips = {}
-    for (section, key), exp in EXPERIMENTAL.items():
+    for section, key in EXPERIMENTAL:
         f = {f.name: f for f in dataclasses.fields(SECTIONS[section])}[key]
-        flips[exp] = (section, key, (not f.default) if isinstance(f.default, bool)
+        flips[key] = (section, key, (not f.default) if isinstance(f.default, bool)
                       else True if f.metadata["kind"] == "bool-or"
                       else next(c for c in f.metadata["choices"] if c != f.default))
     sets = [f"experimental.{exp}={str(v).lower() if isinstance(v, bool) else v}" for exp, (_, _, v) in flips.items()]

@@ -3,7 +3,7 @@
 The single source of truth is ``tracker.io.config``: ``TOP_KEYS``, the dataclass of each entry of
 ``SECTIONS`` (its fields, their defaults and their ``metadata`` specs; a user's table has the
 fields less the benchmark switches, ``section_keys``), ``EXPERIMENTAL`` (the switches: (section,
-key) -> key of ``[experimental]``, whose field is the section's), ``REMOVED`` (class constants) and
+key), the key set in ``[experimental]`` and landing on the section's field), ``REMOVED`` (class constants) and
 ``FREE_SECTIONS``, whose one table, ``[limits]``, is read by ``JointLimits.from_mapping`` (its
 fields). The page is parsed in one simple way: under a heading ``## [section]`` (or ``## Top
 level``) a table whose header starts with ``| key |`` has one row per key,
@@ -365,7 +365,7 @@ def test_dotted_keys_in_the_text_exist():
 
 def test_experimental_rows_say_where_each_key_was():
     """The ``was in`` column is ``EXPERIMENTAL``'s section of each switch; every removed key is named."""
-    was = {exp: sec for (sec, _), exp in EXPERIMENTAL.items()}
+    was = {key: sec for sec, key in EXPERIMENTAL}
     rows = [r for heading, header, rs in doc_tables() if heading == f"[{EXPERIMENTAL_TABLE}]" for r in rs]
     assert rows
     for heading, header, rs in doc_tables():

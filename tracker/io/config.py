@@ -276,22 +276,22 @@ TOP_KEYS = ("name", "fps")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 EXPERIMENTAL_TABLE = "experimental"
 
-#: The benchmark switches, retired from the user's tables (issue 28): (section, key) -> the key of
-#: ``[experimental]``. Each compares a part of the tracker with the state before it; its default is
-#: the product. The value is checked by, and lands on, the section's field of that name.
-EXPERIMENTAL: dict[tuple[str, str], str] = {
-    ("skeleton", "calibrate"): "calibrate",
-    ("skeleton", "prior"): "prior",
-    ("measurements", "hand_segment"): "hand_segment",
-    ("measurements", "fuse_keypoint_wrists"): "fuse_keypoint_wrists",
-    ("measurements", "shoulder_width"): "shoulder_width",
-    ("measurements", "arm_bones"): "arm_bones",
-    ("measurements", "joint_depths"): "joint_depths",
-    ("measurements", "image_worker"): "image_worker",
-    ("tracking", "online_refine"): "online_refine",
-    ("tracking", "refine"): "refine",
-    ("tracking", "online_fit"): "online_fit",
-}
+#: The benchmark switches, retired from the user's tables (issue 28): (section, key), set as
+#: ``[experimental]``'s ``key``. Each compares a part of the tracker with the state before it; its
+#: default is the product. The value is checked by, and lands on, the section's field of that name.
+EXPERIMENTAL: tuple[tuple[str, str], ...] = (
+    ("skeleton", "calibrate"),
+    ("skeleton", "prior"),
+    ("measurements", "hand_segment"),
+    ("measurements", "fuse_keypoint_wrists"),
+    ("measurements", "shoulder_width"),
+    ("measurements", "arm_bones"),
+    ("measurements", "joint_depths"),
+    ("measurements", "image_worker"),
+    ("tracking", "online_refine"),
+    ("tracking", "refine"),
+    ("tracking", "online_fit"),
+)
 #: Removed keys (no benchmark set them): (section, key); each is a class constant of its section at
 #: its old default (``MeasurementsConfig.hand_depth == "auto"``), which the code reads as before.
 REMOVED: tuple[tuple[str, str], ...] = (
@@ -314,9 +314,9 @@ def section_keys(section: str) -> dict[str, dataclasses.Field]:
 def experimental_keys() -> dict[str, tuple[str, dataclasses.Field]]:
     """The keys of ``[experimental]``: {key: (section, the section's field it sets)}."""
     out = {}
-    for (section, name), key in EXPERIMENTAL.items():
+    for section, key in EXPERIMENTAL:
         fields = {f.name: f for f in dataclasses.fields(SECTIONS[section])}
-        out[key] = (section, fields[name])
+        out[key] = (section, fields[key])
     return out
 
 
@@ -324,7 +324,7 @@ def _retired(section: str, key: str) -> str | None:
     """The one-line reason a retired key is refused, or None for any other key."""
     if (section, key) in EXPERIMENTAL:
         return (f"moved to [{EXPERIMENTAL_TABLE}] (a benchmark switch; its default is the product): "
-                f"{EXPERIMENTAL_TABLE}.{EXPERIMENTAL[(section, key)]}; see {_DOC}")
+                f"{EXPERIMENTAL_TABLE}.{key}; see {_DOC}")
     if (section, key) in REMOVED:
         value = getattr(SECTIONS[section], key)
         return f"removed (no benchmark sets it), fixed at {value!r}; see {_DOC}"
