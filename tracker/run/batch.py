@@ -77,6 +77,7 @@ import numpy as np
 
 from tracker.errors import ConfigError, MediaError, NothingTrackedError, TrackerError
 from tracker.io.config import RecordingConfig, load_config
+from tracker.run.cores import usable_cores
 
 log = logging.getLogger(__name__)
 
@@ -526,14 +527,6 @@ def read_summary(path: str | os.PathLike) -> list[dict]:
 
 
 # ----------------------------------------------------------------------------- the batch
-def default_workers() -> int:
-    """Cores this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 def run_batch(configs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *, overrides: Sequence[str] = (),
               workers: int | None = None, scheduler: str | None = None, force: bool = False, images: bool = True,
               worker: Worker = run_job, on_row: OnRow | None = None) -> list[dict]:
@@ -544,7 +537,8 @@ def run_batch(configs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
     configs : config TOML paths (see :func:`expand_configs` for ``--glob``).
     out_dir : output folder (created).
     overrides : ``--set`` strings applied to every config.
-    workers : local worker processes (default :func:`default_workers`); ignored with ``scheduler``.
+    workers : local worker processes (default: the cores this process may use,
+        ``run.cores.usable_cores``); ignored with ``scheduler``.
     scheduler : ``tcp://HOST:PORT`` of a dask.distributed scheduler, or None for local processes.
     force : rerun recordings whose outputs are up to date.
     images : store camera images in the .rrd files (the configs' ``output.images`` too).
@@ -588,8 +582,8 @@ def run_batch(configs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
             # parallelism on a cluster is across recordings: one numba thread per task
             run_dask([replace(j, threads=1) for j in todo], worker, scheduler, done)
         else:
-            n = min(workers or default_workers(), len(todo))
-            threads = max(1, default_workers() // n)
+            n = min(workers or usable_cores(), len(todo))
+            threads = max(1, usable_cores() // n)
             run_local([replace(j, threads=threads) for j in todo], worker, n, done)
     ordered = [rows[k] for k in range(len(plan))]
     write_summary(out, ordered)

@@ -9,7 +9,7 @@ path, size and modification time) and the detector reads them without detecting 
 then reads them as OpenPose BODY_25 (``tracker.io.keypoints.open_keypoints``).
 
 The views to detect run one process each, as many at once as this process may use cores
-(``os.sched_getaffinity``), spawned rather than forked (mediapipe's graph runs threads of its own);
+(``run.cores.usable_cores``), spawned rather than forked (mediapipe's graph runs threads of its own);
 one view, or one core, runs here. Progress: a status line on a terminal, redrawn at most 5 times a
 second; off a terminal one notice line at least every ``NOTICE_EVERY_S``.
 
@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 import queue as queue_mod
 import time
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
@@ -51,6 +50,7 @@ from tracker.io import detections
 from tracker.io.config import RecordingConfig
 from tracker.measure.lr_flips import repair_lr_flips, swap_lr
 from tracker.measure.pose_detector import PoseDetector, native_stderr_quiet
+from tracker.run.cores import usable_cores
 from tracker.run.progress import StatusLine, notice
 
 log = logging.getLogger(__name__)
@@ -231,13 +231,6 @@ def _worker(job: _Job) -> ViewDetection:
                 pass
 
     return _detect_view(job, report)
-
-
-def usable_cores() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 class _Progress:

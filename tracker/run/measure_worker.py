@@ -43,6 +43,7 @@ from collections import Counter
 from typing import Callable, NamedTuple
 
 from tracker.geometry import chain_solver
+from tracker.run.cores import usable_cores
 from tracker.run.prefetch import DEPTH, Prefetcher, ReadFrame
 from tracker.run.recording import Recording
 from tracker.run.stages import ImageMeasures, measure_images
@@ -68,10 +69,7 @@ def can_fork() -> bool:
     with at least 2 CPUs this process may use."""
     if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
         return False
-    try:
-        return len(os.sched_getaffinity(0)) >= 2
-    except (AttributeError, OSError):
-        return (os.cpu_count() or 1) >= 2
+    return usable_cores() >= 2
 
 
 class _IssueLog:
