@@ -142,6 +142,7 @@ def evaluate(cfg) -> dict:
     # not for the JSON (bench_common.round_floats drops "_" keys): aniposelib's input and the reference
     res["_uv_limbs"] = np.stack([np.stack([m.uv_px[ip, :6], m.uv_px[is_, :6]]) for m in off.measurements], axis=1)
     res["_ref"] = ref
+    res["_summary"] = off.summary
     return res
 
 

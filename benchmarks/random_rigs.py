@@ -1,0 +1,161 @@
+"""The tracker on semi-real rigs drawn at random, split into a tuning half and a reporting half (issue 26).
+
+Each seed draws one parallel rig around the shared take's reference motion
+(``tracker.synthetic.semireal``): the side camera among the take's four, baseline 6-15 cm,
+distance 1.5-3.5 m, rho 0.5-0.85, the error model (the bias shared, or the whole error mixed,
+``--mix-whole``) and a person scale 0.85-1.10 (the reference skeleton scaled about its neck in each
+frame: another body size, the same motion and detector errors). The rig runs through
+``figures.evaluate`` (``pipeline.run``) in ``all-views`` and ``primary`` mode; a row keeps the
+figures against the reference ((c) final, the offline choice, (e) the pair's
+reprojection-minimising triangulation, DLT) and what the run said about itself (its verdict and
+flags), so that a rule that needs no reference can be judged on rows it was not tuned on.
+
+Seeds ``TUNE`` are the tuning half: look at them while changing the code. Seeds ``REPORT`` are the
+reporting half: the figures quoted in benchmarks/README.md come from them only. A change is judged
+on the worst decile (the 90th percentile over the rigs) as well as the median.
+
+Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|all] [--out FILE.jsonl]
+     (one JSON line per rig and mode appended to FILE, rigs already in it skipped; then the table.
+     About 10 s per rig and mode on this machine: 24 rigs x 2 modes, 8 min)
+     .venv/bin/python benchmarks/random_rigs.py --table FILE.jsonl   (the table from saved rows)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import figures  # noqa: E402
+from bench_common import SHARED, machine  # noqa: E402
+
+from tracker.geometry.skeleton import Joint  # noqa: E402
+from tracker.io.config import load_config  # noqa: E402
+from tracker.synthetic.semireal import VirtualRig, load_source, make_semireal, write_semireal  # noqa: E402
+
+SOURCE = ROOT / "configs" / "pose2sim-balancing.toml"
+MODES = ("all-views", "primary")
+SIDES = ("cam_01", "cam_02", "cam_03", "cam_04")
+#: the halves, by seed: tune on the first, report the second (never the other way round)
+TUNE = tuple(range(0, 24))
+REPORT = tuple(range(100, 124))
+BASELINE_CM, DISTANCE_M, RHO, PERSON_SCALE = (6.0, 15.0), (1.5, 3.5), (0.5, 0.85), (0.85, 1.10)
+
+
+def draw(seed: int) -> tuple[VirtualRig, float]:
+    """The rig and the person scale of one seed (uniform over the module docstring's ranges)."""
+    rng = np.random.default_rng([int(seed), 26])
+    side = SIDES[int(rng.integers(len(SIDES)))]
+    rig = VirtualRig(side, baseline_m=float(rng.uniform(*BASELINE_CM)) / 100.0,
+                     distance_m=float(rng.uniform(*DISTANCE_M)), rho=float(rng.uniform(*RHO)),
+                     shared_bias=bool(rng.integers(2)))
+    return rig, float(rng.uniform(*PERSON_SCALE))
+
+
+def scaled_person(source, scale: float):
+    """``source`` with its reference points scaled by ``scale`` about the shoulders' midpoint of each frame."""
+    pts = source.points
+    j = source.joints()
+    centre = j[:, Joint.NECK][:, None, :]
+    return replace(source, points=centre + scale * (pts - centre))
+
+
+def run_seed(seed: int, source, folder: Path) -> list[dict]:
+    """Both modes' rows of one seed."""
+    rig, scale = draw(seed)
+    rec = make_semireal(scaled_person(source, scale), rig, seed=seed)
+    cfg_path = write_semireal(rec, folder / f"s{seed}", name=f"rr{seed}")
+    rows = []
+    for mode in MODES:
+        res = figures.evaluate(load_config(cfg_path, [f"measurements.joints={mode}"]))
+        s = res["_summary"]
+        rows.append({"seed": seed, "mode": mode, "rig": rig.label, "side": rig.side, "mix_whole": not rig.shared_bias,
+                     "baseline_cm": round(100 * rig.baseline_m, 2), "distance_m": round(rig.distance_m, 3),
+                     "rho": round(rig.rho, 3), "person_scale": round(scale, 3),
+                     "median_arm_px": rec.info()["median_arm_error_px"],
+                     **{k: _r(res[k]) for k in ("c_offline_final", "c_offline_choice", "b_online", "e_reproj", "dlt",
+                                                "c_over_e", "c_over_dlt", "L", "time_s")},
+                     "final_over_choice": _r(res["c_offline_final"] / res["c_offline_choice"]),
+                     "verdict": s.get("verdict"), "stages": s.get("stages"),
+                     "height_cm": s.get("height_cm"), "reproj_px": s.get("median_reproj_px")})
+    return rows
+
+
+def _r(v):
+    return None if v is None or not np.isfinite(v) else round(float(v), 4)
+
+
+def seeds_of(half: str) -> tuple[int, ...]:
+    return {"tune": TUNE, "report": REPORT, "all": TUNE + REPORT}[half]
+
+
+def pct(v: list[float], q: float) -> float:
+    a = np.array([x for x in v if x is not None], float)
+    return float(np.percentile(a, q)) if a.size else float("nan")
+
+
+def table(rows: list[dict]) -> str:
+    """Median and worst decile (90th percentile) over the rigs, per half and mode."""
+    lines = ["| half | mode | rigs | (c)/(e) median | (c)/(e) p90 | (c)/(e) max | (c)/DLT median | final/choice p90 "
+             "| final/choice max | rigs final > 1.05 x choice | verdicts |", "|---" * 11 + "|"]
+    for half, seeds in (("tune", TUNE), ("report", REPORT)):
+        for mode in MODES:
+            rs = [r for r in rows if r["seed"] in seeds and r["mode"] == mode]
+            if not rs:
+                continue
+            ce = [r["c_over_e"] for r in rs]
+            fc = [r["final_over_choice"] for r in rs]
+            worse = sum(1 for x in fc if x is not None and x > 1.05)
+            verdicts: dict[str, int] = {}
+            for r in rs:
+                k = (r.get("verdict") or "none").split(" ")[0]
+                verdicts[k] = verdicts.get(k, 0) + 1
+            lines.append(f"| {half} | {mode} | {len(rs)} | {pct(ce, 50):.2f} | {pct(ce, 90):.2f} | {pct(ce, 100):.2f} "
+                         f"| {pct([r['c_over_dlt'] for r in rs], 50):.2f} | {pct(fc, 90):.2f} | {pct(fc, 100):.2f} "
+                         f"| {worse} | {', '.join(f'{k} {n}' for k, n in sorted(verdicts.items()))} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    logging.basicConfig(level=logging.ERROR)
+    if "--table" in argv:
+        path = Path(argv[argv.index("--table") + 1])
+        print(table([json.loads(x) for x in path.read_text().splitlines() if x.strip()]))
+        return
+    if not SHARED.is_dir():
+        print(json.dumps({"skipped": f"{SHARED} not found"}))
+        return
+    half = argv[argv.index("--half") + 1] if "--half" in argv else "all"
+    out = Path(argv[argv.index("--out") + 1]) if "--out" in argv else ROOT / "benchmarks" / \
+        f"random_rigs_{time.strftime('%Y-%m-%d')}.jsonl"
+    done = set()
+    if out.is_file():
+        done = {json.loads(x)["seed"] for x in out.read_text().splitlines() if x.strip()}
+    source = load_source(SOURCE)
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in seeds_of(half):
+            if seed in done:
+                continue
+            rows = run_seed(seed, source, Path(tmp))
+            with out.open("a") as f:
+                for r in rows:
+                    f.write(json.dumps({**r, "machine": machine(), "date": time.strftime("%Y-%m-%d")}) + "\n")
+            print(f"seed {seed}: " + "; ".join(f"{r['mode']} (c)/(e) {r['c_over_e']} final/choice "
+                                               f"{r['final_over_choice']} {r['verdict']}" for r in rows), flush=True)
+    print(table([json.loads(x) for x in out.read_text().splitlines() if x.strip()]))
+
+
+if __name__ == "__main__":
+    from bench_common import exit_on_help
+    exit_on_help(__doc__)
+    main(sys.argv[1:])
