@@ -105,3 +105,39 @@ def _smooth(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) -> tu
         var = np.diagonal(Pss, axis1=1, axis2=2)[:, :N_P].reshape(-1, N_J, 3)   # (n, 7, 3) position variances
         sigma[seg] = np.where(seen.all(axis=1)[None], np.sqrt(var.mean(axis=2)), np.nan)
     return out, sigma
+
+
+#: :func:`local_outliers`: the window (frames each side) of the local median, and the threshold in
+#: robust sigmas of the track's own distances to it (first values tried, not tuned: benchmarks/README.md,
+#: "Issue 26: the sequence fit's start")
+OUTLIER_HALF_WINDOW = 7
+OUTLIER_K = 5.0
+
+
+def local_outliers(joints: np.ndarray, valid: np.ndarray, half_window: int = OUTLIER_HALF_WINDOW,
+                   k: float = OUTLIER_K, min_count: int = 10) -> np.ndarray:
+    """(T, 7) bool: the joints of a chosen track far from their local median.
+
+    joints : (T, 7, 3) world metres, NaN = not estimated; valid : (T,) bool. A joint is an outlier
+    where its distance to the median of the valid frames within ``half_window`` frames exceeds ``k``
+    times ``1.4826 * median`` of those distances over the track (a joint with fewer than
+    ``min_count`` distances has none). On a narrow rig a triangulated joint's depth error has heavy
+    tails (metres on nearly parallel rays); a fit started there stays near them.
+    """
+    J = np.asarray(joints, dtype=np.float64)
+    v = np.asarray(valid, dtype=bool)
+    T = J.shape[0]
+    med = np.full_like(J, np.nan)
+    for t in range(T):
+        a, b = max(0, t - half_window), min(T, t + half_window + 1)
+        seg = J[a:b][v[a:b]]
+        ok = np.isfinite(seg).all(axis=2)                 # (n, 7)
+        for j in np.flatnonzero(ok.any(axis=0)):
+            med[t, j] = np.median(seg[ok[:, j], j], axis=0)
+    d = np.linalg.norm(J - med, axis=-1)                  # (T, 7), NaN where either is missing
+    out = np.zeros((T, N_J), dtype=bool)
+    for j in range(N_J):
+        ok = v & np.isfinite(d[:, j])
+        if ok.sum() >= min_count:
+            out[:, j] = ok & (d[:, j] > k * 1.4826 * np.median(d[ok, j]))
+    return out

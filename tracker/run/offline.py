@@ -35,7 +35,7 @@ from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
-from tracker.choose.smoothing import smooth_track, smooth_track_std
+from tracker.choose.smoothing import local_outliers, smooth_track, smooth_track_std
 from tracker.choose.viterbi import OfflinePath, RunnerUps, chosen_joints, runner_ups
 from tracker.geometry.skeleton import Proportions
 from tracker.io.config import RecordingConfig
@@ -162,7 +162,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
         if not use_fit:
             return _refine(j, prior, ok, meas, params, cfg, L_fit, props,
                            map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
-        return _fit(j, prior, ok, meas, params, cfg, L_fit, props, body.bone_rel_spread)
+        return _fit(j, prior, ok, meas, params, cfg, L_fit, props, body.bone_rel_spread, tparams)
 
     refined = refine(joints, smoothed, valid)
     own = np.isfinite(refined).any(axis=(1, 2))   # the frames this smoothing estimates (later steps fill others)
@@ -386,12 +386,18 @@ def _sequence_fit_applies(cfg: RecordingConfig, params: RunParams, track: np.nda
 
 
 def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
-         cfg: RecordingConfig, L: float, props: Proportions, bone_spread: float | None = None) -> np.ndarray:
+         cfg: RecordingConfig, L: float, props: Proportions, bone_spread: float | None,
+         tparams: TrackingParams) -> np.ndarray:
     """The sequence fit (``choose.sequence_fit``) of the chosen track ``joints`` (T, 7, 3) on the
     frames ``valid`` (T,), in the views the mode allows: bones L * m with their measured spread,
     the wrist (and in primary mode N) depths along the primary axis with their own 1-sigma, the
     smoothness of ``tracking.accel_std_m_s2``, the pixel sigma per view and joint re-measured on
-    the first pass's residuals. Frames not fitted keep ``prior`` (T, 7, 3) (the smoothed track)."""
+    the first pass's residuals. Frames not fitted keep ``prior`` (T, 7, 3) (the smoothed track).
+
+    The fit starts from the chosen joints, except their local outliers
+    (``choose.smoothing.local_outliers``), which start from the track smoothed without them
+    (``tparams``): started at a joint metres off in depth, the fit stayed near it (issue 26's narrow
+    rig: the final track 1.56 x the choice; benchmarks/README.md, "Issue 26: the sequence fit's start")."""
     cams, vidx = fit_views(params, cfg)
     primary = params.primary
     T = len(meas)
@@ -399,6 +405,10 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
     z, zs = np.full((T, 7), np.nan), np.full((T, 7), np.nan)
     for t, m in enumerate(meas):
         z[t], zs[t] = frame_depths(m, params)
+    far = local_outliers(joints, valid)
+    if far.any():
+        clean = np.where(far[..., None], np.nan, joints)
+        joints = np.where(far[..., None], smooth_track(clean, valid, tparams), joints)
     x0 = np.where(valid[:, None, None], joints, np.nan)
     s = fit_settings(params, cfg, L, props, joints, bone_spread)
     fit = x0
