@@ -86,7 +86,7 @@ def run_seed(seed: int, source, folder: Path) -> list[dict]:
                      **{k: _r(res[k]) for k in ("c_offline_final", "c_offline_choice", "b_online", "e_reproj", "dlt",
                                                 "c_over_e", "c_over_dlt", "L", "time_s")},
                      "final_over_choice": _r(res["c_offline_final"] / res["c_offline_choice"]),
-                     "verdict": s.get("verdict"), "stages": s.get("stages"),
+                     "verdict": s.get("verdict"), "verdict_figures": (s.get("verdict_detail") or {}).get("figures"),
                      "height_cm": s.get("height_cm"), "reproj_px": s.get("median_reproj_px")})
     return rows
 
@@ -107,7 +107,8 @@ def pct(v: list[float], q: float) -> float:
 def table(rows: list[dict]) -> str:
     """Median and worst decile (90th percentile) over the rigs, per half and mode."""
     lines = ["| half | mode | rigs | (c)/(e) median | (c)/(e) p90 | (c)/(e) max | (c)/DLT median | final/choice p90 "
-             "| final/choice max | rigs final > 1.05 x choice | verdicts |", "|---" * 11 + "|"]
+             "| final/choice max | rigs final > 1.05 x choice | verdicts | (c)/DLT > 2 not consistent |",
+             "|---" * 12 + "|"]
     for half, seeds in (("tune", TUNE), ("report", REPORT)):
         for mode in MODES:
             rs = [r for r in rows if r["seed"] in seeds and r["mode"] == mode]
@@ -118,11 +119,14 @@ def table(rows: list[dict]) -> str:
             worse = sum(1 for x in fc if x is not None and x > 1.05)
             verdicts: dict[str, int] = {}
             for r in rs:
-                k = (r.get("verdict") or "none").split(" ")[0]
+                k = (r.get("verdict") or "verdict: none").split()[1]
                 verdicts[k] = verdicts.get(k, 0) + 1
+            over2 = [r for r in rs if (r["c_over_dlt"] or 0.0) > 2.0]
+            flagged = sum(1 for r in over2 if not (r.get("verdict") or "").startswith("verdict: consistent"))
             lines.append(f"| {half} | {mode} | {len(rs)} | {pct(ce, 50):.2f} | {pct(ce, 90):.2f} | {pct(ce, 100):.2f} "
                          f"| {pct([r['c_over_dlt'] for r in rs], 50):.2f} | {pct(fc, 90):.2f} | {pct(fc, 100):.2f} "
-                         f"| {worse} | {', '.join(f'{k} {n}' for k, n in sorted(verdicts.items()))} |")
+                         f"| {worse} | {', '.join(f'{k} {n}' for k, n in sorted(verdicts.items()))} "
+                         f"| {flagged} of {len(over2)} |")
     return "\n".join(lines)
 
 

@@ -77,14 +77,16 @@ def test_demo_prints_each_figure_once(demo_run):
 
 
 def test_demo_summary_leads_with_the_final_track_and_names_each_track_once(demo_run):
-    """Issue 29 item 4: the final track's error first, then L and the proportions; ``final``,
-    ``online`` and ``offline choice``, never ``smoothed``; the files last."""
+    """Issue 29 item 4: the final track's error first, then the run's verdict on itself (issue 26),
+    then L and the proportions; ``final``, ``online`` and ``offline choice``, never ``smoothed``; the
+    files last."""
     _, r = demo_run
     lines = r.stdout.splitlines()
     assert lines[0].startswith("recording demo: 60 frames"), r.stdout
     assert lines[1].startswith("  final track: elbows/shoulders "), r.stdout
-    assert lines[2].startswith("  L = "), r.stdout
-    assert any(ln.startswith("  proportions (cm at L=1): ") for ln in lines[3:5]), r.stdout
+    assert lines[2] == "  verdict: consistent", r.stdout
+    assert lines[3].startswith("  L = "), r.stdout
+    assert any(ln.startswith("  proportions (cm at L=1): ") for ln in lines[4:6]), r.stdout
     assert "smoothed" not in r.stdout
     assert not re.search(r"\boffline\b(?! choice)", "\n".join(ln for ln in lines if not ln.startswith("  time: ")))
     assert lines[-2].startswith("  recording: ") and lines[-1].startswith("  export: "), r.stdout

@@ -48,22 +48,29 @@ def test_a_person_below_the_range_keeps_L_in_the_window(tmp_path, joints):
         assert Ls.size and np.all((Ls >= lo - 1e-9) & (Ls <= hi + 1e-9))
 
 
-@pytest.mark.parametrize("joints", [
-    pytest.param("primary", marks=pytest.mark.xfail(strict=True, reason=(
-        "primary mode finds a wrong branch's L inside the window for a person outside the range, and no "
-        "check of the data says so yet (issue 26, part 2: the verdict)"))),
-    "all-views"])
-def test_a_person_below_the_range_is_said_to_be_at_the_edge(tmp_path, caplog, joints):
+def test_a_person_below_the_range_is_said_to_be_at_the_edge(tmp_path, caplog):
     """All-views measures this person's L (0.6) from the triangulated bones: held at the window's
-    end, the run says that the data point outside the configured range, in the summary and as a
-    WARNING."""
-    cfg = _recording(tmp_path, 110.0, joints)
+    end, the run says that the data point outside the configured range, in the summary, as a
+    WARNING, and in its verdict, which names the height the data point to."""
+    cfg = _recording(tmp_path, 110.0, "all-views")
     with caplog.at_level(logging.WARNING, logger="tracker"):
         res = run(cfg, sink=None, offline=True, images=False)
     assert res.summary["L_at_window_edge"] is True
     text = format_summary(res.summary)
     assert "is at the edge of the window the height range allows" in text and "150-200 cm" in text, text
     assert any("at the edge of the window" in r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING)
+    assert res.summary["verdict"].startswith("verdict: doubtful (the data point to a height below 130 cm"), text
+
+
+def test_primary_mode_finds_the_person_outside_the_range_doubtful(tmp_path):
+    """Primary mode finds a wrong branch's L inside the window for this person (L 0.79 for 0.61): the
+    stereo view's elbows and shoulders, which its estimate does not use, disagree with the track's
+    depths (2.9 of the triangulation's sigmas, median), and the verdict says so."""
+    res = run(_recording(tmp_path, 110.0, "primary"), sink=None, offline=True, images=False)
+    assert res.summary["L_at_window_edge"] is False          # the scale alone does not show it
+    v = res.summary["verdict_detail"]
+    assert v["kind"] == "doubtful" and "the held-out view cam1 puts the elbows and shoulders" in v["line"], v
+    assert v["figures"]["held_out"]["q"] > 2.5
 
 
 def test_a_person_inside_the_range_is_not_at_the_edge(tmp_path, caplog):
@@ -73,3 +80,11 @@ def test_a_person_inside_the_range_is_not_at_the_edge(tmp_path, caplog):
     assert res.summary["L_at_window_edge"] is False
     assert "at the edge" not in format_summary(res.summary)
     assert not any("at the edge" in r.getMessage() for r in caplog.records)
+    assert res.summary["verdict"] == "verdict: consistent"
+
+
+def test_primary_mode_on_a_person_inside_the_range_is_consistent(tmp_path):
+    res = run(_recording(tmp_path, 175.0, "primary"), sink=None, offline=True, images=False)
+    v = res.summary["verdict_detail"]
+    assert v["kind"] == "consistent", v
+    assert v["figures"]["held_out"]["q"] < 2.0

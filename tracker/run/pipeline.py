@@ -33,6 +33,7 @@ from tracker.run.evaluation import (
     evaluated_tracks,
     evaluation_summary,
 )
+from tracker.run.fit_setup import FIT_MAX_VERGENCE_DEG
 from tracker.run.fork_map import fork_map
 from tracker.run.offline import OfflineTrack, run_offline
 from tracker.run.params import make_params
@@ -49,8 +50,10 @@ from tracker.run.summary import (
     load_reference,
     result_columns,
     summarize,
+    scale_reason,
     summary_markdown,
 )
+from tracker.run.verdict import CONSISTENT, FAILED, VERDICT_RANGE_WHY, Verdict, judge
 
 log = logging.getLogger(__name__)
 #: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
@@ -114,7 +117,31 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     edge = L_edge_line(summary)
     if edge:   # the data contradict the configured range: said as a problem
         log.warning("%s", edge)
+    v = _verdict(result, cfg, params, summary)
+    summary["verdict"] = v.line()
+    summary["verdict_detail"] = v.as_dict()
+    if v.kind == FAILED:
+        log.warning("%s", v.line())
+    if sink is not None:   # the frame ranges that are not consistent, each an event where it starts
+        for first, last, kind in v.ranges:
+            sink.log_event(first, "WARN" if kind == FAILED else "INFO",
+                           f"verdict: {kind} on frames {first}-{last} ({VERDICT_RANGE_WHY[kind]})")
     return replace(result, summary=summary)
+
+
+def _verdict(result: RunResult, cfg: RecordingConfig, params, summary: dict) -> Verdict:
+    """The run's verdict on itself (``run.verdict.judge``), in the views read."""
+    kp = result.keypoints_px
+    views = result.views if kp is not None else ()
+    if not views:
+        return Verdict(CONSISTENT, (), (), {"note": "no keypoints kept"})
+    cams = [params.cameras[v] for v in views]
+    fit = [views.index(cfg.cameras.primary)] if params.primary_mode else list(range(len(views)))
+    held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
+    return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
+                 primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
+                 scale_line=scale_reason(summary),
+                 max_vergence_deg=FIT_MAX_VERGENCE_DEG)
 
 
 def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig,

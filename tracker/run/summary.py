@@ -118,6 +118,19 @@ def L_edge_line(s: dict) -> str:
             "and the bones are doubtful; widen skeleton.height_min_cm / skeleton.height_max_cm")
 
 
+def scale_reason(s: dict) -> str:
+    """The verdict's clause for an L at the edge of its window ("" when it is not): the height the
+    data point to (beyond the window's end, as ``L x 180 cm``) against the configured range."""
+    if not s.get("L_at_window_edge"):
+        return ""
+    lo, hi = s["L_window"]
+    h = s.get("height_range_cm") or [float("nan")] * 2
+    low = s["L"] <= 0.5 * (lo + hi)
+    side = f"below {lo * 180.0:.0f} cm" if low else f"above {hi * 180.0:.0f} cm"
+    return (f"the data point to a height {side} (L x 180 cm, at the edge of the solver's window), outside the "
+            f"configured {h[0]:g}-{h[1]:g} cm: scale and bones doubtful")
+
+
 def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     """The run's summary figures (JSON-able). ``frames_flagged`` and ``flags`` are the final track's
     (:func:`final_flags`); after an offline pass ``online_frames_flagged`` and ``online_flags`` are the
@@ -136,6 +149,10 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "flags": counts,
         "L": round(result.L, 5) if np.isfinite(result.L) else None,
         "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
+        # the heights this L stands for, the configured range's quantity (the solver's window widens it by
+        # the keypoints' margin, CandidateParams.L_margin: a detector's chain is shorter than the body's)
+        "height_cm_span": (None if not np.isfinite(result.L) else
+                           [round(result.L * 180.0, 1), round(result.L * 180.0 * (1.0 + candidate_params(cfg).L_margin), 1)]),
         **L_window_figures(result.L, cfg),
         "height_range_cm": [float(cfg.skeleton.height_min_cm), float(cfg.skeleton.height_max_cm)],
         "proportions_cm": _props(result.proportions),
@@ -284,7 +301,11 @@ def _scale_lines(s: dict) -> list[str]:
         bones = ""
         if s.get("bones_cm"):
             bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
-        out.append(f"L = {s['L']:.4f} (L x 180 cm = {s['height_cm']:.1f} cm{bones})")
+        h = s.get("height_cm_span")
+        height = (f"L x 180 cm = {s['height_cm']:.1f} cm" if not h else
+                  f"a person of {h[0]:.0f}-{h[1]:.0f} cm: L x 180 cm, or up to {100 * (h[1] / h[0] - 1):.0f} % more "
+                  "where the keypoints sit inside the joints")
+        out.append(f"L = {s['L']:.4f} ({height}{bones})")
         edge = L_edge_line(s)
         if edge:
             out.append(edge)
@@ -310,6 +331,8 @@ def format_summary(s: dict) -> str:
     errors for comparison and the time. One name per track (``run.evaluation.TRACK_LABELS``)."""
     lines = [f"recording {s['recording']}: {s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")]
     lines.append("  " + headline(s))
+    if s.get("verdict"):
+        lines.append("  " + s["verdict"])
     lines += ["  " + ln for ln in _scale_lines(s)]
     lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
     lines += ["  " + ln for ln in _flag_lines(s)]
@@ -365,6 +388,9 @@ def summary_markdown(s: dict) -> str:
     head = headline(s)
     name, _, rest = head.partition(": ")
     md += [f"**{name[0].upper() + name[1:]}**: {rest}.", ""]
+    if s.get("verdict"):
+        kind, _, why = s["verdict"].partition(": ")
+        md += [f"**Verdict**: {why}.", ""]
     for ln in _scale_lines(s):
         md += [ln[0].upper() + ln[1:] + ".", ""]
     md += ["## Modes", "", "| mode | frames |", "|---|---|"]
@@ -428,7 +454,8 @@ def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) ->
 
     meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
             "proportions_cm": _props(result.proportions), "up_axis": "+Z",
-            "choice": "final (offline, smoothed and refined)" if result.smoothed is not None else "online"}
+            "choice": "final (offline, smoothed and refined)" if result.smoothed is not None else "online",
+            "verdict": result.summary.get("verdict")}
     cols = result_columns(result)
     columns = {k: (np.asarray(v, dtype=np.float64) if k in ("L", "residual_m", "sigma_m") or k.endswith(("_x", "_y", "_z"))
                    else v) for k, v in cols.items()}

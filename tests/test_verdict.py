@@ -1,0 +1,151 @@
+"""The run's verdict on itself (tracker.run.verdict, issue 26 part 2): each check on constructed
+tracks that agree with their keypoints, and on planted faults."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from tracker.run.verdict import CONSISTENT, DOUBTFUL, FAILED, Verdict, depth_bias, judge
+from tracker.synthetic.motion import MotionSpec
+from tracker.synthetic.rig import RigSpec
+from tracker.synthetic.sequence import make_sequence
+
+
+def _scene(baseline_m: float = 0.3, noise_px: float = 1.0, azimuths=(), seed: int = 0):
+    """(frames, true joints (T, 7, 3), keypoints (T, V, 7, 2), cameras): the joints seen by the rig with
+    Gaussian pixel noise."""
+    n = 2 + len(azimuths)
+    seq = make_sequence(RigSpec(baseline_m=baseline_m, distance_m=2.5, n_views=n, extra_azimuths_deg=tuple(azimuths)),
+                        MotionSpec(frames=60), pixel_noise_px=0.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    X = seq.joints
+    uv = np.stack([c.project(X.reshape(-1, 3)).reshape(len(X), 7, 2) for c in seq.cameras], axis=1)
+    uv = uv + rng.normal(0.0, noise_px, uv.shape)
+    return np.arange(len(X)), X, uv, list(seq.cameras)
+
+
+def _judge(X, uv, cams, *, primary=True, **kw):
+    fit = [0] if primary else list(range(len(cams)))
+    return judge(np.arange(len(X)), X, uv, cams, fit_views=fit, held_out=1 if primary else None,
+                 primary_mode=primary, pixel_noise_px=1.0, **kw)
+
+
+@pytest.mark.parametrize("primary", [True, False])
+def test_the_true_track_is_consistent(primary):
+    _, X, uv, cams = _scene()
+    v = _judge(X, uv, cams, primary=primary)
+    assert v.kind == CONSISTENT and v.reasons == () and v.line() == "verdict: consistent", v
+    assert v.figures["estimated_share"] == 1.0
+    if primary:   # the held-out depths scatter about the track's within about one of their sigmas
+        assert v.figures["held_out"]["q"] < 1.5
+
+
+def test_depths_pushed_along_the_primary_rays_are_doubtful():
+    """The track 15 % deeper along the primary view's rays (a wrong scale: the primary view cannot see
+    it): the held-out view's elbows and shoulders say so."""
+    _, X, uv, cams = _scene()
+    c = cams[0].center
+    wrong = c + 1.15 * (X - c)
+    v = _judge(wrong, uv, cams)
+    assert v.kind == DOUBTFUL and "the held-out view" in v.reasons[0], v
+    fig, q_t = depth_bias(cams, uv, wrong, 0)
+    assert fig["q"] > 2.5 and fig["bias_m"] > 0.2     # 15 % of 2.5 m deeper, every frame
+    assert q_t.shape == (len(X),) and np.all(q_t > 1.0)
+
+
+def test_a_track_far_from_its_keypoints_fails():
+    """Shifted 0.5 m sideways: every view misses it by tens of pixels, far beyond the triangulation."""
+    _, X, uv, cams = _scene()
+    v = _judge(X + np.array([0.5, 0.0, 0.0]), uv, cams, primary=False)
+    assert v.kind == FAILED and v.line().startswith("verdict: failed (the final track's joints miss their keypoints")
+    assert v.ranges == ((0, len(X) - 1, FAILED),)
+
+
+def test_a_few_bad_frames_are_listed_without_failing_the_run():
+    _, X, uv, cams = _scene()
+    bad = X.copy()
+    bad[20:22] += np.array([0.5, 0.0, 0.0])
+    v = _judge(bad, uv, cams, primary=False)
+    assert v.kind == CONSISTENT and (20, 21, FAILED) in v.ranges, v
+
+
+@pytest.mark.parametrize("share, kind", [(0.4, FAILED), (0.8, DOUBTFUL), (0.95, CONSISTENT)])
+def test_coverage(share, kind):
+    _, X, uv, cams = _scene()
+    track = X.copy()
+    track[int(share * len(X)):] = np.nan
+    v = _judge(track, uv, cams, primary=False)
+    assert v.kind == kind, v
+    assert v.figures["estimated_share"] == pytest.approx(int(share * len(X)) / len(X))
+
+
+def test_the_scale_clause_comes_first_and_makes_it_doubtful():
+    _, X, uv, cams = _scene()
+    v = _judge(X, uv, cams, primary=False, scale_line="the data point to a height below 130 cm")
+    assert v.kind == DOUBTFUL and v.reasons == ("the data point to a height below 130 cm",)
+
+
+def test_primary_mode_on_a_wide_pair_is_doubtful():
+    """Views 90 degrees apart at the person: their own triangulation beats one view's rays."""
+    _, X, uv, cams = _scene(azimuths=(90.0,))
+    cams, uv = [cams[0], cams[2]], uv[:, [0, 2]]
+    v = _judge(X, uv, cams)
+    assert v.kind == DOUBTFUL and any("deg apart at the person" in r for r in v.reasons), v
+    assert 80.0 < v.figures["vergence_deg"] < 100.0
+    assert _judge(X, uv, cams, primary=False).kind == CONSISTENT
+
+
+def test_verdict_line_and_dict():
+    v = Verdict(FAILED, ("a", "b"), ((3, 5, FAILED),), {"x": 1})
+    assert v.line() == "verdict: failed (a; b)"
+    assert v.as_dict() == {"kind": FAILED, "line": "verdict: failed (a; b)", "reasons": ["a", "b"],
+                           "ranges": [[3, 5, FAILED]], "figures": {"x": 1}}
+
+
+def test_a_failed_run_warns_and_exports_its_verdict(tmp_path, caplog, monkeypatch):
+    """Through the pipeline: the summary line, the JSON export's "verdict", one WARNING when failed."""
+    import json
+
+    from tracker.io.config import load_config
+    from tracker.run import pipeline
+    from tracker.synthetic.writer import write_recording
+
+    seq = make_sequence(RigSpec(baseline_m=0.3), MotionSpec(frames=30), pixel_noise_px=1.0, seed=2)
+    cfg = load_config(write_recording(seq, tmp_path / "rec", images=False, name="v"))
+    out = tmp_path / "v.json"
+    res = pipeline.run_to_files(cfg, out=None, exports=[out], offline=True, images=False, progress=False)
+    assert res.summary["verdict"].startswith("verdict: ")
+    assert json.loads(out.read_text())["meta"]["verdict"] == res.summary["verdict"]
+    assert pipeline.format_summary(res.summary).splitlines()[2] == "  " + res.summary["verdict"]
+    # a planted fault: the final track moved half a metre sideways after the offline pass
+    real = pipeline._with_offline
+
+    def shifted(result, off, margin):
+        r = real(result, off, margin)
+        return pipeline.replace(r, smoothed=r.smoothed + np.array([0.5, 0.0, 0.0]))
+    monkeypatch.setattr(pipeline, "_with_offline", shifted)
+    sink = _Events()
+    with caplog.at_level(logging.WARNING, logger="tracker"):
+        res = pipeline.run(cfg, sink=sink, offline=True, images=False)
+    assert res.summary["verdict_detail"]["kind"] == FAILED
+    assert [r.getMessage() for r in caplog.records if r.getMessage().startswith("verdict: failed")] == \
+        [res.summary["verdict"]]
+    # the recording has the failed frames as one event where they start
+    assert [(f, lvl) for f, lvl, text in sink.events if text.startswith("verdict: failed on frames 0-29")] == \
+        [(0, "WARN")], sink.events
+
+
+class _Events:
+    """A sink that keeps its events and ignores the rest."""
+
+    def __init__(self):
+        self.events = []
+
+    def log_event(self, frame, level, text):
+        self.events.append((frame, level, text))
+
+    def __getattr__(self, name):
+        return lambda *a, **k: None

@@ -1,0 +1,302 @@
+"""The run's verdict on itself, from the data alone: consistent, doubtful (why) or failed (why).
+
+No reference is used. Each check compares the final track with something the run measured and
+the track was not fitted to, or with what the configuration promised:
+
+- **scale**: L at the edge of the window the height range allows: the person may be outside the
+  range (doubtful; the height the data point to is named).
+- **coverage**: the share of the frames with keypoints that the final track estimates
+  (doubtful under ``COVERAGE_DOUBTFUL``, failed under ``COVERAGE_FAILED``).
+- **fit**: per frame, the final track's reprojection in the views the mode fits (all-views: every
+  view; primary: the primary view), against the views' own reprojection-minimising triangulation
+  of the same keypoints (the least any 3D point can miss them by). A frame missing them by more
+  than ``FIT_FAILED_RATIO`` times that (and ``FIT_MIN_PX``) is failed; the run fails when more
+  than ``FAILED_SHARE`` of its frames do.
+- **held-out view** (primary mode): the stereo view's elbows and shoulders, which primary mode's
+  estimate does not use, against the final track (same measure, ``HELD_OUT_Q_DOUBTFUL``).
+- **geometry** (primary mode): on a pair whose views see the person more than
+  ``run.fit_setup.FIT_MAX_VERGENCE_DEG`` apart, the pair's own triangulation is well conditioned and
+  one view's rays lose to it: on the shared take's 12 ordered pairs all-views was the better mode
+  on every one (benchmarks/README.md, "Verdict").
+
+The thresholds were set on the tuning half of ``benchmarks/random_rigs.py`` and the shared take;
+the figures they give on the reporting half are in benchmarks/README.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from tracker.geometry.camera import Camera, widest_vergence_deg
+from tracker.geometry.skeleton import Joint
+from tracker.geometry.triangulation import triangulate
+from tracker.run.evaluation import reproject
+
+CONSISTENT, DOUBTFUL, FAILED = "consistent", "doubtful", "failed"
+_RANK = {CONSISTENT: 0, DOUBTFUL: 1, FAILED: 2}
+#: coverage: the share of frames with keypoints in two views that the final track estimates
+COVERAGE_DOUBTFUL, COVERAGE_FAILED = 0.9, 0.5
+#: fit: a frame whose final track misses its keypoints by this many times the views' own
+#: triangulation (per frame, median over the joints), and by at least FIT_MIN_PX, is failed
+FIT_FAILED_RATIO, FIT_MIN_PX = 15.0, 10.0
+#: the run is failed (doubtful) when more than FAILED_SHARE (DOUBTFUL_SHARE) of its frames are failed;
+#: the frames themselves are listed in the verdict's ranges either way
+FAILED_SHARE, DOUBTFUL_SHARE = 0.25, 0.05
+#: held-out view (primary): the run fails when the stereo view's elbows and shoulders miss the final track
+#: by this many times the triangulation's own miss (median); it is doubtful when their depths sit more
+#: than HELD_OUT_Q_DOUBTFUL of the triangulation's depth sigmas from the track's (median: 0.4-2.1 on the
+#: tuning half's rigs and 0.4-3.7 on the shared take's pairs, 2.7-2.9 for a person outside the height
+#: range), and a frame beyond HELD_OUT_Q_FRAME is listed
+HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
+#: what a frame range of each kind means, for its event in the recording
+VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
+                     DOUBTFUL: "the held-out view's elbows and shoulders disagree with the final track's depth"}
+#: the four inner joints (elbows, shoulders)
+INNER = (Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW)
+#: the six keypoint joints (wrists, elbows, shoulders)
+KEYPOINT_JOINTS = (Joint.R_WRIST, Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW, Joint.L_WRIST)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """kind : ``consistent``, ``doubtful`` or ``failed``; reasons : one short clause per finding that
+    is not consistent (worst first); ranges : (first, last, kind) frame ranges that are not
+    consistent (frame indices of the recording); figures : the measured figures (JSON-able)."""
+
+    kind: str
+    reasons: tuple[str, ...] = ()
+    ranges: tuple[tuple[int, int, str], ...] = ()
+    figures: dict | None = None
+
+    def line(self) -> str:
+        """``verdict: consistent``, ``verdict: doubtful (a; b)`` or ``verdict: failed (a; b)``."""
+        return f"verdict: {self.kind}" + (f" ({'; '.join(self.reasons)})" if self.reasons else "")
+
+    def as_dict(self) -> dict:
+        return {"kind": self.kind, "line": self.line(), "reasons": list(self.reasons),
+                "ranges": [[a, b, k] for a, b, k in self.ranges], "figures": self.figures or {}}
+
+
+def frame_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray,
+                    joints: Sequence[int] = KEYPOINT_JOINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, how far a track and the views' own triangulation miss the keypoints.
+
+    cameras : V cameras; uv_px : (T, V, 7, 2) raw pixels, NaN unseen; track : (T, 7, 3) world metres.
+    Returns (track_px, tri_px), each (T,): the median over the ``joints`` and views that see them of
+    the pixel distance between the keypoint and the reprojection of the track (NaN: no estimate),
+    and of the reprojection-minimising triangulation of that joint (NaN: fewer than two views see
+    any joint).
+    """
+    uv = np.asarray(uv_px, dtype=np.float64)
+    T = uv.shape[0]
+    J = list(joints)
+    tri = np.full((T, 7, 3), np.nan)
+    if T and len(cameras) >= 2:
+        tri[:, J] = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0))
+    seen2 = np.isfinite(tri[:, J]).all(axis=-1)                      # (T, J) a triangulation exists
+    d_track = np.linalg.norm(reproject(cameras, track)[:, :, J] - uv[:, :, J], axis=-1)   # (T, V, J)
+    d_tri = np.linalg.norm(reproject(cameras, tri)[:, :, J] - uv[:, :, J], axis=-1)
+    tri_mask = np.isfinite(d_tri) & seen2[:, None, :]
+    return _masked_median(d_track, tri_mask & np.isfinite(d_track)), _masked_median(d_tri, tri_mask)
+
+
+def _masked_median(d: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(T, V, J) -> (T,) median over the entries of ``mask`` (NaN where none)."""
+    a = np.where(mask, d, np.nan).reshape(d.shape[0], -1)
+    out = np.full(d.shape[0], np.nan)
+    ok = mask.reshape(d.shape[0], -1).any(axis=1)
+    out[ok] = np.nanmedian(a[ok], axis=1)
+    return out
+
+
+def _ranges(frames: np.ndarray, bad: np.ndarray, kind: str) -> list[tuple[int, int, str]]:
+    """Runs of consecutive True in ``bad`` (T,) as (first frame, last frame, kind)."""
+    out, start = [], None
+    for t, b in enumerate(list(bad) + [False]):
+        if b and start is None:
+            start = t
+        elif not b and start is not None:
+            out.append((int(frames[start]), int(frames[t - 1]), kind))
+            start = None
+    return out
+
+
+def _ratio_check(frames, miss, floor, *, what: str, failed_ratio: float, min_px: float
+                 ) -> tuple[str, str, list, dict]:
+    """A per-frame miss (T,) against its ``floor`` (T,) (the triangulation's miss, at least the configured
+    pixel noise): a frame is failed beyond ``failed_ratio`` x its floor and ``min_px``; the run is
+    failed (doubtful) when more than ``FAILED_SHARE`` (``DOUBTFUL_SHARE``) of its frames are.
+    Returns (kind, reason, failed frame ranges, figures)."""
+    ok = np.isfinite(miss) & np.isfinite(floor)
+    if not ok.any():
+        return CONSISTENT, "", [], {"median_px": None, "floor_px": None}
+    failed = ok & (miss > failed_ratio * floor) & (miss > min_px)
+    share = float(failed[ok].mean())
+    figures = {"median_px": _r(np.median(miss[ok])), "floor_px": _r(np.median(floor[ok])), "failed_share": _r(share)}
+    ranges = _ranges(frames, failed, FAILED)
+    why = (f"{what} miss their keypoints by more than {failed_ratio:g} x the views' own triangulation on "
+           f"{100 * share:.0f} % of the frames")
+    if share > FAILED_SHARE:
+        return FAILED, why, ranges, figures
+    if share > DOUBTFUL_SHARE:
+        return DOUBTFUL, why, ranges, figures
+    return CONSISTENT, "", ranges, figures
+
+
+def _r(v: float) -> float:
+    return round(float(v), 3)
+
+
+def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
+          fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
+          scale_line: str = "", max_vergence_deg: float = 20.0) -> Verdict:
+    """The verdict of one run (the module docstring's checks).
+
+    frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
+    raw pixels of the V ``cameras``; fit_views : the views (indices) the mode fits, the primary
+    first; held_out : the view whose inner joints the estimate does not use (primary mode's stereo
+    view) or None; pixel_noise_px : the configured keypoint noise (the floor of every pixel
+    comparison); scale_line : :func:`run.summary.scale_reason` ("" when L is inside its window);
+    max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``).
+    """
+    frames = np.asarray(frames).reshape(-1)
+    cams = list(cameras)
+    found: list[tuple[str, str]] = []
+    ranges: list[tuple[int, int, str]] = []
+    nan = np.full(len(frames), np.nan)
+    _, tri_all = frame_misses_px(cams, uv_px, final) if len(cams) >= 2 else (nan, nan)
+    need = np.isfinite(tri_all)                      # frames whose keypoints two views see
+    est = np.isfinite(final).all(axis=2).any(axis=1)
+    share = float(est[need].mean()) if need.any() else 1.0
+    figures: dict = {"estimated_share": _r(share)}
+    if scale_line:
+        found.append((DOUBTFUL, scale_line))
+    if share < COVERAGE_DOUBTFUL:
+        found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
+                      f"the final track estimates {100 * share:.0f} % of the frames two views see"))
+    if len(cams) >= 2 and need.any():
+        floor = np.maximum(tri_all, pixel_noise_px)
+        fitted = _view_misses(cams, uv_px, final, fit_views, KEYPOINT_JOINTS)
+        kind, why, rs, fig = _ratio_check(frames, fitted, floor, what="the final track's joints",
+                                          failed_ratio=FIT_FAILED_RATIO, min_px=FIT_MIN_PX)
+        figures["fit"] = {**fig, "views": [cams[v].name for v in fit_views]}
+        found.append((kind, why))
+        ranges += rs
+        if held_out is not None:
+            more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
+                                                            pixel_noise_px)
+            found += more
+            ranges += rs
+        if primary_mode:
+            found += _geometry_check(cams, final, max_vergence_deg, figures)
+    found = [f for f in found if f[0] != CONSISTENT]
+    found.sort(key=lambda f: -_RANK[f[0]])
+    return Verdict(found[0][0] if found else CONSISTENT, tuple(w for _, w in found), tuple(sorted(set(ranges))),
+                   figures)
+
+
+def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float):
+    """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
+    (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
+    own sigmas from the final track's (median) make it doubtful; frames beyond ``HELD_OUT_Q_FRAME``
+    are listed. Returns (findings, ranges, figures)."""
+    name = cams[held_out].name
+    miss = _view_misses(cams, uv_px, final, [held_out], INNER)
+    _, tri = frame_misses_px(cams, uv_px, final, INNER)
+    ok = np.isfinite(miss) & np.isfinite(tri)
+    fig, q_t = depth_bias(cams, uv_px, final, primary)
+    fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
+           "floor_px": _r(np.median(np.maximum(tri[ok], pixel_noise_px))) if ok.any() else None}
+    found = []
+    if ok.any() and fig["median_px"] > HELD_OUT_FAILED_RATIO * fig["floor_px"]:
+        found.append((FAILED, f"in the held-out view {name}, the elbows and shoulders miss their keypoints by "
+                              f"{fig['median_px']:.0f} px median, {fig['median_px'] / fig['floor_px']:.0f} x the "
+                              "views' own triangulation"))
+    if fig["q"] is not None and fig["q"] > HELD_OUT_Q_DOUBTFUL:
+        found.append((DOUBTFUL, f"the held-out view {name} puts the elbows and shoulders {fig['q']:.1f} sigma from "
+                                "the final track's depth (median; about 1 where they agree)"))
+    return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
+
+
+def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list[tuple[str, str]]:
+    """Primary mode on views that see the person more than ``max_vergence_deg`` apart: doubtful."""
+    ok = np.isfinite(final).all(axis=2).any(axis=1)
+    person = np.nanmedian(final[ok].reshape(-1, 3), axis=0) if ok.any() else np.full(3, np.nan)
+    angle = widest_vergence_deg(np.stack([c.center for c in cams]), person)
+    figures["vergence_deg"] = None if not np.isfinite(angle) else _r(angle)
+    if np.isfinite(angle) and angle >= max_vergence_deg:
+        return [(DOUBTFUL, f"primary mode on views {angle:.0f} deg apart at the person: their own triangulation "
+                           "is better conditioned than one view's rays, run all-views")]
+    return []
+
+
+def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, primary: int,
+               joints: Sequence[int] = INNER) -> dict:
+    """How the track's depths along the ``primary`` view sit against the views' own triangulation
+    of the same keypoints (elbows and shoulders), in the triangulation's own depth 1-sigma.
+
+    d = depth(track) - depth(tri), metres, per frame and joint with both; sigma_z: the
+    triangulation's depth 1-sigma along the primary view at a pixel noise of sqrt(2) x the run's
+    median triangulation residual (the views' independent noise; at least half a pixel).
+    Returns ``bias_m`` (median d), ``spread_m`` (1.4826 x its median absolute deviation),
+    ``q`` (median |d| / sigma_z), ``q90`` (its 90th percentile), ``noise_px`` and ``n``; and (T,)
+    per frame the median of |d| / sigma_z over its joints (NaN: none).
+    """
+    uv = np.asarray(uv_px, dtype=np.float64)
+    J = list(joints)
+    cams = list(cameras)
+    none = {"bias_m": None, "spread_m": None, "q": None, "q90": None, "noise_px": None, "n": 0}
+    q_t = np.full(uv.shape[0], np.nan)
+    if uv.shape[0] == 0:
+        return none, q_t
+    tri = triangulate(cams, np.moveaxis(uv[:, :, J], 1, 0))                    # (T, J, 3)
+    P = np.asarray(track, dtype=np.float64)[:, J]
+    ok = np.isfinite(tri).all(axis=-1) & np.isfinite(P).all(axis=-1)
+    if ok.sum() < 10:
+        return {**none, "n": int(ok.sum())}, q_t
+    X = tri[ok]                                                                 # (n, 3)
+    res = np.stack([np.linalg.norm(c.project(X) - uv[:, v][:, J][ok], axis=-1) for v, c in enumerate(cams)], axis=1)
+    noise = max(float(np.sqrt(2.0) * np.nanmedian(res)), 0.5)
+    cam = cams[primary]
+    d = cam.depth(P[ok]) - cam.depth(X)
+    sz = noise * _depth_sigma_per_px(cams, X, np.moveaxis(uv[:, :, J], 1, 2)[ok], cam.forward)
+    q = np.abs(d) / sz
+    qa = np.full(ok.shape, np.nan)
+    qa[ok] = q
+    seen = np.isfinite(qa).any(axis=1)
+    q_t[seen] = np.nanmedian(qa[seen], axis=1)
+    bias = float(np.median(d))
+    return ({"bias_m": _r(bias), "spread_m": _r(1.4826 * np.median(np.abs(d - bias))), "q": _r(np.nanmedian(q)),
+             "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
+
+
+def _depth_sigma_per_px(cameras: Sequence[Camera], X: np.ndarray, uv: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(n,) the 1-sigma along the unit ``axis`` (3,) of the triangulation of the n points ``X`` (n, 3)
+    world metres at one pixel of noise per coordinate in each view that sees them (``uv`` (n, V, 2),
+    NaN unseen): sqrt(a^T (sum_v J_v^T J_v)^-1 a), J_v the projection's 2 x 3 Jacobian (central
+    differences of 1 mm). NaN where the information is singular."""
+    h = 1e-3
+    info = np.zeros((len(X), 3, 3))
+    for v, cam in enumerate(cameras):
+        seen = np.isfinite(uv[:, v]).all(axis=-1)
+        Jv = np.stack([(cam.project(X + h * e) - cam.project(X - h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
+        Jv[~seen] = 0.0
+        info += np.einsum("nki,nkj->nij", Jv, Jv)
+    a = np.asarray(axis, dtype=np.float64)
+    out = np.full(len(X), np.nan)
+    good = np.linalg.cond(info) < 1e12
+    out[good] = np.sqrt(np.einsum("i,nij,j->n", a, np.linalg.inv(info[good]), a))
+    return out
+
+
+def _view_misses(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, views: Sequence[int],
+                 joints: Sequence[int]) -> np.ndarray:
+    """(T,) per frame the median pixel distance between the keypoints of ``joints`` in ``views`` and
+    the reprojection of ``track`` (T, 7, 3) (NaN: none seen)."""
+    uv = np.asarray(uv_px, dtype=np.float64)
+    V, J = list(views), list(joints)
+    d = np.linalg.norm(reproject([cameras[v] for v in V], track)[:, :, J] - uv[:, V][:, :, J], axis=-1)
+    return _masked_median(d, np.isfinite(d))
