@@ -14,7 +14,7 @@ Seeds ``TUNE`` are the tuning half: look at them while changing the code. Seeds 
 reporting half: the figures quoted in benchmarks/README.md come from them only. A change is judged
 on the worst decile (the 90th percentile over the rigs) as well as the median.
 
-Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|all] [--out FILE.jsonl]
+Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|fresh|all] [--out FILE.jsonl]
      (one JSON line per rig and mode appended to FILE, rigs already in it skipped; then the table.
      About 10 s per rig and mode on this machine: 24 rigs x 2 modes, 8 min)
      .venv/bin/python benchmarks/random_rigs.py --table FILE.jsonl   (the table from saved rows)
@@ -46,9 +46,12 @@ from tracker.synthetic.semireal import VirtualRig, load_source, make_semireal, w
 SOURCE = ROOT / "configs" / "pose2sim-balancing.toml"
 MODES = ("all-views", "primary")
 SIDES = ("cam_01", "cam_02", "cam_03", "cam_04")
-#: the halves, by seed: tune on the first, report the second (never the other way round)
+#: the halves, by seed: tune on the first, report the second (never the other way round). FRESH: drawn
+#: after the reporting half had been looked at once for the verdict (its fit floor was changed after two
+#: false alarms there), so that the verdict has a held-out set again; use each fresh set once
 TUNE = tuple(range(0, 24))
 REPORT = tuple(range(100, 124))
+FRESH = tuple(range(200, 224))
 BASELINE_CM, DISTANCE_M, RHO, PERSON_SCALE = (6.0, 15.0), (1.5, 3.5), (0.5, 0.85), (0.85, 1.10)
 
 
@@ -96,7 +99,7 @@ def _r(v):
 
 
 def seeds_of(half: str) -> tuple[int, ...]:
-    return {"tune": TUNE, "report": REPORT, "all": TUNE + REPORT}[half]
+    return {"tune": TUNE, "report": REPORT, "fresh": FRESH, "all": TUNE + REPORT}[half]
 
 
 def pct(v: list[float], q: float) -> float:
@@ -109,7 +112,7 @@ def table(rows: list[dict]) -> str:
     lines = ["| half | mode | rigs | (c)/(e) median | (c)/(e) p90 | (c)/(e) max | (c)/DLT median | final/choice p90 "
              "| final/choice max | rigs final > 1.05 x choice | verdicts | (c)/DLT > 2 not consistent |",
              "|---" * 12 + "|"]
-    for half, seeds in (("tune", TUNE), ("report", REPORT)):
+    for half, seeds in (("tune", TUNE), ("report", REPORT), ("fresh", FRESH)):
         for mode in MODES:
             rs = [r for r in rows if r["seed"] in seeds and r["mode"] == mode]
             if not rs:
