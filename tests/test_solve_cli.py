@@ -192,3 +192,17 @@ LElbow = {{ camera = "right", px = {px_l[1].tolist()} }}
     with pytest.raises(ConfigError, match="two.toml: cameras.right: camera right rotation is not a rotation matrix"):
         p.write_text(text.replace(f"rotation = {R.tolist()}", "rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 2.0]]"))
         load_problem(p)
+
+
+def test_a_closed_output_pipe_stops_quietly():
+    """``tracker solve FILE | head`` once head has gone: no traceback, the shell's 141 (128 + SIGPIPE)."""
+    import os
+
+    r, w = os.pipe()
+    os.close(r)                                   # the reader is gone before the first write
+    try:
+        p = subprocess.run([sys.executable, "-m", "tracker", "solve", str(ROOT / "configs" / "paper-table1.toml")],
+                           stdout=w, stderr=subprocess.PIPE, cwd=ROOT, timeout=300)
+    finally:
+        os.close(w)
+    assert p.returncode == 141 and p.stderr == b"", p.stderr.decode()

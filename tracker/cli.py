@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import warnings
 from importlib import import_module
@@ -261,6 +262,13 @@ def main(argv: list[str] | None = None) -> int:
         end_active_line()
         print("tracker: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:   # stdout's reader left (``tracker solve FILE | head``): stop quietly
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())   # nothing more to flush at exit
+        except (OSError, ValueError):
+            pass
+        return 141   # 128 + SIGPIPE, as a shell reports a command stopped by a closed pipe
 
 
 if __name__ == "__main__":
