@@ -149,3 +149,27 @@ class _Events:
 
     def __getattr__(self, name):
         return lambda *a, **k: None
+
+
+@pytest.mark.parametrize("joints, body25", [("elbows", [3, 6]), ("shoulders", [2, 5])])
+def test_primary_mode_does_not_use_the_stereo_views_inner_joints(tmp_path, joints, body25):
+    """Primary mode's estimate does not use the stereo view's elbows and shoulders (issue 26): shifted
+    80 px there, the final track is the same to the bit, and the verdict, whose held-out check reads
+    them, fails the run."""
+    from tracker.io.config import load_config
+    from tracker.run.pipeline import run
+    from tracker.synthetic.writer import write_recording
+
+    seq = make_sequence(RigSpec(baseline_m=0.3, distance_m=2.5), MotionSpec(frames=40), pixel_noise_px=1.0, seed=7)
+    finals, verdicts = [], []
+    for shift in (0.0, 80.0):
+        uv = seq.uv25_px.copy()
+        uv[1][:, body25, 0] += shift
+        from dataclasses import replace
+        cfg = load_config(write_recording(replace(seq, uv25_px=uv), tmp_path / f"s{shift:g}", images=False, name="h"))
+        res = run(cfg, sink=None, offline=True, images=False)
+        finals.append(res.final)
+        verdicts.append(res.summary["verdict_detail"])
+    np.testing.assert_array_equal(finals[0], finals[1])
+    assert verdicts[0]["kind"] == CONSISTENT and verdicts[1]["kind"] == FAILED, verdicts
+    assert "in the held-out view cam1, the elbows and shoulders miss their keypoints" in verdicts[1]["line"]
