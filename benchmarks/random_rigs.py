@@ -14,7 +14,12 @@ Seeds ``TUNE`` are the tuning half: look at them while changing the code. Seeds 
 reporting half: the figures quoted in benchmarks/README.md come from them only. A change is judged
 on the worst decile (the 90th percentile over the rigs) as well as the median.
 
+A second error model: ``--errors detector`` takes the detector errors from the embedded detector's
+keypoints of the same take (``DETECTED``, written by benchmarks/detector.py; mediapipe's biases,
+its whole-body left/right flips repaired as the detection stage stores them) instead of OpenPose's.
+
 Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|fresh|all] [--out FILE.jsonl]
+     [--errors openpose|detector]
      (one JSON line per rig and mode appended to FILE, rigs already in it skipped; then the table.
      About 10 s per rig and mode on this machine: 24 rigs x 2 modes, 8 min)
      .venv/bin/python benchmarks/random_rigs.py --table FILE.jsonl   (the table from saved rows)
@@ -44,6 +49,9 @@ from tracker.io.config import load_config  # noqa: E402
 from tracker.synthetic.semireal import VirtualRig, load_source, make_semireal, write_semireal  # noqa: E402
 
 SOURCE = ROOT / "configs" / "pose2sim-balancing.toml"
+#: the second error model: the embedded detector's keypoints of the same take (its labels as the
+#: detection stage stores them, the left/right flips repaired), written by benchmarks/detector.py
+DETECTED = Path("/tmp/tracker-bench-detector/recordings/keypoints-detected/p2s-detect")
 MODES = ("all-views", "primary")
 SIDES = ("cam_01", "cam_02", "cam_03", "cam_04")
 #: the halves, by seed: tune on the first, report the second (never the other way round). FRESH: drawn
@@ -73,7 +81,17 @@ def scaled_person(source, scale: float):
     return replace(source, points=centre + scale * (pts - centre))
 
 
-def run_seed(seed: int, source, folder: Path) -> list[dict]:
+def load_errors(model: str):
+    """The source whose detector errors the rigs get: OpenPose's (``openpose``, the shipped keypoints) or
+    the embedded detector's (``detector``: ``DETECTED``, made by ``benchmarks/detector.py``)."""
+    if model == "openpose":
+        return load_source(SOURCE)
+    if not all((DETECTED / v).is_dir() for v in SIDES):
+        raise SystemExit(f"{DETECTED} has no detections: run PYTHONPATH=. .venv/bin/python benchmarks/detector.py first")
+    return load_source(SOURCE, ["keypoints.model=BODY_25", *(f"keypoints.paths.{v}={DETECTED / v}" for v in SIDES)])
+
+
+def run_seed(seed: int, source, folder: Path, errors: str = "openpose") -> list[dict]:
     """Both modes' rows of one seed."""
     rig, scale = draw(seed)
     rec = make_semireal(scaled_person(source, scale), rig, seed=seed)
@@ -82,7 +100,8 @@ def run_seed(seed: int, source, folder: Path) -> list[dict]:
     for mode in MODES:
         res = figures.evaluate(load_config(cfg_path, [f"measurements.joints={mode}"]))
         s = res["_summary"]
-        rows.append({"seed": seed, "mode": mode, "rig": rig.label, "side": rig.side, "mix_whole": not rig.shared_bias,
+        rows.append({"seed": seed, "mode": mode, "errors": errors, "rig": rig.label, "side": rig.side,
+                     "mix_whole": not rig.shared_bias,
                      "baseline_cm": round(100 * rig.baseline_m, 2), "distance_m": round(rig.distance_m, 3),
                      "rho": round(rig.rho, 3), "person_scale": round(scale, 3),
                      "median_arm_px": rec.info()["median_arm_error_px"],
@@ -108,29 +127,34 @@ def pct(v: list[float], q: float) -> float:
 
 
 def table(rows: list[dict]) -> str:
-    """Median and worst decile (90th percentile) over the rigs, per half and mode."""
+    """Median and worst decile (90th percentile) over the rigs, per error model, half and mode."""
     lines = ["| half | mode | rigs | (c)/(e) median | (c)/(e) p90 | (c)/(e) max | (c)/DLT median | final/choice p90 "
              "| final/choice max | rigs final > 1.05 x choice | verdicts | (c)/DLT > 2 not consistent |",
              "|---" * 12 + "|"]
-    for half, seeds in (("tune", TUNE), ("report", REPORT), ("fresh", FRESH)):
-        for mode in MODES:
-            rs = [r for r in rows if r["seed"] in seeds and r["mode"] == mode]
-            if not rs:
-                continue
-            ce = [r["c_over_e"] for r in rs]
-            fc = [r["final_over_choice"] for r in rs]
-            worse = sum(1 for x in fc if x is not None and x > 1.05)
-            verdicts: dict[str, int] = {}
-            for r in rs:
-                k = (r.get("verdict") or "verdict: none").split()[1]
-                verdicts[k] = verdicts.get(k, 0) + 1
-            over2 = [r for r in rs if (r["c_over_dlt"] or 0.0) > 2.0]
-            flagged = sum(1 for r in over2 if not (r.get("verdict") or "").startswith("verdict: consistent"))
-            lines.append(f"| {half} | {mode} | {len(rs)} | {pct(ce, 50):.2f} | {pct(ce, 90):.2f} | {pct(ce, 100):.2f} "
-                         f"| {pct([r['c_over_dlt'] for r in rs], 50):.2f} | {pct(fc, 90):.2f} | {pct(fc, 100):.2f} "
-                         f"| {worse} | {', '.join(f'{k} {n}' for k, n in sorted(verdicts.items()))} "
-                         f"| {flagged} of {len(over2)} |")
+    models = sorted({r.get("errors", "openpose") for r in rows})
+    for errs in models:
+        for half, seeds in (("tune", TUNE), ("report", REPORT), ("fresh", FRESH)):
+            for mode in MODES:
+                rs = [r for r in rows if r["seed"] in seeds and r["mode"] == mode
+                      and r.get("errors", "openpose") == errs]
+                if rs:
+                    lines.append(_table_row(rs, f"{half} ({errs})" if len(models) > 1 else half, mode))
     return "\n".join(lines)
+
+
+def _table_row(rs: list[dict], half: str, mode: str) -> str:
+    ce = [r["c_over_e"] for r in rs]
+    fc = [r["final_over_choice"] for r in rs]
+    worse = sum(1 for x in fc if x is not None and x > 1.05)
+    verdicts: dict[str, int] = {}
+    for r in rs:
+        k = (r.get("verdict") or "verdict: none").split()[1]
+        verdicts[k] = verdicts.get(k, 0) + 1
+    over2 = [r for r in rs if (r["c_over_dlt"] or 0.0) > 2.0]
+    flagged = sum(1 for r in over2 if not (r.get("verdict") or "").startswith("verdict: consistent"))
+    return (f"| {half} | {mode} | {len(rs)} | {pct(ce, 50):.2f} | {pct(ce, 90):.2f} | {pct(ce, 100):.2f} "
+            f"| {pct([r['c_over_dlt'] for r in rs], 50):.2f} | {pct(fc, 90):.2f} | {pct(fc, 100):.2f} "
+            f"| {worse} | {', '.join(f'{k} {n}' for k, n in sorted(verdicts.items()))} | {flagged} of {len(over2)} |")
 
 
 def main(argv: list[str]) -> None:
@@ -145,15 +169,16 @@ def main(argv: list[str]) -> None:
     half = argv[argv.index("--half") + 1] if "--half" in argv else "all"
     out = Path(argv[argv.index("--out") + 1]) if "--out" in argv else ROOT / "benchmarks" / \
         f"random_rigs_{time.strftime('%Y-%m-%d')}.jsonl"
+    errors = argv[argv.index("--errors") + 1] if "--errors" in argv else "openpose"
     done = set()
     if out.is_file():
         done = {json.loads(x)["seed"] for x in out.read_text().splitlines() if x.strip()}
-    source = load_source(SOURCE)
+    source = load_errors(errors)
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds_of(half):
             if seed in done:
                 continue
-            rows = run_seed(seed, source, Path(tmp))
+            rows = run_seed(seed, source, Path(tmp), errors)
             with out.open("a") as f:
                 for r in rows:
                     f.write(json.dumps({**r, "machine": machine(), "date": time.strftime("%Y-%m-%d")}) + "\n")
