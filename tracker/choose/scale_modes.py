@@ -69,9 +69,3 @@ def smallest_supported_L(seq: Sequence[FrameCandidates], params: TrackingParams,
         return float("nan")
     keep = modes[dens >= support * dens.max()]
     return float(keep.min())
-
-
-def estimate_L_mode(seq: Sequence[FrameCandidates], params: TrackingParams) -> float:
-    """The highest peak of :func:`estimate_L_modes` (NaN if no candidate has an L)."""
-    modes = estimate_L_modes(seq, params, 1)
-    return float(modes[0]) if modes.size else float("nan")

@@ -35,14 +35,6 @@ MIRROR: tuple[int, ...] = (5, 4, 3, 2, 1, 0, 6)
 REFERENCE_HEIGHT_CM = 180.0  # L = 1 is a person of this height
 
 
-def joint_index(name: str) -> int:
-    """Index of a joint by its name (``"RElbow"``); raises InputError for unknown names."""
-    try:
-        return JOINT_NAMES.index(name)
-    except ValueError:
-        raise InputError(f"unknown joint {name!r}; expected one of {', '.join(JOINT_NAMES)}") from None
-
-
 @dataclass(frozen=True)
 class Proportions:
     """Bone proportions in centimetres at L = 1 (a person of 180 cm).

@@ -233,10 +233,6 @@ def nan_stat(fn, values: np.ndarray, *args) -> float | None:
     return float(fn(v, *args))
 
 
-def format_mm(v: float | None) -> str:
-    return "no estimate" if v is None else f"{v:.1f} mm"
-
-
 def _props(p: Proportions) -> dict:
     return {"forearm": round(p.forearm_cm, 2), "upper_arm": round(p.upper_arm_cm, 2),
             "shoulder_width": round(p.shoulder_width_cm, 2)}
