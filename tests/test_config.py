@@ -290,7 +290,8 @@ def _toml_keys(path: Path) -> set[str]:
     return keys
 
 
-@pytest.mark.parametrize("name", ["pose2sim-balancing.toml", "pose2sim-balancing-video.toml"])
+@pytest.mark.parametrize("name", ["pose2sim-balancing.toml", "pose2sim-balancing-video.toml",
+                                  "pose2sim-balancing-detect.toml"])
 def test_shipped_configs(name):
     path = REPO / "configs" / name
     if not SHARED.is_dir():
@@ -301,12 +302,14 @@ def test_shipped_configs(name):
         assert cfg.reference.path.is_file()
     assert cfg.views == ("cam_01", "cam_02", "cam_03", "cam_04")
     assert cfg.cameras.primary == "cam_01" and cfg.cameras.stereo == "cam_04"
-    assert cfg.keypoints.model == "BODY_25B" and cfg.fps == 60.0
+    detect = "detect" in name
+    assert cfg.keypoints.format == ("detect" if detect else "openpose") and cfg.fps == 60.0
+    assert cfg.keypoints.model == ("BODY_25" if detect else "BODY_25B")   # the detections are BODY_25
     # the data are reached in ../shared, never inside the repository
     for p in [cfg.cameras.calibration, *cfg.keypoints.paths.values(), *cfg.video.paths.values(), cfg.reference.path]:
         assert "shared/data/pose2sim-balancing" in p.as_posix() and REPO not in p.parents
-    assert cfg.measurements.wrists == ("hands" if "video" in name else "keypoints")
-    if "video" in name:
+    assert cfg.measurements.wrists == ("hands" if "video" in name or detect else "keypoints")
+    if "video" in name or detect:
         assert sorted(cfg.video.paths) == ["cam_01", "cam_02", "cam_03", "cam_04"]
 
 
