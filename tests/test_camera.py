@@ -100,3 +100,26 @@ def test_widest_vergence_needs_two_views_and_a_point():
     assert np.isnan(widest_vergence_deg(c[:1], np.zeros(3) + [0, 0, 2]))
     assert np.isnan(widest_vergence_deg(c, np.array([np.nan, 0.0, 2.0])))
     assert widest_vergence_deg(c, np.array([0.05, 0.0, 2.5])) == pytest.approx(np.degrees(2 * np.arctan(0.05 / 2.5)))
+
+
+def test_fixation_point_where_two_axes_meet():
+    from tracker.geometry.camera import fixation_point
+
+    a = _aimed("a", np.array([-1.0, 0.0, 0.0]), np.array([0.0, 3.0, 0.0]))
+    b = _aimed("b", np.array([1.0, 0.0, 0.0]), np.array([0.0, 3.0, 0.0]))
+    np.testing.assert_allclose(fixation_point(a, b), [0.0, 3.0, 0.0], atol=1e-9)   # exact geometry
+    par = _aimed("p", np.array([1.0, 0.0, 0.0]), np.array([1.0, 3.0, 0.0]))
+    q = _aimed("q", np.array([-1.0, 0.0, 0.0]), np.array([-1.0, 3.0, 0.0]))
+    assert fixation_point(par, q) is None                                     # parallel axes
+    away = _aimed("w", np.array([1.0, 0.0, 0.0]), np.array([3.0, 3.0, 0.0]))
+    back = _aimed("v", np.array([-1.0, 0.0, 0.0]), np.array([-3.0, 3.0, 0.0]))
+    assert fixation_point(away, back) is None                                 # they meet behind both
+
+
+def _aimed(name, centre, target):
+    """A camera at ``centre`` (3,) looking at ``target`` (3,), world Z up."""
+    z = (target - centre) / np.linalg.norm(target - centre)
+    x = np.cross([0.0, 0.0, -1.0], z)
+    x /= np.linalg.norm(x)
+    R = np.vstack([x, np.cross(z, x), z])
+    return Camera(name, np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), R, -R @ centre, (640, 480))

@@ -330,3 +330,17 @@ def test_skeleton_config_objects():
     sk = SkeletonConfig(forearm_cm=25.0, height_min_cm=160.0, height_max_cm=190.0)
     assert sk.proportions().chain_m()[0] == pytest.approx(0.25)
     assert sk.height_range().L_range == pytest.approx((160 / 180, 190 / 180))
+
+
+def test_outputs_dir_beside_a_config_in_its_own_recordings_folder(tmp_path):
+    """A config in ``recordings/`` with no pyproject.toml above it (what ``tracker run`` without a config
+    writes outside a project) keeps its outputs beside it; inside a project they go to <root>/recordings."""
+    folder = tmp_path / "recordings"
+    folder.mkdir()
+    (folder / "x.toml").write_text('name = "x"\nfps = 30.0\n[cameras]\ncalibration = "c.toml"\nprimary = "a"\n'
+                                   'stereo = "b"\n[keypoints.paths]\na = "ka"\nb = "kb"\n')
+    cfg = load_config(folder / "x.toml", check_files=False)
+    assert cfg.outputs_dir == folder
+    (tmp_path / "pyproject.toml").write_text("")
+    cfg = load_config(folder / "x.toml", check_files=False)
+    assert cfg.root == tmp_path and cfg.outputs_dir == tmp_path / "recordings"

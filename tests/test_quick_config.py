@@ -279,4 +279,16 @@ def test_run_with_no_config_on_the_shared_take(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "recordings" / "keypoints-detected" / "balancing" / "cam_04").is_dir()
     cfg = load_config(tmp_path / "recordings" / "balancing.toml")
     assert (cfg.fps, cfg.cameras.primary, cfg.cameras.stereo) == (60.0, "cam_01", "cam_04")
+    # a wide pair (about 100 degrees apart where the axes meet): all-views, and the TOML says why
+    assert cfg.measurements.joints == "all-views" and "a wide pair" in cfg.source.read_text()
     assert ShippedKeypoints.views == []   # both views detected, once each
+
+
+def test_two_videos_choose_the_mode_from_the_pair():
+    """A wide pair (its views 20 degrees or more apart where their axes meet) takes all-views, a narrow
+    one primary; unknown (axes that do not meet in front) stays primary; --joints wins."""
+    assert qc.choose_joints(2, None, 102.0)[0] == "all-views"
+    assert qc.choose_joints(2, None, 3.0)[0] == "primary"
+    assert qc.choose_joints(2, None, float("nan"))[0] == "primary"
+    assert qc.choose_joints(2, "primary", 102.0) == ("primary", "given by --joints")
+    assert qc.choose_joints(3, None, 3.0)[0] == "all-views"

@@ -301,6 +301,22 @@ def project_views(cameras: Sequence[Camera], points_world: np.ndarray, *,
     return ViewStack(cameras).project(points_world, jacobian=jacobian)
 
 
+def fixation_point(a: "Camera", b: "Camera") -> np.ndarray | None:
+    """(3,) world metres: the midpoint of the closest approach of two cameras' optical axes, where both
+    look; None when the axes are parallel or that point is not in front of both cameras."""
+    da, db = a.forward, b.forward
+    w = a.center - b.center
+    A, B, C = float(da @ da), float(da @ db), float(db @ db)
+    den = A * C - B * B
+    if den < 1e-12:
+        return None
+    s = (B * float(db @ w) - C * float(da @ w)) / den
+    t = (A * float(db @ w) - B * float(da @ w)) / den
+    if s <= 0.0 or t <= 0.0:
+        return None
+    return 0.5 * ((a.center + s * da) + (b.center + t * db))
+
+
 def widest_vergence_deg(centers: np.ndarray, point_world: np.ndarray) -> float:
     """Largest angle (degrees) between the rays from a (3,) world point to any two of the (V, 3)
     camera centres (world metres): how differently the widest pair of views sees the point.

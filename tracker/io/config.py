@@ -361,6 +361,17 @@ class RecordingConfig:
     loaded_cameras: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
+    def outputs_dir(self) -> Path:
+        """Where a run's default outputs go: ``<root>/recordings``; but a config that sits in a
+        ``recordings`` folder which is its own root (no ``pyproject.toml`` above it, as the config
+        ``tracker run`` writes without one) keeps them beside it, not in ``recordings/recordings``."""
+        root = Path(self.root)
+        if (self.source is not None and root.name == "recordings"
+                and os.path.abspath(root) == os.path.abspath(Path(self.source).parent)):
+            return root
+        return root / "recordings"
+
+    @property
     def dt_s(self) -> float:
         """Frame interval, seconds."""
         return 1.0 / self.fps

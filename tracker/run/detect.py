@@ -96,8 +96,8 @@ class _Job:
 
 
 def default_out_dir(cfg: RecordingConfig) -> Path:
-    """Where ``tracker run`` writes by default (``recordings/`` under the repository root)."""
-    return Path(cfg.root) / "recordings"
+    """Where ``tracker run`` writes by default (``RecordingConfig.outputs_dir``)."""
+    return cfg.outputs_dir
 
 
 def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) -> tuple[str, ...]:

@@ -330,7 +330,7 @@ def outputs_text(out: Path | None, exports: list[Path], *, frames: int, fps: flo
 
 def command(args) -> int:
     cfg = load_config(args.config, args.set)
-    out = Path(args.out) if args.out else cfg.root / "recordings" / f"{cfg.name}.rrd"
+    out = Path(args.out) if args.out else cfg.outputs_dir / f"{cfg.name}.rrd"
     if args.export:
         exports = _check_export_paths(args.export)
     else:   # as the demo: a CSV beside the .rrd unless --no-export

@@ -12,8 +12,9 @@ to ``recordings/<name>.toml`` (under the current directory), says so on stdout, 
   folder) that reports none is a one-line error naming it; another video's rate that differs is a
   warning.
 - ``cameras.primary`` / ``stereo``: the first two cameras given (``--primary`` / ``--stereo``).
-- ``measurements.joints``: ``"all-views"`` with 3 or more videos, else the config's default
-  (:func:`choose_joints`; the TOML says which and why in a comment).
+- ``measurements.joints``: ``"all-views"`` with 3 or more videos, or 2 whose views are at least
+  ``FIT_MAX_VERGENCE_DEG`` apart where their optical axes meet (a wide pair); else the config's
+  default, primary (:func:`choose_joints`; the TOML says which and why in a comment).
 - ``name``: the first video's folder, or its parent's when that folder has a generic name
   (``videos``, ``data``, ...), then the calibration's the same way (:func:`recording_name`).
 
@@ -47,7 +48,11 @@ import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from tracker.errors import ConfigError, MediaError
+from tracker.geometry.camera import fixation_point, widest_vergence_deg
+from tracker.run.fit_setup import FIT_MAX_VERGENCE_DEG
 
 log = logging.getLogger(__name__)
 
@@ -147,17 +152,33 @@ def choose_roles(videos: list[str], primary: str | None, stereo: str | None) -> 
     return primary, stereo
 
 
-def choose_joints(n_videos: int, given: str | None) -> tuple[str, str]:
-    """(``measurements.joints``, the reason, for the TOML's comment)."""
+def choose_joints(n_videos: int, given: str | None, vergence_deg: float = float("nan")) -> tuple[str, str]:
+    """(``measurements.joints``, the reason, for the TOML's comment). ``vergence_deg``: how far apart
+    the two views look at the point both optical axes pass closest to (NaN: unknown)."""
     if given is not None:
         return given, "given by --joints"
     if n_videos >= 3:
         return "all-views", (f"{n_videos} videos: elbows and shoulders triangulated from every view that sees them "
                              "(on the shared 4-camera take 21.3 mm against 45.8 mm for primary: README, "
                              '"Which mode")')
+    if np.isfinite(vergence_deg) and vergence_deg >= FIT_MAX_VERGENCE_DEG:
+        return "all-views", (f"2 videos {vergence_deg:.0f} deg apart where their axes meet: a wide pair, whose own "
+                             "triangulation is better conditioned than one view's rays (all-views was the better "
+                             'mode on all 12 ordered pairs of the shared take: benchmarks/README.md, "Issue 26")')
     return "primary", ("2 videos: the config's default, the paper's method (one view's rays, the wrists' stereo "
-                       "depth), right for a narrow stereo pair; on a wide pair whose two views both see the arms, "
-                       'all-views is better (README, "Which mode")')
+                       "depth), for a narrow stereo pair (its views less than "
+                       f"{FIT_MAX_VERGENCE_DEG:g} deg apart where their axes meet)")
+
+
+def pair_vergence_deg(calibration: Path, roles: tuple[str, str]) -> float:
+    """The angle (degrees) between the two views' rays to the point where their optical axes pass
+    closest (``geometry.camera.fixation_point``); NaN when the axes do not meet in front of both."""
+    from tracker.io.calibration import load_calibration
+
+    cams = load_calibration(calibration, names=roles)
+    a, b = cams[roles[0]], cams[roles[1]]
+    p = fixation_point(a, b)
+    return float("nan") if p is None else widest_vergence_deg(np.stack([a.center, b.center]), p)
 
 
 def video_fps(path: Path, field: str) -> float:
@@ -228,7 +249,8 @@ def setup_from_args(args) -> QuickSetup:
             if abs(other - fps) > 1e-3 * fps:
                 log.warning("%s: %g frames/s, the first video (%s) %g: fps = %g is used for all (--fps sets it)",
                             videos[cam], other, videos[first], fps, fps)
-    joints, why = choose_joints(len(cams), args.joints)
+    verge = pair_vergence_deg(calibration, (primary, stereo)) if len(cams) == 2 and args.joints is None else float("nan")
+    joints, why = choose_joints(len(cams), args.joints, verge)
     return QuickSetup(calibration, videos, fps, fps_from, primary, stereo, joints, why, fps_given=args.fps is not None,
                       roles_given=args.primary is not None or args.stereo is not None,
                       joints_given=args.joints is not None)
