@@ -14,7 +14,8 @@ import numpy as np
 
 from tracker.errors import ConfigError
 from tracker.io.config import RecordingConfig
-from tracker.io.keypoints import empty_record
+from tracker.io.keypoints import N_KEYPOINTS, empty_record
+from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,40 @@ class InputIssues:
     def lines(self, n_frames: int) -> list[str]:
         """One line per view and kind; ``n_frames``: the frames read."""
         return [f"{v}: {k} in {c} of {n_frames} frames (first: {w})" for (v, k), (c, w) in self._seen.items()]
+
+
+#: the left/right pairs of ``io.keypoints.KEYPOINT_NAMES`` (wrists, elbows, shoulders, eyes), the
+#: arm joints' of them that decide a flip, and the labels' permutation a flip applies
+KP_LR_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3), (6, 7))
+KP_DECIDE_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3))
+KP_MIRROR = mirror_permutation(N_KEYPOINTS, KP_LR_PAIRS)
+
+
+def find_source_flips(keypoints: dict, cameras: list, views: tuple[str, ...],
+                      min_confidence: float) -> dict[str, frozenset]:
+    """The frames (per view) whose left and right labels a keypoint source has swapped, found over
+    the whole take by ``measure.lr_flips.find_lr_flips`` (three views or more: each against the
+    others' triangulation; two: their agreement and each view's continuity); {} with one view.
+
+    keypoints : {view: sequence} with ``read_safe(t)`` -> ((9, 2) px, (9,) confidence, error) in
+    ``KEYPOINT_NAMES`` order. The sequences are read once here, then set back (``reset``: a reader
+    that follows one subject acquires again), so the streaming pass reads them as if first."""
+    if len(views) < 2:
+        return {}
+    T = max(len(keypoints[v]) for v in views)
+    uv = np.full((len(views), T, N_KEYPOINTS, 2), np.nan)
+    conf = np.zeros((len(views), T, N_KEYPOINTS))
+    for i, v in enumerate(views):
+        src = keypoints[v]
+        for t in range(len(src)):
+            u, c, err = src.read_safe(t)
+            if not err:
+                uv[i, t], conf[i, t] = u, c
+        if hasattr(src, "reset"):
+            src.reset()
+    swapped, _ = find_lr_flips(cameras, uv, conf, min_confidence=min_confidence, decide=KP_DECIDE_PAIRS)
+    out = {v: frozenset(int(t) for t in np.flatnonzero(swapped[i])) for i, v in enumerate(views)}
+    return {v: f for v, f in out.items() if f}
 
 
 class Recording:
@@ -72,6 +107,12 @@ class Recording:
         # the frames whose left/right labels the detection stage swapped back, flagged lr-swap:<view>
         self.lr_swapped = {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped}
         self.keypoints = open_keypoints(cfg.keypoints, self.views, folders=folders)
+        # any other source: its left/right flips found across the views now, and swapped back as read
+        self.lr_swap_on_read: dict[str, frozenset] = {}
+        if cfg.keypoints.format != "detect":
+            self.lr_swap_on_read = find_source_flips(self.keypoints, [self.cameras[v] for v in self.views],
+                                                     self.views, cfg.keypoints.min_confidence)
+            self.lr_swapped = dict(self.lr_swap_on_read)
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
         self.warnings: list[str] = []
@@ -126,6 +167,8 @@ class Recording:
                         frame_flags.append(f"no-keypoints:{v}")
                     elif t in self.lr_swapped.get(v, ()):
                         frame_flags.append(f"lr-swap:{v}")
+                        if t in self.lr_swap_on_read.get(v, ()):
+                            uv, conf = uv[KP_MIRROR], conf[KP_MIRROR]
             kp[v] = (uv, conf)
         imgs = {}
         for v, src in self.frames.items():
