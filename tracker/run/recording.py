@@ -8,6 +8,7 @@ reported as one line each at the end of the streaming pass, the per-frame detail
 from __future__ import annotations
 
 import logging
+import time
 from collections import Counter
 
 import numpy as np
@@ -16,6 +17,7 @@ from tracker.errors import ConfigError
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
 from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
+from tracker.run.progress import notice
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,8 @@ class InputIssues:
 KP_LR_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3), (6, 7))
 KP_DECIDE_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3))
 KP_MIRROR = mirror_permutation(N_KEYPOINTS, KP_LR_PAIRS)
+#: frames x views from which the flip check says what it is doing (a few seconds of reading)
+FLIPS_NOTICE_READS = 20_000
 
 
 def find_source_flips(keypoints: dict, cameras: list, views: tuple[str, ...],
@@ -64,6 +68,9 @@ def find_source_flips(keypoints: dict, cameras: list, views: tuple[str, ...],
     if len(views) < 2:
         return {}
     T = max(len(keypoints[v]) for v in views)
+    if T * len(views) >= FLIPS_NOTICE_READS:   # about 0.2 ms a frame and view for OpenPose JSON
+        notice("checking %d frames of %d views for left/right flips ...", T, len(views))
+    t0 = time.perf_counter()
     uv = np.full((len(views), T, N_KEYPOINTS, 2), np.nan)
     conf = np.zeros((len(views), T, N_KEYPOINTS))
     for i, v in enumerate(views):
@@ -76,6 +83,8 @@ def find_source_flips(keypoints: dict, cameras: list, views: tuple[str, ...],
             src.reset()
     swapped, _ = find_lr_flips(cameras, uv, conf, min_confidence=min_confidence, decide=KP_DECIDE_PAIRS)
     out = {v: frozenset(int(t) for t in np.flatnonzero(swapped[i])) for i, v in enumerate(views)}
+    log.debug("left/right flips checked in %.2f s: %s", time.perf_counter() - t0,
+              {v: len(f) for v, f in out.items()})
     return {v: f for v, f in out.items() if f}
 
 
