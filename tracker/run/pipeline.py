@@ -140,7 +140,7 @@ def _verdict(result: RunResult, cfg: RecordingConfig, params, summary: dict) -> 
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
-                 scale_line=scale_reason(summary),
+                 scale_line=scale_reason(summary), shoulder_m_at_L1=float(result.proportions.chain_m()[2]),
                  max_vergence_deg=FIT_MAX_VERGENCE_DEG)
 
 

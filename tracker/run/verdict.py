@@ -155,7 +155,7 @@ def _r(v: float) -> float:
 
 def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
-          scale_line: str = "", max_vergence_deg: float = 20.0) -> Verdict:
+          scale_line: str = "", max_vergence_deg: float = 20.0, shoulder_m_at_L1: float | None = None) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -163,7 +163,9 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     first; held_out : the view whose inner joints the estimate does not use (primary mode's stereo
     view) or None; pixel_noise_px : the configured keypoint noise (the floor of every pixel
     comparison); scale_line : :func:`run.summary.scale_reason` ("" when L is inside its window);
-    max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``).
+    max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``);
+    shoulder_m_at_L1 : the run's shoulder width at L = 1, metres (the held-out clause then names the
+    height the views' own triangulation points to; None: it does not).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
@@ -191,7 +193,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         ranges += rs
         if held_out is not None:
             more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
-                                                            pixel_noise_px)
+                                                            pixel_noise_px, shoulder_m_at_L1)
             found += more
             ranges += rs
         if primary_mode:
@@ -202,11 +204,13 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
                    figures)
 
 
-def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float):
+def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
+                    shoulder_m_at_L1: float | None = None):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
-    own sigmas from the final track's (median) make it doubtful; frames beyond ``HELD_OUT_Q_FRAME``
-    are listed. Returns (findings, ranges, figures)."""
+    own sigmas from the final track's (median) make it doubtful, with the height the views' own
+    triangulation points to (``shoulder_m_at_L1``: the shoulder width at L = 1, metres; None: not
+    said); frames beyond ``HELD_OUT_Q_FRAME`` are listed. Returns (findings, ranges, figures)."""
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
     _, tri = frame_misses_px(cams, uv_px, final, INNER)
@@ -220,9 +224,27 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
                               f"{fig['median_px']:.0f} px median, {fig['median_px'] / fig['floor_px']:.0f} x the "
                               "views' own triangulation"))
     if fig["q"] is not None and fig["q"] > HELD_OUT_Q_DOUBTFUL:
+        height = ""
+        if shoulder_m_at_L1 is not None:
+            fig["height_cm_triangulated"] = h = triangulated_height_cm(cams, uv_px, shoulder_m_at_L1)
+            height = "" if h is None else f"; their own triangulation's shoulders point to L x 180 cm = {h:.0f} cm"
         found.append((DOUBTFUL, f"the held-out view {name} puts the elbows and shoulders {fig['q']:.1f} sigma from "
-                                "the final track's depth (median; about 1 where they agree)"))
+                                f"the final track's depth (median; about 1 where they agree){height}"))
     return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
+
+
+def triangulated_height_cm(cameras: Sequence[Camera], uv_px: np.ndarray, shoulder_m_at_L1: float) -> float | None:
+    """The height (``L x 180 cm``) the views' own triangulation of the two shoulder keypoints points to:
+    their median distance over the frames, metres, over the shoulder width at L = 1 (``shoulder_m_at_L1``);
+    None with fewer than 10 frames. On a narrow rig the triangulated width carries the depth noise."""
+    uv = np.asarray(uv_px, dtype=np.float64)
+    J = [Joint.R_SHOULDER, Joint.L_SHOULDER]
+    tri = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0)) if uv.shape[0] else np.zeros((0, 2, 3))
+    w = np.linalg.norm(tri[:, 0] - tri[:, 1], axis=-1)
+    w = w[np.isfinite(w)]
+    if w.size < 10 or not shoulder_m_at_L1 > 0:
+        return None
+    return _r(180.0 * float(np.median(w)) / float(shoulder_m_at_L1))
 
 
 def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list[tuple[str, str]]:
