@@ -13,14 +13,18 @@ the track was not fitted to, or with what the configuration promised:
   than ``FIT_FAILED_RATIO`` times that (and ``FIT_MIN_IMAGE_SHARE`` of the image) is failed; the
   run is doubtful when more than ``DOUBTFUL_SHARE`` of its frames are, failed beyond ``FAILED_SHARE``.
 - **held-out view** (primary mode): the stereo view's elbows and shoulders, which primary mode's
-  estimate does not use, against the final track (same measure, ``HELD_OUT_Q_DOUBTFUL``).
+  estimate does not use: their triangulated depth against the final track's, in that
+  triangulation's own depth sigma (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``, the
+  clause naming the height the triangulated shoulders point to), and a gross miss of their
+  keypoints (failed beyond ``HELD_OUT_FAILED_RATIO``).
 - **geometry** (primary mode): on a pair whose views see the person more than
   ``run.fit_setup.FIT_MAX_VERGENCE_DEG`` apart, the pair's own triangulation is well conditioned and
   one view's rays lose to it: on the shared take's 12 ordered pairs all-views was the better mode
-  on every one (benchmarks/README.md, "Verdict").
+  on every one (benchmarks/README.md, "Issue 26").
 
-The thresholds were set on the tuning half of ``benchmarks/random_rigs.py`` and the shared take;
-the figures they give on the reporting half are in benchmarks/README.md.
+The thresholds were set on the tuning half of ``benchmarks/random_rigs.py`` and the shared take (the
+fit floor after a look at the reporting half, so a fresh set was drawn); what they give on each set
+is in benchmarks/README.md, "Issue 26". Pure: arrays and cameras in, a :class:`Verdict` out.
 """
 
 from __future__ import annotations
