@@ -1,10 +1,26 @@
 """A stand-in for ``tracker.measure.pose_detector.PoseDetector`` in tests: a subclass says what it
 detects in one frame (:meth:`FakeDetector.frame`); the frame loop, the progress callback and the
-context manager are the detector's."""
+context manager are the detector's. :func:`need_real_detector` skips a test that needs the real one."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
+
+
+def need_real_detector(shared: Path) -> None:
+    """Skip, with the reason, unless the shared recording and mediapipe are both there."""
+    from tracker.errors import TrackerError
+    from tracker.measure import pose_detector
+
+    if not shared.is_dir():
+        pytest.skip("../shared/data/pose2sim-balancing not found: the shared recording is needed for this test")
+    try:
+        pose_detector.import_mediapipe()
+    except TrackerError as exc:
+        pytest.skip(f"mediapipe is not installed ({exc})")
 
 
 class FakeDetector:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker.errors import TrackerError
+from detector_fakes import need_real_detector
 from tracker.measure import pose_detector
 from tracker.measure.pose_detector import (
     CROP_SCALE,
@@ -293,12 +293,7 @@ def _halves(uv: np.ndarray, conf: np.ndarray) -> list[str]:
 @pytest.fixture(scope="module")
 def detected() -> dict[bool, list[str]]:
     """The scenario's halves per frame, with (True) and without (False) following."""
-    if not SHARED.is_dir():
-        pytest.skip("../shared/data/pose2sim-balancing not found: the shared recording is needed for this test")
-    try:
-        pose_detector.import_mediapipe()
-    except TrackerError as exc:
-        pytest.skip(f"mediapipe is not installed ({exc})")
+    need_real_detector(SHARED)
     frames = two_people_frames()
     out = {}
     with pose_detector.native_stderr_quiet():

@@ -23,7 +23,7 @@ from tracker.io.keypoints import KEYPOINT_NAMES, MODELS, OpenPoseSequence, open_
 from tracker.measure import pose_detector
 from tracker.measure.pose_detector import BODY25_NAMES, MP_TO_BODY25, N_BODY25, landmarks_to_body25
 from tracker.run import detect
-from detector_fakes import FakeDetector
+from detector_fakes import FakeDetector, need_real_detector
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pose2sim-balancing"
 W, H, N = 64, 48, 6
@@ -324,12 +324,7 @@ MAX_MEDIAN_PX = 40.0
 
 @pytest.mark.shared
 def test_real_detector_on_shared_frames():
-    if not SHARED.is_dir():
-        pytest.skip("../shared/data/pose2sim-balancing not found: the shared recording is needed for this test")
-    try:
-        pose_detector.import_mediapipe()
-    except TrackerError as exc:
-        pytest.skip(f"mediapipe is not installed ({exc})")
+    need_real_detector(SHARED)
     from tracker.io.frames import FrameSource
 
     with FrameSource(SHARED / "videos" / "cam04.mp4") as src, pose_detector.PoseDetector() as det:
