@@ -87,22 +87,33 @@ class Verdict:
                 "ranges": [[a, b, k] for a, b, k in self.ranges], "figures": self.figures or {}}
 
 
+def views_triangulation(cameras: Sequence[Camera], uv_px: np.ndarray) -> np.ndarray:
+    """(T, 7, 3) world metres: the views' own reprojection-minimising triangulation of each frame's six
+    keypoint joints (``geometry.triangulation.triangulate``; NaN where fewer than two views see one,
+    and for N), made once per verdict and shared by its checks."""
+    uv = np.asarray(uv_px, dtype=np.float64)
+    tri = np.full((uv.shape[0], 7, 3), np.nan)
+    J = list(KEYPOINT_JOINTS)
+    if uv.shape[0] and len(cameras) >= 2:
+        tri[:, J] = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0))
+    return tri
+
+
 def frame_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray,
-                    joints: Sequence[int] = KEYPOINT_JOINTS) -> tuple[np.ndarray, np.ndarray]:
+                    joints: Sequence[int] = KEYPOINT_JOINTS, tri: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, how far a track and the views' own triangulation miss the keypoints.
 
-    cameras : V cameras; uv_px : (T, V, 7, 2) raw pixels, NaN unseen; track : (T, 7, 3) world metres.
+    cameras : V cameras; uv_px : (T, V, 7, 2) raw pixels, NaN unseen; track : (T, 7, 3) world metres;
+    tri : :func:`views_triangulation` (made here when None).
     Returns (track_px, tri_px), each (T,): the median over the ``joints`` and views that see them of
     the pixel distance between the keypoint and the reprojection of the track (NaN: no estimate),
     and of the reprojection-minimising triangulation of that joint (NaN: fewer than two views see
     any joint).
     """
     uv = np.asarray(uv_px, dtype=np.float64)
-    T = uv.shape[0]
     J = list(joints)
-    tri = np.full((T, 7, 3), np.nan)
-    if T and len(cameras) >= 2:
-        tri[:, J] = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0))
+    tri = views_triangulation(cameras, uv) if tri is None else tri
     seen2 = np.isfinite(tri[:, J]).all(axis=-1)                      # (T, J) a triangulation exists
     d_track = np.linalg.norm(reproject(cameras, track)[:, :, J] - uv[:, :, J], axis=-1)   # (T, V, J)
     d_tri = np.linalg.norm(reproject(cameras, tri)[:, :, J] - uv[:, :, J], axis=-1)
@@ -176,7 +187,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     found: list[tuple[str, str]] = []
     ranges: list[tuple[int, int, str]] = []
     nan = np.full(len(frames), np.nan)
-    _, tri_all = frame_misses_px(cams, uv_px, final) if len(cams) >= 2 else (nan, nan)
+    tri = views_triangulation(cams, uv_px)
+    _, tri_all = frame_misses_px(cams, uv_px, final, tri=tri) if len(cams) >= 2 else (nan, nan)
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
     share = float(est[need].mean()) if need.any() else 1.0
@@ -197,7 +209,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         ranges += rs
         if held_out is not None:
             more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
-                                                            pixel_noise_px, shoulder_m_at_L1)
+                                                            pixel_noise_px, shoulder_m_at_L1, tri)
             found += more
             ranges += rs
         if primary_mode:
@@ -209,7 +221,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
 
 
 def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
-                    shoulder_m_at_L1: float | None = None):
+                    shoulder_m_at_L1: float | None = None, tri: np.ndarray | None = None):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
@@ -217,11 +229,12 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
     said); frames beyond ``HELD_OUT_Q_FRAME`` are listed. Returns (findings, ranges, figures)."""
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
-    _, tri = frame_misses_px(cams, uv_px, final, INNER)
-    ok = np.isfinite(miss) & np.isfinite(tri)
-    fig, q_t = depth_bias(cams, uv_px, final, primary)
+    tri = views_triangulation(cams, uv_px) if tri is None else tri
+    _, tri_miss = frame_misses_px(cams, uv_px, final, INNER, tri=tri)
+    ok = np.isfinite(miss) & np.isfinite(tri_miss)
+    fig, q_t = depth_bias(cams, uv_px, final, primary, tri=tri)
     fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
-           "floor_px": _r(np.median(np.maximum(tri[ok], pixel_noise_px))) if ok.any() else None}
+           "floor_px": _r(np.median(np.maximum(tri_miss[ok], pixel_noise_px))) if ok.any() else None}
     found = []
     if ok.any() and fig["median_px"] > HELD_OUT_FAILED_RATIO * fig["floor_px"]:
         found.append((FAILED, f"in the held-out view {name}, the elbows and shoulders miss their keypoints by "
@@ -230,21 +243,19 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
     if fig["q"] is not None and fig["q"] > HELD_OUT_Q_DOUBTFUL:
         height = ""
         if shoulder_m_at_L1 is not None:
-            fig["height_cm_triangulated"] = h = triangulated_height_cm(cams, uv_px, shoulder_m_at_L1)
+            fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, shoulder_m_at_L1)
             height = "" if h is None else f"; their own triangulation's shoulders point to L x 180 cm = {h:.0f} cm"
         found.append((DOUBTFUL, f"the held-out view {name} puts the elbows and shoulders {fig['q']:.1f} sigma from "
                                 f"the final track's depth (median; about 1 where they agree){height}"))
     return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
 
 
-def triangulated_height_cm(cameras: Sequence[Camera], uv_px: np.ndarray, shoulder_m_at_L1: float) -> float | None:
-    """The height (``L x 180 cm``) the views' own triangulation of the two shoulder keypoints points to:
-    their median distance over the frames, metres, over the shoulder width at L = 1 (``shoulder_m_at_L1``);
-    None with fewer than 10 frames. On a narrow rig the triangulated width carries the depth noise."""
-    uv = np.asarray(uv_px, dtype=np.float64)
-    J = [Joint.R_SHOULDER, Joint.L_SHOULDER]
-    tri = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0)) if uv.shape[0] else np.zeros((0, 2, 3))
-    w = np.linalg.norm(tri[:, 0] - tri[:, 1], axis=-1)
+def triangulated_height_cm(tri: np.ndarray, shoulder_m_at_L1: float) -> float | None:
+    """The height (``L x 180 cm``) the views' own triangulation (``tri``, :func:`views_triangulation`)
+    of the two shoulder keypoints points to: their median distance over the frames, metres, over the
+    shoulder width at L = 1 (``shoulder_m_at_L1``); None with fewer than 10 frames. On a narrow rig the
+    triangulated width carries the depth noise."""
+    w = np.linalg.norm(tri[:, Joint.R_SHOULDER] - tri[:, Joint.L_SHOULDER], axis=-1)
     w = w[np.isfinite(w)]
     if w.size < 10 or not shoulder_m_at_L1 > 0:
         return None
@@ -264,7 +275,7 @@ def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list
 
 
 def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, primary: int,
-               joints: Sequence[int] = INNER) -> dict:
+               joints: Sequence[int] = INNER, tri: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
     """How the track's depths along the ``primary`` view sit against the views' own triangulation
     of the same keypoints (elbows and shoulders), in the triangulation's own depth 1-sigma.
 
@@ -273,7 +284,8 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     median triangulation residual (the views' independent noise; at least half a pixel).
     Returns ``bias_m`` (median d), ``spread_m`` (1.4826 x its median absolute deviation),
     ``q`` (median |d| / sigma_z), ``q90`` (its 90th percentile), ``noise_px`` and ``n``; and (T,)
-    per frame the median of |d| / sigma_z over its joints (NaN: none).
+    per frame the median of |d| / sigma_z over its joints (NaN: none). tri : :func:`views_triangulation`
+    (made here when None).
     """
     uv = np.asarray(uv_px, dtype=np.float64)
     J = list(joints)
@@ -282,7 +294,7 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     q_t = np.full(uv.shape[0], np.nan)
     if uv.shape[0] == 0:
         return none, q_t
-    tri = triangulate(cams, np.moveaxis(uv[:, :, J], 1, 0))                    # (T, J, 3)
+    tri = (views_triangulation(cams, uv) if tri is None else tri)[:, J]        # (T, J, 3)
     P = np.asarray(track, dtype=np.float64)[:, J]
     ok = np.isfinite(tri).all(axis=-1) & np.isfinite(P).all(axis=-1)
     if ok.sum() < 10:
