@@ -317,6 +317,15 @@ def fixation_point(a: "Camera", b: "Camera") -> np.ndarray | None:
     return 0.5 * ((a.center + s * da) + (b.center + t * db))
 
 
+def vergence_at_track_deg(cameras: Sequence["Camera"], track: np.ndarray) -> float:
+    """:func:`widest_vergence_deg` of the cameras at the person: the median of ``track`` (..., 3)
+    world metres over its finite points (NaN when it has none)."""
+    pts = np.asarray(track, dtype=np.float64).reshape(-1, 3)
+    if not np.isfinite(pts).any():
+        return float("nan")
+    return widest_vergence_deg(np.stack([c.center for c in cameras]), np.nanmedian(pts, axis=0))
+
+
 def widest_vergence_deg(centers: np.ndarray, point_world: np.ndarray) -> float:
     """Largest angle (degrees) between the rays from a (3,) world point to any two of the (V, 3)
     camera centres (world metres): how differently the widest pair of views sees the point.

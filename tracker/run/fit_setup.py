@@ -11,7 +11,7 @@ import numpy as np
 
 from tracker.choose.refine import bone_rel_std, bones6
 from tracker.choose.track_fit import FitSettings
-from tracker.geometry.camera import widest_vergence_deg
+from tracker.geometry.camera import vergence_at_track_deg
 from tracker.geometry.skeleton import Joint, Proportions
 from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
@@ -34,8 +34,7 @@ def narrow_all_views(params: RunParams, track: np.ndarray, what: str) -> bool:
     world metres) at less than ``FIT_MAX_VERGENCE_DEG``. ``what`` names the decision in the log."""
     if params.primary_mode or not np.isfinite(track).any():
         return False
-    person = np.nanmedian(track.reshape(-1, 3), axis=0)
-    angle = widest_vergence_deg(np.stack([params.cameras[v].center for v in params.views]), person)
+    angle = vergence_at_track_deg([params.cameras[v] for v in params.views], track)
     log.info("%s: views %.1f deg apart at the person -> %s", what, angle,
              "sequence fit" if angle < FIT_MAX_VERGENCE_DEG else "per frame")
     return bool(angle < FIT_MAX_VERGENCE_DEG)

@@ -34,10 +34,11 @@ from typing import Sequence
 
 import numpy as np
 
-from tracker.geometry.camera import Camera, widest_vergence_deg
+from tracker.geometry.camera import Camera, vergence_at_track_deg
 from tracker.geometry.skeleton import Joint
 from tracker.geometry.triangulation import triangulate
 from tracker.run.evaluation import reproject
+from tracker.run.summary import ARM_JOINTS, frame_ranges
 
 CONSISTENT, DOUBTFUL, FAILED = "consistent", "doubtful", "failed"
 _RANK = {CONSISTENT: 0, DOUBTFUL: 1, FAILED: 2}
@@ -61,8 +62,8 @@ HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
 #: what a frame range of each kind means, for its event in the recording
 VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
                      DOUBTFUL: "the held-out view's elbows and shoulders disagree with the final track's depth"}
-#: the four inner joints (elbows, shoulders)
-INNER = (Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW)
+#: the four inner joints (elbows, shoulders), as the summary's errors
+INNER = tuple(ARM_JOINTS)
 #: the six keypoint joints (wrists, elbows, shoulders)
 KEYPOINT_JOINTS = (Joint.R_WRIST, Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW, Joint.L_WRIST)
 
@@ -99,26 +100,17 @@ def views_triangulation(cameras: Sequence[Camera], uv_px: np.ndarray) -> np.ndar
     return tri
 
 
-def frame_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray,
-                    joints: Sequence[int] = KEYPOINT_JOINTS, tri: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame, how far a track and the views' own triangulation miss the keypoints.
-
-    cameras : V cameras; uv_px : (T, V, 7, 2) raw pixels, NaN unseen; track : (T, 7, 3) world metres;
-    tri : :func:`views_triangulation` (made here when None).
-    Returns (track_px, tri_px), each (T,): the median over the ``joints`` and views that see them of
-    the pixel distance between the keypoint and the reprojection of the track (NaN: no estimate),
-    and of the reprojection-minimising triangulation of that joint (NaN: fewer than two views see
-    any joint).
-    """
+def triangulation_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray,
+                            joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
+    """(T,) per frame how far the views' own triangulation ``tri`` (:func:`views_triangulation`) misses
+    the keypoints: the median over the ``joints`` and views that see them of the pixel distance
+    between the keypoint (``uv_px`` (T, V, 7, 2) raw pixels, NaN unseen) and the reprojection of its
+    triangulation (NaN: fewer than two views see any joint). The least any 3D point misses them by."""
     uv = np.asarray(uv_px, dtype=np.float64)
     J = list(joints)
-    tri = views_triangulation(cameras, uv) if tri is None else tri
     seen2 = np.isfinite(tri[:, J]).all(axis=-1)                      # (T, J) a triangulation exists
-    d_track = np.linalg.norm(reproject(cameras, track)[:, :, J] - uv[:, :, J], axis=-1)   # (T, V, J)
-    d_tri = np.linalg.norm(reproject(cameras, tri)[:, :, J] - uv[:, :, J], axis=-1)
-    tri_mask = np.isfinite(d_tri) & seen2[:, None, :]
-    return _masked_median(d_track, tri_mask & np.isfinite(d_track)), _masked_median(d_tri, tri_mask)
+    d_tri = np.linalg.norm(reproject(cameras, tri)[:, :, J] - uv[:, :, J], axis=-1)   # (T, V, J)
+    return _masked_median(d_tri, np.isfinite(d_tri) & seen2[:, None, :])
 
 
 def _masked_median(d: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -131,15 +123,8 @@ def _masked_median(d: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def _ranges(frames: np.ndarray, bad: np.ndarray, kind: str) -> list[tuple[int, int, str]]:
-    """Runs of consecutive True in ``bad`` (T,) as (first frame, last frame, kind)."""
-    out, start = [], None
-    for t, b in enumerate(list(bad) + [False]):
-        if b and start is None:
-            start = t
-        elif not b and start is not None:
-            out.append((int(frames[start]), int(frames[t - 1]), kind))
-            start = None
-    return out
+    """The frames where ``bad`` (T,) is True as runs (first frame, last frame, kind) (``summary.frame_ranges``)."""
+    return [(a, b, kind) for a, b in frame_ranges(frames[np.asarray(bad, dtype=bool)])]
 
 
 def _ratio_check(frames, miss, floor, *, what: str, failed_ratio: float, min_px: float
@@ -188,7 +173,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     ranges: list[tuple[int, int, str]] = []
     nan = np.full(len(frames), np.nan)
     tri = views_triangulation(cams, uv_px)
-    _, tri_all = frame_misses_px(cams, uv_px, final, tri=tri) if len(cams) >= 2 else (nan, nan)
+    tri_all = triangulation_misses_px(cams, uv_px, tri) if len(cams) >= 2 else nan
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
     share = float(est[need].mean()) if need.any() else 1.0
@@ -221,16 +206,16 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
 
 
 def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
-                    shoulder_m_at_L1: float | None = None, tri: np.ndarray | None = None):
+                    shoulder_m_at_L1: float | None, tri: np.ndarray):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
     triangulation points to (``shoulder_m_at_L1``: the shoulder width at L = 1, metres; None: not
-    said); frames beyond ``HELD_OUT_Q_FRAME`` are listed. Returns (findings, ranges, figures)."""
+    said); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``: :func:`views_triangulation`.
+    Returns (findings, ranges, figures)."""
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
-    tri = views_triangulation(cams, uv_px) if tri is None else tri
-    _, tri_miss = frame_misses_px(cams, uv_px, final, INNER, tri=tri)
+    tri_miss = triangulation_misses_px(cams, uv_px, tri, INNER)
     ok = np.isfinite(miss) & np.isfinite(tri_miss)
     fig, q_t = depth_bias(cams, uv_px, final, primary, tri=tri)
     fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
@@ -264,9 +249,7 @@ def triangulated_height_cm(tri: np.ndarray, shoulder_m_at_L1: float) -> float | 
 
 def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list[tuple[str, str]]:
     """Primary mode on views that see the person more than ``max_vergence_deg`` apart: doubtful."""
-    ok = np.isfinite(final).all(axis=2).any(axis=1)
-    person = np.nanmedian(final[ok].reshape(-1, 3), axis=0) if ok.any() else np.full(3, np.nan)
-    angle = widest_vergence_deg(np.stack([c.center for c in cams]), person)
+    angle = vergence_at_track_deg(cams, final)
     figures["vergence_deg"] = None if not np.isfinite(angle) else _r(angle)
     if np.isfinite(angle) and angle >= max_vergence_deg:
         return [(DOUBTFUL, f"primary mode on views {angle:.0f} deg apart at the person: their own triangulation "
