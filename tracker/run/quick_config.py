@@ -170,13 +170,9 @@ def choose_joints(n_videos: int, given: str | None, vergence_deg: float = float(
                        f"{FIT_MAX_VERGENCE_DEG:g} deg apart where their axes meet)")
 
 
-def pair_vergence_deg(calibration: Path, roles: tuple[str, str]) -> float:
-    """The angle (degrees) between the two views' rays to the point where their optical axes pass
+def pair_vergence_deg(a, b) -> float:
+    """The angle (degrees) between two cameras' rays to the point where their optical axes pass
     closest (``geometry.camera.fixation_point``); NaN when the axes do not meet in front of both."""
-    from tracker.io.calibration import load_calibration
-
-    cams = load_calibration(calibration, names=roles)
-    a, b = cams[roles[0]], cams[roles[1]]
     p = fixation_point(a, b)
     return float("nan") if p is None else widest_vergence_deg(np.stack([a.center, b.center]), p)
 
@@ -201,8 +197,9 @@ def _without_path(exc: MediaError) -> str:
     return text[len(exc.path) + 2:] if exc.path and text.startswith(exc.path + ": ") else text
 
 
-def check_cameras(calibration: Path, cameras: list[str], roles: tuple[str, str]) -> None:
-    """Every camera of the videos is in the calibration (the one line names the file and those missing)."""
+def check_cameras(calibration: Path, cameras: list[str], roles: tuple[str, str]) -> dict:
+    """Every camera of the videos is in the calibration (the one line names the file and those
+    missing); the calibration's cameras, by name."""
     from tracker.io.calibration import load_calibration
 
     if not calibration.is_file():
@@ -213,6 +210,7 @@ def check_cameras(calibration: Path, cameras: list[str], roles: tuple[str, str])
         s = "s" if len(missing) > 1 else ""
         raise ConfigError(f"camera{s} {', '.join(map(repr, missing))} of --video not in the calibration "
                           f"(it has {', '.join(have)})", path=calibration)
+    return have
 
 
 def recording_name(videos: list[Path], calibration: Path) -> str:
@@ -232,7 +230,7 @@ def setup_from_args(args) -> QuickSetup:
     cams = list(videos)
     primary, stereo = choose_roles(cams, args.primary, args.stereo)
     calibration = Path(args.calibration)
-    check_cameras(calibration, cams, (primary, stereo))
+    have = check_cameras(calibration, cams, (primary, stereo))
     for cam, path in videos.items():
         if not path.exists():
             raise MediaError("video or image folder not found", path=path, field=f"--video {cam}")
@@ -249,7 +247,7 @@ def setup_from_args(args) -> QuickSetup:
             if abs(other - fps) > 1e-3 * fps:
                 log.warning("%s: %g frames/s, the first video (%s) %g: fps = %g is used for all (--fps sets it)",
                             videos[cam], other, videos[first], fps, fps)
-    verge = pair_vergence_deg(calibration, (primary, stereo)) if len(cams) == 2 and args.joints is None else float("nan")
+    verge = pair_vergence_deg(have[primary], have[stereo]) if len(cams) == 2 and args.joints is None else float("nan")
     joints, why = choose_joints(len(cams), args.joints, verge)
     return QuickSetup(calibration, videos, fps, fps_from, primary, stereo, joints, why, fps_given=args.fps is not None,
                       roles_given=args.primary is not None or args.stereo is not None,
