@@ -53,7 +53,7 @@ def test_planted_flips_are_found_swapped_back_and_flagged(tmp_path):
 
 def test_clean_keypoints_are_not_touched(tmp_path):
     rec = Recording(_take(tmp_path, flipped=()), need_images=False)
-    assert rec.lr_swapped == {} and rec.lr_swap_on_read == {}
+    assert rec.lr_swapped == {} and rec.swap_on_read
 
 
 def test_reading_the_take_first_leaves_the_readers_as_new(tmp_path):

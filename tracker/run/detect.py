@@ -95,11 +95,6 @@ class _Job:
     frames: int   # as the video declares it (the progress's total)
 
 
-def default_out_dir(cfg: RecordingConfig) -> Path:
-    """Where ``tracker run`` writes by default (``RecordingConfig.outputs_dir``)."""
-    return cfg.outputs_dir
-
-
 def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) -> tuple[str, ...]:
     """The views to detect: ``views``, else the config's views (``keypoints.format = "detect"``:
     those of ``[video.paths]``), else every view with a video."""
@@ -381,7 +376,7 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
     Parameters
     ----------
     views : the views (default :func:`detection_views`).
-    out_dir : the outputs' folder (default :func:`default_out_dir`); the detections go to
+    out_dir : the outputs' folder (default ``RecordingConfig.outputs_dir``); the detections go to
         ``out_dir/keypoints-detected/<name>/<view>``.
     progress : show progress (a status line on a terminal, notices otherwise).
     workers : processes at most (default: the usable cores); 1 runs every view here.
@@ -391,7 +386,7 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
     views = detection_views(cfg, views)
     if not views:
         raise ConfigError("no view has a video to detect keypoints in", path=cfg.source, field="video.paths")
-    out_dir = Path(out_dir) if out_dir is not None else default_out_dir(cfg)
+    out_dir = Path(out_dir) if out_dir is not None else cfg.outputs_dir
     jobs, reused = _plan(cfg, views, out_dir, force)
     done: dict[str, ViewDetection] = dict(reused)
     if jobs:

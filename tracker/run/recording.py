@@ -93,7 +93,7 @@ class Recording:
 
     def __init__(self, cfg: RecordingConfig, *, need_images: bool, out_dir=None, progress: bool = False) -> None:
         """``out_dir`` (``keypoints.format = "detect"``): the outputs' folder, where the detections are
-        written and reused (default ``run.detect.default_out_dir``); ``progress``: the detection's."""
+        written and reused (default ``RecordingConfig.outputs_dir``); ``progress``: the detection's."""
         from tracker.io.calibration import check_image_size
         from tracker.io.frames import check_frame_counts, open_frames
         from tracker.io.keypoints import open_keypoints
@@ -113,15 +113,13 @@ class Recording:
             self.detections = ensure_detected(cfg, self.views, out_dir=out_dir, progress=progress,
                                               cameras=self.cameras)
             folders = {v: d.folder for v, d in self.detections.items()}
-        # the frames whose left/right labels the detection stage swapped back, flagged lr-swap:<view>
-        self.lr_swapped = {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped}
         self.keypoints = open_keypoints(cfg.keypoints, self.views, folders=folders)
-        # any other source: its left/right flips found across the views now, and swapped back as read
-        self.lr_swap_on_read: dict[str, frozenset] = {}
-        if cfg.keypoints.format != "detect":
-            self.lr_swap_on_read = find_source_flips(self.keypoints, [self.cameras[v] for v in self.views],
-                                                     self.views, cfg.keypoints.min_confidence)
-            self.lr_swapped = dict(self.lr_swap_on_read)
+        # the frames whose left/right labels are swapped back, flagged lr-swap:<view>: the detection stage
+        # stored them swapped back; any other source's are found across the views now, swapped as read
+        self.swap_on_read = cfg.keypoints.format != "detect"
+        self.lr_swapped = (find_source_flips(self.keypoints, [self.cameras[v] for v in self.views], self.views,
+                                             cfg.keypoints.min_confidence) if self.swap_on_read else
+                           {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped})
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
         self.warnings: list[str] = []
@@ -153,7 +151,7 @@ class Recording:
     def read(self, t: int) -> tuple[dict, dict, list[str]]:
         """Frame ``t``'s keypoints per view ((9, 2) px, (9,) confidence), images per view (None:
         unreadable) and the frame's input flags (a view ended, bad or empty keypoints, left/right
-        labels swapped back by the detection stage, bad frame)."""
+        labels swapped back, bad frame)."""
         frame_flags: list[str] = []
         kp = {}
         self.frames_read = max(self.frames_read, t + 1)
@@ -176,7 +174,7 @@ class Recording:
                         frame_flags.append(f"no-keypoints:{v}")
                     elif t in self.lr_swapped.get(v, ()):
                         frame_flags.append(f"lr-swap:{v}")
-                        if t in self.lr_swap_on_read.get(v, ()):
+                        if self.swap_on_read:
                             uv, conf = uv[KP_MIRROR], conf[KP_MIRROR]
             kp[v] = (uv, conf)
         imgs = {}
