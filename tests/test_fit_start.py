@@ -73,3 +73,32 @@ def test_the_last_stage_does_not_undo_the_choice_on_a_narrow_rig(narrow_rig, mon
     # the planted fault: the fit started at every chosen joint, outliers included (the code before)
     monkeypatch.setattr(offline, "local_outliers", lambda j, v: np.zeros(j.shape[:2], bool))
     assert _final_over_choice(cfg) > 1.3
+
+
+def _local_median_loop(J, valid, half_window):
+    """The oracle: frame by frame, joint by joint, the median over the window's valid frames."""
+    T = len(J)
+    med = np.full_like(J, np.nan)
+    for t in range(T):
+        a, b = max(0, t - half_window), min(T, t + half_window + 1)
+        seg = J[a:b][valid[a:b]]
+        ok = np.isfinite(seg).all(axis=2)
+        for j in np.flatnonzero(ok.any(axis=0)):
+            med[t, j] = np.median(seg[ok[:, j], j], axis=0)
+    return med
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_windowed_median_is_the_frame_by_frame_one(seed):
+    """The blocked sliding-window median behind local_outliers equals the plain loop to the bit, with
+    missing joints, partly missing coordinates and invalid frames (blocks of 4096 crossed once)."""
+    from tracker.choose.smoothing import _local_median
+
+    rng = np.random.default_rng(seed)
+    T = 5000 if seed == 0 else int(rng.integers(1, 300))
+    J = rng.normal(0.0, 1.0, (T, 7, 3))
+    J[rng.random((T, 7)) < 0.1] = np.nan
+    J[rng.random((T, 7, 3)) < 0.02] = np.nan
+    valid = rng.random(T) > 0.1
+    hw = int(rng.integers(1, 10))
+    np.testing.assert_array_equal(_local_median(J, valid, hw), _local_median_loop(J, valid, hw))

@@ -127,17 +127,31 @@ def local_outliers(joints: np.ndarray, valid: np.ndarray, half_window: int = OUT
     J = np.asarray(joints, dtype=np.float64)
     v = np.asarray(valid, dtype=bool)
     T = J.shape[0]
-    med = np.full_like(J, np.nan)
-    for t in range(T):
-        a, b = max(0, t - half_window), min(T, t + half_window + 1)
-        seg = J[a:b][v[a:b]]
-        ok = np.isfinite(seg).all(axis=2)                 # (n, 7)
-        for j in np.flatnonzero(ok.any(axis=0)):
-            med[t, j] = np.median(seg[ok[:, j], j], axis=0)
-    d = np.linalg.norm(J - med, axis=-1)                  # (T, 7), NaN where either is missing
+    d = np.linalg.norm(J - _local_median(J, v, half_window), axis=-1)   # (T, 7), NaN where either is missing
     out = np.zeros((T, N_J), dtype=bool)
     for j in range(N_J):
         ok = v & np.isfinite(d[:, j])
         if ok.sum() >= min_count:
             out[:, j] = ok & (d[:, j] > k * 1.4826 * np.median(d[ok, j]))
+    return out
+
+
+#: frames per block of :func:`_local_median` (its windows' copy: block x (2 h + 1) x 21 floats)
+_MEDIAN_BLOCK = 4096
+
+
+def _local_median(J: np.ndarray, valid: np.ndarray, half_window: int) -> np.ndarray:
+    """(T, 7, 3) per frame and joint the per-coordinate median of that joint over the valid frames
+    within ``half_window`` frames whose three coordinates are finite (NaN where there are none)."""
+    T = J.shape[0]
+    w = 2 * half_window + 1
+    x = np.where((valid[:, None] & np.isfinite(J).all(axis=2))[..., None], J, np.nan)
+    pad = np.full((half_window, N_J, 3), np.nan)
+    x = np.concatenate([pad, x, pad])                                   # (T + 2 h, 7, 3)
+    out = np.full((T, N_J, 3), np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(x, w, axis=0)    # (T, 7, 3, w), a view
+    for a in range(0, T, _MEDIAN_BLOCK):
+        blk = windows[a:a + _MEDIAN_BLOCK]
+        seen = np.isfinite(blk).any(axis=-1)                            # (n, 7, 3)
+        out[a:a + _MEDIAN_BLOCK][seen] = np.nanmedian(blk[seen], axis=-1)
     return out
