@@ -4,7 +4,7 @@
 
 The frames (keypoints and decoded images) of the demo recording that ``benchmarks/pipeline.py``
 writes (``--recording``, e.g. /tmp/pipe_rec) are read into memory once; then
-``stages.measure`` (+ ``offset_neck``, as ``stream.StreamPass.step`` calls them) runs over
+``stages.measure_images`` and ``measure_keypoints`` (+ ``offset_neck``, as ``stream.StreamPass.step`` calls them) runs over
 them ``--passes`` times after a warm-up pass. Prints one JSON line: wall and CPU ms per frame of
 each pass, and a SHA-1 of every Measurement field, the frame flags, the detections and the
 hand outcomes, bit for bit. Run it with ``PYTHONPATH`` on two checkouts, alternating: the same
@@ -19,13 +19,14 @@ import json
 import os
 import pickle
 import time
+from collections import Counter
 
 import numpy as np
 
 from tracker.io.config import load_config
 from tracker.measure.neck import offset_neck
 from tracker.run.recording import Recording
-from tracker.run.stages import measure
+from tracker.run.stages import measure_images, measure_keypoints
 
 
 def _digest(outs: list, outcomes: dict) -> str:
@@ -49,26 +50,29 @@ def main() -> None:
     rec = Recording(cfg, need_images=True)
     frames = [rec.read(t) for t in range(min(args.frames, rec.n_frames))]
     primary = rec.cameras[cfg.cameras.primary]
+    outcomes: Counter = Counter()
 
     def one_pass() -> list:
         outs = []
         for t, (kp, imgs, flags) in enumerate(frames):
             dets: dict = {}
             fl = list(flags)
-            outs.append((offset_neck(primary, measure(rec, t, kp, imgs, fl, dets), cfg.measurements.eye_neck_offset_m),
+            im = measure_images(rec, t, kp, imgs, fl, dets)
+            outcomes.update(im.hand_outcomes)
+            outs.append((offset_neck(primary, measure_keypoints(rec, t, kp, im), cfg.measurements.eye_neck_offset_m),
                          fl, dets))
         return outs
 
     one_pass()   # warm-up: the numba kernels, the rectification, the cascades
     wall, cpu = [], []
     for _ in range(args.passes):
-        rec.hand_outcomes.clear()
+        outcomes.clear()
         t0, c0 = time.perf_counter(), time.process_time()
         outs = one_pass()
         wall.append(round(1000.0 * (time.perf_counter() - t0) / len(frames), 2))
         cpu.append(round(1000.0 * (time.process_time() - c0) / len(frames), 2))
     print(json.dumps({"frames": len(frames), "wall_ms_per_frame": wall, "cpu_ms_per_frame": cpu,
-                      "digest": _digest(outs, rec.hand_outcomes), "load_avg_1min": round(os.getloadavg()[0], 2)}))
+                      "digest": _digest(outs, outcomes), "load_avg_1min": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":

@@ -95,7 +95,7 @@ def main() -> None:
     T = len(res.measurements)
 
     def once():
-        return off_mod.run_offline(res.measurements, res.candidates, res.L_warmup or params.cparams.typical_L(), params, cfg)
+        return off_mod.run_offline(res.measurements, res.candidates, res.L_warmup or params.cparams.typical_L(), params)
 
     once()                                            # warm: numba kernels loaded, caches filled
     acc: dict = defaultdict(lambda: [0.0, 0.0])

@@ -79,7 +79,7 @@ def main() -> None:
     T = len(result.measurements)
 
     def offline() -> None:
-        run_offline(result.measurements, result.candidates, result.L_warmup or params.cparams.typical_L(), params, cfg)
+        run_offline(result.measurements, result.candidates, result.L_warmup or params.cparams.typical_L(), params)
 
     def log() -> None:
         s = RerunSink(tmp / "replay.rrd", **sink.kept_init)

@@ -7,8 +7,8 @@ what they would measure: the hand centre 7.8 cm x L beyond the reference wrist a
 forearm, its primary pixel with the rendered scenes' centroid error, its depth from a disparity
 error drawn from the patch matcher's errors on the 72 rendered narrow scenes (:data:`SCENES`),
 its 1-sigma as the matcher reports it. The drawn measurement is **injected on the benchmark
-side**: ``stream.measure`` is replaced, for the run, by a function that hands ``measure_frame``
-those hands as ``wrists_override`` (placed as ``stages.measure`` places them: on the wrist
+side**: ``stream.measure_images`` is replaced, for the run, by a function that returns those
+hands as the frame's image measures (placed as ``stages.measure_images`` places them: on the wrist
 keypoint's ray, or at the hand's own pixel with the hand segment); everything after it (fusion,
 candidates, online and offline passes) is the product's.
 
@@ -55,8 +55,8 @@ from tracker.geometry.skeleton import Joint  # noqa: E402
 from tracker.geometry.triangulation import triangulate, triangulate_dlt  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
 from tracker.measure.hand_depth import HandDepthParams  # noqa: E402
-from tracker.measure.measurement import measure_frame  # noqa: E402
 from tracker.run import pipeline, stream, summary  # noqa: E402
+from tracker.run.stages import ImageMeasures  # noqa: E402
 from tracker.synthetic.semireal import make_semireal, write_semireal  # noqa: E402
 from tracker.synthetic.semireal_hands import HandErrors, draw_hands  # noqa: E402
 
@@ -170,40 +170,34 @@ def measure_scenes() -> None:
 
 
 def injected_measure(hands, segment: bool):
-    """A stand-in for ``tracker.run.stages.measure`` that measures the hands from ``hands`` (a
-    ``SemiRealHands``) instead of images; the rest is ``measure_frame`` as the product calls it."""
+    """A stand-in for ``tracker.run.stages.measure_images`` that measures the hands from ``hands``
+    (a ``SemiRealHands``) instead of images; ``measure_keypoints`` then makes the frame's
+    measurement of them, as in the product."""
 
-    def measure(rec, t, kp, images, flags, detections):
-        cfg = rec.cfg
-        P, S = cfg.cameras.primary, cfg.cameras.stereo
+    def measure_images(rec, t, kp, images, flags, detections):
+        P, S = rec.cfg.cameras.primary, rec.cfg.cameras.stereo
         uv = {v: kp[v][0] for v in rec.views}
         wrists, wstd = hands.wrists_override(t, rec.cameras[P], uv[P][[0, 5]], segment=segment is True)
         # "auto" (run.hand_model): the same hands at their own pixels too, as stages.measure_images keeps them
         seg_hands = hands.wrists_override(t, rec.cameras[P], uv[P][[0, 5]], segment=True) if segment == "auto" else None
-        for s in range(2):
-            if np.all(np.isfinite(uv[P][5 * s])) and np.all(np.isfinite(uv[S][5 * s])):
-                rec.hand_outcomes["ok:hand-patch" if np.all(np.isfinite(wrists[s])) else "semireal:none"] += 1
+        outcomes = tuple("ok:hand-patch" if np.all(np.isfinite(wrists[s])) else "semireal:none" for s in range(2)
+                         if np.all(np.isfinite(uv[P][5 * s])) and np.all(np.isfinite(uv[S][5 * s])))
         if segment is True:
             flags += [f"hand-segment-combined:{side}" for s, side in enumerate(("right", "left"))
                       if np.all(np.isfinite(wrists[s])) and not np.all(np.isfinite(uv[P][[0, 5][s]]))]
-        return measure_frame(t, rec.cameras, rec.views, P, S, uv, joints_mode=cfg.measurements.joints,
-                             pixel_std_px=cfg.measurements.pixel_noise_px, wrists_override=wrists,
-                             wrist_std_override=wstd, sources=("wrists:semireal-hand-model",),
-                             hand_segment=segment is True, fuse_keypoint_wrists=cfg.measurements.fuse_keypoint_wrists,
-                             neck_from=cfg.measurements.neck if cfg.measurements.neck != "none" else "eyes",
-                             segment_hands=seg_hands)
+        return ImageMeasures(wrists, wstd, None, None, ("wrists:semireal-hand-model",), seg_hands, outcomes)
 
-    return measure
+    return measure_images
 
 
 @contextlib.contextmanager
 def injecting(hands, segment: bool):
-    orig = stream.measure
-    stream.measure = injected_measure(hands, segment)
+    orig = stream.measure_images
+    stream.measure_images = injected_measure(hands, segment)
     try:
         yield
     finally:
-        stream.measure = orig
+        stream.measure_images = orig
 
 
 def _med(e: np.ndarray) -> float:

@@ -82,7 +82,8 @@ def compare(cfg, before: dict = BEFORE, after: dict = AFTER) -> dict:
     out = {"e": _median_mm(tri, ref), "ref_bones_cm": _bones_cm(ref)}
     for key, settings in (("before", before), ("after", after)):
         c_on = replace(cfg, measurements=replace(cfg.measurements, **settings))
-        off = offline.run_offline(res.measurements, res.candidates, res.L_warmup or params.cparams.typical_L(), params, c_on)
+        off = offline.run_offline(res.measurements, res.candidates, res.L_warmup or params.cparams.typical_L(),
+                                  replace(params, cfg=c_on))
         c = _median_mm(off.smoothed, ref)
         out[key] = {"c": c, "c_over_e": c / out["e"], "L": off.L, "bones_cm": _bones_cm(off.smoothed),
                     "coverage": float(np.mean(np.all(np.isfinite(off.smoothed[:, J]), axis=(1, 2))))}

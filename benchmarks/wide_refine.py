@@ -110,7 +110,7 @@ def triangulated(args) -> np.ndarray:
     return out
 
 
-def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: str = refine.REFINE_LOSS[0],
+def refine_variant(joints, prior, valid, meas, params, L, props, *, loss: str = refine.REFINE_LOSS[0],
                    f_scale: float = refine.REFINE_LOSS[1], bone_gain: float = 1.0,
                    prior_gain: float = refine.REFINE_PRIOR_GAIN, pixel_px: float | None = None,
                    grouped: bool = False, vj: str | None = None, other_linear: bool = False,
@@ -127,11 +127,12 @@ def refine_variant(joints, prior, valid, meas, params, cfg, L, props, *, loss: s
     reprojection cost over (e)'s by more than ``fallback`` in units of s_vj^2 (:func:`fallback_track`).
     (T, 7, 3) world metres."""
     if fallback is not None:
-        return fallback_track(joints, prior, valid, meas, params, cfg, L, props, fallback)
+        return fallback_track(joints, prior, valid, meas, params, L, props, fallback)
     if vj is not None or other_linear:
-        return scaled_track(joints, prior, valid, meas, params, cfg, L, props, vj, f_scale, other_linear)
+        return scaled_track(joints, prior, valid, meas, params, L, props, vj, f_scale, other_linear)
     cams = [params.cameras[v] for v in params.views]
     primary = params.primary
+    cfg = params.cfg
     px = pixel_px or cfg.measurements.pixel_noise_px
     tp = TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                         focal_px=float(abs(primary.K[0, 0])))
@@ -229,7 +230,8 @@ def scaled_frame(x0, cams, uv, sig_vj, c_vj, bone, bone_std, depth, prior_mean, 
     return scipy_frame(pb, _soft_l1_per_residual(c))
 
 
-def _setup(joints, meas, params, cfg, L, props):
+def _setup(joints, meas, params, L, props):
+    cfg = params.cfg
     """The refinement's cameras, bones L * m (5,) m, bone 1-sigma (m) and prior covariance (7, 3, 3) m^2."""
     cams = [params.cameras[v] for v in params.views]
     tp = TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
@@ -240,13 +242,13 @@ def _setup(joints, meas, params, cfg, L, props):
     return cams, bone, bone_std, cov
 
 
-def scaled_track(joints, prior, valid, meas, params, cfg, L, props, vj, f_scale, other_linear) -> np.ndarray:
+def scaled_track(joints, prior, valid, meas, params, L, props, vj, f_scale, other_linear) -> np.ndarray:
     """The refinement with per view-joint scales (see :func:`refine_variant`'s ``vj``). (T, 7, 3) metres."""
-    cams, bone, bone_std, cov = _setup(joints, meas, params, cfg, L, props)
-    px = cfg.measurements.pixel_noise_px
+    cams, bone, bone_std, cov = _setup(joints, meas, params, L, props)
+    px = params.cfg.measurements.pixel_noise_px
     s = np.full((len(cams), 7), px)
     if vj is not None:
-        s = measured_scales(refine_variant(joints, prior, valid, meas, params, cfg, L, props), cams, meas)
+        s = measured_scales(refine_variant(joints, prior, valid, meas, params, L, props), cams, meas)
     sig = {None: np.full_like(s, px), "loss": np.full_like(s, px), "relative": px * s / np.median(s),
            "absolute": s}[vj]
     out = np.array(prior, copy=True)
@@ -258,12 +260,12 @@ def scaled_track(joints, prior, valid, meas, params, cfg, L, props, vj, f_scale,
     return out
 
 
-def fallback_track(joints, prior, valid, meas, params, cfg, L, props, tau: float) -> np.ndarray:
+def fallback_track(joints, prior, valid, meas, params, L, props, tau: float) -> np.ndarray:
     """Today's refinement, with the joints of the frames where it raises the reprojection cost over
     (e)'s by more than ``tau`` (units of s_vj^2, s_vj the robust scale of (e)'s residuals per view and
     joint) taken from the linear-loss refinement. (T, 7, 3) world metres."""
     cams = [params.cameras[v] for v in params.views]
-    args = (joints, prior, valid, meas, params, cfg, L, props)
+    args = (joints, prior, valid, meas, params, L, props)
     today, lin = refine_variant(*args), refine_variant(*args, loss="linear")
     e = triangulated(args)
     s = measured_scales(e, cams, meas)

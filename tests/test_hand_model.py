@@ -134,7 +134,7 @@ def _choice(rendered_path, weight_min, monkeypatch, agreements):
     def offline_of(ms):
         calls.append(ms)
         return ("second", np.ones((3, 7, 3)))
-    return hand_model.choose_hand_model(meas, params, cfg, first, offline_of, lambda o: o[1]), meas, calls
+    return hand_model.choose_hand_model(meas, params, first, offline_of, lambda o: o[1]), meas, calls
 
 
 def test_the_model_that_agrees_better_is_kept(rendered, monkeypatch):   # noqa: F811

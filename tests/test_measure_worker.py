@@ -68,13 +68,15 @@ def test_worker_frames_are_the_frames_measured_here(video_cfg):
             ahead.get(3)
     assert _gone(ahead.pid) and cv2.getNumThreads() == threads
     assert ahead.timings["read"] > 0 and ahead.timings["encode"] > 0 and ahead.timings["measure"] > 0
-    n_hands = 0
+    n_hands = n_outcomes = 0
     for (fr, im, dets), g in zip(serial, got):
         assert g.read.flags == fr.flags and g.read.jpegs == fr.jpegs and g.read.images == {}
         for v in fr.keypoints:
             assert all(x.tobytes() == y.tobytes() for x, y in zip(fr.keypoints[v], g.read.keypoints[v]))
         gi = g.image_measures
         assert gi.sources == im.sources and gi.neck_std_m == im.neck_std_m
+        assert gi.hand_outcomes == im.hand_outcomes
+        n_outcomes += len(im.hand_outcomes)
         assert _arrays_equal(gi.wrists, im.wrists) and _arrays_equal(gi.wrist_std_m, im.wrist_std_m)
         assert _arrays_equal(gi.neck, im.neck)
         assert dets.keys() == g.detections.keys()
@@ -84,7 +86,7 @@ def test_worker_frames_are_the_frames_measured_here(video_cfg):
     assert n_hands >= 10   # not a comparison of NaN: most frames have measured hands
     # what the frames added to the recording's state reaches the parent's
     assert there.frames_read == here.frames_read == 12
-    assert there.hand_outcomes == here.hand_outcomes and sum(there.hand_outcomes.values()) > 0
+    assert n_outcomes > 0   # each wrist seen by both views has its outcome
     assert there.issue_lines() == here.issue_lines()
     here.close()
     there.close()
@@ -162,10 +164,10 @@ def test_the_stream_gives_the_same_track_with_and_without_the_worker(video_cfg, 
                                   n_frames=rec.n_frames)
         rec.close()
         msgs = [r.getMessage() for r in caplog.records if r.name == "tracker.run.stages"]
-        out[mode] = (res, dict(rec.hand_outcomes), msgs, timings)
+        out[mode] = (res, res.hand_outcomes, msgs, timings)
     (a, ha, ma, _), (b, hb, mb, tb) = out["off"], out["auto"]
     assert a.online.tobytes() == b.online.tobytes() and np.isfinite(a.online).any()
-    assert a.flags == b.flags and a.modes == b.modes and ha == hb
+    assert a.flags == b.flags and a.modes == b.modes and ha == hb and sum(ha.values()) > 0
     assert [m.wrists.tobytes() for m in a.measurements] == [m.wrists.tobytes() for m in b.measurements]
     # the worker's log records are said here, as the main thread's were
     assert ma == mb and any(m.startswith("hand depth") for m in mb)
@@ -241,3 +243,15 @@ def test_fork_map_is_the_plain_loop():
 
     with pytest.raises(ValueError, match="bad item"):
         fork_map(always, items)
+
+
+def test_hand_coverage_counts_the_outcomes_it_is_given(video_cfg):
+    # pure: the summary's hands figures from the stream's counted outcomes, the pair's names in the reasons
+    from tracker.run.stages import hand_coverage
+
+    cfg = load_config(video_cfg)
+    cov = hand_coverage(cfg, {"ok:hand-patch": 6, "ok:hand-stereo": 1, "not-detected:stereo": 3})
+    assert cov["wrist_frames"] == 10 and cov["measured"] == 7 and cov["share"] == 0.7
+    assert cov["by_source"] == {"hand-patch": 6, "hand-stereo": 1}
+    assert cov["no_hand"] == {f"not-detected:{cfg.cameras.stereo}": 3}
+    assert hand_coverage(cfg, {}) is None

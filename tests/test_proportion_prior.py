@@ -87,8 +87,8 @@ def _noisy_person(T: int, props: Proportions, noise_m: float, seed: int) -> np.n
 
 def test_points_well_identified_stay_near_the_truth():
     rep = estimate_proportions_from_points(_noisy_person(200, AWAY, 0.005, 1), prior=PRIOR)
-    assert rep["identified"] and rep["reason"] == ""
-    est = rep["proportions"]
+    assert rep.identified and rep.reason == ""
+    est = rep.proportions
     assert est.forearm_cm / est.shoulder_width_cm == pytest.approx(0.80, rel=0.03)
     assert est.upper_arm_cm / est.shoulder_width_cm == pytest.approx(0.90, rel=0.03)
     assert "identified by the data" in format_report(rep)
@@ -99,18 +99,18 @@ def test_points_weak_evidence_is_pulled_to_the_prior():
     sk = _noisy_person(12, AWAY, 0.06, 2)
     raw = estimate_proportions_from_points(sk)
     rep = estimate_proportions_from_points(sk, prior=PRIOR)
-    assert rep["identified"]
-    assert _sigma(rep["proportions"]) < 0.6 * _sigma(raw["proportions"])
+    assert rep.identified
+    assert _sigma(rep.proportions) < 0.6 * _sigma(raw.proportions)
 
 
 def test_points_absurd_on_weak_evidence_keep_the_prior_and_say_so(caplog):
     sk = _noisy_person(12, ABSURD, 0.03, 3)
     with caplog.at_level(logging.INFO, logger="tracker.choose.proportions"):
         rep = estimate_proportions_from_points(sk, prior=PRIOR, frames_per_sample=12.0)
-    assert not rep["identified"]
-    assert "sigma from the prior" in rep["reason"] and "weak evidence" in rep["reason"]
+    assert not rep.identified
+    assert "sigma from the prior" in rep.reason and "weak evidence" in rep.reason
     assert "keeping the prior" in caplog.text
-    p = rep["proportions"]
+    p = rep.proportions
     assert p.forearm_cm / p.shoulder_width_cm == pytest.approx(PRIOR.forearm_ratio)
     assert p.upper_arm_cm / p.shoulder_width_cm == pytest.approx(PRIOR.upper_arm_ratio)
     assert "not identified" in format_report(rep) and "the prior is kept" in format_report(rep)
@@ -119,8 +119,8 @@ def test_points_absurd_on_weak_evidence_keep_the_prior_and_say_so(caplog):
 def test_points_too_few_frames_keep_the_prior():
     sk = _noisy_person(6, AWAY, 0.005, 4)
     rep = estimate_proportions_from_points(sk, prior=PRIOR)
-    assert not rep["identified"] and rep["reason"] == "only 6 frames with every bone measured (need 10)"
-    assert rep["proportions"].forearm_cm / rep["proportions"].shoulder_width_cm == pytest.approx(PRIOR.forearm_ratio)
+    assert not rep.identified and rep.reason == "only 6 frames with every bone measured (need 10)"
+    assert rep.proportions.forearm_cm / rep.proportions.shoulder_width_cm == pytest.approx(PRIOR.forearm_ratio)
 
 
 # ------------------------------------------------------------------------------ primary (chains)
@@ -133,13 +133,13 @@ def test_chains_well_identified_stay_near_the_truth():
     frames = _chains(AWAY, 30, 0.0005, 0.002, 5)
     rep = estimate_proportions_from_chains(solve_chain, frames, Proportions(), HeightRange(150, 200), prior=PRIOR,
                                            **WELL)
-    assert rep["identified"], rep["reason"]
+    assert rep.identified, rep.reason
     _, L = _convention(AWAY)
-    est = rep["proportions"]
+    est = rep.proportions
     assert est.forearm_cm / est.shoulder_width_cm == pytest.approx(0.80, rel=0.03)
     assert est.upper_arm_cm / est.shoulder_width_cm == pytest.approx(0.90, rel=0.03)
-    assert rep["L"] == pytest.approx(L, rel=0.03)
-    assert rep["evidence"] > 5.99 and rep["prior_sigma"] > 1.0
+    assert rep.L == pytest.approx(L, rel=0.03)
+    assert rep.evidence > 5.99 and rep.prior_sigma > 1.0
 
 
 class _AgreesAt:
@@ -165,18 +165,18 @@ def test_chains_absurd_calibration_keeps_the_prior_and_says_so(caplog):
     solve = _AgreesAt(ABSURD)
     kw = dict(FAST, ratio_span=2.5)
     raw = estimate_proportions_from_chains(solve, frames, Proportions(), HeightRange(150, 200), **kw)
-    assert _sigma(raw["proportions"]) > 5.0 and raw["proportions"].shoulder_width_cm > 55.0
+    assert _sigma(raw.proportions) > 5.0 and raw.proportions.shoulder_width_cm > 55.0
     with caplog.at_level(logging.INFO, logger="tracker.choose.proportions"):
         rep = estimate_proportions_from_chains(solve, frames, Proportions(), HeightRange(150, 200), prior=PRIOR, **kw)
-    assert not rep["identified"]
-    assert "sigma from the prior (more than 3)" in rep["reason"]
-    assert rep["rejected_sigma"] > 3.0
+    assert not rep.identified
+    assert "sigma from the prior (more than 3)" in rep.reason
+    assert rep.rejected_sigma > 3.0
     assert "proportions not identified (chains, 30 frames)" in caplog.text and "keeping the prior" in caplog.text
     expected = PRIOR.proportions(TOTAL)
-    got = rep["proportions"]
+    got = rep.proportions
     assert (got.forearm_cm, got.upper_arm_cm, got.shoulder_width_cm) == pytest.approx(
         (expected.forearm_cm, expected.upper_arm_cm, expected.shoulder_width_cm))
-    assert np.isfinite(rep["L"])
+    assert np.isfinite(rep.L)
     assert "proportions not identified (chains)" in format_report(rep)
 
 
@@ -184,12 +184,12 @@ def test_chains_too_few_frames_keep_the_prior():
     frames = _chains(AWAY, 12, 0.0005, 0.002, 7)
     rep = estimate_proportions_from_chains(solve_chain, frames, Proportions(), HeightRange(150, 200),
                                            prior=PRIOR, **FAST)
-    assert not rep["identified"] and rep["reason"] == "only 12 usable frames (need 20)"
-    assert rep["proportions"].forearm_cm / rep["proportions"].shoulder_width_cm == pytest.approx(PRIOR.forearm_ratio)
+    assert not rep.identified and rep.reason == "only 12 usable frames (need 20)"
+    assert rep.proportions.forearm_cm / rep.proportions.shoulder_width_cm == pytest.approx(PRIOR.forearm_ratio)
     # fewer than 5: nothing to search, the prior and no L
     rep = estimate_proportions_from_chains(solve_chain, frames[:3], Proportions(), HeightRange(150, 200),
                                            prior=PRIOR, **FAST)
-    assert not rep["identified"] and not np.isfinite(rep["L"]) and "L: no estimate" in format_report(rep)
+    assert not rep.identified and not np.isfinite(rep.L) and "L: no estimate" in format_report(rep)
 
 
 def test_chains_weak_evidence_is_pulled_to_the_prior():
@@ -198,6 +198,6 @@ def test_chains_weak_evidence_is_pulled_to_the_prior():
     raw = estimate_proportions_from_chains(solve_chain, frames, Proportions(), HeightRange(150, 200), **FAST)
     rep = estimate_proportions_from_chains(solve_chain, frames, Proportions(), HeightRange(150, 200),
                                            prior=PRIOR, **FAST)
-    assert _sigma(rep["proportions"]) <= _sigma(raw["proportions"]) + 1e-9
-    if not rep["identified"]:   # flat or multi-modal: the prior's median, said so
-        assert rep["reason"] and _sigma(rep["proportions"]) < 1e-9
+    assert _sigma(rep.proportions) <= _sigma(raw.proportions) + 1e-9
+    if not rep.identified:   # flat or multi-modal: the prior's median, said so
+        assert rep.reason and _sigma(rep.proportions) < 1e-9

@@ -92,18 +92,18 @@ def test_points_mode_recovers_proportions_with_noise_and_gaps():
     noisy[rng.random((80, 7)) < 0.2] = np.nan            # joints not triangulated
     noisy[5:9, 1] += 0.3                                  # a few gross outliers
     rep = estimate_proportions_from_points(noisy, height_cm=HEIGHT_CM)
-    assert rep["method"] == "points"
-    assert np.all(np.abs(_rel_err(rep["proportions"], TRUE_PROPS)) < 0.03), rep["table"]
-    assert rep["L"] == pytest.approx(L_TRUE)
+    assert rep.method == "points"
+    assert np.all(np.abs(_rel_err(rep.proportions, TRUE_PROPS)) < 0.03), rep.table
+    assert rep.L == pytest.approx(L_TRUE)
     # without a height: the reference's total chain length is kept, same shape
     rep2 = estimate_proportions_from_points(noisy)
     exp, L_exp = _convention(TRUE_PROPS)
-    assert np.all(np.abs(_rel_err(rep2["proportions"], exp)) < 0.03)
-    assert rep2["L"] == pytest.approx(L_exp, rel=0.03)
-    assert rep2["spread"]["forearm"]["n"] > 80
-    assert abs(rep2["spread"]["upper_arm"]["asymmetry"]) < 0.05
-    assert 0.005 < rep2["spread"]["forearm"]["robust_std_m"] < 0.03
-    assert rep2["table"][2]["default_cm"] == 47.52
+    assert np.all(np.abs(_rel_err(rep2.proportions, exp)) < 0.03)
+    assert rep2.L == pytest.approx(L_exp, rel=0.03)
+    assert rep2.spread["forearm"]["n"] > 80
+    assert abs(rep2.spread["upper_arm"]["asymmetry"]) < 0.05
+    assert 0.005 < rep2.spread["forearm"]["robust_std_m"] < 0.03
+    assert rep2.table[2]["default_cm"] == 47.52
     text = format_report(rep2)
     assert "shoulder_width" in text and "default 47.52" in text
 
@@ -126,12 +126,12 @@ def test_chains_mode_recovers_proportions(noise):
     rep = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(),
                                            max_frames=60, L_rel_std=0.004 + 4 * noise)
     exp, L_exp = _convention(TRUE_PROPS)
-    err = _rel_err(rep["proportions"], exp)
+    err = _rel_err(rep.proportions, exp)
     tol = 0.025 if noise == 0 else 0.07
-    assert np.all(np.abs(err) < tol), (rep["table"], err)
-    assert rep["L"] == pytest.approx(L_exp, rel=tol)
-    assert rep["spread"]["objective"] < rep["spread"]["objective_defaults"]
-    assert rep["spread"]["inlier_fraction"] > (0.9 if noise == 0 else 0.5)
+    assert np.all(np.abs(err) < tol), (rep.table, err)
+    assert rep.L == pytest.approx(L_exp, rel=tol)
+    assert rep.spread["objective"] < rep.spread["objective_defaults"]
+    assert rep.spread["inlier_fraction"] > (0.9 if noise == 0 else 0.5)
     # the default proportions do not fit this person
     assert np.any(np.abs(_rel_err(Proportions(), exp)) > 0.1)
 
@@ -259,11 +259,11 @@ def test_staged_search_equals_the_exhaustive_one(monkeypatch, seed, noise):
                                                              max_frames=60, L_rel_std=0.004 + 4 * noise,
                                                              prior=prior), sum(solved))
         (full, n_full), (staged, n_staged) = reps[(1.0,)], reps[P.SEARCH_STAGES]
-        assert staged["proportions"] == full["proportions"]
-        assert staged["L"] == full["L"]
-        assert staged["spread"]["objective"] == full["spread"]["objective"]
-        assert staged.get("identified") == full.get("identified")
-        assert staged["spread"]["evaluations"] < full["spread"]["evaluations"]
+        assert staged.proportions == full.proportions
+        assert staged.L == full.L
+        assert staged.spread["objective"] == full.spread["objective"]
+        assert staged.identified == full.identified
+        assert staged.spread["evaluations"] < full.spread["evaluations"]
         assert n_staged < 0.6 * n_full, (n_staged, n_full)
 
 
@@ -294,8 +294,8 @@ def test_the_search_through_a_forked_worker_gives_the_same_calibration():
         plain = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), **kw)
         stages.clear()
         par = estimate_proportions_from_chains(solve_chain, inputs, Proportions(), HeightRange(), map_of=map_of, **kw)
-        assert par["proportions"] == plain["proportions"] and par["L"] == plain["L"]
-        assert par["spread"] == plain["spread"]
-        assert {k: v for k, v in par.items() if k not in ("spread",)} == \
-            {k: v for k, v in plain.items() if k not in ("spread",)}
+        assert par.proportions == plain.proportions and par.L == plain.L
+        assert par.spread == plain.spread
+        assert {k: v for k, v in vars(par).items() if k not in ("spread",)} == \
+            {k: v for k, v in vars(plain).items() if k not in ("spread",)}
         assert stages.count(0) >= 25 * 25 // 2 and set(stages) == {0, 1, 2, 3}, sorted(set(stages))

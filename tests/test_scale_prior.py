@@ -86,19 +86,19 @@ def test_all_views_calibration_keeps_clean_L_and_bounds_inflated_L():
     sk = person(300)
     _, L_true = _convention(TRUE_PROPS)
     clean = estimate_proportions_from_points(_depth_noise(sk, 0.005, 1), scale_prior=PRIOR)
-    assert clean["L"] == pytest.approx(clean["L_data"], rel=0.005)
-    assert clean["L"] == pytest.approx(L_true, rel=0.02)
+    assert clean.L == pytest.approx(clean.L_data, rel=0.005)
+    assert clean.L == pytest.approx(L_true, rel=0.02)
     # 30 cm depth noise per joint (a 6 cm pair at 1.5 m): the bones' L runs away, the MAP does not
     noisy = estimate_proportions_from_points(_depth_noise(sk, 0.30, 2), scale_prior=PRIOR)
-    assert noisy["L_data"] > 1.3 * L_true
-    assert noisy["L_prior_sigma"] > 2.0
-    assert abs(np.log(noisy["L"] / L_true)) < 0.15
-    assert noisy["proportions"] == estimate_proportions_from_points(_depth_noise(sk, 0.30, 2))["proportions"]
+    assert noisy.L_data > 1.3 * L_true
+    assert noisy.L_prior_sigma > 2.0
+    assert abs(np.log(noisy.L / L_true)) < 0.15
+    assert noisy.proportions == estimate_proportions_from_points(_depth_noise(sk, 0.30, 2)).proportions
     text = format_report(noisy)
     assert "scale prior: the bones measure L = " in text and "is the MAP" in text
     # a known height keeps its L (the prior is not applied)
     rep = estimate_proportions_from_points(_depth_noise(sk, 0.30, 2), height_cm=172.0, scale_prior=PRIOR)
-    assert rep["L"] == pytest.approx(172.0 / 180.0) and "L_data" not in rep
+    assert rep.L == pytest.approx(172.0 / 180.0) and rep.L_data is None
 
 
 def test_all_views_fit_takes_bones_only_where_the_triangulated_bones_spread_widely():
@@ -115,5 +115,5 @@ def test_report_carries_the_weighted_bone_spread():
     sk = person(200)
     clean = estimate_proportions_from_points(_depth_noise(sk, 0.005, 3))
     noisy = estimate_proportions_from_points(_depth_noise(sk, 0.30, 3))
-    assert 0.0 < clean["bone_rel_spread"] < 0.1
-    assert noisy["bone_rel_spread"] > 0.45
+    assert 0.0 < clean.bone_rel_spread < 0.1
+    assert noisy.bone_rel_spread > 0.45

@@ -185,7 +185,7 @@ def test_auto_refinement_takes_the_fit_on_narrow_all_views_rigs_only(tmp_path):
         rec = open_recording(cfg, images=False, recorded=False)
         params = make_params(cfg, rec.cameras, rec.views)
         rec.close()
-        return _sequence_fit_applies(cfg, params, seq.joints)
+        return _sequence_fit_applies(params, seq.joints)
 
     assert applies(0.12, "measurements.joints=all-views")
     assert not applies(2.5, "measurements.joints=all-views")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from tracker.choose.scale import WIDTH_L_GATE, ScaleChoice, choose_scale
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.geometry.skeleton import Proportions
 from tracker.types import FrameCandidates
+
+if TYPE_CHECKING:
+    from tracker.choose.proportions import ProportionsReport
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +131,7 @@ def width_gate(arms: Proportions | None) -> float:
     return 0.0 if arms is not None else WIDTH_L_GATE
 
 
-def primary_body(meas: list, defaults: Proportions, report: dict | None, arms: Proportions | None,
+def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | None, arms: Proportions | None,
                  width_m: float | None, cparams: CandidateParams, camera, tparams,
                  candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], L_stream: float,
                  stream_reach: int, notes: tuple[str, ...] = (), **choose_kw
@@ -141,8 +144,8 @@ def primary_body(meas: list, defaults: Proportions, report: dict | None, arms: P
     to :func:`choose_scale`). Without N from the eyes the calibrated proportions take the smallest
     well-supported L mode of their candidates over the whole window (L None when none has an L).
     """
-    k_fit = 2 if report is not None and report.get("identified", True) else 0
-    hyps = ([(defaults, 0)] + ([(report["proportions"], k_fit)] if report is not None else [])
+    k_fit = 2 if report is not None and report.identified else 0
+    hyps = ([(defaults, 0)] + ([(report.proportions, k_fit)] if report is not None else [])
             + ([(arms, 0)] if arms is not None else []))
 
     def choose(w: float | None) -> ScaleChoice | None:
@@ -150,7 +153,7 @@ def primary_body(meas: list, defaults: Proportions, report: dict | None, arms: P
                             camera, tparams, width_m=w, width_gate=width_gate(arms), **choose_kw)
 
     pick, with_width = scale_with_width(choose, width_m, cparams, candidates_with, stream_reach)
-    identified = bool(report.get("identified", True)) if report is not None else True
+    identified = report.identified if report is not None else True
     notes = list(notes)
     if pick is not None:
         props, L = pick.proportions, float(pick.L)
@@ -159,24 +162,23 @@ def primary_body(meas: list, defaults: Proportions, report: dict | None, arms: P
             notes.append("the measured bones " + ("chosen" if props == arms else "not chosen")
                          + (" (the width's L closes too few frames: not used)" if with_width is None else ""))
         source = ("measured-bones" if arms is not None and props == arms else
-                  "calibrated" if report is not None and props == report["proportions"] else "defaults")
+                  "calibrated" if report is not None and props == report.proportions else "defaults")
         notes.append("proportions used: " + _SOURCE_LABEL[source])
         return BodyModel(props, L, source=source, identified=identified, notes=tuple(notes)), with_width
     if report is None:
         return BodyModel(defaults, None, notes=tuple(notes)), None
-    props = report["proportions"]
+    props = report.proportions
     L0 = smallest_supported_L(candidates_with(replace(cparams, proportions=props), L_stream), tparams)
     L = float(L0) if np.isfinite(L0) else None
     log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L)
     return BodyModel(props, L, source="calibrated", identified=identified, notes=tuple(notes)), None
 
 
-def all_views_body(report: dict) -> BodyModel:
+def all_views_body(report: ProportionsReport) -> BodyModel:
     """All-views' body model from the proportions calibrated on the triangulated joints: the
     candidates keep those joints' own scale (``L_data``, where their chains close), with its
     log 1-sigma and the bones' spread for the scale prior and the sequence fit."""
-    L_data = float(report.get("L_data", report["L"]))
-    return BodyModel(report["proportions"], L_data if np.isfinite(L_data) else None,
-                     L_log_std=report.get("L_data_log_std"), source="calibrated",
-                     identified=bool(report.get("identified", True)),
-                     bone_rel_spread=report.get("bone_rel_spread"))
+    L_data = float(report.L if report.L_data is None else report.L_data)
+    return BodyModel(report.proportions, L_data if np.isfinite(L_data) else None,
+                     L_log_std=report.L_data_log_std, source="calibrated", identified=report.identified,
+                     bone_rel_spread=report.bone_rel_spread)

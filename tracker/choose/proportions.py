@@ -16,7 +16,7 @@ Two estimators, one per measurement mode:
 Scale convention: a length is ``L * m``; only the product is observable. Unless a height is
 given, the estimate keeps the total chain length ``2 forearm + 2 upper arm + shoulder width``
 of the reference proportions, so L stays comparable with the reference's L.
-Both return a plain dict (see :func:`format_report`) that the pipeline prints or logs.
+Both return a :class:`ProportionsReport` (see :func:`format_report`) that the pipeline prints or logs.
 Pure: numpy (and a numba loop, ``agreement_kernel``), the solver is passed in.
 """
 
@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import logging
 from contextlib import nullcontext
-from typing import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -43,6 +44,38 @@ BONE_PAIRS: tuple[tuple[str, tuple[tuple[int, int], ...]], ...] = (
     ("upper_arm", ((J.R_ELBOW, J.R_SHOULDER), (J.L_ELBOW, J.L_SHOULDER))),
     ("shoulder_width", ((J.R_SHOULDER, J.L_SHOULDER),)),
 )
+
+
+@dataclass(frozen=True, eq=False)
+class ProportionsReport:
+    """What a proportions calibration found: the proportions (cm at L = 1), L (height / 180 cm,
+    NaN: no estimate), the defaults beside them, and how well the data identified them."""
+
+    method: str                     # "points" (all-views) or "chains" (primary)
+    proportions: Proportions
+    L: float
+    defaults: Proportions
+    n_frames: int                   # frames the estimate used
+    #: the method's diagnostics: points, per bone (median_m, robust_std_m, iqr_m, n, asymmetry);
+    #: chains, the search's (objective, objective_defaults, inlier_fraction, ratios, evaluations)
+    spread: Mapping[str, Any] = field(default_factory=dict)
+    identified: bool = True         # with a prior: the data identified the proportions (else its median is kept)
+    reason: str = ""                # why not ("" when identified)
+    prior_sigma: float | None = None  # with a prior: the data's (points) or the MAP's (chains) sigmas from it
+    map_sigma: float | None = None    # points with a prior: the estimate's sigmas from the prior
+    rejected_sigma: float | None = None  # chains, the prior kept: the rejected MAP's sigmas
+    evidence: float | None = None     # chains with a prior: (cost(prior) - cost(MAP)) / tau
+    tau: float | None = None          # chains with a prior: the data cost's overdispersion
+    L_prior: float | None = None      # chains with a prior: the L the prior's ratios agree on
+    L_data: float | None = None       # points with a scale prior: the measured chain total's L (L is the MAP)
+    L_data_log_std: float | None = None  # its log 1-sigma
+    L_prior_sigma: float | None = None   # L_data's signed distance from the scale prior, sigmas
+    bone_rel_spread: float | None = None  # points: the bones' relative spread, weighted by their share
+
+    @property
+    def table(self) -> list[dict]:
+        """Rows bone / estimate_cm / default_cm / ratio."""
+        return _table(self.proportions, self.defaults)
 
 
 def _chain_total_cm(p: Proportions) -> float:
@@ -67,29 +100,30 @@ def _table(est: Proportions, ref: Proportions) -> list[dict]:
     return rows
 
 
-def format_report(report: dict) -> str:
+def format_report(report: ProportionsReport) -> str:
     """Multi-line text of a proportions report: estimate beside the defaults, and whether the
     data identified it (:func:`identifiability_line`)."""
-    L = report["L"]
+    L = report.L
     scale = f"L = {L:.4f} ({L * REFERENCE_HEIGHT_CM:.1f} cm)" if np.isfinite(L) else "L: no estimate"
-    lines = [f"proportions ({report['method']}, {report['n_frames']} frames): {scale}"]
-    if "L_data" in report:
-        lines.append(f"  scale prior: the bones measure L = {report['L_data']:.4f} (+-{report['L_data_log_std']:.3f} in log, "
-                     f"{report['L_prior_sigma']:+.1f} sigma from the prior), L = {L:.4f} is the MAP")
-    if "identified" in report:
+    lines = [f"proportions ({report.method}, {report.n_frames} frames): {scale}"]
+    if report.L_data is not None:
+        lines.append(f"  scale prior: the bones measure L = {report.L_data:.4f} (+-{report.L_data_log_std:.3f} in log, "
+                     f"{report.L_prior_sigma:+.1f} sigma from the prior), L = {L:.4f} is the MAP")
+    if report.prior_sigma is not None:   # a prior was used: say whether the data identified the proportions
         lines.append("  " + identifiability_line(report))
-    for r in report["table"]:
+    for r in report.table:
         lines.append(f"  {r['bone']:<15s} {r['estimate_cm']:7.2f} cm at L=1   (default {r['default_cm']:.2f}, "
                      f"x{r['ratio']:.3f})")
     return "\n".join(lines)
 
 
-def identifiability_line(report: dict) -> str:
+def identifiability_line(report: ProportionsReport) -> str:
     """One line: the calibrated proportions were identified by the data, or the prior was kept and why."""
-    if report.get("identified", True):
-        return (f"proportions identified by the data ({report['method']}, {report['n_frames']} frames; "
-                f"{report.get('prior_sigma', float('nan')):.1f} sigma from the prior)")
-    return f"proportions not identified ({report['method']}): {report['reason']}; the prior is kept"
+    if report.identified:
+        sigma = float("nan") if report.prior_sigma is None else report.prior_sigma
+        return (f"proportions identified by the data ({report.method}, {report.n_frames} frames; "
+                f"{sigma:.1f} sigma from the prior)")
+    return f"proportions not identified ({report.method}): {report.reason}; the prior is kept"
 
 
 # ============================================================================ all-views mode
@@ -106,7 +140,8 @@ def bone_lengths(joints: np.ndarray) -> dict[str, np.ndarray]:
 def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportions = Proportions(),
                                      height_cm: float | None = None, min_frames: int = 3,
                                      prior: ProportionPrior | None = None, min_identify_frames: int = 10,
-                                     frames_per_sample: float = 5.0, scale_prior: ScalePrior | None = None) -> dict:
+                                     frames_per_sample: float = 5.0, scale_prior: ScalePrior | None = None
+                                     ) -> ProportionsReport:
     """Bone proportions and L from triangulated joints (``all-views`` mode).
 
     Parameters
@@ -129,16 +164,12 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
 
     Returns
     -------
-    dict with ``method`` ("points"), ``proportions`` (Proportions, cm at L = 1), ``L``,
-    ``defaults``, ``table`` (rows bone / estimate_cm / default_cm / ratio), ``n_frames``
-    (frames with every bone measured) and ``spread``: per bone ``median_m`` (pooled left and
-    right), ``robust_std_m`` (1.4826 MAD), ``iqr_m``, ``n`` samples and ``asymmetry`` (median
-    right / median left - 1; NaN for the shoulder width); ``bone_rel_spread`` their relative
-    spreads (robust std over median) weighted by each bone's share of the chain. With a prior also ``identified``
-    (bool), ``reason`` ("" when identified), ``prior_sigma`` (the measured ratios' distance from
-    the prior, sigmas) and ``map_sigma`` (the estimate's). With a scale prior also ``L_data`` (the
-    measured chain total's L), ``L_data_log_std`` and ``L_prior_sigma`` (L_data's signed distance
-    from the scale prior, sigmas).
+    ProportionsReport, ``method`` "points": ``n_frames`` the frames with every bone measured;
+    ``spread`` per bone ``median_m`` (pooled left and right), ``robust_std_m`` (1.4826 MAD),
+    ``iqr_m``, ``n`` samples and ``asymmetry`` (median right / median left - 1; NaN for the
+    shoulder width); ``bone_rel_spread``. With a prior also ``identified``, ``reason``,
+    ``prior_sigma`` (the measured ratios') and ``map_sigma``; with a scale prior ``L_data``,
+    ``L_data_log_std`` and ``L_prior_sigma``.
 
     Raises
     ------
@@ -171,8 +202,7 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
         sd = points_L_log_std(rel, [spread[n]["n"] for n, _ in BONE_PAIRS], shares, frames_per_sample)
         extra = {**extra, "L_data": L, "L_data_log_std": sd, "L_prior_sigma": float(scale_prior.sigma(L))}
         L = scale_prior.map_L(L, sd)
-    report = {"method": "points", "proportions": est, "L": L, "defaults": reference,
-              "table": _table(est, reference), "n_frames": n_all, "spread": spread, **extra}
+    report = ProportionsReport("points", est, float(L), reference, n_all, spread, **extra)
     log.info("%s", format_report(report))
     return report
 
@@ -452,7 +482,7 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
                                      L_rel_std: float = 0.01, cap: float = 9.0, near_miss_m: float = 0.02,
                                      prior: ProportionPrior | None = None, min_identify_frames: int = 20,
                                      min_evidence: float = 5.99, ambiguity: float = 2.0,
-                                     map_of: Callable | None = None) -> dict:
+                                     map_of: Callable | None = None) -> ProportionsReport:
     """Bone proportions and L from the primary view's chains (``primary`` mode).
 
     Parameters
@@ -492,10 +522,10 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
 
     Returns
     -------
-    dict: ``method`` ("chains"), ``proportions``, ``L``, ``defaults``, ``table``, ``n_frames``,
-    ``spread`` (``objective`` at the optimum, ``objective_defaults``, ``inlier_fraction``: frames
-    closing within 2 L_rel_std of L, ``ratios`` forearm and upper arm / shoulder); with a prior
-    ``identified``, ``reason`` ("" when identified), ``prior_sigma`` (sigmas), ``evidence``, ``tau``.
+    ProportionsReport, ``method`` "chains": ``spread`` (``objective`` at the optimum,
+    ``objective_defaults``, ``inlier_fraction``: frames closing within 2 L_rel_std of L, ``ratios``
+    forearm and upper arm / shoulder); with a prior ``identified``, ``reason``, ``prior_sigma``
+    (the MAP's), ``evidence``, ``tau``, ``L_prior``.
     Raises InputError below 5 usable frames (with a prior: the prior's proportions, L NaN).
     """
     total = _chain_total_cm(defaults)
@@ -527,7 +557,7 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
 
 
 def _chains_report(best: tuple, r0: np.ndarray, total: float, defaults: Proportions, n_frames: int, c_def: float,
-                   evaluate: _ChainAgreement, extra: dict) -> dict:
+                   evaluate: _ChainAgreement, extra: dict) -> ProportionsReport:
     """:func:`estimate_proportions_from_chains`' report of the search's ``best`` (start, cost, L,
     per-frame costs, log ratios to ``r0``); ``c_def`` the defaults' cost, ``extra`` the prior's keys."""
     _, cost, L, per, lr = best
@@ -535,11 +565,10 @@ def _chains_report(best: tuple, r0: np.ndarray, total: float, defaults: Proporti
     m = _chain_m(rf, ru, total) * 100.0
     est = Proportions(float(m[0]), float(m[1]), float(m[2]))
     inlier = float(np.mean(per <= 4.0))
-    report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
-              "table": _table(est, defaults), "n_frames": int(n_frames),
-              "spread": {"objective": cost, "objective_defaults": c_def, "inlier_fraction": inlier,
-                         "ratios": (float(rf), float(ru)), "evaluations": len(evaluate.Lc_cache),
-                         "partial_evaluations": len(evaluate.part_cache)}, **extra}
+    spread = {"objective": cost, "objective_defaults": c_def, "inlier_fraction": inlier,
+              "ratios": (float(rf), float(ru)), "evaluations": len(evaluate.Lc_cache),
+              "partial_evaluations": len(evaluate.part_cache)}
+    report = ProportionsReport("chains", est, float(L), defaults, int(n_frames), spread, **extra)
     log.info("%s", format_report(report))
     return report
 
@@ -549,13 +578,13 @@ def _count_usable(frames_inputs: Sequence) -> int:
 
 
 def _prior_kept(prior: ProportionPrior, defaults: Proportions, total: float, L: float, n: int, reason: str,
-                **extra) -> dict:
+                **extra) -> ProportionsReport:
     """The report of a chain calibration that keeps the prior's median ratios (chain total ``total`` cm)."""
     est = prior.proportions(total)
     rejected = extra.pop("prior_sigma", None)
-    report = {"method": "chains", "proportions": est, "L": float(L), "defaults": defaults,
-              "table": _table(est, defaults), "n_frames": int(n), "spread": {},
-              **extra, "identified": False, "reason": reason, "prior_sigma": 0.0, "rejected_sigma": rejected}
+    extra.pop("identified", None)
+    report = ProportionsReport("chains", est, float(L), defaults, int(n), {}, **extra, identified=False,
+                               reason=reason, prior_sigma=0.0, rejected_sigma=rejected)
     # a designed outcome, not a fault: the summary's calibration line says it (run.offline.calibration_summary)
     log.info("proportions not identified (chains, %d frames): %s; keeping the prior (forearm %.2f, upper arm "
                 "%.2f, shoulder width %.2f cm at L = 1)", n, reason, est.forearm_cm, est.upper_arm_cm,

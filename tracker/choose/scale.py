@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -31,6 +31,9 @@ from tracker.measure.neck import (
     neck_depth_costs,
     neck_depth_deviation,
 )
+
+if TYPE_CHECKING:
+    from tracker.choose.proportions import ProportionsReport
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +95,7 @@ def noise_matched_params(tparams: TrackingParams, measurements: list[Measurement
 
 def calibrate_proportions(measurements: list[Measurement], cparams: CandidateParams, joints_mode: str,
                           prior: ProportionPrior | None = None, scale_prior: ScalePrior | None = None,
-                          map_of=None) -> dict | None:
+                          map_of=None) -> ProportionsReport | None:
     """This person's proportions from the sequence (``tracker.choose.proportions``), or None if too few frames.
 
     ``primary``: only the primary view's rays and the wrist depths inform it (the paper's premise);

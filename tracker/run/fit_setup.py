@@ -13,7 +13,6 @@ from tracker.choose.refine import bone_rel_std, bones6
 from tracker.choose.track_fit import FitSettings
 from tracker.geometry.camera import vergence_at_track_deg
 from tracker.geometry.skeleton import Joint, Proportions
-from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import Measurement
 from tracker.run.params import RunParams
 
@@ -78,9 +77,10 @@ def fit_bone_gain(primary_mode: bool, bone_spread: float | None) -> float:
     return FIT_BONE_GAIN[1] if bone_spread is not None and bone_spread >= FIT_BONE_MIN_SPREAD else FIT_NO_BONES
 
 
-def fit_views(params: RunParams, cfg: RecordingConfig) -> tuple[list, list[int]]:
+def fit_views(params: RunParams) -> tuple[list, list[int]]:
     """The sequence fit's cameras and their positions in ``params.views``: every view in all-views,
     the primary alone in primary mode."""
+    cfg = params.cfg
     views = params.views if not params.primary_mode else (cfg.cameras.primary,)
     return [params.cameras[v] for v in views], [params.views.index(v) for v in views]
 
@@ -98,12 +98,13 @@ def frame_depths(m: Measurement, params: RunParams) -> tuple[np.ndarray, np.ndar
     return z, zs
 
 
-def fit_settings(params: RunParams, cfg: RecordingConfig, L: float, props: Proportions,
+def fit_settings(params: RunParams, L: float, props: Proportions,
                  joints: np.ndarray, bone_spread: float | None = None) -> FitSettings:
     """The sequence fit's first-pass settings: keypoint sigma ``measurements.pixel_noise_px``, bones
     L * m at the spread of ``joints`` (T, 7, 3) world metres (``refine.bone_rel_std``) times
     :func:`fit_bone_gain` of the triangulated bones' relative spread ``bone_spread`` (None: no bone term in
     all-views), the smoothness of ``tracking.accel_std_m_s2 / fps^2``, the robust loss."""
+    cfg = params.cfg
     bone = L * props.chain_m()
     return FitSettings(pixel_std_px=cfg.measurements.pixel_noise_px, bone_m=bones6(bone),
                        bone_std_m=fit_bone_gain(params.primary_mode, bone_spread) * bone_rel_std(joints)

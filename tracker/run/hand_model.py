@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.io.config import RecordingConfig
 from tracker.measure.joint_stereo import INNER_JOINTS
 from tracker.measure.measurement import WRISTS_FUSED, Measurement, as_hand_segment
 from tracker.measure.wrist_depth import hand_as_wrist_std
@@ -71,9 +70,10 @@ class HandModelChoice:
         return f"hand model: {self.model} ({why})"
 
 
-def applies(cfg: RecordingConfig, params: RunParams, meas: list[Measurement]) -> bool:
+def applies(params: RunParams, meas: list[Measurement]) -> bool:
     """Whether "auto" has a choice to make: hands mode, primary mode, ``hand_segment = "auto"``,
     and some frame kept the hands at their own pixels."""
+    cfg = params.cfg
     m = cfg.measurements
     return (m.wrists == "hands" and m.hand_segment == "auto" and params.primary_mode
             and any(x.segment_hands is not None and np.isfinite(x.segment_hands[0]).any() for x in meas))
@@ -108,7 +108,7 @@ def agreement(track: np.ndarray, inner: tuple[np.ndarray, np.ndarray], primary) 
     return float(np.median(d)) if d.size else float("nan")
 
 
-def choose_hand_model(meas: list[Measurement], params: RunParams, cfg: RecordingConfig, first,
+def choose_hand_model(meas: list[Measurement], params: RunParams, first,
                       run_offline: Callable[[list[Measurement]], object], final_of: Callable[[object], np.ndarray]
                       ) -> tuple[object, list[Measurement], HandModelChoice]:
     """The offline result to keep, its measurements, and the choice.
@@ -127,7 +127,7 @@ def choose_hand_model(meas: list[Measurement], params: RunParams, cfg: Recording
     except Exception as exc:   # the hand as the wrist is already computed: keep it, say why
         log.warning("hand model: the hand segment's offline pass failed (%s); keeping the hand as the wrist", exc)
         return first, meas, HandModelChoice(AS_WRIST, w, {AS_WRIST: None, SEGMENT: None}, failed=str(exc))
-    inner = inner_points(meas, params, cfg)
+    inner = inner_points(meas, params)
     a = {AS_WRIST: agreement(final_of(first), inner, params.primary),
          SEGMENT: agreement(final_of(second), inner, params.primary)}
     pick = SEGMENT if a[SEGMENT] < a[AS_WRIST] else AS_WRIST    # a NaN compares False: the hand as the wrist

@@ -8,7 +8,7 @@ thread cannot run it beside the solve, track and log stages (benchmarks/README.m
 0 .. n_frames - 1 in order (reading ahead in its own thread, as ``run.prefetch`` does in this
 process) and hands each frame back through a pipe: the keypoints, the frame's flags, the JPEGs,
 the :class:`~tracker.run.stages.ImageMeasures` and the detections, with what the frame added to
-the recording's input problems and hand outcomes and the log records it emitted, so the parent
+the recording's input problems and the log records it emitted, so the parent
 ends in the state it would have reached measuring the frames itself. The results are the same
 bits: the child computes with the same code on the same inputs (tests/test_measure_worker.py).
 
@@ -39,7 +39,6 @@ import threading
 import time
 import traceback
 import warnings
-from collections import Counter
 from typing import Callable, NamedTuple
 
 from tracker.geometry import chain_solver
@@ -57,7 +56,7 @@ _inherited: list = []   # the child's references to what it must not finalise
 
 class MeasuredFrame(NamedTuple):
     """One frame as the worker hands it over: the frame as read (``images`` empty: the parent
-    needs only the JPEGs), its image measures and detections (``stages.measure``'s)."""
+    needs only the JPEGs), its image measures and detections (``stages.measure_images``')."""
 
     read: ReadFrame
     image_measures: ImageMeasures
@@ -249,13 +248,12 @@ def _child(rec: Recording, n_frames: int, encode, fd: int, depth: int) -> None:
         with Prefetcher(reads, n_frames, encode, depth) as ahead:
             for t in range(n_frames):
                 fr = ahead.get(t)
-                rec.hand_outcomes = Counter()
                 dets: dict = {}
                 t0 = time.perf_counter()
                 im = measure_images(rec, t, fr.keypoints, fr.images, fr.flags, dets)
                 dt = time.perf_counter() - t0
                 frame = MeasuredFrame(ReadFrame(fr.keypoints, {}, fr.flags, fr.jpegs), im, dets)
-                out.put(("frame", t, frame, reads.issues.pop(t, []), rec.hand_outcomes, records.take(), dt))
+                out.put(("frame", t, frame, reads.issues.pop(t, []), records.take(), dt))
             out.put(("end", dict(ahead.timings), records.take()))
     except BaseException as exc:  # noqa: BLE001 - handed to the parent, raised there at this frame
         try:
@@ -274,7 +272,7 @@ class MeasureAhead:
     Use as a context manager (or call :meth:`close`). ``timings`` (seconds, complete after the
     last frame): ``read`` and ``encode`` (the child's reader thread), ``measure`` (the child's
     image measures), ``wait`` (what :meth:`get` waited). The parent's ``rec`` gets each frame's
-    input problems, hand outcomes and ``frames_read`` as the frame is taken.
+    input problems and ``frames_read`` as the frame is taken.
     """
 
     def __init__(self, rec: Recording, n_frames: int, encode: Callable[[dict], dict] | None,
@@ -297,12 +295,11 @@ class MeasureAhead:
             _reemit(recs)
             self._done = True
             raise exc
-        _, tt, frame, issues, outcomes, recs, dt = msg
+        _, tt, frame, issues, recs, dt = msg
         _reemit(recs)
         rec = self.rec
         for item in issues:
             rec.issues.add(*item)
-        rec.hand_outcomes.update(outcomes)
         rec.frames_read = max(rec.frames_read, tt + 1)
         self.timings["measure"] += dt
         self._next += 1

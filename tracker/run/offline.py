@@ -30,7 +30,7 @@ from tracker.choose.fill import (FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, co
 from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points, split_forearm
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
-from tracker.choose.proportions import identifiability_line
+from tracker.choose.proportions import ProportionsReport, identifiability_line
 from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
 from tracker.choose.scale import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
@@ -105,12 +105,11 @@ class _Decided:
     cparams: CandidateParams
     wide_cp: CandidateParams | None
     cands: list[FrameCandidates]
-    report: dict | None
+    report: ProportionsReport | None
     depth_cost: object
 
 
-def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
-                cfg: RecordingConfig) -> OfflineTrack:
+def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams) -> OfflineTrack:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine.
 
     meas, cands : the streaming pass's per-frame measurements and candidates; L_stream : its L.
@@ -122,10 +121,11 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     no online-only setting reaches this pass. Every frame a tracker of ``cands`` would estimate
     (``choose.fill.coverage_need``) gets an estimate: bridged or held where nothing else reaches.
     """
+    cfg = params.cfg
     primary, primary_mode = params.primary, params.primary_mode
     tparams = noise_matched_params(params.tparams, meas, params.cparams)
     forks = cfg.measurements.image_worker == "auto"   # pure work in a forked child beside this one (run.fork_map)
-    d = _decide(meas, cands, L_stream, params, cfg, tparams, forks)
+    d = _decide(meas, cands, L_stream, params, tparams, forks)
     body, stream_cands, cands = d.body, cands, d.cands
     props, L_ref = body.proportions, body.L
 
@@ -156,13 +156,13 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     smoothed, sigma = smooth_track_std(joints, valid, tparams)
     L = _track_L(cands, idx, body, cfg, primary_mode, params.cparams.solver_L_range())
     L_fit = L if L is not None else L_stream
-    use_fit = _sequence_fit_applies(cfg, params, smoothed)
+    use_fit = _sequence_fit_applies(params, smoothed)
 
     def refine(j: np.ndarray, prior: np.ndarray, ok: np.ndarray) -> np.ndarray:
         if not use_fit:
-            return _refine(j, prior, ok, meas, params, cfg, L_fit, props,
+            return _refine(j, prior, ok, meas, params, L_fit, props,
                            map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
-        return _fit(j, prior, ok, meas, params, cfg, L_fit, props, body.bone_rel_spread, tparams)
+        return _fit(j, prior, ok, meas, params, L_fit, props, body.bone_rel_spread, tparams)
 
     refined = refine(joints, smoothed, valid)
     own = np.isfinite(refined).any(axis=(1, 2))   # the frames this smoothing estimates (later steps fill others)
@@ -187,7 +187,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
 
 def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stream: float, params: RunParams,
-            cfg: RecordingConfig, tparams: TrackingParams, forks: bool) -> _Decided:
+            tparams: TrackingParams, forks: bool) -> _Decided:
     """The offline pass's body model (``choose.body_model``) and the candidates rebuilt with it.
 
     The proportion calibration and primary mode's scale evidence (``run.scale_evidence``, measured in
@@ -195,14 +195,15 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
     are then rebuilt with its proportions in the L window narrowed around its L (the streaming ones
     where the settings are theirs). With ``skeleton.known_bones`` or without calibration they stay.
     """
+    cfg = params.cfg
     primary, primary_mode, cparams = params.primary, params.primary_mode, params.cparams
     # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
     calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
     prior = proportion_prior(cfg)
-    hand_cm_of = _hand_length(meas, params, cfg) if calibrate else None       # the hand segment (issue 13)
+    hand_cm_of = _hand_length(meas, params) if calibrate else None       # the hand segment (issue 13)
     if hand_cm_of is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
-    evidence_of = Forked(lambda props=cparams.proportions: scale_evidence(meas, params, cfg, props),
+    evidence_of = Forked(lambda props=cparams.proportions: scale_evidence(meas, params, props),
                          enabled=forks and primary_mode and bool(meas))
     try:
         report = (calibrate_proportions(meas, cparams, cfg.measurements.joints, prior, body_scale_prior(cfg),
@@ -213,7 +214,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
         raise
     fused = any(WRISTS_FUSED in m.sources for m in meas)
     if report is not None and hand_cm_of is not None and not fused:   # the hands ended the calibrated chains
-        report = {**report, "proportions": split_forearm(report["proportions"], cparams.hand_cm)}
+        report = replace(report, proportions=split_forearm(report.proportions, cparams.hand_cm))
 
     def candidates_with(cp: CandidateParams, L_prior: float) -> list[FrameCandidates]:
         if cp == params.cparams and len(stream_cands) == len(meas):
@@ -298,16 +299,15 @@ def body_scale_prior(cfg: RecordingConfig) -> ScalePrior | None:
     return ScalePrior(sk.prior_scale_median, sk.prior_scale_log_std)
 
 
-def calibration_summary(report: dict | None) -> dict | None:
+def calibration_summary(report: ProportionsReport | None) -> dict | None:
     """The summary's ``calibration`` entry of a proportions report: method, frames, whether the data
     identified the proportions and why not (None: nothing was calibrated)."""
     if report is None:
         return None
-    out = {"method": report["method"], "n_frames": int(report["n_frames"]),
-           "identified": bool(report.get("identified", True)), "reason": report.get("reason", ""),
-           "line": identifiability_line(report)}
-    if "prior_sigma" in report:
-        out["prior_sigma"] = round(float(report["prior_sigma"]), 2)
+    out = {"method": report.method, "n_frames": int(report.n_frames), "identified": bool(report.identified),
+           "reason": report.reason, "line": identifiability_line(report)}
+    if report.prior_sigma is not None:
+        out["prior_sigma"] = round(float(report.prior_sigma), 2)
     return out
 
 
@@ -344,12 +344,11 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
 
 
 def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
-            cfg: RecordingConfig, L: float, props: Proportions, map_fn=None) -> np.ndarray:
+            L: float, props: Proportions, map_fn=None) -> np.ndarray:
     """Refinement in the views the mode allows, bones L * m, the smoothed track as the prior
     (``map_fn``: the batch's halves, perhaps in parallel; ``refine.refine_frames``)."""
-    views = params.views if not params.primary_mode else (cfg.cameras.primary,)
-    cams = [params.cameras[v] for v in views]
-    vidx = [params.views.index(v) for v in views]
+    cfg = params.cfg
+    cams, vidx = fit_views(params)
     primary = params.primary
     prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                                                             focal_px=float(abs(primary.K[0, 0]))).meas_std_m
@@ -358,9 +357,10 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
                         cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std, map_fn=map_fn)
 
 
-def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfig):
+def _hand_length(meas: list[Measurement], params: RunParams):
     """The hand segment's calibration (``tracker.choose.hand_segment``): None when it is off, else
     ``L -> hand length at L = 1 (cm)`` from the frames with a hand centre and both views' wrist keypoints."""
+    cfg = params.cfg
     if not any(m.hands is not None for m in meas):
         return None
     views = (params.views.index(cfg.cameras.primary), params.views.index(cfg.cameras.stereo))
@@ -375,10 +375,11 @@ def _hand_length(meas: list[Measurement], params: RunParams, cfg: RecordingConfi
     return hand_cm
 
 
-def _sequence_fit_applies(cfg: RecordingConfig, params: RunParams, track: np.ndarray) -> bool:
+def _sequence_fit_applies(params: RunParams, track: np.ndarray) -> bool:
     """Whether the offline pass's last least squares is the sequence fit (else the per-frame
     refinement): ``tracking.refine``; "auto" = all-views on a rig narrower than
     ``FIT_MAX_VERGENCE_DEG`` at the person (the median of ``track`` (T, 7, 3), world metres)."""
+    cfg = params.cfg
     mode = cfg.tracking.refine
     if mode != "auto":
         return mode == "sequence"
@@ -386,7 +387,7 @@ def _sequence_fit_applies(cfg: RecordingConfig, params: RunParams, track: np.nda
 
 
 def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,
-         cfg: RecordingConfig, L: float, props: Proportions, bone_spread: float | None,
+         L: float, props: Proportions, bone_spread: float | None,
          tparams: TrackingParams) -> np.ndarray:
     """The sequence fit (``choose.sequence_fit``) of the chosen track ``joints`` (T, 7, 3) on the
     frames ``valid`` (T,), in the views the mode allows: bones L * m with their measured spread,
@@ -398,7 +399,8 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
     (``choose.smoothing.local_outliers``), which start from the track smoothed without them
     (``tparams``): started at a joint metres off in depth, the fit stayed near it (issue 26's narrow
     rig: the final track 1.56 x the choice; benchmarks/README.md, "Issue 26: the sequence fit's start")."""
-    cams, vidx = fit_views(params, cfg)
+    cfg = params.cfg
+    cams, vidx = fit_views(params)
     primary = params.primary
     T = len(meas)
     uv = np.stack([m.uv_px[vidx] for m in meas]) if T else np.zeros((0, len(cams), 7, 2))
@@ -410,7 +412,7 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
         clean = np.where(far[..., None], np.nan, joints)
         joints = np.where(far[..., None], smooth_track(clean, valid, tparams), joints)
     x0 = np.where(valid[:, None, None], joints, np.nan)
-    s = fit_settings(params, cfg, L, props, joints, bone_spread)
+    s = fit_settings(params, L, props, joints, bone_spread)
     fit = x0
     for k in range(FIT_PASSES[0 if params.primary_mode else 1]):
         if k:   # re-measure the noise on the previous pass: pixels per view and joint, depths per joint

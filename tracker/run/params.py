@@ -61,6 +61,7 @@ class RunParams:
     primary : the primary camera (rays, depths); forward : (3,) its optical axis, world.
     score_idx / score_cams : the views (indices into ``views``) whose reprojection scores candidates.
     primary_mode : ``measurements.joints`` is "primary" (the paper) rather than "all-views".
+    cfg : the config these were built from, for the settings the stages read as they are.
     """
 
     cameras: dict[str, Camera]
@@ -72,6 +73,7 @@ class RunParams:
     score_idx: list[int]
     score_cams: list[Camera]
     primary_mode: bool
+    cfg: RecordingConfig
 
     def candidates(self, cparams: CandidateParams, L_prior: float, meas: Measurement) -> FrameCandidates:
         """One frame's candidates with ``cparams``, scored by reprojection in the scoring views."""
@@ -83,4 +85,4 @@ def make_params(cfg: RecordingConfig, cameras: dict[str, Camera], views: tuple[s
     P = cameras[cfg.cameras.primary]
     score_idx = scoring_views(cfg, views)
     return RunParams(cameras, views, P, P.forward, candidate_params(cfg), tracking_params(cfg, cameras), score_idx,
-                     [cameras[views[i]] for i in score_idx], cfg.measurements.joints != "all-views")
+                     [cameras[views[i]] for i in score_idx], cfg.measurements.joints != "all-views", cfg)

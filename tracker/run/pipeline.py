@@ -92,9 +92,9 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
         with Phase("offline pass", progress):
-            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params, cfg)
-            if hand_model.applies(cfg, params, result.measurements):
-                result, off = _choose_hand_model(result, params, cfg, off)
+            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params)
+            if hand_model.applies(params, result.measurements):
+                result, off = _choose_hand_model(result, params, off)
         result = _with_offline(result, off, cfg.review.uncertain_margin)
         timings["offline"] += time.perf_counter() - t0
     rec.close()
@@ -108,7 +108,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         _log_evaluation(sink, ev)
         _log_review(sink, result)
     summary = summarize(result, cfg)
-    hands = hand_coverage(rec)
+    hands = hand_coverage(cfg, result.hand_outcomes)
     if hands is not None:
         summary["hands"] = hands
         # said as a problem when fewer than 90 % of the hands seen by both views were measured (issue 13's target)
@@ -117,7 +117,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     edge = L_edge_line(summary)
     if edge:   # the data contradict the configured range: said as a problem
         log.warning("%s", edge)
-    v = _verdict(result, cfg, params, summary)
+    v = _verdict(result, params, summary)
     summary["verdict"] = v.line()
     summary["verdict_detail"] = v.as_dict()
     if v.kind == FAILED:
@@ -129,8 +129,9 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     return replace(result, summary=summary)
 
 
-def _verdict(result: RunResult, cfg: RecordingConfig, params, summary: dict) -> Verdict:
+def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     """The run's verdict on itself (``run.verdict.judge``), in the views read."""
+    cfg = params.cfg
     kp = result.keypoints_px
     views = result.views if kp is not None else ()
     if not views:
@@ -144,21 +145,21 @@ def _verdict(result: RunResult, cfg: RecordingConfig, params, summary: dict) -> 
                  max_vergence_deg=FIT_MAX_VERGENCE_DEG)
 
 
-def _choose_hand_model(result: RunResult, params, cfg: RecordingConfig,
-                       off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:
+def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:
     """``measurements.hand_segment = "auto"`` (``run.hand_model``): the offline pass on the hand
     segment's twins of the measurements too, where the hands carry the wrists, and the better of the
     two by the elbows' and shoulders' own stereo depths. The chosen model's measurements replace the
     result's (its hands are exported); the summary says which and why."""
+    cfg = params.cfg
     forks = cfg.measurements.image_worker == "auto"
 
     L0 = _offline_start_L(result, params)
 
     def offline_of(meas: list) -> OfflineTrack:
         cands = fork_map(lambda m: params.candidates(params.cparams, L0, m), meas, enabled=forks)
-        return run_offline(meas, cands, L0, params, cfg)
+        return run_offline(meas, cands, L0, params)
 
-    off, meas, choice = hand_model.choose_hand_model(result.measurements, params, cfg, off, offline_of,
+    off, meas, choice = hand_model.choose_hand_model(result.measurements, params, off, offline_of,
                                                      lambda o: o.smoothed)
     flags = result.flags
     if choice.model == hand_model.SEGMENT:   # the frame flags the segment's measure stage would have set

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import Counter
 
 import numpy as np
 
@@ -130,10 +129,8 @@ class Recording:
             log.warning(self.warnings[-1])
         self.issues = InputIssues()
         self.frames_read = 0
-        # the hands' depth (``stages.hands_setup``: the pair's rectification and the settings, built on
-        # first use) and the count of its outcomes over the wrist-frames seen in both views
+        # the hands' depth (``stages.hands_setup``: the pair's rectification and the settings, built on first use)
         self.hands_setup: tuple | None = None
-        self.hand_outcomes: Counter = Counter()
         self.frames = {}
         if need_images and cfg.video.paths:
             # only the primary and stereo views' images are used (detection, the recording)

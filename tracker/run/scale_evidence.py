@@ -17,7 +17,6 @@ import numpy as np
 
 from tracker.choose.proportions import scaled_proportions
 from tracker.geometry.skeleton import Proportions
-from tracker.io.config import RecordingConfig
 from tracker.measure.arm_bones import arm_samples, estimate_arm_bones
 from tracker.measure.joint_stereo import DEPTH_COST_PX, INNER_JOINTS, joint_depth_costs, stereo_points
 from tracker.measure.measurement import Measurement
@@ -45,14 +44,14 @@ class ScaleEvidence:
     notes: tuple[str, ...] = ()
 
 
-def scale_evidence(meas: list[Measurement], params: RunParams, cfg: RecordingConfig,
-                   defaults: Proportions) -> ScaleEvidence:
+def scale_evidence(meas: list[Measurement], params: RunParams, defaults: Proportions) -> ScaleEvidence:
     """The evidence of ``meas`` (primary mode; empty otherwise) with the config's keys respected."""
+    cfg = params.cfg
     if not params.primary_mode or not meas:
         return ScaleEvidence()
     m = cfg.measurements
-    inner = inner_points(meas, params, cfg) if m.joint_depths else None
-    shoulders = shoulder_points_of(meas, params, cfg) if m.shoulder_width else None
+    inner = inner_points(meas, params) if m.joint_depths else None
+    shoulders = shoulder_points_of(meas, params) if m.shoulder_width else None
     width = shoulder_width_of(shoulders) if shoulders is not None else None
     notes: list[str] = []
     if width is not None:
@@ -74,8 +73,9 @@ def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera, offset: i
     return cost
 
 
-def shoulder_points_of(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> np.ndarray:
+def shoulder_points_of(meas: list[Measurement], params: RunParams) -> np.ndarray:
     """(T, 2, 3) the shoulder keypoints at their pair's stereo depths (``measure.shoulder_width``)."""
+    cfg = params.cfg
     p, s = cfg.cameras.primary, cfg.cameras.stereo
     return shoulder_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
                            params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
@@ -102,9 +102,10 @@ def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float,
     return props
 
 
-def inner_points(meas: list[Measurement], params: RunParams, cfg: RecordingConfig) -> tuple[np.ndarray, np.ndarray]:
+def inner_points(meas: list[Measurement], params: RunParams) -> tuple[np.ndarray, np.ndarray]:
     """The elbows' and shoulders' stereo points and depth 1-sigma (``measure.joint_stereo``) at the
     detector-like pixel error ``DEPTH_COST_PX``."""
+    cfg = params.cfg
     p, s = cfg.cameras.primary, cfg.cameras.stereo
     return stereo_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s], params.views.index(p),
                          params.views.index(s), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)

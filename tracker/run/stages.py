@@ -8,12 +8,13 @@ views, rays, candidates, choice and events for the recording. World metres, raw 
 from __future__ import annotations
 
 import logging
-from typing import NamedTuple
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import JOINT_NAMES, Joint
+from tracker.io.config import RecordingConfig
 from tracker.measure.measurement import (KP_L_EYE, KP_R_EYE, Measurement, combined_sides, measure_frame,
                                          skeleton_pixels)
 from tracker.run.recording import Recording
@@ -52,22 +53,17 @@ class ImageMeasures(NamedTuple):
     neck_std_m: float | None
     sources: tuple[str, ...]
     segment_hands: tuple[np.ndarray, np.ndarray] | None = None
-
-
-def measure(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
-            detections: dict[str, dict[str, np.ndarray]]) -> Measurement:
-    """One frame's measurement, with hand and eye detection when the config asks for them.
-
-    ``detections`` is filled per view with ``hands`` and ``eyes`` (2, 2) pixels for the recording.
-    """
-    return measure_keypoints(rec, t, kp, measure_images(rec, t, kp, images, flags, detections))
+    #: each wrist seen by both views: how its hand was measured ("ok:<source>") or why not, for
+    #: :func:`hand_coverage`
+    hand_outcomes: tuple[str, ...] = ()
 
 
 def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[str],
                    detections: dict[str, dict[str, np.ndarray]]) -> ImageMeasures:
-    """The image part of :func:`measure`: the hands' and eyes' detection and depth (what needs
-    the frames; ``run.measure_worker`` runs it in a worker process). Fills ``detections`` and
-    ``flags`` and counts the hands' outcomes in ``rec.hand_outcomes``."""
+    """One frame's image measures: the hands' and eyes' detection and depth, when the config asks
+    for them (what needs the frames; ``run.measure_worker`` runs it in a worker process;
+    :func:`measure_keypoints` makes the frame's measurement of them). Fills ``detections`` per view
+    with ``hands`` and ``eyes`` (2, 2) pixels, and ``flags``."""
     from tracker.measure import detectors, hand_depth, stereo
 
     cfg = rec.cfg
@@ -78,6 +74,7 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
     noise = cfg.measurements.pixel_noise_px
     wrists = wstd = segment_hands = None
     sources: list[str] = []
+    outcomes: list[str] = []
     if cfg.measurements.wrists == "hands":
         wrists, wstd = np.full((2, 3), np.nan), np.full(2, np.nan)
         ip, is_ = images.get(P), images.get(S)
@@ -105,7 +102,7 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
                 if m is not None and np.isfinite(m.point_world).all():
                     wrists[side_i], wstd[side_i] = m.point_world, m.depth_std_m
                 if np.isfinite(uv[P][5 * side_i]).all() and np.isfinite(uv[S][5 * side_i]).all():
-                    rec.hand_outcomes[why if m is None else f"ok:{m.source}"] += 1  # over wrist-frames seen twice
+                    outcomes.append(why if m is None else f"ok:{m.source}")   # over wrist-frames seen twice
             sources.append("wrists:hand-stereo")
             if segment == "auto":
                 segment_hands = (wrists, wstd)
@@ -133,7 +130,7 @@ def measure_images(rec: Recording, t: int, kp: dict, images: dict, flags: list[s
     elif cfg.measurements.neck == "none":
         neck = np.full(3, np.nan)
         nstd = float("nan")
-    return ImageMeasures(wrists, wstd, neck, nstd, tuple(sources), segment_hands)
+    return ImageMeasures(wrists, wstd, neck, nstd, tuple(sources), segment_hands, tuple(outcomes))
 
 
 def on_wrist_rays(primary: Camera, hands: np.ndarray, wrist_px: np.ndarray) -> np.ndarray:
@@ -148,7 +145,7 @@ def on_wrist_rays(primary: Camera, hands: np.ndarray, wrist_px: np.ndarray) -> n
 
 
 def measure_keypoints(rec: Recording, t: int, kp: dict, im: ImageMeasures) -> Measurement:
-    """The keypoint part of :func:`measure`: ``measure_frame`` on the views' keypoints with the
+    """One frame's measurement: ``measure_frame`` on the views' keypoints with the
     images' measures ``im``."""
     cfg = rec.cfg
     P, S = cfg.cameras.primary, cfg.cameras.stereo
@@ -180,23 +177,22 @@ def hands_setup(rec: Recording):
     return rec.hands_setup
 
 
-def hand_coverage(rec: Recording) -> dict | None:
+def hand_coverage(cfg: RecordingConfig, counts: Mapping[str, int]) -> dict | None:
     """The hands' coverage over the wrist-frames seen in both views, for the summary (None without hands).
 
     Returns {"method", "wrist_frames", "measured", "share", "by_source": {"hand-patch" |
     "hand-stereo": count}, "no_hand": {reason: count}}; the reasons name the views
     ("not-detected:cam_04", "patch:low-score", "epipolar", ...).
     """
-    counts = rec.hand_outcomes
-    if rec.cfg.measurements.wrists != "hands" or not counts:
+    if cfg.measurements.wrists != "hands" or not counts:
         return None
-    names = {"primary": rec.cfg.cameras.primary, "stereo": rec.cfg.cameras.stereo}
+    names = {"primary": cfg.cameras.primary, "stereo": cfg.cameras.stereo}
     n = sum(counts.values())
     ok = {k.split(":", 1)[1]: v for k, v in counts.items() if k.startswith("ok:")}
     no_hand = {k.replace(":primary", ":" + names["primary"]).replace(":stereo", ":" + names["stereo"]): v
                for k, v in sorted(counts.items(), key=lambda kv: -kv[1]) if not k.startswith("ok:")}
     measured = sum(ok.values())
-    return {"method": rec.cfg.measurements.hand_depth, "wrist_frames": n, "measured": measured,
+    return {"method": cfg.measurements.hand_depth, "wrist_frames": n, "measured": measured,
             "share": round(measured / n, 3) if n else None, "by_source": dict(sorted(ok.items())),
             "no_hand": no_hand}
 

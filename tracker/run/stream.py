@@ -36,7 +36,7 @@ from tracker.run.progress import Progress
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.scale_evidence import RunningWidth, depth_cost_fn, scale_evidence, shoulder_points_of
-from tracker.run.stages import StreamFrame, frame_record, measure, measure_keypoints
+from tracker.run.stages import StreamFrame, frame_record, measure_images, measure_keypoints
 from tracker.types import Choice
 
 #: the running shoulder width takes the frames' shoulder points in batches of this many frames
@@ -79,6 +79,7 @@ class StreamPass:
         cfg: RecordingConfig = rec.cfg
         self.rec, self.params, self.sink, self.keep, self.images = rec, params, sink, keep, images
         self.timings: Counter = Counter()
+        self.hand_outcomes: Counter = Counter()   # hands mode: each frame's ImageMeasures.hand_outcomes
         self.tracker = OnlineTracker(params.tparams)
         self.warm: list[StreamFrame] = []   # buffered warm-up frames
         self.setup: OnlineSetup | None = None
@@ -134,7 +135,7 @@ class StreamPass:
         p = self.params
         meas = [f.meas for f in self.warm]
         # primary mode's scale evidence on the warm-up frames only (run.scale_evidence; none in all-views)
-        ev = scale_evidence(meas, p, self.rec.cfg, p.cparams.proportions)
+        ev = scale_evidence(meas, p, p.cparams.proportions)
         su = warm_up(meas, [f.cands for f in self.warm], p.cparams, p.tparams, p.primary,
                      p.candidates, primary_mode=p.primary_mode, width_m=ev.width_m, arms=ev.arms,
                      more_unary=depth_cost_fn(ev.inner, p.primary))
@@ -171,9 +172,9 @@ class StreamPass:
             return
         if mode == "auto" and not narrow_all_views(p, warm, "online fit"):
             return
-        cams, self.fit_vidx = fit_views(p, cfg)
+        cams, self.fit_vidx = fit_views(p)
         L = float(su.L_ref) if su.L_ref is not None else p.cparams.typical_L()
-        self.fit = OnlineFit(cams, fit_settings(p, cfg, L, su.cparams.proportions, warm), p.primary)
+        self.fit = OnlineFit(cams, fit_settings(p, L, su.cparams.proportions, warm), p.primary)
 
     def _fitted(self, meas, choice: Choice) -> Choice:
         """The choice with its joints from the sliding-window fit (unchanged without one); a new
@@ -216,7 +217,7 @@ class StreamPass:
             # frames does not feel a few frames' delay
             self.width_wait.append(m_on)
             if len(self.width_wait) >= WIDTH_BATCH:
-                self.widths.add(shoulder_points_of(self.width_wait, p, self.rec.cfg))
+                self.widths.add(shoulder_points_of(self.width_wait, p))
                 self.width_wait.clear()
             wc = self.widths.L_cost(c_on.L, su.cparams.proportions.shoulder_width_cm) if len(c_on) else None
             if wc is not None:
@@ -248,9 +249,9 @@ class StreamPass:
         t1 = time.perf_counter()
         if im is None:
             dets: dict[str, dict[str, np.ndarray]] = {}
-            meas = measure(self.rec, t, kp, imgs, frame_flags, dets)
-        else:
-            meas = measure_keypoints(self.rec, t, kp, im)
+            im = measure_images(self.rec, t, kp, imgs, frame_flags, dets)
+        self.hand_outcomes.update(im.hand_outcomes)
+        meas = measure_keypoints(self.rec, t, kp, im)
         meas = offset_neck(self.params.primary, meas, cfg.measurements.eye_neck_offset_m)
         t2 = time.perf_counter()
         timings["measure"] += t2 - t1
@@ -284,7 +285,7 @@ class StreamPass:
         return RunResult(np.arange(n), self.online[:n], None, None, self.online_idx[:n], None, self.cand_seq,
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
                          cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
-                         keypoints_px=self.keypoints_px[:n],
+                         keypoints_px=self.keypoints_px[:n], hand_outcomes=dict(self.hand_outcomes),
                          L_warmup=None if self.setup is None else self.setup.L_ref)
 
 

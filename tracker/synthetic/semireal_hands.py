@@ -107,7 +107,7 @@ class SemiRealHands:
 
         ``segment`` (the hand segment): the hand centres themselves; otherwise the hands' depth on
         the primary wrist keypoints' rays (``wrist_px`` (2, 2) raw px, NaN = unseen), as
-        ``tracker.run.stages.measure`` places them. Returns ((2, 3) world m, (2,) m), NaN = none.
+        ``tracker.run.stages.measure_images`` places them. Returns ((2, 3) world m, (2,) m), NaN = none.
         """
         if segment:
             return self.points[t].copy(), self.depth_std_m[t].copy()
