@@ -339,3 +339,30 @@ def widest_vergence_deg(centers: np.ndarray, point_world: np.ndarray) -> float:
     d = d / np.linalg.norm(d, axis=1, keepdims=True)
     cos = np.clip(d @ d.T, -1.0, 1.0)
     return float(np.degrees(np.arccos(cos.min())))
+
+
+def fundamental_matrix(a: Camera, b: Camera) -> np.ndarray:
+    """(3, 3) F of two cameras for undistorted pixels: ``x_b^T F x_a = 0`` for homogeneous pixels
+    ``x = (u, v, 1)`` of one world point seen by a and by b (``Camera.undistort_px``); ``F x_a`` is the
+    epipolar line of x_a in b. Scaled to unit Frobenius norm."""
+    R = b.R @ a.R.T                       # a's camera frame -> b's
+    t = b.t - R @ a.t
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    F = np.linalg.inv(b.K).T @ tx @ R @ np.linalg.inv(a.K)
+    return F / np.linalg.norm(F)
+
+
+def epipolar_distance_px(a: Camera, b: Camera, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
+    """Symmetric epipolar distance of point pairs: the mean of the distance of b's point to the
+    epipolar line of a's point in b and of a's point to the line of b's point in a.
+
+    uv_a, uv_b : (..., 2) raw (distorted) pixels of a and b, NaN unseen. Returns (...) undistorted
+    pixels (about raw pixels away from the image borders); NaN where either point is NaN. 0 for
+    the two images of one world point (with exact pixels), whatever its depth."""
+    F = fundamental_matrix(a, b)
+    xa = np.concatenate([a.undistort_px(uv_a), np.ones(np.shape(uv_a)[:-1] + (1,))], axis=-1)
+    xb = np.concatenate([b.undistort_px(uv_b), np.ones(np.shape(uv_b)[:-1] + (1,))], axis=-1)
+    line_b = xa @ F.T                     # (..., 3): F x_a, a's point's line in b
+    line_a = xb @ F                       # F^T x_b
+    num = np.abs(np.sum(xb * line_b, axis=-1))
+    return 0.5 * num * (1.0 / np.hypot(line_b[..., 0], line_b[..., 1]) + 1.0 / np.hypot(line_a[..., 0], line_a[..., 1]))
