@@ -30,6 +30,10 @@ class FakeDetector:
         """(25, 2) raw pixels (NaN unseen) and (25,) confidences of frame ``t``."""
         raise NotImplementedError
 
+    def detect_window(self, image, window) -> tuple[np.ndarray, np.ndarray]:
+        """The crop ``x0, y0, x1, y1`` of one frame detected again (the cross-view check): nobody here."""
+        return np.full((25, 2), np.nan), np.zeros(25)
+
     def detect_frames(self, frames, on_frame=None):
         uvs, confs = [], []
         for t, img in enumerate(frames):

@@ -289,6 +289,8 @@ def _expected(kind: str, value: Any, root: Path) -> Any:
         return tuple(value)
     if kind == "float":
         return float(value)
+    if kind == "boxes":
+        return {view: tuple(float(b) for b in box) for view, box in value.items()}
     return value
 
 
@@ -415,9 +417,9 @@ def test_documented_defaults_are_the_loaders():
             doc = None if doc == "" else doc
         elif kind == "strs":
             doc = tuple(doc)
-        elif kind == "paths":
+        elif kind in ("paths", "boxes"):
             doc, want = dict(doc), dict(want)
-        ok = doc == want and (kind in ("float", "paths", "path") or type(doc) is type(want))
+        ok = doc == want and (kind in ("float", "paths", "boxes", "path") or type(doc) is type(want))
         if kind == "float":
             ok = ok and not isinstance(doc, bool) and isinstance(doc, (int, float))
         if not ok:

@@ -89,9 +89,17 @@ class KeypointsConfig:
 
 @dataclass(frozen=True)
 class VideoConfig:
-    """``[video]``: {view: video file or image folder}; optional."""
+    """``[video]``: {view: video file or image folder}; optional.
+
+    person_boxes : {view: (x0, y0, x1, y1)} raw pixels of that view's first frame: the person the
+        detection stage follows (``keypoints.format = "detect"``) is the one there; the views
+        without a box follow the person those views see (``tracker.run.detect``). Empty: the person
+        seen consistently by the most views.
+    """
 
     paths: Mapping[str, Path] = field(default_factory=_empty, metadata=_spec("paths"))
+    person_boxes: Mapping[str, tuple[float, float, float, float]] = field(default_factory=_empty,
+                                                                          metadata=_spec("boxes"))
 
 
 @dataclass(frozen=True)
@@ -472,6 +480,8 @@ def _coerce(ctx: _Ctx, key: str, spec: Mapping[str, Any], value: Any) -> Any:
                 raise ctx.error(key, "has an empty view name")
             out[view] = _resolve_path(ctx, f"{key}.{view}", p, optional=False)
         return MappingProxyType(out)
+    elif kind == "boxes":
+        return _boxes(ctx, key, value)
     else:  # pragma: no cover - a programming error in the specs above
         raise AssertionError(kind)
     if "gt" in spec and not out > spec["gt"]:
@@ -481,6 +491,24 @@ def _coerce(ctx: _Ctx, key: str, spec: Mapping[str, Any], value: Any) -> Any:
     if "le" in spec and not out <= spec["le"]:
         raise ctx.error(key, f"must be <= {spec['le']}, got {value!r}")
     return out
+
+
+def _boxes(ctx: _Ctx, key: str, value: Any) -> Mapping[str, tuple[float, float, float, float]]:
+    """``{view = [x0, y0, x1, y1]}`` pixels, x0 < x1 and y0 < y1, finite and not negative."""
+    if not isinstance(value, dict):
+        raise ctx.error(key, f"must be a table {{view = [x0, y0, x1, y1]}} (pixels), got {value!r}")
+    out = {}
+    for view, box in value.items():
+        k = f"{key}.{view}"
+        if not view.strip():
+            raise ctx.error(key, "has an empty view name")
+        if (not isinstance(box, list) or len(box) != 4 or not all(_is_number(b) and math.isfinite(float(b)) for b in box)):
+            raise ctx.error(k, f"must be 4 numbers [x0, y0, x1, y1] (pixels), got {box!r}")
+        x0, y0, x1, y1 = (float(b) for b in box)
+        if not (0.0 <= x0 < x1 and 0.0 <= y0 < y1):
+            raise ctx.error(k, f"must have 0 <= x0 < x1 and 0 <= y0 < y1 (pixels), got {box!r}")
+        out[view] = (x0, y0, x1, y1)
+    return MappingProxyType(out)
 
 
 def _build_section(ctx: _Ctx, name: str, cls: type, table: Any, experimental: Mapping[str, Any]) -> Any:
@@ -583,7 +611,7 @@ def _check_override_key(parts: list[str], dotted: str, source: Path | None) -> N
     if parts[1] not in fields:
         raise ConfigError(_retired(top, parts[1]) or "unknown key in --set" + _suggest(parts[1], list(fields)),
                           path=source, field=f"{top}.{parts[1]}")
-    if len(parts) > 2 and fields[parts[1]].metadata["kind"] != "paths":
+    if len(parts) > 2 and fields[parts[1]].metadata["kind"] not in ("paths", "boxes"):
         raise ConfigError(f"'{top}.{parts[1]}' is not a table", path=source, field=dotted)
     if len(parts) > 3:
         raise ConfigError("too many levels", path=source, field=dotted)
@@ -723,6 +751,8 @@ def _check_files(ctx: _Ctx, cam: CamerasConfig, kp: KeypointsConfig, vid: VideoC
         for v in uv:
             in_calibration(v, "keypoints.csv")
         views = views or tuple(uv)
+    for v in vid.person_boxes:
+        in_calibration(v, f"video.person_boxes.{v}")
     for v, p in vid.paths.items():
         in_calibration(v, f"video.paths.{v}")
         if not p.exists():

@@ -33,7 +33,8 @@ detection is checked against the person followed so far:
   (:func:`from_crop`). The crop's detection passes the same centre test; if it fails, or the crop
   finds nobody, the frame has nobody (NaN, confidence 0), never the other person;
 - at the start the person followed is the first one the detector finds (the first frame with a
-  detection). After ``MAX_LOST_FRAMES`` frames in a row without the person, the follower starts
+  detection), or, given a start box (``video.person_boxes``, :meth:`PoseDetector.follow_from`), the
+  one there: the start box is taken as the last accepted box before the first frame. After ``MAX_LOST_FRAMES`` frames in a row without the person, the follower starts
   again: the next detection is followed, whoever it is.
 
 Deterministic (a frame's output depends only on that frame and the ones before it), with no config
@@ -252,6 +253,10 @@ class PersonFollower:
         self.lost = 0
         self.redetected = self.kept = self.dropped = 0
 
+    def start_at(self, box: np.ndarray) -> None:
+        """Follow the person in ``box`` (``x0, y0, x1, y1`` px), as if it were the last accepted box."""
+        self.box, self.lost = np.asarray(box, dtype=np.float64).reshape(4).copy(), 0
+
     def is_followed(self, uv: np.ndarray, conf: np.ndarray) -> bool:
         """Whether a detection (full-image pixels) is the person followed: its box centre within
         ``jump_fraction`` x the last box's size of the last box's centre."""
@@ -360,6 +365,19 @@ class PoseDetector:
         x0, y0, x1, y1 = window
         uv, conf = self._landmarks(self._crop_pose, np.ascontiguousarray(rgb[y0:y1, x0:x1]))
         return from_crop(uv, window), conf
+
+    def follow_from(self, box) -> None:
+        """Start on the person in ``box`` (``x0, y0, x1, y1`` px of the first frame): see the module docstring."""
+        if self.follower is not None:
+            self.follower.start_at(box)
+
+    def detect_window(self, bgr: np.ndarray, window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """The crop model alone on ``bgr[y0:y1, x0:x1]`` (BGR uint8, one frame) -> (25, 2) full-image px
+        and (25,) confidences; the video model and the follower are untouched (the cross-view check's
+        detection again, ``tracker.run.detect``)."""
+        if self._make_crop_pose is None:
+            raise TrackerError("this detector has no crop model (made with follow=False)")
+        return self._detect_crop(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), window)
 
     def detect(self, bgr: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """One frame -> (uv (25, 2) raw pixels, NaN unseen; conf (25,)), BODY_25 order."""

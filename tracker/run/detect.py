@@ -49,7 +49,8 @@ from tracker.errors import ConfigError, MediaError, TrackerError
 from tracker.io import detections
 from tracker.io.config import RecordingConfig
 from tracker.measure.lr_flips import repair_lr_flips, swap_lr
-from tracker.measure.pose_detector import PoseDetector, native_stderr_quiet
+from tracker.measure.person_check import MAX_VIEWS, check_views, predicted_box
+from tracker.measure.pose_detector import PoseDetector, crop_window, native_stderr_quiet, nobody
 from tracker.run.cores import usable_cores
 from tracker.run.progress import StatusLine, notice
 
@@ -61,6 +62,8 @@ NOTICE_EVERY_S = 5.0
 make_detector: Callable[[], PoseDetector] = PoseDetector
 #: the left/right repair's version in the manifests (a change checks every view again)
 LR_REPAIR_VERSION = 1
+#: the cross-view person check's version in the manifests (a change checks every view again)
+PERSON_CHECK_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -77,12 +80,21 @@ class ViewDetection:
     cpu_s: float = 0.0
     #: the frames whose left and right labels were swapped back (``lr-swap:<view>``)
     lr_swapped: tuple[int, ...] = ()
+    #: the frames whose detection was another person than the other views' and was detected again in
+    #: the crop around the person they see; of them, those where the crop found nobody (missing)
+    redetected: tuple[int, ...] = ()
+    dropped: tuple[int, ...] = ()
+    #: two views: the frames where the two disagree (left as they are)
+    disagree: tuple[int, ...] = ()
 
     def line(self) -> str:
         how = "reused" if self.reused else f"detected in {self.seconds:.1f} s"
         bad = f", {self.undecodable} undecodable" if self.undecodable else ""
         lr = f", left/right swapped back in {len(self.lr_swapped)}" if self.lr_swapped else ""
-        return f"{self.view}: person in {self.found} of {self.frames} frames{bad}{lr} ({how}): {self.folder}"
+        again = (f", another person's in {len(self.redetected)} (detected again, nobody in {len(self.dropped)})"
+                 if self.redetected else "")
+        odd = f", disagrees with the other view in {len(self.disagree)}" if self.disagree else ""
+        return f"{self.view}: person in {self.found} of {self.frames} frames{bad}{again}{odd}{lr} ({how}): {self.folder}"
 
 
 @dataclass(frozen=True)
@@ -93,6 +105,7 @@ class _Job:
     field: str
     fingerprint: dict
     frames: int   # as the video declares it (the progress's total)
+    start_box: tuple[float, float, float, float] | None = None   # video.person_boxes.<view>
 
 
 def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) -> tuple[str, ...]:
@@ -111,8 +124,11 @@ def _video_error(exc: MediaError, field: str) -> MediaError:
     return MediaError(text, path=exc.path, field=field)
 
 
-def _expected(fingerprint: dict) -> dict:
-    return {"detector": PoseDetector.NAME, "model": detections.DETECTED_MODEL, "video": fingerprint}
+def _expected(fingerprint: dict, start_box=None) -> dict:
+    out = {"detector": PoseDetector.NAME, "model": detections.DETECTED_MODEL, "video": fingerprint}
+    if start_box is not None:   # only when given: the detections made without one stay valid
+        out["start_box"] = [float(b) for b in start_box]
+    return out
 
 
 def _plan(cfg: RecordingConfig, views: Sequence[str], out_dir: Path, force: bool
@@ -136,7 +152,8 @@ def _plan(cfg: RecordingConfig, views: Sequence[str], out_dir: Path, force: bool
         except OSError as exc:
             raise MediaError(f"cannot read ({exc})", path=video, field=field) from None
         folder = detections.detection_folder(out_dir, cfg.name, v)
-        if not force and detections.is_complete(folder, _expected(fp)):
+        box = cfg.video.person_boxes.get(v)
+        if not force and detections.is_complete(folder, _expected(fp, box)):
             m = detections.read_manifest(folder) or {}
             reused[v] = ViewDetection(v, folder, int(m.get("frames", 0)), int(m.get("found", 0)),
                                       int(m.get("undecodable", 0)), reused=True)
@@ -146,7 +163,7 @@ def _plan(cfg: RecordingConfig, views: Sequence[str], out_dir: Path, force: bool
                 n = len(src)
         except MediaError as exc:
             raise _video_error(exc, field) from None
-        jobs.append(_Job(v, str(video), str(folder), field, fp, n))
+        jobs.append(_Job(v, str(video), str(folder), field, fp, n, box))
     return jobs, reused
 
 
@@ -174,6 +191,8 @@ def _detect_view(job: _Job, report: Callable[[str, int, int], None]) -> ViewDete
 
     try:
         with native_stderr_quiet(), make_detector() as det:
+            if job.start_box is not None:
+                det.follow_from(job.start_box)
             uv, conf = det.detect_frames(frames(), on_frame=lambda t: report(job.view, t + 1, n))
             version = getattr(det, "version", "")
     finally:
@@ -189,7 +208,7 @@ def _detect_view(job: _Job, report: Callable[[str, int, int], None]) -> ViewDete
     undecodable = sum(1 for t in bad if t < end)
     found = int(sum(1 for t in range(end) if (conf[t] > 0).any()))
     detections.write_frames(folder, stem, uv, conf)
-    detections.write_manifest(folder, {**_expected(job.fingerprint), "frames": end, "stem": stem, "found": found,
+    detections.write_manifest(folder, {**_expected(job.fingerprint, job.start_box), "frames": end, "stem": stem, "found": found,
                                        "undecodable": undecodable, "mediapipe": version,
                                        "size_wh": list(src.size_wh), "lr_swapped": []})
     report(job.view, n, n)
@@ -330,12 +349,7 @@ def repair_flips(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras:
     (module docstring); ``found`` again, each with its ``lr_swapped`` frames.
 
     ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
-    if cameras is None:
-        try:
-            cameras = cfg.load_cameras()
-        except TrackerError as exc:
-            log.warning("left/right flips not repaired (%s); a run with the calibration repairs them", exc)
-            cameras = {}
+    cameras = _load_cameras(cfg, cameras, "left/right flips not repaired")
     manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
     views = [v for v in found if v in cameras]
     key = _lr_key(cfg, views)
@@ -365,6 +379,111 @@ def _repair_views(cfg: RecordingConfig, found: dict[str, ViewDetection], manifes
         manifests[v] = {**manifests[v], "lr_swapped": np.flatnonzero(new).tolist(), "lr_repair": key}
         manifests[v].pop("manifest", None)
         detections.write_manifest(d.folder, manifests[v])
+
+
+# --------------------------------------------------------------------------- one person across the views
+
+def _load_cameras(cfg: RecordingConfig, cameras: dict | None, what: str) -> dict:
+    """The calibration's cameras (given, else ``cfg.load_cameras()``); none to read: a warning, {}."""
+    if cameras is not None:
+        return cameras
+    try:
+        return cfg.load_cameras()
+    except TrackerError as exc:
+        log.warning("%s (%s); a run with the calibration does it", what, exc)
+        return {}
+
+
+def check_person(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict | None = None
+                 ) -> dict[str, ViewDetection]:
+    """Check that the views follow one person and detect again the frames of a view that follows
+    another (module docstring); ``found`` again, with the frames re-detected, dropped or disagreeing.
+
+    ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
+    cameras = _load_cameras(cfg, cameras, "the views' person not checked against each other")
+    manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
+    views = [v for v in found if v in cameras]
+    key = {**_lr_key(cfg, views), "version": PERSON_CHECK_VERSION,
+           "person_boxes": {v: list(b) for v, b in cfg.video.person_boxes.items() if v in views}}
+    if len(views) > MAX_VIEWS:
+        log.warning("%d views: the person is checked across at most %d; not checked", len(views), MAX_VIEWS)
+    elif len(views) >= 2 and not all(manifests[v].get("person_check") == key for v in views):
+        _check_person_views(cfg, {v: found[v] for v in views}, manifests, [cameras[v] for v in views], key)
+    out = {}
+    for v, d in found.items():
+        m = manifests[v]
+        out[v] = replace(d, found=int(m.get("found", d.found)),
+                         **{k: tuple(int(t) for t in m.get(f"person_{k}", [])) for k in ("redetected", "dropped",
+                                                                                          "disagree")})
+        if out[v].redetected:
+            log.info("%s: another person than the other views' in %d of %d frames, detected again around theirs "
+                     "(nobody found in %d)", v, len(out[v].redetected), d.frames, len(out[v].dropped))
+        if out[v].disagree:
+            log.warning("%s: the two views see different people in %d of %d frames (two views cannot say which; "
+                        "left as detected)", v, len(out[v].disagree), d.frames)
+    return out
+
+
+def _check_person_views(cfg: RecordingConfig, found: dict[str, ViewDetection], manifests: dict[str, dict],
+                        cameras: list, key: dict) -> None:
+    """The check on the detector's own labels; the re-detected frames written (raw labels, their left/right
+    record removed and the left/right check made again) and ``manifests`` updated (on disk too)."""
+    names = list(found)
+    uv, conf, stored = _raw_views(found, manifests)
+    mc = cfg.keypoints.min_confidence
+    anchors = np.array([v in cfg.video.person_boxes for v in names])
+    pv = check_views(cameras, uv, conf, min_confidence=mc, anchors=anchors)
+    redone: dict[int, tuple[list[int], list[int]]] = {}
+    disagree: dict[int, list[int]] = {}
+    if len(names) == 2:
+        with np.errstate(invalid="ignore"):
+            odd = np.isfinite(pv.distance_px[:, 0, 1]) & (pv.distance_px[:, 0, 1] > pv.limit_px[:, 0, 1])
+        disagree = {0: np.flatnonzero(odd).tolist(), 1: np.flatnonzero(odd).tolist()}
+    else:
+        for i, v in enumerate(names):
+            frames = np.flatnonzero(pv.inconsistent[:found[v].frames, i])
+            if frames.size:
+                redone[i] = _detect_again(cfg, v, cameras, uv, conf, pv.person, i, frames, anchors)
+    for i, (v, d) in enumerate(found.items()):
+        m = dict(manifests[v])
+        m.pop("manifest", None)
+        redetected, dropped = redone.get(i, ([], []))
+        if redetected:   # the manifest goes first (rewrite_frames): an interrupted rewrite is detected again
+            detections.rewrite_frames(d.folder, m["stem"], uv[i], conf[i], redetected)
+            m["lr_swapped"] = [t for t in m.get("lr_swapped", []) if t not in set(redetected)]
+            m.pop("lr_repair", None)   # the new frames' labels are the detector's: checked again
+            m["found"] = int(sum(1 for t in range(d.frames) if (conf[i, t] > 0).any()))
+        m.update(person_check=key, person_redetected=redetected, person_dropped=dropped,
+                 person_disagree=disagree.get(i, []))
+        manifests[v] = m
+        detections.write_manifest(d.folder, m)
+
+
+def _detect_again(cfg: RecordingConfig, view: str, cameras: list, uv: np.ndarray, conf: np.ndarray,
+                  person: np.ndarray, i: int, frames: np.ndarray, anchors: np.ndarray) -> tuple[list[int], list[int]]:
+    """Detect view i's ``frames`` again in the crop around the person the other views see (their
+    keypoints triangulated and projected, ``person_check.predicted_box``); ``uv``, ``conf`` (V, T, 25, ...)
+    updated in place: the crop's detection if it is the others' person, else nobody. The frames
+    detected again and, of them, those left with nobody."""
+    from tracker.io.frames import FrameSource
+
+    mc = cfg.keypoints.min_confidence
+    dropped: list[int] = []
+    with FrameSource(cfg.video.paths[view]) as src, native_stderr_quiet(), make_detector() as det:
+        for t in frames.tolist():
+            others = np.flatnonzero(person[t]).tolist()
+            box = predicted_box(cameras, uv[:, t], conf[:, t], others, i, min_confidence=mc)
+            img = src.read(t)
+            window = None if box is None or img is None else crop_window(box, img.shape[1], img.shape[0])
+            new = det.detect_window(img, window) if window is not None else nobody()
+            trial_uv, trial_conf = uv[:, t:t + 1].copy(), conf[:, t:t + 1].copy()
+            trial_uv[i, 0], trial_conf[i, 0] = new
+            again = check_views(cameras, trial_uv, trial_conf, min_confidence=mc, anchors=anchors)
+            if not again.person[0, i]:
+                new = nobody()
+                dropped.append(t)
+            uv[i, t], conf[i, t] = new
+    return frames.tolist(), dropped
 
 
 def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *, out_dir: str | Path | None = None,
@@ -400,7 +519,10 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
                 done[r.view] = r
         finally:
             prog.close()
-    done = repair_flips(cfg, {v: done[v] for v in views}, cameras)
+    if cameras is None:
+        cameras = _load_cameras(cfg, None, "one person not checked across the views, left/right flips not repaired")
+    done = check_person(cfg, {v: done[v] for v in views}, cameras)
+    done = repair_flips(cfg, done, cameras)
     for v in views:
         r = done[v]
         if r.undecodable:
