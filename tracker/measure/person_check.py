@@ -17,7 +17,8 @@ same person. Here, per frame, every pair of views is compared through the calibr
   with the others' triangulation: ``TRANSFER_JOINTS`` (nose, neck, mid-hip: labels a flip does not
   change) triangulated from the other views (plain DLT) and projected into the view lie within
   ``MAX_TRANSFER_FRACTION`` of its person size (median; fewer than two such keypoints: not
-  against). This is what the pairs miss: cameras at one height see a person beside the subject
+  against; nothing either from views whose widest vergence at the person is below
+  ``MIN_TRANSFER_VERGENCE_DEG``, a narrow pair's depth being too uncertain). This is what the pairs miss: cameras at one height see a person beside the subject
   along their epipolar lines, the transfer sees them beside;
 - "the person" is the largest consistent set of at least two views with a detection (every
   subset is tried), if it is the only one of that size; with ``anchors`` (the views whose person
@@ -53,7 +54,7 @@ from typing import Sequence
 import numpy as np
 
 from tracker.errors import InputError
-from tracker.geometry.camera import Camera, epipolar_distance_px
+from tracker.geometry.camera import Camera, epipolar_distance_px, vergence_at_track_deg
 from tracker.geometry.triangulation import triangulate, triangulate_dlt
 from tracker.measure.lr_flips import mirror_permutation
 from tracker.measure.pose_detector import box_centre_size, person_box
@@ -70,6 +71,10 @@ TRANSFER_JOINTS: tuple[int, ...] = (0, 1, 8)
 #: a view agrees with a set's triangulation when its transferred keypoints are at most this fraction of
 #: its person size away (the module docstring says why)
 MAX_TRANSFER_FRACTION = 0.2
+#: a transfer from views whose widest vergence at the person is below this (degrees) says nothing:
+#: with a detector's error of 3 % of the person's size, a 45-degree view's transfer from a pair of
+#: vergence v is off by about 0.03 x 0.7 / tan(v) of it: 0.08 at 15 degrees, 0.4 at 3 (a 12 cm pair at 2.5 m)
+MIN_TRANSFER_VERGENCE_DEG = 15.0
 #: the subsets of the views are enumerated: at most this many views
 MAX_VIEWS = 8
 
@@ -171,12 +176,15 @@ def transfer_ratio(cameras: Sequence[Camera], uv: np.ndarray, seen: np.ndarray, 
                    views: Sequence[int], target: int) -> np.ndarray:
     """(T,) the median distance, over ``TRANSFER_JOINTS``, between ``target``'s keypoints and those
     triangulated from ``views`` (plain DLT) and projected into it, as a fraction of the target's
-    person size; NaN where fewer than two keypoints can be compared.
+    person size; NaN where fewer than two keypoints can be compared, and everywhere when the views'
+    widest vergence at the person is below ``MIN_TRANSFER_VERGENCE_DEG``.
 
     uv : (V, T, K, 2) raw px; seen : (V, T, K) bool; size : (V, T) px."""
     views = list(views)
     pts = np.where(seen[views][:, :, TRANSFER_JOINTS, None], uv[views][:, :, TRANSFER_JOINTS], np.nan)
     X = triangulate_dlt([cameras[v] for v in views], pts)             # (T, J, 3) world m
+    if not vergence_at_track_deg([cameras[v] for v in views], X) >= MIN_TRANSFER_VERGENCE_DEG:
+        return np.full(uv.shape[1], np.nan)
     d = np.linalg.norm(cameras[target].project(X) - uv[target][:, TRANSFER_JOINTS], axis=-1)
     d[~seen[target][:, TRANSFER_JOINTS]] = np.nan
     enough = np.sum(np.isfinite(d), axis=1) >= 2
