@@ -30,6 +30,10 @@ class FakeDetector:
         """(25, 2) raw pixels (NaN unseen) and (25,) confidences of frame ``t``."""
         raise NotImplementedError
 
+    def follow_from(self, box) -> None:
+        """The start box (``video.person_boxes``): recorded, nothing else."""
+        self.start_box = box
+
     def detect_window(self, image, window) -> tuple[np.ndarray, np.ndarray]:
         """The crop ``x0, y0, x1, y1`` of one frame detected again (the cross-view check): nobody here."""
         return np.full((25, 2), np.nan), np.zeros(25)
