@@ -127,7 +127,8 @@ def swap_lr(uv, conf, swapped, pairs: Sequence[tuple[int, int]] = BODY25_LR_PAIR
     return uv, conf
 
 
-def _check(cameras: Sequence[Camera], uv, conf) -> tuple[np.ndarray, np.ndarray]:
+def check_keypoints(cameras: Sequence[Camera], uv, conf) -> tuple[np.ndarray, np.ndarray]:
+    """``uv`` (V, T, K, 2) and ``conf`` (V, T, K) as float arrays, for V cameras; else an InputError."""
     uv = np.asarray(uv, dtype=np.float64)
     conf = np.asarray(conf, dtype=np.float64)
     if uv.ndim != 4 or uv.shape[-1] != 2 or conf.shape != uv.shape[:3]:
@@ -273,7 +274,7 @@ def find_lr_flips(cameras: Sequence[Camera], uv, conf, *, min_confidence: float 
 
     ``decide``: the (left, right) index pairs compared; ``min_confidence``: below it a keypoint is
     not compared."""
-    uv, conf = _check(cameras, uv, conf)
+    uv, conf = check_keypoints(cameras, uv, conf)
     V, T = uv.shape[:2]
     if V < 2 or T == 0:
         return np.zeros((V, T), dtype=bool), "none"

@@ -56,8 +56,8 @@ import numpy as np
 from tracker.errors import InputError
 from tracker.geometry.camera import Camera, epipolar_distance_px, vergence_at_track_deg
 from tracker.geometry.triangulation import triangulate, triangulate_dlt
-from tracker.measure.lr_flips import mirror_permutation
-from tracker.measure.pose_detector import box_centre_size, person_box
+from tracker.measure.lr_flips import check_keypoints, mirror_permutation
+from tracker.measure.pose_detector import person_box
 
 #: BODY_25 keypoints compared: Nose, Neck, shoulders, elbows, wrists, MidHip, hips, eyes, ears
 CHECK_JOINTS: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 15, 16, 17, 18)
@@ -98,24 +98,22 @@ class PersonViews:
 
 
 def _check(cameras: Sequence[Camera], uv, conf) -> tuple[np.ndarray, np.ndarray]:
-    uv = np.asarray(uv, dtype=np.float64)
-    conf = np.asarray(conf, dtype=np.float64)
-    if uv.ndim != 4 or uv.shape[-1] != 2 or conf.shape != uv.shape[:3]:
-        raise InputError(f"expected (V, T, K, 2) keypoints and (V, T, K) confidences, got {uv.shape} and {conf.shape}")
-    if len(cameras) != uv.shape[0]:
-        raise InputError(f"{len(cameras)} cameras for {uv.shape[0]} views")
+    uv, conf = check_keypoints(cameras, uv, conf)
     if uv.shape[0] > MAX_VIEWS:
         raise InputError(f"{uv.shape[0]} views: the person check compares at most {MAX_VIEWS}")
     return uv, conf
 
 
 def person_sizes(uv: np.ndarray, conf: np.ndarray) -> np.ndarray:
-    """(V, T) the person's size per view and frame (``person_box``'s longer side, px; NaN: nobody)."""
-    size = np.full(uv.shape[:2], np.nan)
-    for v, t in np.ndindex(*uv.shape[:2]):
-        box = person_box(uv[v, t], conf[v, t])
-        if box is not None:
-            size[v, t] = box_centre_size(box)[1]
+    """(V, T) the person's size per view and frame: ``pose_detector.person_box``'s longer side (px, at
+    least 1, as ``box_centre_size``) over the keypoints with a confidence above 0; NaN: fewer than two."""
+    ok = (conf > 0) & np.isfinite(uv).all(axis=-1)
+    pts = np.where(ok[..., None], uv, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        side = np.nanmax(pts, axis=2) - np.nanmin(pts, axis=2)        # (V, T, 2)
+    size = np.maximum(np.max(side, axis=-1), 1.0)
+    size[ok.sum(axis=2) < 2] = np.nan
     return size
 
 

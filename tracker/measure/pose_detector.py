@@ -37,8 +37,9 @@ detection is checked against the person followed so far:
   one there: the start box is taken as the last accepted box before the first frame. After ``MAX_LOST_FRAMES`` frames in a row without the person, the follower starts
   again: the next detection is followed, whoever it is.
 
-Deterministic (a frame's output depends only on that frame and the ones before it), with no config
-key. The cost is a second detection (the static model on the crop, which searches it for a person) in
+Deterministic (a frame's output depends only on that frame and the ones before it); one config key,
+``video.person_boxes`` (the start box). Whether the views follow the same person is checked after
+them, across the views (``tracker.measure.person_check``, ``tracker.run.detect``). The cost is a second detection (the static model on the crop, which searches it for a person) in
 each frame whose full-image detection is rejected: once the video mode has locked onto the other person
 it tends to stay on them, so that is every frame until it lets go of them. On the shared take no frame
 of the four views is rejected (the box centre moves at most 0.07 x ``s`` from frame to frame there, at

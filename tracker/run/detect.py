@@ -13,6 +13,27 @@ The views to detect run one process each, as many at once as this process may us
 one view, or one core, runs here. Progress: a status line on a terminal, redrawn at most 5 times a
 second; off a terminal one notice line at least every ``NOTICE_EVERY_S``.
 
+One person across the views (:func:`check_person`; issue 27, item 2): once every view is detected
+(or reused), and before the left/right check, the views' detections are checked against each other
+per frame (``tracker.measure.person_check.check_views``: pairs by their epipolar distance, three views
+or more also by each view's transfer from the others' triangulation). The person is the one seen
+consistently by the most views (``video.person_boxes``: the one in those boxes, given to each boxed
+view's follower as its start and to the check as the views the person's set must hold). A view-frame
+outside that set whose detection is another person's is detected again (the video's frame decoded
+again, here, by the detector's crop model: ``PoseDetector.detect_window``) in the crop around the box
+where the set's keypoints, triangulated (``geometry.triangulation.triangulate``) and projected, put
+the person; the crop's detection is kept if the check then puts the view in the set, else the frame
+has nobody (read as missing keypoints, flagged ``no-keypoints:<view>``, as a frame without a person
+today). Those frames are written again with the detector's labels (their left/right record dropped:
+the left/right check runs again) and listed in the manifest (``person_redetected``,
+``person_dropped``). Two views: one view cannot be triangulated into the other, so nothing says which
+of two that disagree is wrong, and each view's own continuity is already the follower's (a jump is
+detected again there): the frames where they disagree are left as detected, listed
+(``person_disagree``) and said in one warning per view. The check's record (``person_check``: its
+version, the views, the calibration, ``keypoints.min_confidence``, the boxes) makes a rerun with the
+same repeat nothing; the frames it rewrote stay rewritten (a check with other views starts from them).
+The shared take: no frame re-detected, the detections unchanged.
+
 Left/right flips: once every view is detected (or reused), the views' detections are checked
 together against the calibration (``tracker.measure.lr_flips.repair_lr_flips``: three views or
 more, each view against the others' triangulation; two, their agreement and each track's
