@@ -5,13 +5,14 @@ Writes two copies of configs/pose2sim-balancing-video.toml to a work folder (def
 JSON (``keypoints.format = "openpose"``), one detecting in the videos (``"detect"``). Then:
 
 1. detection: ``tracker.run.detect.ensure_detected`` from scratch (``force``), its wall time and
-   CPU per frame, the person found per view, and a second call that must reuse every view;
+   CPU per frame against the detector alone (decoding and mediapipe's Pose on every frame, nothing else), the person found per view, and a second call that must reuse every view;
 2. 2D: per camera, the arm keypoints' median error against the reference reprojected into the view
    (``primary_bound.detection_errors``), and the detected keypoints' median distance to OpenPose's;
 3. ``pipeline.run`` (offline, no sink) with each source in primary mode (the config's cam_01 +
    cam_04, four views), all-views with the four cameras, and (not with --quick) all-views on each of
    the 6 camera pairs: the summary's median elbow/shoulder error of the final track (``smoothed``),
-   the final wrists/elbows/shoulders/neck medians, the run's time, and detect / openpose ratios;
+   the final wrists/elbows/shoulders/neck medians, the run's time (warm: one untimed run of each source
+   first; the detect run reads the cached detections), and detect / openpose ratios;
 4. left/right flips: per view, the frames where the detector's own labels (the stored ones with the
    manifest's recorded swaps undone) are flipped against OpenPose's (nearer to its mirror), and how
    many of them each run flagged ``lr-swap:<view>`` (the detection stage swapped them back: with 4
@@ -84,6 +85,32 @@ def detection_cost(cfg) -> dict:
             "_folders": {v: d.folder for v, d in found.items()}}
 
 
+def raw_detector_cost(cfg) -> dict:
+    """The detector's own cost, the stage's baseline: each video decoded with OpenCV and every frame
+    given to mediapipe's video-mode Pose (the same model, nothing else), in this process. CPU ms a
+    frame (``time.process_time``: every thread of the process, as the stage's figure), decoding included."""
+    import cv2  # noqa: PLC0415
+
+    from tracker.measure.pose_detector import MODEL_COMPLEXITY, import_mediapipe, native_stderr_quiet  # noqa: PLC0415
+
+    mp = import_mediapipe()
+    cpu, frames = 0.0, 0
+    with native_stderr_quiet():
+        for v in CAMS:
+            cap = cv2.VideoCapture(str(cfg.video.paths[v]))
+            with mp.solutions.pose.Pose(static_image_mode=False, model_complexity=MODEL_COMPLEXITY) as pose:
+                c0 = time.process_time()
+                while True:
+                    ok, bgr = cap.read()
+                    if not ok:
+                        break
+                    pose.process(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                    frames += 1
+                cpu += time.process_time() - c0
+            cap.release()
+    return {"frames": frames, "cpu_ms_per_frame": round(1000 * cpu / max(frames, 1), 1)}
+
+
 def vs_openpose(cfg_op, folders: dict) -> dict:
     """Per view: median distance (px) of the detected arm keypoints to OpenPose's, all frames, and the
     share of frames over 100 px (left/right flips, the other person)."""
@@ -151,9 +178,12 @@ def runs(paths: dict[str, Path], quick: bool) -> dict:
             setups[f"all-views {p}+{q}"] = ["measurements.joints=all-views", f"cameras.primary={p}",
                                             f"cameras.stereo={q}", f'cameras.views=["{p}", "{q}"]']
     out = {}
+    for fmt in ("openpose", "detect"):   # untimed: numba's compile and the first reads, so each run below is warm
+        run_one(paths[fmt], setups["primary"])
     for name, ov in setups.items():
         row = {fmt: run_one(paths[fmt], ov) for fmt in ("openpose", "detect")}
         row["ratio"] = round(row["detect"]["arm_mm"] / row["openpose"]["arm_mm"], 3)
+        row["run_ratio"] = round(row["detect"]["run_s"] / row["openpose"]["run_s"], 3)
         out[name] = row
     pairs = [r for k, r in out.items() if "+" in k]
     if pairs:
@@ -182,11 +212,11 @@ def flip_rows(runs_: dict, flipped: dict[str, list[int]]) -> dict:
 
 
 def table(res: dict) -> str:
-    lines = ["| run | OpenPose mm | detected mm | ratio | OpenPose run s | detect run s |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = ["| run | OpenPose mm | detected mm | ratio | OpenPose run s | detect run s (cached) | ratio |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for name, r in res["runs"].items():
         lines.append(f"| {name} | {r['openpose']['arm_mm']:.1f} | {r['detect']['arm_mm']:.1f} | {r['ratio']:.2f} | "
-                     f"{r['openpose'].get('run_s', '')} | {r['detect'].get('run_s', '')} |")
+                     f"{r['openpose'].get('run_s', '')} | {r['detect'].get('run_s', '')} | {r.get('run_ratio', '')} |")
     lines.append("")
     lines.append("| camera | arm px vs reference, OpenPose | detected | detected vs OpenPose px (first 10) | "
                  "frames > 100 px off |")
@@ -207,6 +237,9 @@ def table(res: dict) -> str:
     lines.append(f"detection: {c['frames']} frames in {c['wall_s']} s on {c['processes']} processes, "
                  f"{c['cpu_ms_per_frame']} ms CPU a frame (decoding included); person found {c['found']}; "
                  f"rerun reused every view: {c['reused_all']} ({c['reuse_s']} s)")
+    raw = res["detector_alone"]
+    lines.append(f"the detector alone (decoding + mediapipe's Pose, one process): {raw['cpu_ms_per_frame']} ms CPU a "
+                 f"frame; the stage / the detector alone: {c['cpu_ms_per_frame'] / raw['cpu_ms_per_frame']:.2f}")
     return "\n".join(lines)
 
 
@@ -223,6 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg_op, cfg_det = load_config(paths["openpose"]), load_config(paths["detect"])
     res: dict = {"date": time.strftime("%Y-%m-%d"), "machine": bench_common.machine()}
     res["detection"] = detection_cost(cfg_det)
+    res["detector_alone"] = raw_detector_cost(cfg_det)
     res["detected_vs_openpose"] = vs_openpose(cfg_op, res["detection"]["_folders"])
     res["2d_openpose"] = primary_bound.detection_errors(cfg_op)
     res["2d_detect"] = primary_bound.detection_errors(cfg_det)
