@@ -173,3 +173,21 @@ def test_primary_mode_does_not_use_the_stereo_views_inner_joints(tmp_path, joint
     np.testing.assert_array_equal(finals[0], finals[1])
     assert verdicts[0]["kind"] == CONSISTENT and verdicts[1]["kind"] == FAILED, verdicts
     assert "in the held-out view cam1, the elbows and shoulders miss their keypoints" in verdicts[1]["line"]
+
+
+def test_views_whose_keypoints_do_not_meet_in_3d_fail():
+    """The stereo camera's calibration tilted by 10 degrees (the keypoints are the true camera's): the
+    views' own triangulation misses them by far more than a detector's error, whatever the track."""
+    from tracker.geometry.camera import Camera
+
+    _, X, uv, cams = _scene()
+    good = _judge(X, uv, cams)
+    assert good.figures["triangulation_px"] < 2.0          # 1 px of noise per coordinate
+    a = np.radians(10.0)
+    tilt = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    c = cams[1]
+    wrong = [cams[0], Camera(c.name, c.K, c.dist, tilt @ c.R, tilt @ c.t, c.size_wh)]
+    v = _judge(X, uv, wrong)
+    longest = max(c.size_wh)
+    assert v.kind == FAILED and v.reasons[0].startswith("the views' keypoints do not meet in 3D"), v
+    assert v.figures["triangulation_px"] > 0.04 * longest

@@ -5,6 +5,10 @@ the track was not fitted to, or with what the configuration promised:
 
 - **scale**: L at the edge of the window the height range allows: the person may be outside the
   range (doubtful; the height the data point to is named).
+- **the views agree**: the views' own triangulation of their keypoints misses them, median over
+  the frames, by more than ``FIT_MIN_IMAGE_SHARE`` of the image (twice a detector's largest
+  errors): the keypoints of the views do not meet in 3D, so the calibration, the views' names or
+  their synchronisation do not match the recording (failed; nothing the track does can fix it).
 - **coverage**: the share of the frames with keypoints that the final track estimates
   (doubtful under ``COVERAGE_DOUBTFUL``, failed under ``COVERAGE_FAILED``).
 - **fit**: per frame, the final track's reprojection in the views the mode fits (all-views: every
@@ -180,6 +184,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     figures: dict = {"estimated_share": _r(share)}
     if scale_line:
         found.append((DOUBTFUL, scale_line))
+    if need.any():
+        found += _views_agree(cams, tri_all[need], figures)
     if share < COVERAGE_DOUBTFUL:
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
@@ -245,6 +251,19 @@ def triangulated_height_cm(tri: np.ndarray, shoulder_m_at_L1: float) -> float | 
     if w.size < 10 or not shoulder_m_at_L1 > 0:
         return None
     return _r(180.0 * float(np.median(w)) / float(shoulder_m_at_L1))
+
+
+def _views_agree(cams: Sequence[Camera], tri_miss: np.ndarray, figures: dict) -> list[tuple[str, str]]:
+    """Failed when the views' own triangulation misses the keypoints (``tri_miss``: per frame, px) by
+    more than ``FIT_MIN_IMAGE_SHARE`` of the longest image side, median over the frames."""
+    longest = max(max(c.size_wh) for c in cams)
+    miss = float(np.median(tri_miss))
+    figures["triangulation_px"] = _r(miss)
+    if miss <= FIT_MIN_IMAGE_SHARE * longest:
+        return []
+    return [(FAILED, f"the views' keypoints do not meet in 3D: their own triangulation misses them by {miss:.0f} px "
+                     f"median, {100 * miss / longest:.0f} % of the image (a detector's errors stay under 2.5 %): check "
+                     "the calibration, the views' names and that the videos are synchronised")]
 
 
 def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list[tuple[str, str]]:
