@@ -117,3 +117,14 @@ def test_report_carries_the_weighted_bone_spread():
     noisy = estimate_proportions_from_points(_depth_noise(sk, 0.30, 3))
     assert 0.0 < clean.bone_rel_spread < 0.1
     assert noisy.bone_rel_spread > 0.45
+
+
+def test_the_summary_says_when_the_scale_is_the_priors():
+    # a narrow rig's triangulated bones (L 1.33 +-35 %) weigh less than the prior (+-11 %): said, with both
+    from tracker.choose.body_model import prior_scale_note
+
+    note = prior_scale_note(1.33, 0.35, ScalePrior())
+    assert note.startswith("the body scale is mostly the prior's") and "L = 1.33 +-35 %" in note
+    assert "0.86 +-11 %" in note
+    assert prior_scale_note(0.81, 0.03, ScalePrior()) == ""     # a wide rig's bones: measured
+    assert prior_scale_note(1.33, 0.35, None) == ""             # no prior: nothing to say

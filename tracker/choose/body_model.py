@@ -26,6 +26,7 @@ from tracker.types import FrameCandidates
 
 if TYPE_CHECKING:
     from tracker.choose.proportions import ProportionsReport
+    from tracker.choose.scale_prior import ScalePrior
 
 log = logging.getLogger(__name__)
 
@@ -174,11 +175,24 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
     return BodyModel(props, L, source="calibrated", identified=identified, notes=tuple(notes)), None
 
 
-def all_views_body(report: ProportionsReport) -> BodyModel:
+def all_views_body(report: ProportionsReport, prior: ScalePrior | None = None) -> BodyModel:
     """All-views' body model from the proportions calibrated on the triangulated joints: the
     candidates keep those joints' own scale (``L_data``, where their chains close), with its
-    log 1-sigma and the bones' spread for the scale prior and the sequence fit."""
+    log 1-sigma and the bones' spread for the scale prior and the sequence fit. A note says so
+    when the scale ``prior`` weighs more than the data (:func:`prior_scale_note`)."""
     L_data = float(report.L if report.L_data is None else report.L_data)
+    note = prior_scale_note(L_data, report.L_data_log_std, prior)
     return BodyModel(report.proportions, L_data if np.isfinite(L_data) else None,
                      L_log_std=report.L_data_log_std, source="calibrated", identified=report.identified,
-                     bone_rel_spread=report.bone_rel_spread)
+                     bone_rel_spread=report.bone_rel_spread, notes=(note,) if note else ())
+
+
+def prior_scale_note(L_data: float, L_log_std: float | None, prior: ScalePrior | None) -> str:
+    """"" or, when the triangulated bones' scale ``L_data`` (log 1-sigma ``L_log_std``) is weaker
+    evidence than the scale ``prior`` (a narrow rig's depth noise), a clause saying that the body
+    scale, and the height the summary prints, are mostly the prior's (an adult's), not measured."""
+    if prior is None or L_log_std is None or not (np.isfinite(L_data) and L_log_std > prior.log_std):
+        return ""
+    return (f"the body scale is mostly the prior's (an adult's), not measured: the triangulated bones give "
+            f"L = {L_data:.2f} +-{100 * L_log_std:.0f} % (their depth noise) against the prior's "
+            f"{prior.median_L:.2f} +-{100 * prior.log_std:.0f} %")

@@ -237,7 +237,8 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
                                         prior=prior, more_unary=depth_cost,
                                         map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
     elif calibrate and report is not None:
-        body = replace(all_views_body(report), notes=evidence.notes)
+        body = all_views_body(report, body_scale_prior(cfg))
+        body = replace(body, notes=evidence.notes + body.notes)
     if not (calibrate and (report is not None or primary_mode)):
         return _Decided(body, cparams, None, stream_cands, report, depth_cost)
     cparams = replace(cparams, proportions=body.proportions)
