@@ -243,3 +243,19 @@ def test_cli_errors_name_the_option(source, tmp_path, capsys):
     assert main(["semireal", str(tmp_path), str(tmp_path / "x"), "--side", "cam_01"]) == 1
     assert "expected exactly one calibration *.toml" in capsys.readouterr().err
 
+
+
+def test_a_rig_written_again_keeps_no_frames_of_the_earlier_one(source, tmp_path, capsys):
+    """Written twice in one folder, the second with fewer frames: only its frames are there; a reference
+    shorter than the keypoints is said in the headline instead of comparing fewer frames in silence."""
+    rig = VirtualRig("cam_01", baseline_m=0.1, distance_m=2.0, rho=0.7)
+    write_semireal(make_semireal(source, rig, seed=1), tmp_path / "rig")
+    cfg_path = write_semireal(make_semireal(source, rig, seed=1), tmp_path / "rig", frames=40)
+    assert len(list((tmp_path / "rig" / "pose" / "left_json").glob("*.json"))) == 40
+    full = write_semireal(make_semireal(source, rig, seed=1), tmp_path / "full")
+    (tmp_path / "full" / "reference.trc").write_bytes((tmp_path / "rig" / "reference.trc").read_bytes())
+    assert cfg_path.exists()
+    rc = main(["run", str(full), "--no-images", "--no-progress", "--online", "--out", str(tmp_path / "r.rrd"),
+               "--no-export"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "vs reference (it has 40 of the 100 frames)" in text, text

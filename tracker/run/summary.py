@@ -172,6 +172,7 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         s["online_frames_flagged"], s["online_flags"] = flag_counts(online_flags(result))
     ref = load_reference(cfg, n)
     if ref is not None:
+        s["reference_frames"] = int(np.isfinite(ref).any(axis=(1, 2)).sum())   # frames the errors can cover
         err = {"online": nan_stat(np.nanmedian, arm_errors_mm(result.online, ref))}
         if result.offline is not None:
             err["offline"] = nan_stat(np.nanmedian, arm_errors_mm(result.offline, ref))
@@ -264,7 +265,9 @@ def headline(s: dict) -> str:
     if med is not None:
         p90 = (s.get("p90_error_mm") or {}).get(key) or {}
         cover = "" if est is None or est == n else f"; estimated in {est} of {n} frames"
-        return (f"{_track_name(s)}: elbows/shoulders {_stat_pair(med, p90, 'elbows+shoulders')} vs reference; "
+        nref = s.get("reference_frames", n)
+        of = "" if nref >= n else f" (it has {nref} of the {n} frames)"
+        return (f"{_track_name(s)}: elbows/shoulders {_stat_pair(med, p90, 'elbows+shoulders')} vs reference{of}; "
                 f"wrists {_stat_pair(med, p90, 'wrists')}{cover}")
     if est is None:
         return f"{_track_name(s)}: no reference to measure its error against"

@@ -595,8 +595,8 @@ def write_semireal(rec: SemiRealRecording, out_dir: str | os.PathLike, *, name: 
 
     Parameters
     ----------
-    out_dir : folder (created): ``calibration.toml`` (the virtual rig, world -> camera),
-        ``pose/<view>_json/<view>.NNNN.json`` (OpenPose BODY_25B: the nine keypoints the tracker
+    out_dir : folder (created; an earlier recording's frames there are removed): ``calibration.toml``
+        (the virtual rig, world -> camera), ``pose/<view>_json/<view>.NNNN.json`` (OpenPose BODY_25B: the nine keypoints the tracker
         reads, the others unseen; full float precision), ``reference.trc`` (the reference joints,
         Neck = the shoulders' midpoint, and the eyes and nose; Y up), ``semireal.json`` (how it was
         made) and ``recording.toml`` (keypoints only, primary mode, ``[reference]`` set).
@@ -617,6 +617,8 @@ def write_semireal(rec: SemiRealRecording, out_dir: str | os.PathLike, *, name: 
     for v, cam in enumerate(rec.cameras):
         d = out / "pose" / f"{cam.name}_json"
         d.mkdir(parents=True, exist_ok=True)
+        for old in d.glob(f"{cam.name}.*.json"):   # an earlier recording's frames: never read beside these
+            old.unlink()
         for t in range(T):
             (d / f"{cam.name}.{t:0{width}d}.json").write_text(_person_json(rec.uv_px[v, t], rec.conf[v, t]),
                                                                encoding="utf-8")
