@@ -777,3 +777,26 @@ def test_a_signal_during_the_last_frame_stops_the_run_before_the_offline_pass(kp
     assert res.offline is None or not np.isfinite(np.asarray(res.offline)).any()
     full = run(cfg, offline=True, images=False, max_frames=n)
     assert not full.interrupted and np.isfinite(np.asarray(full.offline)).any()
+
+
+def test_a_video_size_unlike_the_calibrations_is_said_without_images(tmp_path):
+    """The calibration says 10 px wider than the videos: said whether or not the run reads images."""
+    from dataclasses import replace as dc_replace
+
+    from tracker.geometry.camera import Camera
+    from tracker.io.calibration import save_toml_calibration
+    from tracker.run.recording import Recording
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=6), pixel_noise_px=0.5, seed=3)
+    path = write_recording(seq, tmp_path / "rec", images=True, name="sizes")
+    cams = load_config(path).load_cameras()
+    wider = [Camera(c.name, c.K, c.dist, c.R, c.t, (c.size_wh[0] + 10, c.size_wh[1])) for c in cams.values()]
+    save_toml_calibration(load_config(path).cameras.calibration, wider)
+    cfg = load_config(path)
+    assert {c.size_wh for c in cfg.load_cameras().values()} == {(650, 480)}
+    cfg = dc_replace(cfg, measurements=dc_replace(cfg.measurements, wrists="keypoints"))
+    for need_images in (True, False):
+        rec = Recording(cfg, need_images=need_images)
+        said = [w for w in rec.warnings if "differs from the calibration" in w]
+        rec.close()
+        assert len(said) == (2 if need_images else len(cfg.video.paths)), rec.warnings

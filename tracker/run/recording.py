@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from tracker.errors import ConfigError
+from tracker.errors import ConfigError, MediaError
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
 from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
@@ -93,8 +93,7 @@ class Recording:
     def __init__(self, cfg: RecordingConfig, *, need_images: bool, out_dir=None, progress: bool = False) -> None:
         """``out_dir`` (``keypoints.format = "detect"``): the outputs' folder, where the detections are
         written and reused (default ``RecordingConfig.outputs_dir``); ``progress``: the detection's."""
-        from tracker.io.calibration import check_image_size
-        from tracker.io.frames import check_frame_counts, open_frames
+        from tracker.io.frames import open_frames
         from tracker.io.keypoints import open_keypoints
 
         self.cfg = cfg
@@ -137,13 +136,33 @@ class Recording:
             pair = (cfg.cameras.primary, cfg.cameras.stereo)
             vids = {v: p for v, p in cfg.video.paths.items() if v in pair}
             self.frames = open_frames(vids, tuple(vids))
-            for v, src in self.frames.items():
-                msg = check_frame_counts(len(src), lens[v], v)
-                if msg:
-                    self.warnings.append(msg)
-                msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
-                if msg:
-                    self.warnings.append(msg)  # already logged by check_image_size
+            self._check_videos(self.frames, lens)
+        elif cfg.video.paths:   # no image is read, but a video whose size does not match is still said
+            try:
+                seen = open_frames(cfg.video.paths, self.views)
+            except MediaError as exc:   # not needed by this run: said, not fatal
+                self.warnings.append(f"{exc}; its image size is not checked")
+                log.warning(self.warnings[-1])
+                seen = {}
+            try:
+                self._check_videos(seen, lens, counts=False)
+            finally:
+                for src in seen.values():
+                    src.close()
+
+    def _check_videos(self, sources: dict, lens: dict[str, int], counts: bool = True) -> None:
+        """Each video's image size against the calibration's and (``counts``: its images are read) its
+        frame count against its keypoints' (logged, and kept in ``warnings``)."""
+        from tracker.io.calibration import check_image_size
+        from tracker.io.frames import check_frame_counts
+
+        for v, src in sources.items():
+            msg = check_frame_counts(len(src), lens[v], v) if counts else None
+            if msg:
+                self.warnings.append(msg)
+            msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
+            if msg:
+                self.warnings.append(msg)  # already logged by check_image_size
 
     def read(self, t: int) -> tuple[dict, dict, list[str]]:
         """Frame ``t``'s keypoints per view ((9, 2) px, (9,) confidence), images per view (None:
