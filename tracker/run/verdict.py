@@ -159,7 +159,8 @@ def _r(v: float) -> float:
 
 def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
-          scale_line: str = "", max_vergence_deg: float = 20.0, shoulder_m_at_L1: float | None = None) -> Verdict:
+          scale_line: str = "", max_vergence_deg: float = 20.0, shoulder_m_at_L1: float | None = None,
+          height_range_cm: Sequence[float] | None = None, height_margin: float = 0.15) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -169,7 +170,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     comparison); scale_line : :func:`run.summary.scale_reason` ("" when L is inside its window);
     max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``);
     shoulder_m_at_L1 : the run's shoulder width at L = 1, metres (the held-out clause then names the
-    height the views' own triangulation points to; None: it does not).
+    height the views' own triangulation points to, ``L x 180 cm`` to ``height_margin`` more, and
+    whether it lies outside ``height_range_cm`` (min, max); None: it does not).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
@@ -199,8 +201,9 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((kind, why))
         ranges += rs
         if held_out is not None:
+            height = (shoulder_m_at_L1, height_range_cm, height_margin)
             more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
-                                                            pixel_noise_px, shoulder_m_at_L1, tri)
+                                                            pixel_noise_px, height, tri)
             found += more
             ranges += rs
         if primary_mode:
@@ -212,12 +215,13 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
 
 
 def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
-                    shoulder_m_at_L1: float | None, tri: np.ndarray):
+                    height: tuple, tri: np.ndarray):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
-    triangulation points to (``shoulder_m_at_L1``: the shoulder width at L = 1, metres; None: not
-    said); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``: :func:`views_triangulation`.
+    triangulation points to (``height``: the shoulder width at L = 1, metres, or None: not said; the
+    configured range, cm, or None; the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are
+    listed. ``tri``: :func:`views_triangulation`.
     Returns (findings, ranges, figures)."""
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
@@ -232,13 +236,25 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
                               f"{fig['median_px']:.0f} px median, {fig['median_px'] / fig['floor_px']:.0f} x the "
                               "views' own triangulation"))
     if fig["q"] is not None and fig["q"] > HELD_OUT_Q_DOUBTFUL:
-        height = ""
-        if shoulder_m_at_L1 is not None:
-            fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, shoulder_m_at_L1)
-            height = "" if h is None else f"; their own triangulation's shoulders point to L x 180 cm = {h:.0f} cm"
         found.append((DOUBTFUL, f"the held-out view {name} puts the elbows and shoulders {fig['q']:.1f} sigma from "
-                                f"the final track's depth (median; about 1 where they agree){height}"))
+                                f"the final track's depth (median; about 1 where they agree)"
+                                + _height_clause(tri, *height, fig)))
     return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
+
+
+def _height_clause(tri: np.ndarray, shoulder_m_at_L1: float | None, range_cm, margin: float, fig: dict) -> str:
+    """"; their own triangulation's shoulders point to a-b cm (...)[, outside the configured ...]", or ""."""
+    if shoulder_m_at_L1 is None:
+        return ""
+    fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, shoulder_m_at_L1)
+    if h is None:
+        return ""
+    top = h * (1.0 + margin)
+    out = (f"; their own triangulation's shoulders point to a person of {h:.0f}-{top:.0f} cm (L x 180 cm, or up "
+           f"to {100 * margin:.0f} % more)")
+    if range_cm is not None and (top < range_cm[0] or h > range_cm[1]):
+        out += f", outside the configured {range_cm[0]:g}-{range_cm[1]:g} cm"
+    return out
 
 
 def triangulated_height_cm(tri: np.ndarray, shoulder_m_at_L1: float) -> float | None:
