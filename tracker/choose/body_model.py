@@ -160,8 +160,9 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
         props, L = pick.proportions, float(pick.L)
         log.info("primary-mode scale: %s, L %.4f", props, L)
         if arms is not None:
-            notes.append("the measured bones " + ("chosen" if props == arms else "not chosen")
-                         + (" (the width's L closes too few frames: not used)" if with_width is None else ""))
+            notes.append("the measured bones " + ("chosen" if props == arms else "not chosen"))
+        if with_width is None and width_m is not None:   # its own clause: it is about the width, not the bones
+            notes.append("the shoulder width not used (its L lies outside the window or closes too few frames)")
         source = ("measured-bones" if arms is not None and props == arms else
                   "calibrated" if report is not None and props == report.proportions else "defaults")
         notes.append("proportions used: " + _SOURCE_LABEL[source])
