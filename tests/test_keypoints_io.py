@@ -351,3 +351,12 @@ def test_shared_trc_reprojects_near_detections(shared):
         err = np.array(err)
         # the README: a few px to about 20 px; medians measured 6 to 10 px
         assert np.nanmedian(err) < 15.0, (view, np.nanmedian(err))
+
+
+def test_a_view_folder_error_names_its_config_key(tmp_path):
+    (tmp_path / "empty").mkdir()
+    cfg = SimpleNamespace(format="openpose", paths={"cam_02": tmp_path / "empty"}, model="BODY_25B",
+                          min_confidence=0.3)
+    with pytest.raises(KeypointsError) as ei:
+        open_keypoints(cfg, ["cam_02"])
+    assert str(ei.value) == f"{tmp_path / 'empty'}: keypoints.paths.cam_02: no numbered OpenPose *.json files"

@@ -11,8 +11,7 @@ class TrackerError(Exception):
     """Base class: bad input a user can fix. ``str()`` is a one-line message."""
 
     def __init__(self, message: str, *, path: object | None = None, field: str | None = None):
-        self.path = None if path is None else str(path)
-        self.field = field
+        self.message, self.path, self.field = message, None if path is None else str(path), field
         parts = []
         if self.path:
             parts.append(self.path)

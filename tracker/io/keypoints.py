@@ -504,7 +504,12 @@ def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | N
         for v in views:
             if v not in paths:
                 raise KeypointsError(f"no keypoint folder for view {v!r}", field=f"keypoints.paths.{v}")
-            out[v] = OpenPoseSequence(paths[v], cfg.model, cfg.min_confidence)
+            try:
+                out[v] = OpenPoseSequence(paths[v], cfg.model, cfg.min_confidence)
+            except KeypointsError as exc:
+                if exc.field:
+                    raise
+                raise KeypointsError(exc.message, path=exc.path, field=f"keypoints.paths.{v}") from None
         return out
     if cfg.format == "csv":
         if cfg.csv is None:
