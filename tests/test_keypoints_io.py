@@ -360,3 +360,16 @@ def test_a_view_folder_error_names_its_config_key(tmp_path):
     with pytest.raises(KeypointsError) as ei:
         open_keypoints(cfg, ["cam_02"])
     assert str(ei.value) == f"{tmp_path / 'empty'}: keypoints.paths.cam_02: no numbered OpenPose *.json files"
+
+
+def test_garbage_pixels_are_unseen_and_said(tmp_path):
+    uv, conf = body(400.0), np.full(9, 0.8)
+    bad = uv.copy()
+    bad[1] = (1e12, -1e12)                        # RElbow at 1e12 px, confident
+    write_frames(tmp_path / "v", [[person("BODY_25B", uv, conf)], [person("BODY_25B", bad, conf)]])
+    seq = OpenPoseSequence(tmp_path / "v", "BODY_25B", 0.3)
+    seq.read(0)
+    assert seq.last_issue is None
+    got_uv, got_conf = seq.read(1)
+    assert np.isnan(got_uv[1]).all() and got_conf[1] == 0.0 and np.isfinite(got_uv[[0, 2]]).all()
+    assert seq.last_issue == ("keypoints beyond 1e+06 px or not finite", "cam01.0001.json")

@@ -140,6 +140,15 @@ def _to_record(kp: np.ndarray, model: str, min_confidence: float) -> tuple[np.nd
     return uv, conf
 
 
+def _garbage_rows(kp: np.ndarray, model: str) -> int:
+    """How many of the record's keypoints (``kp`` (n_model, 3)) claim a confidence but sit beyond
+    ``MAX_PIXEL`` or are not finite (:func:`_to_record` reads them as unseen)."""
+    sel = kp[_MODEL_ROWS[model]]
+    with np.errstate(invalid="ignore"):
+        bad = (sel[:, 2] > 0.0) & ~np.all(np.abs(sel[:, :2]) < MAX_PIXEL, axis=1)
+    return int(bad.sum())
+
+
 #: the rows of each model's keypoints that make the record, as index arrays
 _MODEL_ROWS = {m: np.array(rows) for m, (_, rows) in MODELS.items()}
 _NUMBER_TYPES = {int, float}
@@ -259,6 +268,8 @@ class OpenPoseSequence:
         if not kps:
             log.debug("%s: no people; keypoints unseen", path)
             self.last_issue = ("no people", path.name)
+        elif any(_garbage_rows(kp, self.model) for kp in kps):   # read as unseen: said, not silent
+            self.last_issue = (f"keypoints beyond {MAX_PIXEL:g} px or not finite", path.name)
         return [_to_record(kp, self.model, self.min_confidence) for kp in kps]
 
     def _choose(self, recs: list[tuple[np.ndarray, np.ndarray]]) -> int:
