@@ -191,3 +191,18 @@ def test_views_whose_keypoints_do_not_meet_in_3d_fail():
     longest = max(c.size_wh)
     assert v.kind == FAILED and v.reasons[0].startswith("the views' keypoints do not meet in 3D"), v
     assert v.figures["triangulation_px"] > 0.04 * longest
+
+
+def test_the_depth_precision_follows_the_baseline():
+    """The views' own triangulation's depth 1-sigma at the keypoints' noise: a 5 cm baseline fixes the
+    depth about 6 x worse than a 30 cm one at the same distance (depth sigma ~ Z^2 / (f b))."""
+    from tracker.run.summary import depth_line
+
+    figs = {}
+    for b in (0.3, 0.05):
+        _, X, uv, cams = _scene(baseline_m=b)
+        figs[b] = _judge(X, uv, cams).figures["depth_sigma_mm"]
+    assert 4.0 < figs[0.05] / figs[0.3] < 8.0, figs
+    line = depth_line({"verdict_detail": {"figures": {"depth_sigma_mm": 31.4}}})
+    assert line.startswith("depth: the cameras fix the elbows' and shoulders' depth to +-31 mm (1-sigma")
+    assert depth_line({"verdict_detail": {"figures": {}}}) == ""

@@ -142,8 +142,7 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
                  scale_line=scale_reason(summary), shoulder_m_at_L1=float(result.proportions.chain_m()[2]),
-                 max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_range_cm=summary.get("height_range_cm"),
-                 height_margin=params.cparams.L_margin)
+                 max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=params.cparams.L_margin)
 
 
 def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:

@@ -324,6 +324,15 @@ def _tracks_in_order(s: dict, figures: dict) -> list[str]:
     return ([key] if key in figures else []) + [t for t in figures if t != key]
 
 
+def depth_line(s: dict) -> str:
+    """How well the cameras fix the depth (the verdict's ``depth_sigma_mm``), or ""."""
+    depth = ((s.get("verdict_detail") or {}).get("figures") or {}).get("depth_sigma_mm")
+    if depth is None:
+        return ""
+    return (f"depth: the cameras fix the elbows' and shoulders' depth to +-{depth:.0f} mm (1-sigma of their own "
+            "triangulation at the keypoints' noise, median)")
+
+
 def format_summary(s: dict) -> str:
     """The printed summary: the recording, the final track's figure (:func:`headline`), L and the
     proportions, then modes, flags, hands, uncertain frames, the fit per view, the other tracks'
@@ -332,6 +341,8 @@ def format_summary(s: dict) -> str:
     lines.append("  " + headline(s))
     if s.get("verdict"):
         lines.append("  " + s["verdict"])
+    if depth_line(s):
+        lines.append("  " + depth_line(s))
     lines += ["  " + ln for ln in _scale_lines(s)]
     lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
     lines += ["  " + ln for ln in _flag_lines(s)]

@@ -160,7 +160,7 @@ def _r(v: float) -> float:
 def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
           scale_line: str = "", max_vergence_deg: float = 20.0, shoulder_m_at_L1: float | None = None,
-          height_range_cm: Sequence[float] | None = None, height_margin: float = 0.15) -> Verdict:
+          height_margin: float = 0.15) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -170,8 +170,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     comparison); scale_line : :func:`run.summary.scale_reason` ("" when L is inside its window);
     max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``);
     shoulder_m_at_L1 : the run's shoulder width at L = 1, metres (the held-out clause then names the
-    height the views' own triangulation points to, ``L x 180 cm`` to ``height_margin`` more, and
-    whether it lies outside ``height_range_cm`` (min, max); None: it does not).
+    height the views' own triangulation points to, ``L x 180 cm`` to ``height_margin`` more; None:
+    it does not).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
@@ -192,6 +192,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
     if len(cams) >= 2 and need.any():
+        figures["depth_sigma_mm"], _ = depth_precision(cams, uv_px, tri, cams[fit_views[0]].forward)
         floor = np.maximum(tri_all, pixel_noise_px)
         fitted = _view_misses(cams, uv_px, final, fit_views, KEYPOINT_JOINTS)
         min_px = FIT_MIN_IMAGE_SHARE * max(max(cams[v].size_wh) for v in fit_views)
@@ -201,7 +202,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((kind, why))
         ranges += rs
         if held_out is not None:
-            height = (shoulder_m_at_L1, height_range_cm, height_margin)
+            height = (shoulder_m_at_L1, height_margin)
             more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
                                                             pixel_noise_px, height, tri)
             found += more
@@ -220,8 +221,7 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
     triangulation points to (``height``: the shoulder width at L = 1, metres, or None: not said; the
-    configured range, cm, or None; the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are
-    listed. ``tri``: :func:`views_triangulation`.
+    keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``: :func:`views_triangulation`.
     Returns (findings, ranges, figures)."""
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
@@ -242,19 +242,20 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
     return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
 
 
-def _height_clause(tri: np.ndarray, shoulder_m_at_L1: float | None, range_cm, margin: float, fig: dict) -> str:
-    """"; their own triangulation's shoulders point to a-b cm (...)[, outside the configured ...]", or ""."""
+def _height_clause(tri: np.ndarray, shoulder_m_at_L1: float | None, margin: float, fig: dict) -> str:
+    """"; their own triangulation's shoulders point to a person of a-b cm (...)", or ""."""
     if shoulder_m_at_L1 is None:
         return ""
     fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, shoulder_m_at_L1)
     if h is None:
         return ""
-    top = h * (1.0 + margin)
-    out = (f"; their own triangulation's shoulders point to a person of {h:.0f}-{top:.0f} cm (L x 180 cm, or up "
-           f"to {100 * margin:.0f} % more)")
-    if range_cm is not None and (top < range_cm[0] or h > range_cm[1]):
-        out += f", outside the configured {range_cm[0]:g}-{range_cm[1]:g} cm"
-    return out
+    # no claim that the span lies outside the configured range: the span is in the run's own L
+    # convention, and a detector's shoulders sit further inside the joints than its chain (the shared
+    # take's OpenPose shoulders are 0.73 of the default skeleton's at the participant's height, its
+    # chain 0.83: scale_prior.KEYPOINT_CHAIN_FACTORS), so such a claim could be false; the summary's
+    # L line prints the configured range beside it
+    return (f"; their own triangulation's shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} cm "
+            f"(L x 180 cm, or up to {100 * margin:.0f} % more)")
 
 
 def triangulated_height_cm(tri: np.ndarray, shoulder_m_at_L1: float) -> float | None:
@@ -318,11 +319,9 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     if ok.sum() < 10:
         return {**none, "n": int(ok.sum())}, q_t
     X = tri[ok]                                                                 # (n, 3)
-    res = np.stack([np.linalg.norm(c.project(X) - uv[:, v][:, J][ok], axis=-1) for v, c in enumerate(cams)], axis=1)
-    noise = max(float(np.sqrt(2.0) * np.nanmedian(res)), 0.5)
     cam = cams[primary]
     d = cam.depth(P[ok]) - cam.depth(X)
-    sz = noise * _depth_sigma_per_px(cams, X, np.moveaxis(uv[:, :, J], 1, 2)[ok], cam.forward)
+    sz, noise = _depth_sigmas(cams, X, uv[:, :, J].transpose(0, 2, 1, 3)[ok], cam.forward)
     q = np.abs(d) / sz
     qa = np.full(ok.shape, np.nan)
     qa[ok] = q
@@ -331,6 +330,30 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     bias = float(np.median(d))
     return ({"bias_m": _r(bias), "spread_m": _r(1.4826 * np.median(np.abs(d - bias))), "q": _r(np.nanmedian(q)),
              "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
+
+
+def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, axis: np.ndarray,
+                    joints: Sequence[int] = INNER) -> tuple[float | None, float | None]:
+    """How well the views fix the elbows' and shoulders' depth: the median 1-sigma, mm, along
+    ``axis`` (3,) (the primary view's) of their own triangulation ``tri`` (:func:`views_triangulation`)
+    at the pixel noise its residuals show, and that noise (px); (None, None) under 10 points."""
+    J = list(joints)
+    X = np.asarray(tri)[:, J]
+    ok = np.isfinite(X).all(axis=-1)
+    if ok.sum() < 10:
+        return None, None
+    uv = np.asarray(uv_px, dtype=np.float64)[:, :, J].transpose(0, 2, 1, 3)[ok]    # (n, V, 2)
+    sz, noise = _depth_sigmas(list(cameras), X[ok], uv, axis)
+    return _r(1000.0 * float(np.nanmedian(sz))), _r(noise)
+
+
+def _depth_sigmas(cams: list, X: np.ndarray, uv: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float]:
+    """(n,) the triangulation's depth 1-sigma (m) along ``axis`` of the points ``X`` (n, 3) seen at
+    ``uv`` (n, V, 2) raw pixels, at a pixel noise of sqrt(2) x the median residual (the views'
+    independent noise; at least half a pixel), and that noise (px)."""
+    res = np.stack([np.linalg.norm(c.project(X) - uv[:, v], axis=-1) for v, c in enumerate(cams)], axis=1)
+    noise = max(float(np.sqrt(2.0) * np.nanmedian(res)), 0.5)
+    return noise * _depth_sigma_per_px(cams, X, uv, axis), noise
 
 
 def _depth_sigma_per_px(cameras: Sequence[Camera], X: np.ndarray, uv: np.ndarray, axis: np.ndarray) -> np.ndarray:
