@@ -85,8 +85,9 @@ def test_demo_summary_leads_with_the_final_track_and_names_each_track_once(demo_
     assert lines[0].startswith("recording demo: 60 frames"), r.stdout
     assert lines[1].startswith("  final track: elbows/shoulders "), r.stdout
     assert lines[2] == "  verdict: consistent", r.stdout
-    assert lines[3].startswith("  L = "), r.stdout
-    assert any(ln.startswith("  proportions (cm at L=1): ") for ln in lines[4:6]), r.stdout
+    assert lines[3].startswith("  depth: the cameras fix the elbows' and shoulders' depth to +-"), r.stdout
+    assert lines[4].startswith("  L = "), r.stdout
+    assert any(ln.startswith("  proportions (cm at L=1): ") for ln in lines[5:7]), r.stdout
     assert "smoothed" not in r.stdout
     assert not re.search(r"\boffline\b(?! choice)", "\n".join(ln for ln in lines if not ln.startswith("  time: ")))
     assert lines[-2].startswith("  recording: ") and lines[-1].startswith("  export: "), r.stdout

@@ -86,10 +86,10 @@ def test_two_videos_config_loads_with_the_defaults(take, capsys):
     assert cfg.views == ("cam_a", "cam_b")
     assert cfg.cameras.calibration == take / "data" / "take7" / "calibration.toml"
     assert dict(cfg.video.paths) == {c: take / "data" / "take7" / "videos" / f"{c}.mp4" for c in ("cam_a", "cam_b")}
-    assert cfg.measurements.joints == "primary"
+    assert cfg.measurements.joints == "auto"   # a narrow pair: chosen when the keypoints are read
     text = path.read_text()
     assert 'calibration = "data/take7/calibration.toml"' in text   # relative to the root, as load_config reads it
-    assert "# primary: 2 videos: the config's default" in text
+    assert "# auto: 2 videos of a narrow pair" in text
     assert "# read from cam_a.mp4" in text
 
 
@@ -111,7 +111,7 @@ def test_an_existing_file_is_reused_when_the_same_and_never_overwritten(take, ca
     first = qc.quick_config(_quick())
     assert qc.quick_config(_quick()) == first   # the same command again: the same file
     assert "config unchanged at recordings/take7.toml" in capsys.readouterr().out
-    edited = first.read_text().replace('joints = "primary"', 'joints = "all-views"')
+    edited = first.read_text().replace('joints = "auto"', 'joints = "all-views"')
     first.write_text(edited)
     second = qc.quick_config(_quick())
     assert second == Path("recordings") / "take7-2.toml" and first.read_text() == edited
@@ -286,9 +286,9 @@ def test_run_with_no_config_on_the_shared_take(tmp_path, monkeypatch, capsys):
 
 def test_two_videos_choose_the_mode_from_the_pair():
     """A wide pair (its views 20 degrees or more apart where their axes meet) takes all-views, a narrow
-    one primary; unknown (axes that do not meet in front) stays primary; --joints wins."""
+    one (or unknown: axes that do not meet in front) the default "auto"; --joints wins."""
     assert qc.choose_joints(2, None, 102.0)[0] == "all-views"
-    assert qc.choose_joints(2, None, 3.0)[0] == "primary"
-    assert qc.choose_joints(2, None, float("nan"))[0] == "primary"
+    assert qc.choose_joints(2, None, 3.0)[0] == "auto"
+    assert qc.choose_joints(2, None, float("nan"))[0] == "auto"
     assert qc.choose_joints(2, "primary", 102.0) == ("primary", "given by --joints")
     assert qc.choose_joints(3, None, 3.0)[0] == "all-views"

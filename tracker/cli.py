@@ -92,8 +92,8 @@ def _add_quick_config(r: argparse.ArgumentParser) -> None:
     q.add_argument("--fps", type=float, default=None, help="frame rate (default: the first video's)")
     q.add_argument("--primary", metavar="CAM", default=None, help="the primary view (default: the first video's)")
     q.add_argument("--stereo", metavar="CAM", default=None, help="its stereo partner (default: the second video's)")
-    q.add_argument("--joints", choices=("primary", "all-views"), default=None,
-                   help="measurements.joints (default: all-views with 3 or more videos, else primary)")
+    q.add_argument("--joints", choices=("auto", "primary", "all-views"), default=None,
+                   help="measurements.joints (default: all-views with 3 or more videos or a wide pair, else auto)")
 
 
 def _add_detect(sub: argparse._SubParsersAction) -> None:

@@ -155,7 +155,9 @@ KNOWN_BONES_L_WINDOW = 0.05
 class MeasurementsConfig:
     """``[measurements]``: what is measured and how.
 
-    joints : "primary" (elbows/shoulders from the primary view's rays) | "all-views".
+    joints : "auto" (``run.recording.auto_joints``: "all-views" where two or more views see most of
+        the elbows and shoulders, else "primary"; resolved when the recording opens) | "primary"
+        (elbows/shoulders from the primary view's rays) | "all-views".
     wrists : "keypoints" (two-view wrist keypoints) | "hands" (skin-colour hands in the videos).
     hand_depth : (a constant, a removed key) with ``wrists = "hands"``, how a hand's depth is
         measured: "auto" (``tracker.measure.hand_depth``: the patch matcher where the views' rays
@@ -191,7 +193,7 @@ class MeasurementsConfig:
         results are the same either way.
     """
 
-    joints: str = field(default="primary", metadata=_spec("str", choices=("primary", "all-views")))
+    joints: str = field(default="auto", metadata=_spec("str", choices=("auto", "primary", "all-views")))
     wrists: str = field(default="keypoints", metadata=_spec("str", choices=("keypoints", "hands")))
     hand_depth: ClassVar[str] = "auto"     # a removed key, a constant
     neck: str = field(default="auto", metadata=_spec("str", choices=("eyes", "shoulders", "auto", "none")))

@@ -85,6 +85,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     """
     if rec is None:
         rec = open_recording(cfg, images=images, recorded=sink is not None, progress=progress)
+    cfg = rec.cfg   # measurements.joints = "auto" resolved on the recording's keypoints
     params = make_params(cfg, rec.cameras, rec.views)
     T = rec.n_frames if max_frames is None else min(rec.n_frames, max_frames)
     result, timings = stream(rec, params, sink, keep=offline, images=images, n_frames=T, progress=progress,
@@ -274,6 +275,7 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
     solver_warmup.start()   # compiles (first run) or loads the solver while the recording opens
     rec = open_recording(cfg, images=images, recorded=out is not None,   # opened once: its warnings said once
                          out_dir=out.parent if out is not None else None, progress=progress)
+    cfg = rec.cfg   # measurements.joints = "auto" resolved
     sink = None
     try:
         if out is not None:

@@ -13,8 +13,8 @@ to ``recordings/<name>.toml`` (under the current directory), says so on stdout, 
   warning.
 - ``cameras.primary`` / ``stereo``: the first two cameras given (``--primary`` / ``--stereo``).
 - ``measurements.joints``: ``"all-views"`` with 3 or more videos, or 2 whose views are at least
-  ``FIT_MAX_VERGENCE_DEG`` apart where their optical axes meet (a wide pair); else the config's
-  default, primary (:func:`choose_joints`; the TOML says which and why in a comment).
+  ``FIT_MAX_VERGENCE_DEG`` apart where their optical axes meet (a wide pair); else ``"auto"``, the config's
+  default (:func:`choose_joints`; the TOML says which and why in a comment).
 - ``name``: the first video's folder, or its parent's when that folder has a generic name
   (``videos``, ``data``, ...), then the calibration's the same way (:func:`recording_name`).
 
@@ -165,9 +165,9 @@ def choose_joints(n_videos: int, given: str | None, vergence_deg: float = float(
         return "all-views", (f"2 videos {vergence_deg:.0f} deg apart where their axes meet: a wide pair, whose own "
                              "triangulation is better conditioned than one view's rays (all-views was the better "
                              'mode on all 12 ordered pairs of the shared take: benchmarks/README.md, "Issue 26")')
-    return "primary", ("2 videos: the config's default, the paper's method (one view's rays, the wrists' stereo "
-                       "depth), for a narrow stereo pair (its views less than "
-                       f"{FIT_MAX_VERGENCE_DEG:g} deg apart where their axes meet)")
+    return "auto", ("2 videos of a narrow pair (less than "
+                    f"{FIT_MAX_VERGENCE_DEG:g} deg apart where their axes meet): the default, chosen when the "
+                    "keypoints are read: all-views where both views see most of the elbows and shoulders, else primary")
 
 
 def pair_vergence_deg(a, b) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -55,21 +56,14 @@ KP_MIRROR = mirror_permutation(N_KEYPOINTS, KP_LR_PAIRS)
 FLIPS_NOTICE_READS = 20_000
 
 
-def find_source_flips(keypoints: dict, cameras: list, views: tuple[str, ...],
-                      min_confidence: float) -> dict[str, frozenset]:
-    """The frames (per view) whose left and right labels a keypoint source has swapped, found over
-    the whole take by ``measure.lr_flips.find_lr_flips`` (three views or more: each against the
-    others' triangulation; two: their agreement and each view's continuity); {} with one view.
-
-    keypoints : {view: sequence} with ``read_safe(t)`` -> ((9, 2) px, (9,) confidence, error) in
-    ``KEYPOINT_NAMES`` order. The sequences are read once here, then set back (``reset``: a reader
-    that follows one subject acquires again), so the streaming pass reads them as if first."""
-    if len(views) < 2:
-        return {}
+def read_all_keypoints(keypoints: dict, views: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Every frame of the views' keypoint sequences (``read_safe(t)`` -> ((9, 2) px, (9,) confidence,
+    error), ``KEYPOINT_NAMES`` order) as (V, T, 9, 2) raw pixels (NaN unseen or unreadable) and
+    (V, T, 9) confidences. The sequences are read once here, then set back (``reset``: a reader that
+    follows one subject acquires again), so the streaming pass reads them as if first."""
     T = max(len(keypoints[v]) for v in views)
     if T * len(views) >= FLIPS_NOTICE_READS:   # about 0.2 ms a frame and view for OpenPose JSON
-        notice("checking %d frames of %d views for left/right flips ...", T, len(views))
-    t0 = time.perf_counter()
+        notice("reading %d frames of %d views' keypoints (left/right flips, the measurement mode) ...", T, len(views))
     uv = np.full((len(views), T, N_KEYPOINTS, 2), np.nan)
     conf = np.zeros((len(views), T, N_KEYPOINTS))
     for i, v in enumerate(views):
@@ -80,6 +74,36 @@ def find_source_flips(keypoints: dict, cameras: list, views: tuple[str, ...],
                 uv[i, t], conf[i, t] = u, c
         if hasattr(src, "reset"):
             src.reset()
+    return uv, conf
+
+
+#: ``measurements.joints = "auto"``: all-views when two or more views see this share of the elbows and
+#: shoulders the views see (frame by frame, joint by joint): then most of them can be triangulated
+AUTO_ALL_VIEWS_SHARE = 0.5
+#: the elbows and shoulders in ``KEYPOINT_NAMES`` order
+KP_INNER = (1, 2, 3, 4)
+
+
+def auto_joints(uv: np.ndarray) -> tuple[str, float]:
+    """``measurements.joints = "auto"``'s mode from the views' keypoints ``uv`` (V, T, 9, 2) raw
+    pixels (NaN unseen): "all-views" when two views or more see at least ``AUTO_ALL_VIEWS_SHARE`` of
+    the elbows and shoulders seen at all, else "primary"; and that share. On every rig measured,
+    all-views had the lower median and worst decile (benchmarks/README.md, "Session 15")."""
+    seen = np.isfinite(uv[:, :, list(KP_INNER)]).all(axis=-1).sum(axis=0)     # (T, 4) views seeing each
+    share = float((seen >= 2).sum() / max(int((seen >= 1).sum()), 1))
+    return ("all-views" if uv.shape[0] >= 2 and share >= AUTO_ALL_VIEWS_SHARE else "primary"), share
+
+
+def find_source_flips(uv: np.ndarray, conf: np.ndarray, cameras: list, views: tuple[str, ...],
+                      min_confidence: float) -> dict[str, frozenset]:
+    """The frames (per view) whose left and right labels a keypoint source has swapped, found over
+    the whole take by ``measure.lr_flips.find_lr_flips`` (three views or more: each against the
+    others' triangulation; two: their agreement and each view's continuity); {} with one view.
+
+    uv, conf : :func:`read_all_keypoints` of the views."""
+    if len(views) < 2:
+        return {}
+    t0 = time.perf_counter()
     swapped, _ = find_lr_flips(cameras, uv, conf, min_confidence=min_confidence, decide=KP_DECIDE_PAIRS)
     out = {v: frozenset(int(t) for t in np.flatnonzero(swapped[i])) for i, v in enumerate(views)}
     log.debug("left/right flips checked in %.2f s: %s", time.perf_counter() - t0,
@@ -115,9 +139,21 @@ class Recording:
         # the frames whose left/right labels are swapped back, flagged lr-swap:<view>: the detection stage
         # stored them swapped back; any other source's are found across the views now, swapped as read
         self.swap_on_read = cfg.keypoints.format != "detect"
-        self.lr_swapped = (find_source_flips(self.keypoints, [self.cameras[v] for v in self.views], self.views,
-                                             cfg.keypoints.min_confidence) if self.swap_on_read else
+        auto = cfg.measurements.joints == "auto"
+        every = (read_all_keypoints(self.keypoints, self.views)
+                 if auto or (self.swap_on_read and len(self.views) >= 2) else None)
+        self.lr_swapped = (find_source_flips(*every, [self.cameras[v] for v in self.views], self.views,
+                                             cfg.keypoints.min_confidence) if self.swap_on_read and every is not None else
                            {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped})
+        #: ``measurements.joints = "auto"``: what it chose and why ("" when the config chose); the
+        #: recording's ``cfg`` holds the chosen mode, which every stage reads
+        self.joints_note = ""
+        if auto:
+            mode, share = auto_joints(every[0])
+            self.cfg = cfg = replace(cfg, measurements=replace(cfg.measurements, joints=mode))
+            self.joints_note = (f'measurements.joints = "auto": {mode} (two or more views see '
+                                f"{100 * share:.0f} % of the elbows and shoulders seen)")
+            log.info("%s", self.joints_note)
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
         self.warnings: list[str] = []

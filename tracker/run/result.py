@@ -48,6 +48,7 @@ class RunResult:
     hands: np.ndarray | None = None  # (T, 2, 3) measured hand centres (hand segment, offline runs), NaN unmeasured
     hand_model: object | None = None  # measurements.hand_segment = "auto": run.hand_model.HandModelChoice
     L_warmup: float | None = None  # the warm-up's body scale (before any online choice; the offline pass's start)
+    joints_note: str = ""  # measurements.joints = "auto": the mode it chose and why (run.recording.auto_joints)
     hand_outcomes: dict[str, int] = field(default_factory=dict)  # hands mode: stages.ImageMeasures.hand_outcomes counted
     sigma_m: np.ndarray | None = None  # (T, 7) the offline smoother's per-joint 1-sigma, metres (run.offline.OfflineTrack)
 

@@ -286,6 +286,7 @@ class StreamPass:
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
                          cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
                          keypoints_px=self.keypoints_px[:n], hand_outcomes=dict(self.hand_outcomes),
+                         joints_note=self.rec.joints_note,
                          L_warmup=None if self.setup is None else self.setup.L_ref)
 
 

@@ -167,6 +167,7 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "hand_model": None if result.hand_model is None else result.hand_model.line(),
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
         "interrupted": result.interrupted,
+        "joints_note": result.joints_note,
     }
     if offline:
         s["online_frames_flagged"], s["online_flags"] = flag_counts(online_flags(result))
@@ -343,6 +344,8 @@ def format_summary(s: dict) -> str:
         lines.append("  " + s["verdict"])
     if depth_line(s):
         lines.append("  " + depth_line(s))
+    if s.get("joints_note"):
+        lines.append("  " + s["joints_note"])
     lines += ["  " + ln for ln in _scale_lines(s)]
     lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
     lines += ["  " + ln for ln in _flag_lines(s)]
