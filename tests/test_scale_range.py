@@ -74,8 +74,8 @@ def test_primary_mode_finds_the_person_outside_the_range_doubtful(tmp_path):
     # and it names the height the views' own triangulation points to: outside the range, near the truth
     named = v["figures"]["held_out"]["height_cm_triangulated"]
     assert named < 150.0 and abs(named - 110.0) < 15.0, named
-    assert (f"their own triangulation's shoulders point to a person of {named:.0f}-{1.15 * named:.0f} cm "
-            "(L x 180 cm, or up to 15 % more)") in v["line"], v["line"]
+    assert (f"their own triangulation's arms and shoulders point to a person of {named:.0f}-{1.21 * named:.0f} "
+            "cm (L x 180 cm, or up to 21 % more)") in v["line"], v["line"]
 
 
 def test_a_person_inside_the_range_is_not_at_the_edge(tmp_path, caplog):

@@ -40,6 +40,10 @@ from tracker.errors import InputError
 STATURE_CM, STATURE_LOG_STD = 170.0, float(np.hypot(0.042, 0.038))
 #: keypoint chain / default chain at the same stature: the shared recording's OpenPose keypoints, synthetic bodies
 KEYPOINT_CHAIN_FACTORS = ((25.62 * 2 + 27.92 * 2 + 33.25) * 180.0 / 172.0 / 177.84, 1.0)
+#: how much taller than ``L x 180 cm`` a person may be whose keypoints sit inside the joints: the
+#: shared recording's OpenPose chain is 0.826 of the default skeleton's at its participant's height,
+#: so ``L x 180 cm`` up to 21 % more is the height span an L stands for (the summary's)
+KEYPOINT_HEIGHT_MARGIN = round(1.0 / min(KEYPOINT_CHAIN_FACTORS) - 1.0, 2)                              # 0.21
 DEFAULT_MEDIAN_L = round(STATURE_CM / 180.0 * float(np.sqrt(np.prod(KEYPOINT_CHAIN_FACTORS))), 3)        # 0.858
 DEFAULT_LOG_STD = round(float(np.hypot(STATURE_LOG_STD, 0.5 * abs(np.log(KEYPOINT_CHAIN_FACTORS[0])))), 3)  # 0.112
 

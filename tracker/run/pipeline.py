@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.choose.scale_prior import KEYPOINT_HEIGHT_MARGIN
 from tracker.errors import ConfigError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
 from tracker.measure.measurement import combined_sides, wrist_rays_seen
@@ -142,8 +143,9 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
-                 scale_line=scale_reason(summary), shoulder_m_at_L1=float(result.proportions.chain_m()[2]),
-                 max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=params.cparams.L_margin)
+                 scale_line=scale_reason(summary), chain_m_at_L1=float(np.sum(result.proportions.chain_m()[:3]
+                                                                              * [2.0, 2.0, 1.0])),
+                 max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN)
 
 
 def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:

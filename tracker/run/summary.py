@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.choose.scale_prior import KEYPOINT_HEIGHT_MARGIN
 from tracker.geometry.skeleton import JOINT_NAMES, Joint, Proportions
 from tracker.io.config import RecordingConfig
 from tracker.run.evaluation import TRACK_LABELS
@@ -149,10 +150,10 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "flags": counts,
         "L": round(result.L, 5) if np.isfinite(result.L) else None,
         "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
-        # the heights this L stands for, the configured range's quantity (the solver's window widens it by
-        # the keypoints' margin, CandidateParams.L_margin: a detector's chain is shorter than the body's)
+        # the heights this L stands for, the configured range's quantity: a detector's chain is shorter than
+        # the body's, by up to scale_prior.KEYPOINT_HEIGHT_MARGIN (measured on the shared take's OpenPose)
         "height_cm_span": (None if not np.isfinite(result.L) else
-                           [round(result.L * 180.0, 1), round(result.L * 180.0 * (1.0 + candidate_params(cfg).L_margin), 1)]),
+                           [round(result.L * 180.0, 1), round(result.L * 180.0 * (1.0 + KEYPOINT_HEIGHT_MARGIN), 1)]),
         **L_window_figures(result.L, cfg),
         "height_range_cm": [float(cfg.skeleton.height_min_cm), float(cfg.skeleton.height_max_cm)],
         "proportions_cm": _props(result.proportions),

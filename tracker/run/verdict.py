@@ -159,7 +159,7 @@ def _r(v: float) -> float:
 
 def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
-          scale_line: str = "", max_vergence_deg: float = 20.0, shoulder_m_at_L1: float | None = None,
+          scale_line: str = "", max_vergence_deg: float = 20.0, chain_m_at_L1: float | None = None,
           height_margin: float = 0.15) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
@@ -169,7 +169,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     view) or None; pixel_noise_px : the configured keypoint noise (the floor of every pixel
     comparison); scale_line : :func:`run.summary.scale_reason` ("" when L is inside its window);
     max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``);
-    shoulder_m_at_L1 : the run's shoulder width at L = 1, metres (the held-out clause then names the
+    chain_m_at_L1 : the run's keypoint chain (2 forearms, 2 upper arms, the shoulder width) at L = 1,
+        metres (the held-out clause then names the
     height the views' own triangulation points to, ``L x 180 cm`` to ``height_margin`` more; None:
     it does not).
     """
@@ -202,7 +203,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((kind, why))
         ranges += rs
         if held_out is not None:
-            height = (shoulder_m_at_L1, height_margin)
+            height = (chain_m_at_L1, height_margin)
             more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
                                                             pixel_noise_px, height, tri)
             found += more
@@ -242,32 +243,34 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
     return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
 
 
-def _height_clause(tri: np.ndarray, shoulder_m_at_L1: float | None, margin: float, fig: dict) -> str:
+def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, fig: dict) -> str:
     """"; their own triangulation's shoulders point to a person of a-b cm (...)", or ""."""
-    if shoulder_m_at_L1 is None:
+    if chain_m_at_L1 is None:
         return ""
-    fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, shoulder_m_at_L1)
+    fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, chain_m_at_L1)
     if h is None:
         return ""
-    # no claim that the span lies outside the configured range: the span is in the run's own L
-    # convention, and a detector's shoulders sit further inside the joints than its chain (the shared
-    # take's OpenPose shoulders are 0.73 of the default skeleton's at the participant's height, its
-    # chain 0.83: scale_prior.KEYPOINT_CHAIN_FACTORS), so such a claim could be false; the summary's
-    # L line prints the configured range beside it
-    return (f"; their own triangulation's shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} cm "
-            f"(L x 180 cm, or up to {100 * margin:.0f} % more)")
+    # no claim that the span lies outside the configured range: the margin is one take's detector's, and
+    # a narrow rig's triangulated bones carry its depth noise; the summary's L line prints the range beside it
+    return (f"; their own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
+            f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
 
 
-def triangulated_height_cm(tri: np.ndarray, shoulder_m_at_L1: float) -> float | None:
+#: the keypoint chain's bones as joint pairs: forearms, upper arms, the shoulder width
+CHAIN_BONES = ((Joint.R_WRIST, Joint.R_ELBOW), (Joint.L_WRIST, Joint.L_ELBOW), (Joint.R_ELBOW, Joint.R_SHOULDER),
+               (Joint.L_ELBOW, Joint.L_SHOULDER), (Joint.R_SHOULDER, Joint.L_SHOULDER))
+
+
+def triangulated_height_cm(tri: np.ndarray, chain_m_at_L1: float) -> float | None:
     """The height (``L x 180 cm``) the views' own triangulation (``tri``, :func:`views_triangulation`)
-    of the two shoulder keypoints points to: their median distance over the frames, metres, over the
-    shoulder width at L = 1 (``shoulder_m_at_L1``); None with fewer than 10 frames. On a narrow rig the
-    triangulated width carries the depth noise."""
-    w = np.linalg.norm(tri[:, Joint.R_SHOULDER] - tri[:, Joint.L_SHOULDER], axis=-1)
-    w = w[np.isfinite(w)]
-    if w.size < 10 or not shoulder_m_at_L1 > 0:
+    of the keypoints points to: the median over the frames of its chain (:data:`CHAIN_BONES`, metres)
+    over the run's chain at L = 1 (``chain_m_at_L1``); None with fewer than 10 frames. On a narrow rig
+    the triangulated bones carry the depth noise."""
+    chain = sum(np.linalg.norm(tri[:, a] - tri[:, b], axis=-1) for a, b in CHAIN_BONES)
+    chain = chain[np.isfinite(chain)]
+    if chain.size < 10 or not chain_m_at_L1 > 0:
         return None
-    return _r(180.0 * float(np.median(w)) / float(shoulder_m_at_L1))
+    return _r(180.0 * float(np.median(chain)) / float(chain_m_at_L1))
 
 
 def _views_agree(cams: Sequence[Camera], tri_miss: np.ndarray, figures: dict) -> list[tuple[str, str]]:
