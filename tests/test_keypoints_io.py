@@ -373,3 +373,18 @@ def test_garbage_pixels_are_unseen_and_said(tmp_path):
     got_uv, got_conf = seq.read(1)
     assert np.isnan(got_uv[1]).all() and got_conf[1] == 0.0 and np.isfinite(got_uv[[0, 2]]).all()
     assert seq.last_issue == ("keypoints beyond 1e+06 px or not finite", "cam01.0001.json")
+
+
+def test_views_whose_files_start_at_different_frame_numbers_are_aligned_by_number(tmp_path, caplog):
+    # cam_04's files start at frame 10: its frame t is frame number t there too, the first ten unseen
+    uv, conf = body(400.0), np.full(9, 0.8)
+    write_frames(tmp_path / "a", [[person("BODY_25B", uv + t, conf)] for t in range(20)])
+    write_frames(tmp_path / "b", [[person("BODY_25B", uv + t, conf)] for t in range(10, 20)], start=10)
+    cfg = SimpleNamespace(format="openpose", paths={"cam_01": tmp_path / "a", "cam_04": tmp_path / "b"},
+                          model="BODY_25B", min_confidence=0.3)
+    with caplog.at_level(logging.WARNING):
+        seqs = open_keypoints(cfg, ["cam_01", "cam_04"])
+    assert len(seqs["cam_01"]) == len(seqs["cam_04"]) == 20
+    assert np.isnan(seqs["cam_04"].read(3)[0]).all() and seqs["cam_04"].last_issue[0] == "no keypoint file"
+    assert np.array_equal(seqs["cam_04"].read(12)[0], seqs["cam_01"].read(12)[0])   # the same frame
+    assert any("cam_04 at 10; the others at 0" in r.getMessage() for r in caplog.records)

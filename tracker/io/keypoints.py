@@ -488,6 +488,26 @@ class ArraySequence:
             yield self.read(t)
 
 
+def align_frame_numbers(seqs: dict[str, OpenPoseSequence]) -> dict[str, OpenPoseSequence]:
+    """The views' file sequences on one frame numbering: a view whose files start at a later frame
+    number than another's starts at the earliest one, its first frames missing (read as unseen), so
+    that frame ``t`` is the same frame number in every view (within a view, gaps already are). Said
+    once when the views start at different numbers. Returns ``seqs`` (changed in place)."""
+    firsts = {v: int(s.frame_numbers[0]) for v, s in seqs.items()}
+    first = min(firsts.values(), default=0)
+    late = {v: f for v, f in firsts.items() if f > first}
+    for v in late:
+        last = int(seqs[v].frame_numbers[-1])
+        if last - first + 1 > MAX_FRAME:
+            raise KeypointsError(f"frame numbers span {first}..{last} with the other views', more than {MAX_FRAME} "
+                                 "frames", path=seqs[v].folder, field=f"keypoints.paths.{v}")
+        seqs[v].frame_numbers = np.arange(first, last + 1)
+    if late:
+        log.warning("the views' keypoint files start at different frame numbers (%s; the others at %d): aligned by "
+                    "frame number, their first frames unseen", ", ".join(f"{v} at {f}" for v, f in late.items()), first)
+    return seqs
+
+
 def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | None = None
                    ) -> dict[str, KeypointSequence]:
     """Open the keypoints of ``views`` as described by a ``config.KeypointsConfig``.
@@ -508,7 +528,7 @@ def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | N
             if v not in folders:
                 raise KeypointsError(f"no detected keypoints for view {v!r}", field=f"video.paths.{v}")
             found[v] = OpenPoseSequence(folders[v], DETECTED_MODEL, cfg.min_confidence)
-        return found
+        return align_frame_numbers(found)
     if cfg.format == "openpose":
         out: dict[str, KeypointSequence] = {}
         paths: Mapping[str, Path] = cfg.paths
@@ -521,7 +541,7 @@ def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | N
                 if exc.field:
                     raise
                 raise KeypointsError(exc.message, path=exc.path, field=f"keypoints.paths.{v}") from None
-        return out
+        return align_frame_numbers(out)
     if cfg.format == "csv":
         if cfg.csv is None:
             raise KeypointsError("format is csv but no file is given", field="keypoints.csv")
