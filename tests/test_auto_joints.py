@@ -6,7 +6,8 @@ import numpy as np
 
 from tracker.io.config import load_config
 from tracker.run.pipeline import run
-from tracker.run.recording import AUTO_ALL_VIEWS_SHARE, Recording, auto_joints
+from tracker.run.recording import Recording, auto_joints
+from tracker.run.verdict import TWO_VIEW_SHARE
 from tracker.synthetic.motion import MotionSpec
 from tracker.synthetic.rig import RigSpec
 from tracker.synthetic.writer import write_keypoints_only
@@ -25,7 +26,7 @@ def test_all_views_where_two_views_see_the_elbows_and_shoulders():
     half = uv.copy()
     half[1, :12, 1:5] = np.nan                       # seen twice in 8 of 20 frames: under half
     mode, share = auto_joints(half)
-    assert mode == "primary" and share == 0.4 < AUTO_ALL_VIEWS_SHARE
+    assert mode == "primary" and share == 0.4 < TWO_VIEW_SHARE
     assert auto_joints(uv[:1]) == ("primary", 0.0)   # one view: nothing to triangulate
 
 

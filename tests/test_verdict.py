@@ -206,3 +206,17 @@ def test_the_depth_precision_follows_the_baseline():
     line = depth_line({"verdict_detail": {"figures": {"depth_sigma_mm": 31.4}}})
     assert line.startswith("depth: the cameras fix the elbows' and shoulders' depth to +-31 mm (1-sigma")
     assert depth_line({"verdict_detail": {"figures": {}}}) == ""
+
+
+def test_where_one_view_sees_the_arms_primary_is_not_told_to_run_all_views():
+    """A wide pair (1.5 m at 2.5 m, about 33 degrees): primary is doubtful and told to run all-views,
+    unless the stereo view sees no elbow nor shoulder; all-views on those keypoints is doubtful."""
+    _, X, uv, cams = _scene(baseline_m=1.5)
+    assert any(r.startswith("primary mode on views") for r in _judge(X, uv, cams).reasons)
+    hidden = uv.copy()
+    hidden[:, 1, 1:5] = np.nan
+    v = _judge(X, hidden, cams)
+    assert not any("run all-views" in r for r in v.reasons) and v.figures["inner_two_view_share"] == 0.0, v
+    av = _judge(X, hidden, cams, primary=False)
+    assert av.kind == DOUBTFUL and any(r.startswith("two or more views see only 0 % of the elbows and shoulders")
+                                       for r in av.reasons), av

@@ -18,6 +18,7 @@ from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
 from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
 from tracker.run.progress import notice
+from tracker.run.verdict import TWO_VIEW_SHARE, two_view_share
 
 log = logging.getLogger(__name__)
 
@@ -77,21 +78,14 @@ def read_all_keypoints(keypoints: dict, views: tuple[str, ...]) -> tuple[np.ndar
     return uv, conf
 
 
-#: ``measurements.joints = "auto"``: all-views when two or more views see this share of the elbows and
-#: shoulders the views see (frame by frame, joint by joint): then most of them can be triangulated
-AUTO_ALL_VIEWS_SHARE = 0.5
-#: the elbows and shoulders in ``KEYPOINT_NAMES`` order
-KP_INNER = (1, 2, 3, 4)
-
-
 def auto_joints(uv: np.ndarray) -> tuple[str, float]:
     """``measurements.joints = "auto"``'s mode from the views' keypoints ``uv`` (V, T, 9, 2) raw
-    pixels (NaN unseen): "all-views" when two views or more see at least ``AUTO_ALL_VIEWS_SHARE`` of
-    the elbows and shoulders seen at all, else "primary"; and that share. On every rig measured,
-    all-views had the lower median and worst decile (benchmarks/README.md, "Session 15")."""
-    seen = np.isfinite(uv[:, :, list(KP_INNER)]).all(axis=-1).sum(axis=0)     # (T, 4) views seeing each
-    share = float((seen >= 2).sum() / max(int((seen >= 1).sum()), 1))
-    return ("all-views" if uv.shape[0] >= 2 and share >= AUTO_ALL_VIEWS_SHARE else "primary"), share
+    pixels (NaN unseen): "all-views" when two views or more see at least ``verdict.TWO_VIEW_SHARE`` of
+    the elbows and shoulders seen at all (:func:`verdict.two_view_share`), else "primary"; and that
+    share. On every rig measured, all-views had the lower median and worst decile
+    (benchmarks/README.md, "Session 15")."""
+    share = two_view_share(np.moveaxis(uv, 0, 1))   # the elbows and shoulders: 1-4 in both joint orders
+    return ("all-views" if uv.shape[0] >= 2 and share >= TWO_VIEW_SHARE else "primary"), share
 
 
 def find_source_flips(uv: np.ndarray, conf: np.ndarray, cameras: list, views: tuple[str, ...],

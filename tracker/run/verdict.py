@@ -208,8 +208,13 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
                                                             pixel_noise_px, height, tri)
             found += more
             ranges += rs
-        if primary_mode:
+        seen2 = two_view_share(uv_px)
+        figures["inner_two_view_share"] = _r(seen2)
+        if primary_mode and seen2 >= TWO_VIEW_SHARE:   # where one view sees the arms, nothing triangulates them
             found += _geometry_check(cams, final, max_vergence_deg, figures)
+        if not primary_mode and seen2 < TWO_VIEW_SHARE:
+            found.append((DOUBTFUL, f"two or more views see only {100 * seen2:.0f} % of the elbows and shoulders seen: "
+                                    "all-views has little to triangulate them from (primary fits one view's rays)"))
     found = [f for f in found if f[0] != CONSISTENT]
     found.sort(key=lambda f: -_RANK[f[0]])
     return Verdict(found[0][0] if found else CONSISTENT, tuple(w for _, w in found), tuple(sorted(set(ranges))),
@@ -284,6 +289,18 @@ def _views_agree(cams: Sequence[Camera], tri_miss: np.ndarray, figures: dict) ->
     return [(FAILED, f"the views' keypoints do not meet in 3D: their own triangulation misses them by {miss:.0f} px "
                      f"median, {100 * miss / longest:.0f} % of the image (a detector's errors stay under 2.5 %): check "
                      "the calibration, the views' names and that the videos are synchronised")]
+
+
+#: all-views needs two views on at least this share of the elbows and shoulders: the verdict's check, primary's
+#: advice to run all-views, and ``measurements.joints = "auto"``'s choice (``run.recording.auto_joints``)
+TWO_VIEW_SHARE = 0.5
+
+
+def two_view_share(uv_px: np.ndarray) -> float:
+    """The share of the elbows and shoulders seen (frame by frame, joint by joint; ``uv_px`` (T, V, 7, 2)
+    raw pixels, NaN unseen) that two or more views see (0 when none is seen)."""
+    seen = np.isfinite(np.asarray(uv_px, dtype=np.float64)[:, :, list(INNER)]).all(axis=-1).sum(axis=1)   # (T, 4)
+    return float((seen >= 2).sum() / max(int((seen >= 1).sum()), 1))
 
 
 def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list[tuple[str, str]]:
