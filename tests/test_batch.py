@@ -90,7 +90,7 @@ def test_local_batch_outputs_and_summary(local_run, recordings):
             assert not (out / f"{r['name']}.rrd").exists() and not (out / f"{r['name']}.csv").exists()
             continue
         assert r["status"] == "ok", r
-        assert r["error"] == ""
+        assert r["error"] == "" and r["verdict"].split(" (")[0] in ("consistent", "doubtful", "failed"), r
         assert int(r["frames"]) == FRAMES
         assert 0 <= int(r["frames_flagged"]) <= FRAMES
         L = float(r["L"])
@@ -257,7 +257,7 @@ def test_summary_csv_cells():
     row = empty_row("c.toml", "n")
     row.update(frames=3, L=0.97222222, median_residual_m=float("nan"), status="ok")
     text = batch.summary_csv_text([row])
-    assert text.splitlines() == [",".join(batch.SUMMARY_COLUMNS), "c.toml,n,3,,0.972222,,,,,ok,"]
+    assert text.splitlines() == [",".join(batch.SUMMARY_COLUMNS), "c.toml,n,3,,0.972222,,,,,,ok,"]
 
 
 def test_up_to_date_needs_every_output_and_fresh_inputs(recordings, tmp_path):
@@ -313,12 +313,12 @@ def test_result_figures_uses_the_chosen_candidates():
     cands = [SimpleNamespace(residual=np.array([0.5, 0.001])), SimpleNamespace(residual=np.array([0.003])),
              SimpleNamespace(residual=np.array([0.9]))]
     summary = {"frames": 3, "frames_flagged": 1, "L": 0.97, "height_cm": 174.6,
-               "median_arm_error_mm": {"online": 50.0, "final": 20.0}}
+               "median_arm_error_mm": {"online": 50.0, "final": 20.0}, "verdict": "verdict: doubtful (a, b)"}
     res = SimpleNamespace(summary=summary, candidates=cands, offline_index=np.array([1, 0, -1]),
                           online_index=np.array([0, 0, 0]), smoothed=np.zeros((3, 7, 3)))
     f = batch.result_figures(res)
     assert f == {"frames": 3, "frames_flagged": 1, "L": 0.97, "height_cm": 174.6,
-                 "median_residual_m": pytest.approx(0.002), "median_arm_error_mm": 20.0}
+                 "median_residual_m": pytest.approx(0.002), "median_arm_error_mm": 20.0, "verdict": "doubtful (a, b)"}
     res.offline_index, res.smoothed, summary["L"] = None, None, None
     f = batch.result_figures(res)
     assert f["median_residual_m"] == pytest.approx(0.5) and f["median_arm_error_mm"] == 50.0 and f["L"] is None

@@ -86,7 +86,7 @@ log = logging.getLogger(__name__)
 #: median_arm_error_mm (elbows and shoulders of the exported track against the config's reference,
 #: when it has one), wall_s (worker wall time, seconds: config load, run and output writing).
 SUMMARY_COLUMNS: tuple[str, ...] = ("config", "name", "frames", "frames_flagged", "L", "height_cm",
-                                    "median_residual_m", "median_arm_error_mm", "wall_s", "status", "error")
+                                    "median_residual_m", "median_arm_error_mm", "wall_s", "verdict", "status", "error")
 FIGURES: tuple[str, ...] = SUMMARY_COLUMNS[2:9]
 STATUSES: tuple[str, ...] = ("ok", "error", "skipped")
 #: Output stems a recording may not take (they would clash with the batch's own files).
@@ -182,8 +182,8 @@ def result_figures(result) -> dict:
     Returns frames, frames_flagged, L, height_cm (from ``result.summary``), median_residual_m
     (median over frames of the chosen candidate's closing residual, metres; the offline choice
     when there is one, else the online one; frames without a choice left out) and
-    median_arm_error_mm (of the exported track, when the summary has reference errors).
-    Unknown values are None.
+    median_arm_error_mm (of the exported track, when the summary has reference errors) and the
+    run's verdict on itself (``consistent``, ``doubtful (why)`` or ``failed (why)``). Unknown values are None.
     """
     s = result.summary
     idx = result.offline_index if result.offline_index is not None else result.online_index
@@ -198,6 +198,7 @@ def result_figures(result) -> dict:
         "height_cm": _finite(s.get("height_cm")),
         "median_residual_m": float(np.median(res)) if res else None,
         "median_arm_error_mm": _finite(arm),
+        "verdict": (s.get("verdict") or "").removeprefix("verdict: ") or None,
     }
 
 
@@ -406,7 +407,7 @@ def up_to_date_row(job: Job, cfg: RecordingConfig) -> dict | None:
     if newest is None or newest > started:
         return None
     out = empty_row(job.config, job.name)
-    out.update({k: row.get(k, "") for k in FIGURES})
+    out.update({k: row.get(k, "") for k in (*FIGURES, "verdict")})
     out["wall_s"], out["status"], out["error"] = "", "skipped", ""
     return out
 
