@@ -365,3 +365,22 @@ def test_roundtrip_property(T, seed, p_missing):
         _, fno, trc = ex.read_trc(t)
         np.testing.assert_allclose(trc[..., [2, 0, 1]], joints, atol=5e-7)
         assert fno.tolist() == (frames + 1).tolist()
+
+
+def test_a_long_name_that_fits_the_filesystem_is_written(tmp_path):
+    # 250 bytes: the folder takes it; the temporary file beside it must not be longer than 255
+    from tracker.io.export import write_atomic
+
+    path = tmp_path / ("c" * 245 + ".json")
+    write_atomic(path, "{}")
+    assert path.read_text() == "{}" and [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
+def test_export_folders_are_checked_before_the_run(tmp_path):
+    from tracker.errors import MediaError
+    from tracker.run.pipeline import _check_export_paths
+
+    assert _check_export_paths([str(tmp_path / "a.csv")]) == [tmp_path / "a.csv"]
+    with pytest.raises(MediaError) as ei:
+        _check_export_paths([str(tmp_path / "nope" / "a.json")])
+    assert str(ei.value) == f"{tmp_path / 'nope'}: --export: output folder does not exist"

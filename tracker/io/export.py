@@ -266,7 +266,7 @@ def write_atomic(path: str | Path, text: str) -> None:
     tmp = None
     try:
         with tempfile.NamedTemporaryFile("w", encoding="utf-8", newline="", dir=path.parent,
-                                         prefix=f".{path.name}.", suffix=".tmp", delete=False) as f:
+                                         prefix=f".{path.name[:64]}.", suffix=".tmp", delete=False) as f:
             tmp = Path(f.name)
             f.write(text)
             f.flush()

@@ -17,6 +17,7 @@ this module never imports rerun itself.
 from __future__ import annotations
 
 import logging
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.choose.scale_prior import KEYPOINT_HEIGHT_MARGIN
-from tracker.errors import ConfigError, NothingTrackedError
+from tracker.errors import ConfigError, MediaError, NothingTrackedError
 from tracker.io.config import RecordingConfig, load_config
 from tracker.measure.measurement import combined_sides, wrist_rays_seen
 from tracker.run import hand_model, solver_warmup
@@ -262,11 +263,21 @@ def _log_evaluation(sink, ev: Evaluation) -> None:
 
 
 def _check_export_paths(paths: list[str]) -> list[Path]:
+    """The ``--export`` paths, each a .csv, .json or .trc in a folder this process can write to
+    (checked before the run, so that a run is not lost to its last step)."""
     out = []
     for p in paths:
         path = Path(p)
         if path.suffix.lower() not in (".csv", ".json", ".trc"):
             raise ConfigError(f"export format must be .csv, .json or .trc, got {path.name!r}", field="--export")
+        if not path.parent.is_dir():
+            raise MediaError("output folder does not exist", path=path.parent, field="--export")
+        try:
+            with tempfile.TemporaryFile(dir=path.parent):
+                pass
+        except OSError as exc:
+            raise MediaError(f"cannot write in this folder ({exc.strerror or exc})", path=path.parent,
+                             field="--export") from None
         out.append(path)
     return out
 
