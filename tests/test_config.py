@@ -156,6 +156,7 @@ def test_bad_override(project, override, match):
     (lambda s: s.replace('fps = 30', 'fps = 0'), "fps: must be > 0"),
     (lambda s: s.replace('fps = 30\n', ''), "fps: missing required key"),
     (lambda s: s.replace('name = "rec-1"', 'name = "../evil"'), "name: must be letters"),
+    (lambda s: s.replace('name = "rec-1"', f'name = "{"r" * 250}"'), "name: must be at most 200 characters"),
     (lambda s: s.replace('stereo = "cam_b"\n', ''), "cameras.stereo: missing required key"),
     (lambda s: s.replace('stereo = "cam_b"', 'stereo = "cam_a"'), "cameras.stereo: must differ"),
     (lambda s: s + "\n[output]\nimages = 1\n", "output.images: must be true or false"),

@@ -284,6 +284,8 @@ SECTIONS: dict[str, type] = {
 FREE_SECTIONS = ("limits",)  # free-form tables, passed on as they are
 TOP_KEYS = ("name", "fps")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+#: the longest recording name: its output files' names add a suffix and, while written, a temporary one
+MAX_NAME = 200
 EXPERIMENTAL_TABLE = "experimental"
 
 #: The benchmark switches, retired from the user's tables (issue 28): (section, key), set as
@@ -656,8 +658,10 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
         if k not in data:
             raise ctx.error(k, "missing required key")
     name = data["name"]
-    if not isinstance(name, str) or not _NAME_RE.match(name) or len(name) > 200:
+    if not isinstance(name, str) or not _NAME_RE.match(name):
         raise ctx.error("name", f"must be letters, digits, '.', '_' or '-' (it names output files), got {name!r}")
+    if len(name) > MAX_NAME:
+        raise ctx.error("name", f"must be at most {MAX_NAME} characters (it names output files), got {len(name)}")
     fps = _coerce(ctx, "fps", {"kind": "float", "gt": 0.0}, data["fps"])
     if "cameras" not in data:
         raise ctx.error("cameras", "missing required section [cameras]")
