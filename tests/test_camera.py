@@ -123,3 +123,18 @@ def _aimed(name, centre, target):
     x /= np.linalg.norm(x)
     R = np.vstack([x, np.cross(z, x), z])
     return Camera(name, np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), R, -R @ centre, (640, 480))
+
+
+def test_a_point_in_a_cameras_centre_plane_projects_to_nan_without_a_warning():
+    # an OpenCV stereo calibration puts the first camera at the world origin: its centre has no pixel
+    import warnings
+
+    from tracker.geometry.camera import project_views
+
+    cam = Camera("c", np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.array([0.1, 0.0, 0.0, 0.0]),
+                 np.eye(3), np.zeros(3), (640, 480))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(cam.project(np.zeros(3))).all()
+        uv, z, _ = project_views([cam, cam], np.zeros((1, 3)))
+    assert np.isnan(uv).all() and np.all(z == 0.0)

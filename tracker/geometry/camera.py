@@ -146,8 +146,8 @@ class Camera:
     def project(self, points_world: np.ndarray) -> np.ndarray:
         """(..., 3) world metres -> (..., 2) raw (distorted) pixels. No culling of z <= 0."""
         pc = self.to_camera(points_world)
-        xy = pc[..., :2] / pc[..., 2:3]
-        xy = self._distort(xy)
+        with np.errstate(divide="ignore", invalid="ignore"):   # a point in the centre plane: no pixel
+            xy = self._distort(pc[..., :2] / pc[..., 2:3])
         return xy @ self.K[:2, :2].T + self.K[:2, 2]
 
     def _distort(self, xy: np.ndarray) -> np.ndarray:
@@ -258,14 +258,15 @@ class ViewStack:
         if self.brown:
             pc = np.einsum("cij,nj->nci", self.R, X) + self.t
             z = pc[..., 2]
-            xy = pc[..., :2] / z[..., None]
-            xyd, dd = _brown_distort(xy, self.dist, jacobian)
-            uv = np.einsum("cij,ncj->nci", self.K2, xyd) + self.pp
-            if not jacobian:
-                return uv, z, None
-            # d(x, y) / d(world X) = (R_row_i - x_i R_row_3) / z
-            d_xy = (self.R[None, :, :2, :] - xy[..., None] * self.R[None, :, 2:3, :]) / z[..., None, None]
-            return uv, z, self.K2[None] @ dd @ d_xy
+            with np.errstate(divide="ignore", invalid="ignore"):   # a point in a camera's centre plane: no pixel
+                xy = pc[..., :2] / z[..., None]
+                xyd, dd = _brown_distort(xy, self.dist, jacobian)
+                uv = np.einsum("cij,ncj->nci", self.K2, xyd) + self.pp
+                if not jacobian:
+                    return uv, z, None
+                # d(x, y) / d(world X) = (R_row_i - x_i R_row_3) / z
+                d_xy = (self.R[None, :, :2, :] - xy[..., None] * self.R[None, :, 2:3, :]) / z[..., None, None]
+                return uv, z, self.K2[None] @ dd @ d_xy
         uv = np.stack([c.project(X) for c in cams], axis=1)
         z = np.stack([c.depth(X) for c in cams], axis=1)
         if not jacobian:
