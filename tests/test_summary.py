@@ -147,3 +147,11 @@ def test_two_views_flagged_in_one_frame_count_the_frame_once():
     s = summarize(_result([("view-ended:cam1", "view-ended:cam2"), ()] + [()]),
                   SimpleNamespace(name="r", reference=SimpleNamespace(path=None), skeleton=SkeletonConfig(), limits={}))
     assert s["flags"] == {"view-ended": 1, NO_ESTIMATE: 1} and s["frames_flagged"] == 2
+
+
+def test_online_bones_say_they_are_the_configured_proportions():
+    bones = {"forearm": 23.8, "upper_arm": 31.1, "shoulder_width": 40.0}
+    online = format_summary(_summary(offline_pass=False, L=0.84, height_cm=151.2, bones_cm=bones))
+    offline = format_summary(_summary(L=0.84, height_cm=151.2, bones_cm=bones))
+    assert "; bones at the configured proportions (not measured online) forearm 23.8, upper arm 31.1" in online
+    assert "; bones forearm 23.8, upper arm 31.1, shoulder width 40.0 cm" in offline

@@ -301,7 +301,9 @@ def _scale_lines(s: dict) -> list[str]:
     if s.get("L") is not None:
         bones = ""
         if s.get("bones_cm"):
-            bones = "; bones " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
+            # without the offline pass nothing calibrates the proportions: the bones are the configured ones x L
+            which = "bones" if s.get("offline_pass") else "bones at the configured proportions (not measured online)"
+            bones = f"; {which} " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
         h = s.get("height_cm_span")
         height = (f"L x 180 cm = {s['height_cm']:.1f} cm" if not h else
                   f"a person of {h[0]:.0f}-{h[1]:.0f} cm: L x 180 cm, or up to {100 * (h[1] / h[0] - 1):.0f} % more "
