@@ -515,6 +515,15 @@ def _boxes(ctx: _Ctx, key: str, value: Any) -> Mapping[str, tuple[float, float, 
     return MappingProxyType(out)
 
 
+def _checked_name(ctx: _Ctx, name: Any) -> str:
+    """The recording's ``name``: letters, digits, '.', '_' or '-', at most ``MAX_NAME`` characters."""
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise ctx.error("name", f"must be letters, digits, '.', '_' or '-' (it names output files), got {name!r}")
+    if len(name) > MAX_NAME:
+        raise ctx.error("name", f"must be at most {MAX_NAME} characters (it names output files), got {len(name)}")
+    return name
+
+
 def _build_section(ctx: _Ctx, name: str, cls: type, table: Any, experimental: Mapping[str, Any]) -> Any:
     """The section's dataclass from its table and the values ``[experimental]`` gave its fields."""
     if not isinstance(table, dict):
@@ -657,11 +666,7 @@ def parse_config(data: Mapping[str, Any], *, source: Path | None = None, root: P
     for k in TOP_KEYS:
         if k not in data:
             raise ctx.error(k, "missing required key")
-    name = data["name"]
-    if not isinstance(name, str) or not _NAME_RE.match(name):
-        raise ctx.error("name", f"must be letters, digits, '.', '_' or '-' (it names output files), got {name!r}")
-    if len(name) > MAX_NAME:
-        raise ctx.error("name", f"must be at most {MAX_NAME} characters (it names output files), got {len(name)}")
+    name = _checked_name(ctx, data["name"])
     fps = _coerce(ctx, "fps", {"kind": "float", "gt": 0.0}, data["fps"])
     if "cameras" not in data:
         raise ctx.error("cameras", "missing required section [cameras]")
