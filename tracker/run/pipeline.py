@@ -144,8 +144,7 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
-                 scale_line=scale_reason(summary), chain_m_at_L1=float(np.sum(result.proportions.chain_m()[:3]
-                                                                              * [2.0, 2.0, 1.0])),
+                 scale_line=scale_reason(summary), chain_m_at_L1=float(result.proportions.chain_m().sum()),
                  max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN)
 
 

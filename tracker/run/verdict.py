@@ -38,6 +38,7 @@ from typing import Sequence
 
 import numpy as np
 
+from tracker.choose.proportions import bone_lengths
 from tracker.geometry.camera import Camera, vergence_at_track_deg
 from tracker.geometry.skeleton import Joint
 from tracker.geometry.triangulation import triangulate
@@ -170,9 +171,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     comparison); scale_line : :func:`run.summary.scale_reason` ("" when L is inside its window);
     max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``);
     chain_m_at_L1 : the run's keypoint chain (2 forearms, 2 upper arms, the shoulder width) at L = 1,
-        metres (the held-out clause then names the
-    height the views' own triangulation points to, ``L x 180 cm`` to ``height_margin`` more; None:
-    it does not).
+    metres: the held-out clause then names the height the views' own triangulation points to,
+    ``L x 180 cm`` to ``height_margin`` more (None: it does not).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
@@ -193,7 +193,9 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
     if len(cams) >= 2 and need.any():
-        figures["depth_sigma_mm"], _ = depth_precision(cams, uv_px, tri, cams[fit_views[0]].forward)
+        # the triangulation's depth 1-sigma per point at 1 px, made once for the precision and the held-out view
+        per_px = depth_sigma_per_px(cams, uv_px, tri, cams[fit_views[0]].forward)
+        figures["depth_sigma_mm"], _ = depth_precision(cams, uv_px, tri, per_px)
         floor = np.maximum(tri_all, pixel_noise_px)
         fitted = _view_misses(cams, uv_px, final, fit_views, KEYPOINT_JOINTS)
         min_px = FIT_MIN_IMAGE_SHARE * max(max(cams[v].size_wh) for v in fit_views)
@@ -205,7 +207,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         if held_out is not None:
             height = (chain_m_at_L1, height_margin)
             more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
-                                                            pixel_noise_px, height, tri)
+                                                            pixel_noise_px, height, tri, per_px)
             found += more
             ranges += rs
         seen2 = two_view_share(uv_px)
@@ -222,18 +224,19 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
 
 
 def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
-                    height: tuple, tri: np.ndarray):
+                    height: tuple, tri: np.ndarray, per_px: np.ndarray):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
-    triangulation points to (``height``: the shoulder width at L = 1, metres, or None: not said; the
-    keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``: :func:`views_triangulation`.
+    triangulation points to (``height``: the run's keypoint chain at L = 1, metres, or None: not said;
+    the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``:
+    :func:`views_triangulation`; ``per_px``: :func:`depth_sigma_per_px` along the primary view.
     Returns (findings, ranges, figures)."""
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
     tri_miss = triangulation_misses_px(cams, uv_px, tri, INNER)
     ok = np.isfinite(miss) & np.isfinite(tri_miss)
-    fig, q_t = depth_bias(cams, uv_px, final, primary, tri=tri)
+    fig, q_t = depth_bias(cams, uv_px, final, primary, tri=tri, per_px=per_px)
     fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
            "floor_px": _r(np.median(np.maximum(tri_miss[ok], pixel_noise_px))) if ok.any() else None}
     found = []
@@ -249,7 +252,7 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
 
 
 def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, fig: dict) -> str:
-    """"; their own triangulation's shoulders point to a person of a-b cm (...)", or ""."""
+    """"; their own triangulation's arms and shoulders point to a person of a-b cm (...)", or ""."""
     if chain_m_at_L1 is None:
         return ""
     fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, chain_m_at_L1)
@@ -261,17 +264,13 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
             f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
 
 
-#: the keypoint chain's bones as joint pairs: forearms, upper arms, the shoulder width
-CHAIN_BONES = ((Joint.R_WRIST, Joint.R_ELBOW), (Joint.L_WRIST, Joint.L_ELBOW), (Joint.R_ELBOW, Joint.R_SHOULDER),
-               (Joint.L_ELBOW, Joint.L_SHOULDER), (Joint.R_SHOULDER, Joint.L_SHOULDER))
-
-
 def triangulated_height_cm(tri: np.ndarray, chain_m_at_L1: float) -> float | None:
     """The height (``L x 180 cm``) the views' own triangulation (``tri``, :func:`views_triangulation`)
-    of the keypoints points to: the median over the frames of its chain (:data:`CHAIN_BONES`, metres)
-    over the run's chain at L = 1 (``chain_m_at_L1``); None with fewer than 10 frames. On a narrow rig
-    the triangulated bones carry the depth noise."""
-    chain = sum(np.linalg.norm(tri[:, a] - tri[:, b], axis=-1) for a, b in CHAIN_BONES)
+    of the keypoints points to: the median over the frames of its chain (two forearms, two upper arms
+    and the shoulder width: ``choose.proportions.bone_lengths``, metres) over the run's chain at L = 1
+    (``chain_m_at_L1``); None with fewer than 10 frames. On a narrow rig the triangulated bones carry
+    the depth noise."""
+    chain = sum(b.sum(axis=1) for b in bone_lengths(tri).values())
     chain = chain[np.isfinite(chain)]
     if chain.size < 10 or not chain_m_at_L1 > 0:
         return None
@@ -314,7 +313,8 @@ def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list
 
 
 def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, primary: int,
-               joints: Sequence[int] = INNER, tri: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+               joints: Sequence[int] = INNER, tri: np.ndarray | None = None,
+               per_px: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
     """How the track's depths along the ``primary`` view sit against the views' own triangulation
     of the same keypoints (elbows and shoulders), in the triangulation's own depth 1-sigma.
 
@@ -324,7 +324,8 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     Returns ``bias_m`` (median d), ``spread_m`` (1.4826 x its median absolute deviation),
     ``q`` (median |d| / sigma_z), ``q90`` (its 90th percentile), ``noise_px`` and ``n``; and (T,)
     per frame the median of |d| / sigma_z over its joints (NaN: none). tri : :func:`views_triangulation`
-    (made here when None).
+    (made here when None); per_px : its :func:`depth_sigma_per_px` along the primary view (made here
+    when None).
     """
     uv = np.asarray(uv_px, dtype=np.float64)
     J = list(joints)
@@ -333,16 +334,19 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     q_t = np.full(uv.shape[0], np.nan)
     if uv.shape[0] == 0:
         return none, q_t
-    tri = (views_triangulation(cams, uv) if tri is None else tri)[:, J]        # (T, J, 3)
+    tri = views_triangulation(cams, uv) if tri is None else tri
+    cam = cams[primary]
+    if per_px is None:
+        per_px = depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
+    tri = tri[:, J]                                                             # (T, J, 3)
     P = np.asarray(track, dtype=np.float64)[:, J]
     ok = np.isfinite(tri).all(axis=-1) & np.isfinite(P).all(axis=-1)
     if ok.sum() < 10:
         return {**none, "n": int(ok.sum())}, q_t
     X = tri[ok]                                                                 # (n, 3)
-    cam = cams[primary]
     d = cam.depth(P[ok]) - cam.depth(X)
-    sz, noise = _depth_sigmas(cams, X, uv[:, :, J].transpose(0, 2, 1, 3)[ok], cam.forward)
-    q = np.abs(d) / sz
+    noise = _noise_px(cams, X, uv[:, :, J].transpose(0, 2, 1, 3)[ok])
+    q = np.abs(d) / (noise * per_px[ok])
     qa = np.full(ok.shape, np.nan)
     qa[ok] = q
     seen = np.isfinite(qa).any(axis=1)
@@ -352,28 +356,42 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
              "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
 
 
-def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, axis: np.ndarray,
+def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, per_px: np.ndarray,
                     joints: Sequence[int] = INNER) -> tuple[float | None, float | None]:
-    """How well the views fix the elbows' and shoulders' depth: the median 1-sigma, mm, along
-    ``axis`` (3,) (the primary view's) of their own triangulation ``tri`` (:func:`views_triangulation`)
-    at the pixel noise its residuals show, and that noise (px); (None, None) under 10 points."""
+    """How well the views fix the elbows' and shoulders' depth: the median 1-sigma, mm, of their own
+    triangulation ``tri`` (:func:`views_triangulation`) at the pixel noise its residuals show
+    (``per_px``: :func:`depth_sigma_per_px` of ``joints`` along the primary view), and that noise
+    (px); (None, None) under 10 points."""
     J = list(joints)
     X = np.asarray(tri)[:, J]
     ok = np.isfinite(X).all(axis=-1)
     if ok.sum() < 10:
         return None, None
     uv = np.asarray(uv_px, dtype=np.float64)[:, :, J].transpose(0, 2, 1, 3)[ok]    # (n, V, 2)
-    sz, noise = _depth_sigmas(list(cameras), X[ok], uv, axis)
-    return _r(1000.0 * float(np.nanmedian(sz))), _r(noise)
+    noise = _noise_px(list(cameras), X[ok], uv)
+    return _r(1000.0 * float(np.nanmedian(noise * per_px[ok]))), _r(noise)
 
 
-def _depth_sigmas(cams: list, X: np.ndarray, uv: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float]:
-    """(n,) the triangulation's depth 1-sigma (m) along ``axis`` of the points ``X`` (n, 3) seen at
-    ``uv`` (n, V, 2) raw pixels, at a pixel noise of sqrt(2) x the median residual (the views'
-    independent noise; at least half a pixel), and that noise (px)."""
+def depth_sigma_per_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, axis: np.ndarray,
+                       joints: Sequence[int] = INNER) -> np.ndarray:
+    """(T, J) the depth 1-sigma (m) along the unit ``axis`` (3,) of the triangulation ``tri`` (T, 7, 3)
+    of ``joints`` at one pixel of noise in each view that sees them (``uv_px`` (T, V, 7, 2)); NaN where
+    ``tri`` has no point or its information is singular (:func:`_depth_sigma_per_px`)."""
+    J = list(joints)
+    X = np.asarray(tri)[:, J]
+    ok = np.isfinite(X).all(axis=-1)
+    out = np.full(ok.shape, np.nan)
+    if ok.any():
+        uv = np.asarray(uv_px, dtype=np.float64)[:, :, J].transpose(0, 2, 1, 3)[ok]   # (n, V, 2)
+        out[ok] = _depth_sigma_per_px(list(cameras), X[ok], uv, axis)
+    return out
+
+
+def _noise_px(cams: list, X: np.ndarray, uv: np.ndarray) -> float:
+    """The views' independent pixel noise at the points ``X`` (n, 3) seen at ``uv`` (n, V, 2) raw
+    pixels: sqrt(2) x the median residual of their triangulation, at least half a pixel."""
     res = np.stack([np.linalg.norm(c.project(X) - uv[:, v], axis=-1) for v, c in enumerate(cams)], axis=1)
-    noise = max(float(np.sqrt(2.0) * np.nanmedian(res)), 0.5)
-    return noise * _depth_sigma_per_px(cams, X, uv, axis), noise
+    return max(float(np.sqrt(2.0) * np.nanmedian(res)), 0.5)
 
 
 def _depth_sigma_per_px(cameras: Sequence[Camera], X: np.ndarray, uv: np.ndarray, axis: np.ndarray) -> np.ndarray:
