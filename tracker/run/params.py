@@ -60,8 +60,8 @@ class RunParams:
     cameras : every calibrated camera by name; views : the views read, in keypoint order.
     primary : the primary camera (rays, depths); forward : (3,) its optical axis, world.
     score_idx / score_cams : the views (indices into ``views``) whose reprojection scores candidates.
-    primary_mode : ``measurements.joints`` is "primary" (the paper) rather than "all-views".
     cfg : the config these were built from, for the settings the stages read as they are.
+    primary_mode : (a property of ``cfg``) ``measurements.joints`` is not "all-views".
     """
 
     cameras: dict[str, Camera]
@@ -72,8 +72,12 @@ class RunParams:
     tparams: TrackingParams
     score_idx: list[int]
     score_cams: list[Camera]
-    primary_mode: bool
     cfg: RecordingConfig
+
+    @property
+    def primary_mode(self) -> bool:
+        """``measurements.joints`` is "primary" (the paper) rather than "all-views"."""
+        return self.cfg.measurements.joints != "all-views"
 
     def candidates(self, cparams: CandidateParams, L_prior: float, meas: Measurement) -> FrameCandidates:
         """One frame's candidates with ``cparams``, scored by reprojection in the scoring views."""
@@ -85,4 +89,4 @@ def make_params(cfg: RecordingConfig, cameras: dict[str, Camera], views: tuple[s
     P = cameras[cfg.cameras.primary]
     score_idx = scoring_views(cfg, views)
     return RunParams(cameras, views, P, P.forward, candidate_params(cfg), tracking_params(cfg, cameras), score_idx,
-                     [cameras[views[i]] for i in score_idx], cfg.measurements.joints != "all-views", cfg)
+                     [cameras[views[i]] for i in score_idx], cfg)
