@@ -167,9 +167,11 @@ class Recording:
             vids = {v: p for v, p in cfg.video.paths.items() if v in pair}
             self.frames = open_frames(vids, tuple(vids))
             self._check_videos(self.frames, lens)
-        elif cfg.video.paths:   # no image is read, but a video whose size does not match is still said
+        # the videos whose images are not read: a size that does not match the calibration is still said
+        unread = tuple(v for v in self.views if v in cfg.video.paths and v not in self.frames)
+        if unread:
             try:
-                seen = open_frames(cfg.video.paths, self.views)
+                seen = open_frames(cfg.video.paths, unread)
             except MediaError as exc:   # not needed by this run: said, not fatal
                 self.warnings.append(f"{exc}; its image size is not checked")
                 log.warning(self.warnings[-1])
