@@ -238,6 +238,16 @@ class OpenPoseSequence:
     def __len__(self) -> int:
         return len(self.frame_numbers)
 
+    def start_at(self, first: int, field: str | None = None) -> None:
+        """Number the frames from ``first`` (at most this sequence's own first file's number): the
+        frames before its first file are missing, read as unseen (:func:`align_frame_numbers`).
+        ``field``: the config key an error names."""
+        last = int(self.frame_numbers[-1])
+        if last - first + 1 > MAX_FRAME:
+            raise KeypointsError(f"frame numbers span {first}..{last} with the other views', more than {MAX_FRAME} "
+                                 "frames", path=self.folder, field=field)
+        self.frame_numbers = np.arange(int(first), last + 1)
+
     def reset(self) -> None:
         """Forget the followed subject (the next read acquires again)."""
         self._anchor, self._scale, self.last_person = None, 0.0, -1
@@ -488,20 +498,17 @@ class ArraySequence:
             yield self.read(t)
 
 
-def align_frame_numbers(seqs: dict[str, OpenPoseSequence]) -> dict[str, OpenPoseSequence]:
+def align_frame_numbers(seqs: dict[str, OpenPoseSequence], key: str) -> dict[str, OpenPoseSequence]:
     """The views' file sequences on one frame numbering: a view whose files start at a later frame
     number than another's starts at the earliest one, its first frames missing (read as unseen), so
     that frame ``t`` is the same frame number in every view (within a view, gaps already are). Said
-    once when the views start at different numbers. Returns ``seqs`` (changed in place)."""
+    once when the views start at different numbers; ``key``: the config table naming the views'
+    sources, for an error. Returns ``seqs`` (changed in place)."""
     firsts = {v: int(s.frame_numbers[0]) for v, s in seqs.items()}
     first = min(firsts.values(), default=0)
     late = {v: f for v, f in firsts.items() if f > first}
     for v in late:
-        last = int(seqs[v].frame_numbers[-1])
-        if last - first + 1 > MAX_FRAME:
-            raise KeypointsError(f"frame numbers span {first}..{last} with the other views', more than {MAX_FRAME} "
-                                 "frames", path=seqs[v].folder, field=f"keypoints.paths.{v}")
-        seqs[v].frame_numbers = np.arange(first, last + 1)
+        seqs[v].start_at(first, field=f"{key}.{v}")
     if late:
         log.warning("the views' keypoint files start at different frame numbers (%s; the others at %d): aligned by "
                     "frame number, their first frames unseen", ", ".join(f"{v} at {f}" for v, f in late.items()), first)
@@ -528,7 +535,7 @@ def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | N
             if v not in folders:
                 raise KeypointsError(f"no detected keypoints for view {v!r}", field=f"video.paths.{v}")
             found[v] = OpenPoseSequence(folders[v], DETECTED_MODEL, cfg.min_confidence)
-        return align_frame_numbers(found)
+        return align_frame_numbers(found, "video.paths")
     if cfg.format == "openpose":
         out: dict[str, KeypointSequence] = {}
         paths: Mapping[str, Path] = cfg.paths
@@ -541,7 +548,7 @@ def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | N
                 if exc.field:
                     raise
                 raise KeypointsError(exc.message, path=exc.path, field=f"keypoints.paths.{v}") from None
-        return align_frame_numbers(out)
+        return align_frame_numbers(out, "keypoints.paths")
     if cfg.format == "csv":
         if cfg.csv is None:
             raise KeypointsError("format is csv but no file is given", field="keypoints.csv")
