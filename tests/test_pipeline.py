@@ -464,12 +464,14 @@ def _wait_for_frames(path: Path, proc: subprocess.Popen, min_bytes: int = 200_00
 
 
 def test_sigkill_leaves_a_readable_prefix_that_repair_fixes(long_recording, tmp_path):
-    out = tmp_path / "killed.rrd"
-    proc = _start_run(long_recording, out)
+    target = tmp_path / "killed.rrd"
+    out = tmp_path / "killed.partial.rrd"   # where the run writes until it completes
+    proc = _start_run(long_recording, target)
     _wait_for_frames(out, proc)
     time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
+    assert not target.exists()
     frames = _frames_of(_chunks_by_entity(out)["/world/skeleton/chosen"])
     assert len(frames) >= 20 and frames == set(range(len(frames))), "a contiguous prefix of frames"
     assert len(frames) < 3000
@@ -486,7 +488,7 @@ def test_sigkill_leaves_a_readable_prefix_that_repair_fixes(long_recording, tmp_
 def test_sigint_keeps_what_is_computed(long_recording, tmp_path):
     out, exp = tmp_path / "int.rrd", tmp_path / "int.csv"
     proc = _start_run(long_recording, out, "--export", str(exp))
-    _wait_for_frames(out, proc)
+    _wait_for_frames(tmp_path / "int.partial.rrd", proc)
     os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
@@ -494,7 +496,8 @@ def test_sigint_keeps_what_is_computed(long_recording, tmp_path):
     from tracker.review.viewer import verify
 
     ok, msg = verify(out)
-    assert ok, msg  # footer written
+    assert ok, msg  # footer written, at the path asked for
+    assert not (tmp_path / "int.partial.rrd").exists()
     rows = list(csv.reader(exp.open()))
     assert rows[0][:5] == ["frame", "joint", "x", "y", "z"]
     n = (len(rows) - 1) // 7
@@ -801,3 +804,30 @@ def test_a_video_size_unlike_the_calibrations_is_said_without_images(tmp_path):
         said = [w for w in rec.warnings if "differs from the calibration" in w]
         rec.close()
         assert len(said) == (2 if need_images else len(cfg.video.paths)), rec.warnings
+
+
+def test_a_failed_rerun_keeps_the_earlier_recording(kp_recording, tmp_path, caplog):
+    """A run that fails half way to an existing ``.rrd`` leaves that file byte for byte and keeps
+    what it recorded in ``NAME.partial.rrd`` (before, the failed run had overwritten the earlier one)."""
+    from tracker.run.pipeline import run_to_files
+
+    cfg = load_config(kp_recording)
+    out = tmp_path / "take.rrd"
+    run_to_files(cfg, out=out, exports=[], offline=False, images=False, progress=False)
+    before = out.read_bytes()
+    assert not (tmp_path / "take.partial.rrd").exists(), "a complete run leaves no partial file"
+
+    def fail_at_frame_12(t: int) -> None:
+        if t == 12:
+            raise RuntimeError("planted failure")
+
+    with pytest.raises(RuntimeError, match="planted failure"):
+        run_to_files(cfg, out=out, exports=[], offline=False, images=False, progress=False,
+                     on_frame=fail_at_frame_12)
+    assert out.read_bytes() == before
+    partial = tmp_path / "take.partial.rrd"
+    from tracker.review.viewer import verify
+
+    ok, msg = verify(partial)
+    assert ok, msg   # closed with its footer
+    assert any("take.partial.rrd" in r.getMessage() and "unchanged" in r.getMessage() for r in caplog.records)

@@ -462,9 +462,11 @@ def chosen_frames(path: Path) -> list[int]:
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_sigkill_leaves_readable_prefix_and_repair(tmp_path):
-    path = tmp_path / "killed.rrd"
-    last, rc = run_loop(path, "plain", signal.SIGKILL)
+    target = tmp_path / "killed.rrd"
+    last, rc = run_loop(target, "plain", signal.SIGKILL)
     assert rc == -signal.SIGKILL
+    path = tmp_path / "killed.partial.rrd"   # a killed sink never renames its file
+    assert rl.partial_path(target) == path and not target.exists()
     frames = chosen_frames(path)  # stream() reads a footerless file
     assert frames[: last + 1] == list(range(last + 1)), "every frame flushed before the kill is readable"
     ok, msg = verify(path)
@@ -485,6 +487,7 @@ def test_sigkill_buffered_loses_only_the_frames_since_the_last_flush(tmp_path):
     each entity at each of those frames, and at most the frames since are missing."""
     path = tmp_path / "killed10.rrd"
     last, rc = run_loop(path, "buffered", signal.SIGKILL, min_frames=25)
+    path = rl.partial_path(path)
     assert rc == -signal.SIGKILL
     flushed = (last + 1) // 10 * 10  # frames 0..flushed-1 were sent before frame `last` was printed
     rows = read_rows(path)
@@ -505,6 +508,7 @@ def test_sigterm_sigint_write_footer(tmp_path, sig, mode, code):
         assert rc == code
     else:
         assert rc != 0
+    assert not rl.partial_path(path).exists(), "a stopped run's recording replaces the path"
     ok, msg = verify(path)
     assert ok, msg
     assert chosen_frames(path)[: last + 1] == list(range(last + 1))
@@ -512,8 +516,8 @@ def test_sigterm_sigint_write_footer(tmp_path, sig, mode, code):
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_repair_in_place(tmp_path):
-    path = tmp_path / "k.rrd"
-    run_loop(path, "plain", signal.SIGKILL, min_frames=3)
+    run_loop(tmp_path / "k.rrd", "plain", signal.SIGKILL, min_frames=3)
+    path = tmp_path / "k.partial.rrd"
     assert repair(path) == path
     ok, msg = verify(path)
     assert ok, msg

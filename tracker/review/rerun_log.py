@@ -23,6 +23,11 @@ Crash safety
     ``log`` call per entity, ``Clear`` where it has nothing) and flushed with its frame.
     SIGINT and SIGTERM: call :func:`install_signal_handlers` (or ``close()`` in a ``finally``;
     the sink is also a context manager): the footer is written before the process exits.
+
+Replacement
+    The file is written as ``NAME.partial.rrd`` beside ``NAME.rrd`` (:func:`partial_path`) and
+    renamed to ``NAME.rrd`` when the sink closes complete, so a run that fails or is killed leaves
+    an earlier ``NAME.rrd`` as it was, and what it recorded in the partial file.
 """
 
 from __future__ import annotations
@@ -308,12 +313,19 @@ class _Rows:
         return out
 
 
+def partial_path(path: str | Path) -> Path:
+    """Where :class:`RerunSink` writes ``path`` until it closes complete: ``NAME.partial.rrd``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.partial{path.suffix}")
+
+
 class RerunSink:
     """Writes a tracking run to an .rrd file (no viewer, no global recording).
 
     Parameters
     ----------
-    path : output .rrd; its parent directory is created.
+    path : output .rrd; its parent directory is created. Written as :func:`partial_path` until
+        :meth:`close` (module docstring, "Replacement").
     app_id : Rerun application id.
     recording_name : shown in the viewer.
     cameras : every calibrated view; logged statically at ``world/cams/<name>``.
@@ -354,6 +366,7 @@ class RerunSink:
         if int(max_image_px) < 0:
             raise ConfigError(f"max_image_px must be >= 0, got {max_image_px!r}", field="output.max_image_px")
         self.path = Path(path)
+        self.writing = partial_path(self.path)
         self.fps = float(fps)
         self.images = bool(images)
         self.flush_every = int(flush_every)
@@ -385,10 +398,10 @@ class RerunSink:
             raise MediaError(f"cannot create the output folder ({exc.strerror})", path=self.path.parent) from None
         self.rec = rr.RecordingStream(app_id)
         try:
-            self.rec.save(self.path, default_blueprint=default_blueprint(primary, stereo, fps=self.fps),
+            self.rec.save(self.writing, default_blueprint=default_blueprint(primary, stereo, fps=self.fps),
                           write_footer=write_footer)
         except (OSError, RuntimeError, ValueError) as exc:
-            raise MediaError(f"cannot write the recording ({exc})", path=self.path) from None
+            raise MediaError(f"cannot write the recording ({exc})", path=self.writing) from None
         self.rec.send_recording_name(recording_name)
         self._log_static(up_axis, frustum_m)
 
@@ -854,13 +867,21 @@ class RerunSink:
                                                   reference=reference, online_final=online_final))
 
     # ------------------------------------------------------------------ end
-    def close(self) -> None:
-        """Flush and disconnect: the footer is written and the file is complete. Idempotent."""
+    def close(self, complete: bool = True) -> None:
+        """Flush and disconnect: the footer is written. ``complete``: the file then replaces ``path``
+        (an interrupted run is complete: it stops where asked); else it stays at ``writing``.
+        Idempotent (the first call decides)."""
         if self._closed:
             return
         self._closed = True
         self._flush()
         self.rec.disconnect()
+        if complete:
+            try:
+                self.writing.replace(self.path)
+            except OSError as exc:
+                raise MediaError(f"cannot rename {self.writing.name} to {self.path.name} ({exc.strerror})",
+                                 path=self.path) from None
 
     @property
     def closed(self) -> bool:
@@ -869,8 +890,8 @@ class RerunSink:
     def __enter__(self) -> "RerunSink":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(complete=exc_type is None or issubclass(exc_type, (KeyboardInterrupt, SystemExit)))
 
 
 def install_signal_handlers(sink: RerunSink) -> None:

@@ -228,6 +228,8 @@ def run_job(job: Job) -> dict:
     started_ns = time.time_ns()
     token = f"{os.getpid()}-{secrets.token_hex(4)}"
     part_rrd, part_csv = job.partial("rrd", token), job.partial("csv", token)
+    from tracker.review.rerun_log import partial_path   # the sink's own file while it writes part_rrd
+
     try:
         from tracker.run.pipeline import check_tracked, run_to_files
 
@@ -263,7 +265,7 @@ def run_job(job: Job) -> dict:
         log.error("%s: unexpected failure", job.config, exc_info=True)
         return error_row(job, error_message(exc), time.perf_counter() - t0)
     finally:
-        for p in (part_rrd, part_csv):
+        for p in (part_rrd, partial_path(part_rrd), part_csv):
             try:
                 p.unlink(missing_ok=True)
             except OSError:

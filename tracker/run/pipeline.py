@@ -312,9 +312,15 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
             s = result.summary
             sink.log_event(len(result.frames), "INFO", format_summary(s))
             sink.log_document(summary_markdown(s))
+    except Exception:
+        if sink is not None and not sink.closed:   # an earlier recording at `out` stays as it was
+            sink.close(complete=False)
+            log.warning("the run did not finish: what it recorded is in %s%s", sink.writing,
+                        f"; {out} is unchanged" if out.exists() else "")
+        raise
     finally:
         if sink is not None:
-            sink.close()
+            sink.close()   # complete, or stopped by a signal (the run stopped where asked)
     return result
 
 
