@@ -60,6 +60,11 @@ def test_a_person_below_the_range_is_said_to_be_at_the_edge(tmp_path, caplog):
     assert "is at the edge of the window the height range allows" in text and "150-200 cm" in text, text
     assert any("at the edge of the window" in r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING)
     assert res.summary["verdict"].startswith("verdict: doubtful (the data point to a height below 130 cm"), text
+    # and the height the views' own triangulation measures, near the truth (1 px noise on a 30 cm rig)
+    named = res.summary["verdict_detail"]["figures"]["height_cm_triangulated"]
+    assert abs(named - 110.0) < 15.0, named
+    assert (f"the views' own triangulation's arms and shoulders point to a person of {named:.0f}-"
+            f"{1.21 * named:.0f} cm") in res.summary["verdict"], text
 
 
 def test_primary_mode_finds_the_person_outside_the_range_doubtful(tmp_path):

@@ -185,8 +185,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     est = np.isfinite(final).all(axis=2).any(axis=1)
     share = float(est[need].mean()) if need.any() else 1.0
     figures: dict = {"estimated_share": _r(share)}
-    if scale_line:
-        found.append((DOUBTFUL, scale_line))
+    if scale_line:   # the height the views' own triangulation points to, beside the window's end
+        found.append((DOUBTFUL, scale_line + _height_clause(tri, chain_m_at_L1, height_margin, figures, "the views'")))
     if need.any():
         found += _views_agree(cams, tri_all[need], figures)
     if share < COVERAGE_DOUBTFUL:
@@ -251,8 +251,9 @@ def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pix
     return found, _ranges(frames, np.nan_to_num(q_t) > HELD_OUT_Q_FRAME, DOUBTFUL), fig
 
 
-def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, fig: dict) -> str:
-    """"; their own triangulation's arms and shoulders point to a person of a-b cm (...)", or ""."""
+def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, fig: dict,
+                   whose: str = "their") -> str:
+    """"; <whose> own triangulation's arms and shoulders point to a person of a-b cm (...)", or ""."""
     if chain_m_at_L1 is None:
         return ""
     fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, chain_m_at_L1)
@@ -260,7 +261,7 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
         return ""
     # no claim that the span lies outside the configured range: the margin is one take's detector's, and
     # a narrow rig's triangulated bones carry its depth noise; the summary's L line prints the range beside it
-    return (f"; their own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
+    return (f"; {whose} own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
             f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
 
 
