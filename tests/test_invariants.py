@@ -50,7 +50,8 @@ def test_invariants_hold_whatever_the_data(tmp_path, fault, joints):
     lo, hi = s["L_window"]
     final = np.isfinite(res.final).any(axis=(1, 2))
     if final.any():
-        assert lo - 1e-9 <= res.L <= hi + 1e-9, (res.L, lo, hi)
+        # the summary rounds the window to 4 decimals; an L held at its end sits on it
+        assert lo - 5e-5 <= res.L <= hi + 5e-5, (res.L, lo, hi)
     else:   # nothing tracked (the bones given cannot close a chain; 40 px at f 600 is 1.4 m of wrist depth)
         assert np.isnan(res.L) and s["verdict"].startswith("verdict: failed (the final track estimates 0 %"), s
         assert fault in ("wrong-bones", "biased-view") and joints == "primary"

@@ -98,3 +98,30 @@ def test_primary_mode_on_a_person_inside_the_range_is_consistent(tmp_path):
     v = res.summary["verdict_detail"]
     assert v["kind"] == "consistent", v
     assert v["figures"]["held_out"]["q"] < 2.0
+
+
+@pytest.mark.parametrize("cm", [(150.0, 200.0), (100.0, 140.0), (60.0, 250.0)])
+def test_every_L_of_the_window_stands_for_a_height_the_range_admits(cm):
+    """The summary prints an L as the heights ``L x 180 cm`` to 21 % more (a detector's chain is
+    shorter than the body's); the solver's window keeps that span meeting the configured range at
+    both ends (before, its top was the range's end widened by 15 %: 100-140 cm gave L 0.817, printed
+    as 147-178 cm)."""
+    from tracker.choose.scale_prior import KEYPOINT_HEIGHT_MARGIN
+    from tracker.geometry.skeleton import HeightRange
+
+    lo_cm, hi_cm = cm
+    lo, hi = CandidateParams(height=HeightRange(lo_cm, hi_cm)).solver_L_range()
+    for L in (lo, hi):
+        assert L * 180.0 <= hi_cm + 1e-9 and L * 180.0 * (1.0 + KEYPOINT_HEIGHT_MARGIN) >= lo_cm - 1e-9, (cm, L)
+
+
+def test_a_person_above_the_range_is_held_at_its_top_and_named(tmp_path):
+    """A 230 cm person against 150-200 cm: L stays at most 200 / 180, at the window's edge, and the
+    verdict names the height the views' own triangulation points to, near the truth."""
+    res = run(_recording(tmp_path, 230.0, "all-views"), sink=None, offline=True, images=False)
+    assert res.L <= 200.0 / 180.0 + 1e-9
+    assert res.summary["L_at_window_edge"] is True
+    assert res.summary["verdict"].startswith("verdict: doubtful (the data point to a height above 200 cm"), \
+        res.summary["verdict"]
+    named = res.summary["verdict_detail"]["figures"]["height_cm_triangulated"]
+    assert abs(named - 230.0) < 20.0, named

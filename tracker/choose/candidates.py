@@ -59,13 +59,14 @@ class CandidateParams:
     edge_tol: float = 2e-3
 
     def solver_L_range(self) -> tuple[float, float]:
-        """The L interval the solver searches: ``L_range`` if set, else the height range
-        widened by ``L_margin`` on both sides (a 2D detector's keypoints sit inside the
-        anatomical joints, so its chain is shorter than the paper's proportions predict)."""
+        """The L interval the solver searches: ``L_range`` if set, else the height range's L
+        widened downwards by ``L_margin`` (a 2D detector's keypoints sit inside the anatomical
+        joints, so its chain is shorter than the paper's proportions predict; never longer, so
+        the top is the range's own: every L then stands for a height the range admits)."""
         if self.L_range is not None:
             return float(self.L_range[0]), float(self.L_range[1])
         lo, hi = self.height.L_range
-        return lo / (1.0 + self.L_margin), hi * (1.0 + self.L_margin)
+        return lo / (1.0 + self.L_margin), hi
 
     def typical_L(self) -> float:
         """The body scale to start from before anything is known: the middle of ``L_range`` if
