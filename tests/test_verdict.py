@@ -220,3 +220,39 @@ def test_where_one_view_sees_the_arms_primary_is_not_told_to_run_all_views():
     av = _judge(X, hidden, cams, primary=False)
     assert av.kind == DOUBTFUL and any(r.startswith("two or more views see only 0 % of the elbows and shoulders")
                                        for r in av.reasons), av
+
+
+def _chain_at_L1() -> float:
+    """The default proportions' keypoint chain at L = 1 (2 forearms, 2 upper arms, shoulders), metres."""
+    from tracker.geometry.skeleton import Proportions
+
+    return float(Proportions().chain_m().sum())
+
+
+@pytest.mark.parametrize("L, window, range_cm, side", [
+    (0.770, (0.483, 0.7778), (100.0, 140.0), "top"),    # the shared take against 100-140 cm, after the fix
+    (0.740, (0.725, 1.111), (150.0, 200.0), None),      # near the foot, but the data point inside the range
+    (0.620, (0.483, 0.7778), (100.0, 140.0), None),     # inside its window: nothing said, whatever the data
+    (0.760, (0.483, 0.7778), (100.0, 140.0), None),     # 2.3 % below the top, data inside: nothing said
+])
+def test_an_L_near_its_windows_end_is_doubtful_only_where_the_data_point_beyond(L, window, range_cm, side):
+    """The scale check beside the edge's: within 3 % of an end, doubtful when the views' own
+    triangulation points to heights wholly beyond the range there, naming them."""
+    _, X, uv, cams = _scene(azimuths=(60.0,))
+    from tracker.choose.proportions import bone_lengths
+
+    h = 180.0 * sum(b.sum(axis=1) for b in bone_lengths(X).values()).mean() / _chain_at_L1()
+    if side is None and L == 0.760:   # a person the range admits: scale the scene's chain into it
+        range_cm = (100.0, h + 1.0)
+    v = _judge(X, uv, cams, primary=False, chain_m_at_L1=_chain_at_L1(), height_margin=0.21,
+               scale=(L, window, range_cm))
+    said = [r for r in v.reasons if r.startswith(f"L {L:.3f} is near the")]
+    if side is None:
+        assert not said, v.reasons
+        return
+    assert h > range_cm[1], h   # the scene's person is above 140 cm
+    assert v.kind == DOUBTFUL and len(said) == 1, v.reasons
+    named = v.figures["height_cm_triangulated"]
+    assert abs(named - h) < 5.0, (named, h)   # 1 px noise, three views: the chain to a few cm
+    assert f"near the {side} of the window the configured 100-140 cm allow" in said[0]
+    assert f"point to a person of {named:.0f}-{1.21 * named:.0f} cm" in said[0], said[0]

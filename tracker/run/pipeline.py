@@ -145,7 +145,8 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
                  scale_line=scale_reason(summary), chain_m_at_L1=float(result.proportions.chain_m().sum()),
-                 max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN)
+                 max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN,
+                 scale=(result.L, tuple(summary["L_window"]), tuple(summary["height_range_cm"])))
 
 
 def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:

@@ -64,6 +64,10 @@ FAILED_SHARE, DOUBTFUL_SHARE = 0.25, 0.05
 #: tuning half's rigs and 0.4-3.7 on the shared take's pairs, 2.7-2.9 for a person outside the height
 #: range), and a frame beyond HELD_OUT_Q_FRAME is listed
 HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
+#: scale: an L within this relative distance of its window's end is doubtful when the views' own
+#: triangulation points to a height span beyond the configured range on that side (the solver and the
+#: data then agree that the range holds L back; on the rigs and the shared take L sits 5-10 % inside)
+L_NEAR_EDGE_REL = 0.03
 #: what a frame range of each kind means, for its event in the recording
 VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
                      DOUBTFUL: "the held-out view's elbows and shoulders disagree with the final track's depth"}
@@ -161,7 +165,7 @@ def _r(v: float) -> float:
 def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
           scale_line: str = "", max_vergence_deg: float = 20.0, chain_m_at_L1: float | None = None,
-          height_margin: float = 0.15) -> Verdict:
+          height_margin: float = 0.15, scale: tuple | None = None) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -172,7 +176,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     max_vergence_deg : primary mode's geometry check (``run.fit_setup.FIT_MAX_VERGENCE_DEG``);
     chain_m_at_L1 : the run's keypoint chain (2 forearms, 2 upper arms, the shoulder width) at L = 1,
     metres: the held-out clause then names the height the views' own triangulation points to,
-    ``L x 180 cm`` to ``height_margin`` more (None: it does not).
+    ``L x 180 cm`` to ``height_margin`` more (None: it does not). scale : (L, (L_lo, L_hi) the
+    solver's window, (min_cm, max_cm) the configured range) for :func:`_near_edge` (None: not checked).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
@@ -187,6 +192,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     figures: dict = {"estimated_share": _r(share)}
     if scale_line:   # the height the views' own triangulation points to, beside the window's end
         found.append((DOUBTFUL, scale_line + _height_clause(tri, chain_m_at_L1, height_margin, figures, "the views'")))
+    elif scale is not None and chain_m_at_L1 is not None:
+        found += _near_edge(tri, chain_m_at_L1, height_margin, scale, figures)
     if need.any():
         found += _views_agree(cams, tri_all[need], figures)
     if share < COVERAGE_DOUBTFUL:
@@ -263,6 +270,22 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
     # a narrow rig's triangulated bones carry its depth noise; the summary's L line prints the range beside it
     return (f"; {whose} own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
             f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
+
+
+def _near_edge(tri: np.ndarray, chain_m_at_L1: float, margin: float, scale: tuple, figures: dict) -> list:
+    """Doubtful when L lies within ``L_NEAR_EDGE_REL`` of an end of its window and the views' own
+    triangulation (:func:`triangulated_height_cm`) points to heights wholly beyond the range there."""
+    L, (lo, hi), (lo_cm, hi_cm) = scale
+    top, foot = L >= hi / (1.0 + L_NEAR_EDGE_REL), L <= lo * (1.0 + L_NEAR_EDGE_REL)
+    h = triangulated_height_cm(tri, chain_m_at_L1) if np.isfinite(L) and (top or foot) else None
+    if h is None or not (h > hi_cm if top else h * (1.0 + margin) < lo_cm):
+        return []
+    figures["height_cm_triangulated"] = h
+    return [(DOUBTFUL, f"L {L:.3f} is near the {'top' if top else 'foot'} of the window the configured "
+                       f"{lo_cm:g}-{hi_cm:g} cm allow, and the views' own triangulation's arms and shoulders point "
+                       f"to a person of {h:.0f}-{h * (1.0 + margin):.0f} cm (L x 180 cm, or up to "
+                       f"{100 * margin:.0f} % more), outside it: scale and bones doubtful; widen "
+                       "skeleton.height_min_cm / skeleton.height_max_cm")]
 
 
 def triangulated_height_cm(tri: np.ndarray, chain_m_at_L1: float) -> float | None:
