@@ -28,6 +28,7 @@ from tracker.choose.candidates import CandidateParams
 from tracker.choose.fill import (FLAG_BRIDGED, FLAG_FALLBACK_WIDE, FLAG_HELD, cover_track, coverage_need, fill_holes,
                                  merge_candidates)
 from tracker.choose.hand_segment import calibrate_hand_cm, keypoint_wrist_points, split_forearm
+from tracker.choose.held_out_gate import judge_stage
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
 from tracker.choose.proportions import ProportionsReport, identifiability_line
@@ -46,6 +47,7 @@ from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIG
 from tracker.run.fork_map import Forked, fork_each, fork_map, forked_map
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import depth_cost_fn, scale_evidence
+from tracker.run.verdict import INNER, held_out_depths
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
@@ -74,7 +76,9 @@ class OfflineTrack:
     ``smoothed`` has no estimate of the joint, and on the frames whose estimate did not come from that
     smoothing: ``fallback-wide`` frames and the gaps they bridge, and the frames ``bridged`` or
     ``held`` by the coverage step (``choose.fill.cover_track``); a frame the main smoothing bridges
-    keeps its (larger) sigma. None: not computed.
+    keeps its (larger) sigma. None: not computed. refinement_gate : primary mode's held-out gate on the
+    refinement (:func:`_gated`, ``GateDecision.as_dict`` with the held-out view's name; ``refused``:
+    ``smoothed`` is the RTS-smoothed track, not refined); None: not judged.
     """
 
     index: np.ndarray
@@ -89,6 +93,7 @@ class OfflineTrack:
     source: tuple[str, ...] = ()
     calibration: dict | None = None
     sigma_m: np.ndarray | None = None
+    refinement_gate: dict | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,7 +169,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                            map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
         return _fit(j, prior, ok, meas, params, L_fit, props, body.bone_rel_spread, tparams)
 
-    refined = refine(joints, smoothed, valid)
+    refined, refine, gate = _gated(refine(joints, smoothed, valid), smoothed, valid, meas, params, refine)
     own = np.isfinite(refined).any(axis=(1, 2))   # the frames this smoothing estimates (later steps fill others)
     source = [""] * len(cands)
     if d.wide_cp is not None:
@@ -183,7 +188,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     if body.notes:
         calibration = {**(calibration or {}), "scale": "; ".join(body.notes)}
     return OfflineTrack(idx, joints, refined, cands, props, L, margin, float(cfg.measurements.eye_neck_offset_m),
-                        doubt, tuple(source), calibration, sigma)
+                        doubt, tuple(source), calibration, sigma, gate)
 
 
 def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stream: float, params: RunParams,
@@ -342,6 +347,34 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
     log.info("offline: %d frames without a candidate in the narrowed L window take one of the wide window",
              int(new.sum()))
     return cands, idx, joints, refined
+
+
+def _gated(refined: np.ndarray, smoothed: np.ndarray, valid: np.ndarray, meas: list[Measurement],
+           params: RunParams, refine):
+    """Primary mode's gate on its last stage (issue 26, ``choose.held_out_gate``): the refinement (or the
+    sequence fit) of the smoothed track ``smoothed`` into ``refined`` (T, 7, 3) world metres on the frames
+    ``valid`` (T,) is refused when the held-out stereo view's elbows and shoulders, triangulated with the
+    primary (``run.verdict.held_out_depths``), sit measurably farther from its depths along the primary
+    view. Refused: the smoothed track stands and ``refine`` (the later fallback frames' refinement)
+    becomes the smoothing alone. Returns (track, refine, the decision's dict or None: not judged)."""
+    cfg = params.cfg
+    if not params.primary_mode or cfg.cameras.stereo not in params.views or not valid.any():
+        return refined, refine, None
+    views = params.views
+    cams = [params.cameras[v] for v in views]
+    ip = views.index(cfg.cameras.primary)
+    uv = np.stack([m.uv_px for m in meas])
+    z_held, sig = held_out_depths(cams, uv, ip)
+    J = list(INNER)
+    depth = (lambda track: cams[ip].depth(track[:, J]))
+    decision = judge_stage(depth(smoothed), depth(refined), z_held, sig, frames=valid)
+    out = {**decision.as_dict(), "stage": "refinement", "view": cfg.cameras.stereo}
+    if not decision.refused:
+        return refined, refine, out
+    log.warning("offline: the refinement is refused: the held-out view %s's elbows and shoulders sit farther from "
+                "the refined track's depth than from the smoothed one's (paired t %.1f over %d frames); the smoothed "
+                "track stands", cfg.cameras.stereo, decision.t, decision.frames)
+    return np.array(smoothed, copy=True), (lambda j, prior, ok: np.array(prior, copy=True)), out
 
 
 def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Measurement], params: RunParams,

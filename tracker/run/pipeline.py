@@ -189,7 +189,7 @@ def _with_offline(result: RunResult, off: OfflineTrack, max_margin: float) -> Ru
     return replace(result, neck_offset_m=off.neck_offset_m, calibration=off.calibration, proportions=off.proportions,
                    candidates=off.candidates, offline_index=off.index, offline=off.joints, offline_margin=off.margin,
                    L=off.L if off.L is not None else result.L, smoothed=off.smoothed, flags=flags,
-                   sigma_m=off.sigma_m, **doubt)
+                   sigma_m=off.sigma_m, refinement_gate=off.refinement_gate, **doubt)
 
 
 def _log_offline(sink, result: RunResult) -> None:

@@ -170,6 +170,8 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "interrupted": result.interrupted,
         "joints_note": result.joints_note,
     }
+    if result.refinement_gate is not None:   # primary mode's held-out gate on the refinement (run.offline._gated)
+        s["refinement_gate"] = result.refinement_gate
     if offline:
         s["online_frames_flagged"], s["online_flags"] = flag_counts(online_flags(result))
     ref = load_reference(cfg, n)
@@ -337,6 +339,16 @@ def depth_line(s: dict) -> str:
             "triangulation at the keypoints' noise, median)")
 
 
+def refinement_line(s: dict) -> str:
+    """The note of a refused refinement (primary mode's held-out gate, ``run.offline._gated``), or ""."""
+    g = s.get("refinement_gate") or {}
+    if not g.get("refused"):
+        return ""
+    return (f"refinement refused: the held-out view {g['view']}'s elbows and shoulders sit farther from the refined "
+            f"track's depth than from the smoothed one's (paired t {g['t']:.1f} over {g['frames']} frames); the "
+            "final track is the smoothed one")
+
+
 def format_summary(s: dict) -> str:
     """The printed summary: the recording, the final track's figure (:func:`headline`), L and the
     proportions, then modes, flags, hands, uncertain frames, the fit per view, the other tracks'
@@ -349,6 +361,8 @@ def format_summary(s: dict) -> str:
         lines.append("  " + depth_line(s))
     if s.get("joints_note"):
         lines.append("  " + s["joints_note"])
+    if refinement_line(s):
+        lines.append("  " + refinement_line(s))
     lines += ["  " + ln for ln in _scale_lines(s)]
     lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
     lines += ["  " + ln for ln in _flag_lines(s)]

@@ -357,6 +357,26 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
              "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
 
 
+def held_out_depths(cameras: Sequence[Camera], uv_px: np.ndarray, primary: int,
+                    joints: Sequence[int] = INNER) -> tuple[np.ndarray, np.ndarray]:
+    """(T, J) the views' own triangulation's depth of ``joints`` along the ``primary`` view and (T, J) its
+    1-sigma, metres, as :func:`depth_bias` measures them (the noise its residuals show times
+    :func:`depth_sigma_per_px`); NaN where no triangulation. ``uv_px`` (T, V, 7, 2) raw pixels."""
+    uv = np.asarray(uv_px, dtype=np.float64)
+    J, cams = list(joints), list(cameras)
+    z, sig = np.full((uv.shape[0], len(J)), np.nan), np.full((uv.shape[0], len(J)), np.nan)
+    tri = views_triangulation(cams, uv)
+    X = tri[:, J]
+    ok = np.isfinite(X).all(axis=-1)
+    if ok.sum() < 10:
+        return z, sig
+    cam = cams[primary]
+    z[ok] = cam.depth(X[ok])
+    noise = _noise_px(cams, X[ok], uv[:, :, J].transpose(0, 2, 1, 3)[ok])
+    sig = noise * depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
+    return z, sig
+
+
 def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, per_px: np.ndarray,
                     joints: Sequence[int] = INNER) -> tuple[float | None, float | None]:
     """How well the views fix the elbows' and shoulders' depth: the median 1-sigma, mm, of their own
