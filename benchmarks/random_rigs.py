@@ -19,8 +19,9 @@ keypoints of the same take (``DETECTED``, written by benchmarks/detector.py; med
 its whole-body left/right flips repaired as the detection stage stores them) instead of OpenPose's.
 
 Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|fresh|all] [--out FILE.jsonl]
-     [--errors openpose|detector]
-     (one JSON line per rig and mode appended to FILE, rigs already in it skipped; then the table.
+     [--errors openpose|detector] [--modes primary,all-views]
+     (--modes: the modes run, comma-separated, both by default; one JSON line per rig and mode appended
+     to FILE, rigs already in it skipped; then the table.
      About 10 s per rig and mode on this machine: 24 rigs x 2 modes, 8 min)
      .venv/bin/python benchmarks/random_rigs.py --table FILE.jsonl   (the table from saved rows)
 """
@@ -91,13 +92,13 @@ def load_errors(model: str):
     return load_source(SOURCE, ["keypoints.model=BODY_25", *(f"keypoints.paths.{v}={DETECTED / v}" for v in SIDES)])
 
 
-def run_seed(seed: int, source, folder: Path, errors: str = "openpose") -> list[dict]:
-    """Both modes' rows of one seed."""
+def run_seed(seed: int, source, folder: Path, errors: str = "openpose", modes: tuple[str, ...] = MODES) -> list[dict]:
+    """The rows of one seed, one per mode of ``modes``."""
     rig, scale = draw(seed)
     rec = make_semireal(scaled_person(source, scale), rig, seed=seed)
     cfg_path = write_semireal(rec, folder / f"s{seed}", name=f"rr{seed}")
     rows = []
-    for mode in MODES:
+    for mode in modes:
         res = figures.evaluate(load_config(cfg_path, [f"measurements.joints={mode}"]))
         s = res["_summary"]
         rows.append({"seed": seed, "mode": mode, "errors": errors, "rig": rig.label, "side": rig.side,
@@ -109,7 +110,8 @@ def run_seed(seed: int, source, folder: Path, errors: str = "openpose") -> list[
                                                 "c_over_e", "c_over_dlt", "L", "time_s")},
                      "final_over_choice": _r(res["c_offline_final"] / res["c_offline_choice"]),
                      "verdict": s.get("verdict"), "verdict_figures": (s.get("verdict_detail") or {}).get("figures"),
-                     "height_cm": s.get("height_cm"), "reproj_px": s.get("median_reproj_px")})
+                     "height_cm": s.get("height_cm"), "reproj_px": s.get("median_reproj_px"),
+                     "refinement_gate": s.get("refinement_gate")})
     return rows
 
 
@@ -170,6 +172,7 @@ def main(argv: list[str]) -> None:
     out = Path(argv[argv.index("--out") + 1]) if "--out" in argv else ROOT / "benchmarks" / \
         f"random_rigs_{time.strftime('%Y-%m-%d')}.jsonl"
     errors = argv[argv.index("--errors") + 1] if "--errors" in argv else "openpose"
+    modes = tuple(argv[argv.index("--modes") + 1].split(",")) if "--modes" in argv else MODES
     done = set()
     if out.is_file():
         done = {json.loads(x)["seed"] for x in out.read_text().splitlines() if x.strip()}
@@ -178,7 +181,7 @@ def main(argv: list[str]) -> None:
         for seed in seeds_of(half):
             if seed in done:
                 continue
-            rows = run_seed(seed, source, Path(tmp), errors)
+            rows = run_seed(seed, source, Path(tmp), errors, modes)
             with out.open("a") as f:
                 for r in rows:
                     f.write(json.dumps({**r, "machine": machine(), "date": time.strftime("%Y-%m-%d")}) + "\n")

@@ -17,7 +17,8 @@ the track was not fitted to, or with what the configuration promised:
   than ``FIT_FAILED_RATIO`` times that (and ``FIT_MIN_IMAGE_SHARE`` of the image) is failed; the
   run is doubtful when more than ``DOUBTFUL_SHARE`` of its frames are, failed beyond ``FAILED_SHARE``.
 - **held-out view** (primary mode): the stereo view's elbows and shoulders, which primary mode's
-  estimate does not use: their triangulated depth against the final track's, in that
+  estimate does not use (but for one bit: its gate on the last stage, ``choose.held_out_gate``,
+  keeps the smoothed or the refined track by them): their triangulated depth against the final track's, in that
   triangulation's own depth sigma (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``, the
   clause naming the height the triangulated shoulders point to), and a gross miss of their
   keypoints (failed beyond ``HELD_OUT_FAILED_RATIO``).
