@@ -17,7 +17,8 @@ the track was not fitted to, or with what the configuration promised:
   than ``FIT_FAILED_RATIO`` times that (and ``FIT_MIN_IMAGE_SHARE`` of the image) is failed; the
   run is doubtful when more than ``DOUBTFUL_SHARE`` of its frames are, failed beyond ``FAILED_SHARE``.
 - **held-out view** (primary mode): the stereo view's elbows and shoulders, which primary mode's
-  estimate does not use: their triangulated depth against the final track's, in that
+  estimate does not use (but for one bit: its gate on the last stage, ``choose.held_out_gate``,
+  keeps the smoothed or the refined track by them): their triangulated depth against the final track's, in that
   triangulation's own depth sigma (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``, the
   clause naming the height the triangulated shoulders point to), and a gross miss of their
   keypoints (failed beyond ``HELD_OUT_FAILED_RATIO``).
@@ -378,6 +379,26 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
     bias = float(np.median(d))
     return ({"bias_m": _r(bias), "spread_m": _r(1.4826 * np.median(np.abs(d - bias))), "q": _r(np.nanmedian(q)),
              "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
+
+
+def held_out_depths(cameras: Sequence[Camera], uv_px: np.ndarray, primary: int,
+                    joints: Sequence[int] = INNER) -> tuple[np.ndarray, np.ndarray]:
+    """(T, J) the views' own triangulation's depth of ``joints`` along the ``primary`` view and (T, J) its
+    1-sigma, metres, as :func:`depth_bias` measures them (the noise its residuals show times
+    :func:`depth_sigma_per_px`); NaN where no triangulation. ``uv_px`` (T, V, 7, 2) raw pixels."""
+    uv = np.asarray(uv_px, dtype=np.float64)
+    J, cams = list(joints), list(cameras)
+    z, sig = np.full((uv.shape[0], len(J)), np.nan), np.full((uv.shape[0], len(J)), np.nan)
+    tri = views_triangulation(cams, uv)
+    X = tri[:, J]
+    ok = np.isfinite(X).all(axis=-1)
+    if ok.sum() < 10:
+        return z, sig
+    cam = cams[primary]
+    z[ok] = cam.depth(X[ok])
+    noise = _noise_px(cams, X[ok], uv[:, :, J].transpose(0, 2, 1, 3)[ok])
+    sig = noise * depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
+    return z, sig
 
 
 def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, per_px: np.ndarray,
