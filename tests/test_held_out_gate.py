@@ -67,7 +67,9 @@ def test_a_refinement_pushed_off_in_depth_is_refused(recording, monkeypatch):
     cfg = load_config(recording, ["measurements.joints=primary"])
     honest = run(cfg, sink=None, offline=True, images=False)
     assert honest.summary["refinement_gate"]["refused"] is False      # the real refinement stands here
-    monkeypatch.setattr(offline, "_refine", _planted(0.3))
+    # 0.6 m: this 12 cm rig's held-out depth sigma is tens of cm; a push of half that can bring the track
+    # nearer (the smoothed track sits off the held-out depths: |z - z_tri| is not monotone in the push)
+    monkeypatch.setattr(offline, "_refine", _planted(0.6))
     res = run(cfg, sink=None, offline=True, images=False)
     gate = res.summary["refinement_gate"]
     assert gate["refused"] and gate["t"] > 2.0 and gate["view"] == cfg.cameras.stereo
