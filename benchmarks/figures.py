@@ -124,6 +124,9 @@ def evaluate(cfg) -> dict:
         "b_online": median_mm(off.online, ref),
         "c_offline_final": median_mm(off.final, ref),
         "c_offline_choice": median_mm(off.offline, ref) if off.offline is not None else float("nan"),
+        # the final track on the frames the choice estimates (the others are the coverage fill's)
+        "c_final_on_choice_frames": (median_mm(np.where(np.isfinite(off.offline), off.final, np.nan), ref)
+                                     if off.offline is not None else float("nan")),
         "d_oracle": median_mm(_pick(off.candidates, d_idx), ref),
         "e_reproj": median_mm(tri, ref),
         "dlt": median_mm(dlt, ref),

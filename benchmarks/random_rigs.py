@@ -109,6 +109,8 @@ def run_seed(seed: int, source, folder: Path, errors: str = "openpose", modes: t
                      **{k: _r(res[k]) for k in ("c_offline_final", "c_offline_choice", "b_online", "e_reproj", "dlt",
                                                 "c_over_e", "c_over_dlt", "L", "time_s")},
                      "final_over_choice": _r(res["c_offline_final"] / res["c_offline_choice"]),
+                     # the same on the frames the choice estimates: what the later stages did to its frames
+                     "final_over_choice_same_frames": _r(res["c_final_on_choice_frames"] / res["c_offline_choice"]),
                      "verdict": s.get("verdict"), "verdict_figures": (s.get("verdict_detail") or {}).get("figures"),
                      "height_cm": s.get("height_cm"), "reproj_px": s.get("median_reproj_px"),
                      "refinement_gate": s.get("refinement_gate")})
@@ -148,6 +150,8 @@ def _table_row(rs: list[dict], half: str, mode: str) -> str:
     ce = [r["c_over_e"] for r in rs]
     fc = [r["final_over_choice"] for r in rs]
     worse = sum(1 for x in fc if x is not None and x > 1.05)
+    same = [r["final_over_choice_same_frames"] for r in rs if r.get("final_over_choice_same_frames") is not None]
+    worse = f"{worse} ({sum(1 for x in same if x > 1.05)} on the same frames)" if same else worse
     verdicts: dict[str, int] = {}
     for r in rs:
         k = (r.get("verdict") or "verdict: none").split()[1]

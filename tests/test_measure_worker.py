@@ -203,7 +203,8 @@ def test_sigterm_stops_the_worker_with_its_run_and_keeps_the_recording(long_vide
     try:
         t0 = time.monotonic()
         while time.monotonic() - t0 < 120 and proc.poll() is None:
-            if out.exists() and out.stat().st_size > 300_000:   # frames with images are being logged
+            part = tmp_path / "term.partial.rrd"   # where the run writes until it ends
+            if part.exists() and part.stat().st_size > 300_000:   # frames with images are being logged
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "the run ended before it could be stopped: " + proc.stderr.read()[-500:]
