@@ -13,39 +13,34 @@ The views to detect run one process each, as many at once as this process may us
 one view, or one core, runs here. Progress: a status line on a terminal, redrawn at most 5 times a
 second; off a terminal one notice line at least every ``NOTICE_EVERY_S``.
 
-One person across the views (:func:`check_person`; issue 27, item 2): once every view is detected
-(or reused), and before the left/right check, the views' detections are checked against each other
-per frame (``tracker.measure.person_check.check_views``: pairs by their epipolar distance, three views
-or more also by each view's transfer from the others' triangulation). The person is the one seen
-consistently by the most views (``video.person_boxes``: the one in those boxes, given to each boxed
-view's follower as its start and to the check as the views the person's set must hold). A view-frame
-outside that set whose detection is another person's is detected again (the video's frame decoded
-again, here, by the detector's crop model: ``PoseDetector.detect_window``) in the crop around the box
-where the set's keypoints, triangulated (``geometry.triangulation.triangulate``) and projected, put
-the person; the crop's detection is kept if the check then puts the view in the set, else the frame
-has nobody (read as missing keypoints, flagged ``no-keypoints:<view>``, as a frame without a person
-today). Those frames are written again with the detector's labels (their left/right record dropped:
-the left/right check runs again) and listed in the manifest (``person_redetected``,
-``person_dropped``). Two views: one view cannot be triangulated into the other, so nothing says which
-of two that disagree is wrong, and each view's own continuity is already the follower's (a jump is
-detected again there): the frames where they disagree are left as detected, listed
-(``person_disagree``) and said in one warning per view. The check's record (``person_check``: its
-version, the views, the calibration, ``keypoints.min_confidence``, the boxes) makes a rerun with the
-same repeat nothing; the frames it rewrote stay rewritten (a check with other views starts from them).
-The shared take: no frame re-detected, the detections unchanged.
+One person across the views (:func:`check_person`): once every view is detected (or reused), and
+before the left/right check, the views' detections are checked against each other per frame
+(``tracker.measure.person_check.check_views``). The person is the one seen consistently by the most
+views (``video.person_boxes``: the one in those boxes, given to each boxed view's follower as its
+start and to the check as the views the person's set must hold). A view-frame outside that set
+whose detection is another person's is detected again (the frame decoded again, by the detector's
+crop model: ``PoseDetector.detect_window``) in the crop around where the set's keypoints,
+triangulated and projected, put the person; the crop's detection is kept if the check then puts the
+view in the set, else the frame has nobody (missing keypoints, flagged ``no-keypoints:<view>``).
+Those frames are written again with the detector's labels (their left/right record dropped: the
+left/right check runs again) and listed in the manifest (``person_redetected``, ``person_dropped``).
+Two views: one view cannot be triangulated into the other, so nothing says which of two that
+disagree is wrong, and each view's own continuity is already the follower's: the frames where they
+disagree are left as detected, listed (``person_disagree``) and said in one warning per view. The
+check's record (``person_check``: its version, the views, the calibration,
+``keypoints.min_confidence``, the boxes) makes a rerun with the same repeat nothing; the frames it
+rewrote stay rewritten (a check with other views starts from them).
 
-Left/right flips: once every view is detected (or reused), the views' detections are checked
-together against the calibration (``tracker.measure.lr_flips.repair_lr_flips``: three views or
-more, each view against the others' triangulation; two, their agreement and each track's
-continuity), and the frames where a view's left and right labels are swapped are written again
-with the labels swapped back: the JSON holds the repaired labels. Each view's manifest records
-those frames (``lr_swapped``, the frame indices) and what the check was made with (``lr_repair``:
-its version, the views, the calibration file's fingerprint, ``keypoints.min_confidence``); a run
-with the same repeats nothing, one with other views or another calibration checks again from
-the detector's own labels (the stored ones with the recorded swaps undone). The run flags those
-frames ``lr-swap:<view>`` (``run.recording``); ``tracker detect`` prints the count per view. No
-calibration to read (``tracker detect`` before one exists): a warning, and the labels stay the
-detector's until a run with the calibration.
+Left/right flips (:func:`repair_flips`): then the views' detections are checked together against the
+calibration (``tracker.measure.lr_flips.repair_lr_flips``), and the frames where a view's left and
+right labels are swapped are written again with the labels swapped back. Each view's manifest
+records those frames (``lr_swapped``) and what the check was made with (``lr_repair``: its version,
+the views, the calibration file's fingerprint, ``keypoints.min_confidence``); a run with the same
+repeats nothing, one with other views or another calibration checks again from the detector's own
+labels (the stored ones with the recorded swaps undone). The run flags those frames
+``lr-swap:<view>`` (``run.recording``); ``tracker detect`` prints the count per view. No calibration
+to read (``tracker detect`` before one exists): a warning, and neither check is made until a run
+with the calibration.
 
 Errors: a view without a video is a ``ConfigError``; a video that is missing, cannot be opened or
 has no frame that decodes is one ``MediaError`` line naming the file and the config field
@@ -137,12 +132,15 @@ def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) ->
     return tuple(views)
 
 
+def without_path(exc: MediaError) -> str:
+    """``str(exc)`` without the path it starts with (to be raised again with a config field named)."""
+    text = str(exc)
+    return text[len(exc.path) + 2:] if exc.path and text.startswith(exc.path + ": ") else text
+
+
 def _video_error(exc: MediaError, field: str) -> MediaError:
     """``exc`` (from ``FrameSource``) again, with the config field named."""
-    text = str(exc)
-    if exc.path and text.startswith(exc.path + ": "):
-        text = text[len(exc.path) + 2:]
-    return MediaError(text, path=exc.path, field=field)
+    return MediaError(without_path(exc), path=exc.path, field=field)
 
 
 def _expected(fingerprint: dict, start_box=None) -> dict:
@@ -364,13 +362,10 @@ def _raw_views(found: dict[str, ViewDetection], manifests: dict[str, dict]
     return uv, conf, stored
 
 
-def repair_flips(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict | None = None
-                 ) -> dict[str, ViewDetection]:
+def repair_flips(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict) -> dict[str, ViewDetection]:
     """Check the views' detections together for left/right flips and write the swapped frames again
-    (module docstring); ``found`` again, each with its ``lr_swapped`` frames.
-
-    ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
-    cameras = _load_cameras(cfg, cameras, "left/right flips not repaired")
+    (module docstring); ``found`` again, each with its ``lr_swapped`` frames. ``cameras``: the
+    calibration's, by view; views it lacks are not checked."""
     manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
     views = [v for v in found if v in cameras]
     key = _lr_key(cfg, views)
@@ -404,24 +399,10 @@ def _repair_views(cfg: RecordingConfig, found: dict[str, ViewDetection], manifes
 
 # --------------------------------------------------------------------------- one person across the views
 
-def _load_cameras(cfg: RecordingConfig, cameras: dict | None, what: str) -> dict:
-    """The calibration's cameras (given, else ``cfg.load_cameras()``); none to read: a warning, {}."""
-    if cameras is not None:
-        return cameras
-    try:
-        return cfg.load_cameras()
-    except TrackerError as exc:
-        log.warning("%s (%s); a run with the calibration does it", what, exc)
-        return {}
-
-
-def check_person(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict | None = None
-                 ) -> dict[str, ViewDetection]:
+def check_person(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict) -> dict[str, ViewDetection]:
     """Check that the views follow one person and detect again the frames of a view that follows
     another (module docstring); ``found`` again, with the frames re-detected, dropped or disagreeing.
-
-    ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
-    cameras = _load_cameras(cfg, cameras, "the views' person not checked against each other")
+    ``cameras``: the calibration's, by view; views it lacks are not checked."""
     manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
     views = [v for v in found if v in cameras]
     key = {**_lr_key(cfg, views), "version": PERSON_CHECK_VERSION,
@@ -541,7 +522,12 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
         finally:
             prog.close()
     if cameras is None:
-        cameras = _load_cameras(cfg, None, "one person not checked across the views, left/right flips not repaired")
+        try:
+            cameras = cfg.load_cameras()
+        except TrackerError as exc:
+            log.warning("one person not checked across the views, left/right flips not repaired (%s); a run with "
+                        "the calibration does it", exc)
+            cameras = {}
     done = check_person(cfg, {v: done[v] for v in views}, cameras)
     done = repair_flips(cfg, done, cameras)
     for v in views:
@@ -563,8 +549,8 @@ def command(args) -> int:
         notice('keypoints.format is "%s": tracker run reads those keypoints; set keypoints.format = "detect" to '
                "use the ones detected here", cfg.keypoints.format)
     views = [v for v in detection_views(cfg) if v in cfg.video.paths]
-    if cfg.keypoints.format != "detect" and len(views) < len(detection_views(cfg)):
-        skipped = [v for v in detection_views(cfg) if v not in cfg.video.paths]
+    skipped = [v for v in detection_views(cfg) if v not in cfg.video.paths]
+    if cfg.keypoints.format != "detect" and skipped:
         notice("no video for %s: not detected", ", ".join(skipped))
     found = ensure_detected(cfg, views, out_dir=args.out_dir, progress=not args.no_progress, force=args.force)
     for r in found.values():
