@@ -66,6 +66,7 @@ import math
 import multiprocessing
 import os
 import secrets
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -209,13 +210,6 @@ def _write_json_atomic(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _limit_threads(n: int) -> None:
-    """At most n numba threads in this thread's parallel regions (numba is imported by the pipeline)."""
-    import numba
-
-    numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
-
-
 def run_job(job: Job) -> dict:
     """Run one recording to ``<name>.rrd`` and ``<name>.csv`` in ``job.out_dir``; return its summary row.
 
@@ -233,8 +227,10 @@ def run_job(job: Job) -> dict:
     try:
         from tracker.run.pipeline import check_tracked, run_to_files
 
-        if job.threads:
-            _limit_threads(job.threads)
+        if job.threads:   # at most that many numba threads in this thread's parallel regions
+            import numba
+
+            numba.set_num_threads(max(1, min(int(job.threads), numba.config.NUMBA_NUM_THREADS)))
         cfg = load_config(job.config, job.overrides)
         offline = cfg.tracking.mode == "offline"
         images = bool(cfg.output.images and job.images)
@@ -370,26 +366,19 @@ def latest_mtime_ns(paths: Iterable[Path]) -> int | None:
     """Newest modification time (ns) over the paths, folders walked recursively; None if one is missing."""
     newest = 0
     stack = [str(p) for p in paths]
-    while stack:
-        p = stack.pop()
-        try:
-            st = os.stat(p)
-        except OSError:
-            return None
-        newest = max(newest, st.st_mtime_ns)
-        if os.path.isdir(p):
-            try:
+    try:
+        while stack:
+            p = stack.pop()
+            newest = max(newest, os.stat(p).st_mtime_ns)
+            if os.path.isdir(p):
                 with os.scandir(p) as it:
                     for e in it:
                         if e.is_dir(follow_symlinks=True):
                             stack.append(e.path)
                         else:
-                            try:
-                                newest = max(newest, e.stat().st_mtime_ns)
-                            except OSError:
-                                return None
-            except OSError:
-                return None
+                            newest = max(newest, e.stat().st_mtime_ns)
+    except OSError:
+        return None
     return newest
 
 
@@ -420,10 +409,6 @@ OnRow = Callable[[dict], None]
 OnDone = Callable[[Job, dict], None]
 
 
-def _mp_context():
-    return multiprocessing.get_context("spawn")
-
-
 def run_local(jobs: Sequence[Job], worker: Worker, n_workers: int, on_done: OnDone) -> None:
     """Run jobs on ``n_workers`` lanes (single-process pools); ``on_done(job, row)`` as each ends.
 
@@ -434,7 +419,7 @@ def run_local(jobs: Sequence[Job], worker: Worker, n_workers: int, on_done: OnDo
     lanes: list[ProcessPoolExecutor | None] = [None] * n
     free = list(range(n))
     running: dict = {}
-    ctx = _mp_context()
+    ctx = multiprocessing.get_context("spawn")
     try:
         while pending or running:
             while pending and free:
@@ -595,8 +580,6 @@ def run_batch(configs: Sequence[str | os.PathLike], out_dir: str | os.PathLike, 
 
 def command(args) -> int:
     """``tracker batch``: exit code 0 when every recording is ok or skipped, 1 when one failed."""
-    import sys
-
     configs = expand_configs(args.configs, args.glob)
     total = len(configs)
     count = [0]
