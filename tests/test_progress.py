@@ -216,7 +216,7 @@ def test_warmup_says_so_only_when_the_run_waits_on_a_compile(monkeypatch, caplog
         again = solver_warmup.wait()
     notices = [r.getMessage() for r in caplog.records if r.name == "tracker.notice"]
     assert len(spawned) == (0 if warm else 1)
-    assert solver_warmup.compiling() is (not warm)
+    assert solver_warmup._state.compile_first is (not warm)   # numba's cache lacked the kernels
     # the helper's 0.6 s plus its interpreter's start: under 5 s, so no progress line in between
     assert [n.split(" (")[0] for n in notices] == ([] if warm else [solver_warmup.MESSAGE.split(" (")[0],
                                                                     "chain solver compiled"])

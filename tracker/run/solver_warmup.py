@@ -47,9 +47,9 @@ _state: "_Warmup | None" = None
 
 
 class _Warmup:
-    def __init__(self, compile_first: bool, announce: bool, announce_after_s: float) -> None:
+    def __init__(self, compile_first: bool, announce_after_s: float) -> None:
         self.compile_first = compile_first   # the cache lacked the kernels: a helper compiles them
-        self.announce, self.announce_after_s = announce, float(announce_after_s)
+        self.announce_after_s = float(announce_after_s)
         self.proc: subprocess.Popen | None = None
         self.joined = False
         self.done = threading.Event()
@@ -214,17 +214,14 @@ def _stop_helper() -> None:
         st.proc.terminate()
 
 
-def start(*, announce: bool = True, announce_after_s: float = 0.3) -> None:
-    """Start making the solver ready in a background thread (once per process).
-
-    announce : say :data:`MESSAGE` (a notice) when :func:`wait` has waited ``announce_after_s``
-    seconds on a compilation.
-    """
+def start(*, announce_after_s: float = 0.3) -> None:
+    """Start making the solver ready in a background thread (once per process); :func:`wait` says
+    :data:`MESSAGE` (a notice) once it has waited ``announce_after_s`` seconds on a compilation."""
     global _state
     with _lock:
         if _state is not None:
             return
-        _state = _Warmup(not cache_is_warm(), announce, announce_after_s)
+        _state = _Warmup(not cache_is_warm(), announce_after_s)
         if _state.compile_first:
             atexit.register(_stop_helper)
         _state.thread.start()
@@ -232,21 +229,16 @@ def start(*, announce: bool = True, announce_after_s: float = 0.3) -> None:
 
 def wait() -> float:
     """Join the warm-up, if one was started; returns the seconds waited on a compilation, else 0.
-
-    Told here, where the run would otherwise sit silent: after ``announce_after_s`` seconds of
-    waiting on a compilation the user reads :data:`MESSAGE`, then a line every
-    ``PROGRESS_EVERY_S`` seconds, then one when it is done.
-    """
+    Told here, where the run would otherwise sit silent (module docstring: what the user reads)."""
     st = _state
     if st is None or st.joined:
         return 0.0
     st.joined = True
     t0 = time.perf_counter()
-    announce = st.announce and st.compile_first
     told, next_line = False, 0.0
     while not st.done.wait(0.05):
         waited = time.perf_counter() - t0
-        if announce and not told and waited >= st.announce_after_s:
+        if st.compile_first and not told and waited >= st.announce_after_s:
             notice(MESSAGE)
             told, next_line = True, waited + PROGRESS_EVERY_S
         elif told and waited >= next_line:
@@ -256,11 +248,6 @@ def wait() -> float:
     if told:
         notice(f"chain solver compiled ({waited:.0f} s waited; cached for the next runs)")
     return waited if st.compile_first else 0.0
-
-
-def compiling() -> bool:
-    """Whether the solver's kernels had to be compiled (numba's cache lacked them)."""
-    return _state is not None and _state.compile_first
 
 
 if __name__ == "__main__":   # the helper: compile (and so cache) the kernels, then exit
