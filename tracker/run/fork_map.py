@@ -56,7 +56,36 @@ def _split(n: int) -> int:
     return min(n - 1, max(1, n - int(round(n * CHILD_SHARE))))
 
 
-class Forked:
+class _Child:
+    """A forked child (``pid`` None when there is none) and the read end ``r`` of its pipe; OpenCV
+    is tied to one thread until it is reaped."""
+
+    pid: int | None = None
+
+    def _fork(self, work: Callable[[int], None]) -> None:
+        self.threads = single_cv_thread()
+        # a child whose write fails (the parent gone) ends silently: the parent would compute it
+        self.pid, self.r = fork_child(work, None)
+
+    def _mine(self) -> bool:
+        """A child is pending and this process forked it (not a child that inherited the object)."""
+        return self.pid is not None and self.owner == os.getpid()
+
+    def _reap(self, kill: bool = False) -> None:
+        import cv2
+
+        if kill:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        os.close(self.r)
+        os.waitpid(self.pid, 0)
+        self.pid = None
+        cv2.setNumThreads(self.threads)
+
+
+class Forked(_Child):
     """``fn()`` started in a forked child at construction; :meth:`result` returns its value.
 
     With ``enabled`` False or no fork possible, ``fn`` runs in :meth:`result` (lazily, here). Take
@@ -64,18 +93,9 @@ class Forked:
     """
 
     def __init__(self, fn: Callable[[], object], *, enabled: bool = True) -> None:
-        self.fn = fn
-        self.pid: int | None = None
-        self.owner = os.getpid()
-        if not enabled or not can_fork():
-            return
-
-        def work(w: int) -> None:
-            write_message(w, _outcome(fn, capture_logs()))
-
-        self.threads = single_cv_thread()
-        # a child whose write fails (the parent gone) ends silently: the parent would compute it
-        self.pid, self.r = fork_child(work, None)
+        self.fn, self.owner = fn, os.getpid()
+        if enabled and can_fork():
+            self._fork(lambda w: write_message(w, _outcome(fn, capture_logs())))
 
     def result(self):
         if self.pid is None:
@@ -97,20 +117,8 @@ class Forked:
 
     def cancel(self) -> None:
         """Stop a pending child without its result (this process failed meanwhile)."""
-        if getattr(self, "pid", None) is not None and self.owner == os.getpid():
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            self._reap()
-
-    def _reap(self) -> None:
-        import cv2
-
-        os.close(self.r)
-        os.waitpid(self.pid, 0)
-        self.pid = None
-        cv2.setNumThreads(self.threads)
+        if self._mine():
+            self._reap(kill=True)
 
 
 def fork_map(fn: Callable, items: Sequence, *, min_items: int = MIN_ITEMS, enabled: bool = True) -> list:
@@ -143,7 +151,7 @@ def fork_each(fn: Callable, items: Sequence, *, enabled: bool = True) -> list:
         raise
 
 
-class ForkWorker:
+class ForkWorker(_Child):
     """A forked child that computes ``fn(x)`` for the items this process sends it, for as long as
     the worker is open: :meth:`map` gives it the second half of a list while this process computes
     the first. For many short maps over one fixed ``fn`` (the proportion search's stage blocks),
@@ -152,9 +160,7 @@ class ForkWorker:
     """
 
     def __init__(self, fn: Callable, *, enabled: bool = True) -> None:
-        self.fn = fn
-        self.pid: int | None = None
-        self.owner = os.getpid()
+        self.fn, self.owner = fn, os.getpid()
         if not enabled or not can_fork():
             return
         req_r, req_w = os.pipe()
@@ -168,8 +174,7 @@ class ForkWorker:
                     return
                 write_message(w, _outcome(lambda: [fn(x) for x in items], records))
 
-        self.threads = single_cv_thread()
-        self.pid, self.r = fork_child(serve, None)
+        self._fork(serve)
         os.close(req_r)
         self.w = req_w
 
@@ -186,10 +191,6 @@ class ForkWorker:
             return [self.fn(x) for x in items]
         try:
             first = [self.fn(x) for x in items[:mid]]
-        except BaseException:
-            self.close(kill=True)
-            raise
-        try:
             msg = _received(self.r)
         except BaseException:
             self.close(kill=True)
@@ -206,22 +207,15 @@ class ForkWorker:
 
     def close(self, kill: bool = False) -> None:
         """End the child (``kill``: without waiting for its current items)."""
-        if getattr(self, "pid", None) is None or self.owner != os.getpid():
+        if not self._mine():
             return
-        import cv2
-
-        try:
-            if kill:
-                os.kill(self.pid, signal.SIGKILL)
-            else:
+        if not kill:
+            try:
                 write_message(self.w, None)
-        except OSError:
-            pass
+            except OSError:
+                pass
         os.close(self.w)
-        os.close(self.r)
-        os.waitpid(self.pid, 0)
-        self.pid = None
-        cv2.setNumThreads(self.threads)
+        self._reap(kill)
 
 
 @contextmanager
