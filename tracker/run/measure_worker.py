@@ -18,7 +18,7 @@ child touches only numpy, OpenCV (set to one thread) and numba's serial kernels,
 Rerun SDK or the parent's threads; it freezes the inherited objects out of its garbage collector
 and leaves with ``os._exit``, so nothing of the parent is finalised or flushed twice. Where the
 platform cannot fork (``measurements.image_worker = "auto"``: Linux with 2 or more usable CPUs),
-the frames are read in a thread as before.
+the frames are read in a thread (``run.prefetch``).
 
 Failure handling: an error in the child is raised again in the parent at that frame; a parent
 that stops early closes the pipe, and a child whose parent is gone (even SIGKILLed) fails its
@@ -66,9 +66,7 @@ class MeasuredFrame(NamedTuple):
 def can_fork() -> bool:
     """Whether ``image_worker = "auto"`` forks here: Linux (fork is the safe, cheap start there)
     with at least 2 CPUs this process may use."""
-    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
-        return False
-    return usable_cores() >= 2
+    return sys.platform.startswith("linux") and hasattr(os, "fork") and usable_cores() >= 2
 
 
 class _IssueLog:
@@ -289,8 +287,7 @@ class MeasureAhead:
         t0 = time.perf_counter()
         msg = self._recv()
         self.timings["wait"] += time.perf_counter() - t0
-        kind = msg[0]
-        if kind == "error":
+        if msg[0] == "error":
             _, _, exc, recs = msg
             _reemit(recs)
             self._done = True
@@ -334,10 +331,7 @@ class MeasureAhead:
 
         os.close(self._fd)   # a child still writing fails its write and exits
         deadline = time.monotonic() + 5.0
-        while True:
-            pid, _ = os.waitpid(self.pid, os.WNOHANG)
-            if pid:
-                break
+        while not os.waitpid(self.pid, os.WNOHANG)[0]:
             if time.monotonic() > deadline:
                 os.kill(self.pid, signal.SIGKILL)
                 os.waitpid(self.pid, 0)
