@@ -27,18 +27,14 @@ def notice(message: str, *args) -> None:
     logging.getLogger(NOTICE_LOGGER).info(message, *args)
 
 
-def stderr_is_terminal() -> bool:
-    try:
-        return bool(sys.stderr.isatty())
-    except (AttributeError, ValueError):   # replaced or closed stderr
-        return False
-
-
 class StatusLine:
     """One redrawable line on stderr (drawn only if ``enabled`` and stderr is a terminal)."""
 
     def __init__(self, enabled: bool) -> None:
-        self.enabled = bool(enabled) and stderr_is_terminal()
+        try:
+            self.enabled = bool(enabled) and bool(sys.stderr.isatty())
+        except (AttributeError, ValueError):   # replaced or closed stderr
+            self.enabled = False
         self.text = ""
 
     def show(self, text: str) -> None:
@@ -162,11 +158,9 @@ class CliFormatter(logging.Formatter):
     WARNING: message`` otherwise; always one line."""
 
     def format(self, record: logging.LogRecord) -> str:
-        msg = record.getMessage()
-        if record.exc_info and record.levelno >= logging.ERROR:
-            msg = super().format(record)   # an unexpected failure keeps its traceback
-            return f"tracker: {record.levelname}: {msg}"
-        msg = " ".join(msg.split("\n")) if "\n" in msg else msg
+        if record.exc_info and record.levelno >= logging.ERROR:   # an unexpected failure keeps its traceback
+            return f"tracker: {record.levelname}: {super().format(record)}"
+        msg = " ".join(record.getMessage().split("\n"))
         if record.levelno < logging.WARNING:
             return f"tracker: {msg}"
         return f"tracker: {record.levelname}: {msg}"

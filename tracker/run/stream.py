@@ -103,8 +103,6 @@ class StreamPass:
         self.widths: RunningWidth | None = None
         self.width_wait: list = []   # the measurements not yet in ``widths``
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
-        self.jpeg_quality = int(cfg.output.jpeg_quality)
-        self.max_image_px = int(cfg.output.max_image_px)
         if sink is not None:
             for w in rec.warnings:
                 sink.log_event(0, "WARN", w)
@@ -233,7 +231,8 @@ class StreamPass:
         """The JPEG encoder of the logged views (images -> bytes), or None when no JPEGs are logged."""
         if self.sink is None or not self.images:
             return None
-        return jpeg_encoder(self.logged_views, self.jpeg_quality, self.max_image_px)
+        out = self.rec.cfg.output
+        return jpeg_encoder(self.logged_views, int(out.jpeg_quality), int(out.max_image_px))
 
     def step(self, t: int, frame_read: ReadFrame | MeasuredFrame | None = None) -> None:
         """Read (unless ``frame_read`` holds frame ``t`` read ahead, or read and image-measured
