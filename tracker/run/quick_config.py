@@ -1,4 +1,4 @@
-"""``tracker run`` with no config (issue 27, item 4): a first run from a calibration and the videos.
+"""``tracker run`` with no config: a first run from a calibration and the videos.
 
 ``tracker run --calibration CALIB --video cam_01=a.mp4 --video cam_04=b.mp4 [--fps 60]
 [--primary cam_01 --stereo cam_04] [--joints all-views]`` writes the config those arguments describe

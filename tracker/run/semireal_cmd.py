@@ -30,18 +30,15 @@ def rig_from_args(args) -> VirtualRig:
     if args.wide is None and not 0 < args.baseline_cm <= 500:
         raise ConfigError(f"must be in (0, 500] cm, got {args.baseline_cm!r}", field="--baseline-cm")
     try:
-        return _rig(args)
+        return VirtualRig(side=args.side, baseline_m=args.baseline_cm / 100.0, distance_m=args.distance_m,
+                          rho=args.rho, wide_with=args.wide,
+                          image_wh=parse_size(args.size) if args.size else DEFAULT_IMAGE_WH, focal_px=args.focal_px,
+                          shift_frames=args.shift, shared_bias=not args.mix_whole)
     except InputError as exc:
         m = re.match(r"^VirtualRig\.(\w+) (.*)$", str(exc))
         if not m:
             raise
         raise ConfigError(m.group(2), field=_FLAGS.get(m.group(1), m.group(1))) from None
-
-
-def _rig(args) -> VirtualRig:
-    return VirtualRig(side=args.side, baseline_m=args.baseline_cm / 100.0, distance_m=args.distance_m, rho=args.rho,
-                      wide_with=args.wide, image_wh=parse_size(args.size) if args.size else DEFAULT_IMAGE_WH,
-                      focal_px=args.focal_px, shift_frames=args.shift, shared_bias=not args.mix_whole)
 
 
 def command(args) -> int:
