@@ -274,7 +274,7 @@ class _Progress:
         self.total = {j.view: j.frames for j in jobs}
         self.enabled = enabled
         self.line = StatusLine(enabled)
-        self.t0 = self.last_draw = self.last_notice = time.perf_counter()
+        self.t0 = self.last = time.perf_counter()
 
     def update(self, view: str, done: int, total: int) -> None:
         self.done[view], self.total[view] = done, total
@@ -286,19 +286,17 @@ class _Progress:
         views = "  ".join(f"{v} {d}/{self.total[v] or '?'}" for v, d in self.done.items())
         return f"detecting keypoints: {done}/{total or '?'} frames {fps:5.1f} fps  {views}"
 
-    def tick(self, force: bool = False) -> None:
-        if not self.enabled:
-            return
+    def tick(self) -> None:
+        """A redraw at most every 0.2 s on a terminal, else a notice every ``NOTICE_EVERY_S``."""
         now = time.perf_counter()
-        if self.line.enabled:
-            if force or now - self.last_draw >= 0.2:
-                self.last_draw = now
-                text = self.text()
-                if force or text != self.line.text:
-                    self.line.show(text)
-        elif force or now - self.last_notice >= NOTICE_EVERY_S:
-            self.last_notice = now
-            notice("%s", self.text())
+        if not self.enabled or now - self.last < (0.2 if self.line.enabled else NOTICE_EVERY_S):
+            return
+        self.last = now
+        text = self.text()
+        if not self.line.enabled:
+            notice("%s", text)
+        elif text != self.line.text:
+            self.line.show(text)
 
     def close(self) -> None:
         if self.line.enabled:
