@@ -278,12 +278,11 @@ class StreamPass:
         if self.setup is None and self.warm:   # a recording (or an interrupted run) shorter than the warm-up
             self.finish_warmup()
         n = len(self.modes)
-        cfg = self.rec.cfg
         Ls = np.asarray(self.chosen["L"], dtype=np.float64)
         L_med = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else float("nan")
         return RunResult(np.arange(n), self.online[:n], None, None, self.online_idx[:n], None, self.cand_seq,
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
-                         cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
+                         self.rec.cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
                          keypoints_px=self.keypoints_px[:n], hand_outcomes=dict(self.hand_outcomes),
                          joints_note=self.rec.joints_note,
                          L_warmup=None if self.setup is None else self.setup.L_ref)
@@ -296,7 +295,7 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
     compile_s = solver_warmup.wait()   # the solver's kernels, compiled while the recording opened
     if compile_s >= 0.01:
         sp.timings["compile"] += compile_s
-    sp.timings["read"] += 0.0   # first in the summary's time line, as before
+    sp.timings["read"] += 0.0   # the key made here: first in the summary's time line
     bar = Progress(n_frames, progress)
     interrupted = False
     # frames are read ahead in a thread when there are images to decode (and encode): keypoints
@@ -322,7 +321,7 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
             log.warning("signal %d: stopping after the last frame; keeping what is computed", stop.signum)
     if ahead is not None:   # the reader thread's own time (beside the main thread's) and what waiting cost
         sp.timings["read"] += ahead.timings["read"]
-        sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost, as before
+        sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost
         sp.timings["read_wait"] += ahead.timings["wait"]
         sp.timings["measure"] += ahead.timings.get("measure", 0.0)   # the worker's image measures
     # per-frame input problems, one line per view and kind (the frames' flags keep the detail)
