@@ -178,14 +178,9 @@ def _finite(v) -> float | None:
 
 
 def result_figures(result) -> dict:
-    """Summary figures of a ``pipeline.RunResult``.
-
-    Returns frames, frames_flagged, L, height_cm (from ``result.summary``), median_residual_m
-    (median over frames of the chosen candidate's closing residual, metres; the offline choice
-    when there is one, else the online one; frames without a choice left out) and
-    median_arm_error_mm (of the exported track, when the summary has reference errors) and the
-    run's verdict on itself (``consistent``, ``doubtful (why)`` or ``failed (why)``). Unknown values are None.
-    """
+    """The :data:`FIGURES` but ``wall_s`` of a ``pipeline.RunResult``, and its verdict on itself
+    (``consistent``, ``doubtful (why)`` or ``failed (why)``); unknown values are None. The residual is
+    the offline choice's when there is one, else the online one's (frames without a choice left out)."""
     s = result.summary
     idx = result.offline_index if result.offline_index is not None else result.online_index
     res = [float(c.residual[i]) for c, i in zip(result.candidates, np.asarray(idx).tolist()) if i >= 0]

@@ -124,12 +124,10 @@ class _Job:
     start_box: tuple[float, float, float, float] | None = None   # video.person_boxes.<view>
 
 
-def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) -> tuple[str, ...]:
-    """The views to detect: ``views``, else the config's views (``keypoints.format = "detect"``:
-    those of ``[video.paths]``), else every view with a video."""
-    if views is None:
-        views = cfg.views or tuple(cfg.video.paths)
-    return tuple(views)
+def detection_views(cfg: RecordingConfig) -> tuple[str, ...]:
+    """The views to detect: the config's views (``keypoints.format = "detect"``: those of
+    ``[video.paths]``), else every view with a video."""
+    return tuple(cfg.views or cfg.video.paths)
 
 
 def without_path(exc: MediaError) -> str:
@@ -502,7 +500,7 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
     force : detect again even where a complete set exists.
     cameras : the calibration's cameras (default: ``cfg.load_cameras()``), for the left/right repair.
     """
-    views = detection_views(cfg, views)
+    views = tuple(views) if views is not None else detection_views(cfg)
     if not views:
         raise ConfigError("no view has a video to detect keypoints in", path=cfg.source, field="video.paths")
     out_dir = Path(out_dir) if out_dir is not None else cfg.outputs_dir
