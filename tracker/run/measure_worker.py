@@ -69,14 +69,11 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork") and usable_cores() >= 2
 
 
-class _IssueLog:
-    """Stands in for ``Recording.issues`` in the child: records each ``add`` of one frame."""
-
-    def __init__(self) -> None:
-        self.added: list[tuple[str, str, str]] = []
+class _IssueLog(list):
+    """Stands in for ``Recording.issues`` in the child: the (view, kind, where) of each ``add`` of one frame."""
 
     def add(self, view: str, kind: str, where: str) -> None:
-        self.added.append((view, kind, where))
+        self.append((view, kind, where))
 
 
 class _CountedReads:
@@ -89,7 +86,7 @@ class _CountedReads:
     def read(self, t: int):
         self.rec.issues = _IssueLog()
         out = self.rec.read(t)
-        self.issues[t] = self.rec.issues.added
+        self.issues[t] = self.rec.issues
         return out
 
 
