@@ -405,10 +405,7 @@ OnDone = Callable[[Job, dict], None]
 
 
 def run_local(jobs: Sequence[Job], worker: Worker, n_workers: int, on_done: OnDone) -> None:
-    """Run jobs on ``n_workers`` lanes (single-process pools); ``on_done(job, row)`` as each ends.
-
-    A lane whose process dies (crash, killed) fails only its current job and is replaced.
-    """
+    """Run jobs on ``n_workers`` lanes (module docstring, Executors); ``on_done(job, row)`` as each ends."""
     pending = list(reversed(jobs))
     n = max(1, min(int(n_workers), len(jobs)))
     lanes: list[ProcessPoolExecutor | None] = [None] * n

@@ -298,10 +298,8 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
     sp.timings["read"] += 0.0   # the key made here: first in the summary's time line
     bar = Progress(n_frames, progress)
     interrupted = False
-    # frames are read ahead in a thread when there are images to decode (and encode): keypoints
-    # alone are parsed under the interpreter lock, a thread would only add its overhead
     ahead = None
-    if rec.frames:
+    if rec.frames:   # images to decode (keypoints alone are not read ahead: run.prefetch)
         # the images' work in a forked process where it can run (run.measure_worker), else read ahead here
         worker = rec.cfg.measurements.image_worker == "auto" and can_fork() and n_frames > 1
         ahead = (MeasureAhead if worker else Prefetcher)(rec, n_frames, sp.encoder())
