@@ -39,7 +39,8 @@ from tracker.run.scale_evidence import RunningWidth, depth_cost_fn, scale_eviden
 from tracker.run.stages import StreamFrame, frame_record, measure_images, measure_keypoints
 from tracker.types import Choice
 
-#: the running shoulder width takes the frames' shoulder points in batches of this many frames
+#: the running shoulder width takes the frames' shoulder points in batches of this many frames (a
+#: call's cost is nearly all per-call overhead; its median does not feel a few frames' delay)
 WIDTH_BATCH = 10
 
 log = logging.getLogger(__name__)
@@ -210,9 +211,6 @@ class StreamPass:
             extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
                                      su.neck_std_m)[0]
         if self.widths is not None:   # the running shoulder width's L (causal: the frames so far)
-            # the shoulders' stereo in batches of WIDTH_BATCH frames: one call costs about 3 ms on
-            # the shared machine, nearly all of it per-call overhead; the median over up to 900
-            # frames does not feel a few frames' delay
             self.width_wait.append(m_on)
             if len(self.width_wait) >= WIDTH_BATCH:
                 self.widths.add(shoulder_points_of(self.width_wait, p))
@@ -261,8 +259,7 @@ class StreamPass:
             self.measurements.append(meas)
             self.cand_seq.append(cands)
         frame = StreamFrame(t, meas, cands, frame_flags, kp, jpegs, dets)
-        if self.setup is None:
-            # warm-up: buffered; the tracker locks on the warm-up's choice (its only look-ahead)
+        if self.setup is None:   # warm-up: buffered (module docstring)
             self.warm.append(frame)
             if len(self.warm) >= WARMUP_FRAMES:
                 self.finish_warmup()
