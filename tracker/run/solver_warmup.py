@@ -59,10 +59,8 @@ class _Warmup:
         try:
             if self.compile_first:
                 self.proc = _spawn()
-                if self.proc is not None:
-                    self.proc.wait()
-                    if self.proc.returncode != 0:
-                        log.debug("solver warm-up helper exited with %s; compiling here", self.proc.returncode)
+                if self.proc is not None and self.proc.wait() != 0:
+                    log.debug("solver warm-up helper exited with %s; compiling here", self.proc.returncode)
             from tracker.geometry.chain_solver import solve_chain
 
             warm_solve(solve_chain)   # loads the kernels from the cache (or compiles them here)
