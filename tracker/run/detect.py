@@ -13,39 +13,34 @@ The views to detect run one process each, as many at once as this process may us
 one view, or one core, runs here. Progress: a status line on a terminal, redrawn at most 5 times a
 second; off a terminal one notice line at least every ``NOTICE_EVERY_S``.
 
-One person across the views (:func:`check_person`; issue 27, item 2): once every view is detected
-(or reused), and before the left/right check, the views' detections are checked against each other
-per frame (``tracker.measure.person_check.check_views``: pairs by their epipolar distance, three views
-or more also by each view's transfer from the others' triangulation). The person is the one seen
-consistently by the most views (``video.person_boxes``: the one in those boxes, given to each boxed
-view's follower as its start and to the check as the views the person's set must hold). A view-frame
-outside that set whose detection is another person's is detected again (the video's frame decoded
-again, here, by the detector's crop model: ``PoseDetector.detect_window``) in the crop around the box
-where the set's keypoints, triangulated (``geometry.triangulation.triangulate``) and projected, put
-the person; the crop's detection is kept if the check then puts the view in the set, else the frame
-has nobody (read as missing keypoints, flagged ``no-keypoints:<view>``, as a frame without a person
-today). Those frames are written again with the detector's labels (their left/right record dropped:
-the left/right check runs again) and listed in the manifest (``person_redetected``,
-``person_dropped``). Two views: one view cannot be triangulated into the other, so nothing says which
-of two that disagree is wrong, and each view's own continuity is already the follower's (a jump is
-detected again there): the frames where they disagree are left as detected, listed
-(``person_disagree``) and said in one warning per view. The check's record (``person_check``: its
-version, the views, the calibration, ``keypoints.min_confidence``, the boxes) makes a rerun with the
-same repeat nothing; the frames it rewrote stay rewritten (a check with other views starts from them).
-The shared take: no frame re-detected, the detections unchanged.
+One person across the views (:func:`check_person`): once every view is detected (or reused), and
+before the left/right check, the views' detections are checked against each other per frame
+(``tracker.measure.person_check.check_views``). The person is the one seen consistently by the most
+views (``video.person_boxes``: the one in those boxes, given to each boxed view's follower as its
+start and to the check as the views the person's set must hold). A view-frame outside that set
+whose detection is another person's is detected again (the frame decoded again, by the detector's
+crop model: ``PoseDetector.detect_window``) in the crop around where the set's keypoints,
+triangulated and projected, put the person; the crop's detection is kept if the check then puts the
+view in the set, else the frame has nobody (missing keypoints, flagged ``no-keypoints:<view>``).
+Those frames are written again with the detector's labels (their left/right record dropped: the
+left/right check runs again) and listed in the manifest (``person_redetected``, ``person_dropped``).
+Two views: one view cannot be triangulated into the other, so nothing says which of two that
+disagree is wrong, and each view's own continuity is already the follower's: the frames where they
+disagree are left as detected, listed (``person_disagree``) and said in one warning per view. The
+check's record (``person_check``: its version, the views, the calibration,
+``keypoints.min_confidence``, the boxes) makes a rerun with the same repeat nothing; the frames it
+rewrote stay rewritten (a check with other views starts from them).
 
-Left/right flips: once every view is detected (or reused), the views' detections are checked
-together against the calibration (``tracker.measure.lr_flips.repair_lr_flips``: three views or
-more, each view against the others' triangulation; two, their agreement and each track's
-continuity), and the frames where a view's left and right labels are swapped are written again
-with the labels swapped back: the JSON holds the repaired labels. Each view's manifest records
-those frames (``lr_swapped``, the frame indices) and what the check was made with (``lr_repair``:
-its version, the views, the calibration file's fingerprint, ``keypoints.min_confidence``); a run
-with the same repeats nothing, one with other views or another calibration checks again from
-the detector's own labels (the stored ones with the recorded swaps undone). The run flags those
-frames ``lr-swap:<view>`` (``run.recording``); ``tracker detect`` prints the count per view. No
-calibration to read (``tracker detect`` before one exists): a warning, and the labels stay the
-detector's until a run with the calibration.
+Left/right flips (:func:`repair_flips`): then the views' detections are checked together against the
+calibration (``tracker.measure.lr_flips.repair_lr_flips``), and the frames where a view's left and
+right labels are swapped are written again with the labels swapped back. Each view's manifest
+records those frames (``lr_swapped``) and what the check was made with (``lr_repair``: its version,
+the views, the calibration file's fingerprint, ``keypoints.min_confidence``); a run with the same
+repeats nothing, one with other views or another calibration checks again from the detector's own
+labels (the stored ones with the recorded swaps undone). The run flags those frames
+``lr-swap:<view>`` (``run.recording``); ``tracker detect`` prints the count per view. No calibration
+to read (``tracker detect`` before one exists): a warning, and neither check is made until a run
+with the calibration.
 
 Errors: a view without a video is a ``ConfigError``; a video that is missing, cannot be opened or
 has no frame that decodes is one ``MediaError`` line naming the file and the config field
@@ -129,20 +124,21 @@ class _Job:
     start_box: tuple[float, float, float, float] | None = None   # video.person_boxes.<view>
 
 
-def detection_views(cfg: RecordingConfig, views: Sequence[str] | None = None) -> tuple[str, ...]:
-    """The views to detect: ``views``, else the config's views (``keypoints.format = "detect"``:
-    those of ``[video.paths]``), else every view with a video."""
-    if views is None:
-        views = cfg.views or tuple(cfg.video.paths)
-    return tuple(views)
+def detection_views(cfg: RecordingConfig) -> tuple[str, ...]:
+    """The views to detect: the config's views (``keypoints.format = "detect"``: those of
+    ``[video.paths]``), else every view with a video."""
+    return tuple(cfg.views or cfg.video.paths)
+
+
+def without_path(exc: MediaError) -> str:
+    """``str(exc)`` without the path it starts with (to be raised again with a config field named)."""
+    text = str(exc)
+    return text[len(exc.path) + 2:] if exc.path and text.startswith(exc.path + ": ") else text
 
 
 def _video_error(exc: MediaError, field: str) -> MediaError:
     """``exc`` (from ``FrameSource``) again, with the config field named."""
-    text = str(exc)
-    if exc.path and text.startswith(exc.path + ": "):
-        text = text[len(exc.path) + 2:]
-    return MediaError(text, path=exc.path, field=field)
+    return MediaError(without_path(exc), path=exc.path, field=field)
 
 
 def _expected(fingerprint: dict, start_box=None) -> dict:
@@ -276,7 +272,7 @@ class _Progress:
         self.total = {j.view: j.frames for j in jobs}
         self.enabled = enabled
         self.line = StatusLine(enabled)
-        self.t0 = self.last_draw = self.last_notice = time.perf_counter()
+        self.t0 = self.last = time.perf_counter()
 
     def update(self, view: str, done: int, total: int) -> None:
         self.done[view], self.total[view] = done, total
@@ -288,19 +284,17 @@ class _Progress:
         views = "  ".join(f"{v} {d}/{self.total[v] or '?'}" for v, d in self.done.items())
         return f"detecting keypoints: {done}/{total or '?'} frames {fps:5.1f} fps  {views}"
 
-    def tick(self, force: bool = False) -> None:
-        if not self.enabled:
-            return
+    def tick(self) -> None:
+        """A redraw at most every 0.2 s on a terminal, else a notice every ``NOTICE_EVERY_S``."""
         now = time.perf_counter()
-        if self.line.enabled:
-            if force or now - self.last_draw >= 0.2:
-                self.last_draw = now
-                text = self.text()
-                if force or text != self.line.text:
-                    self.line.show(text)
-        elif force or now - self.last_notice >= NOTICE_EVERY_S:
-            self.last_notice = now
-            notice("%s", self.text())
+        if not self.enabled or now - self.last < (0.2 if self.line.enabled else NOTICE_EVERY_S):
+            return
+        self.last = now
+        text = self.text()
+        if not self.line.enabled:
+            notice("%s", text)
+        elif text != self.line.text:
+            self.line.show(text)
 
     def close(self) -> None:
         if self.line.enabled:
@@ -364,13 +358,10 @@ def _raw_views(found: dict[str, ViewDetection], manifests: dict[str, dict]
     return uv, conf, stored
 
 
-def repair_flips(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict | None = None
-                 ) -> dict[str, ViewDetection]:
+def repair_flips(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict) -> dict[str, ViewDetection]:
     """Check the views' detections together for left/right flips and write the swapped frames again
-    (module docstring); ``found`` again, each with its ``lr_swapped`` frames.
-
-    ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
-    cameras = _load_cameras(cfg, cameras, "left/right flips not repaired")
+    (module docstring); ``found`` again, each with its ``lr_swapped`` frames. ``cameras``: the
+    calibration's, by view; views it lacks are not checked."""
     manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
     views = [v for v in found if v in cameras]
     key = _lr_key(cfg, views)
@@ -404,24 +395,10 @@ def _repair_views(cfg: RecordingConfig, found: dict[str, ViewDetection], manifes
 
 # --------------------------------------------------------------------------- one person across the views
 
-def _load_cameras(cfg: RecordingConfig, cameras: dict | None, what: str) -> dict:
-    """The calibration's cameras (given, else ``cfg.load_cameras()``); none to read: a warning, {}."""
-    if cameras is not None:
-        return cameras
-    try:
-        return cfg.load_cameras()
-    except TrackerError as exc:
-        log.warning("%s (%s); a run with the calibration does it", what, exc)
-        return {}
-
-
-def check_person(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict | None = None
-                 ) -> dict[str, ViewDetection]:
+def check_person(cfg: RecordingConfig, found: dict[str, ViewDetection], cameras: dict) -> dict[str, ViewDetection]:
     """Check that the views follow one person and detect again the frames of a view that follows
     another (module docstring); ``found`` again, with the frames re-detected, dropped or disagreeing.
-
-    ``cameras``: the calibration's (default ``cfg.load_cameras()``); views it lacks are not checked."""
-    cameras = _load_cameras(cfg, cameras, "the views' person not checked against each other")
+    ``cameras``: the calibration's, by view; views it lacks are not checked."""
     manifests = {v: detections.read_manifest(d.folder) or {} for v, d in found.items()}
     views = [v for v in found if v in cameras]
     key = {**_lr_key(cfg, views), "version": PERSON_CHECK_VERSION,
@@ -523,7 +500,7 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
     force : detect again even where a complete set exists.
     cameras : the calibration's cameras (default: ``cfg.load_cameras()``), for the left/right repair.
     """
-    views = detection_views(cfg, views)
+    views = tuple(views) if views is not None else detection_views(cfg)
     if not views:
         raise ConfigError("no view has a video to detect keypoints in", path=cfg.source, field="video.paths")
     out_dir = Path(out_dir) if out_dir is not None else cfg.outputs_dir
@@ -541,7 +518,12 @@ def ensure_detected(cfg: RecordingConfig, views: Sequence[str] | None = None, *,
         finally:
             prog.close()
     if cameras is None:
-        cameras = _load_cameras(cfg, None, "one person not checked across the views, left/right flips not repaired")
+        try:
+            cameras = cfg.load_cameras()
+        except TrackerError as exc:
+            log.warning("one person not checked across the views, left/right flips not repaired (%s); a run with "
+                        "the calibration does it", exc)
+            cameras = {}
     done = check_person(cfg, {v: done[v] for v in views}, cameras)
     done = repair_flips(cfg, done, cameras)
     for v in views:
@@ -563,8 +545,8 @@ def command(args) -> int:
         notice('keypoints.format is "%s": tracker run reads those keypoints; set keypoints.format = "detect" to '
                "use the ones detected here", cfg.keypoints.format)
     views = [v for v in detection_views(cfg) if v in cfg.video.paths]
-    if cfg.keypoints.format != "detect" and len(views) < len(detection_views(cfg)):
-        skipped = [v for v in detection_views(cfg) if v not in cfg.video.paths]
+    skipped = [v for v in detection_views(cfg) if v not in cfg.video.paths]
+    if cfg.keypoints.format != "detect" and skipped:
         notice("no video for %s: not detected", ", ".join(skipped))
     found = ensure_detected(cfg, views, out_dir=args.out_dir, progress=not args.no_progress, force=args.force)
     for r in found.values():

@@ -39,7 +39,8 @@ from tracker.run.scale_evidence import RunningWidth, depth_cost_fn, scale_eviden
 from tracker.run.stages import StreamFrame, frame_record, measure_images, measure_keypoints
 from tracker.types import Choice
 
-#: the running shoulder width takes the frames' shoulder points in batches of this many frames
+#: the running shoulder width takes the frames' shoulder points in batches of this many frames (a
+#: call's cost is nearly all per-call overhead; its median does not feel a few frames' delay)
 WIDTH_BATCH = 10
 
 log = logging.getLogger(__name__)
@@ -103,8 +104,6 @@ class StreamPass:
         self.widths: RunningWidth | None = None
         self.width_wait: list = []   # the measurements not yet in ``widths``
         self.logged_views = [v for v in (cfg.cameras.primary, cfg.cameras.stereo) if v in rec.frames]
-        self.jpeg_quality = int(cfg.output.jpeg_quality)
-        self.max_image_px = int(cfg.output.max_image_px)
         if sink is not None:
             for w in rec.warnings:
                 sink.log_event(0, "WARN", w)
@@ -212,9 +211,6 @@ class StreamPass:
             extra = neck_depth_costs([neck_depth_deviation(c_on, m_on, p.primary)], [m_on.neck_std_m],
                                      su.neck_std_m)[0]
         if self.widths is not None:   # the running shoulder width's L (causal: the frames so far)
-            # the shoulders' stereo in batches of WIDTH_BATCH frames: one call costs about 3 ms on
-            # the shared machine, nearly all of it per-call overhead; the median over up to 900
-            # frames does not feel a few frames' delay
             self.width_wait.append(m_on)
             if len(self.width_wait) >= WIDTH_BATCH:
                 self.widths.add(shoulder_points_of(self.width_wait, p))
@@ -233,7 +229,8 @@ class StreamPass:
         """The JPEG encoder of the logged views (images -> bytes), or None when no JPEGs are logged."""
         if self.sink is None or not self.images:
             return None
-        return jpeg_encoder(self.logged_views, self.jpeg_quality, self.max_image_px)
+        out = self.rec.cfg.output
+        return jpeg_encoder(self.logged_views, int(out.jpeg_quality), int(out.max_image_px))
 
     def step(self, t: int, frame_read: ReadFrame | MeasuredFrame | None = None) -> None:
         """Read (unless ``frame_read`` holds frame ``t`` read ahead, or read and image-measured
@@ -262,8 +259,7 @@ class StreamPass:
             self.measurements.append(meas)
             self.cand_seq.append(cands)
         frame = StreamFrame(t, meas, cands, frame_flags, kp, jpegs, dets)
-        if self.setup is None:
-            # warm-up: buffered; the tracker locks on the warm-up's choice (its only look-ahead)
+        if self.setup is None:   # warm-up: buffered (module docstring)
             self.warm.append(frame)
             if len(self.warm) >= WARMUP_FRAMES:
                 self.finish_warmup()
@@ -279,12 +275,11 @@ class StreamPass:
         if self.setup is None and self.warm:   # a recording (or an interrupted run) shorter than the warm-up
             self.finish_warmup()
         n = len(self.modes)
-        cfg = self.rec.cfg
         Ls = np.asarray(self.chosen["L"], dtype=np.float64)
         L_med = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else float("nan")
         return RunResult(np.arange(n), self.online[:n], None, None, self.online_idx[:n], None, self.cand_seq,
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
-                         cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
+                         self.rec.cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
                          keypoints_px=self.keypoints_px[:n], hand_outcomes=dict(self.hand_outcomes),
                          joints_note=self.rec.joints_note,
                          L_warmup=None if self.setup is None else self.setup.L_ref)
@@ -297,13 +292,11 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
     compile_s = solver_warmup.wait()   # the solver's kernels, compiled while the recording opened
     if compile_s >= 0.01:
         sp.timings["compile"] += compile_s
-    sp.timings["read"] += 0.0   # first in the summary's time line, as before
+    sp.timings["read"] += 0.0   # the key made here: first in the summary's time line
     bar = Progress(n_frames, progress)
     interrupted = False
-    # frames are read ahead in a thread when there are images to decode (and encode): keypoints
-    # alone are parsed under the interpreter lock, a thread would only add its overhead
     ahead = None
-    if rec.frames:
+    if rec.frames:   # images to decode (keypoints alone are not read ahead: run.prefetch)
         # the images' work in a forked process where it can run (run.measure_worker), else read ahead here
         worker = rec.cfg.measurements.image_worker == "auto" and can_fork() and n_frames > 1
         ahead = (MeasureAhead if worker else Prefetcher)(rec, n_frames, sp.encoder())
@@ -323,7 +316,7 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
             log.warning("signal %d: stopping after the last frame; keeping what is computed", stop.signum)
     if ahead is not None:   # the reader thread's own time (beside the main thread's) and what waiting cost
         sp.timings["read"] += ahead.timings["read"]
-        sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost, as before
+        sp.timings["log"] += ahead.timings["encode"]   # the JPEGs are the recording's cost
         sp.timings["read_wait"] += ahead.timings["wait"]
         sp.timings["measure"] += ahead.timings.get("measure", 0.0)   # the worker's image measures
     # per-frame input problems, one line per view and kind (the frames' flags keep the detail)
