@@ -279,3 +279,25 @@ def test_cli_run_implausible_translation(shared, tmp_path, capsys):
     assert "Traceback" not in err and "LinAlgError" not in err, err
     lines = [ln for ln in err.splitlines() if ln.startswith("tracker: error: ")]
     assert len(lines) == 1 and f"{calib}: cam_01.translation: camera cam_01 translation" in lines[0], err
+
+
+def test_translations_in_millimetres_are_refused(tmp_path):
+    """A calibration written in millimetres puts a rig of metres kilometres apart: one line naming the
+    file, the camera's translation and the likely unit, for the Pose2Sim TOML and the OpenCV pair."""
+    second = GOOD.split("[metadata]")[0].replace("[cam_01]", "[cam_02]").replace('name = "a"', 'name = "b"')
+    p = tmp_path / "mm.toml"
+    p.write_text(second.replace("[ 0.5, 0.1, 3.0]", "[ -700.0, 100.0, 3100.0]") + GOOD.replace("[ 0.5, 0.1, 3.0]",
+                                                                                             "[ 500.0, 100.0, 3000.0]"))
+    with pytest.raises(CalibrationError) as ei:
+        load_toml_calibration(p)
+    msg = str(ei.value)
+    assert msg.startswith(f"{p}: cam_02.translation: cameras a and b are ") and "in millimetres?" in msg, msg
+    p.write_text(second + GOOD.replace("[ 0.5, 0.1, 3.0]", "[ -0.7, 0.1, 3.1]"))   # metres: loads
+    assert set(load_toml_calibration(p)) == {"a", "b"}
+    K = np.array([[700.0, 0, 320.0], [0, 700.0, 240.0], [0, 0, 1]])
+    y = tmp_path / "s.yml"
+    _write_fs(y, K1=K, D1=np.zeros(5), K2=K, D2=np.zeros(5), R=np.eye(3), T=np.array([-120.0, 0.0, 0.0]),
+              image_size=np.array([640.0, 480.0]))
+    with pytest.raises(CalibrationError) as ei:
+        load_opencv_stereo(y)
+    assert str(ei.value).startswith(f"{y}: T: cameras left and right are 120 m apart"), str(ei.value)

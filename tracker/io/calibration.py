@@ -47,6 +47,11 @@ MAX_INTRINSIC_PX = 1e8
 #: leaves room for unwrapped angles (cv2.Rodrigues gives NaN from about 1e154 rad).
 MAX_ROTATION_RAD = 1e3
 
+#: Largest distance between two cameras' centres accepted, metres: a rig that sees one person's arms
+#: spans a few metres (the shared one: 1.5-6 m); at 100 m a 1700 px lens sees a shoulder width in 8 px.
+#: A calibration written in millimetres puts the shared rig's cameras 1.5-6 km apart.
+MAX_RIG_SPAN_M = 100.0
+
 # Exceptions that bad values can raise while building a Camera (converted to CalibrationError).
 _BAD_VALUE = (InputError, TypeError, ValueError, OverflowError, cv2.error)
 
@@ -93,6 +98,25 @@ def _check_magnitude(arr: np.ndarray, limit: float, unit: str, path: Path, field
                                path=path, field=field)
 
 
+def _check_rig_span(cams: dict[str, Camera], path: Path, fields: dict[str, str]) -> None:
+    """CalibrationError when two cameras' centres are more than ``MAX_RIG_SPAN_M`` apart (the
+    translations are not in metres: millimetres put a rig of metres kilometres apart). ``fields``:
+    each camera's translation field, for the message."""
+    names = list(cams)
+    if len(names) < 2:
+        return
+    centres = np.array([cams[n].center for n in names])
+    d = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+    i, j = np.unravel_index(int(np.argmax(d)), d.shape)
+    if d[i, j] <= MAX_RIG_SPAN_M:
+        return
+    hint = (f"; in millimetres? they would be {d[i, j] / 1000.0:.2f} m apart"
+            if d[i, j] / 1000.0 <= MAX_RIG_SPAN_M else "")
+    a, b = sorted((names[i], names[j]))
+    raise CalibrationError(f"cameras {a} and {b} are {d[i, j]:.0f} m apart (at most {MAX_RIG_SPAN_M:g} m for one "
+                           f"person's rig): translations must be in metres{hint}", path=path, field=fields[b])
+
+
 def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
     """Read a Pose2Sim/anipose calibration TOML; returns cameras keyed by their ``name``.
 
@@ -111,6 +135,7 @@ def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, ValueError) as exc:
         raise CalibrationError(f"cannot read TOML ({exc})", path=path) from None
     cams: dict[str, Camera] = {}
+    fields: dict[str, str] = {}
     for key, table in data.items():
         if key == "metadata" or not isinstance(table, dict):
             continue
@@ -140,8 +165,10 @@ def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
         if name in cams:
             raise CalibrationError(f"duplicate camera name {name!r}", path=path, field=f"{key}.name")
         cams[name] = cam
+        fields[name] = f"{key}.translation"
     if not cams:
         raise CalibrationError("no camera tables found", path=path)
+    _check_rig_span(cams, path, fields)
     return cams
 
 
@@ -260,6 +287,7 @@ def load_opencv_stereo(path: str | Path, names: Sequence[str] = ("left", "right"
                                 Rm.reshape(3, 3) if Rm.size == 9 else Rm, t, size)
         except _BAD_VALUE as exc:
             raise CalibrationError(str(exc), path=path, field=fld) from None
+    _check_rig_span(cams, path, {names[0]: "T", names[1]: "T"})
     log.debug("%s: read stereo pair %s (size from %s)", path, names, size_key or "principal point")
     return cams
 
