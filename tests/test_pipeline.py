@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import re
 import signal
@@ -831,3 +832,20 @@ def test_a_failed_rerun_keeps_the_earlier_recording(kp_recording, tmp_path, capl
     ok, msg = verify(partial)
     assert ok, msg   # closed with its footer
     assert any("take.partial.rrd" in r.getMessage() and "unchanged" in r.getMessage() for r in caplog.records)
+def test_a_view_whose_keypoints_are_all_below_the_threshold_is_one_line(tmp_path):
+    """A person listed with every confidence 0 in 10 frames of the stereo view: those frames have no
+    keypoints (flagged no-keypoints:cam1) and, as for a view with nobody, one WARNING line says so
+    (it was silent: the summary only counted the flag)."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="zeroconf")
+    files = sorted((cfg.parent / "pose" / "cam1_json").glob("*.json"))
+    for t in range(5, 15):
+        data = json.loads(files[t].read_text())
+        for person in data["people"]:
+            k = person["pose_keypoints_2d"]
+            person["pose_keypoints_2d"] = [0.0 if i % 3 == 2 else v for i, v in enumerate(k)]
+        files[t].write_text(json.dumps(data))
+    r = _tracker("run", str(cfg), "--out", str(tmp_path / "z.rrd"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    want = "tracker: WARNING: cam1: no keypoint at keypoints.min_confidence or above in 10 of 40 frames (first: frame 5)"
+    assert r.stderr.splitlines().count(want) == 1, r.stderr

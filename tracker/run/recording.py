@@ -220,6 +220,8 @@ class Recording:
                         self.issues.add(v, *issue)
                     if not np.any(np.isfinite(uv)):
                         frame_flags.append(f"no-keypoints:{v}")
+                        if issue is None:   # a person whose every keypoint is below the threshold: said too
+                            self.issues.add(v, "no keypoint at keypoints.min_confidence or above", f"frame {t}")
                     elif t in self.lr_swapped.get(v, ()):
                         frame_flags.append(f"lr-swap:{v}")
                         if self.swap_on_read:
