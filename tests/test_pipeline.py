@@ -847,5 +847,6 @@ def test_a_view_whose_keypoints_are_all_below_the_threshold_is_one_line(tmp_path
         files[t].write_text(json.dumps(data))
     r = _tracker("run", str(cfg), "--out", str(tmp_path / "z.rrd"), "--no-progress")
     assert r.returncode == 0, r.stderr
-    want = "tracker: WARNING: cam1: no keypoint at keypoints.min_confidence or above in 10 of 40 frames (first: frame 5)"
+    want = ("tracker: WARNING: cam1: no keypoint at keypoints.min_confidence or above (none listed, or all below "
+            "it) in 10 of 40 frames (first: frame 5)")
     assert r.stderr.splitlines().count(want) == 1, r.stderr

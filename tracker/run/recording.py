@@ -53,6 +53,8 @@ class InputIssues:
 KP_LR_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3), (6, 7))
 KP_DECIDE_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3))
 KP_MIRROR = mirror_permutation(N_KEYPOINTS, KP_LR_PAIRS)
+#: the input issue of a frame whose keypoints are all unseen without a reason of the source's own
+NO_CONFIDENT_KEYPOINT = "no keypoint at keypoints.min_confidence or above (none listed, or all below it)"
 #: frames x views from which the flip check says what it is doing (a few seconds of reading)
 FLIPS_NOTICE_READS = 20_000
 
@@ -221,7 +223,7 @@ class Recording:
                     if not np.any(np.isfinite(uv)):
                         frame_flags.append(f"no-keypoints:{v}")
                         if issue is None:   # a person whose every keypoint is below the threshold: said too
-                            self.issues.add(v, "no keypoint at keypoints.min_confidence or above", f"frame {t}")
+                            self.issues.add(v, NO_CONFIDENT_KEYPOINT, f"frame {t}")
                     elif t in self.lr_swapped.get(v, ()):
                         frame_flags.append(f"lr-swap:{v}")
                         if self.swap_on_read:
