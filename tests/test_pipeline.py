@@ -850,3 +850,17 @@ def test_a_view_whose_keypoints_are_all_below_the_threshold_is_one_line(tmp_path
     want = ("tracker: WARNING: cam1: no keypoint at keypoints.min_confidence or above (none listed, or all below "
             "it) in 10 of 40 frames (first: frame 5)")
     assert r.stderr.splitlines().count(want) == 1, r.stderr
+
+
+def test_a_bad_limits_value_leaves_the_previous_recording_in_place(tmp_path):
+    """A second run into the same .rrd that stops on a [limits] value out of range: one line, and the
+    first run's recording untouched (the sink had opened, truncating it to a stub, before the check)."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=20), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="lim")
+    out = tmp_path / "o" / "lim.rrd"
+    assert main(["run", str(cfg), "--out", str(out), "--no-progress"]) == 0
+    before = out.read_bytes()
+    r = _tracker("run", str(cfg), "--out", str(out), "--no-progress", "--set", "limits.elbow_flexion_max_deg=200")
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(f"tracker: error: {cfg}: limits: "), r.stderr
+    assert out.read_bytes() == before

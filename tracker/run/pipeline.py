@@ -38,7 +38,7 @@ from tracker.run.evaluation import (
 from tracker.run.fit_setup import FIT_MAX_VERGENCE_DEG
 from tracker.run.fork_map import fork_map
 from tracker.run.offline import OfflineTrack, run_offline
-from tracker.run.params import make_params
+from tracker.run.params import candidate_params, make_params
 from tracker.run.progress import Phase
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
@@ -285,6 +285,9 @@ def _check_export_paths(paths: list[str]) -> list[Path]:
 def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path], offline: bool, images: bool,
                  progress: bool, on_frame=None) -> RunResult:
     """Run with a Rerun sink on ``out`` (None: no recording) and write the exports."""
+    # the [limits] table is checked here, before the recording and the sink open: a bad value found
+    # once the sink had opened ``out`` left a stub in place of the previous run's recording
+    candidate_params(cfg)
     solver_warmup.start()   # compiles (first run) or loads the solver while the recording opens
     rec = open_recording(cfg, images=images, recorded=out is not None,   # opened once: its warnings said once
                          out_dir=out.parent if out is not None else None, progress=progress)
