@@ -384,3 +384,25 @@ def test_export_folders_are_checked_before_the_run(tmp_path):
     with pytest.raises(MediaError) as ei:
         _check_export_paths([str(tmp_path / "nope" / "a.json")])
     assert str(ei.value) == f"{tmp_path / 'nope'}: --export: output folder does not exist"
+
+
+def test_an_export_path_that_is_a_folder_stops_before_the_run(tmp_path, capsys):
+    """`--export x.csv` where x.csv is a folder, and the default CSV beside the .rrd being a folder: one
+    line before the run (it was found after the whole run, its summary unprinted)."""
+    from tracker.cli import main
+    from tracker.run.pipeline import _check_export_paths
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
+
+    (tmp_path / "x.csv").mkdir()
+    with pytest.raises(MediaError) as ei:
+        _check_export_paths([str(tmp_path / "x.csv")])
+    assert str(ei.value) == f"{tmp_path / 'x.csv'}: --export: is a folder, not a file"
+    seq = make_sequence(RigSpec(), MotionSpec(frames=10), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="x")
+    assert main(["run", str(cfg), "--out", str(tmp_path / "x.rrd"), "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"tracker: error: {tmp_path / 'x.csv'}: is a folder"), err
+    assert not (tmp_path / "x.rrd").exists()

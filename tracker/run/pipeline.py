@@ -270,6 +270,8 @@ def _check_export_paths(paths: list[str]) -> list[Path]:
         path = Path(p)
         if path.suffix.lower() not in (".csv", ".json", ".trc"):
             raise ConfigError(f"export format must be .csv, .json or .trc, got {path.name!r}", field="--export")
+        if path.is_dir():
+            raise MediaError("is a folder, not a file", path=path, field="--export")
         if not path.parent.is_dir():
             raise MediaError("output folder does not exist", path=path.parent, field="--export")
         try:
@@ -360,6 +362,9 @@ def command(args) -> int:
         exports = _check_export_paths(args.export)
     else:   # as the demo: a CSV beside the .rrd unless --no-export
         exports = [] if getattr(args, "no_export", False) else [out.with_suffix(".csv")]
+        if exports and exports[0].is_dir():   # found now, not after the run
+            raise MediaError("is a folder: the CSV beside the .rrd cannot be written (give --export FILE or "
+                             "--no-export)", path=exports[0])
     offline = cfg.tracking.mode == "offline" if args.offline is None else args.offline
     images = cfg.output.images and not args.no_images
     result = run_to_files(cfg, out=out, exports=exports, offline=offline, images=images,
