@@ -406,3 +406,23 @@ def test_an_export_path_that_is_a_folder_stops_before_the_run(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"tracker: error: {tmp_path / 'x.csv'}: is a folder"), err
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_out_that_is_a_folder_is_one_line(tmp_path):
+    """`tracker run CONFIG --out FOLDER`: one line naming the folder and --out, nothing else on stderr
+    (the sink's failure was followed by a line of the Rerun SDK's log, in colour codes)."""
+    import subprocess
+    import sys
+
+    from tracker.synthetic.motion import MotionSpec
+    from tracker.synthetic.rig import RigSpec
+    from tracker.synthetic.sequence import make_sequence
+    from tracker.synthetic.writer import write_recording
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=10), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="x")
+    r = subprocess.run([sys.executable, "-m", "tracker", "run", str(cfg), "--out", str(tmp_path), "--no-progress"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1
+    assert r.stderr.splitlines() == [f"tracker: error: {tmp_path}: --out: is a folder: --out takes the .rrd file "
+                                     "to write"], r.stderr

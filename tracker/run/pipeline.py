@@ -358,6 +358,8 @@ def outputs_text(out: Path | None, exports: list[Path], *, frames: int, fps: flo
 def command(args) -> int:
     cfg = load_config(args.config, args.set)
     out = Path(args.out) if args.out else cfg.outputs_dir / f"{cfg.name}.rrd"
+    if out.is_dir():   # said before the run (the sink's failure left a stray line of the Rerun SDK's log)
+        raise MediaError("is a folder: --out takes the .rrd file to write", path=out, field="--out")
     if args.export:
         exports = _check_export_paths(args.export)
     else:   # as the demo: a CSV beside the .rrd unless --no-export
