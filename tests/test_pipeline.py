@@ -864,3 +864,29 @@ def test_a_bad_limits_value_leaves_the_previous_recording_in_place(tmp_path):
     assert r.returncode == 1, r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith(f"tracker: error: {cfg}: limits: "), r.stderr
     assert out.read_bytes() == before
+
+
+def test_a_signal_in_the_offline_pass_keeps_the_online_track(tmp_path, monkeypatch, capsys):
+    """SIGTERM while the offline pass runs: exit 130 with the summary, the export of every frame's
+    online track and an .rrd closed with its footer (the process died there: no export, no footer)."""
+    import tracker.run.pipeline as pipeline
+    from tracker.review.viewer import verify
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=40), pixel_noise_px=0.5, seed=3)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="sig")
+
+    def stopped(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5.0)
+        raise AssertionError("the signal did not stop the offline pass")
+
+    monkeypatch.setattr(pipeline, "run_offline", stopped)
+    out, exp = tmp_path / "o" / "sig.rrd", tmp_path / "o" / "sig.csv"
+    assert main(["run", str(cfg), "--out", str(out), "--no-progress"]) == 130
+    cap = capsys.readouterr()
+    assert "recording sig: 40 frames" in cap.out, cap.out
+    assert "interrupted in the offline pass" in cap.err, cap.err
+    rows = list(csv.reader(exp.open()))
+    assert len(rows) == 1 + 40 * 7
+    ok, msg = verify(out)
+    assert ok, msg

@@ -17,6 +17,7 @@ this module never imports rerun itself.
 from __future__ import annotations
 
 import logging
+import signal
 import tempfile
 import time
 from dataclasses import replace
@@ -94,11 +95,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
                              on_frame=on_frame)
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
-        with Phase("offline pass", progress):
-            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params)
-            if hand_model.applies(params, result.measurements):
-                result, off = _choose_hand_model(result, params, off)
-        result = _with_offline(result, off, cfg.review.uncertain_margin)
+        result = _offline_pass(result, params, progress)
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     if any(m.hands is not None for m in result.measurements):   # the hand segment: the hands are exported
@@ -130,6 +127,31 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
             sink.log_event(first, "WARN" if kind == FAILED else "INFO",
                            f"verdict: {kind} on frames {first}-{last} ({VERDICT_RANGE_WHY[kind]})")
     return replace(result, summary=summary)
+
+
+def _offline_pass(result: RunResult, params, progress: bool) -> RunResult:
+    """The offline pass on the streamed result. SIGINT or SIGTERM during it stops it: the online track
+    of every frame is kept, as a stop during the streaming pass keeps the frames done (``interrupted``:
+    the summary, the exports and the .rrd's footer are written, exit 130)."""
+    def term(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt
+
+    try:
+        prev = signal.signal(signal.SIGTERM, term)
+    except ValueError:   # not the main thread
+        prev = None
+    try:
+        with Phase("offline pass", progress):
+            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params)
+            if hand_model.applies(params, result.measurements):
+                result, off = _choose_hand_model(result, params, off)
+    except KeyboardInterrupt:
+        log.warning("interrupted in the offline pass: keeping the online track of every frame")
+        return replace(result, interrupted=True)
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
+    return _with_offline(result, off, params.cfg.review.uncertain_margin)
 
 
 def _verdict(result: RunResult, params, summary: dict) -> Verdict:
