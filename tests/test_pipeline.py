@@ -20,7 +20,7 @@ from tracker.cli import main
 from tracker.geometry.skeleton import JOINT_NAMES
 from tracker.io.config import load_config
 from tracker.run.pipeline import run
-from tracker.run.summary import arm_errors_mm, load_reference
+from tracker.run.summary import arm_errors_mm, format_summary, load_reference
 from tracker.synthetic.motion import MotionSpec
 from tracker.synthetic.rig import RigSpec
 from tracker.synthetic.sequence import make_sequence
@@ -395,6 +395,19 @@ def test_known_bones_in_all_views_report_the_given_bones(kp_recording):
     assert res.L == 1.0
     assert res.summary["bones_cm"] == {"forearm": round(bones[0], 1), "upper_arm": round(bones[1], 1),
                                        "shoulder_width": round(bones[2], 1)}
+
+
+def test_known_bones_claim_no_height(kp_recording):
+    """With the person's bones given, L scales them: the summary names no height for it (it said "a
+    person of 180-218 cm" for the shared take's 172 cm person, L x 180 cm of the given bones), and the
+    verdict's held-out clause names none either."""
+    cfg = load_config(kp_recording, ["skeleton.forearm_cm=40", "skeleton.upper_arm_cm=45",
+                                     "skeleton.shoulder_width_cm=50", "skeleton.known_bones=true"])
+    res = run(cfg, sink=None, offline=True, images=False)
+    text = format_summary(res.summary)
+    assert "a person of" not in text and "L x 180 cm" not in text, text
+    assert "L scales the given bones, it measures no height" in text, text
+    assert res.summary["height_cm"] is None
 
 
 def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):

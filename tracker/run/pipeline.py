@@ -166,7 +166,8 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
-                 scale_line=scale_reason(summary), chain_m_at_L1=float(result.proportions.chain_m().sum()),
+                 scale_line=scale_reason(summary),   # known bones: L (so the chain at L = 1) stands for no height
+                 chain_m_at_L1=None if cfg.skeleton.known_bones else float(result.proportions.chain_m().sum()),
                  max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN,
                  scale=(result.L, tuple(summary["L_window"]), tuple(summary["height_range_cm"])))
 

@@ -140,6 +140,8 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     n = len(result.frames)
     offline = result.smoothed is not None
     flagged, counts = flag_counts(final_flags(result))
+    # with the person's bones given, L scales those bones: it stands for no height
+    height = np.isfinite(result.L) and not cfg.skeleton.known_bones
     s = {
         "recording": cfg.name,
         "frames": n,
@@ -149,10 +151,11 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "frames_flagged": flagged,
         "flags": counts,
         "L": round(result.L, 5) if np.isfinite(result.L) else None,
-        "height_cm": round(result.L * 180.0, 1) if np.isfinite(result.L) else None,
+        "known_bones": bool(cfg.skeleton.known_bones),
+        "height_cm": round(result.L * 180.0, 1) if height else None,
         # the heights this L stands for, the configured range's quantity: a detector's chain is shorter than
         # the body's, by up to scale_prior.KEYPOINT_HEIGHT_MARGIN (measured on the shared take's OpenPose)
-        "height_cm_span": (None if not np.isfinite(result.L) else
+        "height_cm_span": (None if not height else
                            [round(result.L * 180.0, 1), round(result.L * 180.0 * (1.0 + KEYPOINT_HEIGHT_MARGIN), 1)]),
         **L_window_figures(result.L, cfg),
         "height_range_cm": [float(cfg.skeleton.height_min_cm), float(cfg.skeleton.height_max_cm)],
@@ -307,7 +310,8 @@ def _scale_lines(s: dict) -> list[str]:
             which = "bones" if s.get("offline_pass") else "bones at the configured proportions (not measured online)"
             bones = f"; {which} " + ", ".join(f"{k.replace('_', ' ')} {v:.1f}" for k, v in s["bones_cm"].items()) + " cm"
         h = s.get("height_cm_span")
-        height = (f"L x 180 cm = {s['height_cm']:.1f} cm" if not h else
+        height = ("skeleton.known_bones: L scales the given bones, it measures no height" if s.get("known_bones") else
+                  f"L x 180 cm = {s['height_cm']:.1f} cm" if not h else
                   f"a person of {h[0]:.0f}-{h[1]:.0f} cm: L x 180 cm, or up to {100 * (h[1] / h[0] - 1):.0f} % more "
                   "where the keypoints sit inside the joints")
         out.append(f"L = {s['L']:.4f} ({height}{bones})")
