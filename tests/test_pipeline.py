@@ -903,3 +903,21 @@ def test_a_signal_in_the_offline_pass_keeps_the_online_track(tmp_path, monkeypat
     assert len(rows) == 1 + 40 * 7
     ok, msg = verify(out)
     assert ok, msg
+
+
+def test_a_reference_in_the_wrong_axes_is_said(kp_recording, caplog):
+    """The recording's Y-up TRC read with ``reference.axes = "world"``: its errors (metres) say nothing
+    about the track, and a WARNING says the reference misses the views' keypoints, naming the key; the
+    right axes say nothing."""
+    import logging
+
+    trc = kp_recording.parent / "reference.trc"
+    for axes, said in (("world", True), ("pose2sim-yup", False)):
+        cfg = load_config(kp_recording, [f'reference.path="{trc.as_posix()}"', f"reference.axes={axes}"])
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="tracker"):
+            run(cfg, sink=None, offline=False, images=False)
+        lines = [r.getMessage() for r in caplog.records if "the reference's elbows and shoulders miss" in r.getMessage()]
+        assert bool(lines) == said, (axes, lines, [r.getMessage() for r in caplog.records])
+        if said:
+            assert lines[0].startswith(f"{trc}: ") and "check reference.axes (world)" in lines[0], lines

@@ -169,6 +169,22 @@ def evaluate(frames: np.ndarray, tracks: dict[str, np.ndarray], final: np.ndarra
     return Evaluation(frames, errors, reference, views, detected_px, proj, res, med)
 
 
+#: a reference whose elbows and shoulders miss the views' keypoints by more than this share of the image's
+#: longest side (median over frames, views and joints) is not of this take's world: the shared take's
+#: reference lands within a few px to about 20 px of 1920 (verdict.FIT_MIN_IMAGE_SHARE's 4 %, as the views' check)
+REFERENCE_MISS_SHARE = 0.04
+
+
+def reference_miss_px(cameras: Sequence[Camera], reference: np.ndarray, detected_px: np.ndarray) -> float:
+    """Median distance, px, between the reference's elbows and shoulders (T, 7, 3) reprojected into
+    ``cameras`` and their keypoints (T, V, 7, 2); NaN when none can be compared."""
+    inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+    proj = reproject(cameras, reference)[:, :, inner]
+    d = np.linalg.norm(np.asarray(detected_px, dtype=np.float64)[:, :, inner] - proj, axis=-1)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else float("nan")
+
+
 def evaluation_summary(ev: Evaluation) -> dict:
     """The summary's figures of an evaluation (rounded; None = nothing to measure).
 

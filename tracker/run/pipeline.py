@@ -35,6 +35,8 @@ from tracker.run.evaluation import (
     evaluate,
     evaluated_tracks,
     evaluation_summary,
+    reference_miss_px,
+    REFERENCE_MISS_SHARE,
 )
 from tracker.run.fit_setup import FIT_MAX_VERGENCE_DEG
 from tracker.run.fork_map import fork_map
@@ -255,7 +257,15 @@ def _evaluate(result: RunResult, cfg: RecordingConfig, cameras: dict) -> Evaluat
     tracks = evaluated_tracks(result.online, result.offline, result.final)
     kp = result.keypoints_px
     views = result.views if kp is not None else ()
-    return evaluate(result.frames, tracks, result.final, ref, [cameras[v] for v in views], kp)
+    cams = [cameras[v] for v in views]
+    if ref is not None and cams:
+        miss = reference_miss_px(cams, ref, kp)
+        longest = max(max(c.size_wh) for c in cams)
+        if miss > REFERENCE_MISS_SHARE * longest:   # a wrong axes mapping or unit: its errors say nothing
+            log.warning("%s: the reference's elbows and shoulders miss the views' keypoints by %.0f px median "
+                        "(%.0f %% of the image): it is not in this take's world; check reference.axes (%s) and its "
+                        "units", cfg.reference.path, miss, 100.0 * miss / longest, cfg.reference.axes)
+    return evaluate(result.frames, tracks, result.final, ref, cams, kp)
 
 
 def _log_evaluation(sink, ev: Evaluation) -> None:
