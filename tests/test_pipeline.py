@@ -921,3 +921,21 @@ def test_a_reference_in_the_wrong_axes_is_said(kp_recording, caplog):
         assert bool(lines) == said, (axes, lines, [r.getMessage() for r in caplog.records])
         if said:
             assert lines[0].startswith(f"{trc}: ") and "check reference.axes (world)" in lines[0], lines
+
+
+def test_a_video_at_another_frame_rate_than_the_config_is_said(tmp_path, caplog):
+    """The config's fps 60 over videos written at 30 fps: the exports' time_s and the motion model
+    take the config's, so a WARNING names the video and both rates (it was silent)."""
+    import logging
+
+    seq = make_sequence(RigSpec(), MotionSpec(frames=12), pixel_noise_px=0.5, seed=3)
+    cfg_path = write_recording(seq, tmp_path / "rec", images=True, name="fps")
+    for fps, said in ((seq.fps * 2, True), (seq.fps, False)):
+        cfg = load_config(cfg_path, [f"fps={fps}"])
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="tracker"):
+            run(cfg, sink=None, offline=False, images=True)
+        lines = [r.getMessage() for r in caplog.records if "the video declares" in r.getMessage()]
+        assert bool(lines) == said, (fps, lines)
+        if said:
+            assert f"the video declares {seq.fps:g} fps, the config's fps is {fps:g}" in lines[0], lines

@@ -53,6 +53,8 @@ class InputIssues:
 KP_LR_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3), (6, 7))
 KP_DECIDE_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3))
 KP_MIRROR = mirror_permutation(N_KEYPOINTS, KP_LR_PAIRS)
+#: a video whose declared frame rate differs from the config's fps by more than this share is said
+FPS_TOLERANCE = 0.01
 #: the input issue of a frame whose keypoints are all unseen without a reason of the source's own
 NO_CONFIDENT_KEYPOINT = "no keypoint at keypoints.min_confidence or above (none listed, or all below it)"
 #: frames x views from which the flip check says what it is doing (a few seconds of reading)
@@ -197,6 +199,11 @@ class Recording:
             msg = check_image_size(self.cameras[v], src.size_wh, src.path if hasattr(src, "path") else v)
             if msg:
                 self.warnings.append(msg)  # already logged by check_image_size
+            fps = getattr(src, "fps", None)
+            if fps and abs(fps - self.cfg.fps) > FPS_TOLERANCE * self.cfg.fps:
+                self.warnings.append(f"{getattr(src, 'path', v)}: the video declares {fps:g} fps, the config's fps is "
+                                     f"{self.cfg.fps:g}: time_s and the motion model use the config's")
+                log.warning(self.warnings[-1])
 
     def read(self, t: int) -> tuple[dict, dict, list[str]]:
         """Frame ``t``'s keypoints per view ((9, 2) px, (9,) confidence), images per view (None:
