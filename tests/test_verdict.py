@@ -256,3 +256,14 @@ def test_an_L_near_its_windows_end_is_doubtful_only_where_the_data_point_beyond(
     assert abs(named - h) < 5.0, (named, h)   # 1 px noise, three views: the chain to a few cm
     assert f"near the {side} of the window the configured 100-140 cm allow" in said[0]
     assert f"point to a person of {named:.0f}-{1.21 * named:.0f} cm" in said[0], said[0]
+def test_a_bridge_longer_than_the_gap_the_tracker_allows_is_doubtful():
+    """The final track estimated across frames 20-49 with no measurement of their own (the shared
+    take's stereo view missing for its middle half bridged 50 frames, 0.36 m wrist errors there, and
+    was 'consistent'): doubtful beyond tracking.max_gap_frames, naming the frames; shorter is not."""
+    _, X, uv, cams = _scene()
+    v = _judge(X, uv, cams, primary=False, bridges=[(3, 7), (20, 49)], max_gap_frames=15)
+    assert v.kind == DOUBTFUL, v
+    assert v.reasons == ("the final track bridges frames 20-49 (30) with no measurement of their own (more than "
+                         "tracking.max_gap_frames = 15 in a row)",), v.reasons
+    assert v.figures["long_bridges"] == [[20, 49]]
+    assert _judge(X, uv, cams, primary=False, bridges=[(3, 7), (20, 34)], max_gap_frames=15).kind == CONSISTENT

@@ -50,6 +50,8 @@ from tracker.run.stream import stream
 from tracker.run.summary import (
     L_edge_line,
     export_result,
+    final_flags,
+    frame_ranges,
     format_hands,
     format_summary,
     load_reference,
@@ -166,12 +168,15 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
     cams = [params.cameras[v] for v in views]
     fit = [views.index(cfg.cameras.primary)] if params.primary_mode else list(range(len(views)))
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
+    no_meas = [i for i, fl in enumerate(final_flags(result)) if "bridged" in fl or "held" in fl]
+    bridges = frame_ranges(np.asarray(result.frames)[no_meas]) if no_meas else []
     return judge(result.frames, result.final, kp, cams, fit_views=fit, held_out=held,
                  primary_mode=params.primary_mode, pixel_noise_px=cfg.measurements.pixel_noise_px,
                  scale_line=scale_reason(summary),   # known bones: L (so the chain at L = 1) stands for no height
                  chain_m_at_L1=None if cfg.skeleton.known_bones else float(result.proportions.chain_m().sum()),
                  max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN,
-                 scale=(result.L, tuple(summary["L_window"]), tuple(summary["height_range_cm"])))
+                 scale=(result.L, tuple(summary["L_window"]), tuple(summary["height_range_cm"])),
+                 bridges=bridges, max_gap_frames=cfg.tracking.max_gap_frames)
 
 
 def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:

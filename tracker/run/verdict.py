@@ -166,7 +166,8 @@ def _r(v: float) -> float:
 def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Sequence[Camera], *,
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
           scale_line: str = "", max_vergence_deg: float = 20.0, chain_m_at_L1: float | None = None,
-          height_margin: float = 0.15, scale: tuple | None = None) -> Verdict:
+          height_margin: float = 0.15, scale: tuple | None = None, bridges: Sequence[tuple[int, int]] = (),
+          max_gap_frames: int | None = None) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -179,6 +180,9 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     metres: the held-out clause then names the height the views' own triangulation points to,
     ``L x 180 cm`` to ``height_margin`` more (None: it does not). scale : (L, (L_lo, L_hi) the
     solver's window, (min_cm, max_cm) the configured range) for :func:`_near_edge` (None: not checked).
+    bridges : the final track's runs of frames (first, last) estimated with no measurement of their own
+    (``bridged``, ``held``): one longer than ``max_gap_frames`` (the gap after which the online tracker
+    restarts) is doubtful.
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
@@ -197,6 +201,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found += _near_edge(tri, chain_m_at_L1, height_margin, scale, figures)
     if need.any():
         found += _views_agree(cams, tri_all[need], figures)
+    found += _bridge_check(bridges, max_gap_frames, figures)
     if share < COVERAGE_DOUBTFUL:
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
@@ -229,6 +234,17 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     found.sort(key=lambda f: -_RANK[f[0]])
     return Verdict(found[0][0] if found else CONSISTENT, tuple(w for _, w in found), tuple(sorted(set(ranges))),
                    figures)
+
+
+def _bridge_check(bridges, max_gap_frames: int | None, figures: dict) -> list[tuple[str, str]]:
+    """Doubtful when the final track bridges more than ``max_gap_frames`` frames in a row."""
+    long = [(int(a), int(b)) for a, b in bridges if max_gap_frames is not None and b - a + 1 > max_gap_frames]
+    if not long:
+        return []
+    figures["long_bridges"] = [list(r) for r in long]
+    where = ", ".join(f"{a}-{b} ({b - a + 1})" for a, b in long)
+    return [(DOUBTFUL, f"the final track bridges frames {where} with no measurement of their own (more than "
+                       f"tracking.max_gap_frames = {max_gap_frames} in a row)")]
 
 
 def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
