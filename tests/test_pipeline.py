@@ -939,3 +939,17 @@ def test_a_video_at_another_frame_rate_than_the_config_is_said(tmp_path, caplog)
         assert bool(lines) == said, (fps, lines)
         if said:
             assert f"the video declares {seq.fps:g} fps, the config's fps is {fps:g}" in lines[0], lines
+
+
+def test_a_video_that_cannot_be_opened_names_its_config_key(kp_recording):
+    """A [video.paths] entry that is not a video: one line naming the file and the key (it named only
+    the file)."""
+    from tracker.errors import MediaError
+    from tracker.run.pipeline import open_recording
+
+    bad = kp_recording  # the config itself: a file, not a video
+    cfg = load_config(kp_recording, [f'video.paths.cam0="{bad.as_posix()}"', f'video.paths.cam1="{bad.as_posix()}"',
+                                     "measurements.wrists=hands"])
+    with pytest.raises(MediaError) as ei:
+        open_recording(cfg, images=True, recorded=False)
+    assert str(ei.value).startswith(f"{bad}: video.paths.cam0: "), str(ei.value)

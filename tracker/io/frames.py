@@ -174,7 +174,12 @@ def open_frames(paths: Mapping[str, Path], views: Sequence[str]) -> dict[str, Fr
     try:
         for v in views:
             if v in paths:
-                out[v] = FrameSource(paths[v])
+                try:
+                    out[v] = FrameSource(paths[v])
+                except MediaError as exc:   # the config's field too: the file alone does not say which key
+                    if exc.field:
+                        raise
+                    raise MediaError(exc.message, path=exc.path, field=f"video.paths.{v}") from None
     except MediaError:
         for src in out.values():
             src.close()
