@@ -147,7 +147,8 @@ def _forked_children(pid: int) -> list[int]:
 
 def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
     """Ctrl-C (SIGINT to the process group) while the offline pass has forked children: the run
-    exits 130 with one line, and no process of its group outlives it."""
+    exits 130 with one line, keeping the online track (the summary printed), and no process of its
+    group outlives it."""
     import subprocess
     import sys
     import time
@@ -181,7 +182,10 @@ def test_ctrl_c_in_the_offline_pass_stops_its_children(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, (stdout[-800:], stderr)
-    assert "tracker: interrupted" in stderr and "Traceback" not in stderr, stderr
+    assert "Traceback" not in stderr, stderr
+    assert stderr.splitlines() == ["tracker: WARNING: interrupted in the offline pass: keeping the online track "
+                                   "of every frame"], stderr
+    assert "recording kp300: 300 frames (interrupted)" in stdout, stdout[-800:]
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
         try:
