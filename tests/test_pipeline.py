@@ -845,6 +845,8 @@ def test_a_failed_rerun_keeps_the_earlier_recording(kp_recording, tmp_path, capl
     ok, msg = verify(partial)
     assert ok, msg   # closed with its footer
     assert any("take.partial.rrd" in r.getMessage() and "unchanged" in r.getMessage() for r in caplog.records)
+
+
 def test_a_view_whose_keypoints_are_all_below_the_threshold_is_one_line(tmp_path):
     """A person listed with every confidence 0 in 10 frames of the stereo view: those frames have no
     keypoints (flagged no-keypoints:cam1) and, as for a view with nobody, one WARNING line says so

@@ -256,6 +256,8 @@ def test_an_L_near_its_windows_end_is_doubtful_only_where_the_data_point_beyond(
     assert abs(named - h) < 5.0, (named, h)   # 1 px noise, three views: the chain to a few cm
     assert f"near the {side} of the window the configured 100-140 cm allow" in said[0]
     assert f"point to a person of {named:.0f}-{1.21 * named:.0f} cm" in said[0], said[0]
+
+
 def test_a_bridge_longer_than_the_gap_the_tracker_allows_is_doubtful():
     """The final track estimated across frames 20-49 with no measurement of their own (the shared
     take's stereo view missing for its middle half bridged 50 frames, 0.36 m wrist errors there, and
