@@ -98,6 +98,15 @@ def test_primary_mode_on_a_wide_pair_is_doubtful():
     assert _judge(X, uv, cams, primary=False).kind == CONSISTENT
 
 
+def test_the_wide_pair_is_named():
+    """Three views, the third 90 degrees round: the clause names the widest pair, not the first two."""
+    _, X, uv, cams = _scene(azimuths=(90.0,))
+    v = _judge(X, uv, cams)
+    said = [r for r in v.reasons if "deg apart at the person" in r]
+    pairs = (f"({cams[0].name} and {cams[2].name})", f"({cams[1].name} and {cams[2].name})")
+    assert len(said) == 1 and any(p in said[0] for p in pairs), said
+
+
 def test_verdict_line_and_dict():
     v = Verdict(FAILED, ("a", "b"), ((3, 5, FAILED),), {"x": 1})
     assert v.line() == "verdict: failed (a; b)"

@@ -321,10 +321,16 @@ def fixation_point(a: "Camera", b: "Camera") -> np.ndarray | None:
 def vergence_at_track_deg(cameras: Sequence["Camera"], track: np.ndarray) -> float:
     """:func:`widest_vergence_deg` of the cameras at the person: the median of ``track`` (..., 3)
     world metres over its finite points (NaN when it has none)."""
+    return widest_pair_at_track(cameras, track)[0]
+
+
+def widest_pair_at_track(cameras: Sequence["Camera"], track: np.ndarray) -> tuple[float, int, int]:
+    """(:func:`vergence_at_track_deg`, the pair's two indices into ``cameras``); (NaN, -1, -1) with
+    no finite point or fewer than two cameras."""
     pts = np.asarray(track, dtype=np.float64).reshape(-1, 3)
     if not np.isfinite(pts).any():
-        return float("nan")
-    return widest_vergence_deg(np.stack([c.center for c in cameras]), np.nanmedian(pts, axis=0))
+        return float("nan"), -1, -1
+    return _widest_pair(np.stack([c.center for c in cameras]), np.nanmedian(pts, axis=0))
 
 
 def widest_vergence_deg(centers: np.ndarray, point_world: np.ndarray) -> float:
@@ -332,14 +338,20 @@ def widest_vergence_deg(centers: np.ndarray, point_world: np.ndarray) -> float:
     camera centres (world metres): how differently the widest pair of views sees the point.
     Near 0 for a narrow stereo rig (its triangulation is uncertain along the depth); NaN for fewer
     than two views or a non-finite point."""
+    return _widest_pair(centers, point_world)[0]
+
+
+def _widest_pair(centers: np.ndarray, point_world: np.ndarray) -> tuple[float, int, int]:
+    """:func:`widest_vergence_deg` with the pair's indices into ``centers`` ((NaN, -1, -1): none)."""
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     p = np.asarray(point_world, dtype=np.float64).reshape(3)
     if len(c) < 2 or not np.all(np.isfinite(p)):
-        return float("nan")
+        return float("nan"), -1, -1
     d = c - p
     d = d / np.linalg.norm(d, axis=1, keepdims=True)
     cos = np.clip(d @ d.T, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos.min())))
+    i, j = np.unravel_index(int(np.argmin(cos)), cos.shape)
+    return float(np.degrees(np.arccos(cos[i, j]))), int(min(i, j)), int(max(i, j))
 
 
 def fundamental_matrix(a: Camera, b: Camera) -> np.ndarray:

@@ -40,7 +40,7 @@ from typing import Sequence
 import numpy as np
 
 from tracker.choose.proportions import bone_lengths
-from tracker.geometry.camera import Camera, vergence_at_track_deg
+from tracker.geometry.camera import Camera, widest_pair_at_track
 from tracker.geometry.skeleton import Joint
 from tracker.geometry.triangulation import triangulate
 from tracker.run.evaluation import reproject
@@ -345,11 +345,12 @@ def two_view_share(uv_px: np.ndarray) -> float:
 
 def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list[tuple[str, str]]:
     """Primary mode on views that see the person more than ``max_vergence_deg`` apart: doubtful."""
-    angle = vergence_at_track_deg(cams, final)
+    angle, i, j = widest_pair_at_track(cams, final)
     figures["vergence_deg"] = None if not np.isfinite(angle) else _r(angle)
     if np.isfinite(angle) and angle >= max_vergence_deg:
-        return [(DOUBTFUL, f"primary mode on views {angle:.0f} deg apart at the person: their own triangulation "
-                           "is better conditioned than one view's rays, run all-views")]
+        return [(DOUBTFUL, f"primary mode on views {angle:.0f} deg apart at the person ({cams[i].name} and "
+                           f"{cams[j].name}): their own triangulation is better conditioned than one view's rays, "
+                           "run all-views")]
     return []
 
 
