@@ -461,7 +461,7 @@ def chosen_frames(path: Path) -> list[int]:
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
-def test_sigkill_leaves_readable_prefix_and_repair(tmp_path):
+def test_sigkill_leaves_readable_prefix_and_repair(tmp_path, capsys):
     target = tmp_path / "killed.rrd"
     last, rc = run_loop(target, "plain", signal.SIGKILL)
     assert rc == -signal.SIGKILL
@@ -475,6 +475,7 @@ def test_sigkill_leaves_readable_prefix_and_repair(tmp_path):
     from tracker.cli import main
 
     assert main(["repair", str(path), "-o", str(fixed)]) == 0
+    assert capsys.readouterr().out == f"repaired: {fixed}  (open with: tracker view {fixed})\n"
     ok, msg = verify(fixed)
     assert ok, msg
     assert chosen_frames(fixed)[: last + 1] == list(range(last + 1))

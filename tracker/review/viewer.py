@@ -400,6 +400,7 @@ def screenshot_command(args) -> int:
 
 
 def repair_command(args) -> int:
-    """``tracker repair FILE [-o OUT]``."""
-    repair(args.file, getattr(args, "out", None))
+    """``tracker repair FILE [-o OUT]``: says the file written and how to open it."""
+    dst = repair(args.file, getattr(args, "out", None))
+    print(f"repaired: {dst}  (open with: tracker view {dst})")
     return 0
