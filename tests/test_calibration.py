@@ -83,7 +83,7 @@ def test_toml_round_trip(tmp_path):
     (lambda s: s.replace("[ 640.0, 480.0]", "[ inf, 480.0]"), "cam_01.size"),
     (lambda s: s.replace("[ 0.0, 0.0, 1.0]]", "[ 0.0, 0.0]]"), "cam_01.matrix"),
     (lambda s: s.replace("[ 0.0, 0.0, 1.0]]", "[ 0.0, 0.0, true]]"), "cam_01.matrix"),
-    (lambda s: s.replace("[ -0.01, 0.002, 0.0, 0.0]", "[ -0.01, 0.002, 0.0]"), "cam_01"),
+    (lambda s: s.replace("[ -0.01, 0.002, 0.0, 0.0]", "[ -0.01, 0.002, 0.0]"), "cam_01.distortions: camera"),
     (lambda s: s.replace('name = "a"', "name = 3"), "cam_01.name"),
     (lambda s: s.replace("fisheye = false", "fisheye = true"), "cam_01.fisheye"),
     (lambda s: s[: len(s) // 2], "cannot read TOML"),

@@ -160,8 +160,9 @@ def load_toml_calibration(path: str | Path) -> dict[str, Camera]:
         try:
             cam = Camera.from_rodrigues(name, arrays["matrix"], arrays["distortions"], arrays["rotation"],
                                         arrays["translation"], size)
-        except _BAD_VALUE as exc:
-            raise CalibrationError(str(exc), path=path, field=key) from None
+        except _BAD_VALUE as exc:   # the camera's own check names the array it refused
+            bad = next((k for k in ("distortions", "rotation", "matrix") if f" {k} " in str(exc)), None)
+            raise CalibrationError(str(exc), path=path, field=f"{key}.{bad}" if bad else key) from None
         if name in cams:
             raise CalibrationError(f"duplicate camera name {name!r}", path=path, field=f"{key}.name")
         cams[name] = cam
