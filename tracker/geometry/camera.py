@@ -324,6 +324,13 @@ def vergence_at_track_deg(cameras: Sequence["Camera"], track: np.ndarray) -> flo
     return widest_pair_at_track(cameras, track)[0]
 
 
+def cameras_up(cameras: Sequence["Camera"]) -> np.ndarray:
+    """(3,) unit world vector: the cameras' images' up (each camera frame's -y in world
+    coordinates), averaged. Upright cameras (a studio's, a tripod's) agree on it: the world's up."""
+    v = -np.sum([c.R[1] for c in cameras], axis=0)
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
 def widest_pair_at_track(cameras: Sequence["Camera"], track: np.ndarray) -> tuple[float, int, int]:
     """(:func:`vergence_at_track_deg`, the pair's two indices into ``cameras``); (NaN, -1, -1) with
     no finite point or fewer than two cameras."""

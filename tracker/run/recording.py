@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracker.errors import ConfigError, MediaError
+from tracker.geometry.camera import Camera, cameras_up
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
 from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
@@ -92,6 +93,23 @@ def auto_joints(uv: np.ndarray) -> tuple[str, float]:
     return ("all-views" if uv.shape[0] >= 2 and share >= TWO_VIEW_SHARE else "primary"), share
 
 
+#: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
+UP_AXIS_MAX_DEG = 60.0
+
+
+def up_axis_warning(cameras: list[Camera]) -> str:
+    """A line when the cameras stand as if the world's up were not +Z ("" otherwise): the .rrd's 3D
+    view, the exports' ``up_axis`` and the TRC's axes take +Z as up (an OpenCV stereo file's world
+    is its first camera's frame, y down)."""
+    up = cameras_up(cameras)
+    if float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0)))) <= UP_AXIS_MAX_DEG:
+        return ""
+    k = int(np.argmax(np.abs(up)))
+    axis = ("-" if up[k] < 0 else "+") + "XYZ"[k]
+    return (f"the cameras stand as if the world's up were {axis} (their images' up, averaged), but the .rrd's 3D "
+            "view, the exports' up_axis and the TRC's axes take +Z as up (a calibration in a camera's own frame?)")
+
+
 def find_source_flips(uv: np.ndarray, conf: np.ndarray, cameras: list, views: tuple[str, ...],
                       min_confidence: float) -> dict[str, frozenset]:
     """The frames (per view) whose left and right labels a keypoint source has swapped, found over
@@ -160,6 +178,10 @@ class Recording:
             self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
                                  "frames, a view's frames past its end are unseen")
             log.warning(self.warnings[-1])
+        up = up_axis_warning(list(self.cameras.values()))
+        if up:
+            self.warnings.append(up)
+            log.warning("%s: %s", cfg.cameras.calibration, up)
         self.issues = InputIssues()
         self.frames_read = 0
         # the hands' depth (``stages.hands_setup``: the pair's rectification and the settings, built on first use)
