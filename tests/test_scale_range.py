@@ -125,3 +125,23 @@ def test_a_person_above_the_range_is_held_at_its_top_and_named(tmp_path):
         res.summary["verdict"]
     named = res.summary["verdict_detail"]["figures"]["height_cm_triangulated"]
     assert abs(named - 230.0) < 20.0, named
+
+
+def test_an_L_held_at_the_foot_by_a_range_the_data_meet_is_not_called_outside(tmp_path, caplog):
+    """A 175 cm person against 205-250 cm: the window's foot (205 / 180 / 1.15 = L 0.990) holds L
+    above the person's 0.972, but the height span that person's chain stands for (175-212 cm) meets
+    the range, so neither the verdict nor a WARNING says that the data point outside it (a new user's
+    sweep: the shared take's 172 cm participant against 170-200 cm was 'below 148 cm ... outside')."""
+    seq = make_sequence(RigSpec(baseline_m=0.3, distance_m=2.5), MotionSpec(frames=40, height_cm=175.0),
+                        pixel_noise_px=1.0, seed=4)
+    cfg = load_config(write_recording(seq, tmp_path, images=False, name="h"),
+                      ["measurements.joints=all-views", "skeleton.height_min_cm=205", "skeleton.height_max_cm=250"])
+    with caplog.at_level(logging.WARNING, logger="tracker"):
+        res = run(cfg, sink=None, offline=True, images=False)
+    s = res.summary
+    assert s["L_at_window_edge"] is True
+    fig = s["verdict_detail"]["figures"]
+    assert fig["scale_edge_within_range"] is True and abs(fig["height_cm_triangulated"] - 175.0) < 15.0, fig
+    assert "the data point to a height" not in s["verdict"], s["verdict"]
+    assert "which the range admits: the range's end holds L" in format_summary(s)
+    assert not any("outside the range" in r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING)

@@ -118,12 +118,12 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         # said as a problem when fewer than 90 % of the hands seen by both views were measured (issue 13's target)
         (log.warning if (hands["share"] or 0.0) < 0.9 else log.info)("%s", format_hands(hands).strip())
     summary.update(evaluation_summary(ev))
-    edge = L_edge_line(summary)
-    if edge:   # the data contradict the configured range: said as a problem
-        log.warning("%s", edge)
     v = _verdict(result, params, summary)
     summary["verdict"] = v.line()
     summary["verdict_detail"] = v.as_dict()
+    edge = L_edge_line(summary)
+    if edge and not v.figures.get("scale_edge_within_range"):   # the data contradict the range: a problem
+        log.warning("%s", edge)
     if v.kind == FAILED:
         log.warning("%s", v.line())
     if sink is not None:   # the frame ranges that are not consistent, each an event where it starts

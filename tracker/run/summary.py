@@ -114,9 +114,15 @@ def L_edge_line(s: dict) -> str:
         return ""
     lo, hi = s["L_window"]
     h = s.get("height_range_cm") or ["?", "?"]
-    return (f"L {s['L']:.4f} is at the edge of the window the height range allows (L {lo:.3f}-{hi:.3f}: "
-            f"{h[0]:g}-{h[1]:g} cm with the keypoints' margin): this person may be outside the range, so the scale "
-            "and the bones are doubtful; widen skeleton.height_min_cm / skeleton.height_max_cm")
+    head = (f"L {s['L']:.4f} is at the edge of the window the height range allows (L {lo:.3f}-{hi:.3f}: "
+            f"{h[0]:g}-{h[1]:g} cm with the keypoints' margin)")
+    fig = (s.get("verdict_detail") or {}).get("figures") or {}
+    if fig.get("scale_edge_within_range"):   # the verdict's own triangulation finds the person inside the range
+        t = fig["height_cm_triangulated"]
+        return (f"{head}; the views' own triangulation points to a person of {t:.0f} cm or up to "
+                f"{100 * KEYPOINT_HEIGHT_MARGIN:.0f} % more, which the range admits: the range's end holds L")
+    return (f"{head}: this person may be outside the range, so the scale and the bones are doubtful; widen "
+            "skeleton.height_min_cm / skeleton.height_max_cm")
 
 
 def scale_reason(s: dict) -> str:

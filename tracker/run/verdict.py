@@ -196,7 +196,12 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     share = float(est[need].mean()) if need.any() else 1.0
     figures: dict = {"estimated_share": _r(share)}
     if scale_line:   # the height the views' own triangulation points to, beside the window's end
-        found.append((DOUBTFUL, scale_line + _height_clause(tri, chain_m_at_L1, height_margin, figures, "the views'")))
+        clause = _height_clause(tri, chain_m_at_L1, height_margin, figures, "the views'")
+        h = figures.get("height_cm_triangulated")
+        if h is not None and scale is not None and not _beyond(h, height_margin, scale[2]):
+            figures["scale_edge_within_range"] = True   # held by the window's end, but the data do not contradict it
+        else:
+            found.append((DOUBTFUL, scale_line + clause))
     elif scale is not None and chain_m_at_L1 is not None:
         found += _near_edge(tri, chain_m_at_L1, height_margin, scale, figures)
     if need.any():
@@ -289,13 +294,20 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
             f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
 
 
+def _beyond(h: float, margin: float, range_cm: tuple, top: bool | None = None) -> bool:
+    """Whether the height span ``h`` to ``h (1 + margin)`` cm lies wholly above (``top``), below
+    (``top`` False) or, with None, on either side of the configured ``range_cm``."""
+    above, below = h > range_cm[1], h * (1.0 + margin) < range_cm[0]
+    return (above or below) if top is None else (above if top else below)
+
+
 def _near_edge(tri: np.ndarray, chain_m_at_L1: float, margin: float, scale: tuple, figures: dict) -> list:
     """Doubtful when L lies within ``L_NEAR_EDGE_REL`` of an end of its window and the views' own
     triangulation (:func:`triangulated_height_cm`) points to heights wholly beyond the range there."""
     L, (lo, hi), (lo_cm, hi_cm) = scale
     top, foot = L >= hi / (1.0 + L_NEAR_EDGE_REL), L <= lo * (1.0 + L_NEAR_EDGE_REL)
     h = triangulated_height_cm(tri, chain_m_at_L1) if np.isfinite(L) and (top or foot) else None
-    if h is None or not (h > hi_cm if top else h * (1.0 + margin) < lo_cm):
+    if h is None or not _beyond(h, margin, (lo_cm, hi_cm), top):
         return []
     figures["height_cm_triangulated"] = h
     return [(DOUBTFUL, f"L {L:.3f} is near the {'top' if top else 'foot'} of the window the configured "
