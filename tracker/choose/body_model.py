@@ -95,21 +95,26 @@ def reach(cands: list[FrameCandidates]) -> int:
     return sum(1 for c in cands if len(c))
 
 
-def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width_m: float | None, cparams: CandidateParams,
-                     candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], stream_reach: int
-                     ) -> tuple[ScaleChoice | None, tuple[CandidateParams, list[FrameCandidates]] | None]:
+def scale_with_width(meas: list, hypotheses: list, arms: Proportions | None, cands_of, camera, tparams,
+                     width_m: float | None, cparams: CandidateParams,
+                     candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], stream_reach: int,
+                     **choose_kw) -> tuple[ScaleChoice | None, tuple[CandidateParams, list[FrameCandidates]] | None]:
     """Primary mode's scale choice with the shoulder width where its L closes this person's chains.
 
-    ``choose(width_m or None)`` is :func:`choose_scale` with the width given or not; the width is
-    used when the window :func:`narrowed` around the chosen L gives candidates
-    (``candidates_with(cparams, L_prior)``) on at least ``WIDTH_MIN_REACH`` of ``stream_reach``
-    frames (else a shoulder-to-arm ratio unlike the hypotheses' leaves nearly every frame without
-    a candidate) and its L lies in the solver's window, else the choice is made again without it.
-    Returns (the choice or None, the narrowed parameters and candidates where the width was used,
-    else None).
+    :func:`choose_scale` of ``hypotheses`` and the measured bones ``arms`` (if any) with the
+    candidates ``cands_of(proportions)`` (``choose_kw`` goes to it), with the width given or not;
+    its L gate around the width's L is none (0) when ``arms`` compete (with the width they fix L
+    itself), else ``WIDTH_L_GATE``. The width is used when the window :func:`narrowed` around the
+    chosen L gives candidates (``candidates_with(cparams, L_prior)``) on at least
+    ``WIDTH_MIN_REACH`` of ``stream_reach`` frames (else a shoulder-to-arm ratio unlike the
+    hypotheses' leaves nearly every frame without a candidate) and its L lies in the solver's
+    window, else the choice is made again without it. Returns (the choice or None, the narrowed
+    parameters and candidates where the width was used, else None).
     """
+    hyps = list(hypotheses) + ([(arms, 0)] if arms is not None else [])
+    gate = 0.0 if arms is not None else WIDTH_L_GATE
     for w in ((width_m, None) if width_m is not None else (None,)):
-        pick = choose(w)
+        pick = choose_scale(meas, hyps, cands_of, camera, tparams, width_m=w, width_gate=gate, **choose_kw)
         if w is None or pick is None:
             return pick, None
         lo0, hi0 = cparams.solver_L_range()
@@ -126,12 +131,6 @@ def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width
     return None, None   # not reached: the last pass has no width
 
 
-def width_gate(arms: Proportions | None) -> float:
-    """The scale choice's L gate around the width's L: none (0) when measured bones compete (with
-    the width they fix L itself), else ``WIDTH_L_GATE``."""
-    return 0.0 if arms is not None else WIDTH_L_GATE
-
-
 def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | None, arms: Proportions | None,
                  width_m: float | None, cparams: CandidateParams, camera, tparams,
                  candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], L_stream: float,
@@ -146,14 +145,10 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
     well-supported L mode of their candidates over the whole window (L None when none has an L).
     """
     k_fit = 2 if report is not None and report.identified else 0
-    hyps = ([(defaults, 0)] + ([(report.proportions, k_fit)] if report is not None else [])
-            + ([(arms, 0)] if arms is not None else []))
-
-    def choose(w: float | None) -> ScaleChoice | None:
-        return choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
-                            camera, tparams, width_m=w, width_gate=width_gate(arms), **choose_kw)
-
-    pick, with_width = scale_with_width(choose, width_m, cparams, candidates_with, stream_reach)
+    hyps = [(defaults, 0)] + ([(report.proportions, k_fit)] if report is not None else [])
+    pick, with_width = scale_with_width(meas, hyps, arms,
+                                        lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
+                                        camera, tparams, width_m, cparams, candidates_with, stream_reach, **choose_kw)
     identified = report.identified if report is not None else True
     notes = list(notes)
     if pick is not None:

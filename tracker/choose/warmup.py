@@ -11,10 +11,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracker.choose.body_model import ONLINE_L_WINDOW, narrowed, reach, scale_with_width, width_gate
+from tracker.choose.body_model import ONLINE_L_WINDOW, narrowed, reach, scale_with_width
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
-from tracker.choose.scale import ScaleChoice, choose_scale, noise_matched_params
+from tracker.choose.scale import noise_matched_params
 from tracker.choose.scale_modes import smallest_supported_L
 from tracker.choose.viterbi import choose_offline, choose_offline_cost
 from tracker.geometry.skeleton import Proportions
@@ -61,39 +61,34 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     On the warm-up frames' measurements and streaming candidates (built with ``cparams`` over the
     whole L range): the noise-matched parameters (:func:`noise_matched_params`); the body scale
     as the L mode whose Viterbi path is cheapest, in primary mode with the N-from-eyes depth
-    cost and each mode's own learned eye-to-N offset (:func:`choose_scale` with the configured
-    proportions only: the proportion search needs a whole recording), which becomes the tracker's
-    L prior; N re-placed by the learned offset; the candidates rebuilt and chosen again (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
+    cost and each mode's own learned eye-to-N offset (``body_model.scale_with_width`` with the
+    configured proportions only: the proportion search needs a whole recording), which becomes the
+    tracker's L prior; N re-placed by the learned offset; the candidates rebuilt and chosen again
+    (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
 
     Primary mode's evidence measured on the same frames (``run.scale_evidence``, as the offline pass
     takes it on the whole recording): ``width_m`` the shoulder width (metres; the scale choice then
-    scores the L modes near the width's L, and that L), ``arms`` the measured-bones proportions
-    (a second hypothesis; with it every hypothesis is scored at the width's L only),
+    scores the L modes near the width's L, and that L; dropped where that L does not close this
+    person's chains), ``arms`` the measured-bones proportions (a second hypothesis),
     ``more_unary(cands) -> per frame (K,) costs`` the inner joints' depth cost of the warm-up
-    frames (added to the scale choice's and the final choice's unary). The width is dropped where
-    its L does not close this person's chains (``body_model.scale_with_width``, as in the offline
-    pass). The winning proportions become the online candidates'; their L range is narrowed to
+    frames (added to the scale choice's and the final choice's unary). The winning proportions
+    become the online candidates'; their L range is narrowed to
     ``body_model.ONLINE_L_WINDOW`` around the L where the width was used, else stays whole.
     """
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
     props, window = cparams.proportions, None
     if primary_mode:
-        hyps = [(cparams.proportions, 0)] + ([(arms, 0)] if arms is not None else [])
-
         def cands_of(pr: Proportions) -> list:
             if pr == cparams.proportions:
                 return cands
             cp_pr = replace(cparams, proportions=pr)
             return [build(cp_pr, cparams.typical_L(), m) for m in meas]
 
-        def choose(w: float | None) -> ScaleChoice | None:
-            return choose_scale(meas, hyps, cands_of, camera, tp, width_m=w, width_gate=width_gate(arms),
-                                more_unary=more_unary)
-
         # the width's L must close this person's chains (as in the offline pass)
-        pick, with_width = scale_with_width(choose, width_m, cparams, lambda cp, L: [build(cp, L, m) for m in meas],
-                                            reach(cands))
+        pick, with_width = scale_with_width(meas, [(cparams.proportions, 0)], arms, cands_of, camera, tp, width_m,
+                                            cparams, lambda cp, L: [build(cp, L, m) for m in meas], reach(cands),
+                                            more_unary=more_unary)
         if pick is not None:
             L_ref, corr, props = pick.L, (pick.offset_correction_m or 0.0), pick.proportions
             window = ONLINE_L_WINDOW if with_width is not None else None
