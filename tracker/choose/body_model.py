@@ -33,12 +33,9 @@ log = logging.getLogger(__name__)
 #: the offline pass: the solver searches L within this relative window around the decided L
 L_WINDOW = 0.06
 #: the online tracker after a warm-up that used the shoulder width: its L window around that L
-#: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up": 0.10 and
-#: 0.15 against the whole range; wider than the offline pass's, the 30 frames' width is a few % off).
-#: It may reach beyond the solver's window: held within it, the online track in primary mode got worse
-#: (real pairs: median b 104.9 -> 109.3 mm, one pair 74.8 -> 119.9 mm; benchmarks/README.md "Session
-#: 13"), so the person's keypoint L there lies near the window's end; issue 26 is to settle what the
-#: height range bounds
+#: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up"; wider than the
+#: offline pass's, the 30 frames' width is a few % off). It may reach beyond the solver's window: held
+#: within it, the online track in primary mode got worse (benchmarks/README.md "Session 13")
 ONLINE_L_WINDOW = 0.15
 #: primary mode: the shoulder width fixes the scale choice's L only when the L window narrowed around
 #: it gives candidates on at least this share of the frames the streaming pass has candidates on

@@ -1,4 +1,4 @@
-"""A reference-free gate on a later stage of the offline pass (issue 26): does the stage move the
+"""A reference-free gate on a later stage of the offline pass: does the stage move the
 track away from a view the estimate did not use?
 
 Primary mode's estimate does not use the stereo view's elbows and shoulders (the run's held-out

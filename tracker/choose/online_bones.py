@@ -1,4 +1,4 @@
-"""This person's bone lengths, learned causally for the online tracker (issue 12).
+"""This person's bone lengths, learned causally for the online tracker.
 
 A narrow rig's triangulated joints are far off along their depth, and that error lengthens every
 bone (the 3D median over the first 30 frames of the semi-real rigs: 10 to 50 % too long). Across the

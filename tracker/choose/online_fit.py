@@ -1,4 +1,4 @@
-"""The sequence fit's causal counterpart for the online tracker (issue 12): a sliding-window fit.
+"""The sequence fit's causal counterpart for the online tracker: a sliding-window fit.
 
 At each frame t the last ``window`` frames ending at t (past frames only) are fitted with the
 sequence fit's own terms and solver (:func:`tracker.choose.track_fit.fit_window`: reprojection

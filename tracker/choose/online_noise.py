@@ -1,4 +1,4 @@
-"""Anisotropic measurement noise of a chosen candidate's joints, for the online filter (issue 12).
+"""Anisotropic measurement noise of a chosen candidate's joints, for the online filter.
 
 A joint triangulated from a narrow rig is placed across its rays to a few millimetres and along its
 depth to tens of centimetres; a chain joint sits on the primary ray at a depth the chain gives. The

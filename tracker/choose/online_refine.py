@@ -1,4 +1,4 @@
-"""The online filter's measurement update with real uncertainties and learned bones (issue 12).
+"""The online filter's measurement update with real uncertainties and learned bones.
 
 Without it the online tracker reports the chosen candidate as it is and updates its Kalman filter
 with an isotropic noise. On a narrow rig that candidate is tens of centimetres off along its depth

@@ -515,7 +515,7 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
         - multi-modal: another start's optimum more than 2 sigma of the prior away is within
           ``ambiguity`` of the MAP's objective;
         - far: the MAP is more than ``prior.max_sigma`` from the prior.
-        None: the data cost alone, as before.
+        None: the data cost alone.
     map_of : ``map_of(fn)``, a context manager giving ``map(items) -> [fn(x) for x in items]``
         for the search's solves (``run.fork_map.forked_map``: halves in a forked worker; the same
         result sooner; None: the plain loop).

@@ -132,7 +132,7 @@ def refine_track(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, measu
     depth = []
     for t in frames:
         m = measurements[t]
-        # the hand segment (issue 13): the depths are the hands', not the wrists'
+        # the hand segment: the depths are the hands', not the wrists'
         d = hand_depth_terms(m, joints[t], primary) if m.hands is not None else wrist_depth_terms(m, primary)
         if neck_offset_std_m is not None:
             d = d + neck_depth_term(m, primary, neck_offset_std_m)

@@ -1,4 +1,4 @@
-"""A population prior on the body scale L of the detector's keypoint skeleton (issue 12).
+"""A population prior on the body scale L of the detector's keypoint skeleton.
 
 L is the keypoint chain ``2 forearm + 2 upper arm + shoulder width`` over the default skeleton's
 (``geometry.skeleton.Proportions()``, 177.84 cm at L = 1, a person of 180 cm). The prior is
@@ -11,7 +11,7 @@ Where the figures come from:
 - *Stature* (the scale of a person): US adults 18-79, estimated standard deviation of height
   2.85 in (men) and 2.58 in (women) (National Center for Health Statistics, "Weight, Height, and
   Selected Body Dimensions of Adults, United States 1960-1962", Vital and Health Statistics
-  Series 11, No. 8, 1965; found with the ``search`` tool), about 4.2 % of the men's and the
+  Series 11, No. 8, 1965), about 4.2 % of the men's and the
   women's means (about 68 and 63 in); men and women pooled (means 176 and 163 cm, as the CDC
   reported for 2002, as summarised in the press) spread by sqrt(0.042^2 + 0.038^2) = 5.7 % in
   log around 170 cm, i.e. L_stature = 170 / 180 = 0.944.

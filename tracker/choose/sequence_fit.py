@@ -1,4 +1,4 @@
-"""The sequence fit (issue 12, part 3): one least-squares fit of a whole track, every measurement at its
+"""The sequence fit: one least-squares fit of a whole track, every measurement at its
 own uncertainty.
 
 Started from the chosen path, the fit moves every estimated joint of every frame at once to minimise

@@ -1,4 +1,4 @@
-"""The track's least squares (issue 28): one problem builder and one banded solver.
+"""The track's least squares: one problem builder and one banded solver.
 
 Every least-squares estimate of the track is :func:`fit_window` on some frames: the per-frame
 refinement (``choose.refine``), the sequence fit (``choose.sequence_fit``) and the online sliding

@@ -22,8 +22,8 @@ log = logging.getLogger(__name__)
 #: sequence fit, ``tracking.refine = "auto"``: all-views rigs whose widest pair of views sees the person
 #: at less than this vergence (degrees) take the sequence fit, wider ones the per-frame refinement.
 #: Measured (benchmarks/README.md, "Sequence fit"): the fit gains on every narrow semi-real rig (2-6
-#: degrees; e.g. cam_03-b7cm-d1.7m 462 -> 146 mm) and loses 1-5 % on the real pairs (49-138 degrees),
-#: whose triangulation is already well conditioned in depth; 20 sits in that gap
+#: degrees) and loses a little on the real pairs (49-138 degrees), whose triangulation is already well
+#: conditioned in depth; 20 sits in that gap
 FIT_MAX_VERGENCE_DEG = 20.0
 
 
@@ -43,13 +43,12 @@ def narrow_all_views(params: RunParams, track: np.ndarray, what: str) -> bool:
 FIT_ACCEL_GAIN = 1.0
 #: sequence fit: passes per mode (primary, all-views); after each but the last the pixel sigma per view
 #: and joint and the depths' spread are re-measured. all-views: one pass (re-measured sigmas measured
-#: worse there: real pairs median 1.022 -> 1.081, semi-real 0.496 -> 0.512; benchmarks/README.md)
+#: worse there, benchmarks/README.md)
 FIT_PASSES = (3, 1)
 #: sequence fit: the bone term's 1-sigma in units of the measured spread (``refine.bone_rel_std``),
-#: per mode (primary, all-views). all-views: 3, with L the MAP within the scale prior (without it L ran to
-#: 1.5-1.9 on narrow rigs and the bones cost the semi-real median 0.962 against 0.512); gated by
-#: ``FIT_BONE_MIN_SPREAD`` (benchmarks/README.md, "All-views on narrow rigs": cam_01-b6cm-d1.5m 1.098 ->
-#: 0.860 times (e), synthetic realistic median 1.06 -> 0.83)
+#: per mode (primary, all-views). all-views: 3, with L the MAP within the scale prior (without it L ran
+#: far above the person's on narrow rigs and the bones cost accuracy); gated by ``FIT_BONE_MIN_SPREAD``
+#: (benchmarks/README.md, "All-views on narrow rigs")
 FIT_BONE_GAIN = (1.0, 3.0)
 #: sequence fit, all-views: the bone term is on only where the triangulated bones spread by at least this
 #: (relative robust std, weighted over the chain: ``proportions`` report's ``bone_rel_spread``), i.e. where

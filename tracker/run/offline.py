@@ -4,7 +4,7 @@ Proportion calibration (this person's bone proportions and L, ``tracker.choose.s
 candidates recomputed with them, the global (Viterbi) choice with its margins, RTS smoothing and
 the per-frame least-squares refinement (``tracker.choose.refine``). World metres throughout.
 
-Coverage (issue 12, part 5): the offline track never has fewer estimated frames than the online
+Coverage: the offline track never has fewer estimated frames than the online
 one. A frame the rebuilt (narrowed) candidates leave empty keeps the smoothed track across the
 gap (flag ``bridged``); where that does not reach (a gap longer than ``max_gap_frames``, the
 ends), it takes the wide window's candidate that continues the chosen path best
@@ -144,9 +144,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     extra = unary_of(cands)
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
     idx, _, ref = path.choose(L_ref, extra_unary=extra)
-    # No offline re-choice with an eye-to-N offset learned from this first path (round 3, removed
-    # in round 4): the learned offset follows the first path, right or wrong, and the re-choice
-    # cost the demo 12 mm (final 30.5 -> 42.3) and cam_01+cam_02 38 mm (benchmarks/README.md).
+    # no re-choice with an eye-to-N offset learned from this path: that offset follows the first
+    # path, right or wrong (benchmarks/README.md, round 4)
     joints, valid = chosen_joints(cands, idx)
     # logged for review (plots/offline_margin): where another pose came close to winning. It
     # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
@@ -205,7 +204,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
     # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
     calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
     prior = proportion_prior(cfg)
-    hand_cm_of = _hand_length(meas, params) if calibrate else None       # the hand segment (issue 13)
+    hand_cm_of = _hand_length(meas, params) if calibrate else None       # the hand segment
     if hand_cm_of is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(L_stream))
     evidence_of = Forked(lambda props=cparams.proportions: scale_evidence(meas, params, props),
@@ -261,9 +260,9 @@ def _track_L(cands: list[FrameCandidates], idx: np.ndarray, body: BodyModel, cfg
              primary_mode: bool, window: tuple[float, float]) -> float | None:
     """The offline track's body scale: the median L of the chosen candidates (None: no frame chose
     one with an L); all-views: the MAP within the scale prior (the triangulated joints' depth errors
-    inflate every bone on a narrow rig: L 1.5-1.9 for a true 0.8-1.0, ``choose.scale_prior``), or 1
-    with the person's bones given (benchmarks/README.md "Session 11"). Always within ``window``, the
-    solver's L window (the configured height range with the keypoints' margin)."""
+    inflate every bone on a narrow rig, ``choose.scale_prior``), or 1 with the person's bones given.
+    Always within ``window``, the solver's L window (the configured height range with the keypoints'
+    margin)."""
     Ls = np.array([c.L[i] if i >= 0 else np.nan for c, i in zip(cands, idx)])
     L = float(np.nanmedian(Ls)) if np.any(np.isfinite(Ls)) else None
     scale_prior = body_scale_prior(cfg)
@@ -351,7 +350,7 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
 
 def _gated(refined: np.ndarray, smoothed: np.ndarray, valid: np.ndarray, meas: list[Measurement],
            params: RunParams, refine):
-    """Primary mode's gate on its last stage (issue 26, ``choose.held_out_gate``): the refinement (or the
+    """Primary mode's gate on its last stage (``choose.held_out_gate``): the refinement (or the
     sequence fit) of the smoothed track ``smoothed`` into ``refined`` (T, 7, 3) world metres on the frames
     ``valid`` (T,) is refused when the held-out stereo view's elbows and shoulders, triangulated with the
     primary (``run.verdict.held_out_depths``), sit measurably farther from its depths along the primary
@@ -386,9 +385,9 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
     primary = params.primary
     prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
                                                             focal_px=float(abs(primary.K[0, 0]))).meas_std_m
-    neck_std = REFINE_NECK_STD_M if params.primary_mode and REFINE_NECK_STD_M is not None else None
     return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
-                        cfg.measurements.pixel_noise_px, prior_std, neck_offset_std_m=neck_std, map_fn=map_fn)
+                        cfg.measurements.pixel_noise_px, prior_std,
+                        neck_offset_std_m=REFINE_NECK_STD_M if params.primary_mode else None, map_fn=map_fn)
 
 
 def _hand_length(meas: list[Measurement], params: RunParams):
@@ -413,8 +412,7 @@ def _sequence_fit_applies(params: RunParams, track: np.ndarray) -> bool:
     """Whether the offline pass's last least squares is the sequence fit (else the per-frame
     refinement): ``tracking.refine``; "auto" = all-views on a rig narrower than
     ``FIT_MAX_VERGENCE_DEG`` at the person (the median of ``track`` (T, 7, 3), world metres)."""
-    cfg = params.cfg
-    mode = cfg.tracking.refine
+    mode = params.cfg.tracking.refine
     if mode != "auto":
         return mode == "sequence"
     return narrow_all_views(params, track, "offline refinement")
@@ -431,8 +429,8 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
 
     The fit starts from the chosen joints, except their local outliers
     (``choose.smoothing.local_outliers``), which start from the track smoothed without them
-    (``tparams``): started at a joint metres off in depth, the fit stayed near it (issue 26's narrow
-    rig: the final track 1.56 x the choice; benchmarks/README.md, "Issue 26: the sequence fit's start")."""
+    (``tparams``): started at a joint metres off in depth, the fit stayed near it (benchmarks/README.md,
+    "Issue 26: the sequence fit's start")."""
     cfg = params.cfg
     cams, vidx = fit_views(params)
     primary = params.primary
