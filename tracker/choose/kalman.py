@@ -329,7 +329,7 @@ def score_candidates(pred_mean: np.ndarray, pred_cov: np.ndarray, cands: FrameCa
     Returns
     -------
     (K,) ``d2 + log det(2 pi S) + unary``; see the module docstring. Candidates with no
-    joint in common with the prediction get ``+inf``. Gating is separate (``gate_candidates``).
+    joint in common with the prediction get ``+inf``. Gating is separate (``TrackingParams.gate``).
     """
     pm = np.asarray(pred_mean, dtype=np.float64)
     pc = np.asarray(pred_cov, dtype=np.float64)
@@ -338,14 +338,6 @@ def score_candidates(pred_mean: np.ndarray, pred_cov: np.ndarray, cands: FrameCa
     d2, logdet, dof = _mahalanobis_terms(pm, pc, _cand_z(cands), _R_diag(params))
     cost = d2 + logdet + unary_costs(cands, params)
     return np.where(dof > 0, cost, np.inf)
-
-
-def gate_candidates(pred_mean: np.ndarray, pred_cov: np.ndarray, cands: FrameCandidates,
-                    params: TrackingParams) -> tuple[np.ndarray, np.ndarray]:
-    """(d2 (K,), inside (K,) bool): squared Mahalanobis distances and the chi-square gate."""
-    d2, _, dof = _mahalanobis_terms(np.asarray(pred_mean, float), np.asarray(pred_cov, float), _cand_z(cands),
-                                    _R_diag(params))
-    return d2, (dof > 0) & (d2 <= params.gate(dof))
 
 
 def _prior(kf: KalmanFilter) -> tuple[np.ndarray, np.ndarray]:

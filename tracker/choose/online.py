@@ -94,7 +94,6 @@ class OnlineTracker:
         self._coast = 0
         self._had_track = False
         self._L_prior: tuple[float, float] | None = None
-        self._pred: tuple[np.ndarray, np.ndarray] | None = None
         self._extra: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
@@ -109,21 +108,6 @@ class OnlineTracker:
         if self._bank:
             return min(self._bank, key=lambda h: h.cost).kf
         return None
-
-    def prediction(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Prior of the last step: joints mean (7, 3) metres and covariance (21, 21) m^2, or None."""
-        if self._pred is None:
-            return None
-        m, c = self._pred
-        return m[:N_P].reshape(N_J, 3).copy(), c[:N_P, :N_P].copy()
-
-    def posterior(self) -> tuple[np.ndarray, np.ndarray, float, float] | None:
-        """Joints (7, 3), their covariance (21, 21), L and its variance after the last step, or None."""
-        kf = self._active_filter()
-        if kf is None:
-            return None
-        x = kf.x.reshape(-1)
-        return x[:N_P].reshape(N_J, 3).copy(), kf.P[:N_P, :N_P].copy(), float(x[-1]), float(kf.P[-1, -1])
 
     # ------------------------------------------------------------------ steps
     def _start_bank(self, cands: FrameCandidates) -> Choice:
@@ -152,7 +136,6 @@ class OnlineTracker:
                 cost0 += (z[k, -1] - self._L_prior[0]) ** 2 / (self._L_prior[1] + p.L_std ** 2)
             self._bank.append(_Hypothesis(kf, cost0, last_index=int(k),
                                           last_joints=np.asarray(cands.joints[k], float).copy()))
-        self._pred = None
         flags = ("reinit",) if self._had_track else ()
         self._had_track = True
         return self._bank_choice(flags + ("startup",))
@@ -248,7 +231,7 @@ class OnlineTracker:
             else:
                 joints = self._update_with(kf, cands, k, up)
             out.append(Choice(k, joints, float(kf.x.reshape(-1)[-1]), np.nan, ("warm-up",)))
-        self._kf, self._bank, self._coast, self._pred = kf, None, 0, None
+        self._kf, self._bank, self._coast = kf, None, 0
         if kf is not None and L_var is not None:
             kf.P[-1, -1] = min(kf.P[-1, -1], L_var)
         return out
@@ -302,7 +285,6 @@ class OnlineTracker:
             self._bank = self._merge(survivors)
             best = self._bank[0]
             margin = self._bank[1].cost - best.cost if len(self._bank) > 1 else np.inf
-            self._pred = None
             if best.n_frames >= p.startup_max_frames or (best.n_frames >= p.startup_frames
                                                           and margin >= p.lock_margin):
                 log.debug("locked after %d frames on a hypothesis of cost %.1f (margin %.1f, bank of %d)",
@@ -316,7 +298,6 @@ class OnlineTracker:
 
         kf = self._kf
         kf.predict()
-        self._pred = _prior(kf)
         k, d2, _ = self._select(kf, cands)
         L = float(kf.x.reshape(-1)[-1])
         if k < 0:
@@ -357,7 +338,7 @@ class OnlineTracker:
         if kf is not None:
             x = kf.x.reshape(-1)
             self._L_prior = (float(x[-1]), float(kf.P[-1, -1]) + self.params.L_std ** 2)
-        self._kf, self._bank, self._coast, self._pred = None, None, 0, None
+        self._kf, self._bank, self._coast = None, None, 0
         log.info("track lost after %d coasting frames", self.params.max_gap_frames)
         flags = ("coast", "lost") + (("no-candidate",) if len(cands) == 0 else ())
         return Choice(-1, np.full((N_J, 3), np.nan), np.nan, np.nan, flags)
