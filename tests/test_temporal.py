@@ -605,14 +605,14 @@ def test_runner_ups_match_enumeration_of_every_path(seed, sizes, max_gap, distin
     path's cost minus the chosen path's, and its distance the largest joint distance to the choice.
     The margins are ``choice_margins``' exactly."""
 
-    from tracker.choose.viterbi import choice_margins, choice_runner_ups, choose_offline_cost
+    from tracker.choose.viterbi import choice_margins, choose_offline_cost, min_marginal_costs, runner_ups
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
     p = TrackingParams(fps=30.0, max_gap_frames=max_gap)
     nz = [t for t, k in enumerate(sizes) if k > 0]
     idx, cost, _ = choose_offline_cost(seq, p, 1.0)
-    ru = choice_runner_ups(seq, idx, p, 1.0, distinct_m=distinct_m)
+    ru = runner_ups(seq, idx, min_marginal_costs(seq, p, 1.0), distinct_m=distinct_m)
     assert ru.index.shape == ru.margin.shape == ru.distance_m.shape == (len(sizes),)
     np.testing.assert_array_equal(ru.margin, choice_margins(seq, idx, p, 1.0, distinct_m=distinct_m))
     best = _brute_min_marginals(seq, sizes, p)

@@ -3,9 +3,7 @@
 One candidate per frame, chosen jointly over the sequence and its constant body scale L
 (:func:`choose_offline`; objective in its docstring, :func:`path_cost` is a slow reference
 of it). Also the min-marginal costs, the per-frame margins of the choice and its runner-up (the best
-path through a distinct pose, :func:`choice_runner_ups`), the unary cost
-of the candidates' N against the N measured from the eyes, and the chosen joints (T, 7, 3),
-world metres. The body scales tried come from :mod:`tracker.choose.scale_modes`; the
+path through a distinct pose, :func:`runner_ups`), and the chosen joints (T, 7, 3), world metres. The body scales tried come from :mod:`tracker.choose.scale_modes`; the
 measurement noise and unary evidence from :mod:`tracker.choose.kalman`.
 Pure: numpy + scipy, no IO, no rerun, no cv2.
 """
@@ -363,14 +361,6 @@ def runner_ups(seq: Sequence[FrameCandidates], index: Sequence[int], mm: Sequenc
         out.margin[t] = float(mm[t][r] - mm[t][int(k)])
         out.distance_m[t] = float(far[r])
     return out
-
-
-def choice_runner_ups(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,
-                      extra_unary: Sequence[np.ndarray] | None = None, distinct_m: float = 0.05) -> RunnerUps:
-    """:func:`choice_margins` with the runner-up's index and distance: :func:`runner_ups` over the
-    min-marginal costs at ``L_ref``. ``choice_runner_ups(...).margin == choice_margins(...)``."""
-    mm = min_marginal_costs(seq, params, L_ref, extra_unary=extra_unary)
-    return runner_ups(seq, index, mm, distinct_m=distinct_m)
 
 
 def path_cost(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams,
