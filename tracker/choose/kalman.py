@@ -165,9 +165,9 @@ def state_dim(params: TrackingParams, with_L: bool = True) -> int:
     return N_P * _n_derivs(params.model) + (1 if with_L else 0)
 
 
-def _F_Q(params: TrackingParams, with_L: bool, n_steps: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Transition F and process noise Q over ``n_steps`` frames, in the module's state layout."""
-    dt = params.dt_s * n_steps
+def _F_Q(params: TrackingParams, with_L: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Transition F and process noise Q over one frame, in the module's state layout."""
+    dt = params.dt_s
     nd = _n_derivs(params.model)
     if nd == 2:
         f1 = np.array([[1.0, dt], [0.0, 1.0]])

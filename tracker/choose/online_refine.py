@@ -69,8 +69,7 @@ def bone_problem(x0: np.ndarray, cov: np.ndarray, bones6: np.ndarray):
     return free, x0[free].ravel(), Ci, pos[_IA[use]], pos[_IB[use]], b[use]
 
 
-def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
-                  steps: int = GN_STEPS) -> np.ndarray:
+def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float) -> np.ndarray:
     """An estimate moved onto bone lengths, as far as its covariance allows.
 
     Parameters
@@ -83,7 +82,7 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     Returns
     -------
     (7, 3) world metres: ``argmin_P (P - joints)^T cov^-1 (P - joints) + sum_b ((|P_a - P_b| - l_b) /
-    bone_std_m)^2`` over the estimated joints, by ``steps`` Gauss-Newton steps from ``joints``, each
+    bone_std_m)^2`` over the estimated joints, by ``GN_STEPS`` Gauss-Newton steps from ``joints``, each
     halved until the cost does not rise
     (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints, or when ``cov`` is
     not positive semi-definite). The steps run in ``bone_gn_kernel`` (Cholesky); its plain-numpy
@@ -94,7 +93,7 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     if pb is None:
         return x0.copy()
     free, mu, Ci, ia, ib, lb = pb
-    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, int(steps))
+    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, GN_STEPS)
     if not ok_k:
         # a Cholesky pivot not positive: the covariance is not positive semi-definite, so the cost has
         # no minimum to move to; the estimate stays as it is, as with a singular covariance

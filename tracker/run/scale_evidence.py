@@ -60,16 +60,16 @@ def scale_evidence(meas: list[Measurement], params: RunParams, defaults: Proport
     return ScaleEvidence(width, arms, inner, shoulders, tuple(notes))
 
 
-def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera, offset: int = 0):
+def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera):
     """``cands -> per frame (K,) costs``: the inner joints' depth cost (``joint_depth_costs``) of
-    frames ``offset, offset + 1, ...`` of ``inner``; None without ``inner``."""
+    the first ``len(cands)`` frames of ``inner``; None without ``inner``."""
     if inner is None:
         return None
     pts, std = inner
 
     def cost(cands: list[FrameCandidates]) -> list[np.ndarray]:
         n = len(cands)
-        return joint_depth_costs(cands, pts[offset:offset + n], std[offset:offset + n], camera)
+        return joint_depth_costs(cands, pts[:n], std[:n], camera)
     return cost
 
 
@@ -82,12 +82,11 @@ def shoulder_points_of(meas: list[Measurement], params: RunParams) -> np.ndarray
 
 
 def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions,
-                 notes: list[str] | None = None) -> Proportions | None:
+                 notes: list[str]) -> Proportions | None:
     """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
     (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
     convention of the calibration; None when too few frames give them. What it found is appended
     to ``notes``."""
-    notes = [] if notes is None else notes
     got = estimate_arm_bones(*arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.wrist_std_m for m in meas]),
                                           np.stack([m.ray_o for m in meas]), np.stack([m.ray_d for m in meas]),
                                           shoulders))
