@@ -104,8 +104,14 @@ class ProportionPrior:
 
     def proportions(self, total_cm: float) -> Proportions:
         """The median ratios as proportions (cm at L = 1) with ``2 f + 2 u + s = total_cm``."""
-        s = total_cm / (2.0 * self.forearm_ratio + 2.0 * self.upper_arm_ratio + 1.0)
-        return Proportions(self.forearm_ratio * s, self.upper_arm_ratio * s, s)
+        return Proportions(*ratio_bones(self.forearm_ratio, self.upper_arm_ratio, total_cm))
+
+
+def ratio_bones(forearm_ratio: float, upper_arm_ratio: float, total: float) -> tuple[float, float, float]:
+    """(forearm, upper arm, shoulder width) with these ratios to the shoulder width and the chain
+    total ``2 f + 2 u + s = total`` (in the unit of ``total``)."""
+    s = total / (2.0 * forearm_ratio + 2.0 * upper_arm_ratio + 1.0)
+    return forearm_ratio * s, upper_arm_ratio * s, s
 
 
 def log_ratios_of(p: Proportions) -> np.ndarray:

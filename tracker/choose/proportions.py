@@ -30,7 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from tracker.choose.agreement_kernel import nearest_costs
-from tracker.choose.proportion_prior import ProportionPrior, gaussian_map
+from tracker.choose.proportion_prior import ProportionPrior, gaussian_map, ratio_bones
 from tracker.choose.scale_prior import ScalePrior, points_L_log_std, weighted_spread
 from tracker.errors import InputError
 from tracker.geometry.skeleton import REFERENCE_HEIGHT_CM, HeightRange, Joint, Proportions
@@ -78,8 +78,13 @@ class ProportionsReport:
         return _table(self.proportions, self.defaults)
 
 
+def _chain_total(f: float, u: float, s: float) -> float:
+    """The scale convention's chain total ``2 forearm + 2 upper arm + shoulder width``."""
+    return 2.0 * f + 2.0 * u + s
+
+
 def _chain_total_cm(p: Proportions) -> float:
-    return 2.0 * p.forearm_cm + 2.0 * p.upper_arm_cm + p.shoulder_width_cm
+    return _chain_total(p.forearm_cm, p.upper_arm_cm, p.shoulder_width_cm)
 
 
 def scaled_proportions(lengths_m: np.ndarray, reference: Proportions, height_cm: float | None) -> tuple[Proportions, float]:
@@ -88,7 +93,7 @@ def scaled_proportions(lengths_m: np.ndarray, reference: Proportions, height_cm:
     if height_cm is not None:
         L = height_cm / REFERENCE_HEIGHT_CM
     else:
-        L = (2 * f + 2 * u + s) * 100.0 / _chain_total_cm(reference)
+        L = _chain_total(f, u, s) * 100.0 / _chain_total_cm(reference)
     return Proportions(f * 100.0 / L, u * 100.0 / L, s * 100.0 / L), L
 
 
@@ -232,18 +237,15 @@ def _points_within_prior(med: np.ndarray, spread: dict, n_all: int, prior: Propo
         # a designed outcome, not a fault: the summary's calibration line says it (run.offline.calibration_summary)
         log.info("proportions not identified (points): %s; keeping the prior", reason)
     r = np.exp(est_log)
-    total = 2.0 * med[0] + 2.0 * med[1] + med[2]
-    s = total / (2.0 * r[0] + 2.0 * r[1] + 1.0)
-    return np.array([r[0] * s, r[1] * s, s]), {"identified": not reason, "reason": reason, "prior_sigma": data_sigma,
-                                                "map_sigma": float(prior.sigma(est_log))}
+    return np.array(ratio_bones(r[0], r[1], _chain_total(*med))), {
+        "identified": not reason, "reason": reason, "prior_sigma": data_sigma, "map_sigma": float(prior.sigma(est_log))}
 
 
 # ============================================================================ primary mode
 def _chain_m(ratio_f: float, ratio_u: float, total_cm: float) -> np.ndarray:
     """(5,) chain bone lengths at L = 1 in metres for forearm / shoulder and upper arm / shoulder
     ratios, scaled so that 2 f + 2 u + s = total_cm."""
-    s = total_cm / (2.0 * ratio_f + 2.0 * ratio_u + 1.0)
-    f, u = ratio_f * s, ratio_u * s
+    f, u, s = ratio_bones(ratio_f, ratio_u, total_cm)
     return np.array([f, u, s, u, f]) / 100.0
 
 
