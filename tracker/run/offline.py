@@ -237,12 +237,10 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
     if calibrate and primary_mode:
         body, with_width = primary_body(meas, cparams.proportions, report, evidence.arms, evidence.width_m, cparams,
                                         primary, tparams, candidates_with, L_stream, reach(stream_cands),
-                                        notes=evidence.notes, offset_std_m=NECK_OFFSET_STD_M, learn_offset=False,
-                                        prior=prior, more_unary=depth_cost,
+                                        notes=evidence.notes, learn_offset=False, prior=prior, more_unary=depth_cost,
                                         map_fn=lambda fn, items: fork_each(fn, items, enabled=forks))
     elif calibrate and report is not None:
-        body = all_views_body(report, body_scale_prior(cfg))
-        body = replace(body, notes=evidence.notes + body.notes)
+        body = all_views_body(report, body_scale_prior(cfg))   # (no scale evidence in all-views)
     if not (calibrate and (report is not None or primary_mode)):
         return _Decided(body, cparams, None, stream_cands, report, depth_cost)
     cparams = replace(cparams, proportions=body.proportions)
