@@ -377,22 +377,15 @@ def build_candidates(meas: Measurement, params: CandidateParams, camera_forward:
     return _checked_candidates(meas, params, camera_forward, joints, Ls, res, labels, hands, combined)
 
 
-def reprojection_rms(joints: np.ndarray, cameras: list[Camera], uv_px: np.ndarray) -> np.ndarray:
-    """(K, 7, 3) candidates, C cameras, (C, 7, 2) observed pixels -> (K,) RMS pixel error (NaN-safe)."""
-    if len(joints) == 0:
-        return np.zeros(0)
-    errs = []
-    for cam, uv in zip(cameras, uv_px):
-        e = np.linalg.norm(cam.project(joints) - uv[None], axis=-1)  # (K, 7)
-        errs.append(e)
-    e = np.concatenate(errs, axis=1)
+def with_reprojection(cands: FrameCandidates, cameras: list[Camera], uv: np.ndarray) -> FrameCandidates:
+    """``cands`` with ``reproj_px`` (K,), the RMS pixel error of each candidate in ``cameras`` against
+    their observed pixels ``uv`` (C, 7, 2) over the joints seen (0 where none is)."""
+    if len(cands.joints) == 0:
+        return replace(cands, reproj_px=np.zeros(0))
+    e = np.concatenate([np.linalg.norm(cam.project(cands.joints) - u[None], axis=-1)   # (K, 7) per camera
+                        for cam, u in zip(cameras, uv)], axis=1)
     with np.errstate(invalid="ignore"):
         cnt = np.sum(np.isfinite(e), axis=1)
-        return np.where(cnt > 0, np.sqrt(np.nansum(e**2, axis=1) / np.maximum(cnt, 1)), 0.0)
-
-
-def with_reprojection(cands: FrameCandidates, cameras: list[Camera], uv: np.ndarray) -> FrameCandidates:
-    """``cands`` with ``reproj_px`` filled from ``cameras`` and their observed pixels (C, 7, 2)."""
-    return replace(cands, reproj_px=reprojection_rms(cands.joints, cameras, uv))
+        return replace(cands, reproj_px=np.where(cnt > 0, np.sqrt(np.nansum(e**2, axis=1) / np.maximum(cnt, 1)), 0.0))
 
 

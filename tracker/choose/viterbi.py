@@ -3,8 +3,9 @@
 One candidate per frame, chosen jointly over the sequence and its constant body scale L
 (:func:`choose_offline`; objective in its docstring, :func:`path_cost` is a slow reference
 of it). Also the min-marginal costs, the per-frame margins of the choice and its runner-up (the best
-path through a distinct pose, :func:`runner_ups`), and the chosen joints (T, 7, 3), world metres. The body scales tried come from :mod:`tracker.choose.scale_modes`; the
-measurement noise and unary evidence from :mod:`tracker.choose.kalman`.
+path through a distinct pose, :func:`runner_ups`), and the chosen joints (T, 7, 3), world metres. The
+body scales tried come from :mod:`tracker.choose.scale_modes`; the measurement noise and unary
+evidence from :mod:`tracker.choose.kalman`.
 Pure: numpy + scipy, no IO, no rerun, no cv2.
 """
 

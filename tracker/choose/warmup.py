@@ -35,9 +35,10 @@ WARMUP_FRAMES = 30
 class OnlineSetup:
     """What the online tracker runs with after its warm-up (see :func:`warm_up`).
 
-    tparams : noise-matched tracking parameters. cparams : candidate parameters (the streaming
-    ones: the L range is not narrowed, see :func:`warm_up`). L_ref : the warm-up's body scale. neck_correction_m : metres to add to the depth
-    of each later frame's N (learned eye-to-N offset minus the configured one).
+    tparams : noise-matched tracking parameters. cparams : the online candidates' parameters (the
+    winning proportions; the L range narrowed only where the width was used, see :func:`warm_up`).
+    L_ref : the warm-up's body scale. neck_correction_m : metres to add to the depth of each later
+    frame's N (learned eye-to-N offset minus the configured one).
     neck_std_m : 1-sigma of the eye-to-N offset in the online N cost (NaN: no N cost, all-views).
     candidates, index : the warm-up frames' candidates (rebuilt with ``cparams``) and their choice.
     measurements : the warm-up measurements with N re-placed.
