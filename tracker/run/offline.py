@@ -391,13 +391,11 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
 def _hand_length(meas: list[Measurement], params: RunParams):
     """The hand segment's calibration (``tracker.choose.hand_segment``): None when it is off, else
     ``L -> hand length at L = 1 (cm)`` from the frames with a hand centre and both views' wrist keypoints."""
-    cfg = params.cfg
     if not any(m.hands is not None for m in meas):
         return None
-    views = (params.views.index(cfg.cameras.primary), params.views.index(cfg.cameras.stereo))
-    cams = (params.cameras[cfg.cameras.primary], params.cameras[cfg.cameras.stereo])
+    P, S, ip, is_ = params.stereo_pair()
     hands = np.stack([m.hands if m.hands is not None else np.full((2, 3), np.nan) for m in meas])
-    wrists = keypoint_wrist_points(meas, cams, views)
+    wrists = keypoint_wrist_points(meas, (P, S), (ip, is_))
 
     def hand_cm(L: float) -> float:
         cm, n = calibrate_hand_cm(hands, wrists, L)

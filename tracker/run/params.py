@@ -79,6 +79,11 @@ class RunParams:
         """``measurements.joints`` is "primary" (the paper) rather than "all-views"."""
         return self.cfg.measurements.joints != "all-views"
 
+    def stereo_pair(self) -> tuple[Camera, Camera, int, int]:
+        """The primary and the stereo camera (``cameras.stereo``) and their indices in ``views``."""
+        p, s = self.cfg.cameras.primary, self.cfg.cameras.stereo
+        return self.cameras[p], self.cameras[s], self.views.index(p), self.views.index(s)
+
     def candidates(self, cparams: CandidateParams, L_prior: float, meas: Measurement) -> FrameCandidates:
         """One frame's candidates with ``cparams``, scored by reprojection in the scoring views."""
         return with_reprojection(build_candidates(meas, cparams, self.forward, L_prior=L_prior),

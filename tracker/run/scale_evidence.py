@@ -75,10 +75,8 @@ def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera):
 
 def shoulder_points_of(meas: list[Measurement], params: RunParams) -> np.ndarray:
     """(T, 2, 3) the shoulder keypoints at their pair's stereo depths (``measure.shoulder_width``)."""
-    cfg = params.cfg
-    p, s = cfg.cameras.primary, cfg.cameras.stereo
-    return shoulder_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
-                           params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
+    return shoulder_points([m.uv_px for m in meas], *params.stereo_pair(),
+                           pixel_std_px=params.cfg.measurements.pixel_noise_px)
 
 
 def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions,
@@ -104,10 +102,7 @@ def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float,
 def inner_points(meas: list[Measurement], params: RunParams) -> tuple[np.ndarray, np.ndarray]:
     """The elbows' and shoulders' stereo points and depth 1-sigma (``measure.joint_stereo``) at the
     detector-like pixel error ``DEPTH_COST_PX``."""
-    cfg = params.cfg
-    p, s = cfg.cameras.primary, cfg.cameras.stereo
-    return stereo_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s], params.views.index(p),
-                         params.views.index(s), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
+    return stereo_points([m.uv_px for m in meas], *params.stereo_pair(), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
 
 
 def shoulder_width_of(points: np.ndarray) -> float | None:
