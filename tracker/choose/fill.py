@@ -122,9 +122,9 @@ def hold_track(track: np.ndarray, need: np.ndarray) -> tuple[np.ndarray, np.ndar
 def cover_track(track: np.ndarray, joints: np.ndarray, valid: np.ndarray, need: np.ndarray,
                 params: TrackingParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frames of ``need`` that ``track`` leaves empty, filled: inside the chosen track's span, the
-    RTS-smoothed chosen track across the gap whatever its length (``max_gap_frames`` lifted; on the
-    shared recording's long gaps 93-111 mm against 130-173 held and 122-134 online); beyond its
-    first and last chosen frame, :func:`hold_track`.
+    RTS-smoothed chosen track across the gap whatever its length (``max_gap_frames`` lifted: it
+    beat holding and the online track on the shared recording's long gaps); beyond its first and
+    last chosen frame, :func:`hold_track`.
 
     track : (T, 7, 3) world metres, the smoothed and refined track (NaN frames: no estimate).
     joints, valid : (T, 7, 3) the chosen joints and (T,) bool the frames with a choice.

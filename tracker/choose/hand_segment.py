@@ -33,7 +33,7 @@ HANDS = (R_HAND, L_HAND)
 #: the hand's length from the wrist (the palm is about 0.55 of it, the fingers thinner than the
 #: palm): 7.8 cm. On the shared videos (cam_01 + cam_04) the median distance from the two-view
 #: wrist keypoint to the triangulated blob centroid is 7.2 cm over 190 wrist-frames (6.9 cm at the
-#: take's L = 1.05; benchmarks/README.md, "Hand segment (issue 13)").
+#: take's L = 1.05; benchmarks/README.md, "Hand segment").
 DEFAULT_HAND_CM = 7.8
 #: 1-sigma of the prior on the hand length, cm at L = 1 (the spread of the blob's centroid
 #: between an open hand and a fist)

@@ -8,8 +8,8 @@ smoothing) is judged by the paired change it makes in the track's distance to th
 those sigmas: per frame the median over the joints of ``|z_after - z_tri| / sigma`` minus the same
 of ``z_before``, and over the frames the mean of that change over its standard error (a t
 statistic; frames of one track are not independent, so it is a decision figure, not a probability).
-The stage is refused beyond ``GATE_T``. Measured on the tuning half of
-``benchmarks/random_rigs.py`` (benchmarks/README.md, "Session 16"). Pure: arrays in, figures out.
+The stage is refused beyond ``GATE_T`` (measured on the tuning half of ``benchmarks/random_rigs.py``).
+Pure: arrays in, figures out.
 """
 
 from __future__ import annotations

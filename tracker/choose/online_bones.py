@@ -23,7 +23,7 @@ LATERAL_QUANTILE = 90.0
 LENGTH_QUANTILE = 25.0
 #: fewer lateral lengths than this: no estimate
 MIN_SAMPLES = 10
-#: past this many frames the quantiles are recomputed every REFRESH_FRAMES frames (0.5 -> 0.05 ms a frame)
+#: past this many frames the quantiles are recomputed every REFRESH_FRAMES frames (for speed)
 REFRESH_AFTER = 100
 REFRESH_FRAMES = 10
 _IA = np.array([b[0] for b in BONES])   # each bone's first and second joint

@@ -30,9 +30,9 @@ from tracker.geometry.skeleton import BONES
 
 N_J = 7
 #: keypoint 1-sigma (px) of the online update's covariances; chosen on the 12 semi-real rigs
-#: (5: (b)/(c) median 1.23 all-views, 1.02 primary; 10: 1.33, 1.05; benchmarks/README.md "Online tracker")
+#: (benchmarks/README.md "Online tracker")
 ONLINE_PIXEL_STD_PX = 5.0
-#: 1-sigma of a learned bone length relative to the mean bone (0.04: 1.28, 0.15: 1.28, 0.08: 1.23 all-views)
+#: 1-sigma of a learned bone length relative to the mean bone (chosen there too)
 ONLINE_BONE_REL_STD = 0.08
 #: Gauss-Newton steps of :func:`project_bones`
 GN_STEPS = 4

@@ -118,7 +118,7 @@ def shoulder_width_of(points: np.ndarray) -> float | None:
 RUNNING_WIDTH_FRAMES = 900
 #: the running width's L cost: 1-sigma of a candidate's L relative to the width's L. Tight: it
 #: picks, among the candidates, the L the width gives (measured, benchmarks/README.md "Online
-#: tracker: the warm-up's and the running shoulder width": 0.005, 0.01, 0.02, 0.03, 0.08)
+#: tracker: the warm-up's and the running shoulder width")
 RUNNING_WIDTH_L_STD = 0.01
 
 
