@@ -102,13 +102,6 @@ class OnlineTracker:
         """True once the start-up bank has decided."""
         return self._kf is not None
 
-    def _active_filter(self) -> KalmanFilter | None:
-        if self._kf is not None:
-            return self._kf
-        if self._bank:
-            return min(self._bank, key=lambda h: h.cost).kf
-        return None
-
     # ------------------------------------------------------------------ steps
     def _start_bank(self, cands: FrameCandidates) -> Choice:
         p = self.params
@@ -334,7 +327,8 @@ class OnlineTracker:
         return keep
 
     def _drop(self, cands: FrameCandidates) -> Choice:
-        kf = self._active_filter()
+        # the locked filter, else the start-up bank's cheapest
+        kf = self._kf if self._kf is not None else min(self._bank, key=lambda h: h.cost).kf if self._bank else None
         if kf is not None:
             x = kf.x.reshape(-1)
             self._L_prior = (float(x[-1]), float(kf.P[-1, -1]) + self.params.L_std ** 2)

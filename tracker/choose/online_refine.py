@@ -163,7 +163,6 @@ class FrameUpdate:
         return self._u.constrain(joints, cov)
 
 
-def make_update(cameras: dict[str, Camera], views: Sequence[str], primary: str, chain_std_m: float,
-                **kw) -> OnlineUpdate:
+def make_update(cameras: dict[str, Camera], views: Sequence[str], primary: str, chain_std_m: float) -> OnlineUpdate:
     """The online update of a run: every view read may place a triangulated joint."""
-    return OnlineUpdate(tuple(cameras[v] for v in views), list(views).index(primary), float(chain_std_m), **kw)
+    return OnlineUpdate(tuple(cameras[v] for v in views), list(views).index(primary), float(chain_std_m))
