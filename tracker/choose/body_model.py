@@ -1,8 +1,8 @@
 """The body model of one recording: this person's bone proportions and body scale L, decided once.
 
-:class:`BodyModel` is the one typed decision the offline pass and the online warm-up take
-(``run.offline``, ``choose.warmup``): proportions, L (height / 180 cm, dimensionless), its
-1-sigma in log, where it came from, whether the data identified it, and what was measured.
+:class:`BodyModel` is the one typed decision of the offline pass (``run.offline``; the online
+warm-up, ``choose.warmup``, shares its scale choice): proportions, L (height / 180 cm,
+dimensionless), its 1-sigma in log, and what was measured.
 Primary mode decides it with :func:`primary_body` (the defaults, the calibrated and the measured
 proportions compete in :func:`tracker.choose.scale.choose_scale`, the shoulder width used where
 its L closes this person's chains: :func:`scale_with_width`); all-views with :func:`all_views_body`
@@ -42,11 +42,9 @@ ONLINE_L_WINDOW = 0.15
 #: (measured on the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
 WIDTH_MIN_REACH = 0.05
 
-#: where a body model's proportions came from
-SOURCES = ("defaults", "calibrated", "measured-bones", "given")
+#: the scale note's words for where primary mode's proportions came from
 _SOURCE_LABEL = {"defaults": "the configured ones (they explained the sequence better than the calibration's)",
-                 "calibrated": "the calibration's", "measured-bones": "the bones measured between the fixed ends",
-                 "given": "the given bones"}
+                 "calibrated": "the calibration's", "measured-bones": "the bones measured between the fixed ends"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,17 +52,13 @@ class BodyModel:
     """One recording's body: proportions (cm at L = 1), L (None: not decided), and their evidence.
 
     L_log_std : 1-sigma of log L (all-views: from the triangulated bones' spread; None: not
-    measured). source : one of :data:`SOURCES`. identified : False when the calibration kept its
-    prior's median (the data did not identify the ratios). notes : what the decision measured,
-    for the summary's ``scale`` line. bone_rel_spread : all-views, the triangulated bones'
+    measured). notes : what the decision measured, for the summary's ``scale`` line. bone_rel_spread : all-views, the triangulated bones'
     relative spread (the sequence fit's bone term; None: not measured).
     """
 
     proportions: Proportions
     L: float | None
     L_log_std: float | None = None
-    source: str = "defaults"
-    identified: bool = True
     notes: tuple[str, ...] = ()
     bone_rel_spread: float | None = None
 
@@ -146,7 +140,6 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
     pick, with_width = scale_with_width(meas, hyps, arms,
                                         lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
                                         camera, tparams, width_m, cparams, candidates_with, stream_reach, **choose_kw)
-    identified = report.identified if report is not None else True
     notes = list(notes)
     if pick is not None:
         props, L = pick.proportions, float(pick.L)
@@ -158,14 +151,14 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
         source = ("measured-bones" if arms is not None and props == arms else
                   "calibrated" if report is not None and props == report.proportions else "defaults")
         notes.append("proportions used: " + _SOURCE_LABEL[source])
-        return BodyModel(props, L, source=source, identified=identified, notes=tuple(notes)), with_width
+        return BodyModel(props, L, notes=tuple(notes)), with_width
     if report is None:
         return BodyModel(defaults, None, notes=tuple(notes)), None
     props = report.proportions
     L0 = smallest_supported_L(candidates_with(replace(cparams, proportions=props), L_stream), tparams)
     L = float(L0) if np.isfinite(L0) else None
     log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L)
-    return BodyModel(props, L, source="calibrated", identified=identified, notes=tuple(notes)), None
+    return BodyModel(props, L, notes=tuple(notes)), None
 
 
 def all_views_body(report: ProportionsReport, prior: ScalePrior | None = None) -> BodyModel:
@@ -175,8 +168,7 @@ def all_views_body(report: ProportionsReport, prior: ScalePrior | None = None) -
     when the scale ``prior`` weighs more than the data (:func:`prior_scale_note`)."""
     L_data = float(report.L if report.L_data is None else report.L_data)
     note = prior_scale_note(L_data, report.L_data_log_std, prior)
-    return BodyModel(report.proportions, L_data if np.isfinite(L_data) else None,
-                     L_log_std=report.L_data_log_std, source="calibrated", identified=report.identified,
+    return BodyModel(report.proportions, L_data if np.isfinite(L_data) else None, L_log_std=report.L_data_log_std,
                      bone_rel_spread=report.bone_rel_spread, notes=(note,) if note else ())
 
 

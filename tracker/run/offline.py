@@ -100,14 +100,12 @@ class OfflineTrack:
 class _Decided:
     """The offline pass's body model and the candidates it chose among (see :func:`_decide`).
 
-    cparams : the candidate parameters of ``cands`` (narrowed around ``body.L`` where it is
-    decided); wide_cp : the same before narrowing (None: the candidates were not rebuilt).
-    report : the proportion calibration's report (None: not calibrated). depth_cost : primary
+    wide_cp : the candidate parameters of ``cands`` before the L window was narrowed around
+    ``body.L`` (None: the candidates were not rebuilt). report : the proportion calibration's report (None: not calibrated). depth_cost : primary
     mode's inner-joint depth cost ``cands -> per frame (K,)`` or None.
     """
 
     body: BodyModel
-    cparams: CandidateParams
     wide_cp: CandidateParams | None
     cands: list[FrameCandidates]
     report: ProportionsReport | None
@@ -231,8 +229,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
 
     evidence = evidence_of.result()
     depth_cost = depth_cost_fn(evidence.inner, primary)   # cands -> the joint depth costs, or None
-    body = BodyModel(cparams.proportions, 1.0 if cfg.skeleton.known_bones else None,
-                     source="given" if cfg.skeleton.known_bones else "defaults", notes=evidence.notes)
+    body = BodyModel(cparams.proportions, 1.0 if cfg.skeleton.known_bones else None, notes=evidence.notes)
     with_width = None   # primary mode with the shoulder width: (candidate params, candidates) already built
     if calibrate and primary_mode:
         body, with_width = primary_body(meas, cparams.proportions, report, evidence.arms, evidence.width_m, cparams,
@@ -242,7 +239,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
     elif calibrate and report is not None:
         body = all_views_body(report, body_scale_prior(cfg))   # (no scale evidence in all-views)
     if not (calibrate and (report is not None or primary_mode)):
-        return _Decided(body, cparams, None, stream_cands, report, depth_cost)
+        return _Decided(body, None, stream_cands, report, depth_cost)
     cparams = replace(cparams, proportions=body.proportions)
     if hand_cm_of is not None and body.L is not None:
         cparams = replace(cparams, hand_cm=hand_cm_of(body.L))
@@ -251,7 +248,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
         cparams = narrowed(cparams, body.proportions, body.L)
     reuse = with_width is not None and with_width[0] == cparams
     cands = with_width[1] if reuse else candidates_with(cparams, body.L or L_stream)
-    return _Decided(body, cparams, wide_cp, cands, report, depth_cost)
+    return _Decided(body, wide_cp, cands, report, depth_cost)
 
 
 def _track_L(cands: list[FrameCandidates], idx: np.ndarray, body: BodyModel, cfg: RecordingConfig,
