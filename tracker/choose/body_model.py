@@ -52,8 +52,9 @@ class BodyModel:
     """One recording's body: proportions (cm at L = 1), L (None: not decided), and their evidence.
 
     L_log_std : 1-sigma of log L (all-views: from the triangulated bones' spread; None: not
-    measured). notes : what the decision measured, for the summary's ``scale`` line. bone_rel_spread : all-views, the triangulated bones'
-    relative spread (the sequence fit's bone term; None: not measured).
+    measured). notes : what the decision measured, for the summary's ``scale`` line.
+    bone_rel_spread : all-views, the triangulated bones' relative spread (the sequence fit's bone
+    term; None: not measured).
     """
 
     proportions: Proportions

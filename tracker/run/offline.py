@@ -101,8 +101,9 @@ class _Decided:
     """The offline pass's body model and the candidates it chose among (see :func:`_decide`).
 
     wide_cp : the candidate parameters of ``cands`` before the L window was narrowed around
-    ``body.L`` (None: the candidates were not rebuilt). report : the proportion calibration's report (None: not calibrated). depth_cost : primary
-    mode's inner-joint depth cost ``cands -> per frame (K,)`` or None.
+    ``body.L`` (None: the candidates were not rebuilt). report : the proportion calibration's
+    report (None: not calibrated). depth_cost : primary mode's inner-joint depth cost
+    ``cands -> per frame (K,)`` or None.
     """
 
     body: BodyModel
