@@ -1,8 +1,8 @@
 """The body model of one recording: this person's bone proportions and body scale L, decided once.
 
-:class:`BodyModel` is the one typed decision the offline pass and the online warm-up take
-(``run.offline``, ``choose.warmup``): proportions, L (height / 180 cm, dimensionless), its
-1-sigma in log, where it came from, whether the data identified it, and what was measured.
+:class:`BodyModel` is the one typed decision of the offline pass (``run.offline``; the online
+warm-up, ``choose.warmup``, shares its scale choice): proportions, L (height / 180 cm,
+dimensionless), its 1-sigma in log, and what was measured.
 Primary mode decides it with :func:`primary_body` (the defaults, the calibrated and the measured
 proportions compete in :func:`tracker.choose.scale.choose_scale`, the shoulder width used where
 its L closes this person's chains: :func:`scale_with_width`); all-views with :func:`all_views_body`
@@ -33,23 +33,18 @@ log = logging.getLogger(__name__)
 #: the offline pass: the solver searches L within this relative window around the decided L
 L_WINDOW = 0.06
 #: the online tracker after a warm-up that used the shoulder width: its L window around that L
-#: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up": 0.10 and
-#: 0.15 against the whole range; wider than the offline pass's, the 30 frames' width is a few % off).
-#: It may reach beyond the solver's window: held within it, the online track in primary mode got worse
-#: (real pairs: median b 104.9 -> 109.3 mm, one pair 74.8 -> 119.9 mm; benchmarks/README.md "Session
-#: 13"), so the person's keypoint L there lies near the window's end; issue 26 is to settle what the
-#: height range bounds
+#: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up"; wider than the
+#: offline pass's, the 30 frames' width is a few % off). It may reach beyond the solver's window: held
+#: within it, the online track in primary mode got worse (benchmarks/README.md "Session 13")
 ONLINE_L_WINDOW = 0.15
 #: primary mode: the shoulder width fixes the scale choice's L only when the L window narrowed around
 #: it gives candidates on at least this share of the frames the streaming pass has candidates on
 #: (measured on the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
 WIDTH_MIN_REACH = 0.05
 
-#: where a body model's proportions came from
-SOURCES = ("defaults", "calibrated", "measured-bones", "given")
+#: the scale note's words for where primary mode's proportions came from
 _SOURCE_LABEL = {"defaults": "the configured ones (they explained the sequence better than the calibration's)",
-                 "calibrated": "the calibration's", "measured-bones": "the bones measured between the fixed ends",
-                 "given": "the given bones"}
+                 "calibrated": "the calibration's", "measured-bones": "the bones measured between the fixed ends"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,17 +52,14 @@ class BodyModel:
     """One recording's body: proportions (cm at L = 1), L (None: not decided), and their evidence.
 
     L_log_std : 1-sigma of log L (all-views: from the triangulated bones' spread; None: not
-    measured). source : one of :data:`SOURCES`. identified : False when the calibration kept its
-    prior's median (the data did not identify the ratios). notes : what the decision measured,
-    for the summary's ``scale`` line. bone_rel_spread : all-views, the triangulated bones'
-    relative spread (the sequence fit's bone term; None: not measured).
+    measured). notes : what the decision measured, for the summary's ``scale`` line.
+    bone_rel_spread : all-views, the triangulated bones' relative spread (the sequence fit's bone
+    term; None: not measured).
     """
 
     proportions: Proportions
     L: float | None
     L_log_std: float | None = None
-    source: str = "defaults"
-    identified: bool = True
     notes: tuple[str, ...] = ()
     bone_rel_spread: float | None = None
 
@@ -95,21 +87,26 @@ def reach(cands: list[FrameCandidates]) -> int:
     return sum(1 for c in cands if len(c))
 
 
-def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width_m: float | None, cparams: CandidateParams,
-                     candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], stream_reach: int
-                     ) -> tuple[ScaleChoice | None, tuple[CandidateParams, list[FrameCandidates]] | None]:
+def scale_with_width(meas: list, hypotheses: list, arms: Proportions | None, cands_of, camera, tparams,
+                     width_m: float | None, cparams: CandidateParams,
+                     candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], stream_reach: int,
+                     **choose_kw) -> tuple[ScaleChoice | None, tuple[CandidateParams, list[FrameCandidates]] | None]:
     """Primary mode's scale choice with the shoulder width where its L closes this person's chains.
 
-    ``choose(width_m or None)`` is :func:`choose_scale` with the width given or not; the width is
-    used when the window :func:`narrowed` around the chosen L gives candidates
-    (``candidates_with(cparams, L_prior)``) on at least ``WIDTH_MIN_REACH`` of ``stream_reach``
-    frames (else a shoulder-to-arm ratio unlike the hypotheses' leaves nearly every frame without
-    a candidate) and its L lies in the solver's window, else the choice is made again without it.
-    Returns (the choice or None, the narrowed parameters and candidates where the width was used,
-    else None).
+    :func:`choose_scale` of ``hypotheses`` and the measured bones ``arms`` (if any) with the
+    candidates ``cands_of(proportions)`` (``choose_kw`` goes to it), with the width given or not;
+    its L gate around the width's L is none (0) when ``arms`` compete (with the width they fix L
+    itself), else ``WIDTH_L_GATE``. The width is used when the window :func:`narrowed` around the
+    chosen L gives candidates (``candidates_with(cparams, L_prior)``) on at least
+    ``WIDTH_MIN_REACH`` of ``stream_reach`` frames (else a shoulder-to-arm ratio unlike the
+    hypotheses' leaves nearly every frame without a candidate) and its L lies in the solver's
+    window, else the choice is made again without it. Returns (the choice or None, the narrowed
+    parameters and candidates where the width was used, else None).
     """
+    hyps = list(hypotheses) + ([(arms, 0)] if arms is not None else [])
+    gate = 0.0 if arms is not None else WIDTH_L_GATE
     for w in ((width_m, None) if width_m is not None else (None,)):
-        pick = choose(w)
+        pick = choose_scale(meas, hyps, cands_of, camera, tparams, width_m=w, width_gate=gate, **choose_kw)
         if w is None or pick is None:
             return pick, None
         lo0, hi0 = cparams.solver_L_range()
@@ -126,12 +123,6 @@ def scale_with_width(choose: Callable[[float | None], ScaleChoice | None], width
     return None, None   # not reached: the last pass has no width
 
 
-def width_gate(arms: Proportions | None) -> float:
-    """The scale choice's L gate around the width's L: none (0) when measured bones compete (with
-    the width they fix L itself), else ``WIDTH_L_GATE``."""
-    return 0.0 if arms is not None else WIDTH_L_GATE
-
-
 def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | None, arms: Proportions | None,
                  width_m: float | None, cparams: CandidateParams, camera, tparams,
                  candidates_with: Callable[[CandidateParams, float], list[FrameCandidates]], L_stream: float,
@@ -146,15 +137,10 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
     well-supported L mode of their candidates over the whole window (L None when none has an L).
     """
     k_fit = 2 if report is not None and report.identified else 0
-    hyps = ([(defaults, 0)] + ([(report.proportions, k_fit)] if report is not None else [])
-            + ([(arms, 0)] if arms is not None else []))
-
-    def choose(w: float | None) -> ScaleChoice | None:
-        return choose_scale(meas, hyps, lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
-                            camera, tparams, width_m=w, width_gate=width_gate(arms), **choose_kw)
-
-    pick, with_width = scale_with_width(choose, width_m, cparams, candidates_with, stream_reach)
-    identified = report.identified if report is not None else True
+    hyps = [(defaults, 0)] + ([(report.proportions, k_fit)] if report is not None else [])
+    pick, with_width = scale_with_width(meas, hyps, arms,
+                                        lambda pr: candidates_with(replace(cparams, proportions=pr), L_stream),
+                                        camera, tparams, width_m, cparams, candidates_with, stream_reach, **choose_kw)
     notes = list(notes)
     if pick is not None:
         props, L = pick.proportions, float(pick.L)
@@ -166,14 +152,14 @@ def primary_body(meas: list, defaults: Proportions, report: ProportionsReport | 
         source = ("measured-bones" if arms is not None and props == arms else
                   "calibrated" if report is not None and props == report.proportions else "defaults")
         notes.append("proportions used: " + _SOURCE_LABEL[source])
-        return BodyModel(props, L, source=source, identified=identified, notes=tuple(notes)), with_width
+        return BodyModel(props, L, notes=tuple(notes)), with_width
     if report is None:
         return BodyModel(defaults, None, notes=tuple(notes)), None
     props = report.proportions
     L0 = smallest_supported_L(candidates_with(replace(cparams, proportions=props), L_stream), tparams)
     L = float(L0) if np.isfinite(L0) else None
     log.info("primary-mode scale: no N from the eyes; smallest supported L mode %s", L)
-    return BodyModel(props, L, source="calibrated", identified=identified, notes=tuple(notes)), None
+    return BodyModel(props, L, notes=tuple(notes)), None
 
 
 def all_views_body(report: ProportionsReport, prior: ScalePrior | None = None) -> BodyModel:
@@ -183,8 +169,7 @@ def all_views_body(report: ProportionsReport, prior: ScalePrior | None = None) -
     when the scale ``prior`` weighs more than the data (:func:`prior_scale_note`)."""
     L_data = float(report.L if report.L_data is None else report.L_data)
     note = prior_scale_note(L_data, report.L_data_log_std, prior)
-    return BodyModel(report.proportions, L_data if np.isfinite(L_data) else None,
-                     L_log_std=report.L_data_log_std, source="calibrated", identified=report.identified,
+    return BodyModel(report.proportions, L_data if np.isfinite(L_data) else None, L_log_std=report.L_data_log_std,
                      bone_rel_spread=report.bone_rel_spread, notes=(note,) if note else ())
 
 

@@ -1,4 +1,4 @@
-"""This person's bone lengths, learned causally for the online tracker (issue 12).
+"""This person's bone lengths, learned causally for the online tracker.
 
 A narrow rig's triangulated joints are far off along their depth, and that error lengthens every
 bone (the 3D median over the first 30 frames of the semi-real rigs: 10 to 50 % too long). Across the
@@ -23,7 +23,7 @@ LATERAL_QUANTILE = 90.0
 LENGTH_QUANTILE = 25.0
 #: fewer lateral lengths than this: no estimate
 MIN_SAMPLES = 10
-#: past this many frames the quantiles are recomputed every REFRESH_FRAMES frames (0.5 -> 0.05 ms a frame)
+#: past this many frames the quantiles are recomputed every REFRESH_FRAMES frames (for speed)
 REFRESH_AFTER = 100
 REFRESH_FRAMES = 10
 _IA = np.array([b[0] for b in BONES])   # each bone's first and second joint

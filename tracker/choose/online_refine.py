@@ -1,4 +1,4 @@
-"""The online filter's measurement update with real uncertainties and learned bones (issue 12).
+"""The online filter's measurement update with real uncertainties and learned bones.
 
 Without it the online tracker reports the chosen candidate as it is and updates its Kalman filter
 with an isotropic noise. On a narrow rig that candidate is tens of centimetres off along its depth
@@ -30,9 +30,9 @@ from tracker.geometry.skeleton import BONES
 
 N_J = 7
 #: keypoint 1-sigma (px) of the online update's covariances; chosen on the 12 semi-real rigs
-#: (5: (b)/(c) median 1.23 all-views, 1.02 primary; 10: 1.33, 1.05; benchmarks/README.md "Online tracker")
+#: (benchmarks/README.md "Online tracker")
 ONLINE_PIXEL_STD_PX = 5.0
-#: 1-sigma of a learned bone length relative to the mean bone (0.04: 1.28, 0.15: 1.28, 0.08: 1.23 all-views)
+#: 1-sigma of a learned bone length relative to the mean bone (chosen there too)
 ONLINE_BONE_REL_STD = 0.08
 #: Gauss-Newton steps of :func:`project_bones`
 GN_STEPS = 4
@@ -69,8 +69,7 @@ def bone_problem(x0: np.ndarray, cov: np.ndarray, bones6: np.ndarray):
     return free, x0[free].ravel(), Ci, pos[_IA[use]], pos[_IB[use]], b[use]
 
 
-def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float,
-                  steps: int = GN_STEPS) -> np.ndarray:
+def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_std_m: float) -> np.ndarray:
     """An estimate moved onto bone lengths, as far as its covariance allows.
 
     Parameters
@@ -83,7 +82,7 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     Returns
     -------
     (7, 3) world metres: ``argmin_P (P - joints)^T cov^-1 (P - joints) + sum_b ((|P_a - P_b| - l_b) /
-    bone_std_m)^2`` over the estimated joints, by ``steps`` Gauss-Newton steps from ``joints``, each
+    bone_std_m)^2`` over the estimated joints, by ``GN_STEPS`` Gauss-Newton steps from ``joints``, each
     halved until the cost does not rise
     (NaN exactly where ``joints`` is NaN; unchanged when no bone has both joints, or when ``cov`` is
     not positive semi-definite). The steps run in ``bone_gn_kernel`` (Cholesky); its plain-numpy
@@ -94,7 +93,7 @@ def project_bones(joints: np.ndarray, cov: np.ndarray, bones6: np.ndarray, bone_
     if pb is None:
         return x0.copy()
     free, mu, Ci, ia, ib, lb = pb
-    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, int(steps))
+    th, ok_k = bone_gn(mu, Ci, ia, ib, lb, 1.0 / bone_std_m, GN_STEPS)
     if not ok_k:
         # a Cholesky pivot not positive: the covariance is not positive semi-definite, so the cost has
         # no minimum to move to; the estimate stays as it is, as with a singular covariance
@@ -164,7 +163,6 @@ class FrameUpdate:
         return self._u.constrain(joints, cov)
 
 
-def make_update(cameras: dict[str, Camera], views: Sequence[str], primary: str, chain_std_m: float,
-                **kw) -> OnlineUpdate:
+def make_update(cameras: dict[str, Camera], views: Sequence[str], primary: str, chain_std_m: float) -> OnlineUpdate:
     """The online update of a run: every view read may place a triangulated joint."""
-    return OnlineUpdate(tuple(cameras[v] for v in views), list(views).index(primary), float(chain_std_m), **kw)
+    return OnlineUpdate(tuple(cameras[v] for v in views), list(views).index(primary), float(chain_std_m))

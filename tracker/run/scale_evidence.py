@@ -60,34 +60,31 @@ def scale_evidence(meas: list[Measurement], params: RunParams, defaults: Proport
     return ScaleEvidence(width, arms, inner, shoulders, tuple(notes))
 
 
-def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera, offset: int = 0):
+def depth_cost_fn(inner: tuple[np.ndarray, np.ndarray] | None, camera):
     """``cands -> per frame (K,) costs``: the inner joints' depth cost (``joint_depth_costs``) of
-    frames ``offset, offset + 1, ...`` of ``inner``; None without ``inner``."""
+    the first ``len(cands)`` frames of ``inner``; None without ``inner``."""
     if inner is None:
         return None
     pts, std = inner
 
     def cost(cands: list[FrameCandidates]) -> list[np.ndarray]:
         n = len(cands)
-        return joint_depth_costs(cands, pts[offset:offset + n], std[offset:offset + n], camera)
+        return joint_depth_costs(cands, pts[:n], std[:n], camera)
     return cost
 
 
 def shoulder_points_of(meas: list[Measurement], params: RunParams) -> np.ndarray:
     """(T, 2, 3) the shoulder keypoints at their pair's stereo depths (``measure.shoulder_width``)."""
-    cfg = params.cfg
-    p, s = cfg.cameras.primary, cfg.cameras.stereo
-    return shoulder_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s],
-                           params.views.index(p), params.views.index(s), pixel_std_px=cfg.measurements.pixel_noise_px)
+    return shoulder_points([m.uv_px for m in meas], *params.stereo_pair(),
+                           pixel_std_px=params.cfg.measurements.pixel_noise_px)
 
 
 def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float, defaults: Proportions,
-                 notes: list[str] | None = None) -> Proportions | None:
+                 notes: list[str]) -> Proportions | None:
     """Primary mode: the proportions measured between the stereo-fixed wrists and shoulders
     (``measure.arm_bones``) with the measured shoulder width, at L = 1 by the chain-length
     convention of the calibration; None when too few frames give them. What it found is appended
     to ``notes``."""
-    notes = [] if notes is None else notes
     got = estimate_arm_bones(*arm_samples(np.stack([m.wrists for m in meas]), np.stack([m.wrist_std_m for m in meas]),
                                           np.stack([m.ray_o for m in meas]), np.stack([m.ray_d for m in meas]),
                                           shoulders))
@@ -105,10 +102,7 @@ def arm_bones_of(meas: list[Measurement], shoulders: np.ndarray, width_m: float,
 def inner_points(meas: list[Measurement], params: RunParams) -> tuple[np.ndarray, np.ndarray]:
     """The elbows' and shoulders' stereo points and depth 1-sigma (``measure.joint_stereo``) at the
     detector-like pixel error ``DEPTH_COST_PX``."""
-    cfg = params.cfg
-    p, s = cfg.cameras.primary, cfg.cameras.stereo
-    return stereo_points([m.uv_px for m in meas], params.cameras[p], params.cameras[s], params.views.index(p),
-                         params.views.index(s), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
+    return stereo_points([m.uv_px for m in meas], *params.stereo_pair(), INNER_JOINTS, pixel_std_px=DEPTH_COST_PX)
 
 
 def shoulder_width_of(points: np.ndarray) -> float | None:
@@ -124,7 +118,7 @@ def shoulder_width_of(points: np.ndarray) -> float | None:
 RUNNING_WIDTH_FRAMES = 900
 #: the running width's L cost: 1-sigma of a candidate's L relative to the width's L. Tight: it
 #: picks, among the candidates, the L the width gives (measured, benchmarks/README.md "Online
-#: tracker: the warm-up's and the running shoulder width": 0.005, 0.01, 0.02, 0.03, 0.08)
+#: tracker: the warm-up's and the running shoulder width")
 RUNNING_WIDTH_L_STD = 0.01
 
 
