@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.choose import body_model as body_mod
-from tracker.choose import scale as scale_mod
+from tracker.choose.viterbi import OfflinePath
 from tracker.io.config import load_config
 from tracker.run import offline as off_mod
 from tracker.run.params import RunParams, make_params
@@ -40,9 +40,8 @@ PARTS = (
     ("proportion search", off_mod, "calibrate_proportions"),
     ("scale choice", body_mod, "choose_scale"),
     ("candidate rebuilds", RunParams, "candidates"),
-    ("viterbi in the scale choice", scale_mod, "choose_offline_cost"),
-    ("viterbi choice", off_mod, "choose_offline_cost"),
-    ("viterbi margins", off_mod, "min_marginal_costs"),
+    ("viterbi choices (the scale choice's and the pass's)", OfflinePath, "choose"),
+    ("viterbi margins", OfflinePath, "min_marginals"),
     ("rts", off_mod, "smooth_track"),
     ("refinement", off_mod, "refine_track"),
 )
@@ -69,9 +68,8 @@ def _instrument(acc: dict) -> None:
                     stack[-1][1] += c
         return timed
 
-    for name, owner, attr in PARTS:
-        if hasattr(owner, attr):
-            setattr(owner, attr, wrap(name, getattr(owner, attr)))
+    for name, owner, attr in PARTS:   # a part renamed away must fail here, not vanish from the table
+        setattr(owner, attr, wrap(name, getattr(owner, attr)))
 
 
 def main() -> None:
