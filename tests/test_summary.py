@@ -155,3 +155,11 @@ def test_online_bones_say_they_are_the_configured_proportions():
     offline = format_summary(_summary(L=0.84, height_cm=151.2, bones_cm=bones))
     assert "; bones at the configured proportions (not measured online) forearm 23.8, upper arm 31.1" in online
     assert "; bones forearm 23.8, upper arm 31.1, shoulder width 40.0 cm" in offline
+
+
+def test_a_view_without_keypoints_reads_no_keypoints_in_the_fit_line():
+    """A view with no keypoint kept has no reprojection: said in words (it printed 'cam_02 - px')."""
+    from tracker.run.summary import _evaluation_lines
+
+    lines = _evaluation_lines({"median_reproj_px": {"cam_01": 0.94, "cam_02": None}})
+    assert lines[0] == "  median reprojection of the final track: cam_01 0.9 px, cam_02 no keypoints"

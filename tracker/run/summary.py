@@ -408,7 +408,7 @@ def _evaluation_lines(s: dict) -> list[str]:
     reproj = s.get("median_reproj_px")
     if reproj:
         lines.append("  median reprojection of the final track: "
-                     + ", ".join(f"{v} {'-' if px is None else f'{px:.1f}'} px" for v, px in reproj.items()))
+                     + ", ".join(f"{v} {'no keypoints' if px is None else f'{px:.1f} px'}" for v, px in reproj.items()))
     med, p90 = s.get("median_error_mm") or {}, s.get("p90_error_mm") or {}
     others = _tracks_in_order(s, med)[1:] if _final_key(s) in med else list(med)
     if others:
