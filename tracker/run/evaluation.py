@@ -178,7 +178,7 @@ REFERENCE_MISS_SHARE = 0.04
 def reference_miss_px(cameras: Sequence[Camera], reference: np.ndarray, detected_px: np.ndarray) -> float:
     """Median distance, px, between the reference's elbows and shoulders (T, 7, 3) reprojected into
     ``cameras`` and their keypoints (T, V, 7, 2); NaN when none can be compared."""
-    inner = [Joint.R_ELBOW, Joint.R_SHOULDER, Joint.L_SHOULDER, Joint.L_ELBOW]
+    inner = list(JOINT_GROUPS["elbows+shoulders"])
     proj = reproject(cameras, reference)[:, :, inner]
     d = np.linalg.norm(np.asarray(detected_px, dtype=np.float64)[:, :, inner] - proj, axis=-1)
     d = d[np.isfinite(d)]

@@ -288,9 +288,15 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
     fig["height_cm_triangulated"] = h = triangulated_height_cm(tri, chain_m_at_L1)
     if h is None:
         return ""
-    # no claim that the span lies outside the configured range: the margin is one take's detector's, and
-    # a narrow rig's triangulated bones carry its depth noise; the summary's L line prints the range beside it
-    return (f"; {whose} own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
+    # the clause claims nothing about the range: the margin is one take's detector's, and a narrow rig's
+    # triangulated bones carry its depth noise; "outside" is said only where L is held at its window's end
+    # too (the edge clause, :func:`_near_edge`)
+    return "; " + _points_to(h, margin, whose)
+
+
+def _points_to(h: float, margin: float, whose: str) -> str:
+    """"<whose> own triangulation's arms and shoulders point to a person of a-b cm (...)"."""
+    return (f"{whose} own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
             f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
 
 
@@ -310,11 +316,10 @@ def _near_edge(tri: np.ndarray, chain_m_at_L1: float, margin: float, scale: tupl
     if h is None or not _beyond(h, margin, (lo_cm, hi_cm), top):
         return []
     figures["height_cm_triangulated"] = h
+    said = _points_to(h, margin, "the views'")
     return [(DOUBTFUL, f"L {L:.3f} is near the {'top' if top else 'foot'} of the window the configured "
-                       f"{lo_cm:g}-{hi_cm:g} cm allow, and the views' own triangulation's arms and shoulders point "
-                       f"to a person of {h:.0f}-{h * (1.0 + margin):.0f} cm (L x 180 cm, or up to "
-                       f"{100 * margin:.0f} % more), outside it: scale and bones doubtful; widen "
-                       "skeleton.height_min_cm / skeleton.height_max_cm")]
+                       f"{lo_cm:g}-{hi_cm:g} cm allow, and {said}, outside it: scale and "
+                       "bones doubtful; widen skeleton.height_min_cm / skeleton.height_max_cm")]
 
 
 def triangulated_height_cm(tri: np.ndarray, chain_m_at_L1: float) -> float | None:
