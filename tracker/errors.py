@@ -21,6 +21,11 @@ class TrackerError(Exception):
         text = f"{prefix}: {message}" if prefix else message
         super().__init__(" ".join(text.split()))  # one line
 
+    def naming(self, field: str) -> "TrackerError":
+        """This error, or where it names no field, the same error naming ``field`` (a config key
+        that the file alone does not say)."""
+        return self if self.field else type(self)(self.message, path=self.path, field=field)
+
 
 class ConfigError(TrackerError):
     """A recording/solve config is malformed or inconsistent."""

@@ -177,9 +177,7 @@ def open_frames(paths: Mapping[str, Path], views: Sequence[str]) -> dict[str, Fr
                 try:
                     out[v] = FrameSource(paths[v])
                 except MediaError as exc:   # the config's field too: the file alone does not say which key
-                    if exc.field:
-                        raise
-                    raise MediaError(exc.message, path=exc.path, field=f"video.paths.{v}") from None
+                    raise exc.naming(f"video.paths.{v}") from None
     except MediaError:
         for src in out.values():
             src.close()

@@ -545,9 +545,7 @@ def open_keypoints(cfg, views: Sequence[str], *, folders: Mapping[str, Path] | N
             try:
                 out[v] = OpenPoseSequence(paths[v], cfg.model, cfg.min_confidence)
             except KeypointsError as exc:
-                if exc.field:
-                    raise
-                raise KeypointsError(exc.message, path=exc.path, field=f"keypoints.paths.{v}") from None
+                raise exc.naming(f"keypoints.paths.{v}") from None
         return align_frame_numbers(out, "keypoints.paths")
     if cfg.format == "csv":
         if cfg.csv is None:
