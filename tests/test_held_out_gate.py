@@ -73,11 +73,30 @@ def test_a_refinement_pushed_off_in_depth_is_refused(recording, monkeypatch):
     res = run(cfg, sink=None, offline=True, images=False)
     gate = res.summary["refinement_gate"]
     assert gate["refused"] and gate["t"] > 2.0 and gate["view"] == cfg.cameras.stereo
-    assert "refinement refused" in format_summary(res.summary)
+    assert gate["stage"] == "refinement"
+    assert "refinement refused: the held-out view cam1's elbows and shoulders sit farther from the refined" \
+        in format_summary(res.summary)
     # the final track is the smoothed one: not pushed
     own = np.isfinite(res.offline).all(axis=(1, 2))
     d = (res.final[own] - honest.final[own]) @ cfg.load_cameras()[cfg.cameras.primary].forward
     assert np.nanmedian(np.abs(d)) < 0.1
+
+
+def test_the_sequence_fit_is_gated_under_its_own_name(recording, monkeypatch):
+    """``tracking.refine = "sequence"`` makes the sequence fit primary mode's last stage: the gate's figures,
+    its warning and the summary's line name it, not the refinement."""
+    cfg = load_config(recording, ["measurements.joints=primary", "experimental.refine=sequence"])
+    honest = run(cfg, sink=None, offline=True, images=False)
+    assert honest.summary["refinement_gate"]["stage"] == "sequence fit"
+    planted = _planted(0.6)
+    monkeypatch.setattr(offline, "_fit", lambda joints, prior, valid, meas, params, *a: planted(
+        joints, prior, valid, meas, params, None, None))
+    res = run(cfg, sink=None, offline=True, images=False)
+    gate = res.summary["refinement_gate"]
+    assert gate["refused"] and gate["stage"] == "sequence fit"
+    text = format_summary(res.summary)
+    assert ("sequence fit refused: the held-out view cam1's elbows and shoulders sit farther from the fitted "
+            "track's depth than from the smoothed one's") in text and "refinement refused" not in text
 
 
 def test_all_views_is_not_gated(recording):

@@ -8,7 +8,7 @@ import logging
 import numpy as np
 import pytest
 
-from tracker.run.verdict import CONSISTENT, DOUBTFUL, FAILED, Verdict, depth_bias, judge
+from tracker.run.verdict import CONSISTENT, DOUBTFUL, FAILED, Verdict, depth_bias, judge, triangulated
 from tracker.synthetic.motion import MotionSpec
 from tracker.synthetic.rig import RigSpec
 from tracker.synthetic.sequence import make_sequence
@@ -51,7 +51,7 @@ def test_depths_pushed_along_the_primary_rays_are_doubtful():
     wrong = c + 1.15 * (X - c)
     v = _judge(wrong, uv, cams)
     assert v.kind == DOUBTFUL and "the held-out view" in v.reasons[0], v
-    fig, q_t = depth_bias(cams, uv, wrong, 0)
+    fig, q_t = depth_bias(triangulated(cams, uv, 0), wrong)
     assert fig["q"] > 2.5 and fig["bias_m"] > 0.2     # 15 % of 2.5 m deeper, every frame
     assert q_t.shape == (len(X),) and np.all(q_t > 1.0)
 

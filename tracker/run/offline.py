@@ -47,7 +47,8 @@ from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIG
 from tracker.run.fork_map import Forked, fork_each, fork_map, forked_map
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import depth_cost_fn, scale_evidence
-from tracker.run.verdict import INNER, held_out_depths
+from tracker.run.summary import GATED_TRACK
+from tracker.run.verdict import INNER, Triangulated, held_out_depths, triangulated
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
@@ -113,7 +114,8 @@ class _Decided:
     depth_cost: object
 
 
-def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams) -> OfflineTrack:
+def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
+                tri: Triangulated | None = None) -> OfflineTrack:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine.
 
     meas, cands : the streaming pass's per-frame measurements and candidates; L_stream : its L.
@@ -124,6 +126,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     L_stream is the streaming pass's body scale before any online choice (the warm-up's), so that
     no online-only setting reaches this pass. Every frame a tracker of ``cands`` would estimate
     (``choose.fill.coverage_need``) gets an estimate: bridged or held where nothing else reaches.
+    tri : the run's :func:`run.verdict.triangulated` of the keypoints of ``params.views`` along the primary
+    view, for primary mode's gate on the last stage (None: made from ``meas`` where the gate needs it).
     """
     cfg = params.cfg
     primary, primary_mode = params.primary, params.primary_mode
@@ -167,7 +171,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                            map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
         return _fit(j, prior, ok, meas, params, L_fit, props, body.bone_rel_spread, tparams)
 
-    refined, refine, gate = _gated(refine(joints, smoothed, valid), smoothed, valid, meas, params, refine)
+    refined, refine, gate = _gated(refine(joints, smoothed, valid), smoothed, valid, meas, params, refine,
+                                   tri, "sequence fit" if use_fit else "refinement")
     own = np.isfinite(refined).any(axis=(1, 2))   # the frames this smoothing estimates (later steps fill others)
     source = [""] * len(cands)
     if d.wide_cp is not None:
@@ -345,30 +350,29 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
 
 
 def _gated(refined: np.ndarray, smoothed: np.ndarray, valid: np.ndarray, meas: list[Measurement],
-           params: RunParams, refine):
-    """Primary mode's gate on its last stage (``choose.held_out_gate``): the refinement (or the
-    sequence fit) of the smoothed track ``smoothed`` into ``refined`` (T, 7, 3) world metres on the frames
-    ``valid`` (T,) is refused when the held-out stereo view's elbows and shoulders, triangulated with the
-    primary (``run.verdict.held_out_depths``), sit measurably farther from its depths along the primary
-    view. Refused: the smoothed track stands and ``refine`` (the later fallback frames' refinement)
-    becomes the smoothing alone. Returns (track, refine, the decision's dict or None: not judged)."""
+           params: RunParams, refine, tri: Triangulated | None, stage: str):
+    """Primary mode's gate on its last stage (``choose.held_out_gate``), the ``stage`` ("refinement" or
+    "sequence fit") of the smoothed track ``smoothed`` into ``refined`` (T, 7, 3) world metres on the frames
+    ``valid`` (T,): refused when the held-out stereo view's elbows and shoulders, triangulated with the
+    other views (``tri``, ``run.verdict.held_out_depths``), sit measurably farther from its depths along
+    the primary view. Refused: the smoothed track stands and ``refine`` (the later fallback frames'
+    refinement) becomes the smoothing alone. Returns (track, refine, the decision's dict or None: not judged)."""
     cfg = params.cfg
     if not params.primary_mode or cfg.cameras.stereo not in params.views or not valid.any():
         return refined, refine, None
-    views = params.views
-    cams = [params.cameras[v] for v in views]
-    ip = views.index(cfg.cameras.primary)
-    uv = np.stack([m.uv_px for m in meas])
-    z_held, sig = held_out_depths(cams, uv, ip)
+    if tri is None:
+        tri = triangulated([params.cameras[v] for v in params.views], np.stack([m.uv_px for m in meas]),
+                           params.views.index(cfg.cameras.primary))
+    z_held, sig = held_out_depths(tri)
     J = list(INNER)
-    depth = (lambda track: cams[ip].depth(track[:, J]))
+    depth = (lambda track: tri.cams[tri.view].depth(track[:, J]))
     decision = judge_stage(depth(smoothed), depth(refined), z_held, sig, frames=valid)
-    out = {**decision.as_dict(), "stage": "refinement", "view": cfg.cameras.stereo}
+    out = {**decision.as_dict(), "stage": stage, "view": cfg.cameras.stereo}
     if not decision.refused:
         return refined, refine, out
-    log.warning("offline: the refinement is refused: the held-out view %s's elbows and shoulders sit farther from "
-                "the refined track's depth than from the smoothed one's (paired t %.1f over %d frames); the smoothed "
-                "track stands", cfg.cameras.stereo, decision.t, decision.frames)
+    log.warning("offline: the %s is refused: the held-out view %s's elbows and shoulders sit farther from "
+                "the %s track's depth than from the smoothed one's (paired t %.1f over %d frames); the smoothed "
+                "track stands", stage, cfg.cameras.stereo, GATED_TRACK[stage], decision.t, decision.frames)
     return np.array(smoothed, copy=True), (lambda j, prior, ok: np.array(prior, copy=True)), out
 
 

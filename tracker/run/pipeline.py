@@ -60,7 +60,7 @@ from tracker.run.summary import (
     scale_reason,
     summary_markdown,
 )
-from tracker.run.verdict import CONSISTENT, FAILED, VERDICT_RANGE_WHY, Verdict, judge
+from tracker.run.verdict import CONSISTENT, FAILED, VERDICT_RANGE_WHY, Triangulated, Verdict, judge, triangulated
 
 log = logging.getLogger(__name__)
 #: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
@@ -97,9 +97,10 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     T = rec.n_frames if max_frames is None else min(rec.n_frames, max_frames)
     result, timings = stream(rec, params, sink, keep=offline, images=images, n_frames=T, progress=progress,
                              on_frame=on_frame)
+    tri = _triangulated(result, params)   # for primary mode's gate in the offline pass and the verdict
     if offline and len(result.frames) > 0 and not result.interrupted:
         t0 = time.perf_counter()
-        result = _offline_pass(result, params, progress)
+        result = _offline_pass(result, params, progress, tri)
         timings["offline"] += time.perf_counter() - t0
     rec.close()
     if any(m.hands is not None for m in result.measurements):   # the hand segment: the hands are exported
@@ -118,7 +119,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         # said as a problem when fewer than 90 % of the hands seen by both views were measured (issue 13's target)
         (log.warning if (hands["share"] or 0.0) < 0.9 else log.info)("%s", format_hands(hands).strip())
     summary.update(evaluation_summary(ev))
-    v = _verdict(result, params, summary)
+    v = _verdict(result, params, summary, tri)
     summary["verdict"] = v.line()
     summary["verdict_detail"] = v.as_dict()
     edge = L_edge_line(summary)
@@ -133,10 +134,10 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
     return replace(result, summary=summary)
 
 
-def _offline_pass(result: RunResult, params, progress: bool) -> RunResult:
+def _offline_pass(result: RunResult, params, progress: bool, tri: Triangulated | None) -> RunResult:
     """The offline pass on the streamed result. SIGINT or SIGTERM during it stops it: the online track
     of every frame is kept, as a stop during the streaming pass keeps the frames done (``interrupted``:
-    the summary, the exports and the .rrd's footer are written, exit 130)."""
+    the summary, the exports and the .rrd's footer are written, exit 130). tri : :func:`_triangulated`."""
     def term(signum, frame):  # noqa: ARG001
         raise KeyboardInterrupt
 
@@ -146,9 +147,9 @@ def _offline_pass(result: RunResult, params, progress: bool) -> RunResult:
         prev = None
     try:
         with Phase("offline pass", progress):
-            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params)
+            off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params, tri)
             if hand_model.applies(params, result.measurements):
-                result, off = _choose_hand_model(result, params, off)
+                result, off = _choose_hand_model(result, params, off, tri)
     except KeyboardInterrupt:
         log.warning("interrupted in the offline pass: keeping the online track of every frame")
         return replace(result, interrupted=True)
@@ -158,14 +159,22 @@ def _offline_pass(result: RunResult, params, progress: bool) -> RunResult:
     return _with_offline(result, off, params.cfg.review.uncertain_margin)
 
 
-def _verdict(result: RunResult, params, summary: dict) -> Verdict:
-    """The run's verdict on itself (``run.verdict.judge``), in the views read."""
-    cfg = params.cfg
-    kp = result.keypoints_px
-    views = result.views if kp is not None else ()
+def _triangulated(result: RunResult, params) -> Triangulated | None:
+    """The views' own triangulation of the keypoints read (``run.verdict.triangulated``), depth sigmas along
+    the first view the mode fits (primary mode: the primary); None: no keypoints kept."""
+    views = result.views if result.keypoints_px is not None else ()
     if not views:
+        return None
+    first = views.index(params.cfg.cameras.primary) if params.primary_mode else 0
+    return triangulated([params.cameras[v] for v in views], result.keypoints_px, first)
+
+
+def _verdict(result: RunResult, params, summary: dict, tri: Triangulated | None) -> Verdict:
+    """The run's verdict on itself (``run.verdict.judge``), in the views read (``tri``: :func:`_triangulated`)."""
+    cfg = params.cfg
+    if tri is None:
         return Verdict(CONSISTENT, (), (), {"note": "no keypoints kept"})
-    cams = [params.cameras[v] for v in views]
+    views, kp, cams = result.views, result.keypoints_px, list(tri.cams)
     fit = [views.index(cfg.cameras.primary)] if params.primary_mode else list(range(len(views)))
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
     no_meas = [i for i, fl in enumerate(final_flags(result)) if "bridged" in fl or "held" in fl]
@@ -176,10 +185,11 @@ def _verdict(result: RunResult, params, summary: dict) -> Verdict:
                  chain_m_at_L1=None if cfg.skeleton.known_bones else float(result.proportions.chain_m().sum()),
                  max_vergence_deg=FIT_MAX_VERGENCE_DEG, height_margin=KEYPOINT_HEIGHT_MARGIN,
                  scale=(result.L, tuple(summary["L_window"]), tuple(summary["height_range_cm"])),
-                 bridges=bridges, max_gap_frames=cfg.tracking.max_gap_frames)
+                 bridges=bridges, max_gap_frames=cfg.tracking.max_gap_frames, tri=tri)
 
 
-def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[RunResult, OfflineTrack]:
+def _choose_hand_model(result: RunResult, params, off: OfflineTrack,
+                       tri: Triangulated | None) -> tuple[RunResult, OfflineTrack]:
     """``measurements.hand_segment = "auto"`` (``run.hand_model``): the offline pass on the hand
     segment's twins of the measurements too, where the hands carry the wrists, and the better of the
     two by the elbows' and shoulders' own stereo depths. The chosen model's measurements replace the
@@ -191,7 +201,7 @@ def _choose_hand_model(result: RunResult, params, off: OfflineTrack) -> tuple[Ru
 
     def offline_of(meas: list) -> OfflineTrack:
         cands = fork_map(lambda m: params.candidates(params.cparams, L0, m), meas, enabled=forks)
-        return run_offline(meas, cands, L0, params)
+        return run_offline(meas, cands, L0, params, tri)
 
     off, meas, choice = hand_model.choose_hand_model(result.measurements, params, off, offline_of,
                                                      lambda o: o.smoothed)

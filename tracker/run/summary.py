@@ -349,14 +349,18 @@ def depth_line(s: dict) -> str:
             "triangulation at the keypoints' noise, median)")
 
 
+#: the track each stage primary mode's held-out gate judges makes (``run.offline._gated``), as its messages say
+GATED_TRACK = {"refinement": "refined", "sequence fit": "fitted"}
+
+
 def refinement_line(s: dict) -> str:
-    """The note of a refused refinement (primary mode's held-out gate, ``run.offline._gated``), or ""."""
+    """The note of a refused last stage (primary mode's held-out gate, ``run.offline._gated``), or ""."""
     g = s.get("refinement_gate") or {}
     if not g.get("refused"):
         return ""
-    return (f"refinement refused: the held-out view {g['view']}'s elbows and shoulders sit farther from the refined "
-            f"track's depth than from the smoothed one's (paired t {g['t']:.1f} over {g['frames']} frames); the "
-            "final track is the smoothed one")
+    return (f"{g['stage']} refused: the held-out view {g['view']}'s elbows and shoulders sit farther from the "
+            f"{GATED_TRACK[g['stage']]} track's depth than from the smoothed one's (paired t {g['t']:.1f} over "
+            f"{g['frames']} frames); the final track is the smoothed one")
 
 
 def format_summary(s: dict) -> str:

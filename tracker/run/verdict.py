@@ -110,6 +110,30 @@ def views_triangulation(cameras: Sequence[Camera], uv_px: np.ndarray) -> np.ndar
     return tri
 
 
+@dataclass(frozen=True, eq=False)
+class Triangulated:
+    """The views' own triangulation of a run's keypoints, made once per run and shared by primary mode's
+    gate on the offline pass's last stage (``run.offline._gated``) and the verdict's checks.
+
+    cams : the V views' cameras; uv : (T, V, 7, 2) raw pixels, NaN unseen; tri : (T, 7, 3) world metres
+    (:func:`views_triangulation`); view : the index of the view along whose axis ``per_px`` (T, 4), the
+    elbows' and shoulders' depth 1-sigma at 1 px of noise (metres, :func:`depth_sigma_per_px`), is taken."""
+
+    cams: tuple[Camera, ...]
+    uv: np.ndarray
+    tri: np.ndarray
+    per_px: np.ndarray
+    view: int
+
+
+def triangulated(cameras: Sequence[Camera], uv_px: np.ndarray, view: int) -> Triangulated:
+    """:class:`Triangulated` of the keypoints ``uv_px`` (T, V, 7, 2) seen by ``cameras``, depth sigmas along
+    the ``view``-th camera's axis."""
+    cams, uv = tuple(cameras), np.asarray(uv_px)
+    tri = views_triangulation(cams, uv)
+    return Triangulated(cams, uv, tri, depth_sigma_per_px(cams, uv, tri, cams[view].forward), view)
+
+
 def triangulation_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray,
                             joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
     """(T,) per frame how far the views' own triangulation ``tri`` (:func:`views_triangulation`) misses
@@ -167,7 +191,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
           scale_line: str = "", max_vergence_deg: float = 20.0, chain_m_at_L1: float | None = None,
           height_margin: float = 0.15, scale: tuple | None = None, bridges: Sequence[tuple[int, int]] = (),
-          max_gap_frames: int | None = None) -> Verdict:
+          max_gap_frames: int | None = None, tri: Triangulated | None = None) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -182,14 +206,15 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     solver's window, (min_cm, max_cm) the configured range) for :func:`_near_edge` (None: not checked).
     bridges : the final track's runs of frames (first, last) estimated with no measurement of their own
     (``bridged``, ``held``): one longer than ``max_gap_frames`` (the gap after which the online tracker
-    restarts) is doubtful.
+    restarts) is doubtful. tri : :func:`triangulated` of ``uv_px`` along ``fit_views[0]`` (made here when None).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
     found: list[tuple[str, str]] = []
     ranges: list[tuple[int, int, str]] = []
     nan = np.full(len(frames), np.nan)
-    tri = views_triangulation(cams, uv_px)
+    views = triangulated(cams, uv_px, fit_views[0]) if tri is None else tri
+    tri = views.tri
     tri_all = triangulation_misses_px(cams, uv_px, tri) if len(cams) >= 2 else nan
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
@@ -211,9 +236,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
     if len(cams) >= 2 and need.any():
-        # the triangulation's depth 1-sigma per point at 1 px, made once for the precision and the held-out view
-        per_px = depth_sigma_per_px(cams, uv_px, tri, cams[fit_views[0]].forward)
-        figures["depth_sigma_mm"], _ = depth_precision(cams, uv_px, tri, per_px)
+        figures["depth_sigma_mm"], _ = depth_precision(views)
         floor = np.maximum(tri_all, pixel_noise_px)
         fitted = _view_misses(cams, uv_px, final, fit_views, KEYPOINT_JOINTS)
         min_px = FIT_MIN_IMAGE_SHARE * max(max(cams[v].size_wh) for v in fit_views)
@@ -224,8 +247,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         ranges += rs
         if held_out is not None:
             height = (chain_m_at_L1, height_margin)
-            more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
-                                                            pixel_noise_px, height, tri, per_px)
+            more, rs, figures["held_out"] = _held_out_check(frames, views, final, held_out, pixel_noise_px, height)
             found += more
             ranges += rs
         seen2 = two_view_share(uv_px)
@@ -252,20 +274,19 @@ def _bridge_check(bridges, max_gap_frames: int | None, figures: dict) -> list[tu
                        f"tracking.max_gap_frames = {max_gap_frames} in a row)")]
 
 
-def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
-                    height: tuple, tri: np.ndarray, per_px: np.ndarray):
+def _held_out_check(frames, views: Triangulated, final, held_out: int, pixel_noise_px: float, height: tuple):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
     triangulation points to (``height``: the run's keypoint chain at L = 1, metres, or None: not said;
-    the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``:
-    :func:`views_triangulation`; ``per_px``: :func:`depth_sigma_per_px` along the primary view.
-    Returns (findings, ranges, figures)."""
+    the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``views``: :func:`triangulated`
+    along the primary view. Returns (findings, ranges, figures)."""
+    cams, uv_px, tri = views.cams, views.uv, views.tri
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
     tri_miss = triangulation_misses_px(cams, uv_px, tri, INNER)
     ok = np.isfinite(miss) & np.isfinite(tri_miss)
-    fig, q_t = depth_bias(cams, uv_px, final, primary, tri=tri, per_px=per_px)
+    fig, q_t = depth_bias(views, final)
     fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
            "floor_px": _r(np.median(np.maximum(tri_miss[ok], pixel_noise_px))) if ok.any() else None}
     found = []
@@ -371,41 +392,28 @@ def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list
     return []
 
 
-def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, primary: int,
-               joints: Sequence[int] = INNER, tri: np.ndarray | None = None,
-               per_px: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
-    """How the track's depths along the ``primary`` view sit against the views' own triangulation
-    of the same keypoints (elbows and shoulders), in the triangulation's own depth 1-sigma.
+def depth_bias(views: Triangulated, track: np.ndarray) -> tuple[dict, np.ndarray]:
+    """How the track's depths (``track`` (T, 7, 3) world metres) along the view ``views.view`` sit against
+    the views' own triangulation of the same keypoints (elbows and shoulders), in the triangulation's
+    own depth 1-sigma.
 
     d = depth(track) - depth(tri), metres, per frame and joint with both; sigma_z: the
-    triangulation's depth 1-sigma along the primary view at a pixel noise of sqrt(2) x the run's
-    median triangulation residual (the views' independent noise; at least half a pixel).
+    triangulation's depth 1-sigma along that view at a pixel noise of sqrt(2) x the median
+    triangulation residual of those points (the views' independent noise; at least half a pixel).
     Returns ``bias_m`` (median d), ``spread_m`` (1.4826 x its median absolute deviation),
     ``q`` (median |d| / sigma_z), ``q90`` (its 90th percentile), ``noise_px`` and ``n``; and (T,)
-    per frame the median of |d| / sigma_z over its joints (NaN: none). tri : :func:`views_triangulation`
-    (made here when None); per_px : its :func:`depth_sigma_per_px` along the primary view (made here
-    when None).
+    per frame the median of |d| / sigma_z over its joints (NaN: none).
     """
-    uv = np.asarray(uv_px, dtype=np.float64)
-    J = list(joints)
-    cams = list(cameras)
+    J = list(INNER)
     none = {"bias_m": None, "spread_m": None, "q": None, "q90": None, "noise_px": None, "n": 0}
-    q_t = np.full(uv.shape[0], np.nan)
-    if uv.shape[0] == 0:
-        return none, q_t
-    tri = views_triangulation(cams, uv) if tri is None else tri
-    cam = cams[primary]
-    if per_px is None:
-        per_px = depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
-    tri = tri[:, J]                                                             # (T, J, 3)
+    q_t = np.full(views.uv.shape[0], np.nan)
     P = np.asarray(track, dtype=np.float64)[:, J]
-    ok = np.isfinite(tri).all(axis=-1) & np.isfinite(P).all(axis=-1)
-    if ok.sum() < 10:
+    ok, noise = _inner_noise(views, np.isfinite(P).all(axis=-1))
+    if noise is None:
         return {**none, "n": int(ok.sum())}, q_t
-    X = tri[ok]                                                                 # (n, 3)
-    d = cam.depth(P[ok]) - cam.depth(X)
-    noise = _noise_px(cams, X, uv[:, :, J].transpose(0, 2, 1, 3)[ok])
-    q = np.abs(d) / (noise * per_px[ok])
+    cam = views.cams[views.view]
+    d = cam.depth(P[ok]) - cam.depth(views.tri[:, J][ok])
+    q = np.abs(d) / (noise * views.per_px[ok])
     qa = np.full(ok.shape, np.nan)
     qa[ok] = q
     seen = np.isfinite(qa).any(axis=1)
@@ -415,40 +423,40 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
              "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
 
 
-def held_out_depths(cameras: Sequence[Camera], uv_px: np.ndarray, primary: int,
-                    joints: Sequence[int] = INNER) -> tuple[np.ndarray, np.ndarray]:
-    """(T, J) the views' own triangulation's depth of ``joints`` along the ``primary`` view and (T, J) its
-    1-sigma, metres, as :func:`depth_bias` measures them (the noise its residuals show times
-    :func:`depth_sigma_per_px`); NaN where no triangulation. ``uv_px`` (T, V, 7, 2) raw pixels."""
-    uv = np.asarray(uv_px, dtype=np.float64)
-    J, cams = list(joints), list(cameras)
-    z, sig = np.full((uv.shape[0], len(J)), np.nan), np.full((uv.shape[0], len(J)), np.nan)
-    tri = views_triangulation(cams, uv)
-    X = tri[:, J]
-    ok = np.isfinite(X).all(axis=-1)
-    if ok.sum() < 10:
-        return z, sig
-    cam = cams[primary]
-    z[ok] = cam.depth(X[ok])
-    noise = _noise_px(cams, X[ok], uv[:, :, J].transpose(0, 2, 1, 3)[ok])
-    sig = noise * depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
-    return z, sig
+def held_out_depths(views: Triangulated) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 4) the views' own triangulation's depth of the elbows and shoulders along the view ``views.view``
+    and (T, 4) its 1-sigma, metres, as :func:`depth_bias` measures them (the noise the residuals of all
+    of them show times ``views.per_px``); NaN where no triangulation, and everywhere under 10 points."""
+    J = list(INNER)
+    z = np.full(views.per_px.shape, np.nan)
+    ok, noise = _inner_noise(views)
+    if noise is None:
+        return z, z.copy()
+    z[ok] = views.cams[views.view].depth(views.tri[:, J][ok])
+    return z, noise * views.per_px
 
 
-def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, per_px: np.ndarray,
-                    joints: Sequence[int] = INNER) -> tuple[float | None, float | None]:
+def depth_precision(views: Triangulated) -> tuple[float | None, float | None]:
     """How well the views fix the elbows' and shoulders' depth: the median 1-sigma, mm, of their own
-    triangulation ``tri`` (:func:`views_triangulation`) at the pixel noise its residuals show
-    (``per_px``: :func:`depth_sigma_per_px` of ``joints`` along the primary view), and that noise
-    (px); (None, None) under 10 points."""
-    J = list(joints)
-    X = np.asarray(tri)[:, J]
-    ok = np.isfinite(X).all(axis=-1)
-    if ok.sum() < 10:
+    triangulation at the pixel noise its residuals show (``views.per_px`` times it), and that noise (px);
+    (None, None) under 10 points."""
+    ok, noise = _inner_noise(views)
+    if noise is None:
         return None, None
-    uv = np.asarray(uv_px, dtype=np.float64)[:, :, J].transpose(0, 2, 1, 3)[ok]    # (n, V, 2)
-    noise = _noise_px(list(cameras), X[ok], uv)
-    return _r(1000.0 * float(np.nanmedian(noise * per_px[ok]))), _r(noise)
+    return _r(1000.0 * float(np.nanmedian(noise * views.per_px[ok]))), _r(noise)
+
+
+def _inner_noise(views: Triangulated, also: np.ndarray | None = None) -> tuple[np.ndarray, float | None]:
+    """(T, 4) the elbows and shoulders triangulated (and ``also`` (T, 4), where given), and the views'
+    pixel noise on those points (:func:`_noise_px`; None under 10 points)."""
+    J = list(INNER)
+    ok = np.isfinite(views.tri[:, J]).all(axis=-1)
+    if also is not None:
+        ok &= also
+    if ok.sum() < 10:
+        return ok, None
+    uv = views.uv[:, :, J].transpose(0, 2, 1, 3)[ok]                          # (n, V, 2)
+    return ok, _noise_px(list(views.cams), views.tri[:, J][ok], uv)
 
 
 def depth_sigma_per_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, axis: np.ndarray,
