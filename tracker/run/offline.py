@@ -380,13 +380,9 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
             L: float, props: Proportions, map_fn=None) -> np.ndarray:
     """Refinement in the views the mode allows, bones L * m, the smoothed track as the prior
     (``map_fn``: the batch's halves, perhaps in parallel; ``refine.refine_frames``)."""
-    cfg = params.cfg
     cams, vidx = fit_views(params)
-    primary = params.primary
-    prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
-                                                            focal_px=float(abs(primary.K[0, 0]))).meas_std_m
-    return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
-                        cfg.measurements.pixel_noise_px, prior_std,
+    return refine_track(joints, prior, valid, meas, cams, vidx, params.primary, L * props.chain_m(),
+                        params.cfg.measurements.pixel_noise_px, REFINE_PRIOR_GAIN * params.tparams.meas_std_m,
                         neck_offset_std_m=REFINE_NECK_STD_M if params.primary_mode else None, map_fn=map_fn)
 
 
