@@ -147,12 +147,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     extra = unary_of(cands)
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
     idx, _, ref = path.choose(L_ref, extra_unary=extra)
-    # no re-choice with an eye-to-N offset learned from this path: that offset follows the first
-    # path, right or wrong (benchmarks/README.md, round 4)
     joints, valid = chosen_joints(cands, idx)
-    # logged for review (plots/offline_margin): where another pose came close to winning. It
-    # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
-    # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
+
+    # where another pose came close to winning, for review (the model's certainty, not correctness:
+    # no frame is flagged on it; benchmarks/README.md, round 4). ref NaN: no candidate fixes L, no L term
     def review_of(cands=cands, idx=idx) -> tuple:
         mm = path.min_marginals(ref, extra_unary=extra)
         return (runner_ups(cands, idx, mm).margin,                  # = choice_margins(...)
@@ -420,11 +418,8 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
     the wrist (and in primary mode N) depths along the primary axis with their own 1-sigma, the
     smoothness of ``tracking.accel_std_m_s2``, the pixel sigma per view and joint re-measured on
     the first pass's residuals. Frames not fitted keep ``prior`` (T, 7, 3) (the smoothed track).
-
-    The fit starts from the chosen joints, except their local outliers
-    (``choose.smoothing.local_outliers``), which start from the track smoothed without them
-    (``tparams``): started at a joint metres off in depth, the fit stayed near it (benchmarks/README.md,
-    "Issue 26: the sequence fit's start")."""
+    The fit starts from the chosen joints, their local outliers (``choose.smoothing.local_outliers``)
+    from the track smoothed without them (``tparams``)."""
     cfg = params.cfg
     cams, vidx = fit_views(params)
     primary = params.primary

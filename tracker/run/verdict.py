@@ -17,19 +17,15 @@ the track was not fitted to, or with what the configuration promised:
   than ``FIT_FAILED_RATIO`` times that (and ``FIT_MIN_IMAGE_SHARE`` of the image) is failed; the
   run is doubtful when more than ``DOUBTFUL_SHARE`` of its frames are, failed beyond ``FAILED_SHARE``.
 - **held-out view** (primary mode): the stereo view's elbows and shoulders, which primary mode's
-  estimate does not use (but for one bit: its gate on the last stage, ``choose.held_out_gate``,
-  keeps the smoothed or the refined track by them): their triangulated depth against the final track's, in that
-  triangulation's own depth sigma (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``, the
-  clause naming the height the triangulated shoulders point to), and a gross miss of their
-  keypoints (failed beyond ``HELD_OUT_FAILED_RATIO``).
-- **geometry** (primary mode): on a pair whose views see the person more than
-  ``run.fit_setup.FIT_MAX_VERGENCE_DEG`` apart, the pair's own triangulation is well conditioned and
-  one view's rays lose to it: on the shared take's 12 ordered pairs all-views was the better mode
-  on every one (benchmarks/README.md, "Issue 26").
+  estimate does not use (but for its gate on the last stage, ``choose.held_out_gate``): their
+  triangulated depth against the final track's, in that triangulation's own depth sigma
+  (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``), and a gross miss of their keypoints
+  (failed beyond ``HELD_OUT_FAILED_RATIO``).
+- **geometry** (primary mode): doubtful on views that see the person more than
+  ``run.fit_setup.FIT_MAX_VERGENCE_DEG`` apart, whose own triangulation one view's rays lose to.
 
-The thresholds were set on the tuning half of ``benchmarks/random_rigs.py`` and the shared take (the
-fit floor after a look at the reporting half, so a fresh set was drawn); what they give on each set
-is in benchmarks/README.md, "Issue 26". Pure: arrays and cameras in, a :class:`Verdict` out.
+The thresholds, and what they give on the benchmark sets: benchmarks/README.md, "Issue 26".
+Pure: arrays and cameras in, a :class:`Verdict` out.
 """
 
 from __future__ import annotations
@@ -52,22 +48,18 @@ _RANK = {CONSISTENT: 0, DOUBTFUL: 1, FAILED: 2}
 COVERAGE_DOUBTFUL, COVERAGE_FAILED = 0.9, 0.5
 #: fit: a frame whose final track misses its keypoints by this many times the views' own
 #: triangulation (per frame, median over the joints), and by at least FIT_MIN_IMAGE_SHARE of the
-#: fitted views' longest image side, is failed (a detector's errors are 5-45 px at 1920 px: up to
-#: 2.3 %; at 10 px flat, the frames a primary run bridges on a 1280 px semi-real rig, 30-38 px off,
-#: made 2 of the reporting half's 24 good primary runs doubtful)
+#: fitted views' longest image side, is failed (a detector's errors reach 2.3 % of it)
 FIT_FAILED_RATIO, FIT_MIN_IMAGE_SHARE = 15.0, 0.04
 #: the run is failed (doubtful) when more than FAILED_SHARE (DOUBTFUL_SHARE) of its frames are failed;
 #: the frames themselves are listed in the verdict's ranges either way
 FAILED_SHARE, DOUBTFUL_SHARE = 0.25, 0.05
 #: held-out view (primary): the run fails when the stereo view's elbows and shoulders miss the final track
 #: by this many times the triangulation's own miss (median); it is doubtful when their depths sit more
-#: than HELD_OUT_Q_DOUBTFUL of the triangulation's depth sigmas from the track's (median: 0.4-2.1 on the
-#: tuning half's rigs and 0.4-3.7 on the shared take's pairs, 2.7-2.9 for a person outside the height
-#: range), and a frame beyond HELD_OUT_Q_FRAME is listed
+#: than HELD_OUT_Q_DOUBTFUL of the triangulation's depth sigmas from the track's (median), and a frame
+#: beyond HELD_OUT_Q_FRAME is listed
 HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
 #: scale: an L within this relative distance of its window's end is doubtful when the views' own
-#: triangulation points to a height span beyond the configured range on that side (the solver and the
-#: data then agree that the range holds L back; on the rigs and the shared take L sits 5-10 % inside)
+#: triangulation points to a height span beyond the configured range on that side
 L_NEAR_EDGE_REL = 0.03
 #: what a frame range of each kind means, for its event in the recording
 VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
@@ -98,25 +90,14 @@ class Verdict:
                 "ranges": [[a, b, k] for a, b, k in self.ranges], "figures": self.figures or {}}
 
 
-def views_triangulation(cameras: Sequence[Camera], uv_px: np.ndarray) -> np.ndarray:
-    """(T, 7, 3) world metres: the views' own reprojection-minimising triangulation of each frame's six
-    keypoint joints (``geometry.triangulation.triangulate``; NaN where fewer than two views see one,
-    and for N), made once per verdict and shared by its checks."""
-    uv = np.asarray(uv_px, dtype=np.float64)
-    tri = np.full((uv.shape[0], 7, 3), np.nan)
-    J = list(KEYPOINT_JOINTS)
-    if uv.shape[0] and len(cameras) >= 2:
-        tri[:, J] = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0))
-    return tri
-
-
 @dataclass(frozen=True, eq=False)
 class Triangulated:
     """The views' own triangulation of a run's keypoints, made once per run and shared by primary mode's
     gate on the offline pass's last stage (``run.offline._gated``) and the verdict's checks.
 
-    cams : the V views' cameras; uv : (T, V, 7, 2) raw pixels, NaN unseen; tri : (T, 7, 3) world metres
-    (:func:`views_triangulation`); view : the index of the view along whose axis ``per_px`` (T, 4), the
+    cams : the V views' cameras; uv : (T, V, 7, 2) raw pixels, NaN unseen; tri : (T, 7, 3) world metres,
+    each frame's six keypoint joints (``geometry.triangulation.triangulate``; NaN where fewer than two
+    views see one, and for N); view : the index of the view along whose axis ``per_px`` (T, 4), the
     elbows' and shoulders' depth 1-sigma at 1 px of noise (metres, :func:`depth_sigma_per_px`), is taken."""
 
     cams: tuple[Camera, ...]
@@ -130,13 +111,16 @@ def triangulated(cameras: Sequence[Camera], uv_px: np.ndarray, view: int) -> Tri
     """:class:`Triangulated` of the keypoints ``uv_px`` (T, V, 7, 2) seen by ``cameras``, depth sigmas along
     the ``view``-th camera's axis."""
     cams, uv = tuple(cameras), np.asarray(uv_px)
-    tri = views_triangulation(cams, uv)
+    tri = np.full((uv.shape[0], 7, 3), np.nan)
+    J = list(KEYPOINT_JOINTS)
+    if uv.shape[0] and len(cams) >= 2:
+        tri[:, J] = triangulate(list(cams), np.moveaxis(np.asarray(uv[:, :, J], dtype=np.float64), 1, 0))
     return Triangulated(cams, uv, tri, depth_sigma_per_px(cams, uv, tri, cams[view].forward), view)
 
 
 def triangulation_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray,
                             joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
-    """(T,) per frame how far the views' own triangulation ``tri`` (:func:`views_triangulation`) misses
+    """(T,) per frame how far the views' own triangulation ``tri`` (``Triangulated.tri``) misses
     the keypoints: the median over the ``joints`` and views that see them of the pixel distance
     between the keypoint (``uv_px`` (T, V, 7, 2) raw pixels, NaN unseen) and the reprojection of its
     triangulation (NaN: fewer than two views see any joint). The least any 3D point misses them by."""
@@ -344,7 +328,7 @@ def _near_edge(tri: np.ndarray, chain_m_at_L1: float, margin: float, scale: tupl
 
 
 def triangulated_height_cm(tri: np.ndarray, chain_m_at_L1: float) -> float | None:
-    """The height (``L x 180 cm``) the views' own triangulation (``tri``, :func:`views_triangulation`)
+    """The height (``L x 180 cm``) the views' own triangulation (``tri``, ``Triangulated.tri``)
     of the keypoints points to: the median over the frames of its chain (two forearms, two upper arms
     and the shoulder width: ``choose.proportions.bone_lengths``, metres) over the run's chain at L = 1
     (``chain_m_at_L1``); None with fewer than 10 frames. On a narrow rig the triangulated bones carry
