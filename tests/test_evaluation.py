@@ -274,7 +274,8 @@ def test_group_medians_and_tracks_without_warnings():
     assert m["elbows"] == 3.0 and m["wrists"] is None and m["neck"] is None
     assert q["elbows"] == pytest.approx(np.percentile([1, 2, 3, 4, 50], 90)) and q["wrists"] is None
     assert s == {"median_error_mm": {"online": {g: None for g in JOINT_GROUPS}},
-                 "p90_error_mm": {"online": {g: None for g in JOINT_GROUPS}}}
+                 "p90_error_mm": {"online": {g: None for g in JOINT_GROUPS}},
+                 "median_arm_error_mm": {"online": None}, "reference_frames": 5}
     on, off = np.zeros((2, 7, 3)), np.ones((2, 7, 3))
     assert list(evaluated_tracks(on, None, on)) == ["online"]
     assert list(evaluated_tracks(on, off, off + 1)) == ["online", "offline", "final"]

@@ -190,12 +190,17 @@ def evaluation_summary(ev: Evaluation) -> dict:
 
     ``median_error_mm``, ``p90_error_mm``: track -> joint group -> median and 90th percentile, mm
     (only with a reference; tracks by their keys, printed as :data:`TRACK_LABELS`);
+    ``median_arm_error_mm``: track -> its elbows' and shoulders' median (``run.batch.result_figures``
+    reads ``final``); ``reference_frames``: the frames the reference has;
     ``median_reproj_px``: view -> median over frames of the per-frame median over joints, px.
     """
     s: dict = {}
+    if ev.reference is not None:
+        s["reference_frames"] = int(np.isfinite(ev.reference).any(axis=(1, 2)).sum())
     if ev.errors_mm:
         s["median_error_mm"] = {t: _rounded(group_medians(e)) for t, e in ev.errors_mm.items()}
         s["p90_error_mm"] = {t: _rounded(group_percentiles(e)) for t, e in ev.errors_mm.items()}
+        s["median_arm_error_mm"] = {t: m["elbows+shoulders"] for t, m in s["median_error_mm"].items()}
     if ev.reproj_median_px is not None:
         s["median_reproj_px"] = {}
         for v, name in enumerate(ev.views):

@@ -141,8 +141,7 @@ def scale_reason(s: dict) -> str:
 def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
     """The run's summary figures (JSON-able). ``frames_flagged`` and ``flags`` are the final track's
     (:func:`final_flags`); after an offline pass ``online_frames_flagged`` and ``online_flags`` are the
-    online tracker's own. ``median_arm_error_mm`` (elbows and shoulders, with a reference) has the
-    online, offline and final tracks' medians (``run.batch.result_figures`` reads ``final``)."""
+    online tracker's own. The errors against the reference are ``run.evaluation.evaluation_summary``'s."""
     n = len(result.frames)
     offline = result.smoothed is not None
     flagged, counts = flag_counts(final_flags(result))
@@ -183,15 +182,6 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         s["refinement_gate"] = result.refinement_gate
     if offline:
         s["online_frames_flagged"], s["online_flags"] = flag_counts(online_flags(result))
-    ref = load_reference(cfg, n)
-    if ref is not None:
-        s["reference_frames"] = int(np.isfinite(ref).any(axis=(1, 2)).sum())   # frames the errors can cover
-        err = {"online": nan_stat(np.nanmedian, arm_errors_mm(result.online, ref))}
-        if result.offline is not None:
-            err["offline"] = nan_stat(np.nanmedian, arm_errors_mm(result.offline, ref))
-        if result.smoothed is not None:
-            err["final"] = nan_stat(np.nanmedian, arm_errors_mm(result.smoothed, ref))
-        s["median_arm_error_mm"] = {k: None if v is None else round(v, 1) for k, v in err.items()}
     u = uncertain_summary(result, cfg)
     if u is not None:
         s["uncertain"] = u
@@ -237,14 +227,6 @@ def format_uncertain(u: dict) -> str:
         return "no uncertain frames"
     word = "frame" if u["frames"] == 1 else "frames"
     return f"{u['frames']} uncertain {word}: {format_ranges(u['ranges'])}"
-
-
-def nan_stat(fn, values: np.ndarray, *args) -> float | None:
-    """``fn`` (np.nanmedian, np.nanpercentile, ...) over the finite values, or None when there are none."""
-    v = np.asarray(values, dtype=np.float64)
-    if not np.isfinite(v).any():
-        return None
-    return float(fn(v, *args))
 
 
 def _props(p: Proportions) -> dict:
