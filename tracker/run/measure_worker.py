@@ -300,13 +300,10 @@ class MeasureAhead:
         return frame
 
     def _recv(self):
-        head = read_exact(self._fd, HEADER.size)
-        if head is None:
-            raise RuntimeError(f"the image worker (pid {self.pid}) ended before frame {self._next}")
-        body = read_exact(self._fd, HEADER.unpack(head)[0])
-        if body is None:
-            raise RuntimeError(f"the image worker (pid {self.pid}) ended inside frame {self._next}")
-        return pickle.loads(body)
+        try:
+            return read_message(self._fd)
+        except EOFError:
+            raise RuntimeError(f"the image worker (pid {self.pid}) ended before frame {self._next}") from None
 
     def _finish(self) -> None:
         """After the last frame: the child's reader timings (its last message)."""

@@ -132,8 +132,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     cfg = params.cfg
     primary, primary_mode = params.primary, params.primary_mode
     tparams = noise_matched_params(params.tparams, meas, params.cparams)
-    forks = cfg.measurements.image_worker == "auto"   # pure work in a forked child beside this one (run.fork_map)
-    d = _decide(meas, cands, L_stream, params, tparams, forks)
+    forks = params.forks
+    d = _decide(meas, cands, L_stream, params, tparams)
     body, stream_cands, cands = d.body, cands, d.cands
     props, L_ref = body.proportions, body.L
 
@@ -193,7 +193,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
 
 def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stream: float, params: RunParams,
-            tparams: TrackingParams, forks: bool) -> _Decided:
+            tparams: TrackingParams) -> _Decided:
     """The offline pass's body model (``choose.body_model``) and the candidates rebuilt with it.
 
     The proportion calibration and primary mode's scale evidence (``run.scale_evidence``, measured in
@@ -201,7 +201,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
     are then rebuilt with its proportions in the L window narrowed around its L (the streaming ones
     where the settings are theirs). With ``skeleton.known_bones`` or without calibration they stay.
     """
-    cfg = params.cfg
+    cfg, forks = params.cfg, params.forks
     primary, primary_mode, cparams = params.primary, params.primary_mode, params.cparams
     # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
     calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones

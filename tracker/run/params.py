@@ -79,6 +79,12 @@ class RunParams:
         """``measurements.joints`` is "primary" (the paper) rather than "all-views"."""
         return self.cfg.measurements.joints != "all-views"
 
+    @property
+    def forks(self) -> bool:
+        """``measurements.image_worker = "auto"``: pure work may run in a forked child beside this process
+        (``run.fork_map``, ``run.measure_worker``, where the platform can fork)."""
+        return self.cfg.measurements.image_worker == "auto"
+
     def stereo_pair(self) -> tuple[Camera, Camera, int, int]:
         """The primary and the stereo camera (``cameras.stereo``) and their indices in ``views``."""
         p, s = self.cfg.cameras.primary, self.cfg.cameras.stereo

@@ -46,7 +46,7 @@ from tracker.run.progress import Phase
 from tracker.run.recording import Recording
 from tracker.run.result import RunResult
 from tracker.run.stages import hand_coverage
-from tracker.run.stream import stream
+from tracker.run.stream import handling, stream
 from tracker.run.summary import (
     L_edge_line,
     export_result,
@@ -107,7 +107,7 @@ def run(cfg: RecordingConfig, *, sink=None, offline: bool = True, images: bool =
         result = replace(result, hands=np.stack([m.hands if m.hands is not None else np.full((2, 3), np.nan)
                                                  for m in result.measurements]))
     result = replace(result, timings_s=dict(timings))
-    ev = _evaluate(result, cfg, rec.cameras)
+    ev = _evaluate(result, cfg, tri)
     if sink is not None:
         _log_offline(sink, result)
         _log_evaluation(sink, ev)
@@ -138,25 +138,19 @@ def _offline_pass(result: RunResult, params, progress: bool, tri: Triangulated |
     """The offline pass on the streamed result. SIGINT or SIGTERM during it stops it: the online track
     of every frame is kept, as a stop during the streaming pass keeps the frames done (``interrupted``:
     the summary, the exports and the .rrd's footer are written, exit 130). tri : :func:`_triangulated`."""
-    def term(signum, frame):  # noqa: ARG001
-        raise KeyboardInterrupt
-
     try:
-        prev = signal.signal(signal.SIGTERM, term)
-    except ValueError:   # not the main thread
-        prev = None
-    try:
-        with Phase("offline pass", progress):
+        with handling((signal.SIGTERM,), _interrupt), Phase("offline pass", progress):
             off = run_offline(result.measurements, result.candidates, _offline_start_L(result, params), params, tri)
             if hand_model.applies(params, result.measurements):
                 result, off = _choose_hand_model(result, params, off, tri)
     except KeyboardInterrupt:
         log.warning("interrupted in the offline pass: keeping the online track of every frame")
         return replace(result, interrupted=True)
-    finally:
-        if prev is not None:
-            signal.signal(signal.SIGTERM, prev)
     return _with_offline(result, off, params.cfg.review.uncertain_margin)
+
+
+def _interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
 
 
 def _triangulated(result: RunResult, params) -> Triangulated | None:
@@ -194,13 +188,10 @@ def _choose_hand_model(result: RunResult, params, off: OfflineTrack,
     segment's twins of the measurements too, where the hands carry the wrists, and the better of the
     two by the elbows' and shoulders' own stereo depths. The chosen model's measurements replace the
     result's (its hands are exported); the summary says which and why."""
-    cfg = params.cfg
-    forks = cfg.measurements.image_worker == "auto"
-
     L0 = _offline_start_L(result, params)
 
     def offline_of(meas: list) -> OfflineTrack:
-        cands = fork_map(lambda m: params.candidates(params.cparams, L0, m), meas, enabled=forks)
+        cands = fork_map(lambda m: params.candidates(params.cparams, L0, m), meas, enabled=params.forks)
         return run_offline(meas, cands, L0, params, tri)
 
     off, meas, choice = hand_model.choose_hand_model(result.measurements, params, off, offline_of,
@@ -265,14 +256,13 @@ def _log_review(sink, result: RunResult) -> None:
     sink.send_review_blueprint(result.final, offline=result.offline_index is not None)
 
 
-def _evaluate(result: RunResult, cfg: RecordingConfig, cameras: dict) -> Evaluation:
-    """The run against its reference (when the config has one) and the final track's fit in every view read."""
-    n = len(result.frames)
-    ref = load_reference(cfg, n)
+def _evaluate(result: RunResult, cfg: RecordingConfig, tri: Triangulated | None) -> Evaluation:
+    """The run against its reference (when the config has one) and the final track's fit in every view read
+    (``tri``: :func:`_triangulated`, whose cameras are the views read)."""
+    ref = load_reference(cfg, len(result.frames))
     tracks = evaluated_tracks(result.online, result.offline, result.final)
     kp = result.keypoints_px
-    views = result.views if kp is not None else ()
-    cams = [cameras[v] for v in views]
+    cams = list(tri.cams) if tri is not None else []
     if ref is not None and cams:
         miss = reference_miss_px(cams, ref, kp)
         longest = max(max(c.size_wh) for c in cams)

@@ -46,27 +46,30 @@ WIDTH_BATCH = 10
 log = logging.getLogger(__name__)
 
 
-class _Stop:
-    """SIGINT/SIGTERM during the streaming pass: finish the current frame, keep what is done."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._prev = {}
-
-    def __enter__(self) -> "_Stop":
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._prev[s] = signal.signal(s, self._handle)
-            except ValueError:  # not the main thread
-                pass
-        return self
-
-    def _handle(self, signum, frame) -> None:  # noqa: ARG002
-        self.signum = signum
-
-    def __exit__(self, *exc) -> None:
-        for s, h in self._prev.items():
+@contextlib.contextmanager
+def handling(signums, handler):
+    """``handler(signum, frame)`` for the signals ``signums`` while the context runs, the previous
+    handlers restored after (outside the main thread nothing changes)."""
+    prev = {}
+    for s in signums:
+        try:
+            prev[s] = signal.signal(s, handler)
+        except ValueError:  # not the main thread
+            pass
+    try:
+        yield
+    finally:
+        for s, h in prev.items():
             signal.signal(s, h)
+
+
+class _Stop:
+    """SIGINT/SIGTERM during the streaming pass (:func:`handling`): finish the current frame, keep what is done."""
+
+    signum: int | None = None
+
+    def __call__(self, signum, frame) -> None:  # noqa: ARG002
+        self.signum = signum
 
 
 class StreamPass:
@@ -298,9 +301,10 @@ def stream(rec: Recording, params: RunParams, sink, *, keep: bool, images: bool,
     ahead = None
     if rec.frames:   # images to decode (keypoints alone are not read ahead: run.prefetch)
         # the images' work in a forked process where it can run (run.measure_worker), else read ahead here
-        worker = rec.cfg.measurements.image_worker == "auto" and can_fork() and n_frames > 1
+        worker = params.forks and can_fork() and n_frames > 1
         ahead = (MeasureAhead if worker else Prefetcher)(rec, n_frames, sp.encoder())
-    with _Stop() as stop, (ahead or contextlib.nullcontext()):
+    stop = _Stop()
+    with handling((signal.SIGINT, signal.SIGTERM), stop), (ahead or contextlib.nullcontext()):
         for t in range(n_frames):
             if stop.signum is not None:
                 interrupted = True
