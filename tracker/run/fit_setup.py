@@ -20,10 +20,8 @@ log = logging.getLogger(__name__)
 
 
 #: sequence fit, ``tracking.refine = "auto"``: all-views rigs whose widest pair of views sees the person
-#: at less than this vergence (degrees) take the sequence fit, wider ones the per-frame refinement.
-#: Measured (benchmarks/README.md, "Sequence fit"): the fit gains on every narrow semi-real rig (2-6
-#: degrees) and loses a little on the real pairs (49-138 degrees), whose triangulation is already well
-#: conditioned in depth; 20 sits in that gap
+#: at less than this vergence (degrees) take the sequence fit, wider ones the per-frame refinement
+#: (benchmarks/README.md, "Sequence fit")
 FIT_MAX_VERGENCE_DEG = 20.0
 
 

@@ -6,23 +6,17 @@ The hands' stereo depth enters the chain in one of two ways:
 - **the hand segment** (``hand_segment = true``): the hand centre ends the chain, the wrist keypoint
   is one more inner joint on its ray (``tracker.choose.hand_segment``).
 
-Which is better depends on the recording. On the semi-real narrow rigs the segment wins on the two
-rigs where the person's forearms point along the view (the hand-as-wrist depth is then off by
-most of the hand's 7-8 cm), and loses on the other eight, where its extra joint only adds branches
-(benchmarks/README.md, "Hand segment"). The models' own costs cannot compare them: they have
-different unknowns. Their elbows and shoulders can. The stereo view sees those joints too, and
-their two-view depths are independent of the wrists' model.
+Which is better depends on the recording (benchmarks/README.md, "Hand segment"). The models' own
+costs cannot compare them: they have different unknowns. Their elbows and shoulders can: the stereo
+view sees those joints too, and their two-view depths are independent of the wrists' model.
 
 :func:`agreement` is the median over frames and joints of ``|z_track - z_stereo| / sigma`` along
 the primary axis, at the detector-like pixel error of ``measure.joint_stereo``. The offline pass
 runs for both models and keeps the one whose final elbows and shoulders agree better.
 
 It is run only where the hands' depths carry the wrists (:func:`hand_weight` at least
-``HAND_WEIGHT_MIN``). On a wide pair the wrist keypoints' stereo carries them: the hand's offset
-from the wrist does not enter the chain, and the segment adds nothing but branches. There (the
-shared recording's pairs, 49-138 degrees apart) the agreement picked the segment on pairs where it
-was worse, through cam_03's 44 px shoulder bias. Pure apart from the offline pass it calls.
-World metres.
+``HAND_WEIGHT_MIN``); on a wide pair the wrist keypoints' stereo carries them, and the segment adds
+nothing but branches. Pure apart from the offline pass it calls. World metres.
 """
 
 from __future__ import annotations
