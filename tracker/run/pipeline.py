@@ -38,7 +38,7 @@ from tracker.run.evaluation import (
     reference_miss_px,
     REFERENCE_MISS_SHARE,
 )
-from tracker.run.fit_setup import FIT_MAX_VERGENCE_DEG
+from tracker.run.fit_setup import FIT_MAX_VERGENCE_DEG, fit_views
 from tracker.run.fork_map import fork_map
 from tracker.run.offline import OfflineTrack, run_offline
 from tracker.run.params import candidate_params, make_params
@@ -155,12 +155,10 @@ def _interrupt(signum, frame):  # noqa: ARG001
 
 def _triangulated(result: RunResult, params) -> Triangulated | None:
     """The views' own triangulation of the keypoints read (``run.verdict.triangulated``), depth sigmas along
-    the first view the mode fits (primary mode: the primary); None: no keypoints kept."""
-    views = result.views if result.keypoints_px is not None else ()
-    if not views:
+    the first view the mode fits (``run.fit_setup.fit_views``: primary mode's primary); None: no keypoints kept."""
+    if result.keypoints_px is None or not result.views:
         return None
-    first = views.index(params.cfg.cameras.primary) if params.primary_mode else 0
-    return triangulated([params.cameras[v] for v in views], result.keypoints_px, first)
+    return triangulated([params.cameras[v] for v in result.views], result.keypoints_px, fit_views(params)[1][0])
 
 
 def _verdict(result: RunResult, params, summary: dict, tri: Triangulated | None) -> Verdict:
@@ -169,7 +167,7 @@ def _verdict(result: RunResult, params, summary: dict, tri: Triangulated | None)
     if tri is None:
         return Verdict(CONSISTENT, (), (), {"note": "no keypoints kept"})
     views, kp, cams = result.views, result.keypoints_px, list(tri.cams)
-    fit = [views.index(cfg.cameras.primary)] if params.primary_mode else list(range(len(views)))
+    fit = fit_views(params)[1]   # the views the mode fits (result.views are params.views)
     held = views.index(cfg.cameras.stereo) if params.primary_mode and cfg.cameras.stereo in views else None
     no_meas = [i for i, fl in enumerate(final_flags(result)) if "bridged" in fl or "held" in fl]
     bridges = frame_ranges(np.asarray(result.frames)[no_meas]) if no_meas else []
