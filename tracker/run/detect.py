@@ -130,17 +130,6 @@ def detection_views(cfg: RecordingConfig) -> tuple[str, ...]:
     return tuple(cfg.views or cfg.video.paths)
 
 
-def without_path(exc: MediaError) -> str:
-    """``str(exc)`` without the path it starts with (to be raised again with a config field named)."""
-    text = str(exc)
-    return text[len(exc.path) + 2:] if exc.path and text.startswith(exc.path + ": ") else text
-
-
-def _video_error(exc: MediaError, field: str) -> MediaError:
-    """``exc`` (from ``FrameSource``) again, with the config field named."""
-    return MediaError(without_path(exc), path=exc.path, field=field)
-
-
 def _expected(fingerprint: dict, start_box=None) -> dict:
     out = {"detector": PoseDetector.NAME, "model": detections.DETECTED_MODEL, "video": fingerprint}
     if start_box is not None:   # only when given: the detections made without one stay valid
@@ -179,7 +168,7 @@ def _plan(cfg: RecordingConfig, views: Sequence[str], out_dir: Path, force: bool
             with FrameSource(video) as src:
                 n = len(src)
         except MediaError as exc:
-            raise _video_error(exc, field) from None
+            raise exc.naming(field) from None
         jobs.append(_Job(v, str(video), str(folder), field, fp, n, box))
     return jobs, reused
 
@@ -193,7 +182,7 @@ def _detect_view(job: _Job, report: Callable[[str, int, int], None]) -> ViewDete
     try:
         src = FrameSource(job.video)
     except MediaError as exc:
-        raise _video_error(exc, job.field) from None
+        raise exc.naming(job.field) from None
     detections.clear(folder)   # a half-written set is never taken for a complete one
     n = len(src)
     issues: list[tuple[int, str]] = []

@@ -180,13 +180,12 @@ def pair_vergence_deg(a, b) -> float:
 def video_fps(path: Path, field: str) -> float:
     """The frame rate a video declares (``cv2.CAP_PROP_FPS``); a one-line error naming it if none."""
     from tracker.io.frames import FrameSource
-    from tracker.run.detect import without_path
 
     try:
         with FrameSource(path) as src:
             fps, kind = src.fps, src.kind
     except MediaError as exc:
-        raise MediaError(without_path(exc), path=path, field=field) from None
+        raise exc.naming(field) from None
     if fps is None:
         what = "is an image folder, which has no frame rate" if kind == "images" else "reports no frame rate"
         raise ConfigError(f"{what}; give it with --fps", path=path, field=field)
