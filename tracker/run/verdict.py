@@ -31,6 +31,7 @@ Pure: arrays and cameras in, a :class:`Verdict` out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -106,6 +107,11 @@ class Triangulated:
     per_px: np.ndarray
     view: int
 
+    @cached_property
+    def miss_px(self) -> np.ndarray:
+        """(T, V, 7) px: each keypoint's distance to the reprojection of its triangulation (NaN: either missing)."""
+        return np.linalg.norm(reproject(self.cams, self.tri) - np.asarray(self.uv, dtype=np.float64), axis=-1)
+
 
 def triangulated(cameras: Sequence[Camera], uv_px: np.ndarray, view: int) -> Triangulated:
     """:class:`Triangulated` of the keypoints ``uv_px`` (T, V, 7, 2) seen by ``cameras``, depth sigmas along
@@ -118,16 +124,13 @@ def triangulated(cameras: Sequence[Camera], uv_px: np.ndarray, view: int) -> Tri
     return Triangulated(cams, uv, tri, depth_sigma_per_px(cams, uv, tri, cams[view].forward), view)
 
 
-def triangulation_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray,
-                            joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
-    """(T,) per frame how far the views' own triangulation ``tri`` (``Triangulated.tri``) misses
-    the keypoints: the median over the ``joints`` and views that see them of the pixel distance
-    between the keypoint (``uv_px`` (T, V, 7, 2) raw pixels, NaN unseen) and the reprojection of its
-    triangulation (NaN: fewer than two views see any joint). The least any 3D point misses them by."""
-    uv = np.asarray(uv_px, dtype=np.float64)
+def triangulation_misses_px(views: Triangulated, joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
+    """(T,) per frame how far the views' own triangulation misses the keypoints: the median over the
+    ``joints`` and views that see them of ``views.miss_px`` (NaN: fewer than two views see any joint).
+    The least any 3D point misses them by."""
     J = list(joints)
-    seen2 = np.isfinite(tri[:, J]).all(axis=-1)                      # (T, J) a triangulation exists
-    d_tri = np.linalg.norm(reproject(cameras, tri)[:, :, J] - uv[:, :, J], axis=-1)   # (T, V, J)
+    seen2 = np.isfinite(views.tri[:, J]).all(axis=-1)                # (T, J) a triangulation exists
+    d_tri = views.miss_px[:, :, J]                                   # (T, V, J)
     return _masked_median(d_tri, np.isfinite(d_tri) & seen2[:, None, :])
 
 
@@ -196,10 +199,9 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     cams = list(cameras)
     found: list[tuple[str, str]] = []
     ranges: list[tuple[int, int, str]] = []
-    nan = np.full(len(frames), np.nan)
     views = triangulated(cams, uv_px, fit_views[0]) if tri is None else tri
     tri = views.tri
-    tri_all = triangulation_misses_px(cams, uv_px, tri) if len(cams) >= 2 else nan
+    tri_all = triangulation_misses_px(views)
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
     share = float(est[need].mean()) if need.any() else 1.0
@@ -268,7 +270,7 @@ def _held_out_check(frames, views: Triangulated, final, held_out: int, pixel_noi
     cams, uv_px, tri = views.cams, views.uv, views.tri
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
-    tri_miss = triangulation_misses_px(cams, uv_px, tri, INNER)
+    tri_miss = triangulation_misses_px(views, INNER)
     ok = np.isfinite(miss) & np.isfinite(tri_miss)
     fig, q_t = depth_bias(views, final)
     fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
