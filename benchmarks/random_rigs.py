@@ -18,7 +18,7 @@ A second error model: ``--errors detector`` takes the detector errors from the e
 keypoints of the same take (``DETECTED``, written by benchmarks/detector.py; mediapipe's biases,
 its whole-body left/right flips repaired as the detection stage stores them) instead of OpenPose's.
 
-Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|fresh|all] [--out FILE.jsonl]
+Run: PYTHONPATH=. .venv/bin/python benchmarks/random_rigs.py [--half tune|report|fresh|fresh2|all] [--out FILE.jsonl]
      [--errors openpose|detector] [--modes primary,all-views]
      (--modes: the modes run, comma-separated, both by default; one JSON line per rig and mode appended
      to FILE, rigs already in it skipped; then the table.
@@ -57,10 +57,12 @@ MODES = ("all-views", "primary")
 SIDES = ("cam_01", "cam_02", "cam_03", "cam_04")
 #: the halves, by seed: tune on the first, report the second (never the other way round). FRESH: drawn
 #: after the reporting half had been looked at once for the verdict (its fit floor was changed after two
-#: false alarms there), so that the verdict has a held-out set again; use each fresh set once
+#: false alarms there), so that the verdict has a held-out set again; use each fresh set once. FRESH2:
+#: drawn in session 17 to check the session's code once on rigs no session had looked at
 TUNE = tuple(range(0, 24))
 REPORT = tuple(range(100, 124))
 FRESH = tuple(range(200, 224))
+FRESH2 = tuple(range(300, 324))
 BASELINE_CM, DISTANCE_M, RHO, PERSON_SCALE = (6.0, 15.0), (1.5, 3.5), (0.5, 0.85), (0.85, 1.10)
 
 
@@ -122,7 +124,7 @@ def _r(v):
 
 
 def seeds_of(half: str) -> tuple[int, ...]:
-    return {"tune": TUNE, "report": REPORT, "fresh": FRESH, "all": TUNE + REPORT}[half]
+    return {"tune": TUNE, "report": REPORT, "fresh": FRESH, "fresh2": FRESH2, "all": TUNE + REPORT}[half]
 
 
 def pct(v: list[float], q: float) -> float:
@@ -137,7 +139,7 @@ def table(rows: list[dict]) -> str:
              "|---" * 12 + "|"]
     models = sorted({r.get("errors", "openpose") for r in rows})
     for errs in models:
-        for half, seeds in (("tune", TUNE), ("report", REPORT), ("fresh", FRESH)):
+        for half, seeds in (("tune", TUNE), ("report", REPORT), ("fresh", FRESH), ("fresh2", FRESH2)):
             for mode in MODES:
                 rs = [r for r in rows if r["seed"] in seeds and r["mode"] == mode
                       and r.get("errors", "openpose") == errs]
