@@ -6,6 +6,8 @@ compare the product function (which runs only the kernel) with it:
 - :func:`project_bones_numpy` / :func:`bone_gn_numpy`: ``tracker.choose.online_refine.project_bones``
   with its Gauss-Newton in numpy (LAPACK's LU), the reference of ``tracker.choose.bone_gn_kernel.bone_gn``
   (Cholesky); the two agree to rounding (tests/test_online_refine.py).
+- :func:`path_cost`: the offline Viterbi's objective of one path, summed term by term (the reference of
+  ``tracker.choose.viterbi``'s forward and backward passes; tests/test_temporal.py enumerates every path).
 - :func:`pose_angles_numpy`: ``tracker.geometry.plausibility.pose_angles`` in numpy, the reference of
   ``tracker.geometry.plausibility_kernel.pose_terms``; the same bits (tests/test_plausibility.py).
 
@@ -15,11 +17,17 @@ Not collected by pytest (no ``test_`` prefix); import it as ``from oracles impor
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
 
+from scipy.stats import chi2
+
+from tracker.choose.kalman import N_P, TrackingParams, _cand_z, unary_costs
 from tracker.choose.online_refine import GN_STEPS, bone_problem
+from tracker.choose.viterbi import _first_order, _L_cost
 from tracker.geometry.skeleton import Joint
+from tracker.types import FrameCandidates
 
 # --- the bone projection (tracker.choose.online_refine / bone_gn_kernel) ---------------------------
 
@@ -127,3 +135,36 @@ def pose_angles_numpy(J: np.ndarray, fwd: np.ndarray, overhead_skip_deg: float =
     out["elbow_backbend"] = np.where(overhead, np.nan, back)
     out["shoulder_tilt"] = np.degrees(np.arcsin(np.clip(np.abs(s @ fwd), 0.0, 1.0)))
     return out
+
+
+# --- the offline Viterbi's objective (tracker.choose.viterbi) ---------------------------------------
+
+def path_cost(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams,
+              L_ref: float) -> float:
+    """Cost of one path (one index per non-empty frame, -1 on empty ones) under the
+    ``tracker.choose.viterbi.choose_offline`` objective with a given L_ref, term by term: the slow
+    reference the Viterbi's min-marginals are checked against (tests/test_temporal.py)."""
+    p = params
+    nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
+    X = [_cand_z(seq[t])[int(index[t])] for t in nz]
+    total = 0.0
+    for n, t in enumerate(nz):
+        dL = (X[n][N_P] - L_ref) / p.L_std
+        total += float(unary_costs(seq[t], p)[int(index[t])]) + (float(dL * dL) if np.isfinite(dL) else 0.0)
+    dt = p.dt_s
+    cap = float(chi2.ppf(p.gate_chi2, N_P))
+    prev_break = True
+    for n in range(1, len(nz)):
+        gap = nz[n] - nz[n - 1]
+        brk = gap - 1 > p.max_gap_frames
+        total += float(_L_cost(X[n - 1][None, N_P], X[n][None, N_P], gap * dt, p)[0, 0])
+        if not brk and prev_break:
+            total += float(_first_order(X[n - 1][None, :N_P], X[n][None, :N_P], gap * dt, p)[0, 0])
+        elif not brk:
+            dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap * dt
+            c_h, c_i, c_j = 2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2))
+            a = c_h * X[n - 2][:N_P] + c_i * X[n - 1][:N_P] + c_j * X[n][:N_P]
+            w = 1.0 / (p.accel_std_m_s2 ** 2 + p.meas_std_m ** 2 * (c_h ** 2 + c_i ** 2 + c_j ** 2))
+            total += min(float(np.nansum(a * a)) * w, cap)
+        prev_break = brk
+    return total

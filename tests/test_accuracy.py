@@ -154,15 +154,15 @@ def test_neck_depth_costs_values_cap_and_missing():
 
 
 def test_extra_unary_steers_the_offline_choice(synth_seed2):
-    from tracker.choose.viterbi import choose_offline_cost
+    from tracker.choose.viterbi import OfflinePath
 
     seq, cands = synth_seed2
     p = _params(seq)
-    idx0, cost0, _ = choose_offline_cost(cands, p)
+    idx0, cost0, _ = OfflinePath(cands, p).choose()
     # forbid the chosen candidate of every frame from 10 to 20: the path must change there
     extra = [np.where(np.arange(len(c)) == idx0[t], 1e4, 0.0) if 10 <= t <= 20 and len(c) > 1 else np.zeros(len(c))
              for t, c in enumerate(cands)]
-    idx1, cost1, _ = choose_offline_cost(cands, p, extra_unary=extra)
+    idx1, cost1, _ = OfflinePath(cands, p).choose(extra_unary=extra)
     changed = [t for t in range(10, 21) if len(cands[t]) > 1]
     assert changed and all(idx1[t] != idx0[t] for t in changed)
     assert cost1 > cost0

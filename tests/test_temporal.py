@@ -511,7 +511,7 @@ def test_offline_choice_on_real_solver_output(seed):
 # ---------------------------------------------------------------- min-marginals and choice margins
 def _brute_min_marginals(seq, sizes, p) -> dict:
     """(frame, candidate) -> the cheapest ``path_cost`` (L_ref 1) of every path through it, by enumeration."""
-    from tracker.choose.viterbi import path_cost
+    from oracles import path_cost
 
     nz = [t for t, k in enumerate(sizes) if k > 0]
     best = {(t, k): np.inf for t in nz for k in range(sizes[t])}
@@ -546,20 +546,20 @@ def test_min_marginals_match_enumeration_of_every_path(seed, sizes, max_gap):
     """Every candidate's min-marginal equals the cheapest of all enumerated paths through it
     (``path_cost`` is the slow reference of the objective), gaps and breaks included."""
 
-    from tracker.choose.viterbi import choose_offline_cost, min_marginal_costs
+    from tracker.choose.viterbi import OfflinePath
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
     p = TrackingParams(fps=30.0, max_gap_frames=max_gap)
     nz = [t for t, k in enumerate(sizes) if k > 0]
-    mm = min_marginal_costs(seq, p, 1.0)
+    mm = OfflinePath(seq, p).min_marginals(1.0)
     assert [m.shape for m in mm] == [(k,) for k in sizes]
     if not nz:
         return
     best = _brute_min_marginals(seq, sizes, p)
     for (t, k), c in best.items():
         assert mm[t][k] == pytest.approx(c, rel=1e-9, abs=1e-9), (t, k)
-    _, cost, _ = choose_offline_cost(seq, p, 1.0)
+    _, cost, _ = OfflinePath(seq, p).choose(1.0)
     assert all(np.min(mm[t]) == pytest.approx(cost, rel=1e-9) for t in nz)
 
 
@@ -569,7 +569,10 @@ def test_choice_margins_measure_how_much_a_whole_alternative_track_loses():
     more, so every frame's margin is T (switching tracks costs far more). A near-duplicate of the
     chosen pose is no alternative (inf)."""
     from tracker.choose.kalman import unary_costs
-    from tracker.choose.viterbi import choice_margins, choose_offline
+    from tracker.choose.viterbi import OfflinePath, choose_offline, runner_ups
+
+    def choice_margins(seq, idx, p, L_ref):
+        return runner_ups(seq, idx, OfflinePath(seq, p).min_marginals(L_ref)).margin
 
     rng = np.random.default_rng(1)
     T = 8
@@ -602,19 +605,18 @@ def test_choice_margins_measure_how_much_a_whole_alternative_track_loses():
 def test_runner_ups_match_enumeration_of_every_path(seed, sizes, max_gap, distinct_m):
     """The runner-up of each frame is, among the candidates more than ``distinct_m`` from the
     choice on some joint, the one whose cheapest enumerated path is cheapest; its margin is that
-    path's cost minus the chosen path's, and its distance the largest joint distance to the choice.
-    The margins are ``choice_margins``' exactly."""
+    path's cost minus the chosen path's, and its distance the largest joint distance to the choice."""
 
-    from tracker.choose.viterbi import choice_margins, choose_offline_cost, min_marginal_costs, runner_ups
+    from tracker.choose.viterbi import OfflinePath, runner_ups
 
     rng = np.random.default_rng(seed)
     seq = _tiny_sequence(rng, sizes)
     p = TrackingParams(fps=30.0, max_gap_frames=max_gap)
     nz = [t for t, k in enumerate(sizes) if k > 0]
-    idx, cost, _ = choose_offline_cost(seq, p, 1.0)
-    ru = runner_ups(seq, idx, min_marginal_costs(seq, p, 1.0), distinct_m=distinct_m)
+    path = OfflinePath(seq, p)
+    idx, cost, _ = path.choose(1.0)
+    ru = runner_ups(seq, idx, path.min_marginals(1.0), distinct_m=distinct_m)
     assert ru.index.shape == ru.margin.shape == ru.distance_m.shape == (len(sizes),)
-    np.testing.assert_array_equal(ru.margin, choice_margins(seq, idx, p, 1.0, distinct_m=distinct_m))
     best = _brute_min_marginals(seq, sizes, p)
     for t in range(len(sizes)):
         if t not in nz:

@@ -20,7 +20,7 @@ import numpy as np
 
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.scale import WIDTH_L_GATE, ScaleChoice, choose_scale
-from tracker.choose.scale_modes import smallest_supported_L
+from tracker.choose.viterbi import smallest_supported_L
 from tracker.geometry.skeleton import Proportions
 from tracker.types import FrameCandidates
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.smoothing import smooth_track
-from tracker.choose.viterbi import choose_offline_cost
+from tracker.choose.viterbi import OfflinePath
 from tracker.types import FrameCandidates
 
 #: export flag of a frame whose estimate is a candidate of the wide (streaming) L window
@@ -67,7 +67,7 @@ def fill_holes(seq: Sequence[FrameCandidates], index: np.ndarray, fallback: Sequ
     L_ref : the body scale of the choice (NaN: no L term). extra_unary, extra_fallback : per
     frame (K,) unary costs added for ``seq`` and ``fallback`` (e.g. the N-depth costs), or None.
 
-    The :func:`viterbi.choose_offline_cost` objective at ``L_ref`` over the sequence in which each
+    The :func:`viterbi.choose_offline` objective at ``L_ref`` over the sequence in which each
     chosen frame holds only its chosen candidate and each empty one its fallback candidates: the
     fallback that continues the chosen path best (motion, L, unary evidence).
 
@@ -94,7 +94,7 @@ def fill_holes(seq: Sequence[FrameCandidates], index: np.ndarray, fallback: Sequ
         else:
             pinned.append(FrameCandidates.empty(seq[t].frame, seq[t].mode))
             extra.append(np.zeros(0))
-    choice, _, _ = choose_offline_cost(pinned, params, L_ref=float(L_ref), extra_unary=extra)
+    choice, _, _ = OfflinePath(pinned, params).choose(float(L_ref), extra_unary=extra)
     out[holes] = choice[holes]
     return out
 

@@ -19,8 +19,7 @@ from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior, log_ratios_of
 from tracker.choose.scale_prior import ScalePrior
-from tracker.choose.scale_modes import estimate_L_modes
-from tracker.choose.viterbi import OfflinePath
+from tracker.choose.viterbi import OfflinePath, estimate_L_modes
 from tracker.errors import TrackerError
 from tracker.geometry.skeleton import Joint, Proportions
 from tracker.measure.measurement import Measurement

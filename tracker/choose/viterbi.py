@@ -1,11 +1,11 @@
 """The offline global choice: second-order Viterbi over the candidates of a whole sequence, with margins.
 
 One candidate per frame, chosen jointly over the sequence and its constant body scale L
-(:func:`choose_offline`; objective in its docstring, :func:`path_cost` is a slow reference
-of it). Also the min-marginal costs, the per-frame margins of the choice and its runner-up (the best
-path through a distinct pose, :func:`runner_ups`), and the chosen joints (T, 7, 3), world metres. The
-body scales tried come from :mod:`tracker.choose.scale_modes`; the measurement noise and unary
-evidence from :mod:`tracker.choose.kalman`.
+(:func:`choose_offline`; objective in its docstring). Also the min-marginal costs, the per-frame
+margins of the choice and its runner-up (the best path through a distinct pose, :func:`runner_ups`),
+the chosen joints (T, 7, 3), world metres, and the body scales tried: the peaks of the candidates'
+L density (:func:`estimate_L_modes`). The measurement noise and unary evidence come from
+:mod:`tracker.choose.kalman`.
 Pure: numpy + scipy, no IO, no rerun, no cv2.
 """
 
@@ -16,13 +16,66 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.stats import chi2
 
 from tracker.choose.kalman import N_J, N_P, TrackingParams, _cand_z, unary_costs
-from tracker.choose.scale_modes import estimate_L_modes
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
+
+
+# ============================================================================ body-scale modes
+def estimate_L_modes(seq: Sequence[FrameCandidates], params: TrackingParams, n_modes: int = 4, *,
+                     return_density: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Body scales most candidates of the sequence agree on, best first (empty if no L).
+
+    The true branch closes the chain at the same L in every frame while wrong branches close
+    it at an L that wanders with the pose, so the person's L is a peak of the distribution of
+    the L of all candidates (a Gaussian kernel density of bandwidth ``L_std``; plausible
+    candidates weigh 1, others 0.2). Wrong branches lingering near one L can make a peak too,
+    so up to ``n_modes`` local maxima are returned (highest density first), dimensionless.
+    With ``return_density`` also their densities (same order, weighted candidate counts).
+    """
+    Ls, ws = [], []
+    for c in seq:
+        if len(c):
+            Ls.append(np.asarray(c.L, dtype=np.float64))
+            ws.append(np.where(np.asarray(c.plausible, bool), 1.0, 0.2))
+    empty = (np.zeros(0), np.zeros(0)) if return_density else np.zeros(0)
+    if not Ls:
+        return empty
+    L, w = np.concatenate(Ls), np.concatenate(ws)
+    ok = np.isfinite(L)
+    if not ok.any():
+        return empty
+    L, w = L[ok], w[ok]
+    h = params.L_std
+    grid = np.arange(L.min() - 3 * h, L.max() + 3 * h, h / 10.0)
+    dens = np.zeros(grid.size)
+    for i in range(0, L.size, 4096):   # chunks keep the (grid, n) kernel matrix small
+        dens += np.exp(-0.5 * ((grid[:, None] - L[None, i:i + 4096]) / h) ** 2) @ w[i:i + 4096]
+    d = np.r_[-np.inf, dens, -np.inf]
+    peaks = np.flatnonzero((d[1:-1] >= d[:-2]) & (d[1:-1] > d[2:]))
+    peaks = peaks[np.argsort(-dens[peaks], kind="stable")][:n_modes]
+    if return_density:
+        return grid[peaks], dens[peaks]
+    return grid[peaks]
+
+
+def smallest_supported_L(seq: Sequence[FrameCandidates], params: TrackingParams, *, support: float = 0.3,
+                         n_modes: int = 6) -> float:
+    """The smallest body scale among the L modes whose density is at least ``support`` times the
+    highest one (NaN if no candidate has an L).
+
+    Why the smallest: the true branch closes near the person's L in every frame, while longer
+    bones admit extra closures of wrong branches, which cluster at larger L (with noisy 2D
+    detections such a cluster can be denser and smoother than the true one: on the shared
+    real recording the densest mode, L = 0.935, is a wrong track, the true one is at 0.83).
+    """
+    modes, dens = estimate_L_modes(seq, params, n_modes, return_density=True)
+    if modes.size == 0:
+        return float("nan")
+    keep = modes[dens >= support * dens.max()]
+    return float(keep.min())
 
 
 # ============================================================================ offline Viterbi
@@ -224,22 +277,14 @@ def choose_offline(seq: Sequence[FrameCandidates], params: TrackingParams,
     -------
     (T,) int chosen index per frame, -1 where the frame has no candidate.
     """
-    return choose_offline_cost(seq, params, L_ref, extra_unary=extra_unary)[0]
-
-
-def choose_offline_cost(seq: Sequence[FrameCandidates], params: TrackingParams, L_ref: float | None = None, *,
-                        extra_unary: Sequence[np.ndarray] | None = None) -> tuple[np.ndarray, float, float]:
-    """:func:`choose_offline` that also returns the path cost (a negative log-likelihood, lower is
-    better; comparable between candidate sets of the same measurements) and the L_ref it used."""
-    return OfflinePath(seq, params).choose(L_ref, extra_unary=extra_unary)
+    return OfflinePath(seq, params).choose(L_ref, extra_unary=extra_unary)[0]
 
 
 class OfflinePath:
     """The offline path terms of one candidate sequence ``seq`` under ``params``, computed once:
     the non-empty frames, their candidates' states and unary costs, and the motion terms of every
-    step (kept between calls, :class:`_Steps`). :meth:`choose` is :func:`choose_offline_cost` and
-    :meth:`min_marginals` :func:`min_marginal_costs` on these terms, to the bit: the choices at
-    several L_ref, with several extra unary costs, and the min-marginals share the work."""
+    step (kept between calls, :class:`_Steps`): the choices at several L_ref (:meth:`choose`), with
+    several extra unary costs, and the min-marginals (:meth:`min_marginals`) share the work."""
 
     def __init__(self, seq: Sequence[FrameCandidates], params: TrackingParams) -> None:
         self.seq, self.params = seq, params
@@ -257,8 +302,8 @@ class OfflinePath:
 
     def choose(self, L_ref: float | None = None, *, extra_unary: Sequence[np.ndarray] | None = None
                ) -> tuple[np.ndarray, float, float]:
-        """(T,) chosen index per frame (-1: none), the path cost and the L_ref it used
-        (:func:`choose_offline_cost`)."""
+        """:func:`choose_offline`'s (T,) chosen index per frame (-1: none), the path cost (a negative
+        log-likelihood, comparable between candidate sets of the same measurements) and the L_ref it used."""
         p, nz = self.params, self.nz
         out = np.full(len(self.seq), -1, dtype=int)
         if not nz:
@@ -276,7 +321,9 @@ class OfflinePath:
         return out, best[0], best[2]
 
     def min_marginals(self, L_ref: float, *, extra_unary: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
-        """Per frame (K,) the cheapest whole path through each candidate (:func:`min_marginal_costs`)."""
+        """Per frame (K,) the cost of the cheapest whole path (the :func:`choose_offline` objective at
+        ``L_ref``) through each candidate; empty arrays for frames without candidates. The minimum
+        over any frame's array is the cost of the chosen path."""
         out = [np.zeros(0) for _ in self.seq]
         if not self.nz:
             return out
@@ -296,38 +343,15 @@ def _with_L_ref(X: list[np.ndarray], U0: list[np.ndarray], ref: float, p: Tracki
     return out
 
 
-def min_marginal_costs(seq: Sequence[FrameCandidates], params: TrackingParams, L_ref: float, *,
-                       extra_unary: Sequence[np.ndarray] | None = None) -> list[np.ndarray]:
-    """Per frame (K,) the cost of the cheapest whole path (the :func:`choose_offline` objective at
-    ``L_ref``) that goes through each candidate; empty arrays for frames without candidates.
-    The minimum over any frame's array is the cost of the chosen path."""
-    return OfflinePath(seq, params).min_marginals(L_ref, extra_unary=extra_unary)
-
-
-def choice_margins(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams, L_ref: float, *,
-                   extra_unary: Sequence[np.ndarray] | None = None, distinct_m: float = 0.05) -> np.ndarray:
-    """How clearly the offline choice wins in each frame: (T,) cost margins in the path cost's
-    units, -2 ln of a likelihood ratio (2 = e^1 : 1 against, 9.2 = 100 : 1).
-
-    For frame t, the cheapest whole path through any candidate whose pose differs from the chosen
-    one (some joint more than ``distinct_m`` metres away; near-duplicate roots are the same pose)
-    minus the cost of the chosen path. A small margin is an ambiguous frame: another pose explains
-    the sequence almost as well. ``inf`` where no distinct alternative exists, NaN where the frame
-    has no choice.
-    """
-    mm = min_marginal_costs(seq, params, L_ref, extra_unary=extra_unary)
-    return runner_ups(seq, index, mm, distinct_m=distinct_m).margin
-
-
 @dataclass(frozen=True, eq=False)
 class RunnerUps:
     """Per frame, the best whole path through a pose distinct from the chosen one (the runner-up).
 
     index : (T,) int the runner-up candidate (the distinct candidate of least min-marginal cost;
         the first one on ties), -1 where the frame has no choice or no distinct candidate.
-    margin : (T,) its min-marginal cost minus the chosen path's (-2 ln of a likelihood ratio,
-        as :func:`choice_margins`); ``inf`` where no distinct candidate exists, NaN where the
-        frame has no choice.
+    margin : (T,) its min-marginal cost minus the chosen path's, in the path cost's units (-2 ln of
+        a likelihood ratio: 2 = e^1 : 1 against, 9.2 = 100 : 1; a small margin is an ambiguous frame);
+        ``inf`` where no distinct candidate exists, NaN where the frame has no choice.
     distance_m : (T,) the largest joint distance between the runner-up and the choice, metres
         (joints missing in either left out), NaN where there is no runner-up.
     """
@@ -344,7 +368,7 @@ class RunnerUps:
 def runner_ups(seq: Sequence[FrameCandidates], index: Sequence[int], mm: Sequence[np.ndarray], *,
                distinct_m: float = 0.05) -> RunnerUps:
     """The runner-up of each frame's choice from the min-marginal costs ``mm``
-    (:func:`min_marginal_costs`; per frame (K,)): among the candidates with some joint more than
+    (:meth:`OfflinePath.min_marginals`; per frame (K,)): among the candidates with some joint more than
     ``distinct_m`` metres from the chosen one, the one of least min-marginal cost."""
     T = len(seq)
     out = RunnerUps(np.full(T, -1, dtype=int), np.full(T, np.nan), np.full(T, np.nan))
@@ -362,36 +386,6 @@ def runner_ups(seq: Sequence[FrameCandidates], index: Sequence[int], mm: Sequenc
         out.margin[t] = float(mm[t][r] - mm[t][int(k)])
         out.distance_m[t] = float(far[r])
     return out
-
-
-def path_cost(seq: Sequence[FrameCandidates], index: Sequence[int], params: TrackingParams,
-              L_ref: float) -> float:
-    """Cost of one path (one index per non-empty frame, -1 on empty ones) under the
-    :func:`choose_offline` objective with a given L_ref: a slow reference for tests."""
-    p = params
-    nz = [t for t in range(len(seq)) if len(seq[t]) > 0]
-    X = [_cand_z(seq[t])[int(index[t])] for t in nz]
-    total = 0.0
-    for n, t in enumerate(nz):
-        dL = (X[n][N_P] - L_ref) / p.L_std
-        total += float(unary_costs(seq[t], p)[int(index[t])]) + (float(dL * dL) if np.isfinite(dL) else 0.0)
-    dt = p.dt_s
-    cap = float(chi2.ppf(p.gate_chi2, N_P))
-    prev_break = True
-    for n in range(1, len(nz)):
-        gap = nz[n] - nz[n - 1]
-        brk = gap - 1 > p.max_gap_frames
-        total += float(_L_cost(X[n - 1][None, N_P], X[n][None, N_P], gap * dt, p)[0, 0])
-        if not brk and prev_break:
-            total += float(_first_order(X[n - 1][None, :N_P], X[n][None, :N_P], gap * dt, p)[0, 0])
-        elif not brk:
-            dt1, dt2 = (nz[n - 1] - nz[n - 2]) * dt, gap * dt
-            c_h, c_i, c_j = 2.0 / (dt1 * (dt1 + dt2)), -2.0 / (dt1 * dt2), 2.0 / (dt2 * (dt1 + dt2))
-            a = c_h * X[n - 2][:N_P] + c_i * X[n - 1][:N_P] + c_j * X[n][:N_P]
-            w = 1.0 / (p.accel_std_m_s2 ** 2 + p.meas_std_m ** 2 * (c_h ** 2 + c_i ** 2 + c_j ** 2))
-            total += min(float(np.nansum(a * a)) * w, cap)
-        prev_break = brk
-    return total
 
 
 def chosen_joints(seq: Sequence[FrameCandidates], index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

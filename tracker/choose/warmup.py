@@ -15,8 +15,7 @@ from tracker.choose.body_model import ONLINE_L_WINDOW, narrowed, reach, scale_wi
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
 from tracker.choose.scale import noise_matched_params
-from tracker.choose.scale_modes import smallest_supported_L
-from tracker.choose.viterbi import choose_offline, choose_offline_cost
+from tracker.choose.viterbi import OfflinePath, choose_offline, smallest_supported_L
 from tracker.geometry.skeleton import Proportions
 from tracker.measure.measurement import Measurement
 from tracker.measure.neck import (
@@ -96,7 +95,7 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
     if L_ref is None:
         # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
         # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
-        L0 = smallest_supported_L(cands, tp) if primary_mode else choose_offline_cost(cands, tp)[2]
+        L0 = smallest_supported_L(cands, tp) if primary_mode else OfflinePath(cands, tp).choose()[2]
         L_ref = float(L0) if np.isfinite(L0) else None
     # without the width the L range stays whole: on 30 frames the scale is often wrong (no proportion
     # search), and a narrowed range then leaves the tracker nothing in its gate (measured: it coasts

@@ -262,7 +262,7 @@ class ReviewConfig:
 
     uncertain_margin : a frame is uncertain when the best path through a pose distinct from
         the offline choice costs less than this much more than the chosen path (-2 ln of a
-        likelihood ratio, ``viterbi.choice_margins``' units).
+        likelihood ratio, ``viterbi.RunnerUps.margin``'s units).
     uncertain_distance_m : distinct = some joint more than this far from the choice, metres.
     """
 

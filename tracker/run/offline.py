@@ -64,7 +64,7 @@ class OfflineTrack:
     index : (T,) chosen candidate per frame (-1: none) into ``candidates`` (recomputed with
     ``proportions``). joints : the chosen joints; smoothed : after RTS smoothing and refinement.
     L : median L of the choice (None: no frame chose a candidate with an L). margin : (T,)
-    :func:`viterbi.choice_margins`. neck_offset_m : the eye-to-N offset the pass used.
+    :func:`viterbi.runner_ups`' margin. neck_offset_m : the eye-to-N offset the pass used.
     runner_ups : each frame's runner-up, a candidate more than ``review.uncertain_distance_m``
     from the choice (:func:`viterbi.runner_ups`; None when not computed). source : per frame how
     a frame without its own choice got its estimate: ``"fallback-wide"``, ``"bridged"``,
@@ -151,7 +151,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
     def review_of(cands=cands, idx=idx) -> tuple:
         mm = path.min_marginals(ref, extra_unary=extra)
-        return (runner_ups(cands, idx, mm).margin,                  # = choice_margins(...)
+        return (runner_ups(cands, idx, mm).margin,                  # the runner-ups' margins
                 runner_ups(cands, idx, mm, distinct_m=cfg.review.uncertain_distance_m))
 
     # a child computes them while this one smooths and refines (a failure here: the object's end stops it)

@@ -38,7 +38,7 @@ class RunResult:
     interrupted: bool = False
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
-    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
+    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.runner_ups' margin)
     runner_ups: RunnerUps | None = None  # each frame's runner-up of the offline choice (viterbi.runner_ups)
     uncertain: np.ndarray | None = None  # (T,) bool: the runner-up came within review.uncertain_margin
     views: tuple[str, ...] = ()                # the views read, in the order of keypoints_px
