@@ -33,9 +33,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_common import REAL_CONFIG, SHARED, machine, round_floats  # noqa: E402
 from semireal import rigs  # noqa: E402
 
-from tracker.choose.online_bones import BoneLengths  # noqa: E402
 from tracker.choose.online_fit import OnlineFit  # noqa: E402
-from tracker.choose.online_refine import ONLINE_BONE_REL_STD  # noqa: E402
+from tracker.choose.online_refine import ONLINE_BONE_REL_STD, BoneLengths  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
 from tracker.run import fit_setup  # noqa: E402
 from tracker.run import pipeline, summary  # noqa: E402

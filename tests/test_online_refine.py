@@ -1,5 +1,5 @@
-"""The online tracker's anisotropic update and learned bones (choose/online_noise, online_bones,
-online_refine; issue 12): geometry of the covariances, the bone projection, causality, accuracy."""
+"""The online tracker's anisotropic update and learned bones (choose/online_refine;
+issue 12): geometry of the covariances, the bone projection, causality, accuracy."""
 
 from __future__ import annotations
 
@@ -13,9 +13,15 @@ from hypothesis import strategies as st
 from oracles import project_bones_numpy
 
 from tracker.choose.bone_gn_kernel import bone_gn
-from tracker.choose.online_bones import MIN_SAMPLES, BoneLengths, lateral_lengths
-from tracker.choose.online_noise import joint_covariances
-from tracker.choose.online_refine import GN_STEPS, OnlineUpdate, project_bones
+from tracker.choose.online_refine import (
+    GN_STEPS,
+    MIN_SAMPLES,
+    BoneLengths,
+    OnlineUpdate,
+    joint_covariances,
+    lateral_lengths,
+    project_bones,
+)
 from tracker.geometry.camera import Camera
 from tracker.geometry.skeleton import BONES
 from tracker.io.config import load_config
@@ -259,7 +265,7 @@ def test_online_estimate_uses_no_future_frame(noisy_narrow):
 @given(st.integers(0, 2**32 - 1), st.integers(1, 300), st.sampled_from([0.0, 10.0, 25.0, 50.0, 90.0, 100.0]),
        st.floats(0.0, 0.9))
 def test_nan_percentile_columns_is_numpys_nanpercentile(seed, n, q, nan_frac):
-    from tracker.choose.online_bones import nan_percentile_columns
+    from tracker.choose.online_refine import nan_percentile_columns
 
     rng = np.random.default_rng(seed)
     a = rng.normal(0.3, 0.05, (n, 6))

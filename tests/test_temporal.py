@@ -123,24 +123,25 @@ PARAMS = TrackingParams(fps=FPS, pixel_noise_px=1.2, L_std=0.01)  # matches make
 # ----------------------------------------------------------------------------- filter basics
 def test_filter_shapes_stay_1d_after_partial_and_full_updates():
     truth = arm_track(3)
-    for model, dim in (("cv", 43), ("ca", 64)):
-        p = TrackingParams(fps=FPS, model=model)
-        assert state_dim(p) == dim
-        kf = make_filter(p, truth[0], L_TRUE)
-        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
-        kf.predict()
-        z = np.r_[truth[1].ravel(), L_TRUE]
-        kf_update(kf, z, np.arange(22))
-        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
-        kf.predict()
-        rows = np.r_[0:9, 21]  # right arm + L only
-        kf_update(kf, z[rows], rows)
-        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
-        kf.predict()
-        kf_update(kf, np.zeros(0), np.zeros(0, int))  # nothing measured: posterior = prior
-        assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
-        assert np.allclose(kf.P, kf.P.T)
-        assert np.abs(kf.x[:21] - truth[2].ravel()).max() < 0.05
+    p = TrackingParams(fps=FPS)
+    assert state_dim(with_L=False) == 42 and make_filter(p, truth[0], with_L=False).x.shape == (42,)
+    dim = 43
+    assert state_dim() == dim
+    kf = make_filter(p, truth[0], L_TRUE)
+    assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+    kf.predict()
+    z = np.r_[truth[1].ravel(), L_TRUE]
+    kf_update(kf, z, np.arange(22))
+    assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+    kf.predict()
+    rows = np.r_[0:9, 21]  # right arm + L only
+    kf_update(kf, z[rows], rows)
+    assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+    kf.predict()
+    kf_update(kf, np.zeros(0), np.zeros(0, int))  # nothing measured: posterior = prior
+    assert kf.x.shape == (dim,) and kf.P.shape == (dim, dim)
+    assert np.allclose(kf.P, kf.P.T)
+    assert np.abs(kf.x[:21] - truth[2].ravel()).max() < 0.05
 
 
 def test_partial_update_leaves_unmeasured_joints_to_the_prediction():
@@ -157,22 +158,21 @@ def test_partial_update_leaves_unmeasured_joints_to_the_prediction():
 
 def test_score_candidates_matches_hand_computation():
     p = TrackingParams(fps=30.0, pixel_noise_px=1.0, focal_px=1000.0, depth_m=1.0, chain_gain=1.0, L_std=0.1)
-    mean = np.zeros(22)
-    cov = np.eye(22) * 1e-6     # + R = 1e-6 (meas_std 1 mm): S = 2e-6 I on the joints
-    cov[21, 21] = 0.0
+    kf = make_filter(p, np.zeros((7, 3)), 0.0)
+    kf.x, kf.P = np.zeros(43), np.zeros((43, 43))
+    kf.P[:21, :21] = np.eye(21) * 1e-6     # H P H^T + R = 1e-6 + 1e-6 (meas_std 1 mm): S = 2e-6 I on the joints
     joints = np.zeros((2, 7, 3))
     joints[1, 1] = [0.002, 0.0, 0.0]   # 2 mm off on one coordinate
     c = FrameCandidates(0, joints, np.array([0.0, 0.1]), np.array([0.0, 0.01]), np.array([True, False]),
                         ("a", "b"), ((), ("x",)), np.array([0.0, 2.0]), "chain4")
-    cost = score_candidates(mean, cov, c, p)
+    cost, d2, dof = score_candidates(kf, c, p)
+    assert list(dof) == [22, 22] and d2[0] == 0.0
     logdet = 21 * np.log(2 * np.pi * 2e-6) + np.log(2 * np.pi * 0.01)
     assert cost[0] == pytest.approx(logdet, rel=1e-9)
     d2 = 0.002 ** 2 / 2e-6 + 0.1 ** 2 / 0.01
     unary = (0.01 / 0.01) ** 2 + (2.0 / 1.0) ** 2 + 9.0
     assert cost[1] == pytest.approx(logdet + d2 + unary, rel=1e-9)
     assert unary_costs(c, p)[1] == pytest.approx(unary)
-    with pytest.raises(InputError, match="pred_mean"):
-        score_candidates(np.zeros(21), cov, c, p)
 
 
 def test_params_validation_names_the_field():
@@ -180,8 +180,8 @@ def test_params_validation_names_the_field():
         TrackingParams(fps=0.0)
     with pytest.raises(ConfigError, match="tracking.gate_chi2"):
         TrackingParams(fps=30.0, gate_chi2=11.34)
-    with pytest.raises(ConfigError, match="tracking.model"):
-        TrackingParams(fps=30.0, model="imm")
+    with pytest.raises(ConfigError, match="tracking.max_gap_frames"):
+        TrackingParams(fps=30.0, max_gap_frames=-1)
 
 
 # ----------------------------------------------------------------------------- branch choice
@@ -356,23 +356,18 @@ def _noisy_track(T, noise, seed, speed=1.0):
     return truth, truth + rng.normal(0, noise, truth.shape)
 
 
-def test_cv_vs_ca_model_choice():
-    """Filtered (online) error of both models on arm-like motion at 60 fps with 1 cm noise,
-    at two speeds: the default model must be the better one on both."""
-    res = {}
-    for model in ("cv", "ca"):
-        p = TrackingParams(fps=FPS, model=model, pixel_noise_px=1.1)   # meas_std ~ 1 cm
-        errs = []
-        for seed, speed in ((0, 1.0), (1, 2.0)):
-            truth, meas = _noisy_track(240, 0.01, seed, speed)
-            Xs, _, _ = filter_track(meas, np.ones(240, bool), p)
-            pos = Xs[:, :21].reshape(-1, 7, 3)
-            errs.append(np.sqrt(np.mean((pos[20:] - truth[20:]) ** 2)))
-        res[model] = errs
-    winner = "cv" if sum(res["cv"]) < sum(res["ca"]) else "ca"
-    assert TrackingParams(fps=FPS).model == winner, res
-    raw = 0.01
-    assert max(res[winner]) < raw          # filtering helps at all
+def test_filter_beats_the_raw_noise():
+    """Filtered (online) error of the constant-velocity model on arm-like motion at 60 fps with
+    1 cm noise, at two speeds: below the raw 1 cm on both (filtering helps at all; the constant-
+    acceleration model it was once compared with was removed, issue 28)."""
+    p = TrackingParams(fps=FPS, pixel_noise_px=1.1)   # meas_std ~ 1 cm
+    errs = []
+    for seed, speed in ((0, 1.0), (1, 2.0)):
+        truth, meas = _noisy_track(240, 0.01, seed, speed)
+        Xs, _, _ = filter_track(meas, np.ones(240, bool), p)
+        pos = Xs[:, :21].reshape(-1, 7, 3)
+        errs.append(np.sqrt(np.mean((pos[20:] - truth[20:]) ** 2)))
+    assert max(errs) < 0.01, errs
 
 
 def _gappy_track():

@@ -8,19 +8,16 @@ Pure: numpy + filterpy, no IO, no rerun, no cv2.
 State layout (written once, used everywhere in the temporal stage)
 -------------------------------------------------------------------
 The 7 joints in ``skeleton.JOINT_NAMES`` order, flattened joint-major: coordinate ``c`` of
-joint ``j`` is ``p[3 j + c]`` (world metres). With ``model="cv"`` (constant velocity) the
-state is ``x = [p (21), v (21), L]`` (dim 43); with ``model="ca"`` (constant acceleration)
-``x = [p (21), v (21), a (21), L]`` (dim 64). ``L`` (body scale, height / 180 cm) is a
+joint ``j`` is ``p[3 j + c]`` (world metres). The motion model is constant velocity: the
+state is ``x = [p (21), v (21), L]`` (dim 43). ``L`` (body scale, height / 180 cm) is a
 constant: one person's size, with a tiny random-walk process noise. The measurement space
 is ``z = [p (21), L]`` (22); a candidate that leaves joints NaN measures only its finite
 rows (H has rows only for the estimated joints).
 
 Noise models (per coordinate, ``dt = 1 / fps``)
 -----------------------------------------------
-- CV process noise, discrete white-noise acceleration of std ``accel_std_m_s2``:
+- Process noise, discrete white-noise acceleration of std ``accel_std_m_s2``:
   ``Q = sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]`` (``Q_discrete_white_noise(dim=2)``).
-- CA process noise, white acceleration increments of std ``jerk_std_m_s3 * dt`` per step:
-  ``Q = (sigma_j dt)^2 [[dt^4/4, dt^3/2, dt^2/2], [dt^3/2, dt^2, dt], [dt^2/2, dt, 1]]``.
 - L: ``Q_L = L_drift_std^2 dt`` (L_drift_std per sqrt(second)).
 - Measurement noise of a candidate joint: a pixel error ``sigma_px`` at depth ``Z`` with
   focal ``f`` moves a point by ``sigma_px Z / f`` across the ray; the chain propagates it
@@ -49,13 +46,12 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
-from tracker.errors import ConfigError, InputError
+from tracker.errors import ConfigError
 from tracker.types import FrameCandidates
 
 N_J = 7
 N_P = 3 * N_J   # 21 position coordinates
 N_Z = N_P + 1   # measurement space: positions + L
-MODELS = ("cv", "ca")
 
 
 # ============================================================================ parameters
@@ -66,14 +62,13 @@ class TrackingParams:
     fps : frames per second (dt = 1 / fps).
     pixel_noise_px, focal_px, depth_m : detection noise (1-sigma, pixels), focal length (px) and
         typical subject depth (m); with ``chain_gain`` they give the measurement noise in metres.
-    accel_std_m_s2 : CV process noise (joint acceleration std). jerk_std_m_s3 : CA process noise.
+    accel_std_m_s2 : process noise (joint acceleration std).
     gate_chi2 : gate probability in (0, 1): threshold ``chi2.ppf(gate_chi2, m)`` on d2.
     max_gap_frames : longest run of coasting frames before the track is dropped and re-initialised.
     startup_frames : minimum number of frames a bank of hypotheses runs before the tracker
         locks on the lowest cumulative cost; it keeps running (up to ``startup_max_frames``)
         while the best leads the next distinct hypothesis by less than ``lock_margin``
         (a log-likelihood ratio: 20 = e^10 : 1).
-    model : ``"cv"`` or ``"ca"`` (see tests/test_temporal.py::test_cv_vs_ca for the choice).
     chain_gain : inflation from the lateral pixel error to the chain's 3D error.
     L_std : 1-sigma of a candidate's L. L_drift_std : random walk of L per sqrt(s).
     residual_std_m : scale of the closing residual in the cost.
@@ -94,8 +89,6 @@ class TrackingParams:
     startup_frames: int = 5
     startup_max_frames: int = 30
     lock_margin: float = 20.0
-    model: str = "cv"
-    jerk_std_m_s3: float = 400.0
     chain_gain: float = 3.0
     L_std: float = 0.02
     L_drift_std: float = 1e-3
@@ -108,7 +101,7 @@ class TrackingParams:
     velocity_std_m_s: float = 2.0
 
     def __post_init__(self) -> None:
-        pos = ("fps", "pixel_noise_px", "focal_px", "depth_m", "accel_std_m_s2", "jerk_std_m_s3", "chain_gain",
+        pos = ("fps", "pixel_noise_px", "focal_px", "depth_m", "accel_std_m_s2", "chain_gain",
                "L_std", "residual_std_m", "init_velocity_std_m_s", "velocity_std_m_s")
         for name in pos:
             v = getattr(self, name)
@@ -128,8 +121,6 @@ class TrackingParams:
         if self.startup_max_frames < self.startup_frames:
             raise ConfigError(f"must be >= startup_frames ({self.startup_frames}), got {self.startup_max_frames}",
                               field="tracking.startup_max_frames")
-        if self.model not in MODELS:
-            raise ConfigError(f"must be one of {MODELS}, got {self.model!r}", field="tracking.model")
 
     @property
     def dt_s(self) -> float:
@@ -156,27 +147,16 @@ def _gate_table(prob: float, max_dof: int) -> np.ndarray:
 
 
 # ============================================================================ filter building
-def _n_derivs(model: str) -> int:
-    return 2 if model == "cv" else 3
-
-
-def state_dim(params: TrackingParams, with_L: bool = True) -> int:
-    """43 for CV, 64 for CA (one less without L)."""
-    return N_P * _n_derivs(params.model) + (1 if with_L else 0)
+def state_dim(with_L: bool = True) -> int:
+    """43 (42 without L): positions, velocities and L."""
+    return 2 * N_P + (1 if with_L else 0)
 
 
 def _F_Q(params: TrackingParams, with_L: bool) -> tuple[np.ndarray, np.ndarray]:
     """Transition F and process noise Q over one frame, in the module's state layout."""
     dt = params.dt_s
-    nd = _n_derivs(params.model)
-    if nd == 2:
-        f1 = np.array([[1.0, dt], [0.0, 1.0]])
-        q = Q_discrete_white_noise(dim=2, dt=dt, var=params.accel_std_m_s2 ** 2, block_size=N_P, order_by_dim=False)
-    else:
-        f1 = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-        q = Q_discrete_white_noise(dim=3, dt=dt, var=(params.jerk_std_m_s3 * dt) ** 2, block_size=N_P,
-                                   order_by_dim=False)
-    F = np.kron(f1, np.eye(N_P))   # [p, v(, a)] blocks of 21
+    q = Q_discrete_white_noise(dim=2, dt=dt, var=params.accel_std_m_s2 ** 2, block_size=N_P, order_by_dim=False)
+    F = np.kron(np.array([[1.0, dt], [0.0, 1.0]]), np.eye(N_P))   # [p, v] blocks of 21
     if not with_L:
         return F, q
     n = F.shape[0] + 1
@@ -204,7 +184,7 @@ def make_filter(params: TrackingParams, joints0: np.ndarray, L0: float = np.nan,
     The state ``kf.x`` is 1-D (dim_x,), ``kf.P`` (dim_x, dim_x); update it only with
     :func:`kf_update`, which keeps those shapes (the filterpy 2.0 H-argument bug).
     """
-    dim_x = state_dim(params, with_L)
+    dim_x = state_dim(with_L)
     kf = KalmanFilter(dim_x=dim_x, dim_z=N_Z if with_L else N_P)
     kf.F, kf.Q = _F_Q(params, with_L)
     kf.H = _H_full(dim_x, with_L)
@@ -218,8 +198,6 @@ def make_filter(params: TrackingParams, joints0: np.ndarray, L0: float = np.nan,
     var = np.zeros(dim_x)
     var[:N_P] = np.where(seen, params.meas_std_m ** 2, 100.0)
     var[N_P:2 * N_P] = params.init_velocity_std_m_s ** 2
-    if _n_derivs(params.model) == 3:
-        var[2 * N_P:3 * N_P] = (params.init_velocity_std_m_s * params.fps / 4.0) ** 2
     if with_L:
         if np.isfinite(L0):
             x[-1], var[-1] = L0, params.L_std ** 2
@@ -232,11 +210,11 @@ def make_filter(params: TrackingParams, joints0: np.ndarray, L0: float = np.nan,
     return kf
 
 
-def kf_update(kf: KalmanFilter, z: np.ndarray, rows: np.ndarray) -> None:
+def kf_update(kf: KalmanFilter, z: np.ndarray, rows: np.ndarray, R_full: np.ndarray | None = None) -> None:
     """Partial update on the measurement rows ``rows`` (indices into [p (21), L]).
 
     z : (m,) values of those rows. Builds H (m, dim_x) and R (m, m) from the filter's full
-    ``kf.H`` / ``kf.R`` and passes z shaped like ``kf.x`` (1-D here): filterpy 2.0 does not
+    ``kf.H`` and ``R_full`` (22, 22) (None: ``kf.R``) and passes z shaped like ``kf.x`` (1-D here): filterpy 2.0 does not
     reshape z when H is given, and a column z against a 1-D x would broadcast to (m, m).
     """
     rows = np.asarray(rows, dtype=int)
@@ -244,7 +222,7 @@ def kf_update(kf: KalmanFilter, z: np.ndarray, rows: np.ndarray) -> None:
         kf.update(None)
         return
     H = kf.H[rows]
-    R = kf.R[np.ix_(rows, rows)]
+    R = (kf.R if R_full is None else R_full)[np.ix_(rows, rows)]
     zz = np.asarray(z, dtype=np.float64).reshape(-1) if kf.x.ndim == 1 else np.asarray(z).reshape(-1, 1)
     kf.update(zz, R=R, H=H)
 
@@ -316,30 +294,14 @@ def _R_diag(params: TrackingParams) -> np.ndarray:
     return r
 
 
-def score_candidates(pred_mean: np.ndarray, pred_cov: np.ndarray, cands: FrameCandidates,
-                     params: TrackingParams) -> np.ndarray:
-    """Cost (K,) of every candidate of a frame against a prediction; lower is better.
+def score_candidates(kf: KalmanFilter, cands: FrameCandidates, params: TrackingParams
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every candidate of a frame against the filter's prediction (``H x``, ``H P H^T``; predict done).
 
-    Parameters
-    ----------
-    pred_mean : (22,) predicted [joints (7 x 3 flattened joint-major, world metres), L].
-    pred_cov : (22, 22) its covariance ``H P H^T`` (the measurement noise R is added here).
-    cands : the frame's candidates.
-
-    Returns
-    -------
-    (K,) ``d2 + log det(2 pi S) + unary``; see the module docstring. Candidates with no
-    joint in common with the prediction get ``+inf``. Gating is separate (``TrackingParams.gate``).
+    Returns cost (K,) ``d2 + log det(2 pi S) + unary`` (see the module docstring; lower is better,
+    ``+inf`` for a candidate with no joint in common with the prediction), d2 (K,) and dof (K,) the
+    measured dimensions (gating is separate: ``TrackingParams.gate``).
     """
-    pm = np.asarray(pred_mean, dtype=np.float64)
-    pc = np.asarray(pred_cov, dtype=np.float64)
-    if pm.shape != (N_Z,) or pc.shape != (N_Z, N_Z):
-        raise InputError(f"pred_mean must be (22,) and pred_cov (22, 22), got {pm.shape} and {pc.shape}")
-    d2, logdet, dof = _mahalanobis_terms(pm, pc, _cand_z(cands), _R_diag(params))
-    cost = d2 + logdet + unary_costs(cands, params)
-    return np.where(dof > 0, cost, np.inf)
-
-
-def _prior(kf: KalmanFilter) -> tuple[np.ndarray, np.ndarray]:
     H = kf.H
-    return H @ kf.x.reshape(-1), H @ kf.P @ H.T
+    d2, logdet, dof = _mahalanobis_terms(H @ kf.x.reshape(-1), H @ kf.P @ H.T, _cand_z(cands), _R_diag(params))
+    return np.where(dof > 0, d2 + logdet + unary_costs(cands, params), np.inf), d2, dof

@@ -22,12 +22,10 @@ from tracker.choose.kalman import (
     N_Z,
     TrackingParams,
     _cand_z,
-    _mahalanobis_terms,
-    _prior,
-    _R_diag,
     kf_update,
     make_filter,
     nan_to_zero,
+    score_candidates,
     unary_costs,
 )
 from tracker.types import Choice, FrameCandidates
@@ -145,9 +143,7 @@ class OnlineTracker:
         """Predict has been done. Returns (index or -1, d2, cost) of the cheapest gated candidate."""
         if len(cands) == 0:
             return -1, np.nan, np.inf
-        pm, pc = _prior(kf)
-        d2, logdet, dof = _mahalanobis_terms(pm, pc, _cand_z(cands), _R_diag(self.params))
-        cost = d2 + logdet + unary_costs(cands, self.params)
+        cost, d2, dof = score_candidates(kf, cands, self.params)
         if self._extra is not None:
             cost = cost + nan_to_zero(self._extra)
         inside = (dof > 0) & (d2 <= self.params.gate(dof))
@@ -169,20 +165,12 @@ class OnlineTracker:
         where the candidate is NaN (see :meth:`step`)."""
         joints = np.asarray(cands.joints[k], float)
         cov = np.asarray(update.noise(joints), float)
-        z = np.empty(N_Z)   # _cand_z(cands)[k]
-        z[:N_P] = joints.reshape(N_P)
-        z[N_P] = float(cands.L[k])
-        finite = np.isfinite(z)
+        z = np.r_[joints.reshape(N_P), float(cands.L[k])]   # _cand_z(cands)[k]
         R = np.zeros((N_Z, N_Z))
         R[_BLOCK_ROWS, _BLOCK_COLS] = cov.reshape(-1)   # the joints' (3, 3) blocks on the diagonal
         R[-1, -1] = kf.R[-1, -1]
-        if finite.all():   # every row: the same values without the fancy-index copies
-            zz, R_rows, H_rows = z, R, kf.H
-        else:
-            rows = np.flatnonzero(finite)
-            zz, R_rows, H_rows = z[rows], R[np.ix_(rows, rows)], kf.H[rows]
-        zz = zz if kf.x.ndim == 1 else zz.reshape(-1, 1)
-        kf.update(zz, R=R_rows, H=H_rows)
+        rows = np.flatnonzero(np.isfinite(z))
+        kf_update(kf, z[rows], rows, R)
         post = kf.x.reshape(-1)[:N_P].reshape(N_J, 3).copy()
         post[~np.isfinite(joints).all(axis=1)] = np.nan
         return np.asarray(update.constrain(post, kf.P[:N_P, :N_P]), float)

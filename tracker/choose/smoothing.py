@@ -30,7 +30,7 @@ def filter_track(joints: np.ndarray, valid: np.ndarray, params: TrackingParams
     if J.ndim != 3 or J.shape[1:] != (N_J, 3) or v.shape != (J.shape[0],):
         raise InputError(f"joints must be (T, 7, 3) and valid (T,), got {J.shape} and {v.shape}")
     T = J.shape[0]
-    dim_x = state_dim(params, with_L=False)
+    dim_x = state_dim(with_L=False)
     Xs, Ps = np.zeros((T, dim_x)), np.zeros((T, dim_x, dim_x))
     started = np.zeros(T, dtype=bool)
     kf = None
@@ -61,22 +61,15 @@ def smooth_track(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) 
     segments, and frames outside every segment (before the first / after the last valid
     frame, inside long gaps) are NaN, as are joints never measured in a segment.
     """
-    return _smooth(joints, valid, params)[0]
+    return smooth_track_std(joints, valid, params)[0]
 
 
 def smooth_track_std(joints: np.ndarray, valid: np.ndarray, params: TrackingParams
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`smooth_track`'s joints (T, 7, 3), the same to the bit, and their 1-sigma (T, 7).
-
-    sigma : per frame and joint, metres, the square root of the mean of the joint's three position
-    variances in the RTS-smoothed covariance: the filter's noise model's own uncertainty (it grows
-    across predict-only gaps), not a measured error. NaN where the joint is NaN.
-    """
-    return _smooth(joints, valid, params)
-
-
-def _smooth(joints: np.ndarray, valid: np.ndarray, params: TrackingParams) -> tuple[np.ndarray, np.ndarray]:
-    """The smoothed joints (T, 7, 3) and their 1-sigma (T, 7) (:func:`smooth_track_std`)."""
+    """:func:`smooth_track`'s joints (T, 7, 3) and their 1-sigma (T, 7): per frame and joint, metres,
+    the square root of the mean of the joint's three position variances in the RTS-smoothed
+    covariance (the noise model's own uncertainty, growing across gaps, not a measured error); NaN
+    where the joint is NaN."""
     J = np.asarray(joints, dtype=np.float64)
     v = np.asarray(valid, dtype=bool)
     if J.ndim != 3 or J.shape[1:] != (N_J, 3) or v.shape != (J.shape[0],):
