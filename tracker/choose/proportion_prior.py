@@ -8,33 +8,9 @@ given body size, so the two log ratios share the shoulder width's variance (corr
 all three are equal). Its cost is the squared Mahalanobis distance (``-2 ln`` of the density up
 to a constant), in the units of the calibration's data term.
 
-Where the figures come from:
-
-- *Anatomy* (Drillis & Contini 1966, as tabulated in D. A. Winter, "Biomechanics and Motor
-  Control of Human Movement", Wiley, segment lengths as fractions of stature H): upper arm
-  0.186 H, forearm 0.146 H, shoulder width 0.259 H, i.e. forearm / shoulder 0.564 and upper arm /
-  shoulder 0.718. (These fractions are the widely tabulated ones; they were not re-read from the
-  book in this session.)
-- *Population spread of one bone*: R. L. Huston, "Principles of Biomechanics" (CRC Press 2009),
-  as tabulated in the University of Rhode Island's BME 207 "Anthropometric Data" sheet (2016):
-  male upper arm length 5th / 50th / 95th percentile 0.333 / 0.361 / 0.389 m, i.e. 1-sigma
-  0.017 m = 4.7 % (95th - 5th over 3.29 sigma); lower arm + hand 0.451 / 0.483 / 0.517 m, 4.2 %.
-  The 2012 US Army survey (ANSUR II; C. C. Gordon et al., NATICK/TR-15/007, 2014) has the same
-  kind of table for biacromial breadth; its figures were not read here.
-- *Keypoints, own measurement*: the shared recording's 4-camera reference triangulation of
-  OpenPose BODY_25B keypoints (``../shared/data/pose2sim-balancing``, Pose2Sim): median bones
-  forearm 25.62, upper arm 27.92, shoulder width 33.25 cm (benchmarks/README.md, "What one view
-  allows"), i.e. ratios 0.771 and 0.840. A detector's shoulder keypoint sits near the
-  glenohumeral centre or inside it, well medial of the acromion that the anatomical shoulder
-  width spans, so the keypoint ratios are larger than the anatomical ones.
-
-The mean is the geometric mean of the anatomical and the measured keypoint ratios (0.66 and
-0.78: one person measured is not a population, and the detectors, models and views differ). The
-spread is widened from the anatomical 4-5 % per bone to 9 % per bone (13 % per ratio) because a
-keypoint is not a landmark: its placement moves by a few centimetres with the view, the
-clothing, the detector and its model (the shared recording's per-camera keypoint errors are
-5-44 px, 1-7 cm at the subject), which on a 25-33 cm bone is another 6-8 %; with it both the
-anatomical and the measured keypoint ratios lie within 1.3 sigma of the mean.
+The mean is the geometric mean of the anatomical ratios (Drillis & Contini via Winter) and the
+shared recording's keypoint ratios; the spread, 9 % per bone, widens the anatomical 4-5 % by the
+keypoints' placement error. Sources and arithmetic: benchmarks/README.md, "Proportion prior".
 Pure: numpy only.
 """
 

@@ -1,23 +1,17 @@
 """Self-calibration of one person's bone proportions and body scale L from the sequence itself.
 
-The paper's proportions (28.26 : 36.9 : 47.52 cm at L = 1) fit anatomy, not a 2D detector's
-keypoints (on the shared real recording the detector's shoulder width is about 0.33 m).
-Two estimators, one per measurement mode:
+The paper's proportions fit anatomy, not a 2D detector's keypoints; one estimator per mode:
 
-- ``all-views``: joints seen in two or more views are triangulated; the bone lengths are
-  measured directly, median over frames (:func:`estimate_proportions_from_points`).
-- ``primary``: only the primary view's rays and the wrist (and N) depths may inform the
-  estimate. For the right proportions the true branch closes the chain at the same L in
-  every frame, while wrong proportions make the closing L of the true branch wander with the
-  pose; so the search picks the two free ratios (forearm / shoulder width, upper arm /
-  shoulder width; L is absorbed by the solver) that let the most frames agree on one L
+- ``all-views``: the bone lengths of the triangulated joints, median over frames
+  (:func:`estimate_proportions_from_points`);
+- ``primary``: the two free ratios (forearm / shoulder width, upper arm / shoulder width) that let
+  the most frames close the chain at one L, from the primary view's rays and the wrist depths
   (:func:`estimate_proportions_from_chains`).
 
-Scale convention: a length is ``L * m``; only the product is observable. Unless a height is
-given, the estimate keeps the total chain length ``2 forearm + 2 upper arm + shoulder width``
-of the reference proportions, so L stays comparable with the reference's L.
-Both return a :class:`ProportionsReport` (see :func:`format_report`) that the pipeline prints or logs.
-Pure: numpy (and a numba loop, ``agreement_kernel``), the solver is passed in.
+A length is ``L * m``; unless a height is given, the estimate keeps the reference proportions'
+chain total ``2 forearm + 2 upper arm + shoulder width``, so L stays comparable with the reference's.
+Both return a :class:`ProportionsReport` (:func:`format_report`). Pure: numpy and a numba loop
+(``agreement_kernel``); the solver is passed in.
 """
 
 from __future__ import annotations
@@ -149,36 +143,21 @@ def estimate_proportions_from_points(joints: np.ndarray, *, reference: Proportio
                                      ) -> ProportionsReport:
     """Bone proportions and L from triangulated joints (``all-views`` mode).
 
-    Parameters
-    ----------
-    joints : (T, 7, 3) world metres; NaN = joint not triangulated in that frame.
-    reference : the defaults, for the report and the scale convention (module docstring).
-    height_cm : the person's height if known (then L = height / 180 and m = length / L).
-    min_frames : fewest samples a bone needs.
-    prior : the keypoint skeleton's prior (``tracker.choose.proportion_prior``): the ratios are then
-        the MAP of the measured log ratios (their standard error from each bone's robust spread
-        over ``n / frames_per_sample`` samples: consecutive frames are not independent) and the
-        prior; the measured chain total sets the scale. The prior's median ratios are kept instead
-        when fewer than ``min_identify_frames`` frames have every bone, or when the MAP is more than
-        ``prior.max_sigma`` from the prior while the data's standard error exceeds half the
-        prior's (weak evidence). None: the measured medians, as they are.
-    scale_prior : a prior on L (``tracker.choose.scale_prior``): L is then the MAP of the measured
-        chain total's L (1-sigma :func:`scale_prior.points_L_log_std` of the bones' spread: the
-        inflation of bones by a narrow rig's depth errors is what it bounds) and the prior; the
-        proportions (cm at L = 1) are the measured ones either way. Ignored with ``height_cm``.
+    joints : (T, 7, 3) world metres, NaN = not triangulated. reference : the defaults (report, scale
+    convention). height_cm : the person's height if known (L = height / 180). min_frames : fewest
+    samples a bone needs. prior : the keypoint skeleton's ``ProportionPrior``: the ratios are the MAP
+    of the measured log ratios (standard error from each bone's robust spread over ``n /
+    frames_per_sample`` samples) and the prior, at the measured chain total; the prior's median is
+    kept below ``min_identify_frames`` frames with every bone, or when the MAP is more than
+    ``prior.max_sigma`` away on weak evidence. None: the measured medians. scale_prior : a
+    ``ScalePrior`` on L: L is the MAP of the measured chain total's L (1-sigma
+    ``scale_prior.points_L_log_std``) and the prior (ignored with ``height_cm``).
 
-    Returns
-    -------
-    ProportionsReport, ``method`` "points": ``n_frames`` the frames with every bone measured;
-    ``spread`` per bone ``median_m`` (pooled left and right), ``robust_std_m`` (1.4826 MAD),
-    ``iqr_m``, ``n`` samples and ``asymmetry`` (median right / median left - 1; NaN for the
-    shoulder width); ``bone_rel_spread``. With a prior also ``identified``, ``reason``,
-    ``prior_sigma`` (the measured ratios') and ``map_sigma``; with a scale prior ``L_data``,
-    ``L_data_log_std`` and ``L_prior_sigma``.
-
-    Raises
-    ------
-    InputError : bad shape, or a bone with fewer than ``min_frames`` samples.
+    Returns a ``ProportionsReport``, method "points": ``n_frames`` the frames with every bone;
+    ``spread`` per bone ``median_m``, ``robust_std_m`` (1.4826 MAD), ``iqr_m``, ``n``, ``asymmetry``
+    (right / left median - 1, NaN for the shoulder width); ``bone_rel_spread``; with a prior
+    ``identified``, ``reason``, ``prior_sigma``, ``map_sigma``; with a scale prior ``L_data``,
+    ``L_data_log_std``, ``L_prior_sigma``. InputError: bad shape, or a bone below ``min_frames``.
     """
     bl = bone_lengths(joints)
     med, spread = [], {}
@@ -487,48 +466,32 @@ def estimate_proportions_from_chains(solve_fn: Callable, frames_inputs: Sequence
                                      map_of: Callable | None = None) -> ProportionsReport:
     """Bone proportions and L from the primary view's chains (``primary`` mode).
 
-    Parameters
-    ----------
-    solve_fn : ``chain_solver.solve_chain``-like: ``solve_fn(end_a (F, 3), end_b (F, 3),
-        origins (F, 4, 3), directions (F, 4, 3), bone_m (5,), L_range) -> roots`` with
-        ``roots.L`` (F, B, R) NaN-padded (and optionally ``n_roots``, ``best_L``,
-        ``best_residual`` (F, B)).
-    frames_inputs : per frame ``(end_a (3,), end_b (3,), origins (4, 3), directions (4, 3))``:
-        the measured wrists (world metres) and the primary view's rays of RElbow, RShoulder,
-        LShoulder, LElbow. Frames with any NaN are skipped; at most ``max_frames`` frames,
-        evenly spaced, are used.
-    defaults : reference proportions (start of the search, scale convention, report).
-    height_range : the L range searched is this range widened by 15 % on both sides.
-    ratio_span : the ratios forearm / shoulder and upper arm / shoulder are searched within
-        [1 / span, span] times the defaults' on a log grid of ``grid`` x ``grid`` points, scored
-        with a tolerance of 4 L_rel_std (wide basins); from each of the ``n_starts`` best,
-        ``levels`` successively halved 5 x 5 grids with the tolerance annealed to L_rel_std.
-    L_rel_std : relative spread of a frame's closing L at the right proportions (from noise).
-    cap : a frame whose nearest closing L is more than sqrt(cap) L_rel_std away counts as cap.
-    near_miss_m : closest approaches below this count as roots (see ``_frame_L_candidates``).
-    prior : the keypoint skeleton's prior (``tracker.choose.proportion_prior``). The search then
-        minimises the MAP objective ``cost / tau + prior.cost``, with ``tau = max(1, min cost / F)``
-        (the data cost's overdispersion: the detector's bones are not rigid, so its per-frame cost
-        is far above a chi-square's), and the prior's median ratios are kept, with the L their
-        chains agree on, when the data do not identify the proportions:
-        - fewer than ``min_identify_frames`` usable frames;
-        - flat: the data prefer the MAP over the prior's median by less than ``min_evidence``
-          (``(cost(prior) - cost(MAP)) / tau``; 5.99 = chi-square, 2 dof, 95 %);
-        - multi-modal: another start's optimum more than 2 sigma of the prior away is within
-          ``ambiguity`` of the MAP's objective;
-        - far: the MAP is more than ``prior.max_sigma`` from the prior.
-        None: the data cost alone.
-    map_of : ``map_of(fn)``, a context manager giving ``map(items) -> [fn(x) for x in items]``
-        for the search's solves (``run.fork_map.forked_map``: halves in a forked worker; the same
-        result sooner; None: the plain loop).
+    solve_fn : ``chain_solver.solve_chain``-like, ``solve_fn(end_a (F, 3), end_b (F, 3), origins
+    (F, 4, 3), directions (F, 4, 3), bone_m (5,), L_range) -> roots`` with ``roots.L`` (F, B, R)
+    NaN-padded (optionally ``n_roots``, ``best_L``, ``best_residual`` (F, B)). frames_inputs : per
+    frame ``(end_a (3,), end_b (3,), origins (4, 3), directions (4, 3))``, the measured wrists (world
+    metres) and the primary rays of RElbow, RShoulder, LShoulder, LElbow; frames with NaN skipped, at
+    most ``max_frames`` evenly spaced. defaults : the search's start, scale convention and report.
+    height_range : the L range searched, widened by 15 % each side.
 
-    Returns
-    -------
-    ProportionsReport, ``method`` "chains": ``spread`` (``objective`` at the optimum,
-    ``objective_defaults``, ``inlier_fraction``: frames closing within 2 L_rel_std of L, ``ratios``
-    forearm and upper arm / shoulder); with a prior ``identified``, ``reason``, ``prior_sigma``
-    (the MAP's), ``evidence``, ``tau``, ``L_prior``.
-    Raises InputError below 5 usable frames (with a prior: the prior's proportions, L NaN).
+    The search: the two ratios within [1 / ratio_span, ratio_span] times the defaults', on a log
+    grid of ``grid`` x ``grid`` scored at 4 ``L_rel_std``, then from each of the ``n_starts`` best
+    ``levels`` halved 5 x 5 grids, the tolerance annealed to ``L_rel_std`` (a frame's closing-L
+    relative spread). A frame's cost is its nearest closing L's squared distance in ``L_rel_std``,
+    capped at ``cap``; closest approaches below ``near_miss_m`` count as roots.
+
+    prior : a ``ProportionPrior``: the search minimises ``cost / tau + prior.cost`` (``tau = max(1,
+    min cost / F)``, the data cost's overdispersion), and keeps the prior's median ratios (with the
+    L their chains agree on) when the data do not identify the proportions: fewer than
+    ``min_identify_frames`` usable frames; a flat cost (the data prefer the MAP over the prior by
+    less than ``min_evidence``, chi-square 2 dof 95 %); a rival optimum more than 2 prior sigmas
+    away within ``ambiguity``; the MAP beyond ``prior.max_sigma``. map_of : ``map_of(fn)``, a context
+    manager giving a (parallel) ``map`` for the search's solves (None: the plain loop).
+
+    Returns a ``ProportionsReport``, method "chains": ``spread`` (``objective``,
+    ``objective_defaults``, ``inlier_fraction`` within 2 ``L_rel_std``, ``ratios``); with a prior
+    ``identified``, ``reason``, ``prior_sigma``, ``evidence``, ``tau``, ``L_prior``. InputError below
+    5 usable frames (with a prior: the prior's proportions, L NaN).
     """
     total = _chain_total_cm(defaults)
     if prior is not None:

@@ -6,26 +6,11 @@ log-normal: ``log L ~ N(log median_L, log_std^2)``. It bounds what the all-views
 take from triangulated joints whose depth errors inflate every bone (a narrow rig: L 1.5-1.9 on
 the semi-real and synthetic rigs for a true 0.79-0.97).
 
-Where the figures come from:
-
-- *Stature* (the scale of a person): US adults 18-79, estimated standard deviation of height
-  2.85 in (men) and 2.58 in (women) (National Center for Health Statistics, "Weight, Height, and
-  Selected Body Dimensions of Adults, United States 1960-1962", Vital and Health Statistics
-  Series 11, No. 8, 1965), about 4.2 % of the men's and the
-  women's means (about 68 and 63 in); men and women pooled (means 176 and 163 cm, as the CDC
-  reported for 2002, as summarised in the press) spread by sqrt(0.042^2 + 0.038^2) = 5.7 % in
-  log around 170 cm, i.e. L_stature = 170 / 180 = 0.944.
-- *Keypoints against the default skeleton* at the same stature: the shared recording's
-  4-camera reference of OpenPose BODY_25B keypoints (median bones 25.62, 27.92, 33.25 cm:
-  ``proportion_prior.MEASURED_KEYPOINT_RATIOS``) sums to 140.3 cm for a participant of 172 cm,
-  i.e. 0.826 of the default skeleton's 177.84 cm at 180 cm; the synthetic bodies
-  (``tracker.synthetic``) place their keypoints on the default skeleton, 1.0. The median takes
-  their geometric mean (0.909) and the spread half their log gap (0.096): one person and one
-  model are not a population of detectors.
-
-So ``median_L = 0.944 * 0.909 = 0.858`` and ``log_std = sqrt(0.057^2 + 0.096^2) = 0.112``: the
-shared recording's person (0.79) is 0.7 sigma below, the synthetic body of 175 cm (0.972) 1.1
-sigma above, an L of 1.5 is 5 sigma out and 1.9 is 7. Pure: numpy only.
+``median_L = 0.944 * 0.909 = 0.858`` (adult stature 170 cm over 180, times the geometric mean of
+the shared recording's keypoint chain over the default skeleton's, 0.826, and the synthetic
+bodies', 1.0) and ``log_std = sqrt(0.057^2 + 0.096^2) = 0.112`` (stature, and half the two chains'
+log gap). Sources: benchmarks/README.md, "All-views on narrow rigs".
+Pure: numpy only.
 """
 
 from __future__ import annotations
