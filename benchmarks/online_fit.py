@@ -1,11 +1,11 @@
-"""The online sliding-window fit (``experimental.online_fit``, ``choose.online_fit``) on the semi-real rigs.
+"""The online sliding-window fit (``experimental.online_fit``, ``choose.sequence_fit.OnlineFit``) on the semi-real rigs.
 
 Per rig of ``benchmarks/semireal.py`` (same rigs and seeds) and mode, ``pipeline.run`` twice:
 ``experimental.online_fit=off`` (before) and the product setting (``auto``, or ``on`` with ``--force``),
 both with the offline pass. Reports (b) and (c) as median elbow and shoulder error in mm
 (``summary.arm_errors_mm``), (b)/(c), and the tracking stage's ms per frame (``timings["track"]``).
 With ``--variants 'W:I;W:I:A'`` each rig's "before" online track is also replayed through
-:class:`tracker.choose.online_fit.OnlineFit` with window W, I iterations and smoothness gain A
+:class:`tracker.choose.sequence_fit.OnlineFit` with window W, I iterations and smoothness gain A
 (default 1: ``run.fit_setup.FIT_ACCEL_GAIN``), timed per frame (the fit alone), without re-running
 the tracker: the fit does not feed back into the filter, so the replay is what the stream computes
 (up to the warm-up's bone settings, inert in all-views).
@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_common import REAL_CONFIG, SHARED, machine, round_floats  # noqa: E402
 from semireal import rigs  # noqa: E402
 
-from tracker.choose.online_fit import OnlineFit  # noqa: E402
+from tracker.choose.sequence_fit import OnlineFit  # noqa: E402
 from tracker.choose.online_refine import ONLINE_BONE_REL_STD, BoneLengths  # noqa: E402
 from tracker.io.config import load_config  # noqa: E402
 from tracker.run import fit_setup  # noqa: E402

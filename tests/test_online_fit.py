@@ -1,4 +1,4 @@
-"""Tests of tracker.choose.online_fit, the sliding-window fit of the online estimate (its problem and
+"""Tests of tracker.choose.sequence_fit.OnlineFit, the sliding-window fit of the online estimate (its problem and
 solver, ``choose.track_fit``'s: tests/test_track_fit.py)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from test_sequence_fit import BONE6, CAMS, _settings, _unit, pixels, track
 
-from tracker.choose.online_fit import OnlineFit
+from tracker.choose.sequence_fit import OnlineFit
 from tracker.errors import InputError
 
 

@@ -2,7 +2,7 @@
 
 Every least-squares estimate of the track is :func:`fit_window` on some frames: the per-frame
 refinement (``choose.refine``), the sequence fit (``choose.sequence_fit``) and the online sliding
-window (``choose.online_fit``). Parameters: every placed joint of every fitted frame, world metres
+window (``sequence_fit.OnlineFit``). Parameters: every placed joint of every fitted frame, world metres
 (N the shoulders' midpoint where both are placed, not a parameter). Residuals, each in units of its
 own 1-sigma (so the sum of squares is a negative log-likelihood):
 

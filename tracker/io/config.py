@@ -217,7 +217,7 @@ class TrackingConfig:
     ``refine``: the offline pass's final least squares, over the whole sequence
     (``choose.sequence_fit``) or frame by frame (``choose.refine``); "auto": the sequence in
     all-views on a narrow rig, frame by frame elsewhere. ``online_fit``: the online estimate from a
-    sliding-window fit of the past frames (``choose.online_fit``); "auto": where ``refine = auto``
+    sliding-window fit of the past frames (``choose.sequence_fit.OnlineFit``); "auto": where ``refine = auto``
     takes the sequence fit."""
 
     mode: str = field(default="offline", metadata=_spec("str", choices=("offline", "online")))

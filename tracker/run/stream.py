@@ -22,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracker.choose.online import OnlineTracker
-from tracker.choose.online_fit import OnlineFit
+from tracker.choose.sequence_fit import OnlineFit
 from tracker.choose.online_refine import OnlineUpdate, make_update
 from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
