@@ -32,14 +32,11 @@ log = logging.getLogger(__name__)
 
 #: the offline pass: the solver searches L within this relative window around the decided L
 L_WINDOW = 0.06
-#: the online tracker after a warm-up that used the shoulder width: its L window around that L
-#: (measured, benchmarks/README.md "Online tracker: the shoulder width in the warm-up"; wider than the
-#: offline pass's, the 30 frames' width is a few % off). It may reach beyond the solver's window: held
-#: within it, the online track in primary mode got worse (benchmarks/README.md "Session 13")
+#: the online tracker after a warm-up that used the shoulder width: its L window around that L, which
+#: may reach beyond the solver's (benchmarks/README.md "Online tracker: the shoulder width in the warm-up")
 ONLINE_L_WINDOW = 0.15
 #: primary mode: the shoulder width fixes the scale choice's L only when the L window narrowed around
 #: it gives candidates on at least this share of the frames the streaming pass has candidates on
-#: (measured on the shared recording's pairs: 0 % where the width's L does not fit, 6-97 % where it helped)
 WIDTH_MIN_REACH = 0.05
 
 #: the scale note's words for where primary mode's proportions came from
@@ -68,11 +65,9 @@ def narrowed(cparams: CandidateParams, props: Proportions, L: float, window: flo
              within_solver: bool = True) -> CandidateParams:
     """``cparams`` with ``props`` and the solver's L window ``window`` (relative; None: ``L_WINDOW``) around ``L``.
 
-    The one narrowing rule, shared by the offline pass and the warm-up. The new window lies within
-    the one ``cparams`` searched (``solver_L_range``: the configured height range with the
-    keypoints' margin), so no stage searches an L the recording's range excludes; an ``L`` outside
-    it is first moved to its nearest end. ``within_solver=False`` (the online tracker's window
-    only) leaves the window whole around ``L``: see :data:`ONLINE_L_WINDOW`.
+    The one narrowing rule, shared by the offline pass and the warm-up: the new window lies within
+    ``cparams.solver_L_range()`` (an ``L`` outside it is first moved to its nearest end), unless
+    ``within_solver=False`` (the online tracker's :data:`ONLINE_L_WINDOW`).
     """
     window = L_WINDOW if window is None else float(window)
     if not within_solver:
@@ -94,13 +89,11 @@ def scale_with_width(meas: list, hypotheses: list, arms: Proportions | None, can
     """Primary mode's scale choice with the shoulder width where its L closes this person's chains.
 
     :func:`choose_scale` of ``hypotheses`` and the measured bones ``arms`` (if any) with the
-    candidates ``cands_of(proportions)`` (``choose_kw`` goes to it), with the width given or not;
-    its L gate around the width's L is none (0) when ``arms`` compete (with the width they fix L
-    itself), else ``WIDTH_L_GATE``. The width is used when the window :func:`narrowed` around the
-    chosen L gives candidates (``candidates_with(cparams, L_prior)``) on at least
-    ``WIDTH_MIN_REACH`` of ``stream_reach`` frames (else a shoulder-to-arm ratio unlike the
-    hypotheses' leaves nearly every frame without a candidate) and its L lies in the solver's
-    window, else the choice is made again without it. Returns (the choice or None, the narrowed
+    candidates ``cands_of(proportions)`` (``choose_kw`` goes to it); the L gate around the width's
+    L is 0 when ``arms`` compete, else ``WIDTH_L_GATE``. The width is used when its L lies in the
+    solver's window and the window :func:`narrowed` around it gives candidates
+    (``candidates_with(cparams, L_prior)``) on at least ``WIDTH_MIN_REACH`` of ``stream_reach``
+    frames, else the choice is made again without it. Returns (the choice or None, the narrowed
     parameters and candidates where the width was used, else None).
     """
     hyps = list(hypotheses) + ([(arms, 0)] if arms is not None else [])

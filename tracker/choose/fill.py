@@ -1,17 +1,9 @@
 """Coverage of the offline choice: frames the narrowed candidates left empty, filled from wider ones.
 
-After the proportion calibration the offline pass rebuilds every frame's candidates in a narrow
-L window around the calibrated L (``choose.body_model.L_WINDOW``). A frame whose chain has no root
-there has no candidate, and the Viterbi chooses nothing in it, though the streaming pass (wide L
-window) had candidates. :func:`fill_holes` picks, in each such frame, the fallback candidate
-(from a wider window) that continues the chosen path best: the :mod:`tracker.choose.viterbi`
-objective over the sequence with every chosen frame pinned to its choice, so the other frames'
-choices do not move. :func:`cover_track` fills the frames a smoothed track leaves empty where an estimate is wanted:
-across gaps of any length by smoothing, beyond its ends by holding (:func:`hold_track`).
-:func:`merge_candidates` joins two candidate sets of one frame and :func:`only_candidate` keeps
-one candidate.
-
-Pure: numpy, no IO, no rerun. Joints world metres.
+The offline pass's candidates lie in a narrow L window around the decided L
+(``choose.body_model.L_WINDOW``); a frame whose chain has no root there has none. :func:`fill_holes`
+picks there the wider window's candidate that continues the chosen path best, :func:`cover_track`
+fills the frames a smoothed track leaves empty where an estimate is wanted. Pure: numpy; world metres.
 """
 
 from __future__ import annotations
@@ -67,14 +59,9 @@ def fill_holes(seq: Sequence[FrameCandidates], index: np.ndarray, fallback: Sequ
     L_ref : the body scale of the choice (NaN: no L term). extra_unary, extra_fallback : per
     frame (K,) unary costs added for ``seq`` and ``fallback`` (e.g. the N-depth costs), or None.
 
-    The :func:`viterbi.choose_offline` objective at ``L_ref`` over the sequence in which each
-    chosen frame holds only its chosen candidate and each empty one its fallback candidates: the
-    fallback that continues the chosen path best (motion, L, unary evidence).
-
-    Returns
-    -------
-    (T,) int index into ``fallback[t]`` where ``index[t]`` is -1 and ``fallback[t]`` is not
-    empty; -1 elsewhere.
+    Returns (T,) int index into ``fallback[t]`` where ``index[t]`` is -1 and ``fallback[t]`` is not
+    empty (the :func:`viterbi.choose_offline` objective at ``L_ref`` with every chosen frame pinned
+    to its choice), -1 elsewhere.
     """
     idx = np.asarray(index)
     T = len(seq)
@@ -122,9 +109,8 @@ def hold_track(track: np.ndarray, need: np.ndarray) -> tuple[np.ndarray, np.ndar
 def cover_track(track: np.ndarray, joints: np.ndarray, valid: np.ndarray, need: np.ndarray,
                 params: TrackingParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frames of ``need`` that ``track`` leaves empty, filled: inside the chosen track's span, the
-    RTS-smoothed chosen track across the gap whatever its length (``max_gap_frames`` lifted: it
-    beat holding and the online track on the shared recording's long gaps); beyond its first and
-    last chosen frame, :func:`hold_track`.
+    RTS-smoothed chosen track across the gap whatever its length (``max_gap_frames`` lifted);
+    beyond its first and last chosen frame, :func:`hold_track`.
 
     track : (T, 7, 3) world metres, the smoothed and refined track (NaN frames: no estimate).
     joints, valid : (T, 7, 3) the chosen joints and (T,) bool the frames with a choice.
@@ -146,9 +132,7 @@ def cover_track(track: np.ndarray, joints: np.ndarray, valid: np.ndarray, need: 
 def coverage_need(cands: list[FrameCandidates], max_gap_frames: int) -> np.ndarray:
     """(T,) bool: the frames a track of these candidates should estimate, from the streaming
     candidates alone (no online setting): from the first frame with a candidate to the last one
-    plus ``max_gap_frames`` (how long a tracker coasts after its last candidate). The online
-    tracker estimates only such frames: it starts at a choice and is lost after ``max_gap_frames``
-    coasting frames."""
+    plus ``max_gap_frames`` (how long a tracker coasts after its last candidate)."""
     T = len(cands)
     need = np.zeros(T, dtype=bool)
     has = np.flatnonzero([len(c) > 0 for c in cands]) if T else np.zeros(0, dtype=int)

@@ -27,21 +27,15 @@ from tracker.geometry.triangulation import triangulate
 #: the hand centres' rows in the extended (9, 3) frame of the candidates builder
 R_HAND, L_HAND = 7, 8
 HANDS = (R_HAND, L_HAND)
-#: wrist -> hand centre at L = 1 (180 cm), cm. Hand length (wrist crease to the middle finger's
-#: tip) is 0.108 of stature (Drillis & Contini 1966; Winter, Biomechanics of Human Movement,
-#: table 4.1): 19.4 cm at 180 cm. The centroid of a skin blob of the open hand lies about 0.4 of
-#: the hand's length from the wrist (the palm is about 0.55 of it, the fingers thinner than the
-#: palm): 7.8 cm. On the shared videos (cam_01 + cam_04) the median distance from the two-view
-#: wrist keypoint to the triangulated blob centroid is 7.2 cm over 190 wrist-frames (6.9 cm at the
-#: take's L = 1.05; benchmarks/README.md, "Hand segment").
+#: wrist -> hand centre at L = 1 (180 cm), cm: 0.4 of an anthropometric hand length (0.108 of
+#: stature); sources and the shared videos' 7.2 cm: benchmarks/README.md, "Hand segment"
 DEFAULT_HAND_CM = 7.8
 #: 1-sigma of the prior on the hand length, cm at L = 1 (the spread of the blob's centroid
 #: between an open hand and a fist)
 HAND_PRIOR_STD_CM = 2.0
 #: the largest bend at the wrist (forearm direction to wrist -> hand centre), degrees: a candidate
-#: bent more is implausible. Each wrist has a near and a far root one hand length from the hand, and
-#: the wrong one folds the hand back; against the reference of the shared recording the true bend
-#: is at most 62 deg on cam_01+cam_04 (median 21) and 95 % under 86 deg on cam_03+cam_04 (median 34)
+#: bent more is implausible (the wrong one of a wrist's two roots folds the hand back; the true
+#: bends measured: benchmarks/README.md, "Hand segment")
 WRIST_BEND_MAX_DEG = 90.0
 #: the sides' (wrist, elbow, hand) rows
 _SIDES = ((Joint.R_WRIST, Joint.R_ELBOW, R_HAND), (Joint.L_WRIST, Joint.L_ELBOW, L_HAND))

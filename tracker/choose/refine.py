@@ -1,14 +1,11 @@
 """The per-frame refinement of a chosen track: ``choose.track_fit`` with the prior form of its time term.
 
-The chain solver satisfies noisy equations exactly, which overfits the noise. After the temporal
-choice and the RTS smoothing, every chosen frame's joints are moved to minimise, all in units of
-their own 1-sigma (``track_fit``'s terms): the reprojection of every joint in every view that sees
-it (N's keypoint included: ``neck_seen``), the bone lengths ``L * m`` at the spread
-:func:`bone_rel_std` measures, the wrist (and in primary mode N) depths along the primary axis, and
-the smoothed track as a prior at ``REFINE_PRIOR_GAIN`` times the pixel-noise joint std; soft-l1 on
-every residual (``REFINE_LOSS``). Nothing couples the frames: each is its own problem, with its own
-damping and stop, all frames in one banded solve (:func:`refine_frames`). N is the shoulders'
-midpoint where both are refined (the paper's model). World metres, raw pixels.
+Every chosen frame's joints minimise ``track_fit``'s terms: the reprojection in every view that
+sees a joint (N's keypoint included), the bone lengths ``L * m`` at the spread :func:`bone_rel_std`
+measures, the wrist (and in primary mode N) depths along the primary axis, and the smoothed track as
+a prior at ``REFINE_PRIOR_GAIN`` times the pixel-noise joint std; soft-l1 on every residual
+(``REFINE_LOSS``). Each frame is its own problem, all in one banded solve (:func:`refine_frames`).
+World metres, raw pixels.
 """
 
 from __future__ import annotations
@@ -28,8 +25,7 @@ REFINE_BONE_REL_STD = (0.02, 0.15)
 #: refinement: 1-sigma of the smoothed-track prior, in units of the pixel-noise joint std
 REFINE_PRIOR_GAIN = 2.0
 #: refinement: robust loss of the least squares (``track_fit.LOSSES``: soft-l1 on every residual) and its
-#: scale in sigma units (a detector's keypoint can be far off: cam_03's right elbow and shoulder on the
-#: shared recording sit a median 44 px from the reference's reprojection, against 5-10 px elsewhere)
+#: scale in sigma units
 REFINE_LOSS = ("soft_l1_each", 3.0)
 #: refinement: iterations, and the relative cost decrease and step (metres) at which a frame stops
 REFINE_ITERS, REFINE_RTOL, REFINE_XTOL = 50, 1e-12, 1e-9
@@ -149,9 +145,8 @@ def bone_rel_std(joints: np.ndarray, bounds: tuple[float, float] = REFINE_BONE_R
 
     joints : (T, 7, 3) world metres, NaN = not estimated. Per bone of ``skeleton.BONES`` the
     length in every frame over the bone's median length; the pooled 1.4826 * MAD of those ratios
-    around 1, clipped to ``bounds``. A 2D detector's keypoints are not a rigid skeleton (on the
-    shared real recording the reference bones vary 1.5 to 2.2 cm, 5 to 9 %, frame to frame), while
-    a rigid synthetic one keeps them within the noise; the refinement's bone term takes this width.
+    around 1, clipped to ``bounds`` (a detector's keypoints are not a rigid skeleton: 5 to 9 % on
+    the shared recording's reference).
     """
     rel = []
     for a, b in BONES:

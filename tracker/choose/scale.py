@@ -136,37 +136,22 @@ def choose_scale(meas: list[Measurement], hypotheses: list, candidates_with, cam
                  map_fn=None) -> ScaleChoice | None:
     """Primary mode: the proportions and body scale L whose best path explains the sequence best.
 
-    hypotheses : (Proportions, number of ratios fitted to this sequence) pairs: the defaults (0)
-    and the calibrated ones (2); a fitted hypothesis pays the BIC penalty ``k ln(n)`` (n the
-    scalar measurements: 2 pixels per seen inner joint, 3 per wrist, 1 per N), since its ratios
-    were tuned on the same frames (on clean synthetic data the calibration otherwise finds a
-    wrong branch's ratios with a slightly cheaper path). For each, the
-    candidates over the whole L range give up to ``n_modes`` L modes; each (proportions, mode)
-    pair is scored by its Viterbi path cost (``viterbi.OfflinePath.choose``) with the depth of
-    each candidate's N against the N measured from the eyes as an extra unary cost
-    (``neck.neck_depth_costs``): the shoulder line of a wrong scale or branch lies too near or
-    too far. Returns the cheapest as a :class:`ScaleChoice`, or None when fewer than
-    ``min_neck_frames`` of the frames have a measured N (no evidence beyond the closing L: the
-    caller keeps its heuristic).
+    hypotheses : (Proportions, number of ratios fitted to this sequence) pairs, e.g. the defaults (0)
+    and the calibrated ones (2); a fitted one pays the BIC penalty ``k ln(n)``, n the scalar
+    measurements (2 per seen inner joint, 3 per wrist, 1 per N). candidates_with :
+    ``candidates_with(proportions)`` -> per frame ``FrameCandidates`` over the whole L range. Each
+    (proportions, L mode) pair, up to ``n_modes`` modes each, is scored by its Viterbi path cost
+    (``viterbi.OfflinePath.choose``) with each candidate's N depth against the N measured from the
+    eyes as an extra unary cost (``neck.neck_depth_costs``, offset 1-sigma ``offset_std_m``), plus
+    ``more_unary(candidates)`` if given. learn_offset : each pair learns its own eye-to-N offset from
+    its first path (:func:`learn_neck_offset`) and is scored again with its chain4 frames' N costs
+    centred on it (1-sigma ``LEARNED_OFFSET_STD_M``). prior : a ``ProportionPrior`` whose cost each
+    hypothesis also pays. width_m : the measured shoulder width (metres) or None: each hypothesis
+    then scores only the L modes within ``width_gate`` (relative) of the width's L
+    (``width_m / shoulder_width``), and that L. map_fn : ``map_fn(fn, hypotheses)``, perhaps parallel.
 
-    learn_offset : the eye-to-N offset is not known per recording (it depends on the viewing
-    direction), so each (proportions, mode) hypothesis learns its own from its first path
-    (:func:`learn_neck_offset`) and is scored again with its chain4 frames' N costs centred on it
-    (1-sigma ``LEARNED_OFFSET_STD_M``): the hypotheses then compete on how steady the depth
-    between their shoulder line and the eyes is, not on an assumed offset (a wrong scale or branch
-    puts the shoulder line at a depth that wanders with the pose). The correction is returned.
-
-    candidates_with : ``candidates_with(proportions)`` -> per frame ``FrameCandidates`` over the
-    whole L range. offset_std_m : 1-sigma of the eye-to-N offset in the neck cost.
-    prior : the keypoint skeleton's prior; each hypothesis then also pays its proportions' prior
-    cost (``ProportionPrior.cost``, the squared sigmas from the prior's median).
-    width_m : the recording's measured shoulder width (metres,
-        ``tracker.measure.shoulder_width.measured_shoulder_width``) or None. Each hypothesis then
-        scores only the L modes within ``width_gate`` (relative) of the L that width gives
-        (``width_m / shoulder_width``), and that L itself: the closing L alone lets a wrong branch's
-        mode win when the N depth agrees with both.
-    map_fn : ``map_fn(fn, hypotheses) -> [fn(h) for h in hypotheses]``, perhaps in parallel (each
-        hypothesis is scored on its own; None: the plain loop).
+    Returns the cheapest as a :class:`ScaleChoice` (its learned offset correction included), or None
+    when fewer than ``min_neck_frames`` of the frames have a measured N.
     """
     has_neck = np.mean([np.all(np.isfinite(m.neck)) for m in meas]) if meas else 0.0
     if has_neck < min_neck_frames:

@@ -60,24 +60,16 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
 
     On the warm-up frames' measurements and streaming candidates (built with ``cparams`` over the
     whole L range): the noise-matched parameters (:func:`noise_matched_params`); the body scale
-    as the L mode whose Viterbi path is cheapest, in primary mode with the N-from-eyes depth
-    cost and each mode's own learned eye-to-N offset (``body_model.scale_with_width`` with the
-    configured proportions only: the proportion search needs a whole recording), which becomes the
-    tracker's L prior; N re-placed by the learned offset; the candidates rebuilt and chosen again
-    (Viterbi). ``build(cparams, L_prior, measurement)`` builds one frame's candidates.
-
-    Primary mode's evidence measured on the same frames (``run.scale_evidence``, as the offline pass
-    takes it on the whole recording): ``width_m`` the shoulder width (metres; the scale choice then
-    scores the L modes near the width's L, and that L; dropped where that L does not close this
-    person's chains), ``arms`` the measured-bones proportions (a second hypothesis),
-    ``more_unary(cands) -> per frame (K,) costs`` the inner joints' depth cost of the warm-up
-    frames (added to the scale choice's and the final choice's unary). The winning proportions
-    become the online candidates'; their L range is narrowed to
+    (primary mode: ``body_model.scale_with_width`` with the configured proportions and the measured
+    bones ``arms``, the shoulder width ``width_m`` metres and the inner joints' depth costs
+    ``more_unary(cands) -> per frame (K,)``, as the offline pass takes them on the whole recording),
+    which becomes the tracker's L prior; N re-placed by the learned offset; the candidates rebuilt
+    (``build(cparams, L_prior, measurement)``) and chosen again (Viterbi). The L range is narrowed to
     ``body_model.ONLINE_L_WINDOW`` around the L where the width was used, else stays whole.
     """
     tp = noise_matched_params(tparams, meas, cparams)
     L_ref, corr = None, 0.0
-    props, window = cparams.proportions, None
+    props, narrow = cparams.proportions, False
     if primary_mode:
         def cands_of(pr: Proportions) -> list:
             if pr == cparams.proportions:
@@ -85,24 +77,20 @@ def warm_up(meas: list[Measurement], cands: list, cparams: CandidateParams, tpar
             cp_pr = replace(cparams, proportions=pr)
             return [build(cp_pr, cparams.typical_L(), m) for m in meas]
 
-        # the width's L must close this person's chains (as in the offline pass)
         pick, with_width = scale_with_width(meas, [(cparams.proportions, 0)], arms, cands_of, camera, tp, width_m,
                                             cparams, lambda cp, L: [build(cp, L, m) for m in meas], reach(cands),
                                             more_unary=more_unary)
         if pick is not None:
             L_ref, corr, props = pick.L, (pick.offset_correction_m or 0.0), pick.proportions
-            window = ONLINE_L_WINDOW if with_width is not None else None
+            narrow = with_width is not None
     if L_ref is None:
-        # no N from the eyes: primary mode keeps the offline pass's heuristic (the smallest
-        # well-supported L mode: wrong branches cluster at larger L); all-views the cheapest path's
+        # no N from the eyes: the offline pass's smallest well-supported L mode; all-views the cheapest path's
         L0 = smallest_supported_L(cands, tp) if primary_mode else OfflinePath(cands, tp).choose()[2]
         L_ref = float(L0) if np.isfinite(L0) else None
-    # without the width the L range stays whole: on 30 frames the scale is often wrong (no proportion
-    # search), and a narrowed range then leaves the tracker nothing in its gate (measured: it coasts
-    # and is lost); the width's L is narrowed to ONLINE_L_WINDOW around it
+    # without the width the L range stays whole (30 frames' scale is often wrong: benchmarks/README.md)
     cp = cparams if props == cparams.proportions else replace(cparams, proportions=props)
-    if window is not None:
-        cp = narrowed(cp, props, L_ref, window, within_solver=False)   # see body_model.ONLINE_L_WINDOW
+    if narrow:
+        cp = narrowed(cp, props, L_ref, ONLINE_L_WINDOW, within_solver=False)
     if abs(corr) >= NECK_LEARN_MIN_SHIFT_M:
         meas = relocate_neck(meas, camera, corr)
     else:
