@@ -153,17 +153,18 @@ class OnlineTracker:
         k = int(np.argmin(cost))
         return k, float(d2[k]), float(cost[k])
 
-    def _update(self, kf: KalmanFilter, cands: FrameCandidates, k: int) -> None:
-        z = _cand_z(cands)[k]
-        rows = np.flatnonzero(np.isfinite(z))
-        kf_update(kf, z[rows], rows)
-
     @staticmethod
-    def _update_with(kf: KalmanFilter, cands: FrameCandidates, k: int, update) -> np.ndarray:
-        """Predict has been done: update on candidate k with ``update.noise`` (its joints' (7, 3, 3)
-        covariances, m^2) and return ``update.constrain`` of the posterior (7, 3) world metres, NaN
-        where the candidate is NaN (see :meth:`step`)."""
+    def _update(kf: KalmanFilter, cands: FrameCandidates, k: int, update=None) -> np.ndarray:
+        """Predict has been done: update on candidate k and return the frame's joints (7, 3) world
+        metres: the candidate's, or with ``update`` (see :meth:`step`) the update with its joints'
+        ``update.noise`` (7, 3, 3) m^2 and ``update.constrain`` of the posterior (NaN where the
+        candidate is NaN)."""
         joints = np.asarray(cands.joints[k], float)
+        if update is None:
+            z = _cand_z(cands)[k]
+            rows = np.flatnonzero(np.isfinite(z))
+            kf_update(kf, z[rows], rows)
+            return joints.copy()
         cov = np.asarray(update.noise(joints), float)
         z = np.r_[joints.reshape(N_P), float(cands.L[k])]   # _cand_z(cands)[k]
         R = np.zeros((N_Z, N_Z))
@@ -205,12 +206,7 @@ class OnlineTracker:
                 out.append(Choice(-1, kf.x.reshape(-1)[:N_P].reshape(N_J, 3).copy(), float(kf.x.reshape(-1)[-1]),
                                   np.nan, ("warm-up", "coast")))
                 continue
-            up = updates[i] if updates is not None else None
-            if up is None:
-                self._update(kf, cands, k)
-                joints = np.asarray(cands.joints[k], float).copy()
-            else:
-                joints = self._update_with(kf, cands, k, up)
+            joints = self._update(kf, cands, k, updates[i] if updates is not None else None)
             out.append(Choice(k, joints, float(kf.x.reshape(-1)[-1]), np.nan, ("warm-up",)))
         self._kf, self._bank, self._coast = kf, None, 0
         if kf is not None and L_var is not None:
@@ -253,11 +249,10 @@ class OnlineTracker:
                     h.cost += p.coast_cost
                     h.last_index, h.last_d2 = -1, np.nan
                 else:
-                    self._update(h.kf, cands, k)
+                    h.last_joints = self._update(h.kf, cands, k)
                     h.coast = 0
                     h.cost += cost
                     h.last_index, h.last_d2 = k, d2
-                    h.last_joints = np.asarray(cands.joints[k], float).copy()
                 h.n_frames += 1
                 if h.coast <= p.max_gap_frames:
                     survivors.append(h)
@@ -288,11 +283,7 @@ class OnlineTracker:
                 return self._drop(cands)
             flags = ("coast",) + (("no-candidate",) if len(cands) == 0 else ())
             return Choice(-1, kf.x.reshape(-1)[:N_P].reshape(N_J, 3).copy(), L, np.nan, flags)
-        if update is None:
-            self._update(kf, cands, k)
-            joints = np.asarray(cands.joints[k], float).copy()
-        else:
-            joints = self._update_with(kf, cands, k, update)
+        joints = self._update(kf, cands, k, update)
         self._coast = 0
         return Choice(k, joints, float(kf.x.reshape(-1)[-1]), d2, ())
 

@@ -1,21 +1,12 @@
-"""The sequence fit: one least-squares fit of a whole track, every measurement at its
-own uncertainty.
+"""The sequence fit: one least-squares fit of a whole track, every measurement at its own uncertainty.
 
-Started from the chosen path, the fit moves every estimated joint of every frame at once to minimise
-``choose.track_fit``'s cost with the second-difference form of its time term: reprojection in every
-given view with a pixel sigma per view and joint (:func:`pixel_scale` measures it on the data) and a
-robust (soft-l1) loss on each point's 2D residual, bone lengths ``L * m``, the wrist and N depths along
-one camera's axis (across the ray the same joint's reprojection fixes them, so a stereo point enters
-with its real, elongated covariance), the joints' second differences over consecutive frames at
-``accel_std_m`` and a weak anchor to the start (1 m by default: it only keeps joints that nothing else
-constrains in place). The other terms are Gaussian: a robust loss there would let the smoothness give
-way exactly where a depth error needs it. Long tracks are fitted in overlapping windows; in each
-overlap the two fits are blended linearly, so the track is continuous at the seams.
-
-Its causal counterpart for the online tracker, :class:`OnlineFit`, fits at each frame t the last
-``window`` frames ending at t with the same terms and solver, a few iterations from the previous
-window's solution (the new frame starts at the online tracker's estimate); the online estimate of
-frame t is the window's last frame. Pure: numpy; world metres, raw pixels.
+From the chosen path, every estimated joint of every frame moves at once to minimise
+``choose.track_fit``'s cost with the second-difference form of its time term (soft-l1 on each 2D
+reprojection point, the other terms Gaussian; a weak anchor to the start). The pixel sigma per view
+and joint is measured on the data (:func:`pixel_scale`). Long tracks are fitted in overlapping
+windows, blended linearly in each overlap. :class:`OnlineFit` is its causal counterpart: at each
+frame the last ``window`` frames, a few iterations from the previous window's solution, the new
+frame's estimate the window's last frame. Pure: numpy; world metres, raw pixels.
 """
 
 from __future__ import annotations

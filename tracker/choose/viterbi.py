@@ -28,12 +28,10 @@ def estimate_L_modes(seq: Sequence[FrameCandidates], params: TrackingParams, n_m
                      return_density: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Body scales most candidates of the sequence agree on, best first (empty if no L).
 
-    The true branch closes the chain at the same L in every frame while wrong branches close
-    it at an L that wanders with the pose, so the person's L is a peak of the distribution of
-    the L of all candidates (a Gaussian kernel density of bandwidth ``L_std``; plausible
-    candidates weigh 1, others 0.2). Wrong branches lingering near one L can make a peak too,
-    so up to ``n_modes`` local maxima are returned (highest density first), dimensionless.
-    With ``return_density`` also their densities (same order, weighted candidate counts).
+    The true branch closes the chain at the same L in every frame, wrong branches at an L that
+    wanders with the pose: up to ``n_modes`` local maxima of the candidates' L density (a Gaussian
+    kernel of bandwidth ``L_std``; plausible candidates weigh 1, others 0.2), highest first,
+    dimensionless. With ``return_density`` also their densities (weighted candidate counts).
     """
     Ls, ws = [], []
     for c in seq:
@@ -64,12 +62,8 @@ def estimate_L_modes(seq: Sequence[FrameCandidates], params: TrackingParams, n_m
 def smallest_supported_L(seq: Sequence[FrameCandidates], params: TrackingParams, *, support: float = 0.3,
                          n_modes: int = 6) -> float:
     """The smallest body scale among the L modes whose density is at least ``support`` times the
-    highest one (NaN if no candidate has an L).
-
-    Why the smallest: the true branch closes near the person's L in every frame, while longer
-    bones admit extra closures of wrong branches, which cluster at larger L (with noisy 2D
-    detections such a cluster can be denser and smoother than the true one: on the shared
-    real recording the densest mode, L = 0.935, is a wrong track, the true one is at 0.83).
+    highest one (NaN if no candidate has an L): longer bones admit extra closures of wrong
+    branches, which cluster at larger L.
     """
     modes, dens = estimate_L_modes(seq, params, n_modes, return_density=True)
     if modes.size == 0:
