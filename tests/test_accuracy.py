@@ -171,7 +171,7 @@ def test_extra_unary_steers_the_offline_choice(synth_seed2):
 
 def test_noise_matched_params_follow_the_wrist_depth_noise():
     from tracker.choose.candidates import CandidateParams
-    from tracker.choose.scale import closing_L_rel_std, noise_matched_params
+    from tracker.choose.body_model import closing_L_rel_std, noise_matched_params
     from tracker.measure.measurement import Measurement
 
     def meas(std):

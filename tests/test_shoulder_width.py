@@ -7,7 +7,7 @@ import pytest
 
 from tracker.choose.candidates import CandidateParams, build_candidates
 from tracker.choose.kalman import TrackingParams
-from tracker.choose.scale import choose_scale
+from tracker.choose.body_model import choose_scale
 from tracker.geometry.skeleton import Joint, Proportions
 from tracker.measure.measurement import measure_frame
 from tracker.measure.shoulder_width import measured_shoulder_width, shoulder_points

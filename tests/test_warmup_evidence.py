@@ -9,7 +9,7 @@ import pytest
 from tracker.choose import body_model, warmup
 from tracker.choose.candidates import CandidateParams, build_candidates
 from tracker.choose.kalman import TrackingParams
-from tracker.choose.scale import WIDTH_L_GATE
+from tracker.choose.body_model import WIDTH_L_GATE
 from tracker.geometry.skeleton import Proportions
 from tracker.measure.measurement import measure_frame
 from tracker.synthetic.motion import MotionSpec

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
+from types import SimpleNamespace
 from typing import Sequence
 
 import numpy as np
@@ -308,24 +310,10 @@ class OnlineUpdate:
         """Feed one frame's chosen candidate (7, 3) world metres to the bone lengths."""
         self.bones.add(joints)
 
-    def bound(self, meas) -> "FrameUpdate":
-        """This update bound to one frame's measurement (``OnlineTracker.step``'s ``update``)."""
-        return FrameUpdate(self, meas)
-
-
-class FrameUpdate:
-    """:class:`OnlineUpdate` bound to one frame: ``noise(joints)`` and ``constrain(joints, cov)``."""
-
-    __slots__ = ("_u", "_meas")
-
-    def __init__(self, update: OnlineUpdate, meas) -> None:
-        self._u, self._meas = update, meas
-
-    def noise(self, joints: np.ndarray) -> np.ndarray:
-        return self._u.noise(joints, self._meas)
-
-    def constrain(self, joints: np.ndarray, cov: np.ndarray) -> np.ndarray:
-        return self._u.constrain(joints, cov)
+    def bound(self, meas) -> SimpleNamespace:
+        """This update bound to one frame's measurement (``OnlineTracker.step``'s ``update``):
+        ``noise(joints)`` and ``constrain(joints, cov)``."""
+        return SimpleNamespace(noise=partial(self.noise, meas=meas), constrain=self.constrain)
 
 
 def make_update(cameras: dict[str, Camera], views: Sequence[str], primary: str, chain_std_m: float) -> OnlineUpdate:

@@ -11,10 +11,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tracker.choose.body_model import ONLINE_L_WINDOW, narrowed, reach, scale_with_width
+from tracker.choose.body_model import ONLINE_L_WINDOW, narrowed, noise_matched_params, reach, scale_with_width
 from tracker.choose.candidates import CandidateParams
 from tracker.choose.kalman import TrackingParams
-from tracker.choose.scale import noise_matched_params
 from tracker.choose.viterbi import OfflinePath, choose_offline, smallest_supported_L
 from tracker.geometry.skeleton import Proportions
 from tracker.measure.measurement import Measurement

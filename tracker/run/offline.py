@@ -1,6 +1,6 @@
 """The offline pass over a whole recording, after the streaming pass: data in, an ``OfflineTrack`` out.
 
-Proportion calibration (this person's bone proportions and L, ``tracker.choose.scale``),
+Proportion calibration (this person's bone proportions and L, ``tracker.choose.body_model``),
 candidates recomputed with them, the global (Viterbi) choice with its margins, RTS smoothing and
 the per-frame least-squares refinement (``tracker.choose.refine``). World metres throughout.
 
@@ -33,7 +33,7 @@ from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
 from tracker.choose.proportions import ProportionsReport, identifiability_line
 from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
-from tracker.choose.scale import calibrate_proportions, noise_matched_params
+from tracker.choose.body_model import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
 from tracker.choose.smoothing import local_outliers, smooth_track, smooth_track_std
