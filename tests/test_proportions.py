@@ -93,7 +93,7 @@ def test_points_mode_recovers_proportions_with_noise_and_gaps():
     noisy[5:9, 1] += 0.3                                  # a few gross outliers
     rep = estimate_proportions_from_points(noisy, height_cm=HEIGHT_CM)
     assert rep.method == "points"
-    assert np.all(np.abs(_rel_err(rep.proportions, TRUE_PROPS)) < 0.03), rep.table
+    assert np.all(np.abs(_rel_err(rep.proportions, TRUE_PROPS)) < 0.03), format_report(rep)
     assert rep.L == pytest.approx(L_TRUE)
     # without a height: the reference's total chain length is kept, same shape
     rep2 = estimate_proportions_from_points(noisy)
@@ -103,9 +103,11 @@ def test_points_mode_recovers_proportions_with_noise_and_gaps():
     assert rep2.spread["forearm"]["n"] > 80
     assert abs(rep2.spread["upper_arm"]["asymmetry"]) < 0.05
     assert 0.005 < rep2.spread["forearm"]["robust_std_m"] < 0.03
-    assert rep2.table[2]["default_cm"] == 47.52
+    assert rep2.defaults.shoulder_width_cm == 47.52
     text = format_report(rep2)
     assert "shoulder_width" in text and "default 47.52" in text
+    ratio = rep2.proportions.shoulder_width_cm / 47.52
+    assert f"x{ratio:.3f}" in text.splitlines()[-1]                  # the row's estimate over its default
 
 
 def test_points_mode_rejects_too_few_samples():
@@ -128,7 +130,7 @@ def test_chains_mode_recovers_proportions(noise):
     exp, L_exp = _convention(TRUE_PROPS)
     err = _rel_err(rep.proportions, exp)
     tol = 0.025 if noise == 0 else 0.07
-    assert np.all(np.abs(err) < tol), (rep.table, err)
+    assert np.all(np.abs(err) < tol), (format_report(rep), err)
     assert rep.L == pytest.approx(L_exp, rel=tol)
     assert rep.spread["objective"] < rep.spread["objective_defaults"]
     assert rep.spread["inlier_fraction"] > (0.9 if noise == 0 else 0.5)

@@ -42,15 +42,16 @@ class GateDecision:
         return {"refused": self.refused, "t": rnd(self.t), "frames": self.frames, "shift_sigma": rnd(self.shift)}
 
 
-def held_out_shift(z_before: np.ndarray, z_after: np.ndarray, z_held: np.ndarray, sigma_m: np.ndarray,
-                   frames: np.ndarray | None = None) -> tuple[float | None, float | None, int]:
-    """The paired change a stage makes in the track's distance to the held-out depths.
+def judge_stage(z_before: np.ndarray, z_after: np.ndarray, z_held: np.ndarray, sigma_m: np.ndarray,
+                frames: np.ndarray | None = None) -> GateDecision:
+    """Refuse the stage when the held-out depths sit measurably farther from its output than from its
+    input: the paired t statistic of the per-frame change beyond ``GATE_T``.
 
     z_before, z_after : (T, J) the track's depth before and after the stage, metres, along the
     primary view; z_held : (T, J) the held-out triangulation's depth along it, metres; sigma_m :
     (T, J) that depth's 1-sigma, metres (NaN anywhere: the entry is left out); frames : (T,) bool,
-    the frames the stage changed (None: all). Returns (t, mean change in sigmas, frames used);
-    (None, None, n) under ``GATE_MIN_FRAMES`` frames or with no spread.
+    the frames the stage changed (None: all). Not judged (accepted, t None) under
+    ``GATE_MIN_FRAMES`` frames or with no spread.
     """
     zb, za, zh, s = (np.asarray(a, dtype=np.float64) for a in (z_before, z_after, z_held, sigma_m))
     ok = np.isfinite(zb) & np.isfinite(za) & np.isfinite(zh) & np.isfinite(s) & (s > 0)
@@ -59,7 +60,7 @@ def held_out_shift(z_before: np.ndarray, z_after: np.ndarray, z_held: np.ndarray
     rows = ok.any(axis=1)
     n = int(rows.sum())
     if n < GATE_MIN_FRAMES:
-        return None, None, n
+        return GateDecision(False, None, n)
     safe = np.where(ok, s, 1.0)
     after = np.where(ok, np.abs(za - zh) / safe, np.nan)[rows]
     before = np.where(ok, np.abs(zb - zh) / safe, np.nan)[rows]
@@ -67,13 +68,6 @@ def held_out_shift(z_before: np.ndarray, z_after: np.ndarray, z_held: np.ndarray
     sd = float(np.std(change, ddof=1))
     mean = float(np.mean(change))
     if not sd > 0:
-        return None, mean, n
-    return mean / (sd / np.sqrt(n)), mean, n
-
-
-def judge_stage(z_before: np.ndarray, z_after: np.ndarray, z_held: np.ndarray, sigma_m: np.ndarray,
-                frames: np.ndarray | None = None, max_t: float = GATE_T) -> GateDecision:
-    """Refuse the stage when the held-out depths sit measurably farther from its output than from its
-    input (:func:`held_out_shift`'s t beyond ``max_t``); arrays as there."""
-    t, shift, n = held_out_shift(z_before, z_after, z_held, sigma_m, frames)
-    return GateDecision(refused=bool(t is not None and t > max_t), t=t, frames=n, shift=shift)
+        return GateDecision(False, None, n, mean)
+    t = mean / (sd / np.sqrt(n))
+    return GateDecision(bool(t > GATE_T), t, n, mean)

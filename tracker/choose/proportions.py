@@ -66,11 +66,6 @@ class ProportionsReport:
     L_prior_sigma: float | None = None   # L_data's signed distance from the scale prior, sigmas
     bone_rel_spread: float | None = None  # points: the bones' relative spread, weighted by their share
 
-    @property
-    def table(self) -> list[dict]:
-        """Rows bone / estimate_cm / default_cm / ratio."""
-        return _table(self.proportions, self.defaults)
-
 
 def _chain_total(f: float, u: float, s: float) -> float:
     """The scale convention's chain total ``2 forearm + 2 upper arm + shoulder width``."""
@@ -91,14 +86,6 @@ def scaled_proportions(lengths_m: np.ndarray, reference: Proportions, height_cm:
     return Proportions(f * 100.0 / L, u * 100.0 / L, s * 100.0 / L), L
 
 
-def _table(est: Proportions, ref: Proportions) -> list[dict]:
-    rows = []
-    for name in ("forearm", "upper_arm", "shoulder_width"):
-        e, d = getattr(est, f"{name}_cm"), getattr(ref, f"{name}_cm")
-        rows.append({"bone": name, "estimate_cm": e, "default_cm": d, "ratio": e / d})
-    return rows
-
-
 def format_report(report: ProportionsReport) -> str:
     """Multi-line text of a proportions report: estimate beside the defaults, and whether the
     data identified it (:func:`identifiability_line`)."""
@@ -110,9 +97,9 @@ def format_report(report: ProportionsReport) -> str:
                      f"{report.L_prior_sigma:+.1f} sigma from the prior), L = {L:.4f} is the MAP")
     if report.prior_sigma is not None:   # a prior was used: say whether the data identified the proportions
         lines.append("  " + identifiability_line(report))
-    for r in report.table:
-        lines.append(f"  {r['bone']:<15s} {r['estimate_cm']:7.2f} cm at L=1   (default {r['default_cm']:.2f}, "
-                     f"x{r['ratio']:.3f})")
+    for name in ("forearm", "upper_arm", "shoulder_width"):
+        e, d = getattr(report.proportions, f"{name}_cm"), getattr(report.defaults, f"{name}_cm")
+        lines.append(f"  {name:<15s} {e:7.2f} cm at L=1   (default {d:.2f}, x{e / d:.3f})")
     return "\n".join(lines)
 
 
