@@ -331,6 +331,15 @@ def cameras_up(cameras: Sequence["Camera"]) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
+def world_up_axis(cameras: Sequence["Camera"]) -> tuple[str, float]:
+    """The signed world axis (``"+Z"``, ``"-Y"``, ...) nearest :func:`cameras_up`, and the angle
+    between them (degrees)."""
+    up = cameras_up(cameras)
+    k = int(np.argmax(np.abs(up)))
+    axis = ("-" if up[k] < 0 else "+") + "XYZ"[k]
+    return axis, float(np.degrees(np.arccos(min(abs(float(up[k])), 1.0))))
+
+
 def widest_pair_at_track(cameras: Sequence["Camera"], track: np.ndarray) -> tuple[float, int, int]:
     """(:func:`vergence_at_track_deg`, the pair's two indices into ``cameras``); (NaN, -1, -1) with
     no finite point or fewer than two cameras."""

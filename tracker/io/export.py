@@ -27,7 +27,8 @@ Formats
   holds and in which unit, for the columns present, ``branch`` among them) and whatever the caller
   adds (L / height estimate, proportions, ...).
 - TRC (OpenSim / Pose2Sim): tab-separated, header as Pose2Sim writes it, ``Units`` ``m``, **Y up**:
-  for a Z-up world the TRC (X, Y, Z) columns are the world's (Y, Z, X). ``Frame#`` is
+  for a Z-up world the TRC (X, Y, Z) columns are the world's (Y, Z, X); for a Y-down one (an OpenCV
+  stereo file's), (X, -Y, -Z) (``TRC_AXES``). ``Frame#`` is
   ``frame + 1`` and ``Time`` is ``frame / fps`` seconds (above); missing values empty. The TRC
   header has no free-text field its readers tolerate, so the convention is stated here and in
   the JSON's ``meta["time"]``.
@@ -101,8 +102,10 @@ COLUMN_DOCS = {
     **{f"{h}_{a}": f"measured {side} hand centre, {a}, metres, world frame; empty / null = not measured"
        for h, side in (("RHand", "right"), ("LHand", "left")) for a in "xyz"},
 }
-#: World -> TRC (Y-up) axis order per world up axis (cyclic, so right-handed stays right-handed).
-TRC_AXES = {"+Z": (1, 2, 0), "+Y": (0, 1, 2), "+X": (2, 0, 1)}
+#: World -> TRC (Y-up): (axis order, signs) per world up axis. The order is cyclic, and a down-pointing
+#: axis turns the frame half a turn about the TRC's X (two signs), so right-handed stays right-handed.
+TRC_AXES = {"+Z": ((1, 2, 0), (1, 1, 1)), "+Y": ((0, 1, 2), (1, 1, 1)), "+X": ((2, 0, 1), (1, 1, 1)),
+            "-Z": ((1, 2, 0), (1, -1, -1)), "-Y": ((0, 1, 2), (1, -1, -1)), "-X": ((2, 0, 1), (1, -1, -1))}
 
 
 # ----------------------------------------------------------------------------- validation
@@ -233,7 +236,7 @@ def _num(v: float) -> str:
 
 def format_trc(frames: np.ndarray, joints: np.ndarray, fps: float, up_axis: str, file_name: str) -> str:
     """TRC text in Pose2Sim's layout, Y up (see module docstring); inputs already validated."""
-    axes = TRC_AXES[up_axis]
+    axes, signs = TRC_AXES[up_axis]
     T = len(frames)
     start = int(frames[0]) if T else 0
     lines = [f"PathFileType\t4\t(X/Y/Z)\t{file_name}",
@@ -241,7 +244,7 @@ def format_trc(frames: np.ndarray, joints: np.ndarray, fps: float, up_axis: str,
              f"{_num(fps)}\t{_num(fps)}\t{T}\t{N_JOINTS}\tm\t{_num(fps)}\t{start}\t{T}",
              "Frame#\tTime\t" + "\t\t\t".join(JOINT_NAMES) + "\t\t",
              "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, N_JOINTS + 1))]
-    trc = joints[..., list(axes)]
+    trc = joints[..., list(axes)] * np.asarray(signs, dtype=np.float64)
     for t, f in enumerate(frames.tolist()):
         cells = [str(f + 1), TRC_TIME_FMT % (f / fps)]  # Time = frame / fps, as the CSV and JSON
         for j in range(N_JOINTS):

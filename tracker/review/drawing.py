@@ -236,7 +236,8 @@ def _batch_value(v) -> float:
 
 # ----------------------------------------------------------------------------- review framing
 #: up vector of each world up axis (``RerunSink``'s ``up_axis``)
-UP_VECTORS = {"+Z": (0.0, 0.0, 1.0), "+Y": (0.0, 1.0, 0.0), "+X": (1.0, 0.0, 0.0)}
+UP_VECTORS = {"+Z": (0.0, 0.0, 1.0), "+Y": (0.0, 1.0, 0.0), "+X": (1.0, 0.0, 0.0),
+              "-Z": (0.0, 0.0, -1.0), "-Y": (0.0, -1.0, 0.0), "-X": (-1.0, 0.0, 0.0)}
 
 
 def median_skeleton(joints: np.ndarray) -> np.ndarray:

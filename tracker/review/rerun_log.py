@@ -134,7 +134,8 @@ from tracker.types import FrameRecord
 log = logging.getLogger(__name__)
 
 _UP_AXES = {"+Z": rr.ViewCoordinates.RIGHT_HAND_Z_UP, "+Y": rr.ViewCoordinates.RIGHT_HAND_Y_UP,
-            "+X": rr.ViewCoordinates.RIGHT_HAND_X_UP}
+            "+X": rr.ViewCoordinates.RIGHT_HAND_X_UP, "-Z": rr.ViewCoordinates.RIGHT_HAND_Z_DOWN,
+            "-Y": rr.ViewCoordinates.RIGHT_HAND_Y_DOWN, "-X": rr.ViewCoordinates.RIGHT_HAND_X_DOWN}
 
 
 def _annotation_context() -> rr.AnnotationContext:
@@ -331,7 +332,8 @@ class RerunSink:
     cameras : every calibrated view; logged statically at ``world/cams/<name>``.
     primary, stereo : the two camera names shown beside the 3D view.
     fps : frame rate, frames per second (the ``time`` timeline of batched data is ``frame / fps``).
-    up_axis : world up axis of the calibration, ``"+Z"``, ``"+Y"`` or ``"+X"`` (right-handed).
+    up_axis : world up axis of the calibration, ``"+Z"``, ``"+Y"``, ``"+X"`` or one of them negated
+        (right-handed; ``geometry.camera.world_up_axis``).
     images : log the views' JPEG images.
     max_image_px : the images' longest side in the recording, pixels (``output.max_image_px``; 0 =
         full size). The JPEGs come scaled (``run.prefetch.jpeg_encoder``); with images, each camera's

@@ -343,6 +343,7 @@ def run_to_files(cfg: RecordingConfig, *, out: Path | None, exports: list[Path],
                             "adds it for the native viewer", rec.n_frames, out, out)
             sink = RerunSink(out, recording_name=cfg.name, cameras=list(rec.cameras.values()),
                              primary=cfg.cameras.primary, stereo=cfg.cameras.stereo, fps=cfg.fps, images=images,
+                             up_axis=rec.up_axis,
                              write_footer=footer,   # keypoints alone (no frames): the 2D views at full resolution
                              max_image_px=cfg.output.max_image_px if rec.frames else 0)
     except BaseException:

@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracker.errors import ConfigError, MediaError
-from tracker.geometry.camera import Camera, cameras_up
+from tracker.geometry.camera import Camera, cameras_up, world_up_axis
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
 from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
@@ -95,19 +95,27 @@ def auto_joints(uv: np.ndarray) -> tuple[str, float]:
 
 #: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
 UP_AXIS_MAX_DEG = 60.0
+#: ... and within this of another world axis (signed): that axis is the world's up. A calibration in
+#: a camera's own frame is within a few degrees of its -Y (the other cameras' relative turn,
+#: averaged); a rig pitched steeply down is not, and keeps +Z with the warning
+UP_AXIS_SNAP_DEG = 10.0
 
 
-def up_axis_warning(cameras: list[Camera]) -> str:
-    """A line when the cameras stand as if the world's up were not +Z ("" otherwise): the .rrd's 3D
-    view, the exports' ``up_axis`` and the TRC's axes take +Z as up (an OpenCV stereo file's world
-    is its first camera's frame, y down)."""
+def up_axis_of(cameras: list[Camera]) -> tuple[str, str]:
+    """The world's up axis that the .rrd's 3D view, the exports' ``up_axis`` and the TRC's axes take,
+    and a line when it is not +Z ("" otherwise). +Z unless the cameras' images' up, averaged, is more
+    than ``UP_AXIS_MAX_DEG`` from it; then the signed axis within ``UP_AXIS_SNAP_DEG`` of that up (an
+    OpenCV stereo file's world is its first camera's frame: -Y), or +Z with a warning when none is."""
     up = cameras_up(cameras)
     if float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0)))) <= UP_AXIS_MAX_DEG:
-        return ""
-    k = int(np.argmax(np.abs(up)))
-    axis = ("-" if up[k] < 0 else "+") + "XYZ"[k]
-    return (f"the cameras stand as if the world's up were {axis} (their images' up, averaged), but the .rrd's 3D "
-            "view, the exports' up_axis and the TRC's axes take +Z as up (a calibration in a camera's own frame?)")
+        return "+Z", ""
+    axis, off_deg = world_up_axis(cameras)
+    if off_deg <= UP_AXIS_SNAP_DEG:
+        return axis, (f"the world's up is {axis}, as the cameras stand (their images' up, averaged): the .rrd's "
+                      "3D view, the exports' up_axis and the TRC's axes take it")
+    return "+Z", (f"the cameras stand as if the world's up were {axis} (their images' up, averaged, "
+                  f"{off_deg:.0f} deg off it), but the .rrd's 3D view, the exports' up_axis and the TRC's axes "
+                  "take +Z as up")
 
 
 def find_source_flips(uv: np.ndarray, conf: np.ndarray, cameras: list, views: tuple[str, ...],
@@ -178,10 +186,13 @@ class Recording:
             self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
                                  "frames, a view's frames past its end are unseen")
             log.warning(self.warnings[-1])
-        up = up_axis_warning(list(self.cameras.values()))
-        if up:
+        #: the world's up axis (``up_axis_of``): the .rrd's, the exports' and the TRC's
+        self.up_axis, up = up_axis_of(list(self.cameras.values()))
+        if up and self.up_axis == "+Z":
             self.warnings.append(up)
             log.warning("%s: %s", cfg.cameras.calibration, up)
+        elif up:
+            log.info("%s: %s", cfg.cameras.calibration, up)
         self.issues = InputIssues()
         self.frames_read = 0
         # the hands' depth (``stages.hands_setup``: the pair's rectification and the settings, built on first use)

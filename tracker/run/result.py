@@ -51,6 +51,7 @@ class RunResult:
     joints_note: str = ""  # measurements.joints = "auto": the mode it chose and why (run.recording.auto_joints)
     hand_outcomes: dict[str, int] = field(default_factory=dict)  # hands mode: stages.ImageMeasures.hand_outcomes counted
     sigma_m: np.ndarray | None = None  # (T, 7) the offline smoother's per-joint 1-sigma, metres (run.offline.OfflineTrack)
+    up_axis: str = "+Z"  # the world's up (run.recording.up_axis_of): the .rrd's, the exports' and the TRC's
     refinement_gate: dict | None = None  # primary mode's held-out gate on the refinement (run.offline.OfflineTrack)
 
     @property

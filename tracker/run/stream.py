@@ -281,7 +281,7 @@ class StreamPass:
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
                          self.rec.cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
                          keypoints_px=self.keypoints_px[:n], hand_outcomes=dict(self.hand_outcomes),
-                         joints_note=self.rec.joints_note,
+                         joints_note=self.rec.joints_note, up_axis=self.rec.up_axis,
                          L_warmup=None if self.setup is None else self.setup.L_ref)
 
 

@@ -178,6 +178,7 @@ def summarize(result: RunResult, cfg: RecordingConfig) -> dict:
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
         "interrupted": result.interrupted,
         "joints_note": result.joints_note,
+        "up_axis": result.up_axis,
     }
     if result.refinement_gate is not None:   # primary mode's held-out gate on the refinement (run.offline._gated)
         s["refinement_gate"] = result.refinement_gate
@@ -371,6 +372,8 @@ def format_summary(s: dict) -> str:
         lines.append("  " + depth_line(s))
     if s.get("joints_note"):
         lines.append("  " + s["joints_note"])
+    if s.get("up_axis", "+Z") != "+Z":
+        lines.append(f"  world up: {s['up_axis']}, as the cameras stand (the .rrd's 3D view and the TRC's axes follow it)")
     if refinement_line(s):
         lines.append("  " + refinement_line(s))
     lines += ["  " + ln for ln in _scale_lines(s)]
@@ -493,7 +496,7 @@ def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) ->
     from tracker.io.export import export
 
     meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
-            "proportions_cm": _props(result.proportions), "up_axis": "+Z",
+            "proportions_cm": _props(result.proportions), "up_axis": result.up_axis,
             "choice": "final (offline, smoothed and refined)" if result.smoothed is not None else "online",
             "verdict": result.summary.get("verdict")}
     cols = result_columns(result)
