@@ -1,6 +1,6 @@
 """The offline pass over a whole recording, after the streaming pass: data in, an ``OfflineTrack`` out.
 
-Proportion calibration (this person's bone proportions and L, ``tracker.choose.scale``),
+Proportion calibration (this person's bone proportions and L, ``tracker.choose.body_model``),
 candidates recomputed with them, the global (Viterbi) choice with its margins, RTS smoothing and
 the per-frame least-squares refinement (``tracker.choose.refine``). World metres throughout.
 
@@ -33,7 +33,7 @@ from tracker.choose.kalman import TrackingParams
 from tracker.choose.proportion_prior import ProportionPrior
 from tracker.choose.proportions import ProportionsReport, identifiability_line
 from tracker.choose.refine import REFINE_PRIOR_GAIN, refine_track
-from tracker.choose.scale import calibrate_proportions, noise_matched_params
+from tracker.choose.body_model import calibrate_proportions, noise_matched_params
 from tracker.choose.scale_prior import ScalePrior
 from tracker.choose.sequence_fit import depth_scale, fit_sequence, pixel_scale
 from tracker.choose.smoothing import local_outliers, smooth_track, smooth_track_std
@@ -65,7 +65,7 @@ class OfflineTrack:
     index : (T,) chosen candidate per frame (-1: none) into ``candidates`` (recomputed with
     ``proportions``). joints : the chosen joints; smoothed : after RTS smoothing and refinement.
     L : median L of the choice (None: no frame chose a candidate with an L). margin : (T,)
-    :func:`viterbi.choice_margins`. neck_offset_m : the eye-to-N offset the pass used.
+    :func:`viterbi.runner_ups`' margin. neck_offset_m : the eye-to-N offset the pass used.
     runner_ups : each frame's runner-up, a candidate more than ``review.uncertain_distance_m``
     from the choice (:func:`viterbi.runner_ups`; None when not computed). source : per frame how
     a frame without its own choice got its estimate: ``"fallback-wide"``, ``"bridged"``,
@@ -153,7 +153,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     # no frame is flagged on it; benchmarks/README.md, round 4). ref NaN: no candidate fixes L, no L term
     def review_of(cands=cands, idx=idx) -> tuple:
         mm = path.min_marginals(ref, extra_unary=extra)
-        return (runner_ups(cands, idx, mm).margin,                  # = choice_margins(...)
+        return (runner_ups(cands, idx, mm).margin,                  # the runner-ups' margins
                 runner_ups(cands, idx, mm, distinct_m=cfg.review.uncertain_distance_m))
 
     # a child computes them while this one smooths and refines (a failure here: the object's end stops it)

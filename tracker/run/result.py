@@ -38,7 +38,7 @@ class RunResult:
     interrupted: bool = False
     summary: dict = field(default_factory=dict)
     neck_offset_m: float | None = None  # eye-to-N depth offset the offline pass used (the configured one)
-    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.choice_margins)
+    offline_margin: np.ndarray | None = None  # (T,) how clearly the offline choice wins (viterbi.runner_ups' margin)
     runner_ups: RunnerUps | None = None  # each frame's runner-up of the offline choice (viterbi.runner_ups)
     uncertain: np.ndarray | None = None  # (T,) bool: the runner-up came within review.uncertain_margin
     views: tuple[str, ...] = ()                # the views read, in the order of keypoints_px
@@ -51,6 +51,7 @@ class RunResult:
     joints_note: str = ""  # measurements.joints = "auto": the mode it chose and why (run.recording.auto_joints)
     hand_outcomes: dict[str, int] = field(default_factory=dict)  # hands mode: stages.ImageMeasures.hand_outcomes counted
     sigma_m: np.ndarray | None = None  # (T, 7) the offline smoother's per-joint 1-sigma, metres (run.offline.OfflineTrack)
+    up_axis: str = "+Z"  # the world's up (run.recording.up_axis_of): the .rrd's, the exports' and the TRC's
     refinement_gate: dict | None = None  # primary mode's held-out gate on the refinement (run.offline.OfflineTrack)
 
     @property

@@ -22,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracker.choose.online import OnlineTracker
-from tracker.choose.online_fit import OnlineFit
+from tracker.choose.sequence_fit import OnlineFit
 from tracker.choose.online_refine import OnlineUpdate, make_update
 from tracker.choose.warmup import WARMUP_FRAMES, OnlineSetup, warm_up
 from tracker.io.config import RecordingConfig
@@ -284,7 +284,7 @@ class StreamPass:
                          self.measurements, self.modes, self.chosen, self.flags, self.params.cparams.proportions,
                          self.rec.cfg.skeleton.proportions(), L_med, interrupted=interrupted, views=tuple(self.rec.views),
                          keypoints_px=self.keypoints_px[:n], hand_outcomes=dict(self.hand_outcomes),
-                         joints_note=self.rec.joints_note,
+                         joints_note=self.rec.joints_note, up_axis=self.rec.up_axis,
                          L_warmup=None if self.setup is None else self.setup.L_ref)
 
 
