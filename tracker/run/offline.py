@@ -47,7 +47,8 @@ from tracker.run.fit_setup import (FIT_DEPTH_SCALE, FIT_DOF, FIT_PASSES, FIT_SIG
 from tracker.run.fork_map import Forked, fork_each, fork_map, forked_map
 from tracker.run.params import RunParams
 from tracker.run.scale_evidence import depth_cost_fn, scale_evidence
-from tracker.run.verdict import INNER, held_out_depths
+from tracker.run.summary import GATED_TRACK
+from tracker.run.verdict import INNER, Triangulated, held_out_depths, triangulated
 from tracker.types import FrameCandidates
 
 log = logging.getLogger(__name__)
@@ -113,7 +114,8 @@ class _Decided:
     depth_cost: object
 
 
-def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams) -> OfflineTrack:
+def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream: float, params: RunParams,
+                tri: Triangulated | None = None) -> OfflineTrack:
     """Calibrate proportions, recompute candidates, choose globally, smooth, refine.
 
     meas, cands : the streaming pass's per-frame measurements and candidates; L_stream : its L.
@@ -124,12 +126,14 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     L_stream is the streaming pass's body scale before any online choice (the warm-up's), so that
     no online-only setting reaches this pass. Every frame a tracker of ``cands`` would estimate
     (``choose.fill.coverage_need``) gets an estimate: bridged or held where nothing else reaches.
+    tri : the run's :func:`run.verdict.triangulated` of the keypoints of ``params.views`` along the primary
+    view, for primary mode's gate on the last stage (None: made from ``meas`` where the gate needs it).
     """
     cfg = params.cfg
     primary, primary_mode = params.primary, params.primary_mode
     tparams = noise_matched_params(params.tparams, meas, params.cparams)
-    forks = cfg.measurements.image_worker == "auto"   # pure work in a forked child beside this one (run.fork_map)
-    d = _decide(meas, cands, L_stream, params, tparams, forks)
+    forks = params.forks
+    d = _decide(meas, cands, L_stream, params, tparams)
     body, stream_cands, cands = d.body, cands, d.cands
     props, L_ref = body.proportions, body.L
 
@@ -143,12 +147,10 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
     extra = unary_of(cands)
     path = OfflinePath(cands, tparams)   # the choice and its min-marginals share the motion terms
     idx, _, ref = path.choose(L_ref, extra_unary=extra)
-    # no re-choice with an eye-to-N offset learned from this path: that offset follows the first
-    # path, right or wrong (benchmarks/README.md, round 4)
     joints, valid = chosen_joints(cands, idx)
-    # logged for review (plots/offline_margin): where another pose came close to winning. It
-    # measures the model's own certainty, not correctness (benchmarks/README.md, round 4), so no
-    # frame is flagged on it. (ref is NaN when no candidate fixes L: the L term is then 0.)
+
+    # where another pose came close to winning, for review (the model's certainty, not correctness:
+    # no frame is flagged on it; benchmarks/README.md, round 4). ref NaN: no candidate fixes L, no L term
     def review_of(cands=cands, idx=idx) -> tuple:
         mm = path.min_marginals(ref, extra_unary=extra)
         return (runner_ups(cands, idx, mm).margin,                  # the runner-ups' margins
@@ -167,7 +169,8 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
                            map_fn=lambda fn, items: fork_map(fn, items, min_items=2, enabled=forks))
         return _fit(j, prior, ok, meas, params, L_fit, props, body.bone_rel_spread, tparams)
 
-    refined, refine, gate = _gated(refine(joints, smoothed, valid), smoothed, valid, meas, params, refine)
+    refined, refine, gate = _gated(refine(joints, smoothed, valid), smoothed, valid, meas, params, refine,
+                                   tri, "sequence fit" if use_fit else "refinement")
     own = np.isfinite(refined).any(axis=(1, 2))   # the frames this smoothing estimates (later steps fill others)
     source = [""] * len(cands)
     if d.wide_cp is not None:
@@ -190,7 +193,7 @@ def run_offline(meas: list[Measurement], cands: list[FrameCandidates], L_stream:
 
 
 def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stream: float, params: RunParams,
-            tparams: TrackingParams, forks: bool) -> _Decided:
+            tparams: TrackingParams) -> _Decided:
     """The offline pass's body model (``choose.body_model``) and the candidates rebuilt with it.
 
     The proportion calibration and primary mode's scale evidence (``run.scale_evidence``, measured in
@@ -198,7 +201,7 @@ def _decide(meas: list[Measurement], stream_cands: list[FrameCandidates], L_stre
     are then rebuilt with its proportions in the L window narrowed around its L (the streaming ones
     where the settings are theirs). With ``skeleton.known_bones`` or without calibration they stay.
     """
-    cfg = params.cfg
+    cfg, forks = params.cfg, params.forks
     primary, primary_mode, cparams = params.primary, params.primary_mode, params.cparams
     # known bones: the proportions are the person's, L = 1 (the solver's window, set by the pipeline)
     calibrate = cfg.skeleton.calibrate and not cfg.skeleton.known_bones
@@ -345,30 +348,29 @@ def _fallback_wide(cands: list[FrameCandidates], idx: np.ndarray, refined: np.nd
 
 
 def _gated(refined: np.ndarray, smoothed: np.ndarray, valid: np.ndarray, meas: list[Measurement],
-           params: RunParams, refine):
-    """Primary mode's gate on its last stage (``choose.held_out_gate``): the refinement (or the
-    sequence fit) of the smoothed track ``smoothed`` into ``refined`` (T, 7, 3) world metres on the frames
-    ``valid`` (T,) is refused when the held-out stereo view's elbows and shoulders, triangulated with the
-    primary (``run.verdict.held_out_depths``), sit measurably farther from its depths along the primary
-    view. Refused: the smoothed track stands and ``refine`` (the later fallback frames' refinement)
-    becomes the smoothing alone. Returns (track, refine, the decision's dict or None: not judged)."""
+           params: RunParams, refine, tri: Triangulated | None, stage: str):
+    """Primary mode's gate on its last stage (``choose.held_out_gate``), the ``stage`` ("refinement" or
+    "sequence fit") of the smoothed track ``smoothed`` into ``refined`` (T, 7, 3) world metres on the frames
+    ``valid`` (T,): refused when the held-out stereo view's elbows and shoulders, triangulated with the
+    other views (``tri``, ``run.verdict.held_out_depths``), sit measurably farther from its depths along
+    the primary view. Refused: the smoothed track stands and ``refine`` (the later fallback frames'
+    refinement) becomes the smoothing alone. Returns (track, refine, the decision's dict or None: not judged)."""
     cfg = params.cfg
     if not params.primary_mode or cfg.cameras.stereo not in params.views or not valid.any():
         return refined, refine, None
-    views = params.views
-    cams = [params.cameras[v] for v in views]
-    ip = views.index(cfg.cameras.primary)
-    uv = np.stack([m.uv_px for m in meas])
-    z_held, sig = held_out_depths(cams, uv, ip)
+    if tri is None:
+        tri = triangulated([params.cameras[v] for v in params.views], np.stack([m.uv_px for m in meas]),
+                           params.views.index(cfg.cameras.primary))
+    z_held, sig = held_out_depths(tri)
     J = list(INNER)
-    depth = (lambda track: cams[ip].depth(track[:, J]))
+    depth = (lambda track: tri.cams[tri.view].depth(track[:, J]))
     decision = judge_stage(depth(smoothed), depth(refined), z_held, sig, frames=valid)
-    out = {**decision.as_dict(), "stage": "refinement", "view": cfg.cameras.stereo}
+    out = {**decision.as_dict(), "stage": stage, "view": cfg.cameras.stereo}
     if not decision.refused:
         return refined, refine, out
-    log.warning("offline: the refinement is refused: the held-out view %s's elbows and shoulders sit farther from "
-                "the refined track's depth than from the smoothed one's (paired t %.1f over %d frames); the smoothed "
-                "track stands", cfg.cameras.stereo, decision.t, decision.frames)
+    log.warning("offline: the %s is refused: the held-out view %s's elbows and shoulders sit farther from "
+                "the %s track's depth than from the smoothed one's (paired t %.1f over %d frames); the smoothed "
+                "track stands", stage, cfg.cameras.stereo, GATED_TRACK[stage], decision.t, decision.frames)
     return np.array(smoothed, copy=True), (lambda j, prior, ok: np.array(prior, copy=True)), out
 
 
@@ -376,13 +378,9 @@ def _refine(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list
             L: float, props: Proportions, map_fn=None) -> np.ndarray:
     """Refinement in the views the mode allows, bones L * m, the smoothed track as the prior
     (``map_fn``: the batch's halves, perhaps in parallel; ``refine.refine_frames``)."""
-    cfg = params.cfg
     cams, vidx = fit_views(params)
-    primary = params.primary
-    prior_std = REFINE_PRIOR_GAIN * TrackingParams(fps=cfg.fps, pixel_noise_px=cfg.measurements.pixel_noise_px,
-                                                            focal_px=float(abs(primary.K[0, 0]))).meas_std_m
-    return refine_track(joints, prior, valid, meas, cams, vidx, primary, L * props.chain_m(),
-                        cfg.measurements.pixel_noise_px, prior_std,
+    return refine_track(joints, prior, valid, meas, cams, vidx, params.primary, L * props.chain_m(),
+                        params.cfg.measurements.pixel_noise_px, REFINE_PRIOR_GAIN * params.tparams.meas_std_m,
                         neck_offset_std_m=REFINE_NECK_STD_M if params.primary_mode else None, map_fn=map_fn)
 
 
@@ -420,11 +418,8 @@ def _fit(joints: np.ndarray, prior: np.ndarray, valid: np.ndarray, meas: list[Me
     the wrist (and in primary mode N) depths along the primary axis with their own 1-sigma, the
     smoothness of ``tracking.accel_std_m_s2``, the pixel sigma per view and joint re-measured on
     the first pass's residuals. Frames not fitted keep ``prior`` (T, 7, 3) (the smoothed track).
-
-    The fit starts from the chosen joints, except their local outliers
-    (``choose.smoothing.local_outliers``), which start from the track smoothed without them
-    (``tparams``): started at a joint metres off in depth, the fit stayed near it (benchmarks/README.md,
-    "Issue 26: the sequence fit's start")."""
+    The fit starts from the chosen joints, their local outliers (``choose.smoothing.local_outliers``)
+    from the track smoothed without them (``tparams``)."""
     cfg = params.cfg
     cams, vidx = fit_views(params)
     primary = params.primary

@@ -17,24 +17,21 @@ the track was not fitted to, or with what the configuration promised:
   than ``FIT_FAILED_RATIO`` times that (and ``FIT_MIN_IMAGE_SHARE`` of the image) is failed; the
   run is doubtful when more than ``DOUBTFUL_SHARE`` of its frames are, failed beyond ``FAILED_SHARE``.
 - **held-out view** (primary mode): the stereo view's elbows and shoulders, which primary mode's
-  estimate does not use (but for one bit: its gate on the last stage, ``choose.held_out_gate``,
-  keeps the smoothed or the refined track by them): their triangulated depth against the final track's, in that
-  triangulation's own depth sigma (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``, the
-  clause naming the height the triangulated shoulders point to), and a gross miss of their
-  keypoints (failed beyond ``HELD_OUT_FAILED_RATIO``).
-- **geometry** (primary mode): on a pair whose views see the person more than
-  ``run.fit_setup.FIT_MAX_VERGENCE_DEG`` apart, the pair's own triangulation is well conditioned and
-  one view's rays lose to it: on the shared take's 12 ordered pairs all-views was the better mode
-  on every one (benchmarks/README.md, "Issue 26").
+  estimate does not use (but for its gate on the last stage, ``choose.held_out_gate``): their
+  triangulated depth against the final track's, in that triangulation's own depth sigma
+  (:func:`depth_bias`; doubtful beyond ``HELD_OUT_Q_DOUBTFUL``), and a gross miss of their keypoints
+  (failed beyond ``HELD_OUT_FAILED_RATIO``).
+- **geometry** (primary mode): doubtful on views that see the person more than
+  ``run.fit_setup.FIT_MAX_VERGENCE_DEG`` apart, whose own triangulation one view's rays lose to.
 
-The thresholds were set on the tuning half of ``benchmarks/random_rigs.py`` and the shared take (the
-fit floor after a look at the reporting half, so a fresh set was drawn); what they give on each set
-is in benchmarks/README.md, "Issue 26". Pure: arrays and cameras in, a :class:`Verdict` out.
+The thresholds, and what they give on the benchmark sets: benchmarks/README.md, "Issue 26".
+Pure: arrays and cameras in, a :class:`Verdict` out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -52,22 +49,18 @@ _RANK = {CONSISTENT: 0, DOUBTFUL: 1, FAILED: 2}
 COVERAGE_DOUBTFUL, COVERAGE_FAILED = 0.9, 0.5
 #: fit: a frame whose final track misses its keypoints by this many times the views' own
 #: triangulation (per frame, median over the joints), and by at least FIT_MIN_IMAGE_SHARE of the
-#: fitted views' longest image side, is failed (a detector's errors are 5-45 px at 1920 px: up to
-#: 2.3 %; at 10 px flat, the frames a primary run bridges on a 1280 px semi-real rig, 30-38 px off,
-#: made 2 of the reporting half's 24 good primary runs doubtful)
+#: fitted views' longest image side, is failed (a detector's errors reach 2.3 % of it)
 FIT_FAILED_RATIO, FIT_MIN_IMAGE_SHARE = 15.0, 0.04
 #: the run is failed (doubtful) when more than FAILED_SHARE (DOUBTFUL_SHARE) of its frames are failed;
 #: the frames themselves are listed in the verdict's ranges either way
 FAILED_SHARE, DOUBTFUL_SHARE = 0.25, 0.05
 #: held-out view (primary): the run fails when the stereo view's elbows and shoulders miss the final track
 #: by this many times the triangulation's own miss (median); it is doubtful when their depths sit more
-#: than HELD_OUT_Q_DOUBTFUL of the triangulation's depth sigmas from the track's (median: 0.4-2.1 on the
-#: tuning half's rigs and 0.4-3.7 on the shared take's pairs, 2.7-2.9 for a person outside the height
-#: range), and a frame beyond HELD_OUT_Q_FRAME is listed
+#: than HELD_OUT_Q_DOUBTFUL of the triangulation's depth sigmas from the track's (median), and a frame
+#: beyond HELD_OUT_Q_FRAME is listed
 HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
 #: scale: an L within this relative distance of its window's end is doubtful when the views' own
-#: triangulation points to a height span beyond the configured range on that side (the solver and the
-#: data then agree that the range holds L back; on the rigs and the shared take L sits 5-10 % inside)
+#: triangulation points to a height span beyond the configured range on that side
 L_NEAR_EDGE_REL = 0.03
 #: what a frame range of each kind means, for its event in the recording
 VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
@@ -98,28 +91,46 @@ class Verdict:
                 "ranges": [[a, b, k] for a, b, k in self.ranges], "figures": self.figures or {}}
 
 
-def views_triangulation(cameras: Sequence[Camera], uv_px: np.ndarray) -> np.ndarray:
-    """(T, 7, 3) world metres: the views' own reprojection-minimising triangulation of each frame's six
-    keypoint joints (``geometry.triangulation.triangulate``; NaN where fewer than two views see one,
-    and for N), made once per verdict and shared by its checks."""
-    uv = np.asarray(uv_px, dtype=np.float64)
+@dataclass(frozen=True, eq=False)
+class Triangulated:
+    """The views' own triangulation of a run's keypoints, made once per run and shared by primary mode's
+    gate on the offline pass's last stage (``run.offline._gated``) and the verdict's checks.
+
+    cams : the V views' cameras; uv : (T, V, 7, 2) raw pixels, NaN unseen; tri : (T, 7, 3) world metres,
+    each frame's six keypoint joints (``geometry.triangulation.triangulate``; NaN where fewer than two
+    views see one, and for N); view : the index of the view along whose axis ``per_px`` (T, 4), the
+    elbows' and shoulders' depth 1-sigma at 1 px of noise (metres, :func:`depth_sigma_per_px`), is taken."""
+
+    cams: tuple[Camera, ...]
+    uv: np.ndarray
+    tri: np.ndarray
+    per_px: np.ndarray
+    view: int
+
+    @cached_property
+    def miss_px(self) -> np.ndarray:
+        """(T, V, 7) px: each keypoint's distance to the reprojection of its triangulation (NaN: either missing)."""
+        return np.linalg.norm(reproject(self.cams, self.tri) - np.asarray(self.uv, dtype=np.float64), axis=-1)
+
+
+def triangulated(cameras: Sequence[Camera], uv_px: np.ndarray, view: int) -> Triangulated:
+    """:class:`Triangulated` of the keypoints ``uv_px`` (T, V, 7, 2) seen by ``cameras``, depth sigmas along
+    the ``view``-th camera's axis."""
+    cams, uv = tuple(cameras), np.asarray(uv_px)
     tri = np.full((uv.shape[0], 7, 3), np.nan)
     J = list(KEYPOINT_JOINTS)
-    if uv.shape[0] and len(cameras) >= 2:
-        tri[:, J] = triangulate(list(cameras), np.moveaxis(uv[:, :, J], 1, 0))
-    return tri
+    if uv.shape[0] and len(cams) >= 2:
+        tri[:, J] = triangulate(list(cams), np.moveaxis(np.asarray(uv[:, :, J], dtype=np.float64), 1, 0))
+    return Triangulated(cams, uv, tri, depth_sigma_per_px(cams, uv, tri, cams[view].forward), view)
 
 
-def triangulation_misses_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray,
-                            joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
-    """(T,) per frame how far the views' own triangulation ``tri`` (:func:`views_triangulation`) misses
-    the keypoints: the median over the ``joints`` and views that see them of the pixel distance
-    between the keypoint (``uv_px`` (T, V, 7, 2) raw pixels, NaN unseen) and the reprojection of its
-    triangulation (NaN: fewer than two views see any joint). The least any 3D point misses them by."""
-    uv = np.asarray(uv_px, dtype=np.float64)
+def triangulation_misses_px(views: Triangulated, joints: Sequence[int] = KEYPOINT_JOINTS) -> np.ndarray:
+    """(T,) per frame how far the views' own triangulation misses the keypoints: the median over the
+    ``joints`` and views that see them of ``views.miss_px`` (NaN: fewer than two views see any joint).
+    The least any 3D point misses them by."""
     J = list(joints)
-    seen2 = np.isfinite(tri[:, J]).all(axis=-1)                      # (T, J) a triangulation exists
-    d_tri = np.linalg.norm(reproject(cameras, tri)[:, :, J] - uv[:, :, J], axis=-1)   # (T, V, J)
+    seen2 = np.isfinite(views.tri[:, J]).all(axis=-1)                # (T, J) a triangulation exists
+    d_tri = views.miss_px[:, :, J]                                   # (T, V, J)
     return _masked_median(d_tri, np.isfinite(d_tri) & seen2[:, None, :])
 
 
@@ -167,7 +178,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
           fit_views: Sequence[int], held_out: int | None, primary_mode: bool, pixel_noise_px: float,
           scale_line: str = "", max_vergence_deg: float = 20.0, chain_m_at_L1: float | None = None,
           height_margin: float = 0.15, scale: tuple | None = None, bridges: Sequence[tuple[int, int]] = (),
-          max_gap_frames: int | None = None) -> Verdict:
+          max_gap_frames: int | None = None, tri: Triangulated | None = None) -> Verdict:
     """The verdict of one run (the module docstring's checks).
 
     frames : (T,) frame indices; final : (T, 7, 3) world metres, NaN = none; uv_px : (T, V, 7, 2)
@@ -182,15 +193,15 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     solver's window, (min_cm, max_cm) the configured range) for :func:`_near_edge` (None: not checked).
     bridges : the final track's runs of frames (first, last) estimated with no measurement of their own
     (``bridged``, ``held``): one longer than ``max_gap_frames`` (the gap after which the online tracker
-    restarts) is doubtful.
+    restarts) is doubtful. tri : :func:`triangulated` of ``uv_px`` along ``fit_views[0]`` (made here when None).
     """
     frames = np.asarray(frames).reshape(-1)
     cams = list(cameras)
     found: list[tuple[str, str]] = []
     ranges: list[tuple[int, int, str]] = []
-    nan = np.full(len(frames), np.nan)
-    tri = views_triangulation(cams, uv_px)
-    tri_all = triangulation_misses_px(cams, uv_px, tri) if len(cams) >= 2 else nan
+    views = triangulated(cams, uv_px, fit_views[0]) if tri is None else tri
+    tri = views.tri
+    tri_all = triangulation_misses_px(views)
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
     share = float(est[need].mean()) if need.any() else 1.0
@@ -211,9 +222,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
     if len(cams) >= 2 and need.any():
-        # the triangulation's depth 1-sigma per point at 1 px, made once for the precision and the held-out view
-        per_px = depth_sigma_per_px(cams, uv_px, tri, cams[fit_views[0]].forward)
-        figures["depth_sigma_mm"], _ = depth_precision(cams, uv_px, tri, per_px)
+        figures["depth_sigma_mm"], _ = depth_precision(views)
         floor = np.maximum(tri_all, pixel_noise_px)
         fitted = _view_misses(cams, uv_px, final, fit_views, KEYPOINT_JOINTS)
         min_px = FIT_MIN_IMAGE_SHARE * max(max(cams[v].size_wh) for v in fit_views)
@@ -224,8 +233,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
         ranges += rs
         if held_out is not None:
             height = (chain_m_at_L1, height_margin)
-            more, rs, figures["held_out"] = _held_out_check(frames, cams, uv_px, final, fit_views[0], held_out,
-                                                            pixel_noise_px, height, tri, per_px)
+            more, rs, figures["held_out"] = _held_out_check(frames, views, final, held_out, pixel_noise_px, height)
             found += more
             ranges += rs
         seen2 = two_view_share(uv_px)
@@ -252,20 +260,19 @@ def _bridge_check(bridges, max_gap_frames: int | None, figures: dict) -> list[tu
                        f"tracking.max_gap_frames = {max_gap_frames} in a row)")]
 
 
-def _held_out_check(frames, cams, uv_px, final, primary: int, held_out: int, pixel_noise_px: float,
-                    height: tuple, tri: np.ndarray, per_px: np.ndarray):
+def _held_out_check(frames, views: Triangulated, final, held_out: int, pixel_noise_px: float, height: tuple):
     """Primary mode's stereo view, whose elbows and shoulders the estimate does not use: a gross miss
     (``HELD_OUT_FAILED_RATIO``) fails the run; depths ``HELD_OUT_Q_DOUBTFUL`` of the triangulation's
     own sigmas from the final track's (median) make it doubtful, with the height the views' own
     triangulation points to (``height``: the run's keypoint chain at L = 1, metres, or None: not said;
-    the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``tri``:
-    :func:`views_triangulation`; ``per_px``: :func:`depth_sigma_per_px` along the primary view.
-    Returns (findings, ranges, figures)."""
+    the keypoints' margin); frames beyond ``HELD_OUT_Q_FRAME`` are listed. ``views``: :func:`triangulated`
+    along the primary view. Returns (findings, ranges, figures)."""
+    cams, uv_px, tri = views.cams, views.uv, views.tri
     name = cams[held_out].name
     miss = _view_misses(cams, uv_px, final, [held_out], INNER)
-    tri_miss = triangulation_misses_px(cams, uv_px, tri, INNER)
+    tri_miss = triangulation_misses_px(views, INNER)
     ok = np.isfinite(miss) & np.isfinite(tri_miss)
-    fig, q_t = depth_bias(cams, uv_px, final, primary, tri=tri, per_px=per_px)
+    fig, q_t = depth_bias(views, final)
     fig = {**fig, "view": name, "median_px": _r(np.median(miss[ok])) if ok.any() else None,
            "floor_px": _r(np.median(np.maximum(tri_miss[ok], pixel_noise_px))) if ok.any() else None}
     found = []
@@ -323,7 +330,7 @@ def _near_edge(tri: np.ndarray, chain_m_at_L1: float, margin: float, scale: tupl
 
 
 def triangulated_height_cm(tri: np.ndarray, chain_m_at_L1: float) -> float | None:
-    """The height (``L x 180 cm``) the views' own triangulation (``tri``, :func:`views_triangulation`)
+    """The height (``L x 180 cm``) the views' own triangulation (``tri``, ``Triangulated.tri``)
     of the keypoints points to: the median over the frames of its chain (two forearms, two upper arms
     and the shoulder width: ``choose.proportions.bone_lengths``, metres) over the run's chain at L = 1
     (``chain_m_at_L1``); None with fewer than 10 frames. On a narrow rig the triangulated bones carry
@@ -371,41 +378,28 @@ def _geometry_check(cams, final, max_vergence_deg: float, figures: dict) -> list
     return []
 
 
-def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, primary: int,
-               joints: Sequence[int] = INNER, tri: np.ndarray | None = None,
-               per_px: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
-    """How the track's depths along the ``primary`` view sit against the views' own triangulation
-    of the same keypoints (elbows and shoulders), in the triangulation's own depth 1-sigma.
+def depth_bias(views: Triangulated, track: np.ndarray) -> tuple[dict, np.ndarray]:
+    """How the track's depths (``track`` (T, 7, 3) world metres) along the view ``views.view`` sit against
+    the views' own triangulation of the same keypoints (elbows and shoulders), in the triangulation's
+    own depth 1-sigma.
 
     d = depth(track) - depth(tri), metres, per frame and joint with both; sigma_z: the
-    triangulation's depth 1-sigma along the primary view at a pixel noise of sqrt(2) x the run's
-    median triangulation residual (the views' independent noise; at least half a pixel).
+    triangulation's depth 1-sigma along that view at a pixel noise of sqrt(2) x the median
+    triangulation residual of those points (the views' independent noise; at least half a pixel).
     Returns ``bias_m`` (median d), ``spread_m`` (1.4826 x its median absolute deviation),
     ``q`` (median |d| / sigma_z), ``q90`` (its 90th percentile), ``noise_px`` and ``n``; and (T,)
-    per frame the median of |d| / sigma_z over its joints (NaN: none). tri : :func:`views_triangulation`
-    (made here when None); per_px : its :func:`depth_sigma_per_px` along the primary view (made here
-    when None).
+    per frame the median of |d| / sigma_z over its joints (NaN: none).
     """
-    uv = np.asarray(uv_px, dtype=np.float64)
-    J = list(joints)
-    cams = list(cameras)
+    J = list(INNER)
     none = {"bias_m": None, "spread_m": None, "q": None, "q90": None, "noise_px": None, "n": 0}
-    q_t = np.full(uv.shape[0], np.nan)
-    if uv.shape[0] == 0:
-        return none, q_t
-    tri = views_triangulation(cams, uv) if tri is None else tri
-    cam = cams[primary]
-    if per_px is None:
-        per_px = depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
-    tri = tri[:, J]                                                             # (T, J, 3)
+    q_t = np.full(views.uv.shape[0], np.nan)
     P = np.asarray(track, dtype=np.float64)[:, J]
-    ok = np.isfinite(tri).all(axis=-1) & np.isfinite(P).all(axis=-1)
-    if ok.sum() < 10:
+    ok, noise = _inner_noise(views, np.isfinite(P).all(axis=-1))
+    if noise is None:
         return {**none, "n": int(ok.sum())}, q_t
-    X = tri[ok]                                                                 # (n, 3)
-    d = cam.depth(P[ok]) - cam.depth(X)
-    noise = _noise_px(cams, X, uv[:, :, J].transpose(0, 2, 1, 3)[ok])
-    q = np.abs(d) / (noise * per_px[ok])
+    cam = views.cams[views.view]
+    d = cam.depth(P[ok]) - cam.depth(views.tri[:, J][ok])
+    q = np.abs(d) / (noise * views.per_px[ok])
     qa = np.full(ok.shape, np.nan)
     qa[ok] = q
     seen = np.isfinite(qa).any(axis=1)
@@ -415,40 +409,40 @@ def depth_bias(cameras: Sequence[Camera], uv_px: np.ndarray, track: np.ndarray, 
              "q90": _r(np.nanpercentile(q, 90)), "noise_px": _r(noise), "n": int(ok.sum())}, q_t)
 
 
-def held_out_depths(cameras: Sequence[Camera], uv_px: np.ndarray, primary: int,
-                    joints: Sequence[int] = INNER) -> tuple[np.ndarray, np.ndarray]:
-    """(T, J) the views' own triangulation's depth of ``joints`` along the ``primary`` view and (T, J) its
-    1-sigma, metres, as :func:`depth_bias` measures them (the noise its residuals show times
-    :func:`depth_sigma_per_px`); NaN where no triangulation. ``uv_px`` (T, V, 7, 2) raw pixels."""
-    uv = np.asarray(uv_px, dtype=np.float64)
-    J, cams = list(joints), list(cameras)
-    z, sig = np.full((uv.shape[0], len(J)), np.nan), np.full((uv.shape[0], len(J)), np.nan)
-    tri = views_triangulation(cams, uv)
-    X = tri[:, J]
-    ok = np.isfinite(X).all(axis=-1)
-    if ok.sum() < 10:
-        return z, sig
-    cam = cams[primary]
-    z[ok] = cam.depth(X[ok])
-    noise = _noise_px(cams, X[ok], uv[:, :, J].transpose(0, 2, 1, 3)[ok])
-    sig = noise * depth_sigma_per_px(cams, uv, tri, cam.forward, joints)
-    return z, sig
+def held_out_depths(views: Triangulated) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 4) the views' own triangulation's depth of the elbows and shoulders along the view ``views.view``
+    and (T, 4) its 1-sigma, metres, as :func:`depth_bias` measures them (the noise the residuals of all
+    of them show times ``views.per_px``); NaN where no triangulation, and everywhere under 10 points."""
+    J = list(INNER)
+    z = np.full(views.per_px.shape, np.nan)
+    ok, noise = _inner_noise(views)
+    if noise is None:
+        return z, z.copy()
+    z[ok] = views.cams[views.view].depth(views.tri[:, J][ok])
+    return z, noise * views.per_px
 
 
-def depth_precision(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, per_px: np.ndarray,
-                    joints: Sequence[int] = INNER) -> tuple[float | None, float | None]:
+def depth_precision(views: Triangulated) -> tuple[float | None, float | None]:
     """How well the views fix the elbows' and shoulders' depth: the median 1-sigma, mm, of their own
-    triangulation ``tri`` (:func:`views_triangulation`) at the pixel noise its residuals show
-    (``per_px``: :func:`depth_sigma_per_px` of ``joints`` along the primary view), and that noise
-    (px); (None, None) under 10 points."""
-    J = list(joints)
-    X = np.asarray(tri)[:, J]
-    ok = np.isfinite(X).all(axis=-1)
-    if ok.sum() < 10:
+    triangulation at the pixel noise its residuals show (``views.per_px`` times it), and that noise (px);
+    (None, None) under 10 points."""
+    ok, noise = _inner_noise(views)
+    if noise is None:
         return None, None
-    uv = np.asarray(uv_px, dtype=np.float64)[:, :, J].transpose(0, 2, 1, 3)[ok]    # (n, V, 2)
-    noise = _noise_px(list(cameras), X[ok], uv)
-    return _r(1000.0 * float(np.nanmedian(noise * per_px[ok]))), _r(noise)
+    return _r(1000.0 * float(np.nanmedian(noise * views.per_px[ok]))), _r(noise)
+
+
+def _inner_noise(views: Triangulated, also: np.ndarray | None = None) -> tuple[np.ndarray, float | None]:
+    """(T, 4) the elbows and shoulders triangulated (and ``also`` (T, 4), where given), and the views'
+    pixel noise on those points (:func:`_noise_px`; None under 10 points)."""
+    J = list(INNER)
+    ok = np.isfinite(views.tri[:, J]).all(axis=-1)
+    if also is not None:
+        ok &= also
+    if ok.sum() < 10:
+        return ok, None
+    uv = views.uv[:, :, J].transpose(0, 2, 1, 3)[ok]                          # (n, V, 2)
+    return ok, _noise_px(list(views.cams), views.tri[:, J][ok], uv)
 
 
 def depth_sigma_per_px(cameras: Sequence[Camera], uv_px: np.ndarray, tri: np.ndarray, axis: np.ndarray,
