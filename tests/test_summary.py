@@ -21,6 +21,7 @@ from tracker.run.summary import (
     format_uncertain,
     frame_ranges,
     headline,
+    note_lines,
     summarize,
     summary_markdown,
 )
@@ -163,3 +164,22 @@ def test_a_view_without_keypoints_reads_no_keypoints_in_the_fit_line():
 
     lines = _evaluation_lines({"median_reproj_px": {"cam_01": 0.94, "cam_02": None}})
     assert lines[0] == "  median reprojection of the final track: cam_01 0.9 px, cam_02 no keypoints"
+
+
+def test_the_document_in_the_rrd_carries_the_printed_notes():
+    """The depth line, auto's choice, a refused last stage and a world up other than +Z are printed
+    under the verdict and written, in the same words, into the .rrd's document (a colleague with only
+    the .rrd reads them too)."""
+    gate = {"refused": True, "stage": "refinement", "view": "cam1", "t": 3.2, "frames": 72}
+    s = _with_reference(verdict="verdict: consistent", joints_note='measurements.joints = "auto": all-views (x)',
+                        refinement_gate=gate, up_axis="-Y",
+                        verdict_detail={"figures": {"depth_sigma_mm": 31.4}})
+    notes = note_lines(s)
+    assert [n.split(":")[0] for n in notes] == ["depth", "measurements.joints = \"auto\"", "refinement refused",
+                                               "world up"]
+    printed = format_summary(s).splitlines()
+    assert printed[3:7] == ["  " + n for n in notes]   # recording, headline, verdict, then the notes
+    doc = summary_markdown(s)
+    for n in notes:
+        assert f"\n{n}.\n" in doc, n
+    assert note_lines(_with_reference()) == []

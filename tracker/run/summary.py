@@ -346,6 +346,15 @@ def refinement_line(s: dict) -> str:
             f"{g['frames']} frames); the final track is the smoothed one")
 
 
+def note_lines(s: dict) -> list[str]:
+    """The lines under the verdict, printed and in the .rrd's document alike: the depth the cameras
+    fix, ``measurements.joints = "auto"``'s choice, a refused last stage, a world up other than +Z."""
+    lines = [depth_line(s), s.get("joints_note") or "", refinement_line(s)]
+    if s.get("up_axis", "+Z") != "+Z":
+        lines.append(f"world up: {s['up_axis']}, as the cameras stand (the .rrd's 3D view and the TRC's axes follow it)")
+    return [ln for ln in lines if ln]
+
+
 def format_summary(s: dict) -> str:
     """The printed summary: the recording, the final track's figure (:func:`headline`), L and the
     proportions, then modes, flags, hands, uncertain frames, the fit per view, the other tracks'
@@ -354,14 +363,7 @@ def format_summary(s: dict) -> str:
     lines.append("  " + headline(s))
     if s.get("verdict"):
         lines.append("  " + s["verdict"])
-    if depth_line(s):
-        lines.append("  " + depth_line(s))
-    if s.get("joints_note"):
-        lines.append("  " + s["joints_note"])
-    if s.get("up_axis", "+Z") != "+Z":
-        lines.append(f"  world up: {s['up_axis']}, as the cameras stand (the .rrd's 3D view and the TRC's axes follow it)")
-    if refinement_line(s):
-        lines.append("  " + refinement_line(s))
+    lines += ["  " + ln for ln in note_lines(s)]
     lines += ["  " + ln for ln in _scale_lines(s)]
     lines.append("  modes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["modes"].items())))
     lines += ["  " + ln for ln in _flag_lines(s)]
@@ -420,6 +422,7 @@ def summary_markdown(s: dict) -> str:
     if s.get("verdict"):
         kind, _, why = s["verdict"].partition(": ")
         md += [f"**Verdict**: {why}.", ""]
+    md += [x for ln in note_lines(s) for x in (ln + ".", "")]   # as printed: a config key keeps its case
     for ln in _scale_lines(s):
         md += [ln[0].upper() + ln[1:] + ".", ""]
     md += ["## Modes", "", "| mode | frames |", "|---|---|"]
