@@ -342,3 +342,17 @@ def test_a_recording_that_tracked_nothing_is_failed_with_its_reason(tmp_path, ca
     assert (out / "nobody.rrd").is_file() and (out / "nobody.csv").is_file()
     assert not list(out.glob(".*.partial.*")) and not (out / "nobody.batch.json").exists()
     assert "0 ok, 0 skipped, 1 failed" in capsys.readouterr().out
+
+
+def test_a_workers_warnings_name_its_recording(tmp_path, capfd):
+    """A spawned lane's log lines have the CLI's form and name their recording: lanes share the
+    terminal, and the bare 'cam0: no people in 4 of 12 frames' said neither (a new user's sweep)."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=12), pixel_noise_px=0.5, seed=4)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="someone")
+    for f in sorted((cfg.parent / "pose" / "cam0_json").glob("*.json"))[4:8]:
+        f.write_text(json.dumps({"version": 1.3, "people": []}), encoding="utf-8")
+    code = cli_main(["batch", str(cfg), "--out-dir", str(tmp_path / "out"), "--workers", "1"])
+    assert code == 0
+    err = capfd.readouterr().err.splitlines()
+    assert "tracker: WARNING: someone: cam0: no people in 4 of 12 frames (first: cam0.0004.json)" in err, err
+    assert not [ln for ln in err if ln.startswith("cam0:")], err

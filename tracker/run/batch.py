@@ -22,7 +22,8 @@ Names
     Two recordings with the same name (compared case-insensitively, for case-insensitive
     filesystems), or a recording named ``summary``, get a suffix ``-2``, ``-3``, ... in the
     order the configs were given (explicit CONFIGs first, then ``--glob`` matches sorted);
-    a warning says so. The same config file given twice (same resolved path) runs once.
+    a warning says so. The same config file given twice (same resolved path) runs once. A
+    recording's log lines start with its name (``tracker: WARNING: take3: ...``).
 
 Up to date (skipped unless ``--force``)
     A recording is skipped, status ``skipped``, when its ``.rrd``, ``.csv`` and sidecar exist,
@@ -57,6 +58,7 @@ Executors
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import glob as globmod
 import io
@@ -67,6 +69,7 @@ import multiprocessing
 import os
 import secrets
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -205,7 +208,52 @@ def _write_json_atomic(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+class _NameRecords(logging.Filter):
+    """A handler filter that starts each record of one thread with its recording's name, once."""
+
+    def __init__(self, name: str, thread: int):
+        super().__init__()
+        self.prefix, self.thread = f"{name}: ", thread
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.thread == self.thread and not getattr(record, "batch_named", False):
+            record.msg, record.batch_named = self.prefix + str(record.msg), True
+        return True
+
+
+@contextlib.contextmanager
+def _log_lines_named(name: str):
+    """While a job runs, its log lines say which recording they are about (``tracker: WARNING:
+    take3: cam_01: no people in ...``): lanes run side by side and share the terminal. A spawned
+    lane has no handler of its own (Python printed the bare message): it gets the CLI's format."""
+    from tracker.run.progress import CliFormatter, LogHandler
+
+    root = logging.getLogger()
+    added = None
+    if not root.handlers:
+        added = LogHandler()
+        added.setFormatter(CliFormatter())
+        root.addHandler(added)
+    named = _NameRecords(name, threading.get_ident())
+    handlers = list(root.handlers)
+    for h in handlers:
+        h.addFilter(named)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            h.removeFilter(named)
+        if added is not None:
+            root.removeHandler(added)
+
+
 def run_job(job: Job) -> dict:
+    """Run one recording (:func:`_run_job`), its log lines naming it (:func:`_log_lines_named`)."""
+    with _log_lines_named(job.name):
+        return _run_job(job)
+
+
+def _run_job(job: Job) -> dict:
     """Run one recording to ``<name>.rrd`` and ``<name>.csv`` in ``job.out_dir``; return its summary row.
 
     Never raises for a failing recording: a ``TrackerError`` or any other ``Exception`` becomes a
