@@ -278,3 +278,17 @@ def test_a_bridge_longer_than_the_gap_the_tracker_allows_is_doubtful():
                          "tracking.max_gap_frames = 15 in a row)",), v.reasons
     assert v.figures["long_bridges"] == [[20, 49]]
     assert _judge(X, uv, cams, primary=False, bridges=[(3, 7), (20, 34)], max_gap_frames=15).kind == CONSISTENT
+
+
+def test_no_frame_seen_by_two_views_is_never_consistent():
+    """Every view but one without keypoints (a stereo folder of empty frames, a wrong keypoints.model):
+    nothing checks the track. With no estimate it was 'consistent' (a new user's sweep): failed."""
+    _, X, uv, cams = _scene()
+    one = uv.copy()
+    one[:, 1] = np.nan
+    v = _judge(np.full_like(X, np.nan), one, cams, primary=False)
+    assert v.kind == FAILED and v.reasons == (
+        "the final track estimates no frame, and no frame's keypoints are seen by two views",), v
+    v = _judge(X, one, cams)
+    assert v.kind == DOUBTFUL and v.reasons[0].startswith("no frame's keypoints are seen by two views"), v
+    assert "(100 % of the frames estimated)" in v.reasons[0] and v.figures["estimated_share"] == 1.0

@@ -10,7 +10,8 @@ the track was not fitted to, or with what the configuration promised:
   errors): the keypoints of the views do not meet in 3D, so the calibration, the views' names or
   their synchronisation do not match the recording (failed; nothing the track does can fix it).
 - **coverage**: the share of the frames with keypoints that the final track estimates
-  (doubtful under ``COVERAGE_DOUBTFUL``, failed under ``COVERAGE_FAILED``).
+  (doubtful under ``COVERAGE_DOUBTFUL``, failed under ``COVERAGE_FAILED``); where no frame's
+  keypoints are seen by two views, failed when nothing is estimated, else doubtful.
 - **fit**: per frame, the final track's reprojection in the views the mode fits (all-views: every
   view; primary: the primary view), against the views' own reprojection-minimising triangulation
   of the same keypoints (the least any 3D point can miss them by). A frame missing them by more
@@ -193,8 +194,11 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     tri_all = triangulation_misses_px(cams, uv_px, tri) if len(cams) >= 2 else nan
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
-    share = float(est[need].mean()) if need.any() else 1.0
+    # with no frame two views see, nothing measured checks the track: its share of every frame
+    share = float(est[need].mean()) if need.any() else float(est.mean()) if len(est) else 0.0
     figures: dict = {"estimated_share": _r(share)}
+    if not need.any():
+        found.append(_unchecked(share))
     if scale_line:   # the height the views' own triangulation points to, beside the window's end
         clause = _height_clause(tri, chain_m_at_L1, height_margin, figures, "the views'")
         h = figures.get("height_cm_triangulated")
@@ -207,7 +211,7 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     if need.any():
         found += _views_agree(cams, tri_all[need], figures)
     found += _bridge_check(bridges, max_gap_frames, figures)
-    if share < COVERAGE_DOUBTFUL:
+    if need.any() and share < COVERAGE_DOUBTFUL:
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
                       f"the final track estimates {100 * share:.0f} % of the frames two views see"))
     if len(cams) >= 2 and need.any():
@@ -239,6 +243,15 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     found.sort(key=lambda f: -_RANK[f[0]])
     return Verdict(found[0][0] if found else CONSISTENT, tuple(w for _, w in found), tuple(sorted(set(ranges))),
                    figures)
+
+
+def _unchecked(share: float) -> tuple[str, str]:
+    """No frame's keypoints are seen by two views: failed when the track estimates nothing (it was
+    'consistent', every check having nothing to look at), else doubtful (nothing can check it)."""
+    if share == 0.0:
+        return FAILED, "the final track estimates no frame, and no frame's keypoints are seen by two views"
+    return DOUBTFUL, (f"no frame's keypoints are seen by two views: nothing measured checks the final track "
+                      f"({100 * share:.0f} % of the frames estimated)")
 
 
 def _bridge_check(bridges, max_gap_frames: int | None, figures: dict) -> list[tuple[str, str]]:
