@@ -163,6 +163,10 @@ def test_bad_override(project, override, match):
     (lambda s: s + "\n[output]\njpeg_quality = 1000000000000\n", "output.jpeg_quality: must be <= 100"),
     (lambda s: s + "\n[skeleton]\nheight_min_cm = 210.0\n", "skeleton: height range"),
     (lambda s: s + "\n[skeleton]\nforearm_cm = -1\n", "skeleton.forearm_cm: must be > 0"),
+    (lambda s: s + "\n[skeleton]\nheight_min_cm = 1.5\nheight_max_cm = 2.0\n",   # metres: it tracked nothing
+     "skeleton.height_min_cm: must be 30-300 (a body height in centimetres; metres or millimetres?), got 1.5"),
+    (lambda s: s + "\n[skeleton]\nupper_arm_cm = 369.0\n",   # millimetres
+     "skeleton.upper_arm_cm: must be 3-100 (a bone's length in centimetres; metres or millimetres?), got 369.0"),
     (lambda s: s + "\n[measurements]\nwrists = \"hands\"\n", "video.paths.cam_a: measurements.wrists = \"hands\" needs a video"),
     (lambda s: s + "\n[keypoints.x]\n", "keypoints.x: unknown key"),
     (lambda s: s.replace('[cameras]\ncalibration = "data/calib.toml"\nprimary = "cam_a"\nstereo = "cam_b"\n', "")

@@ -102,6 +102,11 @@ class VideoConfig:
                                                                           metadata=_spec("boxes"))
 
 
+#: the centimetres a bone (this person's, or at L = 1) and a body height can be: a value outside
+#: was written in metres (0.28, 1.75) or millimetres (282.6, 1750), and tracked nothing in silence
+BONE_CM, HEIGHT_CM = (3.0, 100.0, "a bone's length"), (30.0, 300.0, "a body height")
+
+
 @dataclass(frozen=True)
 class SkeletonConfig:
     """``[skeleton]``: proportions (cm at L = 1, a person of 180 cm) and the height range.
@@ -121,11 +126,11 @@ class SkeletonConfig:
     distance in sigmas an estimate may have; prior_scale_median, prior_scale_log_std : the prior on L.
     """
 
-    forearm_cm: float = field(default=28.26, metadata=_spec("float", gt=0.0))
-    upper_arm_cm: float = field(default=36.9, metadata=_spec("float", gt=0.0))
-    shoulder_width_cm: float = field(default=47.52, metadata=_spec("float", gt=0.0))
-    height_min_cm: float = field(default=150.0, metadata=_spec("float", gt=0.0))
-    height_max_cm: float = field(default=200.0, metadata=_spec("float", gt=0.0))
+    forearm_cm: float = field(default=28.26, metadata=_spec("float", gt=0.0, cm=BONE_CM))
+    upper_arm_cm: float = field(default=36.9, metadata=_spec("float", gt=0.0, cm=BONE_CM))
+    shoulder_width_cm: float = field(default=47.52, metadata=_spec("float", gt=0.0, cm=BONE_CM))
+    height_min_cm: float = field(default=150.0, metadata=_spec("float", gt=0.0, cm=HEIGHT_CM))
+    height_max_cm: float = field(default=200.0, metadata=_spec("float", gt=0.0, cm=HEIGHT_CM))
     calibrate: bool = field(default=True, metadata=_spec("bool"))          # [experimental]
     known_bones: bool = field(default=False, metadata=_spec("bool"))
     #: the keypoint skeleton's prior (``tracker.choose.proportion_prior``: sources, why these figures)
@@ -494,6 +499,9 @@ def _coerce(ctx: _Ctx, key: str, spec: Mapping[str, Any], value: Any) -> Any:
         raise ctx.error(key, f"must be >= {spec['ge']}, got {value!r}")
     if "le" in spec and not out <= spec["le"]:
         raise ctx.error(key, f"must be <= {spec['le']}, got {value!r}")
+    if "cm" in spec and not spec["cm"][0] <= out <= spec["cm"][1]:
+        lo, hi, what = spec["cm"]
+        raise ctx.error(key, f"must be {lo:g}-{hi:g} ({what} in centimetres; metres or millimetres?), got {value!r}")
     return out
 
 
