@@ -137,6 +137,19 @@ def nobody_recording(tmp_path_factory) -> Path:
     return cfg
 
 
+def test_nothing_tracked_in_a_height_range_that_excludes_the_person_names_it(kp_recording, tmp_path, capsys):
+    """A 30-40 cm range: the solver's window has no root, nothing is tracked; the exit line names the
+    height the views' triangulation points to, outside the range (it said 'no-estimate in 40 of 40
+    frames' alone; a new user's sweep)."""
+    code = main(["run", str(kp_recording), "--out", str(tmp_path / "h.rrd"), "--no-export", "--no-progress",
+                 "--set", "skeleton.height_min_cm=30", "--set", "skeleton.height_max_cm=40"])
+    assert code == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith(f"tracker: error: no frame of {kp_recording} could be tracked: no-estimate in 40 of 40 "
+                           "frames; the views' own triangulation's arms and shoulders point to a person of "), last
+    assert last.endswith("outside the configured 30-40 cm: widen skeleton.height_min_cm / skeleton.height_max_cm")
+
+
 def test_nothing_tracked_exits_1_with_one_grouped_line_and_keeps_the_outputs(nobody_recording, tmp_path):
     out, exp = tmp_path / "n.rrd", tmp_path / "n.csv"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}

@@ -292,3 +292,21 @@ def test_no_frame_seen_by_two_views_is_never_consistent():
     v = _judge(X, one, cams)
     assert v.kind == DOUBTFUL and v.reasons[0].startswith("no frame's keypoints are seen by two views"), v
     assert "(100 % of the frames estimated)" in v.reasons[0] and v.figures["estimated_share"] == 1.0
+
+
+@pytest.mark.parametrize("range_cm, named", [((100.0, 101.0), True), ((150.0, 200.0), False)])
+def test_a_track_with_no_estimate_names_a_height_range_that_excludes_the_person(range_cm, named):
+    """Nothing estimated (L has no root in the window a 100-101 cm range allows): the coverage clause
+    names the height the views' triangulation points to, outside the range (it said 0 % alone, and the
+    run's error line 'no-estimate in 100 of 100 frames'; a new user's sweep). A range that admits the
+    person adds nothing."""
+    _, X, uv, cams = _scene(azimuths=(60.0,))
+    v = _judge(np.full_like(X, np.nan), uv, cams, primary=False, chain_m_at_L1=_chain_at_L1(),
+               height_margin=0.21, scale=(float("nan"), (0.48, 0.56), range_cm))
+    assert v.kind == FAILED and v.reasons[0].startswith("the final track estimates 0 % of the frames two views see")
+    said = "outside the configured 100-101 cm: widen skeleton.height_min_cm / skeleton.height_max_cm"
+    assert (said in v.reasons[0]) is named, v.reasons
+    assert v.figures.get("height_outside_range", False) is named
+    if named:
+        h = v.figures["height_cm_triangulated"]
+        assert f"point to a person of {h:.0f}-{1.21 * h:.0f} cm" in v.reasons[0] and 150.0 < h < 200.0, v.reasons

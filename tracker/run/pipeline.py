@@ -60,7 +60,7 @@ from tracker.run.summary import (
     scale_reason,
     summary_markdown,
 )
-from tracker.run.verdict import CONSISTENT, FAILED, VERDICT_RANGE_WHY, Verdict, judge
+from tracker.run.verdict import CONSISTENT, FAILED, VERDICT_RANGE_WHY, Verdict, judge, range_miss
 
 log = logging.getLogger(__name__)
 #: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
@@ -426,4 +426,8 @@ def check_tracked(result: RunResult, cfg: RecordingConfig) -> None:
     if not why:
         flags = result.summary.get("flags") or {}
         why = ", ".join(f"{k} in {v} of {n} frames" for k, v in sorted(flags.items())) or f"no candidate in {n} frames"
+        fig = (result.summary.get("verdict_detail") or {}).get("figures") or {}
+        if fig.get("height_outside_range"):   # the configured height range admits no candidate
+            why += "; " + range_miss(fig["height_cm_triangulated"], KEYPOINT_HEIGHT_MARGIN,
+                                     result.summary["height_range_cm"])
     raise NothingTrackedError(f"no frame of {cfg.source or cfg.name} could be tracked: {why}")

@@ -213,7 +213,8 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     found += _bridge_check(bridges, max_gap_frames, figures)
     if need.any() and share < COVERAGE_DOUBTFUL:
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
-                      f"the final track estimates {100 * share:.0f} % of the frames two views see"))
+                      f"the final track estimates {100 * share:.0f} % of the frames two views see"
+                      + _coverage_range_clause(tri, chain_m_at_L1, height_margin, scale, figures)))
     if len(cams) >= 2 and need.any():
         # the triangulation's depth 1-sigma per point at 1 px, made once for the precision and the held-out view
         per_px = depth_sigma_per_px(cams, uv_px, tri, cams[fit_views[0]].forward)
@@ -243,6 +244,28 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     found.sort(key=lambda f: -_RANK[f[0]])
     return Verdict(found[0][0] if found else CONSISTENT, tuple(w for _, w in found), tuple(sorted(set(ranges))),
                    figures)
+
+
+def _coverage_range_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, scale: tuple | None,
+                           figures: dict) -> str:
+    """Few frames estimated: "; <the height the views' triangulation points to>, outside the configured
+    range" where that span lies wholly beyond it (the solver's window then has no root to offer; a
+    172 cm person against 100-101 cm tracked nothing, and nothing said why), else ""."""
+    if scale is None or chain_m_at_L1 is None:
+        return ""
+    h = triangulated_height_cm(tri, chain_m_at_L1)
+    if h is None or not _beyond(h, margin, scale[2]):
+        return ""
+    figures["height_cm_triangulated"], figures["height_outside_range"] = h, True
+    return "; " + range_miss(h, margin, scale[2])
+
+
+def range_miss(h: float, margin: float, range_cm: tuple) -> str:
+    """"the views' own triangulation ... point to a person of a-b cm (...), outside the configured
+    lo-hi cm: widen ..." (the verdict, and ``pipeline.check_tracked`` when nothing was tracked)."""
+    said = _points_to(h, margin, "the views'")
+    return (f"{said}, outside the configured {range_cm[0]:g}-{range_cm[1]:g} cm: "
+            "widen skeleton.height_min_cm / skeleton.height_max_cm")
 
 
 def _unchecked(share: float) -> tuple[str, str]:
