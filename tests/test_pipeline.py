@@ -410,10 +410,13 @@ def test_known_bones_in_all_views_report_the_given_bones(kp_recording):
                                        "shoulder_width": round(bones[2], 1)}
 
 
-def test_known_bones_claim_no_height(kp_recording):
+def test_known_bones_claim_no_height(kp_recording, tmp_path):
     """With the person's bones given, L scales them: the summary names no height for it (it said "a
     person of 180-218 cm" for the shared take's 172 cm person, L x 180 cm of the given bones), and the
-    verdict's held-out clause names none either."""
+    verdict's held-out clause names none either; nor does the JSON export's meta (it said 179.9 cm,
+    a new user's sweep)."""
+    from tracker.run.summary import export_result
+
     cfg = load_config(kp_recording, ["skeleton.forearm_cm=40", "skeleton.upper_arm_cm=45",
                                      "skeleton.shoulder_width_cm=50", "skeleton.known_bones=true"])
     res = run(cfg, sink=None, offline=True, images=False)
@@ -421,6 +424,9 @@ def test_known_bones_claim_no_height(kp_recording):
     assert "a person of" not in text and "L x 180 cm" not in text, text
     assert "L scales the given bones, it measures no height" in text, text
     assert res.summary["height_cm"] is None
+    export_result(res, cfg, [tmp_path / "kb.json"])
+    meta = json.loads((tmp_path / "kb.json").read_text())["meta"]
+    assert meta["height_cm"] is None and meta["L"] == pytest.approx(res.L, abs=1e-6), meta
 
 
 def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):

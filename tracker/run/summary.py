@@ -492,7 +492,9 @@ def export_result(result: RunResult, cfg: RecordingConfig, paths: list[Path]) ->
     """Write the final joints (offline + smoothed if run, else online) to each export path."""
     from tracker.io.export import export
 
-    meta = {"recording": cfg.name, "L": result.L, "height_cm": result.L * 180.0,
+    # with known bones L scales the given bones and stands for no height (as the summary's height_cm)
+    meta = {"recording": cfg.name, "L": result.L,
+            "height_cm": None if cfg.skeleton.known_bones else result.L * 180.0,
             "proportions_cm": _props(result.proportions), "up_axis": "+Z",
             "choice": "final (offline, smoothed and refined)" if result.smoothed is not None else "online",
             "verdict": result.summary.get("verdict")}
