@@ -119,6 +119,19 @@ def test_an_existing_file_is_reused_when_the_same_and_never_overwritten(take, ca
     assert qc.quick_config(_quick()) == second
 
 
+def test_another_configs_outputs_of_the_same_name_are_never_replaced(take):
+    """A config of the project named take7 (configs/take7.toml) left recordings/take7.rrd and .csv:
+    the quick config takes take7-2, so its run does not write over them (the README's first command
+    replaced the shipped config's recordings/pose2sim-balancing.rrd; a new user's sweep)."""
+    (take / "recordings").mkdir()
+    for ext in ("rrd", "csv"):
+        (take / "recordings" / f"take7.{ext}").write_text("another config's")
+    path = qc.quick_config(_quick())
+    assert path == Path("recordings") / "take7-2.toml" and load_config(path).name == "take7-2"
+    assert load_config(path).outputs_dir == take / "recordings"
+    assert qc.quick_config(_quick()) == path   # the same command again: the same file
+
+
 def test_name_from_the_folders():
     assert qc.recording_name([Path("/x/my take/cam1.mp4")], Path("/c/calib.toml")) == "my-take"
     assert qc.recording_name([Path("/x/session3/videos/cam1.mp4")], Path("/c/k.toml")) == "session3"

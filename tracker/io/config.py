@@ -348,6 +348,14 @@ def _retired(section: str, key: str) -> str | None:
     return None
 
 
+def outputs_dir_of(root: Path, source: Path | str | None) -> Path:
+    """:attr:`RecordingConfig.outputs_dir` of a config at ``source`` whose root is ``root``."""
+    if (source is not None and root.name == "recordings"
+            and os.path.abspath(root) == os.path.abspath(Path(source).parent)):
+        return root
+    return root / "recordings"
+
+
 @dataclass(frozen=True)
 class RecordingConfig:
     """A whole recording description.
@@ -382,11 +390,7 @@ class RecordingConfig:
         """Where a run's default outputs go: ``<root>/recordings``; but a config that sits in a
         ``recordings`` folder which is its own root (no ``pyproject.toml`` above it, as the config
         ``tracker run`` writes without one) keeps them beside it, not in ``recordings/recordings``."""
-        root = Path(self.root)
-        if (self.source is not None and root.name == "recordings"
-                and os.path.abspath(root) == os.path.abspath(Path(self.source).parent)):
-            return root
-        return root / "recordings"
+        return outputs_dir_of(Path(self.root), self.source)
 
     @property
     def dt_s(self) -> float:

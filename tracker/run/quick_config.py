@@ -25,7 +25,10 @@ An existing ``recordings/<name>.toml``: the same text is reused as it is (the sa
 again: its detections and outputs are the same ones). A different one (the user edited it, or
 another take has the same folder name) is never overwritten: the config goes to the first free
 ``<name>-2.toml``, ``<name>-3.toml``, ... with that name inside, so that its outputs
-(``recordings/<name>-2.rrd``, its detections) do not replace the other config's either. An error
+(``recordings/<name>-2.rrd``, its detections) do not replace the other config's either. A name
+whose ``.rrd`` or ``.csv`` already stands where this config's outputs would go, with no
+``<name>.toml`` beside, is another config's (the shipped ``configs/pose2sim-balancing.toml`` and the
+README's first command on the same take): it is taken the same way. An error
 would make the same command fail the second time for a user who edited the first file; a
 numbered file loses nothing and the printed path says which one was used.
 
@@ -315,12 +318,15 @@ def config_text(setup: QuickSetup, name: str, root: Path, config_path: Path, mad
 def write_config(setup: QuickSetup, base_name: str, folder: Path, made_by: str) -> tuple[Path, bool]:
     """Write the config to ``folder/<name>.toml`` (module docstring: the same text reused, a different
     file kept and ``<name>-2.toml``, ... taken); (its path, whether it was written)."""
-    from tracker.io.config import find_root
+    from tracker.io.config import find_root, outputs_dir_of
 
     for k in range(1, MAX_NUMBERED + 1):
         name = base_name if k == 1 else f"{base_name}-{k}"
         path = folder / f"{name}.toml"
         text = config_text(setup, name, find_root(path), path, made_by)
+        outputs = outputs_dir_of(find_root(path), path)
+        if not path.exists() and any((outputs / f"{name}.{ext}").exists() for ext in ("rrd", "csv")):
+            continue   # another config's outputs (a shipped config of the same name): never replaced
         if path.exists():
             try:
                 same = path.read_text(encoding="utf-8") == text
