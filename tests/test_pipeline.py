@@ -137,6 +137,30 @@ def nobody_recording(tmp_path_factory) -> Path:
     return cfg
 
 
+@pytest.mark.parametrize("joints", ["auto", "primary"])
+def test_keypoints_in_normalised_coordinates_are_refused_naming_the_view(tmp_path, joints, capsys):
+    """A view's keypoints divided by the image size (OpenPose's --keypoint_scale 3): one line naming
+    the folder and the key. All-views tracked them to 'a person of 0-0 cm', primary to nothing, and
+    the views' agreement could not see it (every miss under a pixel; a new user's sweep)."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=12), pixel_noise_px=0.5, seed=4)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="norm")
+    folder = cfg.parent / "pose" / "cam1_json"
+    w, h = seq.cameras[1].size_wh
+    for f in folder.glob("*.json"):
+        d = json.loads(f.read_text())
+        for person in d["people"]:
+            k = person["pose_keypoints_2d"]
+            person["pose_keypoints_2d"] = [v / (w if i % 3 == 0 else h) if i % 3 < 2 else v for i, v in enumerate(k)]
+        f.write_text(json.dumps(d))
+    code = main(["run", str(cfg), "--out", str(tmp_path / "n.rrd"), "--no-export", "--no-progress",
+                 "--set", f"measurements.joints={joints}"])
+    assert code == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"tracker: error: {folder}: keypoints.paths.cam1: every keypoint lies within [-1, 1] of a {w:g} x {h:g} px "
+        "image: normalised coordinates (OpenPose --keypoint_scale 3 or 4)? the keypoints must be raw pixels")
+    assert not (tmp_path / "n.rrd").exists()
+
+
 def test_nothing_tracked_in_a_height_range_that_excludes_the_person_names_it(kp_recording, tmp_path, capsys):
     """A 30-40 cm range: the solver's window has no root, nothing is tracked; the exit line names the
     height the views' triangulation points to, outside the range (it said 'no-estimate in 40 of 40

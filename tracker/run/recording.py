@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tracker.errors import ConfigError, MediaError
+from tracker.errors import ConfigError, KeypointsError, MediaError
 from tracker.geometry.camera import Camera, cameras_up
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
@@ -93,6 +93,26 @@ def auto_joints(uv: np.ndarray) -> tuple[str, float]:
     return ("all-views" if uv.shape[0] >= 2 and share >= TWO_VIEW_SHARE else "primary"), share
 
 
+#: at least this many confident keypoints of a view, all within 1 px of its image's origin, are in
+#: normalised image coordinates (OpenPose's --keypoint_scale 3: [0, 1], 4: [-1, 1]), not raw pixels
+NORMALISED_MIN_POINTS = 10
+
+
+def check_pixel_units(uv: np.ndarray, cameras: dict, views: tuple[str, ...], cfg: RecordingConfig) -> None:
+    """Raise KeypointsError for a view whose keypoints ``uv`` (V, T, 9, 2; NaN unseen) all lie within
+    [-1, 1] px on an image of its calibration's size: normalised coordinates, which tracked in silence
+    to a 'person of 0 cm' (all-views) or nothing (primary)."""
+    for i, v in enumerate(views):
+        pts = uv[i][np.isfinite(uv[i]).all(axis=-1)]
+        w, h = cameras[v].size_wh
+        if len(pts) >= NORMALISED_MIN_POINTS and min(w, h) > 2 and float(np.abs(pts).max()) <= 1.0:
+            csv = cfg.keypoints.format == "csv"
+            where = cfg.keypoints.csv if csv else cfg.keypoints.paths.get(v)
+            raise KeypointsError(f"every keypoint lies within [-1, 1] of a {w:g} x {h:g} px image: normalised "
+                                 "coordinates (OpenPose --keypoint_scale 3 or 4)? the keypoints must be raw pixels",
+                                 path=where, field="keypoints.csv" if csv else f"keypoints.paths.{v}")
+
+
 #: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
 UP_AXIS_MAX_DEG = 60.0
 
@@ -158,6 +178,8 @@ class Recording:
         auto = cfg.measurements.joints == "auto"
         every = (read_all_keypoints(self.keypoints, self.views)
                  if auto or (self.swap_on_read and len(self.views) >= 2) else None)
+        if every is not None:
+            check_pixel_units(every[0], self.cameras, self.views, cfg)
         self.lr_swapped = (find_source_flips(*every, [self.cameras[v] for v in self.views], self.views,
                                              cfg.keypoints.min_confidence) if self.swap_on_read and every is not None else
                            {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped})
