@@ -15,12 +15,14 @@ from tracker.run.result import RunResult
 from tracker.run.summary import (
     NO_ESTIMATE,
     ONLINE_FLAGS,
+    depth_line,
     final_flags,
     format_ranges,
     format_summary,
     format_uncertain,
     frame_ranges,
     headline,
+    refinement_line,
     summarize,
     summary_markdown,
 )
@@ -97,6 +99,20 @@ def test_one_name_per_track_in_the_printed_summary_and_the_document():
         assert "smoothed" not in text
         assert "offline choice" in text and not re.search(r"\boffline\b(?! choice)", text), text
     assert "| offline choice | 22.5 | 31.7 | 33.7 | 30.2 | 32.8 |" in summary_markdown(s)
+
+
+def test_the_document_has_the_printed_lines_after_the_verdict():
+    """The .rrd's summary document says what the printed summary says after the verdict: how well the
+    cameras fix depth, the mode auto chose and a refused refinement (it left all three out; a new
+    user's sweep: a colleague given the .rrd could not tell which mode ran)."""
+    s = _with_reference(verdict="verdict: consistent", verdict_detail={"figures": {"depth_sigma_mm": 31.0}},
+                        joints_note='measurements.joints = "auto": all-views (two or more views see 99 % of ...)',
+                        refinement_gate={"refused": True, "view": "cam1", "t": 3.7, "frames": 63})
+    md = summary_markdown(s)
+    for ln in (depth_line(s), s["joints_note"], refinement_line(s)):
+        assert ln and f"\n{ln[0].upper()}{ln[1:]}.\n" in md, (ln, md)
+    assert md.index("**Verdict**") < md.index("Depth: the cameras fix") < md.index("Measurements.joints") \
+        < md.index("Refinement refused") < md.index("L = 0.9865")
 
 
 def test_without_a_reference_the_headline_is_the_final_tracks_coverage():

@@ -431,6 +431,9 @@ def summary_markdown(s: dict) -> str:
     if s.get("verdict"):
         kind, _, why = s["verdict"].partition(": ")
         md += [f"**Verdict**: {why}.", ""]
+    for ln in (depth_line(s), s.get("joints_note") or "", refinement_line(s)):   # as printed, after the verdict
+        if ln:
+            md += [ln[0].upper() + ln[1:] + ".", ""]
     for ln in _scale_lines(s):
         md += [ln[0].upper() + ln[1:] + ".", ""]
     md += ["## Modes", "", "| mode | frames |", "|---|---|"]
