@@ -968,6 +968,31 @@ def test_a_reference_in_the_wrong_axes_is_said(kp_recording, caplog):
             assert lines[0].startswith(f"{trc}: ") and "check reference.axes (world)" in lines[0], lines
 
 
+def test_a_reference_at_another_rate_than_the_config_is_said(kp_recording, tmp_path, caplog):
+    """A TRC declaring DataRate 120 Hz (a mocap system's) over a 30 fps recording: its rows are compared
+    with the frames one to one, so a WARNING names the file and both rates (it was silent, and the
+    errors of the shared take's reference resampled to 120 Hz were 224 mm; a new user's sweep). The
+    recording's own TRC says nothing."""
+    import logging
+
+    trc = kp_recording.parent / "reference.trc"
+    lines = trc.read_text().splitlines()
+    keys, vals = lines[1].split("\t"), lines[2].split("\t")
+    fps = load_config(kp_recording).fps
+    assert float(vals[keys.index("DataRate")]) == fps
+    vals[keys.index("DataRate")] = "120"
+    fast = tmp_path / "fast.trc"
+    fast.write_text("\n".join([lines[0], lines[1], "\t".join(vals), *lines[3:]]) + "\n")
+    for path, said in ((fast, True), (trc, False)):
+        cfg = load_config(kp_recording, [f'reference.path="{path.as_posix()}"'])
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="tracker"):
+            run(cfg, sink=None, offline=False, images=False)
+        got = [r.getMessage() for r in caplog.records if "DataRate" in r.getMessage()]
+        assert got == ([f"{fast}: the reference's DataRate is 120 Hz, the config's fps {fps:g}: its rows are compared "
+                        "with the recording's frames one to one (reference.path)"] if said else []), got
+
+
 def test_a_video_at_another_frame_rate_than_the_config_is_said(tmp_path, caplog):
     """The config's fps 60 over videos written at 30 fps: the exports' time_s and the motion model
     take the config's, so a WARNING names the video and both rates (it was silent)."""

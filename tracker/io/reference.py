@@ -23,6 +23,18 @@ AXES = ("pose2sim-yup", "world")
 _UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
+def trc_data_rate(path: str | Path) -> float | None:
+    """The ``DataRate`` a TRC file's line 3 declares, Hz; None when it has none or it cannot be read
+    (:func:`load_reference_trc` says why)."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8", errors="replace").splitlines()[1:3]
+        keys, vals = ([c.strip() for c in ln.split("\t")] for ln in lines)
+        rate = float(vals[keys.index("DataRate")])
+    except (OSError, ValueError, IndexError):
+        return None
+    return rate if math.isfinite(rate) and rate > 0 else None
+
+
 def load_reference_trc(path: str | Path, axes: str = "pose2sim-yup") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read a TRC file.
 

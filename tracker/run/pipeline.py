@@ -263,6 +263,14 @@ def _evaluate(result: RunResult, cfg: RecordingConfig, cameras: dict) -> Evaluat
     kp = result.keypoints_px
     views = result.views if kp is not None else ()
     cams = [cameras[v] for v in views]
+    if ref is not None and cfg.reference.path.suffix.lower() == ".trc":
+        from tracker.io.reference import trc_data_rate
+        from tracker.run.recording import FPS_TOLERANCE
+
+        rate = trc_data_rate(cfg.reference.path)
+        if rate is not None and abs(rate - cfg.fps) > FPS_TOLERANCE * cfg.fps:   # a mocap system's rate
+            log.warning("%s: the reference's DataRate is %g Hz, the config's fps %g: its rows are compared with the "
+                        "recording's frames one to one (reference.path)", cfg.reference.path, rate, cfg.fps)
     if ref is not None and cams:
         miss = reference_miss_px(cams, ref, kp)
         longest = max(max(c.size_wh) for c in cams)
