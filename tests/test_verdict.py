@@ -310,3 +310,22 @@ def test_a_track_with_no_estimate_names_a_height_range_that_excludes_the_person(
     if named:
         h = v.figures["height_cm_triangulated"]
         assert f"point to a person of {h:.0f}-{1.21 * h:.0f} cm" in v.reasons[0] and 150.0 < h < 200.0, v.reasons
+
+
+def test_a_calibration_in_millimetres_is_named():
+    """Translations written in millimetres on a narrow rig pass the calibration's rig-span check (a
+    6 cm pair: 60 'm'), and the keypoints, being the same, agree: the views' triangulation points to
+    a person of about 1.7 km, and the clause now says what that means (a new user's sweep)."""
+    from tracker.geometry.camera import Camera
+
+    _, X, uv, cams = _scene(baseline_m=0.06)
+    mm = [Camera(c.name, c.K, c.dist, c.R, 1000.0 * c.t, c.size_wh) for c in cams]
+    kw = dict(primary=False, chain_m_at_L1=_chain_at_L1(), height_margin=0.21,
+              scale=(1.111, (0.725, 1.111), (150.0, 200.0)), scale_line="the data point to a height above 200 cm")
+    v = _judge(1000.0 * X, uv, mm, **kw)
+    assert v.kind == DOUBTFUL and v.figures["height_cm_triangulated"] > 100_000, v
+    assert "; the calibration's translations in millimetres? they must be metres)" in v.reasons[0], v.reasons
+    v = _judge(np.full_like(X, np.nan), uv, mm, **kw)   # nothing tracked: not sent to the height range
+    said = [r for r in v.reasons if r.startswith("the final track estimates 0 %")]
+    assert said and "millimetres" in said[0] and "widen" not in said[0], v.reasons
+    assert "millimetres" not in " ".join(_judge(X, uv, cams, **kw).reasons)   # in metres: not said

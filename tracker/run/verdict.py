@@ -70,6 +70,10 @@ HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
 #: triangulation points to a height span beyond the configured range on that side (the solver and the
 #: data then agree that the range holds L back; on the rigs and the shared take L sits 5-10 % inside)
 L_NEAR_EDGE_REL = 0.03
+#: a triangulated height above this (cm: 30 m, no person; a narrow rig's depth noise gives at most 2x)
+#: is a calibration whose translations are millimetres (a 6 cm pair written as 60 passes the rig-span
+#: check: the shared-take-like synthetic person measured 1845 m, and nothing named the units)
+MM_CALIBRATION_CM = 3000.0
 #: what a frame range of each kind means, for its event in the recording
 VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
                      DOUBTFUL: "the held-out view's elbows and shoulders disagree with the final track's depth"}
@@ -264,8 +268,8 @@ def range_miss(h: float, margin: float, range_cm: tuple) -> str:
     """"the views' own triangulation ... point to a person of a-b cm (...), outside the configured
     lo-hi cm: widen ..." (the verdict, and ``pipeline.check_tracked`` when nothing was tracked)."""
     said = _points_to(h, margin, "the views'")
-    return (f"{said}, outside the configured {range_cm[0]:g}-{range_cm[1]:g} cm: "
-            "widen skeleton.height_min_cm / skeleton.height_max_cm")
+    widen = "" if h > MM_CALIBRATION_CM else ": widen skeleton.height_min_cm / skeleton.height_max_cm"
+    return f"{said}, outside the configured {range_cm[0]:g}-{range_cm[1]:g} cm{widen}"
 
 
 def _unchecked(share: float) -> tuple[str, str]:
@@ -331,9 +335,11 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
 
 
 def _points_to(h: float, margin: float, whose: str) -> str:
-    """"<whose> own triangulation's arms and shoulders point to a person of a-b cm (...)"."""
+    """"<whose> own triangulation's arms and shoulders point to a person of a-b cm (...)"; beyond
+    ``MM_CALIBRATION_CM`` it names the likely cause."""
+    units = "; the calibration's translations in millimetres? they must be metres" if h > MM_CALIBRATION_CM else ""
     return (f"{whose} own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
-            f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
+            f"cm (L x 180 cm, or up to {100 * margin:.0f} % more{units})")
 
 
 def _beyond(h: float, margin: float, range_cm: tuple, top: bool | None = None) -> bool:
