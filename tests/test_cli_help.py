@@ -141,3 +141,13 @@ def test_solve_table_says_camera_once(capsys):
     first = capsys.readouterr().out.splitlines()[0]
     assert "camera camera" not in first
     assert first.endswith("(primary camera)")
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["demo", "--frames", "3"], "tracker: error: --frames: must be at least 10, got 3"),
+    (["demo", "--out", "x.csv"], "tracker: error: --out: must end in .rrd, got 'x.csv'"),
+])
+def test_demo_option_errors_name_the_option_once(argv, line, no_warmup, capsys):
+    """'--frames: --frames must be at least 10' said the option twice (a new user's sweep)."""
+    assert main(argv) == 1
+    assert capsys.readouterr().err.strip() == line

@@ -42,10 +42,10 @@ def make_demo(out_dir: Path, frames: int, *, images: bool = True, realistic_erro
 
 def command(args) -> int:
     if args.frames < 10:
-        raise ConfigError(f"--frames must be at least 10, got {args.frames}", field="--frames")
+        raise ConfigError(f"must be at least 10, got {args.frames}", field="--frames")
     out = Path(args.out).resolve()
     if out.suffix != ".rrd":
-        raise ConfigError(f"--out must end in .rrd, got {args.out!r}", field="--out")
+        raise ConfigError(f"must end in .rrd, got {args.out!r}", field="--out")
     solver_warmup.start()   # compile (first run) or load the solver while the recording is written
     cfg_path = make_demo(out.parent / out.stem, args.frames, realistic_errors=getattr(args, "realistic_errors", False))
     cfg = load_config(cfg_path)
