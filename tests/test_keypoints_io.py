@@ -388,3 +388,26 @@ def test_views_whose_files_start_at_different_frame_numbers_are_aligned_by_numbe
     assert np.isnan(seqs["cam_04"].read(3)[0]).all() and seqs["cam_04"].last_issue[0] == "no keypoint file"
     assert np.array_equal(seqs["cam_04"].read(12)[0], seqs["cam_01"].read(12)[0])   # the same frame
     assert any("cam_04 at 10; the others at 0" in r.getMessage() for r in caplog.records)
+
+
+def test_body25_files_read_as_body25b_are_named(tmp_path, shared):
+    """BODY_25 files (OpenPose's default) under the default keypoints.model = BODY_25B: their hips and
+    knees were read as the arms, the views agreed, and the run said 'a person of 248-300 cm ... widen
+    the height range' (a new user's sweep). Their keypoint 1, the neck, sits at the shoulders' midpoint:
+    one line says so. The shared BODY_25B files, and BODY_25 files read as BODY_25, say nothing."""
+    rng = np.random.default_rng(0)
+    frames = []
+    for t in range(12):
+        uv = body(400.0 + 3 * t) + rng.normal(0.0, 2.0, (9, 2))
+        p = person("BODY_25", uv, np.full(9, 0.8))
+        k = np.asarray(p["pose_keypoints_2d"]).reshape(25, 3)
+        k[1] = (*(0.5 * (k[2, :2] + k[5, :2]) + rng.normal(0.0, 3.0, 2)), 0.8)   # the neck, as OpenPose puts it
+        frames.append([{**p, "pose_keypoints_2d": k.ravel().tolist()}])
+    write_frames(tmp_path / "v", frames)
+    said = OpenPoseSequence(tmp_path / "v", "BODY_25B", 0.3).model_doubt()
+    assert said.startswith("the files look like BODY_25, not keypoints.model = BODY_25B: their keypoint 1 sits 0.0")
+    assert said.endswith('(median of 12 frames; BODY_25\'s neck sits there, BODY_25B\'s left eye does not); '
+                         'set keypoints.model = "BODY_25"'), said
+    assert OpenPoseSequence(tmp_path / "v", "BODY_25", 0.3).model_doubt() == ""
+    for c in "1234":
+        assert OpenPoseSequence(shared / "pose" / f"cam0{c}_json", "BODY_25B", 0.3).model_doubt() == ""

@@ -61,6 +61,15 @@ MODELS: dict[str, tuple[int, tuple[int, ...]]] = {
     "COCO-18": (18, (4, 3, 2, 5, 6, 7, 14, 15, 0)),
 }
 
+#: BODY_25's keypoint 1 is the neck, which OpenPose places between the shoulders 2 and 5; BODY_25B's
+#: is the left eye. The median of |k1 - (k2 + k5) / 2| / |k2 - k5| over a view's frames below this is
+#: BODY_25's (0 on the detection stage's BODY_25; 0.35 and 0.51 on the shared take's BODY_25B views that
+#: see the eyes, their 10 % 0.28). The other way is not told: a side view's shoulders nearly meet, and
+#: BODY_25's neck then sits far from their midpoint in shoulder widths
+NECK_MIDPOINT_BODY_25 = 0.15
+#: frames a view reads for that test (spread over the take; 0.2 ms a file)
+MODEL_CHECK_FILES = 200
+
 #: Pixel coordinates beyond this magnitude are garbage and read as unseen.
 MAX_PIXEL = 1e6
 #: Largest frame number accepted from a CSV (guards memory against garbage input).
@@ -323,6 +332,31 @@ class OpenPoseSequence:
         if a is not None:
             self._anchor, self._scale = a, _size(uv)
         return uv, conf
+
+    def model_doubt(self) -> str:
+        """A line when ``model`` is BODY_25B (the default) and the files look like BODY_25, OpenPose's
+        default (read so, hips and knees are the arms: views that agree, a person of 250 cm), else ""."""
+        if self.model != "BODY_25B":
+            return ""
+        ratios = []
+        for n in np.unique(np.linspace(0, len(self) - 1, MODEL_CHECK_FILES).astype(int)):
+            path = self.path_of(int(n))
+            try:
+                kps = _parse_openpose(path, path.read_text(encoding="utf-8"), self.model) if path else []
+            except (OSError, UnicodeDecodeError, KeypointsError):   # said where the frame is read
+                continue
+            for k in kps[:1]:
+                w = float(np.hypot(*(k[2, :2] - k[5, :2])))
+                if min(k[1, 2], k[2, 2], k[5, 2]) >= self.min_confidence and w >= 1.0:
+                    ratios.append(float(np.hypot(*(k[1, :2] - 0.5 * (k[2, :2] + k[5, :2])))) / w)
+        if len(ratios) < 10:
+            return ""
+        r = float(np.median(ratios))
+        if r >= NECK_MIDPOINT_BODY_25:
+            return ""
+        return (f"the files look like BODY_25, not keypoints.model = BODY_25B: their keypoint 1 sits {r:.2f} "
+                f"shoulder widths from the midpoint of 2 and 5 (median of {len(ratios)} frames; BODY_25's neck sits "
+                'there, BODY_25B\'s left eye does not); set keypoints.model = "BODY_25"')
 
     def read_safe(self, t: int) -> tuple[np.ndarray, np.ndarray, str | None]:
         """Like ``read`` but a bad file gives an all-NaN record and the error message."""

@@ -113,6 +113,18 @@ def check_pixel_units(uv: np.ndarray, cameras: dict, views: tuple[str, ...], cfg
                                  path=where, field="keypoints.csv" if csv else f"keypoints.paths.{v}")
 
 
+def model_doubts(cfg: RecordingConfig, keypoints: dict, views: tuple[str, ...]) -> list[str]:
+    """The OpenPose folders whose files look like another model than ``keypoints.model``
+    (``OpenPoseSequence.model_doubt``), one line each, logged."""
+    out = []
+    for v in views if cfg.keypoints.format == "openpose" else ():
+        doubt = keypoints[v].model_doubt()
+        if doubt:
+            out.append(f"{cfg.keypoints.paths[v]}: {doubt}")
+            log.warning(out[-1])
+    return out
+
+
 #: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
 UP_AXIS_MAX_DEG = 60.0
 
@@ -172,6 +184,7 @@ class Recording:
                                               cameras=self.cameras)
             folders = {v: d.folder for v, d in self.detections.items()}
         self.keypoints = open_keypoints(cfg.keypoints, self.views, folders=folders)
+        self.warnings: list[str] = model_doubts(cfg, self.keypoints, self.views)
         # the frames whose left/right labels are swapped back, flagged lr-swap:<view>: the detection stage
         # stored them swapped back; any other source's are found across the views now, swapped as read
         self.swap_on_read = cfg.keypoints.format != "detect"
@@ -194,7 +207,6 @@ class Recording:
             log.info("%s", self.joints_note)
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
-        self.warnings: list[str] = []
         lens = {v: len(s) for v, s in self.keypoints.items()}
         if len(set(lens.values())) > 1:
             self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "
