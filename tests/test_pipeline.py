@@ -137,6 +137,43 @@ def nobody_recording(tmp_path_factory) -> Path:
     return cfg
 
 
+@pytest.mark.parametrize("joints", ["auto", "primary"])
+def test_keypoints_in_normalised_coordinates_are_refused_naming_the_view(tmp_path, joints, capsys):
+    """A view's keypoints divided by the image size (OpenPose's --keypoint_scale 3): one line naming
+    the folder and the key. All-views tracked them to 'a person of 0-0 cm', primary to nothing, and
+    the views' agreement could not see it (every miss under a pixel; a new user's sweep)."""
+    seq = make_sequence(RigSpec(), MotionSpec(frames=12), pixel_noise_px=0.5, seed=4)
+    cfg = write_recording(seq, tmp_path / "rec", images=False, name="norm")
+    folder = cfg.parent / "pose" / "cam1_json"
+    w, h = seq.cameras[1].size_wh
+    for f in folder.glob("*.json"):
+        d = json.loads(f.read_text())
+        for person in d["people"]:
+            k = person["pose_keypoints_2d"]
+            person["pose_keypoints_2d"] = [v / (w if i % 3 == 0 else h) if i % 3 < 2 else v for i, v in enumerate(k)]
+        f.write_text(json.dumps(d))
+    code = main(["run", str(cfg), "--out", str(tmp_path / "n.rrd"), "--no-export", "--no-progress",
+                 "--set", f"measurements.joints={joints}"])
+    assert code == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"tracker: error: {folder}: keypoints.paths.cam1: every keypoint lies within [-1, 1] of a {w:g} x {h:g} px "
+        "image: normalised coordinates (OpenPose --keypoint_scale 3 or 4)? the keypoints must be raw pixels")
+    assert not (tmp_path / "n.rrd").exists()
+
+
+def test_nothing_tracked_in_a_height_range_that_excludes_the_person_names_it(kp_recording, tmp_path, capsys):
+    """A 30-40 cm range: the solver's window has no root, nothing is tracked; the exit line names the
+    height the views' triangulation points to, outside the range (it said 'no-estimate in 40 of 40
+    frames' alone; a new user's sweep)."""
+    code = main(["run", str(kp_recording), "--out", str(tmp_path / "h.rrd"), "--no-export", "--no-progress",
+                 "--set", "skeleton.height_min_cm=30", "--set", "skeleton.height_max_cm=40"])
+    assert code == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith(f"tracker: error: no frame of {kp_recording} could be tracked: no-estimate in 40 of 40 "
+                           "frames; the views' own triangulation's arms and shoulders point to a person of "), last
+    assert last.endswith("outside the configured 30-40 cm: widen skeleton.height_min_cm / skeleton.height_max_cm")
+
+
 def test_nothing_tracked_exits_1_with_one_grouped_line_and_keeps_the_outputs(nobody_recording, tmp_path):
     out, exp = tmp_path / "n.rrd", tmp_path / "n.csv"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
@@ -397,10 +434,13 @@ def test_known_bones_in_all_views_report_the_given_bones(kp_recording):
                                        "shoulder_width": round(bones[2], 1)}
 
 
-def test_known_bones_claim_no_height(kp_recording):
+def test_known_bones_claim_no_height(kp_recording, tmp_path):
     """With the person's bones given, L scales them: the summary names no height for it (it said "a
     person of 180-218 cm" for the shared take's 172 cm person, L x 180 cm of the given bones), and the
-    verdict's held-out clause names none either."""
+    verdict's held-out clause names none either; nor does the JSON export's meta (it said 179.9 cm,
+    a new user's sweep)."""
+    from tracker.run.summary import export_result
+
     cfg = load_config(kp_recording, ["skeleton.forearm_cm=40", "skeleton.upper_arm_cm=45",
                                      "skeleton.shoulder_width_cm=50", "skeleton.known_bones=true"])
     res = run(cfg, sink=None, offline=True, images=False)
@@ -408,6 +448,9 @@ def test_known_bones_claim_no_height(kp_recording):
     assert "a person of" not in text and "L x 180 cm" not in text, text
     assert "L scales the given bones, it measures no height" in text, text
     assert res.summary["height_cm"] is None
+    export_result(res, cfg, [tmp_path / "kb.json"])
+    meta = json.loads((tmp_path / "kb.json").read_text())["meta"]
+    assert meta["height_cm"] is None and meta["L"] == pytest.approx(res.L, abs=1e-6), meta
 
 
 def test_exports_are_byte_identical_across_runs(kp_recording, tmp_path):
@@ -923,6 +966,31 @@ def test_a_reference_in_the_wrong_axes_is_said(kp_recording, caplog):
         assert bool(lines) == said, (axes, lines, [r.getMessage() for r in caplog.records])
         if said:
             assert lines[0].startswith(f"{trc}: ") and "check reference.axes (world)" in lines[0], lines
+
+
+def test_a_reference_at_another_rate_than_the_config_is_said(kp_recording, tmp_path, caplog):
+    """A TRC declaring DataRate 120 Hz (a mocap system's) over a 30 fps recording: its rows are compared
+    with the frames one to one, so a WARNING names the file and both rates (it was silent, and the
+    errors of the shared take's reference resampled to 120 Hz were 224 mm; a new user's sweep). The
+    recording's own TRC says nothing."""
+    import logging
+
+    trc = kp_recording.parent / "reference.trc"
+    lines = trc.read_text().splitlines()
+    keys, vals = lines[1].split("\t"), lines[2].split("\t")
+    fps = load_config(kp_recording).fps
+    assert float(vals[keys.index("DataRate")]) == fps
+    vals[keys.index("DataRate")] = "120"
+    fast = tmp_path / "fast.trc"
+    fast.write_text("\n".join([lines[0], lines[1], "\t".join(vals), *lines[3:]]) + "\n")
+    for path, said in ((fast, True), (trc, False)):
+        cfg = load_config(kp_recording, [f'reference.path="{path.as_posix()}"'])
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="tracker"):
+            run(cfg, sink=None, offline=False, images=False)
+        got = [r.getMessage() for r in caplog.records if "DataRate" in r.getMessage()]
+        assert got == ([f"{fast}: the reference's DataRate is 120 Hz, the config's fps {fps:g}: its rows are compared "
+                        "with the recording's frames one to one (reference.path)"] if said else []), got
 
 
 def test_a_video_at_another_frame_rate_than_the_config_is_said(tmp_path, caplog):

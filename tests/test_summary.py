@@ -182,4 +182,6 @@ def test_the_document_in_the_rrd_carries_the_printed_notes():
     doc = summary_markdown(s)
     for n in notes:
         assert f"\n{n}.\n" in doc, n
+    assert doc.index("**Verdict**") < doc.index("depth: the cameras fix") < doc.index("world up: -Y") \
+        < doc.index("L = 0.9865")   # under the verdict, before the scale, as printed
     assert note_lines(_with_reference()) == []

@@ -278,3 +278,54 @@ def test_a_bridge_longer_than_the_gap_the_tracker_allows_is_doubtful():
                          "tracking.max_gap_frames = 15 in a row)",), v.reasons
     assert v.figures["long_bridges"] == [[20, 49]]
     assert _judge(X, uv, cams, primary=False, bridges=[(3, 7), (20, 34)], max_gap_frames=15).kind == CONSISTENT
+
+
+def test_no_frame_seen_by_two_views_is_never_consistent():
+    """Every view but one without keypoints (a stereo folder of empty frames, a wrong keypoints.model):
+    nothing checks the track. With no estimate it was 'consistent' (a new user's sweep): failed."""
+    _, X, uv, cams = _scene()
+    one = uv.copy()
+    one[:, 1] = np.nan
+    v = _judge(np.full_like(X, np.nan), one, cams, primary=False)
+    assert v.kind == FAILED and v.reasons == (
+        "the final track estimates no frame, and no frame's keypoints are seen by two views",), v
+    v = _judge(X, one, cams)
+    assert v.kind == DOUBTFUL and v.reasons[0].startswith("no frame's keypoints are seen by two views"), v
+    assert "(100 % of the frames estimated)" in v.reasons[0] and v.figures["estimated_share"] == 1.0
+
+
+@pytest.mark.parametrize("range_cm, named", [((100.0, 101.0), True), ((150.0, 200.0), False)])
+def test_a_track_with_no_estimate_names_a_height_range_that_excludes_the_person(range_cm, named):
+    """Nothing estimated (L has no root in the window a 100-101 cm range allows): the coverage clause
+    names the height the views' triangulation points to, outside the range (it said 0 % alone, and the
+    run's error line 'no-estimate in 100 of 100 frames'; a new user's sweep). A range that admits the
+    person adds nothing."""
+    _, X, uv, cams = _scene(azimuths=(60.0,))
+    v = _judge(np.full_like(X, np.nan), uv, cams, primary=False, chain_m_at_L1=_chain_at_L1(),
+               height_margin=0.21, scale=(float("nan"), (0.48, 0.56), range_cm))
+    assert v.kind == FAILED and v.reasons[0].startswith("the final track estimates 0 % of the frames two views see")
+    said = "outside the configured 100-101 cm: widen skeleton.height_min_cm / skeleton.height_max_cm"
+    assert (said in v.reasons[0]) is named, v.reasons
+    assert v.figures.get("height_outside_range", False) is named
+    if named:
+        h = v.figures["height_cm_triangulated"]
+        assert f"point to a person of {h:.0f}-{1.21 * h:.0f} cm" in v.reasons[0] and 150.0 < h < 200.0, v.reasons
+
+
+def test_a_calibration_in_millimetres_is_named():
+    """Translations written in millimetres on a narrow rig pass the calibration's rig-span check (a
+    6 cm pair: 60 'm'), and the keypoints, being the same, agree: the views' triangulation points to
+    a person of about 1.7 km, and the clause now says what that means (a new user's sweep)."""
+    from tracker.geometry.camera import Camera
+
+    _, X, uv, cams = _scene(baseline_m=0.06)
+    mm = [Camera(c.name, c.K, c.dist, c.R, 1000.0 * c.t, c.size_wh) for c in cams]
+    kw = dict(primary=False, chain_m_at_L1=_chain_at_L1(), height_margin=0.21,
+              scale=(1.111, (0.725, 1.111), (150.0, 200.0)), scale_line="the data point to a height above 200 cm")
+    v = _judge(1000.0 * X, uv, mm, **kw)
+    assert v.kind == DOUBTFUL and v.figures["height_cm_triangulated"] > 100_000, v
+    assert "; the calibration's translations in millimetres? they must be metres)" in v.reasons[0], v.reasons
+    v = _judge(np.full_like(X, np.nan), uv, mm, **kw)   # nothing tracked: not sent to the height range
+    said = [r for r in v.reasons if r.startswith("the final track estimates 0 %")]
+    assert said and "millimetres" in said[0] and "widen" not in said[0], v.reasons
+    assert "millimetres" not in " ".join(_judge(X, uv, cams, **kw).reasons)   # in metres: not said

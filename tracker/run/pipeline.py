@@ -60,7 +60,8 @@ from tracker.run.summary import (
     scale_reason,
     summary_markdown,
 )
-from tracker.run.verdict import CONSISTENT, FAILED, VERDICT_RANGE_WHY, Triangulated, Verdict, judge, triangulated
+from tracker.run.verdict import (CONSISTENT, FAILED, VERDICT_RANGE_WHY, Triangulated, Verdict, judge, range_miss,
+                                   triangulated)
 
 log = logging.getLogger(__name__)
 #: longer recordings are written without the .rrd footer, whose metadata the SDK holds in memory
@@ -261,6 +262,14 @@ def _evaluate(result: RunResult, cfg: RecordingConfig, tri: Triangulated | None)
     tracks = evaluated_tracks(result.online, result.offline, result.final)
     kp = result.keypoints_px
     cams = list(tri.cams) if tri is not None else []
+    if ref is not None and cfg.reference.path.suffix.lower() == ".trc":
+        from tracker.io.reference import trc_data_rate
+        from tracker.run.recording import FPS_TOLERANCE
+
+        rate = trc_data_rate(cfg.reference.path)
+        if rate is not None and abs(rate - cfg.fps) > FPS_TOLERANCE * cfg.fps:   # a mocap system's rate
+            log.warning("%s: the reference's DataRate is %g Hz, the config's fps %g: its rows are compared with the "
+                        "recording's frames one to one (reference.path)", cfg.reference.path, rate, cfg.fps)
     if ref is not None and cams:
         miss = reference_miss_px(cams, ref, kp)
         longest = max(max(c.size_wh) for c in cams)
@@ -425,4 +434,8 @@ def check_tracked(result: RunResult, cfg: RecordingConfig) -> None:
     if not why:
         flags = result.summary.get("flags") or {}
         why = ", ".join(f"{k} in {v} of {n} frames" for k, v in sorted(flags.items())) or f"no candidate in {n} frames"
+        fig = (result.summary.get("verdict_detail") or {}).get("figures") or {}
+        if fig.get("height_outside_range"):   # the configured height range admits no candidate
+            why += "; " + range_miss(fig["height_cm_triangulated"], KEYPOINT_HEIGHT_MARGIN,
+                                     result.summary["height_range_cm"])
     raise NothingTrackedError(f"no frame of {cfg.source or cfg.name} could be tracked: {why}")

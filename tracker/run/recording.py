@@ -13,7 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tracker.errors import ConfigError, MediaError
+from tracker.errors import ConfigError, KeypointsError, MediaError
 from tracker.geometry.camera import Camera, cameras_up, world_up_axis
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
@@ -93,6 +93,38 @@ def auto_joints(uv: np.ndarray) -> tuple[str, float]:
     return ("all-views" if uv.shape[0] >= 2 and share >= TWO_VIEW_SHARE else "primary"), share
 
 
+#: at least this many confident keypoints of a view, all within 1 px of its image's origin, are in
+#: normalised image coordinates (OpenPose's --keypoint_scale 3: [0, 1], 4: [-1, 1]), not raw pixels
+NORMALISED_MIN_POINTS = 10
+
+
+def check_pixel_units(uv: np.ndarray, cameras: dict, views: tuple[str, ...], cfg: RecordingConfig) -> None:
+    """Raise KeypointsError for a view whose keypoints ``uv`` (V, T, 9, 2; NaN unseen) all lie within
+    [-1, 1] px on an image of its calibration's size: normalised coordinates, which tracked in silence
+    to a 'person of 0 cm' (all-views) or nothing (primary)."""
+    for i, v in enumerate(views):
+        pts = uv[i][np.isfinite(uv[i]).all(axis=-1)]
+        w, h = cameras[v].size_wh
+        if len(pts) >= NORMALISED_MIN_POINTS and min(w, h) > 2 and float(np.abs(pts).max()) <= 1.0:
+            csv = cfg.keypoints.format == "csv"
+            where = cfg.keypoints.csv if csv else cfg.keypoints.paths.get(v)
+            raise KeypointsError(f"every keypoint lies within [-1, 1] of a {w:g} x {h:g} px image: normalised "
+                                 "coordinates (OpenPose --keypoint_scale 3 or 4)? the keypoints must be raw pixels",
+                                 path=where, field="keypoints.csv" if csv else f"keypoints.paths.{v}")
+
+
+def model_doubts(cfg: RecordingConfig, keypoints: dict, views: tuple[str, ...]) -> list[str]:
+    """The OpenPose folders whose files look like another model than ``keypoints.model``
+    (``OpenPoseSequence.model_doubt``), one line each, logged."""
+    out = []
+    for v in views if cfg.keypoints.format == "openpose" else ():
+        doubt = keypoints[v].model_doubt()
+        if doubt:
+            out.append(f"{cfg.keypoints.paths[v]}: {doubt}")
+            log.warning(out[-1])
+    return out
+
+
 #: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
 UP_AXIS_MAX_DEG = 60.0
 #: ... and within this of another world axis (signed): that axis is the world's up. A calibration in
@@ -160,12 +192,15 @@ class Recording:
                                               cameras=self.cameras)
             folders = {v: d.folder for v, d in self.detections.items()}
         self.keypoints = open_keypoints(cfg.keypoints, self.views, folders=folders)
+        self.warnings: list[str] = model_doubts(cfg, self.keypoints, self.views)
         # the frames whose left/right labels are swapped back, flagged lr-swap:<view>: the detection stage
         # stored them swapped back; any other source's are found across the views now, swapped as read
         self.swap_on_read = cfg.keypoints.format != "detect"
         auto = cfg.measurements.joints == "auto"
         every = (read_all_keypoints(self.keypoints, self.views)
                  if auto or (self.swap_on_read and len(self.views) >= 2) else None)
+        if every is not None:
+            check_pixel_units(every[0], self.cameras, self.views, cfg)
         self.lr_swapped = (find_source_flips(*every, [self.cameras[v] for v in self.views], self.views,
                                              cfg.keypoints.min_confidence) if self.swap_on_read and every is not None else
                            {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped})
@@ -180,7 +215,6 @@ class Recording:
             log.info("%s", self.joints_note)
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
-        self.warnings: list[str] = []
         lens = {v: len(s) for v, s in self.keypoints.items()}
         if len(set(lens.values())) > 1:
             self.warnings.append(f"views have different keypoint frame counts {lens}; running {self.n_frames} "

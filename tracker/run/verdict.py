@@ -10,7 +10,8 @@ the track was not fitted to, or with what the configuration promised:
   errors): the keypoints of the views do not meet in 3D, so the calibration, the views' names or
   their synchronisation do not match the recording (failed; nothing the track does can fix it).
 - **coverage**: the share of the frames with keypoints that the final track estimates
-  (doubtful under ``COVERAGE_DOUBTFUL``, failed under ``COVERAGE_FAILED``).
+  (doubtful under ``COVERAGE_DOUBTFUL``, failed under ``COVERAGE_FAILED``); where no frame's
+  keypoints are seen by two views, failed when nothing is estimated, else doubtful.
 - **fit**: per frame, the final track's reprojection in the views the mode fits (all-views: every
   view; primary: the primary view), against the views' own reprojection-minimising triangulation
   of the same keypoints (the least any 3D point can miss them by). A frame missing them by more
@@ -62,6 +63,10 @@ HELD_OUT_FAILED_RATIO, HELD_OUT_Q_DOUBTFUL, HELD_OUT_Q_FRAME = 20.0, 2.5, 6.0
 #: scale: an L within this relative distance of its window's end is doubtful when the views' own
 #: triangulation points to a height span beyond the configured range on that side
 L_NEAR_EDGE_REL = 0.03
+#: a triangulated height above this (cm: 30 m, no person; a narrow rig's depth noise gives at most 2x)
+#: is a calibration whose translations are millimetres (a 6 cm pair written as 60 passes the rig-span
+#: check: the shared-take-like synthetic person measured 1845 m, and nothing named the units)
+MM_CALIBRATION_CM = 3000.0
 #: what a frame range of each kind means, for its event in the recording
 VERDICT_RANGE_WHY = {FAILED: "the final track misses the keypoints far beyond the views' own triangulation",
                      DOUBTFUL: "the held-out view's elbows and shoulders disagree with the final track's depth"}
@@ -204,8 +209,11 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     tri_all = triangulation_misses_px(views)
     need = np.isfinite(tri_all)                      # frames whose keypoints two views see
     est = np.isfinite(final).all(axis=2).any(axis=1)
-    share = float(est[need].mean()) if need.any() else 1.0
+    # with no frame two views see, nothing measured checks the track: its share of every frame
+    share = float(est[need].mean()) if need.any() else float(est.mean()) if len(est) else 0.0
     figures: dict = {"estimated_share": _r(share)}
+    if not need.any():
+        found.append(_unchecked(share))
     if scale_line:   # the height the views' own triangulation points to, beside the window's end
         clause = _height_clause(tri, chain_m_at_L1, height_margin, figures, "the views'")
         h = figures.get("height_cm_triangulated")
@@ -218,9 +226,10 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     if need.any():
         found += _views_agree(cams, tri_all[need], figures)
     found += _bridge_check(bridges, max_gap_frames, figures)
-    if share < COVERAGE_DOUBTFUL:
+    if need.any() and share < COVERAGE_DOUBTFUL:
         found.append((FAILED if share < COVERAGE_FAILED else DOUBTFUL,
-                      f"the final track estimates {100 * share:.0f} % of the frames two views see"))
+                      f"the final track estimates {100 * share:.0f} % of the frames two views see"
+                      + _coverage_range_clause(tri, chain_m_at_L1, height_margin, scale, figures)))
     if len(cams) >= 2 and need.any():
         figures["depth_sigma_mm"], _ = depth_precision(views)
         floor = np.maximum(tri_all, pixel_noise_px)
@@ -247,6 +256,37 @@ def judge(frames: np.ndarray, final: np.ndarray, uv_px: np.ndarray, cameras: Seq
     found.sort(key=lambda f: -_RANK[f[0]])
     return Verdict(found[0][0] if found else CONSISTENT, tuple(w for _, w in found), tuple(sorted(set(ranges))),
                    figures)
+
+
+def _coverage_range_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, scale: tuple | None,
+                           figures: dict) -> str:
+    """Few frames estimated: "; <the height the views' triangulation points to>, outside the configured
+    range" where that span lies wholly beyond it (the solver's window then has no root to offer; a
+    172 cm person against 100-101 cm tracked nothing, and nothing said why), else ""."""
+    if scale is None or chain_m_at_L1 is None:
+        return ""
+    h = triangulated_height_cm(tri, chain_m_at_L1)
+    if h is None or not _beyond(h, margin, scale[2]):
+        return ""
+    figures["height_cm_triangulated"], figures["height_outside_range"] = h, True
+    return "; " + range_miss(h, margin, scale[2])
+
+
+def range_miss(h: float, margin: float, range_cm: tuple) -> str:
+    """"the views' own triangulation ... point to a person of a-b cm (...), outside the configured
+    lo-hi cm: widen ..." (the verdict, and ``pipeline.check_tracked`` when nothing was tracked)."""
+    said = _points_to(h, margin, "the views'")
+    widen = "" if h > MM_CALIBRATION_CM else ": widen skeleton.height_min_cm / skeleton.height_max_cm"
+    return f"{said}, outside the configured {range_cm[0]:g}-{range_cm[1]:g} cm{widen}"
+
+
+def _unchecked(share: float) -> tuple[str, str]:
+    """No frame's keypoints are seen by two views: failed when the track estimates nothing (it was
+    'consistent', every check having nothing to look at), else doubtful (nothing can check it)."""
+    if share == 0.0:
+        return FAILED, "the final track estimates no frame, and no frame's keypoints are seen by two views"
+    return DOUBTFUL, (f"no frame's keypoints are seen by two views: nothing measured checks the final track "
+                      f"({100 * share:.0f} % of the frames estimated)")
 
 
 def _bridge_check(bridges, max_gap_frames: int | None, figures: dict) -> list[tuple[str, str]]:
@@ -302,9 +342,11 @@ def _height_clause(tri: np.ndarray, chain_m_at_L1: float | None, margin: float, 
 
 
 def _points_to(h: float, margin: float, whose: str) -> str:
-    """"<whose> own triangulation's arms and shoulders point to a person of a-b cm (...)"."""
+    """"<whose> own triangulation's arms and shoulders point to a person of a-b cm (...)"; beyond
+    ``MM_CALIBRATION_CM`` it names the likely cause."""
+    units = "; the calibration's translations in millimetres? they must be metres" if h > MM_CALIBRATION_CM else ""
     return (f"{whose} own triangulation's arms and shoulders point to a person of {h:.0f}-{h * (1.0 + margin):.0f} "
-            f"cm (L x 180 cm, or up to {100 * margin:.0f} % more)")
+            f"cm (L x 180 cm, or up to {100 * margin:.0f} % more{units})")
 
 
 def _beyond(h: float, margin: float, range_cm: tuple, top: bool | None = None) -> bool:
