@@ -125,6 +125,18 @@ def model_doubts(cfg: RecordingConfig, keypoints: dict, views: tuple[str, ...]) 
     return out
 
 
+def resolve_joints(cfg: RecordingConfig, uv: np.ndarray | None) -> tuple[RecordingConfig, str]:
+    """``measurements.joints = "auto"`` resolved on the views' keypoints ``uv`` (:func:`read_all_keypoints`'s
+    pixels): the config holding the chosen mode and the line saying why; ``(cfg, "")`` when the config chose."""
+    if cfg.measurements.joints != "auto":
+        return cfg, ""
+    mode, share = auto_joints(uv)
+    note = (f'measurements.joints = "auto": {mode} (two or more views see '
+            f"{100 * share:.0f} % of the elbows and shoulders seen)")
+    log.info("%s", note)
+    return replace(cfg, measurements=replace(cfg.measurements, joints=mode)), note
+
+
 #: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
 UP_AXIS_MAX_DEG = 60.0
 #: ... and within this of another world axis (signed): that axis is the world's up. A calibration in
@@ -204,15 +216,9 @@ class Recording:
         self.lr_swapped = (find_source_flips(*every, [self.cameras[v] for v in self.views], self.views,
                                              cfg.keypoints.min_confidence) if self.swap_on_read and every is not None else
                            {v: frozenset(d.lr_swapped) for v, d in self.detections.items() if d.lr_swapped})
-        #: ``measurements.joints = "auto"``: what it chose and why ("" when the config chose); the
-        #: recording's ``cfg`` holds the chosen mode, which every stage reads
-        self.joints_note = ""
-        if auto:
-            mode, share = auto_joints(every[0])
-            self.cfg = cfg = replace(cfg, measurements=replace(cfg.measurements, joints=mode))
-            self.joints_note = (f'measurements.joints = "auto": {mode} (two or more views see '
-                                f"{100 * share:.0f} % of the elbows and shoulders seen)")
-            log.info("%s", self.joints_note)
+        # the recording's ``cfg`` holds the mode "auto" chose, which every stage reads; ``joints_note`` says why
+        cfg, self.joints_note = resolve_joints(cfg, every[0] if auto else None)
+        self.cfg = cfg
         # a view that stops early does not end the run: its later frames are unseen and flagged
         self.n_frames = max(len(s) for s in self.keypoints.values())
         lens = {v: len(s) for v, s in self.keypoints.items()}
