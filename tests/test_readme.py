@@ -42,3 +42,12 @@ def test_readme_demo_figures_are_the_ones_the_demo_prints(tmp_path):
     row = next(ln for ln in README.splitlines() if ln.startswith("| `tracker demo`") and " mm" in ln)
     want = f"final {head[1]} mm (90th percentile {head[2]} mm); online {online[1]} mm"
     assert want in row, (want, row)
+
+
+def test_the_code_map_names_every_module():
+    """docs/architecture.md's code map (linked from the README) names every module of the packages
+    it maps, so that a module added or folded away cannot leave it stale."""
+    arch = (REPO / "docs" / "architecture.md").read_text()
+    missing = [p.relative_to(REPO).as_posix() for p in sorted((REPO / "tracker").glob("*/*.py"))
+               if p.name != "__init__.py" and f"`{p.name}`" not in arch]
+    assert not missing, f"docs/architecture.md's code map does not name {missing}"
