@@ -23,14 +23,24 @@ AXES = ("pose2sim-yup", "world")
 _UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
+def _trc_meta(keys_line: str, values_line: str) -> dict[str, str]:
+    """A TRC's lines 2 and 3 (``DataRate``, ``Units``, ... and their values) as key -> value ("" missing)."""
+    keys = [s.strip() for s in keys_line.split("\t")]
+    vals = [s.strip() for s in values_line.split("\t")]
+    out: dict[str, str] = {}
+    for i, k in enumerate(keys):   # a repeated key: its first value
+        out.setdefault(k, vals[i] if i < len(vals) else "")
+    return out
+
+
 def trc_data_rate(path: str | Path) -> float | None:
-    """The ``DataRate`` a TRC file's line 3 declares, Hz; None when it has none or it cannot be read
-    (:func:`load_reference_trc` says why)."""
+    """The ``DataRate`` a TRC file's line 3 declares, Hz (its first three lines read); None when it has
+    none or it cannot be read (:func:`load_reference_trc` says why)."""
     try:
-        lines = Path(path).read_text(encoding="utf-8", errors="replace").splitlines()[1:3]
-        keys, vals = ([c.strip() for c in ln.split("\t")] for ln in lines)
-        rate = float(vals[keys.index("DataRate")])
-    except (OSError, ValueError, IndexError):
+        with open(path, encoding="utf-8", errors="replace") as f:
+            lines = [f.readline() for _ in range(3)]
+        rate = float(_trc_meta(lines[1].rstrip("\r\n"), lines[2].rstrip("\r\n"))["DataRate"])
+    except (OSError, ValueError, KeyError):
         return None
     return rate if math.isfinite(rate) and rate > 0 else None
 
@@ -55,12 +65,10 @@ def load_reference_trc(path: str | Path, axes: str = "pose2sim-yup") -> tuple[np
     lines = text.splitlines()
     if len(lines) < 5:
         raise KeypointsError(f"only {len(lines)} lines; a TRC needs a 5-line header", path=path)
-    meta_keys = [s.strip() for s in lines[1].split("\t")]
-    meta_vals = [s.strip() for s in lines[2].split("\t")]
+    meta = _trc_meta(lines[1], lines[2])
     scale = 1.0
-    if "Units" in meta_keys:
-        i = meta_keys.index("Units")
-        unit = meta_vals[i] if i < len(meta_vals) else ""
+    if "Units" in meta:
+        unit = meta["Units"]
         if unit not in _UNIT_SCALE:
             raise KeypointsError(f"line 3: unknown units {unit!r}; expected m, cm or mm", path=path, field="Units")
         scale = _UNIT_SCALE[unit]

@@ -262,14 +262,6 @@ def _evaluate(result: RunResult, cfg: RecordingConfig, tri: Triangulated | None)
     tracks = evaluated_tracks(result.online, result.offline, result.final)
     kp = result.keypoints_px
     cams = list(tri.cams) if tri is not None else []
-    if ref is not None and cfg.reference.path.suffix.lower() == ".trc":
-        from tracker.io.reference import trc_data_rate
-        from tracker.run.recording import FPS_TOLERANCE
-
-        rate = trc_data_rate(cfg.reference.path)
-        if rate is not None and abs(rate - cfg.fps) > FPS_TOLERANCE * cfg.fps:   # a mocap system's rate
-            log.warning("%s: the reference's DataRate is %g Hz, the config's fps %g: its rows are compared with the "
-                        "recording's frames one to one (reference.path)", cfg.reference.path, rate, cfg.fps)
     if ref is not None and cams:
         miss = reference_miss_px(cams, ref, kp)
         longest = max(max(c.size_wh) for c in cams)

@@ -54,7 +54,8 @@ class InputIssues:
 KP_LR_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3), (6, 7))
 KP_DECIDE_PAIRS: tuple[tuple[int, int], ...] = ((0, 5), (1, 4), (2, 3))
 KP_MIRROR = mirror_permutation(N_KEYPOINTS, KP_LR_PAIRS)
-#: a video whose declared frame rate differs from the config's fps by more than this share is said
+#: a video (or a reference TRC) whose declared frame rate differs from the config's fps by more than this
+#: share is said
 FPS_TOLERANCE = 0.01
 #: the input issue of a frame whose keypoints are all unseen without a reason of the source's own
 NO_CONFIDENT_KEYPOINT = "no keypoint at keypoints.min_confidence or above (none listed, or all below it)"
@@ -135,6 +136,26 @@ def resolve_joints(cfg: RecordingConfig, uv: np.ndarray | None) -> tuple[Recordi
             f"{100 * share:.0f} % of the elbows and shoulders seen)")
     log.info("%s", note)
     return replace(cfg, measurements=replace(cfg.measurements, joints=mode)), note
+
+
+def rate_differs(rate: float | None, fps: float) -> bool:
+    """A declared frame rate (Hz; None: none) more than ``FPS_TOLERANCE`` from the config's ``fps``."""
+    return bool(rate) and abs(rate - fps) > FPS_TOLERANCE * fps
+
+
+def reference_rate_warning(cfg: RecordingConfig) -> str:
+    """A line when the reference TRC's ``DataRate`` is not the config's fps (a mocap system's rate: its
+    rows are still compared with the frames one to one), else ""."""
+    path = cfg.reference.path
+    if path is None or path.suffix.lower() != ".trc":
+        return ""
+    from tracker.io.reference import trc_data_rate
+
+    rate = trc_data_rate(path)
+    if not rate_differs(rate, cfg.fps):
+        return ""
+    return (f"{path}: the reference's DataRate is {rate:g} Hz, the config's fps {cfg.fps:g}: its rows are compared "
+            "with the recording's frames one to one (reference.path)")
 
 
 #: the cameras' averaged image-up more than this far from the world's +Z: the world is not Z-up
@@ -233,6 +254,10 @@ class Recording:
             log.warning("%s: %s", cfg.cameras.calibration, up)
         elif up:
             log.info("%s: %s", cfg.cameras.calibration, up)
+        rate_line = reference_rate_warning(cfg)
+        if rate_line:
+            self.warnings.append(rate_line)
+            log.warning(rate_line)
         self.issues = InputIssues()
         self.frames_read = 0
         # the hands' depth (``stages.hands_setup``: the pair's rectification and the settings, built on first use)
@@ -273,7 +298,7 @@ class Recording:
             if msg:
                 self.warnings.append(msg)  # already logged by check_image_size
             fps = getattr(src, "fps", None)
-            if fps and abs(fps - self.cfg.fps) > FPS_TOLERANCE * self.cfg.fps:
+            if rate_differs(fps, self.cfg.fps):
                 self.warnings.append(f"{getattr(src, 'path', v)}: the video declares {fps:g} fps, the config's fps is "
                                      f"{self.cfg.fps:g}: time_s and the motion model use the config's")
                 log.warning(self.warnings[-1])
