@@ -319,11 +319,12 @@ def write_config(setup: QuickSetup, base_name: str, folder: Path, made_by: str) 
     file kept and ``<name>-2.toml``, ... taken); (its path, whether it was written)."""
     from tracker.io.config import find_root, outputs_dir_of
 
+    root = find_root(folder / f"{base_name}.toml")   # every numbered file sits in ``folder``: one root, one outputs folder
+    outputs = outputs_dir_of(root, folder / f"{base_name}.toml")
     for k in range(1, MAX_NUMBERED + 1):
         name = base_name if k == 1 else f"{base_name}-{k}"
         path = folder / f"{name}.toml"
-        text = config_text(setup, name, find_root(path), path, made_by)
-        outputs = outputs_dir_of(find_root(path), path)
+        text = config_text(setup, name, root, path, made_by)
         if not path.exists() and any((outputs / f"{name}.{ext}").exists() for ext in ("rrd", "csv")):
             continue   # another config's outputs (a shipped config of the same name): never replaced
         if path.exists():
