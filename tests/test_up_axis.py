@@ -1,4 +1,4 @@
-"""The world's up as the cameras stand (geometry.camera.cameras_up, world_up_axis) and the axis a run
+"""The world's up as the cameras stand (geometry.camera.cameras_up, nearest_axis) and the axis a run
 takes from it (run.recording.up_axis_of): +Z, another axis when the cameras clearly stand on it (a
 calibration in a camera's own frame), or +Z with a warning."""
 
@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from tracker.geometry.camera import Camera, cameras_up, world_up_axis
+from tracker.geometry.camera import Camera, cameras_up, nearest_axis
 from tracker.io.export import export
 from tracker.run.recording import up_axis_of
 from tracker.synthetic.rig import RigSpec, make_rig
@@ -39,7 +39,7 @@ def test_a_calibration_in_the_first_cameras_frame_is_minus_y_up():
     # the same pixels (points in the first camera's frame, and where they are in the old world)
     np.testing.assert_allclose(moved[1].project(X), cams[1].project((R0.T @ X.T).T + c0), atol=1e-6)
     np.testing.assert_allclose(cameras_up(moved), [0.0, -1.0, 0.0], atol=1e-9)
-    assert world_up_axis(moved) == ("-Y", pytest.approx(0.0, abs=1e-6))
+    assert nearest_axis(cameras_up(moved)) == ("-Y", pytest.approx(0.0, abs=1e-6))
     axis, line = up_axis_of(moved)
     assert axis == "-Y"
     assert line.startswith("the world's up is -Y, as the cameras stand"), line

@@ -331,10 +331,9 @@ def cameras_up(cameras: Sequence["Camera"]) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
-def world_up_axis(cameras: Sequence["Camera"]) -> tuple[str, float]:
-    """The signed world axis (``"+Z"``, ``"-Y"``, ...) nearest :func:`cameras_up`, and the angle
-    between them (degrees)."""
-    up = cameras_up(cameras)
+def nearest_axis(up: np.ndarray) -> tuple[str, float]:
+    """The signed world axis (``"+Z"``, ``"-Y"``, ...) nearest the unit vector ``up`` (3,) (e.g.
+    :func:`cameras_up`), and the angle between them (degrees)."""
     k = int(np.argmax(np.abs(up)))
     axis = ("-" if up[k] < 0 else "+") + "XYZ"[k]
     return axis, float(np.degrees(np.arccos(min(abs(float(up[k])), 1.0))))

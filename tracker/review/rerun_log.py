@@ -333,7 +333,7 @@ class RerunSink:
     primary, stereo : the two camera names shown beside the 3D view.
     fps : frame rate, frames per second (the ``time`` timeline of batched data is ``frame / fps``).
     up_axis : world up axis of the calibration, ``"+Z"``, ``"+Y"``, ``"+X"`` or one of them negated
-        (right-handed; ``geometry.camera.world_up_axis``).
+        (right-handed; ``run.recording.up_axis_of``).
     images : log the views' JPEG images.
     max_image_px : the images' longest side in the recording, pixels (``output.max_image_px``; 0 =
         full size). The JPEGs come scaled (``run.prefetch.jpeg_encoder``); with images, each camera's

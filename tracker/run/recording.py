@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from tracker.errors import ConfigError, KeypointsError, MediaError
-from tracker.geometry.camera import Camera, cameras_up, world_up_axis
+from tracker.geometry.camera import Camera, cameras_up, nearest_axis
 from tracker.io.config import RecordingConfig
 from tracker.io.keypoints import N_KEYPOINTS, empty_record
 from tracker.measure.lr_flips import find_lr_flips, mirror_permutation
@@ -174,7 +174,7 @@ def up_axis_of(cameras: list[Camera]) -> tuple[str, str]:
     up = cameras_up(cameras)
     if float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0)))) <= UP_AXIS_MAX_DEG:
         return "+Z", ""
-    axis, off_deg = world_up_axis(cameras)
+    axis, off_deg = nearest_axis(up)
     if off_deg <= UP_AXIS_SNAP_DEG:
         return axis, (f"the world's up is {axis}, as the cameras stand (their images' up, averaged): the .rrd's "
                       "3D view, the exports' up_axis and the TRC's axes take it")
